@@ -1,0 +1,107 @@
+//! Two-instance bundles: one instance for colour, one for opacity (SPEC §2).
+
+use rand_core::CryptoRng;
+
+#[cfg(feature = "alloc")]
+use crate::PrimeKind;
+use crate::{MasterSecret, Params, Result, ServerKey, UserKey};
+
+/// Which of the two scheme instances.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub enum Instance {
+    /// Packed RGB colours.
+    Colour,
+    /// Opacities.
+    Opacity,
+}
+
+impl Instance {
+    /// Both instances, colour first.
+    pub const ALL: [Instance; 2] = [Instance::Colour, Instance::Opacity];
+}
+
+macro_rules! bundle {
+    ($(#[$m:meta])* $name:ident < $($g:ident),+ > $inner:ty) => {
+        $(#[$m])*
+        #[derive(Clone, Debug)]
+        #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+        pub struct $name<$(const $g: usize),+> {
+            /// The colour instance.
+            pub colour: $inner,
+            /// The opacity instance.
+            pub opacity: $inner,
+        }
+
+        impl<$(const $g: usize),+> $name<$($g),+> {
+            /// The given instance.
+            pub fn get(&self, instance: Instance) -> &$inner {
+                match instance {
+                    Instance::Colour => &self.colour,
+                    Instance::Opacity => &self.opacity,
+                }
+            }
+        }
+    };
+}
+
+bundle!(
+    /// Public parameters of both instances.
+    ParamsBundle<H, L> Params<H, L>
+);
+bundle!(
+    /// The KMA's master secrets of both instances.
+    MasterSecretBundle<L> MasterSecret<L>
+);
+bundle!(
+    /// A user's user-side keys of both instances.
+    UserKeyBundle<W> UserKey<W>
+);
+bundle!(
+    /// A user's server-side keys of both instances (what the Key Store holds).
+    ServerKeyBundle<W> ServerKey<W>
+);
+
+impl<const H: usize, const L: usize> ParamsBundle<H, L> {
+    /// `Init` for both instances, independently.
+    #[cfg(feature = "alloc")]
+    pub fn generate<R: CryptoRng + ?Sized>(rng: &mut R, kind: PrimeKind) -> Self {
+        Self {
+            colour: Params::generate(rng, kind),
+            opacity: Params::generate(rng, kind),
+        }
+    }
+}
+
+impl<const L: usize> MasterSecretBundle<L> {
+    /// Draws both master secrets.
+    pub fn generate<const H: usize, R: CryptoRng + ?Sized>(
+        params: &ParamsBundle<H, L>,
+        rng: &mut R,
+    ) -> Self {
+        Self {
+            colour: MasterSecret::generate(&params.colour, rng),
+            opacity: MasterSecret::generate(&params.opacity, rng),
+        }
+    }
+
+    /// `KeyGen` for both instances: a new user's user-side and server-side keys.
+    pub fn split<const H: usize, const W: usize, R: CryptoRng + ?Sized>(
+        &self,
+        params: &ParamsBundle<H, L>,
+        rng: &mut R,
+    ) -> Result<(UserKeyBundle<W>, ServerKeyBundle<W>)> {
+        let (uc, sc) = self.colour.split(&params.colour, rng)?;
+        let (uo, so) = self.opacity.split(&params.opacity, rng)?;
+        Ok((
+            UserKeyBundle {
+                colour: uc,
+                opacity: uo,
+            },
+            ServerKeyBundle {
+                colour: sc,
+                opacity: so,
+            },
+        ))
+    }
+}

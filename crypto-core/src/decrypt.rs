@@ -1,0 +1,45 @@
+//! `UserDec` (SPEC §2).
+
+use crypto_bigint::{Choice, Uint};
+
+use crate::{Ciphertext, Element, Error, Factor, MasterSecret, Params, Result, UserKey};
+
+impl<const H: usize, const L: usize> Params<H, L> {
+    /// `UserDec((ê1, ê2), x_{j1})`: `D = L(ê2 · ê1^{−x_{j1}} mod n²)`.
+    ///
+    /// Every failure is [`Error::Decryption`] (or [`Error::ParamsMismatch`]
+    /// when the key visibly belongs to other parameters).
+    pub fn decrypt<const W: usize>(&self, ct: &Ciphertext<L>, key: &UserKey<W>) -> Result<Uint<H>> {
+        let f = self.decryption_factor(&ct.e1, key)?;
+        self.decrypt_with_factor(&ct.e2, &f)
+    }
+
+    /// The decryption factor `e1^{−x_{j1}}` for a given `e1`.
+    pub fn decryption_factor<const W: usize>(
+        &self,
+        e1: &Element<L>,
+        key: &UserKey<W>,
+    ) -> Result<Factor<L>> {
+        self.check_fingerprint(&key.fingerprint())?;
+        let f = self
+            .pow_signed(e1, key.exponent(), Choice::TRUE)
+            .map_err(|_| Error::Decryption)?;
+        Ok(Factor::new(f))
+    }
+
+    /// `L(e2 · factor)`: decryption with a precomputed factor.
+    pub fn decrypt_with_factor(&self, e2: &Element<L>, factor: &Factor<L>) -> Result<Uint<H>> {
+        self.l_function(factor.apply(e2).as_uint())
+    }
+
+    /// Decrypts a server-encrypted ciphertext (`e2 = e1^{x}·(1 + D·n)`) with
+    /// the master secret: what only the KMA can do.
+    pub fn decrypt_master(&self, ct: &Ciphertext<L>, master: &MasterSecret<L>) -> Result<Uint<H>> {
+        self.check_fingerprint(&master.fingerprint())?;
+        let f = self
+            .pow_signed(&ct.e1, master.exponent(), Choice::TRUE)
+            .map_err(|_| Error::Decryption)?;
+        self.decrypt_with_factor(&ct.e2, &Factor::new(f))
+    }
+}
+

@@ -1,0 +1,286 @@
+//! Secret keys: the KMA's master secret and the per-user additive split
+//! (SPEC §2, `KeyGen`).
+//!
+//! All three types zeroize on drop, print redacted `Debug`, implement no
+//! `PartialEq`, and are only ever used as exponents by constant-time code.
+
+use core::fmt;
+
+use crypto_bigint::{
+    Choice, Limb, NonZero, RandomMod, Uint,
+    ctutils::{CtEq, CtGt},
+};
+use rand_core::CryptoRng;
+use zeroize::{Zeroize, ZeroizeOnDrop};
+
+use crate::{Error, Fingerprint, Params, Result};
+
+/// The master secret `x` of one instance, uniform in `[1, n²/2]`.
+/// Held by the KMA only.
+#[derive(Clone, Zeroize, ZeroizeOnDrop)]
+pub struct MasterSecret<const L: usize> {
+    x: Uint<L>,
+    #[zeroize(skip)]
+    fingerprint: Fingerprint,
+}
+
+/// A user-side key `K_U = x_{i1}`, uniform in `[1, 2^{127}·n²]`.
+///
+/// `W` is the limb count of the widened exponent (`W = L + 2`): drawing
+/// `x_{i1}` from a range `2^{128}` times larger than `x`'s makes the
+/// server's share statistically independent of `x` (distance ≤ 2^{-128}).
+#[derive(Clone, Zeroize, ZeroizeOnDrop)]
+pub struct UserKey<const W: usize> {
+    x1: Uint<W>,
+    #[zeroize(skip)]
+    fingerprint: Fingerprint,
+}
+
+/// A server-side key `K_S = x_{i2} = x − x_{i1}`: a signed integer, almost
+/// always negative, stored as magnitude and sign.
+#[derive(Clone, Zeroize, ZeroizeOnDrop)]
+pub struct ServerKey<const W: usize> {
+    magnitude: Uint<W>,
+    /// 1 if `x_{i2} < 0`, else 0.
+    negative: u8,
+    #[zeroize(skip)]
+    fingerprint: Fingerprint,
+}
+
+macro_rules! redacted_debug {
+    ($t:ident, $g:ident) => {
+        impl<const $g: usize> fmt::Debug for $t<$g> {
+            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.debug_struct(stringify!($t))
+                    .field("params", &self.fingerprint)
+                    .field("secret", &"<redacted>")
+                    .finish()
+            }
+        }
+    };
+}
+redacted_debug!(MasterSecret, L);
+redacted_debug!(UserKey, W);
+redacted_debug!(ServerKey, W);
+
+impl<const L: usize> MasterSecret<L> {
+    /// Draws `x` uniformly from `[1, n²/2]`.
+    pub fn generate<const H: usize, R: CryptoRng + ?Sized>(
+        params: &Params<H, L>,
+        rng: &mut R,
+    ) -> Self {
+        let half = params.n_squared().shr_vartime(1);
+        // n² ≥ 2^{2·64H − 2}, so half is far from zero.
+        let bound = Option::<NonZero<Uint<L>>>::from(half.to_nz()).unwrap_or(NonZero::<Uint<L>>::ONE);
+        let x = Uint::<L>::random_mod_vartime(rng, &bound).wrapping_add(&Uint::ONE);
+        Self {
+            x,
+            fingerprint: params.fingerprint(),
+        }
+    }
+
+    /// A master secret with a given value (known-answer tests, key import).
+    /// `x` must lie in `[1, n²/2]`.
+    pub fn from_uint<const H: usize>(params: &Params<H, L>, x: Uint<L>) -> Result<Self> {
+        let half = params.n_squared().shr_vartime(1);
+        let ok = x.is_nonzero() & !x.ct_gt(&half);
+        if !bool::from(ok) {
+            return Err(Error::InvalidKey);
+        }
+        Ok(Self {
+            x,
+            fingerprint: params.fingerprint(),
+        })
+    }
+
+    /// Fingerprint of the parameters this secret belongs to.
+    pub fn fingerprint(&self) -> Fingerprint {
+        self.fingerprint
+    }
+
+    /// `KeyGen(x, i)`: splits `x` into a fresh user-side key `x_{i1}`
+    /// (uniform in `[1, 2^{127}·n²]`) and server-side key `x_{i2} = x − x_{i1}`.
+    pub fn split<const H: usize, const W: usize, R: CryptoRng + ?Sized>(
+        &self,
+        params: &Params<H, L>,
+        rng: &mut R,
+    ) -> Result<(UserKey<W>, ServerKey<W>)> {
+        const { assert!(W >= L + 2, "the user share needs two limbs more than n²") };
+        params.check_fingerprint(&self.fingerprint)?;
+        let n_sq: Uint<W> = params.n_squared().resize();
+        let bound = n_sq.shl_vartime(127);
+        let bound = Option::<NonZero<Uint<W>>>::from(bound.to_nz()).ok_or(Error::InvalidKey)?;
+        let mut x1 = Uint::<W>::random_mod_vartime(rng, &bound).wrapping_add(&Uint::ONE);
+        let out = self.split_with(params, &x1);
+        x1.zeroize();
+        out
+    }
+
+    /// The deterministic half of [`MasterSecret::split`]: the split for a
+    /// given user share `x1` (known-answer tests). `x1` must be non-zero;
+    /// draw it as `split` does or the server's share leaks `x`.
+    pub fn split_with<const H: usize, const W: usize>(
+        &self,
+        params: &Params<H, L>,
+        x1: &Uint<W>,
+    ) -> Result<(UserKey<W>, ServerKey<W>)> {
+        const { assert!(W >= L + 2, "the user share needs two limbs more than n²") };
+        params.check_fingerprint(&self.fingerprint)?;
+        if !bool::from(x1.is_nonzero()) {
+            return Err(Error::InvalidKey);
+        }
+        let mut x: Uint<W> = self.x.resize();
+        let (mut diff, borrow) = x.borrowing_sub(x1, Limb::ZERO);
+        x.zeroize();
+        let negative = !borrow.is_zero();
+        let magnitude = diff.wrapping_neg_if(negative);
+        diff.zeroize();
+        Ok((
+            UserKey {
+                x1: *x1,
+                fingerprint: self.fingerprint,
+            },
+            ServerKey {
+                magnitude,
+                negative: negative.to_u8(),
+                fingerprint: self.fingerprint,
+            },
+        ))
+    }
+
+    pub(crate) fn exponent(&self) -> &Uint<L> {
+        &self.x
+    }
+}
+
+impl<const W: usize> UserKey<W> {
+    /// A user key with a given value (known-answer tests, key import).
+    pub fn from_uint<const H: usize, const L: usize>(
+        params: &Params<H, L>,
+        x1: Uint<W>,
+    ) -> Result<Self> {
+        if !bool::from(x1.is_nonzero()) {
+            return Err(Error::InvalidKey);
+        }
+        Ok(Self {
+            x1,
+            fingerprint: params.fingerprint(),
+        })
+    }
+
+    /// Fingerprint of the parameters this key belongs to.
+    pub fn fingerprint(&self) -> Fingerprint {
+        self.fingerprint
+    }
+
+    pub(crate) fn exponent(&self) -> &Uint<W> {
+        &self.x1
+    }
+}
+
+impl<const W: usize> ServerKey<W> {
+    /// A server key `±magnitude` (known-answer tests, key import).
+    pub fn from_parts<const H: usize, const L: usize>(
+        params: &Params<H, L>,
+        magnitude: Uint<W>,
+        negative: bool,
+    ) -> Result<Self> {
+        Ok(Self {
+            magnitude,
+            negative: u8::from(negative),
+            fingerprint: params.fingerprint(),
+        })
+    }
+
+    /// Fingerprint of the parameters this key belongs to.
+    pub fn fingerprint(&self) -> Fingerprint {
+        self.fingerprint
+    }
+
+    pub(crate) fn magnitude(&self) -> &Uint<W> {
+        &self.magnitude
+    }
+
+    pub(crate) fn is_negative(&self) -> Choice {
+        Choice::from_u8_lsb(self.negative)
+    }
+}
+
+/// Constant-time equality, for tests and key-file round trips.
+impl<const W: usize> CtEq for UserKey<W> {
+    fn ct_eq(&self, other: &Self) -> Choice {
+        self.x1.ct_eq(&other.x1) & Choice::from(u8::from(self.fingerprint == other.fingerprint))
+    }
+}
+
+/// Constant-time equality, for tests and key-file round trips.
+impl<const W: usize> CtEq for ServerKey<W> {
+    fn ct_eq(&self, other: &Self) -> Choice {
+        self.magnitude.ct_eq(&other.magnitude)
+            & Choice::from_u8_eq(self.negative, other.negative)
+            & Choice::from(u8::from(self.fingerprint == other.fingerprint))
+    }
+}
+
+#[cfg(feature = "serde")]
+mod serde_impl {
+    use super::{MasterSecret, ServerKey, UserKey};
+    use crate::Fingerprint;
+    use crypto_bigint::Uint;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer, de::Error as _};
+    use zeroize::{Zeroize, ZeroizeOnDrop};
+
+    #[derive(Serialize, Deserialize, Zeroize, ZeroizeOnDrop)]
+    struct Repr<const W: usize> {
+        #[zeroize(skip)]
+        params: Fingerprint,
+        #[serde(with = "crate::encoding::serde_uint")]
+        value: Uint<W>,
+        negative: bool,
+    }
+
+    impl<const L: usize> Serialize for MasterSecret<L> {
+        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            Repr { params: self.fingerprint, value: self.x, negative: false }.serialize(s)
+        }
+    }
+    impl<'de, const L: usize> Deserialize<'de> for MasterSecret<L> {
+        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            let r = Repr::<L>::deserialize(d)?;
+            if r.negative || r.value.is_zero_vartime() {
+                return Err(D::Error::custom(crate::Error::InvalidKey));
+            }
+            Ok(MasterSecret { x: r.value, fingerprint: r.params })
+        }
+    }
+    impl<const W: usize> Serialize for UserKey<W> {
+        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            Repr { params: self.fingerprint, value: self.x1, negative: false }.serialize(s)
+        }
+    }
+    impl<'de, const W: usize> Deserialize<'de> for UserKey<W> {
+        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            let r = Repr::<W>::deserialize(d)?;
+            if r.negative || r.value.is_zero_vartime() {
+                return Err(D::Error::custom(crate::Error::InvalidKey));
+            }
+            Ok(UserKey { x1: r.value, fingerprint: r.params })
+        }
+    }
+    impl<const W: usize> Serialize for ServerKey<W> {
+        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            Repr { params: self.fingerprint, value: self.magnitude, negative: self.negative == 1 }
+                .serialize(s)
+        }
+    }
+    impl<'de, const W: usize> Deserialize<'de> for ServerKey<W> {
+        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            let r = Repr::<W>::deserialize(d)?;
+            Ok(ServerKey {
+                magnitude: r.value,
+                negative: u8::from(r.negative),
+                fingerprint: r.params,
+            })
+        }
+    }
+}

@@ -1,0 +1,43 @@
+#![no_std]
+#![doc = include_str!("../README.md")]
+#![cfg_attr(docsrs, feature(doc_cfg))]
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
+
+#[cfg(feature = "alloc")]
+extern crate alloc;
+
+mod bundle;
+mod ciphertext;
+mod decrypt;
+mod element;
+pub mod encoding;
+mod encrypt;
+mod error;
+mod factor;
+mod homomorphic;
+mod keys;
+#[cfg(feature = "alloc")]
+mod keystore;
+mod packing;
+mod params;
+mod predecrypt;
+mod reencrypt;
+mod sizes;
+
+pub use bundle::{Instance, MasterSecretBundle, ParamsBundle, ServerKeyBundle, UserKeyBundle};
+pub use ciphertext::{Ciphertext, RawCiphertext};
+pub use element::Element;
+pub use encrypt::SharedEncryptor;
+pub use error::{Error, Result};
+pub use factor::Factor;
+#[cfg(feature = "alloc")]
+pub use keystore::KeyStore;
+pub use keys::{MasterSecret, ServerKey, UserKey};
+pub use packing::{FixedPoint, Packing};
+pub use params::{Fingerprint, Params, PrimeKind};
+pub use sizes::{KeySize, n1024, n2048, n3072};
+
+/// Re-export of the big-integer crate whose types appear in this API.
+pub use crypto_bigint;
+/// Re-export of the RNG traits this API takes.
+pub use rand_core;

@@ -1,0 +1,34 @@
+//! `ServerPreDec` (SPEC §2): the public cloud turns a ciphertext under `x`
+//! into one under user `j`'s share `x_{j1}`.
+
+use crate::{Ciphertext, Element, Factor, Params, Result, ServerKey};
+
+impl<const H: usize, const L: usize> Params<H, L> {
+    /// `ServerPreDec((e1, e2), x_{j2}) = (e1, e1^{−x_{j2}}·e2) = (g^r, g^{r·x_{j1}}·(1 + D·n))`.
+    pub fn predecrypt<const W: usize>(
+        &self,
+        ct: &Ciphertext<L>,
+        key: &ServerKey<W>,
+    ) -> Result<Ciphertext<L>> {
+        let f = self.predecryption_factor(&ct.e1, key)?;
+        Ok(Ciphertext::new(ct.e1, f.apply(&ct.e2)))
+    }
+
+    /// The pre-decryption factor `e1^{−x_{j2}}` for a given `e1`.
+    ///
+    /// In the shared-e1 layout an interpolated sample has `e1`-part
+    /// `e1^{Σ weights}`, the same for every sample, so this is computed once
+    /// per volume and user.
+    pub fn predecryption_factor<const W: usize>(
+        &self,
+        e1: &Element<L>,
+        key: &ServerKey<W>,
+    ) -> Result<Factor<L>> {
+        self.check_fingerprint(&key.fingerprint())?;
+        Ok(Factor::new(self.pow_signed(
+            e1,
+            key.magnitude(),
+            !key.is_negative(),
+        )?))
+    }
+}
