@@ -41,3 +41,8 @@ pub use sizes::{KeySize, n1024, n2048, n3072};
 pub use crypto_bigint;
 /// Re-export of the RNG traits this API takes.
 pub use rand_core;
+
+/// Constant-time equality of two values (keys have no `PartialEq`).
+pub fn ctutils_eq<T: crypto_bigint::ctutils::CtEq>(a: &T, b: &T) -> bool {
+    bool::from(a.ct_eq(b))
+}
