@@ -1,1 +1,89 @@
-fn main() {}
+//! Criterion benchmarks of the scheme's primitives at 1024- and 2048-bit n.
+//!
+//! `cargo bench -p crypt3d-core --bench primitives`
+#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use std::time::Duration;
+
+use common::{Fixture, fixture1024, fixture2048};
+use criterion::{BenchmarkId, Criterion, black_box, criterion_group, criterion_main};
+use crypt3d_core::{
+    SharedEncryptor,
+    crypto_bigint::{NonZero, RandomMod, Uint},
+};
+use rand_chacha::ChaCha8Rng;
+use rand_core::SeedableRng;
+
+fn bench_size<const H: usize, const L: usize, const W: usize>(
+    c: &mut Criterion,
+    f: &Fixture<H, L, W>,
+) {
+    let bits = H * 64;
+    let p = &f.params;
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let n = NonZero::new(*p.n()).unwrap();
+    let d = Uint::<H>::random_mod_vartime(&mut rng, &n);
+    let ct = p.encrypt(&d, &f.user_a, &mut rng).unwrap();
+    let stored = p.reencrypt(&ct, &f.server_a).unwrap();
+    let pre = p.predecrypt(&stored, &f.server_b).unwrap();
+    let a = ct.e1;
+    let b = ct.e2;
+
+    let mut g = c.benchmark_group(format!("n{bits}"));
+    g.sample_size(20).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500));
+    g.bench_function("mulmod", |bn| bn.iter(|| p.mul_elements(black_box(&a), black_box(&b))));
+    g.bench_function(BenchmarkId::new("pow", format!("full {}-bit exponent", L * 64)), |bn| {
+        let e: Uint<L> = *b.as_uint();
+        bn.iter(|| p.pow_element(black_box(&a), black_box(&e)))
+    });
+    g.bench_function(BenchmarkId::new("pow", "1024-bit exponent"), |bn| {
+        let e: Uint<16> = b.as_uint().resize();
+        bn.iter(|| p.pow_element(black_box(&a), black_box(&e)))
+    });
+    g.bench_function(BenchmarkId::new("pow", "24-bit bounded"), |bn| {
+        bn.iter(|| p.pow_element_bounded(black_box(&a), black_box(0xABCDEF), 24).unwrap())
+    });
+    g.bench_function("encrypt fresh", |bn| {
+        bn.iter(|| p.encrypt(black_box(&d), &f.user_a, &mut rng).unwrap())
+    });
+    let shared = SharedEncryptor::new(p, &f.user_a, &mut rng).unwrap();
+    g.bench_function("encrypt shared (per value)", |bn| {
+        bn.iter(|| shared.encrypt_e2(black_box(&d)).unwrap())
+    });
+    g.bench_function("reencrypt", |bn| {
+        bn.iter(|| p.reencrypt(black_box(&ct), &f.server_a).unwrap())
+    });
+    let factor = p.reencryption_factor(&ct.e1, &f.server_a).unwrap();
+    g.bench_function("reencrypt shared (per value)", |bn| {
+        bn.iter(|| factor.apply(black_box(&ct.e2)))
+    });
+    g.bench_function("predecrypt", |bn| {
+        bn.iter(|| p.predecrypt(black_box(&stored), &f.server_b).unwrap())
+    });
+    g.bench_function("decrypt", |bn| bn.iter(|| p.decrypt(black_box(&pre), &f.user_b).unwrap()));
+    let dec = p.decryption_factor(&pre.e1, &f.user_b).unwrap();
+    g.bench_function("decrypt with factor", |bn| {
+        bn.iter(|| p.decrypt_with_factor(black_box(&pre.e2), &dec).unwrap())
+    });
+    let terms: [(_, u64); 8] = core::array::from_fn(|i| {
+        (
+            p.encrypt(&Uint::from_u64(i as u64), &f.user_a, &mut rng).unwrap().e2,
+            (i as u64 + 1) * 0x1F_FFFF,
+        )
+    });
+    g.bench_function("8-base product, 24-bit exponents", |bn| {
+        bn.iter(|| p.multi_pow_bounded(black_box(&terms), 24).unwrap())
+    });
+    g.finish();
+}
+
+fn benches(c: &mut Criterion) {
+    bench_size(c, fixture1024());
+    bench_size(c, fixture2048());
+}
+
+criterion_group!(primitives, benches);
+criterion_main!(primitives);

@@ -1,0 +1,176 @@
+//! Property tests of the scheme's homomorphisms and stages, on the fixture
+//! keys (1024-bit n for most cases, 2048-bit n for a few).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use common::{Fixture, fixture1024, fixture2048};
+use crypt3d_core::{
+    FixedPoint, Packing, SharedEncryptor,
+    crypto_bigint::{NonZero, RandomMod, Uint},
+};
+use proptest::prelude::*;
+use rand_chacha::ChaCha8Rng;
+use rand_core::SeedableRng;
+
+fn rng(seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed)
+}
+
+/// A uniformly random plaintext in `[0, n)`.
+fn plaintext<const H: usize, const L: usize, const W: usize>(
+    f: &Fixture<H, L, W>,
+    r: &mut ChaCha8Rng,
+) -> Uint<H> {
+    Uint::random_mod_vartime(r, &NonZero::new(*f.params.n()).unwrap())
+}
+
+fn add_mod_n<const H: usize, const L: usize, const W: usize>(
+    f: &Fixture<H, L, W>,
+    a: &Uint<H>,
+    b: &Uint<H>,
+) -> Uint<H> {
+    a.add_mod(b, &NonZero::new(*f.params.n()).unwrap())
+}
+
+fn mul_mod_n<const H: usize, const L: usize, const W: usize>(
+    f: &Fixture<H, L, W>,
+    a: &Uint<H>,
+    c: u64,
+) -> Uint<H> {
+    let n = NonZero::new(*f.params.n()).unwrap();
+    a.mul_mod_vartime(&Uint::<H>::from_u64(c).rem_vartime(&n), &n)
+}
+
+fn sum_and_scalar<const H: usize, const L: usize, const W: usize>(f: &Fixture<H, L, W>, seed: u64, c: u64, k: i64) {
+    let p = &f.params;
+    let mut r = rng(seed);
+    let (d1, d2) = (plaintext(f, &mut r), plaintext(f, &mut r));
+    let e1 = p.encrypt(&d1, &f.user_a, &mut r).unwrap();
+    let e2 = p.encrypt(&d2, &f.user_a, &mut r).unwrap();
+    // Server-side: re-encrypt, operate, pre-decrypt for B, decrypt by B.
+    let s1 = p.reencrypt(&e1, &f.server_a).unwrap();
+    let s2 = p.reencrypt(&e2, &f.server_a).unwrap();
+    let to_b = |ct| {
+        let pre = p.predecrypt(&ct, &f.server_b).unwrap();
+        p.decrypt(&pre, &f.user_b).unwrap()
+    };
+    assert_eq!(to_b(p.add(&s1, &s2)), add_mod_n(f, &d1, &d2), "ServerSum");
+    assert_eq!(to_b(p.scalar_mul_bounded(&s1, c, 64).unwrap()), mul_mod_n(f, &d1, c), "ScalMul");
+    assert_eq!(to_b(p.scalar_mul(&s1, &Uint::<H>::from_u64(c))), mul_mod_n(f, &d1, c), "full ScalMul");
+    // Negative exponent: E(D)^k with k < 0 is E(k·D mod n).
+    let n = NonZero::new(*p.n()).unwrap();
+    let kd = mul_mod_n(f, &d1, k.unsigned_abs());
+    let expect = if k < 0 { kd.neg_mod(&n) } else { kd };
+    assert_eq!(to_b(p.scalar_mul_signed(&s1, k).unwrap()), expect, "signed ScalMul");
+    // The user-encrypted ciphertexts add too (same user key).
+    assert_eq!(p.decrypt(&p.add(&e1, &e2), &f.user_a).unwrap(), add_mod_n(f, &d1, &d2));
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 16, .. ProptestConfig::default() })]
+
+    #[test]
+    fn homomorphisms_1024(seed in any::<u64>(), c in any::<u64>(), k in any::<i64>()) {
+        sum_and_scalar(fixture1024(), seed, c, k);
+    }
+
+    /// Re-encryption equals encrypting under the master secret with the
+    /// same randomness, and pre-decryption then user decryption gives the
+    /// plaintext, for either user as encrypter and either as reader.
+    #[test]
+    fn reencrypt_predecrypt_1024(seed in any::<u64>(), a_encrypts in any::<bool>(), a_reads in any::<bool>()) {
+        let f = fixture1024();
+        let p = &f.params;
+        let mut r = rng(seed);
+        let d = plaintext(f, &mut r);
+        let (uenc, senc) = if a_encrypts { (&f.user_a, &f.server_a) } else { (&f.user_b, &f.server_b) };
+        let (ured, sred) = if a_reads { (&f.user_a, &f.server_a) } else { (&f.user_b, &f.server_b) };
+        let ct = p.encrypt(&d, uenc, &mut r).unwrap();
+        let re = p.reencrypt(&ct, senc).unwrap();
+        // Both encrypters' re-encryptions of the same (r, D) agree: e2 = g^{rx}(1+Dn).
+        let other = if a_encrypts { (&f.user_b, &f.server_b) } else { (&f.user_a, &f.server_a) };
+        let rr = Uint::<16>::random_mod_vartime(&mut r, &NonZero::new(p.n().shr_vartime(2)).unwrap()).wrapping_add(&Uint::ONE);
+        let x = p.reencrypt(&p.encrypt_with_randomness(&d, uenc, &rr).unwrap(), senc).unwrap();
+        let y = p.reencrypt(&p.encrypt_with_randomness(&d, other.0, &rr).unwrap(), other.1).unwrap();
+        prop_assert_eq!(x, y);
+        prop_assert_eq!(p.decrypt_master(&re, &f.master).unwrap(), d);
+        let pre = p.predecrypt(&re, sred).unwrap();
+        prop_assert_eq!(p.decrypt(&pre, ured).unwrap(), d);
+    }
+
+    /// Shared-e1 encryption gives the same ciphertexts as fresh encryption
+    /// with that r, and the precomputed factors agree with the direct stages.
+    #[test]
+    fn shared_matches_fresh_1024(seed in any::<u64>(), small in any::<[u64; 3]>()) {
+        let f = fixture1024();
+        let p = &f.params;
+        let mut r = rng(seed);
+        let rr = Uint::<16>::random_mod_vartime(&mut r, &NonZero::new(p.n().shr_vartime(2)).unwrap()).wrapping_add(&Uint::ONE);
+        let shared = SharedEncryptor::with_randomness(p, &f.user_a, &rr).unwrap();
+        let packing = Packing::new(64).unwrap();
+        let ds = [plaintext(f, &mut r), packing.pack(small).unwrap(), Uint::ZERO];
+        let reenc = p.reencryption_factor(shared.e1(), &f.server_a).unwrap();
+        let predec = p.predecryption_factor(shared.e1(), &f.server_b).unwrap();
+        let dec = p.decryption_factor(shared.e1(), &f.user_b).unwrap();
+        for d in ds {
+            let fresh = p.encrypt_with_randomness(&d, &f.user_a, &rr).unwrap();
+            let ct = shared.encrypt(&d).unwrap();
+            prop_assert_eq!(ct, fresh);
+            let re = p.reencrypt(&ct, &f.server_a).unwrap();
+            prop_assert_eq!(reenc.apply(&ct.e2), re.e2);
+            let pre = p.predecrypt(&re, &f.server_b).unwrap();
+            prop_assert_eq!(predec.apply(&re.e2), pre.e2);
+            prop_assert_eq!(p.decrypt_with_factor(&pre.e2, &dec).unwrap(), d);
+        }
+        // Powers of a factor follow the e1-part of a weighted sum: a product
+        // with exponents summing to k has e1-part e1^k, pre-decrypted by f^k.
+        let cts = [shared.encrypt(&ds[1]).unwrap(), shared.encrypt(&ds[2]).unwrap()];
+        let re: Vec<_> = cts.iter().map(|c| p.reencrypt(c, &f.server_a).unwrap()).collect();
+        let (w0, w1) = (small[0] >> 40, small[1] >> 40);
+        let e2 = p.multi_pow_bounded(&[(re[0].e2, w0), (re[1].e2, w1)], 24).unwrap();
+        let k = w0 + w1;
+        let pre = predec.pow_bounded(k, 25).unwrap().apply(&e2);
+        let out = p.decrypt_with_factor(&pre, &dec.pow_bounded(k, 25).unwrap()).unwrap();
+        prop_assert_eq!(out, mul_mod_n(f, &ds[1], w0));
+    }
+
+    #[test]
+    fn pack_unpack(w in 8u32..=64, vals in any::<[u64; 3]>()) {
+        let p = Packing::new(w).unwrap();
+        let vals = vals.map(|v| v & p.slot_max());
+        let packed: Uint<16> = p.pack(vals).unwrap();
+        prop_assert_eq!(p.unpack(&packed).unwrap(), vals);
+        // Packing is linear: a sum of packed values is the packed sum, while
+        // no slot overflows.
+        let half = vals.map(|v| v >> 1);
+        let twice = p.pack::<16>(half).unwrap().wrapping_add(&p.pack(half).unwrap());
+        prop_assert_eq!(p.unpack(&twice).unwrap(), half.map(|v| v * 2));
+        if w < 64 {
+            prop_assert!(p.pack::<16>([p.slot_max() + 1, 0, 0]).is_err());
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 3, .. ProptestConfig::default() })]
+
+    #[test]
+    fn homomorphisms_2048(seed in any::<u64>(), c in any::<u64>(), k in any::<i64>()) {
+        sum_and_scalar(fixture2048(), seed, c, k);
+    }
+}
+
+#[test]
+fn pipeline_bound() {
+    let fp = FixedPoint::DEFAULT;
+    let bound = fp.max_slot_value().unwrap();
+    assert!(bound < 1u128 << 49, "SPEC §2.2: below 2^49 for q=8, f=16");
+    assert_eq!(bound, 255u128 * (1 << 24) * ((1 << 16) + (1 << 16)));
+    assert!(Packing::for_pipeline(&fp, 64, 1024).is_ok());
+    assert!(Packing::for_pipeline(&fp, 48, 1024).is_err(), "slot too narrow");
+    // A slot wide enough, but three of them would reach a tiny n.
+    assert!(Packing::for_pipeline(&fp, 64, 192).is_err());
+    let huge = FixedPoint { weight_bits: 16, transmittance_bits: 32, max_samples: u32::MAX };
+    assert!(Packing::for_pipeline(&huge, 64, 2048).is_err());
+}
