@@ -33,18 +33,28 @@ fn bench_size<const H: usize, const L: usize, const W: usize>(
     let b = ct.e2;
 
     let mut g = c.benchmark_group(format!("n{bits}"));
-    g.sample_size(20).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500));
-    g.bench_function("mulmod", |bn| bn.iter(|| p.mul_elements(black_box(&a), black_box(&b))));
-    g.bench_function(BenchmarkId::new("pow", format!("full {}-bit exponent", L * 64)), |bn| {
-        let e: Uint<L> = *b.as_uint();
-        bn.iter(|| p.pow_element(black_box(&a), black_box(&e)))
+    g.sample_size(20)
+        .measurement_time(Duration::from_secs(3))
+        .warm_up_time(Duration::from_millis(500));
+    g.bench_function("mulmod", |bn| {
+        bn.iter(|| p.mul_elements(black_box(&a), black_box(&b)))
     });
+    g.bench_function(
+        BenchmarkId::new("pow", format!("full {}-bit exponent", L * 64)),
+        |bn| {
+            let e: Uint<L> = *b.as_uint();
+            bn.iter(|| p.pow_element(black_box(&a), black_box(&e)))
+        },
+    );
     g.bench_function(BenchmarkId::new("pow", "1024-bit exponent"), |bn| {
         let e: Uint<16> = b.as_uint().resize();
         bn.iter(|| p.pow_element(black_box(&a), black_box(&e)))
     });
     g.bench_function(BenchmarkId::new("pow", "24-bit bounded"), |bn| {
-        bn.iter(|| p.pow_element_bounded(black_box(&a), black_box(0xABCDEF), 24).unwrap())
+        bn.iter(|| {
+            p.pow_element_bounded(black_box(&a), black_box(0xABCDEF), 24)
+                .unwrap()
+        })
     });
     g.bench_function("encrypt fresh", |bn| {
         bn.iter(|| p.encrypt(black_box(&d), &f.user_a, &mut rng).unwrap())
@@ -63,14 +73,18 @@ fn bench_size<const H: usize, const L: usize, const W: usize>(
     g.bench_function("predecrypt", |bn| {
         bn.iter(|| p.predecrypt(black_box(&stored), &f.server_b).unwrap())
     });
-    g.bench_function("decrypt", |bn| bn.iter(|| p.decrypt(black_box(&pre), &f.user_b).unwrap()));
+    g.bench_function("decrypt", |bn| {
+        bn.iter(|| p.decrypt(black_box(&pre), &f.user_b).unwrap())
+    });
     let dec = p.decryption_factor(&pre.e1, &f.user_b).unwrap();
     g.bench_function("decrypt with factor", |bn| {
         bn.iter(|| p.decrypt_with_factor(black_box(&pre.e2), &dec).unwrap())
     });
     let terms: [(_, u64); 8] = core::array::from_fn(|i| {
         (
-            p.encrypt(&Uint::from_u64(i as u64), &f.user_a, &mut rng).unwrap().e2,
+            p.encrypt(&Uint::from_u64(i as u64), &f.user_a, &mut rng)
+                .unwrap()
+                .e2,
             (i as u64 + 1) * 0x1F_FFFF,
         )
     });

@@ -93,7 +93,10 @@ impl<const L: usize> From<&Ciphertext<L>> for RawCiphertext<L> {
 impl<const H: usize, const L: usize> Params<H, L> {
     /// Validates both halves of a raw ciphertext.
     pub fn check_ciphertext(&self, raw: &RawCiphertext<L>) -> Result<Ciphertext<L>> {
-        Ok(Ciphertext::new(self.element(raw.e1)?, self.element(raw.e2)?))
+        Ok(Ciphertext::new(
+            self.element(raw.e1)?,
+            self.element(raw.e2)?,
+        ))
     }
 }
 

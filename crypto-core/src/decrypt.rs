@@ -42,4 +42,3 @@ impl<const H: usize, const L: usize> Params<H, L> {
         self.decrypt_with_factor(&ct.e2, &Factor::new(f))
     }
 }
-

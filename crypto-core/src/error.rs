@@ -55,7 +55,10 @@ impl fmt::Display for Error {
         match self {
             Error::InvalidParams(why) => write!(f, "invalid public parameters: {why}"),
             Error::InvalidLength { expected, found } => {
-                write!(f, "wrong encoding length: expected {expected} bytes, found {found}")
+                write!(
+                    f,
+                    "wrong encoding length: expected {expected} bytes, found {found}"
+                )
             }
             Error::ElementOutOfRange => f.write_str("ciphertext element is not in [1, n^2)"),
             Error::ElementNotUnit => f.write_str("ciphertext element is not a unit modulo n^2"),

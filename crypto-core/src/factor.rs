@@ -2,11 +2,7 @@
 
 use core::fmt;
 
-use crypto_bigint::{
-    Choice, Uint,
-    ctutils::CtSelect,
-    modular::FixedMontyForm,
-};
+use crypto_bigint::{Choice, Uint, ctutils::CtSelect, modular::FixedMontyForm};
 use zeroize::{Zeroize, ZeroizeOnDrop};
 
 use crate::{Element, Error, Params, Result};
@@ -54,7 +50,9 @@ impl<const L: usize> Factor<L> {
 
     /// `h · other`.
     pub fn mul(&self, other: &Self) -> Self {
-        Self { h: self.h * other.h }
+        Self {
+            h: self.h * other.h,
+        }
     }
 }
 

@@ -26,7 +26,9 @@ impl<const H: usize, const L: usize> Params<H, L> {
     /// given bound.
     pub fn pow_element_bounded(&self, e: &Element<L>, k: u64, bits: u32) -> Result<Element<L>> {
         check_bound(k, bits)?;
-        let m = self.to_monty(e).pow_bounded_exp(&Uint::<1>::from_u64(k), bits);
+        let m = self
+            .to_monty(e)
+            .pow_bounded_exp(&Uint::<1>::from_u64(k), bits);
         Ok(Self::from_monty(&m))
     }
 
@@ -37,7 +39,8 @@ impl<const H: usize, const L: usize> Params<H, L> {
             .to_monty(e)
             .pow_bounded_exp(&Uint::<1>::from_u64(k.unsigned_abs()), 64);
         let inv = Option::<FixedMontyForm<L>>::from(p.invert()).ok_or(Error::ElementNotUnit)?;
-        let neg = Choice::from_u64_lsb(k.cast_unsigned() >> 63);
+        #[allow(clippy::cast_sign_loss)]
+        let neg = Choice::from_u64_lsb((k as u64) >> 63);
         Ok(Self::from_monty(&p.ct_select(&inv, neg)))
     }
 
@@ -88,7 +91,10 @@ impl<const H: usize, const L: usize> Params<H, L> {
 
     /// `ServerSum(E(D1), E(D2)) = E(D1 + D2)`: component-wise product.
     pub fn add(&self, a: &Ciphertext<L>, b: &Ciphertext<L>) -> Ciphertext<L> {
-        Ciphertext::new(self.mul_elements(&a.e1, &b.e1), self.mul_elements(&a.e2, &b.e2))
+        Ciphertext::new(
+            self.mul_elements(&a.e1, &b.e1),
+            self.mul_elements(&a.e2, &b.e2),
+        )
     }
 
     /// `ServerScalMul(c, E(D)) = E(c·D)` for a full-width public `c`.
@@ -97,7 +103,12 @@ impl<const H: usize, const L: usize> Params<H, L> {
     }
 
     /// `ServerScalMul` with a small exponent `c < 2^bits` (`bits ≤ 64`).
-    pub fn scalar_mul_bounded(&self, ct: &Ciphertext<L>, c: u64, bits: u32) -> Result<Ciphertext<L>> {
+    pub fn scalar_mul_bounded(
+        &self,
+        ct: &Ciphertext<L>,
+        c: u64,
+        bits: u32,
+    ) -> Result<Ciphertext<L>> {
         Ok(Ciphertext::new(
             self.pow_element_bounded(&ct.e1, c, bits)?,
             self.pow_element_bounded(&ct.e2, c, bits)?,

@@ -71,7 +71,8 @@ impl<const L: usize> MasterSecret<L> {
     ) -> Self {
         let half = params.n_squared().shr_vartime(1);
         // n² ≥ 2^{2·64H − 2}, so half is far from zero.
-        let bound = Option::<NonZero<Uint<L>>>::from(half.to_nz()).unwrap_or(NonZero::<Uint<L>>::ONE);
+        let bound =
+            Option::<NonZero<Uint<L>>>::from(half.to_nz()).unwrap_or(NonZero::<Uint<L>>::ONE);
         let x = Uint::<L>::random_mod_vartime(rng, &bound).wrapping_add(&Uint::ONE);
         Self {
             x,
@@ -241,7 +242,12 @@ mod serde_impl {
 
     impl<const L: usize> Serialize for MasterSecret<L> {
         fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-            Repr { params: self.fingerprint, value: self.x, negative: false }.serialize(s)
+            Repr {
+                params: self.fingerprint,
+                value: self.x,
+                negative: false,
+            }
+            .serialize(s)
         }
     }
     impl<'de, const L: usize> Deserialize<'de> for MasterSecret<L> {
@@ -250,12 +256,20 @@ mod serde_impl {
             if r.negative || r.value.is_zero_vartime() {
                 return Err(D::Error::custom(crate::Error::InvalidKey));
             }
-            Ok(MasterSecret { x: r.value, fingerprint: r.params })
+            Ok(MasterSecret {
+                x: r.value,
+                fingerprint: r.params,
+            })
         }
     }
     impl<const W: usize> Serialize for UserKey<W> {
         fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-            Repr { params: self.fingerprint, value: self.x1, negative: false }.serialize(s)
+            Repr {
+                params: self.fingerprint,
+                value: self.x1,
+                negative: false,
+            }
+            .serialize(s)
         }
     }
     impl<'de, const W: usize> Deserialize<'de> for UserKey<W> {
@@ -264,13 +278,20 @@ mod serde_impl {
             if r.negative || r.value.is_zero_vartime() {
                 return Err(D::Error::custom(crate::Error::InvalidKey));
             }
-            Ok(UserKey { x1: r.value, fingerprint: r.params })
+            Ok(UserKey {
+                x1: r.value,
+                fingerprint: r.params,
+            })
         }
     }
     impl<const W: usize> Serialize for ServerKey<W> {
         fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-            Repr { params: self.fingerprint, value: self.magnitude, negative: self.negative == 1 }
-                .serialize(s)
+            Repr {
+                params: self.fingerprint,
+                value: self.magnitude,
+                negative: self.negative == 1,
+            }
+            .serialize(s)
         }
     }
     impl<'de, const W: usize> Deserialize<'de> for ServerKey<W> {

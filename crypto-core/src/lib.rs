@@ -30,9 +30,9 @@ pub use element::Element;
 pub use encrypt::SharedEncryptor;
 pub use error::{Error, Result};
 pub use factor::Factor;
+pub use keys::{MasterSecret, ServerKey, UserKey};
 #[cfg(feature = "alloc")]
 pub use keystore::KeyStore;
-pub use keys::{MasterSecret, ServerKey, UserKey};
 pub use packing::{FixedPoint, Packing};
 pub use params::{Fingerprint, Params, PrimeKind};
 pub use sizes::{KeySize, n1024, n2048, n3072};

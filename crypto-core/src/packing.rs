@@ -71,7 +71,9 @@ impl Packing {
     /// A packing with slots of `slot_bits ∈ [8, 64]` bits.
     pub fn new(slot_bits: u32) -> Result<Self> {
         if !(8..=64).contains(&slot_bits) {
-            return Err(Error::InvalidPacking("slot width must be between 8 and 64 bits"));
+            return Err(Error::InvalidPacking(
+                "slot width must be between 8 and 64 bits",
+            ));
         }
         Ok(Self { slot_bits })
     }
@@ -115,7 +117,9 @@ impl Packing {
     /// packed value does not fit `Uint<H>`.
     pub fn pack<const H: usize>(&self, rgb: [u64; 3]) -> Result<Uint<H>> {
         if 3 * self.slot_bits > Uint::<H>::BITS {
-            return Err(Error::InvalidPacking("packed value wider than the plaintext type"));
+            return Err(Error::InvalidPacking(
+                "packed value wider than the plaintext type",
+            ));
         }
         let mut out = Uint::<H>::ZERO;
         for (i, v) in rgb.iter().enumerate() {
@@ -134,7 +138,9 @@ impl Packing {
     pub fn unpack<const H: usize>(&self, p: &Uint<H>) -> Result<[u64; 3]> {
         let used = 3 * self.slot_bits;
         if used > Uint::<H>::BITS {
-            return Err(Error::InvalidPacking("packed value wider than the plaintext type"));
+            return Err(Error::InvalidPacking(
+                "packed value wider than the plaintext type",
+            ));
         }
         if used < Uint::<H>::BITS && !p.shr_vartime(used).is_zero_vartime() {
             return Err(Error::SlotOverflow);

@@ -103,10 +103,13 @@ impl<const H: usize, const L: usize> Params<H, L> {
     pub fn from_parts(n: Uint<H>, g: Uint<L>) -> Result<Self> {
         #[allow(clippy::let_unit_value)]
         let () = Self::SIZE_CHECK;
-        let n = Option::<Odd<Uint<H>>>::from(n.to_odd()).ok_or(Error::InvalidParams("n is even"))?;
+        let n =
+            Option::<Odd<Uint<H>>>::from(n.to_odd()).ok_or(Error::InvalidParams("n is even"))?;
         // Public value: variable-time checks are fine here.
         if n.as_ref().bit_width_vartime() != Self::MODULUS_BITS {
-            return Err(Error::InvalidParams("n does not have exactly the size's bit length"));
+            return Err(Error::InvalidParams(
+                "n does not have exactly the size's bit length",
+            ));
         }
         let n_wide_u: Uint<L> = n.as_ref().resize();
         let n_sq_u = n_wide_u.wrapping_mul(&n_wide_u);
@@ -201,10 +204,13 @@ impl<const H: usize, const L: usize> Params<H, L> {
             }
             out
         };
-        let mut p = to_fixed(&crypto_primes::random_prime::<BoxedUint, _>(rng, flavor, half_bits));
+        let mut p = to_fixed(&crypto_primes::random_prime::<BoxedUint, _>(
+            rng, flavor, half_bits,
+        ));
         loop {
-            let mut q =
-                to_fixed(&crypto_primes::random_prime::<BoxedUint, _>(rng, flavor, half_bits));
+            let mut q = to_fixed(&crypto_primes::random_prime::<BoxedUint, _>(
+                rng, flavor, half_bits,
+            ));
             if q == p {
                 continue;
             }

@@ -26,13 +26,25 @@ fn kat<const H: usize, const L: usize, const W: usize>(f: &Fixture<H, L, W>) {
         let ct = p
             .encrypt_with_randomness(&d, &f.user_a, &s.uint("r"))
             .unwrap();
-        assert_eq!(ct, Ciphertext::new(el(s.uint("e1")), el(s.uint("e2"))), "ClientEnc");
-        assert_eq!(p.decrypt(&ct, &f.user_a).unwrap(), d, "UserDec by the encrypting user");
+        assert_eq!(
+            ct,
+            Ciphertext::new(el(s.uint("e1")), el(s.uint("e2"))),
+            "ClientEnc"
+        );
+        assert_eq!(
+            p.decrypt(&ct, &f.user_a).unwrap(),
+            d,
+            "UserDec by the encrypting user"
+        );
 
         let re = p.reencrypt(&ct, &f.server_a).unwrap();
         assert_eq!(re.e1, ct.e1);
         assert_eq!(re.e2, el(s.uint("reenc_e2")), "ServerReEnc");
-        assert_eq!(p.decrypt_master(&re, &f.master).unwrap(), d, "master decryption");
+        assert_eq!(
+            p.decrypt_master(&re, &f.master).unwrap(),
+            d,
+            "master decryption"
+        );
 
         let pre = p.predecrypt(&re, &f.server_b).unwrap();
         assert_eq!(pre.e2, el(s.uint("predec_b_e2")), "ServerPreDec");
@@ -44,13 +56,20 @@ fn kat<const H: usize, const L: usize, const W: usize>(f: &Fixture<H, L, W>) {
     assert_eq!(*shared.e1(), el(s.uint("e1")));
     for j in 0..4 {
         let d: Uint<H> = s.uint(&format!("d{j}"));
-        assert_eq!(shared.encrypt_e2(&d).unwrap(), el(s.uint(&format!("e2_{j}"))), "shared e2 {j}");
+        assert_eq!(
+            shared.encrypt_e2(&d).unwrap(),
+            el(s.uint(&format!("e2_{j}"))),
+            "shared e2 {j}"
+        );
     }
 
     let s = sections(&f.sections, "product")[0];
     let terms: [(Ciphertext<L>, u64); 8] = core::array::from_fn(|j| {
         (
-            Ciphertext::new(el(s.uint(&format!("e1_{j}"))), el(s.uint(&format!("e2_{j}")))),
+            Ciphertext::new(
+                el(s.uint(&format!("e1_{j}"))),
+                el(s.uint(&format!("e2_{j}"))),
+            ),
             s.num(&format!("c_{j}")),
         )
     });

@@ -5,8 +5,8 @@ mod common;
 
 use common::fixture1024;
 use crypt3d_core::{
-    Error, Instance, MasterSecretBundle, ParamsBundle, ServerKey, UserKey, n1024,
-    crypto_bigint::Uint,
+    Error, Instance, MasterSecretBundle, ParamsBundle, ServerKey, UserKey, crypto_bigint::Uint,
+    n1024,
 };
 use rand_chacha::ChaCha8Rng;
 use rand_core::SeedableRng;
@@ -52,7 +52,9 @@ fn a_encrypts_b_decrypts_then_b_is_revoked() {
         .colour
         .encrypt(&Uint::ONE, &ua.colour, &mut rng)
         .unwrap();
-    let stored = store.reencrypt("alice", Instance::Colour, &params, &ct).unwrap();
+    let stored = store
+        .reencrypt("alice", Instance::Colour, &params, &ct)
+        .unwrap();
     let err = store
         .predecrypt("bob", Instance::Colour, &params, &stored)
         .unwrap_err();
@@ -61,19 +63,25 @@ fn a_encrypts_b_decrypts_then_b_is_revoked() {
     assert_eq!(store.revoke("bob"), Err(Error::RevokedUser));
     assert_eq!(store.revoke("carol"), Err(Error::UnknownUser));
     assert_eq!(
-        store.predecrypt("carol", Instance::Colour, &params, &stored).unwrap_err(),
+        store
+            .predecrypt("carol", Instance::Colour, &params, &stored)
+            .unwrap_err(),
         Error::UnknownUser
     );
     assert!(store.is_revoked("bob") && !store.is_active("bob"));
     // Alice is unaffected; the stored ciphertext was not re-encrypted.
-    let pre = store.predecrypt("alice", Instance::Colour, &params, &stored).unwrap();
+    let pre = store
+        .predecrypt("alice", Instance::Colour, &params, &stored)
+        .unwrap();
     assert_eq!(params.colour.decrypt(&pre, &ua.colour).unwrap(), Uint::ONE);
 
     // The key store round-trips through postcard, revocations included.
     let bytes = postcard::to_allocvec(&store).unwrap();
     let back: n1024::KeyStore = postcard::from_bytes(&bytes).unwrap();
     assert!(back.is_revoked("bob") && back.is_active("alice"));
-    let pre = back.predecrypt("alice", Instance::Colour, &params, &stored).unwrap();
+    let pre = back
+        .predecrypt("alice", Instance::Colour, &params, &stored)
+        .unwrap();
     assert_eq!(params.colour.decrypt(&pre, &ua.colour).unwrap(), Uint::ONE);
 }
 
@@ -89,13 +97,19 @@ fn wrong_keys_are_refused() {
     let other = common::fixture2048();
     let foreign: UserKey<34> = UserKey::from_uint(&other.params, Uint::from_u64(12345)).unwrap();
     assert_eq!(p.decrypt(&ct, &foreign), Err(Error::ParamsMismatch));
-    assert_eq!(p.encrypt(&Uint::ONE, &foreign, &mut rng), Err(Error::ParamsMismatch));
+    assert_eq!(
+        p.encrypt(&Uint::ONE, &foreign, &mut rng),
+        Err(Error::ParamsMismatch)
+    );
     let foreign_s: ServerKey<34> = ServerKey::from_parts(&other.params, Uint::ONE, true).unwrap();
     assert_eq!(p.reencrypt(&ct, &foreign_s), Err(Error::ParamsMismatch));
     assert_eq!(p.predecrypt(&ct, &foreign_s), Err(Error::ParamsMismatch));
     // Plaintexts must be < n.
     let n = *p.n();
-    assert_eq!(p.encrypt(&n, &f.user_a, &mut rng), Err(Error::PlaintextOutOfRange));
+    assert_eq!(
+        p.encrypt(&n, &f.user_a, &mut rng),
+        Err(Error::PlaintextOutOfRange)
+    );
 }
 
 #[test]
@@ -105,7 +119,12 @@ fn secrets_are_redacted() {
         format!("{:?}", f.master),
         format!("{:?}", f.user_a),
         format!("{:?}", f.server_a),
-        format!("{:?}", f.params.decryption_factor(&f.params.element(Uint::from_u64(2)).unwrap(), &f.user_a).unwrap()),
+        format!(
+            "{:?}",
+            f.params
+                .decryption_factor(&f.params.element(Uint::from_u64(2)).unwrap(), &f.user_a)
+                .unwrap()
+        ),
     ] {
         assert!(s.contains("redacted"), "{s}");
         // No long hex run (a key value) in the output.

@@ -42,7 +42,12 @@ fn mul_mod_n<const H: usize, const L: usize, const W: usize>(
     a.mul_mod_vartime(&Uint::<H>::from_u64(c).rem_vartime(&n), &n)
 }
 
-fn sum_and_scalar<const H: usize, const L: usize, const W: usize>(f: &Fixture<H, L, W>, seed: u64, c: u64, k: i64) {
+fn sum_and_scalar<const H: usize, const L: usize, const W: usize>(
+    f: &Fixture<H, L, W>,
+    seed: u64,
+    c: u64,
+    k: i64,
+) {
     let p = &f.params;
     let mut r = rng(seed);
     let (d1, d2) = (plaintext(f, &mut r), plaintext(f, &mut r));
@@ -56,15 +61,30 @@ fn sum_and_scalar<const H: usize, const L: usize, const W: usize>(f: &Fixture<H,
         p.decrypt(&pre, &f.user_b).unwrap()
     };
     assert_eq!(to_b(p.add(&s1, &s2)), add_mod_n(f, &d1, &d2), "ServerSum");
-    assert_eq!(to_b(p.scalar_mul_bounded(&s1, c, 64).unwrap()), mul_mod_n(f, &d1, c), "ScalMul");
-    assert_eq!(to_b(p.scalar_mul(&s1, &Uint::<H>::from_u64(c))), mul_mod_n(f, &d1, c), "full ScalMul");
+    assert_eq!(
+        to_b(p.scalar_mul_bounded(&s1, c, 64).unwrap()),
+        mul_mod_n(f, &d1, c),
+        "ScalMul"
+    );
+    assert_eq!(
+        to_b(p.scalar_mul(&s1, &Uint::<H>::from_u64(c))),
+        mul_mod_n(f, &d1, c),
+        "full ScalMul"
+    );
     // Negative exponent: E(D)^k with k < 0 is E(k·D mod n).
     let n = NonZero::new(*p.n()).unwrap();
     let kd = mul_mod_n(f, &d1, k.unsigned_abs());
     let expect = if k < 0 { kd.neg_mod(&n) } else { kd };
-    assert_eq!(to_b(p.scalar_mul_signed(&s1, k).unwrap()), expect, "signed ScalMul");
+    assert_eq!(
+        to_b(p.scalar_mul_signed(&s1, k).unwrap()),
+        expect,
+        "signed ScalMul"
+    );
     // The user-encrypted ciphertexts add too (same user key).
-    assert_eq!(p.decrypt(&p.add(&e1, &e2), &f.user_a).unwrap(), add_mod_n(f, &d1, &d2));
+    assert_eq!(
+        p.decrypt(&p.add(&e1, &e2), &f.user_a).unwrap(),
+        add_mod_n(f, &d1, &d2)
+    );
 }
 
 proptest! {
@@ -168,9 +188,16 @@ fn pipeline_bound() {
     assert!(bound < 1u128 << 49, "SPEC §2.2: below 2^49 for q=8, f=16");
     assert_eq!(bound, 255u128 * (1 << 24) * ((1 << 16) + (1 << 16)));
     assert!(Packing::for_pipeline(&fp, 64, 1024).is_ok());
-    assert!(Packing::for_pipeline(&fp, 48, 1024).is_err(), "slot too narrow");
+    assert!(
+        Packing::for_pipeline(&fp, 48, 1024).is_err(),
+        "slot too narrow"
+    );
     // A slot wide enough, but three of them would reach a tiny n.
     assert!(Packing::for_pipeline(&fp, 64, 192).is_err());
-    let huge = FixedPoint { weight_bits: 16, transmittance_bits: 32, max_samples: u32::MAX };
+    let huge = FixedPoint {
+        weight_bits: 16,
+        transmittance_bits: 32,
+        max_samples: u32::MAX,
+    };
     assert!(Packing::for_pipeline(&huge, 64, 2048).is_err());
 }

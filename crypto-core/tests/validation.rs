@@ -5,8 +5,8 @@ mod common;
 
 use common::fixture1024;
 use crypt3d_core::{
-    Ciphertext, Element, Error, MasterSecret, Params, RawCiphertext, UserKey, n1024,
-    crypto_bigint::Uint,
+    Ciphertext, Element, Error, MasterSecret, Params, RawCiphertext, UserKey, crypto_bigint::Uint,
+    n1024,
 };
 
 #[test]
@@ -16,11 +16,17 @@ fn elements_out_of_range_or_not_units_are_rejected() {
     let n2 = *p.n_squared();
     assert_eq!(p.element(Uint::ZERO), Err(Error::ElementOutOfRange));
     assert_eq!(p.element(n2), Err(Error::ElementOutOfRange));
-    assert_eq!(p.element(n2.wrapping_add(&Uint::ONE)), Err(Error::ElementOutOfRange));
+    assert_eq!(
+        p.element(n2.wrapping_add(&Uint::ONE)),
+        Err(Error::ElementOutOfRange)
+    );
     assert_eq!(p.element(Uint::MAX), Err(Error::ElementOutOfRange));
     // Multiples of n are not units.
     assert_eq!(p.element(n), Err(Error::ElementNotUnit));
-    assert_eq!(p.element(n.wrapping_mul(&Uint::<1>::from_u64(12345))), Err(Error::ElementNotUnit));
+    assert_eq!(
+        p.element(n.wrapping_mul(&Uint::<1>::from_u64(12345))),
+        Err(Error::ElementNotUnit)
+    );
     assert_eq!(p.element(n2.wrapping_sub(&n)), Err(Error::ElementNotUnit));
     // Boundary values that are units.
     assert!(p.element(Uint::ONE).is_ok());
@@ -38,14 +44,20 @@ fn wrong_size_encodings_are_rejected() {
         let v = vec![1u8; len];
         assert_eq!(
             p.element_from_bytes(&v),
-            Err(Error::InvalidLength { expected: 256, found: len })
+            Err(Error::InvalidLength {
+                expected: 256,
+                found: len
+            })
         );
     }
     let ct = Ciphertext::<32>::new(Element::ONE, Element::ONE).to_bytes();
     assert!(p.ciphertext_from_bytes(&ct).is_ok());
     assert_eq!(
         p.ciphertext_from_bytes(&ct[..511]),
-        Err(Error::InvalidLength { expected: 512, found: 511 })
+        Err(Error::InvalidLength {
+            expected: 512,
+            found: 511
+        })
     );
     // A valid length with an invalid half.
     let mut bad = ct.clone();
@@ -65,10 +77,22 @@ fn params_are_validated() {
         n1024::Params::from_parts(n.wrapping_add(&Uint::ONE), g),
         Err(Error::InvalidParams(_))
     ));
-    assert!(matches!(n1024::Params::from_parts(n.shr_vartime(1) | Uint::ONE, g), Err(Error::InvalidParams(_))));
-    assert!(matches!(n1024::Params::from_parts(n, Uint::ONE), Err(Error::InvalidParams(_))));
-    assert!(matches!(n1024::Params::from_parts(n, *p.n_squared()), Err(Error::InvalidParams(_))));
-    assert!(matches!(n1024::Params::from_parts(n, n.resize()), Err(Error::InvalidParams(_))));
+    assert!(matches!(
+        n1024::Params::from_parts(n.shr_vartime(1) | Uint::ONE, g),
+        Err(Error::InvalidParams(_))
+    ));
+    assert!(matches!(
+        n1024::Params::from_parts(n, Uint::ONE),
+        Err(Error::InvalidParams(_))
+    ));
+    assert!(matches!(
+        n1024::Params::from_parts(n, *p.n_squared()),
+        Err(Error::InvalidParams(_))
+    ));
+    assert!(matches!(
+        n1024::Params::from_parts(n, n.resize()),
+        Err(Error::InvalidParams(_))
+    ));
     // Byte round trip and length check.
     let bytes = p.to_bytes();
     assert_eq!(bytes.len(), n1024::Params::ENCODED_BYTES);
@@ -86,8 +110,14 @@ fn params_are_validated() {
 #[test]
 fn keys_are_validated() {
     let p = &fixture1024().params;
-    assert_eq!(UserKey::<34>::from_uint(p, Uint::ZERO).unwrap_err(), Error::InvalidKey);
-    assert_eq!(MasterSecret::from_uint(p, Uint::ZERO).unwrap_err(), Error::InvalidKey);
+    assert_eq!(
+        UserKey::<34>::from_uint(p, Uint::ZERO).unwrap_err(),
+        Error::InvalidKey
+    );
+    assert_eq!(
+        MasterSecret::from_uint(p, Uint::ZERO).unwrap_err(),
+        Error::InvalidKey
+    );
     let half = p.n_squared().shr_vartime(1);
     assert!(MasterSecret::from_uint(p, half).is_ok());
     assert_eq!(
@@ -111,9 +141,13 @@ fn serde_round_trips_and_revalidates() {
     assert!(postcard::from_bytes::<n1024::Params>(&bytes[..bytes.len() - 1]).is_err());
 
     let ct = Ciphertext::new(p.element(Uint::from_u64(3)).unwrap(), Element::ONE);
-    let raw: RawCiphertext<32> = postcard::from_bytes(&postcard::to_allocvec(&ct).unwrap()).unwrap();
+    let raw: RawCiphertext<32> =
+        postcard::from_bytes(&postcard::to_allocvec(&ct).unwrap()).unwrap();
     assert_eq!(p.check_ciphertext(&raw).unwrap(), ct);
-    let zero = RawCiphertext::<32> { e1: Uint::ZERO, e2: Uint::ONE };
+    let zero = RawCiphertext::<32> {
+        e1: Uint::ZERO,
+        e2: Uint::ONE,
+    };
     assert_eq!(p.check_ciphertext(&zero), Err(Error::ElementOutOfRange));
 
     let kb = postcard::to_allocvec(&f.user_a).unwrap();

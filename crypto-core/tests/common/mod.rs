@@ -2,7 +2,7 @@
 //!
 //! The vectors (and so the fixture keys) come from `vectors/gen_vectors.py`,
 //! an independent implementation; no test generates primes.
-#![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
+#![allow(dead_code, clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use crypt3d_core::{
     MasterSecret, Params, ServerKey, UserKey,
@@ -59,7 +59,10 @@ pub fn parse(text: &str) -> Vec<Section> {
             });
         } else {
             let (k, v) = line.split_once(" = ").expect("key = value");
-            out.last_mut().expect("section first").entries.push((k.into(), v.into()));
+            out.last_mut()
+                .expect("section first")
+                .entries
+                .push((k.into(), v.into()));
         }
     }
     out
@@ -114,7 +117,6 @@ impl<const H: usize, const L: usize, const W: usize> Fixture<H, L, W> {
         }
     }
 }
-
 
 pub type Fixture1024 = Fixture<16, 32, 34>;
 pub type Fixture2048 = Fixture<32, 64, 66>;
