@@ -27,3 +27,18 @@ fn generated_params_are_valid_and_work() {
         assert_ne!(other.fingerprint(), p.fingerprint());
     }
 }
+
+#[test]
+fn n3072_works_end_to_end() {
+    use crypt3d_core::n3072;
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let p = n3072::Params::generate(&mut rng, PrimeKind::Plain);
+    assert_eq!(p.n().bit_width_vartime(), 3072);
+    let master = n3072::MasterSecret::generate(&p, &mut rng);
+    let (ua, sa): (n3072::UserKey, n3072::ServerKey) = master.split(&p, &mut rng).unwrap();
+    let (ub, sb): (n3072::UserKey, n3072::ServerKey) = master.split(&p, &mut rng).unwrap();
+    let d = Uint::from_u64(99);
+    let ct = p.encrypt(&d, &ua, &mut rng).unwrap();
+    let pre = p.predecrypt(&p.reencrypt(&ct, &sa).unwrap(), &sb).unwrap();
+    assert_eq!(p.decrypt(&pre, &ub).unwrap(), d);
+}
