@@ -1,0 +1,125 @@
+//! Sizes and offsets derived from a header, all with checked arithmetic.
+
+use crate::{CRC_BYTES, Error, Header, Limits, PREAMBLE_BYTES, Result};
+
+/// Where everything is in a file, derived from its header.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Geometry {
+    /// Voxels: `nx·ny·nz`.
+    pub voxels: u64,
+    /// Bytes per voxel record.
+    pub record_bytes: u64,
+    /// Records per full chunk.
+    pub chunk_voxels: u64,
+    /// Number of chunks: `ceil(voxels / chunk_voxels)`.
+    pub chunks: u64,
+    /// Offset of the first payload byte.
+    pub payload_offset: u64,
+    /// Exact file length.
+    pub file_bytes: u64,
+    /// Voxels along x, y, z.
+    pub dims: [u64; 3],
+}
+
+fn overflow() -> Error {
+    Error::InvalidField {
+        field: "dims",
+        reason: "sizes overflow 64 bits",
+    }
+}
+
+impl Geometry {
+    /// Computes the geometry of a file with this header and header body
+    /// length, checking the voxel and file-size limits.
+    ///
+    /// `file_bytes = 16 + header_len + 4 + voxels·record_bytes + chunks·4`.
+    pub fn new(header: &Header, header_len: u32, limits: &Limits) -> Result<Self> {
+        let dims = header.dims.map(u64::from);
+        let voxels = dims[0]
+            .checked_mul(dims[1])
+            .and_then(|v| v.checked_mul(dims[2]))
+            .ok_or_else(overflow)?;
+        if voxels > limits.max_voxels {
+            return Err(Error::TooManyVoxels {
+                voxels,
+                limit: limits.max_voxels,
+            });
+        }
+        let record_bytes = header.record_bytes() as u64;
+        let chunk_voxels = u64::from(header.chunk_voxels);
+        if chunk_voxels == 0 {
+            return Err(Error::InvalidField {
+                field: "chunk_voxels",
+                reason: "must be at least 1",
+            });
+        }
+        let chunks = voxels.div_ceil(chunk_voxels);
+        let payload_offset = (PREAMBLE_BYTES as u64)
+            .checked_add(u64::from(header_len))
+            .and_then(|v| v.checked_add(CRC_BYTES as u64))
+            .ok_or_else(overflow)?;
+        let file_bytes = voxels
+            .checked_mul(record_bytes)
+            .and_then(|p| chunks.checked_mul(CRC_BYTES as u64).and_then(|c| p.checked_add(c)))
+            .and_then(|p| p.checked_add(payload_offset))
+            .ok_or_else(overflow)?;
+        if file_bytes > limits.max_file_bytes {
+            return Err(Error::FileTooLarge {
+                size: file_bytes,
+                limit: limits.max_file_bytes,
+            });
+        }
+        Ok(Self {
+            voxels,
+            record_bytes,
+            chunk_voxels,
+            chunks,
+            payload_offset,
+            file_bytes,
+            dims,
+        })
+    }
+
+    /// Bytes of one full chunk including its checksum.
+    pub fn chunk_stride(&self) -> u64 {
+        // Bounded by file_bytes, which did not overflow.
+        self.chunk_voxels * self.record_bytes + CRC_BYTES as u64
+    }
+
+    /// Records in chunk `c` (the last one may be short).
+    pub fn chunk_len(&self, c: u64) -> u64 {
+        let start = c * self.chunk_voxels;
+        self.chunk_voxels.min(self.voxels.saturating_sub(start))
+    }
+
+    /// Offset of the record of voxel `index`.
+    pub fn record_offset(&self, index: u64) -> Result<u64> {
+        if index >= self.voxels {
+            return Err(Error::OutOfBounds {
+                index,
+                voxels: self.voxels,
+            });
+        }
+        let c = index / self.chunk_voxels;
+        let within = index % self.chunk_voxels;
+        // All terms are below file_bytes, which fits u64.
+        Ok(self.payload_offset + c * self.chunk_stride() + within * self.record_bytes)
+    }
+
+    /// Offset of the first record of chunk `c`.
+    pub fn chunk_offset(&self, c: u64) -> u64 {
+        self.payload_offset + c * self.chunk_stride()
+    }
+
+    /// Linear index of voxel `(x, y, z)`, x fastest.
+    pub fn index(&self, x: u64, y: u64, z: u64) -> Result<u64> {
+        let [nx, ny, nz] = self.dims;
+        if x >= nx || y >= ny || z >= nz {
+            return Err(Error::OutOfBounds {
+                index: x.saturating_add(nx.saturating_mul(y.saturating_add(ny.saturating_mul(z)))),
+                voxels: self.voxels,
+            });
+        }
+        Ok(x + nx * (y + ny * z))
+    }
+}

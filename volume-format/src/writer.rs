@@ -1,0 +1,162 @@
+//! Streaming, crash-safe writing.
+
+use std::{
+    fs::{self, File, OpenOptions},
+    io::{BufWriter, Write},
+    path::{Path, PathBuf},
+};
+
+use crate::{Error, Geometry, Header, Limits, Result};
+
+/// The temporary file a writer for `path` fills before renaming it into
+/// place: `.<name>.<pid>.partial` in the same directory.
+pub fn temp_path_for(path: &Path) -> PathBuf {
+    let name = path
+        .file_name()
+        .map_or_else(|| "volume".into(), |n| n.to_string_lossy().into_owned());
+    let tmp = format!(".{name}.{}.partial", std::process::id());
+    path.with_file_name(tmp)
+}
+
+/// Writes a volume file record by record with memory that does not grow
+/// with the volume.
+///
+/// Records go to a temporary file in the target's directory; `finish`
+/// checks the record count, flushes, fsyncs, renames the file into place
+/// and fsyncs the directory. A writer dropped before `finish` (an error, a
+/// panic, a crash) removes its temporary file, and in every case the target
+/// path is either untouched or a complete file: never one that verifies
+/// while incomplete.
+#[derive(Debug)]
+pub struct VolumeWriter {
+    out: Option<BufWriter<File>>,
+    tmp: PathBuf,
+    path: PathBuf,
+    geometry: Geometry,
+    written: u64,
+    in_chunk: u64,
+    crc: crc32fast::Hasher,
+}
+
+impl VolumeWriter {
+    /// Starts writing a file with this header at `path`.
+    pub fn create(path: &Path, header: &Header) -> Result<Self> {
+        let head = header.encode()?;
+        let header_len = u32::try_from(head.len() - crate::PREAMBLE_BYTES - crate::CRC_BYTES)
+            .map_err(|_| Error::HeaderTooLarge {
+                found: head.len() as u64,
+                limit: u64::from(crate::HEADER_HARD_CAP),
+            })?;
+        let limits = Limits {
+            max_header_bytes: crate::HEADER_HARD_CAP,
+            max_voxels: u64::MAX,
+            max_file_bytes: u64::MAX,
+        };
+        let geometry = Geometry::new(header, header_len, &limits)?;
+        let tmp = temp_path_for(path);
+        let file = OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(&tmp)?;
+        let mut out = BufWriter::with_capacity(1 << 20, file);
+        let mut w = Self {
+            out: None,
+            tmp,
+            path: path.to_path_buf(),
+            geometry,
+            written: 0,
+            in_chunk: 0,
+            crc: crc32fast::Hasher::new(),
+        };
+        if let Err(e) = out.write_all(&head) {
+            drop(out);
+            let _ = fs::remove_file(&w.tmp);
+            return Err(e.into());
+        }
+        w.out = Some(out);
+        Ok(w)
+    }
+
+    /// Sizes and offsets of the file being written.
+    pub fn geometry(&self) -> &Geometry {
+        &self.geometry
+    }
+
+    /// Records written so far.
+    pub fn written(&self) -> u64 {
+        self.written
+    }
+
+    /// Appends the next voxel's record (x fastest).
+    pub fn write_record(&mut self, record: &[u8]) -> Result<()> {
+        if record.len() as u64 != self.geometry.record_bytes {
+            return Err(Error::RecordSize {
+                expected: self.geometry.record_bytes as usize,
+                found: record.len(),
+            });
+        }
+        if self.written >= self.geometry.voxels {
+            return Err(Error::VoxelCount {
+                expected: self.geometry.voxels,
+                written: self.written + 1,
+            });
+        }
+        let out = self.out.as_mut().ok_or(Error::VoxelCount {
+            expected: self.geometry.voxels,
+            written: self.written,
+        })?;
+        out.write_all(record)?;
+        self.crc.update(record);
+        self.written += 1;
+        self.in_chunk += 1;
+        if self.in_chunk == self.geometry.chunk_voxels || self.written == self.geometry.voxels {
+            let crc = std::mem::take(&mut self.crc).finalize();
+            out.write_all(&crc.to_le_bytes())?;
+            self.in_chunk = 0;
+        }
+        Ok(())
+    }
+
+    /// Checks that every record was written, makes the file durable and
+    /// moves it into place (replacing any file of that name atomically).
+    pub fn finish(mut self) -> Result<()> {
+        if self.written != self.geometry.voxels {
+            return Err(Error::VoxelCount {
+                expected: self.geometry.voxels,
+                written: self.written,
+            });
+        }
+        let out = self.out.take().ok_or(Error::VoxelCount {
+            expected: self.geometry.voxels,
+            written: self.written,
+        })?;
+        let result = (|| -> Result<()> {
+            let file = out.into_inner().map_err(|e| Error::Io(e.into_error()))?;
+            file.sync_all()?;
+            drop(file);
+            fs::rename(&self.tmp, &self.path)?;
+            Ok(())
+        })();
+        if let Err(e) = result {
+            let _ = fs::remove_file(&self.tmp);
+            return Err(e);
+        }
+        if let Some(dir) = self.path.parent() {
+            let dir = if dir.as_os_str().is_empty() { Path::new(".") } else { dir };
+            // Durability of the rename; not every platform can open a directory.
+            if let Ok(d) = File::open(dir) {
+                let _ = d.sync_all();
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for VolumeWriter {
+    fn drop(&mut self) {
+        if self.out.take().is_some() {
+            let _ = fs::remove_file(&self.tmp);
+        }
+    }
+}
