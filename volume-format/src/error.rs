@@ -164,13 +164,21 @@ impl fmt::Display for Error {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Error::Io(e) => write!(f, "I/O error: {e}"),
-            Error::Truncated { what, needed, found } => {
+            Error::Truncated {
+                what,
+                needed,
+                found,
+            } => {
                 write!(f, "truncated {what}: needed {needed} bytes, found {found}")
             }
             Error::BadMagic { found } => {
                 write!(f, "not an encrypted volume file (magic is {found:02x?})")
             }
-            Error::UnsupportedVersion { major, minor, supported } => write!(
+            Error::UnsupportedVersion {
+                major,
+                minor,
+                supported,
+            } => write!(
                 f,
                 "unsupported format version {major}.{minor} (this reader supports {supported}.x)"
             ),
@@ -181,7 +189,9 @@ impl fmt::Display for Error {
                 f,
                 "header checksum mismatch (stored {stored:08x}, computed {computed:08x}): the file is corrupted"
             ),
-            Error::InvalidField { field, reason } => write!(f, "invalid header field {field}: {reason}"),
+            Error::InvalidField { field, reason } => {
+                write!(f, "invalid header field {field}: {reason}")
+            }
             Error::TrailingHeaderBytes { count } => {
                 write!(f, "{count} unexpected bytes after the last header field")
             }
@@ -195,7 +205,11 @@ impl fmt::Display for Error {
                 f,
                 "file is {found} bytes but its header implies {expected}: truncated or padded"
             ),
-            Error::ChunkChecksum { chunk, stored, computed } => write!(
+            Error::ChunkChecksum {
+                chunk,
+                stored,
+                computed,
+            } => write!(
                 f,
                 "checksum mismatch in payload chunk {chunk} (stored {stored:08x}, computed {computed:08x}): the file is corrupted"
             ),
@@ -206,9 +220,15 @@ impl fmt::Display for Error {
                 write!(f, "voxel {index} is outside the volume of {voxels} voxels")
             }
             Error::VoxelCount { expected, written } => {
-                write!(f, "wrote {written} voxel records, the header declares {expected}")
+                write!(
+                    f,
+                    "wrote {written} voxel records, the header declares {expected}"
+                )
             }
-            Error::ModulusMismatch { file_bits, expected_bits } => write!(
+            Error::ModulusMismatch {
+                file_bits,
+                expected_bits,
+            } => write!(
                 f,
                 "file uses {file_bits}-bit keys, but {expected_bits}-bit keys were given"
             ),
@@ -216,7 +236,9 @@ impl fmt::Display for Error {
                 f,
                 "the {instance} key belongs to other parameters than this volume: wrong key for this volume"
             ),
-            Error::WrongKind { expected, found } => write!(f, "needs a {expected} file, this is a {found} file"),
+            Error::WrongKind { expected, found } => {
+                write!(f, "needs a {expected} file, this is a {found} file")
+            }
             Error::Crypto { at, source } => write!(f, "invalid ciphertext data at {at}: {source}"),
         }
     }

@@ -60,7 +60,11 @@ impl Geometry {
             .ok_or_else(overflow)?;
         let file_bytes = voxels
             .checked_mul(record_bytes)
-            .and_then(|p| chunks.checked_mul(CRC_BYTES as u64).and_then(|c| p.checked_add(c)))
+            .and_then(|p| {
+                chunks
+                    .checked_mul(CRC_BYTES as u64)
+                    .and_then(|c| p.checked_add(c))
+            })
             .and_then(|p| p.checked_add(payload_offset))
             .ok_or_else(overflow)?;
         if file_bytes > limits.max_file_bytes {

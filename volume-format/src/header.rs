@@ -473,7 +473,11 @@ fn decode_body(body: &[u8], minor: u16) -> Result<Header> {
         metadata.push((k, v));
     }
     let rest = body.len() - c.pos;
-    if rest != 0 && minor <= MINOR {
+    // Fields appended by a later minor version are skipped; in a version
+    // this reader knows, every byte must be accounted for.
+    #[allow(clippy::absurd_extreme_comparisons)]
+    let known_minor = minor <= MINOR;
+    if rest != 0 && known_minor {
         return Err(Error::TrailingHeaderBytes { count: rest as u64 });
     }
     let header = Header {

@@ -17,7 +17,7 @@ pub use header::{
 };
 pub use typed::{VoxelCiphertexts, decode_record};
 pub use view::VolumeView;
-pub use writer::{VolumeWriter, temp_path_for};
+pub use writer::{VolumeWriter, temp_path_for, transform};
 
 /// A resource budget for reading untrusted files, checked before anything
 /// is allocated or mapped.

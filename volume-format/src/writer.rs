@@ -143,7 +143,11 @@ impl VolumeWriter {
             return Err(e);
         }
         if let Some(dir) = self.path.parent() {
-            let dir = if dir.as_os_str().is_empty() { Path::new(".") } else { dir };
+            let dir = if dir.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                dir
+            };
             // Durability of the rename; not every platform can open a directory.
             if let Ok(d) = File::open(dir) {
                 let _ = d.sync_all();
@@ -159,4 +163,43 @@ impl Drop for VolumeWriter {
             let _ = fs::remove_file(&self.tmp);
         }
     }
+}
+
+/// Streams `input` into a new file at `path` with header `header` (same
+/// dimensions and layout, typically another stage), one chunk at a time:
+/// `f(first_voxel, records_in, records_out)` fills the output records of
+/// each chunk (`records_out` is zeroed, `record_bytes` per voxel).
+/// `progress(done, total)` is called after each chunk. Memory: two chunks.
+pub fn transform(
+    input: &crate::VolumeView<'_>,
+    path: &Path,
+    header: &Header,
+    mut f: impl FnMut(u64, &[u8], &mut [u8]) -> Result<()>,
+    mut progress: impl FnMut(u64, u64),
+) -> Result<()> {
+    let ih = input.header();
+    if ih.dims != header.dims
+        || ih.layout != header.layout
+        || ih.modulus_bits != header.modulus_bits
+    {
+        return Err(Error::WrongKind {
+            expected: "file of the same dimensions, layout and modulus size",
+            found: "different one",
+        });
+    }
+    let mut w = VolumeWriter::create(path, header)?;
+    let g = *input.geometry();
+    let rb = g.record_bytes as usize;
+    let mut out = Vec::new();
+    for c in 0..g.chunks {
+        let data = input.checked_chunk(c)?;
+        out.clear();
+        out.resize(data.len(), 0);
+        f(c * g.chunk_voxels, data, &mut out)?;
+        for rec in out.chunks_exact(rb) {
+            w.write_record(rec)?;
+        }
+        progress(c + 1, g.chunks);
+    }
+    w.finish()
 }

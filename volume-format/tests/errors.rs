@@ -1,0 +1,362 @@
+//! One handcrafted input per error variant; truncation at every offset and
+//! every single bit flip of a small file give errors, never panics.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use common::{keys, write_volume};
+use crypt3d_format::{
+    Error, Header, Layout, Limits, PREAMBLE_BYTES, VolumeView, VolumeWriter, parse_header,
+};
+
+fn small_file(shared: bool) -> (Vec<u8>, Header) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("small.3dcv");
+    let h = write_volume(&path, [2, 1, 1], 1, shared);
+    (std::fs::read(&path).unwrap(), h)
+}
+
+fn header_len(b: &[u8]) -> usize {
+    u32::from_le_bytes([b[12], b[13], b[14], b[15]]) as usize
+}
+
+/// Recomputes the header checksum after a handcrafted edit.
+fn reseal(b: &mut [u8]) {
+    let end = PREAMBLE_BYTES + header_len(b);
+    let crc = crc32fast::hash(&b[..end]);
+    b[end..end + 4].copy_from_slice(&crc.to_le_bytes());
+}
+
+fn parse(b: &[u8]) -> Error {
+    VolumeView::parse(b, &Limits::SMALL).unwrap_err()
+}
+
+#[test]
+fn truncated() {
+    let (b, _) = small_file(true);
+    assert!(matches!(
+        parse(&b[..10]),
+        Error::Truncated {
+            what: "preamble",
+            ..
+        }
+    ));
+    assert!(matches!(
+        parse(&b[..100]),
+        Error::Truncated { what: "header", .. }
+    ));
+}
+
+#[test]
+fn bad_magic() {
+    let (mut b, _) = small_file(true);
+    b[0] = b'X';
+    assert!(matches!(parse(&b), Error::BadMagic { .. }));
+}
+
+#[test]
+fn unsupported_version() {
+    let (mut b, _) = small_file(true);
+    b[8] = 2;
+    let e = parse(&b);
+    assert!(matches!(
+        e,
+        Error::UnsupportedVersion {
+            major: 2,
+            minor: 0,
+            supported: 1
+        }
+    ));
+    assert!(e.to_string().contains("unsupported format version 2.0"));
+}
+
+#[test]
+fn header_too_large() {
+    let (mut b, _) = small_file(true);
+    b[12..16].copy_from_slice(&(1u32 << 20).to_le_bytes());
+    assert!(matches!(
+        parse(&b),
+        Error::HeaderTooLarge {
+            found: 1048576,
+            limit: 65536
+        }
+    ));
+}
+
+#[test]
+fn header_checksum() {
+    let (mut b, _) = small_file(true);
+    b[PREAMBLE_BYTES] ^= 1;
+    assert!(matches!(parse(&b), Error::HeaderChecksum { .. }));
+}
+
+#[test]
+fn invalid_field() {
+    let (mut b, _) = small_file(true);
+    b[PREAMBLE_BYTES + 24] = 7; // layout byte
+    reseal(&mut b);
+    assert!(matches!(
+        parse(&b),
+        Error::InvalidField {
+            field: "layout",
+            ..
+        }
+    ));
+    let (mut b, _) = small_file(true);
+    b[PREAMBLE_BYTES..PREAMBLE_BYTES + 4].copy_from_slice(&0u32.to_le_bytes()); // nx = 0
+    reseal(&mut b);
+    assert!(matches!(
+        parse(&b),
+        Error::InvalidField { field: "dims", .. }
+    ));
+    let (mut b, _) = small_file(true);
+    b[PREAMBLE_BYTES + 12..PREAMBLE_BYTES + 16].copy_from_slice(&f32::NAN.to_le_bytes());
+    reseal(&mut b);
+    assert!(matches!(
+        parse(&b),
+        Error::InvalidField {
+            field: "spacing",
+            ..
+        }
+    ));
+}
+
+#[test]
+fn trailing_header_bytes() {
+    let (b, h) = small_file(true);
+    // Rebuild a file whose header body has two extra bytes.
+    let body_len = header_len(&b);
+    let mut out = b[..PREAMBLE_BYTES + body_len].to_vec();
+    out.extend_from_slice(&[0, 0]);
+    out[12..16].copy_from_slice(&((body_len + 2) as u32).to_le_bytes());
+    out.extend_from_slice(&[0; 4]);
+    reseal(&mut out);
+    out.extend_from_slice(&b[PREAMBLE_BYTES + body_len + 4..]);
+    assert!(matches!(
+        parse(&out),
+        Error::TrailingHeaderBytes { count: 2 }
+    ));
+    // A later minor version may append fields: the same bytes are accepted.
+    out[10] = 1;
+    reseal(&mut out);
+    let v = VolumeView::parse(&out, &Limits::SMALL).unwrap();
+    assert_eq!(v.header().dims, h.dims);
+}
+
+#[test]
+fn too_many_voxels_and_file_too_large() {
+    let (mut b, _) = small_file(true);
+    for (i, d) in [65536u32, 65536, 65536].iter().enumerate() {
+        b[PREAMBLE_BYTES + 4 * i..PREAMBLE_BYTES + 4 * i + 4].copy_from_slice(&d.to_le_bytes());
+    }
+    reseal(&mut b);
+    assert!(matches!(
+        parse(&b),
+        Error::TooManyVoxels {
+            voxels: 281474976710656,
+            ..
+        }
+    ));
+    // Voxel count within the limit, file size beyond it.
+    let (mut b, _) = small_file(true);
+    b[PREAMBLE_BYTES..PREAMBLE_BYTES + 4].copy_from_slice(&65536u32.to_le_bytes());
+    reseal(&mut b);
+    let tight = Limits {
+        max_file_bytes: 1 << 20,
+        ..Limits::SMALL
+    };
+    assert!(matches!(
+        VolumeView::parse(&b, &tight),
+        Err(Error::FileTooLarge {
+            size: 33_555_136..,
+            limit: 1_048_576
+        })
+    ));
+    // A whole buffer beyond the file limit is refused before parsing.
+    let big = vec![0u8; (Limits::SMALL.max_file_bytes + 1) as usize];
+    assert!(matches!(parse(&big), Error::FileTooLarge { .. }));
+}
+
+#[test]
+fn length_mismatch() {
+    let (mut b, _) = small_file(true);
+    b.push(0);
+    assert!(matches!(parse(&b), Error::LengthMismatch { .. }));
+    b.truncate(b.len() - 2);
+    assert!(matches!(parse(&b), Error::LengthMismatch { .. }));
+}
+
+#[test]
+fn chunk_checksum() {
+    let (mut b, _) = small_file(true);
+    let n = b.len();
+    b[n - 10] ^= 0x40;
+    let v = VolumeView::parse(&b, &Limits::SMALL).unwrap();
+    assert!(matches!(
+        v.verify(),
+        Err(Error::ChunkChecksum { chunk: 1, .. })
+    ));
+}
+
+#[test]
+fn record_size_voxel_count_and_crash_safety() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, h) = small_file(true);
+    let path = dir.path().join("x.3dcv");
+    std::fs::write(&path, b"previous contents").unwrap();
+    let mut w = VolumeWriter::create(&path, &h).unwrap();
+    assert!(matches!(
+        w.write_record(&[0u8; 3]),
+        Err(Error::RecordSize {
+            expected: 512,
+            found: 3
+        })
+    ));
+    w.write_record(&vec![1u8; 512]).unwrap();
+    let e = w.finish().unwrap_err();
+    assert!(matches!(
+        e,
+        Error::VoxelCount {
+            expected: 2,
+            written: 1
+        }
+    ));
+    // The failed writer left the old file intact and no temporary file.
+    assert_eq!(std::fs::read(&path).unwrap(), b"previous contents");
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    // Too many records.
+    let mut w = VolumeWriter::create(&path, &h).unwrap();
+    for _ in 0..2 {
+        w.write_record(&vec![1u8; 512]).unwrap();
+    }
+    assert!(matches!(
+        w.write_record(&vec![1u8; 512]),
+        Err(Error::VoxelCount { .. })
+    ));
+    drop(w);
+    assert_eq!(std::fs::read(&path).unwrap(), b"previous contents");
+}
+
+#[test]
+fn io() {
+    let (_, h) = small_file(true);
+    let e =
+        VolumeWriter::create(std::path::Path::new("/nonexistent-dir/x/y.3dcv"), &h).unwrap_err();
+    assert!(matches!(e, Error::Io(_)));
+}
+
+#[test]
+fn out_of_bounds() {
+    let (b, _) = small_file(true);
+    let v = VolumeView::parse(&b, &Limits::SMALL).unwrap();
+    assert!(matches!(
+        v.record(2),
+        Err(Error::OutOfBounds {
+            index: 2,
+            voxels: 2
+        })
+    ));
+    assert!(matches!(v.chunk(2), Err(Error::OutOfBounds { .. })));
+}
+
+#[test]
+fn modulus_mismatch_key_mismatch_wrong_kind() {
+    let (b, _) = small_file(false);
+    let v = VolumeView::parse(&b, &Limits::SMALL).unwrap();
+    assert!(matches!(
+        v.header().params_bundle::<32, 64>(),
+        Err(Error::ModulusMismatch {
+            file_bits: 1024,
+            expected_bits: 2048
+        })
+    ));
+    let pb = v.header().params_bundle::<16, 32>().unwrap();
+    let k = keys();
+    v.header()
+        .check_keys(
+            &pb,
+            [k.user.colour.fingerprint(), k.user.opacity.fingerprint()],
+        )
+        .unwrap();
+    let e = v
+        .header()
+        .check_keys(
+            &pb,
+            [k.user.opacity.fingerprint(), k.user.opacity.fingerprint()],
+        )
+        .unwrap_err();
+    assert!(matches!(e, Error::KeyMismatch { instance: "colour" }));
+    assert!(e.to_string().contains("wrong key for this volume"));
+    assert_eq!(v.header().layout, Layout::PerVoxelE1);
+    assert!(matches!(
+        v.header().shared_e1(&pb),
+        Err(Error::WrongKind { .. })
+    ));
+}
+
+#[test]
+fn crypto_invalid_ciphertext() {
+    let (mut b, _) = small_file(true);
+    // Zero out voxel 0's colour e2 and fix its chunk checksum: the record is
+    // well-formed bytes but not a ciphertext.
+    let v = VolumeView::parse(&b, &Limits::SMALL).unwrap();
+    let off = v.geometry().payload_offset as usize;
+    b[off..off + 256].fill(0);
+    let crc = crc32fast::hash(&b[off..off + 512]);
+    b[off + 512..off + 516].copy_from_slice(&crc.to_le_bytes());
+    let v = VolumeView::parse(&b, &Limits::SMALL).unwrap();
+    v.verify().unwrap();
+    let pb = v.header().params_bundle::<16, 32>().unwrap();
+    let e = v.voxel(&pb, 0).unwrap_err();
+    assert!(matches!(
+        e,
+        Error::Crypto {
+            source: crypt3d_core::Error::ElementOutOfRange,
+            ..
+        }
+    ));
+    assert_eq!(
+        e.to_string(),
+        "invalid ciphertext data at voxel 0: ciphertext element is not in [1, n^2)"
+    );
+}
+
+/// Parse, verify and decode every voxel; any failure is an `Err`.
+fn full_check(b: &[u8]) -> Result<(), Error> {
+    let v = VolumeView::parse(b, &Limits::SMALL)?;
+    v.verify()?;
+    let pb = v.header().params_bundle::<16, 32>()?;
+    if v.header().layout == Layout::SharedE1 {
+        v.header().shared_e1(&pb)?;
+    }
+    for i in 0..v.geometry().voxels {
+        v.voxel(&pb, i)?;
+    }
+    Ok(())
+}
+
+#[test]
+fn every_truncation_and_every_bit_flip_is_an_error() {
+    for shared in [true, false] {
+        let (b, _) = small_file(shared);
+        full_check(&b).unwrap();
+        for len in 0..b.len() {
+            assert!(
+                full_check(&b[..len]).is_err(),
+                "truncation to {len} accepted"
+            );
+            assert!(parse_header(&b[..len.min(200)], &Limits::SMALL).is_err() || len >= 200);
+        }
+        let mut m = b.clone();
+        for byte in 0..b.len() {
+            for bit in 0..8 {
+                m[byte] ^= 1 << bit;
+                assert!(
+                    full_check(&m).is_err(),
+                    "flip of bit {bit} of byte {byte} accepted"
+                );
+                m[byte] ^= 1 << bit;
+            }
+        }
+    }
+}
