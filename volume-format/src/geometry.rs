@@ -127,3 +127,67 @@ impl Geometry {
         Ok(x + nx * (y + ny * z))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Layout, Stage};
+
+    fn header(side: u32, bits: u32, layout: Layout) -> Header {
+        Header {
+            dims: [side; 3],
+            spacing: [1.0; 3],
+            layout,
+            stage: Stage::UserEncrypted,
+            owner: String::new(),
+            modulus_bits: bits,
+            weight_bits: 8,
+            transmittance_bits: 16,
+            slot_bits: 64,
+            max_samples: 1 << 16,
+            chunk_voxels: 4096,
+            params: [vec![0; (bits / 8 * 3) as usize], vec![0; (bits / 8 * 3) as usize]],
+            shared_e1: match layout {
+                Layout::SharedE1 => Some([vec![0; (bits / 4) as usize], vec![0; (bits / 4) as usize]]),
+                Layout::PerVoxelE1 => None,
+            },
+            metadata: Vec::new(),
+        }
+    }
+
+    /// The sizes FORMAT.md §5 states.
+    #[test]
+    fn sizes_of_format_md() {
+        let limits = Limits {
+            max_header_bytes: 1 << 20,
+            max_voxels: u64::MAX,
+            max_file_bytes: u64::MAX,
+        };
+        for (side, bits, layout, payload) in [
+            (256, 1024, Layout::SharedE1, 8_589_934_592u64),
+            (256, 1024, Layout::PerVoxelE1, 17_179_869_184),
+            (256, 2048, Layout::SharedE1, 17_179_869_184),
+            (256, 2048, Layout::PerVoxelE1, 34_359_738_368),
+            (128, 1024, Layout::SharedE1, 1_073_741_824),
+        ] {
+            let h = header(side, bits, layout);
+            let hlen = h.encode_body().unwrap().len() as u32;
+            let g = Geometry::new(&h, hlen, &limits).unwrap();
+            let n = u64::from(side).pow(3);
+            assert_eq!(g.voxels * g.record_bytes, payload);
+            assert_eq!(g.file_bytes, 16 + u64::from(hlen) + 4 + payload + n.div_ceil(4096) * 4);
+        }
+    }
+
+    #[test]
+    fn overflowing_dims_are_refused() {
+        let mut h = header(1, 1024, Layout::SharedE1);
+        h.dims = [u32::MAX; 3];
+        let limits = Limits {
+            max_header_bytes: 1 << 20,
+            max_voxels: u64::MAX,
+            max_file_bytes: u64::MAX,
+        };
+        assert!(matches!(Geometry::new(&h, 100, &limits), Err(Error::InvalidField { .. })));
+    }
+}
