@@ -146,9 +146,14 @@ mod tests {
             slot_bits: 64,
             max_samples: 1 << 16,
             chunk_voxels: 4096,
-            params: [vec![0; (bits / 8 * 3) as usize], vec![0; (bits / 8 * 3) as usize]],
+            params: [
+                vec![0; (bits / 8 * 3) as usize],
+                vec![0; (bits / 8 * 3) as usize],
+            ],
             shared_e1: match layout {
-                Layout::SharedE1 => Some([vec![0; (bits / 4) as usize], vec![0; (bits / 4) as usize]]),
+                Layout::SharedE1 => {
+                    Some([vec![0; (bits / 4) as usize], vec![0; (bits / 4) as usize]])
+                }
                 Layout::PerVoxelE1 => None,
             },
             metadata: Vec::new(),
@@ -175,7 +180,10 @@ mod tests {
             let g = Geometry::new(&h, hlen, &limits).unwrap();
             let n = u64::from(side).pow(3);
             assert_eq!(g.voxels * g.record_bytes, payload);
-            assert_eq!(g.file_bytes, 16 + u64::from(hlen) + 4 + payload + n.div_ceil(4096) * 4);
+            assert_eq!(
+                g.file_bytes,
+                16 + u64::from(hlen) + 4 + payload + n.div_ceil(4096) * 4
+            );
         }
     }
 
@@ -188,6 +196,9 @@ mod tests {
             max_voxels: u64::MAX,
             max_file_bytes: u64::MAX,
         };
-        assert!(matches!(Geometry::new(&h, 100, &limits), Err(Error::InvalidField { .. })));
+        assert!(matches!(
+            Geometry::new(&h, 100, &limits),
+            Err(Error::InvalidField { .. })
+        ));
     }
 }

@@ -2,6 +2,9 @@
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
 mod error;
+#[doc(hidden)]
+#[allow(clippy::expect_used, clippy::panic, missing_docs)]
+pub mod fuzzing;
 mod geometry;
 mod header;
 mod typed;
@@ -17,7 +20,7 @@ pub use header::{
 };
 pub use typed::{VoxelCiphertexts, decode_record};
 pub use view::VolumeView;
-pub use writer::{VolumeWriter, temp_path_for, transform};
+pub use writer::{VolumeEncoder, VolumeWriter, temp_path_for, transform};
 
 /// A resource budget for reading untrusted files, checked before anything
 /// is allocated or mapped.

@@ -18,29 +18,21 @@ pub fn temp_path_for(path: &Path) -> PathBuf {
     path.with_file_name(tmp)
 }
 
-/// Writes a volume file record by record with memory that does not grow
-/// with the volume.
-///
-/// Records go to a temporary file in the target's directory; `finish`
-/// checks the record count, flushes, fsyncs, renames the file into place
-/// and fsyncs the directory. A writer dropped before `finish` (an error, a
-/// panic, a crash) removes its temporary file, and in every case the target
-/// path is either untouched or a complete file: never one that verifies
-/// while incomplete.
+/// Encodes a volume to any byte sink, record by record, with memory that
+/// does not grow with the volume: the header on creation, then records and
+/// a checksum after each chunk. [`VolumeWriter`] wraps it for files.
 #[derive(Debug)]
-pub struct VolumeWriter {
-    out: Option<BufWriter<File>>,
-    tmp: PathBuf,
-    path: PathBuf,
+pub struct VolumeEncoder<W: Write> {
+    out: W,
     geometry: Geometry,
     written: u64,
     in_chunk: u64,
     crc: crc32fast::Hasher,
 }
 
-impl VolumeWriter {
-    /// Starts writing a file with this header at `path`.
-    pub fn create(path: &Path, header: &Header) -> Result<Self> {
+impl<W: Write> VolumeEncoder<W> {
+    /// Validates and writes the preamble, header and header checksum.
+    pub fn new(mut out: W, header: &Header) -> Result<Self> {
         let head = header.encode()?;
         let header_len = u32::try_from(head.len() - crate::PREAMBLE_BYTES - crate::CRC_BYTES)
             .map_err(|_| Error::HeaderTooLarge {
@@ -53,29 +45,14 @@ impl VolumeWriter {
             max_file_bytes: u64::MAX,
         };
         let geometry = Geometry::new(header, header_len, &limits)?;
-        let tmp = temp_path_for(path);
-        let file = OpenOptions::new()
-            .write(true)
-            .create(true)
-            .truncate(true)
-            .open(&tmp)?;
-        let mut out = BufWriter::with_capacity(1 << 20, file);
-        let mut w = Self {
-            out: None,
-            tmp,
-            path: path.to_path_buf(),
+        out.write_all(&head)?;
+        Ok(Self {
+            out,
             geometry,
             written: 0,
             in_chunk: 0,
             crc: crc32fast::Hasher::new(),
-        };
-        if let Err(e) = out.write_all(&head) {
-            drop(out);
-            let _ = fs::remove_file(&w.tmp);
-            return Err(e.into());
-        }
-        w.out = Some(out);
-        Ok(w)
+        })
     }
 
     /// Sizes and offsets of the file being written.
@@ -102,37 +79,109 @@ impl VolumeWriter {
                 written: self.written + 1,
             });
         }
-        let out = self.out.as_mut().ok_or(Error::VoxelCount {
-            expected: self.geometry.voxels,
-            written: self.written,
-        })?;
-        out.write_all(record)?;
+        self.out.write_all(record)?;
         self.crc.update(record);
         self.written += 1;
         self.in_chunk += 1;
         if self.in_chunk == self.geometry.chunk_voxels || self.written == self.geometry.voxels {
             let crc = std::mem::take(&mut self.crc).finalize();
-            out.write_all(&crc.to_le_bytes())?;
+            self.out.write_all(&crc.to_le_bytes())?;
             self.in_chunk = 0;
         }
         Ok(())
     }
 
-    /// Checks that every record was written, makes the file durable and
-    /// moves it into place (replacing any file of that name atomically).
-    pub fn finish(mut self) -> Result<()> {
+    /// Checks that every record was written and returns the sink.
+    pub fn finish(self) -> Result<W> {
         if self.written != self.geometry.voxels {
             return Err(Error::VoxelCount {
                 expected: self.geometry.voxels,
                 written: self.written,
             });
         }
-        let out = self.out.take().ok_or(Error::VoxelCount {
-            expected: self.geometry.voxels,
-            written: self.written,
+        Ok(self.out)
+    }
+}
+
+/// Writes a volume file record by record with memory that does not grow
+/// with the volume.
+///
+/// Records go to a temporary file in the target's directory; `finish`
+/// checks the record count, flushes, fsyncs, renames the file into place
+/// and fsyncs the directory. A writer dropped before `finish` (an error, a
+/// panic, a crash) removes its temporary file, and in every case the target
+/// path is either untouched or a complete file: never one that verifies
+/// while incomplete.
+#[derive(Debug)]
+pub struct VolumeWriter {
+    enc: Option<VolumeEncoder<BufWriter<File>>>,
+    geometry: Geometry,
+    tmp: PathBuf,
+    path: PathBuf,
+    /// Whether the temporary file still needs removing on drop.
+    armed: bool,
+}
+
+impl VolumeWriter {
+    /// Starts writing a file with this header at `path`.
+    pub fn create(path: &Path, header: &Header) -> Result<Self> {
+        header.encode()?; // refuse an invalid header before touching the disk
+        let tmp = temp_path_for(path);
+        let file = OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(&tmp)?;
+        let enc = match VolumeEncoder::new(BufWriter::with_capacity(1 << 20, file), header) {
+            Ok(enc) => enc,
+            Err(e) => {
+                let _ = fs::remove_file(&tmp);
+                return Err(e);
+            }
+        };
+        Ok(Self {
+            geometry: *enc.geometry(),
+            enc: Some(enc),
+            tmp,
+            path: path.to_path_buf(),
+            armed: true,
+        })
+    }
+
+    fn enc(&mut self) -> Result<&mut VolumeEncoder<BufWriter<File>>> {
+        self.enc.as_mut().ok_or(Error::VoxelCount {
+            expected: 0,
+            written: 0,
+        })
+    }
+
+    /// Sizes and offsets of the file being written.
+    pub fn geometry(&self) -> &Geometry {
+        &self.geometry
+    }
+
+    /// Records written so far.
+    pub fn written(&self) -> u64 {
+        self.enc.as_ref().map_or(0, VolumeEncoder::written)
+    }
+
+    /// Appends the next voxel's record (x fastest).
+    pub fn write_record(&mut self, record: &[u8]) -> Result<()> {
+        self.enc()?.write_record(record)
+    }
+
+    /// Checks that every record was written, makes the file durable and
+    /// moves it into place (replacing any file of that name atomically).
+    pub fn finish(mut self) -> Result<()> {
+        let enc = self.enc.take().ok_or(Error::VoxelCount {
+            expected: 0,
+            written: 0,
         })?;
         let result = (|| -> Result<()> {
-            let file = out.into_inner().map_err(|e| Error::Io(e.into_error()))?;
+            let file = enc
+                .finish()?
+                .into_inner()
+                .map_err(|e| Error::Io(e.into_error()))?;
             file.sync_all()?;
             drop(file);
             fs::rename(&self.tmp, &self.path)?;
@@ -140,8 +189,10 @@ impl VolumeWriter {
         })();
         if let Err(e) = result {
             let _ = fs::remove_file(&self.tmp);
+            self.armed = false;
             return Err(e);
         }
+        self.armed = false;
         if let Some(dir) = self.path.parent() {
             let dir = if dir.as_os_str().is_empty() {
                 Path::new(".")
@@ -159,7 +210,7 @@ impl VolumeWriter {
 
 impl Drop for VolumeWriter {
     fn drop(&mut self) {
-        if self.out.take().is_some() {
+        if self.armed {
             let _ = fs::remove_file(&self.tmp);
         }
     }
