@@ -1,4 +1,24 @@
-//! Pre-classification ray casting and the three-party encrypted pipeline.
-//!
-//! **Not implemented yet** (issue: render-core). This crate is a placeholder
-//! so that the workspace has its final shape; it exports nothing.
+#![doc = include_str!("../README.md")]
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
+
+mod camera;
+mod classify;
+mod composite;
+mod error;
+mod image;
+mod par;
+mod phantom;
+mod render;
+pub mod sampling;
+mod transfer;
+mod volume;
+
+pub use camera::{Camera, MAX_IMAGE_SIDE, Projection, View};
+pub use classify::{Classified, Shading, associate, classify, gradient};
+pub use composite::{Compositor, finish_pixel};
+pub use error::{Error, Result};
+pub use image::{Image, difference, psnr};
+pub use phantom::{density, shepp_logan};
+pub use render::{RenderOptions, render_float, render_integer};
+pub use transfer::{ControlPoint, TransferFunction};
+pub use volume::{ScalarData, ScalarVolume};

@@ -1,0 +1,105 @@
+//! The crate's error type.
+
+use std::fmt;
+
+/// Result alias of this crate.
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// What can go wrong while preparing, rendering or exchanging messages.
+#[non_exhaustive]
+#[derive(Debug)]
+pub enum Error {
+    /// A scalar volume's data does not match its dimensions, or a dimension is unusable.
+    InvalidVolume(String),
+    /// A transfer function is malformed.
+    InvalidTransferFunction(String),
+    /// A view (camera, image size, step) is unusable.
+    InvalidView(&'static str),
+    /// The user may not render this volume (not in the access policy).
+    Unauthorized {
+        /// The user.
+        user: String,
+    },
+    /// The user was revoked: their server-side keys are gone.
+    Revoked {
+        /// The user.
+        user: String,
+    },
+    /// The user has no server-side keys at the public cloud.
+    UnknownUser {
+        /// The user.
+        user: String,
+    },
+    /// The private cloud holds no opacity key for this user.
+    NoOpacityKey {
+        /// The user.
+        user: String,
+    },
+    /// A message could not be decoded or failed validation.
+    Message(String),
+    /// A message or file belongs to other keys or another request.
+    Mismatch(&'static str),
+    /// The volume file is not in the stage this step needs.
+    WrongStage {
+        /// The stage needed.
+        expected: &'static str,
+        /// The stage found.
+        found: &'static str,
+    },
+    /// A cryptographic operation failed.
+    Crypto(crypt3d_core::Error),
+    /// The volume file failed.
+    Format(crypt3d_format::Error),
+}
+
+impl fmt::Display for Error {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Error::InvalidVolume(s) => write!(f, "invalid volume: {s}"),
+            Error::InvalidTransferFunction(s) => write!(f, "invalid transfer function: {s}"),
+            Error::InvalidView(s) => write!(f, "invalid view: {s}"),
+            Error::Unauthorized { user } => {
+                write!(f, "user {user:?} is not authorised to render this volume")
+            }
+            Error::Revoked { user } => write!(
+                f,
+                "user {user:?} has been revoked: the public cloud no longer holds their keys"
+            ),
+            Error::UnknownUser { user } => {
+                write!(f, "user {user:?} has no keys at the public cloud")
+            }
+            Error::NoOpacityKey { user } => {
+                write!(f, "the private cloud holds no opacity key for user {user:?}")
+            }
+            Error::Message(s) => write!(f, "invalid message: {s}"),
+            Error::Mismatch(s) => write!(f, "mismatch: {s}"),
+            Error::WrongStage { expected, found } => {
+                write!(f, "the volume is {found}, this step needs it {expected}")
+            }
+            Error::Crypto(e) => write!(f, "{e}"),
+            Error::Format(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl std::error::Error for Error {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            Error::Crypto(e) => Some(e),
+            Error::Format(e) => Some(e),
+            _ => None,
+        }
+    }
+}
+
+impl From<crypt3d_core::Error> for Error {
+    fn from(e: crypt3d_core::Error) -> Self {
+        Error::Crypto(e)
+    }
+}
+
+impl From<crypt3d_format::Error> for Error {
+    fn from(e: crypt3d_format::Error) -> Self {
+        Error::Format(e)
+    }
+}

@@ -1,0 +1,141 @@
+//! The sampling core shared by every renderer: ray–box clipping in voxel
+//! index space, samples every `step`, fixed-point trilinear weights.
+
+use glam::DVec3;
+
+use crate::{Error, Result, View};
+
+/// The volume's shape as the sampler needs it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Grid {
+    /// Voxels along x, y, z (each at least 2).
+    pub dims: [usize; 3],
+    /// Voxel spacing (world units per voxel).
+    pub spacing: [f64; 3],
+}
+
+impl Grid {
+    /// A grid; every dimension must be at least 2 (trilinear interpolation
+    /// needs two voxels per axis).
+    pub fn new(dims: [usize; 3], spacing: [f32; 3]) -> Result<Self> {
+        if dims.iter().any(|d| *d < 2) {
+            return Err(Error::InvalidVolume("rendering needs at least 2 voxels along every axis".into()));
+        }
+        if dims.iter().any(|d| *d > 1 << 20) {
+            return Err(Error::InvalidVolume("a dimension exceeds 2^20 voxels".into()));
+        }
+        Ok(Self {
+            dims,
+            spacing: spacing.map(f64::from),
+        })
+    }
+
+    /// The volume's size in world units, `(d − 1)·spacing` per axis.
+    pub fn extent(&self) -> [f64; 3] {
+        [0, 1, 2].map(|i| (self.dims[i] - 1) as f64 * self.spacing[i])
+    }
+
+    /// Linear offsets of the eight corners of a cell from its corner 000,
+    /// in the order 000, 100, 010, 110, 001, 101, 011, 111.
+    pub fn corner_offsets(&self) -> [usize; 8] {
+        let (x, y) = (1, self.dims[0]);
+        let z = self.dims[0] * self.dims[1];
+        [0, x, y, x + y, z, z + x, z + y, z + x + y]
+    }
+}
+
+/// One sample: the cell it falls in and its position inside the cell.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// Linear index of the cell's corner 000.
+    pub base: usize,
+    /// Exact fractional position in the cell, each in `[0, 1]`.
+    pub frac: [f64; 3],
+    /// Quantised fractions `round(frac·2^q)`, each in `[0, 2^q]`.
+    pub t: [u32; 3],
+}
+
+/// The eight fixed-point corner weights of a sample (order of
+/// [`Grid::corner_offsets`]); they sum to exactly `2^{3q}`.
+pub fn corner_weights(t: [u32; 3], q: u32) -> [u64; 8] {
+    let one = 1u64 << q;
+    let w = |i: usize| [one - u64::from(t[i]), u64::from(t[i])];
+    let (wx, wy, wz) = (w(0), w(1), w(2));
+    let mut out = [0u64; 8];
+    for (k, o) in out.iter_mut().enumerate() {
+        *o = wx[k & 1] * wy[(k >> 1) & 1] * wz[(k >> 2) & 1];
+    }
+    out
+}
+
+/// The eight float corner weights of a sample (no quantisation).
+pub fn corner_weights_f64(frac: [f64; 3]) -> [f64; 8] {
+    let w = |i: usize| [1.0 - frac[i], frac[i]];
+    let (wx, wy, wz) = (w(0), w(1), w(2));
+    let mut out = [0.0; 8];
+    for (k, o) in out.iter_mut().enumerate() {
+        *o = wx[k & 1] * wy[(k >> 1) & 1] * wz[(k >> 2) & 1];
+    }
+    out
+}
+
+/// The samples of the ray through pixel `(px, py)`, front to back, at most
+/// `max_samples` of them.
+///
+/// The ray is transformed into voxel index space (world = (index − (d−1)/2)
+/// · spacing), clipped to the box `[0, d−1]³` there, and sampled every
+/// `view.step` index-space units from the entry point.
+pub fn ray_samples(view: &View, grid: &Grid, px: u32, py: u32, q: u32, max_samples: u32) -> Vec<Sample> {
+    let Some((o, d)) = view.ray(px, py) else {
+        return Vec::new();
+    };
+    let s = DVec3::from(grid.spacing);
+    let half = DVec3::from(grid.dims.map(|v| (v - 1) as f64 / 2.0));
+    let oi = o / s + half;
+    let Some(di) = (d / s).try_normalize() else {
+        return Vec::new();
+    };
+    let hi = DVec3::from(grid.dims.map(|v| (v - 1) as f64));
+    let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+    for a in 0..3 {
+        if di[a].abs() < 1e-12 {
+            if oi[a] < 0.0 || oi[a] > hi[a] {
+                return Vec::new();
+            }
+        } else {
+            let (ta, tb) = ((0.0 - oi[a]) / di[a], (hi[a] - oi[a]) / di[a]);
+            t0 = t0.max(ta.min(tb));
+            t1 = t1.min(ta.max(tb));
+        }
+    }
+    if !(t1 >= t0) {
+        return Vec::new();
+    }
+    let scale = f64::from(1u32 << q);
+    let mut out = Vec::new();
+    let mut k = 0u64;
+    while out.len() < max_samples as usize {
+        let t = t0 + k as f64 * view.step;
+        if t > t1 {
+            break;
+        }
+        k += 1;
+        let p = oi + di * t;
+        let mut base = [0usize; 3];
+        let mut frac = [0.0; 3];
+        let mut tq = [0u32; 3];
+        for a in 0..3 {
+            let pa = p[a].clamp(0.0, hi[a]);
+            let b = (pa.floor() as usize).min(grid.dims[a] - 2);
+            base[a] = b;
+            frac[a] = (pa - b as f64).clamp(0.0, 1.0);
+            tq[a] = (frac[a] * scale).round() as u32;
+        }
+        out.push(Sample {
+            base: base[0] + grid.dims[0] * (base[1] + grid.dims[1] * base[2]),
+            frac,
+            t: tq,
+        });
+    }
+    out
+}
