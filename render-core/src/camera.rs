@@ -54,7 +54,13 @@ impl Camera {
     /// A camera orbiting the volume centre: `azimuth` around the volume's y
     /// axis and `elevation` above its equator (degrees), at `distance`
     /// times the volume's diagonal `extent` from the centre, with y up.
-    pub fn orbit(extent: [f64; 3], azimuth: f64, elevation: f64, distance: f64, projection: Projection) -> Self {
+    pub fn orbit(
+        extent: [f64; 3],
+        azimuth: f64,
+        elevation: f64,
+        distance: f64,
+        projection: Projection,
+    ) -> Self {
         let diag = DVec3::from(extent).length().max(1e-9);
         let (az, el) = (azimuth.to_radians(), elevation.to_radians());
         let dir = DVec3::new(el.cos() * az.sin(), el.sin(), -el.cos() * az.cos());
@@ -78,24 +84,45 @@ impl Camera {
 impl View {
     /// Checks every value a hostile request could abuse.
     pub fn validate(&self) -> Result<()> {
-        if self.width == 0 || self.height == 0 || self.width > MAX_IMAGE_SIDE || self.height > MAX_IMAGE_SIDE {
-            return Err(Error::InvalidView("image sides must be between 1 and 8192 pixels"));
+        if self.width == 0
+            || self.height == 0
+            || self.width > MAX_IMAGE_SIDE
+            || self.height > MAX_IMAGE_SIDE
+        {
+            return Err(Error::InvalidView(
+                "image sides must be between 1 and 8192 pixels",
+            ));
         }
         if !(self.step.is_finite() && self.step >= 0.01 && self.step <= 1000.0) {
-            return Err(Error::InvalidView("step must be between 0.01 and 1000 voxels"));
+            return Err(Error::InvalidView(
+                "step must be between 0.01 and 1000 voxels",
+            ));
         }
         let c = &self.camera;
-        if c.eye.iter().chain(&c.target).chain(&c.up).any(|v| !v.is_finite() || v.abs() > 1e9) {
+        if c.eye
+            .iter()
+            .chain(&c.target)
+            .chain(&c.up)
+            .any(|v| !v.is_finite() || v.abs() > 1e9)
+        {
             return Err(Error::InvalidView("camera vectors must be finite"));
         }
         if c.basis().is_none() {
-            return Err(Error::InvalidView("eye equals target, or up is parallel to the view direction"));
+            return Err(Error::InvalidView(
+                "eye equals target, or up is parallel to the view direction",
+            ));
         }
         match c.projection {
-            Projection::Perspective { fov_y_degrees } if !(fov_y_degrees > 0.1 && fov_y_degrees < 179.0) => {
-                Err(Error::InvalidView("field of view must be between 0.1 and 179 degrees"))
+            Projection::Perspective { fov_y_degrees }
+                if !(fov_y_degrees > 0.1 && fov_y_degrees < 179.0) =>
+            {
+                Err(Error::InvalidView(
+                    "field of view must be between 0.1 and 179 degrees",
+                ))
             }
-            Projection::Orthographic { height } if !(height.is_finite() && height > 0.0 && height < 1e9) => {
+            Projection::Orthographic { height }
+                if !(height.is_finite() && height > 0.0 && height < 1e9) =>
+            {
                 Err(Error::InvalidView("orthographic height must be positive"))
             }
             _ => Ok(()),

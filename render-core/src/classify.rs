@@ -32,7 +32,10 @@ impl Shading {
     /// The text form used in volume metadata: `ambient diffuse lx ly lz`.
     pub fn to_text(&self) -> String {
         let l = self.light;
-        format!("{} {} {} {} {}", self.ambient, self.diffuse, l[0], l[1], l[2])
+        format!(
+            "{} {} {} {} {}",
+            self.ambient, self.diffuse, l[0], l[1], l[2]
+        )
     }
 }
 
@@ -68,12 +71,31 @@ pub fn gradient(v: &ScalarVolume, x: usize, y: usize, z: usize) -> [f32; 3] {
     let s = v.spacing();
     let axis = |i: usize, lo: f32, hi: f32, c: usize| {
         let span = if c == 0 || c + 1 == d[i] { 1.0 } else { 2.0 };
-        if d[i] == 1 { 0.0 } else { (hi - lo) / (span * s[i]) }
+        if d[i] == 1 {
+            0.0
+        } else {
+            (hi - lo) / (span * s[i])
+        }
     };
     [
-        axis(0, v.get_clamped(xi - 1, yi, zi), v.get_clamped(xi + 1, yi, zi), x),
-        axis(1, v.get_clamped(xi, yi - 1, zi), v.get_clamped(xi, yi + 1, zi), y),
-        axis(2, v.get_clamped(xi, yi, zi - 1), v.get_clamped(xi, yi, zi + 1), z),
+        axis(
+            0,
+            v.get_clamped(xi - 1, yi, zi),
+            v.get_clamped(xi + 1, yi, zi),
+            x,
+        ),
+        axis(
+            1,
+            v.get_clamped(xi, yi - 1, zi),
+            v.get_clamped(xi, yi + 1, zi),
+            y,
+        ),
+        axis(
+            2,
+            v.get_clamped(xi, yi, zi - 1),
+            v.get_clamped(xi, yi, zi + 1),
+            z,
+        ),
     ]
 }
 

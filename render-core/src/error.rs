@@ -69,7 +69,10 @@ impl fmt::Display for Error {
                 write!(f, "user {user:?} has no keys at the public cloud")
             }
             Error::NoOpacityKey { user } => {
-                write!(f, "the private cloud holds no opacity key for user {user:?}")
+                write!(
+                    f,
+                    "the private cloud holds no opacity key for user {user:?}"
+                )
             }
             Error::Message(s) => write!(f, "invalid message: {s}"),
             Error::Mismatch(s) => write!(f, "mismatch: {s}"),

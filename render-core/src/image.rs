@@ -41,7 +41,11 @@ pub fn psnr(a: &Image, b: &Image) -> Option<f64> {
         }
     }
     let mse = se / (a.pixels.len() as f64 * 3.0);
-    Some(if mse == 0.0 { f64::INFINITY } else { 10.0 * (255.0 * 255.0 / mse).log10() })
+    Some(if mse == 0.0 {
+        f64::INFINITY
+    } else {
+        10.0 * (255.0 * 255.0 / mse).log10()
+    })
 }
 
 /// `|a − b|` per RGB channel, amplified by `gain`, opaque (`None` if sizes differ).

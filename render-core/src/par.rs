@@ -14,12 +14,3 @@ pub fn map_indexed<T: Send, F: Fn(usize) -> T + Sync + Send>(n: usize, f: F) -> 
 pub fn map_indexed<T: Send, F: Fn(usize) -> T + Sync + Send>(n: usize, f: F) -> Vec<T> {
     (0..n).map(f).collect()
 }
-
-/// Fallible version of [`map_indexed`]: the first error (in index order
-/// when sequential; some error when parallel) is returned.
-pub fn try_map_indexed<T: Send, E: Send, F: Fn(usize) -> Result<T, E> + Sync + Send>(
-    n: usize,
-    f: F,
-) -> Result<Vec<T>, E> {
-    map_indexed(n, f).into_iter().collect()
-}

@@ -24,11 +24,25 @@ pub fn density(p: [f64; 3]) -> f64 {
     let mut v = 0.0;
     for e in &ELLIPSOIDS {
         let (phi, theta, psi) = (e[7].to_radians(), e[8].to_radians(), e[9].to_radians());
-        let (cphi, sphi, cth, sth, cpsi, spsi) =
-            (phi.cos(), phi.sin(), theta.cos(), theta.sin(), psi.cos(), psi.sin());
+        let (cphi, sphi, cth, sth, cpsi, spsi) = (
+            phi.cos(),
+            phi.sin(),
+            theta.cos(),
+            theta.sin(),
+            psi.cos(),
+            psi.sin(),
+        );
         let r = [
-            [cpsi * cphi - cth * sphi * spsi, cpsi * sphi + cth * cphi * spsi, spsi * sth],
-            [-spsi * cphi - cth * sphi * cpsi, -spsi * sphi + cth * cphi * cpsi, cpsi * sth],
+            [
+                cpsi * cphi - cth * sphi * spsi,
+                cpsi * sphi + cth * cphi * spsi,
+                spsi * sth,
+            ],
+            [
+                -spsi * cphi - cth * sphi * cpsi,
+                -spsi * sphi + cth * cphi * cpsi,
+                cpsi * sth,
+            ],
             [sth * sphi, -sth * cphi, cth],
         ];
         let d = [p[0] - e[4], p[1] - e[5], p[2] - e[6]];

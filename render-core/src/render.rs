@@ -107,7 +107,9 @@ pub fn render_float(v: &Classified, view: &View, opts: &RenderOptions) -> Result
         }
         let mut out = [0u8; 4];
         for ch in 0..3 {
-            out[ch] = (sums[ch] + f64::from(opts.background[ch]) * t).round().clamp(0.0, 255.0) as u8;
+            out[ch] = (sums[ch] + f64::from(opts.background[ch]) * t)
+                .round()
+                .clamp(0.0, 255.0) as u8;
         }
         out[3] = (255.0 * (1.0 - t)).round().clamp(0.0, 255.0) as u8;
         out

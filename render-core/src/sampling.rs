@@ -19,10 +19,14 @@ impl Grid {
     /// needs two voxels per axis).
     pub fn new(dims: [usize; 3], spacing: [f32; 3]) -> Result<Self> {
         if dims.iter().any(|d| *d < 2) {
-            return Err(Error::InvalidVolume("rendering needs at least 2 voxels along every axis".into()));
+            return Err(Error::InvalidVolume(
+                "rendering needs at least 2 voxels along every axis".into(),
+            ));
         }
         if dims.iter().any(|d| *d > 1 << 20) {
-            return Err(Error::InvalidVolume("a dimension exceeds 2^20 voxels".into()));
+            return Err(Error::InvalidVolume(
+                "a dimension exceeds 2^20 voxels".into(),
+            ));
         }
         Ok(Self {
             dims,
@@ -85,7 +89,14 @@ pub fn corner_weights_f64(frac: [f64; 3]) -> [f64; 8] {
 /// The ray is transformed into voxel index space (world = (index − (d−1)/2)
 /// · spacing), clipped to the box `[0, d−1]³` there, and sampled every
 /// `view.step` index-space units from the entry point.
-pub fn ray_samples(view: &View, grid: &Grid, px: u32, py: u32, q: u32, max_samples: u32) -> Vec<Sample> {
+pub fn ray_samples(
+    view: &View,
+    grid: &Grid,
+    px: u32,
+    py: u32,
+    q: u32,
+    max_samples: u32,
+) -> Vec<Sample> {
     let Some((o, d)) = view.ray(px, py) else {
         return Vec::new();
     };

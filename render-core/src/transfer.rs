@@ -181,9 +181,12 @@ impl TransferFunction {
 
     /// Parses the text form (see [`TransferFunction::to_text`]).
     pub fn from_text(text: &str) -> Result<Self> {
-        let bad = |line: usize, s: &str| Error::InvalidTransferFunction(format!("line {line}: {s}"));
+        let bad =
+            |line: usize, s: &str| Error::InvalidTransferFunction(format!("line {line}: {s}"));
         if text.len() > 1 << 16 {
-            return Err(Error::InvalidTransferFunction("file larger than 64 KiB".into()));
+            return Err(Error::InvalidTransferFunction(
+                "file larger than 64 KiB".into(),
+            ));
         }
         let mut lines = text
             .lines()
@@ -210,7 +213,8 @@ impl TransferFunction {
                 _ => return Err(bad(i, "unknown keyword")),
             }
         }
-        let (lo, hi) = window.ok_or_else(|| Error::InvalidTransferFunction("no window line".into()))?;
+        let (lo, hi) =
+            window.ok_or_else(|| Error::InvalidTransferFunction("no window line".into()))?;
         Self::new(lo, hi, points)
     }
 }

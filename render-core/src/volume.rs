@@ -80,20 +80,34 @@ impl ScalarVolume {
             )));
         }
         if !spacing.iter().all(|s| s.is_finite() && *s > 0.0) {
-            return Err(Error::InvalidVolume("spacing must be finite and positive".into()));
+            return Err(Error::InvalidVolume(
+                "spacing must be finite and positive".into(),
+            ));
         }
         if let ScalarData::F32(v) = &data {
             if v.iter().any(|x| !x.is_finite()) {
                 return Err(Error::InvalidVolume("non-finite f32 voxel value".into()));
             }
         }
-        Ok(Self { dims, spacing, data })
+        Ok(Self {
+            dims,
+            spacing,
+            data,
+        })
     }
 
     /// For generators whose output is valid by construction.
-    pub(crate) fn from_parts_unchecked(dims: [usize; 3], spacing: [f32; 3], data: ScalarData) -> Self {
+    pub(crate) fn from_parts_unchecked(
+        dims: [usize; 3],
+        spacing: [f32; 3],
+        data: ScalarData,
+    ) -> Self {
         debug_assert_eq!(dims[0] * dims[1] * dims[2], data.len());
-        Self { dims, spacing, data }
+        Self {
+            dims,
+            spacing,
+            data,
+        }
     }
 
     /// Voxels along x, y, z.

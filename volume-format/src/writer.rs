@@ -221,13 +221,15 @@ impl Drop for VolumeWriter {
 /// `f(first_voxel, records_in, records_out)` fills the output records of
 /// each chunk (`records_out` is zeroed, `record_bytes` per voxel).
 /// `progress(done, total)` is called after each chunk. Memory: two chunks.
-pub fn transform(
+/// `f` may fail with its own error type, which then aborts the transform
+/// (leaving no output file).
+pub fn transform<E: From<Error>>(
     input: &crate::VolumeView<'_>,
     path: &Path,
     header: &Header,
-    mut f: impl FnMut(u64, &[u8], &mut [u8]) -> Result<()>,
+    mut f: impl FnMut(u64, &[u8], &mut [u8]) -> std::result::Result<(), E>,
     mut progress: impl FnMut(u64, u64),
-) -> Result<()> {
+) -> std::result::Result<(), E> {
     let ih = input.header();
     if ih.dims != header.dims
         || ih.layout != header.layout
@@ -236,7 +238,8 @@ pub fn transform(
         return Err(Error::WrongKind {
             expected: "file of the same dimensions, layout and modulus size",
             found: "different one",
-        });
+        }
+        .into());
     }
     let mut w = VolumeWriter::create(path, header)?;
     let g = *input.geometry();
@@ -252,5 +255,5 @@ pub fn transform(
         }
         progress(c + 1, g.chunks);
     }
-    w.finish()
+    Ok(w.finish()?)
 }

@@ -109,7 +109,7 @@ fn reencryption_streams_one_file_into_another() {
             &view,
             &dst,
             &header,
-            |first, input, output| {
+            |first, input, output| -> crypt3d_format::Result<()> {
                 for (j, (i, o)) in input
                     .chunks_exact(rb)
                     .zip(output.chunks_exact_mut(rb))

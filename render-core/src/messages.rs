@@ -1,0 +1,362 @@
+//! The messages between the parties, versioned and validated.
+//!
+//! Each message is `magic (4) ‖ version (u16 LE) ‖ postcard body`. Decoding
+//! refuses a wrong magic, an unknown version, an input above the caller's
+//! size limit, and bodies whose lengths disagree (samples vs ray lengths,
+//! pixels vs image size). Ciphertext bytes are validated as group elements
+//! by the party that uses them, against the parameters the message names.
+
+use crypt3d_core::{Fingerprint, FixedPoint};
+use serde::{Deserialize, Serialize, de::DeserializeOwned};
+
+use crate::{Error, Result, View};
+
+/// Version of every message format below.
+pub const MESSAGE_VERSION: u16 = 1;
+
+/// Most bytes a render request may have.
+pub const MAX_REQUEST_BYTES: usize = 64 << 10;
+
+/// Randomness layout of the rendered volume, as messages carry it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum MessageLayout {
+    /// One `e1` per instance; samples and pixels carry only `e2`.
+    SharedE1,
+    /// Every sample and pixel carries its own `e1`.
+    PerVoxelE1,
+}
+
+impl From<crypt3d_format::Layout> for MessageLayout {
+    fn from(l: crypt3d_format::Layout) -> Self {
+        match l {
+            crypt3d_format::Layout::SharedE1 => MessageLayout::SharedE1,
+            crypt3d_format::Layout::PerVoxelE1 => MessageLayout::PerVoxelE1,
+        }
+    }
+}
+
+/// Image user → public cloud: render this volume from this view for me.
+#[derive(Clone, PartialEq, Serialize, Deserialize)]
+pub struct RenderRequest {
+    /// The requesting user's id.
+    pub user: String,
+    /// Fresh random id binding the partial render and image to this request.
+    pub request_id: [u8; 16],
+    /// The view.
+    pub view: View,
+    /// The ray permutation seed (the public cloud sees positions anyway; the
+    /// private cloud must never get it).
+    pub seed: [u8; 32],
+    /// Fingerprints of the colour and opacity params the user holds keys
+    /// for: a request for a volume under other keys is refused before work.
+    pub fingerprints: [Fingerprint; 2],
+}
+
+impl core::fmt::Debug for RenderRequest {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("RenderRequest")
+            .field("user", &self.user)
+            .field("view", &self.view)
+            .field("seed", &"<redacted>")
+            .finish_non_exhaustive()
+    }
+}
+
+/// Public cloud → private cloud: pre-decrypted samples of each ray, rays in
+/// permuted order, no coordinates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PartialRender {
+    /// The user the samples were pre-decrypted for.
+    pub user: String,
+    /// The request this answers.
+    pub request_id: [u8; 16],
+    /// Bits of `n`.
+    pub modulus_bits: u32,
+    /// Randomness layout.
+    pub layout: MessageLayout,
+    /// Fixed-point parameters.
+    pub fixed: FixedPoint,
+    /// Public params `n ‖ g` of the colour and opacity instances.
+    pub params: [Vec<u8>; 2],
+    /// Shared layout: the `e1`-part common to every sample of each instance
+    /// (`e1^{2^{3q}}`); empty in the per-voxel layout.
+    pub sample_e1: [Vec<u8>; 2],
+    /// Image width (rays = width × height).
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Samples in each permuted ray.
+    pub ray_lengths: Vec<u32>,
+    /// All samples, ray after ray: per sample `e2_C ‖ e2_A` (shared) or
+    /// `e1_C ‖ e2_C ‖ e1_A ‖ e2_A` (per-voxel), fixed-width little-endian.
+    #[serde(with = "serde_bytes_vec")]
+    pub samples: Vec<u8>,
+}
+
+/// Private cloud → image user: composited colour ciphertexts and plaintext
+/// transmittance per permuted pixel.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EncryptedImage {
+    /// The user the image is for.
+    pub user: String,
+    /// The request this answers.
+    pub request_id: [u8; 16],
+    /// Bits of `n`.
+    pub modulus_bits: u32,
+    /// Randomness layout.
+    pub layout: MessageLayout,
+    /// Fixed-point parameters.
+    pub fixed: FixedPoint,
+    /// Public params `n ‖ g` of the colour instance.
+    pub colour_params: Vec<u8>,
+    /// Shared layout: the colour `e1`-part of one sample (`e1^{2^{3q}}`).
+    pub sample_e1: Vec<u8>,
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Per permuted pixel: `e2` (shared) or `e1 ‖ e2` (per-voxel).
+    #[serde(with = "serde_bytes_vec")]
+    pub pixels: Vec<u8>,
+    /// Shared layout: per permuted pixel, `K = Σ weights` (the pixel's
+    /// `e1`-part is `sample_e1^K`); empty in the per-voxel layout.
+    pub weight_sums: Vec<u64>,
+    /// Per permuted pixel, the remaining transmittance `T`.
+    pub transmittance: Vec<u64>,
+}
+
+mod serde_bytes_vec {
+    use serde::{Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[u8], s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_bytes(v)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<u8>, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = Vec<u8>;
+            fn expecting(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+                f.write_str("bytes")
+            }
+            fn visit_bytes<E: serde::de::Error>(self, v: &[u8]) -> Result<Vec<u8>, E> {
+                Ok(v.to_vec())
+            }
+            fn visit_byte_buf<E: serde::de::Error>(self, v: Vec<u8>) -> Result<Vec<u8>, E> {
+                Ok(v)
+            }
+        }
+        d.deserialize_bytes(V)
+    }
+}
+
+/// A message type with its magic and validation.
+pub trait Message: Serialize + DeserializeOwned {
+    /// The four bytes that start an encoding of this message.
+    const MAGIC: [u8; 4];
+    /// What the message is called in errors.
+    const NAME: &'static str;
+    /// Checks the consistency of the decoded fields.
+    fn validate(&self) -> Result<()>;
+
+    /// `magic ‖ version ‖ postcard body`.
+    fn encode(&self) -> Result<Vec<u8>> {
+        let mut out = Vec::with_capacity(64);
+        out.extend_from_slice(&Self::MAGIC);
+        out.extend_from_slice(&MESSAGE_VERSION.to_le_bytes());
+        postcard::to_io(self, &mut out)
+            .map_err(|e| Error::Message(format!("{}: encoding failed: {e}", Self::NAME)))?;
+        Ok(out)
+    }
+
+    /// Decodes and validates, refusing inputs above `max_bytes`.
+    fn decode(bytes: &[u8], max_bytes: usize) -> Result<Self> {
+        let m = |s: String| Error::Message(format!("{}: {s}", Self::NAME));
+        if bytes.len() > max_bytes {
+            return Err(m(format!(
+                "{} bytes exceed the limit of {max_bytes}",
+                bytes.len()
+            )));
+        }
+        if bytes.len() < 6 {
+            return Err(m("truncated header".into()));
+        }
+        if bytes[..4] != Self::MAGIC {
+            return Err(m("wrong magic: not this kind of message".into()));
+        }
+        let version = u16::from_le_bytes([bytes[4], bytes[5]]);
+        if version != MESSAGE_VERSION {
+            return Err(m(format!(
+                "unsupported version {version} (this build speaks {MESSAGE_VERSION})"
+            )));
+        }
+        let (msg, rest): (Self, &[u8]) = postcard::take_from_bytes(&bytes[6..])
+            .map_err(|e| m(format!("malformed body: {e}")))?;
+        if !rest.is_empty() {
+            return Err(m(format!("{} trailing bytes", rest.len())));
+        }
+        msg.validate()?;
+        Ok(msg)
+    }
+}
+
+fn element_bytes(modulus_bits: u32) -> Result<usize> {
+    match modulus_bits {
+        1024 | 2048 | 3072 => Ok((modulus_bits / 4) as usize),
+        _ => Err(Error::Message(
+            "modulus_bits must be 1024, 2048 or 3072".into(),
+        )),
+    }
+}
+
+fn check_fixed(fp: &FixedPoint) -> Result<()> {
+    let ok = (1..=16).contains(&fp.weight_bits)
+        && (1..=32).contains(&fp.transmittance_bits)
+        && fp.max_samples >= 1;
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::Message("fixed-point parameters out of range".into()))
+    }
+}
+
+fn check_user(user: &str) -> Result<()> {
+    if user.is_empty() || user.len() > 256 {
+        return Err(Error::Message("user id must be 1 to 256 bytes".into()));
+    }
+    Ok(())
+}
+
+fn pixel_count(width: u32, height: u32) -> Result<usize> {
+    if width == 0 || height == 0 || width > crate::MAX_IMAGE_SIDE || height > crate::MAX_IMAGE_SIDE
+    {
+        return Err(Error::Message("image size out of range".into()));
+    }
+    Ok(width as usize * height as usize)
+}
+
+impl Message for RenderRequest {
+    const MAGIC: [u8; 4] = *b"3DRQ";
+    const NAME: &'static str = "render request";
+    fn validate(&self) -> Result<()> {
+        check_user(&self.user)?;
+        self.view.validate()
+    }
+}
+
+impl PartialRender {
+    /// Elements per sample: 2 (shared) or 4 (per-voxel).
+    pub fn elements_per_sample(&self) -> usize {
+        match self.layout {
+            MessageLayout::SharedE1 => 2,
+            MessageLayout::PerVoxelE1 => 4,
+        }
+    }
+
+    /// Bytes of one element.
+    pub fn element_bytes(&self) -> usize {
+        (self.modulus_bits / 4) as usize
+    }
+}
+
+impl Message for PartialRender {
+    const MAGIC: [u8; 4] = *b"3DPR";
+    const NAME: &'static str = "partial render";
+    fn validate(&self) -> Result<()> {
+        check_user(&self.user)?;
+        let eb = element_bytes(self.modulus_bits)?;
+        check_fixed(&self.fixed)?;
+        let n = pixel_count(self.width, self.height)?;
+        if self.params.iter().any(|p| p.len() != eb / 2 * 3) {
+            return Err(Error::Message(
+                "partial render: params of the wrong size".into(),
+            ));
+        }
+        let want_e1 = match self.layout {
+            MessageLayout::SharedE1 => eb,
+            MessageLayout::PerVoxelE1 => 0,
+        };
+        if self.sample_e1.iter().any(|e| e.len() != want_e1) {
+            return Err(Error::Message(
+                "partial render: sample e1 of the wrong size".into(),
+            ));
+        }
+        if self.ray_lengths.len() != n {
+            return Err(Error::Message(
+                "partial render: ray count differs from the image size".into(),
+            ));
+        }
+        let mut total = 0u64;
+        for l in &self.ray_lengths {
+            if *l > self.fixed.max_samples {
+                return Err(Error::Message(
+                    "partial render: a ray exceeds max_samples".into(),
+                ));
+            }
+            total += u64::from(*l);
+        }
+        let per = (self.elements_per_sample() * eb) as u64;
+        if total.checked_mul(per) != Some(self.samples.len() as u64) {
+            return Err(Error::Message(
+                "partial render: sample bytes disagree with ray lengths".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl EncryptedImage {
+    /// Bytes per pixel ciphertext.
+    pub fn pixel_bytes(&self) -> usize {
+        let eb = (self.modulus_bits / 4) as usize;
+        match self.layout {
+            MessageLayout::SharedE1 => eb,
+            MessageLayout::PerVoxelE1 => 2 * eb,
+        }
+    }
+}
+
+impl Message for EncryptedImage {
+    const MAGIC: [u8; 4] = *b"3DEI";
+    const NAME: &'static str = "encrypted image";
+    fn validate(&self) -> Result<()> {
+        check_user(&self.user)?;
+        let eb = element_bytes(self.modulus_bits)?;
+        check_fixed(&self.fixed)?;
+        let n = pixel_count(self.width, self.height)?;
+        if self.colour_params.len() != eb / 2 * 3 {
+            return Err(Error::Message(
+                "encrypted image: params of the wrong size".into(),
+            ));
+        }
+        let (want_e1, want_k) = match self.layout {
+            MessageLayout::SharedE1 => (eb, n),
+            MessageLayout::PerVoxelE1 => (0, 0),
+        };
+        if self.sample_e1.len() != want_e1 || self.weight_sums.len() != want_k {
+            return Err(Error::Message(
+                "encrypted image: e1 data of the wrong size".into(),
+            ));
+        }
+        if self.pixels.len() as u64 != n as u64 * self.pixel_bytes() as u64
+            || self.transmittance.len() != n
+        {
+            return Err(Error::Message(
+                "encrypted image: pixel data disagrees with the image size".into(),
+            ));
+        }
+        let full = 1u64 << self.fixed.transmittance_bits;
+        if self.transmittance.iter().any(|t| *t > full) {
+            return Err(Error::Message(
+                "encrypted image: transmittance above 2^f".into(),
+            ));
+        }
+        let k_max = full.saturating_mul(u64::from(self.fixed.max_samples));
+        if self.weight_sums.iter().any(|k| *k > k_max) {
+            return Err(Error::Message(
+                "encrypted image: weight sum above its bound".into(),
+            ));
+        }
+        Ok(())
+    }
+}

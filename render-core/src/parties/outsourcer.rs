@@ -1,0 +1,92 @@
+//! Volume Outsourcer: encrypt V′ (first stage).
+
+use std::path::Path;
+
+use crypt3d_core::{
+    Element, FixedPoint, Packing, ParamsBundle, SharedEncryptor, UserKeyBundle, crypto_bigint::Uint,
+};
+use crypt3d_format::{Header, Layout, Stage, VolumeWriter, VoxelCiphertexts};
+use rand_core::CryptoRng;
+
+use crate::{Classified, Error, Result};
+
+/// The exponent of a sample's `e1`-part in the shared layout: trilinear
+/// weights sum to exactly `2^{3q}`, so every sample's `e1`-part is
+/// `e1^{2^{3q}}`.
+pub fn sample_e1_exponent(fp: &FixedPoint) -> (u64, u32) {
+    let bits = 3 * fp.weight_bits;
+    (1u64 << bits, bits + 1)
+}
+
+/// Encrypts V′ under the owner's user-side keys and writes a
+/// user-encrypted volume file: colour packed in one plaintext
+/// (`C̃_R + C̃_G·2^w + C̃_B·2^{2w}`), opacity in its own.
+///
+/// `layout` picks shared-e1 (one `r` per instance per volume: the paper's
+/// layout, which leaks plaintext differences) or per-voxel-e1 (fresh `r`
+/// per voxel: semantically secure, twice the size, about 10⁴ times the
+/// encryption work). `progress(done, total)` is called every 4096 voxels.
+#[allow(clippy::too_many_arguments)]
+pub fn encrypt_volume<const H: usize, const L: usize, const W: usize, R: CryptoRng>(
+    v: &Classified,
+    params: &ParamsBundle<H, L>,
+    keys: &UserKeyBundle<W>,
+    owner: &str,
+    layout: Layout,
+    fixed: &FixedPoint,
+    slot_bits: u32,
+    path: &Path,
+    rng: &mut R,
+    mut progress: impl FnMut(u64, u64),
+) -> Result<()> {
+    let packing = Packing::for_pipeline(fixed, slot_bits, Uint::<H>::BITS)?;
+    let dims = v.dims.map(|d| u32::try_from(d).unwrap_or(u32::MAX));
+    if dims.iter().zip(v.dims).any(|(a, b)| *a as usize != b) {
+        return Err(Error::InvalidVolume(
+            "dimension does not fit 32 bits".into(),
+        ));
+    }
+    let shared = match layout {
+        Layout::SharedE1 => Some((
+            SharedEncryptor::new(&params.colour, &keys.colour, rng)?,
+            SharedEncryptor::new(&params.opacity, &keys.opacity, rng)?,
+        )),
+        Layout::PerVoxelE1 => None,
+    };
+    let e1s: Option<[Element<L>; 2]> = shared.as_ref().map(|(c, o)| [*c.e1(), *o.e1()]);
+    let header = Header::for_volume(
+        dims,
+        v.spacing,
+        Stage::UserEncrypted,
+        owner,
+        params,
+        e1s,
+        fixed,
+        &packing,
+    )?;
+    let mut w = VolumeWriter::create(path, &header)?;
+    let mut rec = vec![0u8; header.record_bytes()];
+    let total = v.voxels.len() as u64;
+    for (i, vox) in v.voxels.iter().enumerate() {
+        let colour: Uint<H> =
+            packing.pack([u64::from(vox[0]), u64::from(vox[1]), u64::from(vox[2])])?;
+        let opacity = Uint::<H>::from_u64(u64::from(vox[3]));
+        let cts = match &shared {
+            Some((c, o)) => VoxelCiphertexts::Shared {
+                colour: c.encrypt_e2(&colour)?,
+                opacity: o.encrypt_e2(&opacity)?,
+            },
+            None => VoxelCiphertexts::PerVoxel {
+                colour: params.colour.encrypt(&colour, &keys.colour, rng)?,
+                opacity: params.opacity.encrypt(&opacity, &keys.opacity, rng)?,
+            },
+        };
+        cts.write_record(&mut rec)?;
+        w.write_record(&rec)?;
+        if (i + 1) % 4096 == 0 || i as u64 + 1 == total {
+            progress(i as u64 + 1, total);
+        }
+    }
+    w.finish()?;
+    Ok(())
+}

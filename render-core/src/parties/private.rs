@@ -1,0 +1,182 @@
+//! Private Cloud Server: decrypts sample opacities with the user's opacity
+//! key and composites the encrypted colours along each (permuted) ray.
+
+use std::collections::BTreeMap;
+
+use crypt3d_core::{Ciphertext, Element, Params, UserKey, crypto_bigint::Uint};
+
+use super::{element, put};
+use crate::{
+    Compositor, Error, Result,
+    messages::{EncryptedImage, MessageLayout, PartialRender},
+    par,
+};
+
+/// The opacity user-side keys the KMA gave the private cloud, by user.
+#[derive(Debug, Clone, Default)]
+pub struct PrivateCloud<const W: usize> {
+    keys: BTreeMap<String, UserKey<W>>,
+}
+
+/// Converts a decrypted opacity sample to `u64`, refusing values above `M`.
+fn opacity_value<const H: usize>(a: &Uint<H>, max: u64) -> Result<u64> {
+    let words = a.as_words();
+    if words.iter().skip(1).any(|w| *w != 0) || words[0] > max {
+        return Err(Error::Message(
+            "partial render: opacity sample out of range".into(),
+        ));
+    }
+    Ok(words[0])
+}
+
+impl<const W: usize> PrivateCloud<W> {
+    /// A private cloud holding no keys.
+    pub fn new() -> Self {
+        Self {
+            keys: BTreeMap::new(),
+        }
+    }
+
+    /// Stores `user`'s opacity user-side key (replacing any previous one).
+    pub fn insert(&mut self, user: &str, opacity_key: UserKey<W>) {
+        self.keys.insert(user.into(), opacity_key);
+    }
+
+    /// Deletes `user`'s opacity key (revocation at the private cloud).
+    pub fn remove(&mut self, user: &str) -> bool {
+        self.keys.remove(user).is_some()
+    }
+
+    /// Whether the cloud holds a key for `user`.
+    pub fn has(&self, user: &str) -> bool {
+        self.keys.contains_key(user)
+    }
+
+    /// The stored keys, for persistence.
+    pub fn keys(&self) -> impl Iterator<Item = (&str, &UserKey<W>)> {
+        self.keys.iter().map(|(k, v)| (k.as_str(), v))
+    }
+
+    /// Composition: decrypt each sample's opacity, composite front to back
+    /// in exact integers, and combine the encrypted colours with the
+    /// compositing weights `Π_s E(C_s)^{T_s}`.
+    pub fn finish<const H: usize, const L: usize>(
+        &self,
+        pr: &PartialRender,
+    ) -> Result<EncryptedImage> {
+        let key = self.keys.get(&pr.user).ok_or_else(|| Error::NoOpacityKey {
+            user: pr.user.clone(),
+        })?;
+        if pr.modulus_bits != Params::<H, L>::MODULUS_BITS {
+            return Err(Error::Mismatch(
+                "partial render modulus size differs from the keys'",
+            ));
+        }
+        let pc = Params::<H, L>::from_bytes(&pr.params[0])?;
+        let po = Params::<H, L>::from_bytes(&pr.params[1])?;
+        if key.fingerprint() != po.fingerprint() {
+            return Err(Error::Mismatch(
+                "the opacity key does not belong to this render's volume",
+            ));
+        }
+        let fixed = pr.fixed;
+        let m = 255u64 << (3 * fixed.weight_bits);
+        let tbits = fixed.transmittance_bits + 1;
+        let eb = pr.element_bytes();
+        let per = pr.elements_per_sample() * eb;
+        let shared = match pr.layout {
+            MessageLayout::SharedE1 => {
+                let e1o = element(&po, &pr.sample_e1[1], "opacity sample e1")?;
+                element(&pc, &pr.sample_e1[0], "colour sample e1")?;
+                Some(po.decryption_factor(&e1o, key)?)
+            }
+            MessageLayout::PerVoxelE1 => None,
+        };
+        let mut starts = Vec::with_capacity(pr.ray_lengths.len());
+        let mut acc = 0usize;
+        for l in &pr.ray_lengths {
+            starts.push(acc);
+            acc += *l as usize * per;
+        }
+        let pixel_bytes = match pr.layout {
+            MessageLayout::SharedE1 => eb,
+            MessageLayout::PerVoxelE1 => 2 * eb,
+        };
+        let results = par::map_indexed(pr.ray_lengths.len(), |r| -> Result<(Vec<u8>, u64, u64)> {
+            let n = pr.ray_lengths[r] as usize;
+            let bytes = &pr.samples[starts[r]..starts[r] + n * per];
+            let mut comp = Compositor::new(&fixed);
+            let mut e2_terms: Vec<(Element<L>, u64)> = Vec::new();
+            let mut e1_terms: Vec<(Element<L>, u64)> = Vec::new();
+            let mut k = 0u64;
+            for s in bytes.chunks_exact(per) {
+                if comp.is_opaque() {
+                    break;
+                }
+                let el =
+                    |i: usize, p: &Params<H, L>| element(p, &s[i * eb..(i + 1) * eb], "sample");
+                let (a, colour) = match &shared {
+                    Some(dec) => {
+                        let a = po.decrypt_with_factor(&el(1, &po)?, dec)?;
+                        (a, (None, el(0, &pc)?))
+                    }
+                    None => {
+                        let co = Ciphertext::new(el(2, &po)?, el(3, &po)?);
+                        let a = po.decrypt(&co, key)?;
+                        (a, (Some(el(0, &pc)?), el(1, &pc)?))
+                    }
+                };
+                let w = comp.absorb(opacity_value(&a, m)?);
+                if w > 0 {
+                    e2_terms.push((colour.1, w));
+                    if let Some(e1) = colour.0 {
+                        e1_terms.push((e1, w));
+                    }
+                    k += w;
+                }
+            }
+            let prod = |t: &[(Element<L>, u64)]| -> Result<Element<L>> {
+                if t.is_empty() {
+                    Ok(Element::ONE)
+                } else {
+                    Ok(pc.multi_pow_bounded_slice(t, tbits)?)
+                }
+            };
+            let mut px = vec![0u8; pixel_bytes];
+            match pr.layout {
+                MessageLayout::SharedE1 => put(&prod(&e2_terms)?, &mut px)?,
+                MessageLayout::PerVoxelE1 => {
+                    put(&prod(&e1_terms)?, &mut px[..eb])?;
+                    put(&prod(&e2_terms)?, &mut px[eb..])?;
+                }
+            }
+            Ok((px, k, comp.transmittance()))
+        });
+        let n = results.len();
+        let mut pixels = Vec::with_capacity(n * pixel_bytes);
+        let mut weight_sums = Vec::new();
+        let mut transmittance = Vec::with_capacity(n);
+        for r in results {
+            let (px, k, t) = r?;
+            pixels.extend_from_slice(&px);
+            if shared.is_some() {
+                weight_sums.push(k);
+            }
+            transmittance.push(t);
+        }
+        Ok(EncryptedImage {
+            user: pr.user.clone(),
+            request_id: pr.request_id,
+            modulus_bits: pr.modulus_bits,
+            layout: pr.layout,
+            fixed,
+            colour_params: pr.params[0].clone(),
+            sample_e1: pr.sample_e1[0].clone(),
+            width: pr.width,
+            height: pr.height,
+            pixels,
+            weight_sums,
+            transmittance,
+        })
+    }
+}

@@ -1,0 +1,328 @@
+//! Public Cloud Server: stores (re-encrypts) volumes, checks access, casts
+//! rays and interpolates on ciphertexts, pre-decrypts, permutes rays.
+
+use std::{collections::BTreeSet, path::Path};
+
+use crypt3d_core::{
+    Element, Error as CryptoError, Factor, KeyStore, ParamsBundle, ServerKeyBundle,
+};
+use crypt3d_format::{Layout, Stage, VolumeView, VoxelCiphertexts, decode_record, transform};
+use serde::{Deserialize, Serialize};
+
+use super::{put, sample_e1_exponent};
+use crate::{
+    Error, Result,
+    messages::{MessageLayout, PartialRender, RenderRequest},
+    par,
+    permutation::{PermutationSeed, permutation},
+    sampling::{Grid, corner_weights, ray_samples},
+};
+
+/// Who may render a volume (the Policy Store's entry for it).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AccessPolicy {
+    allowed: BTreeSet<String>,
+}
+
+impl AccessPolicy {
+    /// An empty policy: nobody may render.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Allows `user` to render.
+    pub fn allow(&mut self, user: &str) {
+        self.allowed.insert(user.into());
+    }
+
+    /// Withdraws `user`'s permission.
+    pub fn deny(&mut self, user: &str) {
+        self.allowed.remove(user);
+    }
+
+    /// Whether `user` may render.
+    pub fn allows(&self, user: &str) -> bool {
+        self.allowed.contains(user)
+    }
+
+    /// The users allowed, in order.
+    pub fn users(&self) -> impl Iterator<Item = &str> {
+        self.allowed.iter().map(String::as_str)
+    }
+}
+
+fn user_keys<'k, const W: usize>(
+    keys: &'k KeyStore<W>,
+    user: &str,
+) -> Result<&'k ServerKeyBundle<W>> {
+    keys.get(user).map_err(|e| match e {
+        CryptoError::RevokedUser => Error::Revoked { user: user.into() },
+        _ => Error::UnknownUser { user: user.into() },
+    })
+}
+
+/// `ServerReEnc` of a whole user-encrypted volume into a server-encrypted
+/// file (the store step), streamed chunk by chunk with the owner's
+/// server-side keys. In the shared layout each instance's re-encryption
+/// factor is computed once and every record costs two multiplications.
+pub fn store_volume<const H: usize, const L: usize, const W: usize>(
+    input: &VolumeView<'_>,
+    keys: &KeyStore<W>,
+    path: &Path,
+    progress: impl FnMut(u64, u64),
+) -> Result<()> {
+    let h = input.header();
+    if h.stage != Stage::UserEncrypted {
+        return Err(Error::WrongStage {
+            expected: Stage::UserEncrypted.name(),
+            found: h.stage.name(),
+        });
+    }
+    let params: ParamsBundle<H, L> = h.params_bundle()?;
+    let sk = user_keys(keys, &h.owner)?;
+    h.check_keys(&params, [sk.colour.fingerprint(), sk.opacity.fingerprint()])?;
+    let factors: Option<(Factor<L>, Factor<L>)> = match h.layout {
+        Layout::SharedE1 => {
+            let [e1c, e1o] = h.shared_e1(&params)?;
+            Some((
+                params.colour.reencryption_factor(&e1c, &sk.colour)?,
+                params.opacity.reencryption_factor(&e1o, &sk.opacity)?,
+            ))
+        }
+        Layout::PerVoxelE1 => None,
+    };
+    let mut out_header = h.clone();
+    out_header.stage = Stage::ServerEncrypted;
+    let layout = h.layout;
+    let rb = input.geometry().record_bytes as usize;
+    transform(
+        input,
+        path,
+        &out_header,
+        |first, data, out| -> Result<()> {
+            let n = data.len() / rb;
+            let recs = par::map_indexed(n, |j| -> Result<Vec<u8>> {
+                let idx = first + j as u64;
+                let v = decode_record(layout, &params, &data[j * rb..(j + 1) * rb], idx)?;
+                let r = match (v, &factors) {
+                    (VoxelCiphertexts::Shared { colour, opacity }, Some((fc, fo))) => {
+                        VoxelCiphertexts::Shared {
+                            colour: fc.apply(&colour),
+                            opacity: fo.apply(&opacity),
+                        }
+                    }
+                    (VoxelCiphertexts::PerVoxel { colour, opacity }, _) => {
+                        VoxelCiphertexts::PerVoxel {
+                            colour: params.colour.reencrypt(&colour, &sk.colour)?,
+                            opacity: params.opacity.reencrypt(&opacity, &sk.opacity)?,
+                        }
+                    }
+                    (VoxelCiphertexts::Shared { .. }, None) => {
+                        return Err(Error::Mismatch("shared record without shared e1"));
+                    }
+                };
+                let mut buf = vec![0u8; rb];
+                r.write_record(&mut buf)?;
+                Ok(buf)
+            });
+            for (j, r) in recs.into_iter().enumerate() {
+                out[j * rb..(j + 1) * rb].copy_from_slice(&r?);
+            }
+            Ok(())
+        },
+        progress,
+    )?;
+    Ok(())
+}
+
+/// The public cloud's view of one stored volume: the server-encrypted file,
+/// the Key Store and the volume's access policy.
+#[derive(Debug)]
+pub struct PublicCloud<'a, const H: usize, const L: usize, const W: usize> {
+    volume: &'a VolumeView<'a>,
+    params: ParamsBundle<H, L>,
+    shared_e1: Option<[Element<L>; 2]>,
+    keys: &'a KeyStore<W>,
+    policy: &'a AccessPolicy,
+    grid: Grid,
+}
+
+impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W> {
+    /// Binds a stored (server-encrypted) volume to the key and policy stores.
+    pub fn new(
+        volume: &'a VolumeView<'a>,
+        keys: &'a KeyStore<W>,
+        policy: &'a AccessPolicy,
+    ) -> Result<Self> {
+        let h = volume.header();
+        if h.stage != Stage::ServerEncrypted {
+            return Err(Error::WrongStage {
+                expected: Stage::ServerEncrypted.name(),
+                found: h.stage.name(),
+            });
+        }
+        let params = h.params_bundle()?;
+        let shared_e1 = match h.layout {
+            Layout::SharedE1 => Some(h.shared_e1(&params)?),
+            Layout::PerVoxelE1 => None,
+        };
+        let grid = Grid::new(h.dims.map(|d| d as usize), h.spacing)?;
+        Ok(Self {
+            volume,
+            params,
+            shared_e1,
+            keys,
+            policy,
+            grid,
+        })
+    }
+
+    /// The volume's public params.
+    pub fn params(&self) -> &ParamsBundle<H, L> {
+        &self.params
+    }
+
+    /// Ray-dependent rendering for one request: access check, ray casting,
+    /// interpolation on ciphertexts, pre-decryption for the requesting
+    /// user, ray permutation.
+    pub fn render(&self, req: &RenderRequest) -> Result<PartialRender> {
+        let user = req.user.as_str();
+        if !self.policy.allows(user) {
+            return Err(Error::Unauthorized { user: user.into() });
+        }
+        let sk = user_keys(self.keys, user)?;
+        self.volume
+            .header()
+            .check_keys(&self.params, req.fingerprints)
+            .map_err(|_| Error::Mismatch("the request's keys do not belong to this volume"))?;
+        self.volume.header().check_keys(
+            &self.params,
+            [sk.colour.fingerprint(), sk.opacity.fingerprint()],
+        )?;
+        let view = req.view;
+        view.validate()?;
+        let h = self.volume.header();
+        let fixed = h.fixed_point();
+        let q = fixed.weight_bits;
+        let (k, kbits) = sample_e1_exponent(&fixed);
+        let eb = Element::<L>::BYTES;
+        let (pc, po) = (&self.params.colour, &self.params.opacity);
+
+        // Shared layout: the pre-decryption factors of a sample's e1-part,
+        // (e1^{2^{3q}})^{-x_{j2}}, once per request.
+        let shared = match self.shared_e1 {
+            Some([e1c, e1o]) => {
+                let fc = pc
+                    .predecryption_factor(&e1c, &sk.colour)?
+                    .pow_bounded(k, kbits)?;
+                let fo = po
+                    .predecryption_factor(&e1o, &sk.opacity)?
+                    .pow_bounded(k, kbits)?;
+                let ec = pc.pow_element_bounded(&e1c, k, kbits)?;
+                let eo = po.pow_element_bounded(&e1o, k, kbits)?;
+                Some((fc, fo, ec, eo))
+            }
+            None => None,
+        };
+        let per_sample = if shared.is_some() { 2 } else { 4 } * eb;
+        let perm = permutation(view.pixels(), &PermutationSeed(req.seed));
+        let off = self.grid.corner_offsets();
+        let layout = h.layout;
+        let rays = par::map_indexed(perm.len(), |slot| -> Result<Vec<u8>> {
+            let pixel = perm[slot] as usize;
+            let (px, py) = crate::render::pixel_xy(&view, pixel);
+            let samples = ray_samples(&view, &self.grid, px, py, q, fixed.max_samples);
+            let mut out = vec![0u8; samples.len() * per_sample];
+            for (s, slot_bytes) in samples.iter().zip(out.chunks_exact_mut(per_sample)) {
+                let w = corner_weights(s.t, q);
+                let mut corners = Vec::with_capacity(8);
+                for (c, o) in off.iter().enumerate() {
+                    let idx = (s.base + o) as u64;
+                    let rec = self.volume.record(idx)?;
+                    corners.push((decode_record(layout, &self.params, rec, idx)?, w[c]));
+                }
+                match &shared {
+                    Some((fc, fo, _, _)) => {
+                        let terms = |pick: fn(&VoxelCiphertexts<L>) -> Element<L>| -> [(Element<L>, u64); 8] {
+                            core::array::from_fn(|c| (pick(&corners[c].0), corners[c].1))
+                        };
+                        let ec = pc.multi_pow_bounded(&terms(colour_e2), kbits)?;
+                        let eo = po.multi_pow_bounded(&terms(opacity_e2), kbits)?;
+                        put(&fc.apply(&ec), &mut slot_bytes[..eb])?;
+                        put(&fo.apply(&eo), &mut slot_bytes[eb..])?;
+                    }
+                    None => {
+                        let cts = |pick: fn(&VoxelCiphertexts<L>) -> Option<crypt3d_core::Ciphertext<L>>| {
+                            let mut arr = [(crypt3d_core::Ciphertext::new(Element::ONE, Element::ONE), 0u64); 8];
+                            for (a, (v, wgt)) in arr.iter_mut().zip(&corners) {
+                                *a = (pick(v).ok_or(Error::Mismatch("record layout"))?, *wgt);
+                            }
+                            Ok::<_, Error>(arr)
+                        };
+                        let cc = pc.product_bounded(&cts(colour_ct)?, kbits)?;
+                        let co = po.product_bounded(&cts(opacity_ct)?, kbits)?;
+                        let cc = pc.predecrypt(&cc, &sk.colour)?;
+                        let co = po.predecrypt(&co, &sk.opacity)?;
+                        put(&cc.e1, &mut slot_bytes[..eb])?;
+                        put(&cc.e2, &mut slot_bytes[eb..2 * eb])?;
+                        put(&co.e1, &mut slot_bytes[2 * eb..3 * eb])?;
+                        put(&co.e2, &mut slot_bytes[3 * eb..])?;
+                    }
+                }
+            }
+            Ok(out)
+        });
+        let mut ray_lengths = Vec::with_capacity(rays.len());
+        let mut samples = Vec::new();
+        for r in rays {
+            let r = r?;
+            ray_lengths.push((r.len() / per_sample) as u32);
+            samples.extend_from_slice(&r);
+        }
+        let sample_e1 = match &shared {
+            Some((_, _, ec, eo)) => [ec.to_bytes(), eo.to_bytes()],
+            None => [Vec::new(), Vec::new()],
+        };
+        Ok(PartialRender {
+            user: user.into(),
+            request_id: req.request_id,
+            modulus_bits: h.modulus_bits,
+            layout: MessageLayout::from(layout),
+            fixed,
+            params: [pc.to_bytes(), po.to_bytes()],
+            sample_e1,
+            width: view.width,
+            height: view.height,
+            ray_lengths,
+            samples,
+        })
+    }
+}
+
+fn colour_e2<const L: usize>(v: &VoxelCiphertexts<L>) -> Element<L> {
+    match v {
+        VoxelCiphertexts::Shared { colour, .. } => *colour,
+        VoxelCiphertexts::PerVoxel { colour, .. } => colour.e2,
+    }
+}
+
+fn opacity_e2<const L: usize>(v: &VoxelCiphertexts<L>) -> Element<L> {
+    match v {
+        VoxelCiphertexts::Shared { opacity, .. } => *opacity,
+        VoxelCiphertexts::PerVoxel { opacity, .. } => opacity.e2,
+    }
+}
+
+fn colour_ct<const L: usize>(v: &VoxelCiphertexts<L>) -> Option<crypt3d_core::Ciphertext<L>> {
+    match v {
+        VoxelCiphertexts::PerVoxel { colour, .. } => Some(*colour),
+        VoxelCiphertexts::Shared { .. } => None,
+    }
+}
+
+fn opacity_ct<const L: usize>(v: &VoxelCiphertexts<L>) -> Option<crypt3d_core::Ciphertext<L>> {
+    match v {
+        VoxelCiphertexts::PerVoxel { opacity, .. } => Some(*opacity),
+        VoxelCiphertexts::Shared { .. } => None,
+    }
+}

@@ -1,0 +1,143 @@
+//! Image User: asks for a view, decrypts the final colours, un-permutes.
+
+use crypt3d_core::{Ciphertext, Fingerprint, Packing, Params, UserKeyBundle};
+use rand_core::CryptoRng;
+
+use super::element;
+use crate::{
+    Error, Image, Result, View, finish_pixel,
+    messages::{EncryptedImage, MessageLayout, RenderRequest},
+    permutation::{PermutationSeed, permutation},
+};
+
+/// An image user: id and colour user-side key (the opacity key went to the
+/// private cloud; the user keeps its copy only to hand over).
+#[derive(Debug)]
+pub struct ImageUser<'k, const W: usize> {
+    id: String,
+    keys: &'k UserKeyBundle<W>,
+}
+
+/// What the user keeps between sending a request and decrypting its image.
+#[derive(Debug)]
+pub struct PendingRequest {
+    /// The request id.
+    pub request_id: [u8; 16],
+    /// The permutation seed (secret from the private cloud).
+    pub seed: PermutationSeed,
+    /// The view asked for.
+    pub view: View,
+}
+
+impl<'k, const W: usize> ImageUser<'k, W> {
+    /// A user with its keys.
+    pub fn new(id: &str, keys: &'k UserKeyBundle<W>) -> Self {
+        Self {
+            id: id.into(),
+            keys,
+        }
+    }
+
+    /// A render request with a fresh permutation seed and request id.
+    pub fn request<R: CryptoRng + ?Sized>(
+        &self,
+        view: View,
+        rng: &mut R,
+    ) -> Result<(RenderRequest, PendingRequest)> {
+        view.validate()?;
+        let seed = PermutationSeed::random(rng);
+        let mut request_id = [0u8; 16];
+        rng.fill_bytes(&mut request_id);
+        let fingerprints: [Fingerprint; 2] = [
+            self.keys.colour.fingerprint(),
+            self.keys.opacity.fingerprint(),
+        ];
+        Ok((
+            RenderRequest {
+                user: self.id.clone(),
+                request_id,
+                view,
+                seed: seed.0,
+                fingerprints,
+            },
+            PendingRequest {
+                request_id,
+                seed,
+                view,
+            },
+        ))
+    }
+
+    /// Decrypts the final colours, unpacks the slots, composites over the
+    /// background with the remaining transmittance, and undoes the
+    /// permutation.
+    pub fn decrypt<const H: usize, const L: usize>(
+        &self,
+        img: &EncryptedImage,
+        pending: &PendingRequest,
+        background: [u8; 3],
+        slot_bits: u32,
+    ) -> Result<Image> {
+        if img.user != self.id {
+            return Err(Error::Mismatch("the image was rendered for another user"));
+        }
+        if img.request_id != pending.request_id {
+            return Err(Error::Mismatch("the image answers another request"));
+        }
+        if img.width != pending.view.width || img.height != pending.view.height {
+            return Err(Error::Mismatch("the image size differs from the request"));
+        }
+        if img.modulus_bits != Params::<H, L>::MODULUS_BITS {
+            return Err(Error::Mismatch(
+                "the image's modulus size differs from the keys'",
+            ));
+        }
+        let pc = Params::<H, L>::from_bytes(&img.colour_params)?;
+        if self.keys.colour.fingerprint() != pc.fingerprint() {
+            return Err(Error::Mismatch(
+                "the colour key does not belong to this image",
+            ));
+        }
+        let packing = Packing::for_pipeline(&img.fixed, slot_bits, Params::<H, L>::MODULUS_BITS)?;
+        let fixed = img.fixed;
+        let eb = Params::<H, L>::ELEMENT_BYTES;
+        let n = img.transmittance.len();
+        let shared = match img.layout {
+            MessageLayout::SharedE1 => {
+                let e1 = element(&pc, &img.sample_e1, "colour sample e1")?;
+                Some(pc.decryption_factor(&e1, &self.keys.colour)?)
+            }
+            MessageLayout::PerVoxelE1 => None,
+        };
+        // K ≤ 2^f · max_samples: a public bound on the e1 exponent.
+        let kbits = 64
+            - ((1u64 << fixed.transmittance_bits).saturating_mul(u64::from(fixed.max_samples)))
+                .leading_zeros();
+        let pb = img.pixel_bytes();
+        let perm = permutation(n, &pending.seed);
+        let decrypted = crate::par::map_indexed(n, |j| -> Result<[u8; 4]> {
+            let bytes = &img.pixels[j * pb..(j + 1) * pb];
+            let p = match &shared {
+                Some(h) => {
+                    let f = h.pow_bounded(img.weight_sums[j], kbits)?;
+                    pc.decrypt_with_factor(&element(&pc, bytes, "pixel")?, &f)?
+                }
+                None => {
+                    let ct = Ciphertext::new(
+                        element(&pc, &bytes[..eb], "pixel")?,
+                        element(&pc, &bytes[eb..], "pixel")?,
+                    );
+                    pc.decrypt(&ct, &self.keys.colour)?
+                }
+            };
+            let slots = packing.unpack(&p)?;
+            let sums = slots.map(u128::from);
+            Ok(finish_pixel(sums, img.transmittance[j], &fixed, background))
+        });
+        let mut out = Image::new(img.width, img.height);
+        for (j, px) in decrypted.into_iter().enumerate() {
+            out.pixels[perm[j] as usize] = px?;
+        }
+        Ok(out)
+    }
+}

@@ -1,0 +1,257 @@
+//! The encrypted three-party pipeline, decrypted, equals the integer
+//! reference bit for bit: several views, both layouts, both key sizes,
+//! outsourced by one user and rendered for another.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use crypt3d_core::{
+    FixedPoint, KeyStore, MasterSecretBundle, ParamsBundle, PrimeKind, UserKeyBundle,
+};
+use crypt3d_format::{Layout, Limits, VolumeView};
+use crypt3d_render::{
+    Camera, Classified, Error, Image, Projection, RenderOptions, Shading, TransferFunction, View,
+    classify,
+    messages::{EncryptedImage, Message, PartialRender, RenderRequest},
+    parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud, encrypt_volume, store_volume},
+    render_integer, shepp_logan,
+};
+use rand_chacha::ChaCha20Rng;
+use rand_core::SeedableRng;
+
+struct World<const H: usize, const L: usize, const W: usize> {
+    params: ParamsBundle<H, L>,
+    alice: UserKeyBundle<W>,
+    bob: UserKeyBundle<W>,
+    store: KeyStore<W>,
+    private: PrivateCloud<W>,
+    policy: AccessPolicy,
+}
+
+fn world<const H: usize, const L: usize, const W: usize>(seed: u64) -> World<H, L, W> {
+    let mut rng = ChaCha20Rng::seed_from_u64(seed);
+    let params = ParamsBundle::<H, L>::generate(&mut rng, PrimeKind::Plain);
+    let master = MasterSecretBundle::generate(&params, &mut rng);
+    let (alice, sa) = master.split(&params, &mut rng).unwrap();
+    let (bob, sb): (UserKeyBundle<W>, _) = master.split(&params, &mut rng).unwrap();
+    let mut store = KeyStore::new();
+    store.insert("alice", sa).unwrap();
+    store.insert("bob", sb).unwrap();
+    let mut private = PrivateCloud::new();
+    private.insert("alice", alice.opacity.clone());
+    private.insert("bob", bob.opacity.clone());
+    let mut policy = AccessPolicy::new();
+    policy.allow("alice");
+    policy.allow("bob");
+    World {
+        params,
+        alice,
+        bob,
+        store,
+        private,
+        policy,
+    }
+}
+
+fn volume(n: usize) -> Classified {
+    classify(
+        &shepp_logan(n),
+        &TransferFunction::phantom(),
+        Some(&Shading::default()),
+    )
+    .unwrap()
+}
+
+fn views(n: usize, side: u32) -> Vec<View> {
+    let e = [n as f64 - 1.0; 3];
+    vec![
+        View {
+            camera: Camera::orbit(
+                e,
+                30.0,
+                20.0,
+                1.1,
+                Projection::Perspective {
+                    fov_y_degrees: 40.0,
+                },
+            ),
+            width: side,
+            height: side,
+            step: 1.0,
+        },
+        View {
+            camera: Camera::orbit(
+                e,
+                -70.0,
+                -35.0,
+                2.0,
+                Projection::Orthographic {
+                    height: n as f64 * 1.2,
+                },
+            ),
+            width: side + 1,
+            height: side,
+            step: 0.7,
+        },
+    ]
+}
+
+/// Outsourced by alice, stored, rendered for `user`, decrypted.
+fn run<const H: usize, const L: usize, const W: usize>(
+    w: &World<H, L, W>,
+    v: &Classified,
+    layout: Layout,
+    views: &[View],
+    user: &str,
+) -> Vec<(Image, Image)> {
+    let dir = tempfile::tempdir().unwrap();
+    let (user_path, server_path) = (dir.path().join("user.3dcv"), dir.path().join("server.3dcv"));
+    let mut rng = ChaCha20Rng::seed_from_u64(99);
+    let fixed = FixedPoint::DEFAULT;
+    encrypt_volume(
+        v,
+        &w.params,
+        &w.alice,
+        "alice",
+        layout,
+        &fixed,
+        64,
+        &user_path,
+        &mut rng,
+        |_, _| {},
+    )
+    .unwrap();
+    let ub = std::fs::read(&user_path).unwrap();
+    let uv = VolumeView::parse(&ub, &Limits::DEFAULT).unwrap();
+    store_volume::<H, L, W>(&uv, &w.store, &server_path, |_, _| {}).unwrap();
+    let sbytes = std::fs::read(&server_path).unwrap();
+    let sv = VolumeView::parse(&sbytes, &Limits::DEFAULT).unwrap();
+    sv.verify().unwrap();
+    let public = PublicCloud::<H, L, W>::new(&sv, &w.store, &w.policy).unwrap();
+    let keys = if user == "alice" { &w.alice } else { &w.bob };
+    let me = ImageUser::new(user, keys);
+    let mut out = Vec::new();
+    for view in views {
+        let (req, pending) = me.request(*view, &mut rng).unwrap();
+        // Every hop goes through the wire format.
+        let req = RenderRequest::decode(&req.encode().unwrap(), 1 << 16).unwrap();
+        let pr = public.render(&req).unwrap();
+        let pr = PartialRender::decode(&pr.encode().unwrap(), 1 << 30).unwrap();
+        let img = w.private.finish::<H, L>(&pr).unwrap();
+        let img = EncryptedImage::decode(&img.encode().unwrap(), 1 << 30).unwrap();
+        let got = me.decrypt::<H, L>(&img, &pending, [0, 0, 0], 64).unwrap();
+        let want = render_integer(v, view, &RenderOptions::default()).unwrap();
+        out.push((got, want));
+    }
+    out
+}
+
+#[test]
+fn shared_layout_1024_matches_integer_reference_for_another_user() {
+    let w = world::<16, 32, 34>(1);
+    let v = volume(10);
+    for (got, want) in run(&w, &v, Layout::SharedE1, &views(10, 10), "bob") {
+        assert!(
+            want.pixels.iter().any(|p| p[3] > 0),
+            "the view shows something"
+        );
+        assert_eq!(got, want);
+    }
+}
+
+#[test]
+fn per_voxel_layout_1024_matches_integer_reference() {
+    let w = world::<16, 32, 34>(2);
+    let v = volume(6);
+    for (got, want) in run(&w, &v, Layout::PerVoxelE1, &views(6, 3), "bob") {
+        assert!(want.pixels.iter().any(|p| p[3] > 0));
+        assert_eq!(got, want);
+    }
+}
+
+#[test]
+fn shared_layout_2048_matches_integer_reference() {
+    let w = world::<32, 64, 66>(3);
+    let v = volume(6);
+    for (got, want) in run(&w, &v, Layout::SharedE1, &views(6, 4)[..1], "alice") {
+        assert!(want.pixels.iter().any(|p| p[3] > 0));
+        assert_eq!(got, want);
+    }
+}
+
+#[test]
+fn unauthorised_and_revoked_users_are_refused() {
+    let mut w = world::<16, 32, 34>(4);
+    let v = volume(6);
+    let dir = tempfile::tempdir().unwrap();
+    let (up, sp) = (dir.path().join("u.3dcv"), dir.path().join("s.3dcv"));
+    let mut rng = ChaCha20Rng::seed_from_u64(5);
+    encrypt_volume(
+        &v,
+        &w.params,
+        &w.alice,
+        "alice",
+        Layout::SharedE1,
+        &FixedPoint::DEFAULT,
+        64,
+        &up,
+        &mut rng,
+        |_, _| {},
+    )
+    .unwrap();
+    let ub = std::fs::read(&up).unwrap();
+    store_volume::<16, 32, 34>(
+        &VolumeView::parse(&ub, &Limits::DEFAULT).unwrap(),
+        &w.store,
+        &sp,
+        |_, _| {},
+    )
+    .unwrap();
+    let sb = std::fs::read(&sp).unwrap();
+    let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
+    let view = views(6, 3)[0];
+
+    // Not in the policy.
+    w.policy.deny("bob");
+    {
+        let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+        let (req, _) = ImageUser::new("bob", &w.bob)
+            .request(view, &mut rng)
+            .unwrap();
+        let e = public.render(&req).unwrap_err();
+        assert!(matches!(e, Error::Unauthorized { .. }), "{e}");
+    }
+    // In the policy but revoked: keys gone, a clear error, no output.
+    w.policy.allow("bob");
+    let (old_req, _) = ImageUser::new("bob", &w.bob)
+        .request(view, &mut rng)
+        .unwrap();
+    let old_partial = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
+        .unwrap()
+        .render(&old_req)
+        .unwrap();
+    w.store.revoke("bob").unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+    let (req, _) = ImageUser::new("bob", &w.bob)
+        .request(view, &mut rng)
+        .unwrap();
+    let e = public.render(&req).unwrap_err();
+    assert!(matches!(e, Error::Revoked { .. }));
+    assert!(e.to_string().contains("revoked"), "{e}");
+    // Revocation reaches the private cloud too: an old partial render can
+    // no longer be finished for the revoked user.
+    w.private.remove("bob");
+    assert!(matches!(
+        w.private.finish::<16, 32>(&old_partial),
+        Err(Error::NoOpacityKey { .. })
+    ));
+    // Alice still renders.
+    let (req, _) = ImageUser::new("alice", &w.alice)
+        .request(view, &mut rng)
+        .unwrap();
+    assert!(public.render(&req).is_ok());
+    // A request under other keys is refused before any work.
+    let other = world::<16, 32, 34>(6);
+    let (req, _) = ImageUser::new("alice", &other.alice)
+        .request(view, &mut rng)
+        .unwrap();
+    assert!(matches!(public.render(&req), Err(Error::Mismatch(_))));
+}
