@@ -14,6 +14,7 @@ mod phantom;
 mod render;
 pub mod sampling;
 mod transfer;
+pub mod views;
 mod volume;
 
 pub use camera::{Camera, MAX_IMAGE_SIDE, Projection, View};

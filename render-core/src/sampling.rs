@@ -119,7 +119,7 @@ pub fn ray_samples(
             t1 = t1.min(ta.max(tb));
         }
     }
-    if !(t1 >= t0) {
+    if t1.is_nan() || t1 < t0 {
         return Vec::new();
     }
     let scale = f64::from(1u32 << q);

@@ -255,3 +255,110 @@ fn unauthorised_and_revoked_users_are_refused() {
         .unwrap();
     assert!(matches!(public.render(&req), Err(Error::Mismatch(_))));
 }
+
+#[test]
+fn views_of_each_party() {
+    use crypt3d_render::views::{private_view, private_view_unpermuted, public_view};
+    let w = world::<16, 32, 34>(7);
+    let v = volume(10);
+    let dir = tempfile::tempdir().unwrap();
+    let (up, sp) = (dir.path().join("u.3dcv"), dir.path().join("s.3dcv"));
+    let mut rng = ChaCha20Rng::seed_from_u64(8);
+    encrypt_volume(
+        &v,
+        &w.params,
+        &w.alice,
+        "alice",
+        Layout::SharedE1,
+        &FixedPoint::DEFAULT,
+        64,
+        &up,
+        &mut rng,
+        |_, _| {},
+    )
+    .unwrap();
+    let ub = std::fs::read(&up).unwrap();
+    store_volume::<16, 32, 34>(
+        &VolumeView::parse(&ub, &Limits::DEFAULT).unwrap(),
+        &w.store,
+        &sp,
+        |_, _| {},
+    )
+    .unwrap();
+    let sb = std::fs::read(&sp).unwrap();
+    let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+    let me = ImageUser::new("bob", &w.bob);
+    let view = views(10, 12)[0];
+    let (req, pending) = me.request(view, &mut rng).unwrap();
+    let img = w
+        .private
+        .finish::<16, 32>(&public.render(&req).unwrap())
+        .unwrap();
+    let user = me.decrypt::<16, 32>(&img, &pending, [0, 0, 0], 64).unwrap();
+
+    // Public cloud, shared layout: equal voxels have equal ciphertexts (the
+    // mask is common), so the stored bytes show the volume's structure:
+    // records are equal exactly where V' is equal. This is the leak of SPEC §2.1.
+    let pv = public_view(&sv, 5).unwrap();
+    assert_eq!((pv.width, pv.height), (10, 10));
+    assert!(public_view(&sv, 10).is_none());
+    let g = sv.geometry();
+    let slice: Vec<u64> = (0..100).map(|i| 500 + i).collect();
+    for &a in &slice {
+        for &b in &slice {
+            let same_plain = v.voxels[a as usize] == v.voxels[b as usize];
+            let same_cipher = sv.record(a).unwrap() == sv.record(b).unwrap();
+            assert_eq!(same_plain, same_cipher, "voxels {a} and {b}");
+        }
+    }
+    assert_eq!(g.voxels, 1000);
+
+    // Private cloud: opacities, permuted; put back in order they are the
+    // user's alpha channel, and the permuted order is not the pixel order.
+    let unperm = private_view_unpermuted(&img, &pending.seed);
+    for (a, b) in unperm.pixels.iter().zip(&user.pixels) {
+        assert_eq!(a[0], b[3]);
+    }
+    assert_ne!(private_view(&img), unperm);
+}
+
+#[test]
+fn per_voxel_public_view_is_noise() {
+    use crypt3d_render::views::public_view;
+    let w = world::<16, 32, 34>(9);
+    let v = volume(6);
+    let dir = tempfile::tempdir().unwrap();
+    let up = dir.path().join("u.3dcv");
+    let mut rng = ChaCha20Rng::seed_from_u64(10);
+    encrypt_volume(
+        &v,
+        &w.params,
+        &w.alice,
+        "alice",
+        Layout::PerVoxelE1,
+        &FixedPoint::DEFAULT,
+        64,
+        &up,
+        &mut rng,
+        |_, _| {},
+    )
+    .unwrap();
+    let ub = std::fs::read(&up).unwrap();
+    let uv = VolumeView::parse(&ub, &Limits::DEFAULT).unwrap();
+    // Fresh randomness: no two records are equal, even for equal voxels.
+    let n = uv.geometry().voxels;
+    let mut recs: Vec<&[u8]> = (0..n).map(|i| uv.record(i).unwrap()).collect();
+    recs.sort_unstable();
+    recs.dedup();
+    assert_eq!(recs.len() as u64, n);
+    let pv = public_view(&uv, 3).unwrap();
+    let mut levels: Vec<u8> = pv.pixels.iter().map(|p| p[0]).collect();
+    levels.sort_unstable();
+    levels.dedup();
+    assert!(
+        levels.len() >= 25,
+        "{} grey levels in 36 pixels",
+        levels.len()
+    );
+}
