@@ -22,7 +22,8 @@ pub fn sample_e1_exponent(fp: &FixedPoint) -> (u64, u32) {
 /// user-encrypted volume file: colour packed in one plaintext
 /// (`C̃_R + C̃_G·2^w + C̃_B·2^{2w}`), opacity in its own.
 ///
-/// `layout` picks shared-e1 (one `r` per instance per volume: the paper's
+/// `metadata` (classification: transfer function, shading) goes into the
+/// header. `layout` picks shared-e1 (one `r` per instance per volume: the paper's
 /// layout, which leaks plaintext differences) or per-voxel-e1 (fresh `r`
 /// per voxel: semantically secure, twice the size, about 10⁴ times the
 /// encryption work). `progress(done, total)` is called every 4096 voxels.
@@ -32,6 +33,7 @@ pub fn encrypt_volume<const H: usize, const L: usize, const W: usize, R: CryptoR
     params: &ParamsBundle<H, L>,
     keys: &UserKeyBundle<W>,
     owner: &str,
+    metadata: &[(String, String)],
     layout: Layout,
     fixed: &FixedPoint,
     slot_bits: u32,
@@ -54,7 +56,7 @@ pub fn encrypt_volume<const H: usize, const L: usize, const W: usize, R: CryptoR
         Layout::PerVoxelE1 => None,
     };
     let e1s: Option<[Element<L>; 2]> = shared.as_ref().map(|(c, o)| [*c.e1(), *o.e1()]);
-    let header = Header::for_volume(
+    let mut header = Header::for_volume(
         dims,
         v.spacing,
         Stage::UserEncrypted,
@@ -64,6 +66,7 @@ pub fn encrypt_volume<const H: usize, const L: usize, const W: usize, R: CryptoR
         fixed,
         &packing,
     )?;
+    header.metadata.extend_from_slice(metadata);
     let mut w = VolumeWriter::create(path, &header)?;
     let mut rec = vec![0u8; header.record_bytes()];
     let total = v.voxels.len() as u64;

@@ -1,0 +1,287 @@
+//! `3dcrypt demo`: the whole multi-party flow in one directory.
+
+use std::{
+    path::{Path, PathBuf},
+    time::Instant,
+};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use crypt3d_format::{Layout, Limits, VolumeView};
+use crypt3d_render::{
+    Camera, Projection, RenderOptions, View, difference,
+    messages::{EncryptedImage, Message},
+    psnr, render_float, render_integer,
+    views::{private_view, private_view_unpermuted, public_view},
+};
+use serde_json::json;
+
+use crate::{
+    files, image_io, ops, os_rng,
+    progress::Progress,
+    verbs::{InputArgs, LayoutArg, parse_bits},
+    with_size,
+};
+
+/// `demo` arguments (this interface is fixed: scripts depend on it).
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Working directory for every party's files.
+    #[arg(long, default_value = "demo-out")]
+    pub out: PathBuf,
+    /// A real volume instead of the phantom (.nii, .nii.gz, .nrrd, .nhdr, raw + .json sidecar).
+    #[arg(long)]
+    pub input: Option<PathBuf>,
+    /// Phantom size (voxels per side).
+    #[arg(long, default_value_t = 32)]
+    pub size: usize,
+    /// Image size (pixels per side).
+    #[arg(long, default_value_t = 32)]
+    pub image: u32,
+    /// Randomness layout.
+    #[arg(long, value_enum, default_value_t = LayoutArg::Shared)]
+    pub layout: LayoutArg,
+    /// Bits of n.
+    #[arg(long, default_value_t = 1024, value_parser = parse_bits)]
+    pub modulus_bits: u32,
+}
+
+struct Steps {
+    rows: Vec<(&'static str, f64, Option<u64>)>,
+}
+
+impl Steps {
+    fn time<T>(&mut self, name: &'static str, f: impl FnOnce() -> Result<T>) -> Result<T> {
+        let t = Instant::now();
+        let out = f().with_context(|| format!("demo step {name:?} failed"))?;
+        self.rows.push((name, t.elapsed().as_secs_f64(), None));
+        Ok(out)
+    }
+
+    fn bytes(&mut self, n: u64) {
+        if let Some(last) = self.rows.last_mut() {
+            last.2 = Some(n);
+        }
+    }
+}
+
+fn size_of(p: &Path) -> u64 {
+    std::fs::metadata(p).map(|m| m.len()).unwrap_or(0)
+}
+
+fn demo_sized<const H: usize, const L: usize, const W: usize>(
+    a: &DemoArgs,
+    progress: &Progress,
+) -> Result<()> {
+    let d = &a.out;
+    let (kma, public, private) = (d.join("kma"), d.join("public"), d.join("private"));
+    let (alice, bob) = (d.join("users/alice"), d.join("users/bob"));
+    if ops::user_keys_path(&alice).exists() || kma.join("master.3dk").exists() {
+        bail!(
+            "{} holds an earlier demo; remove it or choose another --out",
+            d.display()
+        );
+    }
+    let mut rng = os_rng()?;
+    let mut s = Steps { rows: Vec::new() };
+    let bits = crypt3d_core::Params::<H, L>::MODULUS_BITS;
+    let layout: Layout = a.layout.into();
+
+    s.time("kma init", || {
+        ops::kma_init::<H, L, W>(&kma, crypt3d_core::PrimeKind::Safe, &mut rng)
+    })?;
+    s.bytes(size_of(&ops::kma_params(&kma)));
+    s.time("kma add users", || {
+        ops::kma_add_user::<H, L, W>(&kma, "alice", &alice, &public, Some(&private), &mut rng)?;
+        ops::kma_add_user::<H, L, W>(&kma, "bob", &bob, &public, Some(&private), &mut rng)
+    })?;
+    let input = InputArgs {
+        input: a.input.clone(),
+        phantom: a.input.is_none().then_some(a.size),
+        tf: None,
+        no_shading: false,
+    };
+    let (v, meta) = s.time("read + classify", || {
+        crate::verbs::load_classified(&input, progress)
+    })?;
+    let raw = d.join("classified.raw");
+    files::write_atomic(&raw, &v.to_raw(), false)?;
+    s.bytes(size_of(&raw));
+    if layout == Layout::SharedE1 {
+        eprintln!(
+            "warning: the shared-e1 layout lets anyone holding the file learn every plaintext difference; \
+             use --layout per-voxel for confidential data"
+        );
+    }
+    let packed = alice.join("volume.3dcv");
+    s.time("pack (alice)", || {
+        ops::pack::<H, L, W>(
+            &v, &alice, "alice", layout, meta, &packed, &mut rng, progress,
+        )
+    })?;
+    s.bytes(size_of(&packed));
+    let stored = s.time("store (public cloud)", || {
+        ops::store::<H, L, W>(&public, "demo", &packed, &["bob".to_string()], progress)
+    })?;
+    s.bytes(size_of(&stored));
+
+    let extent = [0, 1, 2].map(|i| (v.dims[i] as f64 - 1.0) * f64::from(v.spacing[i]));
+    let view = View {
+        camera: Camera::orbit(
+            extent,
+            30.0,
+            20.0,
+            1.1,
+            Projection::Perspective {
+                fov_y_degrees: 40.0,
+            },
+        ),
+        width: a.image,
+        height: a.image,
+        step: 1.0,
+    };
+    let (req, pending) = s.time("request (bob)", || {
+        ops::request::<H, L, W>(&bob, "bob", view, &mut rng)
+    })?;
+    let req_path = bob.join("request.bin");
+    files::write_atomic(&req_path, &req, false)?;
+    ops::save_pending(&bob.join("pending.3dk"), &pending, bits)?;
+    s.bytes(req.len() as u64);
+    let sp = progress.spinner("public cloud: rendering on ciphertexts");
+    let partial = s.time("render (public cloud)", || {
+        ops::render::<H, L, W>(&public, "demo", &req)
+    })?;
+    sp.finish_and_clear();
+    let partial_path = private.join("partial.bin");
+    files::write_atomic(&partial_path, &partial, false)?;
+    s.bytes(partial.len() as u64);
+    let sp = progress.spinner("private cloud: compositing");
+    let image = s.time("finish (private cloud)", || {
+        ops::finish::<H, L, W>(&private, &partial)
+    })?;
+    sp.finish_and_clear();
+    let image_path = bob.join("image.bin");
+    files::write_atomic(&image_path, &image, false)?;
+    s.bytes(image.len() as u64);
+    let user_img = s.time("decrypt (bob)", || {
+        ops::decrypt::<H, L, W>(&bob, &pending, &image, [0, 0, 0])
+    })?;
+    let user_png = d.join("user.png");
+    image_io::write_png(&user_png, &user_img)?;
+    s.bytes(size_of(&user_png));
+
+    let opts = RenderOptions::default();
+    let (int, fl) = s.time("plaintext references", || {
+        Ok((
+            render_integer(&v, &view, &opts)?,
+            render_float(&v, &view, &opts)?,
+        ))
+    })?;
+    let exact = int == user_img;
+    let psnr_db = psnr(&int, &fl).unwrap_or(0.0);
+    let reference = d.join("reference.png");
+    image_io::write_png(&reference, &fl)?;
+    let diff = d.join("difference.png");
+    if let Some(di) = difference(&int, &fl, 16) {
+        image_io::write_png(&diff, &di)?;
+    }
+
+    // What each party holds.
+    let m = files::Mapped::open(&stored)?;
+    let sv = VolumeView::parse(m.bytes(), &Limits::DEFAULT)?;
+    let public_png = d.join("public_view.png");
+    if let Some(pv) = public_view(&sv, sv.header().dims[2] / 2) {
+        image_io::write_png(&public_png, &pv)?;
+    }
+    let ei = EncryptedImage::decode(&image, ops::MAX_MESSAGE)?;
+    let private_png = d.join("private_view.png");
+    image_io::write_png(&private_png, &private_view(&ei))?;
+    let private_unperm = d.join("private_view_unpermuted.png");
+    image_io::write_png(
+        &private_unperm,
+        &private_view_unpermuted(&ei, &ops::pending_seed(&pending)),
+    )?;
+
+    // Revoke bob; his next request must be refused by the public cloud.
+    s.time("revoke (bob)", || {
+        ops::kma_revoke::<H, L, W>(&public, Some(&private), "bob")
+    })?;
+    let (req2, _) = ops::request::<H, L, W>(&bob, "bob", view, &mut rng)?;
+    let refusal = ops::render::<H, L, W>(&public, "demo", &req2);
+    let revoked_user_refused = match &refusal {
+        Err(e) => {
+            let msg = format!("{e:#}");
+            msg.contains("revoked")
+        }
+        Ok(_) => false,
+    };
+
+    let rel = |p: &Path| p.display().to_string();
+    let timings: serde_json::Map<String, serde_json::Value> = s
+        .rows
+        .iter()
+        .map(|(n, t, _)| ((*n).to_string(), json!(t)))
+        .collect();
+    let bytes: serde_json::Map<String, serde_json::Value> = s
+        .rows
+        .iter()
+        .filter_map(|(n, _, b)| b.map(|b| ((*n).to_string(), json!(b))))
+        .collect();
+    let summary = json!({
+        "exact": exact,
+        "psnr_db": if psnr_db.is_finite() { json!(psnr_db) } else { json!("inf") },
+        "revoked_user_refused": revoked_user_refused,
+        "revocation_message": refusal.err().map(|e| format!("{e:#}")),
+        "layout": layout.name(),
+        "modulus_bits": bits,
+        "volume_dims": v.dims,
+        "image": [a.image, a.image],
+        "samples": crypt3d_render::messages::PartialRender::decode(&partial, ops::MAX_MESSAGE)?.ray_lengths.iter().map(|l| u64::from(*l)).sum::<u64>(),
+        "timings_s": timings,
+        "bytes": bytes,
+        "files": {
+            "user": rel(&user_png),
+            "public_view": rel(&public_png),
+            "private_view": rel(&private_png),
+            "private_view_unpermuted": rel(&private_unperm),
+            "reference": rel(&reference),
+            "difference": rel(&diff),
+            "stored_volume": rel(&stored),
+            "classified_raw": rel(&raw),
+        },
+    });
+    files::write_atomic(
+        &d.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+        false,
+    )?;
+
+    println!("{:<24} {:>10} {:>14}", "step", "time (s)", "bytes");
+    for (n, t, b) in &s.rows {
+        println!(
+            "{n:<24} {t:>10.3} {:>14}",
+            b.map(|b| b.to_string()).unwrap_or_default()
+        );
+    }
+    println!();
+    println!("decrypted image equals the integer reference: {exact}");
+    println!("PSNR integer vs float reference: {psnr_db:.2} dB");
+    println!("revoked user refused: {revoked_user_refused}");
+    println!("summary: {}", d.join("summary.json").display());
+    if !exact || !revoked_user_refused {
+        bail!(
+            "the demo's checks failed (see {})",
+            d.join("summary.json").display()
+        );
+    }
+    Ok(())
+}
+
+/// Runs the demo.
+pub fn run(a: &DemoArgs, progress: &Progress) -> Result<()> {
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    if a.size < 2 || a.size > 512 {
+        bail!("--size must be between 2 and 512");
+    }
+    with_size!(a.modulus_bits, demo_sized, (a, progress))
+}

@@ -1,0 +1,384 @@
+//! Every party's operations on their directories, generic over the key
+//! size. The verbs and the demo both call these.
+
+use std::{
+    collections::BTreeMap,
+    path::{Path, PathBuf},
+};
+
+use anyhow::{Context, Result, anyhow, bail};
+use crypt3d_core::{
+    FixedPoint, KeyStore, MasterSecretBundle, ParamsBundle, PrimeKind, UserKey, UserKeyBundle,
+};
+use crypt3d_format::{Layout, Limits, VolumeView};
+use crypt3d_render::{
+    Classified, Image, PermutationSeed, View,
+    messages::{EncryptedImage, Message, PartialRender, RenderRequest},
+    parties::{
+        AccessPolicy, ImageUser, PendingRequest, PrivateCloud, PublicCloud, encrypt_volume,
+        store_volume,
+    },
+};
+use serde::{Deserialize, Serialize};
+
+use crate::{
+    files::{self, Kind, Mapped},
+    progress::Progress,
+};
+
+/// The cli's random generator: ChaCha20 seeded from the operating system.
+pub type Rng = rand_chacha::ChaCha20Rng;
+
+/// Largest partial render or encrypted image accepted (16 GiB).
+pub const MAX_MESSAGE: usize = 16 << 30;
+
+/// Slot width of the packed colour plaintext.
+pub const SLOT_BITS: u32 = 64;
+
+/// Files of a KMA directory.
+pub fn kma_params(dir: &Path) -> PathBuf {
+    dir.join("params.3dk")
+}
+fn kma_master(dir: &Path) -> PathBuf {
+    dir.join("master.3dk")
+}
+/// A user's key file in their directory.
+pub fn user_keys_path(dir: &Path) -> PathBuf {
+    dir.join("keys.3dk")
+}
+fn user_params(dir: &Path) -> PathBuf {
+    dir.join("params.3dk")
+}
+fn keystore_path(public: &Path) -> PathBuf {
+    public.join("keystore.3dk")
+}
+/// Where the public cloud stores volume `name`.
+pub fn volume_path(public: &Path, name: &str) -> Result<PathBuf> {
+    check_name(name, "volume name")?;
+    Ok(public.join("volumes").join(format!("{name}.3dcv")))
+}
+fn policy_path(public: &Path, name: &str) -> Result<PathBuf> {
+    check_name(name, "volume name")?;
+    Ok(public.join("policies").join(format!("{name}.3dk")))
+}
+fn opacity_keys_path(private: &Path) -> PathBuf {
+    private.join("opacity-keys.3dk")
+}
+
+/// Ids and names become file names: keep them plain.
+pub fn check_name(s: &str, what: &str) -> Result<()> {
+    let ok = !s.is_empty()
+        && s.len() <= 64
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.')
+        && !s.starts_with('.');
+    if !ok {
+        bail!("{what} {s:?} must be 1 to 64 characters of letters, digits, '-', '_' or '.'");
+    }
+    Ok(())
+}
+
+/// KMA `init`: params and master secrets of both instances.
+pub fn kma_init<const H: usize, const L: usize, const W: usize>(
+    dir: &Path,
+    kind: PrimeKind,
+    rng: &mut Rng,
+) -> Result<()> {
+    if kma_master(dir).exists() {
+        bail!(
+            "{} already holds a master secret; refusing to overwrite it",
+            dir.display()
+        );
+    }
+    let params = ParamsBundle::<H, L>::generate(rng, kind);
+    let master = MasterSecretBundle::generate(&params, rng);
+    let bits = crypt3d_core::Params::<H, L>::MODULUS_BITS;
+    files::save(&kma_params(dir), Kind::Params, bits, &params)?;
+    files::save(&kma_master(dir), Kind::MasterSecret, bits, &master)?;
+    Ok(())
+}
+
+/// Modulus size of a KMA directory.
+pub fn kma_bits(dir: &Path) -> Result<u32> {
+    files::peek_bits(&kma_params(dir), Kind::Params)
+}
+
+/// KMA `add-user`: split the master secrets for `user`; the user-side keys
+/// go to `user_dir`, the server-side keys into the public cloud's key
+/// store, and (for an image user) the opacity user-side key to the private
+/// cloud.
+pub fn kma_add_user<const H: usize, const L: usize, const W: usize>(
+    kma: &Path,
+    user: &str,
+    user_dir: &Path,
+    public: &Path,
+    private: Option<&Path>,
+    rng: &mut Rng,
+) -> Result<()> {
+    check_name(user, "user id")?;
+    let bits = crypt3d_core::Params::<H, L>::MODULUS_BITS;
+    let params: ParamsBundle<H, L> = files::load(&kma_params(kma), Kind::Params, bits)?;
+    let master: MasterSecretBundle<L> = files::load(&kma_master(kma), Kind::MasterSecret, bits)?;
+    let mut store = load_keystore::<W>(public, bits)?;
+    if store.is_active(user) {
+        bail!("user {user:?} already has keys at the public cloud");
+    }
+    let (uk, sk): (UserKeyBundle<W>, _) = master.split(&params, rng)?;
+    files::save(&user_keys_path(user_dir), Kind::UserKeys, bits, &uk)?;
+    files::save(&user_params(user_dir), Kind::Params, bits, &params)?;
+    store.insert(user, sk)?;
+    files::save(&keystore_path(public), Kind::KeyStore, bits, &store)?;
+    if let Some(private) = private {
+        let mut keys = load_opacity_keys::<W>(private, bits)?;
+        keys.insert(user.to_string(), uk.opacity.clone());
+        files::save(&opacity_keys_path(private), Kind::OpacityKeys, bits, &keys)?;
+    }
+    Ok(())
+}
+
+fn load_keystore<const W: usize>(public: &Path, bits: u32) -> Result<KeyStore<W>> {
+    let p = keystore_path(public);
+    if p.exists() {
+        files::load(&p, Kind::KeyStore, bits)
+    } else {
+        Ok(KeyStore::new())
+    }
+}
+
+fn load_opacity_keys<const W: usize>(
+    private: &Path,
+    bits: u32,
+) -> Result<BTreeMap<String, UserKey<W>>> {
+    let p = opacity_keys_path(private);
+    if p.exists() {
+        files::load(&p, Kind::OpacityKeys, bits)
+    } else {
+        Ok(BTreeMap::new())
+    }
+}
+
+/// KMA `revoke`: delete the user's server-side keys (and the private
+/// cloud's copy of their opacity key). Nothing is re-encrypted.
+pub fn kma_revoke<const H: usize, const L: usize, const W: usize>(
+    public: &Path,
+    private: Option<&Path>,
+    user: &str,
+) -> Result<()> {
+    let bits = crypt3d_core::Params::<H, L>::MODULUS_BITS;
+    let mut store = load_keystore::<W>(public, bits)?;
+    store
+        .revoke(user)
+        .map_err(|e| anyhow!("cannot revoke {user:?}: {e}"))?;
+    files::save(&keystore_path(public), Kind::KeyStore, bits, &store)?;
+    if let Some(private) = private {
+        let mut keys = load_opacity_keys::<W>(private, bits)?;
+        keys.remove(user);
+        files::save(&opacity_keys_path(private), Kind::OpacityKeys, bits, &keys)?;
+    }
+    Ok(())
+}
+
+/// Modulus size of a user directory.
+pub fn user_bits(user_dir: &Path) -> Result<u32> {
+    files::peek_bits(&user_keys_path(user_dir), Kind::UserKeys)
+}
+
+/// Volume Outsourcer `pack`: encrypt V′ under the user's keys.
+#[allow(clippy::too_many_arguments)]
+pub fn pack<const H: usize, const L: usize, const W: usize>(
+    v: &Classified,
+    user_dir: &Path,
+    user: &str,
+    layout: Layout,
+    metadata: Vec<(String, String)>,
+    out: &Path,
+    rng: &mut Rng,
+    progress: &Progress,
+) -> Result<()> {
+    let bits = crypt3d_core::Params::<H, L>::MODULUS_BITS;
+    let params: ParamsBundle<H, L> = files::load(&user_params(user_dir), Kind::Params, bits)?;
+    let keys: UserKeyBundle<W> = files::load(&user_keys_path(user_dir), Kind::UserKeys, bits)?;
+    let bar = progress.bar(v.voxels.len() as u64, "encrypting voxels");
+    encrypt_volume(
+        v,
+        &params,
+        &keys,
+        user,
+        &metadata,
+        layout,
+        &FixedPoint::DEFAULT,
+        SLOT_BITS,
+        out,
+        rng,
+        |d, _| bar.set_position(d),
+    )?;
+    bar.finish_and_clear();
+    Ok(())
+}
+
+/// Public cloud `store`: re-encrypt a user-encrypted volume into the Volume
+/// Store and record who may render it.
+pub fn store<const H: usize, const L: usize, const W: usize>(
+    public: &Path,
+    name: &str,
+    input: &Path,
+    allow: &[String],
+    progress: &Progress,
+) -> Result<PathBuf> {
+    let m = Mapped::open(input)?;
+    let view = VolumeView::parse(m.bytes(), &Limits::DEFAULT)
+        .with_context(|| format!("reading {}", input.display()))?;
+    let bits = view.header().modulus_bits;
+    let keys = load_keystore::<W>(public, bits)?;
+    let out = volume_path(public, name)?;
+    if let Some(d) = out.parent() {
+        std::fs::create_dir_all(d)?;
+    }
+    let bar = progress.bar(view.geometry().chunks, "re-encrypting");
+    store_volume::<H, L, W>(&view, &keys, &out, |d, _| bar.set_position(d))
+        .map_err(|e| anyhow!("storing {}: {e}", input.display()))?;
+    bar.finish_and_clear();
+    let mut policy = AccessPolicy::new();
+    policy.allow(&view.header().owner);
+    for u in allow {
+        check_name(u, "user id")?;
+        policy.allow(u);
+    }
+    files::save(&policy_path(public, name)?, Kind::Policy, bits, &policy)?;
+    Ok(out)
+}
+
+/// Public cloud: change who may render a stored volume.
+pub fn set_policy(public: &Path, name: &str, allow: &[String], deny: &[String]) -> Result<()> {
+    let p = policy_path(public, name)?;
+    let bits = files::peek_bits(&p, Kind::Policy)?;
+    let mut policy: AccessPolicy = files::load(&p, Kind::Policy, bits)?;
+    for u in allow {
+        check_name(u, "user id")?;
+        policy.allow(u);
+    }
+    for u in deny {
+        policy.deny(u);
+    }
+    files::save(&p, Kind::Policy, bits, &policy)
+}
+
+/// What an image user keeps between `request` and `decrypt`.
+#[derive(Serialize, Deserialize)]
+pub struct PendingFile {
+    user: String,
+    request_id: [u8; 16],
+    seed: [u8; 32],
+    view: View,
+}
+
+impl Drop for PendingFile {
+    fn drop(&mut self) {
+        zeroize::Zeroize::zeroize(&mut self.seed);
+    }
+}
+
+/// Image user `request`: a render request (to the public cloud) and the
+/// pending state (kept by the user, secret from the private cloud).
+pub fn request<const H: usize, const L: usize, const W: usize>(
+    user_dir: &Path,
+    user: &str,
+    view: View,
+    rng: &mut Rng,
+) -> Result<(Vec<u8>, PendingFile)> {
+    let bits = crypt3d_core::Params::<H, L>::MODULUS_BITS;
+    let keys: UserKeyBundle<W> = files::load(&user_keys_path(user_dir), Kind::UserKeys, bits)?;
+    let me = ImageUser::new(user, &keys);
+    let (req, pending) = me.request(view, rng)?;
+    let file = PendingFile {
+        user: user.into(),
+        request_id: pending.request_id,
+        seed: pending.seed.0,
+        view: pending.view,
+    };
+    Ok((req.encode()?, file))
+}
+
+/// Saves a pending request (owner-only).
+pub fn save_pending(path: &Path, p: &PendingFile, bits: u32) -> Result<()> {
+    files::save(path, Kind::Pending, bits, p)
+}
+
+/// Loads a pending request.
+pub fn load_pending(path: &Path, bits: u32) -> Result<PendingFile> {
+    files::load(path, Kind::Pending, bits)
+}
+
+/// Public cloud `render`: the user's view request → partial render.
+pub fn render<const H: usize, const L: usize, const W: usize>(
+    public: &Path,
+    name: &str,
+    request: &[u8],
+) -> Result<Vec<u8>> {
+    let req = RenderRequest::decode(request, crypt3d_render::messages::MAX_REQUEST_BYTES)?;
+    let m = Mapped::open(&volume_path(public, name)?)
+        .with_context(|| format!("the public cloud has no volume {name:?}"))?;
+    let view = VolumeView::parse(m.bytes(), &Limits::DEFAULT)?;
+    let bits = view.header().modulus_bits;
+    let keys = load_keystore::<W>(public, bits)?;
+    let policy: AccessPolicy = files::load(&policy_path(public, name)?, Kind::Policy, bits)?;
+    let cloud = PublicCloud::<H, L, W>::new(&view, &keys, &policy)?;
+    let pr = cloud.render(&req)?;
+    Ok(pr.encode()?)
+}
+
+/// Modulus size a message was made with.
+pub fn message_bits(bytes: &[u8]) -> Result<u32> {
+    if bytes.len() > 6 && &bytes[..4] == b"3DPR" {
+        Ok(PartialRender::decode(bytes, MAX_MESSAGE)?.modulus_bits)
+    } else if bytes.len() > 6 && &bytes[..4] == b"3DEI" {
+        Ok(EncryptedImage::decode(bytes, MAX_MESSAGE)?.modulus_bits)
+    } else {
+        bail!("not a partial render or encrypted image")
+    }
+}
+
+/// Private cloud `finish`: partial render → encrypted image.
+pub fn finish<const H: usize, const L: usize, const W: usize>(
+    private: &Path,
+    partial: &[u8],
+) -> Result<Vec<u8>> {
+    let pr = PartialRender::decode(partial, MAX_MESSAGE)?;
+    let keys = load_opacity_keys::<W>(private, pr.modulus_bits)?;
+    let mut cloud = PrivateCloud::<W>::new();
+    for (u, k) in keys {
+        cloud.insert(&u, k);
+    }
+    Ok(cloud.finish::<H, L>(&pr)?.encode()?)
+}
+
+/// Image user `decrypt`: encrypted image → RGBA image.
+pub fn decrypt<const H: usize, const L: usize, const W: usize>(
+    user_dir: &Path,
+    pending: &PendingFile,
+    image: &[u8],
+    background: [u8; 3],
+) -> Result<Image> {
+    let img = EncryptedImage::decode(image, MAX_MESSAGE)?;
+    let bits = crypt3d_core::Params::<H, L>::MODULUS_BITS;
+    let keys: UserKeyBundle<W> = files::load(&user_keys_path(user_dir), Kind::UserKeys, bits)?;
+    if pending.user != img.user {
+        bail!(
+            "this image was rendered for {:?}, not {:?}",
+            img.user,
+            pending.user
+        );
+    }
+    let me = ImageUser::new(&pending.user, &keys);
+    let p = PendingRequest {
+        request_id: pending.request_id,
+        seed: PermutationSeed(pending.seed),
+        view: pending.view,
+    };
+    Ok(me.decrypt::<H, L>(&img, &p, background, SLOT_BITS)?)
+}
+
+/// The seed of a pending request (for the private-cloud comparison view).
+pub fn pending_seed(p: &PendingFile) -> PermutationSeed {
+    PermutationSeed(p.seed)
+}

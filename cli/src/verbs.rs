@@ -1,0 +1,562 @@
+//! Command-line interface: one subcommand per party's verb.
+
+use std::{
+    path::{Path, PathBuf},
+    process::ExitCode,
+};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use crypt3d_core::PrimeKind;
+use crypt3d_format::Layout;
+use crypt3d_render::{
+    Camera, Classified, Projection, Shading, TransferFunction, View, classify, shepp_logan,
+};
+
+use crate::{files, image_io, input, inspect, ops, os_rng, progress::Progress, with_size};
+
+/// 3dcrypt: privacy-preserving volume rendering in the cloud.
+#[derive(Debug, Parser)]
+#[command(name = "3dcrypt", version, about)]
+pub struct Cli {
+    /// Silence progress bars.
+    #[arg(long, global = true)]
+    pub quiet: bool,
+    #[command(subcommand)]
+    pub cmd: Cmd,
+}
+
+/// Randomness layout of an encrypted volume.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum LayoutArg {
+    /// One e1 per volume (the paper's layout; leaks plaintext differences).
+    Shared,
+    /// Fresh e1 per voxel (semantically secure; twice the size).
+    PerVoxel,
+}
+
+impl From<LayoutArg> for Layout {
+    fn from(l: LayoutArg) -> Self {
+        match l {
+            LayoutArg::Shared => Layout::SharedE1,
+            LayoutArg::PerVoxel => Layout::PerVoxelE1,
+        }
+    }
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Cmd {
+    /// Key management authority: params, users, revocation.
+    Kma {
+        #[command(subcommand)]
+        cmd: KmaCmd,
+    },
+    /// Volume outsourcer: read, classify, shade and encrypt a volume.
+    Pack(PackArgs),
+    /// Public cloud: re-encrypt a packed volume into the Volume Store.
+    Store {
+        /// The public cloud's directory.
+        #[arg(long)]
+        public: PathBuf,
+        /// Name to store the volume under.
+        #[arg(long)]
+        volume: String,
+        /// Users (besides the owner) allowed to render it.
+        #[arg(long)]
+        allow: Vec<String>,
+        /// The packed (user-encrypted) volume file.
+        file: PathBuf,
+    },
+    /// Public cloud: change a stored volume's access policy.
+    Policy {
+        /// The public cloud's directory.
+        #[arg(long)]
+        public: PathBuf,
+        /// The stored volume.
+        #[arg(long)]
+        volume: String,
+        /// Users to allow.
+        #[arg(long)]
+        allow: Vec<String>,
+        /// Users to deny.
+        #[arg(long)]
+        deny: Vec<String>,
+    },
+    /// Image user: make a render request (and keep its secret pending state).
+    Request(RequestArgs),
+    /// Public cloud: answer a render request with a partial render.
+    Render {
+        /// The public cloud's directory.
+        #[arg(long)]
+        public: PathBuf,
+        /// The stored volume.
+        #[arg(long)]
+        volume: String,
+        /// The request file.
+        #[arg(long)]
+        request: PathBuf,
+        /// Where to write the partial render (for the private cloud).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Private cloud: composite a partial render into an encrypted image.
+    Finish {
+        /// The private cloud's directory.
+        #[arg(long)]
+        private: PathBuf,
+        /// The partial render.
+        #[arg(long = "in")]
+        input: PathBuf,
+        /// Where to write the encrypted image (for the user).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Image user: decrypt an encrypted image into a PNG.
+    Decrypt {
+        /// The user's key directory.
+        #[arg(long)]
+        keys: PathBuf,
+        /// The pending request written by `request`.
+        #[arg(long)]
+        pending: PathBuf,
+        /// The encrypted image.
+        #[arg(long = "in")]
+        input: PathBuf,
+        /// The PNG to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Check a volume file completely: exit 0 if valid, 1 with the reason if not.
+    Verify {
+        /// The file.
+        file: PathBuf,
+    },
+    /// Show a volume file's header, sizes, layout and owner.
+    Inspect {
+        /// The file.
+        file: PathBuf,
+    },
+    /// Run the whole multi-party flow on a built-in phantom (or a real volume).
+    Demo(crate::demo::DemoArgs),
+    /// Measure each party's cost (not implemented yet: the performance issue).
+    Bench {
+        /// Ignored until implemented.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        rest: Vec<String>,
+    },
+    /// Recover V' from a shared-e1 file (not implemented yet: the security issue).
+    Attack {
+        /// Ignored until implemented.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        rest: Vec<String>,
+    },
+}
+
+/// KMA subcommands.
+#[derive(Debug, Subcommand)]
+pub enum KmaCmd {
+    /// Generate params and master secrets for both instances.
+    Init {
+        /// The KMA's directory.
+        #[arg(long)]
+        dir: PathBuf,
+        /// Bits of n.
+        #[arg(long, default_value_t = 2048, value_parser = parse_bits)]
+        modulus_bits: u32,
+        /// Plain primes instead of safe primes (faster, for tests).
+        #[arg(long)]
+        plain_primes: bool,
+    },
+    /// Split keys for a new user.
+    AddUser {
+        /// The KMA's directory.
+        #[arg(long)]
+        dir: PathBuf,
+        /// The user's id.
+        #[arg(long)]
+        user: String,
+        /// Where the user's keys go.
+        #[arg(long)]
+        user_dir: PathBuf,
+        /// The public cloud's directory (server-side keys).
+        #[arg(long)]
+        public: PathBuf,
+        /// The private cloud's directory (the user's opacity key, for image users).
+        #[arg(long)]
+        private: Option<PathBuf>,
+    },
+    /// Revoke a user: delete their server-side keys (nothing is re-encrypted).
+    Revoke {
+        /// The KMA's directory.
+        #[arg(long)]
+        dir: PathBuf,
+        /// The user's id.
+        #[arg(long)]
+        user: String,
+        /// The public cloud's directory.
+        #[arg(long)]
+        public: PathBuf,
+        /// The private cloud's directory.
+        #[arg(long)]
+        private: Option<PathBuf>,
+    },
+}
+
+/// Where a volume comes from.
+#[derive(Debug, Args)]
+pub struct InputArgs {
+    /// A volume file: .nii, .nii.gz, .nrrd, .nhdr, or raw with a <file>.json sidecar.
+    #[arg(long)]
+    pub input: Option<PathBuf>,
+    /// Use the built-in Shepp–Logan phantom of this size instead.
+    #[arg(long)]
+    pub phantom: Option<usize>,
+    /// Transfer function: a preset (phantom, ct-skin, ct-bone, mri-head) or a file.
+    #[arg(long)]
+    pub tf: Option<String>,
+    /// No shading.
+    #[arg(long)]
+    pub no_shading: bool,
+}
+
+/// `pack` arguments.
+#[derive(Debug, Args)]
+pub struct PackArgs {
+    #[command(flatten)]
+    pub input: InputArgs,
+    /// The outsourcing user's key directory.
+    #[arg(long)]
+    pub keys: PathBuf,
+    /// The outsourcing user's id.
+    #[arg(long)]
+    pub user: String,
+    /// Randomness layout.
+    #[arg(long, value_enum, default_value_t = LayoutArg::Shared)]
+    pub layout: LayoutArg,
+    /// The encrypted volume file to write.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// The view of a request.
+#[derive(Debug, Clone, Args)]
+pub struct ViewArgs {
+    /// Image width.
+    #[arg(long, default_value_t = 256)]
+    pub width: u32,
+    /// Image height.
+    #[arg(long, default_value_t = 256)]
+    pub height: u32,
+    /// Orbit azimuth in degrees.
+    #[arg(long, default_value_t = 30.0, allow_hyphen_values = true)]
+    pub azimuth: f64,
+    /// Orbit elevation in degrees.
+    #[arg(long, default_value_t = 20.0, allow_hyphen_values = true)]
+    pub elevation: f64,
+    /// Camera distance in volume diagonals.
+    #[arg(long, default_value_t = 1.1)]
+    pub distance: f64,
+    /// Vertical field of view (degrees); ignored with --ortho.
+    #[arg(long, default_value_t = 40.0)]
+    pub fov: f64,
+    /// Orthographic projection with this view height (world units).
+    #[arg(long)]
+    pub ortho: Option<f64>,
+    /// Sampling step along rays, in voxels.
+    #[arg(long, default_value_t = 1.0)]
+    pub step: f64,
+    /// The volume's extent in world units (x,y,z), to aim the orbit.
+    #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [255.0, 255.0, 255.0])]
+    pub extent: Vec<f64>,
+}
+
+impl ViewArgs {
+    /// The view these arguments describe.
+    pub fn view(&self) -> View {
+        let projection = match self.ortho {
+            Some(height) => Projection::Orthographic { height },
+            None => Projection::Perspective {
+                fov_y_degrees: self.fov,
+            },
+        };
+        let e = [0, 1, 2].map(|i| self.extent.get(i).copied().unwrap_or(255.0));
+        View {
+            camera: Camera::orbit(e, self.azimuth, self.elevation, self.distance, projection),
+            width: self.width,
+            height: self.height,
+            step: self.step,
+        }
+    }
+}
+
+/// `request` arguments.
+#[derive(Debug, Args)]
+pub struct RequestArgs {
+    /// The user's key directory.
+    #[arg(long)]
+    pub keys: PathBuf,
+    /// The user's id.
+    #[arg(long)]
+    pub user: String,
+    #[command(flatten)]
+    pub view: ViewArgs,
+    /// The request to send to the public cloud.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The pending state to keep (secret: holds the permutation seed).
+    #[arg(long)]
+    pub pending: PathBuf,
+}
+
+/// Reads and classifies the chosen input.
+pub fn load_classified(
+    a: &InputArgs,
+    progress: &Progress,
+) -> Result<(Classified, Vec<(String, String)>)> {
+    let (vol, default_tf) = match (&a.input, a.phantom) {
+        (Some(_), Some(_)) => bail!("give either --input or --phantom, not both"),
+        (Some(p), None) => (input::read_any(p)?, "mri-head"),
+        (None, n) => (shepp_logan(n.unwrap_or(32)), "phantom"),
+    };
+    let tf = match a.tf.as_deref().unwrap_or(default_tf) {
+        name if TransferFunction::preset(name).is_some() => {
+            TransferFunction::preset(name).unwrap_or_else(TransferFunction::phantom)
+        }
+        path => {
+            let text = std::fs::read_to_string(path).with_context(|| {
+                format!("transfer function {path:?} is neither a preset nor a readable file")
+            })?;
+            TransferFunction::from_text(&text)?
+        }
+    };
+    let shading = (!a.no_shading).then(Shading::default);
+    let sp = progress.spinner("classifying");
+    let v = classify(&vol, &tf, shading.as_ref())?;
+    sp.finish_and_clear();
+    let mut meta = vec![("transfer_function".to_string(), tf.to_text())];
+    if let Some(s) = shading {
+        meta.push(("shading".to_string(), s.to_text()));
+    }
+    Ok((v, meta))
+}
+
+/// Parses a modulus size: 1024, 2048 or 3072.
+pub fn parse_bits(s: &str) -> std::result::Result<u32, String> {
+    match s {
+        "1024" => Ok(1024),
+        "2048" => Ok(2048),
+        "3072" => Ok(3072),
+        _ => Err("must be 1024, 2048 or 3072".into()),
+    }
+}
+
+fn read(path: &Path, what: &str) -> Result<Vec<u8>> {
+    std::fs::read(path).with_context(|| format!("{what} {} not found", path.display()))
+}
+
+fn pack_sized<const H: usize, const L: usize, const W: usize>(
+    a: &PackArgs,
+    progress: &Progress,
+) -> Result<()> {
+    let (v, meta) = load_classified(&a.input, progress)?;
+    let layout: Layout = a.layout.into();
+    if layout == Layout::SharedE1 {
+        eprintln!(
+            "warning: the shared-e1 layout lets anyone holding the file learn every plaintext difference \
+             (and so the whole volume, given one known voxel); use --layout per-voxel for confidential data"
+        );
+    }
+    let mut rng = os_rng()?;
+    ops::pack::<H, L, W>(
+        &v, &a.keys, &a.user, layout, meta, &a.out, &mut rng, progress,
+    )
+}
+
+fn kma_init_sized<const H: usize, const L: usize, const W: usize>(
+    dir: &Path,
+    plain: bool,
+) -> Result<()> {
+    let mut rng = os_rng()?;
+    let kind = if plain {
+        PrimeKind::Plain
+    } else {
+        PrimeKind::Safe
+    };
+    ops::kma_init::<H, L, W>(dir, kind, &mut rng)
+}
+
+fn add_user_sized<const H: usize, const L: usize, const W: usize>(
+    dir: &Path,
+    user: &str,
+    user_dir: &Path,
+    public: &Path,
+    private: Option<&Path>,
+) -> Result<()> {
+    let mut rng = os_rng()?;
+    ops::kma_add_user::<H, L, W>(dir, user, user_dir, public, private, &mut rng)
+}
+
+fn request_sized<const H: usize, const L: usize, const W: usize>(a: &RequestArgs) -> Result<()> {
+    let mut rng = os_rng()?;
+    let (req, pending) = ops::request::<H, L, W>(&a.keys, &a.user, a.view.view(), &mut rng)?;
+    files::write_atomic(&a.out, &req, false)?;
+    ops::save_pending(
+        &a.pending,
+        &pending,
+        crypt3d_core::Params::<H, L>::MODULUS_BITS,
+    )
+}
+
+fn decrypt_sized<const H: usize, const L: usize, const W: usize>(
+    keys: &Path,
+    pending: &Path,
+    input: &Path,
+    out: &Path,
+) -> Result<()> {
+    let p = ops::load_pending(pending, crypt3d_core::Params::<H, L>::MODULUS_BITS)?;
+    let img = ops::decrypt::<H, L, W>(keys, &p, &read(input, "encrypted image")?, [0, 0, 0])?;
+    image_io::write_png(out, &img)
+}
+
+fn volume_bits(path: &Path) -> Result<u32> {
+    let m = files::Mapped::open(path)?;
+    let view = crypt3d_format::VolumeView::parse(m.bytes(), &crypt3d_format::Limits::DEFAULT)
+        .with_context(|| format!("reading {}", path.display()))?;
+    Ok(view.header().modulus_bits)
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> Result<ExitCode> {
+    let progress = Progress::new(cli.quiet);
+    match cli.cmd {
+        Cmd::Kma { cmd } => match cmd {
+            KmaCmd::Init {
+                dir,
+                modulus_bits,
+                plain_primes,
+            } => {
+                let sp = progress.spinner("generating primes");
+                with_size!(modulus_bits, kma_init_sized, (&dir, plain_primes))?;
+                sp.finish_and_clear();
+                println!(
+                    "KMA initialised in {} ({modulus_bits}-bit n)",
+                    dir.display()
+                );
+            }
+            KmaCmd::AddUser {
+                dir,
+                user,
+                user_dir,
+                public,
+                private,
+            } => {
+                with_size!(
+                    ops::kma_bits(&dir)?,
+                    add_user_sized,
+                    (&dir, &user, &user_dir, &public, private.as_deref())
+                )?;
+                println!("user {user:?} added: keys in {}", user_dir.display());
+            }
+            KmaCmd::Revoke {
+                dir,
+                user,
+                public,
+                private,
+            } => {
+                with_size!(
+                    ops::kma_bits(&dir)?,
+                    ops::kma_revoke,
+                    (&public, private.as_deref(), &user)
+                )?;
+                println!("user {user:?} revoked");
+            }
+        },
+        Cmd::Pack(a) => {
+            with_size!(ops::user_bits(&a.keys)?, pack_sized, (&a, &progress))?;
+            println!("packed {}", a.out.display());
+        }
+        Cmd::Store {
+            public,
+            volume,
+            allow,
+            file,
+        } => {
+            let out = with_size!(
+                volume_bits(&file)?,
+                ops::store,
+                (&public, &volume, &file, &allow, &progress)
+            )?;
+            println!("stored {}", out.display());
+        }
+        Cmd::Policy {
+            public,
+            volume,
+            allow,
+            deny,
+        } => ops::set_policy(&public, &volume, &allow, &deny)?,
+        Cmd::Request(a) => {
+            with_size!(ops::user_bits(&a.keys)?, request_sized, (&a))?;
+            println!("request written to {}", a.out.display());
+        }
+        Cmd::Render {
+            public,
+            volume,
+            request,
+            out,
+        } => {
+            let bits = volume_bits(&ops::volume_path(&public, &volume)?)?;
+            let sp = progress.spinner("rendering on ciphertexts");
+            let pr = with_size!(
+                bits,
+                ops::render,
+                (&public, &volume, &read(&request, "request")?)
+            )?;
+            sp.finish_and_clear();
+            files::write_atomic(&out, &pr, false)?;
+            println!("partial render written to {}", out.display());
+        }
+        Cmd::Finish {
+            private,
+            input,
+            out,
+        } => {
+            let bytes = read(&input, "partial render")?;
+            let sp = progress.spinner("compositing");
+            let img = with_size!(ops::message_bits(&bytes)?, ops::finish, (&private, &bytes))?;
+            sp.finish_and_clear();
+            files::write_atomic(&out, &img, false)?;
+            println!("encrypted image written to {}", out.display());
+        }
+        Cmd::Decrypt {
+            keys,
+            pending,
+            input,
+            out,
+        } => {
+            with_size!(
+                ops::user_bits(&keys)?,
+                decrypt_sized,
+                (&keys, &pending, &input, &out)
+            )?;
+            println!("image written to {}", out.display());
+        }
+        Cmd::Verify { file } => {
+            inspect::verify(&file, &progress)?;
+            println!("{}: valid", file.display());
+        }
+        Cmd::Inspect { file } => print!("{}", inspect::inspect(&file)?),
+        Cmd::Demo(a) => crate::demo::run(&a, &progress)?,
+        Cmd::Bench { .. } => {
+            eprintln!(
+                "3dcrypt bench is not implemented yet (it arrives with the performance work)"
+            );
+            return Ok(ExitCode::from(2));
+        }
+        Cmd::Attack { .. } => {
+            eprintln!("3dcrypt attack is not implemented yet (it arrives with the security work)");
+            return Ok(ExitCode::from(2));
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,132 @@
+//! Per-sample and per-pixel costs of each party's stage, plaintext vs
+//! encrypted, both layouts, both key sizes.
+//!
+//! `cargo bench -p crypt3d-render --bench pipeline`
+//!
+//! Throughput is reported in samples (public and private stages, plaintext
+//! render) or pixels (user stage): criterion's `thrpt` line gives items per
+//! second, its `time` line the whole stage.
+#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+
+use std::time::Duration;
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use crypt3d_core::{
+    FixedPoint, KeyStore, MasterSecretBundle, ParamsBundle, PrimeKind, UserKeyBundle,
+};
+use crypt3d_format::{Layout, Limits, VolumeView};
+use crypt3d_render::{
+    Camera, Projection, RenderOptions, Shading, TransferFunction, View, classify,
+    parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud, encrypt_volume, store_volume},
+    render_integer, shepp_logan,
+};
+use rand_chacha::ChaCha20Rng;
+use rand_core::SeedableRng;
+
+fn stages<const H: usize, const L: usize, const W: usize>(
+    c: &mut Criterion,
+    layout: Layout,
+    side: u32,
+) {
+    let n = 12;
+    let v = classify(
+        &shepp_logan(n),
+        &TransferFunction::phantom(),
+        Some(&Shading::default()),
+    )
+    .unwrap();
+    let mut rng = ChaCha20Rng::seed_from_u64(1);
+    let params = ParamsBundle::<H, L>::generate(&mut rng, PrimeKind::Plain);
+    let master = MasterSecretBundle::generate(&params, &mut rng);
+    let (alice, sa): (UserKeyBundle<W>, _) = master.split(&params, &mut rng).unwrap();
+    let mut store = KeyStore::new();
+    store.insert("alice", sa).unwrap();
+    let mut private = PrivateCloud::new();
+    private.insert("alice", alice.opacity.clone());
+    let mut policy = AccessPolicy::new();
+    policy.allow("alice");
+    let dir = tempfile::tempdir().unwrap();
+    let (up, sp) = (dir.path().join("u.3dcv"), dir.path().join("s.3dcv"));
+    encrypt_volume(
+        &v,
+        &params,
+        &alice,
+        "alice",
+        &[],
+        &[],
+        layout,
+        &FixedPoint::DEFAULT,
+        64,
+        &up,
+        &mut rng,
+        |_, _| {},
+    )
+    .unwrap();
+    let ub = std::fs::read(&up).unwrap();
+    store_volume::<H, L, W>(
+        &VolumeView::parse(&ub, &Limits::DEFAULT).unwrap(),
+        &store,
+        &sp,
+        |_, _| {},
+    )
+    .unwrap();
+    let sb = std::fs::read(&sp).unwrap();
+    let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
+    let public = PublicCloud::<H, L, W>::new(&sv, &store, &policy).unwrap();
+    let view = View {
+        camera: Camera::orbit(
+            [n as f64 - 1.0; 3],
+            30.0,
+            20.0,
+            1.1,
+            Projection::Perspective {
+                fov_y_degrees: 40.0,
+            },
+        ),
+        width: side,
+        height: side,
+        step: 1.0,
+    };
+    let me = ImageUser::new("alice", &alice);
+    let (req, pending) = me.request(view, &mut rng).unwrap();
+    let pr = public.render(&req).unwrap();
+    let samples: u64 = pr.ray_lengths.iter().map(|l| u64::from(*l)).sum();
+    let img = private.finish::<H, L>(&pr).unwrap();
+    let pixels = u64::from(side * side);
+    let name = format!(
+        "n{} {} ({} rays, {:.1} samples/ray)",
+        H * 64,
+        layout.name(),
+        pixels,
+        samples as f64 / pixels as f64
+    );
+    let mut g = c.benchmark_group(name);
+    g.sample_size(10)
+        .measurement_time(Duration::from_secs(5))
+        .warm_up_time(Duration::from_millis(500));
+    g.throughput(Throughput::Elements(samples));
+    g.bench_function("plaintext integer render (per sample)", |b| {
+        b.iter(|| render_integer(&v, &view, &RenderOptions::default()).unwrap())
+    });
+    g.bench_function("public: interpolate + pre-decrypt (per sample)", |b| {
+        b.iter(|| public.render(&req).unwrap())
+    });
+    g.bench_function("private: decrypt opacity + composite (per sample)", |b| {
+        b.iter(|| private.finish::<H, L>(&pr).unwrap())
+    });
+    g.throughput(Throughput::Elements(pixels));
+    g.bench_function("user: decrypt (per pixel)", |b| {
+        b.iter(|| me.decrypt::<H, L>(&img, &pending, [0; 3], 64).unwrap())
+    });
+    g.finish();
+}
+
+fn benches(c: &mut Criterion) {
+    stages::<16, 32, 34>(c, Layout::SharedE1, 8);
+    stages::<32, 64, 66>(c, Layout::SharedE1, 4);
+    stages::<16, 32, 34>(c, Layout::PerVoxelE1, 2);
+    stages::<32, 64, 66>(c, Layout::PerVoxelE1, 1);
+}
+
+criterion_group!(pipeline, benches);
+criterion_main!(pipeline);
