@@ -375,7 +375,13 @@ pub fn decrypt<const H: usize, const L: usize, const W: usize>(
         seed: PermutationSeed(pending.seed),
         view: pending.view,
     };
-    Ok(me.decrypt::<H, L>(&img, &p, background, SLOT_BITS)?)
+    me.decrypt::<H, L>(&img, &p, background, SLOT_BITS).map_err(|e| match e {
+        crypt3d_render::Error::Crypto(crypt3d_core::Error::Decryption) => anyhow!(
+            "decryption failed: the keys in {} do not open this image (wrong key for this image?)",
+            user_dir.display()
+        ),
+        other => other.into(),
+    })
 }
 
 /// The seed of a pending request (for the private-cloud comparison view).

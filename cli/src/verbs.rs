@@ -267,7 +267,7 @@ pub struct ViewArgs {
     #[arg(long, default_value_t = 1.0)]
     pub step: f64,
     /// The volume's extent in world units (x,y,z), to aim the orbit.
-    #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [255.0, 255.0, 255.0])]
+    #[arg(long, value_delimiter = ',', default_values_t = [255.0, 255.0, 255.0])]
     pub extent: Vec<f64>,
 }
 
@@ -496,6 +496,9 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             deny,
         } => ops::set_policy(&public, &volume, &allow, &deny)?,
         Cmd::Request(a) => {
+            if a.view.extent.len() != 3 {
+                bail!("--extent needs three numbers: x,y,z");
+            }
             with_size!(ops::user_bits(&a.keys)?, request_sized, (&a))?;
             println!("request written to {}", a.out.display());
         }

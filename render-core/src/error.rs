@@ -85,15 +85,10 @@ impl fmt::Display for Error {
     }
 }
 
-impl std::error::Error for Error {
-    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
-        match self {
-            Error::Crypto(e) => Some(e),
-            Error::Format(e) => Some(e),
-            _ => None,
-        }
-    }
-}
+/// The wrapped crate errors are part of `Display` already (and reachable by
+/// matching the variant), so `source` reports none: chains print each
+/// message once.
+impl std::error::Error for Error {}
 
 impl From<crypt3d_core::Error> for Error {
     fn from(e: crypt3d_core::Error) -> Self {

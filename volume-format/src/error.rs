@@ -244,15 +244,9 @@ impl fmt::Display for Error {
     }
 }
 
-impl std::error::Error for Error {
-    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
-        match self {
-            Error::Io(e) => Some(e),
-            Error::Crypto { source, .. } => Some(source),
-            _ => None,
-        }
-    }
-}
+/// Wrapped errors are part of `Display` already (and reachable by matching
+/// the variant), so `source` reports none: chains print each message once.
+impl std::error::Error for Error {}
 
 impl From<std::io::Error> for Error {
     fn from(e: std::io::Error) -> Self {

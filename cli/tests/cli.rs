@@ -1,0 +1,482 @@
+//! End-to-end tests of the `3dcrypt` binary, failure cases included.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::{
+    path::{Path, PathBuf},
+    process::{Command, Output},
+};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_3dcrypt"))
+}
+
+fn run(args: &[&str]) -> Output {
+    bin().args(args).arg("--quiet").output().unwrap()
+}
+
+fn ok(args: &[&str]) -> String {
+    let o = run(args);
+    assert!(
+        o.status.success(),
+        "{args:?} failed: {}\n{}",
+        String::from_utf8_lossy(&o.stderr),
+        String::from_utf8_lossy(&o.stdout)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// Runs a command that must fail with exit code 1 and one clear line; returns stderr.
+fn fails(args: &[&str]) -> String {
+    let o = run(args);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(1), "{args:?}: {err}");
+    assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+    assert!(err.starts_with("error: "), "{args:?}: {err}");
+    err
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+struct Parties {
+    _tmp: tempfile::TempDir,
+    root: PathBuf,
+}
+
+impl Parties {
+    fn p(&self, rel: &str) -> PathBuf {
+        self.root.join(rel)
+    }
+}
+
+/// KMA with alice and bob, alice's phantom packed and stored (bob allowed).
+fn setup() -> Parties {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().to_path_buf();
+    let w = Parties { _tmp: tmp, root };
+    let (kma, public, private) = (w.p("kma"), w.p("public"), w.p("private"));
+    ok(&[
+        "kma",
+        "init",
+        "--dir",
+        s(&kma),
+        "--modulus-bits",
+        "1024",
+        "--plain-primes",
+    ]);
+    for u in ["alice", "bob"] {
+        let d = w.p(&format!("users/{u}"));
+        ok(&[
+            "kma",
+            "add-user",
+            "--dir",
+            s(&kma),
+            "--user",
+            u,
+            "--user-dir",
+            s(&d),
+            "--public",
+            s(&public),
+            "--private",
+            s(&private),
+        ]);
+    }
+    let packed = w.p("alice.3dcv");
+    ok(&[
+        "pack",
+        "--phantom",
+        "6",
+        "--keys",
+        s(&w.p("users/alice")),
+        "--user",
+        "alice",
+        "--out",
+        s(&packed),
+    ]);
+    ok(&[
+        "store",
+        "--public",
+        s(&public),
+        "--volume",
+        "head",
+        "--allow",
+        "bob",
+        s(&packed),
+    ]);
+    w
+}
+
+fn request(w: &Parties, user: &str, tag: &str) -> (PathBuf, PathBuf) {
+    let (req, pending) = (w.p(&format!("{tag}.req")), w.p(&format!("{tag}.pending")));
+    ok(&[
+        "request",
+        "--keys",
+        s(&w.p(&format!("users/{user}"))),
+        "--user",
+        user,
+        "--width",
+        "4",
+        "--height",
+        "4",
+        "--extent",
+        "5,5,5",
+        "--out",
+        s(&req),
+        "--pending",
+        s(&pending),
+    ]);
+    (req, pending)
+}
+
+#[test]
+fn demo_runs_and_reports() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let stdout = ok(&["demo", "--out", s(&out), "--size", "8", "--image", "6"]);
+    assert!(stdout.contains("PSNR"), "{stdout}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["exact"], true);
+    assert_eq!(summary["revoked_user_refused"], true);
+    assert!(
+        summary["psnr_db"]
+            .as_f64()
+            .map_or(summary["psnr_db"] == "inf", |p| p >= 40.0),
+        "{summary}"
+    );
+    for k in [
+        "user",
+        "public_view",
+        "private_view",
+        "reference",
+        "stored_volume",
+        "classified_raw",
+    ] {
+        let p = summary["files"][k].as_str().unwrap();
+        assert!(Path::new(p).exists(), "{k}: {p}");
+    }
+    assert_eq!(
+        std::fs::metadata(summary["files"]["classified_raw"].as_str().unwrap())
+            .unwrap()
+            .len(),
+        8 * 8 * 8 * 4
+    );
+    assert!(
+        summary["timings_s"]["render (public cloud)"]
+            .as_f64()
+            .unwrap()
+            > 0.0
+    );
+    // A second run into the same directory refuses to overwrite the master secret.
+    let err = fails(&["demo", "--out", s(&out), "--size", "8", "--image", "6"]);
+    assert!(err.contains("earlier demo"), "{err}");
+}
+
+#[test]
+fn parties_verbs_end_to_end_then_revocation() {
+    let w = setup();
+    let stored = w.p("public/volumes/head.3dcv");
+    assert!(ok(&["verify", s(&stored)]).contains("valid"));
+    let info = ok(&["inspect", s(&stored)]);
+    assert!(
+        info.contains("owner:           alice")
+            && info.contains("server-encrypted")
+            && info.contains("shared-e1"),
+        "{info}"
+    );
+
+    let (req, pending) = request(&w, "bob", "b1");
+    let (partial, image, png) = (w.p("b1.partial"), w.p("b1.image"), w.p("b1.png"));
+    ok(&[
+        "render",
+        "--public",
+        s(&w.p("public")),
+        "--volume",
+        "head",
+        "--request",
+        s(&req),
+        "--out",
+        s(&partial),
+    ]);
+    ok(&[
+        "finish",
+        "--private",
+        s(&w.p("private")),
+        "--in",
+        s(&partial),
+        "--out",
+        s(&image),
+    ]);
+    ok(&[
+        "decrypt",
+        "--keys",
+        s(&w.p("users/bob")),
+        "--pending",
+        s(&pending),
+        "--in",
+        s(&image),
+        "--out",
+        s(&png),
+    ]);
+    assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
+
+    // Wrong key: alice cannot decrypt bob's image with bob's pending state.
+    let err = fails(&[
+        "decrypt",
+        "--keys",
+        s(&w.p("users/alice")),
+        "--pending",
+        s(&pending),
+        "--in",
+        s(&image),
+        "--out",
+        s(&w.p("x.png")),
+    ]);
+    assert!(err.contains("wrong key for this image"), "{err}");
+    assert_eq!(err.matches("decryption failed").count(), 1, "{err}");
+
+    // Revoke bob: his next request is refused by the public cloud, with a clear message.
+    ok(&[
+        "kma",
+        "revoke",
+        "--dir",
+        s(&w.p("kma")),
+        "--user",
+        "bob",
+        "--public",
+        s(&w.p("public")),
+        "--private",
+        s(&w.p("private")),
+    ]);
+    let (req2, _) = request(&w, "bob", "b2");
+    let err = fails(&[
+        "render",
+        "--public",
+        s(&w.p("public")),
+        "--volume",
+        "head",
+        "--request",
+        s(&req2),
+        "--out",
+        s(&w.p("b2.partial")),
+    ]);
+    assert!(err.contains("revoked"), "{err}");
+    // And the old partial render can no longer be finished for him.
+    let err = fails(&[
+        "finish",
+        "--private",
+        s(&w.p("private")),
+        "--in",
+        s(&partial),
+        "--out",
+        s(&w.p("b3.image")),
+    ]);
+    assert!(err.contains("no opacity key"), "{err}");
+    // A user not in the policy is refused too.
+    let err = fails(&[
+        "kma",
+        "revoke",
+        "--dir",
+        s(&w.p("kma")),
+        "--user",
+        "bob",
+        "--public",
+        s(&w.p("public")),
+    ]);
+    assert!(err.contains("revoked"), "{err}");
+}
+
+#[test]
+fn unauthorised_user_and_wrong_volume_keys() {
+    let w = setup();
+    ok(&[
+        "policy",
+        "--public",
+        s(&w.p("public")),
+        "--volume",
+        "head",
+        "--deny",
+        "bob",
+    ]);
+    let (req, _) = request(&w, "bob", "u");
+    let err = fails(&[
+        "render",
+        "--public",
+        s(&w.p("public")),
+        "--volume",
+        "head",
+        "--request",
+        s(&req),
+        "--out",
+        s(&w.p("u.partial")),
+    ]);
+    assert!(err.contains("not authorised"), "{err}");
+    // Keys from another KMA do not belong to this volume.
+    let other = w.p("other-kma");
+    ok(&[
+        "kma",
+        "init",
+        "--dir",
+        s(&other),
+        "--modulus-bits",
+        "1024",
+        "--plain-primes",
+    ]);
+    ok(&[
+        "kma",
+        "add-user",
+        "--dir",
+        s(&other),
+        "--user",
+        "alice",
+        "--user-dir",
+        s(&w.p("users/alice2")),
+        "--public",
+        s(&w.p("public2")),
+    ]);
+    let (req, _) = request(&w, "alice", "a-ok");
+    assert!(
+        run(&[
+            "render",
+            "--public",
+            s(&w.p("public")),
+            "--volume",
+            "head",
+            "--request",
+            s(&req),
+            "--out",
+            s(&w.p("a.partial"))
+        ])
+        .status
+        .success()
+    );
+    let (r2, p2) = (w.p("a2.req"), w.p("a2.pending"));
+    ok(&[
+        "request",
+        "--keys",
+        s(&w.p("users/alice2")),
+        "--user",
+        "alice",
+        "--width",
+        "4",
+        "--height",
+        "4",
+        "--out",
+        s(&r2),
+        "--pending",
+        s(&p2),
+    ]);
+    let err = fails(&[
+        "render",
+        "--public",
+        s(&w.p("public")),
+        "--volume",
+        "head",
+        "--request",
+        s(&r2),
+        "--out",
+        s(&w.p("a2.partial")),
+    ]);
+    assert!(err.contains("do not belong to this volume"), "{err}");
+}
+
+#[test]
+fn corrupted_truncated_and_foreign_files_fail_verify() {
+    let w = setup();
+    let stored = w.p("public/volumes/head.3dcv");
+    let bytes = std::fs::read(&stored).unwrap();
+    let bad = w.p("bad.3dcv");
+    for (i, mutate) in [
+        Box::new(|b: &mut Vec<u8>| {
+            let n = b.len();
+            b[n / 2] ^= 0x10;
+        }) as Box<dyn Fn(&mut Vec<u8>)>,
+        Box::new(|b: &mut Vec<u8>| b.truncate(b.len() - 7)),
+        Box::new(|b: &mut Vec<u8>| b[0] = b'X'),
+        Box::new(|b: &mut Vec<u8>| b[8] = 9),
+        Box::new(|b: &mut Vec<u8>| b.truncate(3)),
+        Box::new(|b: &mut Vec<u8>| b.clear()),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let mut b = bytes.clone();
+        mutate(&mut b);
+        std::fs::write(&bad, &b).unwrap();
+        let err = fails(&["verify", s(&bad)]);
+        assert_eq!(err.trim_end().lines().count(), 1, "case {i}: {err}");
+    }
+    let err = fails(&["verify", s(&w.p("does-not-exist"))]);
+    assert!(err.contains("does-not-exist"), "{err}");
+    // Unsupported inputs.
+    std::fs::write(w.p("x.xyz"), b"hello").unwrap();
+    let err = fails(&[
+        "pack",
+        "--input",
+        s(&w.p("x.xyz")),
+        "--keys",
+        s(&w.p("users/alice")),
+        "--user",
+        "alice",
+        "--out",
+        s(&w.p("o.3dcv")),
+    ]);
+    assert!(err.contains("unsupported input"), "{err}");
+    let err = fails(&[
+        "pack",
+        "--input",
+        s(&w.p("missing.nii")),
+        "--keys",
+        s(&w.p("users/alice")),
+        "--user",
+        "alice",
+        "--out",
+        s(&w.p("o.3dcv")),
+    ]);
+    assert!(err.contains("NIfTI"), "{err}");
+    // Usage errors exit 2; unimplemented commands too.
+    assert_eq!(run(&["frobnicate"]).status.code(), Some(2));
+    assert_eq!(run(&["bench"]).status.code(), Some(2));
+}
+
+#[cfg(unix)]
+#[test]
+fn readable_secret_key_files_are_refused() {
+    use std::os::unix::fs::PermissionsExt;
+    let w = setup();
+    let keys = w.p("users/alice/keys.3dk");
+    assert_eq!(
+        std::fs::metadata(&keys).unwrap().permissions().mode() & 0o777,
+        0o600
+    );
+    assert_eq!(
+        std::fs::metadata(w.p("kma/master.3dk"))
+            .unwrap()
+            .permissions()
+            .mode()
+            & 0o777,
+        0o600
+    );
+    assert_eq!(
+        std::fs::metadata(w.p("public/keystore.3dk"))
+            .unwrap()
+            .permissions()
+            .mode()
+            & 0o777,
+        0o600
+    );
+    std::fs::set_permissions(&keys, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let err = fails(&[
+        "pack",
+        "--phantom",
+        "4",
+        "--keys",
+        s(&w.p("users/alice")),
+        "--user",
+        "alice",
+        "--out",
+        s(&w.p("o.3dcv")),
+    ]);
+    assert!(err.contains("chmod 600"), "{err}");
+}
