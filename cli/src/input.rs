@@ -569,4 +569,27 @@ mod tests {
                 .contains("unsupported input")
         );
     }
+
+    /// The real volumes of SPEC §6, when `scripts/fetch-data.sh` has fetched
+    /// them; skipped with a message otherwise.
+    #[test]
+    fn real_mri_volumes_if_present() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data");
+        let cases: [(&str, [usize; 3]); 3] = [
+            ("mricron/ch2.nii.gz", [181, 217, 181]),
+            ("mricron/ch2bet.nii.gz", [181, 217, 181]),
+            ("brainsmall.den", [128, 128, 84]),
+        ];
+        for (rel, dims) in cases {
+            let p = root.join(rel);
+            if !p.exists() {
+                eprintln!("skipping {rel}: not present (run scripts/fetch-data.sh)");
+                continue;
+            }
+            let v = read_any(&p).unwrap();
+            assert_eq!(v.dims(), dims, "{rel}");
+            let (lo, hi) = v.value_range();
+            assert!(hi > lo, "{rel} is not constant");
+        }
+    }
 }
