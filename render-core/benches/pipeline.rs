@@ -53,7 +53,6 @@ fn stages<const H: usize, const L: usize, const W: usize>(
         &alice,
         "alice",
         &[],
-        &[],
         layout,
         &FixedPoint::DEFAULT,
         64,
