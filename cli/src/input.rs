@@ -364,7 +364,7 @@ fn detached_path(header: &Path, f: &str) -> Result<PathBuf> {
 }
 
 /// Reads any supported input by its extension: `.nii`, `.nii.gz`, `.nrrd`,
-/// `.nhdr`, or a raw file with a `<file>.json` sidecar (`RawSpec`).
+/// `.nhdr`, or a raw file with a `FILE.json` sidecar (`RawSpec`).
 pub fn read_any(path: &Path) -> Result<ScalarVolume> {
     let name = path
         .file_name()

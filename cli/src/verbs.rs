@@ -206,7 +206,7 @@ pub enum KmaCmd {
 /// Where a volume comes from.
 #[derive(Debug, Args)]
 pub struct InputArgs {
-    /// A volume file: .nii, .nii.gz, .nrrd, .nhdr, or raw with a <file>.json sidecar.
+    /// A volume file: .nii, .nii.gz, .nrrd, .nhdr, or raw with a `FILE.json` sidecar.
     #[arg(long)]
     pub input: Option<PathBuf>,
     /// Use the built-in Shepp–Logan phantom of this size instead.

@@ -6,6 +6,9 @@ mod camera;
 mod classify;
 mod composite;
 mod error;
+#[doc(hidden)]
+#[allow(clippy::expect_used, missing_docs)]
+pub mod fuzzing;
 mod image;
 pub mod messages;
 mod par;
