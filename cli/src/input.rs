@@ -364,13 +364,15 @@ fn detached_path(header: &Path, f: &str) -> Result<PathBuf> {
 }
 
 /// Reads any supported input by its extension: `.nii`, `.nii.gz`, `.nrrd`,
-/// `.nhdr`, or a raw file with a `FILE.json` sidecar (`RawSpec`).
+/// `.nhdr`, `.dcm` or a DICOM series directory, or a raw file with a `FILE.json` sidecar (`RawSpec`).
 pub fn read_any(path: &Path) -> Result<ScalarVolume> {
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
-    if name.ends_with(".nii") || name.ends_with(".nii.gz") {
+    if path.is_dir() || name.ends_with(".dcm") || name.ends_with(".dicom") {
+        crate::dicom::read_dicom(path)
+    } else if name.ends_with(".nii") || name.ends_with(".nii.gz") {
         read_nifti(path)
     } else if name.ends_with(".nrrd") || name.ends_with(".nhdr") {
         read_nrrd(path)
@@ -383,7 +385,8 @@ pub fn read_any(path: &Path) -> Result<ScalarVolume> {
             read_raw(path, &spec)
         } else {
             bail!(
-                "unsupported input {}: use .nii, .nii.gz, .nrrd, .nhdr, or a raw file with a {} sidecar \
+                "unsupported input {}: use .nii, .nii.gz, .nrrd, .nhdr, .dcm (or a DICOM series directory), \
+                 or a raw file with a {} sidecar \
                  ({{\"dims\": [x, y, z], \"type\": \"u8\", \"endian\": \"little\", \"spacing\": [1, 1, 1], \"offset\": 0}})",
                 path.display(),
                 sidecar.display()

@@ -4,6 +4,7 @@
 //! errors and commands not implemented yet.
 
 mod demo;
+mod dicom;
 mod files;
 mod image_io;
 mod input;

@@ -1,0 +1,355 @@
+//! DICOM input (dicom-rs): one multi-frame file, or a series directory of
+//! single-frame files sorted by slice position. Uncompressed transfer
+//! syntaxes only; 8- or 16-bit grey images.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, anyhow, bail};
+use crypt3d_render::{ScalarData, ScalarVolume};
+use dicom_dictionary_std::tags;
+use dicom_object::{DefaultDicomObject, open_file};
+
+use crate::input::MAX_INPUT_VOXELS;
+
+/// Uncompressed transfer syntaxes: implicit LE, explicit LE, explicit BE.
+const NATIVE: [&str; 3] = [
+    "1.2.840.10008.1.2",
+    "1.2.840.10008.1.2.1",
+    "1.2.840.10008.1.2.2",
+];
+
+struct Frames {
+    rows: usize,
+    cols: usize,
+    frames: usize,
+    spacing: [f32; 3],
+    position_z: f64,
+    data: ScalarData,
+}
+
+fn int(obj: &DefaultDicomObject, tag: dicom_core::Tag, what: &str) -> Result<u32> {
+    obj.element(tag)
+        .map_err(|_| anyhow!("DICOM file has no {what}"))?
+        .to_int::<u32>()
+        .map_err(|_| anyhow!("DICOM {what} is not a number"))
+}
+
+fn read_frames(path: &Path) -> Result<Frames> {
+    let obj = open_file(path)
+        .map_err(|e| anyhow!("{} is not a readable DICOM file: {e}", path.display()))?;
+    let ts = obj
+        .meta()
+        .transfer_syntax()
+        .trim_end_matches('\0')
+        .to_string();
+    if !NATIVE.contains(&ts.as_str()) {
+        bail!("DICOM transfer syntax {ts} is compressed; only uncompressed DICOM is supported");
+    }
+    let big_endian = ts == NATIVE[2];
+    let rows = int(&obj, tags::ROWS, "Rows")? as usize;
+    let cols = int(&obj, tags::COLUMNS, "Columns")? as usize;
+    let frames = obj
+        .element_opt(tags::NUMBER_OF_FRAMES)
+        .ok()
+        .flatten()
+        .map(|e| {
+            e.to_int::<u32>()
+                .map_err(|_| anyhow!("DICOM NumberOfFrames is not a number"))
+        })
+        .transpose()?
+        .unwrap_or(1) as usize;
+    let samples = obj
+        .element_opt(tags::SAMPLES_PER_PIXEL)
+        .ok()
+        .flatten()
+        .and_then(|e| e.to_int::<u32>().ok())
+        .unwrap_or(1);
+    if samples != 1 {
+        bail!("DICOM image has {samples} samples per pixel; only grey images are supported");
+    }
+    let bits = int(&obj, tags::BITS_ALLOCATED, "BitsAllocated")?;
+    let signed = obj
+        .element_opt(tags::PIXEL_REPRESENTATION)
+        .ok()
+        .flatten()
+        .and_then(|e| e.to_int::<u32>().ok())
+        .unwrap_or(0)
+        == 1;
+    let n = (rows as u64) * (cols as u64) * (frames as u64);
+    if n == 0 || n > MAX_INPUT_VOXELS {
+        bail!("DICOM volume of {rows}x{cols}x{frames} voxels is empty or too large");
+    }
+    let bytes = obj
+        .element(tags::PIXEL_DATA)
+        .map_err(|_| anyhow!("DICOM file has no PixelData"))?
+        .to_bytes()
+        .map_err(|_| anyhow!("DICOM PixelData is encapsulated (compressed); not supported"))?;
+    let ty = match (bits, signed) {
+        (8, false) => crate::input::Scalar::U8,
+        (16, false) => crate::input::Scalar::U16,
+        (16, true) => crate::input::Scalar::I16,
+        _ => bail!(
+            "unsupported DICOM pixel format: {bits} bits, {}",
+            if signed { "signed" } else { "unsigned" }
+        ),
+    };
+    let need = n as usize * (bits as usize / 8);
+    if bytes.len() < need {
+        bail!("DICOM PixelData has {} bytes, {need} needed", bytes.len());
+    }
+    let mut data = crate::input::decode(&bytes[..need], ty, big_endian, n as usize)?;
+    let slope = obj
+        .element_opt(tags::RESCALE_SLOPE)
+        .ok()
+        .flatten()
+        .and_then(|e| e.to_float32().ok())
+        .unwrap_or(1.0);
+    let intercept = obj
+        .element_opt(tags::RESCALE_INTERCEPT)
+        .ok()
+        .flatten()
+        .and_then(|e| e.to_float32().ok())
+        .unwrap_or(0.0);
+    if slope != 1.0 || intercept != 0.0 {
+        let v: Vec<f32> = (0..data.len())
+            .map(|i| data.get(i) * slope + intercept)
+            .collect();
+        data = ScalarData::F32(v);
+    }
+    let ps = obj
+        .element_opt(tags::PIXEL_SPACING)
+        .ok()
+        .flatten()
+        .and_then(|e| e.to_multi_float32().ok())
+        .unwrap_or_default();
+    let dz = obj
+        .element_opt(tags::SPACING_BETWEEN_SLICES)
+        .ok()
+        .flatten()
+        .and_then(|e| e.to_float32().ok())
+        .or_else(|| {
+            obj.element_opt(tags::SLICE_THICKNESS)
+                .ok()
+                .flatten()
+                .and_then(|e| e.to_float32().ok())
+        })
+        .unwrap_or(1.0);
+    let pos = |i: usize| {
+        obj.element_opt(tags::IMAGE_POSITION_PATIENT)
+            .ok()
+            .flatten()
+            .and_then(|e| e.to_multi_float64().ok())
+            .and_then(|v| v.get(i).copied())
+    };
+    let position_z = pos(2)
+        .or_else(|| {
+            obj.element_opt(tags::INSTANCE_NUMBER)
+                .ok()
+                .flatten()
+                .and_then(|e| e.to_int::<i64>().ok())
+                .map(|v| v as f64)
+        })
+        .unwrap_or(0.0);
+    let good = |s: f32| if s.is_finite() && s > 0.0 { s } else { 1.0 };
+    // PixelSpacing is (row spacing, column spacing): y then x.
+    let spacing = [
+        good(ps.get(1).copied().unwrap_or(1.0)),
+        good(ps.first().copied().unwrap_or(1.0)),
+        good(dz),
+    ];
+    Ok(Frames {
+        rows,
+        cols,
+        frames,
+        spacing,
+        position_z,
+        data,
+    })
+}
+
+/// Reads a multi-frame DICOM file, or a directory holding one series of
+/// single-frame files (sorted by ImagePositionPatient z, else InstanceNumber).
+pub fn read_dicom(path: &Path) -> Result<ScalarVolume> {
+    if path.is_dir() {
+        let mut slices = Vec::new();
+        for e in std::fs::read_dir(path).with_context(|| format!("reading {}", path.display()))? {
+            let p = e?.path();
+            if p.is_file() {
+                slices.push(
+                    read_frames(&p).with_context(|| format!("in series {}", path.display()))?,
+                );
+            }
+        }
+        if slices.is_empty() {
+            bail!("{} holds no DICOM files", path.display());
+        }
+        if slices.len() as u64 > 65536 {
+            bail!("too many slices in {}", path.display());
+        }
+        slices.sort_by(|a, b| a.position_z.total_cmp(&b.position_z));
+        let (rows, cols) = (slices[0].rows, slices[0].cols);
+        if slices
+            .iter()
+            .any(|s| s.rows != rows || s.cols != cols || s.frames != 1)
+        {
+            bail!("the series' slices differ in size or are multi-frame");
+        }
+        let dz = if slices.len() > 1 {
+            let d = (slices[slices.len() - 1].position_z - slices[0].position_z)
+                / (slices.len() - 1) as f64;
+            if d.is_finite() && d > 0.0 {
+                d as f32
+            } else {
+                slices[0].spacing[2]
+            }
+        } else {
+            slices[0].spacing[2]
+        };
+        let spacing = [slices[0].spacing[0], slices[0].spacing[1], dz];
+        let n = rows * cols * slices.len();
+        if n as u64 > MAX_INPUT_VOXELS {
+            bail!("DICOM series too large");
+        }
+        let mut all: Vec<f32> = Vec::with_capacity(n);
+        let same_type_u8 = slices.iter().all(|s| matches!(s.data, ScalarData::U8(_)));
+        for s in &slices {
+            all.extend((0..s.data.len()).map(|i| s.data.get(i)));
+        }
+        let data = if same_type_u8 {
+            ScalarData::U8(all.iter().map(|v| *v as u8).collect())
+        } else {
+            ScalarData::F32(all)
+        };
+        Ok(ScalarVolume::new(
+            [cols, rows, slices.len()],
+            spacing,
+            data,
+        )?)
+    } else {
+        let f = read_frames(path)?;
+        Ok(ScalarVolume::new(
+            [f.cols, f.rows, f.frames],
+            f.spacing,
+            f.data,
+        )?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use dicom_core::{DataElement, PrimitiveValue, VR, dicom_value};
+    use dicom_dictionary_std::uids;
+    use dicom_object::{FileMetaTableBuilder, InMemDicomObject};
+
+    use super::*;
+
+    fn write(path: &Path, rows: u16, cols: u16, frames: u32, z: f64, pixels: &[u16], ts: &str) {
+        let mut obj = InMemDicomObject::new_empty();
+        obj.put(DataElement::new(
+            tags::ROWS,
+            VR::US,
+            PrimitiveValue::from(rows),
+        ));
+        obj.put(DataElement::new(
+            tags::COLUMNS,
+            VR::US,
+            PrimitiveValue::from(cols),
+        ));
+        obj.put(DataElement::new(
+            tags::NUMBER_OF_FRAMES,
+            VR::IS,
+            PrimitiveValue::from(frames.to_string()),
+        ));
+        obj.put(DataElement::new(
+            tags::SAMPLES_PER_PIXEL,
+            VR::US,
+            PrimitiveValue::from(1u16),
+        ));
+        obj.put(DataElement::new(
+            tags::BITS_ALLOCATED,
+            VR::US,
+            PrimitiveValue::from(16u16),
+        ));
+        obj.put(DataElement::new(
+            tags::BITS_STORED,
+            VR::US,
+            PrimitiveValue::from(16u16),
+        ));
+        obj.put(DataElement::new(
+            tags::PIXEL_REPRESENTATION,
+            VR::US,
+            PrimitiveValue::from(0u16),
+        ));
+        obj.put(DataElement::new(
+            tags::PIXEL_SPACING,
+            VR::DS,
+            dicom_value!(Strs, ["0.5", "0.75"]),
+        ));
+        obj.put(DataElement::new(
+            tags::SLICE_THICKNESS,
+            VR::DS,
+            PrimitiveValue::from("2"),
+        ));
+        obj.put(DataElement::new(
+            tags::IMAGE_POSITION_PATIENT,
+            VR::DS,
+            dicom_value!(Strs, ["0".to_string(), "0".to_string(), z.to_string()]),
+        ));
+        obj.put(DataElement::new(
+            tags::PIXEL_DATA,
+            VR::OW,
+            PrimitiveValue::U16(pixels.iter().copied().collect()),
+        ));
+        let file = obj
+            .with_meta(
+                FileMetaTableBuilder::new()
+                    .transfer_syntax(ts)
+                    .media_storage_sop_class_uid("1.2.840.10008.5.1.4.1.1.4")
+                    .media_storage_sop_instance_uid(format!("1.2.3.{}", (z * 10.0) as i64 + 1000)),
+            )
+            .unwrap();
+        file.write_to_file(path).unwrap();
+    }
+
+    #[test]
+    fn multi_frame_file_and_series_directory() {
+        let dir = tempfile::tempdir().unwrap();
+        let px: Vec<u16> = (0..24).map(|i| i * 1000).collect();
+        let p = dir.path().join("mf.dcm");
+        write(&p, 3, 2, 4, 0.0, &px, uids::EXPLICIT_VR_LITTLE_ENDIAN);
+        let v = read_dicom(&p).unwrap();
+        assert_eq!(v.dims(), [2, 3, 4]);
+        assert_eq!(v.spacing(), [0.75, 0.5, 2.0]);
+        assert_eq!(v.data(), &ScalarData::U16(px.clone()));
+        // A series of single frames written out of order, sorted by z.
+        let sd = dir.path().join("series");
+        std::fs::create_dir(&sd).unwrap();
+        for (k, z) in [(2usize, 10.0), (0, 4.0), (1, 7.0)] {
+            write(
+                &sd.join(format!("s{k}.dcm")),
+                3,
+                2,
+                1,
+                z,
+                &px[k * 6..k * 6 + 6],
+                uids::IMPLICIT_VR_LITTLE_ENDIAN,
+            );
+        }
+        let v = crate::input::read_any(&sd).unwrap();
+        assert_eq!(v.dims(), [2, 3, 3]);
+        assert_eq!(v.spacing()[2], 3.0);
+        let want: Vec<f32> = px[..18].iter().map(|x| f32::from(*x)).collect();
+        assert_eq!(v.data(), &ScalarData::F32(want));
+        // Garbage and missing pixel data are errors.
+        std::fs::write(dir.path().join("bad.dcm"), b"DICM? no").unwrap();
+        assert!(read_dicom(&dir.path().join("bad.dcm")).is_err());
+        write(&p, 3, 2, 9, 0.0, &px, uids::EXPLICIT_VR_LITTLE_ENDIAN);
+        assert!(
+            read_dicom(&p)
+                .unwrap_err()
+                .to_string()
+                .contains("PixelData has")
+        );
+    }
+}
