@@ -145,11 +145,19 @@ pub enum Cmd {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         rest: Vec<String>,
     },
-    /// Recover V' from a shared-e1 file (not implemented yet: the security issue).
+    /// Recover V' from a shared-e1 volume file alone (the layout's leak, demonstrated).
     Attack {
-        /// Ignored until implemented.
-        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-        rest: Vec<String>,
+        /// The volume file (as the public cloud stores it, or as packed).
+        file: PathBuf,
+        /// Where to write V' as raw RGBA u8, x fastest.
+        #[arg(long)]
+        out: PathBuf,
+        /// A voxel whose plaintext is known (default: the corner, usually air).
+        #[arg(long, value_delimiter = ',', default_values_t = [0u64, 0, 0])]
+        known_voxel: Vec<u64>,
+        /// Its RGBA (default transparent black).
+        #[arg(long, value_delimiter = ',', default_values_t = [0u8, 0, 0, 0])]
+        known_rgba: Vec<u8>,
     },
 }
 
@@ -556,9 +564,37 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             );
             return Ok(ExitCode::from(2));
         }
-        Cmd::Attack { .. } => {
-            eprintln!("3dcrypt attack is not implemented yet (it arrives with the security work)");
-            return Ok(ExitCode::from(2));
+        Cmd::Attack {
+            file,
+            out,
+            known_voxel,
+            known_rgba,
+        } => {
+            let (Ok(kv), Ok(rgba)) = (
+                <[u64; 3]>::try_from(known_voxel),
+                <[u8; 4]>::try_from(known_rgba),
+            ) else {
+                bail!("--known-voxel needs x,y,z and --known-rgba needs r,g,b,a");
+            };
+            let m = files::Mapped::open(&file)?;
+            let view =
+                crypt3d_format::VolumeView::parse(m.bytes(), &crypt3d_format::Limits::DEFAULT)
+                    .with_context(|| format!("reading {}", file.display()))?;
+            let idx = view.geometry().index(kv[0], kv[1], kv[2])?;
+            let sp = progress.spinner("recovering V' from ciphertext quotients");
+            let raw = match view.header().modulus_bits {
+                1024 => crypt3d_render::attack::recover_shared::<16, 32>(&view, idx, rgba),
+                2048 => crypt3d_render::attack::recover_shared::<32, 64>(&view, idx, rgba),
+                _ => crypt3d_render::attack::recover_shared::<48, 96>(&view, idx, rgba),
+            }
+            .map_err(|e| anyhow::anyhow!("attack failed on {}: {e}", file.display()))?;
+            sp.finish_and_clear();
+            files::write_atomic(&out, &raw, false)?;
+            println!(
+                "recovered {} voxels of V' into {}",
+                raw.len() / 4,
+                out.display()
+            );
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -168,6 +168,39 @@ fn demo_runs_and_reports() {
             .unwrap()
             > 0.0
     );
+    // The shared-e1 leak: the stored file alone gives back V' byte for byte.
+    let raw = tmp.path().join("recovered.raw");
+    ok(&[
+        "attack",
+        summary["files"]["stored_volume"].as_str().unwrap(),
+        "--out",
+        s(&raw),
+    ]);
+    assert_eq!(
+        std::fs::read(&raw).unwrap(),
+        std::fs::read(summary["files"]["classified_raw"].as_str().unwrap()).unwrap()
+    );
+    // On a per-voxel-e1 volume it gets nothing, and says why.
+    let pv = tmp.path().join("demo-pv");
+    ok(&[
+        "demo",
+        "--out",
+        s(&pv),
+        "--size",
+        "4",
+        "--image",
+        "2",
+        "--layout",
+        "per-voxel",
+    ]);
+    let err = fails(&[
+        "attack",
+        s(&pv.join("public/volumes/demo.3dcv")),
+        "--out",
+        s(&tmp.path().join("nothing.raw")),
+    ]);
+    assert!(err.contains("own randomness"), "{err}");
+    assert!(!tmp.path().join("nothing.raw").exists());
     // A second run into the same directory refuses to overwrite the master secret.
     let err = fails(&["demo", "--out", s(&out), "--size", "8", "--image", "6"]);
     assert!(err.contains("earlier demo"), "{err}");

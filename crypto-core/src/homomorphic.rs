@@ -89,6 +89,24 @@ impl<const H: usize, const L: usize> Params<H, L> {
         Ok(Self::from_monty(&m))
     }
 
+    /// **The shared-e1 leak, as an operation.** For two `e2` that carry the
+    /// same mask `M` (same `e1` and key: every voxel of a shared-e1 volume),
+    /// `e2_v · e2_w⁻¹ = 1 + (D_v − D_w)·n`, so this returns `D_v − D_w mod n`
+    /// without any key. For `e2` under different masks (fresh randomness)
+    /// it fails with the opaque [`Error::Decryption`] (the quotient is not
+    /// `≡ 1 mod n`, except with negligible probability).
+    ///
+    /// Exists to demonstrate and test the leak (SPEC §2.1); it is no
+    /// weakness of the scheme beyond what that layout already gives away.
+    pub fn difference_under_shared_mask(
+        &self,
+        e2_v: &Element<L>,
+        e2_w: &Element<L>,
+    ) -> Result<Uint<H>> {
+        let w_inv = self.invert_element(e2_w)?;
+        self.l_function(self.mul_elements(e2_v, &w_inv).as_uint())
+    }
+
     /// `ServerSum(E(D1), E(D2)) = E(D1 + D2)`: component-wise product.
     pub fn add(&self, a: &Ciphertext<L>, b: &Ciphertext<L>) -> Ciphertext<L> {
         Ciphertext::new(

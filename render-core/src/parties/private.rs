@@ -57,6 +57,55 @@ impl<const W: usize> PrivateCloud<W> {
         self.keys.iter().map(|(k, v)| (k.as_str(), v))
     }
 
+    /// What the private cloud learns in plaintext: every sample's opacity
+    /// `A_s ∈ [0, 255·2^{3q}]`, per permuted ray (SPEC §4).
+    pub fn decrypt_opacities<const H: usize, const L: usize>(
+        &self,
+        pr: &PartialRender,
+    ) -> Result<Vec<Vec<u64>>> {
+        let key = self.keys.get(&pr.user).ok_or_else(|| Error::NoOpacityKey {
+            user: pr.user.clone(),
+        })?;
+        let po = Params::<H, L>::from_bytes(&pr.params[1])?;
+        if key.fingerprint() != po.fingerprint() {
+            return Err(Error::Mismatch(
+                "the opacity key does not belong to this render's volume",
+            ));
+        }
+        let m = 255u64 << (3 * pr.fixed.weight_bits);
+        let eb = pr.element_bytes();
+        let per = pr.elements_per_sample() * eb;
+        let dec = match pr.layout {
+            MessageLayout::SharedE1 => Some(
+                po.decryption_factor(&element(&po, &pr.sample_e1[1], "opacity sample e1")?, key)?,
+            ),
+            MessageLayout::PerVoxelE1 => None,
+        };
+        let mut out = Vec::with_capacity(pr.ray_lengths.len());
+        let mut off = 0usize;
+        for len in &pr.ray_lengths {
+            let mut ray = Vec::with_capacity(*len as usize);
+            for s in pr.samples[off..off + *len as usize * per].chunks_exact(per) {
+                let a = match &dec {
+                    Some(f) => {
+                        po.decrypt_with_factor(&element(&po, &s[eb..2 * eb], "sample")?, f)?
+                    }
+                    None => po.decrypt(
+                        &Ciphertext::new(
+                            element(&po, &s[2 * eb..3 * eb], "sample")?,
+                            element(&po, &s[3 * eb..], "sample")?,
+                        ),
+                        key,
+                    )?,
+                };
+                ray.push(opacity_value(&a, m)?);
+            }
+            off += *len as usize * per;
+            out.push(ray);
+        }
+        Ok(out)
+    }
+
     /// Composition: decrypt each sample's opacity, composite front to back
     /// in exact integers, and combine the encrypted colours with the
     /// compositing weights `Π_s E(C_s)^{T_s}`.

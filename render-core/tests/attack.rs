@@ -1,0 +1,181 @@
+//! The shared-e1 leak, demonstrated: the public cloud recovers V′ byte for
+//! byte from the stored file; the private cloud recovers every colour
+//! sample; neither works on the per-voxel-e1 layout.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use crypt3d_core::{
+    FixedPoint, KeyStore, MasterSecretBundle, Packing, ParamsBundle, PrimeKind, UserKeyBundle,
+    crypto_bigint::Uint, n1024,
+};
+use crypt3d_format::{Layout, Limits, VolumeView};
+use crypt3d_render::{
+    Camera, Classified, Projection, Shading, TransferFunction, View, attack, classify,
+    parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud, encrypt_volume, store_volume},
+    permutation,
+    sampling::{Grid, corner_weights, ray_samples},
+    shepp_logan,
+};
+use rand_chacha::ChaCha20Rng;
+use rand_core::SeedableRng;
+
+struct Setup {
+    v: Classified,
+    user_file: Vec<u8>,
+    server_file: Vec<u8>,
+    alice: UserKeyBundle<34>,
+    store: KeyStore<34>,
+}
+
+fn setup(layout: Layout, n: usize) -> Setup {
+    let mut rng = ChaCha20Rng::seed_from_u64(11);
+    let params = n1024::ParamsBundle::generate(&mut rng, PrimeKind::Plain);
+    let master = MasterSecretBundle::generate(&params, &mut rng);
+    let (alice, sa): (UserKeyBundle<34>, _) = master.split(&params, &mut rng).unwrap();
+    let mut store = KeyStore::new();
+    store.insert("alice", sa).unwrap();
+    let v = classify(
+        &shepp_logan(n),
+        &TransferFunction::phantom(),
+        Some(&Shading::default()),
+    )
+    .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let (up, sp) = (dir.path().join("u.3dcv"), dir.path().join("s.3dcv"));
+    encrypt_volume(
+        &v,
+        &params,
+        &alice,
+        "alice",
+        &[],
+        layout,
+        &FixedPoint::DEFAULT,
+        64,
+        &up,
+        &mut rng,
+        |_, _| {},
+    )
+    .unwrap();
+    let user_file = std::fs::read(&up).unwrap();
+    store_volume::<16, 32, 34>(
+        &VolumeView::parse(&user_file, &Limits::DEFAULT).unwrap(),
+        &store,
+        &sp,
+        |_, _| {},
+    )
+    .unwrap();
+    let server_file = std::fs::read(&sp).unwrap();
+    let _: &ParamsBundle<16, 32> = &params;
+    Setup {
+        v,
+        user_file,
+        server_file,
+        alice,
+        store,
+    }
+}
+
+#[test]
+fn public_cloud_recovers_the_classified_volume_from_a_shared_e1_file() {
+    let s = setup(Layout::SharedE1, 12);
+    assert_eq!(
+        s.v.voxels[0],
+        [0, 0, 0, 0],
+        "corner voxel is transparent black"
+    );
+    for file in [&s.user_file, &s.server_file] {
+        let view = VolumeView::parse(file, &Limits::DEFAULT).unwrap();
+        let raw = attack::recover_shared::<16, 32>(&view, 0, [0, 0, 0, 0]).unwrap();
+        assert_eq!(raw, s.v.to_raw(), "V' recovered byte for byte");
+    }
+    // A known voxel other than the corner works too.
+    let view = VolumeView::parse(&s.server_file, &Limits::DEFAULT).unwrap();
+    let k = s.v.index(6, 6, 6);
+    assert_eq!(
+        attack::recover_shared::<16, 32>(&view, k as u64, s.v.voxels[k]).unwrap(),
+        s.v.to_raw()
+    );
+}
+
+#[test]
+fn the_attack_gets_nothing_from_a_per_voxel_file() {
+    let s = setup(Layout::PerVoxelE1, 5);
+    let view = VolumeView::parse(&s.server_file, &Limits::DEFAULT).unwrap();
+    assert!(attack::recover_shared::<16, 32>(&view, 0, [0, 0, 0, 0]).is_err());
+    // The same quotient on per-voxel e2s: not of the form 1 + D·n.
+    let params = view.header().params_bundle::<16, 32>().unwrap();
+    let e2 = |i: u64| match view.voxel(&params, i).unwrap() {
+        crypt3d_format::VoxelCiphertexts::PerVoxel { colour, .. } => colour.e2,
+        _ => unreachable!(),
+    };
+    let failures = (1..view.geometry().voxels)
+        .filter(|i| {
+            params
+                .colour
+                .difference_under_shared_mask(&e2(*i), &e2(0))
+                .is_err()
+        })
+        .count() as u64;
+    assert_eq!(
+        failures,
+        view.geometry().voxels - 1,
+        "every quotient fails to decode"
+    );
+}
+
+#[test]
+fn private_cloud_recovers_every_colour_sample_in_the_shared_layout() {
+    let s = setup(Layout::SharedE1, 10);
+    let sv = VolumeView::parse(&s.server_file, &Limits::DEFAULT).unwrap();
+    let mut policy = AccessPolicy::new();
+    policy.allow("alice");
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &s.store, &policy).unwrap();
+    let view = View {
+        camera: Camera::orbit(
+            [9.0; 3],
+            25.0,
+            15.0,
+            1.1,
+            Projection::Perspective {
+                fov_y_degrees: 40.0,
+            },
+        ),
+        width: 6,
+        height: 6,
+        step: 1.0,
+    };
+    let mut rng = ChaCha20Rng::seed_from_u64(12);
+    let me = ImageUser::new("alice", &s.alice);
+    let (req, pending) = me.request(view, &mut rng).unwrap();
+    let pr = public.render(&req).unwrap();
+    let mut private = PrivateCloud::new();
+    private.insert("alice", s.alice.opacity.clone());
+    let opac = private.decrypt_opacities::<16, 32>(&pr).unwrap();
+    let colours = attack::private_cloud_colour_samples::<16, 32>(&pr, &opac).unwrap();
+    // Check against the plaintext: the packed interpolated colour of each sample.
+    let packing = Packing::new(64).unwrap();
+    let grid = Grid::new(s.v.dims, s.v.spacing).unwrap();
+    let off = grid.corner_offsets();
+    let perm = permutation(view.pixels(), &pending.seed);
+    let mut checked = 0;
+    for (j, ray) in colours.iter().enumerate() {
+        let px = perm[j] as usize;
+        let samples = ray_samples(&view, &grid, (px % 6) as u32, (px / 6) as u32, 8, 1 << 16);
+        assert_eq!(samples.len(), ray.len());
+        for (si, (smp, got)) in samples.iter().zip(ray).enumerate() {
+            let w = corner_weights(smp.t, 8);
+            let mut c = [0u64; 4];
+            for (k, wk) in w.iter().enumerate() {
+                let vox = s.v.voxels[smp.base + off[k]];
+                for ch in 0..4 {
+                    c[ch] += wk * u64::from(vox[ch]);
+                }
+            }
+            let want: Uint<16> = packing.pack([c[0], c[1], c[2]]).unwrap();
+            assert_eq!(*got, want);
+            // The private cloud's plaintext opacity is the interpolated opacity.
+            assert_eq!(opac[j][si], c[3]);
+            checked += 1;
+        }
+    }
+    assert!(checked > 20, "{checked} samples checked");
+}
