@@ -513,3 +513,104 @@ fn readable_secret_key_files_are_refused() {
     ]);
     assert!(err.contains("chmod 600"), "{err}");
 }
+
+/// Kills `pack` and `store` mid-write: no output verifies as complete, and
+/// an existing file of the same name is left intact.
+#[test]
+fn killed_pack_and_store_leave_no_complete_looking_output() {
+    use std::{thread::sleep, time::Duration};
+    let w = setup();
+    let target = w.p("victim.3dcv");
+    let previous = b"an existing file that must survive".to_vec();
+    let mut killed = 0;
+    for (i, delay) in [150u64, 300, 600, 1000].iter().enumerate() {
+        std::fs::write(&target, &previous).unwrap();
+        let mut child = bin()
+            .args([
+                "--quiet",
+                "pack",
+                "--phantom",
+                "40",
+                "--keys",
+                s(&w.p("users/alice")),
+                "--user",
+                "alice",
+                "--out",
+                s(&target),
+            ])
+            .spawn()
+            .unwrap();
+        sleep(Duration::from_millis(*delay));
+        if child.try_wait().unwrap().is_none() {
+            child.kill().unwrap();
+            killed += 1;
+        }
+        child.wait().unwrap();
+        let now = std::fs::read(&target).unwrap();
+        if now != previous {
+            // Only a finished run may replace the file, and then it is complete.
+            ok(&["verify", s(&target)]);
+        }
+        // A temporary file the kill left behind says it was never finished
+        // (unless the kill hit the last moment, after its final fsync and
+        // before the rename, when it is complete).
+        for e in std::fs::read_dir(&w.root).unwrap() {
+            let p = e.unwrap().path();
+            if p.to_string_lossy().ends_with(".partial") {
+                let o = run(&["verify", s(&p)]);
+                if !o.status.success() {
+                    let err = String::from_utf8_lossy(&o.stderr);
+                    assert!(err.contains("never finished"), "{err}");
+                }
+                std::fs::remove_file(&p).unwrap();
+            }
+        }
+        let _ = i;
+    }
+    assert!(
+        killed > 0,
+        "pack always finished before the kill; no crash was simulated"
+    );
+
+    // The same for store (re-encryption into the Volume Store).
+    let packed = w.p("alice.3dcv");
+    let big = w.p("big.3dcv");
+    ok(&[
+        "pack",
+        "--phantom",
+        "40",
+        "--keys",
+        s(&w.p("users/alice")),
+        "--user",
+        "alice",
+        "--out",
+        s(&big),
+    ]);
+    let stored = w.p("public/volumes/head.3dcv");
+    let before = std::fs::read(&stored).unwrap();
+    let mut child = bin()
+        .args([
+            "--quiet",
+            "store",
+            "--public",
+            s(&w.p("public")),
+            "--volume",
+            "head",
+            s(&big),
+        ])
+        .spawn()
+        .unwrap();
+    sleep(Duration::from_millis(400));
+    let was_running = child.try_wait().unwrap().is_none();
+    child.kill().unwrap();
+    child.wait().unwrap();
+    if was_running {
+        assert_eq!(
+            std::fs::read(&stored).unwrap(),
+            before,
+            "the stored volume was replaced by a killed store"
+        );
+    }
+    ok(&["verify", s(&stored)]);
+    let _ = packed;
+}

@@ -28,6 +28,8 @@ pub enum Error {
         /// The bytes found.
         found: [u8; 8],
     },
+    /// The file is still being written, or its writer died before finishing.
+    Incomplete,
     /// The major version is not one this reader knows.
     UnsupportedVersion {
         /// Major version in the file.
@@ -174,6 +176,9 @@ impl fmt::Display for Error {
             Error::BadMagic { found } => {
                 write!(f, "not an encrypted volume file (magic is {found:02x?})")
             }
+            Error::Incomplete => f.write_str(
+                "the file was never finished (its writer is still running or was interrupted)",
+            ),
             Error::UnsupportedVersion {
                 major,
                 minor,

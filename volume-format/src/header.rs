@@ -4,6 +4,8 @@ use crate::{Error, Limits, Result};
 
 /// The eight bytes every volume file starts with.
 pub const MAGIC: [u8; 8] = *b"3DCRYPTV";
+/// What a file being written starts with until it is complete (FORMAT.md §6).
+pub const PENDING_MAGIC: [u8; 8] = *b"3DCRYPT~";
 /// The major version this crate reads and writes.
 pub const MAJOR: u16 = 1;
 /// The minor version this crate writes.
@@ -340,6 +342,9 @@ pub fn parse_preamble(bytes: &[u8], limits: &Limits) -> Result<Preamble> {
     }
     let mut c = Cursor { bytes, pos: 0 };
     let magic = c.array::<8>("magic")?;
+    if magic == PENDING_MAGIC {
+        return Err(Error::Incomplete);
+    }
     if magic != MAGIC {
         return Err(Error::BadMagic { found: magic });
     }

@@ -16,8 +16,8 @@ pub use error::{Error, Location, Result};
 pub use geometry::Geometry;
 pub use header::{
     CRC_BYTES, HEADER_HARD_CAP, Header, Layout, MAGIC, MAJOR, MAX_CHUNK_VOXELS,
-    MAX_METADATA_ENTRIES, MAX_OWNER_BYTES, MINOR, PREAMBLE_BYTES, Preamble, Stage, parse_header,
-    parse_preamble,
+    MAX_METADATA_ENTRIES, MAX_OWNER_BYTES, MINOR, PENDING_MAGIC, PREAMBLE_BYTES, Preamble, Stage,
+    parse_header, parse_preamble,
 };
 pub use typed::{VoxelCiphertexts, decode_record};
 pub use view::VolumeView;

@@ -2,7 +2,7 @@
 
 use std::{
     fs::{self, File, OpenOptions},
-    io::{BufWriter, Write},
+    io::{BufWriter, Seek, SeekFrom, Write},
     path::{Path, PathBuf},
 };
 
@@ -32,8 +32,18 @@ pub struct VolumeEncoder<W: Write> {
 
 impl<W: Write> VolumeEncoder<W> {
     /// Validates and writes the preamble, header and header checksum.
-    pub fn new(mut out: W, header: &Header) -> Result<Self> {
-        let head = header.encode()?;
+    pub fn new(out: W, header: &Header) -> Result<Self> {
+        Self::with_magic(out, header, false)
+    }
+
+    /// As `new`; with `pending`, the first eight bytes are
+    /// [`crate::PENDING_MAGIC`] instead of the magic, so that the file cannot
+    /// verify until the writer patches them.
+    pub(crate) fn with_magic(mut out: W, header: &Header, pending: bool) -> Result<Self> {
+        let mut head = header.encode()?;
+        if pending {
+            head[..8].copy_from_slice(&crate::PENDING_MAGIC);
+        }
         let header_len = u32::try_from(head.len() - crate::PREAMBLE_BYTES - crate::CRC_BYTES)
             .map_err(|_| Error::HeaderTooLarge {
                 found: head.len() as u64,
@@ -106,9 +116,10 @@ impl<W: Write> VolumeEncoder<W> {
 /// Writes a volume file record by record with memory that does not grow
 /// with the volume.
 ///
-/// Records go to a temporary file in the target's directory; `finish`
-/// checks the record count, flushes, fsyncs, renames the file into place
-/// and fsyncs the directory. A writer dropped before `finish` (an error, a
+/// Records go to a temporary file in the target's directory that starts
+/// with [`crate::PENDING_MAGIC`]; `finish` checks the record count, flushes
+/// and fsyncs, writes the real magic, fsyncs again, renames the file into
+/// place and fsyncs the directory. A writer dropped before `finish` (an error, a
 /// panic, a crash) removes its temporary file, and in every case the target
 /// path is either untouched or a complete file: never one that verifies
 /// while incomplete.
@@ -132,7 +143,11 @@ impl VolumeWriter {
             .create(true)
             .truncate(true)
             .open(&tmp)?;
-        let enc = match VolumeEncoder::new(BufWriter::with_capacity(1 << 20, file), header) {
+        let enc = match VolumeEncoder::with_magic(
+            BufWriter::with_capacity(1 << 20, file),
+            header,
+            true,
+        ) {
             Ok(enc) => enc,
             Err(e) => {
                 let _ = fs::remove_file(&tmp);
@@ -178,10 +193,15 @@ impl VolumeWriter {
             written: 0,
         })?;
         let result = (|| -> Result<()> {
-            let file = enc
+            let mut file = enc
                 .finish()?
                 .into_inner()
                 .map_err(|e| Error::Io(e.into_error()))?;
+            // Make every record durable first, then the real magic: a crash
+            // at any earlier point leaves a file that cannot verify.
+            file.sync_all()?;
+            file.seek(SeekFrom::Start(0))?;
+            file.write_all(&crate::MAGIC)?;
             file.sync_all()?;
             drop(file);
             fs::rename(&self.tmp, &self.path)?;

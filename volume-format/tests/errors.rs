@@ -360,3 +360,12 @@ fn every_truncation_and_every_bit_flip_is_an_error() {
         }
     }
 }
+
+#[test]
+fn incomplete() {
+    let (mut b, _) = small_file(true);
+    b[..8].copy_from_slice(&crypt3d_format::PENDING_MAGIC);
+    let e = parse(&b);
+    assert!(matches!(e, Error::Incomplete), "{e}");
+    assert!(e.to_string().contains("never finished"));
+}
