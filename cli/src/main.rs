@@ -3,6 +3,7 @@
 //! Exit codes: 0 success, 1 failure (a one-line reason on stderr), 2 usage
 //! errors and commands not implemented yet.
 
+mod bench;
 mod demo;
 mod dicom;
 mod files;

@@ -139,12 +139,8 @@ pub enum Cmd {
     },
     /// Run the whole multi-party flow on a built-in phantom (or a real volume).
     Demo(crate::demo::DemoArgs),
-    /// Measure each party's cost (not implemented yet: the performance issue).
-    Bench {
-        /// Ignored until implemented.
-        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-        rest: Vec<String>,
-    },
+    /// Measure every party's cost per item, next to the paper's numbers.
+    Bench(crate::bench::BenchArgs),
     /// Recover V' from a shared-e1 volume file alone (the layout's leak, demonstrated).
     Attack {
         /// The volume file (as the public cloud stores it, or as packed).
@@ -558,12 +554,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         }
         Cmd::Inspect { file } => print!("{}", inspect::inspect(&file)?),
         Cmd::Demo(a) => crate::demo::run(&a, &progress)?,
-        Cmd::Bench { .. } => {
-            eprintln!(
-                "3dcrypt bench is not implemented yet (it arrives with the performance work)"
-            );
-            return Ok(ExitCode::from(2));
-        }
+        Cmd::Bench(a) => crate::bench::run(&a, &progress)?,
         Cmd::Attack {
             file,
             out,

@@ -468,9 +468,12 @@ fn corrupted_truncated_and_foreign_files_fail_verify() {
         s(&w.p("o.3dcv")),
     ]);
     assert!(err.contains("NIfTI"), "{err}");
-    // Usage errors exit 2; unimplemented commands too.
+    // Usage errors exit 2.
     assert_eq!(run(&["frobnicate"]).status.code(), Some(2));
-    assert_eq!(run(&["bench"]).status.code(), Some(2));
+    assert_eq!(
+        run(&["demo", "--modulus-bits", "999"]).status.code(),
+        Some(2)
+    );
 }
 
 #[cfg(unix)]

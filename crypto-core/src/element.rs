@@ -59,6 +59,60 @@ impl<const H: usize, const L: usize> Params<H, L> {
         Ok(Element(x))
     }
 
+    /// Validates many elements at once: each must be in `[1, n²)`, and the
+    /// unit check is done once on their product (a product of residues is a
+    /// unit modulo `n` exactly when every factor is). One Montgomery
+    /// product per element and one gcd in all, instead of a gcd each; on
+    /// failure the elements are checked one by one so that the error is the
+    /// one [`Params::element`] would give for the first bad element.
+    ///
+    /// Variable-time: elements are public (ciphertexts).
+    pub fn validate_batch(&self, xs: &[Uint<L>]) -> Result<()> {
+        let mut acc = FixedMontyForm::one(self.monty_sq());
+        for x in xs {
+            if x.is_zero_vartime() || x >= self.n_squared() {
+                return Err(Error::ElementOutOfRange);
+            }
+            // Feeding the canonical value as a Montgomery representative
+            // multiplies by a power of R⁻¹, a unit: unit-ness is unchanged.
+            acc *= FixedMontyForm::from_montgomery(*x, self.monty_sq());
+        }
+        let r: Uint<H> = acc.retrieve().rem_vartime(self.n_odd().as_nz_ref());
+        if r.gcd_vartime(self.n()) == Uint::ONE {
+            return Ok(());
+        }
+        for x in xs {
+            self.element(*x)?;
+        }
+        Err(Error::ElementNotUnit)
+    }
+
+    /// Decodes and validates `N` elements from their byte encodings with
+    /// one unit check (see [`Params::validate_batch`]).
+    pub fn elements_from_bytes_batch<const N: usize>(
+        &self,
+        bytes: [&[u8]; N],
+    ) -> Result<[Element<L>; N]> {
+        let mut xs = [Uint::<L>::ZERO; N];
+        for (x, b) in xs.iter_mut().zip(bytes) {
+            *x = encoding::read_le(b)?;
+        }
+        self.validate_batch(&xs)?;
+        Ok(xs.map(Element))
+    }
+
+    /// Decodes and validates many elements with one unit check (see
+    /// [`Params::validate_batch`]).
+    #[cfg(feature = "alloc")]
+    pub fn elements_from_bytes_many(&self, bytes: &[&[u8]]) -> Result<alloc::vec::Vec<Element<L>>> {
+        let xs = bytes
+            .iter()
+            .map(|b| encoding::read_le::<L>(b))
+            .collect::<Result<alloc::vec::Vec<_>>>()?;
+        self.validate_batch(&xs)?;
+        Ok(xs.into_iter().map(Element).collect())
+    }
+
     /// Decodes and validates an element from exactly [`Element::BYTES`]
     /// little-endian bytes.
     pub fn element_from_bytes(&self, bytes: &[u8]) -> Result<Element<L>> {

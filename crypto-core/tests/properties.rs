@@ -201,3 +201,47 @@ fn pipeline_bound() {
     };
     assert!(Packing::for_pipeline(&huge, 64, 2048).is_err());
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 12, .. ProptestConfig::default() })]
+
+    /// The variable-time interleaved product agrees with the constant-time
+    /// windowed one, for short and long term lists and zero exponents.
+    #[test]
+    fn multi_pow_vartime_matches_bounded(seed in any::<u64>(), len in 0usize..80, bits in 1u32..=24) {
+        let f = fixture1024();
+        let p = &f.params;
+        let mut r = rng(seed);
+        let terms: Vec<_> = (0..len)
+            .map(|i| {
+                let e = p.encrypt(&Uint::from_u64(i as u64), &f.user_a, &mut r).unwrap().e2;
+                let k = if i % 5 == 0 { 0 } else { rand_core::Rng::next_u64(&mut r) & ((1u64 << bits) - 1) };
+                (e, k)
+            })
+            .collect();
+        let fast = p.multi_pow_vartime(&terms);
+        let slow = if terms.is_empty() { crypt3d_core::Element::ONE } else { p.multi_pow_bounded_slice(&terms, bits).unwrap() };
+        prop_assert_eq!(fast, slow);
+    }
+
+    /// Batch validation accepts what per-element validation accepts, and
+    /// names the same error for the first bad element.
+    #[test]
+    fn batch_validation_matches_single(seed in any::<u64>(), bad in 0usize..10, kind in 0u8..3) {
+        let f = fixture1024();
+        let p = &f.params;
+        let mut r = rng(seed);
+        let mut xs: Vec<Uint<32>> = (0..8).map(|_| *p.encrypt(&Uint::ONE, &f.user_a, &mut r).unwrap().e2.as_uint()).collect();
+        prop_assert!(p.validate_batch(&xs).is_ok());
+        if bad < 8 {
+            let n: Uint<32> = p.n().resize();
+            xs[bad] = match kind {
+                0 => n.wrapping_mul(&Uint::<1>::from_u64(3)),
+                1 => Uint::ZERO,
+                _ => *p.n_squared(),
+            };
+            let single = xs.iter().map(|x| p.element(*x)).find(|r| r.is_err()).unwrap().unwrap_err();
+            prop_assert_eq!(p.validate_batch(&xs).unwrap_err(), single);
+        }
+    }
+}

@@ -27,6 +27,7 @@ pub use classify::{Classified, Shading, associate, classify, gradient};
 pub use composite::{Compositor, finish_pixel};
 pub use error::{Error, Result};
 pub use image::{Image, difference, psnr};
+pub use par::threads;
 pub use permutation::{PermutationSeed, permutation};
 pub use phantom::{density, shepp_logan};
 pub use render::{RenderOptions, render_float, render_integer};

@@ -19,7 +19,7 @@ pub use header::{
     MAX_METADATA_ENTRIES, MAX_OWNER_BYTES, MINOR, PENDING_MAGIC, PREAMBLE_BYTES, Preamble, Stage,
     parse_header, parse_preamble,
 };
-pub use typed::{VoxelCiphertexts, decode_record};
+pub use typed::{VoxelCiphertexts, decode_record, decode_records};
 pub use view::VolumeView;
 pub use writer::{VolumeEncoder, VolumeWriter, temp_path_for, transform};
 

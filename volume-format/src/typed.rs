@@ -240,3 +240,67 @@ pub fn decode_record<const H: usize, const L: usize>(
         },
     })
 }
+
+/// Decodes and validates consecutive records of the given layout (a chunk's
+/// worth, say) with one batched unit check per instance: much cheaper than
+/// [`decode_record`] per record. On failure the records are decoded one by
+/// one so that the error names the first bad voxel.
+pub fn decode_records<const H: usize, const L: usize>(
+    layout: Layout,
+    params: &ParamsBundle<H, L>,
+    data: &[u8],
+    first_index: u64,
+) -> Result<Vec<VoxelCiphertexts<L>>> {
+    let eb = Element::<L>::BYTES;
+    let per = layout.elements_per_record();
+    let rb = per * eb;
+    if data.len() % rb != 0 {
+        return Err(Error::RecordSize {
+            expected: rb,
+            found: data.len() % rb,
+        });
+    }
+    let half = per / 2;
+    let mut colour: Vec<&[u8]> = Vec::with_capacity(data.len() / rb * half);
+    let mut opacity: Vec<&[u8]> = Vec::with_capacity(data.len() / rb * half);
+    for rec in data.chunks_exact(rb) {
+        for (k, e) in rec.chunks_exact(eb).enumerate() {
+            if k < half {
+                colour.push(e)
+            } else {
+                opacity.push(e)
+            }
+        }
+    }
+    let (c, o) = match (
+        params.colour.elements_from_bytes_many(&colour),
+        params.opacity.elements_from_bytes_many(&opacity),
+    ) {
+        (Ok(c), Ok(o)) => (c, o),
+        _ => {
+            // Find and report the first bad record precisely.
+            for (j, rec) in data.chunks_exact(rb).enumerate() {
+                decode_record(layout, params, rec, first_index + j as u64)?;
+            }
+            return Err(Error::Crypto {
+                at: Location::Voxel(first_index),
+                source: crypt3d_core::Error::ElementNotUnit,
+            });
+        }
+    };
+    Ok(match layout {
+        Layout::SharedE1 => c
+            .into_iter()
+            .zip(o)
+            .map(|(colour, opacity)| VoxelCiphertexts::Shared { colour, opacity })
+            .collect(),
+        Layout::PerVoxelE1 => c
+            .chunks_exact(2)
+            .zip(o.chunks_exact(2))
+            .map(|(c, o)| VoxelCiphertexts::PerVoxel {
+                colour: Ciphertext::new(c[0], c[1]),
+                opacity: Ciphertext::new(o[0], o[1]),
+            })
+            .collect(),
+    })
+}

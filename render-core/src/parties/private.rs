@@ -130,7 +130,6 @@ impl<const W: usize> PrivateCloud<W> {
         }
         let fixed = pr.fixed;
         let m = 255u64 << (3 * fixed.weight_bits);
-        let tbits = fixed.transmittance_bits + 1;
         let eb = pr.element_bytes();
         let per = pr.elements_per_sample() * eb;
         let shared = match pr.layout {
@@ -184,13 +183,10 @@ impl<const W: usize> PrivateCloud<W> {
                     k += w;
                 }
             }
-            let prod = |t: &[(Element<L>, u64)]| -> Result<Element<L>> {
-                if t.is_empty() {
-                    Ok(Element::ONE)
-                } else {
-                    Ok(pc.multi_pow_bounded_slice(t, tbits)?)
-                }
-            };
+            // The weights T_s are the private cloud's own plaintext values,
+            // so the variable-time product reveals nothing it does not know.
+            let prod =
+                |t: &[(Element<L>, u64)]| -> Result<Element<L>> { Ok(pc.multi_pow_vartime(t)) };
             let mut px = vec![0u8; pixel_bytes];
             match pr.layout {
                 MessageLayout::SharedE1 => put(&prod(&e2_terms)?, &mut px)?,

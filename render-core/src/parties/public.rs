@@ -6,7 +6,9 @@ use std::{collections::BTreeSet, path::Path};
 use crypt3d_core::{
     Element, Error as CryptoError, Factor, KeyStore, ParamsBundle, ServerKeyBundle,
 };
-use crypt3d_format::{Layout, Stage, VolumeView, VoxelCiphertexts, decode_record, transform};
+use crypt3d_format::{
+    Layout, Location, Stage, VolumeView, VoxelCiphertexts, decode_records, transform,
+};
 use serde::{Deserialize, Serialize};
 
 use super::{put, sample_e1_exponent};
@@ -100,21 +102,19 @@ pub fn store_volume<const H: usize, const L: usize, const W: usize>(
         path,
         &out_header,
         |first, data, out| -> Result<()> {
-            let n = data.len() / rb;
-            let recs = par::map_indexed(n, |j| -> Result<Vec<u8>> {
-                let idx = first + j as u64;
-                let v = decode_record(layout, &params, &data[j * rb..(j + 1) * rb], idx)?;
-                let r = match (v, &factors) {
+            let records = decode_records(layout, &params, data, first)?;
+            let recs = par::map_indexed(records.len(), |j| -> Result<Vec<u8>> {
+                let r = match (&records[j], &factors) {
                     (VoxelCiphertexts::Shared { colour, opacity }, Some((fc, fo))) => {
                         VoxelCiphertexts::Shared {
-                            colour: fc.apply(&colour),
-                            opacity: fo.apply(&opacity),
+                            colour: fc.apply(colour),
+                            opacity: fo.apply(opacity),
                         }
                     }
                     (VoxelCiphertexts::PerVoxel { colour, opacity }, _) => {
                         VoxelCiphertexts::PerVoxel {
-                            colour: params.colour.reencrypt(&colour, &sk.colour)?,
-                            opacity: params.opacity.reencrypt(&opacity, &sk.opacity)?,
+                            colour: params.colour.reencrypt(colour, &sk.colour)?,
+                            opacity: params.opacity.reencrypt(opacity, &sk.opacity)?,
                         }
                     }
                     (VoxelCiphertexts::Shared { .. }, None) => {
@@ -235,32 +235,43 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             let mut out = vec![0u8; samples.len() * per_sample];
             for (s, slot_bytes) in samples.iter().zip(out.chunks_exact_mut(per_sample)) {
                 let w = corner_weights(s.t, q);
-                let mut corners = Vec::with_capacity(8);
-                for (c, o) in off.iter().enumerate() {
-                    let idx = (s.base + o) as u64;
-                    let rec = self.volume.record(idx)?;
-                    corners.push((decode_record(layout, &self.params, rec, idx)?, w[c]));
+                let mut recs: [&[u8]; 8] = [&[]; 8];
+                for (r, o) in recs.iter_mut().zip(off) {
+                    *r = self.volume.record((s.base + o) as u64)?;
                 }
+                let at = |source| crypt3d_format::Error::Crypto {
+                    at: Location::Voxel(s.base as u64),
+                    source,
+                };
+                // One batched validation per instance and sample; the
+                // interpolation weights are public to this party, so the
+                // variable-time product is fine.
+                let part = |k: usize| -> [&[u8]; 8] { recs.map(|r| &r[k * eb..(k + 1) * eb]) };
                 match &shared {
                     Some((fc, fo, _, _)) => {
-                        let terms = |pick: fn(&VoxelCiphertexts<L>) -> Element<L>| -> [(Element<L>, u64); 8] {
-                            core::array::from_fn(|c| (pick(&corners[c].0), corners[c].1))
-                        };
-                        let ec = pc.multi_pow_bounded(&terms(colour_e2), kbits)?;
-                        let eo = po.multi_pow_bounded(&terms(opacity_e2), kbits)?;
+                        let c = pc.elements_from_bytes_batch(part(0)).map_err(at)?;
+                        let o = po.elements_from_bytes_batch(part(1)).map_err(at)?;
+                        let ec = pc
+                            .multi_pow_vartime(&core::array::from_fn::<_, 8, _>(|k| (c[k], w[k])));
+                        let eo = po
+                            .multi_pow_vartime(&core::array::from_fn::<_, 8, _>(|k| (o[k], w[k])));
                         put(&fc.apply(&ec), &mut slot_bytes[..eb])?;
                         put(&fo.apply(&eo), &mut slot_bytes[eb..])?;
                     }
                     None => {
-                        let cts = |pick: fn(&VoxelCiphertexts<L>) -> Option<crypt3d_core::Ciphertext<L>>| {
-                            let mut arr = [(crypt3d_core::Ciphertext::new(Element::ONE, Element::ONE), 0u64); 8];
-                            for (a, (v, wgt)) in arr.iter_mut().zip(&corners) {
-                                *a = (pick(v).ok_or(Error::Mismatch("record layout"))?, *wgt);
-                            }
-                            Ok::<_, Error>(arr)
+                        let (c1, c2) = (
+                            pc.elements_from_bytes_batch(part(0)).map_err(at)?,
+                            pc.elements_from_bytes_batch(part(1)).map_err(at)?,
+                        );
+                        let (o1, o2) = (
+                            po.elements_from_bytes_batch(part(2)).map_err(at)?,
+                            po.elements_from_bytes_batch(part(3)).map_err(at)?,
+                        );
+                        let prod = |p: &crypt3d_core::Params<H, L>, e: &[Element<L>; 8]| {
+                            p.multi_pow_vartime(&core::array::from_fn::<_, 8, _>(|k| (e[k], w[k])))
                         };
-                        let cc = pc.product_bounded(&cts(colour_ct)?, kbits)?;
-                        let co = po.product_bounded(&cts(opacity_ct)?, kbits)?;
+                        let cc = crypt3d_core::Ciphertext::new(prod(pc, &c1), prod(pc, &c2));
+                        let co = crypt3d_core::Ciphertext::new(prod(po, &o1), prod(po, &o2));
                         let cc = pc.predecrypt(&cc, &sk.colour)?;
                         let co = po.predecrypt(&co, &sk.opacity)?;
                         put(&cc.e1, &mut slot_bytes[..eb])?;
@@ -296,33 +307,5 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             ray_lengths,
             samples,
         })
-    }
-}
-
-fn colour_e2<const L: usize>(v: &VoxelCiphertexts<L>) -> Element<L> {
-    match v {
-        VoxelCiphertexts::Shared { colour, .. } => *colour,
-        VoxelCiphertexts::PerVoxel { colour, .. } => colour.e2,
-    }
-}
-
-fn opacity_e2<const L: usize>(v: &VoxelCiphertexts<L>) -> Element<L> {
-    match v {
-        VoxelCiphertexts::Shared { opacity, .. } => *opacity,
-        VoxelCiphertexts::PerVoxel { opacity, .. } => opacity.e2,
-    }
-}
-
-fn colour_ct<const L: usize>(v: &VoxelCiphertexts<L>) -> Option<crypt3d_core::Ciphertext<L>> {
-    match v {
-        VoxelCiphertexts::PerVoxel { colour, .. } => Some(*colour),
-        VoxelCiphertexts::Shared { .. } => None,
-    }
-}
-
-fn opacity_ct<const L: usize>(v: &VoxelCiphertexts<L>) -> Option<crypt3d_core::Ciphertext<L>> {
-    match v {
-        VoxelCiphertexts::PerVoxel { opacity, .. } => Some(*opacity),
-        VoxelCiphertexts::Shared { .. } => None,
     }
 }

@@ -1,0 +1,156 @@
+//! dudect-style timing comparison of the secret exponentiations: for each
+//! operation, measurements with a *fixed* secret and with *random* secrets
+//! are interleaved in random order, and Welch's t statistic of the two
+//! timing populations is reported. |t| above about 4.5 is evidence of a
+//! secret-dependent timing difference; below it, none was found at this
+//! sample size. A benchmark, not a test: the machine is shared and noisy.
+//!
+//! `cargo bench -p crypt3d-core --bench timing [-- SAMPLES]`
+#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use std::{hint::black_box, time::Instant};
+
+use common::fixture1024;
+use crypt3d_core::{
+    MasterSecret, ServerKey, UserKey,
+    crypto_bigint::{NonZero, RandomMod, Uint},
+};
+use rand_chacha::ChaCha8Rng;
+use rand_core::{Rng, SeedableRng};
+
+fn welch(a: &[f64], b: &[f64]) -> f64 {
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let var = |v: &[f64], m: f64| {
+        v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() as f64 - 1.0)
+    };
+    let (ma, mb) = (mean(a), mean(b));
+    let (va, vb) = (var(a, ma), var(b, mb));
+    (ma - mb) / (va / a.len() as f64 + vb / b.len() as f64).sqrt()
+}
+
+/// Crops the slowest 5% of each class (interrupts, other processes), as dudect does.
+fn crop(mut v: Vec<f64>) -> Vec<f64> {
+    v.sort_by(f64::total_cmp);
+    let keep = v.len() * 95 / 100;
+    v.truncate(keep.max(2));
+    v
+}
+
+fn measure(
+    name: &str,
+    samples: usize,
+    rng: &mut ChaCha8Rng,
+    mut op: impl FnMut(bool, &mut ChaCha8Rng),
+) {
+    let (mut fixed, mut random) = (Vec::new(), Vec::new());
+    for _ in 0..samples {
+        let class = rng.next_u32() & 1 == 0;
+        let t = Instant::now();
+        op(class, rng);
+        let ns = t.elapsed().as_nanos() as f64;
+        if class {
+            fixed.push(ns)
+        } else {
+            random.push(ns)
+        }
+    }
+    let med = |v: &[f64]| {
+        let mut s = v.to_vec();
+        s.sort_by(f64::total_cmp);
+        s[s.len() / 2] / 1000.0
+    };
+    let (fixed, random) = (crop(fixed), crop(random));
+    let t = welch(&fixed, &random);
+    println!(
+        "{name:<48} fixed {:>9.1} µs  random {:>9.1} µs  |t| = {:>5.2}  {}",
+        med(&fixed),
+        med(&random),
+        t.abs(),
+        if t.abs() > 4.5 {
+            "DIFFERENCE DETECTED"
+        } else {
+            "no evidence of a difference"
+        }
+    );
+}
+
+fn main() {
+    let samples: usize = std::env::args()
+        .skip(1)
+        .find_map(|a| a.parse().ok())
+        .unwrap_or(400);
+    let f = fixture1024();
+    let p = &f.params;
+    let mut rng = ChaCha8Rng::seed_from_u64(42);
+    let ct = p.encrypt(&Uint::from_u64(7), &f.user_a, &mut rng).unwrap();
+    let n2: Uint<34> = p.n_squared().resize();
+    let share_bound = NonZero::new(n2.shl_vartime(127)).unwrap();
+    // Fixed secrets: small and structured (a low-weight value), to maximise
+    // any data dependence; random secrets: full range.
+    let fixed_user = UserKey::from_uint(p, Uint::<34>::from_u64(1)).unwrap();
+    let fixed_server_neg = ServerKey::from_parts(p, Uint::<34>::from_u64(1), true).unwrap();
+    println!("{samples} measurements per operation, 1024-bit n, fixed vs random secret");
+
+    measure(
+        "decryption factor e1^-x1 (user share)",
+        samples,
+        &mut rng,
+        |fixed, rng| {
+            let k = if fixed {
+                fixed_user.clone()
+            } else {
+                UserKey::from_uint(p, Uint::random_mod_vartime(rng, &share_bound)).unwrap()
+            };
+            black_box(p.decryption_factor(&ct.e1, &k).unwrap());
+        },
+    );
+    measure(
+        "re-encryption factor e1^x2 (signed server share)",
+        samples,
+        &mut rng,
+        |fixed, rng| {
+            let k = if fixed {
+                fixed_server_neg.clone()
+            } else {
+                let neg = rng.next_u32() & 1 == 1;
+                ServerKey::from_parts(p, Uint::random_mod_vartime(rng, &share_bound), neg).unwrap()
+            };
+            black_box(p.reencryption_factor(&ct.e1, &k).unwrap());
+        },
+    );
+    measure(
+        "ClientEnc with randomness r",
+        samples,
+        &mut rng,
+        |fixed, rng| {
+            let r = if fixed {
+                Uint::<16>::ONE
+            } else {
+                Uint::random_mod_vartime(rng, &NonZero::new(p.n().shr_vartime(2)).unwrap())
+                    .wrapping_add(&Uint::ONE)
+            };
+            black_box(
+                p.encrypt_with_randomness(&Uint::from_u64(3), &f.user_a, &r)
+                    .unwrap(),
+            );
+        },
+    );
+    let half = NonZero::new(p.n_squared().shr_vartime(1)).unwrap();
+    measure(
+        "master-secret decryption e1^-x",
+        samples,
+        &mut rng,
+        |fixed, rng| {
+            let x = if fixed {
+                Uint::<32>::ONE
+            } else {
+                Uint::random_mod_vartime(rng, &half).wrapping_add(&Uint::ONE)
+            };
+            let m = MasterSecret::from_uint(p, x).unwrap();
+            let _ = black_box(p.decrypt_master(&ct, &m));
+        },
+    );
+}
