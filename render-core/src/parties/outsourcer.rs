@@ -6,7 +6,7 @@ use crypt3d_core::{
     Element, FixedPoint, Packing, ParamsBundle, SharedEncryptor, UserKeyBundle, crypto_bigint::Uint,
 };
 use crypt3d_format::{Header, Layout, Stage, VolumeWriter, VoxelCiphertexts};
-use rand_core::CryptoRng;
+use rand_core::{CryptoRng, Rng, SeedableRng};
 
 use crate::{Classified, Error, Result};
 
@@ -27,6 +27,7 @@ pub fn sample_e1_exponent(fp: &FixedPoint) -> (u64, u32) {
 /// layout, which leaks plaintext differences) or per-voxel-e1 (fresh `r`
 /// per voxel: semantically secure, twice the size, about 10⁴ times the
 /// encryption work). `progress(done, total)` is called every 4096 voxels.
+/// Encryption runs in parallel over voxels (feature `parallel`).
 #[allow(clippy::too_many_arguments)]
 pub fn encrypt_volume<const H: usize, const L: usize, const W: usize, R: CryptoRng>(
     v: &Classified,
@@ -68,27 +69,54 @@ pub fn encrypt_volume<const H: usize, const L: usize, const W: usize, R: CryptoR
     )?;
     header.metadata.extend_from_slice(metadata);
     let mut w = VolumeWriter::create(path, &header)?;
-    let mut rec = vec![0u8; header.record_bytes()];
+    let rb = header.record_bytes();
     let total = v.voxels.len() as u64;
-    for (i, vox) in v.voxels.iter().enumerate() {
-        let colour: Uint<H> =
-            packing.pack([u64::from(vox[0]), u64::from(vox[1]), u64::from(vox[2])])?;
-        let opacity = Uint::<H>::from_u64(u64::from(vox[3]));
-        let cts = match &shared {
-            Some((c, o)) => VoxelCiphertexts::Shared {
-                colour: c.encrypt_e2(&colour)?,
-                opacity: o.encrypt_e2(&opacity)?,
-            },
-            None => VoxelCiphertexts::PerVoxel {
-                colour: params.colour.encrypt(&colour, &keys.colour, rng)?,
-                opacity: params.opacity.encrypt(&opacity, &keys.opacity, rng)?,
-            },
+    // Chunks of voxels are encrypted in parallel and written in order; each
+    // chunk of the per-voxel layout draws from its own ChaCha20 stream,
+    // seeded from `rng`, so the output does not depend on the thread count.
+    const CHUNK: usize = 4096;
+    let mut done = 0u64;
+    for chunk in v.voxels.chunks(CHUNK) {
+        let mut seed = [0u8; 32];
+        rng.fill_bytes(&mut seed);
+        let mut stream = rand_chacha::ChaCha20Rng::from_seed(seed);
+        let seeds: Vec<[u8; 32]> = match &shared {
+            Some(_) => Vec::new(),
+            None => (0..chunk.len())
+                .map(|_| {
+                    let mut s = [0u8; 32];
+                    stream.fill_bytes(&mut s);
+                    s
+                })
+                .collect(),
         };
-        cts.write_record(&mut rec)?;
-        w.write_record(&rec)?;
-        if (i + 1) % 4096 == 0 || i as u64 + 1 == total {
-            progress(i as u64 + 1, total);
+        let records = crate::par::map_indexed(chunk.len(), |i| -> Result<Vec<u8>> {
+            let vox = chunk[i];
+            let colour: Uint<H> =
+                packing.pack([u64::from(vox[0]), u64::from(vox[1]), u64::from(vox[2])])?;
+            let opacity = Uint::<H>::from_u64(u64::from(vox[3]));
+            let cts = match &shared {
+                Some((c, o)) => VoxelCiphertexts::Shared {
+                    colour: c.encrypt_e2(&colour)?,
+                    opacity: o.encrypt_e2(&opacity)?,
+                },
+                None => {
+                    let mut r = rand_chacha::ChaCha20Rng::from_seed(seeds[i]);
+                    VoxelCiphertexts::PerVoxel {
+                        colour: params.colour.encrypt(&colour, &keys.colour, &mut r)?,
+                        opacity: params.opacity.encrypt(&opacity, &keys.opacity, &mut r)?,
+                    }
+                }
+            };
+            let mut rec = vec![0u8; rb];
+            cts.write_record(&mut rec)?;
+            Ok(rec)
+        });
+        for r in records {
+            w.write_record(&r?)?;
         }
+        done += chunk.len() as u64;
+        progress(done, total);
     }
     w.finish()?;
     Ok(())
