@@ -142,7 +142,9 @@ impl Packing {
                 "packed value wider than the plaintext type",
             ));
         }
-        if used < Uint::<H>::BITS && !p.shr_vartime(used).is_zero_vartime() {
+        // The plaintext is secret: test the high bits in constant time (the
+        // shift amount is public); only the error itself is observable.
+        if used < Uint::<H>::BITS && bool::from(p.shr_vartime(used).is_nonzero()) {
             return Err(Error::SlotOverflow);
         }
         let mut out = [0u64; 3];

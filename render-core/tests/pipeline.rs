@@ -179,6 +179,16 @@ fn shared_layout_2048_matches_integer_reference() {
 }
 
 #[test]
+fn per_voxel_layout_2048_matches_integer_reference() {
+    let w = world::<32, 64, 66>(13);
+    let v = volume(3);
+    for (got, want) in run(&w, &v, Layout::PerVoxelE1, &views(3, 2)[..1], "bob") {
+        assert!(want.pixels.iter().any(|p| p[3] > 0));
+        assert_eq!(got, want);
+    }
+}
+
+#[test]
 fn unauthorised_and_revoked_users_are_refused() {
     let mut w = world::<16, 32, 34>(4);
     let v = volume(6);
