@@ -82,7 +82,7 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     // Sizes that keep each step to seconds on 2 cores.
     let (side, image) = match (layout, H) {
         (Layout::SharedE1, 16) => (32usize, 24u32),
-        (Layout::SharedE1, _) => (16, 8),
+        (Layout::SharedE1, _) => (32, 12),
         (Layout::PerVoxelE1, 16) => (6, 3),
         (Layout::PerVoxelE1, _) => (4, 2),
     };
