@@ -94,6 +94,45 @@ fn views(n: usize, side: u32) -> Vec<View> {
     ]
 }
 
+/// Alice's user-encrypted file of `v` in `layout`.
+fn encrypt_file<const H: usize, const L: usize, const W: usize>(
+    w: &World<H, L, W>,
+    v: &Classified,
+    layout: Layout,
+    seed: u64,
+) -> Vec<u8> {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("user.3dcv");
+    let mut rng = ChaCha20Rng::seed_from_u64(seed);
+    encrypt_volume(
+        v,
+        &w.params,
+        &w.alice,
+        "alice",
+        &[],
+        layout,
+        &FixedPoint::DEFAULT,
+        64,
+        &path,
+        &mut rng,
+        |_, _| {},
+    )
+    .unwrap();
+    std::fs::read(&path).unwrap()
+}
+
+/// The public cloud's stored (re-encrypted) file of a user-encrypted one.
+fn store_file<const H: usize, const L: usize, const W: usize>(
+    w: &World<H, L, W>,
+    user_file: &[u8],
+) -> Vec<u8> {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("server.3dcv");
+    let uv = VolumeView::parse(user_file, &Limits::DEFAULT).unwrap();
+    store_volume::<H, L, W>(&uv, &w.store, &path, |_, _| {}).unwrap();
+    std::fs::read(&path).unwrap()
+}
+
 /// Outsourced by alice, stored, rendered for `user`, decrypted.
 fn run<const H: usize, const L: usize, const W: usize>(
     w: &World<H, L, W>,
@@ -102,28 +141,8 @@ fn run<const H: usize, const L: usize, const W: usize>(
     views: &[View],
     user: &str,
 ) -> Vec<(Image, Image)> {
-    let dir = tempfile::tempdir().unwrap();
-    let (user_path, server_path) = (dir.path().join("user.3dcv"), dir.path().join("server.3dcv"));
     let mut rng = ChaCha20Rng::seed_from_u64(99);
-    let fixed = FixedPoint::DEFAULT;
-    encrypt_volume(
-        v,
-        &w.params,
-        &w.alice,
-        "alice",
-        &[],
-        layout,
-        &fixed,
-        64,
-        &user_path,
-        &mut rng,
-        |_, _| {},
-    )
-    .unwrap();
-    let ub = std::fs::read(&user_path).unwrap();
-    let uv = VolumeView::parse(&ub, &Limits::DEFAULT).unwrap();
-    store_volume::<H, L, W>(&uv, &w.store, &server_path, |_, _| {}).unwrap();
-    let sbytes = std::fs::read(&server_path).unwrap();
+    let sbytes = store_file(w, &encrypt_file(w, v, layout, 98));
     let sv = VolumeView::parse(&sbytes, &Limits::DEFAULT).unwrap();
     sv.verify().unwrap();
     let public = PublicCloud::<H, L, W>::new(&sv, &w.store, &w.policy).unwrap();
@@ -192,32 +211,8 @@ fn per_voxel_layout_2048_matches_integer_reference() {
 fn unauthorised_and_revoked_users_are_refused() {
     let mut w = world::<16, 32, 34>(4);
     let v = volume(6);
-    let dir = tempfile::tempdir().unwrap();
-    let (up, sp) = (dir.path().join("u.3dcv"), dir.path().join("s.3dcv"));
     let mut rng = ChaCha20Rng::seed_from_u64(5);
-    encrypt_volume(
-        &v,
-        &w.params,
-        &w.alice,
-        "alice",
-        &[],
-        Layout::SharedE1,
-        &FixedPoint::DEFAULT,
-        64,
-        &up,
-        &mut rng,
-        |_, _| {},
-    )
-    .unwrap();
-    let ub = std::fs::read(&up).unwrap();
-    store_volume::<16, 32, 34>(
-        &VolumeView::parse(&ub, &Limits::DEFAULT).unwrap(),
-        &w.store,
-        &sp,
-        |_, _| {},
-    )
-    .unwrap();
-    let sb = std::fs::read(&sp).unwrap();
+    let sb = store_file(&w, &encrypt_file(&w, &v, Layout::SharedE1, 105));
     let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
     let view = views(6, 3)[0];
 
@@ -273,32 +268,8 @@ fn views_of_each_party() {
     use crypt3d_render::views::{private_view, private_view_unpermuted, public_view};
     let w = world::<16, 32, 34>(7);
     let v = volume(10);
-    let dir = tempfile::tempdir().unwrap();
-    let (up, sp) = (dir.path().join("u.3dcv"), dir.path().join("s.3dcv"));
     let mut rng = ChaCha20Rng::seed_from_u64(8);
-    encrypt_volume(
-        &v,
-        &w.params,
-        &w.alice,
-        "alice",
-        &[],
-        Layout::SharedE1,
-        &FixedPoint::DEFAULT,
-        64,
-        &up,
-        &mut rng,
-        |_, _| {},
-    )
-    .unwrap();
-    let ub = std::fs::read(&up).unwrap();
-    store_volume::<16, 32, 34>(
-        &VolumeView::parse(&ub, &Limits::DEFAULT).unwrap(),
-        &w.store,
-        &sp,
-        |_, _| {},
-    )
-    .unwrap();
-    let sb = std::fs::read(&sp).unwrap();
+    let sb = store_file(&w, &encrypt_file(&w, &v, Layout::SharedE1, 108));
     let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
     let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
     let me = ImageUser::new("bob", &w.bob);
@@ -341,24 +312,7 @@ fn per_voxel_public_view_is_noise() {
     use crypt3d_render::views::public_view;
     let w = world::<16, 32, 34>(9);
     let v = volume(6);
-    let dir = tempfile::tempdir().unwrap();
-    let up = dir.path().join("u.3dcv");
-    let mut rng = ChaCha20Rng::seed_from_u64(10);
-    encrypt_volume(
-        &v,
-        &w.params,
-        &w.alice,
-        "alice",
-        &[],
-        Layout::PerVoxelE1,
-        &FixedPoint::DEFAULT,
-        64,
-        &up,
-        &mut rng,
-        |_, _| {},
-    )
-    .unwrap();
-    let ub = std::fs::read(&up).unwrap();
+    let ub = encrypt_file(&w, &v, Layout::PerVoxelE1, 10);
     let uv = VolumeView::parse(&ub, &Limits::DEFAULT).unwrap();
     // Fresh randomness: no two records are equal, even for equal voxels.
     let n = uv.geometry().voxels;
