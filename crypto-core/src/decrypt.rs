@@ -32,6 +32,14 @@ impl<const H: usize, const L: usize> Params<H, L> {
         self.l_function(factor.apply(e2).as_uint())
     }
 
+    /// `L(u)` for an element whose mask has already been removed
+    /// (`u = 1 + D·n`): the last step of every decryption, for callers that
+    /// removed the mask themselves (e.g. with a [`crate::PowerTable`]).
+    /// Fails with the opaque [`Error::Decryption`] unless `u ≡ 1 (mod n)`.
+    pub fn unmasked_plaintext(&self, u: &Element<L>) -> Result<Uint<H>> {
+        self.l_function(u.as_uint())
+    }
+
     /// Decrypts a server-encrypted ciphertext (`e2 = e1^{x}·(1 + D·n)`) with
     /// the master secret: what only the KMA can do.
     pub fn decrypt_master(&self, ct: &Ciphertext<L>, master: &MasterSecret<L>) -> Result<Uint<H>> {

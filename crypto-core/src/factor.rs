@@ -54,6 +54,59 @@ impl<const L: usize> Factor<L> {
             h: self.h * other.h,
         }
     }
+
+    /// A table of `h^{2^i}` for `i < bits` (`bits ≤ 64`), so that many
+    /// powers of the same factor by public exponents cost one product per
+    /// set bit: what the image user needs once per pixel.
+    pub fn power_table(&self, bits: u32) -> PowerTable<L> {
+        let bits = bits.min(64) as usize;
+        let mut powers = [self.h; 64];
+        for i in 1..bits {
+            powers[i] = powers[i - 1].square();
+        }
+        PowerTable { powers, bits }
+    }
+}
+
+/// Precomputed squarings of a [`Factor`] (see [`Factor::power_table`]).
+/// Secret-derived: zeroizes on drop, redacted `Debug`.
+#[derive(Clone, Zeroize, ZeroizeOnDrop)]
+pub struct PowerTable<const L: usize> {
+    powers: [FixedMontyForm<L>; 64],
+    #[zeroize(skip)]
+    bits: usize,
+}
+
+impl<const L: usize> fmt::Debug for PowerTable<L> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "PowerTable({} bits, <redacted>)", self.bits)
+    }
+}
+
+impl<const L: usize> PowerTable<L> {
+    /// `h^k · e` for a public `k < 2^bits`.
+    ///
+    /// **Variable-time in `k`** (one product per set bit): `k` must be a
+    /// value the caller may reveal, such as the image user's public weight
+    /// sums. The factor itself is handled in constant time.
+    pub fn apply_pow_vartime(&self, k: u64, e: &Element<L>) -> Result<Element<L>> {
+        if self.bits < 64 && k >> self.bits != 0 {
+            return Err(Error::ExponentTooLarge);
+        }
+        // Feeding e's canonical value as a Montgomery representative: the
+        // products keep it, and `as_montgomery` reads back exactly h^k·e.
+        let mut acc = FixedMontyForm::from_montgomery(e.0, self.powers[0].params());
+        let mut k = k;
+        let mut i = 0;
+        while k != 0 {
+            if k & 1 == 1 {
+                acc *= self.powers[i];
+            }
+            k >>= 1;
+            i += 1;
+        }
+        Ok(Element(*acc.as_montgomery()))
+    }
 }
 
 /// Checks that a public exponent fits its stated bit bound (`bits ≤ 64`).

@@ -245,3 +245,23 @@ proptest! {
         }
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 16, .. ProptestConfig::default() })]
+
+    /// A power table gives the same result as raising the factor directly.
+    #[test]
+    fn power_table_matches_pow_bounded(seed in any::<u64>(), k in any::<u64>(), bits in 1u32..=40) {
+        let f = fixture1024();
+        let p = &f.params;
+        let mut r = rng(seed);
+        let ct = p.encrypt(&Uint::from_u64(9), &f.user_a, &mut r).unwrap();
+        let factor = p.decryption_factor(&ct.e1, &f.user_b).unwrap();
+        let k = k & ((1u64 << bits) - 1);
+        let table = factor.power_table(bits);
+        let want = factor.pow_bounded(k, bits).unwrap().apply(&ct.e2);
+        prop_assert_eq!(table.apply_pow_vartime(k, &ct.e2).unwrap(), want);
+        prop_assert!(table.apply_pow_vartime(1u64 << bits, &ct.e2).is_err());
+        prop_assert_eq!(format!("{table:?}"), format!("PowerTable({bits} bits, <redacted>)"));
+    }
+}

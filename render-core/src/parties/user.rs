@@ -102,25 +102,32 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         let fixed = img.fixed;
         let eb = Params::<H, L>::ELEMENT_BYTES;
         let n = img.transmittance.len();
-        let shared = match img.layout {
-            MessageLayout::SharedE1 => {
-                let e1 = element(&pc, &img.sample_e1, "colour sample e1")?;
-                Some(pc.decryption_factor(&e1, &self.keys.colour)?)
-            }
-            MessageLayout::PerVoxelE1 => None,
-        };
         // K ≤ 2^f · max_samples: a public bound on the e1 exponent.
         let kbits = 64
             - ((1u64 << fixed.transmittance_bits).saturating_mul(u64::from(fixed.max_samples)))
                 .leading_zeros();
+        // Shared layout: every pixel's e1-part is sample_e1^K for its public
+        // weight sum K, so one table of squarings of the decryption factor
+        // serves the whole image (one product per set bit of K per pixel).
+        let shared = match img.layout {
+            MessageLayout::SharedE1 => {
+                let e1 = element(&pc, &img.sample_e1, "colour sample e1")?;
+                Some(
+                    pc.decryption_factor(&e1, &self.keys.colour)?
+                        .power_table(kbits),
+                )
+            }
+            MessageLayout::PerVoxelE1 => None,
+        };
         let pb = img.pixel_bytes();
         let perm = permutation(n, &pending.seed);
         let decrypted = crate::par::map_indexed(n, |j| -> Result<[u8; 4]> {
             let bytes = &img.pixels[j * pb..(j + 1) * pb];
             let p = match &shared {
-                Some(h) => {
-                    let f = h.pow_bounded(img.weight_sums[j], kbits)?;
-                    pc.decrypt_with_factor(&element(&pc, bytes, "pixel")?, &f)?
+                Some(table) => {
+                    let u = table
+                        .apply_pow_vartime(img.weight_sums[j], &element(&pc, bytes, "pixel")?)?;
+                    pc.unmasked_plaintext(&u)?
                 }
                 None => {
                     let ct = Ciphertext::new(
