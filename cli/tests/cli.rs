@@ -129,6 +129,21 @@ fn request(w: &Parties, user: &str, tag: &str) -> (PathBuf, PathBuf) {
     (req, pending)
 }
 
+/// Arguments of the public cloud's `render` of volume "head" for a request.
+fn render_args<'a>(public: &'a Path, req: &'a Path, out: &'a Path) -> Vec<&'a str> {
+    vec![
+        "render",
+        "--public",
+        s(public),
+        "--volume",
+        "head",
+        "--request",
+        s(req),
+        "--out",
+        s(out),
+    ]
+}
+
 #[test]
 fn demo_runs_and_reports() {
     let tmp = tempfile::tempdir().unwrap();
@@ -283,17 +298,7 @@ fn parties_verbs_end_to_end_then_revocation() {
         s(&w.p("private")),
     ]);
     let (req2, _) = request(&w, "bob", "b2");
-    let err = fails(&[
-        "render",
-        "--public",
-        s(&w.p("public")),
-        "--volume",
-        "head",
-        "--request",
-        s(&req2),
-        "--out",
-        s(&w.p("b2.partial")),
-    ]);
+    let err = fails(&render_args(&w.p("public"), &req2, &w.p("b2.partial")));
     assert!(err.contains("revoked"), "{err}");
     // And the old partial render can no longer be finished for him.
     let err = fails(&[
@@ -333,17 +338,7 @@ fn unauthorised_user_and_wrong_volume_keys() {
         "bob",
     ]);
     let (req, _) = request(&w, "bob", "u");
-    let err = fails(&[
-        "render",
-        "--public",
-        s(&w.p("public")),
-        "--volume",
-        "head",
-        "--request",
-        s(&req),
-        "--out",
-        s(&w.p("u.partial")),
-    ]);
+    let err = fails(&render_args(&w.p("public"), &req, &w.p("u.partial")));
     assert!(err.contains("not authorised"), "{err}");
     // Keys from another KMA do not belong to this volume.
     let other = w.p("other-kma");
@@ -370,19 +365,9 @@ fn unauthorised_user_and_wrong_volume_keys() {
     ]);
     let (req, _) = request(&w, "alice", "a-ok");
     assert!(
-        run(&[
-            "render",
-            "--public",
-            s(&w.p("public")),
-            "--volume",
-            "head",
-            "--request",
-            s(&req),
-            "--out",
-            s(&w.p("a.partial"))
-        ])
-        .status
-        .success()
+        run(&render_args(&w.p("public"), &req, &w.p("a.partial")))
+            .status
+            .success()
     );
     let (r2, p2) = (w.p("a2.req"), w.p("a2.pending"));
     ok(&[
@@ -400,17 +385,7 @@ fn unauthorised_user_and_wrong_volume_keys() {
         "--pending",
         s(&p2),
     ]);
-    let err = fails(&[
-        "render",
-        "--public",
-        s(&w.p("public")),
-        "--volume",
-        "head",
-        "--request",
-        s(&r2),
-        "--out",
-        s(&w.p("a2.partial")),
-    ]);
+    let err = fails(&render_args(&w.p("public"), &r2, &w.p("a2.partial")));
     assert!(err.contains("do not belong to this volume"), "{err}");
 }
 
