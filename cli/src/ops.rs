@@ -329,13 +329,24 @@ pub fn render<const H: usize, const L: usize, const W: usize>(
 
 /// Modulus size a message was made with.
 pub fn message_bits(bytes: &[u8]) -> Result<u32> {
-    if bytes.len() > 6 && &bytes[..4] == b"3DPR" {
-        Ok(PartialRender::decode(bytes, MAX_MESSAGE)?.modulus_bits)
-    } else if bytes.len() > 6 && &bytes[..4] == b"3DEI" {
-        Ok(EncryptedImage::decode(bytes, MAX_MESSAGE)?.modulus_bits)
-    } else {
-        bail!("not a partial render or encrypted image")
+    // Both messages start with `user, request_id, modulus_bits`: decode just
+    // that prefix rather than the whole (possibly very large) message, which
+    // the step that uses it decodes and validates in full anyway.
+    #[derive(Deserialize)]
+    struct Prefix {
+        _user: String,
+        _request_id: [u8; 16],
+        modulus_bits: u32,
     }
+    let known = bytes.len() > 6
+        && (bytes[..4] == PartialRender::MAGIC || bytes[..4] == EncryptedImage::MAGIC)
+        && u16::from_le_bytes([bytes[4], bytes[5]]) == crypt3d_render::messages::MESSAGE_VERSION;
+    if !known {
+        bail!("not a partial render or encrypted image of a version this build reads");
+    }
+    let (p, _): (Prefix, _) = postcard::take_from_bytes(&bytes[6..])
+        .map_err(|e| anyhow!("malformed message header: {e}"))?;
+    Ok(p.modulus_bits)
 }
 
 /// Private cloud `finish`: partial render → encrypted image.
