@@ -68,21 +68,33 @@ impl<const H: usize, const L: usize> Params<H, L> {
     ///
     /// Variable-time: elements are public (ciphertexts).
     pub fn validate_batch(&self, xs: &[Uint<L>]) -> Result<()> {
-        let mut acc = FixedMontyForm::one(self.monty_sq());
+        let mt = self.raw_monty();
+        let mut acc = mt.one();
         for x in xs {
             if x.is_zero_vartime() || x >= self.n_squared() {
                 return Err(Error::ElementOutOfRange);
             }
             // Feeding the canonical value as a Montgomery representative
             // multiplies by a power of R⁻¹, a unit: unit-ness is unchanged.
-            acc *= FixedMontyForm::from_montgomery(*x, self.monty_sq());
+            acc = mt.mul(&acc, x);
         }
-        let r: Uint<H> = acc.retrieve().rem_vartime(self.n_odd().as_nz_ref());
+        self.check_unit_product(&acc, xs.iter().copied())
+    }
+
+    /// The gcd step of a batched unit check: `Ok` when `acc` (a product of
+    /// the values `xs`, times units) is prime to `n`; otherwise the error
+    /// [`Params::element`] gives for the first bad value.
+    pub(crate) fn check_unit_product(
+        &self,
+        acc: &Uint<L>,
+        xs: impl Iterator<Item = Uint<L>>,
+    ) -> Result<()> {
+        let r: Uint<H> = acc.rem_vartime(self.n_odd().as_nz_ref());
         if r.gcd_vartime(self.n()) == Uint::ONE {
             return Ok(());
         }
         for x in xs {
-            self.element(*x)?;
+            self.element(x)?;
         }
         Err(Error::ElementNotUnit)
     }

@@ -39,6 +39,19 @@ impl<const L: usize> Factor<L> {
         Element(*(em * self.h).as_montgomery())
     }
 
+    /// `h · x` for a raw value `x < n²` (the same product as
+    /// [`Factor::apply`]).
+    pub(crate) fn apply_raw(&self, mt: &crate::monty::RawMonty<'_, L>, x: &Uint<L>) -> Uint<L> {
+        mt.mul(x, self.h.as_montgomery())
+    }
+
+    /// [`Factor::apply`] on a candidate (the product is a unit exactly when
+    /// the candidate is).
+    pub fn apply_candidate(&self, c: &crate::Candidate<L>) -> crate::Candidate<L> {
+        let mt = crate::monty::RawMonty::new(self.h.params());
+        crate::multiexp::candidate(self.apply_raw(&mt, c.as_uint()))
+    }
+
     /// `h^k` for a public `k < 2^bits`; constant-time in `k` for a given
     /// `bits` (the bound itself may leak through timing).
     pub fn pow_bounded(&self, k: u64, bits: u32) -> Result<Self> {

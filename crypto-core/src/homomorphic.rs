@@ -70,49 +70,6 @@ impl<const H: usize, const L: usize> Params<H, L> {
         Ok(Self::from_monty(&m))
     }
 
-    /// `Π e_i^{k_i}` by interleaved square-and-multiply: one squaring per
-    /// bit of the largest exponent, shared by all bases, and one product per
-    /// set bit. About half the work of the windowed
-    /// [`Params::multi_pow_bounded`] for the small exponents of rendering,
-    /// and no table.
-    ///
-    /// **Variable-time in the exponents** (their bits decide which products
-    /// are taken): use it only with exponents the caller may reveal, such as
-    /// the public cloud's interpolation weights or the private cloud's
-    /// compositing weights, which those parties know anyway. The bases may
-    /// be secret-derived. An empty product is `1`.
-    pub fn multi_pow_vartime(&self, terms: &[(Element<L>, u64)]) -> Element<L> {
-        // One squaring chain for up to GROUP bases held on the stack; longer
-        // products (without `alloc`) multiply the chains of their groups.
-        const GROUP: usize = 32;
-        let mut acc = FixedMontyForm::one(self.monty_sq());
-        for group in terms.chunks(GROUP) {
-            let top = group
-                .iter()
-                .map(|(_, k)| 64 - k.leading_zeros())
-                .max()
-                .unwrap_or(0);
-            if top == 0 {
-                continue;
-            }
-            let mut bases = [FixedMontyForm::one(self.monty_sq()); GROUP];
-            for (b, (e, _)) in bases.iter_mut().zip(group) {
-                *b = self.to_monty(e);
-            }
-            let mut part = FixedMontyForm::one(self.monty_sq());
-            for bit in (0..top).rev() {
-                part = part.square();
-                for (b, (_, k)) in bases.iter().zip(group) {
-                    if (k >> bit) & 1 == 1 {
-                        part *= b;
-                    }
-                }
-            }
-            acc *= part;
-        }
-        Self::from_monty(&acc)
-    }
-
     /// Slice version of [`Params::multi_pow_bounded`].
     #[cfg(feature = "alloc")]
     pub fn multi_pow_bounded_slice(

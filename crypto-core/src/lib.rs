@@ -19,6 +19,8 @@ mod homomorphic;
 mod keys;
 #[cfg(feature = "alloc")]
 mod keystore;
+mod monty;
+mod multiexp;
 mod packing;
 mod params;
 mod predecrypt;
@@ -34,6 +36,7 @@ pub use factor::{Factor, PowerTable};
 pub use keys::{MasterSecret, ServerKey, UserKey};
 #[cfg(feature = "alloc")]
 pub use keystore::KeyStore;
+pub use multiexp::Candidate;
 pub use packing::{FixedPoint, Packing};
 pub use params::{Fingerprint, Params, PrimeKind};
 pub use sizes::{KeySize, n1024, n2048, n3072};

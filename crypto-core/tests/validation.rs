@@ -161,3 +161,81 @@ fn serde_round_trips_and_revalidates() {
     assert_eq!(m.fingerprint(), p.fingerprint());
     let _ = Params::<16, 32>::MODULUS_BITS;
 }
+
+#[test]
+fn candidates_are_range_checked_then_confirmed_in_batches() {
+    use crypt3d_core::Candidate;
+    let f = fixture1024();
+    let p = &f.params;
+    let n: Uint<32> = p.n().resize();
+    let n2 = *p.n_squared();
+    let bytes = |x: &Uint<32>| x.to_le_bytes().as_slice().to_vec();
+    // Range: below n², anything else is refused at once.
+    assert_eq!(
+        p.candidate_from_bytes(&bytes(&n2)),
+        Err(Error::ElementOutOfRange)
+    );
+    assert!(matches!(
+        p.candidate_from_bytes(&[0u8; 3]),
+        Err(Error::InvalidLength { .. })
+    ));
+    let non_unit = p.candidate_from_bytes(&bytes(&n)).unwrap();
+    let zero = p.candidate_from_bytes(&[0u8; 256]).unwrap();
+    let mut r = <rand_chacha::ChaCha8Rng as rand_core::SeedableRng>::seed_from_u64(7);
+    let good: Vec<Candidate<32>> = (0..5u64)
+        .map(|i| {
+            p.encrypt(&Uint::from_u64(i), &f.user_a, &mut r)
+                .unwrap()
+                .e2
+                .into()
+        })
+        .collect();
+    assert!(p.confirm_units_slice(&good).is_ok());
+    let arr: [Candidate<32>; 5] = good.clone().try_into().unwrap();
+    let elems = p.confirm_units(&arr).unwrap();
+    assert_eq!(elems.map(Candidate::from), arr);
+    // One bad value spoils the batch, with the single check's error.
+    let mut bad = good.clone();
+    bad[3] = non_unit;
+    assert_eq!(p.confirm_units_slice(&bad), Err(Error::ElementNotUnit));
+    bad[3] = zero;
+    assert_eq!(p.confirm_units_slice(&bad), Err(Error::ElementOutOfRange));
+    // Products of candidates equal products of elements, and a non-unit
+    // base with a non-zero exponent makes the product a non-unit.
+    let terms: Vec<(Candidate<32>, u64)> = good.iter().map(|c| (*c, 0xAB_CDEF)).collect();
+    let as_elems: Vec<(Element<32>, u64)> = elems.iter().map(|e| (*e, 0xAB_CDEF)).collect();
+    let prod = p.multi_pow_candidates_vartime(&terms);
+    assert_eq!(prod, p.multi_pow_vartime(&as_elems).into());
+    let mut with_bad = terms.clone();
+    with_bad[0] = (non_unit, 1);
+    let bad_prod = p.multi_pow_candidates_vartime(&with_bad);
+    assert_eq!(
+        p.confirm_units_slice(&[bad_prod]),
+        Err(Error::ElementNotUnit)
+    );
+    // With exponent zero the bad base takes no part.
+    with_bad[0] = (non_unit, 0);
+    let skipped = p.multi_pow_candidates_vartime(&with_bad);
+    assert!(p.confirm_units_slice(&[skipped]).is_ok());
+}
+
+#[test]
+fn candidate_decryption_rejects_non_units() {
+    let f = fixture1024();
+    let p = &f.params;
+    let mut r = <rand_chacha::ChaCha8Rng as rand_core::SeedableRng>::seed_from_u64(8);
+    let d = Uint::from_u64(4242);
+    let ct = p.encrypt(&d, &f.user_a, &mut r).unwrap();
+    let stored = p.reencrypt(&ct, &f.server_a).unwrap();
+    let pre = p.predecrypt(&stored, &f.server_b).unwrap();
+    let factor = p.decryption_factor(&pre.e1, &f.user_b).unwrap();
+    let c = pre.e2.into();
+    assert_eq!(p.decrypt_candidate_with_factor(&c, &factor).unwrap(), d);
+    assert_eq!(factor.apply_candidate(&c), factor.apply(&pre.e2).into());
+    let n: Uint<32> = p.n().resize();
+    let non_unit = p.candidate_from_bytes(n.to_le_bytes().as_slice()).unwrap();
+    assert_eq!(
+        p.decrypt_candidate_with_factor(&non_unit, &factor),
+        Err(Error::Decryption)
+    );
+}

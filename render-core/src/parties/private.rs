@@ -3,9 +3,9 @@
 
 use std::collections::BTreeMap;
 
-use crypt3d_core::{Ciphertext, Element, Params, UserKey, crypto_bigint::Uint};
+use crypt3d_core::{Candidate, Ciphertext, Params, UserKey, crypto_bigint::Uint};
 
-use super::{element, put};
+use super::element;
 use crate::{
     Compositor, Error, Result,
     messages::{EncryptedImage, MessageLayout, PartialRender},
@@ -154,24 +154,32 @@ impl<const W: usize> PrivateCloud<W> {
             let n = pr.ray_lengths[r] as usize;
             let bytes = &pr.samples[starts[r]..starts[r] + n * per];
             let mut comp = Compositor::new(&fixed);
-            let mut e2_terms: Vec<(Element<L>, u64)> = Vec::new();
-            let mut e1_terms: Vec<(Element<L>, u64)> = Vec::new();
+            let mut e2_terms: Vec<(Candidate<L>, u64)> = Vec::new();
+            let mut e1_terms: Vec<(Candidate<L>, u64)> = Vec::new();
             let mut k = 0u64;
+            let bad = |e: crypt3d_core::Error| Error::Message(format!("sample: {e}"));
             for s in bytes.chunks_exact(per) {
                 if comp.is_opaque() {
                     break;
                 }
                 let el =
                     |i: usize, p: &Params<H, L>| element(p, &s[i * eb..(i + 1) * eb], "sample");
+                let cand = |i: usize, p: &Params<H, L>| {
+                    p.candidate_from_bytes(&s[i * eb..(i + 1) * eb])
+                        .map_err(bad)
+                };
                 let (a, colour) = match &shared {
                     Some(dec) => {
-                        let a = po.decrypt_with_factor(&el(1, &po)?, dec)?;
-                        (a, (None, el(0, &pc)?))
+                        // Shared layout: candidates only. A non-unit opacity
+                        // cannot decrypt (the opaque decryption error), and
+                        // the colour product is unit-checked once per ray.
+                        let a = po.decrypt_candidate_with_factor(&cand(1, &po)?, dec)?;
+                        (a, (None, cand(0, &pc)?))
                     }
                     None => {
                         let co = Ciphertext::new(el(2, &po)?, el(3, &po)?);
                         let a = po.decrypt(&co, key)?;
-                        (a, (Some(el(0, &pc)?), el(1, &pc)?))
+                        (a, (Some(el(0, &pc)?.into()), el(1, &pc)?.into()))
                     }
                 };
                 let w = comp.absorb(opacity_value(&a, m)?);
@@ -185,14 +193,19 @@ impl<const W: usize> PrivateCloud<W> {
             }
             // The weights T_s are the private cloud's own plaintext values,
             // so the variable-time product reveals nothing it does not know.
-            let prod =
-                |t: &[(Element<L>, u64)]| -> Result<Element<L>> { Ok(pc.multi_pow_vartime(t)) };
+            // Every colour sample with a non-zero weight is a factor of the
+            // product, so one unit check of the product covers them all.
+            let prod = |t: &[(Candidate<L>, u64)]| -> Result<Candidate<L>> {
+                let c = pc.multi_pow_candidates_vartime(t);
+                pc.confirm_units_slice(&[c]).map_err(bad)?;
+                Ok(c)
+            };
             let mut px = vec![0u8; pixel_bytes];
             match pr.layout {
-                MessageLayout::SharedE1 => put(&prod(&e2_terms)?, &mut px)?,
+                MessageLayout::SharedE1 => prod(&e2_terms)?.write_bytes(&mut px)?,
                 MessageLayout::PerVoxelE1 => {
-                    put(&prod(&e1_terms)?, &mut px[..eb])?;
-                    put(&prod(&e2_terms)?, &mut px[eb..])?;
+                    prod(&e1_terms)?.write_bytes(&mut px[..eb])?;
+                    prod(&e2_terms)?.write_bytes(&mut px[eb..])?;
                 }
             }
             Ok((px, k, comp.transmittance()))

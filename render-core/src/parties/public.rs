@@ -182,6 +182,34 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         &self.params
     }
 
+    /// The error for a ray whose products failed the unit check: validates
+    /// its samples' records one batch at a time to name the bad voxel (a
+    /// slow path taken only for corrupt files).
+    fn locate_bad_record(&self, samples: &[crate::sampling::Sample]) -> Error {
+        let eb = Element::<L>::BYTES;
+        for s in samples {
+            for o in self.grid.corner_offsets() {
+                let v = (s.base + o) as u64;
+                let check = self.volume.record(v).map_err(Error::from).and_then(|r| {
+                    self.params.colour.element_from_bytes(&r[..eb])?;
+                    self.params.opacity.element_from_bytes(&r[eb..2 * eb])?;
+                    Ok(())
+                });
+                if let Err(e) = check {
+                    return match e {
+                        Error::Crypto(source) => crypt3d_format::Error::Crypto {
+                            at: Location::Voxel(v),
+                            source,
+                        }
+                        .into(),
+                        other => other,
+                    };
+                }
+            }
+        }
+        Error::Mismatch("a ray's products are not units, but each of its records is")
+    }
+
     /// Ray-dependent rendering for one request: access check, ray casting,
     /// interpolation on ciphertexts, pre-decryption for the requesting
     /// user, ray permutation.
@@ -233,6 +261,9 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             let (px, py) = crate::render::pixel_xy(&view, pixel);
             let samples = ray_samples(&view, &self.grid, px, py, q, fixed.max_samples);
             let mut out = vec![0u8; samples.len() * per_sample];
+            // Shared layout: the ray's products, unit-checked together.
+            let mut ray_c = Vec::new();
+            let mut ray_o = Vec::new();
             for (s, slot_bytes) in samples.iter().zip(out.chunks_exact_mut(per_sample)) {
                 let w = corner_weights(s.t, q);
                 let mut recs: [&[u8]; 8] = [&[]; 8];
@@ -243,20 +274,28 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
                     at: Location::Voxel(s.base as u64),
                     source,
                 };
-                // One batched validation per instance and sample; the
-                // interpolation weights are public to this party, so the
-                // variable-time product is fine.
+                // The interpolation weights are public to this party, so
+                // the variable-time products are fine.
                 let part = |k: usize| -> [&[u8]; 8] { recs.map(|r| &r[k * eb..(k + 1) * eb]) };
                 match &shared {
                     Some((fc, fo, _, _)) => {
-                        let c = pc.elements_from_bytes_batch(part(0)).map_err(at)?;
-                        let o = po.elements_from_bytes_batch(part(1)).map_err(at)?;
-                        let ec = pc
-                            .multi_pow_vartime(&core::array::from_fn::<_, 8, _>(|k| (c[k], w[k])));
-                        let eo = po
-                            .multi_pow_vartime(&core::array::from_fn::<_, 8, _>(|k| (o[k], w[k])));
-                        put(&fc.apply(&ec), &mut slot_bytes[..eb])?;
-                        put(&fo.apply(&eo), &mut slot_bytes[eb..])?;
+                        // Records are only range-checked here; the unit
+                        // check is done once per ray on the products (a
+                        // product is a unit exactly when every base with a
+                        // non-zero weight is).
+                        let terms = |p: &crypt3d_core::Params<H, L>, k: usize| -> Result<_> {
+                            let mut t = [(crypt3d_core::Candidate::from(Element::ONE), 0u64); 8];
+                            for ((dst, b), wk) in t.iter_mut().zip(part(k)).zip(w) {
+                                *dst = (p.candidate_from_bytes(b).map_err(at)?, wk);
+                            }
+                            Ok(t)
+                        };
+                        ray_c.push(
+                            fc.apply_candidate(&pc.multi_pow_candidates_vartime(&terms(pc, 0)?)),
+                        );
+                        ray_o.push(
+                            fo.apply_candidate(&po.multi_pow_candidates_vartime(&terms(po, 1)?)),
+                        );
                     }
                     None => {
                         let (c1, c2) = (
@@ -279,6 +318,21 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
                         put(&co.e1, &mut slot_bytes[2 * eb..3 * eb])?;
                         put(&co.e2, &mut slot_bytes[3 * eb..])?;
                     }
+                }
+            }
+            if shared.is_some() {
+                if pc.confirm_units_slice(&ray_c).is_err()
+                    || po.confirm_units_slice(&ray_o).is_err()
+                {
+                    return Err(self.locate_bad_record(&samples));
+                }
+                for ((c, o), slot_bytes) in ray_c
+                    .iter()
+                    .zip(&ray_o)
+                    .zip(out.chunks_exact_mut(per_sample))
+                {
+                    c.write_bytes(&mut slot_bytes[..eb])?;
+                    o.write_bytes(&mut slot_bytes[eb..])?;
                 }
             }
             Ok(out)

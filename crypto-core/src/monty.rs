@@ -1,0 +1,212 @@
+//! Montgomery multiplication modulo `n²` on raw fixed-width integers.
+//!
+//! crypto-bigint's `FixedMontyForm` carries its modulus parameters by value,
+//! so every product copies them (four `Uint<L>` and more) and tables of
+//! Montgomery forms are five times the size of their values. The products
+//! of rendering (thousands per ray, on tables of bases) work on plain
+//! `Uint<L>` Montgomery representatives instead, with this finely
+//! integrated product-scanning (FIPS) multiplication: a three-word
+//! accumulator per output column, one pass, no intermediate double-width
+//! product. It is constant-time (the same instructions for every input:
+//! fixed loops, a masked final subtraction) and checked against
+//! crypto-bigint's by property tests (`tests/properties.rs`).
+
+use crypto_bigint::{Limb, Uint, WideWord, Word, modular::FixedMontyParams};
+
+/// The modulus, `-m⁻¹ mod 2^w` and the constants of Montgomery form for
+/// raw products (borrowed from crypto-bigint's parameters).
+#[derive(Clone, Copy)]
+pub(crate) struct RawMonty<'p, const L: usize> {
+    m: &'p [Word; L],
+    inv: Word,
+    one: &'p Uint<L>,
+    r2: &'p Uint<L>,
+}
+
+/// A column accumulator: `lo + hi·2^{2w}`, three words in all.
+#[derive(Clone, Copy)]
+struct Acc {
+    lo: WideWord,
+    hi: Word,
+}
+
+impl Acc {
+    const ZERO: Self = Self { lo: 0, hi: 0 };
+
+    #[inline(always)]
+    fn mac(&mut self, x: Word, y: Word) {
+        let p = WideWord::from(x) * WideWord::from(y);
+        let (s, c) = self.lo.overflowing_add(p);
+        self.lo = s;
+        self.hi += Word::from(c);
+    }
+
+    #[inline(always)]
+    #[allow(clippy::cast_possible_truncation)]
+    fn low(&self) -> Word {
+        self.lo as Word
+    }
+
+    #[inline(always)]
+    fn shift(&mut self) {
+        self.lo = (self.lo >> Word::BITS) | (WideWord::from(self.hi) << Word::BITS);
+        self.hi = 0;
+    }
+}
+
+impl<'p, const L: usize> RawMonty<'p, L> {
+    pub(crate) fn new(params: &'p FixedMontyParams<L>) -> Self {
+        Self {
+            m: params.modulus().as_ref().as_words(),
+            inv: params.mod_neg_inv().0,
+            one: params.one(),
+            r2: params.r2(),
+        }
+    }
+
+    /// `a·b·R⁻¹ mod m` for `a, b < m`; the result is `< m`.
+    #[inline]
+    pub(crate) fn mul(&self, a: &Uint<L>, b: &Uint<L>) -> Uint<L> {
+        let (a, b, m) = (a.as_words(), b.as_words(), self.m);
+        let mut u = [0 as Word; L];
+        let mut out = [0 as Word; L];
+        let mut acc = Acc::ZERO;
+        for i in 0..L {
+            for j in 0..i {
+                acc.mac(a[j], b[i - j]);
+                acc.mac(u[j], m[i - j]);
+            }
+            acc.mac(a[i], b[0]);
+            let ui = acc.low().wrapping_mul(self.inv);
+            u[i] = ui;
+            acc.mac(ui, m[0]);
+            acc.shift();
+        }
+        for i in L..2 * L {
+            for j in (i - L + 1)..L {
+                acc.mac(a[j], b[i - j]);
+                acc.mac(u[j], m[i - j]);
+            }
+            out[i - L] = acc.low();
+            acc.shift();
+        }
+        // The result is below 2m: subtract m once when it carried out of
+        // L words or is at least m, by mask.
+        let carry = acc.low();
+        let mut diff = [0 as Word; L];
+        let mut borrow: Word = 0;
+        for j in 0..L {
+            let (d, b1) = out[j].overflowing_sub(m[j]);
+            let (d, b2) = d.overflowing_sub(borrow);
+            diff[j] = d;
+            borrow = Word::from(b1 | b2);
+        }
+        let take = carry | (borrow ^ 1);
+        let mask = (0 as Word).wrapping_sub(take & 1);
+        for j in 0..L {
+            out[j] = (diff[j] & mask) | (out[j] & !mask);
+        }
+        Uint::from_words(out)
+    }
+
+    /// `a²·R⁻¹ mod m`.
+    #[inline]
+    pub(crate) fn square(&self, a: &Uint<L>) -> Uint<L> {
+        self.mul(a, a)
+    }
+
+    /// The Montgomery representative `x·R mod m` of `x < m`.
+    #[inline]
+    pub(crate) fn enter(&self, x: &Uint<L>) -> Uint<L> {
+        self.mul(x, self.r2)
+    }
+
+    /// The value `x·R⁻¹ mod m` of a Montgomery representative `x`.
+    #[inline]
+    pub(crate) fn leave(&self, x: &Uint<L>) -> Uint<L> {
+        let mut one = Uint::<L>::ZERO;
+        one.as_mut_limbs()[0] = Limb::ONE;
+        self.mul(x, &one)
+    }
+
+    /// The representative of `1`.
+    pub(crate) fn one(&self) -> Uint<L> {
+        *self.one
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crypto_bigint::{Odd, U1024, U2048, modular::FixedMontyForm};
+    use proptest::prelude::*;
+
+    use super::*;
+
+    fn uint<const L: usize>(words: &[u64]) -> Uint<L> {
+        let mut w = [0 as Word; L];
+        for (i, x) in words.iter().enumerate() {
+            // On 32-bit targets each u64 fills two words.
+            #[allow(clippy::cast_possible_truncation)]
+            if Word::BITS == 64 {
+                w[i] = *x as Word;
+            } else if 2 * i + 1 < L {
+                w[2 * i] = *x as Word;
+                w[2 * i + 1] = (*x >> 32) as Word;
+            }
+        }
+        Uint::from_words(w)
+    }
+
+    /// crypto-bigint's product and ours agree on the modulus `m` (made odd,
+    /// top bits as given) for `a, b` reduced below it.
+    fn check<const L: usize>(m: &[u64], a: &[u64], b: &[u64]) {
+        let m = uint::<L>(m) | Uint::ONE;
+        let odd = Odd::new(m).unwrap();
+        let params = FixedMontyParams::new_vartime(odd);
+        let nz = odd.as_nz_ref();
+        let (a, b) = (uint::<L>(a).rem_vartime(nz), uint::<L>(b).rem_vartime(nz));
+        let (am, bm) = (
+            FixedMontyForm::new(&a, &params),
+            FixedMontyForm::new(&b, &params),
+        );
+        let mt = RawMonty::new(&params);
+        let ours = mt.mul(am.as_montgomery(), bm.as_montgomery());
+        assert_eq!(&ours, (am * bm).as_montgomery());
+        assert_eq!(&mt.square(am.as_montgomery()), am.square().as_montgomery());
+        assert_eq!(mt.enter(&a), *am.as_montgomery());
+        assert_eq!(mt.leave(am.as_montgomery()), a);
+        // Edge values: m − 1 times itself, zero, one.
+        let top = m.wrapping_sub(&Uint::ONE);
+        let tm = FixedMontyForm::from_montgomery(top, &params);
+        assert_eq!(&mt.mul(&top, &top), (tm * tm).as_montgomery());
+        assert_eq!(mt.mul(&top, &Uint::ZERO), Uint::ZERO);
+        assert_eq!(&mt.mul(&mt.one(), am.as_montgomery()), am.as_montgomery());
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 200, .. ProptestConfig::default() })]
+
+        #[test]
+        fn matches_crypto_bigint_2048(
+            m in proptest::collection::vec(any::<u64>(), 32),
+            a in proptest::collection::vec(any::<u64>(), 32),
+            b in proptest::collection::vec(any::<u64>(), 32),
+            top in 0u32..64,
+        ) {
+            // Vary the modulus' length: full width down to 63 bits short.
+            let mut m = m;
+            m[31] >>= top;
+            m[31] |= 1u64 << (63 - top);
+            check::<{ U2048::LIMBS }>(&m, &a, &b);
+        }
+
+        #[test]
+        fn matches_crypto_bigint_1024(
+            m in proptest::collection::vec(any::<u64>(), 16),
+            a in proptest::collection::vec(any::<u64>(), 16),
+            b in proptest::collection::vec(any::<u64>(), 16),
+        ) {
+            check::<{ U1024::LIMBS }>(&m, &a, &b);
+        }
+    }
+}
