@@ -48,6 +48,9 @@ pub enum Error {
     ExponentTooLarge,
     /// An empty list was given where at least one item is needed.
     Empty,
+    /// The exponents of a prepared product do not sum to the total its
+    /// [`crate::ProductFactor`] was prepared for.
+    ExponentSum,
 }
 
 impl fmt::Display for Error {
@@ -75,6 +78,9 @@ impl fmt::Display for Error {
             Error::SlotOverflow => f.write_str("value does not fit its packing slot"),
             Error::ExponentTooLarge => f.write_str("exponent exceeds its bit bound"),
             Error::Empty => f.write_str("empty input where at least one item is needed"),
+            Error::ExponentSum => {
+                f.write_str("the exponents do not sum to the prepared product's total")
+            }
         }
     }
 }

@@ -81,6 +81,80 @@ impl<const L: usize> Factor<L> {
     }
 }
 
+/// A [`Factor`] prepared for products `h · Π c_i^{k_i}` whose public
+/// exponents always sum to the same total `S` (the public cloud's
+/// interpolation weights sum to `2^{3q}`): the bases' canonical values are
+/// fed into the product as if they were Montgomery representatives, and the
+/// resulting constant `R^{S−1}` is folded into the factor once, so a product
+/// costs no conversions into or out of Montgomery form (9 of about 100
+/// Montgomery products for 8 bases of 24-bit weights).
+///
+/// Secret-derived: zeroizes on drop, redacted `Debug`.
+#[derive(Clone, Zeroize, ZeroizeOnDrop)]
+pub struct ProductFactor<const L: usize> {
+    /// The Montgomery form whose representative is `h·R^S`.
+    z: FixedMontyForm<L>,
+    #[zeroize(skip)]
+    sum: u64,
+}
+
+impl<const L: usize> fmt::Debug for ProductFactor<L> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "ProductFactor(sum {}, <redacted>)", self.sum)
+    }
+}
+
+impl<const L: usize> Factor<L> {
+    /// Prepares this factor for products whose exponents sum to `sum`
+    /// (`sum ≥ 1`; a public value: the one exponentiation it costs is
+    /// variable-time in `sum` only).
+    pub fn for_products(&self, sum: u64) -> Result<ProductFactor<L>> {
+        if sum == 0 {
+            return Err(Error::Empty);
+        }
+        let params = self.h.params();
+        // The form whose value is R (its representative is R² mod m).
+        let r = FixedMontyForm::from_montgomery(*params.r2(), params);
+        let corr = r.pow_vartime(&Uint::<1>::from_u64(sum - 1));
+        Ok(ProductFactor {
+            z: self.h * corr,
+            sum,
+        })
+    }
+}
+
+impl<const L: usize> ProductFactor<L> {
+    /// The total the exponents must sum to.
+    pub fn sum(&self) -> u64 {
+        self.sum
+    }
+
+    /// `h · Π c_i^{k_i}` for candidates `c_i` and public exponents summing
+    /// to [`ProductFactor::sum`] (otherwise [`Error::ExponentSum`]); the
+    /// same value as `apply_candidate` of `multi_pow_candidates_vartime`.
+    ///
+    /// **Variable-time in the exponents**, as
+    /// [`Params::multi_pow_vartime`]; constant-time in the factor.
+    pub fn apply_product_vartime(
+        &self,
+        terms: &[(crate::Candidate<L>, u64)],
+    ) -> Result<crate::Candidate<L>> {
+        let mut total = 0u64;
+        for (_, k) in terms {
+            total = total.checked_add(*k).ok_or(Error::ExponentSum)?;
+        }
+        if total != self.sum {
+            return Err(Error::ExponentSum);
+        }
+        let mt = crate::monty::RawMonty::new(self.z.params());
+        // y = Π c_i^{k_i} · R^{1−S} (as a representative); y·(h·R^S)·R⁻¹.
+        let y = crate::multiexp::straus_joint(&mt, terms, true);
+        Ok(crate::multiexp::candidate(
+            mt.mul(&y, self.z.as_montgomery()),
+        ))
+    }
+}
+
 /// Precomputed squarings of a [`Factor`] (see [`Factor::power_table`]).
 /// Secret-derived: zeroizes on drop, redacted `Debug`.
 #[derive(Clone, Zeroize, ZeroizeOnDrop)]

@@ -32,7 +32,7 @@ pub use ciphertext::{Ciphertext, RawCiphertext};
 pub use element::Element;
 pub use encrypt::SharedEncryptor;
 pub use error::{Error, Result};
-pub use factor::{Factor, PowerTable};
+pub use factor::{Factor, PowerTable, ProductFactor};
 pub use keys::{MasterSecret, ServerKey, UserKey};
 #[cfg(feature = "alloc")]
 pub use keystore::KeyStore;

@@ -53,7 +53,7 @@ pub(crate) fn candidate<const L: usize>(x: Uint<L>) -> Candidate<L> {
 }
 
 /// What a product may take as a base.
-trait Base<const L: usize> {
+pub(crate) trait Base<const L: usize> {
     fn value(&self) -> &Uint<L>;
 }
 
@@ -78,8 +78,15 @@ impl<const L: usize> Base<L> for Candidate<L> {
 /// bit-by-bit interleaving; for a ray of 60 bases of 17-bit exponents about
 /// 7 per base, as a bucket (Pippenger) method with 3-bit windows.
 ///
-/// Returns the Montgomery representative of the product.
-fn straus_joint<const L: usize, B: Base<L>>(mt: &RawMonty<'_, L>, terms: &[(B, u64)]) -> Uint<L> {
+/// Returns the Montgomery representative of the product. With `raw` the
+/// bases' values are taken as Montgomery representatives themselves (no
+/// conversion; the product is then off by `R^{1−Σk}`, which the caller
+/// folds into a factor: see [`crate::ProductFactor`]).
+pub(crate) fn straus_joint<const L: usize, B: Base<L>>(
+    mt: &RawMonty<'_, L>,
+    terms: &[(B, u64)],
+    raw: bool,
+) -> Uint<L> {
     let mut acc: Option<Uint<L>> = None;
     for block in terms.chunks(BLOCK) {
         let top = block
@@ -94,7 +101,7 @@ fn straus_joint<const L: usize, B: Base<L>>(mt: &RawMonty<'_, L>, terms: &[(B, u
         let mut have = [0u32; BLOCK / GROUP];
         for ((table, have), group) in tables.iter_mut().zip(&mut have).zip(block.chunks(GROUP)) {
             for (i, (e, _)) in group.iter().enumerate() {
-                table[1 << i] = mt.enter(e.value());
+                table[1 << i] = if raw { *e.value() } else { mt.enter(e.value()) };
                 *have |= 1 << (1 << i);
             }
         }
@@ -162,7 +169,7 @@ impl<const H: usize, const L: usize> Params<H, L> {
     /// be secret-derived. An empty product is `1`.
     pub fn multi_pow_vartime(&self, terms: &[(Element<L>, u64)]) -> Element<L> {
         let mt = self.raw_monty();
-        Element(mt.leave(&straus_joint(&mt, terms)))
+        Element(mt.leave(&straus_joint(&mt, terms, false)))
     }
 
     /// [`Params::multi_pow_vartime`] on candidates: the product is a unit
@@ -172,7 +179,7 @@ impl<const H: usize, const L: usize> Params<H, L> {
     /// **Variable-time in the exponents**, as [`Params::multi_pow_vartime`].
     pub fn multi_pow_candidates_vartime(&self, terms: &[(Candidate<L>, u64)]) -> Candidate<L> {
         let mt = self.raw_monty();
-        Candidate(mt.leave(&straus_joint(&mt, terms)))
+        Candidate(mt.leave(&straus_joint(&mt, terms, false)))
     }
 
     /// Reads a candidate from exactly [`Element::BYTES`] little-endian bytes,

@@ -239,3 +239,53 @@ fn candidate_decryption_rejects_non_units() {
         Err(Error::Decryption)
     );
 }
+
+#[test]
+fn prepared_products_match_plain_products() {
+    use crypt3d_core::Candidate;
+    let f = fixture1024();
+    let p = &f.params;
+    let mut r = <rand_chacha::ChaCha8Rng as rand_core::SeedableRng>::seed_from_u64(9);
+    let ct = p.encrypt(&Uint::from_u64(3), &f.user_a, &mut r).unwrap();
+    let factor = p.reencryption_factor(&ct.e1, &f.server_a).unwrap();
+    let bases: Vec<Candidate<32>> = (0..8u64)
+        .map(|i| {
+            p.encrypt(&Uint::from_u64(i), &f.user_a, &mut r)
+                .unwrap()
+                .e2
+                .into()
+        })
+        .collect();
+    // Trilinear-like weights summing to 2^24, a single full-weight base,
+    // and weights with zeros.
+    let sum = 1u64 << 24;
+    let weight_sets: [[u64; 8]; 3] = [
+        [
+            3_000_000, 2_000_000, 1_000_000, 777_216, 5_000_000, 4_000_000, 500_000, 500_000,
+        ],
+        [sum, 0, 0, 0, 0, 0, 0, 0],
+        [0, 0, 1, sum - 2, 0, 1, 0, 0],
+    ];
+    let prepared = factor.for_products(sum).unwrap();
+    assert_eq!(prepared.sum(), sum);
+    for ws in weight_sets {
+        assert_eq!(ws.iter().sum::<u64>(), sum);
+        let terms: Vec<(Candidate<32>, u64)> = bases.iter().copied().zip(ws).collect();
+        let plain = factor.apply_candidate(&p.multi_pow_candidates_vartime(&terms));
+        assert_eq!(prepared.apply_product_vartime(&terms).unwrap(), plain);
+    }
+    // Exponents that do not sum to the prepared total are refused.
+    let mut terms: Vec<(Candidate<32>, u64)> = bases.iter().map(|b| (*b, sum / 8)).collect();
+    terms[0].1 += 1;
+    assert_eq!(
+        prepared.apply_product_vartime(&terms),
+        Err(Error::ExponentSum)
+    );
+    terms[0].1 = u64::MAX;
+    assert_eq!(
+        prepared.apply_product_vartime(&terms),
+        Err(Error::ExponentSum)
+    );
+    assert_eq!(factor.for_products(0).unwrap_err(), Error::Empty);
+    assert!(format!("{prepared:?}").contains("redacted"));
+}

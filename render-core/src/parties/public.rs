@@ -240,12 +240,16 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         // (e1^{2^{3q}})^{-x_{j2}}, once per request.
         let shared = match self.shared_e1 {
             Some([e1c, e1o]) => {
+                // Interpolation weights sum to 2^{3q}: prepared products.
+                let sum = 1u64 << (3 * q);
                 let fc = pc
                     .predecryption_factor(&e1c, &sk.colour)?
-                    .pow_bounded(k, kbits)?;
+                    .pow_bounded(k, kbits)?
+                    .for_products(sum)?;
                 let fo = po
                     .predecryption_factor(&e1o, &sk.opacity)?
-                    .pow_bounded(k, kbits)?;
+                    .pow_bounded(k, kbits)?
+                    .for_products(sum)?;
                 let ec = pc.pow_element_bounded(&e1c, k, kbits)?;
                 let eo = po.pow_element_bounded(&e1o, k, kbits)?;
                 Some((fc, fo, ec, eo))
@@ -290,12 +294,8 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
                             }
                             Ok(t)
                         };
-                        ray_c.push(
-                            fc.apply_candidate(&pc.multi_pow_candidates_vartime(&terms(pc, 0)?)),
-                        );
-                        ray_o.push(
-                            fo.apply_candidate(&po.multi_pow_candidates_vartime(&terms(po, 1)?)),
-                        );
+                        ray_c.push(fc.apply_product_vartime(&terms(pc, 0)?)?);
+                        ray_o.push(fo.apply_product_vartime(&terms(po, 1)?)?);
                     }
                     None => {
                         let (c1, c2) = (
