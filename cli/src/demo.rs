@@ -147,19 +147,24 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
     files::write_atomic(&req_path, &req, false)?;
     ops::save_pending(&bob.join("pending.3dk"), &pending, bits)?;
     s.bytes(req.len() as u64);
-    let sp = progress.spinner("public cloud: rendering on ciphertexts");
-    let partial = s.time("render (public cloud)", || {
-        ops::render::<H, L, W>(&public, "demo", &req)
-    })?;
-    sp.finish_and_clear();
     let partial_path = private.join("partial.bin");
-    files::write_atomic(&partial_path, &partial, false)?;
-    s.bytes(partial.len() as u64);
-    let sp = progress.spinner("private cloud: compositing");
-    let image = s.time("finish (private cloud)", || {
-        ops::finish::<H, L, W>(&private, &partial)
+    let bar = progress.bar(0, "public cloud: rays");
+    let partial_bytes = s.time("render (public cloud)", || {
+        ops::render::<H, L, W>(&public, "demo", &req, &partial_path, |d, t| {
+            bar.set_length(t);
+            bar.set_position(d);
+        })
     })?;
-    sp.finish_and_clear();
+    bar.finish_and_clear();
+    s.bytes(partial_bytes);
+    let bar = progress.bar(0, "private cloud: rays");
+    let image = s.time("finish (private cloud)", || {
+        ops::finish::<H, L, W>(&private, &partial_path, |d, t| {
+            bar.set_length(t);
+            bar.set_position(d);
+        })
+    })?;
+    bar.finish_and_clear();
     let image_path = bob.join("image.bin");
     files::write_atomic(&image_path, &image, false)?;
     s.bytes(image.len() as u64);
@@ -207,7 +212,13 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
         ops::kma_revoke::<H, L, W>(&public, Some(&private), "bob")
     })?;
     let (req2, _) = ops::request::<H, L, W>(&bob, "bob", view, &mut rng)?;
-    let refusal = ops::render::<H, L, W>(&public, "demo", &req2);
+    let refusal = ops::render::<H, L, W>(
+        &public,
+        "demo",
+        &req2,
+        &private.join("refused.bin"),
+        |_, _| {},
+    );
     let revoked_user_refused = match &refusal {
         Err(e) => {
             let msg = format!("{e:#}");
@@ -236,7 +247,7 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
         "modulus_bits": bits,
         "volume_dims": v.dims,
         "image": [a.image, a.image],
-        "samples": crypt3d_render::messages::PartialRender::decode(&partial, ops::MAX_MESSAGE)?.ray_lengths.iter().map(|l| u64::from(*l)).sum::<u64>(),
+        "samples": ops::partial_render_samples(&partial_path)?,
         "timings_s": timings,
         "bytes": bytes,
         "files": {

@@ -1,7 +1,11 @@
 //! The cli's own files: typed containers for params, keys, stores and
 //! messages; owner-only secret files; memory-mapped volume files.
 
-use std::{fs, io::Write, path::Path};
+use std::{
+    fs,
+    io::{self, Write},
+    path::{Path, PathBuf},
+};
 
 use anyhow::{Context, Result, bail};
 use serde::{Serialize, de::DeserializeOwned};
@@ -71,33 +75,86 @@ const MAX_CONTAINER: u64 = 256 << 20;
 /// Writes `bytes` to `path` atomically (temporary file, fsync, rename);
 /// owner-only (0600) when `secret`.
 pub fn write_atomic(path: &Path, bytes: &[u8], secret: bool) -> Result<()> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    let tmp = crypt3d_format::temp_path_for(path);
-    let mut opts = fs::OpenOptions::new();
-    opts.write(true).create(true).truncate(true);
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::OpenOptionsExt;
-        opts.mode(if secret { 0o600 } else { 0o644 });
-    }
-    let result = (|| -> Result<()> {
-        let mut f = opts.open(&tmp)?;
+    let mut f = AtomicFile::create(path, secret)?;
+    f.write_all(bytes)
+        .with_context(|| format!("writing {}", path.display()))?;
+    f.commit()
+}
+
+/// A file written under a temporary name and renamed into place only when
+/// complete ([`AtomicFile::commit`]: flush, fsync, rename); dropped
+/// uncommitted, the temporary file is removed. Buffered.
+pub struct AtomicFile {
+    path: PathBuf,
+    tmp: PathBuf,
+    file: Option<io::BufWriter<fs::File>>,
+}
+
+impl AtomicFile {
+    /// Creates the temporary file for `path` (0600 when `secret`, else
+    /// 0644), creating the parent directory if needed.
+    pub fn create(path: &Path, secret: bool) -> Result<Self> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        let tmp = crypt3d_format::temp_path_for(path);
+        let mut opts = fs::OpenOptions::new();
+        opts.write(true).create(true).truncate(true);
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::OpenOptionsExt;
+            opts.mode(if secret { 0o600 } else { 0o644 });
+        }
+        let f = opts
+            .open(&tmp)
+            .with_context(|| format!("creating {}", tmp.display()))?;
         #[cfg(unix)]
         if secret {
             use std::os::unix::fs::PermissionsExt;
             f.set_permissions(fs::Permissions::from_mode(0o600))?;
         }
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        fs::rename(&tmp, path)?;
-        Ok(())
-    })();
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
+        Ok(Self {
+            path: path.to_path_buf(),
+            tmp,
+            file: Some(io::BufWriter::with_capacity(1 << 20, f)),
+        })
     }
-    result.with_context(|| format!("writing {}", path.display()))
+
+    /// Flushes, syncs and renames the file into place.
+    pub fn commit(mut self) -> Result<()> {
+        let result = (|| -> io::Result<()> {
+            if let Some(w) = self.file.take() {
+                let f = w.into_inner().map_err(io::IntoInnerError::into_error)?;
+                f.sync_all()?;
+            }
+            fs::rename(&self.tmp, &self.path)
+        })();
+        result.with_context(|| format!("writing {}", self.path.display()))
+    }
+}
+
+impl Write for AtomicFile {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        match &mut self.file {
+            Some(f) => f.write(buf),
+            None => Err(io::Error::other("file already committed")),
+        }
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        match &mut self.file {
+            Some(f) => f.flush(),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for AtomicFile {
+    fn drop(&mut self) {
+        if self.file.take().is_some() {
+            let _ = fs::remove_file(&self.tmp);
+        }
+    }
 }
 
 /// Refuses a secret file that group or others can read.
@@ -218,5 +275,22 @@ impl Mapped {
     /// The file's bytes.
     pub fn bytes(&self) -> &[u8] {
         &self.map
+    }
+
+    /// Drops the mapped pages from this process's memory (they stay in the
+    /// page cache; later reads fault them back in). Long passes over large
+    /// volumes call this between batches so that resident memory stays
+    /// bounded by a batch's pages rather than growing to the file's size.
+    pub fn release(&self) {
+        // SAFETY: MADV_DONTNEED on a read-only mapping of a file only
+        // discards page-table entries: a later access reads the same file
+        // contents again (nothing was written through this mapping), so the
+        // bytes behind existing slices do not change. Failure is harmless
+        // (the pages simply stay resident), so the result is ignored.
+        #[allow(unsafe_code)]
+        let _ = unsafe {
+            self.map
+                .unchecked_advise(memmap2::UncheckedAdvice::DontNeed)
+        };
     }
 }

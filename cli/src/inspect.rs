@@ -33,7 +33,12 @@ pub fn verify(path: &Path, progress: &Progress) -> Result<()> {
     let m = Mapped::open(path)?;
     let view = VolumeView::parse(m.bytes(), &Limits::DEFAULT)?;
     let bar = progress.bar(view.geometry().chunks, "checking checksums");
-    view.verify_with(|d, _| bar.set_position(d))?;
+    view.verify_with(|d, _| {
+        bar.set_position(d);
+        if d % 64 == 0 {
+            m.release();
+        }
+    })?;
     bar.finish_and_clear();
     with_size!(view.header().modulus_bits, deep_check, (&view, progress))
 }

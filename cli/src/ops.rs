@@ -13,7 +13,7 @@ use crypt3d_core::{
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Classified, Image, PermutationSeed, View,
-    messages::{EncryptedImage, Message, PartialRender, RenderRequest},
+    messages::{EncryptedImage, Message, PartialRender, PartialRenderReader, RenderRequest},
     parties::{
         AccessPolicy, ImageUser, PendingRequest, PrivateCloud, PublicCloud, encrypt_volume,
         store_volume,
@@ -29,8 +29,12 @@ use crate::{
 /// The cli's random generator: ChaCha20 seeded from the operating system.
 pub type Rng = rand_chacha::ChaCha20Rng;
 
-/// Largest partial render or encrypted image accepted (16 GiB).
+/// Largest encrypted image accepted (16 GiB).
 pub const MAX_MESSAGE: usize = 16 << 30;
+
+/// Largest partial-render head accepted (a head holds one length per ray:
+/// at most 3 bytes each for the largest image, 8192² rays).
+pub const MAX_HEAD: u64 = 256 << 20;
 
 /// Slot width of the packed colour plaintext.
 pub const SLOT_BITS: u32 = 64;
@@ -235,7 +239,14 @@ pub fn store<const H: usize, const L: usize, const W: usize>(
         std::fs::create_dir_all(d)?;
     }
     let bar = progress.bar(view.geometry().chunks, "re-encrypting");
-    store_volume::<H, L, W>(&view, &keys, &out, |d, _| bar.set_position(d))
+    store_volume::<H, L, W>(&view, &keys, &out, |d, _| {
+        bar.set_position(d);
+        // The input is read front to back: drop its pages every 64 chunks
+        // so that resident memory does not grow to the file's size.
+        if d % 64 == 0 {
+            m.release();
+        }
+    })
         .map_err(|e| anyhow!("storing {}: {e}", input.display()))?;
     bar.finish_and_clear();
     let mut policy = AccessPolicy::new();
@@ -309,12 +320,18 @@ pub fn load_pending(path: &Path, bits: u32) -> Result<PendingFile> {
     files::load(path, Kind::Pending, bits)
 }
 
-/// Public cloud `render`: the user's view request → partial render.
+/// Public cloud `render`: the user's view request → partial render,
+/// streamed ray batch by ray batch into `out` (written atomically); the
+/// mapped volume's pages are released after each batch, so memory stays
+/// bounded by a batch. `progress(done, total)` counts rays. Returns the
+/// bytes written.
 pub fn render<const H: usize, const L: usize, const W: usize>(
     public: &Path,
     name: &str,
     request: &[u8],
-) -> Result<Vec<u8>> {
+    out: &Path,
+    mut progress: impl FnMut(u64, u64),
+) -> Result<u64> {
     let req = RenderRequest::decode(request, crypt3d_render::messages::MAX_REQUEST_BYTES)?;
     let m = Mapped::open(&volume_path(public, name)?)
         .with_context(|| format!("the public cloud has no volume {name:?}"))?;
@@ -323,8 +340,60 @@ pub fn render<const H: usize, const L: usize, const W: usize>(
     let keys = load_keystore::<W>(public, bits)?;
     let policy: AccessPolicy = files::load(&policy_path(public, name)?, Kind::Policy, bits)?;
     let cloud = PublicCloud::<H, L, W>::new(&view, &keys, &policy)?;
-    let pr = cloud.render(&req)?;
-    Ok(pr.encode()?)
+    let file = files::AtomicFile::create(out, false)?;
+    let mut counted = CountingWriter {
+        inner: file,
+        bytes: 0,
+    };
+    counted = cloud.render_to(&req, counted, |done, total| {
+        m.release();
+        progress(done, total);
+    })?;
+    let bytes = counted.bytes;
+    counted.inner.commit()?;
+    Ok(bytes)
+}
+
+/// Counts the bytes written through it.
+struct CountingWriter<Wr> {
+    inner: Wr,
+    bytes: u64,
+}
+
+impl<Wr: std::io::Write> std::io::Write for CountingWriter<Wr> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.bytes += n as u64;
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+/// Samples in the partial render in a file (read from its head only).
+pub fn partial_render_samples(path: &Path) -> Result<u64> {
+    let f = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let reader = PartialRenderReader::new(std::io::BufReader::new(f), MAX_HEAD)?;
+    Ok(reader
+        .head()
+        .ray_lengths
+        .iter()
+        .map(|l| u64::from(*l))
+        .sum())
+}
+
+/// Modulus size of the message in a file (read from its first bytes).
+pub fn file_message_bits(path: &Path) -> Result<u32> {
+    use std::io::Read;
+    let mut f = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let mut prefix = Vec::with_capacity(512);
+    f.by_ref()
+        .take(512)
+        .read_to_end(&mut prefix)
+        .with_context(|| format!("reading {}", path.display()))?;
+    message_bits(&prefix)
 }
 
 /// Modulus size a message was made with.
@@ -349,18 +418,27 @@ pub fn message_bits(bytes: &[u8]) -> Result<u32> {
     Ok(p.modulus_bits)
 }
 
-/// Private cloud `finish`: partial render → encrypted image.
+/// Private cloud `finish`: partial render (read from `partial` ray batch
+/// by ray batch, never whole in memory) → encrypted image.
+/// `progress(done, total)` counts rays.
 pub fn finish<const H: usize, const L: usize, const W: usize>(
     private: &Path,
-    partial: &[u8],
+    partial: &Path,
+    progress: impl FnMut(u64, u64),
 ) -> Result<Vec<u8>> {
-    let pr = PartialRender::decode(partial, MAX_MESSAGE)?;
-    let keys = load_opacity_keys::<W>(private, pr.modulus_bits)?;
+    let f =
+        std::fs::File::open(partial).with_context(|| format!("opening {}", partial.display()))?;
+    let reader = PartialRenderReader::new(std::io::BufReader::with_capacity(1 << 20, f), MAX_HEAD)
+        .with_context(|| format!("reading {}", partial.display()))?;
+    let keys = load_opacity_keys::<W>(private, reader.head().modulus_bits)?;
     let mut cloud = PrivateCloud::<W>::new();
     for (u, k) in keys {
         cloud.insert(&u, k);
     }
-    Ok(cloud.finish::<H, L>(&pr)?.encode()?)
+    Ok(cloud
+        .finish_stream::<H, L, _>(reader, progress)
+        .with_context(|| format!("compositing {}", partial.display()))?
+        .encode()?)
 }
 
 /// Image user `decrypt`: encrypted image → RGBA image.

@@ -513,14 +513,17 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             out,
         } => {
             let bits = volume_bits(&ops::volume_path(&public, &volume)?)?;
-            let sp = progress.spinner("rendering on ciphertexts");
-            let pr = with_size!(
+            let request = read(&request, "request")?;
+            let bar = progress.bar(0, "rendering rays");
+            with_size!(
                 bits,
                 ops::render,
-                (&public, &volume, &read(&request, "request")?)
+                (&public, &volume, &request, &out, |d, t| {
+                    bar.set_length(t);
+                    bar.set_position(d);
+                })
             )?;
-            sp.finish_and_clear();
-            files::write_atomic(&out, &pr, false)?;
+            bar.finish_and_clear();
             println!("partial render written to {}", out.display());
         }
         Cmd::Finish {
@@ -528,10 +531,16 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             input,
             out,
         } => {
-            let bytes = read(&input, "partial render")?;
-            let sp = progress.spinner("compositing");
-            let img = with_size!(ops::message_bits(&bytes)?, ops::finish, (&private, &bytes))?;
-            sp.finish_and_clear();
+            let bar = progress.bar(0, "compositing rays");
+            let img = with_size!(
+                ops::file_message_bits(&input)?,
+                ops::finish,
+                (&private, &input, |d, t| {
+                    bar.set_length(t);
+                    bar.set_position(d);
+                })
+            )?;
+            bar.finish_and_clear();
             files::write_atomic(&out, &img, false)?;
             println!("encrypted image written to {}", out.display());
         }

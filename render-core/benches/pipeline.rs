@@ -89,7 +89,7 @@ fn stages<const H: usize, const L: usize, const W: usize>(
     let me = ImageUser::new("alice", &alice);
     let (req, pending) = me.request(view, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
-    let samples: u64 = pr.ray_lengths.iter().map(|l| u64::from(*l)).sum();
+    let samples: u64 = pr.head.ray_lengths.iter().map(|l| u64::from(*l)).sum();
     let img = private.finish::<H, L>(&pr).unwrap();
     let pixels = u64::from(side * side);
     let name = format!(

@@ -50,6 +50,8 @@ pub enum Error {
     Crypto(crypt3d_core::Error),
     /// The volume file failed.
     Format(crypt3d_format::Error),
+    /// Reading or writing a streamed message failed.
+    Io(std::io::Error),
 }
 
 impl fmt::Display for Error {
@@ -81,6 +83,7 @@ impl fmt::Display for Error {
             }
             Error::Crypto(e) => write!(f, "{e}"),
             Error::Format(e) => write!(f, "{e}"),
+            Error::Io(e) => write!(f, "message I/O: {e}"),
         }
     }
 }
@@ -99,5 +102,11 @@ impl From<crypt3d_core::Error> for Error {
 impl From<crypt3d_format::Error> for Error {
     fn from(e: crypt3d_format::Error) -> Self {
         Error::Format(e)
+    }
+}
+
+impl From<std::io::Error> for Error {
+    fn from(e: std::io::Error) -> Self {
+        Error::Io(e)
     }
 }

@@ -2,13 +2,57 @@
 //! replays its committed corpus. Returns normally on every input; a panic is
 //! a bug. Not a stable API.
 
-use crate::messages::{EncryptedImage, Message, PartialRender, RenderRequest};
+use crate::messages::{
+    EncryptedImage, Message, PartialRender, PartialRenderReader, PartialRenderWriter, RenderRequest,
+};
+
+/// Size limit of both decoders below.
+const LIMIT: usize = 1 << 20;
 
 fn round_trip<M: Message + PartialEq + core::fmt::Debug>(data: &[u8]) {
-    if let Ok(m) = M::decode(data, 1 << 20) {
+    if let Ok(m) = M::decode(data, LIMIT) {
         let again = m.encode().expect("a decoded message re-encodes");
-        let m2 = M::decode(&again, 1 << 20).expect("a re-encoded message decodes");
+        let m2 = M::decode(&again, LIMIT).expect("a re-encoded message decodes");
         assert_eq!(m, m2);
+    }
+}
+
+/// The streamed reader accepts exactly what the whole-message decoder
+/// accepts, with the same content, whatever the batch size; the streamed
+/// writer reproduces the whole encoding byte for byte.
+fn streamed_matches_whole(data: &[u8], batch: usize) {
+    if data.len() > LIMIT {
+        return;
+    }
+    let whole = PartialRender::decode(data, LIMIT);
+    let streamed = (|| -> crate::Result<PartialRender> {
+        let mut r = PartialRenderReader::new(data, LIMIT as u64)?;
+        let head = r.head().clone();
+        let (mut samples, mut buf) = (Vec::new(), Vec::new());
+        while r.rays_left() > 0 {
+            r.read_rays(batch, &mut buf)?;
+            samples.extend_from_slice(&buf);
+        }
+        r.finish()?;
+        Ok(PartialRender { head, samples })
+    })();
+    match (&whole, &streamed) {
+        (Ok(a), Ok(b)) => assert_eq!(a, b),
+        (Err(_), Err(_)) => {}
+        (a, b) => panic!("whole decoder: {a:?}; streamed: {b:?}"),
+    }
+    if let Ok(pr) = whole {
+        let mut w = PartialRenderWriter::new(&pr.head, Vec::new()).expect("a valid head writes");
+        let per = pr.head.sample_bytes();
+        let mut off = 0;
+        for l in &pr.head.ray_lengths {
+            let n = *l as usize * per;
+            w.write_ray(&pr.samples[off..off + n])
+                .expect("a valid ray writes");
+            off += n;
+        }
+        let bytes = w.finish().expect("all rays written");
+        assert_eq!(bytes, pr.encode().expect("a decoded message re-encodes"));
     }
 }
 
@@ -27,5 +71,7 @@ pub fn messages(data: &[u8]) {
         round_trip::<RenderRequest>(&d);
         round_trip::<PartialRender>(&d);
         round_trip::<EncryptedImage>(&d);
+        streamed_matches_whole(&d, 1 + data.first().map_or(0, |b| usize::from(*b % 4)));
     }
+    streamed_matches_whole(data, 2);
 }

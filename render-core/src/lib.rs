@@ -8,7 +8,7 @@ mod classify;
 mod composite;
 mod error;
 #[doc(hidden)]
-#[allow(clippy::expect_used, missing_docs)]
+#[allow(clippy::expect_used, clippy::panic, missing_docs)]
 pub mod fuzzing;
 mod image;
 pub mod messages;

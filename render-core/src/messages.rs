@@ -7,6 +7,8 @@
 //! by the party that uses them, against the parameters the message names.
 
 use crypt3d_core::{Fingerprint, FixedPoint};
+use std::io::{Read, Write};
+
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 
 use crate::{Error, Result, View};
@@ -64,8 +66,24 @@ impl core::fmt::Debug for RenderRequest {
 
 /// Public cloud → private cloud: pre-decrypted samples of each ray, rays in
 /// permuted order, no coordinates.
+///
+/// The encoding is the head's followed by the samples as one byte string,
+/// so a partial render can be written and read ray by ray without holding
+/// it in memory ([`PartialRenderWriter`], [`PartialRenderReader`]); the
+/// in-memory [`Message`] encoding is the same bytes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PartialRender {
+    /// Everything but the samples.
+    pub head: PartialRenderHead,
+    /// All samples, ray after ray: per sample `e2_C ‖ e2_A` (shared) or
+    /// `e1_C ‖ e2_C ‖ e1_A ‖ e2_A` (per-voxel), fixed-width little-endian.
+    #[serde(with = "serde_bytes_vec")]
+    pub samples: Vec<u8>,
+}
+
+/// The fields of a [`PartialRender`] before its samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PartialRenderHead {
     /// The user the samples were pre-decrypted for.
     pub user: String,
     /// The request this answers.
@@ -87,10 +105,6 @@ pub struct PartialRender {
     pub height: u32,
     /// Samples in each permuted ray.
     pub ray_lengths: Vec<u32>,
-    /// All samples, ray after ray: per sample `e2_C ‖ e2_A` (shared) or
-    /// `e1_C ‖ e2_C ‖ e1_A ‖ e2_A` (per-voxel), fixed-width little-endian.
-    #[serde(with = "serde_bytes_vec")]
-    pub samples: Vec<u8>,
 }
 
 /// Private cloud → image user: composited colour ciphertexts and plaintext
@@ -244,7 +258,7 @@ impl Message for RenderRequest {
     }
 }
 
-impl PartialRender {
+impl PartialRenderHead {
     /// Elements per sample: 2 (shared) or 4 (per-voxel).
     pub fn elements_per_sample(&self) -> usize {
         match self.layout {
@@ -257,12 +271,15 @@ impl PartialRender {
     pub fn element_bytes(&self) -> usize {
         (self.modulus_bits / 4) as usize
     }
-}
 
-impl Message for PartialRender {
-    const MAGIC: [u8; 4] = *b"3DPR";
-    const NAME: &'static str = "partial render";
-    fn validate(&self) -> Result<()> {
+    /// Bytes of one sample.
+    pub fn sample_bytes(&self) -> usize {
+        self.elements_per_sample() * self.element_bytes()
+    }
+
+    /// Checks the head's fields and returns the byte length its samples
+    /// must have.
+    pub fn validate(&self) -> Result<u64> {
         check_user(&self.user)?;
         let eb = element_bytes(self.modulus_bits)?;
         check_fixed(&self.fixed)?;
@@ -295,13 +312,197 @@ impl Message for PartialRender {
             }
             total += u64::from(*l);
         }
-        let per = (self.elements_per_sample() * eb) as u64;
-        if total.checked_mul(per) != Some(self.samples.len() as u64) {
+        total
+            .checked_mul(self.sample_bytes() as u64)
+            .ok_or_else(|| Error::Message("partial render: too many samples".into()))
+    }
+}
+
+impl Message for PartialRender {
+    const MAGIC: [u8; 4] = *b"3DPR";
+    const NAME: &'static str = "partial render";
+    fn validate(&self) -> Result<()> {
+        if self.head.validate()? != self.samples.len() as u64 {
             return Err(Error::Message(
                 "partial render: sample bytes disagree with ray lengths".into(),
             ));
         }
         Ok(())
+    }
+}
+
+/// Writes `magic ‖ version` of message type `M`.
+fn write_preamble<M: Message, W: Write>(out: &mut W) -> Result<()> {
+    out.write_all(&M::MAGIC)?;
+    out.write_all(&MESSAGE_VERSION.to_le_bytes())?;
+    Ok(())
+}
+
+/// Streams a [`PartialRender`] out ray by ray: the head first (it fixes
+/// every ray's length), then each ray's samples in order. The bytes are
+/// exactly [`Message::encode`]'s for the same render.
+#[derive(Debug)]
+pub struct PartialRenderWriter<W: Write> {
+    out: W,
+    ray_lengths: Vec<u32>,
+    sample_bytes: usize,
+    next: usize,
+}
+
+impl<W: Write> PartialRenderWriter<W> {
+    /// Validates `head` and writes it.
+    pub fn new(head: &PartialRenderHead, mut out: W) -> Result<Self> {
+        let total = head.validate()?;
+        write_preamble::<PartialRender, _>(&mut out)?;
+        postcard::to_io(head, &mut out)
+            .map_err(|e| Error::Message(format!("partial render: encoding failed: {e}")))?;
+        // The samples' byte-string length, as postcard writes it: a
+        // little-endian base-128 varint.
+        let mut n = total;
+        loop {
+            let byte = (n & 0x7f) as u8;
+            n >>= 7;
+            if n == 0 {
+                out.write_all(&[byte])?;
+                break;
+            }
+            out.write_all(&[byte | 0x80])?;
+        }
+        Ok(Self {
+            out,
+            ray_lengths: head.ray_lengths.clone(),
+            sample_bytes: head.sample_bytes(),
+            next: 0,
+        })
+    }
+
+    /// Writes the next ray's samples (exactly its length's worth of bytes).
+    pub fn write_ray(&mut self, samples: &[u8]) -> Result<()> {
+        let want = self.ray_lengths.get(self.next).ok_or_else(|| {
+            Error::Message("partial render: more rays than the head names".into())
+        })?;
+        if samples.len() != *want as usize * self.sample_bytes {
+            return Err(Error::Message(
+                "partial render: a ray's bytes disagree with its length".into(),
+            ));
+        }
+        self.out.write_all(samples)?;
+        self.next += 1;
+        Ok(())
+    }
+
+    /// Checks that every ray was written and returns the output.
+    pub fn finish(mut self) -> Result<W> {
+        if self.next != self.ray_lengths.len() {
+            return Err(Error::Message(
+                "partial render: fewer rays written than the head names".into(),
+            ));
+        }
+        self.out.flush()?;
+        Ok(self.out)
+    }
+}
+
+/// Reads a [`PartialRender`] ray by ray from a byte stream, validating the
+/// head before any sample is read and refusing heads above a size limit,
+/// sample lengths that disagree with the head, and trailing bytes.
+#[derive(Debug)]
+pub struct PartialRenderReader<R: Read> {
+    input: R,
+    head: PartialRenderHead,
+    next: usize,
+}
+
+impl<R: Read> PartialRenderReader<R> {
+    /// Reads and validates the head, reading at most `max_head_bytes` for
+    /// it. `input` should be buffered (the head is read in small pieces).
+    pub fn new(mut input: R, max_head_bytes: u64) -> Result<Self> {
+        let m = |s: String| Error::Message(format!("partial render: {s}"));
+        let mut pre = [0u8; 6];
+        input
+            .read_exact(&mut pre)
+            .map_err(|_| m("truncated header".into()))?;
+        if pre[..4] != PartialRender::MAGIC {
+            return Err(m("wrong magic: not this kind of message".into()));
+        }
+        let version = u16::from_le_bytes([pre[4], pre[5]]);
+        if version != MESSAGE_VERSION {
+            return Err(m(format!(
+                "unsupported version {version} (this build speaks {MESSAGE_VERSION})"
+            )));
+        }
+        let mut scratch = [0u8; 1024];
+        let limited = (&mut input).take(max_head_bytes);
+        let (head, _): (PartialRenderHead, _) = postcard::from_io((limited, &mut scratch[..]))
+            .map_err(|e| m(format!("malformed or oversized head: {e}")))?;
+        let total = head.validate()?;
+        let mut len = 0u64;
+        for i in 0..10 {
+            let mut b = [0u8; 1];
+            input
+                .read_exact(&mut b)
+                .map_err(|_| m("truncated before the samples".into()))?;
+            // postcard's varint rules: at most 10 bytes, the 10th at most 1.
+            len |= u64::from(b[0] & 0x7f) << (7 * i);
+            if b[0] & 0x80 == 0 {
+                if i == 9 && b[0] > 1 {
+                    return Err(m("malformed sample length".into()));
+                }
+                break;
+            }
+            if i == 9 {
+                return Err(m("malformed sample length".into()));
+            }
+        }
+        if len != total {
+            return Err(m("sample bytes disagree with ray lengths".into()));
+        }
+        Ok(Self {
+            input,
+            head,
+            next: 0,
+        })
+    }
+
+    /// The validated head.
+    pub fn head(&self) -> &PartialRenderHead {
+        &self.head
+    }
+
+    /// Rays not read yet.
+    pub fn rays_left(&self) -> usize {
+        self.head.ray_lengths.len() - self.next
+    }
+
+    /// Reads the next `rays` rays (fewer at the end) into `buf` (replacing
+    /// its contents) and returns how many were read.
+    pub fn read_rays(&mut self, rays: usize, buf: &mut Vec<u8>) -> Result<usize> {
+        let take = rays.min(self.rays_left());
+        let samples: u64 = self.head.ray_lengths[self.next..self.next + take]
+            .iter()
+            .map(|l| u64::from(*l))
+            .sum();
+        let bytes = usize::try_from(samples * self.head.sample_bytes() as u64)
+            .map_err(|_| Error::Message("partial render: batch too large".into()))?;
+        buf.clear();
+        buf.resize(bytes, 0);
+        self.input
+            .read_exact(buf)
+            .map_err(|_| Error::Message("partial render: truncated samples".into()))?;
+        self.next += take;
+        Ok(take)
+    }
+
+    /// Checks that every ray was read and nothing follows them.
+    pub fn finish(mut self) -> Result<()> {
+        if self.rays_left() != 0 {
+            return Err(Error::Message("partial render: rays left unread".into()));
+        }
+        let mut b = [0u8; 1];
+        match self.input.read(&mut b)? {
+            0 => Ok(()),
+            _ => Err(Error::Message("partial render: trailing bytes".into())),
+        }
     }
 }
 

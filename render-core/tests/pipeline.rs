@@ -10,7 +10,7 @@ use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Camera, Classified, Error, Image, Projection, RenderOptions, Shading, TransferFunction, View,
     classify,
-    messages::{EncryptedImage, Message, PartialRender, RenderRequest},
+    messages::{EncryptedImage, Message, PartialRender, PartialRenderReader, RenderRequest},
     parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud, encrypt_volume, store_volume},
     render_integer, shepp_logan,
 };
@@ -153,9 +153,16 @@ fn run<const H: usize, const L: usize, const W: usize>(
         let (req, pending) = me.request(*view, &mut rng).unwrap();
         // Every hop goes through the wire format.
         let req = RenderRequest::decode(&req.encode().unwrap(), 1 << 16).unwrap();
-        let pr = public.render(&req).unwrap();
-        let pr = PartialRender::decode(&pr.encode().unwrap(), 1 << 30).unwrap();
+        let bytes = public.render_to(&req, Vec::new(), |_, _| {}).unwrap();
+        let pr = PartialRender::decode(&bytes, 1 << 30).unwrap();
         let img = w.private.finish::<H, L>(&pr).unwrap();
+        // Compositing the stream ray batch by ray batch gives the same image.
+        let reader = PartialRenderReader::new(&bytes[..], 1 << 20).unwrap();
+        let streamed = w
+            .private
+            .finish_stream::<H, L, _>(reader, |_, _| {})
+            .unwrap();
+        assert_eq!(streamed, img);
         let img = EncryptedImage::decode(&img.encode().unwrap(), 1 << 30).unwrap();
         let got = me.decrypt::<H, L>(&img, &pending, [0, 0, 0], 64).unwrap();
         let want = render_integer(v, view, &RenderOptions::default()).unwrap();

@@ -1,14 +1,16 @@
 //! Private Cloud Server: decrypts sample opacities with the user's opacity
 //! key and composites the encrypted colours along each (permuted) ray.
 
-use std::collections::BTreeMap;
+use std::{collections::BTreeMap, io::Read};
 
 use crypt3d_core::{Candidate, Ciphertext, Params, UserKey, crypto_bigint::Uint};
 
 use super::element;
 use crate::{
     Compositor, Error, Result,
-    messages::{EncryptedImage, MessageLayout, PartialRender},
+    messages::{
+        EncryptedImage, MessageLayout, PartialRender, PartialRenderHead, PartialRenderReader,
+    },
     par,
 };
 
@@ -63,27 +65,31 @@ impl<const W: usize> PrivateCloud<W> {
         &self,
         pr: &PartialRender,
     ) -> Result<Vec<Vec<u64>>> {
-        let key = self.keys.get(&pr.user).ok_or_else(|| Error::NoOpacityKey {
-            user: pr.user.clone(),
-        })?;
-        let po = Params::<H, L>::from_bytes(&pr.params[1])?;
+        let key = self
+            .keys
+            .get(&pr.head.user)
+            .ok_or_else(|| Error::NoOpacityKey {
+                user: pr.head.user.clone(),
+            })?;
+        let po = Params::<H, L>::from_bytes(&pr.head.params[1])?;
         if key.fingerprint() != po.fingerprint() {
             return Err(Error::Mismatch(
                 "the opacity key does not belong to this render's volume",
             ));
         }
-        let m = 255u64 << (3 * pr.fixed.weight_bits);
-        let eb = pr.element_bytes();
-        let per = pr.elements_per_sample() * eb;
-        let dec = match pr.layout {
-            MessageLayout::SharedE1 => Some(
-                po.decryption_factor(&element(&po, &pr.sample_e1[1], "opacity sample e1")?, key)?,
-            ),
+        let m = 255u64 << (3 * pr.head.fixed.weight_bits);
+        let eb = pr.head.element_bytes();
+        let per = pr.head.elements_per_sample() * eb;
+        let dec = match pr.head.layout {
+            MessageLayout::SharedE1 => Some(po.decryption_factor(
+                &element(&po, &pr.head.sample_e1[1], "opacity sample e1")?,
+                key,
+            )?),
             MessageLayout::PerVoxelE1 => None,
         };
-        let mut out = Vec::with_capacity(pr.ray_lengths.len());
+        let mut out = Vec::with_capacity(pr.head.ray_lengths.len());
         let mut off = 0usize;
-        for len in &pr.ray_lengths {
+        for len in &pr.head.ray_lengths {
             let mut ray = Vec::with_capacity(*len as usize);
             for s in pr.samples[off..off + *len as usize * per].chunks_exact(per) {
                 let a = match &dec {
@@ -113,52 +119,155 @@ impl<const W: usize> PrivateCloud<W> {
         &self,
         pr: &PartialRender,
     ) -> Result<EncryptedImage> {
-        let key = self.keys.get(&pr.user).ok_or_else(|| Error::NoOpacityKey {
-            user: pr.user.clone(),
-        })?;
-        if pr.modulus_bits != Params::<H, L>::MODULUS_BITS {
+        let c = Compositing::<H, L, W>::new(self, &pr.head)?;
+        let mut img = c.empty_image(&pr.head);
+        let per = pr.head.sample_bytes();
+        let mut off = 0usize;
+        for lengths in pr.head.ray_lengths.chunks(RAY_BATCH) {
+            let bytes: usize = lengths.iter().map(|l| *l as usize * per).sum();
+            let batch = pr
+                .samples
+                .get(off..off + bytes)
+                .ok_or_else(|| Error::Message("partial render: truncated samples".into()))?;
+            c.batch(lengths, batch, &mut img)?;
+            off += bytes;
+        }
+        Ok(img)
+    }
+
+    /// [`PrivateCloud::finish`] on a partial render read ray by ray from a
+    /// stream: memory holds one batch of [`RAY_BATCH`] rays, not the
+    /// render. `progress(done, total)` is called after each batch.
+    pub fn finish_stream<const H: usize, const L: usize, R: Read>(
+        &self,
+        mut reader: PartialRenderReader<R>,
+        mut progress: impl FnMut(u64, u64),
+    ) -> Result<EncryptedImage> {
+        let head = reader.head().clone();
+        let c = Compositing::<H, L, W>::new(self, &head)?;
+        let mut img = c.empty_image(&head);
+        let total = head.ray_lengths.len();
+        let mut buf = Vec::new();
+        let mut done = 0usize;
+        while done < total {
+            let n = reader.read_rays(RAY_BATCH, &mut buf)?;
+            c.batch(&head.ray_lengths[done..done + n], &buf, &mut img)?;
+            done += n;
+            progress(done as u64, total as u64);
+        }
+        reader.finish()?;
+        Ok(img)
+    }
+}
+
+/// Rays composited per parallel batch.
+pub const RAY_BATCH: usize = 1024;
+
+/// Everything the private cloud derives from a partial render's head
+/// before compositing its rays.
+struct Compositing<'k, const H: usize, const L: usize, const W: usize> {
+    key: &'k UserKey<W>,
+    pc: Params<H, L>,
+    po: Params<H, L>,
+    /// Shared layout: the opacity decryption factor of the common e1-part.
+    shared: Option<crypt3d_core::Factor<L>>,
+    fixed: crypt3d_core::FixedPoint,
+    layout: MessageLayout,
+}
+
+impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W> {
+    fn new(cloud: &'k PrivateCloud<W>, head: &PartialRenderHead) -> Result<Self> {
+        let key = cloud
+            .keys
+            .get(&head.user)
+            .ok_or_else(|| Error::NoOpacityKey {
+                user: head.user.clone(),
+            })?;
+        if head.modulus_bits != Params::<H, L>::MODULUS_BITS {
             return Err(Error::Mismatch(
                 "partial render modulus size differs from the keys'",
             ));
         }
-        let pc = Params::<H, L>::from_bytes(&pr.params[0])?;
-        let po = Params::<H, L>::from_bytes(&pr.params[1])?;
+        let pc = Params::<H, L>::from_bytes(&head.params[0])?;
+        let po = Params::<H, L>::from_bytes(&head.params[1])?;
         if key.fingerprint() != po.fingerprint() {
             return Err(Error::Mismatch(
                 "the opacity key does not belong to this render's volume",
             ));
         }
-        let fixed = pr.fixed;
-        let m = 255u64 << (3 * fixed.weight_bits);
-        let eb = pr.element_bytes();
-        let per = pr.elements_per_sample() * eb;
-        let shared = match pr.layout {
+        let shared = match head.layout {
             MessageLayout::SharedE1 => {
-                let e1o = element(&po, &pr.sample_e1[1], "opacity sample e1")?;
-                element(&pc, &pr.sample_e1[0], "colour sample e1")?;
+                let e1o = element(&po, &head.sample_e1[1], "opacity sample e1")?;
+                element(&pc, &head.sample_e1[0], "colour sample e1")?;
                 Some(po.decryption_factor(&e1o, key)?)
             }
             MessageLayout::PerVoxelE1 => None,
         };
-        let mut starts = Vec::with_capacity(pr.ray_lengths.len());
+        Ok(Self {
+            key,
+            pc,
+            po,
+            shared,
+            fixed: head.fixed,
+            layout: head.layout,
+        })
+    }
+
+    fn pixel_bytes(&self) -> usize {
+        let eb = Params::<H, L>::ELEMENT_BYTES;
+        match self.layout {
+            MessageLayout::SharedE1 => eb,
+            MessageLayout::PerVoxelE1 => 2 * eb,
+        }
+    }
+
+    fn empty_image(&self, head: &PartialRenderHead) -> EncryptedImage {
+        let n = head.ray_lengths.len();
+        EncryptedImage {
+            user: head.user.clone(),
+            request_id: head.request_id,
+            modulus_bits: head.modulus_bits,
+            layout: head.layout,
+            fixed: head.fixed,
+            colour_params: head.params[0].clone(),
+            sample_e1: head.sample_e1[0].clone(),
+            width: head.width,
+            height: head.height,
+            pixels: Vec::with_capacity(n * self.pixel_bytes()),
+            weight_sums: Vec::new(),
+            transmittance: Vec::with_capacity(n),
+        }
+    }
+
+    /// Composites consecutive rays of the given lengths from their sample
+    /// bytes, in parallel, and appends their pixels to `img`.
+    fn batch(&self, lengths: &[u32], bytes: &[u8], img: &mut EncryptedImage) -> Result<()> {
+        let eb = Params::<H, L>::ELEMENT_BYTES;
+        let per = match self.layout {
+            MessageLayout::SharedE1 => 2 * eb,
+            MessageLayout::PerVoxelE1 => 4 * eb,
+        };
+        let mut starts = Vec::with_capacity(lengths.len());
         let mut acc = 0usize;
-        for l in &pr.ray_lengths {
+        for l in lengths {
             starts.push(acc);
             acc += *l as usize * per;
         }
-        let pixel_bytes = match pr.layout {
-            MessageLayout::SharedE1 => eb,
-            MessageLayout::PerVoxelE1 => 2 * eb,
-        };
-        let results = par::map_indexed(pr.ray_lengths.len(), |r| -> Result<(Vec<u8>, u64, u64)> {
-            let n = pr.ray_lengths[r] as usize;
-            let bytes = &pr.samples[starts[r]..starts[r] + n * per];
-            let mut comp = Compositor::new(&fixed);
+        if acc != bytes.len() {
+            return Err(Error::Message(
+                "partial render: sample bytes disagree with ray lengths".into(),
+            ));
+        }
+        let (pc, po) = (&self.pc, &self.po);
+        let m = 255u64 << (3 * self.fixed.weight_bits);
+        let results = par::map_indexed(lengths.len(), |r| -> Result<(Vec<u8>, u64, u64)> {
+            let ray = &bytes[starts[r]..starts[r] + lengths[r] as usize * per];
+            let mut comp = Compositor::new(&self.fixed);
             let mut e2_terms: Vec<(Candidate<L>, u64)> = Vec::new();
             let mut e1_terms: Vec<(Candidate<L>, u64)> = Vec::new();
             let mut k = 0u64;
             let bad = |e: crypt3d_core::Error| Error::Message(format!("sample: {e}"));
-            for s in bytes.chunks_exact(per) {
+            for s in ray.chunks_exact(per) {
                 if comp.is_opaque() {
                     break;
                 }
@@ -168,18 +277,18 @@ impl<const W: usize> PrivateCloud<W> {
                     p.candidate_from_bytes(&s[i * eb..(i + 1) * eb])
                         .map_err(bad)
                 };
-                let (a, colour) = match &shared {
+                let (a, colour) = match &self.shared {
                     Some(dec) => {
                         // Shared layout: candidates only. A non-unit opacity
                         // cannot decrypt (the opaque decryption error), and
                         // the colour product is unit-checked once per ray.
-                        let a = po.decrypt_candidate_with_factor(&cand(1, &po)?, dec)?;
-                        (a, (None, cand(0, &pc)?))
+                        let a = po.decrypt_candidate_with_factor(&cand(1, po)?, dec)?;
+                        (a, (None, cand(0, pc)?))
                     }
                     None => {
-                        let co = Ciphertext::new(el(2, &po)?, el(3, &po)?);
-                        let a = po.decrypt(&co, key)?;
-                        (a, (Some(el(0, &pc)?.into()), el(1, &pc)?.into()))
+                        let co = Ciphertext::new(el(2, po)?, el(3, po)?);
+                        let a = po.decrypt(&co, self.key)?;
+                        (a, (Some(el(0, pc)?.into()), el(1, pc)?.into()))
                     }
                 };
                 let w = comp.absorb(opacity_value(&a, m)?);
@@ -200,8 +309,8 @@ impl<const W: usize> PrivateCloud<W> {
                 pc.confirm_units_slice(&[c]).map_err(bad)?;
                 Ok(c)
             };
-            let mut px = vec![0u8; pixel_bytes];
-            match pr.layout {
+            let mut px = vec![0u8; self.pixel_bytes()];
+            match self.layout {
                 MessageLayout::SharedE1 => prod(&e2_terms)?.write_bytes(&mut px)?,
                 MessageLayout::PerVoxelE1 => {
                     prod(&e1_terms)?.write_bytes(&mut px[..eb])?;
@@ -210,31 +319,14 @@ impl<const W: usize> PrivateCloud<W> {
             }
             Ok((px, k, comp.transmittance()))
         });
-        let n = results.len();
-        let mut pixels = Vec::with_capacity(n * pixel_bytes);
-        let mut weight_sums = Vec::new();
-        let mut transmittance = Vec::with_capacity(n);
         for r in results {
             let (px, k, t) = r?;
-            pixels.extend_from_slice(&px);
-            if shared.is_some() {
-                weight_sums.push(k);
+            img.pixels.extend_from_slice(&px);
+            if self.shared.is_some() {
+                img.weight_sums.push(k);
             }
-            transmittance.push(t);
+            img.transmittance.push(t);
         }
-        Ok(EncryptedImage {
-            user: pr.user.clone(),
-            request_id: pr.request_id,
-            modulus_bits: pr.modulus_bits,
-            layout: pr.layout,
-            fixed,
-            colour_params: pr.params[0].clone(),
-            sample_e1: pr.sample_e1[0].clone(),
-            width: pr.width,
-            height: pr.height,
-            pixels,
-            weight_sums,
-            transmittance,
-        })
+        Ok(())
     }
 }

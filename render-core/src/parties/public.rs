@@ -1,7 +1,7 @@
 //! Public Cloud Server: stores (re-encrypts) volumes, checks access, casts
 //! rays and interpolates on ciphertexts, pre-decrypts, permutes rays.
 
-use std::{collections::BTreeSet, path::Path};
+use std::{collections::BTreeSet, io::Write, path::Path};
 
 use crypt3d_core::{
     Element, Error as CryptoError, Factor, KeyStore, ParamsBundle, ServerKeyBundle,
@@ -14,8 +14,12 @@ use serde::{Deserialize, Serialize};
 use super::{put, sample_e1_exponent};
 use crate::{
     Error, Result,
-    messages::{MessageLayout, PartialRender, RenderRequest},
+    messages::{
+        Message, MessageLayout, PartialRender, PartialRenderHead, PartialRenderWriter,
+        RenderRequest,
+    },
     par,
+    parties::RAY_BATCH,
     permutation::{PermutationSeed, permutation},
     sampling::{Grid, corner_weights, ray_samples},
 };
@@ -210,10 +214,25 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         Error::Mismatch("a ray's products are not units, but each of its records is")
     }
 
+    /// Ray-dependent rendering for one request, in memory: see
+    /// [`PublicCloud::render_to`], which streams the same bytes.
+    pub fn render(&self, req: &RenderRequest) -> Result<PartialRender> {
+        let bytes = self.render_to(req, Vec::new(), |_, _| {})?;
+        PartialRender::decode(&bytes, usize::MAX)
+    }
+
     /// Ray-dependent rendering for one request: access check, ray casting,
     /// interpolation on ciphertexts, pre-decryption for the requesting
-    /// user, ray permutation.
-    pub fn render(&self, req: &RenderRequest) -> Result<PartialRender> {
+    /// user, ray permutation. The partial render is written to `out` ray by
+    /// ray ([`PartialRenderWriter`]), [`RAY_BATCH`] rays rendered in
+    /// parallel at a time, so memory holds one batch, not the render;
+    /// `progress(done, total)` is called after each batch.
+    pub fn render_to<Wr: Write>(
+        &self,
+        req: &RenderRequest,
+        out: Wr,
+        mut progress: impl FnMut(u64, u64),
+    ) -> Result<Wr> {
         let user = req.user.as_str();
         if !self.policy.allows(user) {
             return Err(Error::Unauthorized { user: user.into() });
@@ -259,11 +278,30 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         let per_sample = if shared.is_some() { 2 } else { 4 } * eb;
         let perm = permutation(view.pixels(), &PermutationSeed(req.seed));
         let off = self.grid.corner_offsets();
-        let layout = h.layout;
-        let rays = par::map_indexed(perm.len(), |slot| -> Result<Vec<u8>> {
-            let pixel = perm[slot] as usize;
-            let (px, py) = crate::render::pixel_xy(&view, pixel);
-            let samples = ray_samples(&view, &self.grid, px, py, q, fixed.max_samples);
+        let ray_samples_of = |slot: usize| {
+            let (px, py) = crate::render::pixel_xy(&view, perm[slot] as usize);
+            ray_samples(&view, &self.grid, px, py, q, fixed.max_samples)
+        };
+        let ray_lengths = par::map_indexed(perm.len(), |slot| ray_samples_of(slot).len() as u32);
+        let sample_e1 = match &shared {
+            Some((_, _, ec, eo)) => [ec.to_bytes(), eo.to_bytes()],
+            None => [Vec::new(), Vec::new()],
+        };
+        let head = PartialRenderHead {
+            user: user.into(),
+            request_id: req.request_id,
+            modulus_bits: h.modulus_bits,
+            layout: MessageLayout::from(h.layout),
+            fixed,
+            params: [pc.to_bytes(), po.to_bytes()],
+            sample_e1,
+            width: view.width,
+            height: view.height,
+            ray_lengths,
+        };
+        let mut writer = PartialRenderWriter::new(&head, out)?;
+        let ray = |slot: usize| -> Result<Vec<u8>> {
+            let samples = ray_samples_of(slot);
             let mut out = vec![0u8; samples.len() * per_sample];
             // Shared layout: the ray's products, unit-checked together.
             let mut ray_c = Vec::new();
@@ -336,30 +374,17 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
                 }
             }
             Ok(out)
-        });
-        let mut ray_lengths = Vec::with_capacity(rays.len());
-        let mut samples = Vec::new();
-        for r in rays {
-            let r = r?;
-            ray_lengths.push((r.len() / per_sample) as u32);
-            samples.extend_from_slice(&r);
-        }
-        let sample_e1 = match &shared {
-            Some((_, _, ec, eo)) => [ec.to_bytes(), eo.to_bytes()],
-            None => [Vec::new(), Vec::new()],
         };
-        Ok(PartialRender {
-            user: user.into(),
-            request_id: req.request_id,
-            modulus_bits: h.modulus_bits,
-            layout: MessageLayout::from(layout),
-            fixed,
-            params: [pc.to_bytes(), po.to_bytes()],
-            sample_e1,
-            width: view.width,
-            height: view.height,
-            ray_lengths,
-            samples,
-        })
+        let total = perm.len();
+        let mut done = 0;
+        while done < total {
+            let n = RAY_BATCH.min(total - done);
+            for r in par::map_indexed(n, |i| ray(done + i)) {
+                writer.write_ray(&r?)?;
+            }
+            done += n;
+            progress(done as u64, total as u64);
+        }
+        writer.finish()
     }
 }

@@ -1,0 +1,142 @@
+//! Streamed partial renders: the writer produces the whole-message bytes,
+//! the reader accepts exactly them in any batch size, and every malformed
+//! stream is refused with an error (never a panic).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use crypt3d_core::FixedPoint;
+use crypt3d_render::messages::{
+    Message, MessageLayout, PartialRender, PartialRenderHead, PartialRenderReader,
+    PartialRenderWriter,
+};
+
+/// A synthetic shared-layout render at 1024 bits (the streams check sizes,
+/// not group elements): four rays of 3, 0, 1 and 2 samples.
+fn render() -> PartialRender {
+    let head = PartialRenderHead {
+        user: "bob".into(),
+        request_id: [7; 16],
+        modulus_bits: 1024,
+        layout: MessageLayout::SharedE1,
+        fixed: FixedPoint::DEFAULT,
+        params: [vec![1; 384], vec![2; 384]],
+        sample_e1: [vec![3; 256], vec![4; 256]],
+        width: 2,
+        height: 2,
+        ray_lengths: vec![3, 0, 1, 2],
+    };
+    let samples = (0..6 * head.sample_bytes())
+        .map(|i| (i % 251) as u8)
+        .collect();
+    PartialRender { head, samples }
+}
+
+fn write(pr: &PartialRender) -> Vec<u8> {
+    let mut w = PartialRenderWriter::new(&pr.head, Vec::new()).unwrap();
+    let per = pr.head.sample_bytes();
+    let mut off = 0;
+    for l in &pr.head.ray_lengths {
+        w.write_ray(&pr.samples[off..off + *l as usize * per])
+            .unwrap();
+        off += *l as usize * per;
+    }
+    w.finish().unwrap()
+}
+
+fn read(bytes: &[u8], batch: usize, head_limit: u64) -> crypt3d_render::Result<PartialRender> {
+    let mut r = PartialRenderReader::new(bytes, head_limit)?;
+    let head = r.head().clone();
+    let (mut samples, mut buf) = (Vec::new(), Vec::new());
+    while r.rays_left() > 0 {
+        let n = r.read_rays(batch, &mut buf)?;
+        assert!(n >= 1 && n <= batch);
+        samples.extend_from_slice(&buf);
+    }
+    r.finish()?;
+    Ok(PartialRender { head, samples })
+}
+
+#[test]
+fn writer_matches_encode_and_reader_round_trips() {
+    let pr = render();
+    let bytes = write(&pr);
+    assert_eq!(bytes, pr.encode().unwrap());
+    for batch in 1..=5 {
+        assert_eq!(read(&bytes, batch, 1 << 20).unwrap(), pr);
+    }
+}
+
+#[test]
+fn writer_refuses_wrong_rays() {
+    let pr = render();
+    let per = pr.head.sample_bytes();
+    let mut w = PartialRenderWriter::new(&pr.head, Vec::new()).unwrap();
+    // Ray 0 has 3 samples, not 2.
+    assert!(w.write_ray(&pr.samples[..2 * per]).is_err());
+    w.write_ray(&pr.samples[..3 * per]).unwrap();
+    // Stopping before the last ray is refused.
+    assert!(w.finish().is_err());
+    let mut w = PartialRenderWriter::new(&pr.head, Vec::new()).unwrap();
+    for n in [3, 0, 1, 2] {
+        w.write_ray(&pr.samples[..n * per]).unwrap();
+    }
+    // A fifth ray is one too many.
+    assert!(w.write_ray(&[]).is_err());
+    // An invalid head is refused before anything is written.
+    let mut bad = pr.head.clone();
+    bad.ray_lengths.pop();
+    assert!(PartialRenderWriter::new(&bad, Vec::new()).is_err());
+}
+
+#[test]
+fn reader_refuses_every_truncation_and_trailing_bytes() {
+    let pr = render();
+    let bytes = write(&pr);
+    for cut in 0..bytes.len() {
+        assert!(
+            read(&bytes[..cut], 2, 1 << 20).is_err(),
+            "truncated at {cut} of {}",
+            bytes.len()
+        );
+    }
+    let mut longer = bytes.clone();
+    longer.push(0);
+    assert!(read(&longer, 2, 1 << 20).is_err());
+    assert!(PartialRender::decode(&longer, 1 << 20).is_err());
+}
+
+#[test]
+fn reader_refuses_bad_preambles_heads_and_lengths() {
+    let pr = render();
+    let bytes = write(&pr);
+    let mut wrong_magic = bytes.clone();
+    wrong_magic[0] = b'X';
+    assert!(read(&wrong_magic, 1, 1 << 20).is_err());
+    let mut wrong_version = bytes.clone();
+    wrong_version[4] = 9;
+    assert!(read(&wrong_version, 1, 1 << 20).is_err());
+    // The head is about 0.8 KB: a smaller limit refuses it.
+    assert!(read(&bytes, 1, 100).is_err());
+    // A head that disagrees with itself (more rays than pixels).
+    let mut bad = pr.clone();
+    bad.head.ray_lengths.push(0);
+    let enc = {
+        let mut v = Vec::new();
+        v.extend_from_slice(b"3DPR");
+        v.extend_from_slice(&crypt3d_render::messages::MESSAGE_VERSION.to_le_bytes());
+        v.extend_from_slice(&postcard::to_stdvec(&bad).unwrap());
+        v
+    };
+    assert!(read(&enc, 1, 1 << 20).is_err());
+    assert!(PartialRender::decode(&enc, 1 << 20).is_err());
+    // A sample length that disagrees with the ray lengths.
+    let mut short = pr.clone();
+    short.samples.truncate(5 * pr.head.sample_bytes());
+    let enc = {
+        let mut v = Vec::new();
+        v.extend_from_slice(b"3DPR");
+        v.extend_from_slice(&crypt3d_render::messages::MESSAGE_VERSION.to_le_bytes());
+        v.extend_from_slice(&postcard::to_stdvec(&short).unwrap());
+        v
+    };
+    assert!(read(&enc, 1, 1 << 20).is_err());
+}
