@@ -247,7 +247,7 @@ pub fn store<const H: usize, const L: usize, const W: usize>(
             m.release();
         }
     })
-        .map_err(|e| anyhow!("storing {}: {e}", input.display()))?;
+    .map_err(|e| anyhow!("storing {}: {e}", input.display()))?;
     bar.finish_and_clear();
     let mut policy = AccessPolicy::new();
     policy.allow(&view.header().owner);
@@ -341,35 +341,13 @@ pub fn render<const H: usize, const L: usize, const W: usize>(
     let policy: AccessPolicy = files::load(&policy_path(public, name)?, Kind::Policy, bits)?;
     let cloud = PublicCloud::<H, L, W>::new(&view, &keys, &policy)?;
     let file = files::AtomicFile::create(out, false)?;
-    let mut counted = CountingWriter {
-        inner: file,
-        bytes: 0,
-    };
-    counted = cloud.render_to(&req, counted, |done, total| {
+    let mut file = cloud.render_to(&req, file, |done, total| {
         m.release();
         progress(done, total);
     })?;
-    let bytes = counted.bytes;
-    counted.inner.commit()?;
+    let bytes = std::io::Seek::seek(&mut file, std::io::SeekFrom::End(0))?;
+    file.commit()?;
     Ok(bytes)
-}
-
-/// Counts the bytes written through it.
-struct CountingWriter<Wr> {
-    inner: Wr,
-    bytes: u64,
-}
-
-impl<Wr: std::io::Write> std::io::Write for CountingWriter<Wr> {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        let n = self.inner.write(buf)?;
-        self.bytes += n as u64;
-        Ok(n)
-    }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        self.inner.flush()
-    }
 }
 
 /// Samples in the partial render in a file (read from its head only).

@@ -20,7 +20,7 @@ impl<const H: usize, const L: usize> Params<H, L> {
         Uint::<H>::random_mod_vartime(rng, &bound).wrapping_add(&Uint::ONE)
     }
 
-    fn check_r(&self, r: &Uint<H>) -> Result<()> {
+    pub(crate) fn check_r(&self, r: &Uint<H>) -> Result<()> {
         let quarter = self.n().shr_vartime(2);
         if bool::from(r.is_nonzero() & !crypto_bigint::ctutils::CtGt::ct_gt(r, &quarter)) {
             Ok(())

@@ -15,6 +15,8 @@ pub mod encoding;
 mod encrypt;
 mod error;
 mod factor;
+#[cfg(feature = "alloc")]
+mod fixed_base;
 mod homomorphic;
 mod keys;
 #[cfg(feature = "alloc")]
@@ -33,6 +35,8 @@ pub use element::Element;
 pub use encrypt::SharedEncryptor;
 pub use error::{Error, Result};
 pub use factor::{Factor, PowerTable, ProductFactor};
+#[cfg(feature = "alloc")]
+pub use fixed_base::FreshEncryptor;
 pub use keys::{MasterSecret, ServerKey, UserKey};
 #[cfg(feature = "alloc")]
 pub use keystore::KeyStore;

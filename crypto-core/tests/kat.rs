@@ -5,7 +5,7 @@
 mod common;
 
 use common::{Fixture, fixture1024, fixture2048, sections};
-use crypt3d_core::{Ciphertext, SharedEncryptor, crypto_bigint::Uint, ctutils_eq};
+use crypt3d_core::{Ciphertext, FreshEncryptor, SharedEncryptor, crypto_bigint::Uint, ctutils_eq};
 
 fn kat<const H: usize, const L: usize, const W: usize>(f: &Fixture<H, L, W>) {
     let p = &f.params;
@@ -21,6 +21,7 @@ fn kat<const H: usize, const L: usize, const W: usize>(f: &Fixture<H, L, W>) {
 
     let enc = sections(&f.sections, "encrypt");
     assert_eq!(enc.len(), 4);
+    let fresh = FreshEncryptor::new(p, &f.user_a).unwrap();
     for s in enc {
         let d: Uint<H> = s.uint("d");
         let ct = p
@@ -30,6 +31,11 @@ fn kat<const H: usize, const L: usize, const W: usize>(f: &Fixture<H, L, W>) {
             ct,
             Ciphertext::new(el(s.uint("e1")), el(s.uint("e2"))),
             "ClientEnc"
+        );
+        assert_eq!(
+            fresh.encrypt_with_randomness(&d, &s.uint("r")).unwrap(),
+            ct,
+            "ClientEnc by fixed-base tables"
         );
         assert_eq!(
             p.decrypt(&ct, &f.user_a).unwrap(),

@@ -224,6 +224,32 @@ proptest! {
         prop_assert_eq!(fast, slow);
     }
 
+    /// Fixed-base encryption gives the square-and-multiply ciphertext for
+    /// any plaintext and randomness, the extremes of r included, and
+    /// refuses what it refuses.
+    #[test]
+    fn fresh_encryptor_matches_encrypt(seed in any::<u64>(), edge in 0u8..3) {
+        let f = fixture1024();
+        let p = &f.params;
+        let fresh = crypt3d_core::FreshEncryptor::new(p, &f.user_a).unwrap();
+        let mut r = rng(seed);
+        let n = NonZero::new(*p.n()).unwrap();
+        let d = RandomMod::random_mod_vartime(&mut r, &n);
+        let quarter = p.n().shr_vartime(2);
+        let rr = match edge {
+            0 => Uint::ONE,
+            1 => quarter,
+            _ => RandomMod::random_mod_vartime(&mut r, &NonZero::new(quarter).unwrap()).wrapping_add(&Uint::ONE),
+        };
+        prop_assert_eq!(
+            fresh.encrypt_with_randomness(&d, &rr).unwrap(),
+            p.encrypt_with_randomness(&d, &f.user_a, &rr).unwrap()
+        );
+        prop_assert!(fresh.encrypt_with_randomness(&d, &Uint::ZERO).is_err());
+        prop_assert!(fresh.encrypt_with_randomness(&d, &quarter.wrapping_add(&Uint::ONE)).is_err());
+        prop_assert!(fresh.encrypt_with_randomness(p.n(), &rr).is_err());
+    }
+
     /// Batch validation accepts what per-element validation accepts, and
     /// names the same error for the first bad element.
     #[test]

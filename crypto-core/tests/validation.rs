@@ -289,3 +289,17 @@ fn prepared_products_match_plain_products() {
     assert_eq!(factor.for_products(0).unwrap_err(), Error::Empty);
     assert!(format!("{prepared:?}").contains("redacted"));
 }
+
+#[test]
+fn fresh_encryptor_refuses_a_key_of_other_params() {
+    let f = fixture1024();
+    let mut r = <rand_chacha::ChaCha8Rng as rand_core::SeedableRng>::seed_from_u64(10);
+    let other = Params::<16, 32>::generate(&mut r, crypt3d_core::PrimeKind::Plain);
+    assert_eq!(
+        crypt3d_core::FreshEncryptor::new(&other, &f.user_a).unwrap_err(),
+        Error::ParamsMismatch
+    );
+    let fresh = crypt3d_core::FreshEncryptor::new(&f.params, &f.user_a).unwrap();
+    assert!(format!("{fresh:?}").contains("redacted"));
+    assert_eq!(fresh.fingerprint(), f.params.fingerprint());
+}

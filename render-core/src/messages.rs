@@ -7,7 +7,7 @@
 //! by the party that uses them, against the parameters the message names.
 
 use crypt3d_core::{Fingerprint, FixedPoint};
-use std::io::{Read, Write};
+use std::io::{Read, Seek, SeekFrom, Write};
 
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 
@@ -339,22 +339,33 @@ fn write_preamble<M: Message, W: Write>(out: &mut W) -> Result<()> {
 }
 
 /// Streams a [`PartialRender`] out ray by ray: the head first (it fixes
-/// every ray's length), then each ray's samples in order. The bytes are
-/// exactly [`Message::encode`]'s for the same render.
+/// every ray's length), then each ray's samples, either in order
+/// ([`PartialRenderWriter::write_ray`]) or, on a seekable output, in any
+/// order at their places ([`PartialRenderWriter::write_ray_at`]). The bytes
+/// are exactly [`Message::encode`]'s for the same render.
 #[derive(Debug)]
 pub struct PartialRenderWriter<W: Write> {
     out: W,
-    ray_lengths: Vec<u32>,
-    sample_bytes: usize,
-    next: usize,
+    /// Offset of each ray's samples from the start of the samples, and of
+    /// their end (one more entry than rays).
+    offsets: Vec<u64>,
+    /// Output position of the first sample byte.
+    samples_at: u64,
+    written: Vec<bool>,
+    count: usize,
+    /// Whether rays were placed out of order (then `write_ray` is refused).
+    placed: bool,
+    /// Output position where the message starts (known once a ray is placed).
+    base: Option<u64>,
 }
 
 impl<W: Write> PartialRenderWriter<W> {
     /// Validates `head` and writes it.
     pub fn new(head: &PartialRenderHead, mut out: W) -> Result<Self> {
         let total = head.validate()?;
-        write_preamble::<PartialRender, _>(&mut out)?;
-        postcard::to_io(head, &mut out)
+        let mut prefix = Vec::with_capacity(64 + head.ray_lengths.len() * 2);
+        write_preamble::<PartialRender, _>(&mut prefix)?;
+        postcard::to_io(head, &mut prefix)
             .map_err(|e| Error::Message(format!("partial render: encoding failed: {e}")))?;
         // The samples' byte-string length, as postcard writes it: a
         // little-endian base-128 varint.
@@ -363,43 +374,99 @@ impl<W: Write> PartialRenderWriter<W> {
             let byte = (n & 0x7f) as u8;
             n >>= 7;
             if n == 0 {
-                out.write_all(&[byte])?;
+                prefix.push(byte);
                 break;
             }
-            out.write_all(&[byte | 0x80])?;
+            prefix.push(byte | 0x80);
+        }
+        out.write_all(&prefix)?;
+        let per = head.sample_bytes() as u64;
+        let mut offsets = Vec::with_capacity(head.ray_lengths.len() + 1);
+        let mut at = 0u64;
+        offsets.push(0);
+        for l in &head.ray_lengths {
+            at += u64::from(*l) * per;
+            offsets.push(at);
         }
         Ok(Self {
             out,
-            ray_lengths: head.ray_lengths.clone(),
-            sample_bytes: head.sample_bytes(),
-            next: 0,
+            offsets,
+            samples_at: prefix.len() as u64,
+            written: vec![false; head.ray_lengths.len()],
+            count: 0,
+            placed: false,
+            base: None,
         })
+    }
+
+    fn check(&self, slot: usize, samples: &[u8]) -> Result<()> {
+        let m = |s: &str| Error::Message(format!("partial render: {s}"));
+        if slot >= self.written.len() {
+            return Err(m("more rays than the head names"));
+        }
+        if self.written[slot] {
+            return Err(m("a ray written twice"));
+        }
+        if samples.len() as u64 != self.offsets[slot + 1] - self.offsets[slot] {
+            return Err(m("a ray's bytes disagree with its length"));
+        }
+        Ok(())
     }
 
     /// Writes the next ray's samples (exactly its length's worth of bytes).
     pub fn write_ray(&mut self, samples: &[u8]) -> Result<()> {
-        let want = self.ray_lengths.get(self.next).ok_or_else(|| {
-            Error::Message("partial render: more rays than the head names".into())
-        })?;
-        if samples.len() != *want as usize * self.sample_bytes {
+        if self.placed {
             return Err(Error::Message(
-                "partial render: a ray's bytes disagree with its length".into(),
+                "partial render: rays placed out of order cannot be followed by in-order rays"
+                    .into(),
             ));
         }
+        self.check(self.count, samples)?;
         self.out.write_all(samples)?;
-        self.next += 1;
+        self.written[self.count] = true;
+        self.count += 1;
         Ok(())
     }
 
-    /// Checks that every ray was written and returns the output.
+    /// Checks that every ray was written and returns the output (after
+    /// out-of-order placement it is positioned at the end of the last ray
+    /// written, not necessarily at the end of the message).
     pub fn finish(mut self) -> Result<W> {
-        if self.next != self.ray_lengths.len() {
+        if self.count != self.written.len() {
             return Err(Error::Message(
                 "partial render: fewer rays written than the head names".into(),
             ));
         }
         self.out.flush()?;
         Ok(self.out)
+    }
+}
+
+impl<W: Write + Seek> PartialRenderWriter<W> {
+    /// Writes ray `slot`'s samples at their place in the output: rays may
+    /// come in any order, each exactly once.
+    pub fn write_ray_at(&mut self, slot: usize, samples: &[u8]) -> Result<()> {
+        self.check(slot, samples)?;
+        let base = match self.base {
+            Some(b) => b,
+            // Before the first placement the output is just past the
+            // in-order part: the head and `count` rays.
+            None => {
+                let here = self.out.stream_position()?;
+                let b = here
+                    .checked_sub(self.samples_at + self.offsets[self.count])
+                    .ok_or_else(|| Error::Message("partial render: output moved".into()))?;
+                self.base = Some(b);
+                b
+            }
+        };
+        self.out
+            .seek(SeekFrom::Start(base + self.samples_at + self.offsets[slot]))?;
+        self.out.write_all(samples)?;
+        self.written[slot] = true;
+        self.count += 1;
+        self.placed = true;
+        Ok(())
     }
 }
 

@@ -153,7 +153,10 @@ fn run<const H: usize, const L: usize, const W: usize>(
         let (req, pending) = me.request(*view, &mut rng).unwrap();
         // Every hop goes through the wire format.
         let req = RenderRequest::decode(&req.encode().unwrap(), 1 << 16).unwrap();
-        let bytes = public.render_to(&req, Vec::new(), |_, _| {}).unwrap();
+        let bytes = public
+            .render_to(&req, std::io::Cursor::new(Vec::new()), |_, _| {})
+            .unwrap()
+            .into_inner();
         let pr = PartialRender::decode(&bytes, 1 << 30).unwrap();
         let img = w.private.finish::<H, L>(&pr).unwrap();
         // Compositing the stream ray batch by ray batch gives the same image.

@@ -66,6 +66,38 @@ fn writer_matches_encode_and_reader_round_trips() {
 }
 
 #[test]
+fn rays_placed_out_of_order_give_the_same_bytes() {
+    let pr = render();
+    let per = pr.head.sample_bytes();
+    let ray = |slot: usize| {
+        let start: usize = pr.head.ray_lengths[..slot]
+            .iter()
+            .map(|l| *l as usize * per)
+            .sum();
+        &pr.samples[start..start + pr.head.ray_lengths[slot] as usize * per]
+    };
+    // After a few bytes of other content, in order 0 then the rest shuffled.
+    let mut cursor = std::io::Cursor::new(b"xyz".to_vec());
+    cursor.set_position(3);
+    let mut w = PartialRenderWriter::new(&pr.head, cursor).unwrap();
+    w.write_ray(ray(0)).unwrap();
+    for slot in [3, 1, 2] {
+        w.write_ray_at(slot, ray(slot)).unwrap();
+    }
+    // In-order writing after placement, a repeated slot, a slot too many.
+    assert!(w.write_ray(ray(1)).is_err());
+    assert!(w.write_ray_at(2, ray(2)).is_err());
+    assert!(w.write_ray_at(4, &[]).is_err());
+    let bytes = w.finish().unwrap().into_inner();
+    assert_eq!(&bytes[..3], b"xyz");
+    assert_eq!(&bytes[3..], &pr.encode().unwrap()[..]);
+    // Stopping before every slot is written is refused.
+    let mut w = PartialRenderWriter::new(&pr.head, std::io::Cursor::new(Vec::new())).unwrap();
+    w.write_ray_at(3, ray(3)).unwrap();
+    assert!(w.finish().is_err());
+}
+
+#[test]
 fn writer_refuses_wrong_rays() {
     let pr = render();
     let per = pr.head.sample_bytes();

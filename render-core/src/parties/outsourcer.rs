@@ -3,7 +3,8 @@
 use std::path::Path;
 
 use crypt3d_core::{
-    Element, FixedPoint, Packing, ParamsBundle, SharedEncryptor, UserKeyBundle, crypto_bigint::Uint,
+    Element, FixedPoint, FreshEncryptor, Packing, ParamsBundle, SharedEncryptor, UserKeyBundle,
+    crypto_bigint::Uint,
 };
 use crypt3d_format::{Header, Layout, Stage, VolumeWriter, VoxelCiphertexts};
 use rand_core::{CryptoRng, Rng, SeedableRng};
@@ -56,6 +57,15 @@ pub fn encrypt_volume<const H: usize, const L: usize, const W: usize, R: CryptoR
         )),
         Layout::PerVoxelE1 => None,
     };
+    // Per-voxel layout: fixed-base tables of g and of each instance's
+    // h = g^{x_{i1}}, built once (the same ciphertexts as Params::encrypt).
+    let fresh = match layout {
+        Layout::SharedE1 => None,
+        Layout::PerVoxelE1 => Some((
+            FreshEncryptor::new(&params.colour, &keys.colour)?,
+            FreshEncryptor::new(&params.opacity, &keys.opacity)?,
+        )),
+    };
     let e1s: Option<[Element<L>; 2]> = shared.as_ref().map(|(c, o)| [*c.e1(), *o.e1()]);
     let mut header = Header::for_volume(
         dims,
@@ -95,18 +105,19 @@ pub fn encrypt_volume<const H: usize, const L: usize, const W: usize, R: CryptoR
             let colour: Uint<H> =
                 packing.pack([u64::from(vox[0]), u64::from(vox[1]), u64::from(vox[2])])?;
             let opacity = Uint::<H>::from_u64(u64::from(vox[3]));
-            let cts = match &shared {
-                Some((c, o)) => VoxelCiphertexts::Shared {
+            let cts = match (&shared, &fresh) {
+                (Some((c, o)), _) => VoxelCiphertexts::Shared {
                     colour: c.encrypt_e2(&colour)?,
                     opacity: o.encrypt_e2(&opacity)?,
                 },
-                None => {
+                (None, Some((c, o))) => {
                     let mut r = rand_chacha::ChaCha20Rng::from_seed(seeds[i]);
                     VoxelCiphertexts::PerVoxel {
-                        colour: params.colour.encrypt(&colour, &keys.colour, &mut r)?,
-                        opacity: params.opacity.encrypt(&opacity, &keys.opacity, &mut r)?,
+                        colour: c.encrypt(&colour, &mut r)?,
+                        opacity: o.encrypt(&opacity, &mut r)?,
                     }
                 }
+                (None, None) => return Err(Error::Mismatch("no encryptor for the layout")),
             };
             let mut rec = vec![0u8; rb];
             cts.write_record(&mut rec)?;

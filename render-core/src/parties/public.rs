@@ -1,7 +1,11 @@
 //! Public Cloud Server: stores (re-encrypts) volumes, checks access, casts
 //! rays and interpolates on ciphertexts, pre-decrypts, permutes rays.
 
-use std::{collections::BTreeSet, io::Write, path::Path};
+use std::{
+    collections::BTreeSet,
+    io::{Cursor, Seek, Write},
+    path::Path,
+};
 
 use crypt3d_core::{
     Element, Error as CryptoError, Factor, KeyStore, ParamsBundle, ServerKeyBundle,
@@ -217,17 +221,19 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
     /// Ray-dependent rendering for one request, in memory: see
     /// [`PublicCloud::render_to`], which streams the same bytes.
     pub fn render(&self, req: &RenderRequest) -> Result<PartialRender> {
-        let bytes = self.render_to(req, Vec::new(), |_, _| {})?;
-        PartialRender::decode(&bytes, usize::MAX)
+        let bytes = self.render_to(req, Cursor::new(Vec::new()), |_, _| {})?;
+        PartialRender::decode(bytes.get_ref(), usize::MAX)
     }
 
     /// Ray-dependent rendering for one request: access check, ray casting,
     /// interpolation on ciphertexts, pre-decryption for the requesting
     /// user, ray permutation. The partial render is written to `out` ray by
-    /// ray ([`PartialRenderWriter`]), [`RAY_BATCH`] rays rendered in
-    /// parallel at a time, so memory holds one batch, not the render;
-    /// `progress(done, total)` is called after each batch.
-    pub fn render_to<Wr: Write>(
+    /// ray ([`PartialRenderWriter`]), [`RAY_BATCH`] neighbouring rays
+    /// rendered in parallel at a time and each written at its permuted slot,
+    /// so memory holds one batch, not the render, and a batch reads one
+    /// slab of the volume; `progress(done, total)` is called after each
+    /// batch.
+    pub fn render_to<Wr: Write + Seek>(
         &self,
         req: &RenderRequest,
         out: Wr,
@@ -375,12 +381,19 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             }
             Ok(out)
         };
+        // Batches go in pixel order, each ray to its permuted slot: a batch
+        // of neighbouring rays reads a slab of the volume, not all of it.
+        let mut slot_of = vec![0usize; perm.len()];
+        for (slot, pixel) in perm.iter().enumerate() {
+            slot_of[*pixel as usize] = slot;
+        }
         let total = perm.len();
         let mut done = 0;
         while done < total {
             let n = RAY_BATCH.min(total - done);
-            for r in par::map_indexed(n, |i| ray(done + i)) {
-                writer.write_ray(&r?)?;
+            let rays = par::map_indexed(n, |i| ray(slot_of[done + i]));
+            for (i, r) in rays.into_iter().enumerate() {
+                writer.write_ray_at(slot_of[done + i], &r?)?;
             }
             done += n;
             progress(done as u64, total as u64);

@@ -1,0 +1,151 @@
+//! Fixed-base exponentiation for fresh (per-voxel-e1) encryption: tables of
+//! `g` and of the user's `h = g^{x_{i1}}`, so that `ClientEnc` costs two
+//! table walks instead of two square-and-multiply exponentiations.
+
+use alloc::vec::Vec;
+use core::fmt;
+
+use crypto_bigint::{Choice, Uint, ctutils::CtSelect, modular::FixedMontyForm};
+use rand_core::CryptoRng;
+use zeroize::Zeroize;
+
+use crate::{Ciphertext, Element, Params, Result, UserKey, monty::RawMonty};
+
+/// Exponent bits per table row.
+const WINDOW: u32 = 4;
+/// Entries per row.
+const ENTRIES: usize = 1 << WINDOW;
+
+/// `b^{j·16^k}` for every row `k` (one per 4 bits of an `H`-limb exponent)
+/// and digit `j < 16`, as Montgomery representatives modulo `n²`.
+///
+/// `b^e` is then the product of one entry per row: `⌈bits/4⌉` Montgomery
+/// products and no squarings. Each entry is read by a constant-time scan of
+/// its row (every entry is touched, the wanted one kept by mask), so the
+/// exponent's digits do not show in timing or memory access.
+struct FixedBaseTable<const L: usize> {
+    rows: Vec<[Uint<L>; ENTRIES]>,
+}
+
+impl<const L: usize> FixedBaseTable<L> {
+    /// The table of `base` for exponents of `bits` bits.
+    fn new(mt: &RawMonty<'_, L>, base: &FixedMontyForm<L>, bits: u32) -> Self {
+        let n_rows = bits.div_ceil(WINDOW) as usize;
+        let mut rows = Vec::with_capacity(n_rows);
+        let mut b = *base.as_montgomery();
+        for _ in 0..n_rows {
+            let mut row = [mt.one(); ENTRIES];
+            for j in 1..ENTRIES {
+                row[j] = mt.mul(&row[j - 1], &b);
+            }
+            // The next row's base: b^16 = (b^8)^2.
+            b = mt.square(&row[ENTRIES / 2]);
+            rows.push(row);
+        }
+        Self { rows }
+    }
+
+    /// `base^e` (as a Montgomery representative), constant-time in `e`,
+    /// for `e` below `2^{4·rows}`.
+    fn pow<const H: usize>(&self, mt: &RawMonty<'_, L>, e: &Uint<H>) -> Uint<L> {
+        let words = e.as_words();
+        let per_word = crypto_bigint::Word::BITS / WINDOW;
+        let mut acc = mt.one();
+        for (k, row) in self.rows.iter().enumerate() {
+            let word = words[k / per_word as usize];
+            let digit =
+                (word >> ((k as u32 % per_word) * WINDOW)) & (ENTRIES as crypto_bigint::Word - 1);
+            let mut entry = row[0];
+            for (j, candidate) in row.iter().enumerate().skip(1) {
+                // `Word` is u32 on 32-bit targets.
+                #[allow(clippy::useless_conversion)]
+                let hit = Choice::from_u64_eq(u64::from(digit), j as u64);
+                entry = entry.ct_select(candidate, hit);
+            }
+            acc = mt.mul(&acc, &entry);
+            entry.zeroize();
+        }
+        acc
+    }
+}
+
+impl<const L: usize> Drop for FixedBaseTable<L> {
+    fn drop(&mut self) {
+        for row in &mut self.rows {
+            row.zeroize();
+        }
+    }
+}
+
+/// `ClientEnc` with fresh randomness for many plaintexts under one user key
+/// (the per-voxel-e1 layout's outsourcer): `e1 = g^r`, `e2 = h^r·(1 + D·n)`
+/// with `h = g^{x_{i1}}` (so `h^r = e1^{x_{i1}}`, the same ciphertext as
+/// [`Params::encrypt`]), both powers by fixed-base tables built once.
+///
+/// One table per base of `⌈bits(n)/4⌉ × 16` elements (1 MiB each at 1024-bit
+/// n); an encryption then costs `2·⌈bits(n)/4⌉` Montgomery products instead
+/// of about `1.3·bits(n) + 1.3·bits(x_{i1})`. The `h` table is derived from
+/// the secret share: it zeroizes on drop and prints redacted `Debug`.
+pub struct FreshEncryptor<'a, const H: usize, const L: usize> {
+    params: &'a Params<H, L>,
+    fingerprint: crate::Fingerprint,
+    g: FixedBaseTable<L>,
+    h: FixedBaseTable<L>,
+}
+
+impl<const H: usize, const L: usize> fmt::Debug for FreshEncryptor<'_, H, L> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("FreshEncryptor(<redacted>)")
+    }
+}
+
+impl<'a, const H: usize, const L: usize> FreshEncryptor<'a, H, L> {
+    /// Builds the tables of `g` and `h = g^{x_{i1}}` for `key`.
+    pub fn new<const W: usize>(params: &'a Params<H, L>, key: &UserKey<W>) -> Result<Self> {
+        params.check_fingerprint(&key.fingerprint())?;
+        let mt = params.raw_monty();
+        let bits = Uint::<H>::BITS;
+        let mut h = params.g_monty().pow(key.exponent());
+        let out = Self {
+            params,
+            fingerprint: key.fingerprint(),
+            g: FixedBaseTable::new(&mt, params.g_monty(), bits),
+            h: FixedBaseTable::new(&mt, &h, bits),
+        };
+        h.zeroize();
+        Ok(out)
+    }
+
+    /// Encrypts `d < n` with fresh `r ← [1, n/4]`.
+    pub fn encrypt<R: CryptoRng + ?Sized>(
+        &self,
+        d: &Uint<H>,
+        rng: &mut R,
+    ) -> Result<Ciphertext<L>> {
+        let mut r = self.params.random_r(rng);
+        let out = self.encrypt_with_randomness(d, &r);
+        r.zeroize();
+        out
+    }
+
+    /// Encrypts with a caller-chosen `r ∈ [1, n/4]`: the same ciphertext as
+    /// [`Params::encrypt_with_randomness`] (known-answer tests).
+    pub fn encrypt_with_randomness(&self, d: &Uint<H>, r: &Uint<H>) -> Result<Ciphertext<L>> {
+        let p = self.params;
+        p.check_plaintext(d)?;
+        p.check_r(r)?;
+        let mt = p.raw_monty();
+        let e1 = self.g.pow(&mt, r);
+        let mut mask = self.h.pow(&mt, r);
+        // (1 + D·n)'s canonical value times the mask's representative is
+        // the canonical value of the product.
+        let e2 = mt.mul(&p.one_plus_dn(d), &mask);
+        mask.zeroize();
+        Ok(Ciphertext::new(Element(mt.leave(&e1)), Element(e2)))
+    }
+
+    /// The fingerprint of the params the tables belong to.
+    pub fn fingerprint(&self) -> crate::Fingerprint {
+        self.fingerprint
+    }
+}
