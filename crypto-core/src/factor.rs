@@ -214,7 +214,11 @@ impl<const H: usize, const L: usize> Params<H, L> {
         magnitude: &Uint<W>,
         negative: Choice,
     ) -> Result<FixedMontyForm<L>> {
-        let p = self.to_monty(base).pow(magnitude);
+        let mt = self.raw_monty();
+        let p = FixedMontyForm::from_montgomery(
+            mt.pow_ct(&mt.enter(&base.0), magnitude),
+            self.monty_sq(),
+        );
         let inv = Option::<FixedMontyForm<L>>::from(p.invert()).ok_or(Error::ElementNotUnit)?;
         Ok(p.ct_select(&inv, negative))
     }

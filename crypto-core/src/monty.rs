@@ -133,6 +133,43 @@ impl<'p, const L: usize> RawMonty<'p, L> {
     pub(crate) fn one(&self) -> Uint<L> {
         *self.one
     }
+
+    /// `base^e` for a secret exponent (representatives in and out),
+    /// constant-time in `e`: fixed 4-bit windows over the full width of
+    /// `Uint<E>`, each window's table entry read by a scan of all 16 entries
+    /// with a mask. The same work as crypto-bigint's `pow`, on the faster
+    /// product of this module.
+    pub(crate) fn pow_ct<const E: usize>(&self, base: &Uint<L>, e: &Uint<E>) -> Uint<L> {
+        use crypto_bigint::{Choice, ctutils::CtSelect};
+        use zeroize::Zeroize;
+        let mut table = [self.one(); 16];
+        for j in 1..16 {
+            table[j] = self.mul(&table[j - 1], base);
+        }
+        let per_word = Word::BITS / 4;
+        let mut acc = self.one();
+        for (wi, word) in e.as_words().iter().enumerate().rev() {
+            for d in (0..per_word).rev() {
+                if wi != E - 1 || d != per_word - 1 {
+                    for _ in 0..4 {
+                        acc = self.square(&acc);
+                    }
+                }
+                let digit = (word >> (d * 4)) & 0xf;
+                let mut entry = table[0];
+                for (j, t) in table.iter().enumerate().skip(1) {
+                    // `Word` is u32 on 32-bit targets.
+                    #[allow(clippy::useless_conversion)]
+                    let hit = Choice::from_u64_eq(u64::from(digit), j as u64);
+                    entry = entry.ct_select(t, hit);
+                }
+                acc = self.mul(&acc, &entry);
+                entry.zeroize();
+            }
+        }
+        table.zeroize();
+        acc
+    }
 }
 
 #[cfg(test)]
@@ -181,6 +218,11 @@ mod tests {
         assert_eq!(&mt.mul(&top, &top), (tm * tm).as_montgomery());
         assert_eq!(mt.mul(&top, &Uint::ZERO), Uint::ZERO);
         assert_eq!(&mt.mul(&mt.one(), am.as_montgomery()), am.as_montgomery());
+        // Constant-time powers by exponents of other widths, and 0.
+        let e3 = Uint::<3>::from_words([b.as_words()[0], a.as_words()[0], 7 as Word]);
+        assert_eq!(&mt.pow_ct(am.as_montgomery(), &e3), am.pow(&e3).as_montgomery());
+        assert_eq!(&mt.pow_ct(am.as_montgomery(), &b), am.pow(&b).as_montgomery());
+        assert_eq!(mt.pow_ct(am.as_montgomery(), &Uint::<2>::ZERO), mt.one());
     }
 
     proptest! {
