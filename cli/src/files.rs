@@ -286,6 +286,13 @@ impl Mapped {
         &self.map
     }
 
+    /// Tells the kernel that reads will be scattered (no read-ahead around
+    /// each fault), as the public cloud's ray casting reads records.
+    pub fn expect_random_access(&self) {
+        // Advice only: on failure the kernel just keeps its default.
+        let _ = self.map.advise(memmap2::Advice::Random);
+    }
+
     /// Drops the mapped pages from this process's memory (they stay in the
     /// page cache; later reads fault them back in). Long passes over large
     /// volumes call this between batches so that resident memory stays

@@ -340,6 +340,7 @@ pub fn render<const H: usize, const L: usize, const W: usize>(
     let keys = load_keystore::<W>(public, bits)?;
     let policy: AccessPolicy = files::load(&policy_path(public, name)?, Kind::Policy, bits)?;
     let cloud = PublicCloud::<H, L, W>::new(&view, &keys, &policy)?;
+    m.expect_random_access();
     let file = files::AtomicFile::create(out, false)?;
     let mut file = cloud.render_to(&req, file, |done, total| {
         m.release();

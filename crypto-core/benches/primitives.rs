@@ -11,7 +11,7 @@ use std::time::Duration;
 use common::{Fixture, fixture1024, fixture2048};
 use criterion::{BenchmarkId, Criterion, black_box, criterion_group, criterion_main};
 use crypt3d_core::{
-    SharedEncryptor,
+    Candidate, FreshEncryptor, SharedEncryptor,
     crypto_bigint::{NonZero, RandomMod, Uint},
 };
 use rand_chacha::ChaCha8Rng;
@@ -59,6 +59,10 @@ fn bench_size<const H: usize, const L: usize, const W: usize>(
     g.bench_function("encrypt fresh", |bn| {
         bn.iter(|| p.encrypt(black_box(&d), &f.user_a, &mut rng).unwrap())
     });
+    let fresh = FreshEncryptor::new(p, &f.user_a).unwrap();
+    g.bench_function("encrypt fresh, fixed-base tables", |bn| {
+        bn.iter(|| fresh.encrypt(black_box(&d), &mut rng).unwrap())
+    });
     let shared = SharedEncryptor::new(p, &f.user_a, &mut rng).unwrap();
     g.bench_function("encrypt shared (per value)", |bn| {
         bn.iter(|| shared.encrypt_e2(black_box(&d)).unwrap())
@@ -69,6 +73,12 @@ fn bench_size<const H: usize, const L: usize, const W: usize>(
     let factor = p.reencryption_factor(&ct.e1, &f.server_a).unwrap();
     g.bench_function("reencrypt shared (per value)", |bn| {
         bn.iter(|| factor.apply(black_box(&ct.e2)))
+    });
+    // The same single Montgomery product, through this crate's FIPS
+    // product on raw limbs instead of crypto-bigint's FixedMontyForm.
+    let cand: Candidate<L> = ct.e2.into();
+    g.bench_function("Montgomery product, FIPS (apply_candidate)", |bn| {
+        bn.iter(|| factor.apply_candidate(black_box(&cand)))
     });
     g.bench_function("predecrypt", |bn| {
         bn.iter(|| p.predecrypt(black_box(&stored), &f.server_b).unwrap())
@@ -91,6 +101,41 @@ fn bench_size<const H: usize, const L: usize, const W: usize>(
     g.bench_function("8-base product, 24-bit exponents", |bn| {
         bn.iter(|| p.multi_pow_bounded(black_box(&terms), 24).unwrap())
     });
+    // The public cloud's per-sample product: trilinear weights (summing to
+    // 2^24) on 8 candidates, by Straus joint tables, with the conversions
+    // folded into a prepared factor.
+    let tw = [
+        3_000_000u64,
+        2_000_000,
+        1_000_000,
+        777_216,
+        5_000_000,
+        4_000_000,
+        500_000,
+        500_000,
+    ];
+    let cterms: [(Candidate<L>, u64); 8] = core::array::from_fn(|i| (terms[i].0.into(), tw[i]));
+    g.bench_function(
+        "8-base product, 24-bit, vartime (multi_pow_vartime)",
+        |bn| {
+            let t: Vec<_> = terms.iter().zip(tw).map(|((e, _), w)| (*e, w)).collect();
+            bn.iter(|| p.multi_pow_vartime(black_box(&t)))
+        },
+    );
+    let prepared = factor.for_products(1 << 24).unwrap();
+    g.bench_function(
+        "8-base product, 24-bit, prepared (public cloud per sample)",
+        |bn| bn.iter(|| prepared.apply_product_vartime(black_box(&cterms)).unwrap()),
+    );
+    // The private cloud's per-ray product: 60 colour samples, 17-bit
+    // compositing weights.
+    let ray: Vec<(Candidate<L>, u64)> = (0..60u64)
+        .map(|i| (terms[(i % 8) as usize].0.into(), 65_536 - i * 997))
+        .collect();
+    g.bench_function(
+        "60-base product, 17-bit, vartime (private cloud per ray)",
+        |bn| bn.iter(|| p.multi_pow_candidates_vartime(black_box(&ray))),
+    );
     g.finish();
 }
 

@@ -15,7 +15,7 @@ use std::{hint::black_box, time::Instant};
 
 use common::fixture1024;
 use crypt3d_core::{
-    MasterSecret, ServerKey, UserKey,
+    FreshEncryptor, MasterSecret, ServerKey, UserKey,
     crypto_bigint::{NonZero, RandomMod, Uint},
 };
 use rand_chacha::ChaCha8Rng;
@@ -121,19 +121,37 @@ fn main() {
             black_box(p.reencryption_factor(&ct.e1, &k).unwrap());
         },
     );
+    // Fixed: r = 1; random: uniform in [1, n/4].
+    let quarter = NonZero::new(p.n().shr_vartime(2)).unwrap();
+    let randomness = |fixed: bool, rng: &mut ChaCha8Rng| -> Uint<16> {
+        if fixed {
+            Uint::ONE
+        } else {
+            Uint::random_mod_vartime(rng, &quarter).wrapping_add(&Uint::ONE)
+        }
+    };
     measure(
         "ClientEnc with randomness r",
         samples,
         &mut rng,
         |fixed, rng| {
-            let r = if fixed {
-                Uint::<16>::ONE
-            } else {
-                Uint::random_mod_vartime(rng, &NonZero::new(p.n().shr_vartime(2)).unwrap())
-                    .wrapping_add(&Uint::ONE)
-            };
+            let r = randomness(fixed, rng);
             black_box(
                 p.encrypt_with_randomness(&Uint::from_u64(3), &f.user_a, &r)
+                    .unwrap(),
+            );
+        },
+    );
+    let fresh = FreshEncryptor::new(p, &f.user_a).unwrap();
+    measure(
+        "ClientEnc by fixed-base tables (FreshEncryptor), r",
+        samples,
+        &mut rng,
+        |fixed, rng| {
+            let r = randomness(fixed, rng);
+            black_box(
+                fresh
+                    .encrypt_with_randomness(&Uint::from_u64(3), &r)
                     .unwrap(),
             );
         },

@@ -5,11 +5,14 @@
 use alloc::vec::Vec;
 use core::fmt;
 
-use crypto_bigint::{Choice, Uint, ctutils::CtSelect, modular::FixedMontyForm};
+use crypto_bigint::{Uint, modular::FixedMontyForm};
 use rand_core::CryptoRng;
 use zeroize::Zeroize;
 
-use crate::{Ciphertext, Element, Params, Result, UserKey, monty::RawMonty};
+use crate::{
+    Ciphertext, Element, Params, Result, UserKey,
+    monty::{RawMonty, ct_lookup},
+};
 
 /// Exponent bits per table row.
 const WINDOW: u32 = 4;
@@ -55,13 +58,7 @@ impl<const L: usize> FixedBaseTable<L> {
             let word = words[k / per_word as usize];
             let digit =
                 (word >> ((k as u32 % per_word) * WINDOW)) & (ENTRIES as crypto_bigint::Word - 1);
-            let mut entry = row[0];
-            for (j, candidate) in row.iter().enumerate().skip(1) {
-                // `Word` is u32 on 32-bit targets.
-                #[allow(clippy::useless_conversion)]
-                let hit = Choice::from_u64_eq(u64::from(digit), j as u64);
-                entry = entry.ct_select(candidate, hit);
-            }
+            let mut entry = ct_lookup(row, digit);
             acc = mt.mul(&acc, &entry);
             entry.zeroize();
         }

@@ -140,7 +140,6 @@ impl<'p, const L: usize> RawMonty<'p, L> {
     /// with a mask. The same work as crypto-bigint's `pow`, on the faster
     /// product of this module.
     pub(crate) fn pow_ct<const E: usize>(&self, base: &Uint<L>, e: &Uint<E>) -> Uint<L> {
-        use crypto_bigint::{Choice, ctutils::CtSelect};
         use zeroize::Zeroize;
         let mut table = [self.one(); 16];
         for j in 1..16 {
@@ -155,14 +154,7 @@ impl<'p, const L: usize> RawMonty<'p, L> {
                         acc = self.square(&acc);
                     }
                 }
-                let digit = (word >> (d * 4)) & 0xf;
-                let mut entry = table[0];
-                for (j, t) in table.iter().enumerate().skip(1) {
-                    // `Word` is u32 on 32-bit targets.
-                    #[allow(clippy::useless_conversion)]
-                    let hit = Choice::from_u64_eq(u64::from(digit), j as u64);
-                    entry = entry.ct_select(t, hit);
-                }
+                let mut entry = ct_lookup(&table, (word >> (d * 4)) & 0xf);
                 acc = self.mul(&acc, &entry);
                 entry.zeroize();
             }
@@ -170,6 +162,20 @@ impl<'p, const L: usize> RawMonty<'p, L> {
         table.zeroize();
         acc
     }
+}
+
+/// `table[digit]` for a secret `digit < 16`, reading every entry and
+/// keeping the wanted one by mask (no secret-dependent index or branch).
+pub(crate) fn ct_lookup<const L: usize>(table: &[Uint<L>; 16], digit: Word) -> Uint<L> {
+    use crypto_bigint::{Choice, ctutils::CtSelect};
+    let mut entry = table[0];
+    for (j, t) in table.iter().enumerate().skip(1) {
+        // `Word` is u32 on 32-bit targets.
+        #[allow(clippy::useless_conversion)]
+        let hit = Choice::from_u64_eq(u64::from(digit), j as u64);
+        entry = entry.ct_select(t, hit);
+    }
+    entry
 }
 
 #[cfg(test)]
@@ -220,8 +226,14 @@ mod tests {
         assert_eq!(&mt.mul(&mt.one(), am.as_montgomery()), am.as_montgomery());
         // Constant-time powers by exponents of other widths, and 0.
         let e3 = Uint::<3>::from_words([b.as_words()[0], a.as_words()[0], 7 as Word]);
-        assert_eq!(&mt.pow_ct(am.as_montgomery(), &e3), am.pow(&e3).as_montgomery());
-        assert_eq!(&mt.pow_ct(am.as_montgomery(), &b), am.pow(&b).as_montgomery());
+        assert_eq!(
+            &mt.pow_ct(am.as_montgomery(), &e3),
+            am.pow(&e3).as_montgomery()
+        );
+        assert_eq!(
+            &mt.pow_ct(am.as_montgomery(), &b),
+            am.pow(&b).as_montgomery()
+        );
         assert_eq!(mt.pow_ct(am.as_montgomery(), &Uint::<2>::ZERO), mt.one());
     }
 

@@ -192,18 +192,10 @@ pub trait Message: Serialize + DeserializeOwned {
                 bytes.len()
             )));
         }
-        if bytes.len() < 6 {
-            return Err(m("truncated header".into()));
-        }
-        if bytes[..4] != Self::MAGIC {
-            return Err(m("wrong magic: not this kind of message".into()));
-        }
-        let version = u16::from_le_bytes([bytes[4], bytes[5]]);
-        if version != MESSAGE_VERSION {
-            return Err(m(format!(
-                "unsupported version {version} (this build speaks {MESSAGE_VERSION})"
-            )));
-        }
+        let pre: &[u8; 6] = bytes
+            .first_chunk()
+            .ok_or_else(|| m("truncated header".into()))?;
+        check_preamble::<Self>(pre)?;
         let (msg, rest): (Self, &[u8]) = postcard::take_from_bytes(&bytes[6..])
             .map_err(|e| m(format!("malformed body: {e}")))?;
         if !rest.is_empty() {
@@ -329,6 +321,21 @@ impl Message for PartialRender {
         }
         Ok(())
     }
+}
+
+/// Checks `magic ‖ version` of message type `M`.
+fn check_preamble<M: Message>(pre: &[u8; 6]) -> Result<()> {
+    let m = |s: String| Error::Message(format!("{}: {s}", M::NAME));
+    if pre[..4] != M::MAGIC {
+        return Err(m("wrong magic: not this kind of message".into()));
+    }
+    let version = u16::from_le_bytes([pre[4], pre[5]]);
+    if version != MESSAGE_VERSION {
+        return Err(m(format!(
+            "unsupported version {version} (this build speaks {MESSAGE_VERSION})"
+        )));
+    }
+    Ok(())
 }
 
 /// Writes `magic ‖ version` of message type `M`.
@@ -489,15 +496,7 @@ impl<R: Read> PartialRenderReader<R> {
         input
             .read_exact(&mut pre)
             .map_err(|_| m("truncated header".into()))?;
-        if pre[..4] != PartialRender::MAGIC {
-            return Err(m("wrong magic: not this kind of message".into()));
-        }
-        let version = u16::from_le_bytes([pre[4], pre[5]]);
-        if version != MESSAGE_VERSION {
-            return Err(m(format!(
-                "unsupported version {version} (this build speaks {MESSAGE_VERSION})"
-            )));
-        }
+        check_preamble::<PartialRender>(&pre)?;
         let mut scratch = [0u8; 1024];
         let limited = (&mut input).take(max_head_bytes);
         let (head, _): (PartialRenderHead, _) = postcard::from_io((limited, &mut scratch[..]))

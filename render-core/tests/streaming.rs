@@ -30,6 +30,16 @@ fn render() -> PartialRender {
     PartialRender { head, samples }
 }
 
+/// The message bytes of `pr` without `Message::encode`'s checks (to build
+/// malformed inputs).
+fn unchecked_encoding(pr: &PartialRender) -> Vec<u8> {
+    let mut v = Vec::new();
+    v.extend_from_slice(b"3DPR");
+    v.extend_from_slice(&crypt3d_render::messages::MESSAGE_VERSION.to_le_bytes());
+    v.extend_from_slice(&postcard::to_stdvec(pr).unwrap());
+    v
+}
+
 fn write(pr: &PartialRender) -> Vec<u8> {
     let mut w = PartialRenderWriter::new(&pr.head, Vec::new()).unwrap();
     let per = pr.head.sample_bytes();
@@ -151,24 +161,12 @@ fn reader_refuses_bad_preambles_heads_and_lengths() {
     // A head that disagrees with itself (more rays than pixels).
     let mut bad = pr.clone();
     bad.head.ray_lengths.push(0);
-    let enc = {
-        let mut v = Vec::new();
-        v.extend_from_slice(b"3DPR");
-        v.extend_from_slice(&crypt3d_render::messages::MESSAGE_VERSION.to_le_bytes());
-        v.extend_from_slice(&postcard::to_stdvec(&bad).unwrap());
-        v
-    };
+    let enc = unchecked_encoding(&bad);
     assert!(read(&enc, 1, 1 << 20).is_err());
     assert!(PartialRender::decode(&enc, 1 << 20).is_err());
     // A sample length that disagrees with the ray lengths.
     let mut short = pr.clone();
     short.samples.truncate(5 * pr.head.sample_bytes());
-    let enc = {
-        let mut v = Vec::new();
-        v.extend_from_slice(b"3DPR");
-        v.extend_from_slice(&crypt3d_render::messages::MESSAGE_VERSION.to_le_bytes());
-        v.extend_from_slice(&postcard::to_stdvec(&short).unwrap());
-        v
-    };
+    let enc = unchecked_encoding(&short);
     assert!(read(&enc, 1, 1 << 20).is_err());
 }

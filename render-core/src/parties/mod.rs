@@ -9,7 +9,7 @@ mod user;
 
 pub use outsourcer::{encrypt_volume, sample_e1_exponent};
 pub use private::{PrivateCloud, RAY_BATCH};
-pub use public::{AccessPolicy, PublicCloud, store_volume};
+pub use public::{AccessPolicy, PublicCloud, RENDER_BATCH, store_volume};
 pub use user::{ImageUser, PendingRequest};
 
 use crypt3d_core::{Element, Params};

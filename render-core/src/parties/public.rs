@@ -23,10 +23,17 @@ use crate::{
         RenderRequest,
     },
     par,
-    parties::RAY_BATCH,
     permutation::{PermutationSeed, permutation},
     sampling::{Grid, corner_weights, ray_samples},
 };
+
+/// Rays the public cloud renders per parallel batch: a quarter of a row of
+/// a 256² image. A batch of neighbouring rays reads one thin slab of the
+/// volume, which is what a caller releasing mapped pages between batches
+/// keeps resident (measured, 256³ volume, oblique view: 1,826 MiB peak with
+/// 1,024-ray batches, 1,470 MiB with 256: the kernel maps pages around each
+/// fault, so a batch's resident set is far larger than the records it reads).
+pub const RENDER_BATCH: usize = 64;
 
 /// Who may render a volume (the Policy Store's entry for it).
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -228,7 +235,7 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
     /// Ray-dependent rendering for one request: access check, ray casting,
     /// interpolation on ciphertexts, pre-decryption for the requesting
     /// user, ray permutation. The partial render is written to `out` ray by
-    /// ray ([`PartialRenderWriter`]), [`RAY_BATCH`] neighbouring rays
+    /// ray ([`PartialRenderWriter`]), [`RENDER_BATCH`] neighbouring rays
     /// rendered in parallel at a time and each written at its permuted slot,
     /// so memory holds one batch, not the render, and a batch reads one
     /// slab of the volume; `progress(done, total)` is called after each
@@ -390,7 +397,7 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         let total = perm.len();
         let mut done = 0;
         while done < total {
-            let n = RAY_BATCH.min(total - done);
+            let n = RENDER_BATCH.min(total - done);
             let rays = par::map_indexed(n, |i| ray(slot_of[done + i]));
             for (i, r) in rays.into_iter().enumerate() {
                 writer.write_ray_at(slot_of[done + i], &r?)?;
