@@ -182,14 +182,7 @@ fn candidates_are_range_checked_then_confirmed_in_batches() {
     let non_unit = p.candidate_from_bytes(&bytes(&n)).unwrap();
     let zero = p.candidate_from_bytes(&[0u8; 256]).unwrap();
     let mut r = <rand_chacha::ChaCha8Rng as rand_core::SeedableRng>::seed_from_u64(7);
-    let good: Vec<Candidate<32>> = (0..5u64)
-        .map(|i| {
-            p.encrypt(&Uint::from_u64(i), &f.user_a, &mut r)
-                .unwrap()
-                .e2
-                .into()
-        })
-        .collect();
+    let good = candidates(5, &mut r);
     assert!(p.confirm_units_slice(&good).is_ok());
     let arr: [Candidate<32>; 5] = good.clone().try_into().unwrap();
     let elems = p.confirm_units(&arr).unwrap();
@@ -248,14 +241,7 @@ fn prepared_products_match_plain_products() {
     let mut r = <rand_chacha::ChaCha8Rng as rand_core::SeedableRng>::seed_from_u64(9);
     let ct = p.encrypt(&Uint::from_u64(3), &f.user_a, &mut r).unwrap();
     let factor = p.reencryption_factor(&ct.e1, &f.server_a).unwrap();
-    let bases: Vec<Candidate<32>> = (0..8u64)
-        .map(|i| {
-            p.encrypt(&Uint::from_u64(i), &f.user_a, &mut r)
-                .unwrap()
-                .e2
-                .into()
-        })
-        .collect();
+    let bases = candidates(8, &mut r);
     // Trilinear-like weights summing to 2^24, a single full-weight base,
     // and weights with zeros.
     let sum = 1u64 << 24;
@@ -302,4 +288,19 @@ fn fresh_encryptor_refuses_a_key_of_other_params() {
     let fresh = crypt3d_core::FreshEncryptor::new(&f.params, &f.user_a).unwrap();
     assert!(format!("{fresh:?}").contains("redacted"));
     assert_eq!(fresh.fingerprint(), f.params.fingerprint());
+}
+
+/// `count` valid candidates: the `e2` of encryptions of 0, 1, 2, … under
+/// the fixture's first user key.
+fn candidates(count: u64, r: &mut rand_chacha::ChaCha8Rng) -> Vec<crypt3d_core::Candidate<32>> {
+    let f = fixture1024();
+    (0..count)
+        .map(|i| {
+            f.params
+                .encrypt(&Uint::from_u64(i), &f.user_a, r)
+                .unwrap()
+                .e2
+                .into()
+        })
+        .collect()
 }
