@@ -8,17 +8,18 @@
 //! second, its `time` line the whole stage.
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
+#[path = "../tests/common/mod.rs"]
+mod common;
+
 use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use crypt3d_core::{
-    FixedPoint, KeyStore, MasterSecretBundle, ParamsBundle, PrimeKind, UserKeyBundle,
-};
+use crypt3d_core::{KeyStore, MasterSecretBundle, ParamsBundle, PrimeKind, UserKeyBundle};
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
-    Camera, Projection, RenderOptions, Shading, TransferFunction, View, classify,
-    parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud, encrypt_volume, store_volume},
-    render_integer, shepp_logan,
+    Camera, Projection, RenderOptions, View,
+    parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud},
+    render_integer,
 };
 use rand_chacha::ChaCha20Rng;
 use rand_core::SeedableRng;
@@ -29,12 +30,7 @@ fn stages<const H: usize, const L: usize, const W: usize>(
     side: u32,
 ) {
     let n = 12;
-    let v = classify(
-        &shepp_logan(n),
-        &TransferFunction::phantom(),
-        Some(&Shading::default()),
-    )
-    .unwrap();
+    let v = common::phantom(n);
     let mut rng = ChaCha20Rng::seed_from_u64(1);
     let params = ParamsBundle::<H, L>::generate(&mut rng, PrimeKind::Plain);
     let master = MasterSecretBundle::generate(&params, &mut rng);
@@ -45,31 +41,8 @@ fn stages<const H: usize, const L: usize, const W: usize>(
     private.insert("alice", alice.opacity.clone());
     let mut policy = AccessPolicy::new();
     policy.allow("alice");
-    let dir = tempfile::tempdir().unwrap();
-    let (up, sp) = (dir.path().join("u.3dcv"), dir.path().join("s.3dcv"));
-    encrypt_volume(
-        &v,
-        &params,
-        &alice,
-        "alice",
-        &[],
-        layout,
-        &FixedPoint::DEFAULT,
-        64,
-        &up,
-        &mut rng,
-        |_, _| {},
-    )
-    .unwrap();
-    let ub = std::fs::read(&up).unwrap();
-    store_volume::<H, L, W>(
-        &VolumeView::parse(&ub, &Limits::DEFAULT).unwrap(),
-        &store,
-        &sp,
-        |_, _| {},
-    )
-    .unwrap();
-    let sb = std::fs::read(&sp).unwrap();
+    let ub = common::encrypt_file(&v, &params, &alice, layout, &mut rng);
+    let sb = common::store_file::<H, L, W>(&ub, &store);
     let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
     let public = PublicCloud::<H, L, W>::new(&sv, &store, &policy).unwrap();
     let view = View {

@@ -3,17 +3,18 @@
 //! sample; neither works on the per-voxel-e1 layout.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod common;
+
 use crypt3d_core::{
-    FixedPoint, KeyStore, MasterSecretBundle, Packing, ParamsBundle, PrimeKind, UserKeyBundle,
+    KeyStore, MasterSecretBundle, Packing, ParamsBundle, PrimeKind, UserKeyBundle,
     crypto_bigint::Uint, n1024,
 };
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
-    Camera, Classified, Projection, Shading, TransferFunction, View, attack, classify,
-    parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud, encrypt_volume, store_volume},
+    Camera, Classified, Projection, View, attack,
+    parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud},
     permutation,
     sampling::{Grid, corner_weights, ray_samples},
-    shepp_logan,
 };
 use rand_chacha::ChaCha20Rng;
 use rand_core::SeedableRng;
@@ -33,37 +34,9 @@ fn setup(layout: Layout, n: usize) -> Setup {
     let (alice, sa): (UserKeyBundle<34>, _) = master.split(&params, &mut rng).unwrap();
     let mut store = KeyStore::new();
     store.insert("alice", sa).unwrap();
-    let v = classify(
-        &shepp_logan(n),
-        &TransferFunction::phantom(),
-        Some(&Shading::default()),
-    )
-    .unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    let (up, sp) = (dir.path().join("u.3dcv"), dir.path().join("s.3dcv"));
-    encrypt_volume(
-        &v,
-        &params,
-        &alice,
-        "alice",
-        &[],
-        layout,
-        &FixedPoint::DEFAULT,
-        64,
-        &up,
-        &mut rng,
-        |_, _| {},
-    )
-    .unwrap();
-    let user_file = std::fs::read(&up).unwrap();
-    store_volume::<16, 32, 34>(
-        &VolumeView::parse(&user_file, &Limits::DEFAULT).unwrap(),
-        &store,
-        &sp,
-        |_, _| {},
-    )
-    .unwrap();
-    let server_file = std::fs::read(&sp).unwrap();
+    let v = common::phantom(n);
+    let user_file = common::encrypt_file(&v, &params, &alice, layout, &mut rng);
+    let server_file = common::store_file::<16, 32, 34>(&user_file, &store);
     let _: &ParamsBundle<16, 32> = &params;
     Setup {
         v,

@@ -3,16 +3,15 @@
 //! outsourced by one user and rendered for another.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use crypt3d_core::{
-    FixedPoint, KeyStore, MasterSecretBundle, ParamsBundle, PrimeKind, UserKeyBundle,
-};
+mod common;
+
+use crypt3d_core::{KeyStore, MasterSecretBundle, ParamsBundle, PrimeKind, UserKeyBundle};
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
-    Camera, Classified, Error, Image, Projection, RenderOptions, Shading, TransferFunction, View,
-    classify,
+    Camera, Classified, Error, Image, Projection, RenderOptions, View,
     messages::{EncryptedImage, Message, PartialRender, PartialRenderReader, RenderRequest},
-    parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud, encrypt_volume, store_volume},
-    render_integer, shepp_logan,
+    parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud},
+    render_integer,
 };
 use rand_chacha::ChaCha20Rng;
 use rand_core::SeedableRng;
@@ -49,15 +48,6 @@ fn world<const H: usize, const L: usize, const W: usize>(seed: u64) -> World<H, 
         private,
         policy,
     }
-}
-
-fn volume(n: usize) -> Classified {
-    classify(
-        &shepp_logan(n),
-        &TransferFunction::phantom(),
-        Some(&Shading::default()),
-    )
-    .unwrap()
 }
 
 fn views(n: usize, side: u32) -> Vec<View> {
@@ -101,24 +91,8 @@ fn encrypt_file<const H: usize, const L: usize, const W: usize>(
     layout: Layout,
     seed: u64,
 ) -> Vec<u8> {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("user.3dcv");
     let mut rng = ChaCha20Rng::seed_from_u64(seed);
-    encrypt_volume(
-        v,
-        &w.params,
-        &w.alice,
-        "alice",
-        &[],
-        layout,
-        &FixedPoint::DEFAULT,
-        64,
-        &path,
-        &mut rng,
-        |_, _| {},
-    )
-    .unwrap();
-    std::fs::read(&path).unwrap()
+    common::encrypt_file(v, &w.params, &w.alice, layout, &mut rng)
 }
 
 /// The public cloud's stored (re-encrypted) file of a user-encrypted one.
@@ -126,11 +100,7 @@ fn store_file<const H: usize, const L: usize, const W: usize>(
     w: &World<H, L, W>,
     user_file: &[u8],
 ) -> Vec<u8> {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("server.3dcv");
-    let uv = VolumeView::parse(user_file, &Limits::DEFAULT).unwrap();
-    store_volume::<H, L, W>(&uv, &w.store, &path, |_, _| {}).unwrap();
-    std::fs::read(&path).unwrap()
+    common::store_file::<H, L, W>(user_file, &w.store)
 }
 
 /// Outsourced by alice, stored, rendered for `user`, decrypted.
@@ -177,7 +147,7 @@ fn run<const H: usize, const L: usize, const W: usize>(
 #[test]
 fn shared_layout_1024_matches_integer_reference_for_another_user() {
     let w = world::<16, 32, 34>(1);
-    let v = volume(10);
+    let v = common::phantom(10);
     for (got, want) in run(&w, &v, Layout::SharedE1, &views(10, 10), "bob") {
         assert!(
             want.pixels.iter().any(|p| p[3] > 0),
@@ -190,7 +160,7 @@ fn shared_layout_1024_matches_integer_reference_for_another_user() {
 #[test]
 fn per_voxel_layout_1024_matches_integer_reference() {
     let w = world::<16, 32, 34>(2);
-    let v = volume(6);
+    let v = common::phantom(6);
     for (got, want) in run(&w, &v, Layout::PerVoxelE1, &views(6, 3), "bob") {
         assert!(want.pixels.iter().any(|p| p[3] > 0));
         assert_eq!(got, want);
@@ -200,7 +170,7 @@ fn per_voxel_layout_1024_matches_integer_reference() {
 #[test]
 fn shared_layout_2048_matches_integer_reference() {
     let w = world::<32, 64, 66>(3);
-    let v = volume(6);
+    let v = common::phantom(6);
     for (got, want) in run(&w, &v, Layout::SharedE1, &views(6, 4)[..1], "alice") {
         assert!(want.pixels.iter().any(|p| p[3] > 0));
         assert_eq!(got, want);
@@ -210,7 +180,7 @@ fn shared_layout_2048_matches_integer_reference() {
 #[test]
 fn per_voxel_layout_2048_matches_integer_reference() {
     let w = world::<32, 64, 66>(13);
-    let v = volume(3);
+    let v = common::phantom(3);
     for (got, want) in run(&w, &v, Layout::PerVoxelE1, &views(3, 2)[..1], "bob") {
         assert!(want.pixels.iter().any(|p| p[3] > 0));
         assert_eq!(got, want);
@@ -220,7 +190,7 @@ fn per_voxel_layout_2048_matches_integer_reference() {
 #[test]
 fn unauthorised_and_revoked_users_are_refused() {
     let mut w = world::<16, 32, 34>(4);
-    let v = volume(6);
+    let v = common::phantom(6);
     let mut rng = ChaCha20Rng::seed_from_u64(5);
     let sb = store_file(&w, &encrypt_file(&w, &v, Layout::SharedE1, 105));
     let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
@@ -277,7 +247,7 @@ fn unauthorised_and_revoked_users_are_refused() {
 fn views_of_each_party() {
     use crypt3d_render::views::{private_view, private_view_unpermuted, public_view};
     let w = world::<16, 32, 34>(7);
-    let v = volume(10);
+    let v = common::phantom(10);
     let mut rng = ChaCha20Rng::seed_from_u64(8);
     let sb = store_file(&w, &encrypt_file(&w, &v, Layout::SharedE1, 108));
     let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
@@ -321,7 +291,7 @@ fn views_of_each_party() {
 fn per_voxel_public_view_is_noise() {
     use crypt3d_render::views::public_view;
     let w = world::<16, 32, 34>(9);
-    let v = volume(6);
+    let v = common::phantom(6);
     let ub = encrypt_file(&w, &v, Layout::PerVoxelE1, 10);
     let uv = VolumeView::parse(&ub, &Limits::DEFAULT).unwrap();
     // Fresh randomness: no two records are equal, even for equal voxels.
