@@ -10,7 +10,7 @@ use rand_core::CryptoRng;
 use zeroize::Zeroize;
 
 use crate::{
-    Ciphertext, Element, Params, Result, UserKey,
+    Ciphertext, Element, MasterPublicKey, Params, Result, UserKey,
     monty::{RawMonty, ct_lookup},
 };
 
@@ -144,5 +144,75 @@ impl<'a, const H: usize, const L: usize> FreshEncryptor<'a, H, L> {
     /// The fingerprint of the params the tables belong to.
     pub fn fingerprint(&self) -> crate::Fingerprint {
         self.fingerprint
+    }
+}
+
+/// Re-randomisation of ciphertexts under the master key: `(e1, e2)` becomes
+/// `(e1·g^s, e2·h^s)` with `h = g^x` and a fresh `s ← [1, n/4]`, a
+/// ciphertext of the same plaintext whose randomness no longer depends on
+/// `e1`'s. Both powers come from fixed-base tables built once (as in
+/// [`FreshEncryptor`]); `s` is secret, so the table walks are
+/// constant-time.
+///
+/// Used by the private cloud in per-pixel colour pre-decryption, so that
+/// the public cloud cannot tell a composited pixel from the samples it
+/// rendered (a transparent ray's pixel would otherwise be the public
+/// product of its samples).
+pub struct Rerandomizer<'a, const H: usize, const L: usize> {
+    params: &'a Params<H, L>,
+    g: FixedBaseTable<L>,
+    h: FixedBaseTable<L>,
+}
+
+impl<const H: usize, const L: usize> fmt::Debug for Rerandomizer<'_, H, L> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Rerandomizer")
+            .field("params", &self.params.fingerprint())
+            .finish_non_exhaustive()
+    }
+}
+
+impl<'a, const H: usize, const L: usize> Rerandomizer<'a, H, L> {
+    /// Builds the tables of `g` and of the master public key `h`, after
+    /// checking that `key` belongs to `params` and is an element of them.
+    pub fn new(params: &'a Params<H, L>, key: &MasterPublicKey<L>) -> Result<Self> {
+        key.validate(params)?;
+        let mt = params.raw_monty();
+        let bits = Uint::<H>::BITS;
+        let h = params.to_monty(key.element());
+        Ok(Self {
+            params,
+            g: FixedBaseTable::new(&mt, params.g_monty(), bits),
+            h: FixedBaseTable::new(&mt, &h, bits),
+        })
+    }
+
+    /// Re-randomises `c` (a ciphertext under the master key of these
+    /// params, validated against them) with a fresh `s ← [1, n/4]`.
+    pub fn rerandomize<R: CryptoRng + ?Sized>(
+        &self,
+        c: &Ciphertext<L>,
+        rng: &mut R,
+    ) -> Result<Ciphertext<L>> {
+        let mut s = self.params.random_r(rng);
+        let out = self.rerandomize_with(c, &s);
+        s.zeroize();
+        out
+    }
+
+    /// [`Rerandomizer::rerandomize`] with a caller-chosen `s ∈ [1, n/4]`
+    /// (known-answer tests).
+    pub fn rerandomize_with(&self, c: &Ciphertext<L>, s: &Uint<H>) -> Result<Ciphertext<L>> {
+        let p = self.params;
+        p.check_r(s)?;
+        let mt = p.raw_monty();
+        let mut gs = self.g.pow(&mt, s);
+        let mut hs = self.h.pow(&mt, s);
+        // A canonical value times a representative is a canonical value.
+        let e1 = mt.mul(c.e1.as_uint(), &gs);
+        let e2 = mt.mul(c.e2.as_uint(), &hs);
+        gs.zeroize();
+        hs.zeroize();
+        Ok(Ciphertext::new(Element(e1), Element(e2)))
     }
 }

@@ -154,6 +154,65 @@ impl<const L: usize> MasterSecret<L> {
     }
 }
 
+/// The master public key `h = g^x` of one instance (BCP's public key).
+///
+/// Not needed by the SPEC §3 pipeline. It lets a party that holds no secret
+/// re-randomise ciphertexts under the master key (`(e1·g^s, e2·h^s)` for a
+/// fresh `s`, see [`Rerandomizer`](crate::Rerandomizer)), which per-pixel
+/// colour pre-decryption needs. Public: ordinary `Debug` and equality. A
+/// party must get it from the KMA, not from a message: re-randomising with
+/// an `h` whose exponent the attacker knows hides nothing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MasterPublicKey<const L: usize> {
+    pub(crate) h: crate::Element<L>,
+    pub(crate) fingerprint: Fingerprint,
+}
+
+impl<const L: usize> MasterPublicKey<L> {
+    /// A master public key from its element `h` (key import, after
+    /// validating `h` against `params`).
+    pub fn new<const H: usize>(params: &Params<H, L>, h: crate::Element<L>) -> Self {
+        Self {
+            h,
+            fingerprint: params.fingerprint(),
+        }
+    }
+
+    /// `h = g^x`.
+    pub fn element(&self) -> &crate::Element<L> {
+        &self.h
+    }
+
+    /// Fingerprint of the parameters this key belongs to.
+    pub fn fingerprint(&self) -> Fingerprint {
+        self.fingerprint
+    }
+
+    /// Checks that the key belongs to `params` and that `h` is an element
+    /// of them other than 1 (a deserialized key is unchecked bytes until
+    /// then).
+    pub fn validate<const H: usize>(&self, params: &Params<H, L>) -> Result<()> {
+        params.check_fingerprint(&self.fingerprint)?;
+        // h = 1 (x ≡ 0) would leave every e2 as it was.
+        if self.h.0 == Uint::ONE {
+            return Err(Error::InvalidKey);
+        }
+        params.element(self.h.0).map(|_| ())
+    }
+}
+
+impl<const L: usize> MasterSecret<L> {
+    /// The master public key `h = g^x`, constant-time in `x`.
+    pub fn public_key<const H: usize>(&self, params: &Params<H, L>) -> Result<MasterPublicKey<L>> {
+        params.check_fingerprint(&self.fingerprint)?;
+        let mt = params.raw_monty();
+        let mut h = mt.pow_ct(params.g_monty().as_montgomery(), &self.x);
+        let out = crate::Element(mt.leave(&h));
+        h.zeroize();
+        Ok(MasterPublicKey::new(params, out))
+    }
+}
+
 impl<const W: usize> UserKey<W> {
     /// A user key with a given value (known-answer tests, key import).
     pub fn from_uint<const H: usize, const L: usize>(
@@ -225,7 +284,7 @@ impl<const W: usize> CtEq for ServerKey<W> {
 
 #[cfg(feature = "serde")]
 mod serde_impl {
-    use super::{MasterSecret, ServerKey, UserKey};
+    use super::{MasterPublicKey, MasterSecret, ServerKey, UserKey};
     use crate::Fingerprint;
     use crypto_bigint::Uint;
     use serde::{Deserialize, Deserializer, Serialize, Serializer, de::Error as _};
@@ -238,6 +297,34 @@ mod serde_impl {
         #[serde(with = "crate::encoding::serde_uint")]
         value: Uint<W>,
         negative: bool,
+    }
+
+    #[derive(Serialize, Deserialize)]
+    struct PublicRepr<const L: usize> {
+        params: Fingerprint,
+        #[serde(with = "crate::encoding::serde_uint")]
+        h: Uint<L>,
+    }
+
+    /// Only the encoding is checked here; validate the element against
+    /// its params with [`MasterPublicKey::validate`](super::MasterPublicKey::validate).
+    impl<const L: usize> Serialize for MasterPublicKey<L> {
+        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            PublicRepr {
+                params: self.fingerprint,
+                h: self.h.0,
+            }
+            .serialize(s)
+        }
+    }
+    impl<'de, const L: usize> Deserialize<'de> for MasterPublicKey<L> {
+        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            let r = PublicRepr::<L>::deserialize(d)?;
+            Ok(MasterPublicKey {
+                h: crate::Element(r.h),
+                fingerprint: r.params,
+            })
+        }
     }
 
     impl<const L: usize> Serialize for MasterSecret<L> {

@@ -36,8 +36,8 @@ pub use encrypt::SharedEncryptor;
 pub use error::{Error, Result};
 pub use factor::{Factor, PowerTable, ProductFactor};
 #[cfg(feature = "alloc")]
-pub use fixed_base::FreshEncryptor;
-pub use keys::{MasterSecret, ServerKey, UserKey};
+pub use fixed_base::{FreshEncryptor, Rerandomizer};
+pub use keys::{MasterPublicKey, MasterSecret, ServerKey, UserKey};
 #[cfg(feature = "alloc")]
 pub use keystore::KeyStore;
 pub use multiexp::Candidate;

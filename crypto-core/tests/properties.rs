@@ -250,6 +250,35 @@ proptest! {
         prop_assert!(fresh.encrypt_with_randomness(p.n(), &rr).is_err());
     }
 
+    /// Re-randomising a master-key ciphertext keeps its plaintext (through
+    /// pre-decryption and decryption, and under the master secret), changes
+    /// both halves, and equals the product with the encryption of 0 by
+    /// `g^s, h^s` computed the slow way.
+    #[test]
+    fn rerandomize_keeps_plaintext(seed in any::<u64>()) {
+        let f = fixture1024();
+        let p = &f.params;
+        let mut r = rng(seed);
+        let pk = f.master.public_key(p).unwrap();
+        // h = g^x is the e2 of the master-key encryption of 0 with r = 1.
+        let one = p.encrypt_with_randomness(&Uint::ZERO, &f.user_a, &Uint::ONE).unwrap();
+        prop_assert_eq!(pk.element(), &p.reencrypt(&one, &f.server_a).unwrap().e2);
+        let rr = crypt3d_core::Rerandomizer::new(p, &pk).unwrap();
+        let d = plaintext(f, &mut r);
+        let c = p.reencrypt(&p.encrypt(&d, &f.user_a, &mut r).unwrap(), &f.server_a).unwrap();
+        let c2 = rr.rerandomize(&c, &mut r).unwrap();
+        prop_assert!(c2.e1 != c.e1 && c2.e2 != c.e2);
+        prop_assert_eq!(p.decrypt_master(&c2, &f.master).unwrap(), d);
+        let pre = p.predecrypt(&c2, &f.server_b).unwrap();
+        prop_assert_eq!(p.decrypt(&pre, &f.user_b).unwrap(), d);
+        // With a known s: (e1·g^s, e2·h^s).
+        let s = Uint::from(seed | 1);
+        let zero = p.encrypt_with_randomness(&Uint::ZERO, &f.user_a, &s).unwrap();
+        let zero = p.reencrypt(&zero, &f.server_a).unwrap();
+        prop_assert_eq!(rr.rerandomize_with(&c, &s).unwrap(), p.add(&c, &zero));
+        prop_assert!(rr.rerandomize_with(&c, &Uint::ZERO).is_err());
+    }
+
     /// Batch validation accepts what per-element validation accepts, and
     /// names the same error for the first bad element.
     #[test]

@@ -304,3 +304,35 @@ fn candidates(count: u64, r: &mut rand_chacha::ChaCha8Rng) -> Vec<crypt3d_core::
         })
         .collect()
 }
+
+#[test]
+fn master_public_keys_are_validated() {
+    use crypt3d_core::{MasterPublicKey, Rerandomizer};
+    let f = fixture1024();
+    let p = &f.params;
+    let pk = f.master.public_key(p).unwrap();
+    pk.validate(p).unwrap();
+    // Serde round trip, then validation of what came back.
+    let bytes = postcard::to_allocvec(&pk).unwrap();
+    let back: MasterPublicKey<32> = postcard::from_bytes(&bytes).unwrap();
+    assert_eq!(back, pk);
+    back.validate(p).unwrap();
+    // h = 1, h out of range, h not a unit, and another instance's params.
+    let one = MasterPublicKey::new(p, Element::ONE);
+    assert_eq!(one.validate(p), Err(Error::InvalidKey));
+    assert_eq!(
+        Rerandomizer::new(p, &one).map(|_| ()),
+        Err(Error::InvalidKey)
+    );
+    let mut raw = bytes.clone();
+    let at = raw.len() - 32 * 8;
+    raw[at..].fill(0xff);
+    let big: MasterPublicKey<32> = postcard::from_bytes(&raw).unwrap();
+    assert_eq!(big.validate(p), Err(Error::ElementOutOfRange));
+    // Other params (g² is another valid generator of the same group).
+    let g2 = p
+        .g()
+        .mul_mod_vartime(&p.g(), p.n_squared().to_nz().as_ref().unwrap());
+    let other = n1024::Params::from_parts(*p.n(), g2).unwrap();
+    assert_eq!(pk.validate(&other), Err(Error::ParamsMismatch));
+}
