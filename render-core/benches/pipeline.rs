@@ -63,7 +63,7 @@ fn stages<const H: usize, const L: usize, const W: usize>(
     let (req, pending) = me.request(view, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
     let samples: u64 = pr.head.ray_lengths.iter().map(|l| u64::from(*l)).sum();
-    let img = private.finish::<H, L>(&pr).unwrap();
+    let img = private.finish::<H, L, _>(&pr, &mut rng).unwrap().image;
     let pixels = u64::from(side * side);
     let name = format!(
         "n{} {} ({} rays, {:.1} samples/ray)",
@@ -84,7 +84,7 @@ fn stages<const H: usize, const L: usize, const W: usize>(
         b.iter(|| public.render(&req).unwrap())
     });
     g.bench_function("private: decrypt opacity + composite (per sample)", |b| {
-        b.iter(|| private.finish::<H, L>(&pr).unwrap())
+        b.iter(|| private.finish::<H, L, _>(&pr, &mut rng).unwrap())
     });
     g.throughput(Throughput::Elements(pixels));
     g.bench_function("user: decrypt (per pixel)", |b| {

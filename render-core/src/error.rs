@@ -35,6 +35,12 @@ pub enum Error {
         /// The user.
         user: String,
     },
+    /// Per-pixel colour pre-decryption, but the private cloud holds no
+    /// master public key of the render's colour instance.
+    NoColourPublicKey,
+    /// A per-pixel colour pre-decryption image whose pixels have not been
+    /// attached yet.
+    PixelsDetached,
     /// A message could not be decoded or failed validation.
     Message(String),
     /// A message or file belongs to other keys or another request.
@@ -76,6 +82,14 @@ impl fmt::Display for Error {
                     "the private cloud holds no opacity key for user {user:?}"
                 )
             }
+            Error::NoColourPublicKey => f.write_str(
+                "per-pixel colour pre-decryption needs the colour master public key at the \
+                 private cloud (the KMA gives it), and this cloud holds none for the render's params",
+            ),
+            Error::PixelsDetached => f.write_str(
+                "this image's colour is pre-decrypted per pixel: attach the public cloud's \
+                 pre-decrypted pixels before decrypting",
+            ),
             Error::Message(s) => write!(f, "invalid message: {s}"),
             Error::Mismatch(s) => write!(f, "mismatch: {s}"),
             Error::WrongStage { expected, found } => {

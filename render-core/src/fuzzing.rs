@@ -3,7 +3,8 @@
 //! a bug. Not a stable API.
 
 use crate::messages::{
-    EncryptedImage, Message, PartialRender, PartialRenderReader, PartialRenderWriter, RenderRequest,
+    EncryptedImage, Message, PartialRender, PartialRenderReader, PartialRenderWriter,
+    PixelPredecryptionRequest, PredecryptedPixels, RenderRequest,
 };
 
 /// Size limit of both decoders below.
@@ -59,19 +60,38 @@ fn streamed_matches_whole(data: &[u8], batch: usize) {
 /// Decodes `data` as each message type; whatever decodes must re-encode
 /// and decode to itself.
 pub fn messages(data: &[u8]) {
-    round_trip::<RenderRequest>(data);
-    round_trip::<PartialRender>(data);
-    round_trip::<EncryptedImage>(data);
+    all_types(data);
     // Also with the magic of each type forced, so the fuzzer reaches the bodies.
-    for magic in [*b"3DRQ", *b"3DPR", *b"3DEI"] {
+    for magic in [*b"3DRQ", *b"3DPR", *b"3DEI", *b"3DPP", *b"3DPX"] {
         let mut d = Vec::with_capacity(data.len() + 6);
         d.extend_from_slice(&magic);
         d.extend_from_slice(&crate::messages::MESSAGE_VERSION.to_le_bytes());
         d.extend_from_slice(data);
-        round_trip::<RenderRequest>(&d);
-        round_trip::<PartialRender>(&d);
-        round_trip::<EncryptedImage>(&d);
+        all_types(&d);
         streamed_matches_whole(&d, 1 + data.first().map_or(0, |b| usize::from(*b % 4)));
     }
     streamed_matches_whole(data, 2);
+    attach_never_panics(data);
+}
+
+fn all_types(data: &[u8]) {
+    round_trip::<RenderRequest>(data);
+    round_trip::<PartialRender>(data);
+    round_trip::<EncryptedImage>(data);
+    round_trip::<PixelPredecryptionRequest>(data);
+    round_trip::<PredecryptedPixels>(data);
+}
+
+/// An image and pixels decoded from the two halves of the input: attaching
+/// either succeeds with a valid image or refuses, never panics.
+fn attach_never_panics(data: &[u8]) {
+    let mid = data.first().map_or(0, |b| usize::from(*b)).min(data.len());
+    let (a, b) = data.split_at(mid);
+    if let (Ok(mut img), Ok(px)) = (
+        EncryptedImage::decode(a, LIMIT),
+        PredecryptedPixels::decode(b, LIMIT),
+    ) && img.attach_pixels(px).is_ok()
+    {
+        img.validate().expect("an attached image is valid");
+    }
 }

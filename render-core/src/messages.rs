@@ -13,8 +13,9 @@ use serde::{Deserialize, Serialize, de::DeserializeOwned};
 
 use crate::{Error, Result, View};
 
-/// Version of every message format below.
-pub const MESSAGE_VERSION: u16 = 1;
+/// Version of every message format below (2: colour pre-decryption mode
+/// and the per-pixel pre-decryption messages).
+pub const MESSAGE_VERSION: u16 = 2;
 
 /// Most bytes a render request may have.
 pub const MAX_REQUEST_BYTES: usize = 64 << 10;
@@ -37,6 +38,20 @@ impl From<crypt3d_format::Layout> for MessageLayout {
     }
 }
 
+/// Where the public cloud pre-decrypts the colour of a render.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ColourPredecryption {
+    /// SPEC §3: every colour sample, before the private cloud composites.
+    #[default]
+    PerSample,
+    /// Per-voxel layout only: the private cloud composites colour samples
+    /// still under the master key and re-randomises each pixel; the public
+    /// cloud then pre-decrypts one ciphertext per pixel
+    /// ([`PixelPredecryptionRequest`] → [`PredecryptedPixels`]) instead of
+    /// one per sample. SECURITY.md says what each party sees.
+    PerPixel,
+}
+
 /// Image user → public cloud: render this volume from this view for me.
 #[derive(Clone, PartialEq, Serialize, Deserialize)]
 pub struct RenderRequest {
@@ -52,6 +67,8 @@ pub struct RenderRequest {
     /// Fingerprints of the colour and opacity params the user holds keys
     /// for: a request for a volume under other keys is refused before work.
     pub fingerprints: [Fingerprint; 2],
+    /// Where the colour is pre-decrypted.
+    pub colour_predecryption: ColourPredecryption,
 }
 
 impl core::fmt::Debug for RenderRequest {
@@ -59,6 +76,7 @@ impl core::fmt::Debug for RenderRequest {
         f.debug_struct("RenderRequest")
             .field("user", &self.user)
             .field("view", &self.view)
+            .field("colour_predecryption", &self.colour_predecryption)
             .field("seed", &"<redacted>")
             .finish_non_exhaustive()
     }
@@ -92,6 +110,9 @@ pub struct PartialRenderHead {
     pub modulus_bits: u32,
     /// Randomness layout.
     pub layout: MessageLayout,
+    /// Whether colour samples are pre-decrypted (per sample) or still under
+    /// the master key (per pixel).
+    pub colour_predecryption: ColourPredecryption,
     /// Fixed-point parameters.
     pub fixed: FixedPoint,
     /// Public params `n ‖ g` of the colour and opacity instances.
@@ -109,6 +130,12 @@ pub struct PartialRenderHead {
 
 /// Private cloud → image user: composited colour ciphertexts and plaintext
 /// transmittance per permuted pixel.
+///
+/// With [`ColourPredecryption::PerPixel`] the private cloud sends the
+/// pixels to the public cloud instead ([`PixelPredecryptionRequest`]) and
+/// this message without them; the user attaches the public cloud's
+/// [`PredecryptedPixels`] ([`EncryptedImage::attach_pixels`]) before
+/// decrypting.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EncryptedImage {
     /// The user the image is for.
@@ -119,6 +146,8 @@ pub struct EncryptedImage {
     pub modulus_bits: u32,
     /// Randomness layout.
     pub layout: MessageLayout,
+    /// Where the colour was pre-decrypted.
+    pub colour_predecryption: ColourPredecryption,
     /// Fixed-point parameters.
     pub fixed: FixedPoint,
     /// Public params `n ‖ g` of the colour instance.
@@ -129,7 +158,8 @@ pub struct EncryptedImage {
     pub width: u32,
     /// Image height.
     pub height: u32,
-    /// Per permuted pixel: `e2` (shared) or `e1 ‖ e2` (per-voxel).
+    /// Per permuted pixel: `e2` (shared) or `e1 ‖ e2` (per-voxel); empty
+    /// in a per-pixel pre-decryption image until its pixels are attached.
     #[serde(with = "serde_bytes_vec")]
     pub pixels: Vec<u8>,
     /// Shared layout: per permuted pixel, `K = Σ weights` (the pixel's
@@ -137,6 +167,47 @@ pub struct EncryptedImage {
     pub weight_sums: Vec<u64>,
     /// Per permuted pixel, the remaining transmittance `T`.
     pub transmittance: Vec<u64>,
+}
+
+/// Private cloud → public cloud (per-pixel colour pre-decryption): the
+/// composited colour of each permuted pixel, under the master key and
+/// freshly re-randomised, without the transmittance.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PixelPredecryptionRequest {
+    /// The user to pre-decrypt for.
+    pub user: String,
+    /// The render request this answers.
+    pub request_id: [u8; 16],
+    /// Bits of `n`.
+    pub modulus_bits: u32,
+    /// Public params `n ‖ g` of the colour instance.
+    pub colour_params: Vec<u8>,
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Per permuted pixel, `e1 ‖ e2`.
+    #[serde(with = "serde_bytes_vec")]
+    pub pixels: Vec<u8>,
+}
+
+/// Public cloud → image user (per-pixel colour pre-decryption): the
+/// pixels of a [`PixelPredecryptionRequest`], pre-decrypted for the user.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PredecryptedPixels {
+    /// The user they were pre-decrypted for.
+    pub user: String,
+    /// The render request they answer.
+    pub request_id: [u8; 16],
+    /// Bits of `n`.
+    pub modulus_bits: u32,
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Per permuted pixel, `e1 ‖ e2`.
+    #[serde(with = "serde_bytes_vec")]
+    pub pixels: Vec<u8>,
 }
 
 mod serde_bytes_vec {
@@ -233,6 +304,17 @@ fn check_user(user: &str) -> Result<()> {
     Ok(())
 }
 
+/// Per-pixel colour pre-decryption exists only in the per-voxel layout (in
+/// the shared one a sample's pre-decryption is already one product).
+fn check_mode(layout: MessageLayout, mode: ColourPredecryption, what: &str) -> Result<()> {
+    if layout == MessageLayout::SharedE1 && mode == ColourPredecryption::PerPixel {
+        return Err(Error::Message(format!(
+            "{what}: per-pixel colour pre-decryption needs the per-voxel layout"
+        )));
+    }
+    Ok(())
+}
+
 fn pixel_count(width: u32, height: u32) -> Result<usize> {
     if width == 0 || height == 0 || width > crate::MAX_IMAGE_SIDE || height > crate::MAX_IMAGE_SIDE
     {
@@ -290,6 +372,7 @@ impl PartialRenderHead {
                 "partial render: sample e1 of the wrong size".into(),
             ));
         }
+        check_mode(self.layout, self.colour_predecryption, "partial render")?;
         if self.ray_lengths.len() != n {
             return Err(Error::Message(
                 "partial render: ray count differs from the image size".into(),
@@ -583,6 +666,81 @@ impl EncryptedImage {
     }
 }
 
+impl EncryptedImage {
+    /// Whether the pixels are missing (a per-pixel pre-decryption image
+    /// before [`EncryptedImage::attach_pixels`]).
+    pub fn pixels_detached(&self) -> bool {
+        self.colour_predecryption == ColourPredecryption::PerPixel && self.pixels.is_empty()
+    }
+
+    /// Attaches the public cloud's pre-decrypted pixels to a per-pixel
+    /// pre-decryption image, after checking that they answer the same
+    /// request for the same user and image.
+    pub fn attach_pixels(&mut self, p: PredecryptedPixels) -> Result<()> {
+        if !self.pixels_detached() {
+            return Err(Error::Mismatch(
+                "this image already has its pixels (not a per-pixel pre-decryption image)",
+            ));
+        }
+        if p.user != self.user || p.request_id != self.request_id {
+            return Err(Error::Mismatch(
+                "the pre-decrypted pixels answer another request or user",
+            ));
+        }
+        if p.modulus_bits != self.modulus_bits || p.width != self.width || p.height != self.height
+        {
+            return Err(Error::Mismatch(
+                "the pre-decrypted pixels are for another image size or modulus",
+            ));
+        }
+        // Validated messages have n · 2·eb pixel bytes, as this image needs.
+        if p.pixels.len() != self.transmittance.len() * self.pixel_bytes() {
+            return Err(Error::Mismatch(
+                "the pre-decrypted pixels disagree with the image size",
+            ));
+        }
+        self.pixels = p.pixels;
+        Ok(())
+    }
+}
+
+/// Checks a per-pixel message's pixel bytes: `width · height` pixels of
+/// `e1 ‖ e2`.
+fn check_pixels(modulus_bits: u32, width: u32, height: u32, pixels: &[u8], what: &str) -> Result<()> {
+    let eb = element_bytes(modulus_bits)?;
+    let n = pixel_count(width, height)?;
+    if pixels.len() as u64 != n as u64 * 2 * eb as u64 {
+        return Err(Error::Message(format!(
+            "{what}: pixel data disagrees with the image size"
+        )));
+    }
+    Ok(())
+}
+
+impl Message for PixelPredecryptionRequest {
+    const MAGIC: [u8; 4] = *b"3DPP";
+    const NAME: &'static str = "pixel pre-decryption request";
+    fn validate(&self) -> Result<()> {
+        check_user(&self.user)?;
+        if self.colour_params.len() != element_bytes(self.modulus_bits)? / 2 * 3 {
+            return Err(Error::Message(format!(
+                "{}: params of the wrong size",
+                Self::NAME
+            )));
+        }
+        check_pixels(self.modulus_bits, self.width, self.height, &self.pixels, Self::NAME)
+    }
+}
+
+impl Message for PredecryptedPixels {
+    const MAGIC: [u8; 4] = *b"3DPX";
+    const NAME: &'static str = "pre-decrypted pixels";
+    fn validate(&self) -> Result<()> {
+        check_user(&self.user)?;
+        check_pixels(self.modulus_bits, self.width, self.height, &self.pixels, Self::NAME)
+    }
+}
+
 impl Message for EncryptedImage {
     const MAGIC: [u8; 4] = *b"3DEI";
     const NAME: &'static str = "encrypted image";
@@ -605,7 +763,10 @@ impl Message for EncryptedImage {
                 "encrypted image: e1 data of the wrong size".into(),
             ));
         }
-        if self.pixels.len() as u64 != n as u64 * self.pixel_bytes() as u64
+        check_mode(self.layout, self.colour_predecryption, "encrypted image")?;
+        let detached =
+            self.colour_predecryption == ColourPredecryption::PerPixel && self.pixels.is_empty();
+        if (!detached && self.pixels.len() as u64 != n as u64 * self.pixel_bytes() as u64)
             || self.transmittance.len() != n
         {
             return Err(Error::Message(

@@ -9,7 +9,10 @@ use crypt3d_core::{KeyStore, MasterSecretBundle, ParamsBundle, PrimeKind, UserKe
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Camera, Classified, Error, Image, Projection, RenderOptions, View,
-    messages::{EncryptedImage, Message, PartialRender, PartialRenderReader, RenderRequest},
+    messages::{
+        ColourPredecryption, EncryptedImage, Message, PartialRender, PartialRenderReader,
+        PixelPredecryptionRequest, PredecryptedPixels, RenderRequest,
+    },
     parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud},
     render_integer,
 };
@@ -35,6 +38,7 @@ fn world<const H: usize, const L: usize, const W: usize>(seed: u64) -> World<H, 
     store.insert("alice", sa).unwrap();
     store.insert("bob", sb).unwrap();
     let mut private = PrivateCloud::new();
+    private.insert_colour_public_key(&master.colour.public_key(&params.colour).unwrap());
     private.insert("alice", alice.opacity.clone());
     private.insert("bob", bob.opacity.clone());
     let mut policy = AccessPolicy::new();
@@ -103,13 +107,26 @@ fn store_file<const H: usize, const L: usize, const W: usize>(
     common::store_file::<H, L, W>(user_file, &w.store)
 }
 
-/// Outsourced by alice, stored, rendered for `user`, decrypted.
+/// Outsourced by alice, stored, rendered for `user` with the colour
+/// pre-decrypted per sample (SPEC §3), decrypted.
 fn run<const H: usize, const L: usize, const W: usize>(
     w: &World<H, L, W>,
     v: &Classified,
     layout: Layout,
     views: &[View],
     user: &str,
+) -> Vec<(Image, Image)> {
+    run_with(w, v, layout, views, user, ColourPredecryption::PerSample)
+}
+
+/// [`run`] with a choice of where the colour is pre-decrypted.
+fn run_with<const H: usize, const L: usize, const W: usize>(
+    w: &World<H, L, W>,
+    v: &Classified,
+    layout: Layout,
+    views: &[View],
+    user: &str,
+    mode: ColourPredecryption,
 ) -> Vec<(Image, Image)> {
     let mut rng = ChaCha20Rng::seed_from_u64(99);
     let sbytes = store_file(w, &encrypt_file(w, v, layout, 98));
@@ -120,7 +137,7 @@ fn run<const H: usize, const L: usize, const W: usize>(
     let me = ImageUser::new(user, keys);
     let mut out = Vec::new();
     for view in views {
-        let (req, pending) = me.request(*view, &mut rng).unwrap();
+        let (req, pending) = me.request_with(*view, mode, &mut rng).unwrap();
         // Every hop goes through the wire format.
         let req = RenderRequest::decode(&req.encode().unwrap(), 1 << 16).unwrap();
         let bytes = public
@@ -128,15 +145,34 @@ fn run<const H: usize, const L: usize, const W: usize>(
             .unwrap()
             .into_inner();
         let pr = PartialRender::decode(&bytes, 1 << 30).unwrap();
-        let img = w.private.finish::<H, L>(&pr).unwrap();
-        // Compositing the stream ray batch by ray batch gives the same image.
+        let done = w
+            .private
+            .finish::<H, L, _>(&pr, &mut ChaCha20Rng::seed_from_u64(7))
+            .unwrap();
+        // Compositing the stream ray batch by ray batch gives the same image
+        // (and, per pixel, the same re-randomised pixels from the same seed).
         let reader = PartialRenderReader::new(&bytes[..], 1 << 20).unwrap();
         let streamed = w
             .private
-            .finish_stream::<H, L, _>(reader, |_, _| {})
+            .finish_stream::<H, L, _, _>(reader, &mut ChaCha20Rng::seed_from_u64(7), |_, _| {})
             .unwrap();
-        assert_eq!(streamed, img);
-        let img = EncryptedImage::decode(&img.encode().unwrap(), 1 << 30).unwrap();
+        assert_eq!(streamed, done);
+        let mut img = EncryptedImage::decode(&done.image.encode().unwrap(), 1 << 30).unwrap();
+        match mode {
+            ColourPredecryption::PerSample => assert!(done.predecryption.is_none()),
+            ColourPredecryption::PerPixel => {
+                // Without its pixels the image does not decrypt.
+                assert!(matches!(
+                    me.decrypt::<H, L>(&img, &pending, [0, 0, 0], 64),
+                    Err(Error::PixelsDetached)
+                ));
+                let pp = done.predecryption.unwrap();
+                let pp = PixelPredecryptionRequest::decode(&pp.encode().unwrap(), 1 << 30).unwrap();
+                let px = public.predecrypt_pixels(&pp, &req).unwrap();
+                let px = PredecryptedPixels::decode(&px.encode().unwrap(), 1 << 30).unwrap();
+                img.attach_pixels(px).unwrap();
+            }
+        }
         let got = me.decrypt::<H, L>(&img, &pending, [0, 0, 0], 64).unwrap();
         let want = render_integer(v, view, &RenderOptions::default()).unwrap();
         out.push((got, want));
@@ -168,6 +204,17 @@ fn per_voxel_layout_1024_matches_integer_reference() {
 }
 
 #[test]
+fn per_voxel_layout_1024_per_pixel_predecryption_matches_integer_reference() {
+    let w = world::<16, 32, 34>(2);
+    let v = common::phantom(6);
+    let mode = ColourPredecryption::PerPixel;
+    for (got, want) in run_with(&w, &v, Layout::PerVoxelE1, &views(6, 3), "bob", mode) {
+        assert!(want.pixels.iter().any(|p| p[3] > 0));
+        assert_eq!(got, want);
+    }
+}
+
+#[test]
 fn shared_layout_2048_matches_integer_reference() {
     let w = world::<32, 64, 66>(3);
     let v = common::phantom(6);
@@ -181,9 +228,11 @@ fn shared_layout_2048_matches_integer_reference() {
 fn per_voxel_layout_2048_matches_integer_reference() {
     let w = world::<32, 64, 66>(13);
     let v = common::phantom(3);
-    for (got, want) in run(&w, &v, Layout::PerVoxelE1, &views(3, 2)[..1], "bob") {
-        assert!(want.pixels.iter().any(|p| p[3] > 0));
-        assert_eq!(got, want);
+    for mode in [ColourPredecryption::PerSample, ColourPredecryption::PerPixel] {
+        for (got, want) in run_with(&w, &v, Layout::PerVoxelE1, &views(3, 2)[..1], "bob", mode) {
+            assert!(want.pixels.iter().any(|p| p[3] > 0));
+            assert_eq!(got, want);
+        }
     }
 }
 
@@ -227,7 +276,8 @@ fn unauthorised_and_revoked_users_are_refused() {
     // no longer be finished for the revoked user.
     w.private.remove("bob");
     assert!(matches!(
-        w.private.finish::<16, 32>(&old_partial),
+        w.private
+            .finish::<16, 32, _>(&old_partial, &mut rng),
         Err(Error::NoOpacityKey { .. })
     ));
     // Alice still renders.
@@ -257,8 +307,9 @@ fn views_of_each_party() {
     let (req, pending) = me.request(view, &mut rng).unwrap();
     let img = w
         .private
-        .finish::<16, 32>(&public.render(&req).unwrap())
-        .unwrap();
+        .finish::<16, 32, _>(&public.render(&req).unwrap(), &mut rng)
+        .unwrap()
+        .image;
     let user = me.decrypt::<16, 32>(&img, &pending, [0, 0, 0], 64).unwrap();
 
     // Public cloud, shared layout: equal voxels have equal ciphertexts (the

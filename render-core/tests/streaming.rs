@@ -5,7 +5,7 @@
 
 use crypt3d_core::FixedPoint;
 use crypt3d_render::messages::{
-    Message, MessageLayout, PartialRender, PartialRenderHead, PartialRenderReader,
+    ColourPredecryption, Message, MessageLayout, PartialRender, PartialRenderHead, PartialRenderReader,
     PartialRenderWriter,
 };
 
@@ -17,6 +17,7 @@ fn render() -> PartialRender {
         request_id: [7; 16],
         modulus_bits: 1024,
         layout: MessageLayout::SharedE1,
+        colour_predecryption: ColourPredecryption::PerSample,
         fixed: FixedPoint::DEFAULT,
         params: [vec![1; 384], vec![2; 384]],
         sample_e1: [vec![3; 256], vec![4; 256]],

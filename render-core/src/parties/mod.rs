@@ -8,7 +8,7 @@ mod public;
 mod user;
 
 pub use outsourcer::{encrypt_volume, sample_e1_exponent};
-pub use private::{PrivateCloud, RAY_BATCH};
+pub use private::{Composited, PrivateCloud, RAY_BATCH};
 pub use public::{AccessPolicy, PublicCloud, RENDER_BATCH, store_volume};
 pub use user::{ImageUser, PendingRequest};
 

@@ -3,21 +3,41 @@
 
 use std::{collections::BTreeMap, io::Read};
 
-use crypt3d_core::{Candidate, Ciphertext, Params, UserKey, crypto_bigint::Uint};
+use crypt3d_core::{
+    Candidate, Ciphertext, Fingerprint, MasterPublicKey, Params, Rerandomizer, UserKey,
+    crypto_bigint::Uint,
+};
+use rand_chacha::ChaCha20Rng;
+use rand_core::{CryptoRng, SeedableRng};
 
 use super::element;
 use crate::{
     Compositor, Error, Result,
     messages::{
-        EncryptedImage, MessageLayout, PartialRender, PartialRenderHead, PartialRenderReader,
+        ColourPredecryption, EncryptedImage, MessageLayout, PartialRender, PartialRenderHead,
+        PartialRenderReader, PixelPredecryptionRequest,
     },
     par,
 };
 
-/// The opacity user-side keys the KMA gave the private cloud, by user.
+/// The opacity user-side keys the KMA gave the private cloud, by user, and
+/// the colour instances' master public keys (for per-pixel colour
+/// pre-decryption), by params fingerprint.
 #[derive(Debug, Clone, Default)]
 pub struct PrivateCloud<const W: usize> {
     keys: BTreeMap<String, UserKey<W>>,
+    colour_public: BTreeMap<Fingerprint, Vec<u8>>,
+}
+
+/// What compositing produces: the image for the user and, with per-pixel
+/// colour pre-decryption, the pixels for the public cloud (the image then
+/// goes without them).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Composited {
+    /// Private cloud → image user.
+    pub image: EncryptedImage,
+    /// Private cloud → public cloud, with [`ColourPredecryption::PerPixel`].
+    pub predecryption: Option<PixelPredecryptionRequest>,
 }
 
 /// Converts a decrypted opacity sample to `u64`, refusing values above `M`.
@@ -36,7 +56,16 @@ impl<const W: usize> PrivateCloud<W> {
     pub fn new() -> Self {
         Self {
             keys: BTreeMap::new(),
+            colour_public: BTreeMap::new(),
         }
+    }
+
+    /// Stores a colour instance's master public key `h = g^x`, received
+    /// from the KMA (never from a partial render: an `h` whose exponent the
+    /// public cloud knows would let it undo the re-randomisation).
+    pub fn insert_colour_public_key<const L: usize>(&mut self, key: &MasterPublicKey<L>) {
+        self.colour_public
+            .insert(key.fingerprint(), key.element().to_bytes());
     }
 
     /// Stores `user`'s opacity user-side key (replacing any previous one).
@@ -114,13 +143,17 @@ impl<const W: usize> PrivateCloud<W> {
 
     /// Composition: decrypt each sample's opacity, composite front to back
     /// in exact integers, and combine the encrypted colours with the
-    /// compositing weights `Π_s E(C_s)^{T_s}`.
-    pub fn finish<const H: usize, const L: usize>(
+    /// compositing weights `Π_s E(C_s)^{T_s}`. With per-pixel colour
+    /// pre-decryption each pixel is then re-randomised (randomness from
+    /// `rng`) and goes to the public cloud instead of into the image.
+    pub fn finish<const H: usize, const L: usize, G: CryptoRng + ?Sized>(
         &self,
         pr: &PartialRender,
-    ) -> Result<EncryptedImage> {
-        let c = Compositing::<H, L, W>::new(self, &pr.head)?;
+        rng: &mut G,
+    ) -> Result<Composited> {
+        let c = Compositing::<H, L, W>::new(self, &pr.head, rng)?;
         let mut img = c.empty_image(&pr.head);
+        let rr = c.rerandomizer()?;
         let per = pr.head.sample_bytes();
         let mut off = 0usize;
         for lengths in pr.head.ray_lengths.chunks(RAY_BATCH) {
@@ -129,34 +162,36 @@ impl<const W: usize> PrivateCloud<W> {
                 .samples
                 .get(off..off + bytes)
                 .ok_or_else(|| Error::Message("partial render: truncated samples".into()))?;
-            c.batch(lengths, batch, &mut img)?;
+            c.batch(lengths, batch, &mut img, rr.as_ref())?;
             off += bytes;
         }
-        Ok(img)
+        Ok(c.split(img))
     }
 
     /// [`PrivateCloud::finish`] on a partial render read ray by ray from a
     /// stream: memory holds one batch of [`RAY_BATCH`] rays, not the
     /// render. `progress(done, total)` is called after each batch.
-    pub fn finish_stream<const H: usize, const L: usize, R: Read>(
+    pub fn finish_stream<const H: usize, const L: usize, R: Read, G: CryptoRng + ?Sized>(
         &self,
         mut reader: PartialRenderReader<R>,
+        rng: &mut G,
         mut progress: impl FnMut(u64, u64),
-    ) -> Result<EncryptedImage> {
+    ) -> Result<Composited> {
         let head = reader.head().clone();
-        let c = Compositing::<H, L, W>::new(self, &head)?;
+        let c = Compositing::<H, L, W>::new(self, &head, rng)?;
         let mut img = c.empty_image(&head);
+        let rr = c.rerandomizer()?;
         let total = head.ray_lengths.len();
         let mut buf = Vec::new();
         let mut done = 0usize;
         while done < total {
             let n = reader.read_rays(RAY_BATCH, &mut buf)?;
-            c.batch(&head.ray_lengths[done..done + n], &buf, &mut img)?;
+            c.batch(&head.ray_lengths[done..done + n], &buf, &mut img, rr.as_ref())?;
             done += n;
             progress(done as u64, total as u64);
         }
         reader.finish()?;
-        Ok(img)
+        Ok(c.split(img))
     }
 }
 
@@ -173,10 +208,17 @@ struct Compositing<'k, const H: usize, const L: usize, const W: usize> {
     shared: Option<crypt3d_core::Factor<L>>,
     fixed: crypt3d_core::FixedPoint,
     layout: MessageLayout,
+    /// Per-pixel colour pre-decryption: the colour master public key and
+    /// the seed of the per-pixel re-randomisation streams.
+    rerandomize: Option<(MasterPublicKey<L>, [u8; 32])>,
 }
 
 impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W> {
-    fn new(cloud: &'k PrivateCloud<W>, head: &PartialRenderHead) -> Result<Self> {
+    fn new<G: CryptoRng + ?Sized>(
+        cloud: &'k PrivateCloud<W>,
+        head: &PartialRenderHead,
+        rng: &mut G,
+    ) -> Result<Self> {
         let key = cloud
             .keys
             .get(&head.user)
@@ -203,6 +245,19 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
             }
             MessageLayout::PerVoxelE1 => None,
         };
+        let rerandomize = match head.colour_predecryption {
+            ColourPredecryption::PerSample => None,
+            ColourPredecryption::PerPixel => {
+                let h = cloud.colour_public.get(&pc.fingerprint()).ok_or(
+                    Error::NoColourPublicKey,
+                )?;
+                let pk = MasterPublicKey::new(&pc, element(&pc, h, "colour public key")?);
+                pk.validate(&pc)?;
+                let mut seed = [0u8; 32];
+                rng.fill_bytes(&mut seed);
+                Some((pk, seed))
+            }
+        };
         Ok(Self {
             key,
             pc,
@@ -210,7 +265,26 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
             shared,
             fixed: head.fixed,
             layout: head.layout,
+            rerandomize,
         })
+    }
+
+    /// The user's image and, per pixel, the public cloud's request.
+    fn split(&self, mut image: EncryptedImage) -> Composited {
+        // (The re-randomisation seed is dropped with `self`.)
+        let predecryption = self.rerandomize.as_ref().map(|_| PixelPredecryptionRequest {
+            user: image.user.clone(),
+            request_id: image.request_id,
+            modulus_bits: image.modulus_bits,
+            colour_params: image.colour_params.clone(),
+            width: image.width,
+            height: image.height,
+            pixels: core::mem::take(&mut image.pixels),
+        });
+        Composited {
+            image,
+            predecryption,
+        }
     }
 
     fn pixel_bytes(&self) -> usize {
@@ -228,6 +302,7 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
             request_id: head.request_id,
             modulus_bits: head.modulus_bits,
             layout: head.layout,
+            colour_predecryption: head.colour_predecryption,
             fixed: head.fixed,
             colour_params: head.params[0].clone(),
             sample_e1: head.sample_e1[0].clone(),
@@ -241,8 +316,26 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
 
     /// Composites consecutive rays of the given lengths from their sample
     /// bytes, in parallel, and appends their pixels to `img`.
-    fn batch(&self, lengths: &[u32], bytes: &[u8], img: &mut EncryptedImage) -> Result<()> {
+    /// The re-randomiser of per-pixel colour pre-decryption (tables built
+    /// once per image).
+    fn rerandomizer(&self) -> Result<Option<Rerandomizer<'_, H, L>>> {
+        match &self.rerandomize {
+            Some((pk, _)) => Ok(Some(Rerandomizer::new(&self.pc, pk)?)),
+            None => Ok(None),
+        }
+    }
+
+    fn batch(
+        &self,
+        lengths: &[u32],
+        bytes: &[u8],
+        img: &mut EncryptedImage,
+        rr: Option<&Rerandomizer<'_, H, L>>,
+    ) -> Result<()> {
         let eb = Params::<H, L>::ELEMENT_BYTES;
+        // Index of the batch's first pixel in the image (the stream of its
+        // re-randomisation).
+        let first = img.transmittance.len() as u64;
         let per = match self.layout {
             MessageLayout::SharedE1 => 2 * eb,
             MessageLayout::PerVoxelE1 => 4 * eb,
@@ -312,10 +405,26 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
             let mut px = vec![0u8; self.pixel_bytes()];
             match self.layout {
                 MessageLayout::SharedE1 => prod(&e2_terms)?.write_bytes(&mut px)?,
-                MessageLayout::PerVoxelE1 => {
-                    prod(&e1_terms)?.write_bytes(&mut px[..eb])?;
-                    prod(&e2_terms)?.write_bytes(&mut px[eb..])?;
-                }
+                MessageLayout::PerVoxelE1 => match (rr, &self.rerandomize) {
+                    (Some(rr), Some((_, seed))) => {
+                        // Per-pixel pre-decryption: the pixel goes to the
+                        // public cloud, which must not recognise it as the
+                        // product of its samples: re-randomise it, from a
+                        // stream of its own (the same for any batching).
+                        let [e1, e2] = pc
+                            .confirm_units(&[prod(&e1_terms)?, prod(&e2_terms)?])
+                            .map_err(bad)?;
+                        let mut g = ChaCha20Rng::from_seed(*seed);
+                        g.set_stream(first + r as u64);
+                        let c = rr.rerandomize(&Ciphertext::new(e1, e2), &mut g)?;
+                        c.e1.write_bytes(&mut px[..eb])?;
+                        c.e2.write_bytes(&mut px[eb..])?;
+                    }
+                    _ => {
+                        prod(&e1_terms)?.write_bytes(&mut px[..eb])?;
+                        prod(&e2_terms)?.write_bytes(&mut px[eb..])?;
+                    }
+                },
             }
             Ok((px, k, comp.transmittance()))
         });

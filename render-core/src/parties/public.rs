@@ -19,8 +19,8 @@ use super::{put, sample_e1_exponent};
 use crate::{
     Error, Result,
     messages::{
-        Message, MessageLayout, PartialRender, PartialRenderHead, PartialRenderWriter,
-        RenderRequest,
+        ColourPredecryption, Message, MessageLayout, PartialRender, PartialRenderHead,
+        PartialRenderWriter, PixelPredecryptionRequest, PredecryptedPixels, RenderRequest,
     },
     par,
     permutation::{PermutationSeed, permutation},
@@ -262,6 +262,12 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         let view = req.view;
         view.validate()?;
         let h = self.volume.header();
+        let per_pixel = req.colour_predecryption == ColourPredecryption::PerPixel;
+        if per_pixel && h.layout == Layout::SharedE1 {
+            return Err(Error::Mismatch(
+                "per-pixel colour pre-decryption needs a per-voxel-layout volume",
+            ));
+        }
         let fixed = h.fixed_point();
         let q = fixed.weight_bits;
         let (k, kbits) = sample_e1_exponent(&fixed);
@@ -305,6 +311,7 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             request_id: req.request_id,
             modulus_bits: h.modulus_bits,
             layout: MessageLayout::from(h.layout),
+            colour_predecryption: req.colour_predecryption,
             fixed,
             params: [pc.to_bytes(), po.to_bytes()],
             sample_e1,
@@ -362,7 +369,13 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
                         };
                         let cc = crypt3d_core::Ciphertext::new(prod(pc, &c1), prod(pc, &c2));
                         let co = crypt3d_core::Ciphertext::new(prod(po, &o1), prod(po, &o2));
-                        let cc = pc.predecrypt(&cc, &sk.colour)?;
+                        // Per-pixel: the colour stays under the master key
+                        // (pre-decrypted once per pixel, after compositing).
+                        let cc = if per_pixel {
+                            cc
+                        } else {
+                            pc.predecrypt(&cc, &sk.colour)?
+                        };
                         let co = po.predecrypt(&co, &sk.opacity)?;
                         put(&cc.e1, &mut slot_bytes[..eb])?;
                         put(&cc.e2, &mut slot_bytes[eb..2 * eb])?;
@@ -406,5 +419,71 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             progress(done as u64, total as u64);
         }
         writer.finish()
+    }
+
+    /// Per-pixel colour pre-decryption: pre-decrypts the private cloud's
+    /// composited pixels for the user of `rendered`, the request this cloud
+    /// rendered them for. The pixels must answer that request (user, id,
+    /// image size, per-pixel mode, this volume's colour params) and the
+    /// user must still be allowed and hold keys: a user revoked after the
+    /// render gets nothing. A caller should accept one pre-decryption per
+    /// rendered request (the CLI deletes its record of the render), so that
+    /// this is not a pre-decryption service for arbitrary ciphertexts.
+    pub fn predecrypt_pixels(
+        &self,
+        req: &PixelPredecryptionRequest,
+        rendered: &RenderRequest,
+    ) -> Result<PredecryptedPixels> {
+        let user = req.user.as_str();
+        if rendered.user != req.user || rendered.request_id != req.request_id {
+            return Err(Error::Mismatch(
+                "the pixels answer another request than the one rendered",
+            ));
+        }
+        if rendered.colour_predecryption != ColourPredecryption::PerPixel {
+            return Err(Error::Mismatch(
+                "the rendered request pre-decrypts colour per sample, not per pixel",
+            ));
+        }
+        if req.width != rendered.view.width || req.height != rendered.view.height {
+            return Err(Error::Mismatch("the pixels are for another image size"));
+        }
+        if !self.policy.allows(user) {
+            return Err(Error::Unauthorized { user: user.into() });
+        }
+        let sk = user_keys(self.keys, user)?;
+        let pc = &self.params.colour;
+        if req.modulus_bits != self.volume.header().modulus_bits || req.colour_params != pc.to_bytes()
+        {
+            return Err(Error::Mismatch("the pixels belong to another volume's keys"));
+        }
+        pc.check_fingerprint(&sk.colour.fingerprint())?;
+        let eb = Element::<L>::BYTES;
+        let n = req.pixels.len() / (2 * eb);
+        let out = par::map_indexed(n, |j| -> Result<Vec<u8>> {
+            let b = &req.pixels[j * 2 * eb..(j + 1) * 2 * eb];
+            let at = |source| Error::Message(format!("pixel {j}: {source}"));
+            let c = crypt3d_core::Ciphertext::new(
+                pc.element_from_bytes(&b[..eb]).map_err(at)?,
+                pc.element_from_bytes(&b[eb..]).map_err(at)?,
+            );
+            let c = pc.predecrypt(&c, &sk.colour)?;
+            let mut px = vec![0u8; 2 * eb];
+            put(&c.e1, &mut px[..eb])?;
+            put(&c.e2, &mut px[eb..])?;
+            Ok(px)
+        });
+        let mut pixels = Vec::with_capacity(req.pixels.len());
+        for px in out {
+            pixels.extend_from_slice(&px?);
+        }
+        Ok(PredecryptedPixels {
+            user: req.user.clone(),
+            request_id: req.request_id,
+            modulus_bits: req.modulus_bits,
+            width: req.width,
+            height: req.height,
+            pixels,
+        })
     }
 }

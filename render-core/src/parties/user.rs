@@ -6,7 +6,7 @@ use rand_core::CryptoRng;
 use super::element;
 use crate::{
     Error, Image, Result, View, finish_pixel,
-    messages::{EncryptedImage, MessageLayout, RenderRequest},
+    messages::{ColourPredecryption, EncryptedImage, MessageLayout, RenderRequest},
     permutation::{PermutationSeed, permutation},
 };
 
@@ -38,10 +38,22 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         }
     }
 
-    /// A render request with a fresh permutation seed and request id.
+    /// A render request with a fresh permutation seed and request id, the
+    /// colour pre-decrypted per sample (SPEC §3).
     pub fn request<R: CryptoRng + ?Sized>(
         &self,
         view: View,
+        rng: &mut R,
+    ) -> Result<(RenderRequest, PendingRequest)> {
+        self.request_with(view, ColourPredecryption::PerSample, rng)
+    }
+
+    /// [`ImageUser::request`] choosing where the colour is pre-decrypted
+    /// ([`ColourPredecryption::PerPixel`] needs a per-voxel-layout volume).
+    pub fn request_with<R: CryptoRng + ?Sized>(
+        &self,
+        view: View,
+        colour_predecryption: ColourPredecryption,
         rng: &mut R,
     ) -> Result<(RenderRequest, PendingRequest)> {
         view.validate()?;
@@ -59,6 +71,7 @@ impl<'k, const W: usize> ImageUser<'k, W> {
                 view,
                 seed: seed.0,
                 fingerprints,
+                colour_predecryption,
             },
             PendingRequest {
                 request_id,
@@ -80,6 +93,9 @@ impl<'k, const W: usize> ImageUser<'k, W> {
     ) -> Result<Image> {
         if img.user != self.id {
             return Err(Error::Mismatch("the image was rendered for another user"));
+        }
+        if img.pixels_detached() {
+            return Err(Error::PixelsDetached);
         }
         if img.request_id != pending.request_id {
             return Err(Error::Mismatch("the image answers another request"));
