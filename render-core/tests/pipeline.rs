@@ -21,6 +21,7 @@ use rand_core::SeedableRng;
 
 struct World<const H: usize, const L: usize, const W: usize> {
     params: ParamsBundle<H, L>,
+    master: MasterSecretBundle<L>,
     alice: UserKeyBundle<W>,
     bob: UserKeyBundle<W>,
     store: KeyStore<W>,
@@ -46,6 +47,7 @@ fn world<const H: usize, const L: usize, const W: usize>(seed: u64) -> World<H, 
     policy.allow("bob");
     World {
         params,
+        master,
         alice,
         bob,
         store,
@@ -360,4 +362,133 @@ fn per_voxel_public_view_is_noise() {
         "{} grey levels in 36 pixels",
         levels.len()
     );
+}
+
+/// A per-voxel volume stored for the world's users, and a per-pixel render
+/// of it for bob: (stored bytes, request, partial render, composited).
+fn per_pixel_render(
+    w: &World<16, 32, 34>,
+    v: &Classified,
+    seed: u64,
+) -> (Vec<u8>, RenderRequest, PartialRender, crypt3d_render::parties::Composited) {
+    let mut rng = ChaCha20Rng::seed_from_u64(seed);
+    let sb = store_file(w, &encrypt_file(w, v, Layout::PerVoxelE1, seed + 1));
+    let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+    let (req, _) = ImageUser::new("bob", &w.bob)
+        .request_with(views(6, 3)[0], ColourPredecryption::PerPixel, &mut rng)
+        .unwrap();
+    let pr = public.render(&req).unwrap();
+    let done = w.private.finish::<16, 32, _>(&pr, &mut rng).unwrap();
+    (sb, req, pr, done)
+}
+
+/// What re-randomisation is for: the pixel of a ray with no opacity is
+/// `Π_s E(C_s)^{2^f}`, a product the public cloud can compute from its own
+/// samples. The pixels it gets encrypt the same value but are other
+/// ciphertexts.
+#[test]
+fn per_pixel_pixels_are_rerandomised() {
+    let w = world::<16, 32, 34>(20);
+    let v = common::phantom(6);
+    let (_, _, pr, done) = per_pixel_render(&w, &v, 21);
+    let pp = done.predecryption.unwrap();
+    let pc = &w.params.colour;
+    let full = 1u64 << pr.head.fixed.transmittance_bits;
+    let eb = pr.head.element_bytes();
+    let per = pr.head.sample_bytes();
+    let mut checked = 0;
+    let mut off = 0;
+    for (slot, len) in pr.head.ray_lengths.iter().enumerate() {
+        let ray = &pr.samples[off..off + *len as usize * per];
+        off += ray.len();
+        if *len == 0 || done.image.transmittance[slot] != full {
+            continue;
+        }
+        let part = |k: usize| -> Vec<_> {
+            ray.chunks_exact(per)
+                .map(|s| (pc.element_from_bytes(&s[k * eb..(k + 1) * eb]).unwrap(), full))
+                .collect()
+        };
+        let linked = crypt3d_core::Ciphertext::new(
+            pc.multi_pow_vartime(&part(0)),
+            pc.multi_pow_vartime(&part(1)),
+        );
+        let px = &pp.pixels[slot * 2 * eb..(slot + 1) * 2 * eb];
+        let got = crypt3d_core::Ciphertext::new(
+            pc.element_from_bytes(&px[..eb]).unwrap(),
+            pc.element_from_bytes(&px[eb..]).unwrap(),
+        );
+        let zero = crypt3d_core::crypto_bigint::Uint::ZERO;
+        assert_eq!(pc.decrypt_master(&linked, &w.master.colour).unwrap(), zero);
+        assert_eq!(pc.decrypt_master(&got, &w.master.colour).unwrap(), zero);
+        assert_ne!(got.e1, linked.e1, "slot {slot}");
+        assert_ne!(got.e2, linked.e2, "slot {slot}");
+        checked += 1;
+    }
+    assert!(checked > 0, "the view has transparent rays with samples");
+}
+
+#[test]
+fn per_pixel_predecryption_is_refused_when_it_should_be() {
+    let mut w = world::<16, 32, 34>(22);
+    let v = common::phantom(6);
+    let mut rng = ChaCha20Rng::seed_from_u64(23);
+    let (sb, req, pr, done) = per_pixel_render(&w, &v, 24);
+    let pp = done.predecryption.clone().unwrap();
+    let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
+    {
+        let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+        let px = public.predecrypt_pixels(&pp, &req).unwrap();
+        // Another request, a per-sample request, another size.
+        let mut other = req.clone();
+        other.request_id[0] ^= 1;
+        assert!(matches!(public.predecrypt_pixels(&pp, &other), Err(Error::Mismatch(_))));
+        let mut other = req.clone();
+        other.colour_predecryption = ColourPredecryption::PerSample;
+        assert!(matches!(public.predecrypt_pixels(&pp, &other), Err(Error::Mismatch(_))));
+        let mut other = req.clone();
+        other.view.width += 1;
+        assert!(matches!(public.predecrypt_pixels(&pp, &other), Err(Error::Mismatch(_))));
+        // A pixel that is not a unit, and one out of range.
+        let eb = pr.head.element_bytes();
+        let mut bad = pp.clone();
+        bad.pixels[..eb].fill(0);
+        assert!(matches!(public.predecrypt_pixels(&bad, &req), Err(Error::Message(_))));
+        bad.pixels[..eb].fill(0xff);
+        assert!(matches!(public.predecrypt_pixels(&bad, &req), Err(Error::Message(_))));
+        // The image takes the pixels once, and only its own.
+        let mut img = done.image.clone();
+        let mut wrong = px.clone();
+        wrong.request_id[0] ^= 1;
+        assert!(matches!(img.attach_pixels(wrong), Err(Error::Mismatch(_))));
+        img.attach_pixels(px.clone()).unwrap();
+        assert!(matches!(img.attach_pixels(px), Err(Error::Mismatch(_))));
+        // A shared-layout volume refuses per-pixel requests.
+        let shared = store_file(&w, &encrypt_file(&w, &v, Layout::SharedE1, 25));
+        let shv = VolumeView::parse(&shared, &Limits::DEFAULT).unwrap();
+        let sp = PublicCloud::<16, 32, 34>::new(&shv, &w.store, &w.policy).unwrap();
+        assert!(matches!(sp.render(&req), Err(Error::Mismatch(_))));
+    }
+    // A private cloud without the colour public key cannot re-randomise.
+    let mut bare = PrivateCloud::<34>::new();
+    bare.insert("bob", w.bob.opacity.clone());
+    assert!(matches!(
+        bare.finish::<16, 32, _>(&pr, &mut rng),
+        Err(Error::NoColourPublicKey)
+    ));
+    // Denied or revoked after the render: no pre-decryption.
+    w.policy.deny("bob");
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+    assert!(matches!(
+        public.predecrypt_pixels(&pp, &req),
+        Err(Error::Unauthorized { .. })
+    ));
+    w.policy.allow("bob");
+    w.store.revoke("bob").unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+    assert!(matches!(
+        public.predecrypt_pixels(&pp, &req),
+        Err(Error::Revoked { .. })
+    ));
 }
