@@ -12,7 +12,7 @@ use crypt3d_core::{
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Camera, Projection, Shading, TransferFunction, View, classify,
-    messages::Message,
+    messages::{ColourPredecryption, Message},
     parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud, encrypt_volume, store_volume},
     shepp_logan,
 };
@@ -21,7 +21,7 @@ use serde_json::json;
 use crate::{
     os_rng,
     progress::Progress,
-    verbs::{LayoutArg, parse_bits},
+    verbs::{LayoutArg, PredecryptionArg, parse_bits},
     with_size,
 };
 
@@ -34,6 +34,11 @@ pub struct BenchArgs {
     /// Randomness layout.
     #[arg(long, value_enum, default_value_t = LayoutArg::Shared)]
     pub layout: LayoutArg,
+    /// Where the colour is pre-decrypted (default: per pixel in the
+    /// per-voxel layout, where it saves most of the public cloud's work;
+    /// per sample in the shared one, the only choice there).
+    #[arg(long, value_enum)]
+    pub colour_predecryption: Option<PredecryptionArg>,
     /// Print one JSON object as the last line of stdout.
     #[arg(long)]
     pub json: bool,
@@ -79,6 +84,17 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     progress: &Progress,
 ) -> Result<()> {
     let layout: Layout = a.layout.into();
+    let mode: ColourPredecryption = a
+        .colour_predecryption
+        .unwrap_or(match layout {
+            Layout::SharedE1 => PredecryptionArg::PerSample,
+            Layout::PerVoxelE1 => PredecryptionArg::PerPixel,
+        })
+        .into();
+    let per_pixel = mode == ColourPredecryption::PerPixel;
+    if per_pixel && layout == Layout::SharedE1 {
+        anyhow::bail!("per-pixel colour pre-decryption needs --layout per-voxel");
+    }
     // Sizes that keep each step to seconds on 2 cores.
     let (side, image) = match (layout, H) {
         (Layout::SharedE1, 16) => (32usize, 24u32),
@@ -95,6 +111,7 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     store.insert("alice", sa)?;
     let mut private = PrivateCloud::new();
     private.insert("alice", alice.opacity.clone());
+    private.insert_colour_public_key(&master.colour.public_key(&params.colour)?);
     let mut policy = AccessPolicy::new();
     policy.allow("alice");
     let v = classify(
@@ -150,7 +167,7 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
         step: 1.0,
     };
     let me = ImageUser::new("alice", &alice);
-    let (req, pending) = me.request(view, &mut rng)?;
+    let (req, pending) = me.request_with(view, mode, &mut rng)?;
     let sp = progress.spinner("public cloud: rendering");
     let t = Instant::now();
     let pr = public.render(&req)?;
@@ -160,11 +177,26 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     let pr_bytes = pr.encode()?.len() as f64;
     let sp = progress.spinner("private cloud: compositing");
     let t = Instant::now();
-    let img = private.finish::<H, L>(&pr)?;
+    let done = private.finish::<H, L, _>(&pr, &mut rng)?;
     let private_s = t.elapsed().as_secs_f64();
     sp.finish_and_clear();
-    let img_bytes = img.encode()?.len() as f64;
+    let mut img = done.image;
     let pixels = f64::from(image * image);
+    // Per pixel: the public cloud pre-decrypts the composited pixels.
+    let (predecrypt_us, pixel_bytes) = match &done.predecryption {
+        Some(pp) => {
+            let sp = progress.spinner("public cloud: pre-decrypting pixels");
+            let t = Instant::now();
+            let px = public.predecrypt_pixels(pp, &req)?;
+            let s = t.elapsed().as_secs_f64();
+            sp.finish_and_clear();
+            let bytes = (pp.encode()?.len() + px.encode()?.len()) as f64;
+            img.attach_pixels(px)?;
+            (s * 1e6 / pixels, bytes)
+        }
+        None => (0.0, 0.0),
+    };
+    let img_bytes = img.encode()?.len() as f64;
     let t = Instant::now();
     me.decrypt::<H, L>(&img, &pending, [0; 3], crate::ops::SLOT_BITS)?;
     let user_s = t.elapsed().as_secs_f64();
@@ -180,9 +212,11 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     ];
     let threads = crypt3d_render::threads();
     println!(
-        "3dcrypt bench: {}-bit n, {} layout, {threads} threads; {side}³ phantom, {image}² image, {samples} samples",
+        "3dcrypt bench: {}-bit n, {} layout, colour pre-decrypted per {}, {threads} threads; \
+         {side}³ phantom, {image}² image, {samples} samples",
         H * 64,
-        layout.name()
+        layout.name(),
+        if per_pixel { "pixel" } else { "sample" }
     );
     println!(
         "{:<46} {:>12} {:>12} {:>14} {:>14}",
@@ -198,11 +232,27 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
             fmt_total(paper_us * count)
         );
     }
+    if per_pixel {
+        println!(
+            "{:<46} {:>12.1} {:>12} {:>14} {:>14}   per pixel",
+            "pre-decrypt pixels (public cloud, per pixel)",
+            predecrypt_us,
+            "-",
+            fmt_total(predecrypt_us * 65_536.0),
+            "-"
+        );
+    }
     println!(
         "bytes: {bytes_per_voxel} per voxel stored, {:.0} per sample to the private cloud, {:.0} per pixel to the user",
         pr_bytes / samples.max(1) as f64,
         img_bytes / pixels
     );
+    if per_pixel {
+        println!(
+            "       {:.0} per pixel from the private to the public cloud and on to the user",
+            pixel_bytes / pixels / 2.0
+        );
+    }
     if a.json {
         let j = json!({
             "modulus_bits": H * 64,
@@ -212,6 +262,8 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
             "public_us_per_sample": ours[2],
             "private_us_per_sample": ours[3],
             "user_us_per_pixel": ours[4],
+            "colour_predecryption": if per_pixel { "per-pixel" } else { "per-sample" },
+            "public_predecrypt_us_per_pixel": predecrypt_us,
             "samples": samples,
             "threads": threads,
             "bytes_per_voxel": bytes_per_voxel,

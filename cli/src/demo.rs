@@ -10,7 +10,7 @@ use clap::Args;
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Camera, Projection, RenderOptions, View, difference,
-    messages::{EncryptedImage, Message},
+    messages::{ColourPredecryption, EncryptedImage, Message},
     psnr, render_float, render_integer,
     views::{private_view, private_view_unpermuted, public_view},
 };
@@ -140,8 +140,14 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
         height: a.image,
         step: 1.0,
     };
+    // The per-voxel layout pre-decrypts colour per pixel (one more hop, a
+    // fraction of the public cloud's work); the shared one per sample.
+    let mode = match Layout::from(a.layout) {
+        Layout::SharedE1 => ColourPredecryption::PerSample,
+        Layout::PerVoxelE1 => ColourPredecryption::PerPixel,
+    };
     let (req, pending) = s.time("request (bob)", || {
-        ops::request::<H, L, W>(&bob, "bob", view, &mut rng)
+        ops::request::<H, L, W>(&bob, "bob", view, mode, &mut rng)
     })?;
     let req_path = bob.join("request.bin");
     files::write_atomic(&req_path, &req, false)?;
@@ -158,8 +164,8 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
     bar.finish_and_clear();
     s.bytes(partial_bytes);
     let bar = progress.bar(0, "private cloud: rays");
-    let image = s.time("finish (private cloud)", || {
-        ops::finish::<H, L, W>(&private, &partial_path, |d, t| {
+    let (image, pixels) = s.time("finish (private cloud)", || {
+        ops::finish::<H, L, W>(&private, &partial_path, true, &mut rng, |d, t| {
             bar.set_length(t);
             bar.set_position(d);
         })
@@ -168,8 +174,20 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
     let image_path = bob.join("image.bin");
     files::write_atomic(&image_path, &image, false)?;
     s.bytes(image.len() as u64);
+    let pixels = match pixels {
+        Some(p) => {
+            files::write_atomic(&public.join("pixels.bin"), &p, false)?;
+            let pre = s.time("predecrypt (public cloud)", || {
+                ops::predecrypt::<H, L, W>(&public, &p)
+            })?;
+            files::write_atomic(&bob.join("pixels.bin"), &pre, false)?;
+            s.bytes(pre.len() as u64);
+            Some(pre)
+        }
+        None => None,
+    };
     let user_img = s.time("decrypt (bob)", || {
-        ops::decrypt::<H, L, W>(&bob, &pending, &image, [0, 0, 0])
+        ops::decrypt::<H, L, W>(&bob, &pending, &image, pixels.as_deref(), [0, 0, 0])
     })?;
     let user_png = d.join("user.png");
     image_io::write_png(&user_png, &user_img)?;
@@ -211,7 +229,7 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
     s.time("revoke (bob)", || {
         ops::kma_revoke::<H, L, W>(&public, Some(&private), "bob")
     })?;
-    let (req2, _) = ops::request::<H, L, W>(&bob, "bob", view, &mut rng)?;
+    let (req2, _) = ops::request::<H, L, W>(&bob, "bob", view, mode, &mut rng)?;
     let refusal = ops::render::<H, L, W>(
         &public,
         "demo",

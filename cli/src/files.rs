@@ -27,6 +27,11 @@ pub enum Kind {
     Policy,
     /// An image user's pending request (holds the permutation seed).
     Pending,
+    /// The colour instance's master public key, at the private cloud.
+    ColourPublicKey,
+    /// The public cloud's record of a per-pixel render awaiting its
+    /// pixels' pre-decryption (holds the request, permutation seed included).
+    RenderRecord,
 }
 
 impl Kind {
@@ -39,6 +44,8 @@ impl Kind {
             Kind::OpacityKeys => 5,
             Kind::Policy => 6,
             Kind::Pending => 7,
+            Kind::ColourPublicKey => 8,
+            Kind::RenderRecord => 9,
         }
     }
 
@@ -51,6 +58,8 @@ impl Kind {
             Kind::OpacityKeys => "opacity keys",
             Kind::Policy => "access policy",
             Kind::Pending => "pending request",
+            Kind::ColourPublicKey => "colour public key",
+            Kind::RenderRecord => "render record",
         }
     }
 
@@ -63,6 +72,7 @@ impl Kind {
                 | Kind::KeyStore
                 | Kind::OpacityKeys
                 | Kind::Pending
+                | Kind::RenderRecord
         )
     }
 }

@@ -8,12 +8,16 @@ use std::{
 
 use anyhow::{Context, Result, anyhow, bail};
 use crypt3d_core::{
-    FixedPoint, KeyStore, MasterSecretBundle, ParamsBundle, PrimeKind, UserKey, UserKeyBundle,
+    FixedPoint, KeyStore, MasterPublicKey, MasterSecretBundle, ParamsBundle, PrimeKind, UserKey,
+    UserKeyBundle,
 };
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Classified, Image, PermutationSeed, View,
-    messages::{EncryptedImage, Message, PartialRender, PartialRenderReader, RenderRequest},
+    messages::{
+        ColourPredecryption, EncryptedImage, Message, PartialRender, PartialRenderReader,
+        PixelPredecryptionRequest, PredecryptedPixels, RenderRequest,
+    },
     parties::{
         AccessPolicy, ImageUser, PendingRequest, PrivateCloud, PublicCloud, encrypt_volume,
         store_volume,
@@ -67,6 +71,22 @@ fn policy_path(public: &Path, name: &str) -> Result<PathBuf> {
 }
 fn opacity_keys_path(private: &Path) -> PathBuf {
     private.join("opacity-keys.3dk")
+}
+fn colour_public_path(private: &Path) -> PathBuf {
+    private.join("colour-public.3dk")
+}
+/// The public cloud's record of a per-pixel render, by request id.
+fn render_record_path(public: &Path, request_id: &[u8; 16]) -> PathBuf {
+    let hex: String = request_id.iter().map(|b| format!("{b:02x}")).collect();
+    public.join("renders").join(format!("{hex}.3dk"))
+}
+
+/// What the public cloud keeps of a per-pixel render until its pixels are
+/// pre-decrypted: which volume, and the request (encoded).
+#[derive(Serialize, Deserialize)]
+struct RenderRecord {
+    volume: String,
+    request: Vec<u8>,
 }
 
 /// Ids and names become file names: keep them plain.
@@ -136,8 +156,32 @@ pub fn kma_add_user<const H: usize, const L: usize, const W: usize>(
         let mut keys = load_opacity_keys::<W>(private, bits)?;
         keys.insert(user.to_string(), uk.opacity.clone());
         files::save(&opacity_keys_path(private), Kind::OpacityKeys, bits, &keys)?;
+        // The colour master public key, for per-pixel colour pre-decryption.
+        let pk = master.colour.public_key(&params.colour)?;
+        let mut pks = load_colour_public_keys::<L>(private, bits)?;
+        if !pks.contains(&pk) {
+            pks.push(pk);
+            files::save(
+                &colour_public_path(private),
+                Kind::ColourPublicKey,
+                bits,
+                &pks,
+            )?;
+        }
     }
     Ok(())
+}
+
+fn load_colour_public_keys<const L: usize>(
+    private: &Path,
+    bits: u32,
+) -> Result<Vec<MasterPublicKey<L>>> {
+    let p = colour_public_path(private);
+    if p.exists() {
+        files::load(&p, Kind::ColourPublicKey, bits)
+    } else {
+        Ok(Vec::new())
+    }
 }
 
 fn load_keystore<const W: usize>(public: &Path, bits: u32) -> Result<KeyStore<W>> {
@@ -295,12 +339,13 @@ pub fn request<const H: usize, const L: usize, const W: usize>(
     user_dir: &Path,
     user: &str,
     view: View,
+    colour_predecryption: ColourPredecryption,
     rng: &mut Rng,
 ) -> Result<(Vec<u8>, PendingFile)> {
     let bits = crypt3d_core::Params::<H, L>::MODULUS_BITS;
     let keys: UserKeyBundle<W> = files::load(&user_keys_path(user_dir), Kind::UserKeys, bits)?;
     let me = ImageUser::new(user, &keys);
-    let (req, pending) = me.request(view, rng)?;
+    let (req, pending) = me.request_with(view, colour_predecryption, rng)?;
     let file = PendingFile {
         user: user.into(),
         request_id: pending.request_id,
@@ -348,7 +393,51 @@ pub fn render<const H: usize, const L: usize, const W: usize>(
     })?;
     let bytes = std::io::Seek::seek(&mut file, std::io::SeekFrom::End(0))?;
     file.commit()?;
+    if req.colour_predecryption == ColourPredecryption::PerPixel {
+        // Kept until the pixels come back for pre-decryption (once).
+        let record = RenderRecord {
+            volume: name.into(),
+            request: request.to_vec(),
+        };
+        let path = render_record_path(public, &req.request_id);
+        files::save(&path, Kind::RenderRecord, bits, &record)?;
+    }
     Ok(bytes)
+}
+
+/// Public cloud `predecrypt` (per-pixel colour pre-decryption): the private
+/// cloud's pixels of a per-pixel render this cloud made → the pixels
+/// pre-decrypted for its user. Each render's pixels are pre-decrypted once:
+/// its record is deleted afterwards.
+pub fn predecrypt<const H: usize, const L: usize, const W: usize>(
+    public: &Path,
+    pixel_request: &[u8],
+) -> Result<Vec<u8>> {
+    let req = PixelPredecryptionRequest::decode(pixel_request, MAX_MESSAGE)?;
+    let record_path = render_record_path(public, &req.request_id);
+    if !record_path.exists() {
+        bail!(
+            "the public cloud has no pending per-pixel render for this request \
+             (never rendered here, or its pixels were pre-decrypted already)"
+        );
+    }
+    let record: RenderRecord = files::load(&record_path, Kind::RenderRecord, req.modulus_bits)?;
+    let rendered =
+        RenderRequest::decode(&record.request, crypt3d_render::messages::MAX_REQUEST_BYTES)?;
+    let m = Mapped::open(&volume_path(public, &record.volume)?)
+        .with_context(|| format!("the public cloud has no volume {:?}", record.volume))?;
+    let view = VolumeView::parse(m.bytes(), &Limits::DEFAULT)?;
+    let keys = load_keystore::<W>(public, req.modulus_bits)?;
+    let policy: AccessPolicy = files::load(
+        &policy_path(public, &record.volume)?,
+        Kind::Policy,
+        req.modulus_bits,
+    )?;
+    let cloud = PublicCloud::<H, L, W>::new(&view, &keys, &policy)?;
+    let out = cloud.predecrypt_pixels(&req, &rendered)?.encode()?;
+    std::fs::remove_file(&record_path)
+        .with_context(|| format!("removing {}", record_path.display()))?;
+    Ok(out)
 }
 
 /// Samples in the partial render in a file (read from its head only).
@@ -387,10 +476,18 @@ pub fn message_bits(bytes: &[u8]) -> Result<u32> {
         modulus_bits: u32,
     }
     let known = bytes.len() > 6
-        && (bytes[..4] == PartialRender::MAGIC || bytes[..4] == EncryptedImage::MAGIC)
+        && [
+            PartialRender::MAGIC,
+            EncryptedImage::MAGIC,
+            PixelPredecryptionRequest::MAGIC,
+            PredecryptedPixels::MAGIC,
+        ]
+        .contains(&[bytes[0], bytes[1], bytes[2], bytes[3]])
         && u16::from_le_bytes([bytes[4], bytes[5]]) == crypt3d_render::messages::MESSAGE_VERSION;
     if !known {
-        bail!("not a partial render or encrypted image of a version this build reads");
+        bail!(
+            "not a partial render, encrypted image or pixel message of a version this build reads"
+        );
     }
     let (p, _): (Prefix, _) = postcard::take_from_bytes(&bytes[6..])
         .map_err(|e| anyhow!("malformed message header: {e}"))?;
@@ -398,26 +495,45 @@ pub fn message_bits(bytes: &[u8]) -> Result<u32> {
 }
 
 /// Private cloud `finish`: partial render (read from `partial` ray batch
-/// by ray batch, never whole in memory) → encrypted image.
-/// `progress(done, total)` counts rays.
+/// by ray batch, never whole in memory) → encrypted image (for the user)
+/// and, with per-pixel colour pre-decryption, the pixels (for the public
+/// cloud). `progress(done, total)` counts rays.
+///
+/// `pixels_wanted` says whether the caller has somewhere to put the pixels:
+/// a per-pixel render without it is refused before any work.
 pub fn finish<const H: usize, const L: usize, const W: usize>(
     private: &Path,
     partial: &Path,
+    pixels_wanted: bool,
+    rng: &mut Rng,
     progress: impl FnMut(u64, u64),
-) -> Result<Vec<u8>> {
+) -> Result<(Vec<u8>, Option<Vec<u8>>)> {
     let f =
         std::fs::File::open(partial).with_context(|| format!("opening {}", partial.display()))?;
     let reader = PartialRenderReader::new(std::io::BufReader::with_capacity(1 << 20, f), MAX_HEAD)
         .with_context(|| format!("reading {}", partial.display()))?;
-    let keys = load_opacity_keys::<W>(private, reader.head().modulus_bits)?;
+    let per_pixel = reader.head().colour_predecryption == ColourPredecryption::PerPixel;
+    if per_pixel && !pixels_wanted {
+        bail!(
+            "{} pre-decrypts colour per pixel: give --pixels-out for the pixels the public \
+             cloud pre-decrypts",
+            partial.display()
+        );
+    }
+    let bits = reader.head().modulus_bits;
+    let keys = load_opacity_keys::<W>(private, bits)?;
     let mut cloud = PrivateCloud::<W>::new();
     for (u, k) in keys {
         cloud.insert(&u, k);
     }
-    Ok(cloud
-        .finish_stream::<H, L, _>(reader, progress)
-        .with_context(|| format!("compositing {}", partial.display()))?
-        .encode()?)
+    for pk in load_colour_public_keys::<L>(private, bits)? {
+        cloud.insert_colour_public_key(&pk);
+    }
+    let done = cloud
+        .finish_stream::<H, L, _, _>(reader, rng, progress)
+        .with_context(|| format!("compositing {}", partial.display()))?;
+    let pixels = done.predecryption.map(|p| p.encode()).transpose()?;
+    Ok((done.image.encode()?, pixels))
 }
 
 /// Image user `decrypt`: encrypted image → RGBA image.
@@ -425,9 +541,19 @@ pub fn decrypt<const H: usize, const L: usize, const W: usize>(
     user_dir: &Path,
     pending: &PendingFile,
     image: &[u8],
+    pixels: Option<&[u8]>,
     background: [u8; 3],
 ) -> Result<Image> {
-    let img = EncryptedImage::decode(image, MAX_MESSAGE)?;
+    let mut img = EncryptedImage::decode(image, MAX_MESSAGE)?;
+    match (pixels, img.pixels_detached()) {
+        (Some(p), true) => img.attach_pixels(PredecryptedPixels::decode(p, MAX_MESSAGE)?)?,
+        (None, true) => bail!(
+            "this image's colour is pre-decrypted per pixel: pass the public cloud's \
+             pre-decrypted pixels with --pixels"
+        ),
+        (Some(_), false) => bail!("this image has its pixels already; drop --pixels"),
+        (None, false) => {}
+    }
     let bits = crypt3d_core::Params::<H, L>::MODULUS_BITS;
     let keys: UserKeyBundle<W> = files::load(&user_keys_path(user_dir), Kind::UserKeys, bits)?;
     if pending.user != img.user {

@@ -10,7 +10,8 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use crypt3d_core::PrimeKind;
 use crypt3d_format::Layout;
 use crypt3d_render::{
-    Camera, Classified, Projection, Shading, TransferFunction, View, classify, shepp_logan,
+    Camera, Classified, Projection, Shading, TransferFunction, View, classify,
+    messages::ColourPredecryption, shepp_logan,
 };
 
 use crate::{files, image_io, input, inspect, ops, os_rng, progress::Progress, with_size};
@@ -40,6 +41,25 @@ impl From<LayoutArg> for Layout {
         match l {
             LayoutArg::Shared => Layout::SharedE1,
             LayoutArg::PerVoxel => Layout::PerVoxelE1,
+        }
+    }
+}
+
+/// Where the public cloud pre-decrypts the colour.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PredecryptionArg {
+    /// Every colour sample, during rendering (SPEC §3).
+    PerSample,
+    /// Once per pixel, after compositing (per-voxel layout only; one more
+    /// hop: private cloud → public cloud `predecrypt` → user).
+    PerPixel,
+}
+
+impl From<PredecryptionArg> for ColourPredecryption {
+    fn from(p: PredecryptionArg) -> Self {
+        match p {
+            PredecryptionArg::PerSample => ColourPredecryption::PerSample,
+            PredecryptionArg::PerPixel => ColourPredecryption::PerPixel,
         }
     }
 }
@@ -111,6 +131,22 @@ pub enum Cmd {
         /// Where to write the encrypted image (for the user).
         #[arg(long)]
         out: PathBuf,
+        /// Per-pixel colour pre-decryption: where to write the pixels (for
+        /// the public cloud's `predecrypt`).
+        #[arg(long)]
+        pixels_out: Option<PathBuf>,
+    },
+    /// Public cloud: pre-decrypt the pixels of a per-pixel render it made.
+    Predecrypt {
+        /// The public cloud's directory.
+        #[arg(long)]
+        public: PathBuf,
+        /// The pixels from the private cloud's `finish --pixels-out`.
+        #[arg(long = "in")]
+        input: PathBuf,
+        /// Where to write the pre-decrypted pixels (for the user).
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Image user: decrypt an encrypted image into a PNG.
     Decrypt {
@@ -123,6 +159,9 @@ pub enum Cmd {
         /// The encrypted image.
         #[arg(long = "in")]
         input: PathBuf,
+        /// Per-pixel colour pre-decryption: the public cloud's pre-decrypted pixels.
+        #[arg(long)]
+        pixels: Option<PathBuf>,
         /// The PNG to write.
         #[arg(long)]
         out: PathBuf,
@@ -305,6 +344,9 @@ pub struct RequestArgs {
     pub user: String,
     #[command(flatten)]
     pub view: ViewArgs,
+    /// Where the colour is pre-decrypted.
+    #[arg(long, value_enum, default_value_t = PredecryptionArg::PerSample)]
+    pub colour_predecryption: PredecryptionArg,
     /// The request to send to the public cloud.
     #[arg(long)]
     pub out: PathBuf,
@@ -403,7 +445,13 @@ fn add_user_sized<const H: usize, const L: usize, const W: usize>(
 
 fn request_sized<const H: usize, const L: usize, const W: usize>(a: &RequestArgs) -> Result<()> {
     let mut rng = os_rng()?;
-    let (req, pending) = ops::request::<H, L, W>(&a.keys, &a.user, a.view.view(), &mut rng)?;
+    let (req, pending) = ops::request::<H, L, W>(
+        &a.keys,
+        &a.user,
+        a.view.view(),
+        a.colour_predecryption.into(),
+        &mut rng,
+    )?;
     files::write_atomic(&a.out, &req, false)?;
     ops::save_pending(
         &a.pending,
@@ -416,11 +464,31 @@ fn decrypt_sized<const H: usize, const L: usize, const W: usize>(
     keys: &Path,
     pending: &Path,
     input: &Path,
+    pixels: Option<&Path>,
     out: &Path,
 ) -> Result<()> {
     let p = ops::load_pending(pending, crypt3d_core::Params::<H, L>::MODULUS_BITS)?;
-    let img = ops::decrypt::<H, L, W>(keys, &p, &read(input, "encrypted image")?, [0, 0, 0])?;
+    let pixels = pixels
+        .map(|p| read(p, "pre-decrypted pixels"))
+        .transpose()?;
+    let img = ops::decrypt::<H, L, W>(
+        keys,
+        &p,
+        &read(input, "encrypted image")?,
+        pixels.as_deref(),
+        [0, 0, 0],
+    )?;
     image_io::write_png(out, &img)
+}
+
+fn finish_sized<const H: usize, const L: usize, const W: usize>(
+    private: &Path,
+    input: &Path,
+    pixels_out: Option<&Path>,
+    progress: impl FnMut(u64, u64),
+) -> Result<(Vec<u8>, Option<Vec<u8>>)> {
+    let mut rng = os_rng()?;
+    ops::finish::<H, L, W>(private, input, pixels_out.is_some(), &mut rng, progress)
 }
 
 fn volume_bits(path: &Path) -> Result<u32> {
@@ -530,12 +598,13 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             private,
             input,
             out,
+            pixels_out,
         } => {
             let bar = progress.bar(0, "compositing rays");
-            let img = with_size!(
+            let (img, pixels) = with_size!(
                 ops::file_message_bits(&input)?,
-                ops::finish,
-                (&private, &input, |d, t| {
+                finish_sized,
+                (&private, &input, pixels_out.as_deref(), |d, t| {
                     bar.set_length(t);
                     bar.set_position(d);
                 })
@@ -543,17 +612,43 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             bar.finish_and_clear();
             files::write_atomic(&out, &img, false)?;
             println!("encrypted image written to {}", out.display());
+            match (pixels, pixels_out) {
+                (Some(p), Some(path)) => {
+                    files::write_atomic(&path, &p, false)?;
+                    println!(
+                        "pixels for the public cloud's pre-decryption written to {}",
+                        path.display()
+                    );
+                }
+                (None, Some(_)) => {
+                    println!("(the colour was pre-decrypted per sample: no pixels to write)")
+                }
+                _ => {}
+            }
+        }
+        Cmd::Predecrypt { public, input, out } => {
+            let pixels = read(&input, "pixels")?;
+            let sp = progress.spinner("pre-decrypting pixels");
+            let bytes = with_size!(
+                ops::message_bits(&pixels)?,
+                ops::predecrypt,
+                (&public, &pixels)
+            )?;
+            sp.finish_and_clear();
+            files::write_atomic(&out, &bytes, false)?;
+            println!("pre-decrypted pixels written to {}", out.display());
         }
         Cmd::Decrypt {
             keys,
             pending,
             input,
+            pixels,
             out,
         } => {
             with_size!(
                 ops::user_bits(&keys)?,
                 decrypt_sized,
-                (&keys, &pending, &input, &out)
+                (&keys, &pending, &input, pixels.as_deref(), &out)
             )?;
             println!("image written to {}", out.display());
         }

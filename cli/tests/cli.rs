@@ -592,3 +592,134 @@ fn killed_pack_and_store_leave_no_complete_looking_output() {
     ok(&["verify", s(&stored)]);
     let _ = packed;
 }
+
+#[test]
+fn per_pixel_colour_predecryption_flow() {
+    let w = setup();
+    let (public, private) = (w.p("public"), w.p("private"));
+    let packed = w.p("alice-pv.3dcv");
+    ok(&[
+        "pack",
+        "--phantom",
+        "4",
+        "--layout",
+        "per-voxel",
+        "--keys",
+        s(&w.p("users/alice")),
+        "--user",
+        "alice",
+        "--out",
+        s(&packed),
+    ]);
+    ok(&[
+        "store",
+        "--public",
+        s(&public),
+        "--volume",
+        "pv",
+        "--allow",
+        "bob",
+        s(&packed),
+    ]);
+    let (req, pending) = (w.p("pp.req"), w.p("pp.pending"));
+    let request = |volume_extent: &str| {
+        ok(&[
+            "request",
+            "--keys",
+            s(&w.p("users/bob")),
+            "--user",
+            "bob",
+            "--width",
+            "3",
+            "--height",
+            "2",
+            "--extent",
+            volume_extent,
+            "--colour-predecryption",
+            "per-pixel",
+            "--out",
+            s(&req),
+            "--pending",
+            s(&pending),
+        ])
+    };
+    request("3,3,3");
+    // The shared-layout volume refuses a per-pixel request.
+    let err = fails(&render_args(&public, &req, &w.p("x.partial")));
+    assert!(err.contains("per-voxel"), "{err}");
+    let partial = w.p("pp.partial");
+    ok(&[
+        "render",
+        "--public",
+        s(&public),
+        "--volume",
+        "pv",
+        "--request",
+        s(&req),
+        "--out",
+        s(&partial),
+    ]);
+    let (image, pixels, pre, png) = (
+        w.p("pp.image"),
+        w.p("pp.pixels"),
+        w.p("pp.pre"),
+        w.p("pp.png"),
+    );
+    let finish = [
+        "finish",
+        "--private",
+        s(&private),
+        "--in",
+        s(&partial),
+        "--out",
+        s(&image),
+    ];
+    let err = fails(&finish);
+    assert!(err.contains("--pixels-out"), "{err}");
+    assert!(!image.exists());
+    let mut with_pixels = finish.to_vec();
+    with_pixels.extend(["--pixels-out", s(&pixels)]);
+    ok(&with_pixels);
+    let bob = w.p("users/bob");
+    let decrypt = [
+        "decrypt",
+        "--keys",
+        s(&bob),
+        "--pending",
+        s(&pending),
+        "--in",
+        s(&image),
+        "--out",
+        s(&png),
+    ];
+    let err = fails(&decrypt);
+    assert!(err.contains("--pixels"), "{err}");
+    let predecrypt = [
+        "predecrypt",
+        "--public",
+        s(&public),
+        "--in",
+        s(&pixels),
+        "--out",
+        s(&pre),
+    ];
+    ok(&predecrypt);
+    let mut with_pre = decrypt.to_vec();
+    with_pre.extend(["--pixels", s(&pre)]);
+    ok(&with_pre);
+    assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
+    // One pre-decryption per render.
+    let err = fails(&predecrypt);
+    assert!(err.contains("already"), "{err}");
+    // Pixels of a render the public cloud never made are refused.
+    let err = fails(&[
+        "predecrypt",
+        "--public",
+        s(&public),
+        "--in",
+        s(&image),
+        "--out",
+        s(&w.p("x.pre")),
+    ]);
+    assert!(err.contains("pixel pre-decryption request"), "{err}");
+}

@@ -687,8 +687,7 @@ impl EncryptedImage {
                 "the pre-decrypted pixels answer another request or user",
             ));
         }
-        if p.modulus_bits != self.modulus_bits || p.width != self.width || p.height != self.height
-        {
+        if p.modulus_bits != self.modulus_bits || p.width != self.width || p.height != self.height {
             return Err(Error::Mismatch(
                 "the pre-decrypted pixels are for another image size or modulus",
             ));
@@ -706,7 +705,13 @@ impl EncryptedImage {
 
 /// Checks a per-pixel message's pixel bytes: `width · height` pixels of
 /// `e1 ‖ e2`.
-fn check_pixels(modulus_bits: u32, width: u32, height: u32, pixels: &[u8], what: &str) -> Result<()> {
+fn check_pixels(
+    modulus_bits: u32,
+    width: u32,
+    height: u32,
+    pixels: &[u8],
+    what: &str,
+) -> Result<()> {
     let eb = element_bytes(modulus_bits)?;
     let n = pixel_count(width, height)?;
     if pixels.len() as u64 != n as u64 * 2 * eb as u64 {
@@ -728,7 +733,13 @@ impl Message for PixelPredecryptionRequest {
                 Self::NAME
             )));
         }
-        check_pixels(self.modulus_bits, self.width, self.height, &self.pixels, Self::NAME)
+        check_pixels(
+            self.modulus_bits,
+            self.width,
+            self.height,
+            &self.pixels,
+            Self::NAME,
+        )
     }
 }
 
@@ -737,7 +748,13 @@ impl Message for PredecryptedPixels {
     const NAME: &'static str = "pre-decrypted pixels";
     fn validate(&self) -> Result<()> {
         check_user(&self.user)?;
-        check_pixels(self.modulus_bits, self.width, self.height, &self.pixels, Self::NAME)
+        check_pixels(
+            self.modulus_bits,
+            self.width,
+            self.height,
+            &self.pixels,
+            Self::NAME,
+        )
     }
 }
 

@@ -47,7 +47,15 @@ fn seed_messages() -> Vec<Vec<u8>> {
     let sv = VolumeView::parse(&stored, &Limits::DEFAULT).unwrap();
     let public = PublicCloud::<16, 32, 34>::new(&sv, &store, &policy).unwrap();
     let view = View {
-        camera: Camera::orbit([2.0; 3], 30.0, 20.0, 1.5, Projection::Perspective { fov_y_degrees: 40.0 }),
+        camera: Camera::orbit(
+            [2.0; 3],
+            30.0,
+            20.0,
+            1.5,
+            Projection::Perspective {
+                fov_y_degrees: 40.0,
+            },
+        ),
         width: 2,
         height: 2,
         step: 1.0,

@@ -20,7 +20,9 @@ fn seed(name: &str) -> Vec<u8> {
 
 /// Re-encodes `m` and expects decoding to refuse it with a message naming `what`.
 fn refused<M: Message>(m: &M, what: &str) {
-    let e = M::decode(&m.encode().unwrap(), 1 << 20).map(|_| ()).unwrap_err();
+    let e = M::decode(&m.encode().unwrap(), 1 << 20)
+        .map(|_| ())
+        .unwrap_err();
     assert!(matches!(e, Error::Message(_)), "{e}");
     assert!(e.to_string().contains(what), "{e} (wanted {what:?})");
 }

@@ -230,7 +230,10 @@ fn shared_layout_2048_matches_integer_reference() {
 fn per_voxel_layout_2048_matches_integer_reference() {
     let w = world::<32, 64, 66>(13);
     let v = common::phantom(3);
-    for mode in [ColourPredecryption::PerSample, ColourPredecryption::PerPixel] {
+    for mode in [
+        ColourPredecryption::PerSample,
+        ColourPredecryption::PerPixel,
+    ] {
         for (got, want) in run_with(&w, &v, Layout::PerVoxelE1, &views(3, 2)[..1], "bob", mode) {
             assert!(want.pixels.iter().any(|p| p[3] > 0));
             assert_eq!(got, want);
@@ -278,8 +281,7 @@ fn unauthorised_and_revoked_users_are_refused() {
     // no longer be finished for the revoked user.
     w.private.remove("bob");
     assert!(matches!(
-        w.private
-            .finish::<16, 32, _>(&old_partial, &mut rng),
+        w.private.finish::<16, 32, _>(&old_partial, &mut rng),
         Err(Error::NoOpacityKey { .. })
     ));
     // Alice still renders.
@@ -370,7 +372,12 @@ fn per_pixel_render(
     w: &World<16, 32, 34>,
     v: &Classified,
     seed: u64,
-) -> (Vec<u8>, RenderRequest, PartialRender, crypt3d_render::parties::Composited) {
+) -> (
+    Vec<u8>,
+    RenderRequest,
+    PartialRender,
+    crypt3d_render::parties::Composited,
+) {
     let mut rng = ChaCha20Rng::seed_from_u64(seed);
     let sb = store_file(w, &encrypt_file(w, v, Layout::PerVoxelE1, seed + 1));
     let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
@@ -407,7 +414,12 @@ fn per_pixel_pixels_are_rerandomised() {
         }
         let part = |k: usize| -> Vec<_> {
             ray.chunks_exact(per)
-                .map(|s| (pc.element_from_bytes(&s[k * eb..(k + 1) * eb]).unwrap(), full))
+                .map(|s| {
+                    (
+                        pc.element_from_bytes(&s[k * eb..(k + 1) * eb]).unwrap(),
+                        full,
+                    )
+                })
                 .collect()
         };
         let linked = crypt3d_core::Ciphertext::new(
@@ -443,20 +455,35 @@ fn per_pixel_predecryption_is_refused_when_it_should_be() {
         // Another request, a per-sample request, another size.
         let mut other = req.clone();
         other.request_id[0] ^= 1;
-        assert!(matches!(public.predecrypt_pixels(&pp, &other), Err(Error::Mismatch(_))));
+        assert!(matches!(
+            public.predecrypt_pixels(&pp, &other),
+            Err(Error::Mismatch(_))
+        ));
         let mut other = req.clone();
         other.colour_predecryption = ColourPredecryption::PerSample;
-        assert!(matches!(public.predecrypt_pixels(&pp, &other), Err(Error::Mismatch(_))));
+        assert!(matches!(
+            public.predecrypt_pixels(&pp, &other),
+            Err(Error::Mismatch(_))
+        ));
         let mut other = req.clone();
         other.view.width += 1;
-        assert!(matches!(public.predecrypt_pixels(&pp, &other), Err(Error::Mismatch(_))));
+        assert!(matches!(
+            public.predecrypt_pixels(&pp, &other),
+            Err(Error::Mismatch(_))
+        ));
         // A pixel that is not a unit, and one out of range.
         let eb = pr.head.element_bytes();
         let mut bad = pp.clone();
         bad.pixels[..eb].fill(0);
-        assert!(matches!(public.predecrypt_pixels(&bad, &req), Err(Error::Message(_))));
+        assert!(matches!(
+            public.predecrypt_pixels(&bad, &req),
+            Err(Error::Message(_))
+        ));
         bad.pixels[..eb].fill(0xff);
-        assert!(matches!(public.predecrypt_pixels(&bad, &req), Err(Error::Message(_))));
+        assert!(matches!(
+            public.predecrypt_pixels(&bad, &req),
+            Err(Error::Message(_))
+        ));
         // The image takes the pixels once, and only its own.
         let mut img = done.image.clone();
         let mut wrong = px.clone();

@@ -5,8 +5,8 @@
 
 use crypt3d_core::FixedPoint;
 use crypt3d_render::messages::{
-    ColourPredecryption, Message, MessageLayout, PartialRender, PartialRenderHead, PartialRenderReader,
-    PartialRenderWriter,
+    ColourPredecryption, Message, MessageLayout, PartialRender, PartialRenderHead,
+    PartialRenderReader, PartialRenderWriter,
 };
 
 /// A synthetic shared-layout render at 1024 bits (the streams check sizes,

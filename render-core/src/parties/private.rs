@@ -186,7 +186,12 @@ impl<const W: usize> PrivateCloud<W> {
         let mut done = 0usize;
         while done < total {
             let n = reader.read_rays(RAY_BATCH, &mut buf)?;
-            c.batch(&head.ray_lengths[done..done + n], &buf, &mut img, rr.as_ref())?;
+            c.batch(
+                &head.ray_lengths[done..done + n],
+                &buf,
+                &mut img,
+                rr.as_ref(),
+            )?;
             done += n;
             progress(done as u64, total as u64);
         }
@@ -248,9 +253,10 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
         let rerandomize = match head.colour_predecryption {
             ColourPredecryption::PerSample => None,
             ColourPredecryption::PerPixel => {
-                let h = cloud.colour_public.get(&pc.fingerprint()).ok_or(
-                    Error::NoColourPublicKey,
-                )?;
+                let h = cloud
+                    .colour_public
+                    .get(&pc.fingerprint())
+                    .ok_or(Error::NoColourPublicKey)?;
                 let pk = MasterPublicKey::new(&pc, element(&pc, h, "colour public key")?);
                 pk.validate(&pc)?;
                 let mut seed = [0u8; 32];
@@ -272,15 +278,18 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
     /// The user's image and, per pixel, the public cloud's request.
     fn split(&self, mut image: EncryptedImage) -> Composited {
         // (The re-randomisation seed is dropped with `self`.)
-        let predecryption = self.rerandomize.as_ref().map(|_| PixelPredecryptionRequest {
-            user: image.user.clone(),
-            request_id: image.request_id,
-            modulus_bits: image.modulus_bits,
-            colour_params: image.colour_params.clone(),
-            width: image.width,
-            height: image.height,
-            pixels: core::mem::take(&mut image.pixels),
-        });
+        let predecryption = self
+            .rerandomize
+            .as_ref()
+            .map(|_| PixelPredecryptionRequest {
+                user: image.user.clone(),
+                request_id: image.request_id,
+                modulus_bits: image.modulus_bits,
+                colour_params: image.colour_params.clone(),
+                width: image.width,
+                height: image.height,
+                pixels: core::mem::take(&mut image.pixels),
+            });
         Composited {
             image,
             predecryption,

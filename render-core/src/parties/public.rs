@@ -453,9 +453,12 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         }
         let sk = user_keys(self.keys, user)?;
         let pc = &self.params.colour;
-        if req.modulus_bits != self.volume.header().modulus_bits || req.colour_params != pc.to_bytes()
+        if req.modulus_bits != self.volume.header().modulus_bits
+            || req.colour_params != pc.to_bytes()
         {
-            return Err(Error::Mismatch("the pixels belong to another volume's keys"));
+            return Err(Error::Mismatch(
+                "the pixels belong to another volume's keys",
+            ));
         }
         pc.check_fingerprint(&sk.colour.fingerprint())?;
         let eb = Element::<L>::BYTES;
