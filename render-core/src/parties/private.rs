@@ -218,6 +218,14 @@ struct Compositing<'k, const H: usize, const L: usize, const W: usize> {
     rerandomize: Option<(MasterPublicKey<L>, [u8; 32])>,
 }
 
+impl<const H: usize, const L: usize, const W: usize> Drop for Compositing<'_, H, L, W> {
+    fn drop(&mut self) {
+        if let Some((_, seed)) = &mut self.rerandomize {
+            zeroize::Zeroize::zeroize(seed);
+        }
+    }
+}
+
 impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W> {
     fn new<G: CryptoRng + ?Sized>(
         cloud: &'k PrivateCloud<W>,
