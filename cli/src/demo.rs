@@ -177,12 +177,12 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
     let pixels = match pixels {
         Some(p) => {
             files::write_atomic(&public.join("pixels.bin"), &p, false)?;
-            let pre = s.time("predecrypt (public cloud)", || {
-                ops::predecrypt::<H, L, W>(&public, &p)
+            let pre_path = bob.join("pixels.bin");
+            let n = s.time("predecrypt (public cloud)", || {
+                ops::predecrypt::<H, L, W>(&public, &p, &pre_path)
             })?;
-            files::write_atomic(&bob.join("pixels.bin"), &pre, false)?;
-            s.bytes(pre.len() as u64);
-            Some(pre)
+            s.bytes(n);
+            Some(std::fs::read(&pre_path)?)
         }
         None => None,
     };

@@ -407,12 +407,14 @@ pub fn render<const H: usize, const L: usize, const W: usize>(
 
 /// Public cloud `predecrypt` (per-pixel colour pre-decryption): the private
 /// cloud's pixels of a per-pixel render this cloud made → the pixels
-/// pre-decrypted for its user. Each render's pixels are pre-decrypted once:
-/// its record is deleted afterwards.
+/// pre-decrypted for its user, written to `out`. Each render's pixels are
+/// pre-decrypted once: its record is deleted once `out` is safely written.
+/// Returns the bytes written.
 pub fn predecrypt<const H: usize, const L: usize, const W: usize>(
     public: &Path,
     pixel_request: &[u8],
-) -> Result<Vec<u8>> {
+    out: &Path,
+) -> Result<u64> {
     let req = PixelPredecryptionRequest::decode(pixel_request, MAX_MESSAGE)?;
     let record_path = render_record_path(public, &req.request_id);
     if !record_path.exists() {
@@ -434,10 +436,11 @@ pub fn predecrypt<const H: usize, const L: usize, const W: usize>(
         req.modulus_bits,
     )?;
     let cloud = PublicCloud::<H, L, W>::new(&view, &keys, &policy)?;
-    let out = cloud.predecrypt_pixels(&req, &rendered)?.encode()?;
+    let bytes = cloud.predecrypt_pixels(&req, &rendered)?.encode()?;
+    files::write_atomic(out, &bytes, false)?;
     std::fs::remove_file(&record_path)
         .with_context(|| format!("removing {}", record_path.display()))?;
-    Ok(out)
+    Ok(bytes.len() as u64)
 }
 
 /// Samples in the partial render in a file (read from its head only).

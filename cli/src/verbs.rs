@@ -629,13 +629,12 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Predecrypt { public, input, out } => {
             let pixels = read(&input, "pixels")?;
             let sp = progress.spinner("pre-decrypting pixels");
-            let bytes = with_size!(
+            with_size!(
                 ops::message_bits(&pixels)?,
                 ops::predecrypt,
-                (&public, &pixels)
+                (&public, &pixels, &out)
             )?;
             sp.finish_and_clear();
-            files::write_atomic(&out, &bytes, false)?;
             println!("pre-decrypted pixels written to {}", out.display());
         }
         Cmd::Decrypt {
