@@ -82,11 +82,20 @@ fn setup() -> Parties {
             s(&private),
         ]);
     }
-    let packed = w.p("alice.3dcv");
+    pack_and_store(&w, "head", "6", "shared");
+    w
+}
+
+/// Alice packs an N³ phantom in `layout` and the public cloud stores it as
+/// `volume`, bob allowed.
+fn pack_and_store(w: &Parties, volume: &str, side: &str, layout: &str) {
+    let packed = w.p(&format!("alice-{volume}.3dcv"));
     ok(&[
         "pack",
         "--phantom",
-        "6",
+        side,
+        "--layout",
+        layout,
         "--keys",
         s(&w.p("users/alice")),
         "--user",
@@ -97,14 +106,13 @@ fn setup() -> Parties {
     ok(&[
         "store",
         "--public",
-        s(&public),
+        s(&w.p("public")),
         "--volume",
-        "head",
+        volume,
         "--allow",
         "bob",
         s(&packed),
     ]);
-    w
 }
 
 fn request(w: &Parties, user: &str, tag: &str) -> (PathBuf, PathBuf) {
@@ -551,7 +559,7 @@ fn killed_pack_and_store_leave_no_complete_looking_output() {
     );
 
     // The same for store (re-encryption into the Volume Store).
-    let packed = w.p("alice.3dcv");
+    let packed = w.p("alice-head.3dcv");
     let big = w.p("big.3dcv");
     ok(&[
         "pack",
@@ -597,30 +605,7 @@ fn killed_pack_and_store_leave_no_complete_looking_output() {
 fn per_pixel_colour_predecryption_flow() {
     let w = setup();
     let (public, private) = (w.p("public"), w.p("private"));
-    let packed = w.p("alice-pv.3dcv");
-    ok(&[
-        "pack",
-        "--phantom",
-        "4",
-        "--layout",
-        "per-voxel",
-        "--keys",
-        s(&w.p("users/alice")),
-        "--user",
-        "alice",
-        "--out",
-        s(&packed),
-    ]);
-    ok(&[
-        "store",
-        "--public",
-        s(&public),
-        "--volume",
-        "pv",
-        "--allow",
-        "bob",
-        s(&packed),
-    ]);
+    pack_and_store(&w, "pv", "4", "per-voxel");
     let (req, pending) = (w.p("pp.req"), w.p("pp.pending"));
     let request = |volume_extent: &str| {
         ok(&[
