@@ -703,15 +703,16 @@ impl EncryptedImage {
     }
 }
 
-/// Checks a per-pixel message's pixel bytes: `width · height` pixels of
-/// `e1 ‖ e2`.
-fn check_pixels(
+/// Checks the fields both per-pixel messages share: the user, and
+/// `width · height` pixels of `e1 ‖ e2`.
+fn check_pixel_message(
+    user: &str,
     modulus_bits: u32,
-    width: u32,
-    height: u32,
+    (width, height): (u32, u32),
     pixels: &[u8],
     what: &str,
 ) -> Result<()> {
+    check_user(user)?;
     let eb = element_bytes(modulus_bits)?;
     let n = pixel_count(width, height)?;
     if pixels.len() as u64 != n as u64 * 2 * eb as u64 {
@@ -726,20 +727,21 @@ impl Message for PixelPredecryptionRequest {
     const MAGIC: [u8; 4] = *b"3DPP";
     const NAME: &'static str = "pixel pre-decryption request";
     fn validate(&self) -> Result<()> {
-        check_user(&self.user)?;
+        let size = (self.width, self.height);
+        check_pixel_message(
+            &self.user,
+            self.modulus_bits,
+            size,
+            &self.pixels,
+            Self::NAME,
+        )?;
         if self.colour_params.len() != element_bytes(self.modulus_bits)? / 2 * 3 {
             return Err(Error::Message(format!(
                 "{}: params of the wrong size",
                 Self::NAME
             )));
         }
-        check_pixels(
-            self.modulus_bits,
-            self.width,
-            self.height,
-            &self.pixels,
-            Self::NAME,
-        )
+        Ok(())
     }
 }
 
@@ -747,11 +749,11 @@ impl Message for PredecryptedPixels {
     const MAGIC: [u8; 4] = *b"3DPX";
     const NAME: &'static str = "pre-decrypted pixels";
     fn validate(&self) -> Result<()> {
-        check_user(&self.user)?;
-        check_pixels(
+        let size = (self.width, self.height);
+        check_pixel_message(
+            &self.user,
             self.modulus_bits,
-            self.width,
-            self.height,
+            size,
             &self.pixels,
             Self::NAME,
         )
