@@ -1,5 +1,6 @@
 //! Per-sample and per-pixel costs of each party's stage, plaintext vs
-//! encrypted, both layouts, both key sizes.
+//! encrypted, both layouts, both key sizes, and per-pixel colour
+//! pre-decryption.
 //!
 //! `cargo bench -p crypt3d-render --bench pipeline`
 //!
@@ -18,6 +19,7 @@ use crypt3d_core::{KeyStore, MasterSecretBundle, ParamsBundle, PrimeKind, UserKe
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Camera, Projection, RenderOptions, View,
+    messages::ColourPredecryption,
     parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud},
     render_integer,
 };
@@ -27,6 +29,7 @@ use rand_core::SeedableRng;
 fn stages<const H: usize, const L: usize, const W: usize>(
     c: &mut Criterion,
     layout: Layout,
+    mode: ColourPredecryption,
     side: u32,
 ) {
     let n = 12;
@@ -39,6 +42,7 @@ fn stages<const H: usize, const L: usize, const W: usize>(
     store.insert("alice", sa).unwrap();
     let mut private = PrivateCloud::new();
     private.insert("alice", alice.opacity.clone());
+    private.insert_colour_public_key(&master.colour.public_key(&params.colour).unwrap());
     let mut policy = AccessPolicy::new();
     policy.allow("alice");
     let ub = common::encrypt_file(&v, &params, &alice, layout, &mut rng);
@@ -60,15 +64,24 @@ fn stages<const H: usize, const L: usize, const W: usize>(
         step: 1.0,
     };
     let me = ImageUser::new("alice", &alice);
-    let (req, pending) = me.request(view, &mut rng).unwrap();
+    let (req, pending) = me.request_with(view, mode, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
     let samples: u64 = pr.head.ray_lengths.iter().map(|l| u64::from(*l)).sum();
-    let img = private.finish::<H, L, _>(&pr, &mut rng).unwrap().image;
+    let done = private.finish::<H, L, _>(&pr, &mut rng).unwrap();
+    let mut img = done.image;
+    if let Some(pp) = &done.predecryption {
+        img.attach_pixels(public.predecrypt_pixels(pp, &req).unwrap())
+            .unwrap();
+    }
     let pixels = u64::from(side * side);
     let name = format!(
-        "n{} {} ({} rays, {:.1} samples/ray)",
+        "n{} {}{} ({} rays, {:.1} samples/ray)",
         H * 64,
         layout.name(),
+        match mode {
+            ColourPredecryption::PerSample => "",
+            ColourPredecryption::PerPixel => " per-pixel",
+        },
         pixels,
         samples as f64 / pixels as f64
     );
@@ -87,6 +100,11 @@ fn stages<const H: usize, const L: usize, const W: usize>(
         b.iter(|| private.finish::<H, L, _>(&pr, &mut rng).unwrap())
     });
     g.throughput(Throughput::Elements(pixels));
+    if let Some(pp) = &done.predecryption {
+        g.bench_function("public: pre-decrypt pixels (per pixel)", |b| {
+            b.iter(|| public.predecrypt_pixels(pp, &req).unwrap())
+        });
+    }
     g.bench_function("user: decrypt (per pixel)", |b| {
         b.iter(|| me.decrypt::<H, L>(&img, &pending, [0; 3], 64).unwrap())
     });
@@ -94,10 +112,12 @@ fn stages<const H: usize, const L: usize, const W: usize>(
 }
 
 fn benches(c: &mut Criterion) {
-    stages::<16, 32, 34>(c, Layout::SharedE1, 8);
-    stages::<32, 64, 66>(c, Layout::SharedE1, 4);
-    stages::<16, 32, 34>(c, Layout::PerVoxelE1, 2);
-    stages::<32, 64, 66>(c, Layout::PerVoxelE1, 1);
+    use ColourPredecryption::{PerPixel, PerSample};
+    stages::<16, 32, 34>(c, Layout::SharedE1, PerSample, 8);
+    stages::<32, 64, 66>(c, Layout::SharedE1, PerSample, 4);
+    stages::<16, 32, 34>(c, Layout::PerVoxelE1, PerSample, 2);
+    stages::<16, 32, 34>(c, Layout::PerVoxelE1, PerPixel, 2);
+    stages::<32, 64, 66>(c, Layout::PerVoxelE1, PerSample, 1);
 }
 
 criterion_group!(pipeline, benches);
