@@ -365,6 +365,24 @@ pub fn load_pending(path: &Path, bits: u32) -> Result<PendingFile> {
     files::load(path, Kind::Pending, bits)
 }
 
+/// Runs `f` on the public cloud's view of its stored volume `name` (the
+/// mapped file, its key store and the volume's policy); returns `f`'s result
+/// and the volume's modulus size.
+fn with_public_cloud<const H: usize, const L: usize, const W: usize, T>(
+    public: &Path,
+    name: &str,
+    f: impl FnOnce(&PublicCloud<'_, H, L, W>, &Mapped) -> Result<T>,
+) -> Result<(T, u32)> {
+    let m = Mapped::open(&volume_path(public, name)?)
+        .with_context(|| format!("the public cloud has no volume {name:?}"))?;
+    let view = VolumeView::parse(m.bytes(), &Limits::DEFAULT)?;
+    let bits = view.header().modulus_bits;
+    let keys = load_keystore::<W>(public, bits)?;
+    let policy: AccessPolicy = files::load(&policy_path(public, name)?, Kind::Policy, bits)?;
+    let cloud = PublicCloud::<H, L, W>::new(&view, &keys, &policy)?;
+    Ok((f(&cloud, &m)?, bits))
+}
+
 /// Public cloud `render`: the user's view request → partial render,
 /// streamed ray batch by ray batch into `out` (written atomically); the
 /// mapped volume's pages are released after each batch, so memory stays
@@ -378,21 +396,17 @@ pub fn render<const H: usize, const L: usize, const W: usize>(
     mut progress: impl FnMut(u64, u64),
 ) -> Result<u64> {
     let req = RenderRequest::decode(request, crypt3d_render::messages::MAX_REQUEST_BYTES)?;
-    let m = Mapped::open(&volume_path(public, name)?)
-        .with_context(|| format!("the public cloud has no volume {name:?}"))?;
-    let view = VolumeView::parse(m.bytes(), &Limits::DEFAULT)?;
-    let bits = view.header().modulus_bits;
-    let keys = load_keystore::<W>(public, bits)?;
-    let policy: AccessPolicy = files::load(&policy_path(public, name)?, Kind::Policy, bits)?;
-    let cloud = PublicCloud::<H, L, W>::new(&view, &keys, &policy)?;
-    m.expect_random_access();
-    let file = files::AtomicFile::create(out, false)?;
-    let mut file = cloud.render_to(&req, file, |done, total| {
-        m.release();
-        progress(done, total);
+    let (bytes, bits) = with_public_cloud::<H, L, W, _>(public, name, |cloud, m| {
+        m.expect_random_access();
+        let file = files::AtomicFile::create(out, false)?;
+        let mut file = cloud.render_to(&req, file, |done, total| {
+            m.release();
+            progress(done, total);
+        })?;
+        let bytes = std::io::Seek::seek(&mut file, std::io::SeekFrom::End(0))?;
+        file.commit()?;
+        Ok(bytes)
     })?;
-    let bytes = std::io::Seek::seek(&mut file, std::io::SeekFrom::End(0))?;
-    file.commit()?;
     if req.colour_predecryption == ColourPredecryption::PerPixel {
         // Kept until the pixels come back for pre-decryption (once).
         let record = RenderRecord {
@@ -426,17 +440,9 @@ pub fn predecrypt<const H: usize, const L: usize, const W: usize>(
     let record: RenderRecord = files::load(&record_path, Kind::RenderRecord, req.modulus_bits)?;
     let rendered =
         RenderRequest::decode(&record.request, crypt3d_render::messages::MAX_REQUEST_BYTES)?;
-    let m = Mapped::open(&volume_path(public, &record.volume)?)
-        .with_context(|| format!("the public cloud has no volume {:?}", record.volume))?;
-    let view = VolumeView::parse(m.bytes(), &Limits::DEFAULT)?;
-    let keys = load_keystore::<W>(public, req.modulus_bits)?;
-    let policy: AccessPolicy = files::load(
-        &policy_path(public, &record.volume)?,
-        Kind::Policy,
-        req.modulus_bits,
-    )?;
-    let cloud = PublicCloud::<H, L, W>::new(&view, &keys, &policy)?;
-    let bytes = cloud.predecrypt_pixels(&req, &rendered)?.encode()?;
+    let (bytes, _) = with_public_cloud::<H, L, W, _>(public, &record.volume, |cloud, _| {
+        Ok(cloud.predecrypt_pixels(&req, &rendered)?.encode()?)
+    })?;
     files::write_atomic(out, &bytes, false)?;
     std::fs::remove_file(&record_path)
         .with_context(|| format!("removing {}", record_path.display()))?;
