@@ -664,9 +664,7 @@ impl EncryptedImage {
             MessageLayout::PerVoxelE1 => 2 * eb,
         }
     }
-}
 
-impl EncryptedImage {
     /// Whether the pixels are missing (a per-pixel pre-decryption image
     /// before [`EncryptedImage::attach_pixels`]).
     pub fn pixels_detached(&self) -> bool {

@@ -265,8 +265,8 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
                     .colour_public
                     .get(&pc.fingerprint())
                     .ok_or(Error::NoColourPublicKey)?;
+                // Checked in full (params, h ≠ 1) by `rerandomizer`.
                 let pk = MasterPublicKey::new(&pc, element(&pc, h, "colour public key")?);
-                pk.validate(&pc)?;
                 let mut seed = [0u8; 32];
                 rng.fill_bytes(&mut seed);
                 Some((pk, seed))
@@ -331,8 +331,6 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
         }
     }
 
-    /// Composites consecutive rays of the given lengths from their sample
-    /// bytes, in parallel, and appends their pixels to `img`.
     /// The re-randomiser of per-pixel colour pre-decryption (tables built
     /// once per image).
     fn rerandomizer(&self) -> Result<Option<Rerandomizer<'_, H, L>>> {
@@ -342,6 +340,9 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
         }
     }
 
+    /// Composites consecutive rays of the given lengths from their sample
+    /// bytes, in parallel, and appends their pixels to `img` (re-randomised
+    /// by `rr` with per-pixel colour pre-decryption).
     fn batch(
         &self,
         lengths: &[u32],
