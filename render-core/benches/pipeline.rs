@@ -15,12 +15,11 @@ mod common;
 use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use crypt3d_core::{KeyStore, MasterSecretBundle, ParamsBundle, PrimeKind, UserKeyBundle};
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Camera, Projection, RenderOptions, View,
     messages::ColourPredecryption,
-    parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud},
+    parties::{ImageUser, PublicCloud},
     render_integer,
 };
 use rand_chacha::ChaCha20Rng;
@@ -35,17 +34,16 @@ fn stages<const H: usize, const L: usize, const W: usize>(
     let n = 12;
     let v = common::phantom(n);
     let mut rng = ChaCha20Rng::seed_from_u64(1);
-    let params = ParamsBundle::<H, L>::generate(&mut rng, PrimeKind::Plain);
-    let master = MasterSecretBundle::generate(&params, &mut rng);
-    let (alice, sa): (UserKeyBundle<W>, _) = master.split(&params, &mut rng).unwrap();
-    let mut store = KeyStore::new();
-    store.insert("alice", sa).unwrap();
-    let mut private = PrivateCloud::new();
-    private.insert("alice", alice.opacity.clone());
-    private.insert_colour_public_key(&master.colour.public_key(&params.colour).unwrap());
-    let mut policy = AccessPolicy::new();
-    policy.allow("alice");
-    let ub = common::encrypt_file(&v, &params, &alice, layout, &mut rng);
+    let common::World {
+        params,
+        users,
+        store,
+        private,
+        policy,
+        ..
+    } = common::World::<H, L, W>::new(&mut rng, &["alice"]);
+    let alice = &users[0].1;
+    let ub = common::encrypt_file(&v, &params, alice, layout, &mut rng);
     let sb = common::store_file::<H, L, W>(&ub, &store);
     let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
     let public = PublicCloud::<H, L, W>::new(&sv, &store, &policy).unwrap();
@@ -63,7 +61,7 @@ fn stages<const H: usize, const L: usize, const W: usize>(
         height: side,
         step: 1.0,
     };
-    let me = ImageUser::new("alice", &alice);
+    let me = ImageUser::new("alice", alice);
     let (req, pending) = me.request_with(view, mode, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
     let samples: u64 = pr.head.ray_lengths.iter().map(|l| u64::from(*l)).sum();

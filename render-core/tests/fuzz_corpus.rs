@@ -6,7 +6,6 @@ mod common;
 
 use std::path::Path;
 
-use crypt3d_core::{KeyStore, MasterSecretBundle, ParamsBundle, PrimeKind, UserKeyBundle};
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Camera, Projection, View,
@@ -14,7 +13,7 @@ use crypt3d_render::{
         ColourPredecryption, EncryptedImage, Message, PartialRender, PixelPredecryptionRequest,
         PredecryptedPixels, RenderRequest,
     },
-    parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud},
+    parties::{ImageUser, PublicCloud},
 };
 use rand_chacha::ChaCha20Rng;
 use rand_core::SeedableRng;
@@ -31,21 +30,13 @@ const SEEDS: [&str; 5] = [
 /// pre-decryption (1024-bit n, 3³ phantom, 2×2 image), in [`SEEDS`] order.
 fn seed_messages() -> Vec<Vec<u8>> {
     let mut rng = ChaCha20Rng::seed_from_u64(2026);
-    let params = ParamsBundle::<16, 32>::generate(&mut rng, PrimeKind::Plain);
-    let master = MasterSecretBundle::generate(&params, &mut rng);
-    let (alice, sa): (UserKeyBundle<34>, _) = master.split(&params, &mut rng).unwrap();
-    let mut store = KeyStore::new();
-    store.insert("alice", sa).unwrap();
-    let mut private = PrivateCloud::new();
-    private.insert("alice", alice.opacity.clone());
-    private.insert_colour_public_key(&master.colour.public_key(&params.colour).unwrap());
-    let mut policy = AccessPolicy::new();
-    policy.allow("alice");
+    let w = common::World::<16, 32, 34>::new(&mut rng, &["alice"]);
+    let alice = w.user("alice");
     let v = common::phantom(3);
-    let user_file = common::encrypt_file(&v, &params, &alice, Layout::PerVoxelE1, &mut rng);
-    let stored = common::store_file::<16, 32, 34>(&user_file, &store);
+    let user_file = common::encrypt_file(&v, &w.params, alice, Layout::PerVoxelE1, &mut rng);
+    let stored = common::store_file::<16, 32, 34>(&user_file, &w.store);
     let sv = VolumeView::parse(&stored, &Limits::DEFAULT).unwrap();
-    let public = PublicCloud::<16, 32, 34>::new(&sv, &store, &policy).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
     let view = View {
         camera: Camera::orbit(
             [2.0; 3],
@@ -60,12 +51,12 @@ fn seed_messages() -> Vec<Vec<u8>> {
         height: 2,
         step: 1.0,
     };
-    let me = ImageUser::new("alice", &alice);
+    let me = ImageUser::new("alice", alice);
     let (req, _) = me
         .request_with(view, ColourPredecryption::PerPixel, &mut rng)
         .unwrap();
     let pr = public.render(&req).unwrap();
-    let done = private.finish::<16, 32, _>(&pr, &mut rng).unwrap();
+    let done = w.private.finish::<16, 32, _>(&pr, &mut rng).unwrap();
     let pp = done.predecryption.unwrap();
     let px = public.predecrypt_pixels(&pp, &req).unwrap();
     vec![

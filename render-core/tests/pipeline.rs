@@ -5,7 +5,8 @@
 
 mod common;
 
-use crypt3d_core::{KeyStore, MasterSecretBundle, ParamsBundle, PrimeKind, UserKeyBundle};
+use common::World;
+
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Camera, Classified, Error, Image, Projection, RenderOptions, View,
@@ -13,47 +14,14 @@ use crypt3d_render::{
         ColourPredecryption, EncryptedImage, Message, PartialRender, PartialRenderReader,
         PixelPredecryptionRequest, PredecryptedPixels, RenderRequest,
     },
-    parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud},
+    parties::{ImageUser, PrivateCloud, PublicCloud},
     render_integer,
 };
 use rand_chacha::ChaCha20Rng;
 use rand_core::SeedableRng;
 
-struct World<const H: usize, const L: usize, const W: usize> {
-    params: ParamsBundle<H, L>,
-    master: MasterSecretBundle<L>,
-    alice: UserKeyBundle<W>,
-    bob: UserKeyBundle<W>,
-    store: KeyStore<W>,
-    private: PrivateCloud<W>,
-    policy: AccessPolicy,
-}
-
 fn world<const H: usize, const L: usize, const W: usize>(seed: u64) -> World<H, L, W> {
-    let mut rng = ChaCha20Rng::seed_from_u64(seed);
-    let params = ParamsBundle::<H, L>::generate(&mut rng, PrimeKind::Plain);
-    let master = MasterSecretBundle::generate(&params, &mut rng);
-    let (alice, sa) = master.split(&params, &mut rng).unwrap();
-    let (bob, sb): (UserKeyBundle<W>, _) = master.split(&params, &mut rng).unwrap();
-    let mut store = KeyStore::new();
-    store.insert("alice", sa).unwrap();
-    store.insert("bob", sb).unwrap();
-    let mut private = PrivateCloud::new();
-    private.insert_colour_public_key(&master.colour.public_key(&params.colour).unwrap());
-    private.insert("alice", alice.opacity.clone());
-    private.insert("bob", bob.opacity.clone());
-    let mut policy = AccessPolicy::new();
-    policy.allow("alice");
-    policy.allow("bob");
-    World {
-        params,
-        master,
-        alice,
-        bob,
-        store,
-        private,
-        policy,
-    }
+    World::new(&mut ChaCha20Rng::seed_from_u64(seed), &["alice", "bob"])
 }
 
 fn views(n: usize, side: u32) -> Vec<View> {
@@ -98,7 +66,7 @@ fn encrypt_file<const H: usize, const L: usize, const W: usize>(
     seed: u64,
 ) -> Vec<u8> {
     let mut rng = ChaCha20Rng::seed_from_u64(seed);
-    common::encrypt_file(v, &w.params, &w.alice, layout, &mut rng)
+    common::encrypt_file(v, &w.params, w.user("alice"), layout, &mut rng)
 }
 
 /// The public cloud's stored (re-encrypted) file of a user-encrypted one.
@@ -135,7 +103,7 @@ fn run_with<const H: usize, const L: usize, const W: usize>(
     let sv = VolumeView::parse(&sbytes, &Limits::DEFAULT).unwrap();
     sv.verify().unwrap();
     let public = PublicCloud::<H, L, W>::new(&sv, &w.store, &w.policy).unwrap();
-    let keys = if user == "alice" { &w.alice } else { &w.bob };
+    let keys = w.user(user);
     let me = ImageUser::new(user, keys);
     let mut out = Vec::new();
     for view in views {
@@ -254,7 +222,7 @@ fn unauthorised_and_revoked_users_are_refused() {
     w.policy.deny("bob");
     {
         let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
-        let (req, _) = ImageUser::new("bob", &w.bob)
+        let (req, _) = ImageUser::new("bob", w.user("bob"))
             .request(view, &mut rng)
             .unwrap();
         let e = public.render(&req).unwrap_err();
@@ -262,7 +230,7 @@ fn unauthorised_and_revoked_users_are_refused() {
     }
     // In the policy but revoked: keys gone, a clear error, no output.
     w.policy.allow("bob");
-    let (old_req, _) = ImageUser::new("bob", &w.bob)
+    let (old_req, _) = ImageUser::new("bob", w.user("bob"))
         .request(view, &mut rng)
         .unwrap();
     let old_partial = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
@@ -271,7 +239,7 @@ fn unauthorised_and_revoked_users_are_refused() {
         .unwrap();
     w.store.revoke("bob").unwrap();
     let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
-    let (req, _) = ImageUser::new("bob", &w.bob)
+    let (req, _) = ImageUser::new("bob", w.user("bob"))
         .request(view, &mut rng)
         .unwrap();
     let e = public.render(&req).unwrap_err();
@@ -285,13 +253,13 @@ fn unauthorised_and_revoked_users_are_refused() {
         Err(Error::NoOpacityKey { .. })
     ));
     // Alice still renders.
-    let (req, _) = ImageUser::new("alice", &w.alice)
+    let (req, _) = ImageUser::new("alice", w.user("alice"))
         .request(view, &mut rng)
         .unwrap();
     assert!(public.render(&req).is_ok());
     // A request under other keys is refused before any work.
     let other = world::<16, 32, 34>(6);
-    let (req, _) = ImageUser::new("alice", &other.alice)
+    let (req, _) = ImageUser::new("alice", other.user("alice"))
         .request(view, &mut rng)
         .unwrap();
     assert!(matches!(public.render(&req), Err(Error::Mismatch(_))));
@@ -306,7 +274,7 @@ fn views_of_each_party() {
     let sb = store_file(&w, &encrypt_file(&w, &v, Layout::SharedE1, 108));
     let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
     let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
-    let me = ImageUser::new("bob", &w.bob);
+    let me = ImageUser::new("bob", w.user("bob"));
     let view = views(10, 12)[0];
     let (req, pending) = me.request(view, &mut rng).unwrap();
     let img = w
@@ -382,7 +350,7 @@ fn per_pixel_render(
     let sb = store_file(w, &encrypt_file(w, v, Layout::PerVoxelE1, seed + 1));
     let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
     let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
-    let (req, _) = ImageUser::new("bob", &w.bob)
+    let (req, _) = ImageUser::new("bob", w.user("bob"))
         .request_with(views(6, 3)[0], ColourPredecryption::PerPixel, &mut rng)
         .unwrap();
     let pr = public.render(&req).unwrap();
@@ -499,7 +467,7 @@ fn per_pixel_predecryption_is_refused_when_it_should_be() {
     }
     // A private cloud without the colour public key cannot re-randomise.
     let mut bare = PrivateCloud::<34>::new();
-    bare.insert("bob", w.bob.opacity.clone());
+    bare.insert("bob", w.user("bob").opacity.clone());
     assert!(matches!(
         bare.finish::<16, 32, _>(&pr, &mut rng),
         Err(Error::NoColourPublicKey)

@@ -1,15 +1,64 @@
-//! Set-up shared by render-core's tests and benches: the phantom, and
-//! alice's user-encrypted and the public cloud's stored file of a volume.
+//! Set-up shared by render-core's tests and benches: keys and clouds for a
+//! few users, the phantom, and alice's user-encrypted and the public
+//! cloud's stored file of a volume.
 #![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
 
-use crypt3d_core::{FixedPoint, KeyStore, ParamsBundle, UserKeyBundle};
+use crypt3d_core::{
+    FixedPoint, KeyStore, MasterSecretBundle, ParamsBundle, PrimeKind, UserKeyBundle,
+};
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Classified, Shading, TransferFunction, classify,
-    parties::{encrypt_volume, store_volume},
+    parties::{AccessPolicy, PrivateCloud, encrypt_volume, store_volume},
     shepp_logan,
 };
 use rand_core::CryptoRng;
+
+/// Fresh params (plain primes) and master secrets, and for each user its
+/// keys, its server-side keys at the public cloud, its opacity key at the
+/// private cloud (which also holds the colour master public key) and a
+/// place in the access policy.
+pub struct World<const H: usize, const L: usize, const W: usize> {
+    pub params: ParamsBundle<H, L>,
+    pub master: MasterSecretBundle<L>,
+    pub users: Vec<(String, UserKeyBundle<W>)>,
+    pub store: KeyStore<W>,
+    pub private: PrivateCloud<W>,
+    pub policy: AccessPolicy,
+}
+
+impl<const H: usize, const L: usize, const W: usize> World<H, L, W> {
+    /// Everything drawn from `rng` in order: params, master, each split.
+    pub fn new<R: CryptoRng>(rng: &mut R, names: &[&str]) -> Self {
+        let params = ParamsBundle::<H, L>::generate(rng, PrimeKind::Plain);
+        let master = MasterSecretBundle::generate(&params, rng);
+        let mut store = KeyStore::new();
+        let mut private = PrivateCloud::new();
+        private.insert_colour_public_key(&master.colour.public_key(&params.colour).unwrap());
+        let mut policy = AccessPolicy::new();
+        let mut users = Vec::new();
+        for name in names {
+            let (keys, server): (UserKeyBundle<W>, _) = master.split(&params, rng).unwrap();
+            store.insert(name, server).unwrap();
+            private.insert(name, keys.opacity.clone());
+            policy.allow(name);
+            users.push((name.to_string(), keys));
+        }
+        Self {
+            params,
+            master,
+            users,
+            store,
+            private,
+            policy,
+        }
+    }
+
+    /// The keys of user `name`.
+    pub fn user(&self, name: &str) -> &UserKeyBundle<W> {
+        &self.users.iter().find(|(n, _)| n == name).unwrap().1
+    }
+}
 
 /// The classified, shaded Shepp–Logan phantom of side `n`.
 pub fn phantom(n: usize) -> Classified {
