@@ -74,6 +74,30 @@ impl<const L: usize> Drop for FixedBaseTable<L> {
     }
 }
 
+/// Tables of `g` and of a second base `h`, both walked with the same
+/// exponent: `(g^r, h^r)`, the halves of an encryption of 0 under `h`'s
+/// exponent.
+struct BasePair<const L: usize> {
+    g: FixedBaseTable<L>,
+    h: FixedBaseTable<L>,
+}
+
+impl<const L: usize> BasePair<L> {
+    fn new<const H: usize>(params: &Params<H, L>, h: &FixedMontyForm<L>) -> Self {
+        let mt = params.raw_monty();
+        let bits = Uint::<H>::BITS;
+        Self {
+            g: FixedBaseTable::new(&mt, params.g_monty(), bits),
+            h: FixedBaseTable::new(&mt, h, bits),
+        }
+    }
+
+    /// `(g^r, h^r)` as Montgomery representatives, constant-time in `r`.
+    fn pow<const H: usize>(&self, mt: &RawMonty<'_, L>, r: &Uint<H>) -> [Uint<L>; 2] {
+        [self.g.pow(mt, r), self.h.pow(mt, r)]
+    }
+}
+
 /// `ClientEnc` with fresh randomness for many plaintexts under one user key
 /// (the per-voxel-e1 layout's outsourcer): `e1 = g^r`, `e2 = h^r·(1 + D·n)`
 /// with `h = g^{x_{i1}}` (so `h^r = e1^{x_{i1}}`, the same ciphertext as
@@ -86,8 +110,7 @@ impl<const L: usize> Drop for FixedBaseTable<L> {
 pub struct FreshEncryptor<'a, const H: usize, const L: usize> {
     params: &'a Params<H, L>,
     fingerprint: crate::Fingerprint,
-    g: FixedBaseTable<L>,
-    h: FixedBaseTable<L>,
+    tables: BasePair<L>,
 }
 
 impl<const H: usize, const L: usize> fmt::Debug for FreshEncryptor<'_, H, L> {
@@ -100,14 +123,11 @@ impl<'a, const H: usize, const L: usize> FreshEncryptor<'a, H, L> {
     /// Builds the tables of `g` and `h = g^{x_{i1}}` for `key`.
     pub fn new<const W: usize>(params: &'a Params<H, L>, key: &UserKey<W>) -> Result<Self> {
         params.check_fingerprint(&key.fingerprint())?;
-        let mt = params.raw_monty();
-        let bits = Uint::<H>::BITS;
         let mut h = params.g_monty().pow(key.exponent());
         let out = Self {
             params,
             fingerprint: key.fingerprint(),
-            g: FixedBaseTable::new(&mt, params.g_monty(), bits),
-            h: FixedBaseTable::new(&mt, &h, bits),
+            tables: BasePair::new(params, &h),
         };
         h.zeroize();
         Ok(out)
@@ -132,8 +152,7 @@ impl<'a, const H: usize, const L: usize> FreshEncryptor<'a, H, L> {
         p.check_plaintext(d)?;
         p.check_r(r)?;
         let mt = p.raw_monty();
-        let e1 = self.g.pow(&mt, r);
-        let mut mask = self.h.pow(&mt, r);
+        let [e1, mut mask] = self.tables.pow(&mt, r);
         // (1 + D·n)'s canonical value times the mask's representative is
         // the canonical value of the product.
         let e2 = mt.mul(&p.one_plus_dn(d), &mask);
@@ -160,8 +179,7 @@ impl<'a, const H: usize, const L: usize> FreshEncryptor<'a, H, L> {
 /// product of its samples).
 pub struct Rerandomizer<'a, const H: usize, const L: usize> {
     params: &'a Params<H, L>,
-    g: FixedBaseTable<L>,
-    h: FixedBaseTable<L>,
+    tables: BasePair<L>,
 }
 
 impl<const H: usize, const L: usize> fmt::Debug for Rerandomizer<'_, H, L> {
@@ -177,13 +195,9 @@ impl<'a, const H: usize, const L: usize> Rerandomizer<'a, H, L> {
     /// checking that `key` belongs to `params` and is an element of them.
     pub fn new(params: &'a Params<H, L>, key: &MasterPublicKey<L>) -> Result<Self> {
         key.validate(params)?;
-        let mt = params.raw_monty();
-        let bits = Uint::<H>::BITS;
-        let h = params.to_monty(key.element());
         Ok(Self {
             params,
-            g: FixedBaseTable::new(&mt, params.g_monty(), bits),
-            h: FixedBaseTable::new(&mt, &h, bits),
+            tables: BasePair::new(params, &params.to_monty(key.element())),
         })
     }
 
@@ -206,8 +220,7 @@ impl<'a, const H: usize, const L: usize> Rerandomizer<'a, H, L> {
         let p = self.params;
         p.check_r(s)?;
         let mt = p.raw_monty();
-        let mut gs = self.g.pow(&mt, s);
-        let mut hs = self.h.pow(&mt, s);
+        let [mut gs, mut hs] = self.tables.pow(&mt, s);
         // A canonical value times a representative is a canonical value.
         let e1 = mt.mul(c.e1.as_uint(), &gs);
         let e2 = mt.mul(c.e2.as_uint(), &hs);
