@@ -4,7 +4,7 @@ use rand_core::CryptoRng;
 
 #[cfg(feature = "alloc")]
 use crate::PrimeKind;
-use crate::{MasterSecret, Params, Result, ServerKey, UserKey};
+use crate::{EncryptionKey, MasterSecret, Params, Result, ServerKey, UserKey};
 
 /// Which of the two scheme instances.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -58,6 +58,11 @@ bundle!(
     UserKeyBundle<W> UserKey<W>
 );
 bundle!(
+    /// A user's encryption keys `g^{x_{i1}}` of both instances (what a
+    /// Volume Outsourcer needs: no secret).
+    EncryptionKeyBundle<L> EncryptionKey<L>
+);
+bundle!(
     /// A user's server-side keys of both instances (what the Key Store holds).
     ServerKeyBundle<W> ServerKey<W>
 );
@@ -103,5 +108,26 @@ impl<const L: usize> MasterSecretBundle<L> {
                 opacity: so,
             },
         ))
+    }
+}
+
+impl<const W: usize> UserKeyBundle<W> {
+    /// The encryption keys `g^{x_{i1}}` of both instances.
+    pub fn encryption_keys<const H: usize, const L: usize>(
+        &self,
+        params: &ParamsBundle<H, L>,
+    ) -> Result<EncryptionKeyBundle<L>> {
+        Ok(EncryptionKeyBundle {
+            colour: self.colour.encryption_key(&params.colour)?,
+            opacity: self.opacity.encryption_key(&params.opacity)?,
+        })
+    }
+}
+
+impl<const L: usize> EncryptionKeyBundle<L> {
+    /// Validates both keys against their params.
+    pub fn validate<const H: usize>(&self, params: &ParamsBundle<H, L>) -> Result<()> {
+        self.colour.validate(&params.colour)?;
+        self.opacity.validate(&params.opacity)
     }
 }

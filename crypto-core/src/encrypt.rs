@@ -7,7 +7,7 @@ use crypto_bigint::{NonZero, RandomMod, Uint, modular::FixedMontyForm};
 use rand_core::CryptoRng;
 use zeroize::Zeroize;
 
-use crate::{Ciphertext, Element, Error, Params, Result, UserKey};
+use crate::{Ciphertext, Element, EncryptionKey, Error, Params, Result, UserKey};
 
 impl<const H: usize, const L: usize> Params<H, L> {
     /// Draws `r` uniformly from `[1, n/4]`.
@@ -127,6 +127,44 @@ impl<'a, const H: usize, const L: usize> SharedEncryptor<'a, H, L> {
         Ok(Self {
             params,
             e1: ct.e1,
+            mask,
+            mask_mod_n: FixedMontyForm::new(&m0, params.monty_n()),
+        })
+    }
+
+    /// Like [`SharedEncryptor::new`] from the encryption key `h = g^{x_{i1}}`
+    /// (no secret share needed): `e1 = g^r`, mask `h^r`, both constant-time
+    /// in `r`. The key is validated against `params`.
+    pub fn from_encryption_key<R: CryptoRng + ?Sized>(
+        params: &'a Params<H, L>,
+        key: &EncryptionKey<L>,
+        rng: &mut R,
+    ) -> Result<Self> {
+        let mut r = params.random_r(rng);
+        let out = Self::from_encryption_key_with_randomness(params, key, &r);
+        r.zeroize();
+        out
+    }
+
+    /// [`SharedEncryptor::from_encryption_key`] with a caller-chosen
+    /// `r ∈ [1, n/4]` (known-answer tests).
+    pub fn from_encryption_key_with_randomness(
+        params: &'a Params<H, L>,
+        key: &EncryptionKey<L>,
+        r: &Uint<H>,
+    ) -> Result<Self> {
+        key.validate(params)?;
+        params.check_r(r)?;
+        let mt = params.raw_monty();
+        let e1 = mt.pow_ct(params.g_monty().as_montgomery(), r);
+        let h = params.to_monty(key.element());
+        let mut hr = mt.pow_ct(h.as_montgomery(), r);
+        let mask = mt.leave(&hr);
+        hr.zeroize();
+        let m0: Uint<H> = mask.rem(params.n_odd().as_nz_ref());
+        Ok(Self {
+            params,
+            e1: Element(mt.leave(&e1)),
             mask,
             mask_mod_n: FixedMontyForm::new(&m0, params.monty_n()),
         })

@@ -48,6 +48,10 @@ pub enum Error {
     ExponentTooLarge,
     /// An empty list was given where at least one item is needed.
     Empty,
+    /// A ciphertext's `e1`-part is ±1 modulo n: not a ciphertext of the
+    /// scheme, and one that would turn a secret exponent into a plaintext
+    /// shift (see [`crate::Params::check_e1`]).
+    DegenerateE1,
     /// The exponents of a prepared product do not sum to the total its
     /// [`crate::ProductFactor`] was prepared for.
     ExponentSum,
@@ -77,6 +81,9 @@ impl fmt::Display for Error {
             Error::InvalidPacking(why) => write!(f, "invalid packing parameters: {why}"),
             Error::SlotOverflow => f.write_str("value does not fit its packing slot"),
             Error::ExponentTooLarge => f.write_str("exponent exceeds its bit bound"),
+            Error::DegenerateE1 => {
+                f.write_str("ciphertext e1 is 1 or -1 modulo n: a forged ciphertext, refused")
+            }
             Error::Empty => f.write_str("empty input where at least one item is needed"),
             Error::ExponentSum => {
                 f.write_str("the exponents do not sum to the prepared product's total")

@@ -206,6 +206,21 @@ pub(crate) fn check_bound(k: u64, bits: u32) -> Result<()> {
 }
 
 impl<const H: usize, const L: usize> Params<H, L> {
+    /// Refuses an `e1`-part congruent to ±1 modulo n: `e1 = 1 + k·n` turns
+    /// every secret exponent into a plaintext shift (`(1, 1 + D·n)` decrypts
+    /// to a chosen `D` under any key; `(1 + n, 1)` decrypts to `−x_{j1} mod
+    /// n`, a share's residue), and `g^r` is never such a value. Every
+    /// exponentiation by a secret share goes through this check. Variable
+    /// time: `e1` is public.
+    pub fn check_e1(&self, e1: &Element<L>) -> Result<()> {
+        let r: Uint<H> = e1.0.rem(self.n_odd().as_nz_ref());
+        let n_minus_1 = self.n().wrapping_sub(&Uint::ONE);
+        if r == Uint::ONE || r == n_minus_1 {
+            return Err(Error::DegenerateE1);
+        }
+        Ok(())
+    }
+
     /// `base^{±magnitude}`, constant-time in `magnitude` (full width of the
     /// type) and in the sign: both the power and its inverse are computed.
     pub(crate) fn pow_signed<const W: usize>(
@@ -214,6 +229,7 @@ impl<const H: usize, const L: usize> Params<H, L> {
         magnitude: &Uint<W>,
         negative: Choice,
     ) -> Result<FixedMontyForm<L>> {
+        self.check_e1(base)?;
         let mt = self.raw_monty();
         let p = FixedMontyForm::from_montgomery(
             mt.pow_ct(&mt.enter(&base.0), magnitude),

@@ -10,7 +10,7 @@ use rand_core::CryptoRng;
 use zeroize::Zeroize;
 
 use crate::{
-    Ciphertext, Element, MasterPublicKey, Params, Result, UserKey,
+    Ciphertext, Element, EncryptionKey, MasterPublicKey, Params, Result, UserKey,
     monty::{RawMonty, ct_lookup},
 };
 
@@ -131,6 +131,20 @@ impl<'a, const H: usize, const L: usize> FreshEncryptor<'a, H, L> {
         };
         h.zeroize();
         Ok(out)
+    }
+
+    /// Builds the tables of `g` and of the encryption key `h = g^{x_{i1}}`
+    /// (the outsourcer's public key: no secret share needed), after
+    /// checking that it belongs to `params` and is an element of them.
+    /// Gives the same ciphertexts as [`FreshEncryptor::new`] with the key
+    /// it was derived from.
+    pub fn from_encryption_key(params: &'a Params<H, L>, key: &EncryptionKey<L>) -> Result<Self> {
+        key.validate(params)?;
+        Ok(Self {
+            params,
+            fingerprint: key.fingerprint(),
+            tables: BasePair::new(params, &params.to_monty(key.element())),
+        })
     }
 
     /// Encrypts `d < n` with fresh `r ← [1, n/4]`.

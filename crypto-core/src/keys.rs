@@ -201,6 +201,69 @@ impl<const L: usize> MasterPublicKey<L> {
     }
 }
 
+/// A user's encryption key `h_i = g^{x_{i1}}` of one instance: the public
+/// half of its user-side key.
+///
+/// First-stage encryption needs nothing else: `ClientEnc(D)` is
+/// `(g^r, h_i^r·(1 + D·n))`, the same ciphertext as encrypting with
+/// `x_{i1}` itself. So a Volume Outsourcer holds encryption keys only and no
+/// secret share: it can encrypt, not decrypt. Public: ordinary `Debug` and
+/// equality. Like [`MasterPublicKey`], it must come from the KMA (a party
+/// handed an `h` whose exponent an attacker knows encrypts for the
+/// attacker).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct EncryptionKey<const L: usize> {
+    pub(crate) h: crate::Element<L>,
+    pub(crate) fingerprint: Fingerprint,
+}
+
+impl<const L: usize> EncryptionKey<L> {
+    /// An encryption key from its element `h` (key import; validate it with
+    /// [`EncryptionKey::validate`]).
+    pub fn new<const H: usize>(params: &Params<H, L>, h: crate::Element<L>) -> Self {
+        Self {
+            h,
+            fingerprint: params.fingerprint(),
+        }
+    }
+
+    /// `h_i = g^{x_{i1}}`.
+    pub fn element(&self) -> &crate::Element<L> {
+        &self.h
+    }
+
+    /// Fingerprint of the parameters this key belongs to.
+    pub fn fingerprint(&self) -> Fingerprint {
+        self.fingerprint
+    }
+
+    /// Checks that the key belongs to `params` and that `h` is an element
+    /// of them other than 1 (a deserialized key is unchecked bytes until
+    /// then).
+    pub fn validate<const H: usize>(&self, params: &Params<H, L>) -> Result<()> {
+        params.check_fingerprint(&self.fingerprint)?;
+        if self.h.0 == Uint::ONE {
+            return Err(Error::InvalidKey);
+        }
+        params.element(self.h.0).map(|_| ())
+    }
+}
+
+impl<const W: usize> UserKey<W> {
+    /// The encryption key `h_i = g^{x_{i1}}`, constant-time in `x_{i1}`.
+    pub fn encryption_key<const H: usize, const L: usize>(
+        &self,
+        params: &Params<H, L>,
+    ) -> Result<EncryptionKey<L>> {
+        params.check_fingerprint(&self.fingerprint)?;
+        let mt = params.raw_monty();
+        let mut h = mt.pow_ct(params.g_monty().as_montgomery(), &self.x1);
+        let out = crate::Element(mt.leave(&h));
+        h.zeroize();
+        Ok(EncryptionKey::new(params, out))
+    }
+}
+
 impl<const L: usize> MasterSecret<L> {
     /// The master public key `h = g^x`, constant-time in `x`.
     pub fn public_key<const H: usize>(&self, params: &Params<H, L>) -> Result<MasterPublicKey<L>> {
@@ -284,7 +347,7 @@ impl<const W: usize> CtEq for ServerKey<W> {
 
 #[cfg(feature = "serde")]
 mod serde_impl {
-    use super::{MasterPublicKey, MasterSecret, ServerKey, UserKey};
+    use super::{EncryptionKey, MasterPublicKey, MasterSecret, ServerKey, UserKey};
     use crate::Fingerprint;
     use crypto_bigint::Uint;
     use serde::{Deserialize, Deserializer, Serialize, Serializer, de::Error as _};
@@ -321,6 +384,27 @@ mod serde_impl {
         fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
             let r = PublicRepr::<L>::deserialize(d)?;
             Ok(MasterPublicKey {
+                h: crate::Element(r.h),
+                fingerprint: r.params,
+            })
+        }
+    }
+
+    /// Only the encoding is checked here; validate the element against
+    /// its params with [`EncryptionKey::validate`](super::EncryptionKey::validate).
+    impl<const L: usize> Serialize for EncryptionKey<L> {
+        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            PublicRepr {
+                params: self.fingerprint,
+                h: self.h.0,
+            }
+            .serialize(s)
+        }
+    }
+    impl<'de, const L: usize> Deserialize<'de> for EncryptionKey<L> {
+        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            let r = PublicRepr::<L>::deserialize(d)?;
+            Ok(EncryptionKey {
                 h: crate::Element(r.h),
                 fingerprint: r.params,
             })

@@ -29,7 +29,9 @@ mod predecrypt;
 mod reencrypt;
 mod sizes;
 
-pub use bundle::{Instance, MasterSecretBundle, ParamsBundle, ServerKeyBundle, UserKeyBundle};
+pub use bundle::{
+    EncryptionKeyBundle, Instance, MasterSecretBundle, ParamsBundle, ServerKeyBundle, UserKeyBundle,
+};
 pub use ciphertext::{Ciphertext, RawCiphertext};
 pub use element::Element;
 pub use encrypt::SharedEncryptor;
@@ -37,7 +39,7 @@ pub use error::{Error, Result};
 pub use factor::{Factor, PowerTable, ProductFactor};
 #[cfg(feature = "alloc")]
 pub use fixed_base::{FreshEncryptor, Rerandomizer};
-pub use keys::{MasterPublicKey, MasterSecret, ServerKey, UserKey};
+pub use keys::{EncryptionKey, MasterPublicKey, MasterSecret, ServerKey, UserKey};
 #[cfg(feature = "alloc")]
 pub use keystore::KeyStore;
 pub use multiexp::Candidate;

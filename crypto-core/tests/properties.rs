@@ -320,3 +320,43 @@ proptest! {
         prop_assert_eq!(format!("{table:?}"), format!("PowerTable({bits} bits, <redacted>)"));
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(16))]
+
+    /// Encrypting from the public encryption key `h = g^{x_{i1}}` (what an
+    /// outsourcer holds) gives exactly the ciphertexts of encrypting with
+    /// the secret share itself, in both layouts' encryptors.
+    #[test]
+    fn encryption_key_matches_user_key(seed in any::<u64>()) {
+        let f = fixture1024();
+        let p = &f.params;
+        let mut r = rng(seed);
+        let ek = f.user_a.encryption_key(p).unwrap();
+        // h is the e2 of the user-encrypted 0 with r = 1.
+        let one = p.encrypt_with_randomness(&Uint::ZERO, &f.user_a, &Uint::ONE).unwrap();
+        prop_assert_eq!(ek.element(), &one.e2);
+        ek.validate(p).unwrap();
+        let rr = Uint::<16>::random_mod_vartime(&mut r, &NonZero::new(p.n().shr_vartime(2)).unwrap()).wrapping_add(&Uint::ONE);
+        let d = plaintext(f, &mut r);
+        let want = p.encrypt_with_randomness(&d, &f.user_a, &rr).unwrap();
+        let fresh = crypt3d_core::FreshEncryptor::from_encryption_key(p, &ek).unwrap();
+        prop_assert_eq!(fresh.encrypt_with_randomness(&d, &rr).unwrap(), want);
+        let shared = SharedEncryptor::from_encryption_key_with_randomness(p, &ek, &rr).unwrap();
+        prop_assert_eq!(shared.encrypt(&d).unwrap(), want);
+        prop_assert!(SharedEncryptor::from_encryption_key_with_randomness(p, &ek, &Uint::ZERO).is_err());
+    }
+}
+
+/// An encryption key that is 1, not an element, or of other params is
+/// refused before any table is built.
+#[test]
+fn bad_encryption_keys_are_refused() {
+    let f = fixture1024();
+    let p = &f.params;
+    let one = crypt3d_core::EncryptionKey::new(p, p.element(Uint::ONE).unwrap());
+    assert!(crypt3d_core::FreshEncryptor::from_encryption_key(p, &one).is_err());
+    let mut r = rng(1);
+    assert!(SharedEncryptor::from_encryption_key(p, &one, &mut r).is_err());
+    assert_eq!(one.validate(p), Err(crypt3d_core::Error::InvalidKey));
+}

@@ -336,3 +336,50 @@ fn master_public_keys_are_validated() {
     let other = n1024::Params::from_parts(*p.n(), g2).unwrap();
     assert_eq!(pk.validate(&other), Err(Error::ParamsMismatch));
 }
+
+/// `(1, 1 + D·n)` decrypts to the chosen `D` under any key, and `e1 = 1 + n`
+/// turns a decryption into `−x_{j1} mod n`: every stage that exponentiates
+/// by a secret share refuses an `e1` congruent to ±1 modulo n, whatever
+/// key it holds.
+#[test]
+fn e1_congruent_to_plus_or_minus_one_mod_n_is_refused() {
+    let f = fixture1024();
+    let p = &f.params;
+    let n: Uint<32> = p.n().resize();
+    let n2 = *p.n_squared();
+    let one_plus_dn = p
+        .element(
+            n.wrapping_mul(&Uint::<1>::from_u64(42))
+                .wrapping_add(&Uint::ONE),
+        )
+        .unwrap();
+    let degenerate = [
+        Uint::ONE,
+        n.wrapping_add(&Uint::ONE),
+        n2.wrapping_sub(&Uint::ONE),
+        n.wrapping_sub(&Uint::ONE),
+        n2.wrapping_sub(&n).wrapping_sub(&Uint::ONE),
+    ];
+    for e1 in degenerate {
+        let e1 = p.element(e1).unwrap();
+        assert_eq!(p.check_e1(&e1), Err(Error::DegenerateE1));
+        let ct = Ciphertext::new(e1, one_plus_dn);
+        assert_eq!(p.decrypt(&ct, &f.user_a).err(), Some(Error::Decryption));
+        assert_eq!(
+            p.reencrypt(&ct, &f.server_a).err(),
+            Some(Error::DegenerateE1)
+        );
+        assert_eq!(
+            p.predecrypt(&ct, &f.server_b).err(),
+            Some(Error::DegenerateE1)
+        );
+        assert_eq!(
+            p.decrypt_master(&ct, &f.master).err(),
+            Some(Error::Decryption)
+        );
+    }
+    // An honest e1 passes.
+    let mut rng = <rand_chacha::ChaCha8Rng as rand_core::SeedableRng>::seed_from_u64(3);
+    let ct = p.encrypt(&Uint::from_u64(7), &f.user_a, &mut rng).unwrap();
+    assert_eq!(p.check_e1(&ct.e1), Ok(()));
+}
