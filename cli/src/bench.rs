@@ -18,11 +18,11 @@ use crypt3d_render::{
 };
 use serde_json::json;
 
+use crypt3d_protocol::{os_rng, with_size};
+
 use crate::{
-    os_rng,
     progress::Progress,
     verbs::{LayoutArg, PredecryptionArg, parse_bits},
-    with_size,
 };
 
 /// `bench` arguments (this interface is fixed: scripts depend on it).
@@ -129,12 +129,12 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     encrypt_volume(
         &v,
         &params,
-        &alice,
+        &alice.encryption_keys(&params)?,
         "alice",
         &[],
         layout,
         &FixedPoint::DEFAULT,
-        crate::ops::SLOT_BITS,
+        crypt3d_render::messages::SLOT_BITS,
         &up,
         &mut rng,
         |_, _| {},
@@ -166,7 +166,7 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
         height: image,
         step: 1.0,
     };
-    let me = ImageUser::new("alice", &alice);
+    let me = ImageUser::new("alice", &alice.colour, alice.opacity.fingerprint());
     let (req, pending) = me.request_with(view, mode, &mut rng)?;
     let sp = progress.spinner("public cloud: rendering");
     let t = Instant::now();
@@ -198,7 +198,7 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     };
     let img_bytes = img.encode()?.len() as f64;
     let t = Instant::now();
-    me.decrypt::<H, L>(&img, &pending, [0; 3], crate::ops::SLOT_BITS)?;
+    me.decrypt::<H, L>(&img, &pending, [0; 3], crypt3d_render::messages::SLOT_BITS)?;
     let user_s = t.elapsed().as_secs_f64();
     let _ = std::fs::remove_dir_all(&dir);
 

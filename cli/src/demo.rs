@@ -16,11 +16,15 @@ use crypt3d_render::{
 };
 use serde_json::json;
 
+use crypt3d_protocol::{
+    Kma, Mapped, PrivateCloudDir, PublicCloudDir, UserDir, fsio::write_atomic, os_rng, outsourcer,
+    private::partial_render_samples, user::MAX_MESSAGE, with_size,
+};
+
 use crate::{
-    files, image_io, ops, os_rng,
+    image_io,
     progress::Progress,
     verbs::{InputArgs, LayoutArg, parse_bits},
-    with_size,
 };
 
 /// `demo` arguments (this interface is fixed: scripts depend on it).
@@ -74,9 +78,14 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
     progress: &Progress,
 ) -> Result<()> {
     let d = &a.out;
-    let (kma, public, private) = (d.join("kma"), d.join("public"), d.join("private"));
-    let (alice, bob) = (d.join("users/alice"), d.join("users/bob"));
-    if ops::user_keys_path(&alice).exists() || kma.join("master.3dk").exists() {
+    let kma_dir = d.join("kma");
+    let public = PublicCloudDir::new(&d.join("public"));
+    let private = PrivateCloudDir::new(&d.join("private"));
+    let (alice, bob) = (
+        UserDir::new(&d.join("users/alice")),
+        UserDir::new(&d.join("users/bob")),
+    );
+    if alice.has_keys() || kma_dir.join("master.3dk").exists() {
         bail!(
             "{} holds an earlier demo; remove it or choose another --out",
             d.display()
@@ -87,13 +96,17 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
     let bits = crypt3d_core::Params::<H, L>::MODULUS_BITS;
     let layout: Layout = a.layout.into();
 
-    s.time("kma init", || {
-        ops::kma_init::<H, L, W>(&kma, crypt3d_core::PrimeKind::Safe, &mut rng)
+    let kma = s.time("kma init", || {
+        Ok(Kma::init::<H, L>(
+            &kma_dir,
+            crypt3d_core::PrimeKind::Safe,
+            &mut rng,
+        )?)
     })?;
-    s.bytes(size_of(&ops::kma_params(&kma)));
+    s.bytes(size_of(&kma_dir.join("params.3dk")));
     s.time("kma add users", || {
-        ops::kma_add_user::<H, L, W>(&kma, "alice", &alice, &public, Some(&private), &mut rng)?;
-        ops::kma_add_user::<H, L, W>(&kma, "bob", &bob, &public, Some(&private), &mut rng)
+        kma.add_user::<H, L, W>("alice", &alice, &public, Some(&private), &mut rng)?;
+        Ok(kma.add_user::<H, L, W>("bob", &bob, &public, Some(&private), &mut rng)?)
     })?;
     let input = InputArgs {
         input: a.input.clone(),
@@ -105,7 +118,7 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
         crate::verbs::load_classified(&input, progress)
     })?;
     let raw = d.join("classified.raw");
-    files::write_atomic(&raw, &v.to_raw(), false)?;
+    write_atomic(&raw, &v.to_raw())?;
     s.bytes(size_of(&raw));
     if layout == Layout::SharedE1 {
         eprintln!(
@@ -113,15 +126,32 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
              use --layout per-voxel for confidential data"
         );
     }
-    let packed = alice.join("volume.3dcv");
+    let packed = alice.dir().join("volume.3dcv");
     s.time("pack (alice)", || {
-        ops::pack::<H, L, W>(
-            &v, &alice, "alice", layout, meta, &packed, &mut rng, progress,
-        )
+        let bar = progress.bar(v.voxels.len() as u64, "encrypting voxels");
+        outsourcer::pack::<H, L, W>(
+            &v,
+            &alice,
+            "alice",
+            layout,
+            &meta,
+            &packed,
+            &mut rng,
+            |d, _| bar.set_position(d),
+        )?;
+        bar.finish_and_clear();
+        Ok(())
     })?;
     s.bytes(size_of(&packed));
     let stored = s.time("store (public cloud)", || {
-        ops::store::<H, L, W>(&public, "demo", &packed, &["bob".to_string()], progress)
+        let bar = progress.bar(0, "re-encrypting");
+        let out =
+            public.store::<H, L, W>("demo", &packed, &["bob".to_string()], false, |d, t| {
+                bar.set_length(t);
+                bar.set_position(d);
+            })?;
+        bar.finish_and_clear();
+        Ok(out.path)
     })?;
     s.bytes(size_of(&stored));
 
@@ -147,39 +177,44 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
         Layout::PerVoxelE1 => ColourPredecryption::PerPixel,
     };
     let (req, pending) = s.time("request (bob)", || {
-        ops::request::<H, L, W>(&bob, "bob", view, mode, &mut rng)
+        Ok(bob.request::<H, L, W>("bob", view, mode, &mut rng)?)
     })?;
-    let req_path = bob.join("request.bin");
-    files::write_atomic(&req_path, &req, false)?;
-    ops::save_pending(&bob.join("pending.3dk"), &pending, bits)?;
+    let req_path = bob.dir().join("request.bin");
+    write_atomic(&req_path, &req)?;
+    pending.save(&bob.dir().join("pending.3dk"), bits)?;
     s.bytes(req.len() as u64);
-    let partial_path = private.join("partial.bin");
+    let partial_path = private.dir().join("partial.bin");
     let bar = progress.bar(0, "public cloud: rays");
     let partial_bytes = s.time("render (public cloud)", || {
-        ops::render::<H, L, W>(&public, "demo", &req, &partial_path, |d, t| {
-            bar.set_length(t);
-            bar.set_position(d);
-        })
+        Ok(
+            public.render::<H, L, W>("demo", &req, &partial_path, |d, t| {
+                bar.set_length(t);
+                bar.set_position(d);
+            })?,
+        )
     })?;
     bar.finish_and_clear();
     s.bytes(partial_bytes);
     let bar = progress.bar(0, "private cloud: rays");
-    let (image, pixels) = s.time("finish (private cloud)", || {
-        ops::finish::<H, L, W>(&private, &partial_path, true, &mut rng, |d, t| {
-            bar.set_length(t);
-            bar.set_position(d);
-        })
+    let done = s.time("finish (private cloud)", || {
+        Ok(
+            private.finish::<H, L, W>(&partial_path, true, &mut rng, |d, t| {
+                bar.set_length(t);
+                bar.set_position(d);
+            })?,
+        )
     })?;
     bar.finish_and_clear();
-    let image_path = bob.join("image.bin");
-    files::write_atomic(&image_path, &image, false)?;
+    let image = done.image;
+    let image_path = bob.dir().join("image.bin");
+    write_atomic(&image_path, &image)?;
     s.bytes(image.len() as u64);
-    let pixels = match pixels {
+    let pixels = match done.pixels {
         Some(p) => {
-            files::write_atomic(&public.join("pixels.bin"), &p, false)?;
-            let pre_path = bob.join("pixels.bin");
+            write_atomic(&public.dir().join("pixels.bin"), &p)?;
+            let pre_path = bob.dir().join("pixels.bin");
             let n = s.time("predecrypt (public cloud)", || {
-                ops::predecrypt::<H, L, W>(&public, &p, &pre_path)
+                Ok(public.predecrypt::<H, L, W>(&p, &pre_path)?)
             })?;
             s.bytes(n);
             Some(std::fs::read(&pre_path)?)
@@ -187,7 +222,7 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
         None => None,
     };
     let user_img = s.time("decrypt (bob)", || {
-        ops::decrypt::<H, L, W>(&bob, &pending, &image, pixels.as_deref(), [0, 0, 0])
+        Ok(bob.decrypt::<H, L, W>(&pending, &image, pixels.as_deref(), [0, 0, 0])?)
     })?;
     let user_png = d.join("user.png");
     image_io::write_png(&user_png, &user_img)?;
@@ -210,40 +245,29 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
     }
 
     // What each party holds.
-    let m = files::Mapped::open(&stored)?;
+    let m = Mapped::open(&stored)?;
     let sv = VolumeView::parse(m.bytes(), &Limits::DEFAULT)?;
     let public_png = d.join("public_view.png");
     if let Some(pv) = public_view(&sv, sv.header().dims[2] / 2) {
         image_io::write_png(&public_png, &pv)?;
     }
-    let ei = EncryptedImage::decode(&image, ops::MAX_MESSAGE)?;
+    let ei = EncryptedImage::decode(&image, MAX_MESSAGE as usize)?;
     let private_png = d.join("private_view.png");
     image_io::write_png(&private_png, &private_view(&ei))?;
     let private_unperm = d.join("private_view_unpermuted.png");
     image_io::write_png(
         &private_unperm,
-        &private_view_unpermuted(&ei, &ops::pending_seed(&pending)),
+        &private_view_unpermuted(&ei, &pending.seed()),
     )?;
 
     // Revoke bob; his next request must be refused by the public cloud.
     s.time("revoke (bob)", || {
-        ops::kma_revoke::<H, L, W>(&public, Some(&private), "bob")
+        Ok(kma.revoke::<W>("bob", &public, Some(&private))?)
     })?;
-    let (req2, _) = ops::request::<H, L, W>(&bob, "bob", view, mode, &mut rng)?;
-    let refusal = ops::render::<H, L, W>(
-        &public,
-        "demo",
-        &req2,
-        &private.join("refused.bin"),
-        |_, _| {},
-    );
-    let revoked_user_refused = match &refusal {
-        Err(e) => {
-            let msg = format!("{e:#}");
-            msg.contains("revoked")
-        }
-        Ok(_) => false,
-    };
+    let (req2, _) = bob.request::<H, L, W>("bob", view, mode, &mut rng)?;
+    let refusal =
+        public.render::<H, L, W>("demo", &req2, &private.dir().join("refused.bin"), |_, _| {});
+    let revoked_user_refused = matches!(&refusal, Err(e) if e.is_revoked());
 
     let rel = |p: &Path| p.display().to_string();
     let timings: serde_json::Map<String, serde_json::Value> = s
@@ -265,7 +289,7 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
         "modulus_bits": bits,
         "volume_dims": v.dims,
         "image": [a.image, a.image],
-        "samples": ops::partial_render_samples(&partial_path)?,
+        "samples": partial_render_samples(&partial_path)?,
         "timings_s": timings,
         "bytes": bytes,
         "files": {
@@ -279,10 +303,9 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
             "classified_raw": rel(&raw),
         },
     });
-    files::write_atomic(
+    write_atomic(
         &d.join("summary.json"),
         serde_json::to_string_pretty(&summary)?.as_bytes(),
-        false,
     )?;
 
     println!("{:<24} {:>10} {:>14}", "step", "time (s)", "bytes");
@@ -308,9 +331,12 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
 
 /// Runs the demo.
 pub fn run(a: &DemoArgs, progress: &Progress) -> Result<()> {
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     if a.size < 2 || a.size > 512 {
         bail!("--size must be between 2 and 512");
     }
+    if a.image == 0 || a.image > 4096 {
+        bail!("--image must be between 1 and 4096");
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     with_size!(a.modulus_bits, demo_sized, (a, progress))
 }

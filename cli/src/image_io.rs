@@ -16,5 +16,5 @@ pub fn write_png(path: &Path, img: &Image) -> Result<()> {
         w.write_image_data(&img.to_rgba_bytes())
             .context("encoding PNG")?;
     }
-    crate::files::write_atomic(path, &buf, false)
+    Ok(crypt3d_protocol::fsio::write_atomic(path, &buf)?)
 }

@@ -5,7 +5,9 @@ use std::path::Path;
 use anyhow::{Result, anyhow};
 use crypt3d_format::{Layout, Limits, VolumeView};
 
-use crate::{files::Mapped, progress::Progress, with_size};
+use crypt3d_protocol::{Mapped, with_size};
+
+use crate::progress::Progress;
 
 fn deep_check<const H: usize, const L: usize, const W: usize>(
     view: &VolumeView<'_>,

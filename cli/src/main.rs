@@ -6,11 +6,9 @@
 mod bench;
 mod demo;
 mod dicom;
-mod files;
 mod image_io;
 mod input;
 mod inspect;
-mod ops;
 mod progress;
 mod verbs;
 
@@ -18,31 +16,11 @@ use std::process::ExitCode;
 
 use clap::Parser;
 
-/// Runs `$call::<H, L, W>(args)` for the key size `$bits`.
-macro_rules! with_size {
-    ($bits:expr, $($call:ident)::+, ($($arg:expr),* $(,)?)) => {
-        match $bits {
-            1024 => $($call)::+::<16, 32, 34>($($arg),*),
-            2048 => $($call)::+::<32, 64, 66>($($arg),*),
-            3072 => $($call)::+::<48, 96, 98>($($arg),*),
-            b => Err(anyhow::anyhow!("unsupported modulus size: {b} bits (use 1024, 2048 or 3072)")),
-        }
-    };
-}
-pub(crate) use with_size;
-
-/// A fresh ChaCha20 generator seeded from the operating system.
-pub(crate) fn os_rng() -> anyhow::Result<ops::Rng> {
-    use rand_core::SeedableRng;
-    let mut seed = [0u8; 32];
-    getrandom::fill(&mut seed)
-        .map_err(|e| anyhow::anyhow!("the operating system gave no randomness: {e}"))?;
-    let rng = ops::Rng::from_seed(seed);
-    zeroize::Zeroize::zeroize(&mut seed);
-    Ok(rng)
-}
-
 fn main() -> ExitCode {
+    // Temporary files in flight are removed on SIGINT/SIGTERM.
+    if let Err(e) = crypt3d_protocol::fsio::install_signal_cleanup() {
+        eprintln!("warning: {e}");
+    }
     let cli = match verbs::Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {

@@ -14,7 +14,12 @@ use crypt3d_render::{
     messages::ColourPredecryption, shepp_logan,
 };
 
-use crate::{files, image_io, input, inspect, ops, os_rng, progress::Progress, with_size};
+use crypt3d_protocol::{
+    Kma, Mapped, PendingFile, PrivateCloudDir, PublicCloudDir, UserDir, fsio, os_rng, outsourcer,
+    public::volume_file_bits, user::MAX_MESSAGE, with_size,
+};
+
+use crate::{image_io, input, inspect, progress::Progress};
 
 /// 3dcrypt: privacy-preserving volume rendering in the cloud.
 #[derive(Debug, Parser)]
@@ -23,6 +28,9 @@ pub struct Cli {
     /// Silence progress bars.
     #[arg(long, global = true)]
     pub quiet: bool,
+    /// Overwrite outputs that exist already (never an input or a key file).
+    #[arg(long, global = true)]
+    pub force: bool,
     #[command(subcommand)]
     pub cmd: Cmd,
 }
@@ -85,6 +93,10 @@ pub enum Cmd {
         /// Users (besides the owner) allowed to render it.
         #[arg(long)]
         allow: Vec<String>,
+        /// Replace a stored volume of that name (same owner only; its
+        /// access list is kept).
+        #[arg(long)]
+        replace: bool,
         /// The packed (user-encrypted) volume file.
         file: PathBuf,
     },
@@ -240,9 +252,14 @@ pub enum KmaCmd {
         /// The public cloud's directory.
         #[arg(long)]
         public: PathBuf,
-        /// The private cloud's directory.
+        /// The private cloud's directory (its copy of the user's opacity key
+        /// is deleted too).
         #[arg(long)]
         private: Option<PathBuf>,
+        /// Revoke at the public cloud only, leaving the opacity key at the
+        /// private cloud.
+        #[arg(long, conflicts_with = "private")]
+        public_only: bool,
     },
 }
 
@@ -397,14 +414,22 @@ pub fn parse_bits(s: &str) -> std::result::Result<u32, String> {
     }
 }
 
-fn read(path: &Path, what: &str) -> Result<Vec<u8>> {
-    std::fs::read(path).with_context(|| format!("{what} {} not found", path.display()))
+fn read(path: &Path, what: &'static str, limit: u64) -> Result<Vec<u8>> {
+    Ok(fsio::read_limited(path, what, limit)?)
+}
+
+/// The checks on a user-named output, before any work.
+fn output(path: &Path, force: bool, inputs: &[(&Path, &'static str)]) -> Result<()> {
+    Ok(fsio::check_output(path, force, inputs)?)
 }
 
 fn pack_sized<const H: usize, const L: usize, const W: usize>(
     a: &PackArgs,
     progress: &Progress,
 ) -> Result<()> {
+    let user = UserDir::new(&a.keys);
+    // The keys are checked (and belong to --user) before the volume is read.
+    user.load::<H, L, W>(&a.user)?;
     let (v, meta) = load_classified(&a.input, progress)?;
     let layout: Layout = a.layout.into();
     if layout == Layout::SharedE1 {
@@ -414,9 +439,19 @@ fn pack_sized<const H: usize, const L: usize, const W: usize>(
         );
     }
     let mut rng = os_rng()?;
-    ops::pack::<H, L, W>(
-        &v, &a.keys, &a.user, layout, meta, &a.out, &mut rng, progress,
-    )
+    let bar = progress.bar(v.voxels.len() as u64, "encrypting voxels");
+    outsourcer::pack::<H, L, W>(
+        &v,
+        &user,
+        &a.user,
+        layout,
+        &meta,
+        &a.out,
+        &mut rng,
+        |d, _| bar.set_position(d),
+    )?;
+    bar.finish_and_clear();
+    Ok(())
 }
 
 fn kma_init_sized<const H: usize, const L: usize, const W: usize>(
@@ -429,35 +464,51 @@ fn kma_init_sized<const H: usize, const L: usize, const W: usize>(
     } else {
         PrimeKind::Safe
     };
-    ops::kma_init::<H, L, W>(dir, kind, &mut rng)
+    Kma::init::<H, L>(dir, kind, &mut rng)?;
+    Ok(())
 }
 
 fn add_user_sized<const H: usize, const L: usize, const W: usize>(
-    dir: &Path,
+    kma: &Kma,
     user: &str,
     user_dir: &Path,
     public: &Path,
     private: Option<&Path>,
 ) -> Result<()> {
     let mut rng = os_rng()?;
-    ops::kma_add_user::<H, L, W>(dir, user, user_dir, public, private, &mut rng)
+    let private = private.map(PrivateCloudDir::new);
+    kma.add_user::<H, L, W>(
+        user,
+        &UserDir::new(user_dir),
+        &PublicCloudDir::new(public),
+        private.as_ref(),
+        &mut rng,
+    )?;
+    Ok(())
+}
+
+fn revoke_sized<const H: usize, const L: usize, const W: usize>(
+    kma: &Kma,
+    user: &str,
+    public: &Path,
+    private: Option<&Path>,
+) -> Result<()> {
+    let private = private.map(PrivateCloudDir::new);
+    kma.revoke::<W>(user, &PublicCloudDir::new(public), private.as_ref())?;
+    Ok(())
 }
 
 fn request_sized<const H: usize, const L: usize, const W: usize>(a: &RequestArgs) -> Result<()> {
     let mut rng = os_rng()?;
-    let (req, pending) = ops::request::<H, L, W>(
-        &a.keys,
+    let (req, pending) = UserDir::new(&a.keys).request::<H, L, W>(
         &a.user,
         a.view.view(),
         a.colour_predecryption.into(),
         &mut rng,
     )?;
-    files::write_atomic(&a.out, &req, false)?;
-    ops::save_pending(
-        &a.pending,
-        &pending,
-        crypt3d_core::Params::<H, L>::MODULUS_BITS,
-    )
+    fsio::write_atomic(&a.out, &req)?;
+    pending.save(&a.pending, crypt3d_core::Params::<H, L>::MODULUS_BITS)?;
+    Ok(())
 }
 
 fn decrypt_sized<const H: usize, const L: usize, const W: usize>(
@@ -467,14 +518,13 @@ fn decrypt_sized<const H: usize, const L: usize, const W: usize>(
     pixels: Option<&Path>,
     out: &Path,
 ) -> Result<()> {
-    let p = ops::load_pending(pending, crypt3d_core::Params::<H, L>::MODULUS_BITS)?;
+    let p = PendingFile::load(pending, crypt3d_core::Params::<H, L>::MODULUS_BITS)?;
     let pixels = pixels
-        .map(|p| read(p, "pre-decrypted pixels"))
+        .map(|p| read(p, "pre-decrypted pixels", MAX_MESSAGE))
         .transpose()?;
-    let img = ops::decrypt::<H, L, W>(
-        keys,
+    let img = UserDir::new(keys).decrypt::<H, L, W>(
         &p,
-        &read(input, "encrypted image")?,
+        &read(input, "encrypted image", MAX_MESSAGE)?,
         pixels.as_deref(),
         [0, 0, 0],
     )?;
@@ -486,21 +536,76 @@ fn finish_sized<const H: usize, const L: usize, const W: usize>(
     input: &Path,
     pixels_out: Option<&Path>,
     progress: impl FnMut(u64, u64),
-) -> Result<(Vec<u8>, Option<Vec<u8>>)> {
+) -> Result<crypt3d_protocol::private::Finished> {
     let mut rng = os_rng()?;
-    ops::finish::<H, L, W>(private, input, pixels_out.is_some(), &mut rng, progress)
+    Ok(PrivateCloudDir::new(private).finish::<H, L, W>(
+        input,
+        pixels_out.is_some(),
+        &mut rng,
+        progress,
+    )?)
 }
 
-fn volume_bits(path: &Path) -> Result<u32> {
-    let m = files::Mapped::open(path)?;
-    let view = crypt3d_format::VolumeView::parse(m.bytes(), &crypt3d_format::Limits::DEFAULT)
+fn store_sized<const H: usize, const L: usize, const W: usize>(
+    public: &Path,
+    volume: &str,
+    file: &Path,
+    allow: &[String],
+    replace: bool,
+    progress: &Progress,
+) -> Result<crypt3d_protocol::public::Stored> {
+    let bar = progress.bar(0, "re-encrypting");
+    let out =
+        PublicCloudDir::new(public).store::<H, L, W>(volume, file, allow, replace, |d, t| {
+            bar.set_length(t);
+            bar.set_position(d);
+        })?;
+    bar.finish_and_clear();
+    Ok(out)
+}
+
+fn render_sized<const H: usize, const L: usize, const W: usize>(
+    public: &Path,
+    volume: &str,
+    request: &[u8],
+    out: &Path,
+    progress: impl FnMut(u64, u64),
+) -> Result<u64> {
+    Ok(PublicCloudDir::new(public).render::<H, L, W>(volume, request, out, progress)?)
+}
+
+fn predecrypt_sized<const H: usize, const L: usize, const W: usize>(
+    public: &Path,
+    pixels: &[u8],
+    out: &Path,
+) -> Result<u64> {
+    Ok(PublicCloudDir::new(public).predecrypt::<H, L, W>(pixels, out)?)
+}
+
+fn message_bits(path: &Path) -> Result<u32> {
+    use std::io::Read;
+    let mut prefix = Vec::with_capacity(512);
+    fsio::open_regular(path, "message")?
+        .take(512)
+        .read_to_end(&mut prefix)
         .with_context(|| format!("reading {}", path.display()))?;
-    Ok(view.header().modulus_bits)
+    crypt3d_render::messages::peek_modulus_bits(&prefix)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
+
+fn policy_line(p: &crypt3d_render::parties::AccessPolicy) -> String {
+    let users: Vec<&str> = p.users().collect();
+    if users.is_empty() {
+        "nobody".into()
+    } else {
+        users.join(", ")
+    }
 }
 
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<ExitCode> {
     let progress = Progress::new(cli.quiet);
+    let force = cli.force;
     match cli.cmd {
         Cmd::Kma { cmd } => match cmd {
             KmaCmd::Init {
@@ -523,10 +628,11 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 public,
                 private,
             } => {
+                let kma = Kma::open(&dir)?;
                 with_size!(
-                    ops::kma_bits(&dir)?,
+                    kma.bits(),
                     add_user_sized,
-                    (&dir, &user, &user_dir, &public, private.as_deref())
+                    (&kma, &user, &user_dir, &public, private.as_deref())
                 )?;
                 println!("user {user:?} added: keys in {}", user_dir.display());
             }
@@ -535,43 +641,93 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 user,
                 public,
                 private,
+                public_only,
             } => {
+                if private.is_none() && !public_only {
+                    return Err(crypt3d_protocol::Error::RevokeNeedsPrivate.into());
+                }
+                let kma = Kma::open(&dir)?;
                 with_size!(
-                    ops::kma_bits(&dir)?,
-                    ops::kma_revoke,
-                    (&public, private.as_deref(), &user)
+                    kma.bits(),
+                    revoke_sized,
+                    (&kma, &user, &public, private.as_deref())
                 )?;
+                if public_only {
+                    eprintln!(
+                        "warning: the private cloud still holds {user:?}'s opacity key; revoke \
+                         there too with --private"
+                    );
+                }
                 println!("user {user:?} revoked");
             }
         },
         Cmd::Pack(a) => {
-            with_size!(ops::user_bits(&a.keys)?, pack_sized, (&a, &progress))?;
+            let user = UserDir::new(&a.keys);
+            output(
+                &a.out,
+                force,
+                &[
+                    (&user.keys_path(), "user's key file"),
+                    (&user.params_path(), "params file"),
+                ],
+            )?;
+            if let Some(input) = &a.input.input {
+                output(&a.out, force, &[(input, "input volume")])?;
+            }
+            with_size!(user.bits()?, pack_sized, (&a, &progress))?;
             println!("packed {}", a.out.display());
         }
         Cmd::Store {
             public,
             volume,
             allow,
+            replace,
             file,
         } => {
-            let out = with_size!(
-                volume_bits(&file)?,
-                ops::store,
-                (&public, &volume, &file, &allow, &progress)
+            let stored = with_size!(
+                volume_file_bits(&file)?,
+                store_sized,
+                (&public, &volume, &file, &allow, replace, &progress)
             )?;
-            println!("stored {}", out.display());
+            println!(
+                "{} {}; may render: {}",
+                if stored.replaced {
+                    "replaced"
+                } else {
+                    "stored"
+                },
+                stored.path.display(),
+                policy_line(&stored.policy)
+            );
         }
         Cmd::Policy {
             public,
             volume,
             allow,
             deny,
-        } => ops::set_policy(&public, &volume, &allow, &deny)?,
+        } => {
+            let p = PublicCloudDir::new(&public).set_policy(&volume, &allow, &deny)?;
+            println!("volume {volume:?} may be rendered by: {}", policy_line(&p));
+        }
         Cmd::Request(a) => {
             if a.view.extent.len() != 3 {
                 bail!("--extent needs three numbers: x,y,z");
             }
-            with_size!(ops::user_bits(&a.keys)?, request_sized, (&a))?;
+            let user = UserDir::new(&a.keys);
+            let keys = [
+                (user.keys_path(), "user's key file"),
+                (user.params_path(), "params file"),
+            ];
+            let mut inputs: Vec<(&Path, &'static str)> =
+                keys.iter().map(|(p, w)| (p.as_path(), *w)).collect();
+            output(&a.out, force, &inputs)?;
+            inputs.push((&a.out, "request output"));
+            output(&a.pending, force, &inputs)?;
+            if fsio::same_path(&a.out, &a.pending) {
+                bail!("--out and --pending name the same file; give two paths");
+            }
+            a.view.view().validate()?;
+            with_size!(user.bits()?, request_sized, (&a))?;
             println!("request written to {}", a.out.display());
         }
         Cmd::Render {
@@ -580,12 +736,23 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             request,
             out,
         } => {
-            let bits = volume_bits(&ops::volume_path(&public, &volume)?)?;
-            let request = read(&request, "request")?;
+            let cloud = PublicCloudDir::new(&public);
+            let stored = cloud.volume_path(&volume)?;
+            output(
+                &out,
+                force,
+                &[(&request, "request"), (&stored, "stored volume")],
+            )?;
+            let bits = cloud.volume_bits(&volume)?;
+            let request = read(
+                &request,
+                "request",
+                crypt3d_render::messages::MAX_REQUEST_BYTES as u64,
+            )?;
             let bar = progress.bar(0, "rendering rays");
             with_size!(
                 bits,
-                ops::render,
+                render_sized,
                 (&public, &volume, &request, &out, |d, t| {
                     bar.set_length(t);
                     bar.set_position(d);
@@ -600,9 +767,20 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             out,
             pixels_out,
         } => {
+            output(&out, force, &[(&input, "partial render")])?;
+            if let Some(p) = &pixels_out {
+                output(
+                    p,
+                    force,
+                    &[(&input, "partial render"), (&out, "image output")],
+                )?;
+                if fsio::same_path(p, &out) {
+                    bail!("--out and --pixels-out name the same file; give two paths");
+                }
+            }
             let bar = progress.bar(0, "compositing rays");
-            let (img, pixels) = with_size!(
-                ops::file_message_bits(&input)?,
+            let done = with_size!(
+                message_bits(&input)?,
                 finish_sized,
                 (&private, &input, pixels_out.as_deref(), |d, t| {
                     bar.set_length(t);
@@ -610,11 +788,11 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
                 })
             )?;
             bar.finish_and_clear();
-            files::write_atomic(&out, &img, false)?;
+            fsio::write_atomic(&out, &done.image)?;
             println!("encrypted image written to {}", out.display());
-            match (pixels, pixels_out) {
+            match (done.pixels, pixels_out) {
                 (Some(p), Some(path)) => {
-                    files::write_atomic(&path, &p, false)?;
+                    fsio::write_atomic(&path, &p)?;
                     println!(
                         "pixels for the public cloud's pre-decryption written to {}",
                         path.display()
@@ -627,13 +805,12 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             }
         }
         Cmd::Predecrypt { public, input, out } => {
-            let pixels = read(&input, "pixels")?;
+            output(&out, force, &[(&input, "pixels")])?;
+            let pixels = read(&input, "pixels", MAX_MESSAGE)?;
+            let bits = crypt3d_render::messages::peek_modulus_bits(&pixels)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
             let sp = progress.spinner("pre-decrypting pixels");
-            with_size!(
-                ops::message_bits(&pixels)?,
-                ops::predecrypt,
-                (&public, &pixels, &out)
-            )?;
+            with_size!(bits, predecrypt_sized, (&public, &pixels, &out))?;
             sp.finish_and_clear();
             println!("pre-decrypted pixels written to {}", out.display());
         }
@@ -644,8 +821,18 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             pixels,
             out,
         } => {
+            let user = UserDir::new(&keys);
+            let mut inputs: Vec<(&Path, &'static str)> =
+                vec![(&pending, "pending request"), (&input, "encrypted image")];
+            let key_files = [user.keys_path(), user.params_path()];
+            inputs.push((&key_files[0], "user's key file"));
+            inputs.push((&key_files[1], "params file"));
+            if let Some(p) = &pixels {
+                inputs.push((p, "pre-decrypted pixels"));
+            }
+            output(&out, force, &inputs)?;
             with_size!(
-                ops::user_bits(&keys)?,
+                user.bits()?,
                 decrypt_sized,
                 (&keys, &pending, &input, pixels.as_deref(), &out)
             )?;
@@ -670,7 +857,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             ) else {
                 bail!("--known-voxel needs x,y,z and --known-rgba needs r,g,b,a");
             };
-            let m = files::Mapped::open(&file)?;
+            output(&out, force, &[(&file, "volume file")])?;
+            let m = Mapped::open(&file)?;
             let view =
                 crypt3d_format::VolumeView::parse(m.bytes(), &crypt3d_format::Limits::DEFAULT)
                     .with_context(|| format!("reading {}", file.display()))?;
@@ -683,7 +871,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             }
             .map_err(|e| anyhow::anyhow!("attack failed on {}: {e}", file.display()))?;
             sp.finish_and_clear();
-            files::write_atomic(&out, &raw, false)?;
+            fsio::write_atomic(&out, &raw)?;
             println!(
                 "recovered {} voxels of V' into {}",
                 raw.len() / 4,

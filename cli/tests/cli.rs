@@ -277,7 +277,8 @@ fn parties_verbs_end_to_end_then_revocation() {
     ]);
     assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
 
-    // Wrong key: alice cannot decrypt bob's image with bob's pending state.
+    // Wrong key: alice's key file cannot stand in for bob's with bob's
+    // pending state (the key file names its user).
     let err = fails(&[
         "decrypt",
         "--keys",
@@ -289,8 +290,10 @@ fn parties_verbs_end_to_end_then_revocation() {
         "--out",
         s(&w.p("x.png")),
     ]);
-    assert!(err.contains("wrong key for this image"), "{err}");
-    assert_eq!(err.matches("decryption failed").count(), 1, "{err}");
+    assert!(
+        err.contains("holds the keys of user \"alice\", not \"bob\""),
+        "{err}"
+    );
 
     // Revoke bob: his next request is refused by the public cloud, with a clear message.
     ok(&[
@@ -319,17 +322,26 @@ fn parties_verbs_end_to_end_then_revocation() {
         s(&w.p("b3.image")),
     ]);
     assert!(err.contains("no opacity key"), "{err}");
-    // A user not in the policy is refused too.
-    let err = fails(&[
-        "kma",
-        "revoke",
-        "--dir",
-        s(&w.p("kma")),
-        "--user",
-        "bob",
-        "--public",
-        s(&w.p("public")),
-    ]);
+    // Revoking at the public cloud alone is refused unless asked for.
+    let (kma_dir, public_dir) = (w.p("kma"), w.p("public"));
+    let revoke_public = |extra: &[&str]| {
+        let mut args = vec![
+            "kma",
+            "revoke",
+            "--dir",
+            s(&kma_dir),
+            "--user",
+            "bob",
+            "--public",
+            s(&public_dir),
+        ];
+        args.extend_from_slice(extra);
+        fails(&args)
+    };
+    let err = revoke_public(&[]);
+    assert!(err.contains("give --private DIR"), "{err}");
+    // A second revocation says the user is revoked already.
+    let err = revoke_public(&["--public-only"]);
     assert!(err.contains("revoked"), "{err}");
 }
 
@@ -514,6 +526,7 @@ fn killed_pack_and_store_leave_no_complete_looking_output() {
         let mut child = bin()
             .args([
                 "--quiet",
+                "--force",
                 "pack",
                 "--phantom",
                 "40",
@@ -582,6 +595,7 @@ fn killed_pack_and_store_leave_no_complete_looking_output() {
             s(&w.p("public")),
             "--volume",
             "head",
+            "--replace",
             s(&big),
         ])
         .spawn()

@@ -61,7 +61,7 @@ fn stages<const H: usize, const L: usize, const W: usize>(
         height: side,
         step: 1.0,
     };
-    let me = ImageUser::new("alice", alice);
+    let me = ImageUser::new("alice", &alice.colour, alice.opacity.fingerprint());
     let (req, pending) = me.request_with(view, mode, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
     let samples: u64 = pr.head.ray_lengths.iter().map(|l| u64::from(*l)).sum();

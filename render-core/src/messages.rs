@@ -277,6 +277,47 @@ pub trait Message: Serialize + DeserializeOwned {
     }
 }
 
+/// Slot width of the packed colour plaintext, which the outsourcer packs
+/// with and the image user unpacks with. Both ends use this constant;
+/// messages do not carry it yet.
+pub const SLOT_BITS: u32 = 64;
+
+/// The modulus size of a partial render, encrypted image or pixel message,
+/// read from its first bytes (magic, version, then the `user, request_id,
+/// modulus_bits` every one of them starts with), without decoding the
+/// rest: a caller picks the key size before decoding and validating the
+/// whole message.
+pub fn peek_modulus_bits(bytes: &[u8]) -> Result<u32> {
+    #[derive(serde::Deserialize)]
+    struct Prefix {
+        _user: String,
+        _request_id: [u8; 16],
+        modulus_bits: u32,
+    }
+    let known = bytes.len() > 6
+        && [
+            PartialRender::MAGIC,
+            EncryptedImage::MAGIC,
+            PixelPredecryptionRequest::MAGIC,
+            PredecryptedPixels::MAGIC,
+        ]
+        .contains(&[bytes[0], bytes[1], bytes[2], bytes[3]]);
+    if !known {
+        return Err(Error::Message(
+            "not a partial render, encrypted image or pixel message".into(),
+        ));
+    }
+    let version = u16::from_le_bytes([bytes[4], bytes[5]]);
+    if version != MESSAGE_VERSION {
+        return Err(Error::Message(format!(
+            "message version {version}; this build reads version {MESSAGE_VERSION}"
+        )));
+    }
+    let (p, _): (Prefix, _) = postcard::take_from_bytes(&bytes[6..])
+        .map_err(|_| Error::Message("malformed message header".into()))?;
+    Ok(p.modulus_bits)
+}
+
 fn element_bytes(modulus_bits: u32) -> Result<usize> {
     match modulus_bits {
         1024 | 2048 | 3072 => Ok((modulus_bits / 4) as usize),

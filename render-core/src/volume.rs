@@ -84,10 +84,10 @@ impl ScalarVolume {
                 "spacing must be finite and positive".into(),
             ));
         }
-        if let ScalarData::F32(v) = &data {
-            if v.iter().any(|x| !x.is_finite()) {
-                return Err(Error::InvalidVolume("non-finite f32 voxel value".into()));
-            }
+        if let ScalarData::F32(v) = &data
+            && v.iter().any(|x| !x.is_finite())
+        {
+            return Err(Error::InvalidVolume("non-finite f32 voxel value".into()));
         }
         Ok(Self {
             dims,

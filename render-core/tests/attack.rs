@@ -117,7 +117,7 @@ fn private_cloud_recovers_every_colour_sample_in_the_shared_layout() {
         step: 1.0,
     };
     let mut rng = ChaCha20Rng::seed_from_u64(12);
-    let me = ImageUser::new("alice", &s.alice);
+    let me = ImageUser::new("alice", &s.alice.colour, s.alice.opacity.fingerprint());
     let (req, pending) = me.request(view, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
     let mut private = PrivateCloud::new();

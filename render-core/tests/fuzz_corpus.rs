@@ -51,7 +51,7 @@ fn seed_messages() -> Vec<Vec<u8>> {
         height: 2,
         step: 1.0,
     };
-    let me = ImageUser::new("alice", alice);
+    let me = ImageUser::new("alice", &alice.colour, alice.opacity.fingerprint());
     let (req, _) = me
         .request_with(view, ColourPredecryption::PerPixel, &mut rng)
         .unwrap();

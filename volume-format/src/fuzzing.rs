@@ -7,12 +7,12 @@ use crate::{Header, Layout, Limits, Stage, VolumeEncoder, VolumeView, parse_head
 /// Header parsing under small limits; a header that parses re-encodes and
 /// parses back to itself.
 pub fn header(data: &[u8]) {
-    if let Ok((pre, h)) = parse_header(data, &Limits::SMALL) {
-        if pre.minor == crate::MINOR {
-            let again = h.encode().expect("a parsed header re-encodes");
-            let (_, h2) = parse_header(&again, &Limits::SMALL).expect("re-encoded header parses");
-            assert_eq!(h, h2);
-        }
+    if let Ok((pre, h)) = parse_header(data, &Limits::SMALL)
+        && pre.minor == crate::MINOR
+    {
+        let again = h.encode().expect("a parsed header re-encodes");
+        let (_, h2) = parse_header(&again, &Limits::SMALL).expect("re-encoded header parses");
+        assert_eq!(h, h2);
     }
 }
 

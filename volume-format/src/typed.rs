@@ -254,7 +254,7 @@ pub fn decode_records<const H: usize, const L: usize>(
     let eb = Element::<L>::BYTES;
     let per = layout.elements_per_record();
     let rb = per * eb;
-    if data.len() % rb != 0 {
+    if !data.len().is_multiple_of(rb) {
         return Err(Error::RecordSize {
             expected: rb,
             found: data.len() % rb,

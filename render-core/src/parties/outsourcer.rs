@@ -3,8 +3,8 @@
 use std::path::Path;
 
 use crypt3d_core::{
-    Element, FixedPoint, FreshEncryptor, Packing, ParamsBundle, SharedEncryptor, UserKeyBundle,
-    crypto_bigint::Uint,
+    Element, EncryptionKeyBundle, FixedPoint, FreshEncryptor, Packing, ParamsBundle,
+    SharedEncryptor, crypto_bigint::Uint,
 };
 use crypt3d_format::{Header, Layout, Stage, VolumeWriter, VoxelCiphertexts};
 use rand_core::{CryptoRng, Rng, SeedableRng};
@@ -19,7 +19,8 @@ pub fn sample_e1_exponent(fp: &FixedPoint) -> (u64, u32) {
     (1u64 << bits, bits + 1)
 }
 
-/// Encrypts V′ under the owner's user-side keys and writes a
+/// Encrypts V′ under the owner's encryption keys `g^{x_{i1}}` (the public
+/// halves of its user-side keys: an outsourcer needs no secret share) and writes a
 /// user-encrypted volume file: colour packed in one plaintext
 /// (`C̃_R + C̃_G·2^w + C̃_B·2^{2w}`), opacity in its own.
 ///
@@ -30,10 +31,10 @@ pub fn sample_e1_exponent(fp: &FixedPoint) -> (u64, u32) {
 /// encryption work). `progress(done, total)` is called every 4096 voxels.
 /// Encryption runs in parallel over voxels (feature `parallel`).
 #[allow(clippy::too_many_arguments)]
-pub fn encrypt_volume<const H: usize, const L: usize, const W: usize, R: CryptoRng>(
+pub fn encrypt_volume<const H: usize, const L: usize, R: CryptoRng>(
     v: &Classified,
     params: &ParamsBundle<H, L>,
-    keys: &UserKeyBundle<W>,
+    keys: &EncryptionKeyBundle<L>,
     owner: &str,
     metadata: &[(String, String)],
     layout: Layout,
@@ -52,8 +53,8 @@ pub fn encrypt_volume<const H: usize, const L: usize, const W: usize, R: CryptoR
     }
     let shared = match layout {
         Layout::SharedE1 => Some((
-            SharedEncryptor::new(&params.colour, &keys.colour, rng)?,
-            SharedEncryptor::new(&params.opacity, &keys.opacity, rng)?,
+            SharedEncryptor::from_encryption_key(&params.colour, &keys.colour, rng)?,
+            SharedEncryptor::from_encryption_key(&params.opacity, &keys.opacity, rng)?,
         )),
         Layout::PerVoxelE1 => None,
     };
@@ -62,8 +63,8 @@ pub fn encrypt_volume<const H: usize, const L: usize, const W: usize, R: CryptoR
     let fresh = match layout {
         Layout::SharedE1 => None,
         Layout::PerVoxelE1 => Some((
-            FreshEncryptor::new(&params.colour, &keys.colour)?,
-            FreshEncryptor::new(&params.opacity, &keys.opacity)?,
+            FreshEncryptor::from_encryption_key(&params.colour, &keys.colour)?,
+            FreshEncryptor::from_encryption_key(&params.opacity, &keys.opacity)?,
         )),
     };
     let e1s: Option<[Element<L>; 2]> = shared.as_ref().map(|(c, o)| [*c.e1(), *o.e1()]);

@@ -1,6 +1,6 @@
 //! Image User: asks for a view, decrypts the final colours, un-permutes.
 
-use crypt3d_core::{Ciphertext, Fingerprint, Packing, Params, UserKeyBundle};
+use crypt3d_core::{Ciphertext, Element, Fingerprint, Packing, Params, UserKey};
 use rand_core::CryptoRng;
 
 use super::element;
@@ -10,12 +10,15 @@ use crate::{
     permutation::{PermutationSeed, permutation},
 };
 
-/// An image user: id and colour user-side key (the opacity key went to the
-/// private cloud; the user keeps its copy only to hand over).
+/// An image user: id and colour user-side key. It holds no opacity key:
+/// that share lives only at the private cloud (with it, a user could
+/// decrypt every opacity sample of its own partial render, V′ along every
+/// ray); the request names the opacity params by fingerprint only.
 #[derive(Debug)]
 pub struct ImageUser<'k, const W: usize> {
     id: String,
-    keys: &'k UserKeyBundle<W>,
+    colour: &'k UserKey<W>,
+    opacity_params: Fingerprint,
 }
 
 /// What the user keeps between sending a request and decrypting its image.
@@ -30,11 +33,13 @@ pub struct PendingRequest {
 }
 
 impl<'k, const W: usize> ImageUser<'k, W> {
-    /// A user with its keys.
-    pub fn new(id: &str, keys: &'k UserKeyBundle<W>) -> Self {
+    /// A user with its colour key and the fingerprint of the opacity
+    /// params its enrolment belongs to.
+    pub fn new(id: &str, colour: &'k UserKey<W>, opacity_params: Fingerprint) -> Self {
         Self {
             id: id.into(),
-            keys,
+            colour,
+            opacity_params,
         }
     }
 
@@ -60,10 +65,7 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         let seed = PermutationSeed::random(rng);
         let mut request_id = [0u8; 16];
         rng.fill_bytes(&mut request_id);
-        let fingerprints: [Fingerprint; 2] = [
-            self.keys.colour.fingerprint(),
-            self.keys.opacity.fingerprint(),
-        ];
+        let fingerprints: [Fingerprint; 2] = [self.colour.fingerprint(), self.opacity_params];
         Ok((
             RenderRequest {
                 user: self.id.clone(),
@@ -109,7 +111,7 @@ impl<'k, const W: usize> ImageUser<'k, W> {
             ));
         }
         let pc = Params::<H, L>::from_bytes(&img.colour_params)?;
-        if self.keys.colour.fingerprint() != pc.fingerprint() {
+        if self.colour.fingerprint() != pc.fingerprint() {
             return Err(Error::Mismatch(
                 "the colour key does not belong to this image",
             ));
@@ -128,10 +130,7 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         let shared = match img.layout {
             MessageLayout::SharedE1 => {
                 let e1 = element(&pc, &img.sample_e1, "colour sample e1")?;
-                Some(
-                    pc.decryption_factor(&e1, &self.keys.colour)?
-                        .power_table(kbits),
-                )
+                Some(pc.decryption_factor(&e1, self.colour)?.power_table(kbits))
             }
             MessageLayout::PerVoxelE1 => None,
         };
@@ -150,7 +149,15 @@ impl<'k, const W: usize> ImageUser<'k, W> {
                         element(&pc, &bytes[..eb], "pixel")?,
                         element(&pc, &bytes[eb..], "pixel")?,
                     );
-                    pc.decrypt(&ct, &self.keys.colour)?
+                    // A ray without samples composites to the empty
+                    // product (1, 1), the encryption of 0 that the
+                    // homomorphism gives anyone (c^0): it involves no key.
+                    // Every other e1 ≡ ±1 (mod n) is refused by `decrypt`.
+                    if ct == Ciphertext::new(Element::ONE, Element::ONE) {
+                        crypt3d_core::crypto_bigint::Uint::ZERO
+                    } else {
+                        pc.decrypt(&ct, self.colour)?
+                    }
                 }
             };
             let slots = packing.unpack(&p)?;

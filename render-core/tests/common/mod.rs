@@ -84,7 +84,7 @@ pub fn encrypt_file<const H: usize, const L: usize, const W: usize, R: CryptoRng
     encrypt_volume(
         v,
         params,
-        keys,
+        &keys.encryption_keys(params).unwrap(),
         "alice",
         &[],
         layout,

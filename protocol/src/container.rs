@@ -1,0 +1,230 @@
+//! The `3DCKEY` container of every key and state file (KEYS.md):
+//! `"3DCKEY" ‖ version u16 LE ‖ kind u8 ‖ modulus_bits u16 LE ‖ postcard body`.
+
+use std::path::Path;
+
+use serde::{Serialize, de::DeserializeOwned};
+
+use crate::{Error, Result, fsio};
+
+/// What a container holds, and how its file is protected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Kind {
+    /// Public params of both instances.
+    Params,
+    /// The KMA's master secrets.
+    MasterSecret,
+    /// A user's keys: its id, colour user-side key and encryption keys.
+    UserKeys,
+    /// The public cloud's key store.
+    KeyStore,
+    /// The private cloud's opacity keys.
+    OpacityKeys,
+    /// A volume's access policy.
+    Policy,
+    /// An image user's pending request (holds the permutation seed).
+    Pending,
+    /// The colour instance's master public keys, at the private cloud.
+    ColourPublicKey,
+    /// The public cloud's record of a per-pixel render awaiting its
+    /// pixels' pre-decryption (holds the request, permutation seed included).
+    RenderRecord,
+}
+
+/// Protection of a kind's files.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Protection {
+    /// Refused when group or others can read or write it.
+    Secret,
+    /// Refused when group or others can write it (others could plant keys
+    /// or grant access).
+    Integrity,
+}
+
+impl Kind {
+    const ALL: [Kind; 9] = [
+        Kind::Params,
+        Kind::MasterSecret,
+        Kind::UserKeys,
+        Kind::KeyStore,
+        Kind::OpacityKeys,
+        Kind::Policy,
+        Kind::Pending,
+        Kind::ColourPublicKey,
+        Kind::RenderRecord,
+    ];
+
+    /// The kind's byte in the container.
+    pub fn code(self) -> u8 {
+        match self {
+            Kind::Params => 1,
+            Kind::MasterSecret => 2,
+            Kind::UserKeys => 3,
+            Kind::KeyStore => 4,
+            Kind::OpacityKeys => 5,
+            Kind::Policy => 6,
+            Kind::Pending => 7,
+            Kind::ColourPublicKey => 8,
+            Kind::RenderRecord => 9,
+        }
+    }
+
+    /// The kind in words.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::Params => "public params",
+            Kind::MasterSecret => "master secret",
+            Kind::UserKeys => "user keys",
+            Kind::KeyStore => "key store",
+            Kind::OpacityKeys => "opacity keys",
+            Kind::Policy => "access policy",
+            Kind::Pending => "pending request",
+            Kind::ColourPublicKey => "colour public key",
+            Kind::RenderRecord => "render record",
+        }
+    }
+
+    fn protection(self) -> Protection {
+        match self {
+            Kind::Params | Kind::Policy | Kind::ColourPublicKey => Protection::Integrity,
+            _ => Protection::Secret,
+        }
+    }
+
+    /// Whether files of this kind hold secrets.
+    pub fn secret(self) -> bool {
+        self.protection() == Protection::Secret
+    }
+}
+
+/// The container magic.
+pub const MAGIC: &[u8; 6] = b"3DCKEY";
+/// The container version this build writes and reads (2: user key files
+/// name their user and hold the colour key and encryption keys only).
+pub const VERSION: u16 = 2;
+/// Bytes before the body.
+pub const PREFIX: usize = 11;
+/// Largest container accepted (key stores of many users stay far below).
+pub const MAX_CONTAINER: u64 = 256 << 20;
+
+/// Encodes a container.
+pub fn encode<T: Serialize>(kind: Kind, modulus_bits: u32, value: &T) -> Result<Vec<u8>> {
+    let bits = u16::try_from(modulus_bits)
+        .map_err(|_| Error::UnsupportedModulus { bits: modulus_bits })?;
+    let mut out = Vec::new();
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&VERSION.to_le_bytes());
+    out.push(kind.code());
+    out.extend_from_slice(&bits.to_le_bytes());
+    postcard::to_io(value, &mut out).map_err(|_| Error::Corrupted {
+        path: "(encoding)".into(),
+        what: kind.name(),
+    })?;
+    Ok(out)
+}
+
+/// Writes a container atomically, owner-only.
+pub fn save<T: Serialize>(path: &Path, kind: Kind, modulus_bits: u32, value: &T) -> Result<()> {
+    let mut out = encode(kind, modulus_bits, value)?;
+    let r = fsio::write_atomic(path, &out);
+    zeroize::Zeroize::zeroize(&mut out);
+    r
+}
+
+/// Reads the modulus size of a container.
+pub fn peek_bits(path: &Path, kind: Kind) -> Result<u32> {
+    let mut bytes = read_container(path, kind)?;
+    let bits = u32::from(u16::from_le_bytes([bytes[9], bytes[10]]));
+    zeroize::Zeroize::zeroize(&mut bytes);
+    Ok(bits)
+}
+
+fn read_container(path: &Path, kind: Kind) -> Result<Vec<u8>> {
+    let mut bytes = fsio::read_limited(path, kind.name(), MAX_CONTAINER)?;
+    // What the file is comes first: a file that is not of this kind gets
+    // that answer, not a permission hint.
+    let checked = check_prefix(path, kind, &bytes).and_then(|()| match kind.protection() {
+        Protection::Secret => fsio::check_owner_only(path),
+        Protection::Integrity => fsio::check_not_writable_by_others(path),
+    });
+    if let Err(e) = checked {
+        zeroize::Zeroize::zeroize(&mut bytes);
+        return Err(e);
+    }
+    Ok(bytes)
+}
+
+/// Checks magic, version and kind of a container's bytes.
+pub fn check_prefix(path: &Path, kind: Kind, bytes: &[u8]) -> Result<()> {
+    let wrong = |found: String| Error::WrongFile {
+        path: path.to_path_buf(),
+        wanted: kind.name(),
+        found,
+    };
+    if bytes.len() < PREFIX || &bytes[..6] != MAGIC {
+        return Err(wrong("not a 3dcrypt key file".into()));
+    }
+    let version = u16::from_le_bytes([bytes[6], bytes[7]]);
+    if version != VERSION {
+        return Err(Error::Version {
+            path: path.to_path_buf(),
+            version,
+        });
+    }
+    if bytes[8] != kind.code() {
+        let found = Kind::ALL.iter().find(|k| k.code() == bytes[8]).map_or_else(
+            || format!("a key file of unknown kind {}", bytes[8]),
+            |k| format!("a {} file", k.name()),
+        );
+        return Err(wrong(found));
+    }
+    Ok(())
+}
+
+/// Decodes a container's bytes, checking prefix and modulus size.
+pub fn decode<T: DeserializeOwned>(
+    path: &Path,
+    kind: Kind,
+    modulus_bits: u32,
+    bytes: &[u8],
+) -> Result<T> {
+    check_prefix(path, kind, bytes)?;
+    let bits = u32::from(u16::from_le_bytes([bytes[9], bytes[10]]));
+    if bits != modulus_bits {
+        return Err(Error::ModulusMismatch {
+            path: path.to_path_buf(),
+            found: bits,
+            expected: modulus_bits,
+        });
+    }
+    let corrupted = || Error::Corrupted {
+        path: path.to_path_buf(),
+        what: kind.name(),
+    };
+    let (value, rest) = postcard::take_from_bytes(&bytes[PREFIX..]).map_err(|_| corrupted())?;
+    if !rest.is_empty() {
+        return Err(corrupted());
+    }
+    Ok(value)
+}
+
+/// Reads a container, checking permissions, kind, version and modulus size.
+pub fn load<T: DeserializeOwned>(path: &Path, kind: Kind, modulus_bits: u32) -> Result<T> {
+    let mut bytes = read_container(path, kind)?;
+    let value = decode(path, kind, modulus_bits, &bytes);
+    zeroize::Zeroize::zeroize(&mut bytes);
+    value
+}
+
+/// [`load`], or `None` when the file does not exist.
+pub fn load_optional<T: DeserializeOwned>(
+    path: &Path,
+    kind: Kind,
+    modulus_bits: u32,
+) -> Result<Option<T>> {
+    match std::fs::symlink_metadata(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        _ => load(path, kind, modulus_bits).map(Some),
+    }
+}

@@ -1,0 +1,235 @@
+//! Key Management Authority: params, master secrets, enrolment and
+//! revocation. Its directory holds `params.3dk` and `master.3dk`.
+
+use std::path::{Path, PathBuf};
+
+use crypt3d_core::{
+    MasterPublicKey, MasterSecretBundle, Params, ParamsBundle, PrimeKind, ServerKeyBundle, UserKey,
+    UserKeyBundle,
+};
+
+use crate::{
+    Error, Result, Rng,
+    container::{self, Kind},
+    fsio::{self, DirLock, StagedDir},
+    names::check_name,
+    private::PrivateCloudDir,
+    public::PublicCloudDir,
+    user::{UserDir, UserKeys},
+};
+
+/// What the private cloud receives for one image user: its opacity
+/// user-side key, and the colour instance's master public key (for
+/// per-pixel colour pre-decryption).
+#[derive(Debug)]
+pub struct PrivateShare<const L: usize, const W: usize> {
+    /// The user's opacity user-side key `x_{i1}^A`.
+    pub opacity: UserKey<W>,
+    /// `h = g^x` of the colour instance.
+    pub colour_public: MasterPublicKey<L>,
+}
+
+/// One enrolment: per party, exactly what that party receives.
+#[derive(Debug)]
+pub struct Enrolment<const H: usize, const L: usize, const W: usize> {
+    /// The public params (everyone's).
+    pub params: ParamsBundle<H, L>,
+    /// For the user: id, colour user-side key, encryption keys.
+    pub user: UserKeys<L, W>,
+    /// For the public cloud's Key Store: the server-side keys.
+    pub public_cloud: ServerKeyBundle<W>,
+    /// For the private cloud.
+    pub private_cloud: PrivateShare<L, W>,
+}
+
+/// A KMA directory.
+#[derive(Debug, Clone)]
+pub struct Kma {
+    dir: PathBuf,
+    bits: u32,
+}
+
+impl Kma {
+    fn params_path(dir: &Path) -> PathBuf {
+        dir.join("params.3dk")
+    }
+
+    fn master_path(dir: &Path) -> PathBuf {
+        dir.join("master.3dk")
+    }
+
+    /// `Init` for both instances: generates params and master secrets into
+    /// a new directory `dir` (which must not exist, or be empty). The
+    /// directory is built under a temporary name and renamed into place, so
+    /// a failure or a signal leaves nothing half-made.
+    pub fn init<const H: usize, const L: usize>(
+        dir: &Path,
+        kind: PrimeKind,
+        rng: &mut Rng,
+    ) -> Result<Self> {
+        if std::fs::read_dir(dir).is_ok_and(|mut d| d.next().is_some()) {
+            return Err(Error::AlreadyInitialised {
+                dir: dir.to_path_buf(),
+            });
+        }
+        if let Some(parent) = dir.parent().filter(|d| !d.as_os_str().is_empty()) {
+            fsio::ensure_private_dir(parent).or_else(|e| match e {
+                // An existing shared parent (a home or /tmp) is fine:
+                // the KMA directory itself is owner-only.
+                Error::WritableByOthers { .. } => Ok(()),
+                e => Err(e),
+            })?;
+        }
+        let staged = StagedDir::new(dir)?;
+        let params = ParamsBundle::<H, L>::generate(rng, kind);
+        let master = MasterSecretBundle::generate(&params, rng);
+        let bits = Params::<H, L>::MODULUS_BITS;
+        container::save(&Self::params_path(&staged.tmp), Kind::Params, bits, &params)?;
+        container::save(
+            &Self::master_path(&staged.tmp),
+            Kind::MasterSecret,
+            bits,
+            &master,
+        )?;
+        staged.commit(dir)?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            bits,
+        })
+    }
+
+    /// Opens an initialised KMA directory.
+    pub fn open(dir: &Path) -> Result<Self> {
+        let bits = container::peek_bits(&Self::params_path(dir), Kind::Params)?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            bits,
+        })
+    }
+
+    /// Bits of n.
+    pub fn bits(&self) -> u32 {
+        self.bits
+    }
+
+    /// The directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The public params.
+    pub fn params<const H: usize, const L: usize>(&self) -> Result<ParamsBundle<H, L>> {
+        container::load(
+            &Self::params_path(&self.dir),
+            Kind::Params,
+            Params::<H, L>::MODULUS_BITS,
+        )
+    }
+
+    /// `KeyGen` for both instances: a fresh split for `user`, sorted by the
+    /// party that receives each part. Writes nothing.
+    pub fn enrol<const H: usize, const L: usize, const W: usize>(
+        &self,
+        user: &str,
+        rng: &mut Rng,
+    ) -> Result<Enrolment<H, L, W>> {
+        check_name(user, "user id")?;
+        let bits = Params::<H, L>::MODULUS_BITS;
+        let params: ParamsBundle<H, L> = self.params()?;
+        let master: MasterSecretBundle<L> =
+            container::load(&Self::master_path(&self.dir), Kind::MasterSecret, bits)?;
+        let (uk, sk): (UserKeyBundle<W>, ServerKeyBundle<W>) = master.split(&params, rng)?;
+        let encryption = uk.encryption_keys(&params)?;
+        let colour_public = master.colour.public_key(&params.colour)?;
+        let UserKeyBundle { colour, opacity } = uk;
+        let user = UserKeys::new(user, colour, encryption, &params)?;
+        Ok(Enrolment {
+            params,
+            user,
+            public_cloud: sk,
+            private_cloud: PrivateShare {
+                opacity,
+                colour_public,
+            },
+        })
+    }
+
+    /// `add-user`: enrols `user` and delivers each part: the user's keys
+    /// to `user_dir`, the server-side keys to the public cloud's Key
+    /// Store and (for an image user) the opacity key and colour master
+    /// public key to the private cloud. Runs under the locks of the KMA and
+    /// both clouds (in that order), checks that the user is new everywhere
+    /// before writing anything, and undoes its writes if a later one fails.
+    pub fn add_user<const H: usize, const L: usize, const W: usize>(
+        &self,
+        user: &str,
+        user_dir: &UserDir,
+        public: &PublicCloudDir,
+        private: Option<&PrivateCloudDir>,
+        rng: &mut Rng,
+    ) -> Result<()> {
+        check_name(user, "user id")?;
+        let _kma = DirLock::exclusive(&self.dir)?;
+        let _pub = public.lock()?;
+        let _priv = private.map(PrivateCloudDir::lock).transpose()?;
+        if user_dir.has_keys() {
+            return Err(Error::AlreadyEnrolled {
+                user: user.into(),
+                at: "the user directory holds a key file",
+            });
+        }
+        let mut store = public.load_keystore::<W>(self.bits)?;
+        if store.is_active(user) {
+            return Err(Error::AlreadyEnrolled {
+                user: user.into(),
+                at: "the public cloud holds their server-side keys",
+            });
+        }
+        if let Some(p) = private
+            && p.has_user::<W>(user, self.bits)?
+        {
+            return Err(Error::AlreadyEnrolled {
+                user: user.into(),
+                at: "the private cloud holds their opacity key",
+            });
+        }
+        let e = self.enrol::<H, L, W>(user, rng)?;
+        user_dir.deliver(&e.params, &e.user)?;
+        store.insert(user, e.public_cloud)?;
+        if let Err(err) = public.save_keystore(&store, self.bits) {
+            user_dir.remove();
+            return Err(err);
+        }
+        if let Some(p) = private
+            && let Err(err) = p.enrol(user, e.private_cloud, self.bits)
+        {
+            let _ = store.revoke(user);
+            let _ = public.save_keystore(&store, self.bits);
+            user_dir.remove();
+            return Err(err);
+        }
+        Ok(())
+    }
+
+    /// `Revoke(i)`: deletes the user's server-side keys at the public cloud
+    /// and (given `private`) its opacity key at the private cloud. Nothing
+    /// is re-encrypted. Under the KMA's and both clouds' locks.
+    pub fn revoke<const W: usize>(
+        &self,
+        user: &str,
+        public: &PublicCloudDir,
+        private: Option<&PrivateCloudDir>,
+    ) -> Result<()> {
+        check_name(user, "user id")?;
+        let _kma = DirLock::exclusive(&self.dir)?;
+        let _pub = public.lock()?;
+        let _priv = private.map(PrivateCloudDir::lock).transpose()?;
+        let mut store = public.load_keystore::<W>(self.bits)?;
+        store.revoke(user)?;
+        public.save_keystore(&store, self.bits)?;
+        if let Some(p) = private {
+            p.remove::<W>(user, self.bits)?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,175 @@
+//! Private Cloud Server directory: the image users' opacity keys
+//! (`opacity-keys.3dk`) and the colour master public keys
+//! (`colour-public.3dk`). Changes run under the directory's lock.
+
+use std::{
+    collections::BTreeMap,
+    path::{Path, PathBuf},
+};
+
+use crypt3d_core::{MasterPublicKey, UserKey};
+use crypt3d_render::{
+    messages::{ColourPredecryption, Message, PartialRenderReader},
+    parties::PrivateCloud,
+};
+
+use crate::{
+    Error, Result, Rng,
+    container::{self, Kind},
+    fsio::{self, DirLock},
+    kma::PrivateShare,
+};
+
+/// Largest partial-render head accepted (a head holds one length per ray:
+/// at most 3 bytes each for the largest image, 8192² rays).
+pub const MAX_HEAD: u64 = 256 << 20;
+
+/// A private cloud's directory.
+#[derive(Debug, Clone)]
+pub struct PrivateCloudDir {
+    dir: PathBuf,
+}
+
+/// What `finish` produced.
+#[derive(Debug)]
+pub struct Finished {
+    /// The encrypted image, for the user.
+    pub image: Vec<u8>,
+    /// Per-pixel colour pre-decryption: the pixels, for the public cloud.
+    pub pixels: Option<Vec<u8>>,
+}
+
+impl PrivateCloudDir {
+    /// The private cloud at `dir` (created owner-only when first written).
+    pub fn new(dir: &Path) -> Self {
+        Self {
+            dir: dir.to_path_buf(),
+        }
+    }
+
+    /// The directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Takes the directory's lock (creating the directory if needed).
+    pub fn lock(&self) -> Result<DirLock> {
+        fsio::ensure_private_dir(&self.dir)?;
+        DirLock::exclusive(&self.dir)
+    }
+
+    fn keys_path(&self) -> PathBuf {
+        self.dir.join("opacity-keys.3dk")
+    }
+
+    fn colour_public_path(&self) -> PathBuf {
+        self.dir.join("colour-public.3dk")
+    }
+
+    fn load_keys<const W: usize>(&self, bits: u32) -> Result<BTreeMap<String, UserKey<W>>> {
+        Ok(
+            container::load_optional(&self.keys_path(), Kind::OpacityKeys, bits)?
+                .unwrap_or_default(),
+        )
+    }
+
+    fn load_colour_public<const L: usize>(&self, bits: u32) -> Result<Vec<MasterPublicKey<L>>> {
+        Ok(
+            container::load_optional(&self.colour_public_path(), Kind::ColourPublicKey, bits)?
+                .unwrap_or_default(),
+        )
+    }
+
+    /// Whether the cloud holds an opacity key for `user`.
+    pub fn has_user<const W: usize>(&self, user: &str, bits: u32) -> Result<bool> {
+        Ok(self.load_keys::<W>(bits)?.contains_key(user))
+    }
+
+    /// Stores what the KMA hands the private cloud for `user` (callers hold
+    /// the lock).
+    pub(crate) fn enrol<const L: usize, const W: usize>(
+        &self,
+        user: &str,
+        share: PrivateShare<L, W>,
+        bits: u32,
+    ) -> Result<()> {
+        let mut keys = self.load_keys::<W>(bits)?;
+        keys.insert(user.to_string(), share.opacity);
+        container::save(&self.keys_path(), Kind::OpacityKeys, bits, &keys)?;
+        let mut pks = self.load_colour_public::<L>(bits)?;
+        if !pks.contains(&share.colour_public) {
+            pks.push(share.colour_public);
+            container::save(
+                &self.colour_public_path(),
+                Kind::ColourPublicKey,
+                bits,
+                &pks,
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Deletes `user`'s opacity key (revocation; callers hold the lock).
+    pub(crate) fn remove<const W: usize>(&self, user: &str, bits: u32) -> Result<()> {
+        let mut keys = self.load_keys::<W>(bits)?;
+        if keys.remove(user).is_some() {
+            container::save(&self.keys_path(), Kind::OpacityKeys, bits, &keys)?;
+        }
+        Ok(())
+    }
+
+    /// `finish` (Rendering Finisher): a partial render (read from `partial`
+    /// ray batch by ray batch, never whole in memory) → the encrypted image
+    /// (for the user) and, with per-pixel colour pre-decryption, the pixels
+    /// (for the public cloud). `pixels_wanted` says whether the caller has
+    /// somewhere to put the pixels: a per-pixel render without it is
+    /// refused before any work. `progress(done, total)` counts rays.
+    pub fn finish<const H: usize, const L: usize, const W: usize>(
+        &self,
+        partial: &Path,
+        pixels_wanted: bool,
+        rng: &mut Rng,
+        progress: impl FnMut(u64, u64),
+    ) -> Result<Finished> {
+        let f = fsio::open_regular(partial, "partial render")?;
+        let reader =
+            PartialRenderReader::new(std::io::BufReader::with_capacity(1 << 20, f), MAX_HEAD)?;
+        let per_pixel = reader.head().colour_predecryption == ColourPredecryption::PerPixel;
+        if per_pixel && !pixels_wanted {
+            return Err(Error::PixelsOutNeeded);
+        }
+        let bits = reader.head().modulus_bits;
+        let (keys, pks) = {
+            let _lock = self.lock()?;
+            (
+                self.load_keys::<W>(bits)?,
+                self.load_colour_public::<L>(bits)?,
+            )
+        };
+        let mut cloud = PrivateCloud::<W>::new();
+        for (u, k) in keys {
+            cloud.insert(&u, k);
+        }
+        for pk in &pks {
+            cloud.insert_colour_public_key(pk);
+        }
+        let done = cloud.finish_stream::<H, L, _, _>(reader, rng, progress)?;
+        let pixels = done.predecryption.map(|p| p.encode()).transpose()?;
+        Ok(Finished {
+            image: done.image.encode()?,
+            pixels,
+        })
+    }
+}
+
+/// Samples in the partial render in a file (read from its head only).
+pub fn partial_render_samples(path: &Path) -> Result<u64> {
+    let f = fsio::open_regular(path, "partial render")?;
+    let reader = PartialRenderReader::new(std::io::BufReader::new(f), MAX_HEAD)?;
+    Ok(reader
+        .head()
+        .ray_lengths
+        .iter()
+        .map(|l| u64::from(*l))
+        .sum())
+}

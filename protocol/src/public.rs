@@ -1,0 +1,372 @@
+//! Public Cloud Server directory: the Key Store (`keystore.3dk`), the
+//! Volume Store (`volumes/NAME.3dcv`), the Policy Store
+//! (`policies/NAME.3dk`) and the records of per-pixel renders awaiting
+//! their pixels (`renders/ID.3dk`). Every change runs under the
+//! directory's lock.
+
+use std::{
+    io::{Seek, SeekFrom},
+    path::{Path, PathBuf},
+};
+
+use crypt3d_core::KeyStore;
+use crypt3d_format::{Limits, VolumeView};
+use crypt3d_render::{
+    messages::{
+        ColourPredecryption, MAX_REQUEST_BYTES, Message, PixelPredecryptionRequest, RenderRequest,
+    },
+    parties::{AccessPolicy, PublicCloud, store_volume},
+};
+use serde::{Deserialize, Serialize};
+
+use crate::{
+    Error, Result,
+    container::{self, Kind},
+    fsio::{self, AtomicFile, DirLock, Staged},
+    mapped::Mapped,
+    names::check_name,
+    user::MAX_MESSAGE,
+};
+
+/// What the public cloud keeps of a per-pixel render until its pixels are
+/// pre-decrypted: which volume, and the request (encoded).
+#[derive(Serialize, Deserialize)]
+struct RenderRecord {
+    volume: String,
+    request: Vec<u8>,
+}
+
+/// What `store` did.
+#[derive(Debug)]
+pub struct Stored {
+    /// Where the volume is stored.
+    pub path: PathBuf,
+    /// Who may render it now.
+    pub policy: AccessPolicy,
+    /// Whether an earlier volume of that name (same owner) was replaced.
+    pub replaced: bool,
+}
+
+/// A public cloud's directory.
+#[derive(Debug, Clone)]
+pub struct PublicCloudDir {
+    dir: PathBuf,
+}
+
+impl PublicCloudDir {
+    /// The public cloud at `dir` (created owner-only when first written).
+    pub fn new(dir: &Path) -> Self {
+        Self {
+            dir: dir.to_path_buf(),
+        }
+    }
+
+    /// The directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Takes the directory's lock (creating the directory if needed).
+    pub fn lock(&self) -> Result<DirLock> {
+        fsio::ensure_private_dir(&self.dir)?;
+        DirLock::exclusive(&self.dir)
+    }
+
+    fn keystore_path(&self) -> PathBuf {
+        self.dir.join("keystore.3dk")
+    }
+
+    /// Where volume `name` is stored.
+    pub fn volume_path(&self, name: &str) -> Result<PathBuf> {
+        check_name(name, "volume name")?;
+        Ok(self.dir.join("volumes").join(format!("{name}.3dcv")))
+    }
+
+    fn policy_path(&self, name: &str) -> Result<PathBuf> {
+        check_name(name, "volume name")?;
+        Ok(self.dir.join("policies").join(format!("{name}.3dk")))
+    }
+
+    fn record_path(&self, request_id: &[u8; 16]) -> PathBuf {
+        let hex: String = request_id.iter().map(|b| format!("{b:02x}")).collect();
+        self.dir.join("renders").join(format!("{hex}.3dk"))
+    }
+
+    /// The Key Store (empty if none was written yet).
+    pub fn load_keystore<const W: usize>(&self, bits: u32) -> Result<KeyStore<W>> {
+        Ok(
+            container::load_optional(&self.keystore_path(), Kind::KeyStore, bits)?
+                .unwrap_or_default(),
+        )
+    }
+
+    /// Replaces the Key Store (callers hold the lock).
+    pub(crate) fn save_keystore<const W: usize>(
+        &self,
+        store: &KeyStore<W>,
+        bits: u32,
+    ) -> Result<()> {
+        container::save(&self.keystore_path(), Kind::KeyStore, bits, store)
+    }
+
+    /// The modulus size of a stored volume.
+    pub fn volume_bits(&self, name: &str) -> Result<u32> {
+        let path = self.volume_path(name)?;
+        if std::fs::symlink_metadata(&path).is_err() {
+            return Err(Error::NoSuchVolume { name: name.into() });
+        }
+        volume_file_bits(&path)
+    }
+
+    /// `store` (Store Keeper): re-encrypts a user-encrypted volume into the
+    /// Volume Store under `name` and records who may render it (its owner
+    /// always, and `allow`). An existing `name` is refused unless
+    /// `replace` and the new file has the same owner; a replacement keeps
+    /// the volume's access list (adding `allow`). The re-encryption runs
+    /// without the lock, into a staging file; the check, the rename and
+    /// the policy are done under it, so a reader never sees a half-written
+    /// volume and two stores of one name cannot interleave.
+    pub fn store<const H: usize, const L: usize, const W: usize>(
+        &self,
+        name: &str,
+        input: &Path,
+        allow: &[String],
+        replace: bool,
+        mut progress: impl FnMut(u64, u64),
+    ) -> Result<Stored> {
+        check_name(name, "volume name")?;
+        for u in allow {
+            check_name(u, "user id")?;
+        }
+        let out = self.volume_path(name)?;
+        let m = Mapped::open(input)?;
+        let view =
+            VolumeView::parse(m.bytes(), &Limits::DEFAULT).map_err(|source| Error::Volume {
+                path: input.to_path_buf(),
+                source,
+            })?;
+        let bits = view.header().modulus_bits;
+        let owner = view.header().owner.clone();
+        let check_existing = || -> Result<Option<AccessPolicy>> {
+            if std::fs::symlink_metadata(&out).is_err() {
+                return Ok(None);
+            }
+            let old_owner = volume_owner(&out)?;
+            if !replace {
+                return Err(Error::VolumeExists {
+                    name: name.into(),
+                    owner: old_owner,
+                });
+            }
+            if old_owner != owner {
+                return Err(Error::NotVolumeOwner {
+                    name: name.into(),
+                    owner: old_owner,
+                    user: owner.clone(),
+                });
+            }
+            container::load_optional(&self.policy_path(name)?, Kind::Policy, bits)
+        };
+        let keys = {
+            let _lock = self.lock()?;
+            check_existing()?;
+            self.load_keystore::<W>(bits)?
+        };
+        fsio::ensure_private_dir(&self.dir.join("volumes"))?;
+        fsio::ensure_private_dir(&self.dir.join("policies"))?;
+        let staged = Staged::new(&out)?;
+        store_volume::<H, L, W>(&view, &keys, &staged.staging, |d, t| {
+            progress(d, t);
+            // The input is read front to back: drop its pages every 64
+            // chunks so that resident memory does not grow to the file's size.
+            if d % 64 == 0 {
+                m.release();
+            }
+        })
+        .map_err(|e| match e {
+            crypt3d_render::Error::Format(source) => Error::Volume {
+                path: input.to_path_buf(),
+                source,
+            },
+            other => other.into(),
+        })?;
+        let _lock = self.lock()?;
+        let old_policy = check_existing()?;
+        let replaced = old_policy.is_some() || std::fs::symlink_metadata(&out).is_ok();
+        let mut policy = old_policy.unwrap_or_default();
+        // The owner may always render its volume.
+        policy.allow(&owner);
+        for u in allow {
+            policy.allow(u);
+        }
+        container::save(&self.policy_path(name)?, Kind::Policy, bits, &policy)?;
+        staged.commit(&out)?;
+        Ok(Stored {
+            path: out,
+            policy,
+            replaced,
+        })
+    }
+
+    /// `policy`: changes who may render volume `name`; returns the
+    /// resulting access list. The owner cannot be denied.
+    pub fn set_policy(
+        &self,
+        name: &str,
+        allow: &[String],
+        deny: &[String],
+    ) -> Result<AccessPolicy> {
+        for u in allow.iter().chain(deny) {
+            check_name(u, "user id")?;
+        }
+        let _lock = self.lock()?;
+        let path = self.volume_path(name)?;
+        if std::fs::symlink_metadata(&path).is_err() {
+            return Err(Error::NoSuchVolume { name: name.into() });
+        }
+        let owner = volume_owner(&path)?;
+        let p = self.policy_path(name)?;
+        let bits = container::peek_bits(&p, Kind::Policy)?;
+        let mut policy: AccessPolicy = container::load(&p, Kind::Policy, bits)?;
+        for u in allow {
+            policy.allow(u);
+        }
+        for u in deny {
+            if *u != owner {
+                policy.deny(u);
+            }
+        }
+        container::save(&p, Kind::Policy, bits, &policy)?;
+        Ok(policy)
+    }
+
+    /// The stored volume `name`, its Key Store and policy, read under the
+    /// lock (then released: a render does not block revocation).
+    fn open_volume<const W: usize>(
+        &self,
+        name: &str,
+    ) -> Result<(Mapped, KeyStore<W>, AccessPolicy)> {
+        let _lock = self.lock()?;
+        let path = self.volume_path(name)?;
+        if std::fs::symlink_metadata(&path).is_err() {
+            return Err(Error::NoSuchVolume { name: name.into() });
+        }
+        let m = Mapped::open(&path)?;
+        let bits = VolumeView::parse(m.bytes(), &Limits::DEFAULT)
+            .map_err(|source| Error::Volume {
+                path: path.clone(),
+                source,
+            })?
+            .header()
+            .modulus_bits;
+        let keys = self.load_keystore::<W>(bits)?;
+        let policy: AccessPolicy = container::load(&self.policy_path(name)?, Kind::Policy, bits)?;
+        Ok((m, keys, policy))
+    }
+
+    /// `render` (Access Request Processor + Volume Renderer): the user's
+    /// request → a partial render for the private cloud, streamed ray
+    /// batch by ray batch into `out` (written atomically, owner-only); the
+    /// mapped volume's pages are released after each batch, so memory
+    /// stays bounded by a batch. `progress(done, total)` counts rays.
+    /// Returns the bytes written.
+    pub fn render<const H: usize, const L: usize, const W: usize>(
+        &self,
+        name: &str,
+        request: &[u8],
+        out: &Path,
+        mut progress: impl FnMut(u64, u64),
+    ) -> Result<u64> {
+        let req = RenderRequest::decode(request, MAX_REQUEST_BYTES)?;
+        let (m, keys, policy) = self.open_volume::<W>(name)?;
+        let view =
+            VolumeView::parse(m.bytes(), &Limits::DEFAULT).map_err(|source| Error::Volume {
+                path: out.to_path_buf(),
+                source,
+            })?;
+        let bits = view.header().modulus_bits;
+        let cloud = PublicCloud::<H, L, W>::new(&view, &keys, &policy)?;
+        m.expect_random_access();
+        let file = AtomicFile::create(out)?;
+        let mut file = cloud.render_to(&req, file, |done, total| {
+            m.release();
+            progress(done, total);
+        })?;
+        let bytes = file
+            .seek(SeekFrom::End(0))
+            .map_err(|e| Error::io("writing", out, e))?;
+        file.commit()?;
+        if req.colour_predecryption == ColourPredecryption::PerPixel {
+            // Kept until the pixels come back for pre-decryption (once).
+            let record = RenderRecord {
+                volume: name.into(),
+                request: request.to_vec(),
+            };
+            let _lock = self.lock()?;
+            fsio::ensure_private_dir(&self.dir.join("renders"))?;
+            container::save(
+                &self.record_path(&req.request_id),
+                Kind::RenderRecord,
+                bits,
+                &record,
+            )?;
+        }
+        Ok(bytes)
+    }
+
+    /// `predecrypt` (per-pixel colour pre-decryption): the private cloud's
+    /// pixels of a per-pixel render this cloud made → the pixels
+    /// pre-decrypted for its user, written to `out`. One pre-decryption per
+    /// render: under the lock, the render's record is read, the user's
+    /// access and keys checked again, `out` written, then the record
+    /// deleted. Returns the bytes written.
+    pub fn predecrypt<const H: usize, const L: usize, const W: usize>(
+        &self,
+        pixel_request: &[u8],
+        out: &Path,
+    ) -> Result<u64> {
+        let max = usize::try_from(MAX_MESSAGE).unwrap_or(usize::MAX);
+        let req = PixelPredecryptionRequest::decode(pixel_request, max)?;
+        let _lock = self.lock()?;
+        let record_path = self.record_path(&req.request_id);
+        let record: RenderRecord =
+            container::load_optional(&record_path, Kind::RenderRecord, req.modulus_bits)?
+                .ok_or(Error::NoPendingRender)?;
+        let rendered = RenderRequest::decode(&record.request, MAX_REQUEST_BYTES)?;
+        let path = self.volume_path(&record.volume)?;
+        let m = Mapped::open(&path)?;
+        let view =
+            VolumeView::parse(m.bytes(), &Limits::DEFAULT).map_err(|source| Error::Volume {
+                path: path.clone(),
+                source,
+            })?;
+        let bits = view.header().modulus_bits;
+        let keys = self.load_keystore::<W>(bits)?;
+        let policy: AccessPolicy =
+            container::load(&self.policy_path(&record.volume)?, Kind::Policy, bits)?;
+        let cloud = PublicCloud::<H, L, W>::new(&view, &keys, &policy)?;
+        let bytes = cloud.predecrypt_pixels(&req, &rendered)?.encode()?;
+        fsio::write_atomic(out, &bytes)?;
+        std::fs::remove_file(&record_path).map_err(|e| Error::io("removing", &record_path, e))?;
+        Ok(bytes.len() as u64)
+    }
+}
+
+/// The modulus size of a volume file (from its header).
+pub fn volume_file_bits(path: &Path) -> Result<u32> {
+    let m = Mapped::open(path)?;
+    let view = VolumeView::parse(m.bytes(), &Limits::DEFAULT).map_err(|source| Error::Volume {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    Ok(view.header().modulus_bits)
+}
+
+fn volume_owner(path: &Path) -> Result<String> {
+    let m = Mapped::open(path)?;
+    let view = VolumeView::parse(m.bytes(), &Limits::DEFAULT).map_err(|source| Error::Volume {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    Ok(view.header().owner.clone())
+}

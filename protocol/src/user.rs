@@ -1,0 +1,258 @@
+//! Image User (and Volume Outsourcer) directory: `params.3dk` and
+//! `keys.3dk` (the user's id, colour user-side key and encryption keys).
+//! The user holds no opacity share: that lives at the private cloud only.
+
+use std::path::{Path, PathBuf};
+
+use crypt3d_core::{EncryptionKeyBundle, Params, ParamsBundle, UserKey};
+use crypt3d_render::{
+    Image, PermutationSeed, View,
+    messages::{ColourPredecryption, EncryptedImage, Message, PredecryptedPixels, SLOT_BITS},
+    parties::{ImageUser, PendingRequest},
+};
+use serde::{Deserialize, Serialize};
+
+use crate::{
+    Error, Result, Rng,
+    container::{self, Kind},
+    fsio,
+    names::check_name,
+};
+
+/// Largest encrypted image or pixel message accepted (16 GiB).
+pub const MAX_MESSAGE: u64 = 16 << 30;
+
+/// What a user receives at enrolment: its id, its colour user-side key
+/// `x_{i1}^C` (to decrypt images) and its encryption keys `g^{x_{i1}}` of
+/// both instances (to outsource volumes). No opacity share.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct UserKeys<const L: usize, const W: usize> {
+    user: String,
+    colour: UserKey<W>,
+    encryption: EncryptionKeyBundle<L>,
+}
+
+impl<const L: usize, const W: usize> UserKeys<L, W> {
+    /// A user's keys, checked against the params they belong to.
+    pub fn new<const H: usize>(
+        user: &str,
+        colour: UserKey<W>,
+        encryption: EncryptionKeyBundle<L>,
+        params: &ParamsBundle<H, L>,
+    ) -> Result<Self> {
+        check_name(user, "user id")?;
+        params.colour.check_fingerprint(&colour.fingerprint())?;
+        encryption.validate(params)?;
+        Ok(Self {
+            user: user.into(),
+            colour,
+            encryption,
+        })
+    }
+
+    /// The user these keys belong to.
+    pub fn user(&self) -> &str {
+        &self.user
+    }
+
+    /// The colour user-side key.
+    pub fn colour(&self) -> &UserKey<W> {
+        &self.colour
+    }
+
+    /// The encryption keys of both instances.
+    pub fn encryption(&self) -> &EncryptionKeyBundle<L> {
+        &self.encryption
+    }
+}
+
+/// A user's directory.
+#[derive(Debug, Clone)]
+pub struct UserDir {
+    dir: PathBuf,
+}
+
+impl UserDir {
+    /// The user directory at `dir` (not touched until used).
+    pub fn new(dir: &Path) -> Self {
+        Self {
+            dir: dir.to_path_buf(),
+        }
+    }
+
+    /// The directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The key file.
+    pub fn keys_path(&self) -> PathBuf {
+        self.dir.join("keys.3dk")
+    }
+
+    /// The params file.
+    pub fn params_path(&self) -> PathBuf {
+        self.dir.join("params.3dk")
+    }
+
+    /// Whether the directory holds a key file.
+    pub fn has_keys(&self) -> bool {
+        std::fs::symlink_metadata(self.keys_path()).is_ok()
+    }
+
+    /// Modulus size of the user's keys.
+    pub fn bits(&self) -> Result<u32> {
+        container::peek_bits(&self.keys_path(), Kind::UserKeys)
+    }
+
+    /// Writes what the KMA hands a user (owner-only directory and files).
+    pub(crate) fn deliver<const H: usize, const L: usize, const W: usize>(
+        &self,
+        params: &ParamsBundle<H, L>,
+        keys: &UserKeys<L, W>,
+    ) -> Result<()> {
+        fsio::ensure_private_dir(&self.dir)?;
+        let bits = Params::<H, L>::MODULUS_BITS;
+        container::save(&self.params_path(), Kind::Params, bits, params)?;
+        container::save(&self.keys_path(), Kind::UserKeys, bits, keys)
+    }
+
+    /// Removes the key files (undoing a failed enrolment).
+    pub(crate) fn remove(&self) {
+        let _ = std::fs::remove_file(self.keys_path());
+        let _ = std::fs::remove_file(self.params_path());
+    }
+
+    /// Loads params and keys, checking that the keys belong to `user` and
+    /// to the params.
+    pub fn load<const H: usize, const L: usize, const W: usize>(
+        &self,
+        user: &str,
+    ) -> Result<(ParamsBundle<H, L>, UserKeys<L, W>)> {
+        let bits = Params::<H, L>::MODULUS_BITS;
+        let keys: UserKeys<L, W> = container::load(&self.keys_path(), Kind::UserKeys, bits)?;
+        if keys.user != user {
+            return Err(Error::KeyFileUser {
+                path: self.keys_path(),
+                holder: keys.user.clone(),
+                given: user.into(),
+            });
+        }
+        let params: ParamsBundle<H, L> = container::load(&self.params_path(), Kind::Params, bits)?;
+        // Re-check what the constructor checks: the file is untrusted bytes.
+        let keys = UserKeys::new(&keys.user, keys.colour, keys.encryption, &params)?;
+        Ok((params, keys))
+    }
+
+    /// `request`: a render request (for the public cloud) and the pending
+    /// state the user keeps until the image comes back.
+    pub fn request<const H: usize, const L: usize, const W: usize>(
+        &self,
+        user: &str,
+        view: View,
+        colour_predecryption: ColourPredecryption,
+        rng: &mut Rng,
+    ) -> Result<(Vec<u8>, PendingFile)> {
+        let (_, keys) = self.load::<H, L, W>(user)?;
+        let me = ImageUser::new(user, &keys.colour, keys.encryption.opacity.fingerprint());
+        let (req, pending) = me.request_with(view, colour_predecryption, rng)?;
+        let file = PendingFile {
+            user: user.into(),
+            request_id: pending.request_id,
+            seed: pending.seed.0,
+            view: pending.view,
+        };
+        Ok((req.encode()?, file))
+    }
+
+    /// `decrypt`: the encrypted image (and, for a per-pixel render, the
+    /// public cloud's pre-decrypted pixels) → the image.
+    pub fn decrypt<const H: usize, const L: usize, const W: usize>(
+        &self,
+        pending: &PendingFile,
+        image: &[u8],
+        pixels: Option<&[u8]>,
+        background: [u8; 3],
+    ) -> Result<Image> {
+        let max = usize::try_from(MAX_MESSAGE).unwrap_or(usize::MAX);
+        let mut img = EncryptedImage::decode(image, max)?;
+        match (pixels, img.pixels_detached()) {
+            (Some(p), true) => img.attach_pixels(PredecryptedPixels::decode(p, max)?)?,
+            (None, true) => return Err(Error::PixelsNeeded),
+            (Some(_), false) => return Err(Error::PixelsNotExpected),
+            (None, false) => {}
+        }
+        let (_, keys) = self.load::<H, L, W>(&pending.user)?;
+        let me = ImageUser::new(
+            &pending.user,
+            &keys.colour,
+            keys.encryption.opacity.fingerprint(),
+        );
+        let p = PendingRequest {
+            request_id: pending.request_id,
+            seed: PermutationSeed(pending.seed),
+            view: pending.view,
+        };
+        me.decrypt::<H, L>(&img, &p, background, SLOT_BITS)
+            .map_err(|e| match e {
+                crypt3d_render::Error::Crypto(crypt3d_core::Error::Decryption) => Error::WrongKey {
+                    keys: self.keys_path(),
+                },
+                other => other.into(),
+            })
+    }
+}
+
+/// What an image user keeps between `request` and `decrypt` (owner-only:
+/// it holds the permutation seed).
+#[derive(Serialize, Deserialize)]
+pub struct PendingFile {
+    user: String,
+    request_id: [u8; 16],
+    seed: [u8; 32],
+    view: View,
+}
+
+impl std::fmt::Debug for PendingFile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PendingFile")
+            .field("user", &self.user)
+            .field("seed", &"<redacted>")
+            .finish_non_exhaustive()
+    }
+}
+
+impl Drop for PendingFile {
+    fn drop(&mut self) {
+        zeroize::Zeroize::zeroize(&mut self.seed);
+    }
+}
+
+impl PendingFile {
+    /// The user who made the request.
+    pub fn user(&self) -> &str {
+        &self.user
+    }
+
+    /// The view asked for.
+    pub fn view(&self) -> &View {
+        &self.view
+    }
+
+    /// The permutation seed (for a view of what the private cloud holds).
+    pub fn seed(&self) -> PermutationSeed {
+        PermutationSeed(self.seed)
+    }
+
+    /// Saves it (owner-only).
+    pub fn save(&self, path: &Path, modulus_bits: u32) -> Result<()> {
+        container::save(path, Kind::Pending, modulus_bits, self)
+    }
+
+    /// Loads one.
+    pub fn load(path: &Path, modulus_bits: u32) -> Result<Self> {
+        let p: Self = container::load(path, Kind::Pending, modulus_bits)?;
+        check_name(&p.user, "user id")?;
+        Ok(p)
+    }
+}

@@ -1,0 +1,445 @@
+//! The protocol library's rules, party by party: key distribution,
+//! consistency under concurrent commands, the file store's guarantees.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::{
+    path::{Path, PathBuf},
+    sync::Arc,
+};
+
+use crypt3d_core::{PrimeKind, UserKey};
+use crypt3d_format::Layout;
+use crypt3d_protocol::{
+    Error, Kma, PrivateCloudDir, PublicCloudDir, UserDir,
+    container::{self, Kind},
+    fsio, outsourcer,
+};
+use crypt3d_render::{
+    Camera, Projection, TransferFunction, View, classify, messages::ColourPredecryption,
+    shepp_logan,
+};
+use rand_core::SeedableRng;
+
+type Rng = crypt3d_protocol::Rng;
+const BITS: u32 = 1024;
+
+struct World {
+    _tmp: tempfile::TempDir,
+    root: PathBuf,
+    kma: Kma,
+    public: PublicCloudDir,
+    private: PrivateCloudDir,
+}
+
+impl World {
+    fn user(&self, name: &str) -> UserDir {
+        UserDir::new(&self.root.join("users").join(name))
+    }
+
+    fn add(&self, name: &str, seed: u64) {
+        let mut rng = Rng::seed_from_u64(seed);
+        self.kma
+            .add_user::<16, 32, 34>(
+                name,
+                &self.user(name),
+                &self.public,
+                Some(&self.private),
+                &mut rng,
+            )
+            .unwrap();
+    }
+}
+
+fn world() -> World {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().to_path_buf();
+    let mut rng = Rng::seed_from_u64(7);
+    let kma = Kma::init::<16, 32>(&root.join("kma"), PrimeKind::Plain, &mut rng).unwrap();
+    let w = World {
+        public: PublicCloudDir::new(&root.join("public")),
+        private: PrivateCloudDir::new(&root.join("private")),
+        kma,
+        root,
+        _tmp: tmp,
+    };
+    w.add("alice", 1);
+    w.add("bob", 2);
+    w
+}
+
+fn pack(w: &World, owner: &str, out: &Path) {
+    let vol = shepp_logan(4);
+    let v = classify(&vol, &TransferFunction::phantom(), None).unwrap();
+    let mut rng = Rng::seed_from_u64(3);
+    outsourcer::pack::<16, 32, 34>(
+        &v,
+        &w.user(owner),
+        owner,
+        Layout::SharedE1,
+        &[],
+        out,
+        &mut rng,
+        |_, _| {},
+    )
+    .unwrap();
+}
+
+fn view() -> View {
+    View {
+        camera: Camera::orbit(
+            [3.0; 3],
+            30.0,
+            20.0,
+            1.5,
+            Projection::Perspective {
+                fov_y_degrees: 40.0,
+            },
+        ),
+        width: 2,
+        height: 2,
+        step: 1.0,
+    }
+}
+
+/// The secret share's bytes as the container encodes them (the encoding
+/// ends with the value; its last 32 bytes are the share's high limbs).
+fn share_tail(k: &UserKey<34>) -> Vec<u8> {
+    let enc = postcard::to_allocvec(k).unwrap();
+    enc[enc.len() - 40..enc.len() - 8].to_vec()
+}
+
+#[test]
+fn image_users_hold_no_opacity_share_and_the_private_cloud_holds_no_colour_share() {
+    let w = world();
+    let keys = std::fs::read(w.user("bob").keys_path()).unwrap();
+    let opacity: std::collections::BTreeMap<String, UserKey<34>> = container::load(
+        &w.private.dir().join("opacity-keys.3dk"),
+        Kind::OpacityKeys,
+        BITS,
+    )
+    .unwrap();
+    let bob_opacity = share_tail(&opacity["bob"]);
+    assert!(
+        !keys
+            .windows(bob_opacity.len())
+            .any(|x| x == bob_opacity.as_slice()),
+        "bob's key file holds his opacity share"
+    );
+    let (_, uk) = w.user("bob").load::<16, 32, 34>("bob").unwrap();
+    let colour = share_tail(uk.colour());
+    let private = std::fs::read(w.private.dir().join("opacity-keys.3dk")).unwrap();
+    assert!(
+        !private
+            .windows(colour.len())
+            .any(|x| x == colour.as_slice())
+    );
+    // And the user's colour share is in its key file (the test finds what it looks for).
+    assert!(keys.windows(colour.len()).any(|x| x == colour.as_slice()));
+}
+
+#[test]
+fn key_files_record_their_user() {
+    let w = world();
+    let err = w.user("alice").load::<16, 32, 34>("bob").unwrap_err();
+    assert!(
+        matches!(&err, Error::KeyFileUser { holder, given, .. } if holder == "alice" && given == "bob"),
+        "{err}"
+    );
+    let out = w.root.join("v.3dcv");
+    let vol = shepp_logan(4);
+    let v = classify(&vol, &TransferFunction::phantom(), None).unwrap();
+    let mut rng = Rng::seed_from_u64(3);
+    let err = outsourcer::pack::<16, 32, 34>(
+        &v,
+        &w.user("alice"),
+        "bob",
+        Layout::SharedE1,
+        &[],
+        &out,
+        &mut rng,
+        |_, _| {},
+    )
+    .unwrap_err();
+    assert!(matches!(err, Error::KeyFileUser { .. }), "{err}");
+    assert!(!out.exists());
+    // Enrolling a user twice is refused before anything is written.
+    let mut rng = Rng::seed_from_u64(9);
+    let before = std::fs::read(w.user("bob").keys_path()).unwrap();
+    let err = w
+        .kma
+        .add_user::<16, 32, 34>(
+            "bob",
+            &w.user("bob2"),
+            &w.public,
+            Some(&w.private),
+            &mut rng,
+        )
+        .unwrap_err();
+    assert!(matches!(err, Error::AlreadyEnrolled { .. }), "{err}");
+    assert!(!w.user("bob2").has_keys());
+    assert_eq!(std::fs::read(w.user("bob").keys_path()).unwrap(), before);
+}
+
+#[test]
+fn parallel_enrolments_and_a_racing_revocation_lose_nothing() {
+    for round in 0..3 {
+        let w = Arc::new(world());
+        let mut handles = Vec::new();
+        for i in 0..5 {
+            let w = Arc::clone(&w);
+            handles.push(std::thread::spawn(move || {
+                w.add(&format!("u{round}{i}"), 100 + i)
+            }));
+        }
+        let wr = Arc::clone(&w);
+        handles.push(std::thread::spawn(move || {
+            wr.kma
+                .revoke::<34>("bob", &wr.public, Some(&wr.private))
+                .unwrap();
+        }));
+        for h in handles {
+            h.join().unwrap();
+        }
+        let store = w.public.load_keystore::<34>(BITS).unwrap();
+        for i in 0..5 {
+            let u = format!("u{round}{i}");
+            assert!(store.is_active(&u), "{u}'s server keys were lost");
+            assert!(
+                w.private.has_user::<34>(&u, BITS).unwrap(),
+                "{u}'s opacity key was lost"
+            );
+        }
+        assert!(store.is_revoked("bob"), "bob's revocation was undone");
+        assert!(!w.private.has_user::<34>("bob", BITS).unwrap());
+        assert!(store.is_active("alice"));
+    }
+}
+
+#[test]
+fn store_refuses_an_existing_name_unless_its_owner_replaces_it() {
+    let w = world();
+    let (a, b) = (w.root.join("a.3dcv"), w.root.join("b.3dcv"));
+    pack(&w, "alice", &a);
+    pack(&w, "bob", &b);
+    let stored = w
+        .public
+        .store::<16, 32, 34>("head", &a, &["bob".into()], false, |_, _| {})
+        .unwrap();
+    assert!(!stored.replaced);
+    assert_eq!(stored.policy.users().collect::<Vec<_>>(), ["alice", "bob"]);
+    let before = std::fs::read(&stored.path).unwrap();
+    let err = w
+        .public
+        .store::<16, 32, 34>("head", &b, &[], false, |_, _| {})
+        .unwrap_err();
+    assert!(
+        matches!(&err, Error::VolumeExists { owner, .. } if owner == "alice"),
+        "{err}"
+    );
+    let err = w
+        .public
+        .store::<16, 32, 34>("head", &b, &[], true, |_, _| {})
+        .unwrap_err();
+    assert!(
+        matches!(&err, Error::NotVolumeOwner { owner, user, .. } if owner == "alice" && user == "bob"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(&stored.path).unwrap(), before);
+    // The owner replaces it; its access list is kept.
+    pack(&w, "alice", &a);
+    let again = w
+        .public
+        .store::<16, 32, 34>("head", &a, &[], true, |_, _| {})
+        .unwrap();
+    assert!(again.replaced);
+    assert_eq!(again.policy.users().collect::<Vec<_>>(), ["alice", "bob"]);
+    // The owner cannot be denied; the resulting list is returned.
+    let p = w
+        .public
+        .set_policy("head", &[], &["alice".into(), "bob".into()])
+        .unwrap();
+    assert_eq!(p.users().collect::<Vec<_>>(), ["alice"]);
+    // No staging file is left beside the stored volume.
+    let leftovers: Vec<_> = std::fs::read_dir(w.public.dir().join("volumes"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+#[cfg(unix)]
+#[test]
+fn files_holding_seeds_samples_or_pixels_are_owner_only_and_public_files_must_not_be_writable() {
+    use std::os::unix::fs::PermissionsExt;
+    let w = world();
+    let a = w.root.join("a.3dcv");
+    pack(&w, "alice", &a);
+    w.public
+        .store::<16, 32, 34>("head", &a, &["bob".into()], false, |_, _| {})
+        .unwrap();
+    let mut rng = Rng::seed_from_u64(5);
+    let (req, pending) = w
+        .user("bob")
+        .request::<16, 32, 34>("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .unwrap();
+    let req_path = w.root.join("bob.req");
+    fsio::write_atomic(&req_path, &req).unwrap();
+    pending.save(&w.root.join("bob.pending"), BITS).unwrap();
+    let partial = w.root.join("bob.partial");
+    w.public
+        .render::<16, 32, 34>("head", &req, &partial, |_, _| {})
+        .unwrap();
+    let done = w
+        .private
+        .finish::<16, 32, 34>(&partial, false, &mut rng, |_, _| {})
+        .unwrap();
+    let image = w.root.join("bob.image");
+    fsio::write_atomic(&image, &done.image).unwrap();
+    let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+    for p in [
+        &req_path,
+        &w.root.join("bob.pending"),
+        &partial,
+        &image,
+        &w.user("bob").keys_path(),
+    ] {
+        assert_eq!(mode(p), 0o600, "{}", p.display());
+    }
+    for d in [
+        w.public.dir(),
+        w.private.dir(),
+        w.user("bob").dir(),
+        w.kma.dir(),
+    ] {
+        assert_eq!(mode(d), 0o700, "{}", d.display());
+    }
+    // A policy others can write is refused: they could grant themselves access.
+    let policy = w.public.dir().join("policies/head.3dk");
+    std::fs::set_permissions(&policy, std::fs::Permissions::from_mode(0o620)).unwrap();
+    let err = w
+        .public
+        .render::<16, 32, 34>("head", &req, &w.root.join("x"), |_, _| {})
+        .unwrap_err();
+    assert!(matches!(err, Error::WritableByOthers { .. }), "{err}");
+    std::fs::set_permissions(&policy, std::fs::Permissions::from_mode(0o600)).unwrap();
+    // So is a colour master public key others can write.
+    let pk = w.private.dir().join("colour-public.3dk");
+    std::fs::set_permissions(&pk, std::fs::Permissions::from_mode(0o606)).unwrap();
+    let err = w
+        .private
+        .finish::<16, 32, 34>(&partial, false, &mut rng, |_, _| {})
+        .unwrap_err();
+    assert!(matches!(err, Error::WritableByOthers { .. }), "{err}");
+}
+
+#[test]
+fn kma_init_never_overwrites_and_leaves_nothing_half_made() {
+    let w = world();
+    let master = std::fs::read(w.kma.dir().join("master.3dk")).unwrap();
+    let mut rng = Rng::seed_from_u64(11);
+    let err = Kma::init::<16, 32>(w.kma.dir(), PrimeKind::Plain, &mut rng).unwrap_err();
+    assert!(matches!(err, Error::AlreadyInitialised { .. }), "{err}");
+    assert_eq!(
+        std::fs::read(w.kma.dir().join("master.3dk")).unwrap(),
+        master
+    );
+    // A directory with one stray file is not taken over either.
+    let d = w.root.join("other");
+    std::fs::create_dir(&d).unwrap();
+    std::fs::write(d.join("params.3dk"), b"half").unwrap();
+    assert!(matches!(
+        Kma::init::<16, 32>(&d, PrimeKind::Plain, &mut rng),
+        Err(Error::AlreadyInitialised { .. })
+    ));
+    // An empty directory is initialised, and no temporary directory stays.
+    let e = w.root.join("empty");
+    std::fs::create_dir(&e).unwrap();
+    Kma::init::<16, 32>(&e, PrimeKind::Plain, &mut rng).unwrap();
+    let names: Vec<_> = std::fs::read_dir(&w.root)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(names.is_empty(), "{names:?}");
+}
+
+#[cfg(unix)]
+#[test]
+fn outputs_that_are_inputs_links_pipes_or_directories_are_refused() {
+    let w = world();
+    let keys = w.user("bob").keys_path();
+    let before = std::fs::read(&keys).unwrap();
+    let req = w.root.join("req");
+    std::fs::write(&req, b"r").unwrap();
+    // `request --out keys.3dk` used to destroy the key.
+    let err = fsio::check_output(&keys, true, &[(&keys, "user's key file")]).unwrap_err();
+    assert!(matches!(err, Error::OutputIsInput { .. }), "{err}");
+    // The same file under another name (a hard link) is caught too.
+    let alias = w.root.join("alias");
+    std::fs::hard_link(&keys, &alias).unwrap();
+    assert!(matches!(
+        fsio::check_output(&alias, true, &[(&keys, "user's key file")]),
+        Err(Error::OutputIsInput { .. })
+    ));
+    assert!(matches!(
+        fsio::check_output(&req, false, &[]),
+        Err(Error::OutputExists { .. })
+    ));
+    fsio::check_output(&req, true, &[]).unwrap();
+    let link = w.root.join("link");
+    std::os::unix::fs::symlink(&keys, &link).unwrap();
+    for target in [link.clone(), w.root.clone(), PathBuf::from("/dev/null")] {
+        let err = fsio::check_output(&target, true, &[]).unwrap_err();
+        assert!(matches!(err, Error::NotRegular { .. }), "{err}");
+        // The atomic writer refuses them as well: nothing is replaced.
+        assert!(matches!(
+            fsio::write_atomic(&target, b"x"),
+            Err(Error::NotRegular { .. })
+        ));
+    }
+    let fifo = w.root.join("fifo");
+    assert!(
+        std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    assert!(matches!(
+        fsio::write_atomic(&fifo, b"x"),
+        Err(Error::NotRegular { .. })
+    ));
+    assert_eq!(std::fs::read(&keys).unwrap(), before);
+    assert!(
+        std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink()
+    );
+}
+
+#[test]
+fn errors_name_the_real_cause_in_one_line() {
+    let w = world();
+    // A directory where a file is wanted: not "No such device (os error 19)".
+    let err = fsio::read_limited(&w.root, "request", 1 << 16)
+        .unwrap_err()
+        .to_string();
+    assert!(err.ends_with("is a directory, not a regular file"), "{err}");
+    let err = fsio::read_limited(&w.root.join("nope"), "request", 1 << 16)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.starts_with("request ") && err.ends_with("not found"),
+        "{err}"
+    );
+    assert!(!err.contains("os error") && !err.contains('\n'), "{err}");
+    // A request file is not a key file: no chmod hint for it.
+    let req = w.root.join("req");
+    std::fs::write(&req, b"not a key").unwrap();
+    let err = container::load::<u8>(&req, Kind::Pending, BITS)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("not a 3dcrypt pending request file"), "{err}");
+}
