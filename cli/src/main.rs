@@ -5,9 +5,7 @@
 
 mod bench;
 mod demo;
-mod dicom;
 mod image_io;
-mod input;
 mod inspect;
 mod progress;
 mod verbs;

@@ -19,7 +19,7 @@ use crypt3d_protocol::{
     public::volume_file_bits, user::MAX_MESSAGE, with_size,
 };
 
-use crate::{image_io, input, inspect, progress::Progress};
+use crate::{image_io, inspect, progress::Progress};
 
 /// 3dcrypt: privacy-preserving volume rendering in the cloud.
 #[derive(Debug, Parser)]
@@ -379,7 +379,7 @@ pub fn load_classified(
 ) -> Result<(Classified, Vec<(String, String)>)> {
     let (vol, default_tf) = match (&a.input, a.phantom) {
         (Some(_), Some(_)) => bail!("give either --input or --phantom, not both"),
-        (Some(p), None) => (input::read_any(p)?, "mri-head"),
+        (Some(p), None) => (crypt3d_readers::read_any(p)?, "mri-head"),
         (None, n) => (shepp_logan(n.unwrap_or(32)), "phantom"),
     };
     let tf = match a.tf.as_deref().unwrap_or(default_tf) {

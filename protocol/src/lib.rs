@@ -4,6 +4,8 @@
 pub mod container;
 mod error;
 pub mod fsio;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod kma;
 mod mapped;
 mod names;

@@ -4,12 +4,11 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result, anyhow, bail};
 use crypt3d_render::{ScalarData, ScalarVolume};
 use dicom_dictionary_std::tags;
 use dicom_object::{DefaultDicomObject, open_file};
 
-use crate::input::MAX_INPUT_VOXELS;
+use crate::{MAX_INPUT_VOXELS, Reason, Result, Scalar, at, decode, refuse};
 
 /// Uncompressed transfer syntaxes: implicit LE, explicit LE, explicit BE.
 const NATIVE: [&str; 3] = [
@@ -27,23 +26,26 @@ struct Frames {
     data: ScalarData,
 }
 
-fn int(obj: &DefaultDicomObject, tag: dicom_core::Tag, what: &str) -> Result<u32> {
+fn int(
+    obj: &DefaultDicomObject,
+    tag: dicom_core::Tag,
+    what: &str,
+) -> std::result::Result<u32, Reason> {
     obj.element(tag)
-        .map_err(|_| anyhow!("DICOM file has no {what}"))?
+        .map_err(|_| format!("DICOM file has no {what}"))?
         .to_int::<u32>()
-        .map_err(|_| anyhow!("DICOM {what} is not a number"))
+        .map_err(|_| format!("DICOM {what} is not a number"))
 }
 
-fn read_frames(path: &Path) -> Result<Frames> {
-    let obj = open_file(path)
-        .map_err(|e| anyhow!("{} is not a readable DICOM file: {e}", path.display()))?;
+fn read_frames(path: &Path) -> std::result::Result<Frames, Reason> {
+    let obj = open_file(path).map_err(|e| format!("not a readable DICOM file: {e}"))?;
     let ts = obj
         .meta()
         .transfer_syntax()
         .trim_end_matches('\0')
         .to_string();
     if !NATIVE.contains(&ts.as_str()) {
-        bail!("DICOM transfer syntax {ts} is compressed; only uncompressed DICOM is supported");
+        refuse!("DICOM transfer syntax {ts} is compressed; only uncompressed DICOM is supported");
     }
     let big_endian = ts == NATIVE[2];
     let rows = int(&obj, tags::ROWS, "Rows")? as usize;
@@ -54,7 +56,7 @@ fn read_frames(path: &Path) -> Result<Frames> {
         .flatten()
         .map(|e| {
             e.to_int::<u32>()
-                .map_err(|_| anyhow!("DICOM NumberOfFrames is not a number"))
+                .map_err(|_| "DICOM NumberOfFrames is not a number".to_string())
         })
         .transpose()?
         .unwrap_or(1) as usize;
@@ -65,7 +67,7 @@ fn read_frames(path: &Path) -> Result<Frames> {
         .and_then(|e| e.to_int::<u32>().ok())
         .unwrap_or(1);
     if samples != 1 {
-        bail!("DICOM image has {samples} samples per pixel; only grey images are supported");
+        refuse!("DICOM image has {samples} samples per pixel; only grey images are supported");
     }
     let bits = int(&obj, tags::BITS_ALLOCATED, "BitsAllocated")?;
     let signed = obj
@@ -77,27 +79,27 @@ fn read_frames(path: &Path) -> Result<Frames> {
         == 1;
     let n = (rows as u64) * (cols as u64) * (frames as u64);
     if n == 0 || n > MAX_INPUT_VOXELS {
-        bail!("DICOM volume of {rows}x{cols}x{frames} voxels is empty or too large");
+        refuse!("DICOM volume of {rows}x{cols}x{frames} voxels is empty or too large");
     }
     let bytes = obj
         .element(tags::PIXEL_DATA)
-        .map_err(|_| anyhow!("DICOM file has no PixelData"))?
+        .map_err(|_| "DICOM file has no PixelData".to_string())?
         .to_bytes()
-        .map_err(|_| anyhow!("DICOM PixelData is encapsulated (compressed); not supported"))?;
+        .map_err(|_| "DICOM PixelData is encapsulated (compressed); not supported".to_string())?;
     let ty = match (bits, signed) {
-        (8, false) => crate::input::Scalar::U8,
-        (16, false) => crate::input::Scalar::U16,
-        (16, true) => crate::input::Scalar::I16,
-        _ => bail!(
+        (8, false) => Scalar::U8,
+        (16, false) => Scalar::U16,
+        (16, true) => Scalar::I16,
+        _ => refuse!(
             "unsupported DICOM pixel format: {bits} bits, {}",
             if signed { "signed" } else { "unsigned" }
         ),
     };
     let need = n as usize * (bits as usize / 8);
     if bytes.len() < need {
-        bail!("DICOM PixelData has {} bytes, {need} needed", bytes.len());
+        refuse!("DICOM PixelData has {} bytes, {need} needed", bytes.len());
     }
-    let mut data = crate::input::decode(&bytes[..need], ty, big_endian, n as usize)?;
+    let mut data = decode(&bytes[..need], ty, big_endian, n as usize)?;
     let slope = obj
         .element_opt(tags::RESCALE_SLOPE)
         .ok()
@@ -167,72 +169,91 @@ fn read_frames(path: &Path) -> Result<Frames> {
     })
 }
 
+/// Whether a file carries the DICOM Part 10 preamble (`DICM` at byte 128).
+fn is_dicom_file(path: &Path) -> bool {
+    use std::io::Read;
+    let mut head = [0u8; 132];
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_exact(&mut head))
+        .is_ok()
+        && &head[128..] == b"DICM"
+}
+
 /// Reads a multi-frame DICOM file, or a directory holding one series of
-/// single-frame files (sorted by ImagePositionPatient z, else InstanceNumber).
+/// single-frame files (sorted by ImagePositionPatient z, else
+/// InstanceNumber). In a directory, hidden files and files without the
+/// DICOM preamble (a README, a thumbnail, a DICOMDIR's neighbours) are
+/// skipped; a DICOM file that fails to read fails the series, naming it.
 pub fn read_dicom(path: &Path) -> Result<ScalarVolume> {
-    if path.is_dir() {
-        let mut slices = Vec::new();
-        for e in std::fs::read_dir(path).with_context(|| format!("reading {}", path.display()))? {
-            let p = e?.path();
-            if p.is_file() {
-                slices.push(
-                    read_frames(&p).with_context(|| format!("in series {}", path.display()))?,
-                );
-            }
+    if !path.is_dir() {
+        let f = read_frames(path).map_err(at(path))?;
+        return crate::volume([f.cols, f.rows, f.frames], f.spacing, f.data).map_err(at(path));
+    }
+    let mut slices = Vec::new();
+    let entries = std::fs::read_dir(path).map_err(|source| crate::Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    for e in entries {
+        let p = e
+            .map_err(|source| crate::Error::Io {
+                path: path.to_path_buf(),
+                source,
+            })?
+            .path();
+        let hidden = p
+            .file_name()
+            .is_some_and(|n| n.to_string_lossy().starts_with('.'));
+        if hidden || !p.is_file() || !is_dicom_file(&p) {
+            continue;
         }
-        if slices.is_empty() {
-            bail!("{} holds no DICOM files", path.display());
+        if slices.len() >= 65536 {
+            return Err(at(path)("more than 65536 slices in the series".into()));
         }
-        if slices.len() as u64 > 65536 {
-            bail!("too many slices in {}", path.display());
-        }
-        slices.sort_by(|a, b| a.position_z.total_cmp(&b.position_z));
-        let (rows, cols) = (slices[0].rows, slices[0].cols);
-        if slices
-            .iter()
-            .any(|s| s.rows != rows || s.cols != cols || s.frames != 1)
-        {
-            bail!("the series' slices differ in size or are multi-frame");
-        }
-        let dz = if slices.len() > 1 {
-            let d = (slices[slices.len() - 1].position_z - slices[0].position_z)
-                / (slices.len() - 1) as f64;
-            if d.is_finite() && d > 0.0 {
-                d as f32
-            } else {
-                slices[0].spacing[2]
-            }
+        slices.push(read_frames(&p).map_err(at(&p))?);
+    }
+    series(slices).map_err(at(path))
+}
+
+fn series(mut slices: Vec<Frames>) -> std::result::Result<ScalarVolume, Reason> {
+    if slices.is_empty() {
+        refuse!("the directory holds no DICOM files");
+    }
+    slices.sort_by(|a, b| a.position_z.total_cmp(&b.position_z));
+    let (rows, cols) = (slices[0].rows, slices[0].cols);
+    if slices
+        .iter()
+        .any(|s| s.rows != rows || s.cols != cols || s.frames != 1)
+    {
+        refuse!("the series' slices differ in size or are multi-frame");
+    }
+    let dz = if slices.len() > 1 {
+        let d = (slices[slices.len() - 1].position_z - slices[0].position_z)
+            / (slices.len() - 1) as f64;
+        if d.is_finite() && d > 0.0 {
+            d as f32
         } else {
             slices[0].spacing[2]
-        };
-        let spacing = [slices[0].spacing[0], slices[0].spacing[1], dz];
-        let n = rows * cols * slices.len();
-        if n as u64 > MAX_INPUT_VOXELS {
-            bail!("DICOM series too large");
         }
-        let mut all: Vec<f32> = Vec::with_capacity(n);
-        let same_type_u8 = slices.iter().all(|s| matches!(s.data, ScalarData::U8(_)));
-        for s in &slices {
-            all.extend((0..s.data.len()).map(|i| s.data.get(i)));
-        }
-        let data = if same_type_u8 {
-            ScalarData::U8(all.iter().map(|v| *v as u8).collect())
-        } else {
-            ScalarData::F32(all)
-        };
-        Ok(ScalarVolume::new(
-            [cols, rows, slices.len()],
-            spacing,
-            data,
-        )?)
     } else {
-        let f = read_frames(path)?;
-        Ok(ScalarVolume::new(
-            [f.cols, f.rows, f.frames],
-            f.spacing,
-            f.data,
-        )?)
+        slices[0].spacing[2]
+    };
+    let spacing = [slices[0].spacing[0], slices[0].spacing[1], dz];
+    let n = rows * cols * slices.len();
+    if n as u64 > MAX_INPUT_VOXELS {
+        refuse!("DICOM series of {n} voxels exceeds the limit of {MAX_INPUT_VOXELS}");
     }
+    let mut all: Vec<f32> = Vec::with_capacity(n);
+    let same_type_u8 = slices.iter().all(|s| matches!(s.data, ScalarData::U8(_)));
+    for s in &slices {
+        all.extend((0..s.data.len()).map(|i| s.data.get(i)));
+    }
+    let data = if same_type_u8 {
+        ScalarData::U8(all.iter().map(|v| *v as u8).collect())
+    } else {
+        ScalarData::F32(all)
+    };
+    crate::volume([cols, rows, slices.len()], spacing, data)
 }
 
 #[cfg(test)]
@@ -336,7 +357,10 @@ mod tests {
                 uids::IMPLICIT_VR_LITTLE_ENDIAN,
             );
         }
-        let v = crate::input::read_any(&sd).unwrap();
+        // One stray file (and a hidden one) in the folder does not fail the series.
+        std::fs::write(sd.join("README.txt"), b"scanned on Tuesday").unwrap();
+        std::fs::write(sd.join(".DS_Store"), [0u8; 200]).unwrap();
+        let v = crate::read_any(&sd).unwrap();
         assert_eq!(v.dims(), [2, 3, 3]);
         assert_eq!(v.spacing()[2], 3.0);
         let want: Vec<f32> = px[..18].iter().map(|x| f32::from(*x)).collect();

@@ -1,0 +1,122 @@
+//! NIfTI-1 single files (`.nii`, `.nii.gz`): the header through the
+//! `nifti` crate, the voxels from `vox_offset` on, exactly.
+
+use std::path::Path;
+
+use crypt3d_render::{ScalarData, ScalarVolume};
+
+use crate::{
+    MAX_INPUT_BYTES, Reason, Result, Scalar, at, decode, gunzip, read_file, refuse, spacing_value,
+    volume, voxel_count,
+};
+
+/// Bytes of a NIfTI-1 header.
+const HEADER: usize = 348;
+
+/// Decodes a NIfTI-1 single file from its (decompressed) bytes.
+///
+/// Refused: a header the `nifti` crate rejects, the two-file `ni1` form, a
+/// rank other than 3 (or 4 with one frame), a negative or zero dimension,
+/// a datatype other than u8/u16/i16/f32 or one whose `bitpix` disagrees, a
+/// spacing (`pixdim[1..=3]`) that is not finite and positive, a `vox_offset`
+/// that is not a whole number in `[352, file length]`, a scaling that is
+/// not finite, and any byte count other than exactly `vox_offset + voxels ×
+/// size` (truncated or trailing data).
+pub fn nifti_from_bytes(bytes: &[u8]) -> std::result::Result<ScalarVolume, Reason> {
+    use nifti::{Endianness, NiftiHeader, NiftiType};
+    if bytes.len() < HEADER {
+        refuse!(
+            "{} bytes are too few for a NIfTI-1 header ({HEADER})",
+            bytes.len()
+        );
+    }
+    let h = NiftiHeader::from_reader(&bytes[..HEADER])
+        .map_err(|e| format!("not a readable NIfTI-1 header: {e}"))?;
+    if &h.magic != b"n+1\0" {
+        refuse!("a two-file NIfTI header (.hdr/.img); only single .nii files are supported");
+    }
+    let rank = usize::from(h.dim[0]);
+    if !(3..=4).contains(&rank) || (rank == 4 && h.dim[4] > 1) {
+        refuse!("NIfTI volume has {rank} dimensions; only 3D volumes are supported");
+    }
+    if h.dim[1..=3].iter().any(|d| *d == 0 || *d > i16::MAX as u16) {
+        refuse!(
+            "NIfTI dimensions {}x{}x{} are not all positive",
+            h.dim[1] as i16,
+            h.dim[2] as i16,
+            h.dim[3] as i16
+        );
+    }
+    let dims = [h.dim[1], h.dim[2], h.dim[3]].map(usize::from);
+    let n = voxel_count(dims)?;
+    let (ty, bits) = match h.data_type() {
+        Ok(NiftiType::Uint8) => (Scalar::U8, 8),
+        Ok(NiftiType::Uint16) => (Scalar::U16, 16),
+        Ok(NiftiType::Int16) => (Scalar::I16, 16),
+        Ok(NiftiType::Float32) => (Scalar::F32, 32),
+        Ok(other) => {
+            refuse!("unsupported NIfTI datatype {other:?}: use u8, u16, i16 or f32 volumes")
+        }
+        Err(_) => refuse!("unknown NIfTI datatype code {}", h.datatype),
+    };
+    if h.bitpix != bits {
+        refuse!(
+            "NIfTI bitpix {} disagrees with its datatype ({bits} bits)",
+            h.bitpix
+        );
+    }
+    let spacing = [
+        spacing_value(h.pixdim[1], "NIfTI pixdim[1]")?,
+        spacing_value(h.pixdim[2], "NIfTI pixdim[2]")?,
+        spacing_value(h.pixdim[3], "NIfTI pixdim[3]")?,
+    ];
+    let off = h.vox_offset;
+    if !off.is_finite() || off.fract() != 0.0 || off < 352.0 || off > bytes.len() as f32 {
+        refuse!(
+            "NIfTI vox_offset {off} is not a whole byte offset in [352, {}]",
+            bytes.len()
+        );
+    }
+    let off = off as usize;
+    let need = n * ty.size();
+    let have = bytes.len() - off;
+    if have != need {
+        refuse!(
+            "NIfTI data has {have} bytes after vox_offset {off}; {}x{}x{} {ty:?} voxels need {need}{}",
+            dims[0],
+            dims[1],
+            dims[2],
+            if have > need { " (trailing bytes)" } else { "" }
+        );
+    }
+    let big = h.endianness == Endianness::Big;
+    let data = decode(&bytes[off..], ty, big, n)?;
+    let (slope, inter) = (h.scl_slope, h.scl_inter);
+    let data = if slope == 0.0 || (slope == 1.0 && inter == 0.0) {
+        data
+    } else {
+        if !slope.is_finite() || !inter.is_finite() {
+            refuse!("NIfTI scaling {slope}·x + {inter} is not finite");
+        }
+        let v: Vec<f32> = (0..data.len())
+            .map(|i| data.get(i) * slope + inter)
+            .collect();
+        if v.iter().any(|x| !x.is_finite()) {
+            refuse!("NIfTI scaling {slope}·x + {inter} overflows");
+        }
+        ScalarData::F32(v)
+    };
+    volume(dims, spacing, data)
+}
+
+/// Reads a NIfTI-1 file (`.nii` or `.nii.gz`).
+pub fn read_nifti(path: &Path) -> Result<ScalarVolume> {
+    let bytes = read_file(path)?;
+    let gz = bytes.starts_with(&[0x1f, 0x8b]);
+    let bytes = if gz {
+        gunzip(&bytes, MAX_INPUT_BYTES).map_err(at(path))?
+    } else {
+        bytes
+    };
+    nifti_from_bytes(&bytes).map_err(at(path))
+}

@@ -1,0 +1,211 @@
+//! NRRD (`.nrrd` attached, `.nhdr` detached): raw or gzip encoding, either
+//! endianness, u8/u16/i16/f32.
+
+use std::{
+    collections::BTreeMap,
+    path::{Component, Path},
+};
+
+use crypt3d_render::ScalarVolume;
+
+use crate::{
+    Reason, Result, Scalar, at, decode, gunzip, read_file, refuse, spacing_value, volume,
+    voxel_count,
+};
+
+/// Longest header accepted.
+const MAX_HEADER: usize = 64 << 10;
+
+/// Decodes an NRRD file with attached data from its bytes (a detached
+/// `data file` is refused: it needs [`read_nrrd`] and the header's path).
+pub fn nrrd_from_bytes(bytes: &[u8]) -> std::result::Result<ScalarVolume, Reason> {
+    parse(bytes, |_| {
+        Err("a detached NRRD data file needs the header's path".into())
+    })
+}
+
+/// Reads an NRRD file. A detached `data file` must be a relative path
+/// below the header's directory (no absolute path, no `..`): an untrusted
+/// header must not make the outsourcer encrypt any file it can read.
+pub fn read_nrrd(path: &Path) -> Result<ScalarVolume> {
+    let bytes = read_file(path)?;
+    let mut detached_err = None;
+    let r = parse(&bytes, |f| {
+        let p = detached_path(path, f)?;
+        read_file(&p).map_err(|e| {
+            let s = e.to_string();
+            detached_err = Some(e);
+            s
+        })
+    });
+    match (r, detached_err) {
+        (Err(_), Some(e)) => Err(e),
+        (r, _) => r.map_err(at(path)),
+    }
+}
+
+fn detached_path(header: &Path, f: &str) -> std::result::Result<std::path::PathBuf, Reason> {
+    if f.contains('%') || f.starts_with("LIST") {
+        refuse!("NRRD data file lists and patterns are not supported");
+    }
+    let p = Path::new(f);
+    if f.is_empty() || !p.components().all(|c| matches!(c, Component::Normal(_))) {
+        refuse!(
+            "NRRD data file {f:?} must be a relative path below the header's directory \
+             (no absolute path, no '..')"
+        );
+    }
+    Ok(header.parent().unwrap_or(Path::new(".")).join(p))
+}
+
+fn numbers<T: std::str::FromStr>(s: &str, what: &str) -> std::result::Result<Vec<T>, Reason> {
+    s.split_whitespace()
+        .map(|x| {
+            x.parse()
+                .map_err(|_| format!("bad NRRD {what} value {x:?}"))
+        })
+        .collect()
+}
+
+fn parse(
+    bytes: &[u8],
+    detached: impl FnOnce(&str) -> std::result::Result<Vec<u8>, Reason>,
+) -> std::result::Result<ScalarVolume, Reason> {
+    if !bytes.starts_with(b"NRRD000") {
+        refuse!("not an NRRD file (no NRRD000x magic)");
+    }
+    // The header ends at the first empty line (or the end, for detached data).
+    let mut end = None;
+    let mut i = 0;
+    while i < bytes.len().min(MAX_HEADER) {
+        if bytes[i] == b'\n' {
+            if bytes.get(i + 1) == Some(&b'\n') {
+                end = Some((i + 1, i + 2));
+                break;
+            }
+            if bytes.get(i + 1) == Some(&b'\r') && bytes.get(i + 2) == Some(&b'\n') {
+                end = Some((i + 1, i + 3));
+                break;
+            }
+        }
+        i += 1;
+    }
+    let (hend, data_start) = match end {
+        Some(e) => e,
+        None if bytes.len() <= MAX_HEADER => (bytes.len(), bytes.len()),
+        None => refuse!("NRRD header longer than 64 KiB"),
+    };
+    let text = std::str::from_utf8(&bytes[..hend]).map_err(|_| "NRRD header is not text")?;
+    let mut fields = BTreeMap::new();
+    for line in text.lines().skip(1) {
+        let line = line.trim_end_matches('\r');
+        if line.starts_with('#') || line.is_empty() {
+            continue;
+        }
+        if let Some((k, v)) = line.split_once(": ") {
+            let k = k.trim().to_ascii_lowercase();
+            if fields.insert(k.clone(), v.trim().to_string()).is_some() {
+                refuse!("NRRD field {k:?} is given twice");
+            }
+        } else if line.contains(":=") {
+            continue; // key/value pairs: ignored
+        } else {
+            refuse!(
+                "malformed NRRD header line {:?}",
+                line.chars().take(80).collect::<String>()
+            );
+        }
+    }
+    let get = |k: &str| fields.get(k).map(String::as_str);
+    let ty = match get("type").ok_or("NRRD header has no type")? {
+        "uchar" | "unsigned char" | "uint8" | "uint8_t" => Scalar::U8,
+        "short" | "short int" | "signed short" | "signed short int" | "int16" | "int16_t" => {
+            Scalar::I16
+        }
+        "ushort" | "unsigned short" | "unsigned short int" | "uint16" | "uint16_t" => Scalar::U16,
+        "float" => Scalar::F32,
+        other => refuse!("unsupported NRRD type {other:?}: use u8, u16, i16 or f32 volumes"),
+    };
+    if get("dimension") != Some("3") {
+        refuse!("only 3-dimensional NRRD volumes are supported");
+    }
+    let sizes: Vec<usize> = numbers(get("sizes").ok_or("NRRD header has no sizes")?, "sizes")?;
+    let [a, b, c] = sizes[..] else {
+        refuse!("NRRD sizes must have three numbers")
+    };
+    let dims = [a, b, c];
+    let n = voxel_count(dims)?;
+    let big = match get("endian") {
+        Some("big") => true,
+        Some("little") => false,
+        None if ty.size() == 1 => false,
+        None => refuse!("NRRD header has no endian (needed for {ty:?} data)"),
+        Some(o) => refuse!("unknown NRRD endian {o:?}"),
+    };
+    let spacing = if let Some(s) = get("spacings") {
+        let v: Vec<f32> = numbers(s, "spacings")?;
+        let [x, y, z] = v[..] else {
+            refuse!("NRRD spacings must have three numbers")
+        };
+        [
+            spacing_value(x, "NRRD spacing")?,
+            spacing_value(y, "NRRD spacing")?,
+            spacing_value(z, "NRRD spacing")?,
+        ]
+    } else if let Some(d) = get("space directions") {
+        let mut out = Vec::new();
+        for part in d.split(')').map(str::trim).filter(|s| !s.is_empty()) {
+            let inner = part
+                .strip_prefix('(')
+                .ok_or_else(|| format!("bad NRRD space direction {part:?}"))?;
+            let comps: Vec<f32> = inner
+                .split(',')
+                .map(|x| {
+                    x.trim()
+                        .parse()
+                        .map_err(|_| format!("bad NRRD space direction component {x:?}"))
+                })
+                .collect::<std::result::Result<_, Reason>>()?;
+            let len = comps.iter().map(|x| x * x).sum::<f32>().sqrt();
+            out.push(spacing_value(len, "NRRD space direction length")?);
+        }
+        let [x, y, z] = out[..] else {
+            refuse!("NRRD space directions must have three vectors")
+        };
+        [x, y, z]
+    } else {
+        [1.0; 3]
+    };
+    if let Some(l) = get("line skip").filter(|l| *l != "0") {
+        refuse!("NRRD line skip {l:?} is not supported");
+    }
+    let skip: usize = match get("byte skip") {
+        None => 0,
+        Some(s) => s.parse().map_err(|_| {
+            format!("NRRD byte skip {s:?} is not a byte count (-1 is not supported)")
+        })?,
+    };
+    let payload: Vec<u8> = match get("data file").or_else(|| get("datafile")) {
+        Some(f) => detached(f)?,
+        None => bytes[data_start..].to_vec(),
+    };
+    let raw_len = (n * ty.size()) as u64;
+    let data = match get("encoding") {
+        Some("raw") => payload
+            .get(skip..)
+            .ok_or("NRRD byte skip beyond the data")?
+            .to_vec(),
+        Some("gzip") | Some("gz") => {
+            // The byte skip counts decompressed bytes.
+            let limit = raw_len.saturating_add(skip as u64);
+            let all = gunzip(&payload, limit).map_err(|e| format!("NRRD {e}"))?;
+            all.get(skip..)
+                .ok_or("NRRD byte skip beyond the data")?
+                .to_vec()
+        }
+        Some(o) => refuse!("unsupported NRRD encoding {o:?}: use raw or gzip"),
+        None => refuse!("NRRD header has no encoding"),
+    };
+    let data = decode(&data, ty, big, n)?;
+    volume(dims, spacing, data)
+}
