@@ -462,7 +462,10 @@ fn corrupted_truncated_and_foreign_files_fail_verify() {
         "--out",
         s(&w.p("o.3dcv")),
     ]);
-    assert!(err.contains("missing.nii: no such file or directory"), "{err}");
+    assert!(
+        err.contains("missing.nii: no such file or directory"),
+        "{err}"
+    );
     // Usage errors exit 2.
     assert_eq!(run(&["frobnicate"]).status.code(), Some(2));
     assert_eq!(

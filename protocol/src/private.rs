@@ -132,8 +132,26 @@ impl PrivateCloudDir {
         progress: impl FnMut(u64, u64),
     ) -> Result<Finished> {
         let f = fsio::open_regular(partial, "partial render")?;
+        let file_len = f
+            .metadata()
+            .map_err(|e| Error::io("reading", partial, e))?
+            .len();
         let reader =
             PartialRenderReader::new(std::io::BufReader::with_capacity(1 << 20, f), MAX_HEAD)?;
+        // The samples the head claims must be in the file before anything
+        // is allocated for them.
+        let head = reader.head();
+        let claimed = head
+            .ray_lengths
+            .iter()
+            .map(|l| u64::from(*l))
+            .sum::<u64>()
+            .saturating_mul(head.sample_bytes() as u64);
+        if claimed > file_len {
+            return Err(Error::Render(crypt3d_render::Error::Message(format!(
+                "partial render: the head claims {claimed} sample bytes, the file has {file_len}"
+            ))));
+        }
         let per_pixel = reader.head().colour_predecryption == ColourPredecryption::PerPixel;
         if per_pixel && !pixels_wanted {
             return Err(Error::PixelsOutNeeded);

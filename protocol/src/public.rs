@@ -245,7 +245,7 @@ impl PublicCloudDir {
     fn open_volume<const W: usize>(
         &self,
         name: &str,
-    ) -> Result<(Mapped, KeyStore<W>, AccessPolicy)> {
+    ) -> Result<(Mapped, PathBuf, KeyStore<W>, AccessPolicy)> {
         let _lock = self.lock()?;
         let path = self.volume_path(name)?;
         if std::fs::symlink_metadata(&path).is_err() {
@@ -261,7 +261,7 @@ impl PublicCloudDir {
             .modulus_bits;
         let keys = self.load_keystore::<W>(bits)?;
         let policy: AccessPolicy = container::load(&self.policy_path(name)?, Kind::Policy, bits)?;
-        Ok((m, keys, policy))
+        Ok((m, path, keys, policy))
     }
 
     /// `render` (Access Request Processor + Volume Renderer): the user's
@@ -278,12 +278,23 @@ impl PublicCloudDir {
         mut progress: impl FnMut(u64, u64),
     ) -> Result<u64> {
         let req = RenderRequest::decode(request, MAX_REQUEST_BYTES)?;
-        let (m, keys, policy) = self.open_volume::<W>(name)?;
+        let (m, path, keys, policy) = self.open_volume::<W>(name)?;
         let view =
             VolumeView::parse(m.bytes(), &Limits::DEFAULT).map_err(|source| Error::Volume {
-                path: out.to_path_buf(),
+                path: path.clone(),
                 source,
             })?;
+        // Every chunk's checksum first: a corrupted volume is reported as
+        // corrupted, not later as a key that does not open the image.
+        view.verify_with(|d, _| {
+            if d % 64 == 0 {
+                m.release();
+            }
+        })
+        .map_err(|source| Error::Volume {
+            path: path.clone(),
+            source,
+        })?;
         let bits = view.header().modulus_bits;
         let cloud = PublicCloud::<H, L, W>::new(&view, &keys, &policy)?;
         m.expect_random_access();

@@ -161,6 +161,7 @@ impl UserDir {
             request_id: pending.request_id,
             seed: pending.seed.0,
             view: pending.view,
+            request_digest: pending.request_digest,
         };
         Ok((req.encode()?, file))
     }
@@ -192,6 +193,7 @@ impl UserDir {
             request_id: pending.request_id,
             seed: PermutationSeed(pending.seed),
             view: pending.view,
+            request_digest: pending.request_digest,
         };
         me.decrypt::<H, L>(&img, &p, background, SLOT_BITS)
             .map_err(|e| match e {
@@ -211,6 +213,8 @@ pub struct PendingFile {
     request_id: [u8; 16],
     seed: [u8; 32],
     view: View,
+    /// Digest of the request sent: the image must answer exactly it.
+    request_digest: [u8; 32],
 }
 
 impl std::fmt::Debug for PendingFile {

@@ -443,3 +443,119 @@ fn errors_name_the_real_cause_in_one_line() {
         .to_string();
     assert!(err.contains("not a 3dcrypt pending request file"), "{err}");
 }
+
+#[test]
+fn a_flipped_byte_of_the_request_seed_is_refused_not_a_scrambled_image() {
+    let w = world();
+    let a = w.root.join("a.3dcv");
+    pack(&w, "alice", &a);
+    w.public
+        .store::<16, 32, 34>("head", &a, &["bob".into()], false, |_, _| {})
+        .unwrap();
+    let mut rng = Rng::seed_from_u64(5);
+    let bob = w.user("bob");
+    let (req, pending) = bob
+        .request::<16, 32, 34>("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .unwrap();
+    let finish = |req: &[u8], rng: &mut Rng| {
+        let partial = w.root.join("p");
+        w.public
+            .render::<16, 32, 34>("head", req, &partial, |_, _| {})
+            .unwrap();
+        let done = w
+            .private
+            .finish::<16, 32, 34>(&partial, false, rng, |_, _| {})
+            .unwrap();
+        std::fs::remove_file(&partial).unwrap();
+        done.image
+    };
+    // The honest request decrypts.
+    let image = finish(&req, &mut rng);
+    bob.decrypt::<16, 32, 34>(&pending, &image, None, [0; 3])
+        .unwrap();
+    // The seed sits right after the view, 32 bytes before the fingerprints:
+    // flip each of its bytes' lowest bit in turn (a few of them).
+    let seed_at = req
+        .windows(32)
+        .position(|x| x == pending.seed().0.as_slice())
+        .expect("the request carries the seed");
+    for k in [0, 13, 31] {
+        let mut tampered = req.clone();
+        tampered[seed_at + k] ^= 1;
+        let image = finish(&tampered, &mut rng);
+        let err = bob
+            .decrypt::<16, 32, 34>(&pending, &image, None, [0; 3])
+            .unwrap_err();
+        assert!(err.to_string().contains("altered request"), "{err}");
+    }
+}
+
+#[test]
+fn a_corrupted_stored_volume_is_reported_as_corrupted_and_runaway_requests_are_refused() {
+    let w = world();
+    let a = w.root.join("a.3dcv");
+    pack(&w, "alice", &a);
+    let stored = w
+        .public
+        .store::<16, 32, 34>("head", &a, &["bob".into()], false, |_, _| {})
+        .unwrap();
+    let mut rng = Rng::seed_from_u64(5);
+    let bob = w.user("bob");
+    // 8192² rays on a 4³ volume: refused before any ray is cast.
+    let mut big = view();
+    big.width = 8192;
+    big.height = 8192;
+    let (req, _) = bob
+        .request::<16, 32, 34>("bob", big, ColourPredecryption::PerSample, &mut rng)
+        .unwrap();
+    let err = w
+        .public
+        .render::<16, 32, 34>("head", &req, &w.root.join("p"), |_, _| {})
+        .unwrap_err();
+    assert!(
+        err.to_string().contains("exceed this party's limit"),
+        "{err}"
+    );
+    assert!(!w.root.join("p").exists());
+    // Flip one byte of the last voxel's ciphertext.
+    let (req, _) = bob
+        .request::<16, 32, 34>("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .unwrap();
+    let mut bytes = std::fs::read(&stored.path).unwrap();
+    let at = bytes.len() - 100;
+    bytes[at] ^= 0x40;
+    std::fs::write(&stored.path, &bytes).unwrap();
+    let err = w
+        .public
+        .render::<16, 32, 34>("head", &req, &w.root.join("p"), |_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("corrupted"), "{err}");
+}
+
+#[test]
+fn a_truncated_partial_render_is_refused_before_its_samples_are_allocated() {
+    let w = world();
+    let a = w.root.join("a.3dcv");
+    pack(&w, "alice", &a);
+    w.public
+        .store::<16, 32, 34>("head", &a, &["bob".into()], false, |_, _| {})
+        .unwrap();
+    let mut rng = Rng::seed_from_u64(5);
+    let (req, _) = w
+        .user("bob")
+        .request::<16, 32, 34>("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .unwrap();
+    let partial = w.root.join("p");
+    w.public
+        .render::<16, 32, 34>("head", &req, &partial, |_, _| {})
+        .unwrap();
+    let bytes = std::fs::read(&partial).unwrap();
+    std::fs::write(&partial, &bytes[..bytes.len() / 2]).unwrap();
+    let err = w
+        .private
+        .finish::<16, 32, 34>(&partial, false, &mut rng, |_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("sample bytes, the file has"), "{err}");
+}

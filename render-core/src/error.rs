@@ -52,6 +52,9 @@ pub enum Error {
         /// The stage found.
         found: &'static str,
     },
+    /// A request or partial render asks for more work than the receiving
+    /// party's [`crate::RenderLimits`] allow.
+    TooMuchWork(String),
     /// A cryptographic operation failed.
     Crypto(crypt3d_core::Error),
     /// The volume file failed.
@@ -95,6 +98,7 @@ impl fmt::Display for Error {
             Error::WrongStage { expected, found } => {
                 write!(f, "the volume is {found}, this step needs it {expected}")
             }
+            Error::TooMuchWork(s) => write!(f, "render refused: {s}"),
             Error::Crypto(e) => write!(f, "{e}"),
             Error::Format(e) => write!(f, "{e}"),
             Error::Io(e) => write!(f, "message I/O: {e}"),

@@ -11,6 +11,7 @@ mod error;
 #[allow(clippy::expect_used, clippy::panic, missing_docs)]
 pub mod fuzzing;
 mod image;
+mod limits;
 pub mod messages;
 mod par;
 pub mod parties;
@@ -27,6 +28,7 @@ pub use classify::{Classified, Shading, associate, classify, gradient};
 pub use composite::{Compositor, finish_pixel};
 pub use error::{Error, Result};
 pub use image::{Image, difference, psnr};
+pub use limits::RenderLimits;
 pub use par::threads;
 pub use permutation::{PermutationSeed, permutation};
 pub use phantom::{density, shepp_logan};

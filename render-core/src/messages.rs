@@ -14,8 +14,9 @@ use serde::{Deserialize, Serialize, de::DeserializeOwned};
 use crate::{Error, Result, View};
 
 /// Version of every message format below (2: colour pre-decryption mode
-/// and the per-pixel pre-decryption messages).
-pub const MESSAGE_VERSION: u16 = 2;
+/// and the per-pixel pre-decryption messages; 3: partial renders and images
+/// carry the digest of the request they answer).
+pub const MESSAGE_VERSION: u16 = 3;
 
 /// Most bytes a render request may have.
 pub const MAX_REQUEST_BYTES: usize = 64 << 10;
@@ -69,6 +70,20 @@ pub struct RenderRequest {
     pub fingerprints: [Fingerprint; 2],
     /// Where the colour is pre-decrypted.
     pub colour_predecryption: ColourPredecryption,
+}
+
+impl RenderRequest {
+    /// SHA-256 of the request's encoding (domain-separated): what the
+    /// public cloud rendered, as the partial render and image carry it.
+    /// The seed has 256 bits of entropy, so the digest reveals nothing of
+    /// it to the private cloud.
+    pub fn digest(&self) -> Result<[u8; 32]> {
+        use sha2::{Digest, Sha256};
+        let mut h = Sha256::new();
+        h.update(b"3dcrypt-render-request-v1\0");
+        h.update(self.encode()?);
+        Ok(h.finalize().into())
+    }
 }
 
 impl core::fmt::Debug for RenderRequest {
@@ -126,6 +141,11 @@ pub struct PartialRenderHead {
     pub height: u32,
     /// Samples in each permuted ray.
     pub ray_lengths: Vec<u32>,
+    /// [`RenderRequest::digest`] of the request rendered: the user checks
+    /// it against the request it sent, so an altered request (another
+    /// seed, another view) is refused instead of decrypting to a scrambled
+    /// image.
+    pub request_digest: [u8; 32],
 }
 
 /// Private cloud → image user: composited colour ciphertexts and plaintext
@@ -167,6 +187,8 @@ pub struct EncryptedImage {
     pub weight_sums: Vec<u64>,
     /// Per permuted pixel, the remaining transmittance `T`.
     pub transmittance: Vec<u64>,
+    /// The partial render's [`PartialRenderHead::request_digest`].
+    pub request_digest: [u8; 32],
 }
 
 /// Private cloud → public cloud (per-pixel colour pre-decryption): the
@@ -327,10 +349,13 @@ fn element_bytes(modulus_bits: u32) -> Result<usize> {
     }
 }
 
+/// Fixed-point parameters a message may carry: within what the pipeline
+/// uses ([`FixedPoint::DEFAULT`] bounds `max_samples`), so that a sender
+/// cannot widen a receiver's bounds.
 fn check_fixed(fp: &FixedPoint) -> Result<()> {
     let ok = (1..=16).contains(&fp.weight_bits)
         && (1..=32).contains(&fp.transmittance_bits)
-        && fp.max_samples >= 1;
+        && (1..=FixedPoint::DEFAULT.max_samples).contains(&fp.max_samples);
     if ok {
         Ok(())
     } else {

@@ -24,6 +24,7 @@ fn render() -> PartialRender {
         width: 2,
         height: 2,
         ray_lengths: vec![3, 0, 1, 2],
+        request_digest: [9; 32],
     };
     let samples = (0..6 * head.sample_bytes())
         .map(|i| (i % 251) as u8)

@@ -27,6 +27,7 @@ use crate::{
 pub struct PrivateCloud<const W: usize> {
     keys: BTreeMap<String, UserKey<W>>,
     colour_public: BTreeMap<Fingerprint, Vec<u8>>,
+    limits: crate::RenderLimits,
 }
 
 /// What compositing produces: the image for the user and, with per-pixel
@@ -57,7 +58,14 @@ impl<const W: usize> PrivateCloud<W> {
         Self {
             keys: BTreeMap::new(),
             colour_public: BTreeMap::new(),
+            limits: crate::RenderLimits::DEFAULT,
         }
+    }
+
+    /// The same cloud with other bounds on one partial render.
+    pub fn with_limits(mut self, limits: crate::RenderLimits) -> Self {
+        self.limits = limits;
+        self
     }
 
     /// Stores a colour instance's master public key `h = g^x`, received
@@ -152,7 +160,7 @@ impl<const W: usize> PrivateCloud<W> {
         rng: &mut G,
     ) -> Result<Composited> {
         let c = Compositing::<H, L, W>::new(self, &pr.head, rng)?;
-        let mut img = c.empty_image(&pr.head);
+        let mut img = c.empty_image(&pr.head)?;
         let rr = c.rerandomizer()?;
         let per = pr.head.sample_bytes();
         let mut off = 0usize;
@@ -179,7 +187,7 @@ impl<const W: usize> PrivateCloud<W> {
     ) -> Result<Composited> {
         let head = reader.head().clone();
         let c = Compositing::<H, L, W>::new(self, &head, rng)?;
-        let mut img = c.empty_image(&head);
+        let mut img = c.empty_image(&head)?;
         let rr = c.rerandomizer()?;
         let total = head.ray_lengths.len();
         let mut buf = Vec::new();
@@ -232,6 +240,10 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
         head: &PartialRenderHead,
         rng: &mut G,
     ) -> Result<Self> {
+        cloud.limits.check_pixels(head.ray_lengths.len() as u64)?;
+        cloud
+            .limits
+            .check_samples(head.ray_lengths.iter().map(|l| u64::from(*l)).sum())?;
         let key = cloud
             .keys
             .get(&head.user)
@@ -312,9 +324,25 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
         }
     }
 
-    fn empty_image(&self, head: &PartialRenderHead) -> EncryptedImage {
+    fn empty_image(&self, head: &PartialRenderHead) -> Result<EncryptedImage> {
         let n = head.ray_lengths.len();
-        EncryptedImage {
+        // The image is allocated before any sample is read: fallibly, so
+        // that a head claiming more pixels than memory holds is an error.
+        let mut pixels = Vec::new();
+        let mut transmittance = Vec::new();
+        let reserved = n
+            .checked_mul(self.pixel_bytes())
+            .map(|b| {
+                pixels.try_reserve_exact(b).is_ok() && transmittance.try_reserve_exact(n).is_ok()
+            })
+            .unwrap_or(false);
+        if !reserved {
+            return Err(Error::TooMuchWork(format!(
+                "not enough memory for an image of {}x{} pixels",
+                head.width, head.height
+            )));
+        }
+        Ok(EncryptedImage {
             user: head.user.clone(),
             request_id: head.request_id,
             modulus_bits: head.modulus_bits,
@@ -325,10 +353,11 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
             sample_e1: head.sample_e1[0].clone(),
             width: head.width,
             height: head.height,
-            pixels: Vec::with_capacity(n * self.pixel_bytes()),
+            pixels,
             weight_sums: Vec::new(),
-            transmittance: Vec::with_capacity(n),
-        }
+            transmittance,
+            request_digest: head.request_digest,
+        })
     }
 
     /// The re-randomiser of per-pixel colour pre-decryption (tables built

@@ -160,6 +160,7 @@ pub struct PublicCloud<'a, const H: usize, const L: usize, const W: usize> {
     keys: &'a KeyStore<W>,
     policy: &'a AccessPolicy,
     grid: Grid,
+    limits: crate::RenderLimits,
 }
 
 impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W> {
@@ -189,7 +190,14 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             keys,
             policy,
             grid,
+            limits: crate::RenderLimits::DEFAULT,
         })
+    }
+
+    /// The same cloud with other bounds on one render.
+    pub fn with_limits(mut self, limits: crate::RenderLimits) -> Self {
+        self.limits = limits;
+        self
     }
 
     /// The volume's public params.
@@ -261,6 +269,7 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         )?;
         let view = req.view;
         view.validate()?;
+        self.limits.check_pixels(view.pixels() as u64)?;
         let h = self.volume.header();
         let per_pixel = req.colour_predecryption == ColourPredecryption::PerPixel;
         if per_pixel && h.layout == Layout::SharedE1 {
@@ -302,6 +311,8 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             ray_samples(&view, &self.grid, px, py, q, fixed.max_samples)
         };
         let ray_lengths = par::map_indexed(perm.len(), |slot| ray_samples_of(slot).len() as u32);
+        self.limits
+            .check_samples(ray_lengths.iter().map(|l| u64::from(*l)).sum())?;
         let sample_e1 = match &shared {
             Some((_, _, ec, eo)) => [ec.to_bytes(), eo.to_bytes()],
             None => [Vec::new(), Vec::new()],
@@ -318,6 +329,7 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             width: view.width,
             height: view.height,
             ray_lengths,
+            request_digest: req.digest()?,
         };
         let mut writer = PartialRenderWriter::new(&head, out)?;
         let ray = |slot: usize| -> Result<Vec<u8>> {

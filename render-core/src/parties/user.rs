@@ -30,6 +30,8 @@ pub struct PendingRequest {
     pub seed: PermutationSeed,
     /// The view asked for.
     pub view: View,
+    /// [`RenderRequest::digest`] of the request sent.
+    pub request_digest: [u8; 32],
 }
 
 impl<'k, const W: usize> ImageUser<'k, W> {
@@ -66,19 +68,22 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         let mut request_id = [0u8; 16];
         rng.fill_bytes(&mut request_id);
         let fingerprints: [Fingerprint; 2] = [self.colour.fingerprint(), self.opacity_params];
+        let req = RenderRequest {
+            user: self.id.clone(),
+            request_id,
+            view,
+            seed: seed.0,
+            fingerprints,
+            colour_predecryption,
+        };
+        let request_digest = req.digest()?;
         Ok((
-            RenderRequest {
-                user: self.id.clone(),
-                request_id,
-                view,
-                seed: seed.0,
-                fingerprints,
-                colour_predecryption,
-            },
+            req,
             PendingRequest {
                 request_id,
                 seed,
                 view,
+                request_digest,
             },
         ))
     }
@@ -101,6 +106,12 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         }
         if img.request_id != pending.request_id {
             return Err(Error::Mismatch("the image answers another request"));
+        }
+        if img.request_digest != pending.request_digest {
+            return Err(Error::Mismatch(
+                "the image answers an altered request (its seed or view differs from the one \
+                 sent): refused rather than decrypted to a scrambled image",
+            ));
         }
         if img.width != pending.view.width || img.height != pending.view.height {
             return Err(Error::Mismatch("the image size differs from the request"));
