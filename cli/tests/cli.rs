@@ -725,3 +725,70 @@ fn per_pixel_colour_predecryption_flow() {
     ]);
     assert!(err.contains("pixel pre-decryption request"), "{err}");
 }
+
+/// Runs the independent Python reader (written from KEYS.md and MESSAGES.md
+/// alone) on an image user's files; skipped with a message without python3.
+fn independent_decrypt(user_dir: &Path, pending: &Path, req: &Path, image: &Path, png: &Path) {
+    let script =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/independent/decrypt_image.py");
+    let out = match Command::new("python3")
+        .arg(&script)
+        .args(["--user-dir", s(user_dir), "--pending", s(pending)])
+        .args(["--request", s(req), "--image", s(image), "--png", s(png)])
+        .output()
+    {
+        Ok(o) => o,
+        Err(_) => {
+            eprintln!("skipping the independent reader: python3 is not installed");
+            return;
+        }
+    };
+    assert!(
+        out.status.success(),
+        "independent reader: {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).starts_with("ok: "));
+}
+
+/// An implementation in another language, following the specs, reads the
+/// key files and messages of both layouts and decrypts the same image.
+#[test]
+fn an_independent_python_reader_decrypts_what_the_cli_decrypts() {
+    let w = setup();
+    pack_and_store(&w, "pv", "5", "per-voxel");
+    for (volume, tag) in [("head", "sh"), ("pv", "pv")] {
+        let (req, pending) = request(&w, "bob", tag);
+        let (partial, image, png) = (
+            w.p(&format!("{tag}.partial")),
+            w.p(&format!("{tag}.image")),
+            w.p(&format!("{tag}.png")),
+        );
+        let public = w.p("public");
+        let mut args = render_args(&public, &req, &partial);
+        args[4] = volume;
+        ok(&args);
+        ok(&[
+            "finish",
+            "--private",
+            s(&w.p("private")),
+            "--in",
+            s(&partial),
+            "--out",
+            s(&image),
+        ]);
+        ok(&[
+            "decrypt",
+            "--keys",
+            s(&w.p("users/bob")),
+            "--pending",
+            s(&pending),
+            "--in",
+            s(&image),
+            "--out",
+            s(&png),
+        ]);
+        independent_decrypt(&w.p("users/bob"), &pending, &req, &image, &png);
+    }
+}

@@ -1,4 +1,5 @@
-//! The `3DCKEY` container of every key and state file (KEYS.md):
+//! The `3DCKEY` container of every key and state file, specified in
+//! `KEYS.md` beside this crate's `Cargo.toml`:
 //! `"3DCKEY" ‖ version u16 LE ‖ kind u8 ‖ modulus_bits u16 LE ‖ postcard body`.
 
 use std::path::Path;

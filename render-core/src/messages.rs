@@ -1,4 +1,6 @@
-//! The messages between the parties, versioned and validated.
+//! The messages between the parties, versioned and validated; specified
+//! for other implementations in `MESSAGES.md` (beside this crate's
+//! `Cargo.toml`).
 //!
 //! Each message is `magic (4) ‖ version (u16 LE) ‖ postcard body`. Decoding
 //! refuses a wrong magic, an unknown version, an input above the caller's

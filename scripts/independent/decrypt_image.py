@@ -1,0 +1,357 @@
+#!/usr/bin/env python3
+"""An independent reader of 3dcrypt key files and messages, written from
+protocol/KEYS.md and render-core/MESSAGES.md alone (no Rust source).
+
+Given an image user's directory, its pending request, the request it sent
+and the encrypted image it got back, it:
+
+  1. reads params.3dk and keys.3dk (3DCKEY containers), recomputes the
+     params fingerprints and checks that every key names them, and checks
+     that each encryption key h = g^x1 mod n^2 where it can (the colour one);
+  2. reads pending.3dk, the request and the image (magic, version, postcard
+     body, no trailing bytes) and checks the image's request digest against
+     SHA-256("3dcrypt-render-request-v1\\0" || request);
+  3. decrypts every pixel with the colour share (UserDec), unpacks the three
+     64-bit slots, scales and composites over black (SPEC section 3),
+     undoes the ChaCha20 Fisher-Yates permutation, and
+  4. compares the result with the RGBA PNG the CLI wrote, pixel for pixel.
+
+Exit 0 and one line "ok: ..." when everything matches; 1 with the reason
+otherwise. Standard library only.
+"""
+import argparse
+import hashlib
+import struct
+import sys
+import zlib
+
+
+class Reader:
+    """postcard: unsigned varints (LEB128) for integers and lengths, raw
+    bytes for u8 and fixed arrays, IEEE-754 little-endian for f64."""
+
+    def __init__(self, data, what):
+        self.d, self.i, self.what = data, 0, what
+
+    def fail(self, why):
+        raise SystemExit(f"{self.what}: {why} at byte {self.i}")
+
+    def raw(self, n):
+        if self.i + n > len(self.d):
+            self.fail(f"truncated (wanted {n} bytes)")
+        b = self.d[self.i:self.i + n]
+        self.i += n
+        return b
+
+    def u8(self):
+        return self.raw(1)[0]
+
+    def varint(self, max_bits=64):
+        v, shift = 0, 0
+        while True:
+            b = self.u8()
+            v |= (b & 0x7F) << shift
+            if not b & 0x80:
+                break
+            shift += 7
+            if shift >= max_bits + 7:
+                self.fail("overlong varint")
+        if v >> max_bits:
+            self.fail("varint out of range")
+        return v
+
+    def u32(self):
+        return self.varint(32)
+
+    def u64(self):
+        return self.varint(64)
+
+    def bool(self):
+        b = self.u8()
+        if b > 1:
+            self.fail("bad bool")
+        return b == 1
+
+    def f64(self):
+        return struct.unpack("<d", self.raw(8))[0]
+
+    def bytes(self):
+        return self.raw(self.varint())
+
+    def string(self):
+        return self.bytes().decode("utf-8")
+
+    def uint(self, width):
+        b = self.bytes()
+        if len(b) != width:
+            self.fail(f"integer of {len(b)} bytes, {width} expected")
+        return int.from_bytes(b, "little")
+
+    def end(self):
+        if self.i != len(self.d):
+            self.fail(f"{len(self.d) - self.i} trailing bytes")
+
+
+KINDS = {"params": 1, "master": 2, "user keys": 3, "key store": 4,
+         "opacity keys": 5, "policy": 6, "pending": 7, "colour public": 8,
+         "render record": 9}
+
+
+def container(path, kind):
+    data = open(path, "rb").read()
+    if len(data) < 11 or data[:6] != b"3DCKEY":
+        raise SystemExit(f"{path}: not a 3DCKEY container")
+    version, code, bits = struct.unpack("<HBH", data[6:11])
+    if version != 2:
+        raise SystemExit(f"{path}: container version {version}, 2 expected")
+    if code != KINDS[kind]:
+        raise SystemExit(f"{path}: kind {code}, {KINDS[kind]} ({kind}) expected")
+    return bits, Reader(data[11:], str(path))
+
+
+def sizes(bits):
+    h = bits // 8          # bytes of n
+    l = 2 * h              # bytes of n^2
+    w = l + 16             # bytes of a user share (two limbs more)
+    return h, l, w
+
+
+def fingerprint(bits, n, g):
+    h, l, _ = sizes(bits)
+    m = hashlib.sha256()
+    m.update(b"3dcrypt-params-v1\0")
+    m.update(struct.pack("<I", bits))
+    m.update(n.to_bytes(h, "little"))
+    m.update(g.to_bytes(l, "little"))
+    return m.digest()
+
+
+def read_params(r, bits):
+    h, l, _ = sizes(bits)
+    out = []
+    for _ in range(2):  # colour, opacity
+        n, g = r.uint(h), r.uint(l)
+        if n % 2 == 0 or n.bit_length() != bits or not 1 < g < n * n:
+            r.fail("invalid params")
+        out.append((n, g, fingerprint(bits, n, g)))
+    return out
+
+
+def read_share(r, width):
+    fp = r.raw(32)
+    value = r.uint(width)
+    negative = r.bool()
+    return fp, value, negative
+
+
+def read_public(r, bits):
+    _, l, _ = sizes(bits)
+    return r.raw(32), r.uint(l)
+
+
+def read_view(r):
+    eye = [r.f64() for _ in range(3)]
+    target = [r.f64() for _ in range(3)]
+    up = [r.f64() for _ in range(3)]
+    proj = r.u32()
+    if proj > 1:
+        r.fail("bad projection")
+    proj_value = r.f64()
+    width, height, step = r.u32(), r.u32(), r.f64()
+    return dict(eye=eye, target=target, up=up, projection=(proj, proj_value),
+                width=width, height=height, step=step)
+
+
+def message(path, magic):
+    data = open(path, "rb").read()
+    if data[:4] != magic:
+        raise SystemExit(f"{path}: magic {data[:4]!r}, {magic!r} expected")
+    (version,) = struct.unpack("<H", data[4:6])
+    if version != 3:
+        raise SystemExit(f"{path}: message version {version}, 3 expected")
+    return data, Reader(data[6:], str(path))
+
+
+def read_fixed(r):
+    return dict(q=r.u32(), f=r.u32(), max_samples=r.u32())
+
+
+# ChaCha20 (RFC 7539 block function, 64-bit counter, 64-bit stream id 0),
+# as the permutation's generator.
+def chacha20_blocks(key):
+    k = struct.unpack("<8I", key)
+    counter = 0
+    while True:
+        s = [0x61707865, 0x3320646E, 0x79622D32, 0x6B206574, *k,
+             counter & 0xFFFFFFFF, counter >> 32, 0, 0]
+        x = s[:]
+
+        def qr(a, b, c, d):
+            x[a] = (x[a] + x[b]) & 0xFFFFFFFF; x[d] ^= x[a]; x[d] = ((x[d] << 16) | (x[d] >> 16)) & 0xFFFFFFFF
+            x[c] = (x[c] + x[d]) & 0xFFFFFFFF; x[b] ^= x[c]; x[b] = ((x[b] << 12) | (x[b] >> 20)) & 0xFFFFFFFF
+            x[a] = (x[a] + x[b]) & 0xFFFFFFFF; x[d] ^= x[a]; x[d] = ((x[d] << 8) | (x[d] >> 24)) & 0xFFFFFFFF
+            x[c] = (x[c] + x[d]) & 0xFFFFFFFF; x[b] ^= x[c]; x[b] = ((x[b] << 7) | (x[b] >> 25)) & 0xFFFFFFFF
+
+        for _ in range(10):
+            qr(0, 4, 8, 12); qr(1, 5, 9, 13); qr(2, 6, 10, 14); qr(3, 7, 11, 15)
+            qr(0, 5, 10, 15); qr(1, 6, 11, 12); qr(2, 7, 8, 13); qr(3, 4, 9, 14)
+        for i in range(16):
+            yield (x[i] + s[i]) & 0xFFFFFFFF
+        counter += 1
+
+
+def permutation(n, seed):
+    words = chacha20_blocks(seed)
+
+    def next_u64():
+        lo = next(words)
+        return lo | (next(words) << 32)
+
+    perm = list(range(n))
+    top = (1 << 64) - 1
+    for i in range(n - 1, 0, -1):
+        m = i + 1
+        zone = top - (top % m)
+        while True:
+            v = next_u64()
+            if v < zone:
+                break
+        j = v % m
+        perm[i], perm[j] = perm[j], perm[i]
+    return perm
+
+
+def read_png_rgba(path):
+    data = open(path, "rb").read()
+    if data[:8] != b"\x89PNG\r\n\x1a\n":
+        raise SystemExit(f"{path}: not a PNG")
+    i, idat, w = 8, b"", None
+    while i < len(data):
+        (ln,) = struct.unpack(">I", data[i:i + 4])
+        kind, body = data[i + 4:i + 8], data[i + 8:i + 8 + ln]
+        if kind == b"IHDR":
+            w, h, depth, colour = struct.unpack(">IIBB", body[:10])
+            if (depth, colour) != (8, 6):
+                raise SystemExit(f"{path}: not 8-bit RGBA")
+        elif kind == b"IDAT":
+            idat += body
+        i += 12 + ln
+    raw, stride, rows, prev = zlib.decompress(idat), 4 * w, [], bytearray(4 * w)
+    for y in range(h):
+        f, line = raw[y * (stride + 1)], bytearray(raw[y * (stride + 1) + 1:(y + 1) * (stride + 1)])
+        for x in range(stride):
+            a = line[x - 4] if x >= 4 else 0
+            b = prev[x]
+            c = prev[x - 4] if x >= 4 else 0
+            if f == 1:
+                line[x] = (line[x] + a) & 255
+            elif f == 2:
+                line[x] = (line[x] + b) & 255
+            elif f == 3:
+                line[x] = (line[x] + (a + b) // 2) & 255
+            elif f == 4:
+                p = a + b - c
+                pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+                pred = a if pa <= pb and pa <= pc else (b if pb <= pc else c)
+                line[x] = (line[x] + pred) & 255
+        rows.append(bytes(line))
+        prev = line
+    px = b"".join(rows)
+    return w, h, [tuple(px[k:k + 4]) for k in range(0, len(px), 4)]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--user-dir", required=True)
+    ap.add_argument("--pending", required=True)
+    ap.add_argument("--request", required=True)
+    ap.add_argument("--image", required=True)
+    ap.add_argument("--png", required=True)
+    a = ap.parse_args()
+
+    bits, r = container(f"{a.user_dir}/params.3dk", "params")
+    (nc, gc, fpc), (_, _, fpo) = read_params(r, bits)
+    r.end()
+    kbits, r = container(f"{a.user_dir}/keys.3dk", "user keys")
+    if kbits != bits:
+        raise SystemExit("keys and params of different sizes")
+    _, _, width_w = sizes(bits)
+    user = r.string()
+    fp, x1, negative = read_share(r, width_w)
+    if fp != fpc or negative or x1 == 0:
+        raise SystemExit("the colour share does not name the colour params")
+    ek = [read_public(r, bits) for _ in range(2)]
+    r.end()
+    n2 = nc * nc
+    if ek[0][0] != fpc or ek[1][0] != fpo:
+        raise SystemExit("an encryption key names other params")
+    if ek[0][1] != pow(gc, x1, n2):
+        raise SystemExit("the colour encryption key is not g^x1")
+
+    _, r = container(a.pending, "pending")
+    p_user, p_id, seed = r.string(), r.raw(16), r.raw(32)
+    view = read_view(r)
+    p_digest = r.raw(32)
+    r.end()
+    if p_user != user:
+        raise SystemExit("the pending request is another user's")
+
+    req_bytes, r = message(a.request, b"3DRQ")
+    r_user, r_id = r.string(), r.raw(16)
+    read_view(r)
+    r_seed, fps, mode = r.raw(32), r.raw(64), r.u32()
+    r.end()
+    digest = hashlib.sha256(b"3dcrypt-render-request-v1\0" + req_bytes).digest()
+    if (r_user, r_id, r_seed) != (user, p_id, seed) or fps != fpc + fpo or digest != p_digest:
+        raise SystemExit("the request and the pending state disagree")
+
+    _, r = message(a.image, b"3DEI")
+    i_user, i_id, mbits = r.string(), r.raw(16), r.u32()
+    layout, i_mode, fixed = r.u32(), r.u32(), read_fixed(r)
+    cparams, sample_e1 = r.bytes(), r.bytes()
+    w, h = r.u32(), r.u32()
+    pixels = r.bytes()
+    k = [r.u64() for _ in range(r.varint())]
+    t = [r.u64() for _ in range(r.varint())]
+    i_digest = r.raw(32)
+    r.end()
+    hb, lb, _ = sizes(bits)
+    if (i_user, i_id, mbits) != (user, p_id, bits) or i_digest != digest:
+        raise SystemExit("the image answers another request")
+    if int.from_bytes(cparams[:hb], "little") != nc or (w, h) != (view["width"], view["height"]):
+        raise SystemExit("the image is for other params or another size")
+    if i_mode != 0 or len(t) != w * h:
+        raise SystemExit("unsupported image (per-pixel pre-decryption needs the pixels message)")
+
+    shift, f = 3 * fixed["q"] + fixed["f"], fixed["f"]
+    rnd = lambda v, s: (v + ((1 << s) >> 1)) >> s
+    out = [None] * (w * h)
+    perm = permutation(w * h, seed)
+    for j in range(w * h):
+        if layout == 0:  # shared e1: e2 only, e1 = sample_e1^K
+            e2 = int.from_bytes(pixels[j * lb:(j + 1) * lb], "little")
+            e1 = pow(int.from_bytes(sample_e1, "little"), k[j], n2)
+        else:
+            e1 = int.from_bytes(pixels[2 * j * lb:(2 * j + 1) * lb], "little")
+            e2 = int.from_bytes(pixels[(2 * j + 1) * lb:(2 * j + 2) * lb], "little")
+        u = e2 * pow(e1, -x1, n2) % n2
+        if (u - 1) % nc:
+            raise SystemExit(f"pixel {j} does not decrypt")
+        d = (u - 1) // nc
+        slots = [(d >> (64 * c)) & ((1 << 64) - 1) for c in range(3)]
+        rgb = [min(rnd(s, shift) + rnd(0 * t[j], f), 255) for s in slots]
+        alpha = min(rnd(((1 << f) - t[j]) * 255, f), 255)
+        out[perm[j]] = (*rgb, alpha)
+
+    pw, ph, png = read_png_rgba(a.png)
+    if (pw, ph) != (w, h):
+        raise SystemExit("the PNG has another size")
+    bad = sum(1 for x, y in zip(out, png) if x != y)
+    if bad:
+        raise SystemExit(f"{bad} of {w * h} pixels differ from the CLI's decryption")
+    print(f"ok: {user}'s {w}x{h} image decrypted independently, equal to the CLI's "
+          f"({'shared' if layout == 0 else 'per-voxel'} layout, {bits}-bit n)")
+
+
+if __name__ == "__main__":
+    main()
