@@ -124,3 +124,114 @@ pub fn private_cloud_colour_samples<const H: usize, const L: usize>(
         })
         .collect()
 }
+
+/// What the private cloud holds of one render in plaintext, in either
+/// layout: per ray, the opacity `A_s` of each sample front to back (what
+/// [`crate::parties::PrivateCloud::decrypt_opacities`] gives it), here
+/// computed from V′ directly and listed in **pixel** order, so that a
+/// reconstruction from them can be scored against the true positions.
+pub fn opacity_profiles(
+    v: &crate::Classified,
+    view: &crate::View,
+    fixed: &crypt3d_core::FixedPoint,
+) -> Result<Vec<Vec<u64>>> {
+    view.validate()?;
+    let grid = crate::sampling::Grid::new(v.dims, v.spacing)?;
+    let off = grid.corner_offsets();
+    Ok(par::map_indexed(view.pixels(), |i| {
+        let (px, py) = crate::render::pixel_xy(view, i);
+        crate::sampling::ray_samples(view, &grid, px, py, fixed.weight_bits, fixed.max_samples)
+            .iter()
+            .map(|s| {
+                let w = crate::sampling::corner_weights(s.t, fixed.weight_bits);
+                w.iter()
+                    .zip(off)
+                    .map(|(wk, o)| wk * u64::from(v.voxels[s.base + o][3]))
+                    .sum()
+            })
+            .collect()
+    }))
+}
+
+/// How far a simple reconstruction of pixel positions gets from opacity
+/// profiles alone ([`profile_chaining`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ChainingReport {
+    /// Rays of the render.
+    pub rays: usize,
+    /// Rays with at least one sample of non-zero opacity (the rest are
+    /// indistinguishable background).
+    pub informative: usize,
+    /// Informative rays whose most similar other ray is one of their eight
+    /// neighbours in the image.
+    pub nearest_is_neighbour: usize,
+    /// What a guess would score: the chance that a random other informative
+    /// ray is a neighbour (about 8 / informative).
+    pub chance: f64,
+}
+
+impl ChainingReport {
+    /// `nearest_is_neighbour / informative`.
+    pub fn recovered(&self) -> f64 {
+        if self.informative == 0 {
+            0.0
+        } else {
+            self.nearest_is_neighbour as f64 / self.informative as f64
+        }
+    }
+}
+
+/// The private cloud's simplest position attack: for each ray, the other
+/// ray with the most similar opacity profile (equal-length profiles
+/// compared by L1 distance, a length difference counted as missing samples
+/// of opacity 0). Neighbouring rays cross nearly the same voxels, so a
+/// nearest neighbour that is a true image neighbour lets the cloud chain
+/// rays into patches of the image without the permutation seed.
+/// `profiles` are in pixel order (as [`opacity_profiles`] gives them);
+/// the permutation does not change the result, only the labels.
+/// Variable time: the profiles are the private cloud's own plaintext.
+pub fn profile_chaining(profiles: &[Vec<u64>], width: usize) -> ChainingReport {
+    let informative: Vec<usize> = (0..profiles.len())
+        .filter(|i| profiles[*i].iter().any(|a| *a > 0))
+        .collect();
+    let dist = |a: &[u64], b: &[u64]| -> u128 {
+        let n = a.len().max(b.len());
+        (0..n)
+            .map(|k| {
+                let x = a.get(k).copied().unwrap_or(0);
+                let y = b.get(k).copied().unwrap_or(0);
+                u128::from(x.abs_diff(y))
+            })
+            .sum()
+    };
+    let hits = par::map_indexed(informative.len(), |ii| {
+        let i = informative[ii];
+        let mut best: Option<(u128, usize)> = None;
+        for &j in &informative {
+            if j == i {
+                continue;
+            }
+            let d = dist(&profiles[i], &profiles[j]);
+            if best.is_none_or(|(bd, _)| d < bd) {
+                best = Some((d, j));
+            }
+        }
+        best.is_some_and(|(_, j)| {
+            let w = width.max(1);
+            let (xi, yi, xj, yj) = (i % w, i / w, j % w, j / w);
+            xi.abs_diff(xj) <= 1 && yi.abs_diff(yj) <= 1
+        })
+    });
+    let nearest_is_neighbour = hits.iter().filter(|h| **h).count();
+    let k = informative.len();
+    ChainingReport {
+        rays: profiles.len(),
+        informative: k,
+        nearest_is_neighbour,
+        chance: if k > 1 {
+            (8.0f64).min((k - 1) as f64) / (k - 1) as f64
+        } else {
+            0.0
+        },
+    }
+}

@@ -152,3 +152,72 @@ fn private_cloud_recovers_every_colour_sample_in_the_shared_layout() {
     }
     assert!(checked > 20, "{checked} samples checked");
 }
+
+/// The opacity profiles the private cloud decrypts from a real partial
+/// render (per-voxel layout: the secure one) are, ray for ray, the
+/// profiles `attack::opacity_profiles` measures in plaintext, in permuted
+/// order: the chaining measurement below is of the real leak.
+#[test]
+fn private_cloud_profiles_are_the_measured_ones_in_permuted_order() {
+    let s = setup(Layout::PerVoxelE1, 8);
+    let sv = VolumeView::parse(&s.server_file, &Limits::DEFAULT).unwrap();
+    let mut policy = AccessPolicy::new();
+    policy.allow("alice");
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &s.store, &policy).unwrap();
+    let view = View {
+        camera: Camera::orbit(
+            [7.0; 3],
+            25.0,
+            15.0,
+            1.1,
+            Projection::Perspective {
+                fov_y_degrees: 40.0,
+            },
+        ),
+        width: 5,
+        height: 5,
+        step: 1.0,
+    };
+    let mut rng = ChaCha20Rng::seed_from_u64(13);
+    let me = ImageUser::new("alice", &s.alice.colour, s.alice.opacity.fingerprint());
+    let (req, pending) = me.request(view, &mut rng).unwrap();
+    let pr = public.render(&req).unwrap();
+    let mut private = PrivateCloud::new();
+    private.insert("alice", s.alice.opacity.clone());
+    let seen = private.decrypt_opacities::<16, 32>(&pr).unwrap();
+    let measured =
+        attack::opacity_profiles(&s.v, &view, &crypt3d_core::FixedPoint::DEFAULT).unwrap();
+    let perm = permutation(view.pixels(), &pending.seed);
+    for (j, ray) in seen.iter().enumerate() {
+        assert_eq!(ray, &measured[perm[j] as usize], "slot {j}");
+    }
+    assert!(seen.iter().any(|r| r.iter().any(|a| *a > 0)));
+}
+
+/// Without the seed, the private cloud still places rays: for most rays
+/// that cross the object, the ray with the most similar opacity profile is
+/// one of its eight image neighbours, far above chance (SECURITY.md gives
+/// the numbers).
+#[test]
+fn private_cloud_chains_rays_by_opacity_profile() {
+    let v = common::phantom(32);
+    let view = View {
+        camera: Camera::orbit(
+            [31.0; 3],
+            30.0,
+            20.0,
+            1.1,
+            Projection::Perspective {
+                fov_y_degrees: 40.0,
+            },
+        ),
+        width: 32,
+        height: 32,
+        step: 1.0,
+    };
+    let profiles = attack::opacity_profiles(&v, &view, &crypt3d_core::FixedPoint::DEFAULT).unwrap();
+    let r = attack::profile_chaining(&profiles, 32);
+    assert!(r.informative > 100, "{r:?}");
+    assert!(r.recovered() > 0.3, "{r:?}");
+    assert!(r.recovered() > 10.0 * r.chance, "{r:?}");
+}
