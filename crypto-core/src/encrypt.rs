@@ -123,12 +123,14 @@ impl<'a, const H: usize, const L: usize> SharedEncryptor<'a, H, L> {
         // Encrypting zero gives e2 = mask exactly.
         let ct = params.encrypt_with_randomness(&Uint::ZERO, key, r)?;
         let mask = ct.e2.0;
-        let m0: Uint<H> = mask.rem(params.n_odd().as_nz_ref());
+        let mut m0: Uint<H> = mask.rem(params.n_odd().as_nz_ref());
+        let mask_mod_n = FixedMontyForm::new(&m0, params.monty_n());
+        m0.zeroize();
         Ok(Self {
             params,
             e1: ct.e1,
             mask,
-            mask_mod_n: FixedMontyForm::new(&m0, params.monty_n()),
+            mask_mod_n,
         })
     }
 
@@ -161,12 +163,14 @@ impl<'a, const H: usize, const L: usize> SharedEncryptor<'a, H, L> {
         let mut hr = mt.pow_ct(h.as_montgomery(), r);
         let mask = mt.leave(&hr);
         hr.zeroize();
-        let m0: Uint<H> = mask.rem(params.n_odd().as_nz_ref());
+        let mut m0: Uint<H> = mask.rem(params.n_odd().as_nz_ref());
+        let mask_mod_n = FixedMontyForm::new(&m0, params.monty_n());
+        m0.zeroize();
         Ok(Self {
             params,
             e1: Element(mt.leave(&e1)),
             mask,
-            mask_mod_n: FixedMontyForm::new(&m0, params.monty_n()),
+            mask_mod_n,
         })
     }
 

@@ -235,7 +235,16 @@ impl<const H: usize, const L: usize> Params<H, L> {
             mt.pow_ct(&mt.enter(&base.0), magnitude),
             self.monty_sq(),
         );
-        let inv = Option::<FixedMontyForm<L>>::from(p.invert()).ok_or(Error::ElementNotUnit)?;
-        Ok(p.ct_select(&inv, negative))
+        let mut p = p;
+        let Some(mut inv) = Option::<FixedMontyForm<L>>::from(p.invert()) else {
+            p.zeroize();
+            return Err(Error::ElementNotUnit);
+        };
+        // Both the power and its inverse are secret; only the selected one
+        // leaves.
+        let out = p.ct_select(&inv, negative);
+        p.zeroize();
+        inv.zeroize();
+        Ok(out)
     }
 }

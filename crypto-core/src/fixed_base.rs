@@ -45,6 +45,8 @@ impl<const L: usize> FixedBaseTable<L> {
             b = mt.square(&row[ENTRIES / 2]);
             rows.push(row);
         }
+        // The bases are powers of a secret-derived h in FreshEncryptor.
+        b.zeroize();
         Self { rows }
     }
 

@@ -17,9 +17,13 @@ pub enum PrimeKind {
     /// Safe primes `p = 2p' + 1`: what BCP's security analysis assumes.
     /// This is the default for new keys (see the crate README for the cost).
     Safe,
-    /// Plain random primes of the same bit length: much faster to find. With
-    /// `p` and `q` of equal length `gcd(n, φ(n)) = 1` holds automatically, so
-    /// the scheme is correct; the conservative choice is still [`PrimeKind::Safe`].
+    /// Plain random Blum primes (`≡ 3 mod 4`) of the same bit length: much
+    /// faster to find. With `p` and `q` of equal length `gcd(n, φ(n)) = 1`
+    /// holds automatically, so the scheme is correct; being Blum primes,
+    /// `J(−1 | n) = 1`, so no ciphertext's Jacobi symbol reveals a parity
+    /// (with `J(−1 | n) = −1`, `g = −a^{2n}` would have symbol −1 and `e1 =
+    /// g^r` would show the parity of `r`). For tests and experiments; the
+    /// conservative choice is still [`PrimeKind::Safe`].
     Plain,
 }
 
@@ -197,30 +201,38 @@ impl<const H: usize, const L: usize> Params<H, L> {
             PrimeKind::Safe => crypto_primes::Flavor::Safe,
             PrimeKind::Plain => crypto_primes::Flavor::Any,
         };
-        let to_fixed = |b: &BoxedUint| -> Uint<H> {
-            let mut out = Uint::<H>::ZERO;
-            for (dst, src) in out.as_mut_limbs().iter_mut().zip(b.as_limbs()) {
-                *dst = *src;
+        // A prime of `half_bits` bits, ≡ 3 (mod 4) (a Blum prime: safe
+        // primes always are; plain ones are drawn until they are), copied
+        // out of the prime generator's heap integer, which is wiped.
+        let prime = |rng: &mut R| -> Uint<H> {
+            loop {
+                let mut b = crypto_primes::random_prime::<BoxedUint, _>(rng, flavor, half_bits);
+                let mut out = Uint::<H>::ZERO;
+                for (dst, src) in out.as_mut_limbs().iter_mut().zip(b.as_limbs()) {
+                    *dst = *src;
+                }
+                b.zeroize();
+                if out.as_limbs()[0].0 & 3 == 3 {
+                    return out;
+                }
+                out.zeroize();
             }
-            out
         };
-        let mut p = to_fixed(&crypto_primes::random_prime::<BoxedUint, _>(
-            rng, flavor, half_bits,
-        ));
         loop {
-            let mut q = to_fixed(&crypto_primes::random_prime::<BoxedUint, _>(
-                rng, flavor, half_bits,
-            ));
-            if q == p {
-                continue;
-            }
-            let mut n = p.wrapping_mul(&q);
-            q.zeroize();
-            if n.bit_width_vartime() != Self::MODULUS_BITS {
-                n.zeroize();
-                continue;
-            }
-            p.zeroize();
+            // n = p·q with exactly MODULUS_BITS bits; with p ≡ q ≡ 3 (mod 4),
+            // J(−1 | n) = 1, so g = −a^{2n} and every ciphertext have Jacobi
+            // symbol 1 and leak no parity of r or of r·x through it.
+            let n = loop {
+                let mut p = prime(rng);
+                let mut q = prime(rng);
+                let distinct = p != q;
+                let n = p.wrapping_mul(&q);
+                p.zeroize();
+                q.zeroize();
+                if distinct && n.bit_width_vartime() == Self::MODULUS_BITS {
+                    break n;
+                }
+            };
             let n_wide: Uint<L> = n.resize();
             let n_sq = n_wide.wrapping_mul(&n_wide);
             let Some(n_sq_odd) = Option::<Odd<Uint<L>>>::from(n_sq.to_odd()) else {
@@ -235,14 +247,19 @@ impl<const H: usize, const L: usize> Params<H, L> {
             let monty = FixedMontyParams::new_vartime(n_sq_odd);
             loop {
                 let mut a = Uint::<L>::random_mod_vartime(rng, &n_sq_nz);
-                let a_mod_n: Uint<H> = a.rem(&n_nz);
-                if a_mod_n.gcd(&n) != Uint::ONE {
+                let mut a_mod_n: Uint<H> = a.rem(&n_nz);
+                let unit = a_mod_n.gcd(&n) == Uint::ONE;
+                a_mod_n.zeroize();
+                if !unit {
+                    a.zeroize();
                     continue;
                 }
-                let am = FixedMontyForm::new(&a, &monty);
+                let mut am = FixedMontyForm::new(&a, &monty);
                 a.zeroize();
-                let a2n = am.pow(&n).square();
+                let mut a2n = am.pow(&n).square();
+                am.zeroize();
                 let g = a2n.neg().retrieve();
+                a2n.zeroize();
                 if let Ok(params) = Self::from_parts(n, g) {
                     return params;
                 }

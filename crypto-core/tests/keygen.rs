@@ -42,3 +42,68 @@ fn n3072_works_end_to_end() {
     let pre = p.predecrypt(&p.reencrypt(&ct, &sa).unwrap(), &sb).unwrap();
     assert_eq!(p.decrypt(&pre, &ub).unwrap(), d);
 }
+
+/// The Jacobi symbol `(a | n)` for odd `n` (variable time; test only).
+fn jacobi(a: Uint<16>, n: Uint<16>) -> i32 {
+    let (mut a, mut n) = (a.rem_vartime(&n.to_nz().unwrap()), n);
+    let mut t = 1;
+    while a != Uint::ZERO {
+        while a.as_limbs()[0].0 & 1 == 0 {
+            a = a.shr_vartime(1);
+            let r = n.as_limbs()[0].0 & 7;
+            if r == 3 || r == 5 {
+                t = -t;
+            }
+        }
+        std::mem::swap(&mut a, &mut n);
+        if a.as_limbs()[0].0 & 3 == 3 && n.as_limbs()[0].0 & 3 == 3 {
+            t = -t;
+        }
+        a = a.rem_vartime(&n.to_nz().unwrap());
+    }
+    if n == Uint::ONE { t } else { 0 }
+}
+
+/// Plain primes are Blum primes, like safe ones: `J(−1 | n) = 1`, so `g`
+/// and every `e1 = g^r` have Jacobi symbol 1 and reveal no parity of `r`.
+#[test]
+fn generated_moduli_are_blum_integers_so_jacobi_symbols_leak_nothing() {
+    // Twelve plain moduli: without the Blum condition each would have
+    // J(−1 | n) = −1 with probability 1/2.
+    let kinds = (3..15)
+        .map(|s| (s, PrimeKind::Plain))
+        .chain([(2, PrimeKind::Safe)]);
+    for (seed, kind) in kinds {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let p = n1024::Params::generate(&mut rng, kind);
+        let n = *p.n();
+        assert_eq!(
+            jacobi(n.wrapping_sub(&Uint::ONE), n),
+            1,
+            "J(-1|n) for seed {seed}"
+        );
+        let g_mod_n: Uint<16> = p
+            .g()
+            .rem_vartime(&n.resize::<32>().to_nz().unwrap())
+            .resize();
+        assert_eq!(jacobi(g_mod_n, n), 1);
+        for r in [1u64, 2, 3, 1_000_001] {
+            let ct = p
+                .encrypt_with_randomness(
+                    &Uint::ZERO,
+                    &n1024::MasterSecret::generate(&p, &mut rng)
+                        .split::<16, 34, _>(&p, &mut rng)
+                        .unwrap()
+                        .0,
+                    &Uint::from_u64(r),
+                )
+                .unwrap();
+            let e1: Uint<16> = ct
+                .e1
+                .as_uint()
+                .rem_vartime(&n.resize::<32>().to_nz().unwrap())
+                .resize();
+            assert_eq!(jacobi(e1, n), 1, "e1 = g^{r}");
+        }
+    }
+}

@@ -74,6 +74,12 @@ pub struct RenderRequest {
     pub colour_predecryption: ColourPredecryption,
 }
 
+impl Drop for RenderRequest {
+    fn drop(&mut self) {
+        zeroize::Zeroize::zeroize(&mut self.seed);
+    }
+}
+
 impl RenderRequest {
     /// SHA-256 of the request's encoding (domain-separated): what the
     /// public cloud rendered, as the partial render and image carry it.

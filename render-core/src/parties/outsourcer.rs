@@ -8,6 +8,7 @@ use crypt3d_core::{
 };
 use crypt3d_format::{Header, Layout, Stage, VolumeWriter, VoxelCiphertexts};
 use rand_core::{CryptoRng, Rng, SeedableRng};
+use zeroize::Zeroize;
 
 use crate::{Classified, Error, Result};
 
@@ -124,6 +125,10 @@ pub fn encrypt_volume<const H: usize, const L: usize, R: CryptoRng>(
             cts.write_record(&mut rec)?;
             Ok(rec)
         });
+        // The per-voxel seeds determine every r of the chunk.
+        seed.zeroize();
+        let mut seeds = seeds;
+        seeds.iter_mut().for_each(Zeroize::zeroize);
         for r in records {
             w.write_record(&r?)?;
         }
