@@ -792,3 +792,90 @@ fn an_independent_python_reader_decrypts_what_the_cli_decrypts() {
         independent_decrypt(&w.p("users/bob"), &pending, &req, &image, &png);
     }
 }
+
+/// SIGTERM in the middle of `pack` and of `store` removes their temporary
+/// files (nothing is left beside the outputs) and exits 143.
+#[cfg(unix)]
+#[test]
+fn sigterm_leaves_no_temporary_files() {
+    use std::{thread::sleep, time::Duration};
+    let w = setup();
+    let out_dir = w.p("out");
+    std::fs::create_dir(&out_dir).unwrap();
+    let big = out_dir.join("big.3dcv");
+    let leftovers = |dir: &Path| -> Vec<String> {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with('.') && n != ".lock")
+            .collect()
+    };
+    let term = |args: &[&str]| -> Option<i32> {
+        let mut child = bin().args(args).spawn().unwrap();
+        sleep(Duration::from_millis(700));
+        if child.try_wait().unwrap().is_some() {
+            return None; // finished before the signal: nothing to check
+        }
+        let pid = child.id().to_string();
+        assert!(
+            Command::new("kill")
+                .args(["-TERM", &pid])
+                .status()
+                .unwrap()
+                .success()
+        );
+        child.wait().unwrap().code()
+    };
+    let alice = w.p("users/alice");
+    let pack = [
+        "--quiet",
+        "pack",
+        "--phantom",
+        "48",
+        "--layout",
+        "per-voxel",
+        "--keys",
+        s(&alice),
+        "--user",
+        "alice",
+        "--out",
+        s(&big),
+    ];
+    let code = term(&pack);
+    assert!(
+        code.is_some(),
+        "pack finished before the signal; no interruption was tested"
+    );
+    assert_eq!(code, Some(143));
+    assert!(leftovers(&out_dir).is_empty(), "{:?}", leftovers(&out_dir));
+    assert!(!big.exists());
+    // The same for store (re-encryption of a finished pack, shared layout:
+    // fast to pack, a few seconds to store).
+    ok(&[
+        "pack",
+        "--phantom",
+        "64",
+        "--keys",
+        s(&alice),
+        "--user",
+        "alice",
+        "--out",
+        s(&big),
+    ]);
+    let public = w.p("public");
+    let code = term(&[
+        "--quiet",
+        "store",
+        "--public",
+        s(&public),
+        "--volume",
+        "big",
+        s(&big),
+    ]);
+    if let Some(code) = code {
+        assert_eq!(code, 143);
+        let vols = w.p("public/volumes");
+        assert!(leftovers(&vols).is_empty(), "{:?}", leftovers(&vols));
+        assert!(!vols.join("big.3dcv").exists());
+    }
+}
