@@ -5,7 +5,6 @@
 use std::time::Instant;
 
 use anyhow::Result;
-use clap::Args;
 use crypt3d_core::{
     FixedPoint, KeyStore, MasterSecretBundle, ParamsBundle, PrimeKind, UserKeyBundle,
 };
@@ -21,28 +20,9 @@ use serde_json::json;
 use crypt3d_protocol::{os_rng, with_size};
 
 use crate::{
+    args::{BenchArgs, PredecryptionArg},
     progress::Progress,
-    verbs::{LayoutArg, PredecryptionArg, parse_bits},
 };
-
-/// `bench` arguments (this interface is fixed: scripts depend on it).
-#[derive(Debug, Args)]
-pub struct BenchArgs {
-    /// Bits of n.
-    #[arg(long, default_value_t = 1024, value_parser = parse_bits)]
-    pub modulus_bits: u32,
-    /// Randomness layout.
-    #[arg(long, value_enum, default_value_t = LayoutArg::Shared)]
-    pub layout: LayoutArg,
-    /// Where the colour is pre-decrypted (default: per pixel in the
-    /// per-voxel layout, where it saves most of the public cloud's work;
-    /// per sample in the shared one, the only choice there).
-    #[arg(long, value_enum)]
-    pub colour_predecryption: Option<PredecryptionArg>,
-    /// Print one JSON object as the last line of stdout.
-    #[arg(long)]
-    pub json: bool,
-}
 
 /// The paper's per-item costs (µs) and item counts for 256³ / 256² (SPEC §5).
 const PAPER: [(&str, f64, f64, &str); 5] = [
@@ -79,6 +59,166 @@ fn fmt_total(us: f64) -> String {
     }
 }
 
+/// What the benchmark measured.
+struct Measured {
+    layout: Layout,
+    per_pixel: bool,
+    side: usize,
+    image: u32,
+    samples: u64,
+    /// µs per item: encrypt, re-encrypt, public, private (per sample), user (per pixel).
+    ours: [f64; 5],
+    predecrypt_us: f64,
+    bytes_per_voxel: u64,
+    partial_bytes: f64,
+    image_bytes: f64,
+    pixel_bytes: f64,
+}
+
+/// The parties of one in-memory benchmark deployment: alice outsources
+/// and renders; the private cloud holds her opacity key.
+struct Deployment<const H: usize, const L: usize, const W: usize> {
+    params: ParamsBundle<H, L>,
+    alice: UserKeyBundle<W>,
+    store: KeyStore<W>,
+    private: PrivateCloud<W>,
+    policy: AccessPolicy,
+}
+
+fn deploy<const H: usize, const L: usize, const W: usize>(
+    rng: &mut crypt3d_protocol::Rng,
+) -> Result<Deployment<H, L, W>> {
+    let params = ParamsBundle::<H, L>::generate(rng, PrimeKind::Plain);
+    let master = MasterSecretBundle::generate(&params, rng);
+    let (alice, sa): (UserKeyBundle<W>, _) = master.split(&params, rng)?;
+    let mut store = KeyStore::new();
+    store.insert("alice", sa)?;
+    let mut private = PrivateCloud::new();
+    private.insert("alice", alice.opacity.clone());
+    private.insert_colour_public_key(&master.colour.public_key(&params.colour)?);
+    let mut policy = AccessPolicy::new();
+    policy.allow("alice");
+    Ok(Deployment {
+        params,
+        alice,
+        store,
+        private,
+        policy,
+    })
+}
+
+/// Encrypts and re-encrypts the phantom: µs per voxel of each, bytes per
+/// voxel, and the stored file's bytes.
+fn time_storage<const H: usize, const L: usize, const W: usize>(
+    d: &Deployment<H, L, W>,
+    v: &crypt3d_render::Classified,
+    layout: Layout,
+    rng: &mut crypt3d_protocol::Rng,
+    progress: &Progress,
+) -> Result<(f64, f64, u64, Vec<u8>)> {
+    let voxels = v.voxels.len() as f64;
+    let dir = tempfile_dir()?;
+    let (up, spath) = (dir.join("user.3dcv"), dir.join("server.3dcv"));
+    let sp = progress.spinner("encrypting");
+    let t = Instant::now();
+    encrypt_volume(
+        v,
+        &d.params,
+        &d.alice.encryption_keys(&d.params)?,
+        "alice",
+        &[],
+        layout,
+        &FixedPoint::DEFAULT,
+        crypt3d_render::messages::SLOT_BITS,
+        &up,
+        rng,
+        |_, _| {},
+    )?;
+    let encrypt_us = t.elapsed().as_secs_f64() * 1e6 / voxels;
+    sp.finish_and_clear();
+    let ub = std::fs::read(&up)?;
+    let uv = VolumeView::parse(&ub, &Limits::DEFAULT)?;
+    let bytes_per_voxel = uv.geometry().record_bytes;
+    let sp = progress.spinner("re-encrypting");
+    let t = Instant::now();
+    store_volume::<H, L, W>(&uv, &d.store, &spath, |_, _| {})?;
+    let reencrypt_us = t.elapsed().as_secs_f64() * 1e6 / voxels;
+    sp.finish_and_clear();
+    let stored = std::fs::read(&spath)?;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok((encrypt_us, reencrypt_us, bytes_per_voxel, stored))
+}
+
+/// Renders one view through every party: seconds at the public cloud,
+/// private cloud and user, µs per pixel of the per-pixel pre-decryption,
+/// samples and message sizes.
+struct RenderTimes {
+    public_s: f64,
+    private_s: f64,
+    user_s: f64,
+    predecrypt_us: f64,
+    samples: u64,
+    partial_bytes: f64,
+    image_bytes: f64,
+    pixel_bytes: f64,
+}
+
+fn time_render<const H: usize, const L: usize, const W: usize>(
+    d: &Deployment<H, L, W>,
+    stored: &[u8],
+    view: View,
+    mode: ColourPredecryption,
+    rng: &mut crypt3d_protocol::Rng,
+    progress: &Progress,
+) -> Result<RenderTimes> {
+    let sv = VolumeView::parse(stored, &Limits::DEFAULT)?;
+    let public = PublicCloud::<H, L, W>::new(&sv, &d.store, &d.policy)?;
+    let me = ImageUser::new("alice", &d.alice.colour, d.alice.opacity.fingerprint());
+    let (req, pending) = me.request_with(view, mode, rng)?;
+    let sp = progress.spinner("public cloud: rendering");
+    let t = Instant::now();
+    let pr = public.render(&req)?;
+    let public_s = t.elapsed().as_secs_f64();
+    sp.finish_and_clear();
+    let samples: u64 = pr.head.ray_lengths.iter().map(|l| u64::from(*l)).sum();
+    let partial_bytes = pr.encode()?.len() as f64;
+    let sp = progress.spinner("private cloud: compositing");
+    let t = Instant::now();
+    let done = d.private.finish::<H, L, _>(&pr, rng)?;
+    let private_s = t.elapsed().as_secs_f64();
+    sp.finish_and_clear();
+    let mut img = done.image;
+    let pixels = view.pixels() as f64;
+    // Per pixel: the public cloud pre-decrypts the composited pixels.
+    let (predecrypt_us, pixel_bytes) = match &done.predecryption {
+        Some(pp) => {
+            let sp = progress.spinner("public cloud: pre-decrypting pixels");
+            let t = Instant::now();
+            let px = public.predecrypt_pixels(pp, &req)?;
+            let s = t.elapsed().as_secs_f64();
+            sp.finish_and_clear();
+            let bytes = (pp.encode()?.len() + px.encode()?.len()) as f64;
+            img.attach_pixels(px)?;
+            (s * 1e6 / pixels, bytes)
+        }
+        None => (0.0, 0.0),
+    };
+    let image_bytes = img.encode()?.len() as f64;
+    let t = Instant::now();
+    me.decrypt::<H, L>(&img, &pending, [0; 3], crypt3d_render::messages::SLOT_BITS)?;
+    let user_s = t.elapsed().as_secs_f64();
+    Ok(RenderTimes {
+        public_s,
+        private_s,
+        user_s,
+        predecrypt_us,
+        samples,
+        partial_bytes,
+        image_bytes,
+        pixel_bytes,
+    })
+}
+
 fn bench_sized<const H: usize, const L: usize, const W: usize>(
     a: &BenchArgs,
     progress: &Progress,
@@ -104,54 +244,15 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     };
     let mut rng = os_rng()?;
     let sp = progress.spinner("preparing keys and volume");
-    let params = ParamsBundle::<H, L>::generate(&mut rng, PrimeKind::Plain);
-    let master = MasterSecretBundle::generate(&params, &mut rng);
-    let (alice, sa): (UserKeyBundle<W>, _) = master.split(&params, &mut rng)?;
-    let mut store = KeyStore::new();
-    store.insert("alice", sa)?;
-    let mut private = PrivateCloud::new();
-    private.insert("alice", alice.opacity.clone());
-    private.insert_colour_public_key(&master.colour.public_key(&params.colour)?);
-    let mut policy = AccessPolicy::new();
-    policy.allow("alice");
+    let d = deploy::<H, L, W>(&mut rng)?;
     let v = classify(
         &shepp_logan(side),
         &TransferFunction::phantom(),
         Some(&Shading::default()),
     )?;
-    let voxels = v.voxels.len() as f64;
-    let dir = tempfile_dir()?;
-    let (up, spath) = (dir.join("user.3dcv"), dir.join("server.3dcv"));
     sp.finish_and_clear();
-
-    let sp = progress.spinner("encrypting");
-    let t = Instant::now();
-    encrypt_volume(
-        &v,
-        &params,
-        &alice.encryption_keys(&params)?,
-        "alice",
-        &[],
-        layout,
-        &FixedPoint::DEFAULT,
-        crypt3d_render::messages::SLOT_BITS,
-        &up,
-        &mut rng,
-        |_, _| {},
-    )?;
-    let encrypt_us = t.elapsed().as_secs_f64() * 1e6 / voxels;
-    sp.finish_and_clear();
-    let ub = std::fs::read(&up)?;
-    let uv = VolumeView::parse(&ub, &Limits::DEFAULT)?;
-    let bytes_per_voxel = uv.geometry().record_bytes;
-    let sp = progress.spinner("re-encrypting");
-    let t = Instant::now();
-    store_volume::<H, L, W>(&uv, &store, &spath, |_, _| {})?;
-    let reencrypt_us = t.elapsed().as_secs_f64() * 1e6 / voxels;
-    sp.finish_and_clear();
-    let sb = std::fs::read(&spath)?;
-    let sv = VolumeView::parse(&sb, &Limits::DEFAULT)?;
-    let public = PublicCloud::<H, L, W>::new(&sv, &store, &policy)?;
+    let (encrypt_us, reencrypt_us, bytes_per_voxel, stored) =
+        time_storage(&d, &v, layout, &mut rng, progress)?;
     let view = View {
         camera: Camera::orbit(
             [side as f64 - 1.0; 3],
@@ -166,63 +267,50 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
         height: image,
         step: 1.0,
     };
-    let me = ImageUser::new("alice", &alice.colour, alice.opacity.fingerprint());
-    let (req, pending) = me.request_with(view, mode, &mut rng)?;
-    let sp = progress.spinner("public cloud: rendering");
-    let t = Instant::now();
-    let pr = public.render(&req)?;
-    let public_s = t.elapsed().as_secs_f64();
-    sp.finish_and_clear();
-    let samples: u64 = pr.head.ray_lengths.iter().map(|l| u64::from(*l)).sum();
-    let pr_bytes = pr.encode()?.len() as f64;
-    let sp = progress.spinner("private cloud: compositing");
-    let t = Instant::now();
-    let done = private.finish::<H, L, _>(&pr, &mut rng)?;
-    let private_s = t.elapsed().as_secs_f64();
-    sp.finish_and_clear();
-    let mut img = done.image;
-    let pixels = f64::from(image * image);
-    // Per pixel: the public cloud pre-decrypts the composited pixels.
-    let (predecrypt_us, pixel_bytes) = match &done.predecryption {
-        Some(pp) => {
-            let sp = progress.spinner("public cloud: pre-decrypting pixels");
-            let t = Instant::now();
-            let px = public.predecrypt_pixels(pp, &req)?;
-            let s = t.elapsed().as_secs_f64();
-            sp.finish_and_clear();
-            let bytes = (pp.encode()?.len() + px.encode()?.len()) as f64;
-            img.attach_pixels(px)?;
-            (s * 1e6 / pixels, bytes)
-        }
-        None => (0.0, 0.0),
+    let r = time_render(&d, &stored, view, mode, &mut rng, progress)?;
+    let per_sample = |s: f64| s * 1e6 / r.samples.max(1) as f64;
+    let m = Measured {
+        layout,
+        per_pixel,
+        side,
+        image,
+        samples: r.samples,
+        ours: [
+            encrypt_us,
+            reencrypt_us,
+            per_sample(r.public_s),
+            per_sample(r.private_s),
+            r.user_s * 1e6 / f64::from(image * image),
+        ],
+        predecrypt_us: r.predecrypt_us,
+        bytes_per_voxel,
+        partial_bytes: r.partial_bytes,
+        image_bytes: r.image_bytes,
+        pixel_bytes: r.pixel_bytes,
     };
-    let img_bytes = img.encode()?.len() as f64;
-    let t = Instant::now();
-    me.decrypt::<H, L>(&img, &pending, [0; 3], crypt3d_render::messages::SLOT_BITS)?;
-    let user_s = t.elapsed().as_secs_f64();
-    let _ = std::fs::remove_dir_all(&dir);
+    report(&m, H * 64, a.json);
+    Ok(())
+}
 
-    let per_sample = |s: f64| s * 1e6 / samples.max(1) as f64;
-    let ours = [
-        encrypt_us,
-        reencrypt_us,
-        per_sample(public_s),
-        per_sample(private_s),
-        user_s * 1e6 / pixels,
-    ];
+/// Prints the table (and, with `json`, one JSON line).
+fn report(m: &Measured, modulus_bits: usize, json: bool) {
     let threads = crypt3d_render::threads();
+    let pixels = f64::from(m.image * m.image);
+    let samples = m.samples.max(1) as f64;
     println!(
-        "3dcrypt bench: {}-bit n, {} layout, colour pre-decrypted per {}, {threads} threads; \
-         {side}³ phantom, {image}² image, {samples} samples",
-        H * 64,
-        layout.name(),
-        if per_pixel { "pixel" } else { "sample" }
+        "3dcrypt bench: {modulus_bits}-bit n, {} layout, colour pre-decrypted per {}, {threads} threads; \
+         {}³ phantom, {}² image, {} samples",
+        m.layout.name(),
+        if m.per_pixel { "pixel" } else { "sample" },
+        m.side,
+        m.image,
+        m.samples
     );
     println!(
         "{:<46} {:>12} {:>12} {:>14} {:>14}",
         "step", "ours µs/item", "paper µs", "ours 256³/256²", "paper total"
     );
-    for ((name, paper_us, count, unit), us) in PAPER.iter().zip(ours) {
+    for ((name, paper_us, count, unit), us) in PAPER.iter().zip(m.ours) {
         println!(
             "{:<46} {:>12.1} {:>12.0} {:>14} {:>14}   per {unit}",
             name,
@@ -232,49 +320,49 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
             fmt_total(paper_us * count)
         );
     }
-    if per_pixel {
+    if m.per_pixel {
         println!(
             "{:<46} {:>12.1} {:>12} {:>14} {:>14}   per pixel",
             "pre-decrypt pixels (public cloud, per pixel)",
-            predecrypt_us,
+            m.predecrypt_us,
             "-",
-            fmt_total(predecrypt_us * 65_536.0),
+            fmt_total(m.predecrypt_us * 65_536.0),
             "-"
         );
     }
     println!(
-        "bytes: {bytes_per_voxel} per voxel stored, {:.0} per sample to the private cloud, {:.0} per pixel to the user",
-        pr_bytes / samples.max(1) as f64,
-        img_bytes / pixels
+        "bytes: {} per voxel stored, {:.0} per sample to the private cloud, {:.0} per pixel to the user",
+        m.bytes_per_voxel,
+        m.partial_bytes / samples,
+        m.image_bytes / pixels
     );
-    if per_pixel {
+    if m.per_pixel {
         println!(
             "       {:.0} per pixel from the private to the public cloud and on to the user",
-            pixel_bytes / pixels / 2.0
+            m.pixel_bytes / pixels / 2.0
         );
     }
-    if a.json {
+    if json {
         let j = json!({
-            "modulus_bits": H * 64,
-            "layout": layout.name(),
-            "encrypt_us_per_voxel": ours[0],
-            "reencrypt_us_per_voxel": ours[1],
-            "public_us_per_sample": ours[2],
-            "private_us_per_sample": ours[3],
-            "user_us_per_pixel": ours[4],
-            "colour_predecryption": if per_pixel { "per-pixel" } else { "per-sample" },
-            "public_predecrypt_us_per_pixel": predecrypt_us,
-            "samples": samples,
+            "modulus_bits": modulus_bits,
+            "layout": m.layout.name(),
+            "encrypt_us_per_voxel": m.ours[0],
+            "reencrypt_us_per_voxel": m.ours[1],
+            "public_us_per_sample": m.ours[2],
+            "private_us_per_sample": m.ours[3],
+            "user_us_per_pixel": m.ours[4],
+            "colour_predecryption": if m.per_pixel { "per-pixel" } else { "per-sample" },
+            "public_predecrypt_us_per_pixel": m.predecrypt_us,
+            "samples": m.samples,
             "threads": threads,
-            "bytes_per_voxel": bytes_per_voxel,
-            "bytes_to_private_per_sample": pr_bytes / samples.max(1) as f64,
-            "bytes_to_user_per_pixel": img_bytes / pixels,
-            "volume_side": side,
-            "image_side": image,
+            "bytes_per_voxel": m.bytes_per_voxel,
+            "bytes_to_private_per_sample": m.partial_bytes / samples,
+            "bytes_to_user_per_pixel": m.image_bytes / pixels,
+            "volume_side": m.side,
+            "image_side": m.image,
         });
         println!("{j}");
     }
-    Ok(())
 }
 
 fn tempfile_dir() -> Result<std::path::PathBuf> {

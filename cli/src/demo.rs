@@ -1,12 +1,8 @@
 //! `3dcrypt demo`: the whole multi-party flow in one directory.
 
-use std::{
-    path::{Path, PathBuf},
-    time::Instant,
-};
+use std::{path::Path, time::Instant};
 
 use anyhow::{Context, Result, bail};
-use clap::Args;
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Camera, Projection, RenderOptions, View, difference,
@@ -22,33 +18,10 @@ use crypt3d_protocol::{
 };
 
 use crate::{
+    args::{DemoArgs, InputArgs},
     image_io,
     progress::Progress,
-    verbs::{InputArgs, LayoutArg, parse_bits},
 };
-
-/// `demo` arguments (this interface is fixed: scripts depend on it).
-#[derive(Debug, Args)]
-pub struct DemoArgs {
-    /// Working directory for every party's files.
-    #[arg(long, default_value = "demo-out")]
-    pub out: PathBuf,
-    /// A real volume instead of the phantom (.nii, .nii.gz, .nrrd, .nhdr, raw + .json sidecar).
-    #[arg(long)]
-    pub input: Option<PathBuf>,
-    /// Phantom size (voxels per side).
-    #[arg(long, default_value_t = 32)]
-    pub size: usize,
-    /// Image size (pixels per side).
-    #[arg(long, default_value_t = 32)]
-    pub image: u32,
-    /// Randomness layout.
-    #[arg(long, value_enum, default_value_t = LayoutArg::Shared)]
-    pub layout: LayoutArg,
-    /// Bits of n.
-    #[arg(long, default_value_t = 1024, value_parser = parse_bits)]
-    pub modulus_bits: u32,
-}
 
 struct Steps {
     rows: Vec<(&'static str, f64, Option<u64>)>,
@@ -73,210 +46,321 @@ fn size_of(p: &Path) -> u64 {
     std::fs::metadata(p).map(|m| m.len()).unwrap_or(0)
 }
 
+/// The demo deployment: every party's directory under `--out`, and the
+/// timings of each step.
+struct Demo<'a> {
+    a: &'a DemoArgs,
+    progress: &'a Progress,
+    kma: Kma,
+    public: PublicCloudDir,
+    private: PrivateCloudDir,
+    alice: UserDir,
+    bob: UserDir,
+    rng: crypt3d_protocol::Rng,
+    steps: Steps,
+}
+
+/// What bob's render produced.
+struct Rendered {
+    view: View,
+    mode: ColourPredecryption,
+    image: Vec<u8>,
+    pending: crypt3d_protocol::PendingFile,
+    decrypted: crypt3d_render::Image,
+    partial: std::path::PathBuf,
+}
+
+/// The files of the party views and references, for the summary.
+struct Files {
+    user: std::path::PathBuf,
+    public_view: std::path::PathBuf,
+    private_view: std::path::PathBuf,
+    private_unpermuted: std::path::PathBuf,
+    reference: std::path::PathBuf,
+    difference: std::path::PathBuf,
+}
+
+impl<'a> Demo<'a> {
+    /// KMA init and the enrolment of alice (outsourcer) and bob (image user).
+    fn enrol<const H: usize, const L: usize, const W: usize>(
+        a: &'a DemoArgs,
+        progress: &'a Progress,
+    ) -> Result<Self> {
+        let d = &a.out;
+        let kma_dir = d.join("kma");
+        let (alice, bob) = (
+            UserDir::new(&d.join("users/alice")),
+            UserDir::new(&d.join("users/bob")),
+        );
+        if alice.has_keys() || kma_dir.join("master.3dk").exists() {
+            bail!(
+                "{} holds an earlier demo; remove it or choose another --out",
+                d.display()
+            );
+        }
+        let mut rng = os_rng()?;
+        let mut steps = Steps { rows: Vec::new() };
+        let kma = steps.time("kma init", || {
+            Ok(Kma::init::<H, L>(
+                &kma_dir,
+                crypt3d_core::PrimeKind::Safe,
+                &mut rng,
+            )?)
+        })?;
+        steps.bytes(size_of(&kma_dir.join("params.3dk")));
+        let public = PublicCloudDir::new(&d.join("public"));
+        let private = PrivateCloudDir::new(&d.join("private"));
+        steps.time("kma add users", || {
+            kma.add_user::<H, L, W>("alice", &alice, &public, Some(&private), &mut rng)?;
+            Ok(kma.add_user::<H, L, W>("bob", &bob, &public, Some(&private), &mut rng)?)
+        })?;
+        Ok(Self {
+            a,
+            progress,
+            kma,
+            public,
+            private,
+            alice,
+            bob,
+            rng,
+            steps,
+        })
+    }
+
+    /// Alice reads, classifies and packs the volume; the public cloud
+    /// stores it with bob allowed. Returns V′ and the stored file.
+    fn outsource<const H: usize, const L: usize, const W: usize>(
+        &mut self,
+        layout: Layout,
+    ) -> Result<(crypt3d_render::Classified, std::path::PathBuf)> {
+        let input = InputArgs {
+            input: self.a.input.clone(),
+            phantom: self.a.input.is_none().then_some(self.a.size),
+            tf: None,
+            no_shading: false,
+        };
+        let progress = self.progress;
+        let (v, meta) = self.steps.time("read + classify", || {
+            crate::verbs::load_classified(&input, progress)
+        })?;
+        let raw = self.a.out.join("classified.raw");
+        write_atomic(&raw, &v.to_raw())?;
+        self.steps.bytes(size_of(&raw));
+        if layout == Layout::SharedE1 {
+            eprintln!(
+                "warning: the shared-e1 layout lets anyone holding the file learn every plaintext \
+                 difference; use --layout per-voxel for confidential data"
+            );
+        }
+        let packed = self.alice.dir().join("volume.3dcv");
+        let (alice, rng) = (&self.alice, &mut self.rng);
+        self.steps.time("pack (alice)", || {
+            let bar = progress.bar(v.voxels.len() as u64, "encrypting voxels");
+            outsourcer::pack::<H, L, W>(
+                &v,
+                alice,
+                "alice",
+                layout,
+                &meta,
+                &packed,
+                rng,
+                |d, _| bar.set_position(d),
+            )?;
+            bar.finish_and_clear();
+            Ok(())
+        })?;
+        self.steps.bytes(size_of(&packed));
+        let public = &self.public;
+        let stored = self.steps.time("store (public cloud)", || {
+            let bar = progress.bar(0, "re-encrypting");
+            let out =
+                public.store::<H, L, W>("demo", &packed, &["bob".to_string()], false, |d, t| {
+                    bar.set_length(t);
+                    bar.set_position(d);
+                })?;
+            bar.finish_and_clear();
+            Ok(out.path)
+        })?;
+        self.steps.bytes(size_of(&stored));
+        Ok((v, stored))
+    }
+
+    /// Bob's request, the public cloud's render, the private cloud's
+    /// finish, the per-pixel pre-decryption where the layout uses it, and
+    /// bob's decryption.
+    fn render<const H: usize, const L: usize, const W: usize>(
+        &mut self,
+        v: &crypt3d_render::Classified,
+        layout: Layout,
+    ) -> Result<Rendered> {
+        let extent = [0, 1, 2].map(|i| (v.dims[i] as f64 - 1.0) * f64::from(v.spacing[i]));
+        let view = View {
+            camera: Camera::orbit(
+                extent,
+                30.0,
+                20.0,
+                1.1,
+                Projection::Perspective {
+                    fov_y_degrees: 40.0,
+                },
+            ),
+            width: self.a.image,
+            height: self.a.image,
+            step: 1.0,
+        };
+        // The per-voxel layout pre-decrypts colour per pixel (one more hop, a
+        // fraction of the public cloud's work); the shared one per sample.
+        let mode = match layout {
+            Layout::SharedE1 => ColourPredecryption::PerSample,
+            Layout::PerVoxelE1 => ColourPredecryption::PerPixel,
+        };
+        let bits = crypt3d_core::Params::<H, L>::MODULUS_BITS;
+        let (bob, public, private, rng, progress) = (
+            &self.bob,
+            &self.public,
+            &self.private,
+            &mut self.rng,
+            self.progress,
+        );
+        let s = &mut self.steps;
+        let (req, pending) = s.time("request (bob)", || {
+            Ok(bob.request::<H, L, W>("bob", view, mode, rng)?)
+        })?;
+        write_atomic(&bob.dir().join("request.bin"), &req)?;
+        pending.save(&bob.dir().join("pending.3dk"), bits)?;
+        s.bytes(req.len() as u64);
+        let partial = private.dir().join("partial.bin");
+        let bar = progress.bar(0, "public cloud: rays");
+        let partial_bytes = s.time("render (public cloud)", || {
+            Ok(public.render::<H, L, W>("demo", &req, &partial, |d, t| {
+                bar.set_length(t);
+                bar.set_position(d);
+            })?)
+        })?;
+        bar.finish_and_clear();
+        s.bytes(partial_bytes);
+        let bar = progress.bar(0, "private cloud: rays");
+        let done = s.time("finish (private cloud)", || {
+            Ok(private.finish::<H, L, W>(&partial, true, rng, |d, t| {
+                bar.set_length(t);
+                bar.set_position(d);
+            })?)
+        })?;
+        bar.finish_and_clear();
+        let image = done.image;
+        write_atomic(&bob.dir().join("image.bin"), &image)?;
+        s.bytes(image.len() as u64);
+        let pixels = match done.pixels {
+            Some(p) => {
+                write_atomic(&public.dir().join("pixels.bin"), &p)?;
+                let pre_path = bob.dir().join("pixels.bin");
+                let n = s.time("predecrypt (public cloud)", || {
+                    Ok(public.predecrypt::<H, L, W>(&p, &pre_path)?)
+                })?;
+                s.bytes(n);
+                Some(std::fs::read(&pre_path)?)
+            }
+            None => None,
+        };
+        let decrypted = s.time("decrypt (bob)", || {
+            Ok(bob.decrypt::<H, L, W>(&pending, &image, pixels.as_deref(), [0, 0, 0])?)
+        })?;
+        Ok(Rendered {
+            view,
+            mode,
+            image,
+            pending,
+            decrypted,
+            partial,
+        })
+    }
+
+    /// The plaintext references and what each party holds, as images.
+    /// Returns (exact, PSNR, files).
+    fn references_and_views(
+        &mut self,
+        v: &crypt3d_render::Classified,
+        r: &Rendered,
+        stored: &Path,
+    ) -> Result<(bool, f64, Files)> {
+        let d = &self.a.out;
+        let user = d.join("user.png");
+        image_io::write_png(&user, &r.decrypted)?;
+        self.steps.bytes(size_of(&user));
+        let opts = RenderOptions::default();
+        let (int, fl) = self.steps.time("plaintext references", || {
+            Ok((
+                render_integer(v, &r.view, &opts)?,
+                render_float(v, &r.view, &opts)?,
+            ))
+        })?;
+        let exact = int == r.decrypted;
+        let psnr_db = psnr(&int, &fl).unwrap_or(0.0);
+        let files = Files {
+            user,
+            public_view: d.join("public_view.png"),
+            private_view: d.join("private_view.png"),
+            private_unpermuted: d.join("private_view_unpermuted.png"),
+            reference: d.join("reference.png"),
+            difference: d.join("difference.png"),
+        };
+        image_io::write_png(&files.reference, &fl)?;
+        if let Some(di) = difference(&int, &fl, 16) {
+            image_io::write_png(&files.difference, &di)?;
+        }
+        let m = Mapped::open(stored)?;
+        let sv = VolumeView::parse(m.bytes(), &Limits::DEFAULT)?;
+        if let Some(pv) = public_view(&sv, sv.header().dims[2] / 2) {
+            image_io::write_png(&files.public_view, &pv)?;
+        }
+        let ei = EncryptedImage::decode(&r.image, MAX_MESSAGE as usize)?;
+        image_io::write_png(&files.private_view, &private_view(&ei))?;
+        image_io::write_png(
+            &files.private_unpermuted,
+            &private_view_unpermuted(&ei, &r.pending.seed()),
+        )?;
+        Ok((exact, psnr_db, files))
+    }
+
+    /// Revokes bob; his next request must be refused by the public cloud.
+    /// Returns whether it was, and the refusal's message.
+    fn revoke_bob<const H: usize, const L: usize, const W: usize>(
+        &mut self,
+        r: &Rendered,
+    ) -> Result<(bool, Option<String>)> {
+        let (kma, public, private) = (&self.kma, &self.public, &self.private);
+        self.steps.time("revoke (bob)", || {
+            Ok(kma.revoke::<W>("bob", public, Some(private))?)
+        })?;
+        let (req2, _) = self
+            .bob
+            .request::<H, L, W>("bob", r.view, r.mode, &mut self.rng)?;
+        let refusal =
+            public.render::<H, L, W>("demo", &req2, &private.dir().join("refused.bin"), |_, _| {});
+        let refused = matches!(&refusal, Err(e) if e.is_revoked());
+        Ok((refused, refusal.err().map(|e| e.to_string())))
+    }
+}
+
 fn demo_sized<const H: usize, const L: usize, const W: usize>(
     a: &DemoArgs,
     progress: &Progress,
 ) -> Result<()> {
-    let d = &a.out;
-    let kma_dir = d.join("kma");
-    let public = PublicCloudDir::new(&d.join("public"));
-    let private = PrivateCloudDir::new(&d.join("private"));
-    let (alice, bob) = (
-        UserDir::new(&d.join("users/alice")),
-        UserDir::new(&d.join("users/bob")),
-    );
-    if alice.has_keys() || kma_dir.join("master.3dk").exists() {
-        bail!(
-            "{} holds an earlier demo; remove it or choose another --out",
-            d.display()
-        );
-    }
-    let mut rng = os_rng()?;
-    let mut s = Steps { rows: Vec::new() };
-    let bits = crypt3d_core::Params::<H, L>::MODULUS_BITS;
     let layout: Layout = a.layout.into();
+    let mut demo = Demo::enrol::<H, L, W>(a, progress)?;
+    let (v, stored) = demo.outsource::<H, L, W>(layout)?;
+    let rendered = demo.render::<H, L, W>(&v, layout)?;
+    let (exact, psnr_db, files) = demo.references_and_views(&v, &rendered, &stored)?;
+    let (revoked_user_refused, revocation_message) = demo.revoke_bob::<H, L, W>(&rendered)?;
 
-    let kma = s.time("kma init", || {
-        Ok(Kma::init::<H, L>(
-            &kma_dir,
-            crypt3d_core::PrimeKind::Safe,
-            &mut rng,
-        )?)
-    })?;
-    s.bytes(size_of(&kma_dir.join("params.3dk")));
-    s.time("kma add users", || {
-        kma.add_user::<H, L, W>("alice", &alice, &public, Some(&private), &mut rng)?;
-        Ok(kma.add_user::<H, L, W>("bob", &bob, &public, Some(&private), &mut rng)?)
-    })?;
-    let input = InputArgs {
-        input: a.input.clone(),
-        phantom: a.input.is_none().then_some(a.size),
-        tf: None,
-        no_shading: false,
-    };
-    let (v, meta) = s.time("read + classify", || {
-        crate::verbs::load_classified(&input, progress)
-    })?;
-    let raw = d.join("classified.raw");
-    write_atomic(&raw, &v.to_raw())?;
-    s.bytes(size_of(&raw));
-    if layout == Layout::SharedE1 {
-        eprintln!(
-            "warning: the shared-e1 layout lets anyone holding the file learn every plaintext difference; \
-             use --layout per-voxel for confidential data"
-        );
-    }
-    let packed = alice.dir().join("volume.3dcv");
-    s.time("pack (alice)", || {
-        let bar = progress.bar(v.voxels.len() as u64, "encrypting voxels");
-        outsourcer::pack::<H, L, W>(
-            &v,
-            &alice,
-            "alice",
-            layout,
-            &meta,
-            &packed,
-            &mut rng,
-            |d, _| bar.set_position(d),
-        )?;
-        bar.finish_and_clear();
-        Ok(())
-    })?;
-    s.bytes(size_of(&packed));
-    let stored = s.time("store (public cloud)", || {
-        let bar = progress.bar(0, "re-encrypting");
-        let out =
-            public.store::<H, L, W>("demo", &packed, &["bob".to_string()], false, |d, t| {
-                bar.set_length(t);
-                bar.set_position(d);
-            })?;
-        bar.finish_and_clear();
-        Ok(out.path)
-    })?;
-    s.bytes(size_of(&stored));
-
-    let extent = [0, 1, 2].map(|i| (v.dims[i] as f64 - 1.0) * f64::from(v.spacing[i]));
-    let view = View {
-        camera: Camera::orbit(
-            extent,
-            30.0,
-            20.0,
-            1.1,
-            Projection::Perspective {
-                fov_y_degrees: 40.0,
-            },
-        ),
-        width: a.image,
-        height: a.image,
-        step: 1.0,
-    };
-    // The per-voxel layout pre-decrypts colour per pixel (one more hop, a
-    // fraction of the public cloud's work); the shared one per sample.
-    let mode = match Layout::from(a.layout) {
-        Layout::SharedE1 => ColourPredecryption::PerSample,
-        Layout::PerVoxelE1 => ColourPredecryption::PerPixel,
-    };
-    let (req, pending) = s.time("request (bob)", || {
-        Ok(bob.request::<H, L, W>("bob", view, mode, &mut rng)?)
-    })?;
-    let req_path = bob.dir().join("request.bin");
-    write_atomic(&req_path, &req)?;
-    pending.save(&bob.dir().join("pending.3dk"), bits)?;
-    s.bytes(req.len() as u64);
-    let partial_path = private.dir().join("partial.bin");
-    let bar = progress.bar(0, "public cloud: rays");
-    let partial_bytes = s.time("render (public cloud)", || {
-        Ok(
-            public.render::<H, L, W>("demo", &req, &partial_path, |d, t| {
-                bar.set_length(t);
-                bar.set_position(d);
-            })?,
-        )
-    })?;
-    bar.finish_and_clear();
-    s.bytes(partial_bytes);
-    let bar = progress.bar(0, "private cloud: rays");
-    let done = s.time("finish (private cloud)", || {
-        Ok(
-            private.finish::<H, L, W>(&partial_path, true, &mut rng, |d, t| {
-                bar.set_length(t);
-                bar.set_position(d);
-            })?,
-        )
-    })?;
-    bar.finish_and_clear();
-    let image = done.image;
-    let image_path = bob.dir().join("image.bin");
-    write_atomic(&image_path, &image)?;
-    s.bytes(image.len() as u64);
-    let pixels = match done.pixels {
-        Some(p) => {
-            write_atomic(&public.dir().join("pixels.bin"), &p)?;
-            let pre_path = bob.dir().join("pixels.bin");
-            let n = s.time("predecrypt (public cloud)", || {
-                Ok(public.predecrypt::<H, L, W>(&p, &pre_path)?)
-            })?;
-            s.bytes(n);
-            Some(std::fs::read(&pre_path)?)
-        }
-        None => None,
-    };
-    let user_img = s.time("decrypt (bob)", || {
-        Ok(bob.decrypt::<H, L, W>(&pending, &image, pixels.as_deref(), [0, 0, 0])?)
-    })?;
-    let user_png = d.join("user.png");
-    image_io::write_png(&user_png, &user_img)?;
-    s.bytes(size_of(&user_png));
-
-    let opts = RenderOptions::default();
-    let (int, fl) = s.time("plaintext references", || {
-        Ok((
-            render_integer(&v, &view, &opts)?,
-            render_float(&v, &view, &opts)?,
-        ))
-    })?;
-    let exact = int == user_img;
-    let psnr_db = psnr(&int, &fl).unwrap_or(0.0);
-    let reference = d.join("reference.png");
-    image_io::write_png(&reference, &fl)?;
-    let diff = d.join("difference.png");
-    if let Some(di) = difference(&int, &fl, 16) {
-        image_io::write_png(&diff, &di)?;
-    }
-
-    // What each party holds.
-    let m = Mapped::open(&stored)?;
-    let sv = VolumeView::parse(m.bytes(), &Limits::DEFAULT)?;
-    let public_png = d.join("public_view.png");
-    if let Some(pv) = public_view(&sv, sv.header().dims[2] / 2) {
-        image_io::write_png(&public_png, &pv)?;
-    }
-    let ei = EncryptedImage::decode(&image, MAX_MESSAGE as usize)?;
-    let private_png = d.join("private_view.png");
-    image_io::write_png(&private_png, &private_view(&ei))?;
-    let private_unperm = d.join("private_view_unpermuted.png");
-    image_io::write_png(
-        &private_unperm,
-        &private_view_unpermuted(&ei, &pending.seed()),
-    )?;
-
-    // Revoke bob; his next request must be refused by the public cloud.
-    s.time("revoke (bob)", || {
-        Ok(kma.revoke::<W>("bob", &public, Some(&private))?)
-    })?;
-    let (req2, _) = bob.request::<H, L, W>("bob", view, mode, &mut rng)?;
-    let refusal =
-        public.render::<H, L, W>("demo", &req2, &private.dir().join("refused.bin"), |_, _| {});
-    let revoked_user_refused = matches!(&refusal, Err(e) if e.is_revoked());
-
+    let d = &a.out;
     let rel = |p: &Path| p.display().to_string();
-    let timings: serde_json::Map<String, serde_json::Value> = s
-        .rows
+    let rows = &demo.steps.rows;
+    let timings: serde_json::Map<String, serde_json::Value> = rows
         .iter()
         .map(|(n, t, _)| ((*n).to_string(), json!(t)))
         .collect();
-    let bytes: serde_json::Map<String, serde_json::Value> = s
-        .rows
+    let bytes: serde_json::Map<String, serde_json::Value> = rows
         .iter()
         .filter_map(|(n, _, b)| b.map(|b| ((*n).to_string(), json!(b))))
         .collect();
@@ -284,32 +368,54 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
         "exact": exact,
         "psnr_db": if psnr_db.is_finite() { json!(psnr_db) } else { json!("inf") },
         "revoked_user_refused": revoked_user_refused,
-        "revocation_message": refusal.err().map(|e| format!("{e:#}")),
+        "revocation_message": revocation_message,
         "layout": layout.name(),
-        "modulus_bits": bits,
+        "modulus_bits": crypt3d_core::Params::<H, L>::MODULUS_BITS,
         "volume_dims": v.dims,
         "image": [a.image, a.image],
-        "samples": partial_render_samples(&partial_path)?,
+        "samples": partial_render_samples(&rendered.partial)?,
         "timings_s": timings,
         "bytes": bytes,
         "files": {
-            "user": rel(&user_png),
-            "public_view": rel(&public_png),
-            "private_view": rel(&private_png),
-            "private_view_unpermuted": rel(&private_unperm),
-            "reference": rel(&reference),
-            "difference": rel(&diff),
+            "user": rel(&files.user),
+            "public_view": rel(&files.public_view),
+            "private_view": rel(&files.private_view),
+            "private_view_unpermuted": rel(&files.private_unpermuted),
+            "reference": rel(&files.reference),
+            "difference": rel(&files.difference),
             "stored_volume": rel(&stored),
-            "classified_raw": rel(&raw),
+            "classified_raw": rel(&d.join("classified.raw")),
         },
     });
     write_atomic(
         &d.join("summary.json"),
         serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;
+    print_report(
+        rows,
+        exact,
+        psnr_db,
+        revoked_user_refused,
+        &d.join("summary.json"),
+    );
+    if !exact || !revoked_user_refused {
+        bail!(
+            "the demo's checks failed (see {})",
+            d.join("summary.json").display()
+        );
+    }
+    Ok(())
+}
 
+fn print_report(
+    rows: &[(&'static str, f64, Option<u64>)],
+    exact: bool,
+    psnr_db: f64,
+    refused: bool,
+    summary: &Path,
+) {
     println!("{:<24} {:>10} {:>14}", "step", "time (s)", "bytes");
-    for (n, t, b) in &s.rows {
+    for (n, t, b) in rows {
         println!(
             "{n:<24} {t:>10.3} {:>14}",
             b.map(|b| b.to_string()).unwrap_or_default()
@@ -318,15 +424,8 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
     println!();
     println!("decrypted image equals the integer reference: {exact}");
     println!("PSNR integer vs float reference: {psnr_db:.2} dB");
-    println!("revoked user refused: {revoked_user_refused}");
-    println!("summary: {}", d.join("summary.json").display());
-    if !exact || !revoked_user_refused {
-        bail!(
-            "the demo's checks failed (see {})",
-            d.join("summary.json").display()
-        );
-    }
-    Ok(())
+    println!("revoked user refused: {refused}");
+    println!("summary: {}", summary.display());
 }
 
 /// Runs the demo.

@@ -3,6 +3,7 @@
 //! Exit codes: 0 success, 1 failure (a one-line reason on stderr), 2 usage
 //! errors and commands not implemented yet.
 
+mod args;
 mod bench;
 mod demo;
 mod image_io;
@@ -19,7 +20,7 @@ fn main() -> ExitCode {
     if let Err(e) = crypt3d_protocol::fsio::install_signal_cleanup() {
         eprintln!("warning: {e}");
     }
-    let cli = match verbs::Cli::try_parse() {
+    let cli = match args::Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
             let _ = e.print();

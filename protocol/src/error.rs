@@ -187,6 +187,8 @@ pub enum Error {
         /// The cause.
         source: crypt3d_format::Error,
     },
+    /// An input volume was refused.
+    Input(crypt3d_readers::Error),
     /// A rendering stage or message failed.
     Render(crypt3d_render::Error),
     /// A cryptographic operation failed.
@@ -379,6 +381,7 @@ impl fmt::Display for Error {
                 write!(f, "the operating system gave no randomness: {e}")
             }
             Error::Volume { path, source } => write!(f, "{}: {source}", path.display()),
+            Error::Input(e) => write!(f, "{e}"),
             Error::Render(e) => write!(f, "{e}"),
             Error::Crypto(e) => write!(f, "{e}"),
         }

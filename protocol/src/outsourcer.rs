@@ -1,13 +1,83 @@
 //! Volume Outsourcer: encrypts V′ with the owner's encryption keys (no
 //! secret share needed) into a user-encrypted volume file.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use crypt3d_core::FixedPoint;
 use crypt3d_format::Layout;
-use crypt3d_render::{Classified, messages::SLOT_BITS, parties::encrypt_volume};
+use crypt3d_render::{
+    Classified, Shading, TransferFunction, classify, messages::SLOT_BITS, parties::encrypt_volume,
+    shepp_logan,
+};
 
-use crate::{Result, Rng, fsio::Staged, user::UserDir};
+use crate::{Error, Result, Rng, fsio, fsio::Staged, user::UserDir};
+
+/// Where the outsourcer's scalar volume comes from.
+#[derive(Debug, Clone)]
+pub enum Source {
+    /// A file (or DICOM series directory) read by `crypt3d-readers`.
+    File(PathBuf),
+    /// The built-in Shepp–Logan phantom of this many voxels per side.
+    Phantom(usize),
+}
+
+/// What V′ is made with: a transfer function (a preset name or a file in
+/// the text format; default `mri-head` for files, `phantom` for the
+/// phantom) and whether to shade.
+#[derive(Debug, Clone, Default)]
+pub struct Looks {
+    /// Preset name or path of a transfer-function file.
+    pub transfer_function: Option<String>,
+    /// No shading.
+    pub no_shading: bool,
+}
+
+/// Largest transfer-function file read.
+const MAX_TF_BYTES: u64 = 1 << 20;
+
+/// Data preparation (SPEC §3): reads the scalar volume, classifies it with
+/// the transfer function and shades it, giving V′ and the metadata the
+/// volume header records (`transfer_function`, `shading`). The transfer
+/// function is resolved before the volume is read, so a bad one fails
+/// first.
+pub fn prepare(source: &Source, looks: &Looks) -> Result<(Classified, Vec<(String, String)>)> {
+    let default_tf = match source {
+        Source::File(_) => "mri-head",
+        Source::Phantom(_) => "phantom",
+    };
+    let name = looks.transfer_function.as_deref().unwrap_or(default_tf);
+    let tf = match TransferFunction::preset(name) {
+        Some(tf) => tf,
+        None => {
+            let path = Path::new(name);
+            let bytes = fsio::read_limited(path, "transfer function", MAX_TF_BYTES).map_err(
+                |e| match e {
+                    Error::Missing { .. } => Error::Missing {
+                        what: "transfer function (neither a preset nor a file)",
+                        path: path.to_path_buf(),
+                    },
+                    e => e,
+                },
+            )?;
+            let text = String::from_utf8(bytes).map_err(|_| Error::Corrupted {
+                path: path.to_path_buf(),
+                what: "transfer function text",
+            })?;
+            TransferFunction::from_text(&text)?
+        }
+    };
+    let vol = match source {
+        Source::File(p) => crypt3d_readers::read_any(p).map_err(Error::Input)?,
+        Source::Phantom(n) => shepp_logan(*n),
+    };
+    let shading = (!looks.no_shading).then(Shading::default);
+    let v = classify(&vol, &tf, shading.as_ref())?;
+    let mut meta = vec![("transfer_function".to_string(), tf.to_text())];
+    if let Some(s) = shading {
+        meta.push(("shading".to_string(), s.to_text()));
+    }
+    Ok((v, meta))
+}
 
 /// `pack`: encrypts `v` for owner `user` (whose key file must name it) and
 /// writes the volume file `out` atomically. `progress(done, total)` counts
@@ -28,7 +98,7 @@ pub fn pack<const H: usize, const L: usize, const W: usize>(
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty())
         && std::fs::symlink_metadata(dir).is_err()
     {
-        crate::fsio::ensure_private_dir(dir)?;
+        fsio::ensure_private_dir(dir)?;
     }
     encrypt_volume(
         v,

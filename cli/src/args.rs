@@ -1,0 +1,432 @@
+//! The command line: every subcommand's arguments (clap). Parsing only;
+//! `verbs`, `demo` and `bench` run them.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use crypt3d_format::Layout;
+use crypt3d_protocol::outsourcer::{Looks, Source};
+use crypt3d_render::{Camera, Projection, View, messages::ColourPredecryption};
+
+/// 3dcrypt: privacy-preserving volume rendering in the cloud.
+#[derive(Debug, Parser)]
+#[command(name = "3dcrypt", version, about)]
+pub struct Cli {
+    /// Silence progress bars.
+    #[arg(long, global = true)]
+    pub quiet: bool,
+    /// Overwrite outputs that exist already (never an input or a key file).
+    #[arg(long, global = true)]
+    pub force: bool,
+    #[command(subcommand)]
+    pub cmd: Cmd,
+}
+
+/// Randomness layout of an encrypted volume.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum LayoutArg {
+    /// One e1 per volume (the paper's layout; leaks plaintext differences).
+    Shared,
+    /// Fresh e1 per voxel (semantically secure; twice the size).
+    PerVoxel,
+}
+
+impl From<LayoutArg> for Layout {
+    fn from(l: LayoutArg) -> Self {
+        match l {
+            LayoutArg::Shared => Layout::SharedE1,
+            LayoutArg::PerVoxel => Layout::PerVoxelE1,
+        }
+    }
+}
+
+/// Where the public cloud pre-decrypts the colour.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PredecryptionArg {
+    /// Every colour sample, during rendering (SPEC §3).
+    PerSample,
+    /// Once per pixel, after compositing (per-voxel layout only; one more
+    /// hop: private cloud → public cloud `predecrypt` → user).
+    PerPixel,
+}
+
+impl From<PredecryptionArg> for ColourPredecryption {
+    fn from(p: PredecryptionArg) -> Self {
+        match p {
+            PredecryptionArg::PerSample => ColourPredecryption::PerSample,
+            PredecryptionArg::PerPixel => ColourPredecryption::PerPixel,
+        }
+    }
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Cmd {
+    /// Key management authority: params, users, revocation.
+    Kma {
+        #[command(subcommand)]
+        cmd: KmaCmd,
+    },
+    /// Volume outsourcer: read, classify, shade and encrypt a volume.
+    Pack(PackArgs),
+    /// Public cloud: re-encrypt a packed volume into the Volume Store.
+    Store {
+        /// The public cloud's directory.
+        #[arg(long)]
+        public: PathBuf,
+        /// Name to store the volume under.
+        #[arg(long)]
+        volume: String,
+        /// Users (besides the owner) allowed to render it.
+        #[arg(long)]
+        allow: Vec<String>,
+        /// Replace a stored volume of that name (same owner only; its
+        /// access list is kept).
+        #[arg(long)]
+        replace: bool,
+        /// The packed (user-encrypted) volume file.
+        file: PathBuf,
+    },
+    /// Public cloud: change a stored volume's access policy.
+    Policy {
+        /// The public cloud's directory.
+        #[arg(long)]
+        public: PathBuf,
+        /// The stored volume.
+        #[arg(long)]
+        volume: String,
+        /// Users to allow.
+        #[arg(long)]
+        allow: Vec<String>,
+        /// Users to deny.
+        #[arg(long)]
+        deny: Vec<String>,
+    },
+    /// Image user: make a render request (and keep its secret pending state).
+    Request(RequestArgs),
+    /// Public cloud: answer a render request with a partial render.
+    Render {
+        /// The public cloud's directory.
+        #[arg(long)]
+        public: PathBuf,
+        /// The stored volume.
+        #[arg(long)]
+        volume: String,
+        /// The request file.
+        #[arg(long)]
+        request: PathBuf,
+        /// Where to write the partial render (for the private cloud).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Private cloud: composite a partial render into an encrypted image.
+    Finish {
+        /// The private cloud's directory.
+        #[arg(long)]
+        private: PathBuf,
+        /// The partial render.
+        #[arg(long = "in")]
+        input: PathBuf,
+        /// Where to write the encrypted image (for the user).
+        #[arg(long)]
+        out: PathBuf,
+        /// Per-pixel colour pre-decryption: where to write the pixels (for
+        /// the public cloud's `predecrypt`).
+        #[arg(long)]
+        pixels_out: Option<PathBuf>,
+    },
+    /// Public cloud: pre-decrypt the pixels of a per-pixel render it made.
+    Predecrypt {
+        /// The public cloud's directory.
+        #[arg(long)]
+        public: PathBuf,
+        /// The pixels from the private cloud's `finish --pixels-out`.
+        #[arg(long = "in")]
+        input: PathBuf,
+        /// Where to write the pre-decrypted pixels (for the user).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Image user: decrypt an encrypted image into a PNG.
+    Decrypt {
+        /// The user's key directory.
+        #[arg(long)]
+        keys: PathBuf,
+        /// The pending request written by `request`.
+        #[arg(long)]
+        pending: PathBuf,
+        /// The encrypted image.
+        #[arg(long = "in")]
+        input: PathBuf,
+        /// Per-pixel colour pre-decryption: the public cloud's pre-decrypted pixels.
+        #[arg(long)]
+        pixels: Option<PathBuf>,
+        /// The PNG to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Check a volume file completely: exit 0 if valid, 1 with the reason if not.
+    Verify {
+        /// The file.
+        file: PathBuf,
+    },
+    /// Show a volume file's header, sizes, layout and owner.
+    Inspect {
+        /// The file.
+        file: PathBuf,
+    },
+    /// Run the whole multi-party flow on a built-in phantom (or a real volume).
+    Demo(DemoArgs),
+    /// Measure every party's cost per item, next to the paper's numbers.
+    Bench(BenchArgs),
+    /// Recover V' from a shared-e1 volume file alone (the layout's leak, demonstrated).
+    Attack {
+        /// The volume file (as the public cloud stores it, or as packed).
+        file: PathBuf,
+        /// Where to write V' as raw RGBA u8, x fastest.
+        #[arg(long)]
+        out: PathBuf,
+        /// A voxel whose plaintext is known (default: the corner, usually air).
+        #[arg(long, value_delimiter = ',', default_values_t = [0u64, 0, 0])]
+        known_voxel: Vec<u64>,
+        /// Its RGBA (default transparent black).
+        #[arg(long, value_delimiter = ',', default_values_t = [0u8, 0, 0, 0])]
+        known_rgba: Vec<u8>,
+    },
+}
+
+/// KMA subcommands.
+#[derive(Debug, Subcommand)]
+pub enum KmaCmd {
+    /// Generate params and master secrets for both instances.
+    Init {
+        /// The KMA's directory.
+        #[arg(long)]
+        dir: PathBuf,
+        /// Bits of n.
+        #[arg(long, default_value_t = 2048, value_parser = parse_bits)]
+        modulus_bits: u32,
+        /// Plain primes instead of safe primes (faster, for tests).
+        #[arg(long)]
+        plain_primes: bool,
+    },
+    /// Split keys for a new user.
+    AddUser {
+        /// The KMA's directory.
+        #[arg(long)]
+        dir: PathBuf,
+        /// The user's id.
+        #[arg(long)]
+        user: String,
+        /// Where the user's keys go.
+        #[arg(long)]
+        user_dir: PathBuf,
+        /// The public cloud's directory (server-side keys).
+        #[arg(long)]
+        public: PathBuf,
+        /// The private cloud's directory (the user's opacity key, for image users).
+        #[arg(long)]
+        private: Option<PathBuf>,
+    },
+    /// Revoke a user: delete their server-side keys (nothing is re-encrypted).
+    Revoke {
+        /// The KMA's directory.
+        #[arg(long)]
+        dir: PathBuf,
+        /// The user's id.
+        #[arg(long)]
+        user: String,
+        /// The public cloud's directory.
+        #[arg(long)]
+        public: PathBuf,
+        /// The private cloud's directory (its copy of the user's opacity key
+        /// is deleted too).
+        #[arg(long)]
+        private: Option<PathBuf>,
+        /// Revoke at the public cloud only, leaving the opacity key at the
+        /// private cloud.
+        #[arg(long, conflicts_with = "private")]
+        public_only: bool,
+    },
+}
+
+/// Where a volume comes from.
+#[derive(Debug, Args)]
+pub struct InputArgs {
+    /// A volume file: .nii, .nii.gz, .nrrd, .nhdr, or raw with a `FILE.json` sidecar.
+    #[arg(long)]
+    pub input: Option<PathBuf>,
+    /// Use the built-in Shepp–Logan phantom of this size instead.
+    #[arg(long)]
+    pub phantom: Option<usize>,
+    /// Transfer function: a preset (phantom, ct-skin, ct-bone, mri-head) or a file.
+    #[arg(long)]
+    pub tf: Option<String>,
+    /// No shading.
+    #[arg(long)]
+    pub no_shading: bool,
+}
+
+impl InputArgs {
+    /// Where the volume comes from (the phantom of `--phantom` or 32³ by
+    /// default).
+    pub fn source(&self) -> anyhow::Result<Source> {
+        match (&self.input, self.phantom) {
+            (Some(_), Some(_)) => anyhow::bail!("give either --input or --phantom, not both"),
+            (Some(p), None) => Ok(Source::File(p.clone())),
+            (None, n) => Ok(Source::Phantom(n.unwrap_or(32))),
+        }
+    }
+
+    /// The transfer function and shading asked for.
+    pub fn looks(&self) -> Looks {
+        Looks {
+            transfer_function: self.tf.clone(),
+            no_shading: self.no_shading,
+        }
+    }
+}
+
+/// `pack` arguments.
+#[derive(Debug, Args)]
+pub struct PackArgs {
+    #[command(flatten)]
+    pub input: InputArgs,
+    /// The outsourcing user's key directory.
+    #[arg(long)]
+    pub keys: PathBuf,
+    /// The outsourcing user's id.
+    #[arg(long)]
+    pub user: String,
+    /// Randomness layout.
+    #[arg(long, value_enum, default_value_t = LayoutArg::Shared)]
+    pub layout: LayoutArg,
+    /// The encrypted volume file to write.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// The view of a request.
+#[derive(Debug, Clone, Args)]
+pub struct ViewArgs {
+    /// Image width.
+    #[arg(long, default_value_t = 256)]
+    pub width: u32,
+    /// Image height.
+    #[arg(long, default_value_t = 256)]
+    pub height: u32,
+    /// Orbit azimuth in degrees.
+    #[arg(long, default_value_t = 30.0, allow_hyphen_values = true)]
+    pub azimuth: f64,
+    /// Orbit elevation in degrees.
+    #[arg(long, default_value_t = 20.0, allow_hyphen_values = true)]
+    pub elevation: f64,
+    /// Camera distance in volume diagonals.
+    #[arg(long, default_value_t = 1.1)]
+    pub distance: f64,
+    /// Vertical field of view (degrees); ignored with --ortho.
+    #[arg(long, default_value_t = 40.0)]
+    pub fov: f64,
+    /// Orthographic projection with this view height (world units).
+    #[arg(long)]
+    pub ortho: Option<f64>,
+    /// Sampling step along rays, in voxels.
+    #[arg(long, default_value_t = 1.0)]
+    pub step: f64,
+    /// The volume's extent in world units (x,y,z), to aim the orbit.
+    #[arg(long, value_delimiter = ',', default_values_t = [255.0, 255.0, 255.0])]
+    pub extent: Vec<f64>,
+}
+
+impl ViewArgs {
+    /// The view these arguments describe.
+    pub fn view(&self) -> View {
+        let projection = match self.ortho {
+            Some(height) => Projection::Orthographic { height },
+            None => Projection::Perspective {
+                fov_y_degrees: self.fov,
+            },
+        };
+        let e = [0, 1, 2].map(|i| self.extent.get(i).copied().unwrap_or(255.0));
+        View {
+            camera: Camera::orbit(e, self.azimuth, self.elevation, self.distance, projection),
+            width: self.width,
+            height: self.height,
+            step: self.step,
+        }
+    }
+}
+
+/// `request` arguments.
+#[derive(Debug, Args)]
+pub struct RequestArgs {
+    /// The user's key directory.
+    #[arg(long)]
+    pub keys: PathBuf,
+    /// The user's id.
+    #[arg(long)]
+    pub user: String,
+    #[command(flatten)]
+    pub view: ViewArgs,
+    /// Where the colour is pre-decrypted.
+    #[arg(long, value_enum, default_value_t = PredecryptionArg::PerSample)]
+    pub colour_predecryption: PredecryptionArg,
+    /// The request to send to the public cloud.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The pending state to keep (secret: holds the permutation seed).
+    #[arg(long)]
+    pub pending: PathBuf,
+}
+
+/// Parses a modulus size: 1024, 2048 or 3072.
+pub fn parse_bits(s: &str) -> Result<u32, String> {
+    match s {
+        "1024" => Ok(1024),
+        "2048" => Ok(2048),
+        "3072" => Ok(3072),
+        _ => Err("must be 1024, 2048 or 3072".into()),
+    }
+}
+
+/// `demo` arguments (this interface is fixed: scripts depend on it).
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Working directory for every party's files.
+    #[arg(long, default_value = "demo-out")]
+    pub out: PathBuf,
+    /// A real volume instead of the phantom (.nii, .nii.gz, .nrrd, .nhdr, raw + .json sidecar).
+    #[arg(long)]
+    pub input: Option<PathBuf>,
+    /// Phantom size (voxels per side).
+    #[arg(long, default_value_t = 32)]
+    pub size: usize,
+    /// Image size (pixels per side).
+    #[arg(long, default_value_t = 32)]
+    pub image: u32,
+    /// Randomness layout.
+    #[arg(long, value_enum, default_value_t = LayoutArg::Shared)]
+    pub layout: LayoutArg,
+    /// Bits of n.
+    #[arg(long, default_value_t = 1024, value_parser = parse_bits)]
+    pub modulus_bits: u32,
+}
+
+/// `bench` arguments (this interface is fixed: scripts depend on it).
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Bits of n.
+    #[arg(long, default_value_t = 1024, value_parser = parse_bits)]
+    pub modulus_bits: u32,
+    /// Randomness layout.
+    #[arg(long, value_enum, default_value_t = LayoutArg::Shared)]
+    pub layout: LayoutArg,
+    /// Where the colour is pre-decrypted (default: per pixel in the
+    /// per-voxel layout, where it saves most of the public cloud's work;
+    /// per sample in the shared one, the only choice there).
+    #[arg(long, value_enum)]
+    pub colour_predecryption: Option<PredecryptionArg>,
+    /// Print one JSON object as the last line of stdout.
+    #[arg(long)]
+    pub json: bool,
+}
