@@ -254,176 +254,23 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         out: Wr,
         mut progress: impl FnMut(u64, u64),
     ) -> Result<Wr> {
-        let user = req.user.as_str();
-        if !self.policy.allows(user) {
-            return Err(Error::Unauthorized { user: user.into() });
-        }
-        let sk = user_keys(self.keys, user)?;
-        self.volume
-            .header()
-            .check_keys(&self.params, req.fingerprints)
-            .map_err(|_| Error::Mismatch("the request's keys do not belong to this volume"))?;
-        self.volume.header().check_keys(
-            &self.params,
-            [sk.colour.fingerprint(), sk.opacity.fingerprint()],
-        )?;
-        let view = req.view;
-        view.validate()?;
-        self.limits.check_pixels(view.pixels() as u64)?;
-        let h = self.volume.header();
-        let per_pixel = req.colour_predecryption == ColourPredecryption::PerPixel;
-        if per_pixel && h.layout == Layout::SharedE1 {
-            return Err(Error::Mismatch(
-                "per-pixel colour pre-decryption needs a per-voxel-layout volume",
-            ));
-        }
-        let fixed = h.fixed_point();
-        let q = fixed.weight_bits;
-        let (k, kbits) = sample_e1_exponent(&fixed);
-        let eb = Element::<L>::BYTES;
-        let (pc, po) = (&self.params.colour, &self.params.opacity);
-
-        // Shared layout: the pre-decryption factors of a sample's e1-part,
-        // (e1^{2^{3q}})^{-x_{j2}}, once per request.
-        let shared = match self.shared_e1 {
-            Some([e1c, e1o]) => {
-                // Interpolation weights sum to 2^{3q}: prepared products.
-                let sum = 1u64 << (3 * q);
-                let fc = pc
-                    .predecryption_factor(&e1c, &sk.colour)?
-                    .pow_bounded(k, kbits)?
-                    .for_products(sum)?;
-                let fo = po
-                    .predecryption_factor(&e1o, &sk.opacity)?
-                    .pow_bounded(k, kbits)?
-                    .for_products(sum)?;
-                let ec = pc.pow_element_bounded(&e1c, k, kbits)?;
-                let eo = po.pow_element_bounded(&e1o, k, kbits)?;
-                Some((fc, fo, ec, eo))
-            }
-            None => None,
-        };
-        let per_sample = if shared.is_some() { 2 } else { 4 } * eb;
-        let perm = permutation(view.pixels(), &PermutationSeed(req.seed));
-        let off = self.grid.corner_offsets();
-        let ray_samples_of = |slot: usize| {
-            let (px, py) = crate::render::pixel_xy(&view, perm[slot] as usize);
-            ray_samples(&view, &self.grid, px, py, q, fixed.max_samples)
-        };
-        let ray_lengths = par::map_indexed(perm.len(), |slot| ray_samples_of(slot).len() as u32);
+        let sk = self.authorise(req)?;
+        let job = RayJob::new(self, req, sk)?;
+        let ray_lengths = par::map_indexed(job.perm.len(), |slot| job.samples(slot).len() as u32);
         self.limits
             .check_samples(ray_lengths.iter().map(|l| u64::from(*l)).sum())?;
-        let sample_e1 = match &shared {
-            Some((_, _, ec, eo)) => [ec.to_bytes(), eo.to_bytes()],
-            None => [Vec::new(), Vec::new()],
-        };
-        let head = PartialRenderHead {
-            user: user.into(),
-            request_id: req.request_id,
-            modulus_bits: h.modulus_bits,
-            layout: MessageLayout::from(h.layout),
-            colour_predecryption: req.colour_predecryption,
-            fixed,
-            params: [pc.to_bytes(), po.to_bytes()],
-            sample_e1,
-            width: view.width,
-            height: view.height,
-            ray_lengths,
-            request_digest: req.digest()?,
-        };
-        let mut writer = PartialRenderWriter::new(&head, out)?;
-        let ray = |slot: usize| -> Result<Vec<u8>> {
-            let samples = ray_samples_of(slot);
-            let mut out = vec![0u8; samples.len() * per_sample];
-            // Shared layout: the ray's products, unit-checked together.
-            let mut ray_c = Vec::new();
-            let mut ray_o = Vec::new();
-            for (s, slot_bytes) in samples.iter().zip(out.chunks_exact_mut(per_sample)) {
-                let w = corner_weights(s.t, q);
-                let mut recs: [&[u8]; 8] = [&[]; 8];
-                for (r, o) in recs.iter_mut().zip(off) {
-                    *r = self.volume.record((s.base + o) as u64)?;
-                }
-                let at = |source| crypt3d_format::Error::Crypto {
-                    at: Location::Voxel(s.base as u64),
-                    source,
-                };
-                // The interpolation weights are public to this party, so
-                // the variable-time products are fine.
-                let part = |k: usize| -> [&[u8]; 8] { recs.map(|r| &r[k * eb..(k + 1) * eb]) };
-                match &shared {
-                    Some((fc, fo, _, _)) => {
-                        // Records are only range-checked here; the unit
-                        // check is done once per ray on the products (a
-                        // product is a unit exactly when every base with a
-                        // non-zero weight is).
-                        let terms = |p: &crypt3d_core::Params<H, L>, k: usize| -> Result<_> {
-                            let mut t = [(crypt3d_core::Candidate::from(Element::ONE), 0u64); 8];
-                            for ((dst, b), wk) in t.iter_mut().zip(part(k)).zip(w) {
-                                *dst = (p.candidate_from_bytes(b).map_err(at)?, wk);
-                            }
-                            Ok(t)
-                        };
-                        ray_c.push(fc.apply_product_vartime(&terms(pc, 0)?)?);
-                        ray_o.push(fo.apply_product_vartime(&terms(po, 1)?)?);
-                    }
-                    None => {
-                        let (c1, c2) = (
-                            pc.elements_from_bytes_batch(part(0)).map_err(at)?,
-                            pc.elements_from_bytes_batch(part(1)).map_err(at)?,
-                        );
-                        let (o1, o2) = (
-                            po.elements_from_bytes_batch(part(2)).map_err(at)?,
-                            po.elements_from_bytes_batch(part(3)).map_err(at)?,
-                        );
-                        let prod = |p: &crypt3d_core::Params<H, L>, e: &[Element<L>; 8]| {
-                            p.multi_pow_vartime(&core::array::from_fn::<_, 8, _>(|k| (e[k], w[k])))
-                        };
-                        let cc = crypt3d_core::Ciphertext::new(prod(pc, &c1), prod(pc, &c2));
-                        let co = crypt3d_core::Ciphertext::new(prod(po, &o1), prod(po, &o2));
-                        // Per-pixel: the colour stays under the master key
-                        // (pre-decrypted once per pixel, after compositing).
-                        let cc = if per_pixel {
-                            cc
-                        } else {
-                            pc.predecrypt(&cc, &sk.colour)?
-                        };
-                        let co = po.predecrypt(&co, &sk.opacity)?;
-                        put(&cc.e1, &mut slot_bytes[..eb])?;
-                        put(&cc.e2, &mut slot_bytes[eb..2 * eb])?;
-                        put(&co.e1, &mut slot_bytes[2 * eb..3 * eb])?;
-                        put(&co.e2, &mut slot_bytes[3 * eb..])?;
-                    }
-                }
-            }
-            if shared.is_some() {
-                if pc.confirm_units_slice(&ray_c).is_err()
-                    || po.confirm_units_slice(&ray_o).is_err()
-                {
-                    return Err(self.locate_bad_record(&samples));
-                }
-                for ((c, o), slot_bytes) in ray_c
-                    .iter()
-                    .zip(&ray_o)
-                    .zip(out.chunks_exact_mut(per_sample))
-                {
-                    c.write_bytes(&mut slot_bytes[..eb])?;
-                    o.write_bytes(&mut slot_bytes[eb..])?;
-                }
-            }
-            Ok(out)
-        };
+        let mut writer = PartialRenderWriter::new(&job.head(req, ray_lengths)?, out)?;
         // Batches go in pixel order, each ray to its permuted slot: a batch
         // of neighbouring rays reads a slab of the volume, not all of it.
-        let mut slot_of = vec![0usize; perm.len()];
-        for (slot, pixel) in perm.iter().enumerate() {
+        let mut slot_of = vec![0usize; job.perm.len()];
+        for (slot, pixel) in job.perm.iter().enumerate() {
             slot_of[*pixel as usize] = slot;
         }
-        let total = perm.len();
+        let total = job.perm.len();
         let mut done = 0;
         while done < total {
             let n = RENDER_BATCH.min(total - done);
-            let rays = par::map_indexed(n, |i| ray(slot_of[done + i]));
+            let rays = par::map_indexed(n, |i| job.ray(slot_of[done + i]));
             for (i, r) in rays.into_iter().enumerate() {
                 writer.write_ray_at(slot_of[done + i], &r?)?;
             }
@@ -433,6 +280,33 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         writer.finish()
     }
 
+    /// Access Request Processor: the user is in the policy and holds server
+    /// keys of this volume's params, the request names them too, the view
+    /// is valid and within the limits, and per-pixel mode has a per-voxel
+    /// volume. Returns the user's server keys.
+    fn authorise(&self, req: &RenderRequest) -> Result<&'a ServerKeyBundle<W>> {
+        let user = req.user.as_str();
+        if !self.policy.allows(user) {
+            return Err(Error::Unauthorized { user: user.into() });
+        }
+        let sk = user_keys(self.keys, user)?;
+        let h = self.volume.header();
+        h.check_keys(&self.params, req.fingerprints)
+            .map_err(|_| Error::Mismatch("the request's keys do not belong to this volume"))?;
+        h.check_keys(
+            &self.params,
+            [sk.colour.fingerprint(), sk.opacity.fingerprint()],
+        )?;
+        req.view.validate()?;
+        self.limits.check_pixels(req.view.pixels() as u64)?;
+        if req.colour_predecryption == ColourPredecryption::PerPixel && h.layout == Layout::SharedE1
+        {
+            return Err(Error::Mismatch(
+                "per-pixel colour pre-decryption needs a per-voxel-layout volume",
+            ));
+        }
+        Ok(sk)
+    }
     /// Per-pixel colour pre-decryption: pre-decrypts the private cloud's
     /// composited pixels for the user of `rendered`, the request this cloud
     /// rendered them for. The pixels must answer that request (user, id,
@@ -500,5 +374,227 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             height: req.height,
             pixels,
         })
+    }
+}
+
+/// Shared layout: the prepared pre-decryption factors of a sample's
+/// e1-part, `(e1^{2^{3q}})^{-x_{j2}}`, and that e1-part itself, per
+/// instance (colour, opacity), computed once per request.
+struct SharedFactors<const L: usize> {
+    colour: crypt3d_core::ProductFactor<L>,
+    opacity: crypt3d_core::ProductFactor<L>,
+    e1: [Element<L>; 2],
+}
+
+/// Everything one request's rays share: the view, the permutation, the
+/// user's server keys and, in the shared layout, the prepared factors.
+struct RayJob<'c, 'a, const H: usize, const L: usize, const W: usize> {
+    cloud: &'c PublicCloud<'a, H, L, W>,
+    view: crate::View,
+    fixed: crypt3d_core::FixedPoint,
+    perm: Vec<u32>,
+    sk: &'a ServerKeyBundle<W>,
+    shared: Option<SharedFactors<L>>,
+    per_pixel: bool,
+}
+
+impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L, W> {
+    fn new(
+        cloud: &'c PublicCloud<'a, H, L, W>,
+        req: &RenderRequest,
+        sk: &'a ServerKeyBundle<W>,
+    ) -> Result<Self> {
+        let fixed = cloud.volume.header().fixed_point();
+        let shared = match cloud.shared_e1 {
+            Some([e1c, e1o]) => {
+                let (k, kbits) = sample_e1_exponent(&fixed);
+                // Interpolation weights sum to 2^{3q}: prepared products.
+                let sum = 1u64 << (3 * fixed.weight_bits);
+                let (pc, po) = (&cloud.params.colour, &cloud.params.opacity);
+                Some(SharedFactors {
+                    colour: pc
+                        .predecryption_factor(&e1c, &sk.colour)?
+                        .pow_bounded(k, kbits)?
+                        .for_products(sum)?,
+                    opacity: po
+                        .predecryption_factor(&e1o, &sk.opacity)?
+                        .pow_bounded(k, kbits)?
+                        .for_products(sum)?,
+                    e1: [
+                        pc.pow_element_bounded(&e1c, k, kbits)?,
+                        po.pow_element_bounded(&e1o, k, kbits)?,
+                    ],
+                })
+            }
+            None => None,
+        };
+        Ok(Self {
+            cloud,
+            view: req.view,
+            fixed,
+            perm: permutation(req.view.pixels(), &PermutationSeed(req.seed)),
+            sk,
+            shared,
+            per_pixel: req.colour_predecryption == ColourPredecryption::PerPixel,
+        })
+    }
+
+    /// Bytes of one sample in the partial render.
+    fn sample_bytes(&self) -> usize {
+        let elements = if self.shared.is_some() { 2 } else { 4 };
+        elements * Element::<L>::BYTES
+    }
+
+    /// The samples of the ray at permuted `slot`.
+    fn samples(&self, slot: usize) -> Vec<crate::sampling::Sample> {
+        let (px, py) = crate::render::pixel_xy(&self.view, self.perm[slot] as usize);
+        ray_samples(
+            &self.view,
+            &self.cloud.grid,
+            px,
+            py,
+            self.fixed.weight_bits,
+            self.fixed.max_samples,
+        )
+    }
+
+    /// The partial render's head.
+    fn head(&self, req: &RenderRequest, ray_lengths: Vec<u32>) -> Result<PartialRenderHead> {
+        let h = self.cloud.volume.header();
+        let (pc, po) = (&self.cloud.params.colour, &self.cloud.params.opacity);
+        Ok(PartialRenderHead {
+            user: req.user.clone(),
+            request_id: req.request_id,
+            modulus_bits: h.modulus_bits,
+            layout: MessageLayout::from(h.layout),
+            colour_predecryption: req.colour_predecryption,
+            fixed: self.fixed,
+            params: [pc.to_bytes(), po.to_bytes()],
+            sample_e1: match &self.shared {
+                Some(f) => [f.e1[0].to_bytes(), f.e1[1].to_bytes()],
+                None => [Vec::new(), Vec::new()],
+            },
+            width: self.view.width,
+            height: self.view.height,
+            ray_lengths,
+            request_digest: req.digest()?,
+        })
+    }
+
+    /// The eight corner records of a sample.
+    fn records(&self, s: &crate::sampling::Sample) -> Result<[&'a [u8]; 8]> {
+        let mut recs: [&[u8]; 8] = [&[]; 8];
+        for (r, o) in recs.iter_mut().zip(self.cloud.grid.corner_offsets()) {
+            *r = self.cloud.volume.record((s.base + o) as u64)?;
+        }
+        Ok(recs)
+    }
+
+    /// The samples of the ray at `slot`, interpolated on ciphertexts and
+    /// pre-decrypted, as the partial render's bytes.
+    fn ray(&self, slot: usize) -> Result<Vec<u8>> {
+        let samples = self.samples(slot);
+        let mut out = vec![0u8; samples.len() * self.sample_bytes()];
+        match &self.shared {
+            Some(f) => self.shared_ray(f, &samples, &mut out)?,
+            None => {
+                for (s, bytes) in samples
+                    .iter()
+                    .zip(out.chunks_exact_mut(self.sample_bytes()))
+                {
+                    self.per_voxel_sample(s, bytes)?;
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// Shared layout: each sample's `e2` products with the prepared
+    /// pre-decryption factors. Records are only range-checked here; the
+    /// unit check is done once per ray on the products (a product is a unit
+    /// exactly when every base with a non-zero weight is).
+    fn shared_ray(
+        &self,
+        f: &SharedFactors<L>,
+        samples: &[crate::sampling::Sample],
+        out: &mut [u8],
+    ) -> Result<()> {
+        let eb = Element::<L>::BYTES;
+        let (pc, po) = (&self.cloud.params.colour, &self.cloud.params.opacity);
+        let mut ray_c = Vec::with_capacity(samples.len());
+        let mut ray_o = Vec::with_capacity(samples.len());
+        for s in samples {
+            let w = corner_weights(s.t, self.fixed.weight_bits);
+            let recs = self.records(s)?;
+            let at = |source| crypt3d_format::Error::Crypto {
+                at: Location::Voxel(s.base as u64),
+                source,
+            };
+            // The interpolation weights are public to this party, so the
+            // variable-time products are fine.
+            let terms = |p: &crypt3d_core::Params<H, L>, k: usize| -> Result<_> {
+                let mut t = [(crypt3d_core::Candidate::from(Element::ONE), 0u64); 8];
+                for ((dst, r), wk) in t.iter_mut().zip(recs).zip(w) {
+                    *dst = (
+                        p.candidate_from_bytes(&r[k * eb..(k + 1) * eb])
+                            .map_err(at)?,
+                        wk,
+                    );
+                }
+                Ok(t)
+            };
+            ray_c.push(f.colour.apply_product_vartime(&terms(pc, 0)?)?);
+            ray_o.push(f.opacity.apply_product_vartime(&terms(po, 1)?)?);
+        }
+        if pc.confirm_units_slice(&ray_c).is_err() || po.confirm_units_slice(&ray_o).is_err() {
+            return Err(self.cloud.locate_bad_record(samples));
+        }
+        for ((c, o), bytes) in ray_c.iter().zip(&ray_o).zip(out.chunks_exact_mut(2 * eb)) {
+            c.write_bytes(&mut bytes[..eb])?;
+            o.write_bytes(&mut bytes[eb..])?;
+        }
+        Ok(())
+    }
+
+    /// Per-voxel layout: one sample's colour and opacity ciphertexts, the
+    /// weighted products of its eight corners, pre-decrypted (the colour
+    /// only in per-sample mode), into `bytes` (`e1_C ‖ e2_C ‖ e1_A ‖ e2_A`).
+    fn per_voxel_sample(&self, s: &crate::sampling::Sample, bytes: &mut [u8]) -> Result<()> {
+        let eb = Element::<L>::BYTES;
+        let (pc, po) = (&self.cloud.params.colour, &self.cloud.params.opacity);
+        let w = corner_weights(s.t, self.fixed.weight_bits);
+        let recs = self.records(s)?;
+        let at = |source| crypt3d_format::Error::Crypto {
+            at: Location::Voxel(s.base as u64),
+            source,
+        };
+        let part = |k: usize| -> [&[u8]; 8] { recs.map(|r| &r[k * eb..(k + 1) * eb]) };
+        let (c1, c2) = (
+            pc.elements_from_bytes_batch(part(0)).map_err(at)?,
+            pc.elements_from_bytes_batch(part(1)).map_err(at)?,
+        );
+        let (o1, o2) = (
+            po.elements_from_bytes_batch(part(2)).map_err(at)?,
+            po.elements_from_bytes_batch(part(3)).map_err(at)?,
+        );
+        // Public interpolation weights: variable-time products are fine.
+        let prod = |p: &crypt3d_core::Params<H, L>, e: &[Element<L>; 8]| {
+            p.multi_pow_vartime(&core::array::from_fn::<_, 8, _>(|k| (e[k], w[k])))
+        };
+        let cc = crypt3d_core::Ciphertext::new(prod(pc, &c1), prod(pc, &c2));
+        let co = crypt3d_core::Ciphertext::new(prod(po, &o1), prod(po, &o2));
+        // Per-pixel: the colour stays under the master key (pre-decrypted
+        // once per pixel, after compositing).
+        let cc = if self.per_pixel {
+            cc
+        } else {
+            pc.predecrypt(&cc, &self.sk.colour)?
+        };
+        let co = po.predecrypt(&co, &self.sk.opacity)?;
+        put(&cc.e1, &mut bytes[..eb])?;
+        put(&cc.e2, &mut bytes[eb..2 * eb])?;
+        put(&co.e1, &mut bytes[2 * eb..3 * eb])?;
+        put(&co.e2, &mut bytes[3 * eb..])?;
+        Ok(())
     }
 }
