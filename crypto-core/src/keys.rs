@@ -154,100 +154,80 @@ impl<const L: usize> MasterSecret<L> {
     }
 }
 
-/// The master public key `h = g^x` of one instance (BCP's public key).
-///
-/// Not needed by the SPEC §3 pipeline. It lets a party that holds no secret
-/// re-randomise ciphertexts under the master key (`(e1·g^s, e2·h^s)` for a
-/// fresh `s`, see [`Rerandomizer`](crate::Rerandomizer)), which per-pixel
-/// colour pre-decryption needs. Public: ordinary `Debug` and equality. A
-/// party must get it from the KMA, not from a message: re-randomising with
-/// an `h` whose exponent the attacker knows hides nothing.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct MasterPublicKey<const L: usize> {
-    pub(crate) h: crate::Element<L>,
-    pub(crate) fingerprint: Fingerprint,
+/// A public key `h = g^e` of one instance with the fingerprint of its
+/// params: the shape both public key types share.
+macro_rules! public_key {
+    ($(#[$m:meta])* $name:ident, $what:literal) => {
+        $(#[$m])*
+        #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+        pub struct $name<const L: usize> {
+            pub(crate) h: crate::Element<L>,
+            pub(crate) fingerprint: Fingerprint,
+        }
+
+        impl<const L: usize> $name<L> {
+            /// The key from its element `h` (key import; validate it with
+            #[doc = concat!("[`", stringify!($name), "::validate`]).")]
+            pub fn new<const H: usize>(params: &Params<H, L>, h: crate::Element<L>) -> Self {
+                Self {
+                    h,
+                    fingerprint: params.fingerprint(),
+                }
+            }
+
+            #[doc = concat!("`", $what, "`.")]
+            pub fn element(&self) -> &crate::Element<L> {
+                &self.h
+            }
+
+            /// Fingerprint of the parameters this key belongs to.
+            pub fn fingerprint(&self) -> Fingerprint {
+                self.fingerprint
+            }
+
+            /// Checks that the key belongs to `params` and that `h` is an
+            /// element of them other than 1 (a deserialized key is
+            /// unchecked bytes until then; `h = 1` would leave every `e2`
+            /// as it was).
+            pub fn validate<const H: usize>(&self, params: &Params<H, L>) -> Result<()> {
+                params.check_fingerprint(&self.fingerprint)?;
+                if self.h.0 == Uint::ONE {
+                    return Err(Error::InvalidKey);
+                }
+                params.element(self.h.0).map(|_| ())
+            }
+        }
+    };
 }
 
-impl<const L: usize> MasterPublicKey<L> {
-    /// A master public key from its element `h` (key import, after
-    /// validating `h` against `params`).
-    pub fn new<const H: usize>(params: &Params<H, L>, h: crate::Element<L>) -> Self {
-        Self {
-            h,
-            fingerprint: params.fingerprint(),
-        }
-    }
+public_key!(
+    /// The master public key `h = g^x` of one instance (BCP's public key).
+    ///
+    /// Not needed by the SPEC §3 pipeline. It lets a party that holds no
+    /// secret re-randomise ciphertexts under the master key (`(e1·g^s,
+    /// e2·h^s)` for a fresh `s`, see [`Rerandomizer`](crate::Rerandomizer)),
+    /// which per-pixel colour pre-decryption needs. Public: ordinary `Debug`
+    /// and equality. A party must get it from the KMA, not from a message:
+    /// re-randomising with an `h` whose exponent the attacker knows hides
+    /// nothing.
+    MasterPublicKey,
+    "h = g^x"
+);
 
-    /// `h = g^x`.
-    pub fn element(&self) -> &crate::Element<L> {
-        &self.h
-    }
-
-    /// Fingerprint of the parameters this key belongs to.
-    pub fn fingerprint(&self) -> Fingerprint {
-        self.fingerprint
-    }
-
-    /// Checks that the key belongs to `params` and that `h` is an element
-    /// of them other than 1 (a deserialized key is unchecked bytes until
-    /// then).
-    pub fn validate<const H: usize>(&self, params: &Params<H, L>) -> Result<()> {
-        params.check_fingerprint(&self.fingerprint)?;
-        // h = 1 (x ≡ 0) would leave every e2 as it was.
-        if self.h.0 == Uint::ONE {
-            return Err(Error::InvalidKey);
-        }
-        params.element(self.h.0).map(|_| ())
-    }
-}
-
-/// A user's encryption key `h_i = g^{x_{i1}}` of one instance: the public
-/// half of its user-side key.
-///
-/// First-stage encryption needs nothing else: `ClientEnc(D)` is
-/// `(g^r, h_i^r·(1 + D·n))`, the same ciphertext as encrypting with
-/// `x_{i1}` itself. So a Volume Outsourcer holds encryption keys only and no
-/// secret share: it can encrypt, not decrypt. Public: ordinary `Debug` and
-/// equality. Like [`MasterPublicKey`], it must come from the KMA (a party
-/// handed an `h` whose exponent an attacker knows encrypts for the
-/// attacker).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct EncryptionKey<const L: usize> {
-    pub(crate) h: crate::Element<L>,
-    pub(crate) fingerprint: Fingerprint,
-}
-
-impl<const L: usize> EncryptionKey<L> {
-    /// An encryption key from its element `h` (key import; validate it with
-    /// [`EncryptionKey::validate`]).
-    pub fn new<const H: usize>(params: &Params<H, L>, h: crate::Element<L>) -> Self {
-        Self {
-            h,
-            fingerprint: params.fingerprint(),
-        }
-    }
-
-    /// `h_i = g^{x_{i1}}`.
-    pub fn element(&self) -> &crate::Element<L> {
-        &self.h
-    }
-
-    /// Fingerprint of the parameters this key belongs to.
-    pub fn fingerprint(&self) -> Fingerprint {
-        self.fingerprint
-    }
-
-    /// Checks that the key belongs to `params` and that `h` is an element
-    /// of them other than 1 (a deserialized key is unchecked bytes until
-    /// then).
-    pub fn validate<const H: usize>(&self, params: &Params<H, L>) -> Result<()> {
-        params.check_fingerprint(&self.fingerprint)?;
-        if self.h.0 == Uint::ONE {
-            return Err(Error::InvalidKey);
-        }
-        params.element(self.h.0).map(|_| ())
-    }
-}
+public_key!(
+    /// A user's encryption key `h_i = g^{x_{i1}}` of one instance: the
+    /// public half of its user-side key.
+    ///
+    /// First-stage encryption needs nothing else: `ClientEnc(D)` is
+    /// `(g^r, h_i^r·(1 + D·n))`, the same ciphertext as encrypting with
+    /// `x_{i1}` itself. So a Volume Outsourcer holds encryption keys only and
+    /// no secret share: it can encrypt, not decrypt. Public: ordinary
+    /// `Debug` and equality. Like [`MasterPublicKey`], it must come from the
+    /// KMA (a party handed an `h` whose exponent an attacker knows encrypts
+    /// for the attacker).
+    EncryptionKey,
+    "h_i = g^{x_{i1}}"
+);
 
 impl<const W: usize> UserKey<W> {
     /// The encryption key `h_i = g^{x_{i1}}`, constant-time in `x_{i1}`.
@@ -369,47 +349,32 @@ mod serde_impl {
         h: Uint<L>,
     }
 
-    /// Only the encoding is checked here; validate the element against
-    /// its params with [`MasterPublicKey::validate`](super::MasterPublicKey::validate).
-    impl<const L: usize> Serialize for MasterPublicKey<L> {
-        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-            PublicRepr {
-                params: self.fingerprint,
-                h: self.h.0,
+    /// Only the encoding is checked here; validate the element against its
+    /// params with the key's `validate`.
+    macro_rules! public_serde {
+        ($name:ident) => {
+            impl<const L: usize> Serialize for $name<L> {
+                fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                    PublicRepr {
+                        params: self.fingerprint,
+                        h: self.h.0,
+                    }
+                    .serialize(s)
+                }
             }
-            .serialize(s)
-        }
-    }
-    impl<'de, const L: usize> Deserialize<'de> for MasterPublicKey<L> {
-        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-            let r = PublicRepr::<L>::deserialize(d)?;
-            Ok(MasterPublicKey {
-                h: crate::Element(r.h),
-                fingerprint: r.params,
-            })
-        }
-    }
-
-    /// Only the encoding is checked here; validate the element against
-    /// its params with [`EncryptionKey::validate`](super::EncryptionKey::validate).
-    impl<const L: usize> Serialize for EncryptionKey<L> {
-        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-            PublicRepr {
-                params: self.fingerprint,
-                h: self.h.0,
+            impl<'de, const L: usize> Deserialize<'de> for $name<L> {
+                fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                    let r = PublicRepr::<L>::deserialize(d)?;
+                    Ok($name {
+                        h: crate::Element(r.h),
+                        fingerprint: r.params,
+                    })
+                }
             }
-            .serialize(s)
-        }
+        };
     }
-    impl<'de, const L: usize> Deserialize<'de> for EncryptionKey<L> {
-        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-            let r = PublicRepr::<L>::deserialize(d)?;
-            Ok(EncryptionKey {
-                h: crate::Element(r.h),
-                fingerprint: r.params,
-            })
-        }
-    }
+    public_serde!(MasterPublicKey);
+    public_serde!(EncryptionKey);
 
     impl<const L: usize> Serialize for MasterSecret<L> {
         fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {

@@ -84,6 +84,15 @@ fn pack(w: &World, owner: &str, out: &Path) {
     .unwrap();
 }
 
+/// Alice's phantom packed and stored as "head", bob allowed.
+fn store_head(w: &World) -> crypt3d_protocol::public::Stored {
+    let a = w.root.join("a.3dcv");
+    pack(w, "alice", &a);
+    w.public
+        .store::<16, 32, 34>("head", &a, &["bob".into()], false, |_, _| {})
+        .unwrap()
+}
+
 fn view() -> View {
     View {
         camera: Camera::orbit(
@@ -273,11 +282,7 @@ fn store_refuses_an_existing_name_unless_its_owner_replaces_it() {
 fn files_holding_seeds_samples_or_pixels_are_owner_only_and_public_files_must_not_be_writable() {
     use std::os::unix::fs::PermissionsExt;
     let w = world();
-    let a = w.root.join("a.3dcv");
-    pack(&w, "alice", &a);
-    w.public
-        .store::<16, 32, 34>("head", &a, &["bob".into()], false, |_, _| {})
-        .unwrap();
+    store_head(&w);
     let mut rng = Rng::seed_from_u64(5);
     let (req, pending) = w
         .user("bob")
@@ -447,11 +452,7 @@ fn errors_name_the_real_cause_in_one_line() {
 #[test]
 fn a_flipped_byte_of_the_request_seed_is_refused_not_a_scrambled_image() {
     let w = world();
-    let a = w.root.join("a.3dcv");
-    pack(&w, "alice", &a);
-    w.public
-        .store::<16, 32, 34>("head", &a, &["bob".into()], false, |_, _| {})
-        .unwrap();
+    store_head(&w);
     let mut rng = Rng::seed_from_u64(5);
     let bob = w.user("bob");
     let (req, pending) = bob
@@ -493,12 +494,7 @@ fn a_flipped_byte_of_the_request_seed_is_refused_not_a_scrambled_image() {
 #[test]
 fn a_corrupted_stored_volume_is_reported_as_corrupted_and_runaway_requests_are_refused() {
     let w = world();
-    let a = w.root.join("a.3dcv");
-    pack(&w, "alice", &a);
-    let stored = w
-        .public
-        .store::<16, 32, 34>("head", &a, &["bob".into()], false, |_, _| {})
-        .unwrap();
+    let stored = store_head(&w);
     let mut rng = Rng::seed_from_u64(5);
     let bob = w.user("bob");
     // 8192² rays on a 4³ volume: refused before any ray is cast.
@@ -536,11 +532,7 @@ fn a_corrupted_stored_volume_is_reported_as_corrupted_and_runaway_requests_are_r
 #[test]
 fn a_truncated_partial_render_is_refused_before_its_samples_are_allocated() {
     let w = world();
-    let a = w.root.join("a.3dcv");
-    pack(&w, "alice", &a);
-    w.public
-        .store::<16, 32, 34>("head", &a, &["bob".into()], false, |_, _| {})
-        .unwrap();
+    store_head(&w);
     let mut rng = Rng::seed_from_u64(5);
     let (req, _) = w
         .user("bob")
