@@ -205,7 +205,7 @@ fn time_render<const H: usize, const L: usize, const W: usize>(
     };
     let image_bytes = img.encode()?.len() as f64;
     let t = Instant::now();
-    me.decrypt::<H, L>(&img, &pending, [0; 3], crypt3d_render::messages::SLOT_BITS)?;
+    me.decrypt::<H, L>(&img, &pending, [0; 3])?;
     let user_s = t.elapsed().as_secs_f64();
     Ok(RenderTimes {
         public_s,

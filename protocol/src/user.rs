@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use crypt3d_core::{EncryptionKeyBundle, Params, ParamsBundle, UserKey};
 use crypt3d_render::{
     Image, PermutationSeed, View,
-    messages::{ColourPredecryption, EncryptedImage, Message, PredecryptedPixels, SLOT_BITS},
+    messages::{ColourPredecryption, EncryptedImage, Message, PredecryptedPixels},
     parties::{ImageUser, PendingRequest},
 };
 use serde::{Deserialize, Serialize};
@@ -195,7 +195,7 @@ impl UserDir {
             view: pending.view,
             request_digest: pending.request_digest,
         };
-        me.decrypt::<H, L>(&img, &p, background, SLOT_BITS)
+        me.decrypt::<H, L>(&img, &p, background)
             .map_err(|e| match e {
                 crypt3d_render::Error::Crypto(crypt3d_core::Error::Decryption) => Error::WrongKey {
                     keys: self.keys_path(),

@@ -104,7 +104,7 @@ fn stages<const H: usize, const L: usize, const W: usize>(
         });
     }
     g.bench_function("user: decrypt (per pixel)", |b| {
-        b.iter(|| me.decrypt::<H, L>(&img, &pending, [0; 3], 64).unwrap())
+        b.iter(|| me.decrypt::<H, L>(&img, &pending, [0; 3]).unwrap())
     });
     g.finish();
 }

@@ -138,6 +138,9 @@ pub struct PartialRenderHead {
     pub colour_predecryption: ColourPredecryption,
     /// Fixed-point parameters.
     pub fixed: FixedPoint,
+    /// Width of each colour slot of the packed plaintext (the volume
+    /// header's `slot_bits`, 8–64): the user unpacks with it.
+    pub slot_bits: u32,
     /// Public params `n ‖ g` of the colour and opacity instances.
     pub params: [Vec<u8>; 2],
     /// Shared layout: the `e1`-part common to every sample of each instance
@@ -178,6 +181,8 @@ pub struct EncryptedImage {
     pub colour_predecryption: ColourPredecryption,
     /// Fixed-point parameters.
     pub fixed: FixedPoint,
+    /// The partial render's [`PartialRenderHead::slot_bits`].
+    pub slot_bits: u32,
     /// Public params `n ‖ g` of the colour instance.
     pub colour_params: Vec<u8>,
     /// Shared layout: the colour `e1`-part of one sample (`e1^{2^{3q}}`).
@@ -307,10 +312,21 @@ pub trait Message: Serialize + DeserializeOwned {
     }
 }
 
-/// Slot width of the packed colour plaintext, which the outsourcer packs
-/// with and the image user unpacks with. Both ends use this constant;
-/// messages do not carry it yet.
+/// Slot width of the packed colour plaintext the outsourcer packs with
+/// (recorded in the volume header; partial renders and images carry it on
+/// to the user).
 pub const SLOT_BITS: u32 = 64;
+
+fn check_slot_bits(
+    fixed: &FixedPoint,
+    slot_bits: u32,
+    modulus_bits: u32,
+    what: &str,
+) -> Result<()> {
+    crypt3d_core::Packing::for_pipeline(fixed, slot_bits, modulus_bits)
+        .map(|_| ())
+        .map_err(|e| Error::Message(format!("{what}: colour slots of {slot_bits} bits: {e}")))
+}
 
 /// The modulus size of a partial render, encrypted image or pixel message,
 /// read from its first bytes (magic, version, then the `user, request_id,
@@ -431,6 +447,12 @@ impl PartialRenderHead {
         check_user(&self.user)?;
         let eb = element_bytes(self.modulus_bits)?;
         check_fixed(&self.fixed)?;
+        check_slot_bits(
+            &self.fixed,
+            self.slot_bits,
+            self.modulus_bits,
+            "partial render",
+        )?;
         let n = pixel_count(self.width, self.height)?;
         if self.params.iter().any(|p| p.len() != eb / 2 * 3) {
             return Err(Error::Message(
@@ -839,6 +861,12 @@ impl Message for EncryptedImage {
         check_user(&self.user)?;
         let eb = element_bytes(self.modulus_bits)?;
         check_fixed(&self.fixed)?;
+        check_slot_bits(
+            &self.fixed,
+            self.slot_bits,
+            self.modulus_bits,
+            "encrypted image",
+        )?;
         let n = pixel_count(self.width, self.height)?;
         if self.colour_params.len() != eb / 2 * 3 {
             return Err(Error::Message(

@@ -133,7 +133,7 @@ fn run_with<const H: usize, const L: usize, const W: usize>(
             ColourPredecryption::PerPixel => {
                 // Without its pixels the image does not decrypt.
                 assert!(matches!(
-                    me.decrypt::<H, L>(&img, &pending, [0, 0, 0], 64),
+                    me.decrypt::<H, L>(&img, &pending, [0, 0, 0]),
                     Err(Error::PixelsDetached)
                 ));
                 let pp = done.predecryption.unwrap();
@@ -143,7 +143,7 @@ fn run_with<const H: usize, const L: usize, const W: usize>(
                 img.attach_pixels(px).unwrap();
             }
         }
-        let got = me.decrypt::<H, L>(&img, &pending, [0, 0, 0], 64).unwrap();
+        let got = me.decrypt::<H, L>(&img, &pending, [0, 0, 0]).unwrap();
         let want = render_integer(v, view, &RenderOptions::default()).unwrap();
         out.push((got, want));
     }
@@ -306,7 +306,7 @@ fn views_of_each_party() {
         .finish::<16, 32, _>(&public.render(&req).unwrap(), &mut rng)
         .unwrap()
         .image;
-    let user = me.decrypt::<16, 32>(&img, &pending, [0, 0, 0], 64).unwrap();
+    let user = me.decrypt::<16, 32>(&img, &pending, [0, 0, 0]).unwrap();
 
     // Public cloud, shared layout: equal voxels have equal ciphertexts (the
     // mask is common), so the stored bytes show the volume's structure:

@@ -19,6 +19,7 @@ fn render() -> PartialRender {
         layout: MessageLayout::SharedE1,
         colour_predecryption: ColourPredecryption::PerSample,
         fixed: FixedPoint::DEFAULT,
+        slot_bits: 64,
         params: [vec![1; 384], vec![2; 384]],
         sample_e1: [vec![3; 256], vec![4; 256]],
         width: 2,

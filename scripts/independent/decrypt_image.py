@@ -12,7 +12,7 @@ and the encrypted image it got back, it:
      body, no trailing bytes) and checks the image's request digest against
      SHA-256("3dcrypt-render-request-v1\\0" || request);
   3. decrypts every pixel with the colour share (UserDec), unpacks the three
-     64-bit slots, scales and composites over black (SPEC section 3),
+     slots of the image's slot width, scales and composites over black (SPEC section 3),
      undoes the ChaCha20 Fisher-Yates permutation, and
   4. compares the result with the RGBA PNG the CLI wrote, pixel for pixel.
 
@@ -308,6 +308,9 @@ def main():
     _, r = message(a.image, b"3DEI")
     i_user, i_id, mbits = r.string(), r.raw(16), r.u32()
     layout, i_mode, fixed = r.u32(), r.u32(), read_fixed(r)
+    slot = r.u32()
+    if not 8 <= slot <= 64:
+        r.fail("slot_bits out of range")
     cparams, sample_e1 = r.bytes(), r.bytes()
     w, h = r.u32(), r.u32()
     pixels = r.bytes()
@@ -338,7 +341,9 @@ def main():
         if (u - 1) % nc:
             raise SystemExit(f"pixel {j} does not decrypt")
         d = (u - 1) // nc
-        slots = [(d >> (64 * c)) & ((1 << 64) - 1) for c in range(3)]
+        slots = [(d >> (slot * c)) & ((1 << slot) - 1) for c in range(3)]
+        if d >> (3 * slot):
+            raise SystemExit(f"pixel {j} overflows its slots")
         rgb = [min(rnd(s, shift) + rnd(0 * t[j], f), 255) for s in slots]
         alpha = min(rnd(((1 << f) - t[j]) * 255, f), 255)
         out[perm[j]] = (*rgb, alpha)

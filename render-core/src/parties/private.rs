@@ -349,6 +349,7 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
             layout: head.layout,
             colour_predecryption: head.colour_predecryption,
             fixed: head.fixed,
+            slot_bits: head.slot_bits,
             colour_params: head.params[0].clone(),
             sample_e1: head.sample_e1[0].clone(),
             width: head.width,

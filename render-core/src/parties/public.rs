@@ -469,6 +469,7 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
             layout: MessageLayout::from(h.layout),
             colour_predecryption: req.colour_predecryption,
             fixed: self.fixed,
+            slot_bits: u32::from(h.slot_bits),
             params: [pc.to_bytes(), po.to_bytes()],
             sample_e1: match &self.shared {
                 Some(f) => [f.e1[0].to_bytes(), f.e1[1].to_bytes()],

@@ -96,7 +96,6 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         img: &EncryptedImage,
         pending: &PendingRequest,
         background: [u8; 3],
-        slot_bits: u32,
     ) -> Result<Image> {
         if img.user != self.id {
             return Err(Error::Mismatch("the image was rendered for another user"));
@@ -127,7 +126,8 @@ impl<'k, const W: usize> ImageUser<'k, W> {
                 "the colour key does not belong to this image",
             ));
         }
-        let packing = Packing::for_pipeline(&img.fixed, slot_bits, Params::<H, L>::MODULUS_BITS)?;
+        let packing =
+            Packing::for_pipeline(&img.fixed, img.slot_bits, Params::<H, L>::MODULUS_BITS)?;
         let fixed = img.fixed;
         let eb = Params::<H, L>::ELEMENT_BYTES;
         let n = img.transmittance.len();
