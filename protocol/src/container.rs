@@ -106,6 +106,14 @@ pub const MAGIC: &[u8; 6] = b"3DCKEY";
 pub const VERSION: u16 = 2;
 /// Bytes before the body.
 pub const PREFIX: usize = 11;
+/// Bytes of the checksum after the body.
+pub const CHECKSUM: usize = 32;
+
+/// The container's checksum: SHA-256 of its bytes before the checksum.
+pub fn checksum(bytes_before: &[u8]) -> [u8; 32] {
+    use sha2::{Digest, Sha256};
+    Sha256::digest(bytes_before).into()
+}
 /// Largest container accepted (key stores of many users stay far below).
 pub const MAX_CONTAINER: u64 = 256 << 20;
 
@@ -122,6 +130,8 @@ pub fn encode<T: Serialize>(kind: Kind, modulus_bits: u32, value: &T) -> Result<
         path: "(encoding)".into(),
         what: kind.name(),
     })?;
+    let sum = checksum(&out);
+    out.extend_from_slice(&sum);
     Ok(out)
 }
 
@@ -163,7 +173,7 @@ pub fn check_prefix(path: &Path, kind: Kind, bytes: &[u8]) -> Result<()> {
         wanted: kind.name(),
         found,
     };
-    if bytes.len() < PREFIX || &bytes[..6] != MAGIC {
+    if bytes.len() < PREFIX + CHECKSUM || &bytes[..6] != MAGIC {
         return Err(wrong("not a 3dcrypt key file".into()));
     }
     let version = u16::from_le_bytes([bytes[6], bytes[7]]);
@@ -203,7 +213,13 @@ pub fn decode<T: DeserializeOwned>(
         path: path.to_path_buf(),
         what: kind.name(),
     };
-    let (value, rest) = postcard::take_from_bytes(&bytes[PREFIX..]).map_err(|_| corrupted())?;
+    // A flipped bit anywhere (a share, a seed, a user id) is refused here,
+    // never decoded into a silently different key or request.
+    let (body, sum) = bytes.split_at(bytes.len() - CHECKSUM);
+    if checksum(body) != sum {
+        return Err(corrupted());
+    }
+    let (value, rest) = postcard::take_from_bytes(&body[PREFIX..]).map_err(|_| corrupted())?;
     if !rest.is_empty() {
         return Err(corrupted());
     }

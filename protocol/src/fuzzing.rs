@@ -33,9 +33,15 @@ pub fn key_files(data: &[u8]) {
         d[..6].copy_from_slice(crate::container::MAGIC);
         d[6..8].copy_from_slice(&crate::container::VERSION.to_le_bytes());
         d[9..11].copy_from_slice(&1024u16.to_le_bytes());
-        for code in 1..=9u8 {
-            d[8] = code;
-            key_files_body(&d);
+        // A valid checksum, so that the body decoders run.
+        if d.len() >= crate::container::PREFIX + crate::container::CHECKSUM {
+            let at = d.len() - crate::container::CHECKSUM;
+            for code in 1..=9u8 {
+                d[8] = code;
+                let sum = crate::container::checksum(&d[..at]);
+                d[at..].copy_from_slice(&sum);
+                key_files_body(&d);
+            }
         }
     }
 }

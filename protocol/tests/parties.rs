@@ -551,3 +551,74 @@ fn a_truncated_partial_render_is_refused_before_its_samples_are_allocated() {
         .to_string();
     assert!(err.contains("sample bytes, the file has"), "{err}");
 }
+
+/// Every key and state file carries a checksum: a flipped bit anywhere
+/// (share, seed, user id, view) is refused as corrupted instead of being
+/// decoded into a different key or a pending request that decrypts to a
+/// scrambled image.
+#[test]
+fn a_flipped_bit_in_any_key_file_is_refused_as_corrupted() {
+    let w = world();
+    let mut rng = Rng::seed_from_u64(5);
+    let (_, pending) = w
+        .user("bob")
+        .request::<16, 32, 34>("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .unwrap();
+    let pending_path = w.root.join("bob.pending");
+    pending.save(&pending_path, BITS).unwrap();
+    let files = [
+        (w.user("bob").keys_path(), Kind::UserKeys),
+        (w.user("bob").params_path(), Kind::Params),
+        (pending_path.clone(), Kind::Pending),
+        (w.public.dir().join("keystore.3dk"), Kind::KeyStore),
+        (w.private.dir().join("opacity-keys.3dk"), Kind::OpacityKeys),
+        (w.kma.dir().join("master.3dk"), Kind::MasterSecret),
+    ];
+    for (path, kind) in files {
+        let good = std::fs::read(&path).unwrap();
+        for at in [11, good.len() / 2, good.len() - 40, good.len() - 1] {
+            let mut bad = good.clone();
+            bad[at] ^= 0x10;
+            let err = match kind {
+                Kind::UserKeys => {
+                    container::decode::<crypt3d_protocol::UserKeys<32, 34>>(&path, kind, BITS, &bad)
+                        .err()
+                }
+                Kind::Params => {
+                    container::decode::<crypt3d_core::ParamsBundle<16, 32>>(&path, kind, BITS, &bad)
+                        .err()
+                }
+                Kind::Pending => {
+                    container::decode::<crypt3d_protocol::PendingFile>(&path, kind, BITS, &bad)
+                        .err()
+                }
+                Kind::KeyStore => {
+                    container::decode::<crypt3d_core::KeyStore<34>>(&path, kind, BITS, &bad).err()
+                }
+                Kind::OpacityKeys => container::decode::<
+                    std::collections::BTreeMap<String, UserKey<34>>,
+                >(&path, kind, BITS, &bad)
+                .err(),
+                _ => container::decode::<crypt3d_core::MasterSecretBundle<32>>(
+                    &path, kind, BITS, &bad,
+                )
+                .err(),
+            };
+            assert!(
+                matches!(err, Some(Error::Corrupted { .. })),
+                "{} byte {at}: {err:?}",
+                path.display()
+            );
+        }
+    }
+    // Through the step that reads it: a flipped seed bit in the pending file.
+    let mut bad = std::fs::read(&pending_path).unwrap();
+    let seed_at = bad
+        .windows(32)
+        .position(|x| x == pending.seed().0.as_slice())
+        .unwrap();
+    bad[seed_at] ^= 1;
+    std::fs::write(&pending_path, &bad).unwrap();
+    let err = crypt3d_protocol::PendingFile::load(&pending_path, BITS).unwrap_err();
+    assert!(err.to_string().contains("is corrupted"), "{err}");
+}

@@ -101,6 +101,9 @@ def container(path, kind):
     data = open(path, "rb").read()
     if len(data) < 11 or data[:6] != b"3DCKEY":
         raise SystemExit(f"{path}: not a 3DCKEY container")
+    if len(data) < 43 or hashlib.sha256(data[:-32]).digest() != data[-32:]:
+        raise SystemExit(f"{path}: checksum mismatch (corrupted)")
+    data = data[:-32]
     version, code, bits = struct.unpack("<HBH", data[6:11])
     if version != 2:
         raise SystemExit(f"{path}: container version {version}, 2 expected")
