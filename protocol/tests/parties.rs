@@ -282,7 +282,7 @@ fn store_refuses_an_existing_name_unless_its_owner_replaces_it() {
 fn files_holding_seeds_samples_or_pixels_are_owner_only_and_public_files_must_not_be_writable() {
     use std::os::unix::fs::PermissionsExt;
     let w = world();
-    store_head(&w);
+    let stored = store_head(&w);
     let mut rng = Rng::seed_from_u64(5);
     let (req, pending) = w
         .user("bob")
@@ -302,12 +302,15 @@ fn files_holding_seeds_samples_or_pixels_are_owner_only_and_public_files_must_no
     let image = w.root.join("bob.image");
     fsio::write_atomic(&image, &done.image).unwrap();
     let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+    let packed = w.root.join("a.3dcv");
     for p in [
         &req_path,
         &w.root.join("bob.pending"),
         &partial,
         &image,
         &w.user("bob").keys_path(),
+        &stored.path,
+        &packed,
     ] {
         assert_eq!(mode(p), 0o600, "{}", p.display());
     }

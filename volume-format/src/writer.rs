@@ -138,11 +138,18 @@ impl VolumeWriter {
     pub fn create(path: &Path, header: &Header) -> Result<Self> {
         header.encode()?; // refuse an invalid header before touching the disk
         let tmp = temp_path_for(path);
-        let file = OpenOptions::new()
-            .write(true)
-            .create(true)
-            .truncate(true)
-            .open(&tmp)?;
+        // A stale temporary file of an earlier process with this id is
+        // replaced; the new one is created exclusively (a link planted at
+        // its name is not followed) and owner-only: it holds ciphertexts.
+        let _ = fs::remove_file(&tmp);
+        let mut opts = OpenOptions::new();
+        opts.write(true).create_new(true);
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::OpenOptionsExt;
+            opts.mode(0o600);
+        }
+        let file = opts.open(&tmp)?;
         let enc = match VolumeEncoder::with_magic(
             BufWriter::with_capacity(1 << 20, file),
             header,
