@@ -879,3 +879,79 @@ fn sigterm_leaves_no_temporary_files() {
         assert!(!vols.join("big.3dcv").exists());
     }
 }
+
+/// Six `kma add-user` processes at once and a `kma revoke` racing them:
+/// every user keeps its server and opacity keys, and the revocation holds
+/// (bob's next render is refused), run after run.
+#[test]
+fn concurrent_kma_commands_lose_no_update() {
+    let w = setup();
+    let (kma, public, private) = (w.p("kma"), w.p("public"), w.p("private"));
+    for round in 0..2 {
+        let users: Vec<String> = (0..6).map(|i| format!("u{round}{i}")).collect();
+        let mut children: Vec<_> = users
+            .iter()
+            .map(|u| {
+                bin()
+                    .args([
+                        "kma",
+                        "add-user",
+                        "--dir",
+                        s(&kma),
+                        "--user",
+                        u,
+                        "--user-dir",
+                    ])
+                    .arg(w.p(&format!("users/{u}")))
+                    .args(["--public", s(&public), "--private", s(&private)])
+                    .stdout(std::process::Stdio::null())
+                    .spawn()
+                    .unwrap()
+            })
+            .collect();
+        if round == 0 {
+            children.push(
+                bin()
+                    .args(["kma", "revoke", "--dir", s(&kma), "--user", "bob"])
+                    .args(["--public", s(&public), "--private", s(&private)])
+                    .stdout(std::process::Stdio::null())
+                    .spawn()
+                    .unwrap(),
+            );
+        }
+        for mut c in children {
+            assert!(c.wait().unwrap().success());
+        }
+        // Every new user can render (keys at both clouds), bob cannot.
+        for u in &users {
+            ok(&[
+                "policy",
+                "--public",
+                s(&public),
+                "--volume",
+                "head",
+                "--allow",
+                u,
+            ]);
+            let (req, _) = request(&w, u, &format!("{u}-r"));
+            let partial = w.p(&format!("{u}.partial"));
+            ok(&render_args(&public, &req, &partial));
+            ok(&[
+                "finish",
+                "--private",
+                s(&private),
+                "--in",
+                s(&partial),
+                "--out",
+                s(&w.p(&format!("{u}.image"))),
+            ]);
+        }
+        let (req, _) = request(&w, "bob", &format!("bob-{round}"));
+        let err = fails(&render_args(
+            &public,
+            &req,
+            &w.p(&format!("bob-{round}.partial")),
+        ));
+        assert!(err.contains("revoked"), "{err}");
+    }
+}
