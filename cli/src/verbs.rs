@@ -246,6 +246,12 @@ fn kma(cmd: KmaCmd, progress: &Progress) -> Result<()> {
                 (&kma, &user, &user_dir, &public, private.as_deref())
             )?;
             println!("user {user:?} added: keys in {}", user_dir.display());
+            if private.is_none() {
+                eprintln!(
+                    "note: no --private: {user:?} can outsource volumes but cannot render (the \
+                     private cloud holds no opacity key for them)"
+                );
+            }
         }
         KmaCmd::Revoke {
             dir,
