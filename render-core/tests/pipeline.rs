@@ -222,38 +222,20 @@ fn unauthorised_and_revoked_users_are_refused() {
     w.policy.deny("bob");
     {
         let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
-        let (req, _) = ImageUser::new(
-            "bob",
-            &w.user("bob").colour,
-            w.user("bob").opacity.fingerprint(),
-        )
-        .request(view, &mut rng)
-        .unwrap();
+        let (req, _) = w.image_user("bob").request(view, &mut rng).unwrap();
         let e = public.render(&req).unwrap_err();
         assert!(matches!(e, Error::Unauthorized { .. }), "{e}");
     }
     // In the policy but revoked: keys gone, a clear error, no output.
     w.policy.allow("bob");
-    let (old_req, _) = ImageUser::new(
-        "bob",
-        &w.user("bob").colour,
-        w.user("bob").opacity.fingerprint(),
-    )
-    .request(view, &mut rng)
-    .unwrap();
+    let (old_req, _) = w.image_user("bob").request(view, &mut rng).unwrap();
     let old_partial = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
         .unwrap()
         .render(&old_req)
         .unwrap();
     w.store.revoke("bob").unwrap();
     let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
-    let (req, _) = ImageUser::new(
-        "bob",
-        &w.user("bob").colour,
-        w.user("bob").opacity.fingerprint(),
-    )
-    .request(view, &mut rng)
-    .unwrap();
+    let (req, _) = w.image_user("bob").request(view, &mut rng).unwrap();
     let e = public.render(&req).unwrap_err();
     assert!(matches!(e, Error::Revoked { .. }));
     assert!(e.to_string().contains("revoked"), "{e}");
@@ -265,23 +247,11 @@ fn unauthorised_and_revoked_users_are_refused() {
         Err(Error::NoOpacityKey { .. })
     ));
     // Alice still renders.
-    let (req, _) = ImageUser::new(
-        "alice",
-        &w.user("alice").colour,
-        w.user("alice").opacity.fingerprint(),
-    )
-    .request(view, &mut rng)
-    .unwrap();
+    let (req, _) = w.image_user("alice").request(view, &mut rng).unwrap();
     assert!(public.render(&req).is_ok());
     // A request under other keys is refused before any work.
     let other = world::<16, 32, 34>(6);
-    let (req, _) = ImageUser::new(
-        "alice",
-        &other.user("alice").colour,
-        other.user("alice").opacity.fingerprint(),
-    )
-    .request(view, &mut rng)
-    .unwrap();
+    let (req, _) = other.image_user("alice").request(view, &mut rng).unwrap();
     assert!(matches!(public.render(&req), Err(Error::Mismatch(_))));
 }
 
@@ -294,11 +264,7 @@ fn views_of_each_party() {
     let sb = store_file(&w, &encrypt_file(&w, &v, Layout::SharedE1, 108));
     let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
     let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
-    let me = ImageUser::new(
-        "bob",
-        &w.user("bob").colour,
-        w.user("bob").opacity.fingerprint(),
-    );
+    let me = w.image_user("bob");
     let view = views(10, 12)[0];
     let (req, pending) = me.request(view, &mut rng).unwrap();
     let img = w
@@ -374,13 +340,10 @@ fn per_pixel_render(
     let sb = store_file(w, &encrypt_file(w, v, Layout::PerVoxelE1, seed + 1));
     let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
     let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
-    let (req, _) = ImageUser::new(
-        "bob",
-        &w.user("bob").colour,
-        w.user("bob").opacity.fingerprint(),
-    )
-    .request_with(views(6, 3)[0], ColourPredecryption::PerPixel, &mut rng)
-    .unwrap();
+    let (req, _) = w
+        .image_user("bob")
+        .request_with(views(6, 3)[0], ColourPredecryption::PerPixel, &mut rng)
+        .unwrap();
     let pr = public.render(&req).unwrap();
     let done = w.private.finish::<16, 32, _>(&pr, &mut rng).unwrap();
     (sb, req, pr, done)

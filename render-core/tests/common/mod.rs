@@ -9,7 +9,7 @@ use crypt3d_core::{
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Classified, Shading, TransferFunction, classify,
-    parties::{AccessPolicy, PrivateCloud, encrypt_volume, store_volume},
+    parties::{AccessPolicy, ImageUser, PrivateCloud, encrypt_volume, store_volume},
     shepp_logan,
 };
 use rand_core::CryptoRng;
@@ -57,6 +57,13 @@ impl<const H: usize, const L: usize, const W: usize> World<H, L, W> {
     /// The keys of user `name`.
     pub fn user(&self, name: &str) -> &UserKeyBundle<W> {
         &self.users.iter().find(|(n, _)| n == name).unwrap().1
+    }
+
+    /// User `name` as an image user: its colour key and the fingerprint
+    /// of the opacity params (it holds no opacity key).
+    pub fn image_user(&self, name: &str) -> ImageUser<'_, W> {
+        let keys = self.user(name);
+        ImageUser::new(name, &keys.colour, keys.opacity.fingerprint())
     }
 }
 
