@@ -133,13 +133,6 @@ pub enum Error {
         /// The user named on the command line.
         given: String,
     },
-    /// A pending request or image belongs to another user than the keys.
-    PendingUser {
-        /// The pending file's user.
-        pending: String,
-        /// The keys' user.
-        keys: String,
-    },
     /// A volume of that name is stored already.
     VolumeExists {
         /// The name.
@@ -338,10 +331,6 @@ impl fmt::Display for Error {
                 f,
                 "{} holds the keys of user {holder:?}, not {given:?}",
                 path.display()
-            ),
-            Error::PendingUser { pending, keys } => write!(
-                f,
-                "the pending request belongs to user {pending:?}, the keys to {keys:?}"
             ),
             Error::VolumeExists { name, owner } => write!(
                 f,
