@@ -180,7 +180,7 @@ fn time_render<const H: usize, const L: usize, const W: usize>(
     let pr = public.render(&req)?;
     let public_s = t.elapsed().as_secs_f64();
     sp.finish_and_clear();
-    let samples: u64 = pr.head.ray_lengths.iter().map(|l| u64::from(*l)).sum();
+    let samples: u64 = pr.head().ray_lengths().iter().map(|l| u64::from(*l)).sum();
     let partial_bytes = pr.encode()?.len() as f64;
     let sp = progress.spinner("private cloud: compositing");
     let t = Instant::now();

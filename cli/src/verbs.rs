@@ -204,7 +204,8 @@ fn message_bits(path: &Path) -> Result<u32> {
         .take(512)
         .read_to_end(&mut prefix)
         .with_context(|| format!("reading {}", path.display()))?;
-    crypt3d_render::messages::peek_modulus_bits(&prefix)
+    crypt3d_render::messages::peek_header(&prefix)
+        .map(|(_, h)| h.modulus_bits())
         .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
@@ -438,7 +439,8 @@ fn predecrypt(
 ) -> Result<()> {
     output(out, force, &[(input, "pixels")])?;
     let pixels = read(input, "pixels", MAX_MESSAGE)?;
-    let bits = crypt3d_render::messages::peek_modulus_bits(&pixels)
+    let bits = crypt3d_render::messages::peek_header(&pixels)
+        .map(|(_, h)| h.modulus_bits())
         .map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
     let sp = progress.spinner("pre-decrypting pixels");
     with_size!(bits, predecrypt_sized, (public, &pixels, out))?;

@@ -9,7 +9,9 @@ use std::{
 
 use crypt3d_core::{MasterPublicKey, UserKey};
 use crypt3d_render::{
-    messages::{ColourPredecryption, Message, PartialRenderReader},
+    messages::{
+        ColourPredecryption, Message, MessageError, MessageKind, PartialRenderReader, Problem,
+    },
     parties::PrivateCloud,
 };
 
@@ -142,21 +144,28 @@ impl PrivateCloudDir {
         // is allocated for them.
         let head = reader.head();
         let claimed = head
-            .ray_lengths
+            .ray_lengths()
             .iter()
             .map(|l| u64::from(*l))
             .sum::<u64>()
             .saturating_mul(head.sample_bytes() as u64);
         if claimed > file_len {
-            return Err(Error::Render(crypt3d_render::Error::Message(format!(
-                "partial render: the head claims {claimed} sample bytes, the file has {file_len}"
-            ))));
+            return Err(Error::Render(crypt3d_render::Error::Message(
+                MessageError::new(
+                    MessageKind::PartialRender,
+                    Problem::ShorterThanClaimed {
+                        claimed,
+                        available: file_len,
+                    },
+                ),
+            )));
         }
-        let per_pixel = reader.head().colour_predecryption == ColourPredecryption::PerPixel;
+        let per_pixel =
+            reader.head().header().colour_predecryption() == ColourPredecryption::PerPixel;
         if per_pixel && !pixels_wanted {
             return Err(Error::PixelsOutNeeded);
         }
-        let bits = reader.head().modulus_bits;
+        let bits = reader.head().header().modulus_bits();
         let (keys, pks) = {
             let _lock = self.lock()?;
             (
@@ -186,7 +195,7 @@ pub fn partial_render_samples(path: &Path) -> Result<u64> {
     let reader = PartialRenderReader::new(std::io::BufReader::new(f), MAX_HEAD)?;
     Ok(reader
         .head()
-        .ray_lengths
+        .ray_lengths()
         .iter()
         .map(|l| u64::from(*l))
         .sum())

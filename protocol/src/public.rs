@@ -307,7 +307,7 @@ impl PublicCloudDir {
             .seek(SeekFrom::End(0))
             .map_err(|e| Error::io("writing", out, e))?;
         file.commit()?;
-        if req.colour_predecryption == ColourPredecryption::PerPixel {
+        if req.colour_predecryption() == ColourPredecryption::PerPixel {
             // Kept until the pixels come back for pre-decryption (once).
             let record = RenderRecord {
                 volume: name.into(),
@@ -316,7 +316,7 @@ impl PublicCloudDir {
             let _lock = self.lock()?;
             fsio::ensure_private_dir(&self.dir.join("renders"))?;
             container::save(
-                &self.record_path(&req.request_id),
+                &self.record_path(&req.request_id()),
                 Kind::RenderRecord,
                 bits,
                 &record,
@@ -339,10 +339,13 @@ impl PublicCloudDir {
         let max = usize::try_from(MAX_MESSAGE).unwrap_or(usize::MAX);
         let req = PixelPredecryptionRequest::decode(pixel_request, max)?;
         let _lock = self.lock()?;
-        let record_path = self.record_path(&req.request_id);
-        let record: RenderRecord =
-            container::load_optional(&record_path, Kind::RenderRecord, req.modulus_bits)?
-                .ok_or(Error::NoPendingRender)?;
+        let record_path = self.record_path(&req.header().request_id());
+        let record: RenderRecord = container::load_optional(
+            &record_path,
+            Kind::RenderRecord,
+            req.header().modulus_bits(),
+        )?
+        .ok_or(Error::NoPendingRender)?;
         let rendered = RenderRequest::decode(&record.request, MAX_REQUEST_BYTES)?;
         let path = self.volume_path(&record.volume)?;
         let m = Mapped::open(&path)?;

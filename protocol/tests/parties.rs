@@ -15,7 +15,8 @@ use crypt3d_protocol::{
     fsio, outsourcer,
 };
 use crypt3d_render::{
-    Camera, Projection, TransferFunction, View, classify, messages::ColourPredecryption,
+    Camera, Error as RenderError, Projection, TransferFunction, View, Work, classify,
+    messages::{ColourPredecryption, Problem},
     shepp_logan,
 };
 use rand_core::SeedableRng;
@@ -512,7 +513,14 @@ fn a_corrupted_stored_volume_is_reported_as_corrupted_and_runaway_requests_are_r
         .render::<16, 32, 34>("head", &req, &w.root.join("p"), |_, _| {})
         .unwrap_err();
     assert!(
-        err.to_string().contains("exceed this party's limit"),
+        matches!(
+            err,
+            Error::Render(RenderError::TooMuchWork {
+                what: Work::Pixels,
+                asked: 67_108_864,
+                ..
+            })
+        ),
         "{err}"
     );
     assert!(!w.root.join("p").exists());
@@ -550,9 +558,15 @@ fn a_truncated_partial_render_is_refused_before_its_samples_are_allocated() {
     let err = w
         .private
         .finish::<16, 32, 34>(&partial, false, &mut rng, |_, _| {})
-        .unwrap_err()
-        .to_string();
-    assert!(err.contains("sample bytes, the file has"), "{err}");
+        .unwrap_err();
+    assert!(
+        matches!(
+            &err,
+            Error::Render(RenderError::Message(m))
+                if matches!(m.problem(), Problem::ShorterThanClaimed { .. })
+        ),
+        "{err}"
+    );
 }
 
 /// Every key and state file carries a checksum: a flipped bit anywhere

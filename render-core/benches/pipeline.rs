@@ -64,7 +64,7 @@ fn stages<const H: usize, const L: usize, const W: usize>(
     let me = ImageUser::new("alice", &alice.colour, alice.opacity.fingerprint());
     let (req, pending) = me.request_with(view, mode, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
-    let samples: u64 = pr.head.ray_lengths.iter().map(|l| u64::from(*l)).sum();
+    let samples: u64 = pr.head().ray_lengths().iter().map(|l| u64::from(*l)).sum();
     let done = private.finish::<H, L, _>(&pr, &mut rng).unwrap();
     let mut img = done.image;
     if let Some(pp) = &done.predecryption {

@@ -90,21 +90,21 @@ pub fn private_cloud_colour_samples<const H: usize, const L: usize>(
     pr: &crate::messages::PartialRender,
     opacities: &[Vec<u64>],
 ) -> Result<Vec<Vec<Uint<H>>>> {
-    if pr.head.layout != crate::messages::MessageLayout::SharedE1 {
+    if pr.head().header().layout() != crate::messages::MessageLayout::SharedE1 {
         return Err(Error::Mismatch(
             "per-voxel-e1 render: samples have independent masks",
         ));
     }
-    let pc = Params::<H, L>::from_bytes(&pr.head.params[0])?;
-    let eb = pr.head.element_bytes();
-    let per = pr.head.elements_per_sample() * eb;
-    let mut rays = Vec::with_capacity(pr.head.ray_lengths.len());
+    let pc = Params::<H, L>::from_bytes(&pr.head().params()[0])?;
+    let eb = pr.head().element_bytes();
+    let per = pr.head().elements_per_sample() * eb;
+    let mut rays = Vec::with_capacity(pr.head().ray_lengths().len());
     let mut off = 0usize;
     let mut zero: Option<Element<L>> = None;
-    for (r, len) in pr.head.ray_lengths.iter().enumerate() {
+    for (r, len) in pr.head().ray_lengths().iter().enumerate() {
         let mut ray = Vec::with_capacity(*len as usize);
         for s in 0..*len as usize {
-            let e = pc.element_from_bytes(&pr.samples[off + s * per..off + s * per + eb])?;
+            let e = pc.element_from_bytes(&pr.samples()[off + s * per..off + s * per + eb])?;
             if zero.is_none() && opacities.get(r).and_then(|o| o.get(s)) == Some(&0) {
                 zero = Some(e);
             }

@@ -41,8 +41,12 @@ pub enum Error {
     /// A per-pixel colour pre-decryption image whose pixels have not been
     /// attached yet.
     PixelsDetached,
-    /// A message could not be decoded or failed validation.
-    Message(String),
+    /// A message could not be decoded or failed validation: which message
+    /// and what is wrong.
+    Message(crate::messages::MessageError),
+    /// A partial render was written or read out of order (a ray twice, too
+    /// few or too many rays): a mistake of the caller, not of the input.
+    Stream(&'static str),
     /// A message or file belongs to other keys or another request.
     Mismatch(&'static str),
     /// The volume file is not in the stage this step needs.
@@ -54,7 +58,14 @@ pub enum Error {
     },
     /// A request or partial render asks for more work than the receiving
     /// party's [`crate::RenderLimits`] allow.
-    TooMuchWork(String),
+    TooMuchWork {
+        /// What there is too much of.
+        what: Work,
+        /// How much was asked for.
+        asked: u64,
+        /// The party's limit.
+        limit: u64,
+    },
     /// A cryptographic operation failed.
     Crypto(crypt3d_core::Error),
     /// The volume file failed.
@@ -93,17 +104,54 @@ impl fmt::Display for Error {
                 "this image's colour is pre-decrypted per pixel: attach the public cloud's \
                  pre-decrypted pixels before decrypting",
             ),
-            Error::Message(s) => write!(f, "invalid message: {s}"),
+            Error::Message(e) => write!(f, "invalid {e}"),
+            Error::Stream(s) => write!(f, "partial render stream: {s}"),
             Error::Mismatch(s) => write!(f, "mismatch: {s}"),
             Error::WrongStage { expected, found } => {
                 write!(f, "the volume is {found}, this step needs it {expected}")
             }
-            Error::TooMuchWork(s) => write!(f, "render refused: {s}"),
+            Error::TooMuchWork {
+                what: Work::Pixels,
+                asked,
+                limit,
+            } => write!(
+                f,
+                "render refused: {asked} pixels exceed this party's limit of {limit}"
+            ),
+            Error::TooMuchWork {
+                what: Work::Samples,
+                asked,
+                limit,
+            } => write!(
+                f,
+                "render refused: {asked} samples exceed this party's limit of {limit} \
+                 (use a smaller image or a larger step)"
+            ),
+            Error::TooMuchWork {
+                what: Work::ImageBytes,
+                asked,
+                ..
+            } => write!(
+                f,
+                "render refused: not enough memory for an image of {asked} bytes"
+            ),
             Error::Crypto(e) => write!(f, "{e}"),
             Error::Format(e) => write!(f, "{e}"),
             Error::Io(e) => write!(f, "message I/O: {e}"),
         }
     }
+}
+
+/// What a party refuses too much of ([`Error::TooMuchWork`]).
+#[non_exhaustive]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Work {
+    /// Pixels of one render.
+    Pixels,
+    /// Samples of one render.
+    Samples,
+    /// Bytes of one image (more than this machine can allocate).
+    ImageBytes,
 }
 
 /// The wrapped crate errors are part of `Display` already (and reachable by

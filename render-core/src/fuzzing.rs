@@ -35,7 +35,7 @@ fn streamed_matches_whole(data: &[u8], batch: usize) {
             samples.extend_from_slice(&buf);
         }
         r.finish()?;
-        Ok(PartialRender { head, samples })
+        PartialRender::new(head, samples)
     })();
     match (&whole, &streamed) {
         (Ok(a), Ok(b)) => assert_eq!(a, b),
@@ -43,12 +43,12 @@ fn streamed_matches_whole(data: &[u8], batch: usize) {
         (a, b) => panic!("whole decoder: {a:?}; streamed: {b:?}"),
     }
     if let Ok(pr) = whole {
-        let mut w = PartialRenderWriter::new(&pr.head, Vec::new()).expect("a valid head writes");
-        let per = pr.head.sample_bytes();
+        let mut w = PartialRenderWriter::new(pr.head(), Vec::new()).expect("a valid head writes");
+        let per = pr.head().sample_bytes();
         let mut off = 0;
-        for l in &pr.head.ray_lengths {
+        for l in pr.head().ray_lengths() {
             let n = *l as usize * per;
-            w.write_ray(&pr.samples[off..off + n])
+            w.write_ray(&pr.samples()[off..off + n])
                 .expect("a valid ray writes");
             off += n;
         }
@@ -92,6 +92,9 @@ fn attach_never_panics(data: &[u8]) {
         PredecryptedPixels::decode(b, LIMIT),
     ) && img.attach_pixels(px).is_ok()
     {
-        img.validate().expect("an attached image is valid");
+        // Still valid: its encoding decodes to itself.
+        let again = img.encode().expect("an attached image encodes");
+        let back = EncryptedImage::decode(&again, 2 * LIMIT).expect("an attached image is valid");
+        assert_eq!(back, img);
     }
 }

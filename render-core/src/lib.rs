@@ -26,7 +26,7 @@ mod volume;
 pub use camera::{Camera, MAX_IMAGE_SIDE, Projection, View};
 pub use classify::{Classified, Shading, associate, classify, gradient};
 pub use composite::{Compositor, finish_pixel};
-pub use error::{Error, Result};
+pub use error::{Error, Result, Work};
 pub use image::{Image, difference, psnr};
 pub use limits::RenderLimits;
 pub use par::threads;

@@ -1,6 +1,6 @@
 //! The work a party accepts from one request or partial render.
 
-use crate::{Error, Result};
+use crate::{Error, Result, error::Work};
 
 /// Bounds on one render: checked by the public cloud before it renders a
 /// request and by the private cloud before it composites a partial render,
@@ -25,10 +25,11 @@ impl RenderLimits {
     /// Refuses more pixels than the limit.
     pub fn check_pixels(&self, pixels: u64) -> Result<()> {
         if pixels > self.max_pixels {
-            return Err(Error::TooMuchWork(format!(
-                "{pixels} pixels exceed this party's limit of {}",
-                self.max_pixels
-            )));
+            return Err(Error::TooMuchWork {
+                what: Work::Pixels,
+                asked: pixels,
+                limit: self.max_pixels,
+            });
         }
         Ok(())
     }
@@ -36,11 +37,11 @@ impl RenderLimits {
     /// Refuses more samples than the limit.
     pub fn check_samples(&self, samples: u64) -> Result<()> {
         if samples > self.max_samples {
-            return Err(Error::TooMuchWork(format!(
-                "{samples} samples exceed this party's limit of {} (use a smaller image or a \
-                 larger step)",
-                self.max_samples
-            )));
+            return Err(Error::TooMuchWork {
+                what: Work::Samples,
+                asked: samples,
+                limit: self.max_samples,
+            });
         }
         Ok(())
     }

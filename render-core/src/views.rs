@@ -37,9 +37,9 @@ fn alpha_grey(t: u64, f: u32) -> u8 {
 /// What the private cloud holds in plaintext: each ray's composited
 /// opacity, in the permuted order it received the rays (no positions).
 pub fn private_view(img: &EncryptedImage) -> Image {
-    let mut out = Image::new(img.width, img.height);
-    for (p, t) in out.pixels.iter_mut().zip(&img.transmittance) {
-        let g = alpha_grey(*t, img.fixed.transmittance_bits);
+    let mut out = Image::new(img.header().width(), img.header().height());
+    for (p, t) in out.pixels.iter_mut().zip(img.transmittance()) {
+        let g = alpha_grey(*t, img.header().fixed().transmittance_bits);
         *p = [g, g, g, 255];
     }
     out
@@ -50,7 +50,7 @@ pub fn private_view(img: &EncryptedImage) -> Image {
 pub fn private_view_unpermuted(img: &EncryptedImage, seed: &PermutationSeed) -> Image {
     let permuted = private_view(img);
     let perm = permutation(permuted.pixels.len(), seed);
-    let mut out = Image::new(img.width, img.height);
+    let mut out = Image::new(img.header().width(), img.header().height());
     for (j, p) in permuted.pixels.iter().enumerate() {
         out.pixels[perm[j] as usize] = *p;
     }

@@ -49,7 +49,7 @@ fn seed_messages() -> Vec<Vec<u8>> {
         ),
         width: 2,
         height: 2,
-        step: 1.0,
+        step: 0.5,
     };
     let me = ImageUser::new("alice", &alice.colour, alice.opacity.fingerprint());
     let (req, _) = me

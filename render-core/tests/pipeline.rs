@@ -11,8 +11,8 @@ use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Camera, Classified, Error, Image, Projection, RenderOptions, View,
     messages::{
-        ColourPredecryption, EncryptedImage, Message, PartialRender, PartialRenderReader,
-        PixelPredecryptionRequest, PredecryptedPixels, RenderRequest,
+        ColourPredecryption, EncryptedImage, Field, Message, PartialRender, PartialRenderReader,
+        PixelPredecryptionRequest, PredecryptedPixels, Problem, RenderRequest,
     },
     parties::{ImageUser, PrivateCloud, PublicCloud},
     render_integer,
@@ -360,15 +360,15 @@ fn per_pixel_pixels_are_rerandomised() {
     let (_, _, pr, done) = per_pixel_render(&w, &v, 21);
     let pp = done.predecryption.unwrap();
     let pc = &w.params.colour;
-    let full = 1u64 << pr.head.fixed.transmittance_bits;
-    let eb = pr.head.element_bytes();
-    let per = pr.head.sample_bytes();
+    let full = 1u64 << pr.head().header().fixed().transmittance_bits;
+    let eb = pr.head().element_bytes();
+    let per = pr.head().sample_bytes();
     let mut checked = 0;
     let mut off = 0;
-    for (slot, len) in pr.head.ray_lengths.iter().enumerate() {
-        let ray = &pr.samples[off..off + *len as usize * per];
+    for (slot, len) in pr.head().ray_lengths().iter().enumerate() {
+        let ray = &pr.samples()[off..off + *len as usize * per];
         off += ray.len();
-        if *len == 0 || done.image.transmittance[slot] != full {
+        if *len == 0 || done.image.transmittance()[slot] != full {
             continue;
         }
         let part = |k: usize| -> Vec<_> {
@@ -385,7 +385,7 @@ fn per_pixel_pixels_are_rerandomised() {
             pc.multi_pow_vartime(&part(0)),
             pc.multi_pow_vartime(&part(1)),
         );
-        let px = &pp.pixels[slot * 2 * eb..(slot + 1) * 2 * eb];
+        let px = &pp.pixels()[slot * 2 * eb..(slot + 1) * 2 * eb];
         let got = crypt3d_core::Ciphertext::new(
             pc.element_from_bytes(&px[..eb]).unwrap(),
             pc.element_from_bytes(&px[eb..]).unwrap(),
@@ -412,41 +412,46 @@ fn per_pixel_predecryption_is_refused_when_it_should_be() {
         let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
         let px = public.predecrypt_pixels(&pp, &req).unwrap();
         // Another request, a per-sample request, another size.
-        let mut other = req.clone();
-        other.request_id[0] ^= 1;
+        let other = req.clone().altered(|r| r.request_id[0] ^= 1).unwrap();
         assert!(matches!(
             public.predecrypt_pixels(&pp, &other),
             Err(Error::Mismatch(_))
         ));
-        let mut other = req.clone();
-        other.colour_predecryption = ColourPredecryption::PerSample;
+        let other = req
+            .clone()
+            .altered(|r| r.colour_predecryption = ColourPredecryption::PerSample)
+            .unwrap();
         assert!(matches!(
             public.predecrypt_pixels(&pp, &other),
             Err(Error::Mismatch(_))
         ));
-        let mut other = req.clone();
-        other.view.width += 1;
+        let other = req.clone().altered(|r| r.view.width += 1).unwrap();
         assert!(matches!(
             public.predecrypt_pixels(&pp, &other),
             Err(Error::Mismatch(_))
         ));
         // A pixel that is not a unit, and one out of range.
-        let eb = pr.head.element_bytes();
-        let mut bad = pp.clone();
-        bad.pixels[..eb].fill(0);
+        let eb = pr.head().element_bytes();
+        for fill in [0, 0xff] {
+            let bad = pp.clone().altered(|p| p.pixels[..eb].fill(fill)).unwrap();
+            assert!(matches!(
+                public.predecrypt_pixels(&bad, &req),
+                Err(Error::Message(m)) if matches!(
+                    m.problem(),
+                    Problem::Element { field: Field::Pixel, index: Some(0), .. }
+                )
+            ));
+        }
+        // Pixels of another (altered) request are refused even with the
+        // same id: the digest differs.
+        let other = req.clone().altered(|r| r.seed[0] ^= 1).unwrap();
         assert!(matches!(
-            public.predecrypt_pixels(&bad, &req),
-            Err(Error::Message(_))
-        ));
-        bad.pixels[..eb].fill(0xff);
-        assert!(matches!(
-            public.predecrypt_pixels(&bad, &req),
-            Err(Error::Message(_))
+            public.predecrypt_pixels(&pp, &other),
+            Err(Error::Mismatch(_))
         ));
         // The image takes the pixels once, and only its own.
         let mut img = done.image.clone();
-        let mut wrong = px.clone();
-        wrong.request_id[0] ^= 1;
+        let wrong = px.clone().altered(|p| p.header.request_id[0] ^= 1).unwrap();
         assert!(matches!(img.attach_pixels(wrong), Err(Error::Mismatch(_))));
         img.attach_pixels(px.clone()).unwrap();
         assert!(matches!(img.attach_pixels(px), Err(Error::Mismatch(_))));

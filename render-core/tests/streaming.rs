@@ -1,54 +1,61 @@
 //! Streamed partial renders: the writer produces the whole-message bytes,
 //! the reader accepts exactly them in any batch size, and every malformed
 //! stream is refused with an error (never a panic).
-#![allow(clippy::unwrap_used, clippy::expect_used)]
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use crypt3d_core::FixedPoint;
-use crypt3d_render::messages::{
-    ColourPredecryption, Message, MessageLayout, PartialRender, PartialRenderHead,
-    PartialRenderReader, PartialRenderWriter,
+use crypt3d_render::{
+    Error,
+    messages::{
+        ColourPredecryption, Field, Message, MessageLayout, PartialRender, PartialRenderHead,
+        PartialRenderReader, PartialRenderWriter, Problem, wire,
+    },
 };
 
 /// A synthetic shared-layout render at 1024 bits (the streams check sizes,
 /// not group elements): four rays of 3, 0, 1 and 2 samples.
-fn render() -> PartialRender {
-    let head = PartialRenderHead {
+fn wire_render() -> wire::PartialRender {
+    let header = wire::Header {
         user: "bob".into(),
         request_id: [7; 16],
+        request_digest: [9; 32],
         modulus_bits: 1024,
         layout: MessageLayout::SharedE1,
         colour_predecryption: ColourPredecryption::PerSample,
         fixed: FixedPoint::DEFAULT,
         slot_bits: 64,
-        params: [vec![1; 384], vec![2; 384]],
-        sample_e1: [vec![3; 256], vec![4; 256]],
         width: 2,
         height: 2,
-        ray_lengths: vec![3, 0, 1, 2],
-        request_digest: [9; 32],
     };
-    let samples = (0..6 * head.sample_bytes())
-        .map(|i| (i % 251) as u8)
-        .collect();
-    PartialRender { head, samples }
+    let head = wire::PartialRenderHead {
+        header,
+        params: [vec![1; 384], vec![2; 384]],
+        sample_e1: [vec![3; 256], vec![4; 256]],
+        ray_lengths: vec![3, 0, 1, 2],
+    };
+    // Two elements of 256 bytes per sample.
+    let samples = (0..6 * 512).map(|i| (i % 251) as u8).collect();
+    wire::PartialRender { head, samples }
 }
 
-/// The message bytes of `pr` without `Message::encode`'s checks (to build
-/// malformed inputs).
-fn unchecked_encoding(pr: &PartialRender) -> Vec<u8> {
-    let mut v = Vec::new();
-    v.extend_from_slice(b"3DPR");
-    v.extend_from_slice(&crypt3d_render::messages::MESSAGE_VERSION.to_le_bytes());
-    v.extend_from_slice(&postcard::to_stdvec(pr).unwrap());
-    v
+fn render() -> PartialRender {
+    PartialRender::try_from(wire_render()).unwrap()
+}
+
+/// The problem a decoding error names.
+fn problem<T: std::fmt::Debug>(r: crypt3d_render::Result<T>) -> Problem {
+    match r {
+        Err(Error::Message(m)) => m.problem().clone(),
+        other => panic!("expected a message error, got {other:?}"),
+    }
 }
 
 fn write(pr: &PartialRender) -> Vec<u8> {
-    let mut w = PartialRenderWriter::new(&pr.head, Vec::new()).unwrap();
-    let per = pr.head.sample_bytes();
+    let mut w = PartialRenderWriter::new(pr.head(), Vec::new()).unwrap();
+    let per = pr.head().sample_bytes();
     let mut off = 0;
-    for l in &pr.head.ray_lengths {
-        w.write_ray(&pr.samples[off..off + *l as usize * per])
+    for l in pr.head().ray_lengths() {
+        w.write_ray(&pr.samples()[off..off + *l as usize * per])
             .unwrap();
         off += *l as usize * per;
     }
@@ -65,7 +72,7 @@ fn read(bytes: &[u8], batch: usize, head_limit: u64) -> crypt3d_render::Result<P
         samples.extend_from_slice(&buf);
     }
     r.finish()?;
-    Ok(PartialRender { head, samples })
+    PartialRender::new(head, samples)
 }
 
 #[test]
@@ -81,18 +88,18 @@ fn writer_matches_encode_and_reader_round_trips() {
 #[test]
 fn rays_placed_out_of_order_give_the_same_bytes() {
     let pr = render();
-    let per = pr.head.sample_bytes();
+    let per = pr.head().sample_bytes();
     let ray = |slot: usize| {
-        let start: usize = pr.head.ray_lengths[..slot]
+        let start: usize = pr.head().ray_lengths()[..slot]
             .iter()
             .map(|l| *l as usize * per)
             .sum();
-        &pr.samples[start..start + pr.head.ray_lengths[slot] as usize * per]
+        &pr.samples()[start..start + pr.head().ray_lengths()[slot] as usize * per]
     };
     // After a few bytes of other content, in order 0 then the rest shuffled.
     let mut cursor = std::io::Cursor::new(b"xyz".to_vec());
     cursor.set_position(3);
-    let mut w = PartialRenderWriter::new(&pr.head, cursor).unwrap();
+    let mut w = PartialRenderWriter::new(pr.head(), cursor).unwrap();
     w.write_ray(ray(0)).unwrap();
     for slot in [3, 1, 2] {
         w.write_ray_at(slot, ray(slot)).unwrap();
@@ -105,7 +112,7 @@ fn rays_placed_out_of_order_give_the_same_bytes() {
     assert_eq!(&bytes[..3], b"xyz");
     assert_eq!(&bytes[3..], &pr.encode().unwrap()[..]);
     // Stopping before every slot is written is refused.
-    let mut w = PartialRenderWriter::new(&pr.head, std::io::Cursor::new(Vec::new())).unwrap();
+    let mut w = PartialRenderWriter::new(pr.head(), std::io::Cursor::new(Vec::new())).unwrap();
     w.write_ray_at(3, ray(3)).unwrap();
     assert!(w.finish().is_err());
 }
@@ -113,23 +120,27 @@ fn rays_placed_out_of_order_give_the_same_bytes() {
 #[test]
 fn writer_refuses_wrong_rays() {
     let pr = render();
-    let per = pr.head.sample_bytes();
-    let mut w = PartialRenderWriter::new(&pr.head, Vec::new()).unwrap();
+    let per = pr.head().sample_bytes();
+    let mut w = PartialRenderWriter::new(pr.head(), Vec::new()).unwrap();
     // Ray 0 has 3 samples, not 2.
-    assert!(w.write_ray(&pr.samples[..2 * per]).is_err());
-    w.write_ray(&pr.samples[..3 * per]).unwrap();
+    assert!(w.write_ray(&pr.samples()[..2 * per]).is_err());
+    w.write_ray(&pr.samples()[..3 * per]).unwrap();
     // Stopping before the last ray is refused.
     assert!(w.finish().is_err());
-    let mut w = PartialRenderWriter::new(&pr.head, Vec::new()).unwrap();
+    let mut w = PartialRenderWriter::new(pr.head(), Vec::new()).unwrap();
     for n in [3, 0, 1, 2] {
-        w.write_ray(&pr.samples[..n * per]).unwrap();
+        w.write_ray(&pr.samples()[..n * per]).unwrap();
     }
     // A fifth ray is one too many.
     assert!(w.write_ray(&[]).is_err());
-    // An invalid head is refused before anything is written.
-    let mut bad = pr.head.clone();
+    // A head that disagrees with itself cannot even be built (so no writer
+    // can be given one).
+    let mut bad = wire_render().head;
     bad.ray_lengths.pop();
-    assert!(PartialRenderWriter::new(&bad, Vec::new()).is_err());
+    assert_eq!(
+        problem(PartialRenderHead::try_from(bad)),
+        Problem::Length(Field::RayLengths)
+    );
 }
 
 #[test]
@@ -155,21 +166,59 @@ fn reader_refuses_bad_preambles_heads_and_lengths() {
     let bytes = write(&pr);
     let mut wrong_magic = bytes.clone();
     wrong_magic[0] = b'X';
-    assert!(read(&wrong_magic, 1, 1 << 20).is_err());
+    assert_eq!(problem(read(&wrong_magic, 1, 1 << 20)), Problem::WrongMagic);
     let mut wrong_version = bytes.clone();
     wrong_version[4] = 9;
-    assert!(read(&wrong_version, 1, 1 << 20).is_err());
+    assert_eq!(
+        problem(read(&wrong_version, 1, 1 << 20)),
+        Problem::UnsupportedVersion(9)
+    );
     // The head is about 0.8 KB: a smaller limit refuses it.
-    assert!(read(&bytes, 1, 100).is_err());
+    assert!(matches!(
+        problem(read(&bytes, 1, 100)),
+        Problem::TooLarge { limit: 100, .. }
+    ));
     // A head that disagrees with itself (more rays than pixels).
-    let mut bad = pr.clone();
+    let mut bad = wire_render();
     bad.head.ray_lengths.push(0);
-    let enc = unchecked_encoding(&bad);
-    assert!(read(&enc, 1, 1 << 20).is_err());
-    assert!(PartialRender::decode(&enc, 1 << 20).is_err());
+    let enc = PartialRender::encode_wire(&bad).unwrap();
+    assert_eq!(
+        problem(read(&enc, 1, 1 << 20)),
+        Problem::Length(Field::RayLengths)
+    );
+    assert_eq!(
+        problem(PartialRender::decode(&enc, 1 << 20)),
+        Problem::Length(Field::RayLengths)
+    );
     // A sample length that disagrees with the ray lengths.
-    let mut short = pr.clone();
-    short.samples.truncate(5 * pr.head.sample_bytes());
-    let enc = unchecked_encoding(&short);
-    assert!(read(&enc, 1, 1 << 20).is_err());
+    let mut short = wire_render();
+    short.samples.truncate(5 * 512);
+    let enc = PartialRender::encode_wire(&short).unwrap();
+    assert_eq!(
+        problem(read(&enc, 1, 1 << 20)),
+        Problem::Length(Field::Samples)
+    );
+    assert_eq!(
+        problem(PartialRender::decode(&enc, 1 << 20)),
+        Problem::Length(Field::Samples)
+    );
+    // A ray above max_samples.
+    let mut long = wire_render();
+    long.head.header.fixed.max_samples = 2;
+    let enc = PartialRender::encode_wire(&long).unwrap();
+    assert_eq!(
+        problem(PartialRender::decode(&enc, 1 << 20)),
+        Problem::RayTooLong { length: 3, max: 2 }
+    );
+}
+
+#[test]
+fn the_validated_encoding_is_the_wire_encoding() {
+    let pr = render();
+    let w = wire::PartialRender::from(pr.clone());
+    assert_eq!(w, wire_render());
+    assert_eq!(
+        PartialRender::encode_wire(&w).unwrap(),
+        pr.encode().unwrap()
+    );
 }

@@ -170,8 +170,8 @@ def message(path, magic):
     if data[:4] != magic:
         raise SystemExit(f"{path}: magic {data[:4]!r}, {magic!r} expected")
     (version,) = struct.unpack("<H", data[4:6])
-    if version != 3:
-        raise SystemExit(f"{path}: message version {version}, 3 expected")
+    if version != 4:
+        raise SystemExit(f"{path}: message version {version}, 4 expected")
     return data, Reader(data[6:], str(path))
 
 
@@ -309,17 +309,17 @@ def main():
         raise SystemExit("the request and the pending state disagree")
 
     _, r = message(a.image, b"3DEI")
-    i_user, i_id, mbits = r.string(), r.raw(16), r.u32()
+    # The header every answer starts with (MESSAGES.md section 1.1).
+    i_user, i_id, i_digest, mbits = r.string(), r.raw(16), r.raw(32), r.u32()
     layout, i_mode, fixed = r.u32(), r.u32(), read_fixed(r)
     slot = r.u32()
     if not 8 <= slot <= 64:
         r.fail("slot_bits out of range")
-    cparams, sample_e1 = r.bytes(), r.bytes()
     w, h = r.u32(), r.u32()
+    cparams, sample_e1 = r.bytes(), r.bytes()
     pixels = r.bytes()
     k = [r.u64() for _ in range(r.varint())]
     t = [r.u64() for _ in range(r.varint())]
-    i_digest = r.raw(32)
     r.end()
     hb, lb, _ = sizes(bits)
     if (i_user, i_id, mbits) != (user, p_id, bits) or i_digest != digest:

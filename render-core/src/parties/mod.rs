@@ -14,16 +14,37 @@ pub use user::{ImageUser, PendingRequest};
 
 use crypt3d_core::{Element, Params};
 
-use crate::{Error, Result};
+use crate::{
+    Error, Result,
+    messages::{Field, MessageError, MessageKind, Problem},
+};
 
-/// Validates an element from message bytes.
+/// Validates an element from the bytes of a `kind` message's `field`.
 pub(crate) fn element<const H: usize, const L: usize>(
     p: &Params<H, L>,
     bytes: &[u8],
-    what: &'static str,
+    kind: MessageKind,
+    field: Field,
 ) -> Result<Element<L>> {
     p.element_from_bytes(bytes)
-        .map_err(|e| Error::Message(format!("{what}: {e}")))
+        .map_err(|error| element_error(kind, field, None, error))
+}
+
+/// The error of an invalid element of a `kind` message's `field`.
+pub(crate) fn element_error(
+    kind: MessageKind,
+    field: Field,
+    index: Option<u64>,
+    error: crypt3d_core::Error,
+) -> Error {
+    Error::Message(MessageError::new(
+        kind,
+        Problem::Element {
+            field,
+            index,
+            error,
+        },
+    ))
 }
 
 /// Writes an element into a byte slot of a message buffer.

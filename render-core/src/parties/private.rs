@@ -14,8 +14,9 @@ use super::element;
 use crate::{
     Compositor, Error, Result,
     messages::{
-        ColourPredecryption, EncryptedImage, MessageLayout, PartialRender, PartialRenderHead,
-        PartialRenderReader, PixelPredecryptionRequest,
+        ColourPredecryption, EncryptedImage, Field, MessageError, MessageKind, MessageLayout,
+        PartialRender, PartialRenderHead, PartialRenderReader, PixelPredecryptionRequest, Problem,
+        wire,
     },
     par,
 };
@@ -45,9 +46,10 @@ pub struct Composited {
 fn opacity_value<const H: usize>(a: &Uint<H>, max: u64) -> Result<u64> {
     let words = a.as_words();
     if words.iter().skip(1).any(|w| *w != 0) || words[0] > max {
-        return Err(Error::Message(
-            "partial render: opacity sample out of range".into(),
-        ));
+        return Err(Error::Message(MessageError::new(
+            MessageKind::PartialRender,
+            Problem::OutOfRange(Field::Opacity),
+        )));
     }
     Ok(words[0])
 }
@@ -104,39 +106,55 @@ impl<const W: usize> PrivateCloud<W> {
     ) -> Result<Vec<Vec<u64>>> {
         let key = self
             .keys
-            .get(&pr.head.user)
+            .get(pr.head().header().user())
             .ok_or_else(|| Error::NoOpacityKey {
-                user: pr.head.user.clone(),
+                user: pr.head().header().user().to_owned(),
             })?;
-        let po = Params::<H, L>::from_bytes(&pr.head.params[1])?;
+        let po = Params::<H, L>::from_bytes(&pr.head().params()[1])?;
         if key.fingerprint() != po.fingerprint() {
             return Err(Error::Mismatch(
                 "the opacity key does not belong to this render's volume",
             ));
         }
-        let m = 255u64 << (3 * pr.head.fixed.weight_bits);
-        let eb = pr.head.element_bytes();
-        let per = pr.head.elements_per_sample() * eb;
-        let dec = match pr.head.layout {
+        let m = 255u64 << (3 * pr.head().header().fixed().weight_bits);
+        let eb = pr.head().element_bytes();
+        let per = pr.head().elements_per_sample() * eb;
+        let dec = match pr.head().header().layout() {
             MessageLayout::SharedE1 => Some(po.decryption_factor(
-                &element(&po, &pr.head.sample_e1[1], "opacity sample e1")?,
+                &element(
+                    &po,
+                    &pr.head().sample_e1()[1],
+                    MessageKind::PartialRender,
+                    Field::SampleE1,
+                )?,
                 key,
             )?),
             MessageLayout::PerVoxelE1 => None,
         };
-        let mut out = Vec::with_capacity(pr.head.ray_lengths.len());
+        let mut out = Vec::with_capacity(pr.head().ray_lengths().len());
         let mut off = 0usize;
-        for len in &pr.head.ray_lengths {
+        for len in pr.head().ray_lengths() {
             let mut ray = Vec::with_capacity(*len as usize);
-            for s in pr.samples[off..off + *len as usize * per].chunks_exact(per) {
+            for s in pr.samples()[off..off + *len as usize * per].chunks_exact(per) {
                 let a = match &dec {
-                    Some(f) => {
-                        po.decrypt_with_factor(&element(&po, &s[eb..2 * eb], "sample")?, f)?
-                    }
+                    Some(f) => po.decrypt_with_factor(
+                        &element(
+                            &po,
+                            &s[eb..2 * eb],
+                            MessageKind::PartialRender,
+                            Field::Sample,
+                        )?,
+                        f,
+                    )?,
                     None => po.decrypt(
                         &Ciphertext::new(
-                            element(&po, &s[2 * eb..3 * eb], "sample")?,
-                            element(&po, &s[3 * eb..], "sample")?,
+                            element(
+                                &po,
+                                &s[2 * eb..3 * eb],
+                                MessageKind::PartialRender,
+                                Field::Sample,
+                            )?,
+                            element(&po, &s[3 * eb..], MessageKind::PartialRender, Field::Sample)?,
                         ),
                         key,
                     )?,
@@ -159,21 +177,19 @@ impl<const W: usize> PrivateCloud<W> {
         pr: &PartialRender,
         rng: &mut G,
     ) -> Result<Composited> {
-        let c = Compositing::<H, L, W>::new(self, &pr.head, rng)?;
-        let mut img = c.empty_image(&pr.head)?;
+        let c = Compositing::<H, L, W>::new(self, pr.head(), rng)?;
+        let mut img = c.empty_image(pr.head())?;
         let rr = c.rerandomizer()?;
-        let per = pr.head.sample_bytes();
+        let per = pr.head().sample_bytes();
         let mut off = 0usize;
-        for lengths in pr.head.ray_lengths.chunks(RAY_BATCH) {
+        for lengths in pr.head().ray_lengths().chunks(RAY_BATCH) {
             let bytes: usize = lengths.iter().map(|l| *l as usize * per).sum();
-            let batch = pr
-                .samples
-                .get(off..off + bytes)
-                .ok_or_else(|| Error::Message("partial render: truncated samples".into()))?;
+            // (A validated render has every sample its ray lengths name.)
+            let batch = &pr.samples()[off..off + bytes];
             c.batch(lengths, batch, &mut img, rr.as_ref())?;
             off += bytes;
         }
-        Ok(c.split(img))
+        c.split(img)
     }
 
     /// [`PrivateCloud::finish`] on a partial render read ray by ray from a
@@ -189,13 +205,13 @@ impl<const W: usize> PrivateCloud<W> {
         let c = Compositing::<H, L, W>::new(self, &head, rng)?;
         let mut img = c.empty_image(&head)?;
         let rr = c.rerandomizer()?;
-        let total = head.ray_lengths.len();
+        let total = head.ray_lengths().len();
         let mut buf = Vec::new();
         let mut done = 0usize;
         while done < total {
             let n = reader.read_rays(RAY_BATCH, &mut buf)?;
             c.batch(
-                &head.ray_lengths[done..done + n],
+                &head.ray_lengths()[done..done + n],
                 &buf,
                 &mut img,
                 rr.as_ref(),
@@ -204,7 +220,7 @@ impl<const W: usize> PrivateCloud<W> {
             progress(done as u64, total as u64);
         }
         reader.finish()?;
-        Ok(c.split(img))
+        c.split(img)
     }
 }
 
@@ -240,37 +256,47 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
         head: &PartialRenderHead,
         rng: &mut G,
     ) -> Result<Self> {
-        cloud.limits.check_pixels(head.ray_lengths.len() as u64)?;
+        cloud.limits.check_pixels(head.ray_lengths().len() as u64)?;
         cloud
             .limits
-            .check_samples(head.ray_lengths.iter().map(|l| u64::from(*l)).sum())?;
+            .check_samples(head.ray_lengths().iter().map(|l| u64::from(*l)).sum())?;
         let key = cloud
             .keys
-            .get(&head.user)
+            .get(head.header().user())
             .ok_or_else(|| Error::NoOpacityKey {
-                user: head.user.clone(),
+                user: head.header().user().to_owned(),
             })?;
-        if head.modulus_bits != Params::<H, L>::MODULUS_BITS {
+        if head.header().modulus_bits() != Params::<H, L>::MODULUS_BITS {
             return Err(Error::Mismatch(
                 "partial render modulus size differs from the keys'",
             ));
         }
-        let pc = Params::<H, L>::from_bytes(&head.params[0])?;
-        let po = Params::<H, L>::from_bytes(&head.params[1])?;
+        let pc = Params::<H, L>::from_bytes(&head.params()[0])?;
+        let po = Params::<H, L>::from_bytes(&head.params()[1])?;
         if key.fingerprint() != po.fingerprint() {
             return Err(Error::Mismatch(
                 "the opacity key does not belong to this render's volume",
             ));
         }
-        let shared = match head.layout {
+        let shared = match head.header().layout() {
             MessageLayout::SharedE1 => {
-                let e1o = element(&po, &head.sample_e1[1], "opacity sample e1")?;
-                element(&pc, &head.sample_e1[0], "colour sample e1")?;
+                let e1o = element(
+                    &po,
+                    &head.sample_e1()[1],
+                    MessageKind::PartialRender,
+                    Field::SampleE1,
+                )?;
+                element(
+                    &pc,
+                    &head.sample_e1()[0],
+                    MessageKind::PartialRender,
+                    Field::SampleE1,
+                )?;
                 Some(po.decryption_factor(&e1o, key)?)
             }
             MessageLayout::PerVoxelE1 => None,
         };
-        let rerandomize = match head.colour_predecryption {
+        let rerandomize = match head.header().colour_predecryption() {
             ColourPredecryption::PerSample => None,
             ColourPredecryption::PerPixel => {
                 let h = cloud
@@ -278,7 +304,10 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
                     .get(&pc.fingerprint())
                     .ok_or(Error::NoColourPublicKey)?;
                 // Checked in full (params, h ≠ 1) by `rerandomizer`.
-                let pk = MasterPublicKey::new(&pc, element(&pc, h, "colour public key")?);
+                let pk = MasterPublicKey::new(
+                    &pc,
+                    element(&pc, h, MessageKind::PartialRender, Field::ColourPublicKey)?,
+                );
                 let mut seed = [0u8; 32];
                 rng.fill_bytes(&mut seed);
                 Some((pk, seed))
@@ -289,31 +318,30 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
             pc,
             po,
             shared,
-            fixed: head.fixed,
-            layout: head.layout,
+            fixed: head.header().fixed(),
+            layout: head.header().layout(),
             rerandomize,
         })
     }
 
-    /// The user's image and, per pixel, the public cloud's request.
-    fn split(&self, mut image: EncryptedImage) -> Composited {
+    /// The user's image and, per pixel, the public cloud's request: the
+    /// image built, validated.
+    fn split(&self, mut image: wire::EncryptedImage) -> Result<Composited> {
         // (The re-randomisation seed is dropped with `self`.)
-        let predecryption = self
-            .rerandomize
-            .as_ref()
-            .map(|_| PixelPredecryptionRequest {
-                user: image.user.clone(),
-                request_id: image.request_id,
-                modulus_bits: image.modulus_bits,
-                colour_params: image.colour_params.clone(),
-                width: image.width,
-                height: image.height,
-                pixels: core::mem::take(&mut image.pixels),
-            });
-        Composited {
-            image,
+        let predecryption = match &self.rerandomize {
+            Some(_) => Some(PixelPredecryptionRequest::try_from(
+                wire::PixelPredecryptionRequest {
+                    header: image.header.clone(),
+                    colour_params: image.colour_params.clone(),
+                    pixels: core::mem::take(&mut image.pixels),
+                },
+            )?),
+            None => None,
+        };
+        Ok(Composited {
+            image: EncryptedImage::try_from(image)?,
             predecryption,
-        }
+        })
     }
 
     fn pixel_bytes(&self) -> usize {
@@ -324,8 +352,8 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
         }
     }
 
-    fn empty_image(&self, head: &PartialRenderHead) -> Result<EncryptedImage> {
-        let n = head.ray_lengths.len();
+    fn empty_image(&self, head: &PartialRenderHead) -> Result<wire::EncryptedImage> {
+        let n = head.ray_lengths().len();
         // The image is allocated before any sample is read: fallibly, so
         // that a head claiming more pixels than memory holds is an error.
         let mut pixels = Vec::new();
@@ -337,27 +365,19 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
             })
             .unwrap_or(false);
         if !reserved {
-            return Err(Error::TooMuchWork(format!(
-                "not enough memory for an image of {}x{} pixels",
-                head.width, head.height
-            )));
+            return Err(Error::TooMuchWork {
+                what: crate::Work::ImageBytes,
+                asked: (n as u64).saturating_mul(self.pixel_bytes() as u64 + 8),
+                limit: 0,
+            });
         }
-        Ok(EncryptedImage {
-            user: head.user.clone(),
-            request_id: head.request_id,
-            modulus_bits: head.modulus_bits,
-            layout: head.layout,
-            colour_predecryption: head.colour_predecryption,
-            fixed: head.fixed,
-            slot_bits: head.slot_bits,
-            colour_params: head.params[0].clone(),
-            sample_e1: head.sample_e1[0].clone(),
-            width: head.width,
-            height: head.height,
+        Ok(wire::EncryptedImage {
+            header: head.header().clone().into(),
+            colour_params: head.params()[0].clone(),
+            sample_e1: head.sample_e1()[0].clone(),
             pixels,
             weight_sums: Vec::new(),
             transmittance,
-            request_digest: head.request_digest,
         })
     }
 
@@ -377,7 +397,7 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
         &self,
         lengths: &[u32],
         bytes: &[u8],
-        img: &mut EncryptedImage,
+        img: &mut wire::EncryptedImage,
         rr: Option<&Rerandomizer<'_, H, L>>,
     ) -> Result<()> {
         let eb = Params::<H, L>::ELEMENT_BYTES;
@@ -395,8 +415,8 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
             acc += *l as usize * per;
         }
         if acc != bytes.len() {
-            return Err(Error::Message(
-                "partial render: sample bytes disagree with ray lengths".into(),
+            return Err(Error::Stream(
+                "a batch's bytes disagree with its ray lengths",
             ));
         }
         let (pc, po) = (&self.pc, &self.po);
@@ -407,13 +427,19 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
             let mut e2_terms: Vec<(Candidate<L>, u64)> = Vec::new();
             let mut e1_terms: Vec<(Candidate<L>, u64)> = Vec::new();
             let mut k = 0u64;
-            let bad = |e: crypt3d_core::Error| Error::Message(format!("sample: {e}"));
+            let bad = |e| super::element_error(MessageKind::PartialRender, Field::Sample, None, e);
             for s in ray.chunks_exact(per) {
                 if comp.is_opaque() {
                     break;
                 }
-                let el =
-                    |i: usize, p: &Params<H, L>| element(p, &s[i * eb..(i + 1) * eb], "sample");
+                let el = |i: usize, p: &Params<H, L>| {
+                    element(
+                        p,
+                        &s[i * eb..(i + 1) * eb],
+                        MessageKind::PartialRender,
+                        Field::Sample,
+                    )
+                };
                 let cand = |i: usize, p: &Params<H, L>| {
                     p.candidate_from_bytes(&s[i * eb..(i + 1) * eb])
                         .map_err(bad)

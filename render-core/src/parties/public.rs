@@ -19,11 +19,12 @@ use super::{put, sample_e1_exponent};
 use crate::{
     Error, Result,
     messages::{
-        ColourPredecryption, Message, MessageLayout, PartialRender, PartialRenderHead,
-        PartialRenderWriter, PixelPredecryptionRequest, PredecryptedPixels, RenderRequest,
+        ColourPredecryption, Field, Message, MessageKind, MessageLayout, PartialRender,
+        PartialRenderHead, PartialRenderWriter, PixelPredecryptionRequest, PredecryptedPixels,
+        RenderRequest, wire,
     },
     par,
-    permutation::{PermutationSeed, permutation},
+    permutation::permutation,
     sampling::{Grid, corner_weights, ray_samples},
 };
 
@@ -285,21 +286,21 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
     /// is valid and within the limits, and per-pixel mode has a per-voxel
     /// volume. Returns the user's server keys.
     fn authorise(&self, req: &RenderRequest) -> Result<&'a ServerKeyBundle<W>> {
-        let user = req.user.as_str();
+        let user = req.user();
         if !self.policy.allows(user) {
             return Err(Error::Unauthorized { user: user.into() });
         }
         let sk = user_keys(self.keys, user)?;
         let h = self.volume.header();
-        h.check_keys(&self.params, req.fingerprints)
+        h.check_keys(&self.params, req.fingerprints())
             .map_err(|_| Error::Mismatch("the request's keys do not belong to this volume"))?;
         h.check_keys(
             &self.params,
             [sk.colour.fingerprint(), sk.opacity.fingerprint()],
         )?;
-        req.view.validate()?;
-        self.limits.check_pixels(req.view.pixels() as u64)?;
-        if req.colour_predecryption == ColourPredecryption::PerPixel && h.layout == Layout::SharedE1
+        self.limits.check_pixels(req.view().pixels() as u64)?;
+        if req.colour_predecryption() == ColourPredecryption::PerPixel
+            && h.layout == Layout::SharedE1
         {
             return Err(Error::Mismatch(
                 "per-pixel colour pre-decryption needs a per-voxel-layout volume",
@@ -320,18 +321,22 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         req: &PixelPredecryptionRequest,
         rendered: &RenderRequest,
     ) -> Result<PredecryptedPixels> {
-        let user = req.user.as_str();
-        if rendered.user != req.user || rendered.request_id != req.request_id {
+        let head = req.header();
+        let user = head.user();
+        if rendered.user() != user
+            || rendered.request_id() != head.request_id()
+            || rendered.digest()? != head.request_digest()
+        {
             return Err(Error::Mismatch(
                 "the pixels answer another request than the one rendered",
             ));
         }
-        if rendered.colour_predecryption != ColourPredecryption::PerPixel {
+        if rendered.colour_predecryption() != ColourPredecryption::PerPixel {
             return Err(Error::Mismatch(
                 "the rendered request pre-decrypts colour per sample, not per pixel",
             ));
         }
-        if req.width != rendered.view.width || req.height != rendered.view.height {
+        if head.width() != rendered.view().width || head.height() != rendered.view().height {
             return Err(Error::Mismatch("the pixels are for another image size"));
         }
         if !self.policy.allows(user) {
@@ -339,8 +344,8 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         }
         let sk = user_keys(self.keys, user)?;
         let pc = &self.params.colour;
-        if req.modulus_bits != self.volume.header().modulus_bits
-            || req.colour_params != pc.to_bytes()
+        if head.modulus_bits() != self.volume.header().modulus_bits
+            || req.colour_params() != pc.to_bytes()
         {
             return Err(Error::Mismatch(
                 "the pixels belong to another volume's keys",
@@ -348,10 +353,17 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         }
         pc.check_fingerprint(&sk.colour.fingerprint())?;
         let eb = Element::<L>::BYTES;
-        let n = req.pixels.len() / (2 * eb);
+        let n = req.pixels().len() / (2 * eb);
         let out = par::map_indexed(n, |j| -> Result<Vec<u8>> {
-            let b = &req.pixels[j * 2 * eb..(j + 1) * 2 * eb];
-            let at = |source| Error::Message(format!("pixel {j}: {source}"));
+            let b = &req.pixels()[j * 2 * eb..(j + 1) * 2 * eb];
+            let at = |e| {
+                super::element_error(
+                    MessageKind::PixelPredecryptionRequest,
+                    Field::Pixel,
+                    Some(j as u64),
+                    e,
+                )
+            };
             let c = crypt3d_core::Ciphertext::new(
                 pc.element_from_bytes(&b[..eb]).map_err(at)?,
                 pc.element_from_bytes(&b[eb..]).map_err(at)?,
@@ -362,18 +374,11 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             put(&c.e2, &mut px[eb..])?;
             Ok(px)
         });
-        let mut pixels = Vec::with_capacity(req.pixels.len());
+        let mut pixels = Vec::with_capacity(req.pixels().len());
         for px in out {
             pixels.extend_from_slice(&px?);
         }
-        Ok(PredecryptedPixels {
-            user: req.user.clone(),
-            request_id: req.request_id,
-            modulus_bits: req.modulus_bits,
-            width: req.width,
-            height: req.height,
-            pixels,
-        })
+        PredecryptedPixels::new(head.clone(), pixels)
     }
 }
 
@@ -430,12 +435,12 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
         };
         Ok(Self {
             cloud,
-            view: req.view,
+            view: *req.view(),
             fixed,
-            perm: permutation(req.view.pixels(), &PermutationSeed(req.seed)),
+            perm: permutation(req.view().pixels(), &req.seed()),
             sk,
             shared,
-            per_pixel: req.colour_predecryption == ColourPredecryption::PerPixel,
+            per_pixel: req.colour_predecryption() == ColourPredecryption::PerPixel,
         })
     }
 
@@ -462,23 +467,26 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
     fn head(&self, req: &RenderRequest, ray_lengths: Vec<u32>) -> Result<PartialRenderHead> {
         let h = self.cloud.volume.header();
         let (pc, po) = (&self.cloud.params.colour, &self.cloud.params.opacity);
-        Ok(PartialRenderHead {
-            user: req.user.clone(),
-            request_id: req.request_id,
+        let header = wire::Header {
+            user: req.user().to_owned(),
+            request_id: req.request_id(),
+            request_digest: req.digest()?,
             modulus_bits: h.modulus_bits,
             layout: MessageLayout::from(h.layout),
-            colour_predecryption: req.colour_predecryption,
+            colour_predecryption: req.colour_predecryption(),
             fixed: self.fixed,
             slot_bits: u32::from(h.slot_bits),
+            width: self.view.width,
+            height: self.view.height,
+        };
+        PartialRenderHead::try_from(wire::PartialRenderHead {
+            header,
             params: [pc.to_bytes(), po.to_bytes()],
             sample_e1: match &self.shared {
                 Some(f) => [f.e1[0].to_bytes(), f.e1[1].to_bytes()],
                 None => [Vec::new(), Vec::new()],
             },
-            width: self.view.width,
-            height: self.view.height,
             ray_lengths,
-            request_digest: req.digest()?,
         })
     }
 

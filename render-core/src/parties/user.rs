@@ -4,9 +4,13 @@ use crypt3d_core::{Ciphertext, Element, Fingerprint, Packing, Params, UserKey};
 use rand_core::CryptoRng;
 
 use super::element;
+const KIND: MessageKind = MessageKind::EncryptedImage;
+
 use crate::{
     Error, Image, Result, View, finish_pixel,
-    messages::{ColourPredecryption, EncryptedImage, MessageLayout, RenderRequest},
+    messages::{
+        ColourPredecryption, EncryptedImage, Field, MessageKind, MessageLayout, RenderRequest,
+    },
     permutation::{PermutationSeed, permutation},
 };
 
@@ -68,14 +72,14 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         let mut request_id = [0u8; 16];
         rng.fill_bytes(&mut request_id);
         let fingerprints: [Fingerprint; 2] = [self.colour.fingerprint(), self.opacity_params];
-        let req = RenderRequest {
-            user: self.id.clone(),
+        let req = RenderRequest::new(
+            &self.id,
             request_id,
             view,
-            seed: seed.0,
+            &seed,
             fingerprints,
             colour_predecryption,
-        };
+        )?;
         let request_digest = req.digest()?;
         Ok((
             req,
@@ -97,40 +101,41 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         pending: &PendingRequest,
         background: [u8; 3],
     ) -> Result<Image> {
-        if img.user != self.id {
+        let head = img.header();
+        if head.user() != self.id {
             return Err(Error::Mismatch("the image was rendered for another user"));
         }
         if img.pixels_detached() {
             return Err(Error::PixelsDetached);
         }
-        if img.request_id != pending.request_id {
+        if head.request_id() != pending.request_id {
             return Err(Error::Mismatch("the image answers another request"));
         }
-        if img.request_digest != pending.request_digest {
+        if head.request_digest() != pending.request_digest {
             return Err(Error::Mismatch(
                 "the image answers an altered request (its seed or view differs from the one \
                  sent): refused rather than decrypted to a scrambled image",
             ));
         }
-        if img.width != pending.view.width || img.height != pending.view.height {
+        if head.width() != pending.view.width || head.height() != pending.view.height {
             return Err(Error::Mismatch("the image size differs from the request"));
         }
-        if img.modulus_bits != Params::<H, L>::MODULUS_BITS {
+        if head.modulus_bits() != Params::<H, L>::MODULUS_BITS {
             return Err(Error::Mismatch(
                 "the image's modulus size differs from the keys'",
             ));
         }
-        let pc = Params::<H, L>::from_bytes(&img.colour_params)?;
+        let pc = Params::<H, L>::from_bytes(img.colour_params())?;
         if self.colour.fingerprint() != pc.fingerprint() {
             return Err(Error::Mismatch(
                 "the colour key does not belong to this image",
             ));
         }
+        let fixed = head.fixed();
         let packing =
-            Packing::for_pipeline(&img.fixed, img.slot_bits, Params::<H, L>::MODULUS_BITS)?;
-        let fixed = img.fixed;
+            Packing::for_pipeline(&fixed, head.slot_bits(), Params::<H, L>::MODULUS_BITS)?;
         let eb = Params::<H, L>::ELEMENT_BYTES;
-        let n = img.transmittance.len();
+        let n = img.transmittance().len();
         // K ≤ 2^f · max_samples: a public bound on the e1 exponent.
         let kbits = 64
             - ((1u64 << fixed.transmittance_bits).saturating_mul(u64::from(fixed.max_samples)))
@@ -138,9 +143,9 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         // Shared layout: every pixel's e1-part is sample_e1^K for its public
         // weight sum K, so one table of squarings of the decryption factor
         // serves the whole image (one product per set bit of K per pixel).
-        let shared = match img.layout {
+        let shared = match head.layout() {
             MessageLayout::SharedE1 => {
-                let e1 = element(&pc, &img.sample_e1, "colour sample e1")?;
+                let e1 = element(&pc, img.sample_e1(), KIND, Field::SampleE1)?;
                 Some(pc.decryption_factor(&e1, self.colour)?.power_table(kbits))
             }
             MessageLayout::PerVoxelE1 => None,
@@ -148,17 +153,19 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         let pb = img.pixel_bytes();
         let perm = permutation(n, &pending.seed);
         let decrypted = crate::par::map_indexed(n, |j| -> Result<[u8; 4]> {
-            let bytes = &img.pixels[j * pb..(j + 1) * pb];
+            let bytes = &img.pixels()[j * pb..(j + 1) * pb];
             let p = match &shared {
                 Some(table) => {
-                    let u = table
-                        .apply_pow_vartime(img.weight_sums[j], &element(&pc, bytes, "pixel")?)?;
+                    let u = table.apply_pow_vartime(
+                        img.weight_sums()[j],
+                        &element(&pc, bytes, KIND, Field::Pixel)?,
+                    )?;
                     pc.unmasked_plaintext(&u)?
                 }
                 None => {
                     let ct = Ciphertext::new(
-                        element(&pc, &bytes[..eb], "pixel")?,
-                        element(&pc, &bytes[eb..], "pixel")?,
+                        element(&pc, &bytes[..eb], KIND, Field::Pixel)?,
+                        element(&pc, &bytes[eb..], KIND, Field::Pixel)?,
                     );
                     // A ray without samples composites to the empty
                     // product (1, 1), the encryption of 0 that the
@@ -173,9 +180,14 @@ impl<'k, const W: usize> ImageUser<'k, W> {
             };
             let slots = packing.unpack(&p)?;
             let sums = slots.map(u128::from);
-            Ok(finish_pixel(sums, img.transmittance[j], &fixed, background))
+            Ok(finish_pixel(
+                sums,
+                img.transmittance()[j],
+                &fixed,
+                background,
+            ))
         });
-        let mut out = Image::new(img.width, img.height);
+        let mut out = Image::new(head.width(), head.height());
         for (j, px) in decrypted.into_iter().enumerate() {
             out.pixels[perm[j] as usize] = px?;
         }

@@ -1,0 +1,137 @@
+//! Image user → public cloud: the render request.
+
+use crypt3d_core::Fingerprint;
+use serde::Serialize;
+
+use super::{ColourPredecryption, Message, MessageKind, header::check_user, wire};
+use crate::{PermutationSeed, Result, View};
+
+/// Image user → public cloud: render this volume from this view for me.
+/// Validated: a 1–256-byte user id and a usable [`View`].
+#[derive(Clone, PartialEq, Serialize)]
+pub struct RenderRequest {
+    user: String,
+    request_id: [u8; 16],
+    view: View,
+    seed: [u8; 32],
+    fingerprints: [Fingerprint; 2],
+    colour_predecryption: ColourPredecryption,
+}
+
+impl Drop for RenderRequest {
+    fn drop(&mut self) {
+        zeroize::Zeroize::zeroize(&mut self.seed);
+    }
+}
+
+impl core::fmt::Debug for RenderRequest {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("RenderRequest")
+            .field("user", &self.user)
+            .field("view", &self.view)
+            .field("colour_predecryption", &self.colour_predecryption)
+            .field("seed", &"<redacted>")
+            .finish_non_exhaustive()
+    }
+}
+
+impl RenderRequest {
+    /// A validated request. `request_id` and `seed` MUST be fresh random
+    /// values ([`crate::parties::ImageUser::request`] draws them).
+    pub fn new(
+        user: &str,
+        request_id: [u8; 16],
+        view: View,
+        seed: &PermutationSeed,
+        fingerprints: [Fingerprint; 2],
+        colour_predecryption: ColourPredecryption,
+    ) -> Result<Self> {
+        Self::try_from(wire::RenderRequest {
+            user: user.into(),
+            request_id,
+            view,
+            seed: seed.0,
+            fingerprints,
+            colour_predecryption,
+        })
+    }
+
+    /// The requesting user.
+    pub fn user(&self) -> &str {
+        &self.user
+    }
+
+    /// The request's id.
+    pub fn request_id(&self) -> [u8; 16] {
+        self.request_id
+    }
+
+    /// The view asked for.
+    pub fn view(&self) -> &View {
+        &self.view
+    }
+
+    /// The ray permutation seed: secret from the private cloud.
+    pub fn seed(&self) -> PermutationSeed {
+        PermutationSeed(self.seed)
+    }
+
+    /// Fingerprints of the colour and opacity params of the user's keys.
+    pub fn fingerprints(&self) -> [Fingerprint; 2] {
+        self.fingerprints
+    }
+
+    /// Where the colour is to be pre-decrypted.
+    pub fn colour_predecryption(&self) -> ColourPredecryption {
+        self.colour_predecryption
+    }
+
+    /// SHA-256 of the request's encoding (domain-separated): what the
+    /// public cloud rendered, as the answers' [`super::Header`] carries it.
+    /// The seed has 256 bits of entropy, so the digest reveals nothing of
+    /// it to the private cloud.
+    pub fn digest(&self) -> Result<[u8; 32]> {
+        use sha2::{Digest, Sha256};
+        let mut h = Sha256::new();
+        h.update(b"3dcrypt-render-request-v1\0");
+        h.update(self.encode()?);
+        Ok(h.finalize().into())
+    }
+}
+
+impl TryFrom<wire::RenderRequest> for RenderRequest {
+    type Error = crate::Error;
+
+    fn try_from(mut w: wire::RenderRequest) -> Result<Self> {
+        check_user(MessageKind::RenderRequest, &w.user)?;
+        w.view.validate()?;
+        Ok(Self {
+            user: core::mem::take(&mut w.user),
+            request_id: w.request_id,
+            view: w.view,
+            // (The wire value's copy is zeroized when it drops.)
+            seed: w.seed,
+            fingerprints: w.fingerprints,
+            colour_predecryption: w.colour_predecryption,
+        })
+    }
+}
+
+impl From<RenderRequest> for wire::RenderRequest {
+    fn from(mut r: RenderRequest) -> Self {
+        wire::RenderRequest {
+            user: core::mem::take(&mut r.user),
+            request_id: r.request_id,
+            view: r.view,
+            seed: r.seed,
+            fingerprints: r.fingerprints,
+            colour_predecryption: r.colour_predecryption,
+        }
+    }
+}
+
+impl Message for RenderRequest {
+    const MAGIC: [u8; 4] = *b"3DRQ";
+    const KIND: MessageKind = MessageKind::RenderRequest;
+    type Wire = wire::RenderRequest;
+}
