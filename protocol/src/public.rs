@@ -111,11 +111,8 @@ impl PublicCloudDir {
 
     /// The modulus size of a stored volume.
     pub fn volume_bits(&self, name: &str) -> Result<u32> {
-        let path = self.volume_path(name)?;
-        if std::fs::symlink_metadata(&path).is_err() {
-            return Err(Error::NoSuchVolume { name: name.into() });
-        }
-        volume_file_bits(&path)
+        let (m, path) = self.map_volume(name)?;
+        Ok(parse_volume(&m, &path)?.header().modulus_bits)
     }
 
     /// `store` (Store Keeper): re-encrypts a user-encrypted volume into the
@@ -140,11 +137,7 @@ impl PublicCloudDir {
         }
         let out = self.volume_path(name)?;
         let m = Mapped::open(input)?;
-        let view =
-            VolumeView::parse(m.bytes(), &Limits::DEFAULT).map_err(|source| Error::Volume {
-                path: input.to_path_buf(),
-                source,
-            })?;
+        let view = parse_volume(&m, input)?;
         let bits = view.header().modulus_bits;
         let owner = view.header().owner.clone();
         let check_existing = || -> Result<Option<AccessPolicy>> {
@@ -240,28 +233,13 @@ impl PublicCloudDir {
         Ok(policy)
     }
 
-    /// The stored volume `name`, its Key Store and policy, read under the
-    /// lock (then released: a render does not block revocation).
-    fn open_volume<const W: usize>(
-        &self,
-        name: &str,
-    ) -> Result<(Mapped, PathBuf, KeyStore<W>, AccessPolicy)> {
-        let _lock = self.lock()?;
+    /// The stored volume `name`, mapped.
+    fn map_volume(&self, name: &str) -> Result<(Mapped, PathBuf)> {
         let path = self.volume_path(name)?;
         if std::fs::symlink_metadata(&path).is_err() {
             return Err(Error::NoSuchVolume { name: name.into() });
         }
-        let m = Mapped::open(&path)?;
-        let bits = VolumeView::parse(m.bytes(), &Limits::DEFAULT)
-            .map_err(|source| Error::Volume {
-                path: path.clone(),
-                source,
-            })?
-            .header()
-            .modulus_bits;
-        let keys = self.load_keystore::<W>(bits)?;
-        let policy: AccessPolicy = container::load(&self.policy_path(name)?, Kind::Policy, bits)?;
-        Ok((m, path, keys, policy))
+        Ok((Mapped::open(&path)?, path))
     }
 
     /// `render` (Access Request Processor + Volume Renderer): the user's
@@ -278,12 +256,16 @@ impl PublicCloudDir {
         mut progress: impl FnMut(u64, u64),
     ) -> Result<u64> {
         let req = RenderRequest::decode(request, MAX_REQUEST_BYTES)?;
-        let (m, path, keys, policy) = self.open_volume::<W>(name)?;
-        let view =
-            VolumeView::parse(m.bytes(), &Limits::DEFAULT).map_err(|source| Error::Volume {
-                path: path.clone(),
-                source,
-            })?;
+        // The volume, its Key Store and policy are read under the lock (then
+        // released: a render does not block revocation); the header is
+        // parsed once.
+        let lock = self.lock()?;
+        let (m, path) = self.map_volume(name)?;
+        let view = parse_volume(&m, &path)?;
+        let bits = view.header().modulus_bits;
+        let keys = self.load_keystore::<W>(bits)?;
+        let policy: AccessPolicy = container::load(&self.policy_path(name)?, Kind::Policy, bits)?;
+        drop(lock);
         // Every chunk's checksum first: a corrupted volume is reported as
         // corrupted, not later as a key that does not open the image.
         view.verify_with(|d, _| {
@@ -295,7 +277,6 @@ impl PublicCloudDir {
             path: path.clone(),
             source,
         })?;
-        let bits = view.header().modulus_bits;
         let cloud = PublicCloud::<H, L, W>::new(&view, &keys, &policy)?;
         m.expect_random_access();
         let file = AtomicFile::create(out)?;
@@ -349,11 +330,7 @@ impl PublicCloudDir {
         let rendered = RenderRequest::decode(&record.request, MAX_REQUEST_BYTES)?;
         let path = self.volume_path(&record.volume)?;
         let m = Mapped::open(&path)?;
-        let view =
-            VolumeView::parse(m.bytes(), &Limits::DEFAULT).map_err(|source| Error::Volume {
-                path: path.clone(),
-                source,
-            })?;
+        let view = parse_volume(&m, &path)?;
         let bits = view.header().modulus_bits;
         let keys = self.load_keystore::<W>(bits)?;
         let policy: AccessPolicy =
@@ -366,21 +343,24 @@ impl PublicCloudDir {
     }
 }
 
+/// Parses the mapped volume file at `path` (header and chunk table; the
+/// chunks are checked by `verify`).
+fn parse_volume<'m>(m: &'m Mapped, path: &Path) -> Result<VolumeView<'m>> {
+    VolumeView::parse(m.bytes(), &Limits::DEFAULT).map_err(|source| Error::Volume {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
 /// The modulus size of a volume file (from its header).
 pub fn volume_file_bits(path: &Path) -> Result<u32> {
     let m = Mapped::open(path)?;
-    let view = VolumeView::parse(m.bytes(), &Limits::DEFAULT).map_err(|source| Error::Volume {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let view = parse_volume(&m, path)?;
     Ok(view.header().modulus_bits)
 }
 
 fn volume_owner(path: &Path) -> Result<String> {
     let m = Mapped::open(path)?;
-    let view = VolumeView::parse(m.bytes(), &Limits::DEFAULT).map_err(|source| Error::Volume {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let view = parse_volume(&m, path)?;
     Ok(view.header().owner.clone())
 }
