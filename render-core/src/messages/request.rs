@@ -7,33 +7,11 @@ use super::{ColourPredecryption, Message, MessageKind, header::check_user, wire}
 use crate::{PermutationSeed, Result, View};
 
 /// Image user → public cloud: render this volume from this view for me.
-/// Validated: a 1–256-byte user id and a usable [`View`].
-#[derive(Clone, PartialEq, Serialize)]
-pub struct RenderRequest {
-    user: String,
-    request_id: [u8; 16],
-    view: View,
-    seed: [u8; 32],
-    fingerprints: [Fingerprint; 2],
-    colour_predecryption: ColourPredecryption,
-}
-
-impl Drop for RenderRequest {
-    fn drop(&mut self) {
-        zeroize::Zeroize::zeroize(&mut self.seed);
-    }
-}
-
-impl core::fmt::Debug for RenderRequest {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("RenderRequest")
-            .field("user", &self.user)
-            .field("view", &self.view)
-            .field("colour_predecryption", &self.colour_predecryption)
-            .field("seed", &"<redacted>")
-            .finish_non_exhaustive()
-    }
-}
+/// Validated: a 1–256-byte user id and a usable [`View`]. The seed is
+/// zeroized on drop and redacted from `Debug` (by its wire form).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(transparent)]
+pub struct RenderRequest(wire::RenderRequest);
 
 impl RenderRequest {
     /// A validated request. `request_id` and `seed` MUST be fresh random
@@ -58,32 +36,32 @@ impl RenderRequest {
 
     /// The requesting user.
     pub fn user(&self) -> &str {
-        &self.user
+        &self.0.user
     }
 
     /// The request's id.
     pub fn request_id(&self) -> [u8; 16] {
-        self.request_id
+        self.0.request_id
     }
 
     /// The view asked for.
     pub fn view(&self) -> &View {
-        &self.view
+        &self.0.view
     }
 
     /// The ray permutation seed: secret from the private cloud.
     pub fn seed(&self) -> PermutationSeed {
-        PermutationSeed(self.seed)
+        PermutationSeed(self.0.seed)
     }
 
     /// Fingerprints of the colour and opacity params of the user's keys.
     pub fn fingerprints(&self) -> [Fingerprint; 2] {
-        self.fingerprints
+        self.0.fingerprints
     }
 
     /// Where the colour is to be pre-decrypted.
     pub fn colour_predecryption(&self) -> ColourPredecryption {
-        self.colour_predecryption
+        self.0.colour_predecryption
     }
 
     /// SHA-256 of the request's encoding (domain-separated): what the
@@ -102,31 +80,16 @@ impl RenderRequest {
 impl TryFrom<wire::RenderRequest> for RenderRequest {
     type Error = crate::Error;
 
-    fn try_from(mut w: wire::RenderRequest) -> Result<Self> {
+    fn try_from(w: wire::RenderRequest) -> Result<Self> {
         check_user(MessageKind::RenderRequest, &w.user)?;
         w.view.validate()?;
-        Ok(Self {
-            user: core::mem::take(&mut w.user),
-            request_id: w.request_id,
-            view: w.view,
-            // (The wire value's copy is zeroized when it drops.)
-            seed: w.seed,
-            fingerprints: w.fingerprints,
-            colour_predecryption: w.colour_predecryption,
-        })
+        Ok(Self(w))
     }
 }
 
 impl From<RenderRequest> for wire::RenderRequest {
-    fn from(mut r: RenderRequest) -> Self {
-        wire::RenderRequest {
-            user: core::mem::take(&mut r.user),
-            request_id: r.request_id,
-            view: r.view,
-            seed: r.seed,
-            fingerprints: r.fingerprints,
-            colour_predecryption: r.colour_predecryption,
-        }
+    fn from(r: RenderRequest) -> Self {
+        r.0
     }
 }
 
