@@ -526,6 +526,13 @@ impl DirLock {
         file.lock().map_err(|e| Error::io("locking", &path, e))?;
         Ok(Self { _file: file })
     }
+
+    /// [`DirLock::exclusive`] on a party's directory, created owner-only
+    /// first if it does not exist yet.
+    pub fn party(dir: &Path) -> Result<Self> {
+        ensure_private_dir(dir)?;
+        Self::exclusive(dir)
+    }
 }
 
 /// A directory built under a temporary name and renamed into place when

@@ -56,8 +56,7 @@ impl PrivateCloudDir {
 
     /// Takes the directory's lock (creating the directory if needed).
     pub fn lock(&self) -> Result<DirLock> {
-        fsio::ensure_private_dir(&self.dir)?;
-        DirLock::exclusive(&self.dir)
+        DirLock::party(&self.dir)
     }
 
     fn keys_path(&self) -> PathBuf {

@@ -68,8 +68,7 @@ impl PublicCloudDir {
 
     /// Takes the directory's lock (creating the directory if needed).
     pub fn lock(&self) -> Result<DirLock> {
-        fsio::ensure_private_dir(&self.dir)?;
-        DirLock::exclusive(&self.dir)
+        DirLock::party(&self.dir)
     }
 
     fn keystore_path(&self) -> PathBuf {
