@@ -40,6 +40,28 @@ impl From<LayoutArg> for Layout {
     }
 }
 
+/// Exponent-length profile of the KMA's keys (SECURITY.md).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ValueEnum)]
+pub enum ProfileArg {
+    /// |n|-bit secrets and randomness: no assumption beyond BCP's.
+    #[default]
+    Full,
+    /// |n|/2-bit secrets and randomness (Damgård–Jurik–Nielsen).
+    Half,
+    /// 2κ-bit secrets and randomness (short-exponent DDH, an assumption).
+    Short,
+}
+
+impl From<ProfileArg> for crypt3d_core::Profile {
+    fn from(p: ProfileArg) -> Self {
+        match p {
+            ProfileArg::Full => crypt3d_core::Profile::Full,
+            ProfileArg::Half => crypt3d_core::Profile::Half,
+            ProfileArg::Short => crypt3d_core::Profile::Short,
+        }
+    }
+}
+
 /// Where the public cloud pre-decrypts the colour.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum PredecryptionArg {
@@ -209,6 +231,9 @@ pub enum KmaCmd {
         /// Plain primes instead of safe primes (faster, for tests).
         #[arg(long)]
         plain_primes: bool,
+        /// Exponent-length profile of every key (recorded in each).
+        #[arg(long, value_enum, default_value_t = ProfileArg::Full)]
+        profile: ProfileArg,
     },
     /// Split keys for a new user.
     AddUser {
@@ -410,6 +435,9 @@ pub struct DemoArgs {
     /// Bits of n.
     #[arg(long, default_value_t = 1024, value_parser = parse_bits)]
     pub modulus_bits: u32,
+    /// Exponent-length profile of the keys.
+    #[arg(long, value_enum, default_value_t = ProfileArg::Full)]
+    pub profile: ProfileArg,
 }
 
 /// `bench` arguments (this interface is fixed: scripts depend on it).
@@ -426,6 +454,9 @@ pub struct BenchArgs {
     /// per sample in the shared one, the only choice there).
     #[arg(long, value_enum)]
     pub colour_predecryption: Option<PredecryptionArg>,
+    /// Exponent-length profile of the keys.
+    #[arg(long, value_enum, default_value_t = ProfileArg::Full)]
+    pub profile: ProfileArg,
     /// Print one JSON object as the last line of stdout.
     #[arg(long)]
     pub json: bool,

@@ -5,9 +5,7 @@
 use std::time::Instant;
 
 use anyhow::Result;
-use crypt3d_core::{
-    FixedPoint, KeyStore, MasterSecretBundle, ParamsBundle, PrimeKind, UserKeyBundle,
-};
+use crypt3d_core::{FixedPoint, KeyStore, ParamsBundle, PrimeKind, Profile, UserKeyBundle};
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Camera, Projection, Shading, TransferFunction, View, classify,
@@ -62,6 +60,7 @@ fn fmt_total(us: f64) -> String {
 /// What the benchmark measured.
 struct Measured {
     layout: Layout,
+    profile: Profile,
     per_pixel: bool,
     side: usize,
     image: u32,
@@ -86,10 +85,11 @@ struct Deployment<const H: usize, const L: usize, const W: usize> {
 }
 
 fn deploy<const H: usize, const L: usize, const W: usize>(
+    profile: Profile,
     rng: &mut crypt3d_protocol::Rng,
 ) -> Result<Deployment<H, L, W>> {
-    let params = ParamsBundle::<H, L>::generate(rng, PrimeKind::Plain);
-    let master = MasterSecretBundle::generate(&params, rng);
+    let (params, master) =
+        ParamsBundle::<H, L>::generate_with_masters(rng, PrimeKind::Plain, profile)?;
     let (alice, sa): (UserKeyBundle<W>, _) = master.split(&params, rng)?;
     let mut store = KeyStore::new();
     store.insert("alice", sa)?;
@@ -244,7 +244,8 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     };
     let mut rng = os_rng()?;
     let sp = progress.spinner("preparing keys and volume");
-    let d = deploy::<H, L, W>(&mut rng)?;
+    let profile: Profile = a.profile.into();
+    let d = deploy::<H, L, W>(profile, &mut rng)?;
     let v = classify(
         &shepp_logan(side),
         &TransferFunction::phantom(),
@@ -271,6 +272,7 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     let per_sample = |s: f64| s * 1e6 / r.samples.max(1) as f64;
     let m = Measured {
         layout,
+        profile,
         per_pixel,
         side,
         image,
@@ -298,8 +300,9 @@ fn report(m: &Measured, modulus_bits: usize, json: bool) {
     let pixels = f64::from(m.image * m.image);
     let samples = m.samples.max(1) as f64;
     println!(
-        "3dcrypt bench: {modulus_bits}-bit n, {} layout, colour pre-decrypted per {}, {threads} threads; \
-         {}³ phantom, {}² image, {} samples",
+        "3dcrypt bench: {modulus_bits}-bit n, {} profile, {} layout, colour pre-decrypted per {}, \
+         {threads} threads; {}³ phantom, {}² image, {} samples",
+        m.profile,
         m.layout.name(),
         if m.per_pixel { "pixel" } else { "sample" },
         m.side,
@@ -342,9 +345,19 @@ fn report(m: &Measured, modulus_bits: usize, json: bool) {
             m.pixel_bytes / pixels / 2.0
         );
     }
+    let bits = modulus_bits as u32;
+    let (xb, sb, rb) = (
+        m.profile.secret_bits(bits),
+        m.profile.share_bits(bits),
+        m.profile.randomness_bits(bits),
+    );
+    println!("exponents: x < 2^{xb}, user and server shares < 2^{sb}, r < 2^{rb}");
     if json {
         let j = json!({
             "modulus_bits": modulus_bits,
+            "profile": m.profile.name(),
+            "ingest": "two-stage",
+            "exponent_bits": { "x": xb, "user_share": sb, "server_share": sb, "r": rb },
             "layout": m.layout.name(),
             "encrypt_us_per_voxel": m.ours[0],
             "reencrypt_us_per_voxel": m.ours[1],

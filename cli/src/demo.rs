@@ -104,6 +104,7 @@ impl<'a> Demo<'a> {
             Ok(Kma::init::<H, L>(
                 &kma_dir,
                 crypt3d_core::PrimeKind::Safe,
+                a.profile.into(),
                 &mut rng,
             )?)
         })?;

@@ -72,6 +72,7 @@ fn pack_sized<const H: usize, const L: usize, const W: usize>(
 fn kma_init_sized<const H: usize, const L: usize, const W: usize>(
     dir: &Path,
     plain: bool,
+    profile: crypt3d_core::Profile,
 ) -> Result<()> {
     let mut rng = os_rng()?;
     let kind = if plain {
@@ -79,7 +80,7 @@ fn kma_init_sized<const H: usize, const L: usize, const W: usize>(
     } else {
         PrimeKind::Safe
     };
-    Kma::init::<H, L>(dir, kind, &mut rng)?;
+    Kma::init::<H, L>(dir, kind, profile, &mut rng)?;
     Ok(())
 }
 
@@ -224,9 +225,14 @@ fn kma(cmd: KmaCmd, progress: &Progress) -> Result<()> {
             dir,
             modulus_bits,
             plain_primes,
+            profile,
         } => {
             let sp = progress.spinner("generating primes");
-            with_size!(modulus_bits, kma_init_sized, (&dir, plain_primes))?;
+            with_size!(
+                modulus_bits,
+                kma_init_sized,
+                (&dir, plain_primes, profile.into())
+            )?;
             sp.finish_and_clear();
             println!(
                 "KMA initialised in {} ({modulus_bits}-bit n)",

@@ -86,12 +86,17 @@ fn main() {
     let p = &f.params;
     let mut rng = ChaCha8Rng::seed_from_u64(42);
     let ct = p.encrypt(&Uint::from_u64(7), &f.user_a, &mut rng).unwrap();
-    let n2: Uint<34> = p.n_squared().resize();
-    let share_bound = NonZero::new(n2.shl_vartime(127)).unwrap();
+    let full = crypt3d_core::Profile::Full;
+    let share_bound = NonZero::new(
+        Uint::<34>::ONE
+            .shl_vartime(full.share_bits(1024))
+            .wrapping_sub(&Uint::ONE),
+    )
+    .unwrap();
     // Fixed secrets: small and structured (a low-weight value), to maximise
     // any data dependence; random secrets: full range.
-    let fixed_user = UserKey::from_uint(p, Uint::<34>::from_u64(1)).unwrap();
-    let fixed_server_neg = ServerKey::from_parts(p, Uint::<34>::from_u64(1), true).unwrap();
+    let fixed_user = UserKey::from_uint(p, Uint::<34>::from_u64(1), full).unwrap();
+    let fixed_server_neg = ServerKey::from_parts(p, Uint::<34>::from_u64(1), true, full).unwrap();
     println!("{samples} measurements per operation, 1024-bit n, fixed vs random secret");
 
     measure(
@@ -102,7 +107,7 @@ fn main() {
             let k = if fixed {
                 fixed_user.clone()
             } else {
-                UserKey::from_uint(p, Uint::random_mod_vartime(rng, &share_bound)).unwrap()
+                UserKey::from_uint(p, Uint::random_mod_vartime(rng, &share_bound), full).unwrap()
             };
             black_box(p.decryption_factor(&ct.e1, &k).unwrap());
         },
@@ -116,7 +121,8 @@ fn main() {
                 fixed_server_neg.clone()
             } else {
                 let neg = rng.next_u32() & 1 == 1;
-                ServerKey::from_parts(p, Uint::random_mod_vartime(rng, &share_bound), neg).unwrap()
+                ServerKey::from_parts(p, Uint::random_mod_vartime(rng, &share_bound), neg, full)
+                    .unwrap()
             };
             black_box(p.reencryption_factor(&ct.e1, &k).unwrap());
         },
@@ -156,7 +162,7 @@ fn main() {
             );
         },
     );
-    let half = NonZero::new(p.n_squared().shr_vartime(1)).unwrap();
+    let below_n = NonZero::new(Uint::<32>::from(p.n()).wrapping_sub(&Uint::ONE)).unwrap();
     measure(
         "master-secret decryption e1^-x",
         samples,
@@ -165,9 +171,9 @@ fn main() {
             let x = if fixed {
                 Uint::<32>::ONE
             } else {
-                Uint::random_mod_vartime(rng, &half).wrapping_add(&Uint::ONE)
+                Uint::random_mod_vartime(rng, &below_n).wrapping_add(&Uint::ONE)
             };
-            let m = MasterSecret::from_uint(p, x).unwrap();
+            let m = MasterSecret::from_uint(p, x, full).unwrap();
             let _ = black_box(p.decrypt_master(&ct, &m));
         },
     );

@@ -4,7 +4,7 @@ use rand_core::CryptoRng;
 
 #[cfg(feature = "alloc")]
 use crate::PrimeKind;
-use crate::{EncryptionKey, MasterSecret, Params, Result, ServerKey, UserKey};
+use crate::{EncryptionKey, MasterSecret, Params, Profile, Result, ServerKey, UserKey};
 
 /// Which of the two scheme instances.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -78,16 +78,36 @@ impl<const H: usize, const L: usize> ParamsBundle<H, L> {
     }
 }
 
-impl<const L: usize> MasterSecretBundle<L> {
-    /// Draws both master secrets.
-    pub fn generate<const H: usize, R: CryptoRng + ?Sized>(
-        params: &ParamsBundle<H, L>,
+impl<const H: usize, const L: usize> ParamsBundle<H, L> {
+    /// `Init` for both instances and their master secrets of `profile`
+    /// (what the KMA does once), the secret group orders wiped.
+    #[cfg(feature = "alloc")]
+    pub fn generate_with_masters<R: CryptoRng + ?Sized>(
         rng: &mut R,
-    ) -> Self {
-        Self {
-            colour: MasterSecret::generate(&params.colour, rng),
-            opacity: MasterSecret::generate(&params.opacity, rng),
+        kind: PrimeKind,
+        profile: Profile,
+    ) -> Result<(Self, MasterSecretBundle<L>)> {
+        let (colour, oc) = Params::generate_with_order(rng, kind);
+        let (opacity, oo) = Params::generate_with_order(rng, kind);
+        let masters = MasterSecretBundle {
+            colour: MasterSecret::generate(&colour, &oc, profile, rng)?,
+            opacity: MasterSecret::generate(&opacity, &oo, profile, rng)?,
+        };
+        Ok((Self { colour, opacity }, masters))
+    }
+}
+
+impl<const L: usize> MasterSecretBundle<L> {
+    /// The profile of both secrets (`Err` if they differ).
+    pub fn profile(&self) -> Result<Profile> {
+        let (c, o) = (self.colour.profile(), self.opacity.profile());
+        if c != o {
+            return Err(crate::Error::ProfileMismatch {
+                expected: c,
+                found: o,
+            });
         }
+        Ok(c)
     }
 
     /// `KeyGen` for both instances: a new user's user-side and server-side keys.

@@ -21,8 +21,9 @@ impl<const H: usize, const L: usize> Params<H, L> {
         key: &UserKey<W>,
     ) -> Result<Factor<L>> {
         self.check_fingerprint(&key.fingerprint())?;
+        let bits = key.exponent_bits::<H, L>()?;
         let f = self
-            .pow_signed(e1, key.exponent(), Choice::TRUE)
+            .pow_signed(e1, key.exponent(), Choice::TRUE, bits)
             .map_err(|_| Error::Decryption)?;
         Ok(Factor::new(f))
     }
@@ -44,8 +45,9 @@ impl<const H: usize, const L: usize> Params<H, L> {
     /// the master secret: what only the KMA can do.
     pub fn decrypt_master(&self, ct: &Ciphertext<L>, master: &MasterSecret<L>) -> Result<Uint<H>> {
         self.check_fingerprint(&master.fingerprint())?;
+        let bits = master.exponent_bits::<H>()?;
         let f = self
-            .pow_signed(&ct.e1, master.exponent(), Choice::TRUE)
+            .pow_signed(&ct.e1, master.exponent(), Choice::TRUE, bits)
             .map_err(|_| Error::Decryption)?;
         self.decrypt_with_factor(&ct.e2, &Factor::new(f))
     }

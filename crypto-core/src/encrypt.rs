@@ -7,25 +7,39 @@ use crypto_bigint::{NonZero, RandomMod, Uint, modular::FixedMontyForm};
 use rand_core::CryptoRng;
 use zeroize::Zeroize;
 
-use crate::{Ciphertext, Element, EncryptionKey, Error, Params, Result, UserKey};
+use crate::{Ciphertext, Element, EncryptionKey, Error, Params, Profile, Result, UserKey};
 
 impl<const H: usize, const L: usize> Params<H, L> {
-    /// Draws `r` uniformly from `[1, n/4]`.
-    pub(crate) fn random_r<R: CryptoRng + ?Sized>(&self, rng: &mut R) -> Uint<H> {
-        let quarter = self.n().shr_vartime(2);
-        // n has its top bit set, so n/4 is non-zero.
-        let bound =
-            Option::<NonZero<Uint<H>>>::from(quarter.to_nz()).unwrap_or(NonZero::<Uint<H>>::ONE);
+    /// The largest `r` of `profile`: `n/4` ([`Profile::Full`]) or
+    /// `2^{randomness_bits} − 1`.
+    fn r_bound(&self, profile: Profile) -> Uint<H> {
+        match profile {
+            Profile::Full => self.n().shr_vartime(2),
+            _ => Uint::<H>::MAX
+                .shr_vartime(Uint::<H>::BITS - profile.randomness_bits(Self::MODULUS_BITS)),
+        }
+    }
+
+    /// Draws `r` uniformly from `[1, n/4]` ([`Profile::Full`]) or from
+    /// `[1, 2^{randomness_bits})`.
+    pub(crate) fn random_r<R: CryptoRng + ?Sized>(&self, rng: &mut R, profile: Profile) -> Uint<H> {
+        // n has its top bit set and every profile has bits, so the bound is
+        // non-zero.
+        let bound = Option::<NonZero<Uint<H>>>::from(self.r_bound(profile).to_nz())
+            .unwrap_or(NonZero::<Uint<H>>::ONE);
         // Rejection sampling: the number of rejections leaks, never the value.
         Uint::<H>::random_mod_vartime(rng, &bound).wrapping_add(&Uint::ONE)
     }
 
-    pub(crate) fn check_r(&self, r: &Uint<H>) -> Result<()> {
-        let quarter = self.n().shr_vartime(2);
-        if bool::from(r.is_nonzero() & !crypto_bigint::ctutils::CtGt::ct_gt(r, &quarter)) {
+    /// Checks that `r` is one `random_r` could draw for `profile`.
+    pub(crate) fn check_r(&self, r: &Uint<H>, profile: Profile) -> Result<()> {
+        let bound = self.r_bound(profile);
+        if bool::from(r.is_nonzero() & !crypto_bigint::ctutils::CtGt::ct_gt(r, &bound)) {
             Ok(())
         } else {
-            Err(Error::InvalidParams("randomness r is not in [1, n/4]"))
+            Err(Error::InvalidParams(
+                "randomness r is not in its profile's range ([1, n/4] or [1, 2^bits))",
+            ))
         }
     }
 
@@ -37,7 +51,7 @@ impl<const H: usize, const L: usize> Params<H, L> {
         key: &UserKey<W>,
         rng: &mut R,
     ) -> Result<Ciphertext<L>> {
-        let mut r = self.random_r(rng);
+        let mut r = self.random_r(rng, key.profile());
         let out = self.encrypt_with_randomness(d, key, &r);
         r.zeroize();
         out
@@ -55,13 +69,21 @@ impl<const H: usize, const L: usize> Params<H, L> {
     ) -> Result<Ciphertext<L>> {
         self.check_fingerprint(&key.fingerprint())?;
         self.check_plaintext(d)?;
-        self.check_r(r)?;
-        let e1 = self.g_monty().pow(r);
-        let mut mask = e1.pow(key.exponent());
-        let pd = FixedMontyForm::from_montgomery(self.one_plus_dn(d), self.monty_sq());
-        let e2 = *(pd * mask).as_montgomery();
+        let profile = key.profile();
+        self.check_r(r, profile)?;
+        let bits = key.exponent_bits::<H, L>()?;
+        let mt = self.raw_monty();
+        let e1 = mt.pow_ct_bits(
+            self.g_monty().as_montgomery(),
+            r,
+            profile.randomness_bits(Self::MODULUS_BITS),
+        );
+        let mut mask = mt.pow_ct_bits(&e1, key.exponent(), bits);
+        // (1 + D·n)'s canonical value times the mask's representative is
+        // the canonical value of the product.
+        let e2 = mt.mul(&self.one_plus_dn(d), &mask);
         mask.zeroize();
-        Ok(Ciphertext::new(Element(e1.retrieve()), Element(e2)))
+        Ok(Ciphertext::new(Element(mt.leave(&e1)), Element(e2)))
     }
 }
 
@@ -107,7 +129,7 @@ impl<'a, const H: usize, const L: usize> SharedEncryptor<'a, H, L> {
         key: &UserKey<W>,
         rng: &mut R,
     ) -> Result<Self> {
-        let mut r = params.random_r(rng);
+        let mut r = params.random_r(rng, key.profile());
         let out = Self::with_randomness(params, key, &r);
         r.zeroize();
         out
@@ -142,7 +164,7 @@ impl<'a, const H: usize, const L: usize> SharedEncryptor<'a, H, L> {
         key: &EncryptionKey<L>,
         rng: &mut R,
     ) -> Result<Self> {
-        let mut r = params.random_r(rng);
+        let mut r = params.random_r(rng, key.profile());
         let out = Self::from_encryption_key_with_randomness(params, key, &r);
         r.zeroize();
         out
@@ -156,11 +178,12 @@ impl<'a, const H: usize, const L: usize> SharedEncryptor<'a, H, L> {
         r: &Uint<H>,
     ) -> Result<Self> {
         key.validate(params)?;
-        params.check_r(r)?;
+        params.check_r(r, key.profile())?;
+        let bits = key.profile().randomness_bits(Params::<H, L>::MODULUS_BITS);
         let mt = params.raw_monty();
-        let e1 = mt.pow_ct(params.g_monty().as_montgomery(), r);
+        let e1 = mt.pow_ct_bits(params.g_monty().as_montgomery(), r, bits);
         let h = params.to_monty(key.element());
-        let mut hr = mt.pow_ct(h.as_montgomery(), r);
+        let mut hr = mt.pow_ct_bits(h.as_montgomery(), r, bits);
         let mask = mt.leave(&hr);
         hr.zeroize();
         let mut m0: Uint<H> = mask.rem(params.n_odd().as_nz_ref());

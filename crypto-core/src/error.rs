@@ -55,6 +55,14 @@ pub enum Error {
     /// The exponents of a prepared product do not sum to the total its
     /// [`crate::ProductFactor`] was prepared for.
     ExponentSum,
+    /// Keys or ciphertexts of different exponent-length profiles were
+    /// combined.
+    ProfileMismatch {
+        /// The profile expected.
+        expected: crate::Profile,
+        /// The profile found.
+        found: crate::Profile,
+    },
 }
 
 impl fmt::Display for Error {
@@ -88,6 +96,11 @@ impl fmt::Display for Error {
             Error::ExponentSum => {
                 f.write_str("the exponents do not sum to the prepared product's total")
             }
+            Error::ProfileMismatch { expected, found } => write!(
+                f,
+                "exponent profile mismatch: {found} where {expected} is expected (keys and \
+                 volumes of different profiles do not mix)"
+            ),
         }
     }
 }

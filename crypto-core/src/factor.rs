@@ -228,11 +228,12 @@ impl<const H: usize, const L: usize> Params<H, L> {
         base: &Element<L>,
         magnitude: &Uint<W>,
         negative: Choice,
+        bits: u32,
     ) -> Result<FixedMontyForm<L>> {
         self.check_e1(base)?;
         let mt = self.raw_monty();
         let p = FixedMontyForm::from_montgomery(
-            mt.pow_ct(&mt.enter(&base.0), magnitude),
+            mt.pow_ct_bits(&mt.enter(&base.0), magnitude, bits),
             self.monty_sq(),
         );
         let mut p = p;

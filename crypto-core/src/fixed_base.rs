@@ -10,7 +10,7 @@ use rand_core::CryptoRng;
 use zeroize::Zeroize;
 
 use crate::{
-    Ciphertext, Element, EncryptionKey, MasterPublicKey, Params, Result, UserKey,
+    Ciphertext, Element, EncryptionKey, MasterPublicKey, Params, Profile, Result, UserKey,
     monty::{RawMonty, ct_lookup},
 };
 
@@ -85,9 +85,10 @@ struct BasePair<const L: usize> {
 }
 
 impl<const L: usize> BasePair<L> {
-    fn new<const H: usize>(params: &Params<H, L>, h: &FixedMontyForm<L>) -> Self {
+    /// Tables for exponents of `profile`'s randomness bits.
+    fn new<const H: usize>(params: &Params<H, L>, h: &FixedMontyForm<L>, profile: Profile) -> Self {
         let mt = params.raw_monty();
-        let bits = Uint::<H>::BITS;
+        let bits = profile.randomness_bits(Params::<H, L>::MODULUS_BITS);
         Self {
             g: FixedBaseTable::new(&mt, params.g_monty(), bits),
             h: FixedBaseTable::new(&mt, h, bits),
@@ -112,6 +113,7 @@ impl<const L: usize> BasePair<L> {
 pub struct FreshEncryptor<'a, const H: usize, const L: usize> {
     params: &'a Params<H, L>,
     fingerprint: crate::Fingerprint,
+    profile: Profile,
     tables: BasePair<L>,
 }
 
@@ -125,11 +127,17 @@ impl<'a, const H: usize, const L: usize> FreshEncryptor<'a, H, L> {
     /// Builds the tables of `g` and `h = g^{x_{i1}}` for `key`.
     pub fn new<const W: usize>(params: &'a Params<H, L>, key: &UserKey<W>) -> Result<Self> {
         params.check_fingerprint(&key.fingerprint())?;
-        let mut h = params.g_monty().pow(key.exponent());
+        let bits = key.exponent_bits::<H, L>()?;
+        let mt = params.raw_monty();
+        let mut h = FixedMontyForm::from_montgomery(
+            mt.pow_ct_bits(params.g_monty().as_montgomery(), key.exponent(), bits),
+            params.monty_sq(),
+        );
         let out = Self {
             params,
             fingerprint: key.fingerprint(),
-            tables: BasePair::new(params, &h),
+            profile: key.profile(),
+            tables: BasePair::new(params, &h, key.profile()),
         };
         h.zeroize();
         Ok(out)
@@ -145,28 +153,29 @@ impl<'a, const H: usize, const L: usize> FreshEncryptor<'a, H, L> {
         Ok(Self {
             params,
             fingerprint: key.fingerprint(),
-            tables: BasePair::new(params, &params.to_monty(key.element())),
+            profile: key.profile(),
+            tables: BasePair::new(params, &params.to_monty(key.element()), key.profile()),
         })
     }
 
-    /// Encrypts `d < n` with fresh `r ← [1, n/4]`.
+    /// Encrypts `d < n` with fresh `r` of the key's profile.
     pub fn encrypt<R: CryptoRng + ?Sized>(
         &self,
         d: &Uint<H>,
         rng: &mut R,
     ) -> Result<Ciphertext<L>> {
-        let mut r = self.params.random_r(rng);
+        let mut r = self.params.random_r(rng, self.profile);
         let out = self.encrypt_with_randomness(d, &r);
         r.zeroize();
         out
     }
 
-    /// Encrypts with a caller-chosen `r ∈ [1, n/4]`: the same ciphertext as
-    /// [`Params::encrypt_with_randomness`] (known-answer tests).
+    /// Encrypts with a caller-chosen `r` of the key's profile: the same
+    /// ciphertext as [`Params::encrypt_with_randomness`] (known-answer tests).
     pub fn encrypt_with_randomness(&self, d: &Uint<H>, r: &Uint<H>) -> Result<Ciphertext<L>> {
         let p = self.params;
         p.check_plaintext(d)?;
-        p.check_r(r)?;
+        p.check_r(r, self.profile)?;
         let mt = p.raw_monty();
         let [e1, mut mask] = self.tables.pow(&mt, r);
         // (1 + D·n)'s canonical value times the mask's representative is
@@ -179,6 +188,11 @@ impl<'a, const H: usize, const L: usize> FreshEncryptor<'a, H, L> {
     /// The fingerprint of the params the tables belong to.
     pub fn fingerprint(&self) -> crate::Fingerprint {
         self.fingerprint
+    }
+
+    /// The key's profile: the length of the randomness drawn.
+    pub fn profile(&self) -> Profile {
+        self.profile
     }
 }
 
@@ -195,6 +209,7 @@ impl<'a, const H: usize, const L: usize> FreshEncryptor<'a, H, L> {
 /// product of its samples).
 pub struct Rerandomizer<'a, const H: usize, const L: usize> {
     params: &'a Params<H, L>,
+    profile: Profile,
     tables: BasePair<L>,
 }
 
@@ -213,7 +228,8 @@ impl<'a, const H: usize, const L: usize> Rerandomizer<'a, H, L> {
         key.validate(params)?;
         Ok(Self {
             params,
-            tables: BasePair::new(params, &params.to_monty(key.element())),
+            profile: key.profile(),
+            tables: BasePair::new(params, &params.to_monty(key.element()), key.profile()),
         })
     }
 
@@ -224,7 +240,7 @@ impl<'a, const H: usize, const L: usize> Rerandomizer<'a, H, L> {
         c: &Ciphertext<L>,
         rng: &mut R,
     ) -> Result<Ciphertext<L>> {
-        let mut s = self.params.random_r(rng);
+        let mut s = self.params.random_r(rng, self.profile);
         let out = self.rerandomize_with(c, &s);
         s.zeroize();
         out
@@ -234,7 +250,7 @@ impl<'a, const H: usize, const L: usize> Rerandomizer<'a, H, L> {
     /// (known-answer tests).
     pub fn rerandomize_with(&self, c: &Ciphertext<L>, s: &Uint<H>) -> Result<Ciphertext<L>> {
         let p = self.params;
-        p.check_r(s)?;
+        p.check_r(s, self.profile)?;
         let mt = p.raw_monty();
         let [mut gs, mut hs] = self.tables.pow(&mt, s);
         // A canonical value times a representative is a canonical value.

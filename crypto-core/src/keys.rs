@@ -8,36 +8,42 @@ use core::fmt;
 
 use crypto_bigint::{
     Choice, Limb, NonZero, RandomMod, Uint,
-    ctutils::{CtEq, CtGt},
+    ctutils::{CtEq, CtLt},
 };
 use rand_core::CryptoRng;
 use zeroize::{Zeroize, ZeroizeOnDrop};
 
-use crate::{Error, Fingerprint, Params, Result};
+use crate::{Error, Fingerprint, GroupOrder, Params, Profile, Result};
 
-/// The master secret `x` of one instance, uniform in `[1, n²/2]`.
-/// Held by the KMA only.
+/// The master secret `x` of one instance, below `2^{secret_bits}` of its
+/// [`Profile`] (for [`Profile::Full`], uniform in `[1, φ(n)/2]`). Held by the
+/// KMA only.
 #[derive(Clone, Zeroize, ZeroizeOnDrop)]
 pub struct MasterSecret<const L: usize> {
     x: Uint<L>,
     #[zeroize(skip)]
     fingerprint: Fingerprint,
+    #[zeroize(skip)]
+    profile: Profile,
 }
 
-/// A user-side key `K_U = x_{i1}`, uniform in `[1, 2^{127}·n²]`.
-///
-/// `W` is the limb count of the widened exponent (`W = L + 2`): drawing
-/// `x_{i1}` from a range `2^{128}` times larger than `x`'s makes the
+/// A user-side key `K_U = x_{i1}`, uniform in `[1, 2^{share_bits})` of its
+/// [`Profile`]: 128 bits longer than the master secret, which makes the
 /// server's share statistically independent of `x` (distance ≤ 2^{-128}).
+///
+/// `W` is the limb count of the exponent type (`W = L + 2`, room for the
+/// longest profile).
 #[derive(Clone, Zeroize, ZeroizeOnDrop)]
 pub struct UserKey<const W: usize> {
     x1: Uint<W>,
     #[zeroize(skip)]
     fingerprint: Fingerprint,
+    #[zeroize(skip)]
+    profile: Profile,
 }
 
 /// A server-side key `K_S = x_{i2} = x − x_{i1}`: a signed integer, almost
-/// always negative, stored as magnitude and sign.
+/// always negative, stored as magnitude (below `2^{share_bits}`) and sign.
 #[derive(Clone, Zeroize, ZeroizeOnDrop)]
 pub struct ServerKey<const W: usize> {
     magnitude: Uint<W>,
@@ -45,6 +51,8 @@ pub struct ServerKey<const W: usize> {
     negative: u8,
     #[zeroize(skip)]
     fingerprint: Fingerprint,
+    #[zeroize(skip)]
+    profile: Profile,
 }
 
 macro_rules! redacted_debug {
@@ -53,6 +61,7 @@ macro_rules! redacted_debug {
             fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
                 f.debug_struct(stringify!($t))
                     .field("params", &self.fingerprint)
+                    .field("profile", &self.profile)
                     .field("secret", &"<redacted>")
                     .finish()
             }
@@ -63,34 +72,76 @@ redacted_debug!(MasterSecret, L);
 redacted_debug!(UserKey, W);
 redacted_debug!(ServerKey, W);
 
+/// `2^{bits} − 1` as a non-zero bound, `None` if `bits` is 0 or does not fit.
+fn below_pow2<const W: usize>(bits: u32) -> Option<NonZero<Uint<W>>> {
+    if bits == 0 || bits > Uint::<W>::BITS {
+        return None;
+    }
+    let b = Uint::<W>::MAX.shr_vartime(Uint::<W>::BITS - bits);
+    Option::from(b.to_nz())
+}
+
+/// A uniform value in `[1, 2^{bits})` (rejection sampling: the number of
+/// rejections leaks, never the value).
+fn random_below_pow2<const W: usize, R: CryptoRng + ?Sized>(
+    bits: u32,
+    rng: &mut R,
+) -> Result<Uint<W>> {
+    let bound = below_pow2::<W>(bits).ok_or(Error::InvalidKey)?;
+    Ok(Uint::<W>::random_mod_vartime(rng, &bound).wrapping_add(&Uint::ONE))
+}
+
+/// Checks `0 < v < 2^{bits}` (in constant time: only the verdict shows).
+pub(crate) fn check_exponent<const W: usize>(v: &Uint<W>, bits: u32, nonzero: bool) -> Result<()> {
+    let ok = !bits.ct_lt(&v.bit_width()) & (v.is_nonzero() | Choice::from(u8::from(!nonzero)));
+    if bool::from(ok) {
+        Ok(())
+    } else {
+        Err(Error::InvalidKey)
+    }
+}
+
 impl<const L: usize> MasterSecret<L> {
-    /// Draws `x` uniformly from `[1, n²/2]`.
+    /// Draws `x` for `profile`: uniform in `[1, φ(n)/2]` for
+    /// [`Profile::Full`] (so `g^x` is exactly uniform in the group of `g`),
+    /// in `[1, 2^{secret_bits})` otherwise.
     pub fn generate<const H: usize, R: CryptoRng + ?Sized>(
         params: &Params<H, L>,
+        order: &GroupOrder<H>,
+        profile: Profile,
         rng: &mut R,
-    ) -> Self {
-        let half = params.n_squared().shr_vartime(1);
-        // n² ≥ 2^{2·64H − 2}, so half is far from zero.
-        let bound =
-            Option::<NonZero<Uint<L>>>::from(half.to_nz()).unwrap_or(NonZero::<Uint<L>>::ONE);
-        let x = Uint::<L>::random_mod_vartime(rng, &bound).wrapping_add(&Uint::ONE);
-        Self {
-            x,
-            fingerprint: params.fingerprint(),
-        }
-    }
-
-    /// A master secret with a given value (known-answer tests, key import).
-    /// `x` must lie in `[1, n²/2]`.
-    pub fn from_uint<const H: usize>(params: &Params<H, L>, x: Uint<L>) -> Result<Self> {
-        let half = params.n_squared().shr_vartime(1);
-        let ok = x.is_nonzero() & !x.ct_gt(&half);
-        if !bool::from(ok) {
-            return Err(Error::InvalidKey);
-        }
+    ) -> Result<Self> {
+        params.check_fingerprint(&order.fingerprint())?;
+        let x: Uint<L> = match profile {
+            Profile::Full => {
+                let m = Option::<NonZero<Uint<H>>>::from(order.multiple().to_nz())
+                    .ok_or(Error::InvalidKey)?;
+                let mut x = Uint::<H>::random_mod_vartime(rng, &m).wrapping_add(&Uint::ONE);
+                let wide = x.resize();
+                x.zeroize();
+                wide
+            }
+            _ => random_below_pow2(profile.secret_bits(Params::<H, L>::MODULUS_BITS), rng)?,
+        };
         Ok(Self {
             x,
             fingerprint: params.fingerprint(),
+            profile,
+        })
+    }
+
+    /// A master secret with a given value (known-answer tests, key import):
+    /// `x` must lie in `[1, 2^{secret_bits})` of `profile`.
+    pub fn from_uint<const H: usize>(
+        params: &Params<H, L>,
+        x: Uint<L>,
+        profile: Profile,
+    ) -> Result<Self> {
+        check_exponent(&x, profile.secret_bits(Params::<H, L>::MODULUS_BITS), true)?;
+        Ok(Self {
+            x,
+            fingerprint: params.fingerprint(),
+            profile,
         })
     }
 
@@ -99,8 +150,14 @@ impl<const L: usize> MasterSecret<L> {
         self.fingerprint
     }
 
+    /// The exponent-length profile.
+    pub fn profile(&self) -> Profile {
+        self.profile
+    }
+
     /// `KeyGen(x, i)`: splits `x` into a fresh user-side key `x_{i1}`
-    /// (uniform in `[1, 2^{127}·n²]`) and server-side key `x_{i2} = x − x_{i1}`.
+    /// (uniform in `[1, 2^{share_bits})`) and server-side key
+    /// `x_{i2} = x − x_{i1}`.
     pub fn split<const H: usize, const W: usize, R: CryptoRng + ?Sized>(
         &self,
         params: &Params<H, L>,
@@ -108,18 +165,17 @@ impl<const L: usize> MasterSecret<L> {
     ) -> Result<(UserKey<W>, ServerKey<W>)> {
         const { assert!(W >= L + 2, "the user share needs two limbs more than n²") };
         params.check_fingerprint(&self.fingerprint)?;
-        let n_sq: Uint<W> = params.n_squared().resize();
-        let bound = n_sq.shl_vartime(127);
-        let bound = Option::<NonZero<Uint<W>>>::from(bound.to_nz()).ok_or(Error::InvalidKey)?;
-        let mut x1 = Uint::<W>::random_mod_vartime(rng, &bound).wrapping_add(&Uint::ONE);
+        let bits = self.profile.share_bits(Params::<H, L>::MODULUS_BITS);
+        let mut x1 = random_below_pow2::<W, R>(bits, rng)?;
         let out = self.split_with(params, &x1);
         x1.zeroize();
         out
     }
 
     /// The deterministic half of [`MasterSecret::split`]: the split for a
-    /// given user share `x1` (known-answer tests). `x1` must be non-zero;
-    /// draw it as `split` does or the server's share leaks `x`.
+    /// given user share `x1` (known-answer tests). `x1` must lie in
+    /// `[1, 2^{share_bits})`; draw it as `split` does or the server's share
+    /// leaks `x`.
     pub fn split_with<const H: usize, const W: usize>(
         &self,
         params: &Params<H, L>,
@@ -127,9 +183,11 @@ impl<const L: usize> MasterSecret<L> {
     ) -> Result<(UserKey<W>, ServerKey<W>)> {
         const { assert!(W >= L + 2, "the user share needs two limbs more than n²") };
         params.check_fingerprint(&self.fingerprint)?;
-        if !bool::from(x1.is_nonzero()) {
-            return Err(Error::InvalidKey);
-        }
+        check_exponent(
+            x1,
+            self.profile.share_bits(Params::<H, L>::MODULUS_BITS),
+            true,
+        )?;
         let mut x: Uint<W> = self.x.resize();
         let (mut diff, borrow) = x.borrowing_sub(x1, Limb::ZERO);
         x.zeroize();
@@ -140,11 +198,13 @@ impl<const L: usize> MasterSecret<L> {
             UserKey {
                 x1: *x1,
                 fingerprint: self.fingerprint,
+                profile: self.profile,
             },
             ServerKey {
                 magnitude,
                 negative: negative.to_u8(),
                 fingerprint: self.fingerprint,
+                profile: self.profile,
             },
         ))
     }
@@ -163,16 +223,29 @@ macro_rules! public_key {
         pub struct $name<const L: usize> {
             pub(crate) h: crate::Element<L>,
             pub(crate) fingerprint: Fingerprint,
+            pub(crate) profile: Profile,
         }
 
         impl<const L: usize> $name<L> {
-            /// The key from its element `h` (key import; validate it with
+            /// The key from its element `h` and the profile of its exponent
+            /// (key import; validate it with
             #[doc = concat!("[`", stringify!($name), "::validate`]).")]
-            pub fn new<const H: usize>(params: &Params<H, L>, h: crate::Element<L>) -> Self {
+            pub fn new<const H: usize>(
+                params: &Params<H, L>,
+                h: crate::Element<L>,
+                profile: Profile,
+            ) -> Self {
                 Self {
                     h,
                     fingerprint: params.fingerprint(),
+                    profile,
                 }
+            }
+
+            /// The exponent-length profile of the key, and so of the
+            /// randomness encryptions under it draw.
+            pub fn profile(&self) -> Profile {
+                self.profile
             }
 
             #[doc = concat!("`", $what, "`.")]
@@ -236,11 +309,12 @@ impl<const W: usize> UserKey<W> {
         params: &Params<H, L>,
     ) -> Result<EncryptionKey<L>> {
         params.check_fingerprint(&self.fingerprint)?;
+        let bits = self.exponent_bits::<H, L>()?;
         let mt = params.raw_monty();
-        let mut h = mt.pow_ct(params.g_monty().as_montgomery(), &self.x1);
+        let mut h = mt.pow_ct_bits(params.g_monty().as_montgomery(), &self.x1, bits);
         let out = crate::Element(mt.leave(&h));
         h.zeroize();
-        Ok(EncryptionKey::new(params, out))
+        Ok(EncryptionKey::new(params, out, self.profile))
     }
 }
 
@@ -248,56 +322,95 @@ impl<const L: usize> MasterSecret<L> {
     /// The master public key `h = g^x`, constant-time in `x`.
     pub fn public_key<const H: usize>(&self, params: &Params<H, L>) -> Result<MasterPublicKey<L>> {
         params.check_fingerprint(&self.fingerprint)?;
+        let bits = self.exponent_bits::<H>()?;
         let mt = params.raw_monty();
-        let mut h = mt.pow_ct(params.g_monty().as_montgomery(), &self.x);
+        let mut h = mt.pow_ct_bits(params.g_monty().as_montgomery(), &self.x, bits);
         let out = crate::Element(mt.leave(&h));
         h.zeroize();
-        Ok(MasterPublicKey::new(params, out))
+        Ok(MasterPublicKey::new(params, out, self.profile))
+    }
+}
+
+impl<const L: usize> MasterSecret<L> {
+    /// The public bound on `x`'s bits at these params' size, after checking
+    /// that `x` is below it.
+    pub(crate) fn exponent_bits<const H: usize>(&self) -> Result<u32> {
+        let bits = self.profile.secret_bits(Params::<H, L>::MODULUS_BITS);
+        check_exponent(&self.x, bits, true)?;
+        Ok(bits)
     }
 }
 
 impl<const W: usize> UserKey<W> {
-    /// A user key with a given value (known-answer tests, key import).
+    /// A user key with a given value (known-answer tests, key import):
+    /// `x1` must lie in `[1, 2^{share_bits})` of `profile`.
     pub fn from_uint<const H: usize, const L: usize>(
         params: &Params<H, L>,
         x1: Uint<W>,
+        profile: Profile,
     ) -> Result<Self> {
-        if !bool::from(x1.is_nonzero()) {
-            return Err(Error::InvalidKey);
-        }
+        check_exponent(&x1, profile.share_bits(Params::<H, L>::MODULUS_BITS), true)?;
         Ok(Self {
             x1,
             fingerprint: params.fingerprint(),
+            profile,
         })
     }
 
     /// Fingerprint of the parameters this key belongs to.
     pub fn fingerprint(&self) -> Fingerprint {
         self.fingerprint
+    }
+
+    /// The exponent-length profile.
+    pub fn profile(&self) -> Profile {
+        self.profile
     }
 
     pub(crate) fn exponent(&self) -> &Uint<W> {
         &self.x1
     }
+
+    /// The public bound on the share's bits at `Params<H, L>`'s size,
+    /// after checking that the share is below it (a decoded key is
+    /// unchecked until used).
+    pub(crate) fn exponent_bits<const H: usize, const L: usize>(&self) -> Result<u32> {
+        let bits = self.profile.share_bits(Params::<H, L>::MODULUS_BITS);
+        check_exponent(&self.x1, bits, true)?;
+        Ok(bits)
+    }
 }
 
 impl<const W: usize> ServerKey<W> {
-    /// A server key `±magnitude` (known-answer tests, key import).
+    /// A server key `±magnitude` (known-answer tests, key import):
+    /// `magnitude` must be below `2^{share_bits}` of `profile`.
     pub fn from_parts<const H: usize, const L: usize>(
         params: &Params<H, L>,
         magnitude: Uint<W>,
         negative: bool,
+        profile: Profile,
     ) -> Result<Self> {
+        check_exponent(
+            &magnitude,
+            profile.share_bits(Params::<H, L>::MODULUS_BITS),
+            false,
+        )?;
         Ok(Self {
             magnitude,
             negative: u8::from(negative),
             fingerprint: params.fingerprint(),
+            profile,
         })
     }
 
     /// Fingerprint of the parameters this key belongs to.
     pub fn fingerprint(&self) -> Fingerprint {
         self.fingerprint
+    }
+
+    /// The exponent-length profile.
+    pub fn profile(&self) -> Profile {
+        self.profile
     }
 
     pub(crate) fn magnitude(&self) -> &Uint<W> {
@@ -307,12 +420,23 @@ impl<const W: usize> ServerKey<W> {
     pub(crate) fn is_negative(&self) -> Choice {
         Choice::from_u8_lsb(self.negative)
     }
+
+    /// The public bound on the magnitude's bits at `Params<H, L>`'s size,
+    /// after checking that the magnitude is below it.
+    pub(crate) fn exponent_bits<const H: usize, const L: usize>(&self) -> Result<u32> {
+        let bits = self.profile.share_bits(Params::<H, L>::MODULUS_BITS);
+        check_exponent(&self.magnitude, bits, false)?;
+        Ok(bits)
+    }
 }
 
 /// Constant-time equality, for tests and key-file round trips.
 impl<const W: usize> CtEq for UserKey<W> {
     fn ct_eq(&self, other: &Self) -> Choice {
-        self.x1.ct_eq(&other.x1) & Choice::from(u8::from(self.fingerprint == other.fingerprint))
+        self.x1.ct_eq(&other.x1)
+            & Choice::from(u8::from(
+                self.fingerprint == other.fingerprint && self.profile == other.profile,
+            ))
     }
 }
 
@@ -321,14 +445,16 @@ impl<const W: usize> CtEq for ServerKey<W> {
     fn ct_eq(&self, other: &Self) -> Choice {
         self.magnitude.ct_eq(&other.magnitude)
             & Choice::from_u8_eq(self.negative, other.negative)
-            & Choice::from(u8::from(self.fingerprint == other.fingerprint))
+            & Choice::from(u8::from(
+                self.fingerprint == other.fingerprint && self.profile == other.profile,
+            ))
     }
 }
 
 #[cfg(feature = "serde")]
 mod serde_impl {
     use super::{EncryptionKey, MasterPublicKey, MasterSecret, ServerKey, UserKey};
-    use crate::Fingerprint;
+    use crate::{Fingerprint, Profile};
     use crypto_bigint::Uint;
     use serde::{Deserialize, Deserializer, Serialize, Serializer, de::Error as _};
     use zeroize::{Zeroize, ZeroizeOnDrop};
@@ -337,6 +463,8 @@ mod serde_impl {
     struct Repr<const W: usize> {
         #[zeroize(skip)]
         params: Fingerprint,
+        #[zeroize(skip)]
+        profile: Profile,
         #[serde(with = "crate::encoding::serde_uint")]
         value: Uint<W>,
         negative: bool,
@@ -345,6 +473,7 @@ mod serde_impl {
     #[derive(Serialize, Deserialize)]
     struct PublicRepr<const L: usize> {
         params: Fingerprint,
+        profile: Profile,
         #[serde(with = "crate::encoding::serde_uint")]
         h: Uint<L>,
     }
@@ -357,6 +486,7 @@ mod serde_impl {
                 fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
                     PublicRepr {
                         params: self.fingerprint,
+                        profile: self.profile,
                         h: self.h.0,
                     }
                     .serialize(s)
@@ -368,6 +498,7 @@ mod serde_impl {
                     Ok($name {
                         h: crate::Element(r.h),
                         fingerprint: r.params,
+                        profile: r.profile,
                     })
                 }
             }
@@ -380,6 +511,7 @@ mod serde_impl {
         fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
             Repr {
                 params: self.fingerprint,
+                profile: self.profile,
                 value: self.x,
                 negative: false,
             }
@@ -395,6 +527,7 @@ mod serde_impl {
             Ok(MasterSecret {
                 x: r.value,
                 fingerprint: r.params,
+                profile: r.profile,
             })
         }
     }
@@ -402,6 +535,7 @@ mod serde_impl {
         fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
             Repr {
                 params: self.fingerprint,
+                profile: self.profile,
                 value: self.x1,
                 negative: false,
             }
@@ -417,6 +551,7 @@ mod serde_impl {
             Ok(UserKey {
                 x1: r.value,
                 fingerprint: r.params,
+                profile: r.profile,
             })
         }
     }
@@ -424,6 +559,7 @@ mod serde_impl {
         fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
             Repr {
                 params: self.fingerprint,
+                profile: self.profile,
                 value: self.magnitude,
                 negative: self.negative == 1,
             }
@@ -437,7 +573,49 @@ mod serde_impl {
                 magnitude: r.value,
                 negative: u8::from(r.negative),
                 fingerprint: r.params,
+                profile: r.profile,
             })
+        }
+    }
+}
+
+#[cfg(all(test, feature = "alloc"))]
+mod tests {
+    use super::*;
+    use crate::PrimeKind;
+    use rand_chacha::ChaCha8Rng;
+    use rand_core::SeedableRng;
+
+    /// Why [`Profile::Full`]'s `x` gives exactly the distribution of longer
+    /// exponents: `φ(n)/2` is a multiple of the order of `g` (`g^{φ(n)/2} =
+    /// 1`), so `x` uniform in `[1, φ(n)/2]` is uniform modulo that order,
+    /// and `h = g^x` (and so every ciphertext) is uniform in `⟨g⟩`, as with
+    /// `x` uniform in `[1, n²/2]`, up to that range's own distance
+    /// `ord(g)/(n²/2) < 2^{-1022}`. Checked for safe and plain primes, with
+    /// every drawn `x` in range and every share within its bound.
+    #[test]
+    fn full_profile_secrets_are_uniform_modulo_the_order_of_g() {
+        for (seed, kind) in [
+            (11, PrimeKind::Safe),
+            (12, PrimeKind::Plain),
+            (13, PrimeKind::Plain),
+        ] {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let (p, order) = crate::n1024::Params::generate_with_order(&mut rng, kind);
+            let m = *order.multiple();
+            let mt = p.raw_monty();
+            let g_m = mt.pow_ct_bits(p.g_monty().as_montgomery(), &m, 1024);
+            assert_eq!(mt.leave(&g_m), Uint::ONE, "g^(phi/2) = 1");
+            // phi/2 has |n| − 1 bits: below the profile's bound.
+            assert!(m.bit_width_vartime() <= Profile::Full.secret_bits(1024));
+            for _ in 0..8 {
+                let x = MasterSecret::generate(&p, &order, Profile::Full, &mut rng).unwrap();
+                let xh: Uint<16> = x.exponent().resize();
+                assert!(bool::from(xh.is_nonzero()) && xh <= m);
+                let (u, s): (UserKey<34>, ServerKey<34>) = x.split(&p, &mut rng).unwrap();
+                assert!(u.exponent_bits::<16, 32>().is_ok());
+                assert!(s.exponent_bits::<16, 32>().is_ok());
+            }
         }
     }
 }

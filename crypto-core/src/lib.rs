@@ -26,6 +26,7 @@ mod multiexp;
 mod packing;
 mod params;
 mod predecrypt;
+mod profile;
 mod reencrypt;
 mod sizes;
 
@@ -44,7 +45,8 @@ pub use keys::{EncryptionKey, MasterPublicKey, MasterSecret, ServerKey, UserKey}
 pub use keystore::KeyStore;
 pub use multiexp::Candidate;
 pub use packing::{FixedPoint, Packing};
-pub use params::{Fingerprint, Params, PrimeKind};
+pub use params::{Fingerprint, GroupOrder, Params, PrimeKind};
+pub use profile::{Profile, SHARE_SLACK_BITS};
 pub use sizes::{KeySize, n1024, n2048, n3072};
 
 /// Re-export of the big-integer crate whose types appear in this API.

@@ -139,25 +139,40 @@ impl<'p, const L: usize> RawMonty<'p, L> {
     /// `Uint<E>`, each window's table entry read by a scan of all 16 entries
     /// with a mask. The same work as crypto-bigint's `pow`, on the faster
     /// product of this module.
+    #[cfg(test)]
     pub(crate) fn pow_ct<const E: usize>(&self, base: &Uint<L>, e: &Uint<E>) -> Uint<L> {
+        self.pow_ct_bits(base, e, Uint::<E>::BITS)
+    }
+
+    /// `base^e` for a secret `e < 2^{bits}` with a public bound `bits`:
+    /// fixed 4-bit windows over the lowest `⌈bits/4⌉·4` bits only, so the
+    /// work depends on `bits` and never on `e`. Higher bits of `e` are
+    /// ignored: callers check `e < 2^{bits}` first.
+    pub(crate) fn pow_ct_bits<const E: usize>(
+        &self,
+        base: &Uint<L>,
+        e: &Uint<E>,
+        bits: u32,
+    ) -> Uint<L> {
         use zeroize::Zeroize;
         let mut table = [self.one(); 16];
         for j in 1..16 {
             table[j] = self.mul(&table[j - 1], base);
         }
+        let digits = bits.min(Uint::<E>::BITS).div_ceil(4);
         let per_word = Word::BITS / 4;
+        let words = e.as_words();
         let mut acc = self.one();
-        for (wi, word) in e.as_words().iter().enumerate().rev() {
-            for d in (0..per_word).rev() {
-                if wi != E - 1 || d != per_word - 1 {
-                    for _ in 0..4 {
-                        acc = self.square(&acc);
-                    }
+        for k in (0..digits).rev() {
+            if k + 1 != digits {
+                for _ in 0..4 {
+                    acc = self.square(&acc);
                 }
-                let mut entry = ct_lookup(&table, (word >> (d * 4)) & 0xf);
-                acc = self.mul(&acc, &entry);
-                entry.zeroize();
             }
+            let word = words[(k / per_word) as usize];
+            let mut entry = ct_lookup(&table, (word >> ((k % per_word) * 4)) & 0xf);
+            acc = self.mul(&acc, &entry);
+            entry.zeroize();
         }
         table.zeroize();
         acc
@@ -235,6 +250,18 @@ mod tests {
             am.pow(&b).as_montgomery()
         );
         assert_eq!(mt.pow_ct(am.as_montgomery(), &Uint::<2>::ZERO), mt.one());
+        // Bounded powers: the exponent cut to `bits` bits, for bounds that
+        // end inside, at and across windows and words.
+        let width = Uint::<3>::BITS;
+        for bits in [1, 2, 3, 4, 5, 63, 64, 65, 127, 128, 129, 190, width] {
+            let e = e3.shl_vartime(width - bits).shr_vartime(width - bits);
+            assert_eq!(
+                &mt.pow_ct_bits(am.as_montgomery(), &e, bits),
+                am.pow(&e).as_montgomery(),
+                "{bits} bits"
+            );
+        }
+        assert_eq!(mt.pow_ct_bits(am.as_montgomery(), &e3, 0), mt.one());
     }
 
     proptest! {

@@ -57,6 +57,39 @@ impl fmt::Debug for Fingerprint {
     }
 }
 
+/// A secret multiple of the order of `g`: `φ(n)/2`, which `λ(n)` divides (so
+/// does the order of `g = −a^{2n}`, as `g^{λ(n)} = (−1)^{λ(n)} = 1`); for
+/// safe primes it is `λ(n) = 2p′q′` itself. An `x` uniform in `[1, φ(n)/2]`
+/// makes `g^x` exactly uniform in the group `g` generates. It reveals the
+/// factorisation of `n`: only [`Params::generate_with_order`] makes one, for
+/// the KMA to draw master secrets with; it zeroizes on drop.
+#[derive(Clone, zeroize::Zeroize, zeroize::ZeroizeOnDrop)]
+pub struct GroupOrder<const H: usize> {
+    multiple: Uint<H>,
+    #[zeroize(skip)]
+    fingerprint: Fingerprint,
+}
+
+impl<const H: usize> fmt::Debug for GroupOrder<H> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("GroupOrder")
+            .field("params", &self.fingerprint)
+            .field("multiple", &"<redacted>")
+            .finish()
+    }
+}
+
+impl<const H: usize> GroupOrder<H> {
+    /// Fingerprint of the parameters this belongs to.
+    pub fn fingerprint(&self) -> Fingerprint {
+        self.fingerprint
+    }
+
+    pub(crate) fn multiple(&self) -> &Uint<H> {
+        &self.multiple
+    }
+}
+
 /// Public parameters of one instance: `n = p·q` and `g = −a^{2n} mod n²`.
 ///
 /// `H` is the limb count of `n`, `L = 2·H` that of `n²` (checked at compile
@@ -188,9 +221,22 @@ impl<const H: usize, const L: usize> Params<H, L> {
 
     /// `Init(k)`: draws two primes of `MODULUS_BITS / 2` bits, `n = p·q` with
     /// its top bit set, a random unit `a` and `g = −a^{2n} mod n²`. `p` and `q`
-    /// are wiped before returning; nobody needs them.
+    /// are wiped before returning; nobody needs them. (The KMA uses
+    /// [`Params::generate_with_order`], to draw master secrets of exactly
+    /// uniform `g^x`.)
     #[cfg(feature = "alloc")]
     pub fn generate<R: rand_core::CryptoRng + ?Sized>(rng: &mut R, kind: PrimeKind) -> Self {
+        Self::generate_with_order(rng, kind).0
+    }
+
+    /// [`Params::generate`], also returning the secret multiple `φ(n)/2` of
+    /// the order of `g` (for [`crate::MasterSecret::generate`]); `p` and `q`
+    /// are wiped.
+    #[cfg(feature = "alloc")]
+    pub fn generate_with_order<R: rand_core::CryptoRng + ?Sized>(
+        rng: &mut R,
+        kind: PrimeKind,
+    ) -> (Self, GroupOrder<H>) {
         #[allow(clippy::let_unit_value)]
         let () = Self::SIZE_CHECK;
         use crypto_bigint::{BoxedUint, RandomMod};
@@ -222,15 +268,21 @@ impl<const H: usize, const L: usize> Params<H, L> {
             // n = p·q with exactly MODULUS_BITS bits; with p ≡ q ≡ 3 (mod 4),
             // J(−1 | n) = 1, so g = −a^{2n} and every ciphertext have Jacobi
             // symbol 1 and leak no parity of r or of r·x through it.
-            let n = loop {
+            let (n, phi_half) = loop {
                 let mut p = prime(rng);
                 let mut q = prime(rng);
                 let distinct = p != q;
                 let n = p.wrapping_mul(&q);
+                // φ(n)/2 = (p − 1)(q − 1)/2 < n.
+                let phi_half = zeroize::Zeroizing::new(
+                    p.wrapping_sub(&Uint::ONE)
+                        .wrapping_mul(&q.wrapping_sub(&Uint::ONE))
+                        .shr_vartime(1),
+                );
                 p.zeroize();
                 q.zeroize();
                 if distinct && n.bit_width_vartime() == Self::MODULUS_BITS {
-                    break n;
+                    break (n, phi_half);
                 }
             };
             let n_wide: Uint<L> = n.resize();
@@ -261,7 +313,11 @@ impl<const H: usize, const L: usize> Params<H, L> {
                 let g = a2n.neg().retrieve();
                 a2n.zeroize();
                 if let Ok(params) = Self::from_parts(n, g) {
-                    return params;
+                    let order = GroupOrder {
+                        multiple: *phi_half,
+                        fingerprint: params.fingerprint,
+                    };
+                    return (params, order);
                 }
             }
         }

@@ -26,6 +26,7 @@ impl<const H: usize, const L: usize> Params<H, L> {
             e1,
             key.magnitude(),
             key.is_negative(),
+            key.exponent_bits::<H, L>()?,
         )?))
     }
 }

@@ -5,7 +5,10 @@
 mod common;
 
 use common::{Fixture, fixture1024, fixture2048, sections};
-use crypt3d_core::{Ciphertext, FreshEncryptor, SharedEncryptor, crypto_bigint::Uint, ctutils_eq};
+use crypt3d_core::{
+    Ciphertext, FreshEncryptor, MasterSecret, Profile, SharedEncryptor, crypto_bigint::Uint,
+    ctutils_eq,
+};
 
 fn kat<const H: usize, const L: usize, const W: usize>(f: &Fixture<H, L, W>) {
     let p = &f.params;
@@ -83,6 +86,43 @@ fn kat<const H: usize, const L: usize, const W: usize>(f: &Fixture<H, L, W>) {
     assert_eq!(prod.e1, el(s.uint("prod_e1")));
     assert_eq!(prod.e2, el(s.uint("prod_e2")));
     assert_eq!(p.decrypt_master(&prod, &f.master).unwrap(), s.uint("sum"));
+
+    // The shorter profiles: split, encryption (directly and by tables, from
+    // the share and from its encryption key), re-encryption, decryptions.
+    for profile in [Profile::Half, Profile::Short] {
+        let s = sections(&f.sections, profile.name())[0];
+        let master = MasterSecret::from_uint(p, s.uint("x"), profile).unwrap();
+        let (u, sk) = master.split_with::<H, W>(p, &s.uint("x1")).unwrap();
+        assert_eq!(
+            (sk.profile(), u.profile(), master.profile()),
+            (profile, profile, profile)
+        );
+        let d: Uint<H> = s.uint("d");
+        let r: Uint<H> = s.uint("r");
+        let want = Ciphertext::new(el(s.uint("e1")), el(s.uint("e2")));
+        let ct = p.encrypt_with_randomness(&d, &u, &r).unwrap();
+        assert_eq!(ct, want, "{profile}: ClientEnc");
+        let tables = FreshEncryptor::new(p, &u).unwrap();
+        assert_eq!(tables.encrypt_with_randomness(&d, &r).unwrap(), want);
+        let ek = u.encryption_key(p).unwrap();
+        assert_eq!(ek.profile(), profile);
+        let from_public = FreshEncryptor::from_encryption_key(p, &ek).unwrap();
+        assert_eq!(from_public.encrypt_with_randomness(&d, &r).unwrap(), want);
+        assert_eq!(p.decrypt(&ct, &u).unwrap(), d, "{profile}: UserDec");
+        let re = p.reencrypt(&ct, &sk).unwrap();
+        assert_eq!(re.e2, el(s.uint("reenc_e2")), "{profile}: ServerReEnc");
+        assert_eq!(p.decrypt_master(&re, &master).unwrap(), d);
+        // A value of the full profile's length is refused as this
+        // profile's randomness, and a share of another profile is refused
+        // as this one's.
+        let long_r: Uint<H> = sections(&f.sections, "encrypt")[3].uint("r");
+        assert!(p.encrypt_with_randomness(&d, &u, &long_r).is_err());
+        assert!(
+            master
+                .split_with::<H, W>(p, &f.sections[0].uint("x1_a"))
+                .is_err()
+        );
+    }
 }
 
 #[test]

@@ -2,7 +2,7 @@
 //! a fraction of a second even with safe primes).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use crypt3d_core::{PrimeKind, crypto_bigint::Uint, n1024};
+use crypt3d_core::{PrimeKind, Profile, crypto_bigint::Uint, n1024};
 use rand_chacha::ChaCha8Rng;
 use rand_core::SeedableRng;
 
@@ -10,18 +10,26 @@ use rand_core::SeedableRng;
 fn generated_params_are_valid_and_work() {
     for (seed, kind) in [(1, PrimeKind::Safe), (2, PrimeKind::Plain)] {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let p = n1024::Params::generate(&mut rng, kind);
+        let (p, order) = n1024::Params::generate_with_order(&mut rng, kind);
         assert_eq!(p.n().bit_width_vartime(), 1024);
+        assert_eq!(order.fingerprint(), p.fingerprint());
         // Re-validation from the public parts succeeds and agrees.
         let q = n1024::Params::from_parts(*p.n(), p.g()).unwrap();
         assert_eq!(p.fingerprint(), q.fingerprint());
-        let master = n1024::MasterSecret::generate(&p, &mut rng);
-        let (u, s): (n1024::UserKey, n1024::ServerKey) = master.split(&p, &mut rng).unwrap();
-        let d = Uint::from_u64(424242);
-        let ct = p.encrypt(&d, &u, &mut rng).unwrap();
-        assert_eq!(p.decrypt(&ct, &u).unwrap(), d);
-        let re = p.reencrypt(&ct, &s).unwrap();
-        assert_eq!(p.decrypt_master(&re, &master).unwrap(), d);
+        // Every profile's keys work end to end.
+        for profile in Profile::ALL {
+            let master = n1024::MasterSecret::generate(&p, &order, profile, &mut rng).unwrap();
+            assert_eq!(master.profile(), profile);
+            let (u, s): (n1024::UserKey, n1024::ServerKey) = master.split(&p, &mut rng).unwrap();
+            let d = Uint::from_u64(424242);
+            let ct = p.encrypt(&d, &u, &mut rng).unwrap();
+            assert_eq!(p.decrypt(&ct, &u).unwrap(), d);
+            let re = p.reencrypt(&ct, &s).unwrap();
+            assert_eq!(p.decrypt_master(&re, &master).unwrap(), d);
+        }
+        // The order of other params is refused.
+        let (other_p, _) = n1024::Params::generate_with_order(&mut rng, kind);
+        assert!(n1024::MasterSecret::generate(&other_p, &order, Profile::Full, &mut rng).is_err());
         // Different seeds give different parameters.
         let other = n1024::Params::generate(&mut rng, kind);
         assert_ne!(other.fingerprint(), p.fingerprint());
@@ -32,9 +40,9 @@ fn generated_params_are_valid_and_work() {
 fn n3072_works_end_to_end() {
     use crypt3d_core::n3072;
     let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let p = n3072::Params::generate(&mut rng, PrimeKind::Plain);
+    let (p, order) = n3072::Params::generate_with_order(&mut rng, PrimeKind::Plain);
     assert_eq!(p.n().bit_width_vartime(), 3072);
-    let master = n3072::MasterSecret::generate(&p, &mut rng);
+    let master = n3072::MasterSecret::generate(&p, &order, Profile::Full, &mut rng).unwrap();
     let (ua, sa): (n3072::UserKey, n3072::ServerKey) = master.split(&p, &mut rng).unwrap();
     let (ub, sb): (n3072::UserKey, n3072::ServerKey) = master.split(&p, &mut rng).unwrap();
     let d = Uint::from_u64(99);
@@ -75,7 +83,7 @@ fn generated_moduli_are_blum_integers_so_jacobi_symbols_leak_nothing() {
         .chain([(2, PrimeKind::Safe)]);
     for (seed, kind) in kinds {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let p = n1024::Params::generate(&mut rng, kind);
+        let (p, order) = n1024::Params::generate_with_order(&mut rng, kind);
         let n = *p.n();
         assert_eq!(
             jacobi(n.wrapping_sub(&Uint::ONE), n),
@@ -91,7 +99,8 @@ fn generated_moduli_are_blum_integers_so_jacobi_symbols_leak_nothing() {
             let ct = p
                 .encrypt_with_randomness(
                     &Uint::ZERO,
-                    &n1024::MasterSecret::generate(&p, &mut rng)
+                    &n1024::MasterSecret::generate(&p, &order, Profile::Full, &mut rng)
+                        .unwrap()
                         .split::<16, 34, _>(&p, &mut rng)
                         .unwrap()
                         .0,

@@ -5,8 +5,8 @@ mod common;
 
 use common::fixture1024;
 use crypt3d_core::{
-    Error, Instance, MasterSecretBundle, ParamsBundle, ServerKey, UserKey, crypto_bigint::Uint,
-    n1024,
+    Error, Instance, MasterSecretBundle, ParamsBundle, Profile, ServerKey, UserKey,
+    crypto_bigint::Uint, n1024,
 };
 use rand_chacha::ChaCha8Rng;
 use rand_core::SeedableRng;
@@ -25,7 +25,10 @@ fn bundle() -> n1024::ParamsBundle {
 fn a_encrypts_b_decrypts_then_b_is_revoked() {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let params = bundle();
-    let master = MasterSecretBundle::generate(&params, &mut rng);
+    let master = MasterSecretBundle {
+        colour: fixture1024().master.clone(),
+        opacity: fixture1024().master.clone(),
+    };
     let (ua, sa): (n1024::UserKeyBundle, _) = master.split(&params, &mut rng).unwrap();
     let (ub, sb): (n1024::UserKeyBundle, _) = master.split(&params, &mut rng).unwrap();
     let mut store = n1024::KeyStore::new();
@@ -95,13 +98,15 @@ fn wrong_keys_are_refused() {
     assert_eq!(p.decrypt(&ct, &f.user_b), Err(Error::Decryption));
     // Keys visibly from other params: caught by the fingerprint, before any work.
     let other = common::fixture2048();
-    let foreign: UserKey<34> = UserKey::from_uint(&other.params, Uint::from_u64(12345)).unwrap();
+    let foreign: UserKey<34> =
+        UserKey::from_uint(&other.params, Uint::from_u64(12345), Profile::Full).unwrap();
     assert_eq!(p.decrypt(&ct, &foreign), Err(Error::ParamsMismatch));
     assert_eq!(
         p.encrypt(&Uint::ONE, &foreign, &mut rng),
         Err(Error::ParamsMismatch)
     );
-    let foreign_s: ServerKey<34> = ServerKey::from_parts(&other.params, Uint::ONE, true).unwrap();
+    let foreign_s: ServerKey<34> =
+        ServerKey::from_parts(&other.params, Uint::ONE, true, Profile::Full).unwrap();
     assert_eq!(p.reencrypt(&ct, &foreign_s), Err(Error::ParamsMismatch));
     assert_eq!(p.predecrypt(&ct, &foreign_s), Err(Error::ParamsMismatch));
     // Plaintexts must be < n.

@@ -354,7 +354,8 @@ proptest! {
 fn bad_encryption_keys_are_refused() {
     let f = fixture1024();
     let p = &f.params;
-    let one = crypt3d_core::EncryptionKey::new(p, p.element(Uint::ONE).unwrap());
+    let one =
+        crypt3d_core::EncryptionKey::new(p, p.element(Uint::ONE).unwrap(), Default::default());
     assert!(crypt3d_core::FreshEncryptor::from_encryption_key(p, &one).is_err());
     let mut r = rng(1);
     assert!(SharedEncryptor::from_encryption_key(p, &one, &mut r).is_err());

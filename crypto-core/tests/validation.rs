@@ -5,9 +5,11 @@ mod common;
 
 use common::fixture1024;
 use crypt3d_core::{
-    Ciphertext, Element, Error, MasterSecret, Params, RawCiphertext, UserKey, crypto_bigint::Uint,
-    n1024,
+    Ciphertext, Element, Error, FreshEncryptor, MasterSecret, Params, Profile, RawCiphertext,
+    ServerKey, UserKey, crypto_bigint::Uint, n1024,
 };
+use rand_chacha::ChaCha8Rng;
+use rand_core::SeedableRng;
 
 #[test]
 fn elements_out_of_range_or_not_units_are_rejected() {
@@ -108,22 +110,103 @@ fn params_are_validated() {
 }
 
 #[test]
-fn keys_are_validated() {
+fn keys_are_validated_against_their_profiles_bounds() {
     let p = &fixture1024().params;
+    for profile in Profile::ALL {
+        assert_eq!(
+            UserKey::<34>::from_uint(p, Uint::ZERO, profile).unwrap_err(),
+            Error::InvalidKey
+        );
+        assert_eq!(
+            MasterSecret::from_uint(p, Uint::ZERO, profile).unwrap_err(),
+            Error::InvalidKey
+        );
+        // x below 2^secret_bits, shares below 2^share_bits: the largest
+        // values are taken, one more is refused.
+        let top = |bits: u32| -> Uint<34> { Uint::MAX.shr_vartime(Uint::<34>::BITS - bits) };
+        let xb = profile.secret_bits(1024);
+        let x: Uint<32> = Uint::MAX.shr_vartime(Uint::<32>::BITS - xb);
+        assert!(MasterSecret::from_uint(p, x, profile).is_ok());
+        assert_eq!(
+            MasterSecret::from_uint(p, x.wrapping_add(&Uint::ONE), profile).unwrap_err(),
+            Error::InvalidKey
+        );
+        let sb = profile.share_bits(1024);
+        assert_eq!(sb, xb + 128);
+        assert!(UserKey::<34>::from_uint(p, top(sb), profile).is_ok());
+        assert!(ServerKey::<34>::from_parts(p, top(sb), true, profile).is_ok());
+        assert_eq!(
+            UserKey::<34>::from_uint(p, top(sb + 1), profile).unwrap_err(),
+            Error::InvalidKey
+        );
+        assert_eq!(
+            ServerKey::<34>::from_parts(p, top(sb + 1), false, profile).unwrap_err(),
+            Error::InvalidKey
+        );
+        let master = MasterSecret::from_uint(p, x, profile).unwrap();
+        assert_eq!(
+            master.split_with::<16, 34>(p, &top(sb + 1)).unwrap_err(),
+            Error::InvalidKey
+        );
+    }
+    // The exponent lengths at 1024 bits, as SECURITY.md states them.
+    let lengths = Profile::ALL.map(|pr| {
+        (
+            pr.secret_bits(1024),
+            pr.share_bits(1024),
+            pr.randomness_bits(1024),
+        )
+    });
     assert_eq!(
-        UserKey::<34>::from_uint(p, Uint::ZERO).unwrap_err(),
+        lengths,
+        [(1024, 1152, 1022), (512, 640, 512), (160, 288, 160)]
+    );
+    assert_eq!(Profile::Short.secret_bits(2048), 224);
+    assert_eq!(Profile::Short.secret_bits(3072), 256);
+}
+
+/// A share decoded from bytes is unchecked until used: one above its
+/// profile's bound is refused by every operation, not silently cut.
+#[test]
+fn an_oversized_decoded_share_is_refused_when_used() {
+    let f = fixture1024();
+    let p = &f.params;
+    let short = MasterSecret::from_uint(p, Uint::from_u64(12345), Profile::Short).unwrap();
+    let (u, s) = short
+        .split::<16, 34, _>(p, &mut ChaCha8Rng::seed_from_u64(1))
+        .unwrap();
+    // Re-label the full-profile fixture's shares as short ones: as bytes.
+    let relabel = |bytes: Vec<u8>| -> Vec<u8> {
+        let want = postcard::to_allocvec(&Profile::Short).unwrap();
+        let have = postcard::to_allocvec(&Profile::Full).unwrap();
+        let mut b = bytes;
+        // The profile follows the 32-byte fingerprint.
+        assert_eq!(b[32..32 + have.len()], have[..]);
+        b[32..32 + want.len()].copy_from_slice(&want);
+        b
+    };
+    let big_user: UserKey<34> =
+        postcard::from_bytes(&relabel(postcard::to_allocvec(&f.user_a).unwrap())).unwrap();
+    let big_server: ServerKey<34> =
+        postcard::from_bytes(&relabel(postcard::to_allocvec(&f.server_a).unwrap())).unwrap();
+    assert_eq!(big_user.profile(), Profile::Short);
+    let ct = p
+        .encrypt(&Uint::from_u64(5), &u, &mut ChaCha8Rng::seed_from_u64(2))
+        .unwrap();
+    assert_eq!(p.decrypt(&ct, &big_user), Err(Error::InvalidKey));
+    assert_eq!(
+        p.reencrypt(&ct, &big_server).unwrap_err(),
         Error::InvalidKey
     );
     assert_eq!(
-        MasterSecret::from_uint(p, Uint::ZERO).unwrap_err(),
+        p.predecrypt(&ct, &big_server).unwrap_err(),
         Error::InvalidKey
     );
-    let half = p.n_squared().shr_vartime(1);
-    assert!(MasterSecret::from_uint(p, half).is_ok());
-    assert_eq!(
-        MasterSecret::from_uint(p, half.wrapping_add(&Uint::ONE)).unwrap_err(),
-        Error::InvalidKey
-    );
+    assert_eq!(big_user.encryption_key(p).unwrap_err(), Error::InvalidKey);
+    assert!(FreshEncryptor::new(p, &big_user).is_err());
+    // The genuine short shares work.
+    let re = p.reencrypt(&ct, &s).unwrap();
+    assert_eq!(p.decrypt_master(&re, &short).unwrap(), Uint::from_u64(5));
 }
 
 #[test]
@@ -181,7 +264,7 @@ fn candidates_are_range_checked_then_confirmed_in_batches() {
     ));
     let non_unit = p.candidate_from_bytes(&bytes(&n)).unwrap();
     let zero = p.candidate_from_bytes(&[0u8; 256]).unwrap();
-    let mut r = <rand_chacha::ChaCha8Rng as rand_core::SeedableRng>::seed_from_u64(7);
+    let mut r = ChaCha8Rng::seed_from_u64(7);
     let good = candidates(5, &mut r);
     assert!(p.confirm_units_slice(&good).is_ok());
     let arr: [Candidate<32>; 5] = good.clone().try_into().unwrap();
@@ -216,7 +299,7 @@ fn candidates_are_range_checked_then_confirmed_in_batches() {
 fn candidate_decryption_rejects_non_units() {
     let f = fixture1024();
     let p = &f.params;
-    let mut r = <rand_chacha::ChaCha8Rng as rand_core::SeedableRng>::seed_from_u64(8);
+    let mut r = ChaCha8Rng::seed_from_u64(8);
     let d = Uint::from_u64(4242);
     let ct = p.encrypt(&d, &f.user_a, &mut r).unwrap();
     let stored = p.reencrypt(&ct, &f.server_a).unwrap();
@@ -238,7 +321,7 @@ fn prepared_products_match_plain_products() {
     use crypt3d_core::Candidate;
     let f = fixture1024();
     let p = &f.params;
-    let mut r = <rand_chacha::ChaCha8Rng as rand_core::SeedableRng>::seed_from_u64(9);
+    let mut r = ChaCha8Rng::seed_from_u64(9);
     let ct = p.encrypt(&Uint::from_u64(3), &f.user_a, &mut r).unwrap();
     let factor = p.reencryption_factor(&ct.e1, &f.server_a).unwrap();
     let bases = candidates(8, &mut r);
@@ -279,20 +362,20 @@ fn prepared_products_match_plain_products() {
 #[test]
 fn fresh_encryptor_refuses_a_key_of_other_params() {
     let f = fixture1024();
-    let mut r = <rand_chacha::ChaCha8Rng as rand_core::SeedableRng>::seed_from_u64(10);
+    let mut r = ChaCha8Rng::seed_from_u64(10);
     let other = Params::<16, 32>::generate(&mut r, crypt3d_core::PrimeKind::Plain);
     assert_eq!(
-        crypt3d_core::FreshEncryptor::new(&other, &f.user_a).unwrap_err(),
+        FreshEncryptor::new(&other, &f.user_a).unwrap_err(),
         Error::ParamsMismatch
     );
-    let fresh = crypt3d_core::FreshEncryptor::new(&f.params, &f.user_a).unwrap();
+    let fresh = FreshEncryptor::new(&f.params, &f.user_a).unwrap();
     assert!(format!("{fresh:?}").contains("redacted"));
     assert_eq!(fresh.fingerprint(), f.params.fingerprint());
 }
 
 /// `count` valid candidates: the `e2` of encryptions of 0, 1, 2, … under
 /// the fixture's first user key.
-fn candidates(count: u64, r: &mut rand_chacha::ChaCha8Rng) -> Vec<crypt3d_core::Candidate<32>> {
+fn candidates(count: u64, r: &mut ChaCha8Rng) -> Vec<crypt3d_core::Candidate<32>> {
     let f = fixture1024();
     (0..count)
         .map(|i| {
@@ -318,7 +401,7 @@ fn master_public_keys_are_validated() {
     assert_eq!(back, pk);
     back.validate(p).unwrap();
     // h = 1, h out of range, h not a unit, and another instance's params.
-    let one = MasterPublicKey::new(p, Element::ONE);
+    let one = MasterPublicKey::new(p, Element::ONE, Profile::Full);
     assert_eq!(one.validate(p), Err(Error::InvalidKey));
     assert_eq!(
         Rerandomizer::new(p, &one).map(|_| ()),
@@ -379,7 +462,7 @@ fn e1_congruent_to_plus_or_minus_one_mod_n_is_refused() {
         );
     }
     // An honest e1 passes.
-    let mut rng = <rand_chacha::ChaCha8Rng as rand_core::SeedableRng>::seed_from_u64(3);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
     let ct = p.encrypt(&Uint::from_u64(7), &f.user_a, &mut rng).unwrap();
     assert_eq!(p.check_e1(&ct.e1), Ok(()));
 }

@@ -102,8 +102,9 @@ impl Kind {
 /// The container magic.
 pub const MAGIC: &[u8; 6] = b"3DCKEY";
 /// The container version this build writes and reads (2: user key files
-/// name their user and hold the colour key and encryption keys only).
-pub const VERSION: u16 = 2;
+/// name their user and hold the colour key and encryption keys only; 3:
+/// every key carries its exponent-length profile).
+pub const VERSION: u16 = 3;
 /// Bytes before the body.
 pub const PREFIX: usize = 11;
 /// Bytes of the checksum after the body.

@@ -4,8 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use crypt3d_core::{
-    MasterPublicKey, MasterSecretBundle, Params, ParamsBundle, PrimeKind, ServerKeyBundle, UserKey,
-    UserKeyBundle,
+    MasterPublicKey, MasterSecretBundle, Params, ParamsBundle, PrimeKind, Profile, ServerKeyBundle,
+    UserKey, UserKeyBundle,
 };
 
 use crate::{
@@ -58,13 +58,16 @@ impl Kma {
         dir.join("master.3dk")
     }
 
-    /// `Init` for both instances: generates params and master secrets into
-    /// a new directory `dir` (which must not exist, or be empty). The
+    /// `Init` for both instances: generates params and master secrets of
+    /// `profile` (recorded in the master secrets and in every key split
+    /// from them) into a new directory `dir` (which must not exist, or be
+    /// empty). The
     /// directory is built under a temporary name and renamed into place, so
     /// a failure or a signal leaves nothing half-made.
     pub fn init<const H: usize, const L: usize>(
         dir: &Path,
         kind: PrimeKind,
+        profile: Profile,
         rng: &mut Rng,
     ) -> Result<Self> {
         if std::fs::read_dir(dir).is_ok_and(|mut d| d.next().is_some()) {
@@ -81,8 +84,7 @@ impl Kma {
             })?;
         }
         let staged = StagedDir::new(dir)?;
-        let params = ParamsBundle::<H, L>::generate(rng, kind);
-        let master = MasterSecretBundle::generate(&params, rng);
+        let (params, master) = ParamsBundle::<H, L>::generate_with_masters(rng, kind, profile)?;
         let bits = Params::<H, L>::MODULUS_BITS;
         container::save(&Self::params_path(&staged.tmp), Kind::Params, bits, &params)?;
         container::save(

@@ -55,7 +55,13 @@ fn world() -> World {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().to_path_buf();
     let mut rng = Rng::seed_from_u64(7);
-    let kma = Kma::init::<16, 32>(&root.join("kma"), PrimeKind::Plain, &mut rng).unwrap();
+    let kma = Kma::init::<16, 32>(
+        &root.join("kma"),
+        PrimeKind::Plain,
+        Default::default(),
+        &mut rng,
+    )
+    .unwrap();
     let w = World {
         public: PublicCloudDir::new(&root.join("public")),
         private: PrivateCloudDir::new(&root.join("private")),
@@ -111,11 +117,16 @@ fn view() -> View {
     }
 }
 
-/// The secret share's bytes as the container encodes them (the encoding
-/// ends with the value; its last 32 bytes are the share's high limbs).
+/// The secret share's bytes as the container encodes them: the encoding
+/// ends with the 272-byte little-endian value and the sign byte; its first
+/// 32 bytes are the share's low limbs (its high ones are zero: a share has
+/// 1152 of the type's 2176 bits).
 fn share_tail(k: &UserKey<34>) -> Vec<u8> {
     let enc = postcard::to_allocvec(k).unwrap();
-    enc[enc.len() - 40..enc.len() - 8].to_vec()
+    let value = enc.len() - 1 - 272;
+    let low = enc[value..value + 32].to_vec();
+    assert!(low.iter().any(|b| *b != 0));
+    low
 }
 
 #[test]
@@ -347,7 +358,8 @@ fn kma_init_never_overwrites_and_leaves_nothing_half_made() {
     let w = world();
     let master = std::fs::read(w.kma.dir().join("master.3dk")).unwrap();
     let mut rng = Rng::seed_from_u64(11);
-    let err = Kma::init::<16, 32>(w.kma.dir(), PrimeKind::Plain, &mut rng).unwrap_err();
+    let err = Kma::init::<16, 32>(w.kma.dir(), PrimeKind::Plain, Default::default(), &mut rng)
+        .unwrap_err();
     assert!(matches!(err, Error::AlreadyInitialised { .. }), "{err}");
     assert_eq!(
         std::fs::read(w.kma.dir().join("master.3dk")).unwrap(),
@@ -358,13 +370,13 @@ fn kma_init_never_overwrites_and_leaves_nothing_half_made() {
     std::fs::create_dir(&d).unwrap();
     std::fs::write(d.join("params.3dk"), b"half").unwrap();
     assert!(matches!(
-        Kma::init::<16, 32>(&d, PrimeKind::Plain, &mut rng),
+        Kma::init::<16, 32>(&d, PrimeKind::Plain, Default::default(), &mut rng),
         Err(Error::AlreadyInitialised { .. })
     ));
     // An empty directory is initialised, and no temporary directory stays.
     let e = w.root.join("empty");
     std::fs::create_dir(&e).unwrap();
-    Kma::init::<16, 32>(&e, PrimeKind::Plain, &mut rng).unwrap();
+    Kma::init::<16, 32>(&e, PrimeKind::Plain, Default::default(), &mut rng).unwrap();
     let names: Vec<_> = std::fs::read_dir(&w.root)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())

@@ -6,8 +6,7 @@
 mod common;
 
 use crypt3d_core::{
-    KeyStore, MasterSecretBundle, Packing, ParamsBundle, PrimeKind, UserKeyBundle,
-    crypto_bigint::Uint, n1024,
+    KeyStore, Packing, ParamsBundle, PrimeKind, UserKeyBundle, crypto_bigint::Uint, n1024,
 };
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
@@ -29,8 +28,12 @@ struct Setup {
 
 fn setup(layout: Layout, n: usize) -> Setup {
     let mut rng = ChaCha20Rng::seed_from_u64(11);
-    let params = n1024::ParamsBundle::generate(&mut rng, PrimeKind::Plain);
-    let master = MasterSecretBundle::generate(&params, &mut rng);
+    let (params, master) = n1024::ParamsBundle::generate_with_masters(
+        &mut rng,
+        PrimeKind::Plain,
+        crypt3d_core::Profile::Full,
+    )
+    .unwrap();
     let (alice, sa): (UserKeyBundle<34>, _) = master.split(&params, &mut rng).unwrap();
     let mut store = KeyStore::new();
     store.insert("alice", sa).unwrap();

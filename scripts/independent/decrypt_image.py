@@ -105,8 +105,8 @@ def container(path, kind):
         raise SystemExit(f"{path}: checksum mismatch (corrupted)")
     data = data[:-32]
     version, code, bits = struct.unpack("<HBH", data[6:11])
-    if version != 2:
-        raise SystemExit(f"{path}: container version {version}, 2 expected")
+    if version != 3:
+        raise SystemExit(f"{path}: container version {version}, 3 expected")
     if code != KINDS[kind]:
         raise SystemExit(f"{path}: kind {code}, {KINDS[kind]} ({kind}) expected")
     return bits, Reader(data[11:], str(path))
@@ -140,16 +140,35 @@ def read_params(r, bits):
     return out
 
 
-def read_share(r, width):
+# KEYS.md section 2: the exponent bounds of each profile (0 full, 1 half,
+# 2 short): the bits of the master secret; shares have 128 more.
+def secret_bits(profile, bits):
+    kappa = 80 if bits < 2048 else (112 if bits < 3072 else 128)
+    return {0: bits, 1: bits // 2, 2: 2 * kappa}[profile]
+
+
+def read_profile(r):
+    profile = r.varint()
+    if profile > 2:
+        r.fail("unknown profile")
+    return profile
+
+
+def read_share(r, width, bits):
     fp = r.raw(32)
+    profile = read_profile(r)
     value = r.uint(width)
     negative = r.bool()
+    if value >= 1 << (secret_bits(profile, bits) + 128):
+        r.fail("share above its profile's bound")
     return fp, value, negative
 
 
 def read_public(r, bits):
     _, l, _ = sizes(bits)
-    return r.raw(32), r.uint(l)
+    fp = r.raw(32)
+    read_profile(r)
+    return fp, r.uint(l)
 
 
 def read_view(r):
@@ -280,7 +299,7 @@ def main():
         raise SystemExit("keys and params of different sizes")
     _, _, width_w = sizes(bits)
     user = r.string()
-    fp, x1, negative = read_share(r, width_w)
+    fp, x1, negative = read_share(r, width_w, bits)
     if fp != fpc or negative or x1 == 0:
         raise SystemExit("the colour share does not name the colour params")
     ek = [read_public(r, bits) for _ in range(2)]

@@ -18,8 +18,12 @@ use rand_core::SeedableRng;
 
 fn bench(c: &mut Criterion) {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let params = n1024::ParamsBundle::generate(&mut rng, PrimeKind::Plain);
-    let master = n1024::MasterSecretBundle::generate(&params, &mut rng);
+    let (params, master) = n1024::ParamsBundle::generate_with_masters(
+        &mut rng,
+        PrimeKind::Plain,
+        crypt3d_core::Profile::Full,
+    )
+    .unwrap();
     let (user, _server): (n1024::UserKeyBundle, _) = master.split(&params, &mut rng).unwrap();
     let sc = SharedEncryptor::new(&params.colour, &user.colour, &mut rng).unwrap();
     let so = SharedEncryptor::new(&params.opacity, &user.opacity, &mut rng).unwrap();

@@ -16,8 +16,12 @@ fn main() {
         .unwrap_or_else(|| "fuzz/corpus".into());
     let out = Path::new(&out);
     let mut rng = ChaCha8Rng::seed_from_u64(5);
-    let params = n1024::ParamsBundle::generate(&mut rng, PrimeKind::Plain);
-    let master = n1024::MasterSecretBundle::generate(&params, &mut rng);
+    let (params, master) = n1024::ParamsBundle::generate_with_masters(
+        &mut rng,
+        PrimeKind::Plain,
+        crypt3d_core::Profile::Full,
+    )
+    .unwrap();
     let (user, _): (n1024::UserKeyBundle, _) = master.split(&params, &mut rng).unwrap();
     let packing = Packing::new(64).unwrap();
     for (name, shared, dims, chunk) in [

@@ -26,8 +26,12 @@ fn main() {
         .and_then(|a| a.parse().ok())
         .unwrap_or(128);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let params = n1024::ParamsBundle::generate(&mut rng, PrimeKind::Plain);
-    let master = n1024::MasterSecretBundle::generate(&params, &mut rng);
+    let (params, master) = n1024::ParamsBundle::generate_with_masters(
+        &mut rng,
+        PrimeKind::Plain,
+        crypt3d_core::Profile::Full,
+    )
+    .unwrap();
     let (user, _): (n1024::UserKeyBundle, _) = master.split(&params, &mut rng).unwrap();
     let packing = Packing::new(64).unwrap();
     let dir = std::env::temp_dir().join(format!("crypt3d-scaling-{}", std::process::id()));

@@ -92,14 +92,16 @@ impl<const H: usize, const L: usize, const W: usize> Fixture<H, L, W> {
         let p = &sections[0];
         assert_eq!(p.name, "params");
         let params = Params::<H, L>::from_parts(p.uint("n"), p.uint("g")).unwrap();
-        let master = MasterSecret::from_uint(&params, p.uint("x")).unwrap();
+        let full = crypt3d_core::Profile::Full;
+        let master = MasterSecret::from_uint(&params, p.uint("x"), full).unwrap();
         let key = |u: &str| {
             (
-                UserKey::from_uint(&params, p.uint(&format!("x1_{u}"))).unwrap(),
+                UserKey::from_uint(&params, p.uint(&format!("x1_{u}")), full).unwrap(),
                 ServerKey::from_parts(
                     &params,
                     p.uint(&format!("x2_{u}_mag")),
                     p.num(&format!("x2_{u}_neg")) == 1,
+                    full,
                 )
                 .unwrap(),
             )

@@ -12,6 +12,13 @@ Regenerate (from the repository root):
 Each output file is a list of `[section]` headers followed by `key = value`
 lines; integers are big-endian hex, zero-padded to the width of their Rust type
 (n: 64H bits, elements of Z_{n^2}: 128H bits, key shares: 128H + 128 bits).
+
+Exponent lengths follow the profiles of crypto-core/src/profile.rs: the
+fixture's keys are of the default `full` profile (x uniform in [1, phi(n)/2],
+shares below 2^(|n| + 128), r in [1, n/4]); one section per shorter profile
+(`half`: x and r below 2^(|n|/2); `short`: below 2^(2 kappa), kappa = 80 at
+1024 bits, 112 at 2048) checks a split, an encryption, its re-encryption and
+both decryptions.
 """
 import os
 import random
@@ -79,14 +86,17 @@ def main(out_dir):
         sec = lambda name: lines.append("[%s]" % name)
         kv = lambda k, v, w: lines.append("%s = %s" % (k, hx(v, w)))
 
-        x = rng.randrange(1, n2 // 2 + 1)
+        phi_half = (p - 1) * (q - 1) // 2
+        # g^phi_half = 1: phi(n)/2 is a multiple of the order of g.
+        assert pow(g, phi_half, n2) == 1
+        x = rng.randrange(1, phi_half + 1)
         users = {}
         sec("params")
         kv("n", n, nw)
         kv("g", g, ew)
         kv("x", x, ew)
         for name in ("a", "b"):
-            x1 = rng.randrange(1, (n2 << 127) + 1)
+            x1 = rng.randrange(1, 1 << (bits + 128))
             x2 = x - x1
             users[name] = (x1, x2)
             kv("x1_" + name, x1, kw)
@@ -144,6 +154,31 @@ def main(out_dir):
         kv("prod_e1", acc1, ew)
         kv("prod_e2", acc2, ew)
         kv("sum", total % n, nw)
+
+        # The shorter profiles: a split, an encryption, its re-encryption and
+        # both decryptions, under their own master secret.
+        kappa = 80 if bits < 2048 else (112 if bits < 3072 else 128)
+        for name, sbits in (("half", bits // 2), ("short", 2 * kappa)):
+            xs = rng.randrange(1, 1 << sbits)
+            x1 = rng.randrange(1, 1 << (sbits + 128))
+            x2 = xs - x1
+            d = rng.randrange(n)
+            r = rng.randrange(1, 1 << sbits)
+            e1 = pow(g, r, n2)
+            e2 = pow(e1, x1, n2) * (1 + d * n) % n2
+            re2 = pow(e1, x2, n2) * e2 % n2
+            assert re2 == pow(g, r * xs, n2) * (1 + d * n) % n2
+            assert L(re2 * pow(e1, -xs, n2) % n2, n) == d
+            sec(name)
+            kv("x", xs, ew)
+            kv("x1", x1, kw)
+            kv("x2_mag", abs(x2), kw)
+            lines.append("x2_neg = %d" % (1 if x2 < 0 else 0))
+            kv("d", d, nw)
+            kv("r", r, nw)
+            kv("e1", e1, ew)
+            kv("e2", e2, ew)
+            kv("reenc_e2", re2, ew)
 
         path = os.path.join(out_dir, "n%d.txt" % bits)
         with open(path, "w") as f:

@@ -27,7 +27,7 @@ use crate::{
 #[derive(Debug, Clone, Default)]
 pub struct PrivateCloud<const W: usize> {
     keys: BTreeMap<String, UserKey<W>>,
-    colour_public: BTreeMap<Fingerprint, Vec<u8>>,
+    colour_public: BTreeMap<Fingerprint, (Vec<u8>, crypt3d_core::Profile)>,
     limits: crate::RenderLimits,
 }
 
@@ -75,7 +75,7 @@ impl<const W: usize> PrivateCloud<W> {
     /// public cloud knows would let it undo the re-randomisation).
     pub fn insert_colour_public_key<const L: usize>(&mut self, key: &MasterPublicKey<L>) {
         self.colour_public
-            .insert(key.fingerprint(), key.element().to_bytes());
+            .insert(key.fingerprint(), (key.element().to_bytes(), key.profile()));
     }
 
     /// Stores `user`'s opacity user-side key (replacing any previous one).
@@ -306,7 +306,13 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
                 // Checked in full (params, h ≠ 1) by `rerandomizer`.
                 let pk = MasterPublicKey::new(
                     &pc,
-                    element(&pc, h, MessageKind::PartialRender, Field::ColourPublicKey)?,
+                    element(
+                        &pc,
+                        &h.0,
+                        MessageKind::PartialRender,
+                        Field::ColourPublicKey,
+                    )?,
+                    h.1,
                 );
                 let mut seed = [0u8; 32];
                 rng.fill_bytes(&mut seed);

@@ -20,8 +20,12 @@ pub fn keys() -> &'static Keys {
     K.get_or_init(|| {
         // Plain primes at 1024 bits take about 10 ms: cheaper than fixtures.
         let mut rng = ChaCha8Rng::seed_from_u64(2026);
-        let params = n1024::ParamsBundle::generate(&mut rng, PrimeKind::Plain);
-        let master = n1024::MasterSecretBundle::generate(&params, &mut rng);
+        let (params, master) = n1024::ParamsBundle::generate_with_masters(
+            &mut rng,
+            PrimeKind::Plain,
+            crypt3d_core::Profile::Full,
+        )
+        .unwrap();
         let (user, server) = master.split(&params, &mut rng).unwrap();
         Keys {
             params,
