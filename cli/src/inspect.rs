@@ -78,6 +78,13 @@ pub fn inspect(path: &Path) -> Result<String> {
     s += &format!("owner:           {}\n", h.owner);
     s += &format!("modulus:         {} bits\n", h.modulus_bits);
     s += &format!(
+        "profile:         {} (x < 2^{}, shares < 2^{}, r < 2^{})\n",
+        h.profile,
+        h.profile.secret_bits(h.modulus_bits),
+        h.profile.share_bits(h.modulus_bits),
+        h.profile.randomness_bits(h.modulus_bits)
+    );
+    s += &format!(
         "fixed point:     q = {}, f = {}, slot = {} bits, max {} samples/ray\n",
         h.weight_bits, h.transmittance_bits, h.slot_bits, h.max_samples
     );

@@ -67,6 +67,30 @@ bundle!(
     ServerKeyBundle<W> ServerKey<W>
 );
 
+/// `profile()` of a bundle of keys: the profile both keys share.
+macro_rules! bundle_profile {
+    ($name:ident < $g:ident >) => {
+        impl<const $g: usize> $name<$g> {
+            /// The exponent-length profile of both keys
+            /// ([`crate::Error::ProfileMismatch`] if they differ).
+            pub fn profile(&self) -> Result<Profile> {
+                let (c, o) = (self.colour.profile(), self.opacity.profile());
+                if c != o {
+                    return Err(crate::Error::ProfileMismatch {
+                        expected: c,
+                        found: o,
+                    });
+                }
+                Ok(c)
+            }
+        }
+    };
+}
+bundle_profile!(MasterSecretBundle<L>);
+bundle_profile!(UserKeyBundle<W>);
+bundle_profile!(EncryptionKeyBundle<L>);
+bundle_profile!(ServerKeyBundle<W>);
+
 impl<const H: usize, const L: usize> ParamsBundle<H, L> {
     /// `Init` for both instances, independently.
     #[cfg(feature = "alloc")]
@@ -98,18 +122,6 @@ impl<const H: usize, const L: usize> ParamsBundle<H, L> {
 }
 
 impl<const L: usize> MasterSecretBundle<L> {
-    /// The profile of both secrets (`Err` if they differ).
-    pub fn profile(&self) -> Result<Profile> {
-        let (c, o) = (self.colour.profile(), self.opacity.profile());
-        if c != o {
-            return Err(crate::Error::ProfileMismatch {
-                expected: c,
-                found: o,
-            });
-        }
-        Ok(c)
-    }
-
     /// `KeyGen` for both instances: a new user's user-side and server-side keys.
     pub fn split<const H: usize, const W: usize, R: CryptoRng + ?Sized>(
         &self,

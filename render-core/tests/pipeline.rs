@@ -7,6 +7,7 @@ mod common;
 
 use common::World;
 
+use crypt3d_core::{MasterSecret, MasterSecretBundle, Profile, UserKeyBundle, crypto_bigint::Uint};
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Camera, Classified, Error, Image, Projection, RenderOptions, View,
@@ -14,7 +15,7 @@ use crypt3d_render::{
         ColourPredecryption, EncryptedImage, Field, Message, PartialRender, PartialRenderReader,
         PixelPredecryptionRequest, PredecryptedPixels, Problem, RenderRequest,
     },
-    parties::{ImageUser, PrivateCloud, PublicCloud},
+    parties::{ImageUser, PrivateCloud, PublicCloud, store_volume},
     render_integer,
 };
 use rand_chacha::ChaCha20Rng;
@@ -171,6 +172,98 @@ fn per_voxel_layout_1024_matches_integer_reference() {
         assert!(want.pixels.iter().any(|p| p[3] > 0));
         assert_eq!(got, want);
     }
+}
+
+/// Every exponent profile renders bit-exact, in both layouts and both
+/// pre-decryption modes.
+#[test]
+fn every_profile_matches_integer_reference() {
+    for (seed, profile) in [(31, Profile::Half), (32, Profile::Short)] {
+        let w = World::<16, 32, 34>::with_profile(
+            &mut ChaCha20Rng::seed_from_u64(seed),
+            &["alice", "bob"],
+            profile,
+        );
+        assert_eq!(w.user("bob").profile().unwrap(), profile);
+        let v = common::phantom(6);
+        for (layout, mode) in [
+            (Layout::SharedE1, ColourPredecryption::PerSample),
+            (Layout::PerVoxelE1, ColourPredecryption::PerSample),
+            (Layout::PerVoxelE1, ColourPredecryption::PerPixel),
+        ] {
+            for (got, want) in run_with(&w, &v, layout, &views(6, 3), "bob", mode) {
+                assert!(want.pixels.iter().any(|p| p[3] > 0));
+                assert_eq!(got, want, "{profile}, {layout:?}, {mode:?}");
+            }
+        }
+    }
+}
+
+/// A volume records the profile it was encrypted under, and the public
+/// cloud refuses keys of another profile (on the same params) to store or
+/// render it.
+#[test]
+fn keys_of_another_profile_are_refused() {
+    let w = world::<16, 32, 34>(33);
+    let v = common::phantom(4);
+    let mut rng = ChaCha20Rng::seed_from_u64(34);
+    // Alice's keys of the short profile on the same params.
+    let short = MasterSecretBundle {
+        colour: MasterSecret::from_uint(
+            &w.params.colour,
+            Uint::from_u64(987_654_321),
+            Profile::Short,
+        )
+        .unwrap(),
+        opacity: MasterSecret::from_uint(
+            &w.params.opacity,
+            Uint::from_u64(123_456_789),
+            Profile::Short,
+        )
+        .unwrap(),
+    };
+    let (short_alice, short_server): (UserKeyBundle<34>, _) =
+        short.split(&w.params, &mut rng).unwrap();
+    let file = common::encrypt_file(&v, &w.params, &short_alice, Layout::PerVoxelE1, &mut rng);
+    let view = VolumeView::parse(&file, &Limits::DEFAULT).unwrap();
+    assert_eq!(view.header().profile, Profile::Short);
+    // The full-profile key store refuses to re-encrypt it.
+    let out = tempfile::NamedTempFile::new().unwrap();
+    let e = store_volume::<16, 32, 34>(&view, &w.store, out.path(), |_, _| {}).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            Error::Format(crypt3d_format::Error::Crypto {
+                source: crypt3d_core::Error::ProfileMismatch {
+                    expected: Profile::Short,
+                    found: Profile::Full
+                },
+                ..
+            })
+        ),
+        "{e}"
+    );
+    // Stored with short keys, it renders for a short-profile user only.
+    let mut short_store = crypt3d_core::KeyStore::new();
+    short_store.insert("alice", short_server).unwrap();
+    let stored = common::store_file::<16, 32, 34>(&file, &short_store);
+    let sv = VolumeView::parse(&stored, &Limits::DEFAULT).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &short_store, &w.policy).unwrap();
+    let me = ImageUser::new(
+        "alice",
+        &short_alice.colour,
+        short_alice.opacity.fingerprint(),
+    );
+    let (req, _) = me.request(views(4, 2)[0], &mut rng).unwrap();
+    public.render(&req).unwrap();
+    let mut mixed = crypt3d_core::KeyStore::new();
+    let (_, full_server): (UserKeyBundle<34>, _) = w.master.split(&w.params, &mut rng).unwrap();
+    mixed.insert("alice", full_server).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &mixed, &w.policy).unwrap();
+    assert!(matches!(
+        public.render(&req),
+        Err(Error::Format(crypt3d_format::Error::Crypto { .. }))
+    ));
 }
 
 #[test]
@@ -390,7 +483,7 @@ fn per_pixel_pixels_are_rerandomised() {
             pc.element_from_bytes(&px[..eb]).unwrap(),
             pc.element_from_bytes(&px[eb..]).unwrap(),
         );
-        let zero = crypt3d_core::crypto_bigint::Uint::ZERO;
+        let zero = Uint::ZERO;
         assert_eq!(pc.decrypt_master(&linked, &w.master.colour).unwrap(), zero);
         assert_eq!(pc.decrypt_master(&got, &w.master.colour).unwrap(), zero);
         assert_ne!(got.e1, linked.e1, "slot {slot}");

@@ -38,6 +38,7 @@ fn bench(c: &mut Criterion) {
         Some([*sc.e1(), *so.e1()]),
         &FixedPoint::DEFAULT,
         &Packing::new(64).unwrap(),
+        crypt3d_core::Profile::Full,
     )
     .unwrap();
     // 256 distinct records, reused: the format does not care about content.

@@ -40,6 +40,7 @@ fn main() {
             shared.then(|| [*sc.e1(), *so.e1()]),
             &FixedPoint::DEFAULT,
             &packing,
+            crypt3d_core::Profile::Full,
         )
         .unwrap();
         h.chunk_voxels = chunk;

@@ -53,6 +53,7 @@ fn main() {
             Some([*sc.e1(), *so.e1()]),
             &FixedPoint::DEFAULT,
             &packing,
+            crypt3d_core::Profile::Full,
         )
         .unwrap();
         let path = dir.join(format!("v{side}.3dcv"));

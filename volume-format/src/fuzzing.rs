@@ -89,6 +89,7 @@ pub fn roundtrip(data: &[u8]) {
         weight_bits: 1 + next() % 16,
         transmittance_bits: 1 + next() % 32,
         slot_bits: 8 + next() % 57,
+        profile: crypt3d_core::Profile::from_code(next() % 3).unwrap_or_default(),
         max_samples: 1 + u32::from(next()),
         chunk_voxels: 1 + u32::from(next() % 7),
         params: [vec![fill; 384], vec![fill ^ 1; 384]],

@@ -144,6 +144,7 @@ mod tests {
             weight_bits: 8,
             transmittance_bits: 16,
             slot_bits: 64,
+            profile: crypt3d_core::Profile::Full,
             max_samples: 1 << 16,
             chunk_voxels: 4096,
             params: [

@@ -8,8 +8,9 @@ pub const MAGIC: [u8; 8] = *b"3DCRYPTV";
 pub const PENDING_MAGIC: [u8; 8] = *b"3DCRYPT~";
 /// The major version this crate reads and writes.
 pub const MAJOR: u16 = 1;
-/// The minor version this crate writes.
-pub const MINOR: u16 = 0;
+/// The minor version this crate writes (1: byte 31 of the header, reserved
+/// in 1.0, is the keys' exponent profile).
+pub const MINOR: u16 = 1;
 /// Bytes of the preamble: magic, major, minor, header length.
 pub const PREAMBLE_BYTES: usize = 16;
 /// Bytes of a CRC-32.
@@ -108,6 +109,9 @@ pub struct Header {
     pub transmittance_bits: u8,
     /// Slot width `w` of the packed colour plaintext.
     pub slot_bits: u8,
+    /// Exponent-length profile of the keys and randomness the volume was
+    /// encrypted with: keys of another profile are refused.
+    pub profile: crypt3d_core::Profile,
     /// Most samples a ray may take.
     pub max_samples: u32,
     /// Voxel records per checksummed chunk.
@@ -217,7 +221,12 @@ impl Header {
         b.push(self.stage.code());
         // Validated to be 1024, 2048 or 3072: fits u16.
         b.extend_from_slice(&(self.modulus_bits as u16).to_le_bytes());
-        b.extend_from_slice(&[self.weight_bits, self.transmittance_bits, self.slot_bits, 0]);
+        b.extend_from_slice(&[
+            self.weight_bits,
+            self.transmittance_bits,
+            self.slot_bits,
+            self.profile.code(),
+        ]);
         b.extend_from_slice(&self.max_samples.to_le_bytes());
         b.extend_from_slice(&self.chunk_voxels.to_le_bytes());
         b.extend_from_slice(&(self.owner.len() as u16).to_le_bytes());
@@ -432,13 +441,16 @@ fn decode_body(body: &[u8], minor: u16) -> Result<Header> {
             reason: "must be 1024, 2048 or 3072",
         });
     }
-    let [weight_bits, transmittance_bits, slot_bits, reserved] = c.array::<4>("fixed_point")?;
-    if reserved != 0 {
+    let [weight_bits, transmittance_bits, slot_bits, profile] = c.array::<4>("fixed_point")?;
+    // Reserved (zero) in 1.0, which is what the full profile's code is.
+    let Some(profile) = crypt3d_core::Profile::from_code(profile)
+        .filter(|p| minor >= 1 || *p == crypt3d_core::Profile::Full)
+    else {
         return Err(Error::InvalidField {
-            field: "reserved",
-            reason: "must be zero",
+            field: "profile",
+            reason: "unknown exponent profile code",
         });
-    }
+    };
     let max_samples = c.u32("max_samples")?;
     let chunk_voxels = c.u32("chunk_voxels")?;
     let owner_len = usize::from(c.u16("owner_len")?);
@@ -495,6 +507,7 @@ fn decode_body(body: &[u8], minor: u16) -> Result<Header> {
         weight_bits,
         transmittance_bits,
         slot_bits,
+        profile,
         max_samples,
         chunk_voxels,
         params,

@@ -115,6 +115,21 @@ impl Header {
         Ok(())
     }
 
+    /// Checks that keys of `profile` may be used with this volume: the
+    /// profile it was encrypted under.
+    pub fn check_profile(&self, profile: crypt3d_core::Profile) -> Result<()> {
+        if profile != self.profile {
+            return Err(Error::Crypto {
+                at: Location::Header("profile"),
+                source: crypt3d_core::Error::ProfileMismatch {
+                    expected: self.profile,
+                    found: profile,
+                },
+            });
+        }
+        Ok(())
+    }
+
     /// The validated shared `e1` of both instances (shared-e1 files only).
     pub fn shared_e1<const H: usize, const L: usize>(
         &self,
@@ -140,7 +155,8 @@ impl Header {
     }
 
     /// A header for an encrypted volume: params and (for the shared layout)
-    /// `e1`s taken from crypt3d-core values. `chunk_voxels` defaults to 4096.
+    /// `e1`s taken from crypt3d-core values, encrypted under keys of
+    /// `profile`. `chunk_voxels` defaults to 4096.
     #[allow(clippy::too_many_arguments)]
     pub fn for_volume<const H: usize, const L: usize>(
         dims: [u32; 3],
@@ -151,6 +167,7 @@ impl Header {
         shared_e1: Option<[Element<L>; 2]>,
         fixed: &crypt3d_core::FixedPoint,
         packing: &crypt3d_core::Packing,
+        profile: crypt3d_core::Profile,
     ) -> Result<Self> {
         let small = |v: u32, field| {
             u8::try_from(v).map_err(|_| Error::InvalidField {
@@ -172,6 +189,7 @@ impl Header {
             weight_bits: small(fixed.weight_bits, "weight_bits")?,
             transmittance_bits: small(fixed.transmittance_bits, "transmittance_bits")?,
             slot_bits: small(packing.slot_bits(), "slot_bits")?,
+            profile,
             max_samples: fixed.max_samples,
             chunk_voxels: 4096,
             params: [params.colour.to_bytes(), params.opacity.to_bytes()],

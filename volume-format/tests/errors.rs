@@ -63,11 +63,11 @@ fn unsupported_version() {
         e,
         Error::UnsupportedVersion {
             major: 2,
-            minor: 0,
+            minor: 1,
             supported: 1
         }
     ));
-    assert!(e.to_string().contains("unsupported format version 2.0"));
+    assert!(e.to_string().contains("unsupported format version 2.1"));
 }
 
 #[test]
@@ -137,7 +137,7 @@ fn trailing_header_bytes() {
         Error::TrailingHeaderBytes { count: 2 }
     ));
     // A later minor version may append fields: the same bytes are accepted.
-    out[10] = 1;
+    out[10] = 2;
     reseal(&mut out);
     let v = VolumeView::parse(&out, &Limits::SMALL).unwrap();
     assert_eq!(v.header().dims, h.dims);
@@ -368,4 +368,47 @@ fn incomplete() {
     let e = parse(&b);
     assert!(matches!(e, Error::Incomplete), "{e}");
     assert!(e.to_string().contains("never finished"));
+}
+
+/// Byte 31, reserved (zero) in 1.0, is the exponent profile from 1.1: a
+/// 1.0 file reads as the full profile, a 1.0 file with a non-zero byte and
+/// an unknown code in any version are refused.
+#[test]
+fn the_profile_byte_is_checked_by_version() {
+    let (mut b, h) = small_file(true);
+    assert_eq!(h.profile, crypt3d_core::Profile::Full);
+    let at = PREAMBLE_BYTES + 31;
+    for (minor, code, ok) in [
+        (0u8, 0u8, Some(crypt3d_core::Profile::Full)),
+        (0, 1, None),
+        (1, 1, Some(crypt3d_core::Profile::Half)),
+        (1, 2, Some(crypt3d_core::Profile::Short)),
+        (1, 3, None),
+        (2, 9, None),
+    ] {
+        b[10] = minor;
+        b[at] = code;
+        reseal(&mut b);
+        match ok {
+            Some(p) => {
+                assert_eq!(
+                    VolumeView::parse(&b, &Limits::SMALL)
+                        .unwrap()
+                        .header()
+                        .profile,
+                    p
+                )
+            }
+            None => assert!(
+                matches!(
+                    parse(&b),
+                    Error::InvalidField {
+                        field: "profile",
+                        ..
+                    }
+                ),
+                "minor {minor}, code {code}"
+            ),
+        }
+    }
 }

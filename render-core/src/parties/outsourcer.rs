@@ -78,6 +78,7 @@ pub fn encrypt_volume<const H: usize, const L: usize, R: CryptoRng>(
         e1s,
         fixed,
         &packing,
+        keys.profile()?,
     )?;
     header.metadata.extend_from_slice(metadata);
     let mut w = VolumeWriter::create(path, &header)?;

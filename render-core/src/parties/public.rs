@@ -99,6 +99,7 @@ pub fn store_volume<const H: usize, const L: usize, const W: usize>(
     let params: ParamsBundle<H, L> = h.params_bundle()?;
     let sk = user_keys(keys, &h.owner)?;
     h.check_keys(&params, [sk.colour.fingerprint(), sk.opacity.fingerprint()])?;
+    h.check_profile(sk.profile()?)?;
     let factors: Option<(Factor<L>, Factor<L>)> = match h.layout {
         Layout::SharedE1 => {
             let [e1c, e1o] = h.shared_e1(&params)?;
@@ -298,6 +299,7 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             &self.params,
             [sk.colour.fingerprint(), sk.opacity.fingerprint()],
         )?;
+        h.check_profile(sk.profile()?)?;
         self.limits.check_pixels(req.view().pixels() as u64)?;
         if req.colour_predecryption() == ColourPredecryption::PerPixel
             && h.layout == Layout::SharedE1

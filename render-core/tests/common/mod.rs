@@ -30,12 +30,17 @@ pub struct World<const H: usize, const L: usize, const W: usize> {
 impl<const H: usize, const L: usize, const W: usize> World<H, L, W> {
     /// Everything drawn from `rng` in order: params, master, each split.
     pub fn new<R: CryptoRng>(rng: &mut R, names: &[&str]) -> Self {
-        let (params, master) = ParamsBundle::<H, L>::generate_with_masters(
-            rng,
-            PrimeKind::Plain,
-            crypt3d_core::Profile::Full,
-        )
-        .unwrap();
+        Self::with_profile(rng, names, crypt3d_core::Profile::Full)
+    }
+
+    /// [`World::new`] with keys of another exponent-length profile.
+    pub fn with_profile<R: CryptoRng>(
+        rng: &mut R,
+        names: &[&str],
+        profile: crypt3d_core::Profile,
+    ) -> Self {
+        let (params, master) =
+            ParamsBundle::<H, L>::generate_with_masters(rng, PrimeKind::Plain, profile).unwrap();
         let mut store = KeyStore::new();
         let mut private = PrivateCloud::new();
         private.insert_colour_public_key(&master.colour.public_key(&params.colour).unwrap());

@@ -63,6 +63,7 @@ pub fn write_volume(path: &Path, dims: [u32; 3], chunk: u32, shared: bool) -> He
         shared_e1.as_ref().map(|(c, o)| [*c.e1(), *o.e1()]),
         &FixedPoint::DEFAULT,
         &packing,
+        crypt3d_core::Profile::Full,
     )
     .unwrap();
     header.chunk_voxels = chunk;
