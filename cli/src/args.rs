@@ -62,6 +62,26 @@ impl From<ProfileArg> for crypt3d_core::Profile {
     }
 }
 
+/// How a volume reaches the public cloud's store.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ValueEnum)]
+pub enum IngestArg {
+    /// Encrypted under the owner's keys, re-encrypted by the public cloud (the paper's).
+    #[default]
+    TwoStage,
+    /// Encrypted under the master public keys by a trusted outsourcer; the public cloud validates.
+    Direct,
+}
+
+impl IngestArg {
+    /// The name `bench --json` reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            IngestArg::TwoStage => "two-stage",
+            IngestArg::Direct => "direct",
+        }
+    }
+}
+
 /// Where the public cloud pre-decrypts the colour.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum PredecryptionArg {
@@ -457,6 +477,9 @@ pub struct BenchArgs {
     /// Exponent-length profile of the keys.
     #[arg(long, value_enum, default_value_t = ProfileArg::Full)]
     pub profile: ProfileArg,
+    /// How the volume is ingested (its encryption and the public cloud's step).
+    #[arg(long, value_enum, default_value_t = IngestArg::TwoStage)]
+    pub ingest: IngestArg,
     /// Print one JSON object as the last line of stdout.
     #[arg(long)]
     pub json: bool,

@@ -10,7 +10,10 @@ use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Camera, Projection, Shading, TransferFunction, View, classify,
     messages::{ColourPredecryption, Message},
-    parties::{AccessPolicy, ImageUser, PrivateCloud, PublicCloud, encrypt_volume, store_volume},
+    parties::{
+        AccessPolicy, ImageUser, PrivateCloud, PublicCloud, encrypt_volume, encrypt_volume_direct,
+        store_volume, validate_direct_volume,
+    },
     shepp_logan,
 };
 use serde_json::json;
@@ -18,7 +21,7 @@ use serde_json::json;
 use crypt3d_protocol::{os_rng, with_size};
 
 use crate::{
-    args::{BenchArgs, PredecryptionArg},
+    args::{BenchArgs, IngestArg, PredecryptionArg},
     progress::Progress,
 };
 
@@ -61,6 +64,7 @@ fn fmt_total(us: f64) -> String {
 struct Measured {
     layout: Layout,
     profile: Profile,
+    ingest: IngestArg,
     per_pixel: bool,
     side: usize,
     image: u32,
@@ -78,6 +82,7 @@ struct Measured {
 /// and renders; the private cloud holds her opacity key.
 struct Deployment<const H: usize, const L: usize, const W: usize> {
     params: ParamsBundle<H, L>,
+    master_pk: crypt3d_core::MasterPublicKeyBundle<L>,
     alice: UserKeyBundle<W>,
     store: KeyStore<W>,
     private: PrivateCloud<W>,
@@ -99,6 +104,7 @@ fn deploy<const H: usize, const L: usize, const W: usize>(
     let mut policy = AccessPolicy::new();
     policy.allow("alice");
     Ok(Deployment {
+        master_pk: master.public_keys(&params)?,
         params,
         alice,
         store,
@@ -107,12 +113,14 @@ fn deploy<const H: usize, const L: usize, const W: usize>(
     })
 }
 
-/// Encrypts and re-encrypts the phantom: µs per voxel of each, bytes per
-/// voxel, and the stored file's bytes.
+/// Encrypts the phantom and ingests it at the public cloud (two-stage:
+/// re-encryption; direct: encryption under the master public keys, then
+/// validation): µs per voxel of each, bytes per voxel, and the stored
+/// file's bytes.
 fn time_storage<const H: usize, const L: usize, const W: usize>(
     d: &Deployment<H, L, W>,
     v: &crypt3d_render::Classified,
-    layout: Layout,
+    (layout, ingest): (Layout, IngestArg),
     rng: &mut crypt3d_protocol::Rng,
     progress: &Progress,
 ) -> Result<(f64, f64, u64, Vec<u8>)> {
@@ -121,32 +129,48 @@ fn time_storage<const H: usize, const L: usize, const W: usize>(
     let (up, spath) = (dir.join("user.3dcv"), dir.join("server.3dcv"));
     let sp = progress.spinner("encrypting");
     let t = Instant::now();
-    encrypt_volume(
-        v,
-        &d.params,
-        &d.alice.encryption_keys(&d.params)?,
-        "alice",
-        &[],
-        layout,
-        &FixedPoint::DEFAULT,
-        crypt3d_render::messages::SLOT_BITS,
-        &up,
-        rng,
-        |_, _| {},
-    )?;
+    macro_rules! encrypt {
+        ($f:ident, $keys:expr) => {
+            $f(
+                v,
+                &d.params,
+                $keys,
+                "alice",
+                &[],
+                layout,
+                &FixedPoint::DEFAULT,
+                crypt3d_render::messages::SLOT_BITS,
+                &up,
+                rng,
+                |_, _| {},
+            )?
+        };
+    }
+    match ingest {
+        IngestArg::TwoStage => encrypt!(encrypt_volume, &d.alice.encryption_keys(&d.params)?),
+        IngestArg::Direct => encrypt!(encrypt_volume_direct, &d.master_pk),
+    }
     let encrypt_us = t.elapsed().as_secs_f64() * 1e6 / voxels;
     sp.finish_and_clear();
     let ub = std::fs::read(&up)?;
     let uv = VolumeView::parse(&ub, &Limits::DEFAULT)?;
     let bytes_per_voxel = uv.geometry().record_bytes;
-    let sp = progress.spinner("re-encrypting");
+    let sp = progress.spinner("ingesting");
     let t = Instant::now();
-    store_volume::<H, L, W>(&uv, &d.store, &spath, |_, _| {})?;
-    let reencrypt_us = t.elapsed().as_secs_f64() * 1e6 / voxels;
+    let stored = match ingest {
+        IngestArg::TwoStage => {
+            store_volume::<H, L, W>(&uv, &d.store, &spath, |_, _| {})?;
+            std::fs::read(&spath)?
+        }
+        IngestArg::Direct => {
+            validate_direct_volume::<H, L, W>(&uv, &d.store, |_, _| {})?;
+            ub.clone()
+        }
+    };
+    let ingest_us = t.elapsed().as_secs_f64() * 1e6 / voxels;
     sp.finish_and_clear();
-    let stored = std::fs::read(&spath)?;
     let _ = std::fs::remove_dir_all(&dir);
-    Ok((encrypt_us, reencrypt_us, bytes_per_voxel, stored))
+    Ok((encrypt_us, ingest_us, bytes_per_voxel, stored))
 }
 
 /// Renders one view through every party: seconds at the public cloud,
@@ -253,7 +277,7 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     )?;
     sp.finish_and_clear();
     let (encrypt_us, reencrypt_us, bytes_per_voxel, stored) =
-        time_storage(&d, &v, layout, &mut rng, progress)?;
+        time_storage(&d, &v, (layout, a.ingest), &mut rng, progress)?;
     let view = View {
         camera: Camera::orbit(
             [side as f64 - 1.0; 3],
@@ -273,6 +297,7 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     let m = Measured {
         layout,
         profile,
+        ingest: a.ingest,
         per_pixel,
         side,
         image,
@@ -313,7 +338,12 @@ fn report(m: &Measured, modulus_bits: usize, json: bool) {
         "{:<46} {:>12} {:>12} {:>14} {:>14}",
         "step", "ours µs/item", "paper µs", "ours 256³/256²", "paper total"
     );
-    for ((name, paper_us, count, unit), us) in PAPER.iter().zip(m.ours) {
+    for (i, ((name, paper_us, count, unit), us)) in PAPER.iter().zip(m.ours).enumerate() {
+        let name = match (i, m.ingest) {
+            (0, IngestArg::Direct) => "encrypt under g^x (trusted outsourcer)",
+            (1, IngestArg::Direct) => "validate, no re-encryption (public cloud)",
+            _ => name,
+        };
         println!(
             "{:<46} {:>12.1} {:>12.0} {:>14} {:>14}   per {unit}",
             name,
@@ -356,11 +386,12 @@ fn report(m: &Measured, modulus_bits: usize, json: bool) {
         let j = json!({
             "modulus_bits": modulus_bits,
             "profile": m.profile.name(),
-            "ingest": "two-stage",
+            "ingest": m.ingest.name(),
             "exponent_bits": { "x": xb, "user_share": sb, "server_share": sb, "r": rb },
             "layout": m.layout.name(),
             "encrypt_us_per_voxel": m.ours[0],
-            "reencrypt_us_per_voxel": m.ours[1],
+            "reencrypt_us_per_voxel": if m.ingest == IngestArg::TwoStage { m.ours[1] } else { 0.0 },
+            "ingest_us_per_voxel": m.ours[1],
             "public_us_per_sample": m.ours[2],
             "private_us_per_sample": m.ours[3],
             "user_us_per_pixel": m.ours[4],

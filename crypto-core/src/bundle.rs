@@ -4,7 +4,9 @@ use rand_core::CryptoRng;
 
 #[cfg(feature = "alloc")]
 use crate::PrimeKind;
-use crate::{EncryptionKey, MasterSecret, Params, Profile, Result, ServerKey, UserKey};
+use crate::{
+    EncryptionKey, MasterPublicKey, MasterSecret, Params, Profile, Result, ServerKey, UserKey,
+};
 
 /// Which of the two scheme instances.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -65,6 +67,10 @@ bundle!(
 bundle!(
     /// A user's server-side keys of both instances (what the Key Store holds).
     ServerKeyBundle<W> ServerKey<W>
+);
+bundle!(
+    /// The master public keys `g^x` of both instances.
+    MasterPublicKeyBundle<L> MasterPublicKey<L>
 );
 
 /// `profile()` of a bundle of keys: the profile both keys share.
@@ -156,7 +162,29 @@ impl<const W: usize> UserKeyBundle<W> {
     }
 }
 
+impl<const L: usize> MasterSecretBundle<L> {
+    /// The master public keys `g^x` of both instances.
+    pub fn public_keys<const H: usize>(
+        &self,
+        params: &ParamsBundle<H, L>,
+    ) -> Result<MasterPublicKeyBundle<L>> {
+        Ok(MasterPublicKeyBundle {
+            colour: self.colour.public_key(&params.colour)?,
+            opacity: self.opacity.public_key(&params.opacity)?,
+        })
+    }
+}
+
 impl<const L: usize> EncryptionKeyBundle<L> {
+    /// The master public keys as encryption keys (direct ingest: see
+    /// [`EncryptionKey::from_master`]).
+    pub fn from_master(keys: &MasterPublicKeyBundle<L>) -> Self {
+        Self {
+            colour: EncryptionKey::from_master(&keys.colour),
+            opacity: EncryptionKey::from_master(&keys.opacity),
+        }
+    }
+
     /// Validates both keys against their params.
     pub fn validate<const H: usize>(&self, params: &ParamsBundle<H, L>) -> Result<()> {
         self.colour.validate(&params.colour)?;

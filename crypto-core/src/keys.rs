@@ -302,6 +302,23 @@ public_key!(
     "h_i = g^{x_{i1}}"
 );
 
+impl<const L: usize> EncryptionKey<L> {
+    /// The master public key `h = g^x` as an encryption key: encrypting
+    /// under it gives `(g^r, g^{r·x}·(1 + D·n))`, a server-encrypted
+    /// ciphertext directly — for the same `r`, exactly the ciphertext that
+    /// encrypting under a user's `g^{x_{i1}}` and re-encrypting with
+    /// `x_{i2}` gives. For trusted outsourcers (the "direct" ingest path):
+    /// whoever holds `h` can write volumes the public cloud cannot tell
+    /// from re-encrypted ones, until `x` is rotated (SECURITY.md).
+    pub fn from_master(key: &MasterPublicKey<L>) -> Self {
+        Self {
+            h: key.h,
+            fingerprint: key.fingerprint,
+            profile: key.profile,
+        }
+    }
+}
+
 impl<const W: usize> UserKey<W> {
     /// The encryption key `h_i = g^{x_{i1}}`, constant-time in `x_{i1}`.
     pub fn encryption_key<const H: usize, const L: usize>(

@@ -31,7 +31,8 @@ mod reencrypt;
 mod sizes;
 
 pub use bundle::{
-    EncryptionKeyBundle, Instance, MasterSecretBundle, ParamsBundle, ServerKeyBundle, UserKeyBundle,
+    EncryptionKeyBundle, Instance, MasterPublicKeyBundle, MasterSecretBundle, ParamsBundle,
+    ServerKeyBundle, UserKeyBundle,
 };
 pub use ciphertext::{Ciphertext, RawCiphertext};
 pub use element::Element;

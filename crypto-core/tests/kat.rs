@@ -6,8 +6,8 @@ mod common;
 
 use common::{Fixture, fixture1024, fixture2048, sections};
 use crypt3d_core::{
-    Ciphertext, FreshEncryptor, MasterSecret, Profile, SharedEncryptor, crypto_bigint::Uint,
-    ctutils_eq,
+    Ciphertext, EncryptionKey, FreshEncryptor, MasterSecret, Profile, SharedEncryptor,
+    crypto_bigint::Uint, ctutils_eq,
 };
 
 fn kat<const H: usize, const L: usize, const W: usize>(f: &Fixture<H, L, W>) {
@@ -25,6 +25,9 @@ fn kat<const H: usize, const L: usize, const W: usize>(f: &Fixture<H, L, W>) {
     let enc = sections(&f.sections, "encrypt");
     assert_eq!(enc.len(), 4);
     let fresh = FreshEncryptor::new(p, &f.user_a).unwrap();
+    let master_pk = f.master.public_key(p).unwrap();
+    let direct =
+        FreshEncryptor::from_encryption_key(p, &EncryptionKey::from_master(&master_pk)).unwrap();
     for s in enc {
         let d: Uint<H> = s.uint("d");
         let ct = p
@@ -49,6 +52,13 @@ fn kat<const H: usize, const L: usize, const W: usize>(f: &Fixture<H, L, W>) {
         let re = p.reencrypt(&ct, &f.server_a).unwrap();
         assert_eq!(re.e1, ct.e1);
         assert_eq!(re.e2, el(s.uint("reenc_e2")), "ServerReEnc");
+        // Direct ingest: encrypting under the master public key with the
+        // same r gives exactly the re-encrypted ciphertext.
+        assert_eq!(
+            direct.encrypt_with_randomness(&d, &s.uint("r")).unwrap(),
+            re,
+            "encryption under g^x = re-encryption"
+        );
         assert_eq!(
             p.decrypt_master(&re, &f.master).unwrap(),
             d,

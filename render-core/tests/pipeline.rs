@@ -15,7 +15,10 @@ use crypt3d_render::{
         ColourPredecryption, EncryptedImage, Field, Message, PartialRender, PartialRenderReader,
         PixelPredecryptionRequest, PredecryptedPixels, Problem, RenderRequest,
     },
-    parties::{ImageUser, PrivateCloud, PublicCloud, store_volume},
+    parties::{
+        ImageUser, PrivateCloud, PublicCloud, encrypt_volume_direct, store_volume,
+        validate_direct_volume,
+    },
     render_integer,
 };
 use rand_chacha::ChaCha20Rng;
@@ -197,6 +200,84 @@ fn every_profile_matches_integer_reference() {
             }
         }
     }
+}
+
+/// Direct ingest: a trusted outsourcer encrypting under the master public
+/// keys writes, for the same randomness, exactly the file the two-stage path
+/// stores (byte for byte, both layouts); the public cloud validates it and
+/// renders it bit-exact, and refuses a user-encrypted file, a file under
+/// other params and a corrupted ciphertext as direct input.
+#[test]
+fn direct_ingest_writes_the_stored_file_itself() {
+    let w = world::<16, 32, 34>(35);
+    let v = common::phantom(5);
+    let master_pk = w.master.public_keys(&w.params).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    for (seed, layout) in [(36, Layout::SharedE1), (37, Layout::PerVoxelE1)] {
+        let two_stage = store_file(&w, &encrypt_file(&w, &v, layout, seed));
+        let path = dir.path().join(format!("direct-{seed}.3dcv"));
+        encrypt_volume_direct(
+            &v,
+            &w.params,
+            &master_pk,
+            "alice",
+            &[],
+            layout,
+            &crypt3d_core::FixedPoint::DEFAULT,
+            64,
+            &path,
+            &mut ChaCha20Rng::seed_from_u64(seed),
+            |_, _| {},
+        )
+        .unwrap();
+        let direct = std::fs::read(&path).unwrap();
+        assert_eq!(direct, two_stage, "{layout:?}");
+        let dv = VolumeView::parse(&direct, &Limits::DEFAULT).unwrap();
+        let mut seen = 0;
+        validate_direct_volume::<16, 32, 34>(&dv, &w.store, |d, _| seen = d).unwrap();
+        assert_eq!(seen, 125);
+        // A user-encrypted file is not direct input.
+        let user_file = encrypt_file(&w, &v, layout, seed);
+        let uv = VolumeView::parse(&user_file, &Limits::DEFAULT).unwrap();
+        assert!(matches!(
+            validate_direct_volume::<16, 32, 34>(&uv, &w.store, |_, _| {}),
+            Err(Error::WrongStage { .. })
+        ));
+        // A ciphertext element that is 0, with its chunk's checksum fixed:
+        // the element check refuses it.
+        let mut bad = direct.clone();
+        let at = dv.preamble().payload_offset() as usize;
+        bad[at..at + 256].fill(0);
+        let chunk_bytes = dv.geometry().record_bytes as usize * 125;
+        let crc = crc32fast::hash(&bad[at..at + chunk_bytes]);
+        bad[at + chunk_bytes..at + chunk_bytes + 4].copy_from_slice(&crc.to_le_bytes());
+        let bv = VolumeView::parse(&bad, &Limits::DEFAULT).unwrap();
+        assert!(matches!(
+            validate_direct_volume::<16, 32, 34>(&bv, &w.store, |_, _| {}),
+            Err(Error::Format(crypt3d_format::Error::Crypto { .. }))
+        ));
+    }
+    // Under another KMA's key store, the params do not match.
+    let other = world::<16, 32, 34>(38);
+    let path = dir.path().join("direct-37.3dcv");
+    let bytes = std::fs::read(path).unwrap();
+    let dv = VolumeView::parse(&bytes, &Limits::DEFAULT).unwrap();
+    assert!(validate_direct_volume::<16, 32, 34>(&dv, &other.store, |_, _| {}).is_err());
+    // And it renders bit-exact for bob.
+    let public = PublicCloud::<16, 32, 34>::new(&dv, &w.store, &w.policy).unwrap();
+    let me = w.image_user("bob");
+    let mut rng = ChaCha20Rng::seed_from_u64(39);
+    let view = views(5, 3)[0];
+    let (req, pending) = me.request(view, &mut rng).unwrap();
+    let pr = public.render(&req).unwrap();
+    let done = w.private.finish::<16, 32, _>(&pr, &mut rng).unwrap();
+    let got = me
+        .decrypt::<16, 32>(&done.image, &pending, [0, 0, 0])
+        .unwrap();
+    assert_eq!(
+        got,
+        render_integer(&v, &view, &RenderOptions::default()).unwrap()
+    );
 }
 
 /// A volume records the profile it was encrypted under, and the public

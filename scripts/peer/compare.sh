@@ -4,11 +4,13 @@
 # the ratio peer / ours per step (encrypt + ingest per voxel; public per
 # sample with per-pixel work amortised over the samples of a pixel; private
 # per sample; user per pixel).
-# Usage: [RUNS=9] [BITS=1024] [PROFILES="full half short"] [PYTHON=python3] \
-#        scripts/peer/compare.sh
+# Usage: [RUNS=9] [BITS=1024] [CONFIGS="full half short full:direct"] \
+#        [PYTHON=python3] scripts/peer/compare.sh
+# A config is a profile, optionally with `:direct` (trusted-outsourcer
+# ingest: encryption under the master public keys, validation only).
 # Needs gmpy2 for PYTHON (pip install gmpy2, or Debian's python3-gmpy2).
 set -euo pipefail
-runs="${RUNS:-9}"; bits="${BITS:-1024}"; profiles="${PROFILES:-full half short}"
+runs="${RUNS:-9}"; bits="${BITS:-1024}"; configs="${CONFIGS:-full half short full:direct}"
 py="${PYTHON:-python3}"; b="${B:-./target/release/3dcrypt}"
 here="$(cd "$(dirname "$0")" && pwd)"
 [ -x "$b" ] || cargo build --release -p crypt3d-cli
@@ -16,11 +18,13 @@ here="$(cd "$(dirname "$0")" && pwd)"
 out="$(mktemp -d)"; trap 'rm -rf "$out"' EXIT
 for _ in $(seq "$runs"); do
   "$py" "$here/gmp_peer.py" --bits "$bits" >> "$out/peer.jsonl"
-  for p in $profiles; do
-    "$b" --quiet bench --modulus-bits "$bits" --layout per-voxel --profile "$p" --json | tail -n 1 >> "$out/$p.jsonl"
+  for c in $configs; do
+    ingest=two-stage; [ "${c#*:}" = direct ] && ingest=direct
+    "$b" --quiet bench --modulus-bits "$bits" --layout per-voxel --profile "${c%%:*}" \
+      --ingest "$ingest" --json | tail -n 1 >> "$out/$c.jsonl"
   done
 done
-"$py" - "$out" "$runs" $profiles <<'EOF'
+"$py" - "$out" "$runs" $configs <<'EOF'
 import json, statistics as st, sys
 out, runs, profiles = sys.argv[1], sys.argv[2], sys.argv[3:]
 load = lambda n: [json.loads(l) for l in open(f"{out}/{n}.jsonl")]
@@ -28,7 +32,7 @@ peer = load("peer")
 med = lambda rows, f: st.median(f(r) for r in rows)
 steps = [
     ("encrypt + ingest, per voxel", lambda r: r["store_us_per_voxel"],
-     lambda r: r["encrypt_us_per_voxel"] + r["reencrypt_us_per_voxel"]),
+     lambda r: r["encrypt_us_per_voxel"] + r["ingest_us_per_voxel"]),
     ("public, per sample", lambda r: r["public_us_per_sample"],
      lambda r: r["public_us_per_sample"] + r["public_predecrypt_us_per_pixel"]
      * r["image_side"] ** 2 / max(r["samples"], 1)),

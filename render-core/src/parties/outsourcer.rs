@@ -3,8 +3,8 @@
 use std::path::Path;
 
 use crypt3d_core::{
-    Element, EncryptionKeyBundle, FixedPoint, FreshEncryptor, Packing, ParamsBundle,
-    SharedEncryptor, crypto_bigint::Uint,
+    Element, EncryptionKeyBundle, FixedPoint, FreshEncryptor, MasterPublicKeyBundle, Packing,
+    ParamsBundle, SharedEncryptor, crypto_bigint::Uint,
 };
 use crypt3d_format::{Header, Layout, Stage, VolumeWriter, VoxelCiphertexts};
 use rand_core::{CryptoRng, Rng, SeedableRng};
@@ -43,6 +43,69 @@ pub fn encrypt_volume<const H: usize, const L: usize, R: CryptoRng>(
     slot_bits: u32,
     path: &Path,
     rng: &mut R,
+    progress: impl FnMut(u64, u64),
+) -> Result<()> {
+    encrypt_at_stage(
+        v,
+        params,
+        keys,
+        Stage::UserEncrypted,
+        owner,
+        metadata,
+        (layout, fixed, slot_bits),
+        path,
+        rng,
+        progress,
+    )
+}
+
+/// [`encrypt_volume`] for a trusted outsourcer holding the master public
+/// keys `g^x` (the "direct" ingest path): the same work, and a volume
+/// written already server-encrypted — for the same randomness exactly what
+/// `encrypt_volume` followed by the public cloud's re-encryption gives —
+/// which the public cloud only validates before storing. Holding `g^x` is
+/// a write capability that only rotating `x` revokes (SECURITY.md); keep
+/// [`encrypt_volume`] for writers who may be revoked.
+#[allow(clippy::too_many_arguments)]
+pub fn encrypt_volume_direct<const H: usize, const L: usize, R: CryptoRng>(
+    v: &Classified,
+    params: &ParamsBundle<H, L>,
+    master: &MasterPublicKeyBundle<L>,
+    owner: &str,
+    metadata: &[(String, String)],
+    layout: Layout,
+    fixed: &FixedPoint,
+    slot_bits: u32,
+    path: &Path,
+    rng: &mut R,
+    progress: impl FnMut(u64, u64),
+) -> Result<()> {
+    encrypt_at_stage(
+        v,
+        params,
+        &EncryptionKeyBundle::from_master(master),
+        Stage::ServerEncrypted,
+        owner,
+        metadata,
+        (layout, fixed, slot_bits),
+        path,
+        rng,
+        progress,
+    )
+}
+
+/// Encrypts under `keys` and writes a volume file of `stage`.
+#[allow(clippy::too_many_arguments)]
+fn encrypt_at_stage<const H: usize, const L: usize, R: CryptoRng>(
+    v: &Classified,
+    params: &ParamsBundle<H, L>,
+    keys: &EncryptionKeyBundle<L>,
+    stage: Stage,
+    owner: &str,
+    metadata: &[(String, String)],
+    (layout, fixed, slot_bits): (Layout, &FixedPoint, u32),
+    path: &Path,
+    rng: &mut R,
     mut progress: impl FnMut(u64, u64),
 ) -> Result<()> {
     let packing = Packing::for_pipeline(fixed, slot_bits, Uint::<H>::BITS)?;
@@ -72,7 +135,7 @@ pub fn encrypt_volume<const H: usize, const L: usize, R: CryptoRng>(
     let mut header = Header::for_volume(
         dims,
         v.spacing,
-        Stage::UserEncrypted,
+        stage,
         owner,
         params,
         e1s,

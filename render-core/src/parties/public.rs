@@ -152,6 +152,58 @@ pub fn store_volume<const H: usize, const L: usize, const W: usize>(
     Ok(())
 }
 
+/// The public cloud's check of a volume a trusted outsourcer wrote directly
+/// under the master public keys ([`super::encrypt_volume_direct`]): a
+/// server-encrypted file whose params and profile are the Key Store's (the
+/// KMA's), whose `e1`s (shared layout) are valid, and whose every chunk
+/// checksum and every ciphertext element (in `[1, n²)`, a unit) hold. After
+/// it, the file can be stored as it is: there is nothing to re-encrypt.
+/// `progress(done, total)` counts voxels.
+pub fn validate_direct_volume<const H: usize, const L: usize, const W: usize>(
+    input: &VolumeView<'_>,
+    keys: &KeyStore<W>,
+    mut progress: impl FnMut(u64, u64),
+) -> Result<()> {
+    let h = input.header();
+    if h.stage != Stage::ServerEncrypted {
+        return Err(Error::WrongStage {
+            expected: Stage::ServerEncrypted.name(),
+            found: h.stage.name(),
+        });
+    }
+    let params: ParamsBundle<H, L> = h.params_bundle()?;
+    // The KMA's params and profile, as the Key Store's keys name them.
+    let reference = keys
+        .users()
+        .next()
+        .map(|u| keys.get(u))
+        .transpose()?
+        .ok_or(Error::Mismatch(
+            "the key store holds no keys to check a directly written volume against",
+        ))?;
+    h.check_keys(
+        &params,
+        [
+            reference.colour.fingerprint(),
+            reference.opacity.fingerprint(),
+        ],
+    )?;
+    h.check_profile(reference.profile()?)?;
+    if h.layout == Layout::SharedE1 {
+        h.shared_e1(&params)?;
+    }
+    let g = input.geometry();
+    let total = g.voxels;
+    let mut done = 0u64;
+    for c in 0..g.chunks {
+        let data = input.checked_chunk(c)?;
+        let records = decode_records(h.layout, &params, data, done)?;
+        done += records.len() as u64;
+        progress(done, total);
+    }
+    Ok(())
+}
+
 /// The public cloud's view of one stored volume: the server-encrypted file,
 /// the Key Store and the volume's access policy.
 #[derive(Debug)]
