@@ -273,6 +273,35 @@ pub enum KmaCmd {
         #[arg(long)]
         private: Option<PathBuf>,
     },
+    /// Make a trusted outsourcer: it gets the master public keys and writes
+    /// volumes the public cloud stores without re-encrypting (SECURITY.md:
+    /// a write capability that only a new KMA revokes).
+    AddWriter {
+        /// The KMA's directory.
+        #[arg(long)]
+        dir: PathBuf,
+        /// The writer's id (the owner its volumes name).
+        #[arg(long)]
+        writer: String,
+        /// Where the writer's keys go.
+        #[arg(long)]
+        writer_dir: PathBuf,
+        /// The public cloud's directory (its list of trusted writers).
+        #[arg(long)]
+        public: PathBuf,
+    },
+    /// Remove a trusted writer from the public cloud's list.
+    RevokeWriter {
+        /// The KMA's directory.
+        #[arg(long)]
+        dir: PathBuf,
+        /// The writer's id.
+        #[arg(long)]
+        writer: String,
+        /// The public cloud's directory.
+        #[arg(long)]
+        public: PathBuf,
+    },
     /// Revoke a user: delete their server-side keys (nothing is re-encrypted).
     Revoke {
         /// The KMA's directory.
@@ -346,6 +375,11 @@ pub struct PackArgs {
     /// Randomness layout.
     #[arg(long, value_enum, default_value_t = LayoutArg::Shared)]
     pub layout: LayoutArg,
+    /// Encrypt under the master public keys of a trusted writer's
+    /// `writer.3dk` (kma add-writer): the public cloud then stores the file
+    /// without re-encrypting it.
+    #[arg(long)]
+    pub direct: bool,
     /// The encrypted volume file to write.
     #[arg(long)]
     pub out: PathBuf,

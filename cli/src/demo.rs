@@ -160,7 +160,7 @@ impl<'a> Demo<'a> {
             outsourcer::pack::<H, L, W>(
                 &v,
                 alice,
-                "alice",
+                ("alice", outsourcer::Ingest::TwoStage),
                 layout,
                 &meta,
                 &packed,

@@ -43,8 +43,20 @@ fn pack_sized<const H: usize, const L: usize, const W: usize>(
     progress: &Progress,
 ) -> Result<()> {
     let user = UserDir::new(&a.keys);
+    let ingest = if a.direct {
+        outsourcer::Ingest::Direct
+    } else {
+        outsourcer::Ingest::TwoStage
+    };
     // The keys are checked (and belong to --user) before the volume is read.
-    user.load::<H, L, W>(&a.user)?;
+    match ingest {
+        outsourcer::Ingest::TwoStage => {
+            user.load::<H, L, W>(&a.user)?;
+        }
+        outsourcer::Ingest::Direct => {
+            user.load_writer::<H, L>(&a.user)?;
+        }
+    }
     let (v, meta) = load_classified(&a.input, progress)?;
     let layout: Layout = a.layout.into();
     if layout == Layout::SharedE1 {
@@ -58,7 +70,7 @@ fn pack_sized<const H: usize, const L: usize, const W: usize>(
     outsourcer::pack::<H, L, W>(
         &v,
         &user,
-        &a.user,
+        (&a.user, ingest),
         layout,
         &meta,
         &a.out,
@@ -284,14 +296,52 @@ fn kma(cmd: KmaCmd, progress: &Progress) -> Result<()> {
             }
             println!("user {user:?} revoked");
         }
+        KmaCmd::AddWriter {
+            dir,
+            writer,
+            writer_dir,
+            public,
+        } => {
+            let kma = Kma::open(&dir)?;
+            let (wd, pc) = (UserDir::new(&writer_dir), PublicCloudDir::new(&public));
+            with_size!(kma.bits(), add_writer_sized, (&kma, &writer, &wd, &pc))?;
+            println!(
+                "writer {writer:?} added: its keys are in {}; the public cloud stores its volumes \
+                 (3dcrypt pack --direct) without re-encrypting them",
+                writer_dir.display()
+            );
+            eprintln!(
+                "note: the writer now holds the master public keys, a write capability: removing \
+                 it from the list (kma revoke-writer) stops its own id, but only a new KMA takes \
+                 the capability back"
+            );
+        }
+        KmaCmd::RevokeWriter {
+            dir,
+            writer,
+            public,
+        } => {
+            Kma::open(&dir)?.revoke_writer(&writer, &PublicCloudDir::new(&public))?;
+            println!("writer {writer:?} removed from the public cloud's trusted writers");
+        }
     }
     Ok(())
+}
+
+fn add_writer_sized<const H: usize, const L: usize, const W: usize>(
+    kma: &Kma,
+    writer: &str,
+    writer_dir: &UserDir,
+    public: &PublicCloudDir,
+) -> Result<()> {
+    Ok(kma.add_writer::<H, L>(writer, writer_dir, public)?)
 }
 
 fn pack(a: &PackArgs, force: bool, progress: &Progress) -> Result<()> {
     let user = UserDir::new(&a.keys);
     let mut inputs = vec![
         (user.keys_path(), "user's key file"),
+        (user.writer_path(), "writer's key file"),
         (user.params_path(), "params file"),
     ];
     if let Some(input) = &a.input.input {
@@ -300,7 +350,12 @@ fn pack(a: &PackArgs, force: bool, progress: &Progress) -> Result<()> {
     let inputs: Vec<(&Path, &'static str)> =
         inputs.iter().map(|(p, w)| (p.as_path(), *w)).collect();
     output(&a.out, force, &inputs)?;
-    with_size!(user.bits()?, pack_sized, (a, progress))?;
+    let bits = if a.direct {
+        user.writer_bits()?
+    } else {
+        user.bits()?
+    };
+    with_size!(bits, pack_sized, (a, progress))?;
     println!("packed {}", a.out.display());
     Ok(())
 }

@@ -955,3 +955,121 @@ fn concurrent_kma_commands_lose_no_update() {
         assert!(err.contains("revoked"), "{err}");
     }
 }
+
+/// A trusted writer packs with `--direct`; `store` takes its volume
+/// without re-encryption and bob renders it; once the writer is removed,
+/// `store` refuses its file with one line naming the cause.
+#[test]
+fn a_trusted_writer_packs_directly_and_is_refused_once_removed() {
+    let w = setup();
+    let (kma, public, lab) = (w.p("kma"), w.p("public"), w.p("lab"));
+    let add = ok(&[
+        "kma",
+        "add-writer",
+        "--dir",
+        s(&kma),
+        "--writer",
+        "lab",
+        "--writer-dir",
+        s(&lab),
+        "--public",
+        s(&public),
+    ]);
+    assert!(add.contains("writer \"lab\" added"), "{add}");
+    let packed = w.p("lab.3dcv");
+    ok(&[
+        "pack",
+        "--phantom",
+        "5",
+        "--layout",
+        "per-voxel",
+        "--keys",
+        s(&lab),
+        "--user",
+        "lab",
+        "--direct",
+        "--out",
+        s(&packed),
+    ]);
+    assert!(ok(&["inspect", s(&packed)]).contains("server-encrypted"));
+    ok(&[
+        "store",
+        "--public",
+        s(&public),
+        "--volume",
+        "labvol",
+        "--allow",
+        "bob",
+        s(&packed),
+    ]);
+    assert_eq!(
+        std::fs::read(public.join("volumes/labvol.3dcv")).unwrap(),
+        std::fs::read(&packed).unwrap()
+    );
+    let (req, pending) = request(&w, "bob", "lab");
+    let (partial, image, png) = (w.p("lab.partial"), w.p("lab.image"), w.p("lab.png"));
+    ok(&[
+        "render",
+        "--public",
+        s(&public),
+        "--volume",
+        "labvol",
+        "--request",
+        s(&req),
+        "--out",
+        s(&partial),
+    ]);
+    ok(&[
+        "finish",
+        "--private",
+        s(&w.p("private")),
+        "--in",
+        s(&partial),
+        "--out",
+        s(&image),
+    ]);
+    ok(&[
+        "decrypt",
+        "--keys",
+        s(&w.p("users/bob")),
+        "--pending",
+        s(&pending),
+        "--in",
+        s(&image),
+        "--out",
+        s(&png),
+    ]);
+    // A user's key directory is not a writer's.
+    let err = fails(&[
+        "pack",
+        "--phantom",
+        "4",
+        "--keys",
+        s(&w.p("users/alice")),
+        "--user",
+        "alice",
+        "--direct",
+        "--out",
+        s(&w.p("x.3dcv")),
+    ]);
+    assert!(err.contains("writer keys"), "{err}");
+    ok(&[
+        "kma",
+        "revoke-writer",
+        "--dir",
+        s(&kma),
+        "--writer",
+        "lab",
+        "--public",
+        s(&public),
+    ]);
+    let err = fails(&[
+        "store",
+        "--public",
+        s(&public),
+        "--volume",
+        "again",
+        s(&packed),
+    ]);
+    assert!(err.contains("not a trusted writer"), "{err}");
+}

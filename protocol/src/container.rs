@@ -31,6 +31,12 @@ pub enum Kind {
     /// The public cloud's record of a per-pixel render awaiting its
     /// pixels' pre-decryption (holds the request, permutation seed included).
     RenderRecord,
+    /// A trusted outsourcer's keys: its id and the master public keys `g^x`
+    /// (a write capability: owner-only).
+    WriterKeys,
+    /// The public cloud's list of trusted writers (owners whose volumes it
+    /// accepts already server-encrypted).
+    Writers,
 }
 
 /// Protection of a kind's files.
@@ -44,7 +50,7 @@ enum Protection {
 }
 
 impl Kind {
-    const ALL: [Kind; 9] = [
+    const ALL: [Kind; 11] = [
         Kind::Params,
         Kind::MasterSecret,
         Kind::UserKeys,
@@ -54,6 +60,8 @@ impl Kind {
         Kind::Pending,
         Kind::ColourPublicKey,
         Kind::RenderRecord,
+        Kind::WriterKeys,
+        Kind::Writers,
     ];
 
     /// The kind's byte in the container.
@@ -68,6 +76,8 @@ impl Kind {
             Kind::Pending => 7,
             Kind::ColourPublicKey => 8,
             Kind::RenderRecord => 9,
+            Kind::WriterKeys => 10,
+            Kind::Writers => 11,
         }
     }
 
@@ -83,12 +93,16 @@ impl Kind {
             Kind::Pending => "pending request",
             Kind::ColourPublicKey => "colour public key",
             Kind::RenderRecord => "render record",
+            Kind::WriterKeys => "writer keys",
+            Kind::Writers => "trusted writers",
         }
     }
 
     fn protection(self) -> Protection {
         match self {
-            Kind::Params | Kind::Policy | Kind::ColourPublicKey => Protection::Integrity,
+            Kind::Params | Kind::Policy | Kind::ColourPublicKey | Kind::Writers => {
+                Protection::Integrity
+            }
             _ => Protection::Secret,
         }
     }

@@ -154,6 +154,18 @@ pub enum Error {
         /// The name.
         name: String,
     },
+    /// A server-encrypted (directly written) volume whose owner is not one
+    /// of the public cloud's trusted writers.
+    NotATrustedWriter {
+        /// The volume's owner.
+        owner: String,
+    },
+    /// A writer is enrolled already (its key file exists, or the public
+    /// cloud lists it).
+    WriterExists {
+        /// The writer.
+        writer: String,
+    },
     /// Pixels for pre-decryption of a render that was never made here or
     /// whose pixels were pre-decrypted already (the one-shot rule).
     NoPendingRender,
@@ -342,6 +354,14 @@ impl fmt::Display for Error {
                 "volume {name:?} belongs to {owner:?}: a volume of {user:?} cannot replace it"
             ),
             Error::NoSuchVolume { name } => write!(f, "the public cloud has no volume {name:?}"),
+            Error::NotATrustedWriter { owner } => write!(
+                f,
+                "the volume is already server-encrypted, but its owner {owner:?} is not a trusted \
+                 writer of this public cloud (kma add-writer); user-encrypted volumes need no trust"
+            ),
+            Error::WriterExists { writer } => {
+                write!(f, "writer {writer:?} is enrolled already")
+            }
             Error::NoPendingRender => f.write_str(
                 "the public cloud has no pending per-pixel render for these pixels (never \
                  rendered here, or its pixels were pre-decrypted already)",

@@ -2,13 +2,16 @@
 //! arbitrary bytes read as every kind of key or state file, at 1024 bits.
 //! Each read must return a value or a typed error, never panic.
 
-use std::{collections::BTreeMap, path::Path};
+use std::{
+    collections::{BTreeMap, BTreeSet},
+    path::Path,
+};
 
 use crypt3d_core::{KeyStore, MasterPublicKey, MasterSecretBundle, ParamsBundle, UserKey};
 use crypt3d_render::parties::AccessPolicy;
 
 use crate::{
-    PendingFile, UserKeys,
+    PendingFile, UserKeys, WriterKeys,
     container::{Kind, decode},
 };
 
@@ -26,6 +29,8 @@ pub fn key_files(data: &[u8]) {
     let _ = decode::<AccessPolicy>(p, Kind::Policy, 1024, data);
     let _ = decode::<PendingFile>(p, Kind::Pending, 1024, data);
     let _ = decode::<Vec<MasterPublicKey<32>>>(p, Kind::ColourPublicKey, 1024, data);
+    let _ = decode::<WriterKeys<32>>(p, Kind::WriterKeys, 1024, data);
+    let _ = decode::<BTreeSet<String>>(p, Kind::Writers, 1024, data);
     // With the container prefix forced to each kind, the body decoders see
     // every input too.
     if data.len() >= crate::container::PREFIX {
@@ -36,7 +41,7 @@ pub fn key_files(data: &[u8]) {
         // A valid checksum, so that the body decoders run.
         if d.len() >= crate::container::PREFIX + crate::container::CHECKSUM {
             let at = d.len() - crate::container::CHECKSUM;
-            for code in 1..=9u8 {
+            for code in 1..=11u8 {
                 d[8] = code;
                 let sum = crate::container::checksum(&d[..at]);
                 d[at..].copy_from_slice(&sum);
@@ -55,4 +60,6 @@ fn key_files_body(d: &[u8]) {
     let _ = decode::<AccessPolicy>(p, Kind::Policy, 1024, d);
     let _ = decode::<PendingFile>(p, Kind::Pending, 1024, d);
     let _ = decode::<Vec<MasterPublicKey<32>>>(p, Kind::ColourPublicKey, 1024, d);
+    let _ = decode::<WriterKeys<32>>(p, Kind::WriterKeys, 1024, d);
+    let _ = decode::<BTreeSet<String>>(p, Kind::Writers, 1024, d);
 }

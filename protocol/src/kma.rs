@@ -15,7 +15,7 @@ use crate::{
     names::check_name,
     private::PrivateCloudDir,
     public::PublicCloudDir,
-    user::{UserDir, UserKeys},
+    user::{UserDir, UserKeys, WriterKeys},
 };
 
 /// What the private cloud receives for one image user: its opacity
@@ -211,6 +211,62 @@ impl Kma {
             return Err(err);
         }
         Ok(())
+    }
+
+    /// `add-writer`: makes `writer` a trusted outsourcer. Its directory
+    /// gets the params and the master public keys `g^x` (`writer.3dk`),
+    /// under which it writes server-encrypted volumes directly; the public
+    /// cloud lists it as a trusted writer, whose volumes it validates
+    /// instead of re-encrypting. `g^x` is a write capability that only a
+    /// rotation of `x` revokes (SECURITY.md). Under the KMA's and the
+    /// public cloud's locks; nothing is written if the writer exists.
+    pub fn add_writer<const H: usize, const L: usize>(
+        &self,
+        writer: &str,
+        writer_dir: &UserDir,
+        public: &PublicCloudDir,
+    ) -> Result<()> {
+        check_name(writer, "writer id")?;
+        let _kma = DirLock::exclusive(&self.dir)?;
+        let _pub = public.lock()?;
+        let mut writers = public.load_writers(self.bits)?;
+        if writer_dir.has_writer_keys() || writers.contains(writer) {
+            return Err(Error::WriterExists {
+                writer: writer.into(),
+            });
+        }
+        let params: ParamsBundle<H, L> = self.params()?;
+        let master: MasterSecretBundle<L> =
+            container::load(&Self::master_path(&self.dir), Kind::MasterSecret, self.bits)?;
+        let keys = WriterKeys {
+            writer: writer.into(),
+            keys: master.public_keys(&params)?,
+        };
+        writer_dir.deliver_writer(&params, &keys)?;
+        writers.insert(writer.into());
+        if let Err(e) = public.save_writers(&writers, self.bits) {
+            let _ = std::fs::remove_file(writer_dir.writer_path());
+            return Err(e);
+        }
+        Ok(())
+    }
+
+    /// Removes `writer` from the public cloud's trusted writers: its
+    /// volumes are no longer accepted already server-encrypted. It keeps
+    /// `g^x`, and volumes are not signed, so a removed writer could still
+    /// write under the id of a listed one: revoking a writer's capability
+    /// needs a new `x` (a new KMA).
+    pub fn revoke_writer(&self, writer: &str, public: &PublicCloudDir) -> Result<()> {
+        check_name(writer, "writer id")?;
+        let _kma = DirLock::exclusive(&self.dir)?;
+        let _pub = public.lock()?;
+        let mut writers = public.load_writers(self.bits)?;
+        if !writers.remove(writer) {
+            return Err(Error::NotATrustedWriter {
+                owner: writer.into(),
+            });
+        }
+        public.save_writers(&writers, self.bits)
     }
 
     /// `Revoke(i)`: deletes the user's server-side keys at the public cloud

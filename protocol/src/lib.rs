@@ -20,7 +20,7 @@ pub use mapped::Mapped;
 pub use names::check_name;
 pub use private::PrivateCloudDir;
 pub use public::PublicCloudDir;
-pub use user::{PendingFile, UserDir, UserKeys};
+pub use user::{PendingFile, UserDir, UserKeys, WriterKeys};
 
 /// The protocol's random generator: ChaCha20 seeded from the operating system.
 pub type Rng = rand_chacha::ChaCha20Rng;

@@ -3,10 +3,12 @@
 
 use std::path::{Path, PathBuf};
 
-use crypt3d_core::FixedPoint;
+use crypt3d_core::{FixedPoint, ParamsBundle};
 use crypt3d_format::Layout;
 use crypt3d_render::{
-    Classified, Shading, TransferFunction, classify, messages::SLOT_BITS, parties::encrypt_volume,
+    Classified, Shading, TransferFunction, classify,
+    messages::SLOT_BITS,
+    parties::{encrypt_volume, encrypt_volume_direct},
     shepp_logan,
 };
 
@@ -79,39 +81,75 @@ pub fn prepare(source: &Source, looks: &Looks) -> Result<(Classified, Vec<(Strin
     Ok((v, meta))
 }
 
+/// How `pack` encrypts a volume.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Ingest {
+    /// Under the owner's encryption keys (`keys.3dk`): a user-encrypted
+    /// volume, re-encrypted by the public cloud at `store` (the paper's).
+    #[default]
+    TwoStage,
+    /// Under the master public keys of a trusted writer (`writer.3dk`): a
+    /// server-encrypted volume, which the public cloud validates at
+    /// `store` and re-encrypts nothing.
+    Direct,
+}
+
 /// `pack`: encrypts `v` for owner `user` (whose key file must name it) and
-/// writes the volume file `out` atomically. `progress(done, total)` counts
-/// voxels.
+/// writes the volume file `out` atomically, under `user`'s encryption keys
+/// or, with [`Ingest::Direct`], under the master public keys of its writer
+/// key file. `progress(done, total)` counts voxels.
 #[allow(clippy::too_many_arguments)]
 pub fn pack<const H: usize, const L: usize, const W: usize>(
     v: &Classified,
     user_dir: &UserDir,
-    user: &str,
+    (user, ingest): (&str, Ingest),
     layout: Layout,
     metadata: &[(String, String)],
     out: &Path,
     rng: &mut Rng,
     progress: impl FnMut(u64, u64),
 ) -> Result<()> {
-    let (params, keys) = user_dir.load::<H, L, W>(user)?;
+    // Loaded before anything is written: a wrong key file fails first.
+    enum Keys<const H: usize, const L: usize, const W: usize> {
+        Owner(ParamsBundle<H, L>, crate::UserKeys<L, W>),
+        Writer(ParamsBundle<H, L>, crypt3d_core::MasterPublicKeyBundle<L>),
+    }
+    let keys = match ingest {
+        Ingest::TwoStage => {
+            let (p, k) = user_dir.load::<H, L, W>(user)?;
+            Keys::<H, L, W>::Owner(p, k)
+        }
+        Ingest::Direct => {
+            let (p, k) = user_dir.load_writer::<H, L>(user)?;
+            Keys::Writer(p, k)
+        }
+    };
     let staged = Staged::new(out)?;
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty())
         && std::fs::symlink_metadata(dir).is_err()
     {
         fsio::ensure_private_dir(dir)?;
     }
-    encrypt_volume(
-        v,
-        &params,
-        keys.encryption(),
-        user,
-        metadata,
-        layout,
-        &FixedPoint::DEFAULT,
-        SLOT_BITS,
-        &staged.staging,
-        rng,
-        progress,
-    )?;
+    macro_rules! encrypt {
+        ($f:ident, $params:expr, $keys:expr) => {
+            $f(
+                v,
+                $params,
+                $keys,
+                user,
+                metadata,
+                layout,
+                &FixedPoint::DEFAULT,
+                SLOT_BITS,
+                &staged.staging,
+                rng,
+                progress,
+            )?
+        };
+    }
+    match &keys {
+        Keys::Owner(params, keys) => encrypt!(encrypt_volume, params, keys.encryption()),
+        Keys::Writer(params, master) => encrypt!(encrypt_volume_direct, params, master),
+    }
     staged.commit(out)
 }

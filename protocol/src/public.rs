@@ -5,17 +5,18 @@
 //! directory's lock.
 
 use std::{
+    collections::BTreeSet,
     io::{Seek, SeekFrom},
     path::{Path, PathBuf},
 };
 
 use crypt3d_core::KeyStore;
-use crypt3d_format::{Limits, VolumeView};
+use crypt3d_format::{Limits, Stage, VolumeView};
 use crypt3d_render::{
     messages::{
         ColourPredecryption, MAX_REQUEST_BYTES, Message, PixelPredecryptionRequest, RenderRequest,
     },
-    parties::{AccessPolicy, PublicCloud, store_volume},
+    parties::{AccessPolicy, PublicCloud, store_volume, validate_direct_volume},
 };
 use serde::{Deserialize, Serialize};
 
@@ -75,6 +76,24 @@ impl PublicCloudDir {
         self.dir.join("keystore.3dk")
     }
 
+    fn writers_path(&self) -> PathBuf {
+        self.dir.join("writers.3dk")
+    }
+
+    /// The trusted writers: owners whose volumes this cloud accepts already
+    /// server-encrypted (callers hold the lock to change them).
+    pub fn load_writers(&self, bits: u32) -> Result<BTreeSet<String>> {
+        Ok(
+            container::load_optional(&self.writers_path(), Kind::Writers, bits)?
+                .unwrap_or_default(),
+        )
+    }
+
+    /// Replaces the trusted writers (callers hold the lock).
+    pub(crate) fn save_writers(&self, writers: &BTreeSet<String>, bits: u32) -> Result<()> {
+        container::save(&self.writers_path(), Kind::Writers, bits, writers)
+    }
+
     /// Where volume `name` is stored.
     pub fn volume_path(&self, name: &str) -> Result<PathBuf> {
         check_name(name, "volume name")?;
@@ -118,7 +137,11 @@ impl PublicCloudDir {
     /// Volume Store under `name` and records who may render it (its owner
     /// always, and `allow`). An existing `name` is refused unless
     /// `replace` and the new file has the same owner; a replacement keeps
-    /// the volume's access list (adding `allow`). The re-encryption runs
+    /// the volume's access list (adding `allow`). A volume written already
+    /// server-encrypted (direct ingest) is accepted only from a trusted
+    /// writer (`kma add-writer`) and is validated instead of re-encrypted
+    /// (every chunk checksum and ciphertext element, its params and
+    /// profile against the Key Store's). The re-encryption runs
     /// without the lock, into a staging file; the check, the rename and
     /// the policy are done under it, so a reader never sees a half-written
     /// volume and two stores of one name cannot interleave.
@@ -159,29 +182,41 @@ impl PublicCloudDir {
             }
             container::load_optional(&self.policy_path(name)?, Kind::Policy, bits)
         };
+        let direct = view.header().stage == Stage::ServerEncrypted;
         let keys = {
             let _lock = self.lock()?;
             check_existing()?;
+            if direct && !self.load_writers(bits)?.contains(&owner) {
+                return Err(Error::NotATrustedWriter { owner });
+            }
             self.load_keystore::<W>(bits)?
         };
         fsio::ensure_private_dir(&self.dir.join("volumes"))?;
         fsio::ensure_private_dir(&self.dir.join("policies"))?;
         let staged = Staged::new(&out)?;
-        store_volume::<H, L, W>(&view, &keys, &staged.staging, |d, t| {
+        let mut pages = |d: u64, t: u64| {
             progress(d, t);
             // The input is read front to back: drop its pages every 64
             // chunks so that resident memory does not grow to the file's size.
-            if d % 64 == 0 {
+            if d.is_multiple_of(64) {
                 m.release();
             }
-        })
-        .map_err(|e| match e {
+        };
+        let volume_error = |e| match e {
             crypt3d_render::Error::Format(source) => Error::Volume {
                 path: input.to_path_buf(),
                 source,
             },
             other => other.into(),
-        })?;
+        };
+        if direct {
+            // Nothing to re-encrypt: the validated file is stored as it is.
+            validate_direct_volume::<H, L, W>(&view, &keys, &mut pages).map_err(volume_error)?;
+            fsio::write_atomic(&staged.staging, m.bytes())?;
+        } else {
+            store_volume::<H, L, W>(&view, &keys, &staged.staging, &mut pages)
+                .map_err(volume_error)?;
+        }
         let _lock = self.lock()?;
         let old_policy = check_existing()?;
         let replaced = old_policy.is_some() || std::fs::symlink_metadata(&out).is_ok();

@@ -1,10 +1,12 @@
 //! Image User (and Volume Outsourcer) directory: `params.3dk` and
-//! `keys.3dk` (the user's id, colour user-side key and encryption keys).
-//! The user holds no opacity share: that lives at the private cloud only.
+//! `keys.3dk` (the user's id, colour user-side key and encryption keys);
+//! for a trusted outsourcer, `writer.3dk` (its id and the master public
+//! keys). The user holds no opacity share: that lives at the private cloud
+//! only.
 
 use std::path::{Path, PathBuf};
 
-use crypt3d_core::{EncryptionKeyBundle, Params, ParamsBundle, UserKey};
+use crypt3d_core::{EncryptionKeyBundle, MasterPublicKeyBundle, Params, ParamsBundle, UserKey};
 use crypt3d_render::{
     Image, PermutationSeed, View,
     messages::{ColourPredecryption, EncryptedImage, Message, PredecryptedPixels},
@@ -18,6 +20,15 @@ use crate::{
     fsio,
     names::check_name,
 };
+
+/// What the KMA hands a trusted outsourcer: its id and the master public
+/// keys `g^x` of both instances, under which it writes server-encrypted
+/// volumes directly (KEYS.md kind 10).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct WriterKeys<const L: usize> {
+    pub(crate) writer: String,
+    pub(crate) keys: MasterPublicKeyBundle<L>,
+}
 
 /// Largest encrypted image or pixel message accepted (16 GiB).
 pub const MAX_MESSAGE: u64 = 16 << 30;
@@ -115,6 +126,55 @@ impl UserDir {
         let bits = Params::<H, L>::MODULUS_BITS;
         container::save(&self.params_path(), Kind::Params, bits, params)?;
         container::save(&self.keys_path(), Kind::UserKeys, bits, keys)
+    }
+
+    /// Modulus size of the writer's keys.
+    pub fn writer_bits(&self) -> Result<u32> {
+        container::peek_bits(&self.writer_path(), Kind::WriterKeys)
+    }
+
+    /// A trusted outsourcer's key file.
+    pub fn writer_path(&self) -> PathBuf {
+        self.dir.join("writer.3dk")
+    }
+
+    /// Whether the directory holds a writer key file.
+    pub fn has_writer_keys(&self) -> bool {
+        std::fs::symlink_metadata(self.writer_path()).is_ok()
+    }
+
+    /// Writes what the KMA hands a trusted outsourcer.
+    pub(crate) fn deliver_writer<const H: usize, const L: usize>(
+        &self,
+        params: &ParamsBundle<H, L>,
+        keys: &WriterKeys<L>,
+    ) -> Result<()> {
+        fsio::ensure_private_dir(&self.dir)?;
+        let bits = Params::<H, L>::MODULUS_BITS;
+        container::save(&self.params_path(), Kind::Params, bits, params)?;
+        container::save(&self.writer_path(), Kind::WriterKeys, bits, keys)
+    }
+
+    /// Loads params and the master public keys of writer `writer`,
+    /// checking that the file names it and that the keys are valid for
+    /// the params.
+    pub fn load_writer<const H: usize, const L: usize>(
+        &self,
+        writer: &str,
+    ) -> Result<(ParamsBundle<H, L>, MasterPublicKeyBundle<L>)> {
+        let bits = Params::<H, L>::MODULUS_BITS;
+        let keys: WriterKeys<L> = container::load(&self.writer_path(), Kind::WriterKeys, bits)?;
+        if keys.writer != writer {
+            return Err(Error::KeyFileUser {
+                path: self.writer_path(),
+                holder: keys.writer.clone(),
+                given: writer.into(),
+            });
+        }
+        let params: ParamsBundle<H, L> = container::load(&self.params_path(), Kind::Params, bits)?;
+        keys.keys.colour.validate(&params.colour)?;
+        keys.keys.opacity.validate(&params.opacity)?;
+        Ok((params, keys.keys))
     }
 
     /// Removes the key files (undoing a failed enrolment).

@@ -33,6 +33,8 @@ fn key_files_corpus_replays_and_seeds_are_current_containers() {
         ("seed-policy", Kind::Policy),
         ("seed-pending", Kind::Pending),
         ("seed-colour-public", Kind::ColourPublicKey),
+        ("seed-writer-keys", Kind::WriterKeys),
+        ("seed-writers", Kind::Writers),
     ];
     for (name, kind) in seeds {
         let p = root.join(name);

@@ -81,7 +81,7 @@ fn pack(w: &World, owner: &str, out: &Path) {
     outsourcer::pack::<16, 32, 34>(
         &v,
         &w.user(owner),
-        owner,
+        (owner, outsourcer::Ingest::TwoStage),
         Layout::SharedE1,
         &[],
         out,
@@ -173,7 +173,7 @@ fn key_files_record_their_user() {
     let err = outsourcer::pack::<16, 32, 34>(
         &v,
         &w.user("alice"),
-        "bob",
+        ("bob", outsourcer::Ingest::TwoStage),
         Layout::SharedE1,
         &[],
         &out,
@@ -650,4 +650,69 @@ fn a_flipped_bit_in_any_key_file_is_refused_as_corrupted() {
     std::fs::write(&pending_path, &bad).unwrap();
     let err = crypt3d_protocol::PendingFile::load(&pending_path, BITS).unwrap_err();
     assert!(err.to_string().contains("is corrupted"), "{err}");
+}
+
+/// Direct ingest: a trusted writer's volume is stored without re-encryption
+/// and renders for an allowed user; the same file is refused once the
+/// writer is removed, an unlisted writer's file is refused, a writer
+/// cannot be enrolled twice, and a user key directory cannot pack directly.
+#[test]
+fn direct_ingest_needs_a_trusted_writer() {
+    let w = world();
+    let lab = w.user("lab");
+    w.kma.add_writer::<16, 32>("lab", &lab, &w.public).unwrap();
+    assert!(matches!(
+        w.kma.add_writer::<16, 32>("lab", &lab, &w.public),
+        Err(Error::WriterExists { .. })
+    ));
+    let v = classify(&shepp_logan(4), &TransferFunction::phantom(), None).unwrap();
+    let file = w.root.join("direct.3dcv");
+    let pack_as = |dir: &UserDir, who: &str, out: &Path| {
+        outsourcer::pack::<16, 32, 34>(
+            &v,
+            dir,
+            (who, outsourcer::Ingest::Direct),
+            Layout::PerVoxelE1,
+            &[],
+            out,
+            &mut Rng::seed_from_u64(9),
+            |_, _| {},
+        )
+    };
+    pack_as(&lab, "lab", &file).unwrap();
+    // A user's directory holds no writer keys.
+    assert!(pack_as(&w.user("alice"), "alice", &w.root.join("x.3dcv")).is_err());
+    let stored = w
+        .public
+        .store::<16, 32, 34>("direct", &file, &["bob".into()], false, |_, _| {})
+        .unwrap();
+    // Stored as it was written: nothing re-encrypted.
+    assert_eq!(
+        std::fs::read(&stored.path).unwrap(),
+        std::fs::read(&file).unwrap()
+    );
+    let mut rng = Rng::seed_from_u64(10);
+    let (req, pending) = w
+        .user("bob")
+        .request::<16, 32, 34>("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .unwrap();
+    let partial = w.root.join("direct-partial");
+    w.public
+        .render::<16, 32, 34>("direct", &req, &partial, |_, _| {})
+        .unwrap();
+    let done = w
+        .private
+        .finish::<16, 32, 34>(&partial, false, &mut rng, |_, _| {})
+        .unwrap();
+    w.user("bob")
+        .decrypt::<16, 32, 34>(&pending, &done.image, None, [0, 0, 0])
+        .unwrap();
+    // Removed from the list, the writer's files are refused.
+    w.kma.revoke_writer("lab", &w.public).unwrap();
+    assert!(matches!(
+        w.public
+            .store::<16, 32, 34>("again", &file, &[], false, |_, _| {}),
+        Err(Error::NotATrustedWriter { owner }) if owner == "lab"
+    ));
+    assert!(!w.public.dir().join("volumes/again.3dcv").exists());
 }
