@@ -137,6 +137,31 @@ fn request(w: &Parties, user: &str, tag: &str) -> (PathBuf, PathBuf) {
     (req, pending)
 }
 
+/// The private cloud finishes `partial` into `image`, and bob decrypts it
+/// into `png`.
+fn finish_and_decrypt(w: &Parties, partial: &Path, image: &Path, pending: &Path, png: &Path) {
+    ok(&[
+        "finish",
+        "--private",
+        s(&w.p("private")),
+        "--in",
+        s(partial),
+        "--out",
+        s(image),
+    ]);
+    ok(&[
+        "decrypt",
+        "--keys",
+        s(&w.p("users/bob")),
+        "--pending",
+        s(pending),
+        "--in",
+        s(image),
+        "--out",
+        s(png),
+    ]);
+}
+
 /// Arguments of the public cloud's `render` of volume "head" for a request.
 fn render_args<'a>(public: &'a Path, req: &'a Path, out: &'a Path) -> Vec<&'a str> {
     vec![
@@ -255,26 +280,7 @@ fn parties_verbs_end_to_end_then_revocation() {
         "--out",
         s(&partial),
     ]);
-    ok(&[
-        "finish",
-        "--private",
-        s(&w.p("private")),
-        "--in",
-        s(&partial),
-        "--out",
-        s(&image),
-    ]);
-    ok(&[
-        "decrypt",
-        "--keys",
-        s(&w.p("users/bob")),
-        "--pending",
-        s(&pending),
-        "--in",
-        s(&image),
-        "--out",
-        s(&png),
-    ]);
+    finish_and_decrypt(&w, &partial, &image, &pending, &png);
     assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
 
     // Wrong key: alice's key file cannot stand in for bob's with bob's
@@ -1019,26 +1025,7 @@ fn a_trusted_writer_packs_directly_and_is_refused_once_removed() {
         "--out",
         s(&partial),
     ]);
-    ok(&[
-        "finish",
-        "--private",
-        s(&w.p("private")),
-        "--in",
-        s(&partial),
-        "--out",
-        s(&image),
-    ]);
-    ok(&[
-        "decrypt",
-        "--keys",
-        s(&w.p("users/bob")),
-        "--pending",
-        s(&pending),
-        "--in",
-        s(&image),
-        "--out",
-        s(&png),
-    ]);
+    finish_and_decrypt(&w, &partial, &image, &pending, &png);
     // A user's key directory is not a writer's.
     let err = fails(&[
         "pack",
