@@ -6,7 +6,7 @@
 
 use std::{
     collections::BTreeSet,
-    io::{Seek, SeekFrom},
+    io::{Seek, SeekFrom, Write},
     path::{Path, PathBuf},
 };
 
@@ -212,7 +212,15 @@ impl PublicCloudDir {
         if direct {
             // Nothing to re-encrypt: the validated file is stored as it is.
             validate_direct_volume::<H, L, W>(&view, &keys, &mut pages).map_err(volume_error)?;
-            fsio::write_atomic(&staged.staging, m.bytes())?;
+            // Copied in pieces, the pages dropped after each, so that
+            // resident memory stays bounded as it does for re-encryption.
+            let mut f = AtomicFile::create(&staged.staging)?;
+            for piece in m.bytes().chunks(8 << 20) {
+                f.write_all(piece)
+                    .map_err(|e| Error::io("writing", &staged.staging, e))?;
+                m.release();
+            }
+            f.commit()?;
         } else {
             store_volume::<H, L, W>(&view, &keys, &staged.staging, &mut pages)
                 .map_err(volume_error)?;
