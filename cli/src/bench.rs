@@ -99,7 +99,7 @@ fn deploy<const H: usize, const L: usize, const W: usize>(
     let mut store = KeyStore::new();
     store.insert("alice", sa)?;
     let mut private = PrivateCloud::new();
-    private.insert("alice", alice.opacity.clone());
+    private.insert("alice", master.opacity.decryption_key());
     private.insert_colour_public_key(&master.colour.public_key(&params.colour)?);
     let mut policy = AccessPolicy::new();
     policy.allow("alice");

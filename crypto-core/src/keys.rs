@@ -349,6 +349,20 @@ impl<const L: usize> MasterSecret<L> {
 }
 
 impl<const L: usize> MasterSecret<L> {
+    /// The master secret as a user-side key: `x` itself, which decrypts
+    /// ciphertexts under the master key (`e2 = e1^x·(1 + D·n)`) with
+    /// [`Params::decrypt`]. What the private cloud holds for the opacity
+    /// instance, so that partial renders carry opacity still under the
+    /// master key (SECURITY.md). Never give it to an image user.
+    pub fn decryption_key<const W: usize>(&self) -> UserKey<W> {
+        const { assert!(W >= L, "the key type must hold the master secret") };
+        UserKey {
+            x1: self.x.resize(),
+            fingerprint: self.fingerprint,
+            profile: self.profile,
+        }
+    }
+
     /// The public bound on `x`'s bits at these params' size, after checking
     /// that `x` is below it.
     pub(crate) fn exponent_bits<const H: usize>(&self) -> Result<u32> {

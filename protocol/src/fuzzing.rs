@@ -2,12 +2,9 @@
 //! arbitrary bytes read as every kind of key or state file, at 1024 bits.
 //! Each read must return a value or a typed error, never panic.
 
-use std::{
-    collections::{BTreeMap, BTreeSet},
-    path::Path,
-};
+use std::{collections::BTreeSet, path::Path};
 
-use crypt3d_core::{KeyStore, MasterPublicKey, MasterSecretBundle, ParamsBundle, UserKey};
+use crypt3d_core::{KeyStore, MasterPublicKey, MasterSecretBundle, ParamsBundle};
 use crypt3d_render::parties::AccessPolicy;
 
 use crate::{
@@ -25,7 +22,7 @@ pub fn key_files(data: &[u8]) {
         let _ = crate::check_name(k.user(), "user id");
     }
     let _ = decode::<KeyStore<34>>(p, Kind::KeyStore, 1024, data);
-    let _ = decode::<BTreeMap<String, UserKey<34>>>(p, Kind::OpacityKeys, 1024, data);
+    let _ = decode::<crate::private::OpacityKeys<34>>(p, Kind::OpacityKeys, 1024, data);
     let _ = decode::<AccessPolicy>(p, Kind::Policy, 1024, data);
     let _ = decode::<PendingFile>(p, Kind::Pending, 1024, data);
     let _ = decode::<Vec<MasterPublicKey<32>>>(p, Kind::ColourPublicKey, 1024, data);
@@ -56,7 +53,7 @@ fn key_files_body(d: &[u8]) {
     let _ = decode::<ParamsBundle<16, 32>>(p, Kind::Params, 1024, d);
     let _ = decode::<UserKeys<32, 34>>(p, Kind::UserKeys, 1024, d);
     let _ = decode::<KeyStore<34>>(p, Kind::KeyStore, 1024, d);
-    let _ = decode::<BTreeMap<String, UserKey<34>>>(p, Kind::OpacityKeys, 1024, d);
+    let _ = decode::<crate::private::OpacityKeys<34>>(p, Kind::OpacityKeys, 1024, d);
     let _ = decode::<AccessPolicy>(p, Kind::Policy, 1024, d);
     let _ = decode::<PendingFile>(p, Kind::Pending, 1024, d);
     let _ = decode::<Vec<MasterPublicKey<32>>>(p, Kind::ColourPublicKey, 1024, d);

@@ -18,12 +18,16 @@ use crate::{
     user::{UserDir, UserKeys, WriterKeys},
 };
 
-/// What the private cloud receives for one image user: its opacity
-/// user-side key, and the colour instance's master public key (for
-/// per-pixel colour pre-decryption).
+/// What the private cloud receives for one image user: the opacity
+/// instance's decryption key, and the colour instance's master public key
+/// (for per-pixel colour pre-decryption).
 #[derive(Debug)]
 pub struct PrivateShare<const L: usize, const W: usize> {
-    /// The user's opacity user-side key `x_{i1}^A`.
+    /// The opacity instance's decryption key: its master secret `x^A`
+    /// ([`crypt3d_core::MasterSecret::decryption_key`]). Partial renders
+    /// carry opacity under the master key, so the public cloud does no
+    /// per-sample opacity work; the user's own opacity share `x_{i1}^A` is
+    /// given to nobody (SECURITY.md).
     pub opacity: UserKey<W>,
     /// `h = g^x` of the colour instance.
     pub colour_public: MasterPublicKey<L>,
@@ -143,7 +147,8 @@ impl Kma {
         let (uk, sk): (UserKeyBundle<W>, ServerKeyBundle<W>) = master.split(&params, rng)?;
         let encryption = uk.encryption_keys(&params)?;
         let colour_public = master.colour.public_key(&params.colour)?;
-        let UserKeyBundle { colour, opacity } = uk;
+        let UserKeyBundle { colour, .. } = uk;
+        let opacity = master.opacity.decryption_key();
         let user = UserKeys::new(user, colour, encryption, &params)?;
         Ok(Enrolment {
             params,
@@ -192,7 +197,7 @@ impl Kma {
         {
             return Err(Error::AlreadyEnrolled {
                 user: user.into(),
-                at: "the private cloud holds their opacity key",
+                at: "the private cloud serves them already",
             });
         }
         let e = self.enrol::<H, L, W>(user, rng)?;

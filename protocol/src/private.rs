@@ -1,11 +1,14 @@
-//! Private Cloud Server directory: the image users' opacity keys
-//! (`opacity-keys.3dk`) and the colour master public keys
-//! (`colour-public.3dk`). Changes run under the directory's lock.
+//! Private Cloud Server directory: the image users it serves and the
+//! opacity instances' decryption keys (`opacity-keys.3dk`), and the colour
+//! master public keys (`colour-public.3dk`). Changes run under the
+//! directory's lock.
 
 use std::{
-    collections::BTreeMap,
+    collections::BTreeSet,
     path::{Path, PathBuf},
 };
+
+use serde::{Deserialize, Serialize};
 
 use crypt3d_core::{MasterPublicKey, UserKey};
 use crypt3d_render::{
@@ -25,6 +28,37 @@ use crate::{
 /// Largest partial-render head accepted (a head holds one length per ray:
 /// at most 3 bytes each for the largest image, 8192² rays).
 pub const MAX_HEAD: u64 = 256 << 20;
+
+/// The private cloud's `opacity-keys.3dk` (KEYS.md kind 5): the users it
+/// serves and the opacity decryption keys it holds (one per opacity
+/// instance: the KMA's opacity master secret).
+#[derive(Debug, Serialize, Deserialize)]
+#[serde(bound = "")]
+pub struct OpacityKeys<const W: usize> {
+    users: BTreeSet<String>,
+    keys: Vec<UserKey<W>>,
+}
+
+impl<const W: usize> OpacityKeys<W> {
+    /// The users served.
+    pub fn users(&self) -> impl Iterator<Item = &str> {
+        self.users.iter().map(String::as_str)
+    }
+
+    /// The opacity decryption keys, one per opacity instance.
+    pub fn keys(&self) -> &[UserKey<W>] {
+        &self.keys
+    }
+}
+
+impl<const W: usize> Default for OpacityKeys<W> {
+    fn default() -> Self {
+        Self {
+            users: BTreeSet::new(),
+            keys: Vec::new(),
+        }
+    }
+}
 
 /// A private cloud's directory.
 #[derive(Debug, Clone)]
@@ -67,7 +101,7 @@ impl PrivateCloudDir {
         self.dir.join("colour-public.3dk")
     }
 
-    fn load_keys<const W: usize>(&self, bits: u32) -> Result<BTreeMap<String, UserKey<W>>> {
+    fn load_keys<const W: usize>(&self, bits: u32) -> Result<OpacityKeys<W>> {
         Ok(
             container::load_optional(&self.keys_path(), Kind::OpacityKeys, bits)?
                 .unwrap_or_default(),
@@ -81,9 +115,9 @@ impl PrivateCloudDir {
         )
     }
 
-    /// Whether the cloud holds an opacity key for `user`.
+    /// Whether the cloud serves `user`.
     pub fn has_user<const W: usize>(&self, user: &str, bits: u32) -> Result<bool> {
-        Ok(self.load_keys::<W>(bits)?.contains_key(user))
+        Ok(self.load_keys::<W>(bits)?.users.contains(user))
     }
 
     /// Stores what the KMA hands the private cloud for `user` (callers hold
@@ -95,7 +129,11 @@ impl PrivateCloudDir {
         bits: u32,
     ) -> Result<()> {
         let mut keys = self.load_keys::<W>(bits)?;
-        keys.insert(user.to_string(), share.opacity);
+        keys.users.insert(user.to_string());
+        // One key per opacity instance (the same for every user).
+        let fp = share.opacity.fingerprint();
+        keys.keys.retain(|k| k.fingerprint() != fp);
+        keys.keys.push(share.opacity);
         container::save(&self.keys_path(), Kind::OpacityKeys, bits, &keys)?;
         let mut pks = self.load_colour_public::<L>(bits)?;
         if !pks.contains(&share.colour_public) {
@@ -110,10 +148,10 @@ impl PrivateCloudDir {
         Ok(())
     }
 
-    /// Deletes `user`'s opacity key (revocation; callers hold the lock).
+    /// Stops serving `user` (revocation; callers hold the lock).
     pub(crate) fn remove<const W: usize>(&self, user: &str, bits: u32) -> Result<()> {
         let mut keys = self.load_keys::<W>(bits)?;
-        if keys.remove(user).is_some() {
+        if keys.users.remove(user) {
             container::save(&self.keys_path(), Kind::OpacityKeys, bits, &keys)?;
         }
         Ok(())
@@ -173,8 +211,12 @@ impl PrivateCloudDir {
             )
         };
         let mut cloud = PrivateCloud::<W>::new();
-        for (u, k) in keys {
-            cloud.insert(&u, k);
+        let OpacityKeys { users, keys } = keys;
+        for k in keys {
+            cloud.insert_opacity_key(k);
+        }
+        for u in users {
+            cloud.allow(&u);
         }
         for pk in &pks {
             cloud.insert_colour_public_key(pk);

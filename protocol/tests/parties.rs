@@ -130,21 +130,29 @@ fn share_tail(k: &UserKey<34>) -> Vec<u8> {
 }
 
 #[test]
-fn image_users_hold_no_opacity_share_and_the_private_cloud_holds_no_colour_share() {
+fn image_users_hold_no_opacity_key_and_the_private_cloud_holds_no_colour_share() {
     let w = world();
     let keys = std::fs::read(w.user("bob").keys_path()).unwrap();
-    let opacity: std::collections::BTreeMap<String, UserKey<34>> = container::load(
+    let opacity: crypt3d_protocol::private::OpacityKeys<34> = container::load(
         &w.private.dir().join("opacity-keys.3dk"),
         Kind::OpacityKeys,
         BITS,
     )
     .unwrap();
-    let bob_opacity = share_tail(&opacity["bob"]);
+    // The private cloud serves both users with one opacity key: the
+    // instance's master secret, which is the KMA's.
+    assert_eq!(opacity.users().collect::<Vec<_>>(), ["alice", "bob"]);
+    assert_eq!(opacity.keys().len(), 1);
+    let master: crypt3d_core::MasterSecretBundle<32> =
+        container::load(&w.kma.dir().join("master.3dk"), Kind::MasterSecret, BITS).unwrap();
+    let x_a = master.opacity.decryption_key::<34>();
+    assert!(crypt3d_core::ctutils_eq(&opacity.keys()[0], &x_a));
+    let opacity_key = share_tail(&opacity.keys()[0]);
     assert!(
         !keys
-            .windows(bob_opacity.len())
-            .any(|x| x == bob_opacity.as_slice()),
-        "bob's key file holds his opacity share"
+            .windows(opacity_key.len())
+            .any(|x| x == opacity_key.as_slice()),
+        "bob's key file holds the opacity key"
     );
     let (_, uk) = w.user("bob").load::<16, 32, 34>("bob").unwrap();
     let colour = share_tail(uk.colour());

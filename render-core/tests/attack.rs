@@ -23,6 +23,8 @@ struct Setup {
     user_file: Vec<u8>,
     server_file: Vec<u8>,
     alice: UserKeyBundle<34>,
+    /// The private cloud's opacity decryption key.
+    opacity: crypt3d_core::UserKey<34>,
     store: KeyStore<34>,
 }
 
@@ -46,6 +48,7 @@ fn setup(layout: Layout, n: usize) -> Setup {
         user_file,
         server_file,
         alice,
+        opacity: master.opacity.decryption_key(),
         store,
     }
 }
@@ -124,7 +127,7 @@ fn private_cloud_recovers_every_colour_sample_in_the_shared_layout() {
     let (req, pending) = me.request(view, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
     let mut private = PrivateCloud::new();
-    private.insert("alice", s.alice.opacity.clone());
+    private.insert("alice", s.opacity.clone());
     let opac = private.decrypt_opacities::<16, 32>(&pr).unwrap();
     let colours = attack::private_cloud_colour_samples::<16, 32>(&pr, &opac).unwrap();
     // Check against the plaintext: the packed interpolated colour of each sample.
@@ -186,7 +189,7 @@ fn private_cloud_profiles_are_the_measured_ones_in_permuted_order() {
     let (req, pending) = me.request(view, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
     let mut private = PrivateCloud::new();
-    private.insert("alice", s.alice.opacity.clone());
+    private.insert("alice", s.opacity.clone());
     let seen = private.decrypt_opacities::<16, 32>(&pr).unwrap();
     let measured =
         attack::opacity_profiles(&s.v, &view, &crypt3d_core::FixedPoint::DEFAULT).unwrap();

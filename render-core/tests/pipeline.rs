@@ -637,7 +637,7 @@ fn per_pixel_predecryption_is_refused_when_it_should_be() {
     }
     // A private cloud without the colour public key cannot re-randomise.
     let mut bare = PrivateCloud::<34>::new();
-    bare.insert("bob", w.user("bob").opacity.clone());
+    bare.insert("bob", w.master.opacity.decryption_key());
     assert!(matches!(
         bare.finish::<16, 32, _>(&pr, &mut rng),
         Err(Error::NoColourPublicKey)

@@ -189,8 +189,8 @@ def message(path, magic):
     if data[:4] != magic:
         raise SystemExit(f"{path}: magic {data[:4]!r}, {magic!r} expected")
     (version,) = struct.unpack("<H", data[4:6])
-    if version != 4:
-        raise SystemExit(f"{path}: message version {version}, 4 expected")
+    if version != 5:
+        raise SystemExit(f"{path}: message version {version}, 5 expected")
     return data, Reader(data[6:], str(path))
 
 

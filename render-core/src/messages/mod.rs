@@ -60,8 +60,9 @@ use crate::{Error, Result};
 /// Version of every message format below (2: colour pre-decryption mode
 /// and the per-pixel pre-decryption messages; 3: partial renders and images
 /// carry the digest of the request they answer; 4: every answer starts
-/// with one shared [`Header`]).
-pub const MESSAGE_VERSION: u16 = 4;
+/// with one shared [`Header`]; 5: a partial render's opacity samples stay
+/// under the master key, for the private cloud's opacity key).
+pub const MESSAGE_VERSION: u16 = 5;
 
 /// Most bytes a render request may have.
 pub const MAX_REQUEST_BYTES: usize = 64 << 10;

@@ -1,7 +1,10 @@
 //! Private Cloud Server: decrypts sample opacities with the user's opacity
 //! key and composites the encrypted colours along each (permuted) ray.
 
-use std::{collections::BTreeMap, io::Read};
+use std::{
+    collections::{BTreeMap, BTreeSet},
+    io::Read,
+};
 
 use crypt3d_core::{
     Candidate, Ciphertext, Fingerprint, MasterPublicKey, Params, Rerandomizer, UserKey,
@@ -21,12 +24,16 @@ use crate::{
     par,
 };
 
-/// The opacity user-side keys the KMA gave the private cloud, by user, and
-/// the colour instances' master public keys (for per-pixel colour
-/// pre-decryption), by params fingerprint.
+/// The users the private cloud serves, the opacity instances' decryption
+/// keys the KMA gave it (the opacity master secret, so that partial renders
+/// carry opacity still under the master key and the public cloud does no
+/// per-sample opacity work; SECURITY.md), and the colour instances' master
+/// public keys (for per-pixel colour pre-decryption), both by params
+/// fingerprint.
 #[derive(Debug, Clone, Default)]
 pub struct PrivateCloud<const W: usize> {
-    keys: BTreeMap<String, UserKey<W>>,
+    users: BTreeSet<String>,
+    opacity: BTreeMap<Fingerprint, UserKey<W>>,
     colour_public: BTreeMap<Fingerprint, (Vec<u8>, crypt3d_core::Profile)>,
     limits: crate::RenderLimits,
 }
@@ -58,7 +65,8 @@ impl<const W: usize> PrivateCloud<W> {
     /// A private cloud holding no keys.
     pub fn new() -> Self {
         Self {
-            keys: BTreeMap::new(),
+            users: BTreeSet::new(),
+            opacity: BTreeMap::new(),
             colour_public: BTreeMap::new(),
             limits: crate::RenderLimits::DEFAULT,
         }
@@ -78,24 +86,57 @@ impl<const W: usize> PrivateCloud<W> {
             .insert(key.fingerprint(), (key.element().to_bytes(), key.profile()));
     }
 
-    /// Stores `user`'s opacity user-side key (replacing any previous one).
+    /// Serves `user`, with the opacity instance's decryption key
+    /// ([`crypt3d_core::MasterSecret::decryption_key`], from the KMA;
+    /// replacing any previous key of the same params).
     pub fn insert(&mut self, user: &str, opacity_key: UserKey<W>) {
-        self.keys.insert(user.into(), opacity_key);
+        self.users.insert(user.into());
+        self.insert_opacity_key(opacity_key);
     }
 
-    /// Deletes `user`'s opacity key (revocation at the private cloud).
+    /// Serves `user` (with whichever opacity key its renders' params name).
+    pub fn allow(&mut self, user: &str) {
+        self.users.insert(user.into());
+    }
+
+    /// Stores an opacity instance's decryption key (replacing any previous
+    /// key of the same params).
+    pub fn insert_opacity_key(&mut self, opacity_key: UserKey<W>) {
+        self.opacity.insert(opacity_key.fingerprint(), opacity_key);
+    }
+
+    /// Stops serving `user` (revocation at the private cloud).
     pub fn remove(&mut self, user: &str) -> bool {
-        self.keys.remove(user).is_some()
+        self.users.remove(user)
     }
 
-    /// Whether the cloud holds a key for `user`.
+    /// Whether the cloud serves `user`.
     pub fn has(&self, user: &str) -> bool {
-        self.keys.contains_key(user)
+        self.users.contains(user)
     }
 
-    /// The stored keys, for persistence.
-    pub fn keys(&self) -> impl Iterator<Item = (&str, &UserKey<W>)> {
-        self.keys.iter().map(|(k, v)| (k.as_str(), v))
+    /// The users served, for persistence.
+    pub fn users(&self) -> impl Iterator<Item = &str> {
+        self.users.iter().map(String::as_str)
+    }
+
+    /// The opacity decryption keys, for persistence.
+    pub fn opacity_keys(&self) -> impl Iterator<Item = &UserKey<W>> {
+        self.opacity.values()
+    }
+
+    /// The opacity decryption key for a render of `user` under params `po`.
+    fn opacity_key<const H: usize, const L: usize>(
+        &self,
+        user: &str,
+        po: &Params<H, L>,
+    ) -> Result<&UserKey<W>> {
+        if !self.users.contains(user) {
+            return Err(Error::NoOpacityKey { user: user.into() });
+        }
+        self.opacity.get(&po.fingerprint()).ok_or(Error::Mismatch(
+            "the private cloud holds no opacity key of this render's volume",
+        ))
     }
 
     /// What the private cloud learns in plaintext: every sample's opacity
@@ -104,18 +145,8 @@ impl<const W: usize> PrivateCloud<W> {
         &self,
         pr: &PartialRender,
     ) -> Result<Vec<Vec<u64>>> {
-        let key = self
-            .keys
-            .get(pr.head().header().user())
-            .ok_or_else(|| Error::NoOpacityKey {
-                user: pr.head().header().user().to_owned(),
-            })?;
         let po = Params::<H, L>::from_bytes(&pr.head().params()[1])?;
-        if key.fingerprint() != po.fingerprint() {
-            return Err(Error::Mismatch(
-                "the opacity key does not belong to this render's volume",
-            ));
-        }
+        let key = self.opacity_key(pr.head().header().user(), &po)?;
         let m = 255u64 << (3 * pr.head().header().fixed().weight_bits);
         let eb = pr.head().element_bytes();
         let per = pr.head().elements_per_sample() * eb;
@@ -260,12 +291,11 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
         cloud
             .limits
             .check_samples(head.ray_lengths().iter().map(|l| u64::from(*l)).sum())?;
-        let key = cloud
-            .keys
-            .get(head.header().user())
-            .ok_or_else(|| Error::NoOpacityKey {
+        if !cloud.has(head.header().user()) {
+            return Err(Error::NoOpacityKey {
                 user: head.header().user().to_owned(),
-            })?;
+            });
+        }
         if head.header().modulus_bits() != Params::<H, L>::MODULUS_BITS {
             return Err(Error::Mismatch(
                 "partial render modulus size differs from the keys'",
@@ -273,11 +303,7 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
         }
         let pc = Params::<H, L>::from_bytes(&head.params()[0])?;
         let po = Params::<H, L>::from_bytes(&head.params()[1])?;
-        if key.fingerprint() != po.fingerprint() {
-            return Err(Error::Mismatch(
-                "the opacity key does not belong to this render's volume",
-            ));
-        }
+        let key = cloud.opacity_key(head.header().user(), &po)?;
         let shared = match head.header().layout() {
             MessageLayout::SharedE1 => {
                 let e1o = element(

@@ -436,12 +436,12 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
     }
 }
 
-/// Shared layout: the prepared pre-decryption factors of a sample's
+/// Shared layout: the prepared colour pre-decryption factor of a sample's
 /// e1-part, `(e1^{2^{3q}})^{-x_{j2}}`, and that e1-part itself, per
-/// instance (colour, opacity), computed once per request.
+/// instance (colour, opacity), computed once per request. (Opacity is not
+/// pre-decrypted: the private cloud decrypts it with the opacity key.)
 struct SharedFactors<const L: usize> {
     colour: crypt3d_core::ProductFactor<L>,
-    opacity: crypt3d_core::ProductFactor<L>,
     e1: [Element<L>; 2],
 }
 
@@ -473,10 +473,6 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
                 Some(SharedFactors {
                     colour: pc
                         .predecryption_factor(&e1c, &sk.colour)?
-                        .pow_bounded(k, kbits)?
-                        .for_products(sum)?,
-                    opacity: po
-                        .predecryption_factor(&e1o, &sk.opacity)?
                         .pow_bounded(k, kbits)?
                         .for_products(sum)?,
                     e1: [
@@ -607,7 +603,7 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
                 Ok(t)
             };
             ray_c.push(f.colour.apply_product_vartime(&terms(pc, 0)?)?);
-            ray_o.push(f.opacity.apply_product_vartime(&terms(po, 1)?)?);
+            ray_o.push(po.multi_pow_candidates_vartime(&terms(po, 1)?));
         }
         if pc.confirm_units_slice(&ray_c).is_err() || po.confirm_units_slice(&ray_o).is_err() {
             return Err(self.cloud.locate_bad_record(samples));
@@ -620,8 +616,9 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
     }
 
     /// Per-voxel layout: one sample's colour and opacity ciphertexts, the
-    /// weighted products of its eight corners, pre-decrypted (the colour
-    /// only in per-sample mode), into `bytes` (`e1_C ‖ e2_C ‖ e1_A ‖ e2_A`).
+    /// weighted products of its eight corners, the colour pre-decrypted in
+    /// per-sample mode (the opacity never: the private cloud decrypts it),
+    /// into `bytes` (`e1_C ‖ e2_C ‖ e1_A ‖ e2_A`).
     fn per_voxel_sample(&self, s: &crate::sampling::Sample, bytes: &mut [u8]) -> Result<()> {
         let eb = Element::<L>::BYTES;
         let (pc, po) = (&self.cloud.params.colour, &self.cloud.params.opacity);
@@ -653,7 +650,6 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
         } else {
             pc.predecrypt(&cc, &self.sk.colour)?
         };
-        let co = po.predecrypt(&co, &self.sk.opacity)?;
         put(&cc.e1, &mut bytes[..eb])?;
         put(&cc.e2, &mut bytes[eb..2 * eb])?;
         put(&co.e1, &mut bytes[2 * eb..3 * eb])?;

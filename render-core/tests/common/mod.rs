@@ -49,7 +49,7 @@ impl<const H: usize, const L: usize, const W: usize> World<H, L, W> {
         for name in names {
             let (keys, server): (UserKeyBundle<W>, _) = master.split(&params, rng).unwrap();
             store.insert(name, server).unwrap();
-            private.insert(name, keys.opacity.clone());
+            private.insert(name, master.opacity.decryption_key());
             policy.allow(name);
             users.push((name.to_string(), keys));
         }
