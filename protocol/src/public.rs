@@ -196,11 +196,10 @@ impl PublicCloudDir {
         let staged = Staged::new(&out)?;
         let mut pages = |d: u64, t: u64| {
             progress(d, t);
-            // The input is read front to back: drop its pages every 64
-            // chunks so that resident memory does not grow to the file's size.
-            if d.is_multiple_of(64) {
-                m.release();
-            }
+            // The input is read front to back: drop its pages after every
+            // chunk (4 MiB in the per-voxel layout at 1024 bits) so that
+            // resident memory does not grow to the file's size.
+            m.release();
         };
         let volume_error = |e| match e {
             crypt3d_render::Error::Format(source) => Error::Volume {
@@ -310,11 +309,7 @@ impl PublicCloudDir {
         drop(lock);
         // Every chunk's checksum first: a corrupted volume is reported as
         // corrupted, not later as a key that does not open the image.
-        view.verify_with(|d, _| {
-            if d % 64 == 0 {
-                m.release();
-            }
-        })
+        view.verify_with(|_, _| m.release())
         .map_err(|source| Error::Volume {
             path: path.clone(),
             source,
