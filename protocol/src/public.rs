@@ -310,10 +310,10 @@ impl PublicCloudDir {
         // Every chunk's checksum first: a corrupted volume is reported as
         // corrupted, not later as a key that does not open the image.
         view.verify_with(|_, _| m.release())
-        .map_err(|source| Error::Volume {
-            path: path.clone(),
-            source,
-        })?;
+            .map_err(|source| Error::Volume {
+                path: path.clone(),
+                source,
+            })?;
         let cloud = PublicCloud::<H, L, W>::new(&view, &keys, &policy)?;
         m.expect_random_access();
         let file = AtomicFile::create(out)?;
