@@ -124,23 +124,10 @@ impl<const H: usize, const L: usize> fmt::Debug for FreshEncryptor<'_, H, L> {
 }
 
 impl<'a, const H: usize, const L: usize> FreshEncryptor<'a, H, L> {
-    /// Builds the tables of `g` and `h = g^{x_{i1}}` for `key`.
+    /// Builds the tables of `g` and `h = g^{x_{i1}}` for `key` (its
+    /// encryption key).
     pub fn new<const W: usize>(params: &'a Params<H, L>, key: &UserKey<W>) -> Result<Self> {
-        params.check_fingerprint(&key.fingerprint())?;
-        let bits = key.exponent_bits::<H, L>()?;
-        let mt = params.raw_monty();
-        let mut h = FixedMontyForm::from_montgomery(
-            mt.pow_ct_bits(params.g_monty().as_montgomery(), key.exponent(), bits),
-            params.monty_sq(),
-        );
-        let out = Self {
-            params,
-            fingerprint: key.fingerprint(),
-            profile: key.profile(),
-            tables: BasePair::new(params, &h, key.profile()),
-        };
-        h.zeroize();
-        Ok(out)
+        Self::from_encryption_key(params, &key.encryption_key(params)?)
     }
 
     /// Builds the tables of `g` and of the encryption key `h = g^{x_{i1}}`

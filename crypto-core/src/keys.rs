@@ -326,12 +326,8 @@ impl<const W: usize> UserKey<W> {
         params: &Params<H, L>,
     ) -> Result<EncryptionKey<L>> {
         params.check_fingerprint(&self.fingerprint)?;
-        let bits = self.exponent_bits::<H, L>()?;
-        let mt = params.raw_monty();
-        let mut h = mt.pow_ct_bits(params.g_monty().as_montgomery(), &self.x1, bits);
-        let out = crate::Element(mt.leave(&h));
-        h.zeroize();
-        Ok(EncryptionKey::new(params, out, self.profile))
+        let h = g_power_ct(params, &self.x1, self.exponent_bits::<H, L>()?);
+        Ok(EncryptionKey::new(params, h, self.profile))
     }
 }
 
@@ -339,13 +335,23 @@ impl<const L: usize> MasterSecret<L> {
     /// The master public key `h = g^x`, constant-time in `x`.
     pub fn public_key<const H: usize>(&self, params: &Params<H, L>) -> Result<MasterPublicKey<L>> {
         params.check_fingerprint(&self.fingerprint)?;
-        let bits = self.exponent_bits::<H>()?;
-        let mt = params.raw_monty();
-        let mut h = mt.pow_ct_bits(params.g_monty().as_montgomery(), &self.x, bits);
-        let out = crate::Element(mt.leave(&h));
-        h.zeroize();
-        Ok(MasterPublicKey::new(params, out, self.profile))
+        let h = g_power_ct(params, &self.x, self.exponent_bits::<H>()?);
+        Ok(MasterPublicKey::new(params, h, self.profile))
     }
+}
+
+/// `g^e` for a secret `e < 2^{bits}`, constant-time in `e` (the public key
+/// of a secret exponent).
+fn g_power_ct<const H: usize, const L: usize, const E: usize>(
+    params: &Params<H, L>,
+    e: &Uint<E>,
+    bits: u32,
+) -> crate::Element<L> {
+    let mt = params.raw_monty();
+    let mut h = mt.pow_ct_bits(params.g_monty().as_montgomery(), e, bits);
+    let out = crate::Element(mt.leave(&h));
+    h.zeroize();
+    out
 }
 
 impl<const L: usize> MasterSecret<L> {
