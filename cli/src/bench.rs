@@ -11,8 +11,8 @@ use crypt3d_render::{
     Camera, Projection, Shading, TransferFunction, View, classify,
     messages::{ColourPredecryption, Message},
     parties::{
-        AccessPolicy, ImageUser, PrivateCloud, PublicCloud, encrypt_volume, encrypt_volume_direct,
-        store_volume, validate_direct_volume,
+        AccessPolicy, ImageUser, PrivateCloud, PublicCloud, Writer, encrypt_volume, store_volume,
+        validate_direct_volume,
     },
     shepp_logan,
 };
@@ -129,27 +129,27 @@ fn time_storage<const H: usize, const L: usize, const W: usize>(
     let (up, spath) = (dir.join("user.3dcv"), dir.join("server.3dcv"));
     let sp = progress.spinner("encrypting");
     let t = Instant::now();
-    macro_rules! encrypt {
-        ($f:ident, $keys:expr) => {
-            $f(
-                v,
-                &d.params,
-                $keys,
-                "alice",
-                &[],
-                layout,
-                &FixedPoint::DEFAULT,
-                crypt3d_render::messages::SLOT_BITS,
-                &up,
-                rng,
-                |_, _| {},
-            )?
-        };
-    }
-    match ingest {
-        IngestArg::TwoStage => encrypt!(encrypt_volume, &d.alice.encryption_keys(&d.params)?),
-        IngestArg::Direct => encrypt!(encrypt_volume_direct, &d.master_pk),
-    }
+    let owner_keys;
+    let writer = match ingest {
+        IngestArg::TwoStage => {
+            owner_keys = d.alice.encryption_keys(&d.params)?;
+            Writer::Owner(&owner_keys)
+        }
+        IngestArg::Direct => Writer::Master(&d.master_pk),
+    };
+    encrypt_volume(
+        v,
+        &d.params,
+        writer,
+        "alice",
+        &[],
+        layout,
+        &FixedPoint::DEFAULT,
+        crypt3d_render::messages::SLOT_BITS,
+        &up,
+        rng,
+        |_, _| {},
+    )?;
     let encrypt_us = t.elapsed().as_secs_f64() * 1e6 / voxels;
     sp.finish_and_clear();
     let ub = std::fs::read(&up)?;

@@ -3,12 +3,12 @@
 
 use std::path::{Path, PathBuf};
 
-use crypt3d_core::{FixedPoint, ParamsBundle};
+use crypt3d_core::FixedPoint;
 use crypt3d_format::Layout;
 use crypt3d_render::{
     Classified, Shading, TransferFunction, classify,
     messages::SLOT_BITS,
-    parties::{encrypt_volume, encrypt_volume_direct},
+    parties::{Writer, encrypt_volume},
     shepp_logan,
 };
 
@@ -110,18 +110,17 @@ pub fn pack<const H: usize, const L: usize, const W: usize>(
     progress: impl FnMut(u64, u64),
 ) -> Result<()> {
     // Loaded before anything is written: a wrong key file fails first.
-    enum Keys<const H: usize, const L: usize, const W: usize> {
-        Owner(ParamsBundle<H, L>, crate::UserKeys<L, W>),
-        Writer(ParamsBundle<H, L>, crypt3d_core::MasterPublicKeyBundle<L>),
-    }
-    let keys = match ingest {
+    let (owner_keys, master_keys);
+    let (params, writer) = match ingest {
         Ingest::TwoStage => {
             let (p, k) = user_dir.load::<H, L, W>(user)?;
-            Keys::<H, L, W>::Owner(p, k)
+            owner_keys = k;
+            (p, Writer::Owner(owner_keys.encryption()))
         }
         Ingest::Direct => {
             let (p, k) = user_dir.load_writer::<H, L>(user)?;
-            Keys::Writer(p, k)
+            master_keys = k;
+            (p, Writer::Master(&master_keys))
         }
     };
     let staged = Staged::new(out)?;
@@ -130,26 +129,18 @@ pub fn pack<const H: usize, const L: usize, const W: usize>(
     {
         fsio::ensure_private_dir(dir)?;
     }
-    macro_rules! encrypt {
-        ($f:ident, $params:expr, $keys:expr) => {
-            $f(
-                v,
-                $params,
-                $keys,
-                user,
-                metadata,
-                layout,
-                &FixedPoint::DEFAULT,
-                SLOT_BITS,
-                &staged.staging,
-                rng,
-                progress,
-            )?
-        };
-    }
-    match &keys {
-        Keys::Owner(params, keys) => encrypt!(encrypt_volume, params, keys.encryption()),
-        Keys::Writer(params, master) => encrypt!(encrypt_volume_direct, params, master),
-    }
+    encrypt_volume(
+        v,
+        &params,
+        writer,
+        user,
+        metadata,
+        layout,
+        &FixedPoint::DEFAULT,
+        SLOT_BITS,
+        &staged.staging,
+        rng,
+        progress,
+    )?;
     staged.commit(out)
 }

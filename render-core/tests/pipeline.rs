@@ -16,8 +16,7 @@ use crypt3d_render::{
         PixelPredecryptionRequest, PredecryptedPixels, Problem, RenderRequest,
     },
     parties::{
-        ImageUser, PrivateCloud, PublicCloud, encrypt_volume_direct, store_volume,
-        validate_direct_volume,
+        ImageUser, PrivateCloud, PublicCloud, encrypt_volume, store_volume, validate_direct_volume,
     },
     render_integer,
 };
@@ -216,7 +215,7 @@ fn direct_ingest_writes_the_stored_file_itself() {
     for (seed, layout) in [(36, Layout::SharedE1), (37, Layout::PerVoxelE1)] {
         let two_stage = store_file(&w, &encrypt_file(&w, &v, layout, seed));
         let path = dir.path().join(format!("direct-{seed}.3dcv"));
-        encrypt_volume_direct(
+        encrypt_volume(
             &v,
             &w.params,
             &master_pk,

@@ -7,7 +7,7 @@ mod private;
 mod public;
 mod user;
 
-pub use outsourcer::{encrypt_volume, encrypt_volume_direct, sample_e1_exponent};
+pub use outsourcer::{Writer, encrypt_volume, sample_e1_exponent};
 pub use private::{Composited, PrivateCloud, RAY_BATCH};
 pub use public::{AccessPolicy, PublicCloud, RENDER_BATCH, store_volume, validate_direct_volume};
 pub use user::{ImageUser, PendingRequest};

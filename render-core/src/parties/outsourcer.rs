@@ -20,10 +20,40 @@ pub fn sample_e1_exponent(fp: &FixedPoint) -> (u64, u32) {
     (1u64 << bits, bits + 1)
 }
 
-/// Encrypts V′ under the owner's encryption keys `g^{x_{i1}}` (the public
-/// halves of its user-side keys: an outsourcer needs no secret share) and writes a
-/// user-encrypted volume file: colour packed in one plaintext
-/// (`C̃_R + C̃_G·2^w + C̃_B·2^{2w}`), opacity in its own.
+/// Whose keys a volume is encrypted under, and so its stage.
+#[derive(Debug, Clone, Copy)]
+pub enum Writer<'k, const L: usize> {
+    /// The owner's encryption keys `g^{x_{i1}}`: a user-encrypted volume,
+    /// which the public cloud re-encrypts at `store` (the paper's path).
+    Owner(&'k EncryptionKeyBundle<L>),
+    /// The master public keys `g^x` of a trusted outsourcer (the "direct"
+    /// ingest path): a volume written already server-encrypted — for the
+    /// same randomness exactly what the owner's path followed by the
+    /// public cloud's re-encryption gives — which the public cloud only
+    /// validates. Holding `g^x` is a write capability that only rotating
+    /// `x` revokes (SECURITY.md); keep [`Writer::Owner`] for writers who
+    /// may be revoked.
+    Master(&'k MasterPublicKeyBundle<L>),
+}
+
+impl<'k, const L: usize> From<&'k EncryptionKeyBundle<L>> for Writer<'k, L> {
+    fn from(keys: &'k EncryptionKeyBundle<L>) -> Self {
+        Writer::Owner(keys)
+    }
+}
+
+impl<'k, const L: usize> From<&'k MasterPublicKeyBundle<L>> for Writer<'k, L> {
+    fn from(keys: &'k MasterPublicKeyBundle<L>) -> Self {
+        Writer::Master(keys)
+    }
+}
+
+/// Encrypts V′ under `keys` — the owner's encryption keys `g^{x_{i1}}`
+/// (the public halves of its user-side keys: an outsourcer needs no secret
+/// share), or a trusted writer's master public keys ([`Writer`]) — and
+/// writes a volume file, user-encrypted or server-encrypted accordingly:
+/// colour packed in one plaintext (`C̃_R + C̃_G·2^w + C̃_B·2^{2w}`), opacity
+/// in its own.
 ///
 /// `metadata` (classification: transfer function, shading) goes into the
 /// header. `layout` picks shared-e1 (one `r` per instance per volume: the paper's
@@ -32,82 +62,27 @@ pub fn sample_e1_exponent(fp: &FixedPoint) -> (u64, u32) {
 /// encryption work). `progress(done, total)` is called every 4096 voxels.
 /// Encryption runs in parallel over voxels (feature `parallel`).
 #[allow(clippy::too_many_arguments)]
-pub fn encrypt_volume<const H: usize, const L: usize, R: CryptoRng>(
+pub fn encrypt_volume<'k, const H: usize, const L: usize, R: CryptoRng>(
     v: &Classified,
     params: &ParamsBundle<H, L>,
-    keys: &EncryptionKeyBundle<L>,
+    keys: impl Into<Writer<'k, L>>,
     owner: &str,
     metadata: &[(String, String)],
     layout: Layout,
     fixed: &FixedPoint,
     slot_bits: u32,
-    path: &Path,
-    rng: &mut R,
-    progress: impl FnMut(u64, u64),
-) -> Result<()> {
-    encrypt_at_stage(
-        v,
-        params,
-        keys,
-        Stage::UserEncrypted,
-        owner,
-        metadata,
-        (layout, fixed, slot_bits),
-        path,
-        rng,
-        progress,
-    )
-}
-
-/// [`encrypt_volume`] for a trusted outsourcer holding the master public
-/// keys `g^x` (the "direct" ingest path): the same work, and a volume
-/// written already server-encrypted — for the same randomness exactly what
-/// `encrypt_volume` followed by the public cloud's re-encryption gives —
-/// which the public cloud only validates before storing. Holding `g^x` is
-/// a write capability that only rotating `x` revokes (SECURITY.md); keep
-/// [`encrypt_volume`] for writers who may be revoked.
-#[allow(clippy::too_many_arguments)]
-pub fn encrypt_volume_direct<const H: usize, const L: usize, R: CryptoRng>(
-    v: &Classified,
-    params: &ParamsBundle<H, L>,
-    master: &MasterPublicKeyBundle<L>,
-    owner: &str,
-    metadata: &[(String, String)],
-    layout: Layout,
-    fixed: &FixedPoint,
-    slot_bits: u32,
-    path: &Path,
-    rng: &mut R,
-    progress: impl FnMut(u64, u64),
-) -> Result<()> {
-    encrypt_at_stage(
-        v,
-        params,
-        &EncryptionKeyBundle::from_master(master),
-        Stage::ServerEncrypted,
-        owner,
-        metadata,
-        (layout, fixed, slot_bits),
-        path,
-        rng,
-        progress,
-    )
-}
-
-/// Encrypts under `keys` and writes a volume file of `stage`.
-#[allow(clippy::too_many_arguments)]
-fn encrypt_at_stage<const H: usize, const L: usize, R: CryptoRng>(
-    v: &Classified,
-    params: &ParamsBundle<H, L>,
-    keys: &EncryptionKeyBundle<L>,
-    stage: Stage,
-    owner: &str,
-    metadata: &[(String, String)],
-    (layout, fixed, slot_bits): (Layout, &FixedPoint, u32),
     path: &Path,
     rng: &mut R,
     mut progress: impl FnMut(u64, u64),
 ) -> Result<()> {
+    let master_keys;
+    let (keys, stage) = match keys.into() {
+        Writer::Owner(k) => (k, Stage::UserEncrypted),
+        Writer::Master(m) => {
+            master_keys = EncryptionKeyBundle::from_master(m);
+            (&master_keys, Stage::ServerEncrypted)
+        }
+    };
     let packing = Packing::for_pipeline(fixed, slot_bits, Uint::<H>::BITS)?;
     let dims = v.dims.map(|d| u32::try_from(d).unwrap_or(u32::MAX));
     if dims.iter().zip(v.dims).any(|(a, b)| *a as usize != b) {

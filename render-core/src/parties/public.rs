@@ -153,7 +153,7 @@ pub fn store_volume<const H: usize, const L: usize, const W: usize>(
 }
 
 /// The public cloud's check of a volume a trusted outsourcer wrote directly
-/// under the master public keys ([`super::encrypt_volume_direct`]): a
+/// under the master public keys ([`super::Writer::Master`]): a
 /// server-encrypted file whose params and profile are the Key Store's (the
 /// KMA's), whose `e1`s (shared layout) are valid, and whose every chunk
 /// checksum and every ciphertext element (in `[1, n²)`, a unit) hold. After
