@@ -32,7 +32,7 @@ pub const MAX_HEAD: u64 = 256 << 20;
 /// The private cloud's `opacity-keys.3dk` (KEYS.md kind 5): the users it
 /// serves and the opacity decryption keys it holds (one per opacity
 /// instance: the KMA's opacity master secret).
-#[derive(Debug, Serialize, Deserialize)]
+#[derive(Debug, Default, Serialize, Deserialize)]
 #[serde(bound = "")]
 pub struct OpacityKeys<const W: usize> {
     users: BTreeSet<String>,
@@ -48,15 +48,6 @@ impl<const W: usize> OpacityKeys<W> {
     /// The opacity decryption keys, one per opacity instance.
     pub fn keys(&self) -> &[UserKey<W>] {
         &self.keys
-    }
-}
-
-impl<const W: usize> Default for OpacityKeys<W> {
-    fn default() -> Self {
-        Self {
-            users: BTreeSet::new(),
-            keys: Vec::new(),
-        }
     }
 }
 

@@ -48,6 +48,7 @@ pub use header::Header;
 pub use image::EncryptedImage;
 pub use partial::{PartialRender, PartialRenderHead, PartialRenderReader, PartialRenderWriter};
 pub use pixels::{PixelPredecryptionRequest, PredecryptedPixels};
+pub(crate) use problem::bad;
 pub use problem::{Field, MessageError, MessageKind, Problem};
 pub use request::RenderRequest;
 
@@ -143,7 +144,7 @@ pub trait Message: Serialize + Sized + TryFrom<Self::Wire, Error = Error> {
     /// Decodes and validates, refusing inputs above `max_bytes`.
     fn decode(bytes: &[u8], max_bytes: usize) -> Result<Self> {
         if bytes.len() > max_bytes {
-            return problem::bad(
+            return bad(
                 Self::KIND,
                 Problem::TooLarge {
                     bytes: bytes.len() as u64,
@@ -152,13 +153,13 @@ pub trait Message: Serialize + Sized + TryFrom<Self::Wire, Error = Error> {
             );
         }
         let Some(pre) = bytes.first_chunk::<6>() else {
-            return problem::bad(Self::KIND, Problem::Truncated);
+            return bad(Self::KIND, Problem::Truncated);
         };
         check_preamble::<Self>(pre)?;
         let (wire, rest): (Self::Wire, &[u8]) =
             postcard::take_from_bytes(&bytes[6..]).map_err(|e| decode_error(Self::KIND, &e))?;
         if !rest.is_empty() {
-            return problem::bad(Self::KIND, Problem::TrailingBytes(rest.len() as u64));
+            return bad(Self::KIND, Problem::TrailingBytes(rest.len() as u64));
         }
         Self::try_from(wire)
     }
@@ -188,11 +189,11 @@ fn encode_into<T: Serialize + ?Sized>(
 /// Checks `magic ‖ version` of message type `M`.
 fn check_preamble<M: Message>(pre: &[u8; 6]) -> Result<()> {
     if pre[..4] != M::MAGIC {
-        return problem::bad(M::KIND, Problem::WrongMagic);
+        return bad(M::KIND, Problem::WrongMagic);
     }
     let version = u16::from_le_bytes([pre[4], pre[5]]);
     if version != MESSAGE_VERSION {
-        return problem::bad(M::KIND, Problem::UnsupportedVersion(version));
+        return bad(M::KIND, Problem::UnsupportedVersion(version));
     }
     Ok(())
 }
@@ -228,7 +229,7 @@ pub fn peek_header(bytes: &[u8]) -> Result<(MessageKind, Header)> {
     };
     let version = u16::from_le_bytes([pre[4], pre[5]]);
     if version != MESSAGE_VERSION {
-        return problem::bad(kind, Problem::UnsupportedVersion(version));
+        return bad(kind, Problem::UnsupportedVersion(version));
     }
     let (w, _): (wire::Header, _) =
         postcard::take_from_bytes(&bytes[6..]).map_err(|e| decode_error(kind, &e))?;

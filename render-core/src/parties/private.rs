@@ -17,9 +17,8 @@ use super::element;
 use crate::{
     Compositor, Error, Result,
     messages::{
-        ColourPredecryption, EncryptedImage, Field, MessageError, MessageKind, MessageLayout,
-        PartialRender, PartialRenderHead, PartialRenderReader, PixelPredecryptionRequest, Problem,
-        wire,
+        ColourPredecryption, EncryptedImage, Field, MessageKind, MessageLayout, PartialRender,
+        PartialRenderHead, PartialRenderReader, PixelPredecryptionRequest, Problem, bad, wire,
     },
     par,
 };
@@ -53,10 +52,10 @@ pub struct Composited {
 fn opacity_value<const H: usize>(a: &Uint<H>, max: u64) -> Result<u64> {
     let words = a.as_words();
     if words.iter().skip(1).any(|w| *w != 0) || words[0] > max {
-        return Err(Error::Message(MessageError::new(
+        return bad(
             MessageKind::PartialRender,
             Problem::OutOfRange(Field::Opacity),
-        )));
+        );
     }
     Ok(words[0])
 }

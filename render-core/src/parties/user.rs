@@ -4,8 +4,6 @@ use crypt3d_core::{Ciphertext, Element, Fingerprint, Packing, Params, UserKey};
 use rand_core::CryptoRng;
 
 use super::element;
-const KIND: MessageKind = MessageKind::EncryptedImage;
-
 use crate::{
     Error, Image, Result, View, finish_pixel,
     messages::{
@@ -13,6 +11,9 @@ use crate::{
     },
     permutation::{PermutationSeed, permutation},
 };
+
+/// The message the user decrypts (for error reports).
+const KIND: MessageKind = MessageKind::EncryptedImage;
 
 /// An image user: id and colour user-side key. It holds no opacity key:
 /// that share lives only at the private cloud (with it, a user could
