@@ -132,6 +132,16 @@ impl Kma {
         )
     }
 
+    /// The master secrets (checked against the size the params are loaded
+    /// at, as [`Kma::params`] does).
+    fn master<const H: usize, const L: usize>(&self) -> Result<MasterSecretBundle<L>> {
+        container::load(
+            &Self::master_path(&self.dir),
+            Kind::MasterSecret,
+            Params::<H, L>::MODULUS_BITS,
+        )
+    }
+
     /// `KeyGen` for both instances: a fresh split for `user`, sorted by the
     /// party that receives each part. Writes nothing.
     pub fn enrol<const H: usize, const L: usize, const W: usize>(
@@ -140,10 +150,8 @@ impl Kma {
         rng: &mut Rng,
     ) -> Result<Enrolment<H, L, W>> {
         check_name(user, "user id")?;
-        let bits = Params::<H, L>::MODULUS_BITS;
         let params: ParamsBundle<H, L> = self.params()?;
-        let master: MasterSecretBundle<L> =
-            container::load(&Self::master_path(&self.dir), Kind::MasterSecret, bits)?;
+        let master = self.master::<H, L>()?;
         let (uk, sk): (UserKeyBundle<W>, ServerKeyBundle<W>) = master.split(&params, rng)?;
         let encryption = uk.encryption_keys(&params)?;
         let colour_public = master.colour.public_key(&params.colour)?;
@@ -241,8 +249,7 @@ impl Kma {
             });
         }
         let params: ParamsBundle<H, L> = self.params()?;
-        let master: MasterSecretBundle<L> =
-            container::load(&Self::master_path(&self.dir), Kind::MasterSecret, self.bits)?;
+        let master = self.master::<H, L>()?;
         let keys = WriterKeys {
             writer: writer.into(),
             keys: master.public_keys(&params)?,
