@@ -122,10 +122,45 @@ impl UserDir {
         params: &ParamsBundle<H, L>,
         keys: &UserKeys<L, W>,
     ) -> Result<()> {
+        self.deliver_as(params, &self.keys_path(), Kind::UserKeys, keys)
+    }
+
+    /// Writes the params and a key file of `kind` at `path`.
+    fn deliver_as<const H: usize, const L: usize, T: Serialize>(
+        &self,
+        params: &ParamsBundle<H, L>,
+        path: &Path,
+        kind: Kind,
+        keys: &T,
+    ) -> Result<()> {
         fsio::ensure_private_dir(&self.dir)?;
         let bits = Params::<H, L>::MODULUS_BITS;
         container::save(&self.params_path(), Kind::Params, bits, params)?;
-        container::save(&self.keys_path(), Kind::UserKeys, bits, keys)
+        container::save(path, kind, bits, keys)
+    }
+
+    /// Loads the key file of `kind` at `path`, refusing one whose holder
+    /// (as `holder` reads it) is not `given`, and the params.
+    fn load_as<const H: usize, const L: usize, T: serde::de::DeserializeOwned>(
+        &self,
+        path: PathBuf,
+        kind: Kind,
+        given: &str,
+        holder: impl Fn(&T) -> &str,
+    ) -> Result<(ParamsBundle<H, L>, T)> {
+        let bits = Params::<H, L>::MODULUS_BITS;
+        let keys: T = container::load(&path, kind, bits)?;
+        if holder(&keys) != given {
+            return Err(Error::KeyFileUser {
+                holder: holder(&keys).into(),
+                path,
+                given: given.into(),
+            });
+        }
+        Ok((
+            container::load(&self.params_path(), Kind::Params, bits)?,
+            keys,
+        ))
     }
 
     /// Modulus size of the writer's keys.
@@ -149,10 +184,7 @@ impl UserDir {
         params: &ParamsBundle<H, L>,
         keys: &WriterKeys<L>,
     ) -> Result<()> {
-        fsio::ensure_private_dir(&self.dir)?;
-        let bits = Params::<H, L>::MODULUS_BITS;
-        container::save(&self.params_path(), Kind::Params, bits, params)?;
-        container::save(&self.writer_path(), Kind::WriterKeys, bits, keys)
+        self.deliver_as(params, &self.writer_path(), Kind::WriterKeys, keys)
     }
 
     /// Loads params and the master public keys of writer `writer`,
@@ -162,16 +194,12 @@ impl UserDir {
         &self,
         writer: &str,
     ) -> Result<(ParamsBundle<H, L>, MasterPublicKeyBundle<L>)> {
-        let bits = Params::<H, L>::MODULUS_BITS;
-        let keys: WriterKeys<L> = container::load(&self.writer_path(), Kind::WriterKeys, bits)?;
-        if keys.writer != writer {
-            return Err(Error::KeyFileUser {
-                path: self.writer_path(),
-                holder: keys.writer.clone(),
-                given: writer.into(),
-            });
-        }
-        let params: ParamsBundle<H, L> = container::load(&self.params_path(), Kind::Params, bits)?;
+        let (params, keys) = self.load_as::<H, L, WriterKeys<L>>(
+            self.writer_path(),
+            Kind::WriterKeys,
+            writer,
+            |k| &k.writer,
+        )?;
         keys.keys.colour.validate(&params.colour)?;
         keys.keys.opacity.validate(&params.opacity)?;
         Ok((params, keys.keys))
@@ -189,16 +217,10 @@ impl UserDir {
         &self,
         user: &str,
     ) -> Result<(ParamsBundle<H, L>, UserKeys<L, W>)> {
-        let bits = Params::<H, L>::MODULUS_BITS;
-        let keys: UserKeys<L, W> = container::load(&self.keys_path(), Kind::UserKeys, bits)?;
-        if keys.user != user {
-            return Err(Error::KeyFileUser {
-                path: self.keys_path(),
-                holder: keys.user.clone(),
-                given: user.into(),
-            });
-        }
-        let params: ParamsBundle<H, L> = container::load(&self.params_path(), Kind::Params, bits)?;
+        let (params, keys) =
+            self.load_as::<H, L, UserKeys<L, W>>(self.keys_path(), Kind::UserKeys, user, |k| {
+                &k.user
+            })?;
         // Re-check what the constructor checks: the file is untrusted bytes.
         let keys = UserKeys::new(&keys.user, keys.colour, keys.encryption, &params)?;
         Ok((params, keys))
