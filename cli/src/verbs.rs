@@ -268,7 +268,7 @@ fn kma(cmd: KmaCmd, progress: &Progress) -> Result<()> {
             if private.is_none() {
                 eprintln!(
                     "note: no --private: {user:?} can outsource volumes but cannot render (the \
-                     private cloud holds no opacity key for them)"
+                     private cloud does not serve them)"
                 );
             }
         }

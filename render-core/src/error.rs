@@ -30,7 +30,8 @@ pub enum Error {
         /// The user.
         user: String,
     },
-    /// The private cloud holds no opacity key for this user.
+    /// The private cloud does not serve this user (never enrolled there, or
+    /// revoked), so it decrypts no opacity for it.
     NoOpacityKey {
         /// The user.
         user: String,

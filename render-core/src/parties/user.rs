@@ -16,9 +16,10 @@ use crate::{
 const KIND: MessageKind = MessageKind::EncryptedImage;
 
 /// An image user: id and colour user-side key. It holds no opacity key:
-/// that share lives only at the private cloud (with it, a user could
-/// decrypt every opacity sample of its own partial render, V′ along every
-/// ray); the request names the opacity params by fingerprint only.
+/// the only one in use is the opacity master secret at the private cloud
+/// (with it, a user could decrypt every opacity sample of its partial
+/// renders, V′ along every ray); the request names the opacity params by
+/// fingerprint only.
 #[derive(Debug)]
 pub struct ImageUser<'k, const W: usize> {
     id: String,
