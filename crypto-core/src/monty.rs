@@ -41,6 +41,27 @@ impl Acc {
         self.hi += Word::from(c);
     }
 
+    /// `self + other` (the sum of two column accumulators fits three
+    /// words: a column holds at most `2L + 2` double-word terms).
+    #[inline(always)]
+    fn add(&mut self, other: &Self) {
+        let (s, c) = self.lo.overflowing_add(other.lo);
+        self.lo = s;
+        self.hi += other.hi + Word::from(c);
+    }
+
+    /// Column `i` of `a²` from its cross products `Σ_{j<i−j} a_j·a_{i−j}`
+    /// (in `self`): doubled, plus `a_{i/2}²` for even `i`.
+    #[inline(always)]
+    fn doubled_plus_diagonal(mut self, a: &[Word], i: usize) -> Self {
+        self.hi = (self.hi << 1) | Word::from(self.lo >> (2 * Word::BITS - 1) != 0);
+        self.lo <<= 1;
+        if i.is_multiple_of(2) {
+            self.mac(a[i / 2], a[i / 2]);
+        }
+        self
+    }
+
     #[inline(always)]
     #[allow(clippy::cast_possible_truncation)]
     fn low(&self) -> Word {
@@ -90,9 +111,61 @@ impl<'p, const L: usize> RawMonty<'p, L> {
             out[i - L] = acc.low();
             acc.shift();
         }
-        // The result is below 2m: subtract m once when it carried out of
-        // L words or is at least m, by mask.
-        let carry = acc.low();
+        self.reduce_once(out, acc.low())
+    }
+
+    /// `a²·R⁻¹ mod m`: [`RawMonty::mul`] with each cross product
+    /// `a_j·a_k` (`j ≠ k`) computed once and doubled, so a column costs
+    /// half the multiplications of `a` (and all those of the reduction):
+    /// `1.5·L²` word products instead of `2·L²`. Constant-time likewise.
+    #[inline]
+    pub(crate) fn square(&self, a: &Uint<L>) -> Uint<L> {
+        let (a, m) = (a.as_words(), self.m);
+        let mut u = [0 as Word; L];
+        let mut out = [0 as Word; L];
+        let mut acc = Acc::ZERO;
+        // Each column: the cross products of `a` and the reduction's
+        // products in one loop (two independent accumulators), then the
+        // rest of the reduction's.
+        for i in 0..L {
+            let half = i.div_ceil(2);
+            let mut cross = Acc::ZERO;
+            for j in 0..half {
+                cross.mac(a[j], a[i - j]);
+                acc.mac(u[j], m[i - j]);
+            }
+            for j in half..i {
+                acc.mac(u[j], m[i - j]);
+            }
+            acc.add(&cross.doubled_plus_diagonal(a, i));
+            let ui = acc.low().wrapping_mul(self.inv);
+            u[i] = ui;
+            acc.mac(ui, m[0]);
+            acc.shift();
+        }
+        for i in L..2 * L {
+            let (lo, half) = (i - L + 1, i.div_ceil(2));
+            let mut cross = Acc::ZERO;
+            for j in lo..half {
+                cross.mac(a[j], a[i - j]);
+                acc.mac(u[j], m[i - j]);
+            }
+            for j in half.max(lo)..L {
+                acc.mac(u[j], m[i - j]);
+            }
+            acc.add(&cross.doubled_plus_diagonal(a, i));
+            out[i - L] = acc.low();
+            acc.shift();
+        }
+        self.reduce_once(out, acc.low())
+    }
+
+    /// `out + carry·2^{wL}` (below `2m`) reduced below `m`: `m` subtracted
+    /// once when the sum carried out of `L` words or is at least `m`, by
+    /// mask.
+    #[inline(always)]
+    fn reduce_once(&self, mut out: [Word; L], carry: Word) -> Uint<L> {
+        let m = self.m;
         let mut diff = [0 as Word; L];
         let mut borrow: Word = 0;
         for j in 0..L {
@@ -107,12 +180,6 @@ impl<'p, const L: usize> RawMonty<'p, L> {
             out[j] = (diff[j] & mask) | (out[j] & !mask);
         }
         Uint::from_words(out)
-    }
-
-    /// `a²·R⁻¹ mod m`.
-    #[inline]
-    pub(crate) fn square(&self, a: &Uint<L>) -> Uint<L> {
-        self.mul(a, a)
     }
 
     /// The Montgomery representative `x·R mod m` of `x < m`.
@@ -237,6 +304,8 @@ mod tests {
         let top = m.wrapping_sub(&Uint::ONE);
         let tm = FixedMontyForm::from_montgomery(top, &params);
         assert_eq!(&mt.mul(&top, &top), (tm * tm).as_montgomery());
+        assert_eq!(&mt.square(&top), tm.square().as_montgomery());
+        assert_eq!(mt.square(&Uint::ZERO), Uint::ZERO);
         assert_eq!(mt.mul(&top, &Uint::ZERO), Uint::ZERO);
         assert_eq!(&mt.mul(&mt.one(), am.as_montgomery()), am.as_montgomery());
         // Constant-time powers by exponents of other widths, and 0.
