@@ -86,6 +86,13 @@ fn bench_size<const H: usize, const L: usize, const W: usize>(
     g.bench_function("decrypt", |bn| {
         bn.iter(|| p.decrypt(black_box(&pre), &f.user_b).unwrap())
     });
+    let stored_e2: Candidate<L> = stored.e2.into();
+    g.bench_function("decrypt with trapdoor (e2 only, CRT)", |bn| {
+        bn.iter(|| {
+            p.decrypt_with_trapdoor(black_box(&stored_e2), &f.trapdoor)
+                .unwrap()
+        })
+    });
     let dec = p.decryption_factor(&pre.e1, &f.user_b).unwrap();
     g.bench_function("decrypt with factor", |bn| {
         bn.iter(|| p.decrypt_with_factor(black_box(&pre.e2), &dec).unwrap())

@@ -29,6 +29,7 @@ mod predecrypt;
 mod profile;
 mod reencrypt;
 mod sizes;
+mod trapdoor;
 
 pub use bundle::{
     EncryptionKeyBundle, Instance, MasterPublicKeyBundle, MasterSecretBundle, ParamsBundle,
@@ -49,6 +50,7 @@ pub use packing::{FixedPoint, Packing};
 pub use params::{Fingerprint, GroupOrder, Params, PrimeKind};
 pub use profile::{Profile, SHARE_SLACK_BITS};
 pub use sizes::{KeySize, n1024, n2048, n3072};
+pub use trapdoor::Trapdoor;
 
 /// Re-export of the big-integer crate whose types appear in this API.
 pub use crypto_bigint;

@@ -66,6 +66,9 @@ impl fmt::Debug for Fingerprint {
 #[derive(Clone, zeroize::Zeroize, zeroize::ZeroizeOnDrop)]
 pub struct GroupOrder<const H: usize> {
     multiple: Uint<H>,
+    /// The prime factors of `n`.
+    p: Uint<H>,
+    q: Uint<H>,
     #[zeroize(skip)]
     fingerprint: Fingerprint,
 }
@@ -87,6 +90,13 @@ impl<const H: usize> GroupOrder<H> {
 
     pub(crate) fn multiple(&self) -> &Uint<H> {
         &self.multiple
+    }
+
+    /// The factorisation of `n` as a [`crate::Trapdoor`] of `params` (the
+    /// params this order was drawn with): what decrypts every ciphertext
+    /// of the instance from `e2` alone.
+    pub fn trapdoor<const L: usize>(&self, params: &Params<H, L>) -> Result<crate::Trapdoor<H>> {
+        crate::Trapdoor::new(params, &self.p, &self.q)
     }
 }
 
@@ -230,8 +240,8 @@ impl<const H: usize, const L: usize> Params<H, L> {
     }
 
     /// [`Params::generate`], also returning the secret multiple `φ(n)/2` of
-    /// the order of `g` (for [`crate::MasterSecret::generate`]); `p` and `q`
-    /// are wiped.
+    /// the order of `g` (for [`crate::MasterSecret::generate`]) and the
+    /// factors of `n` ([`GroupOrder::trapdoor`]), which zeroize with it.
     #[cfg(feature = "alloc")]
     pub fn generate_with_order<R: rand_core::CryptoRng + ?Sized>(
         rng: &mut R,
@@ -268,9 +278,9 @@ impl<const H: usize, const L: usize> Params<H, L> {
             // n = p·q with exactly MODULUS_BITS bits; with p ≡ q ≡ 3 (mod 4),
             // J(−1 | n) = 1, so g = −a^{2n} and every ciphertext have Jacobi
             // symbol 1 and leak no parity of r or of r·x through it.
-            let (n, phi_half) = loop {
-                let mut p = prime(rng);
-                let mut q = prime(rng);
+            let (n, phi_half, p, q) = loop {
+                let mut p = zeroize::Zeroizing::new(prime(rng));
+                let mut q = zeroize::Zeroizing::new(prime(rng));
                 let distinct = p != q;
                 let n = p.wrapping_mul(&q);
                 // φ(n)/2 = (p − 1)(q − 1)/2 < n.
@@ -279,11 +289,11 @@ impl<const H: usize, const L: usize> Params<H, L> {
                         .wrapping_mul(&q.wrapping_sub(&Uint::ONE))
                         .shr_vartime(1),
                 );
+                if distinct && n.bit_width_vartime() == Self::MODULUS_BITS {
+                    break (n, phi_half, p, q);
+                }
                 p.zeroize();
                 q.zeroize();
-                if distinct && n.bit_width_vartime() == Self::MODULUS_BITS {
-                    break (n, phi_half);
-                }
             };
             let n_wide: Uint<L> = n.resize();
             let n_sq = n_wide.wrapping_mul(&n_wide);
@@ -315,6 +325,8 @@ impl<const H: usize, const L: usize> Params<H, L> {
                 if let Ok(params) = Self::from_parts(n, g) {
                     let order = GroupOrder {
                         multiple: *phi_half,
+                        p: *p,
+                        q: *q,
                         fingerprint: params.fingerprint,
                     };
                     return (params, order);

@@ -52,6 +52,13 @@ fn kat<const H: usize, const L: usize, const W: usize>(f: &Fixture<H, L, W>) {
         let re = p.reencrypt(&ct, &f.server_a).unwrap();
         assert_eq!(re.e1, ct.e1);
         assert_eq!(re.e2, el(s.uint("reenc_e2")), "ServerReEnc");
+        for (c, what) in [(&ct, "fresh"), (&re, "re-encrypted")] {
+            assert_eq!(
+                p.decrypt_with_trapdoor(&c.e2.into(), &f.trapdoor).unwrap(),
+                d,
+                "CRT decryption with the vector's p, q ({what})"
+            );
+        }
         // Direct ingest: encrypting under the master public key with the
         // same r gives exactly the re-encrypted ciphertext.
         assert_eq!(

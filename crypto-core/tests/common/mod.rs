@@ -83,6 +83,8 @@ pub struct Fixture<const H: usize, const L: usize, const W: usize> {
     pub server_a: ServerKey<W>,
     pub user_b: UserKey<W>,
     pub server_b: ServerKey<W>,
+    /// The vector's factors of `n`.
+    pub trapdoor: crypt3d_core::Trapdoor<H>,
     pub sections: Vec<Section>,
 }
 
@@ -108,6 +110,7 @@ impl<const H: usize, const L: usize, const W: usize> Fixture<H, L, W> {
         };
         let (user_a, server_a) = key("a");
         let (user_b, server_b) = key("b");
+        let trapdoor = crypt3d_core::Trapdoor::new(&params, &p.uint("p"), &p.uint("q")).unwrap();
         Self {
             params,
             master,
@@ -115,6 +118,7 @@ impl<const H: usize, const L: usize, const W: usize> Fixture<H, L, W> {
             server_a,
             user_b,
             server_b,
+            trapdoor,
             sections,
         }
     }

@@ -102,6 +102,9 @@ def main(out_dir):
             kv("x1_" + name, x1, kw)
             kv("x2_" + name + "_mag", abs(x2), kw)
             lines.append("x2_%s_neg = %d" % (name, 1 if x2 < 0 else 0))
+        # The factors (the trapdoor of CRT decryption), at n's width.
+        kv("p", p, nw)
+        kv("q", q, nw)
         x1a, x2a = users["a"]
         x1b, x2b = users["b"]
 
