@@ -82,6 +82,26 @@ impl IngestArg {
     }
 }
 
+/// How the private cloud decrypts opacity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ValueEnum)]
+pub enum OpacityDecryptionArg {
+    /// By CRT with the opacity instance's factors, from e2 alone (what a KMA gives it since trapdoors are kept).
+    #[default]
+    Trapdoor,
+    /// With the opacity master secret, from (e1, e2) (a KMA initialised before trapdoors were kept).
+    Key,
+}
+
+impl OpacityDecryptionArg {
+    /// The name `bench --json` reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            OpacityDecryptionArg::Trapdoor => "trapdoor",
+            OpacityDecryptionArg::Key => "key",
+        }
+    }
+}
+
 /// Where the public cloud pre-decrypts the colour.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum PredecryptionArg {
@@ -514,6 +534,9 @@ pub struct BenchArgs {
     /// How the volume is ingested (its encryption and the public cloud's step).
     #[arg(long, value_enum, default_value_t = IngestArg::TwoStage)]
     pub ingest: IngestArg,
+    /// How the private cloud decrypts opacity.
+    #[arg(long, value_enum, default_value_t = OpacityDecryptionArg::Trapdoor)]
+    pub opacity_decryption: OpacityDecryptionArg,
     /// Print one JSON object as the last line of stdout.
     #[arg(long)]
     pub json: bool,

@@ -21,7 +21,7 @@ use serde_json::json;
 use crypt3d_protocol::{os_rng, with_size};
 
 use crate::{
-    args::{BenchArgs, IngestArg, PredecryptionArg},
+    args::{BenchArgs, IngestArg, OpacityDecryptionArg, PredecryptionArg},
     progress::Progress,
 };
 
@@ -65,6 +65,7 @@ struct Measured {
     layout: Layout,
     profile: Profile,
     ingest: IngestArg,
+    opacity: OpacityDecryptionArg,
     per_pixel: bool,
     side: usize,
     image: u32,
@@ -79,7 +80,8 @@ struct Measured {
 }
 
 /// The parties of one in-memory benchmark deployment: alice outsources
-/// and renders; the private cloud holds her opacity key.
+/// and renders; the private cloud holds the opacity key (and, unless
+/// `--opacity-decryption key`, the opacity trapdoor).
 struct Deployment<const H: usize, const L: usize, const W: usize> {
     params: ParamsBundle<H, L>,
     master_pk: crypt3d_core::MasterPublicKeyBundle<L>,
@@ -91,15 +93,19 @@ struct Deployment<const H: usize, const L: usize, const W: usize> {
 
 fn deploy<const H: usize, const L: usize, const W: usize>(
     profile: Profile,
+    opacity: OpacityDecryptionArg,
     rng: &mut crypt3d_protocol::Rng,
 ) -> Result<Deployment<H, L, W>> {
-    let (params, master) =
-        ParamsBundle::<H, L>::generate_with_masters(rng, PrimeKind::Plain, profile)?;
+    let (params, master, trapdoor) =
+        ParamsBundle::<H, L>::generate_with_opacity_trapdoor(rng, PrimeKind::Plain, profile)?;
     let (alice, sa): (UserKeyBundle<W>, _) = master.split(&params, rng)?;
     let mut store = KeyStore::new();
     store.insert("alice", sa)?;
     let mut private = PrivateCloud::new();
     private.insert("alice", master.opacity.decryption_key());
+    if opacity == OpacityDecryptionArg::Trapdoor {
+        private.insert_opacity_trapdoor(trapdoor);
+    }
     private.insert_colour_public_key(&master.colour.public_key(&params.colour)?);
     let mut policy = AccessPolicy::new();
     policy.allow("alice");
@@ -269,7 +275,7 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     let mut rng = os_rng()?;
     let sp = progress.spinner("preparing keys and volume");
     let profile: Profile = a.profile.into();
-    let d = deploy::<H, L, W>(profile, &mut rng)?;
+    let d = deploy::<H, L, W>(profile, a.opacity_decryption, &mut rng)?;
     let v = classify(
         &shepp_logan(side),
         &TransferFunction::phantom(),
@@ -298,6 +304,7 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
         layout,
         profile,
         ingest: a.ingest,
+        opacity: a.opacity_decryption,
         per_pixel,
         side,
         image,
@@ -326,10 +333,11 @@ fn report(m: &Measured, modulus_bits: usize, json: bool) {
     let samples = m.samples.max(1) as f64;
     println!(
         "3dcrypt bench: {modulus_bits}-bit n, {} profile, {} layout, colour pre-decrypted per {}, \
-         {threads} threads; {}³ phantom, {}² image, {} samples",
+         opacity decrypted by {}, {threads} threads; {}³ phantom, {}² image, {} samples",
         m.profile,
         m.layout.name(),
         if m.per_pixel { "pixel" } else { "sample" },
+        m.opacity.name(),
         m.side,
         m.image,
         m.samples
@@ -387,6 +395,7 @@ fn report(m: &Measured, modulus_bits: usize, json: bool) {
             "modulus_bits": modulus_bits,
             "profile": m.profile.name(),
             "ingest": m.ingest.name(),
+            "opacity_decryption": m.opacity.name(),
             "exponent_bits": { "x": xb, "user_share": sb, "server_share": sb, "r": rb },
             "layout": m.layout.name(),
             "encrypt_us_per_voxel": m.ours[0],

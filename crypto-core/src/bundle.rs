@@ -2,11 +2,11 @@
 
 use rand_core::CryptoRng;
 
-#[cfg(feature = "alloc")]
-use crate::PrimeKind;
 use crate::{
     EncryptionKey, MasterPublicKey, MasterSecret, Params, Profile, Result, ServerKey, UserKey,
 };
+#[cfg(feature = "alloc")]
+use crate::{PrimeKind, Trapdoor};
 
 /// Which of the two scheme instances.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -117,13 +117,28 @@ impl<const H: usize, const L: usize> ParamsBundle<H, L> {
         kind: PrimeKind,
         profile: Profile,
     ) -> Result<(Self, MasterSecretBundle<L>)> {
+        let (params, masters, _) = Self::generate_with_opacity_trapdoor(rng, kind, profile)?;
+        Ok((params, masters))
+    }
+
+    /// [`ParamsBundle::generate_with_masters`], also returning the
+    /// factorisation of the opacity instance's `n` as a [`Trapdoor`] (for
+    /// the private cloud's CRT decryption of opacity; SECURITY.md). The
+    /// colour instance's factors are wiped.
+    #[cfg(feature = "alloc")]
+    pub fn generate_with_opacity_trapdoor<R: CryptoRng + ?Sized>(
+        rng: &mut R,
+        kind: PrimeKind,
+        profile: Profile,
+    ) -> Result<(Self, MasterSecretBundle<L>, Trapdoor<H>)> {
         let (colour, oc) = Params::generate_with_order(rng, kind);
         let (opacity, oo) = Params::generate_with_order(rng, kind);
         let masters = MasterSecretBundle {
             colour: MasterSecret::generate(&colour, &oc, profile, rng)?,
             opacity: MasterSecret::generate(&opacity, &oo, profile, rng)?,
         };
-        Ok((Self { colour, opacity }, masters))
+        let trapdoor = oo.trapdoor(&opacity)?;
+        Ok((Self { colour, opacity }, masters, trapdoor))
     }
 }
 

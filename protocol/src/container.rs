@@ -37,6 +37,9 @@ pub enum Kind {
     /// The public cloud's list of trusted writers (owners whose volumes it
     /// accepts already server-encrypted).
     Writers,
+    /// Factorisations of opacity instances' moduli (the KMA's, and the
+    /// private cloud's for CRT decryption of opacity).
+    Trapdoors,
 }
 
 /// Protection of a kind's files.
@@ -50,7 +53,7 @@ enum Protection {
 }
 
 impl Kind {
-    const ALL: [Kind; 11] = [
+    const ALL: [Kind; 12] = [
         Kind::Params,
         Kind::MasterSecret,
         Kind::UserKeys,
@@ -62,6 +65,7 @@ impl Kind {
         Kind::RenderRecord,
         Kind::WriterKeys,
         Kind::Writers,
+        Kind::Trapdoors,
     ];
 
     /// The kind's byte in the container.
@@ -78,6 +82,7 @@ impl Kind {
             Kind::RenderRecord => 9,
             Kind::WriterKeys => 10,
             Kind::Writers => 11,
+            Kind::Trapdoors => 12,
         }
     }
 
@@ -95,6 +100,7 @@ impl Kind {
             Kind::RenderRecord => "render record",
             Kind::WriterKeys => "writer keys",
             Kind::Writers => "trusted writers",
+            Kind::Trapdoors => "opacity trapdoors",
         }
     }
 

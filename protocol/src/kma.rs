@@ -1,11 +1,12 @@
 //! Key Management Authority: params, master secrets, enrolment and
-//! revocation. Its directory holds `params.3dk` and `master.3dk`.
+//! revocation. Its directory holds `params.3dk`, `master.3dk` and (from
+//! KMAs initialised since trapdoors exist) `opacity-trapdoor.3dk`.
 
 use std::path::{Path, PathBuf};
 
 use crypt3d_core::{
     MasterPublicKey, MasterSecretBundle, Params, ParamsBundle, PrimeKind, Profile, ServerKeyBundle,
-    UserKey, UserKeyBundle,
+    Trapdoor, UserKey, UserKeyBundle,
 };
 
 use crate::{
@@ -19,16 +20,22 @@ use crate::{
 };
 
 /// What the private cloud receives for one image user: the opacity
-/// instance's decryption key, and the colour instance's master public key
-/// (for per-pixel colour pre-decryption).
+/// instance's decryption key and (when the KMA kept it) its trapdoor, and
+/// the colour instance's master public key (for per-pixel colour
+/// pre-decryption).
 #[derive(Debug)]
-pub struct PrivateShare<const L: usize, const W: usize> {
+pub struct PrivateShare<const H: usize, const L: usize, const W: usize> {
     /// The opacity instance's decryption key: its master secret `x^A`
     /// ([`crypt3d_core::MasterSecret::decryption_key`]). Partial renders
     /// carry opacity under the master key, so the public cloud does no
     /// per-sample opacity work; the user's own opacity share `x_{i1}^A` is
     /// given to nobody (SECURITY.md).
     pub opacity: UserKey<W>,
+    /// The factorisation of the opacity instance's `n`, for CRT decryption
+    /// of opacity (about 4× faster; it opens nothing the opacity master
+    /// secret does not: SECURITY.md). `None` from a KMA initialised before
+    /// trapdoors were kept.
+    pub opacity_trapdoor: Option<Trapdoor<H>>,
     /// `h = g^x` of the colour instance.
     pub colour_public: MasterPublicKey<L>,
 }
@@ -43,7 +50,7 @@ pub struct Enrolment<const H: usize, const L: usize, const W: usize> {
     /// For the public cloud's Key Store: the server-side keys.
     pub public_cloud: ServerKeyBundle<W>,
     /// For the private cloud.
-    pub private_cloud: PrivateShare<L, W>,
+    pub private_cloud: PrivateShare<H, L, W>,
 }
 
 /// A KMA directory.
@@ -60,6 +67,10 @@ impl Kma {
 
     fn master_path(dir: &Path) -> PathBuf {
         dir.join("master.3dk")
+    }
+
+    fn trapdoor_path(dir: &Path) -> PathBuf {
+        dir.join("opacity-trapdoor.3dk")
     }
 
     /// `Init` for both instances: generates params and master secrets of
@@ -88,7 +99,8 @@ impl Kma {
             })?;
         }
         let staged = StagedDir::new(dir)?;
-        let (params, master) = ParamsBundle::<H, L>::generate_with_masters(rng, kind, profile)?;
+        let (params, master, trapdoor) =
+            ParamsBundle::<H, L>::generate_with_opacity_trapdoor(rng, kind, profile)?;
         let bits = Params::<H, L>::MODULUS_BITS;
         container::save(&Self::params_path(&staged.tmp), Kind::Params, bits, &params)?;
         container::save(
@@ -96,6 +108,12 @@ impl Kma {
             Kind::MasterSecret,
             bits,
             &master,
+        )?;
+        container::save(
+            &Self::trapdoor_path(&staged.tmp),
+            Kind::Trapdoors,
+            bits,
+            &vec![trapdoor],
         )?;
         staged.commit(dir)?;
         Ok(Self {
@@ -142,6 +160,28 @@ impl Kma {
         )
     }
 
+    /// The opacity instance's trapdoor, if this KMA kept one (checked
+    /// against the opacity params).
+    fn opacity_trapdoor<const H: usize, const L: usize>(
+        &self,
+        params: &ParamsBundle<H, L>,
+    ) -> Result<Option<Trapdoor<H>>> {
+        let all: Vec<Trapdoor<H>> = container::load_optional(
+            &Self::trapdoor_path(&self.dir),
+            Kind::Trapdoors,
+            Params::<H, L>::MODULUS_BITS,
+        )?
+        .unwrap_or_default();
+        let fp = params.opacity.fingerprint();
+        match all.into_iter().find(|t| t.fingerprint() == fp) {
+            Some(t) => {
+                t.check(&params.opacity)?;
+                Ok(Some(t))
+            }
+            None => Ok(None),
+        }
+    }
+
     /// `KeyGen` for both instances: a fresh split for `user`, sorted by the
     /// party that receives each part. Writes nothing.
     pub fn enrol<const H: usize, const L: usize, const W: usize>(
@@ -157,6 +197,7 @@ impl Kma {
         let colour_public = master.colour.public_key(&params.colour)?;
         let UserKeyBundle { colour, .. } = uk;
         let opacity = master.opacity.decryption_key();
+        let opacity_trapdoor = self.opacity_trapdoor(&params)?;
         let user = UserKeys::new(user, colour, encryption, &params)?;
         Ok(Enrolment {
             params,
@@ -164,6 +205,7 @@ impl Kma {
             public_cloud: sk,
             private_cloud: PrivateShare {
                 opacity,
+                opacity_trapdoor,
                 colour_public,
             },
         })

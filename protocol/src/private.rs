@@ -1,6 +1,7 @@
 //! Private Cloud Server directory: the image users it serves and the
-//! opacity instances' decryption keys (`opacity-keys.3dk`), and the colour
-//! master public keys (`colour-public.3dk`). Changes run under the
+//! opacity instances' decryption keys (`opacity-keys.3dk`), their
+//! trapdoors where the KMA kept them (`opacity-trapdoors.3dk`), and the
+//! colour master public keys (`colour-public.3dk`). Changes run under the
 //! directory's lock.
 
 use std::{
@@ -10,7 +11,7 @@ use std::{
 
 use serde::{Deserialize, Serialize};
 
-use crypt3d_core::{MasterPublicKey, UserKey};
+use crypt3d_core::{MasterPublicKey, Trapdoor, UserKey};
 use crypt3d_render::{
     messages::{
         ColourPredecryption, Message, MessageError, MessageKind, PartialRenderReader, Problem,
@@ -92,6 +93,17 @@ impl PrivateCloudDir {
         self.dir.join("colour-public.3dk")
     }
 
+    fn trapdoors_path(&self) -> PathBuf {
+        self.dir.join("opacity-trapdoors.3dk")
+    }
+
+    fn load_trapdoors<const H: usize>(&self, bits: u32) -> Result<Vec<Trapdoor<H>>> {
+        Ok(
+            container::load_optional(&self.trapdoors_path(), Kind::Trapdoors, bits)?
+                .unwrap_or_default(),
+        )
+    }
+
     fn load_keys<const W: usize>(&self, bits: u32) -> Result<OpacityKeys<W>> {
         Ok(
             container::load_optional(&self.keys_path(), Kind::OpacityKeys, bits)?
@@ -113,12 +125,21 @@ impl PrivateCloudDir {
 
     /// Stores what the KMA hands the private cloud for `user` (callers hold
     /// the lock).
-    pub(crate) fn enrol<const L: usize, const W: usize>(
+    pub(crate) fn enrol<const H: usize, const L: usize, const W: usize>(
         &self,
         user: &str,
-        share: PrivateShare<L, W>,
+        share: PrivateShare<H, L, W>,
         bits: u32,
     ) -> Result<()> {
+        // The trapdoor first: holding it without the user is harmless (it
+        // opens what the opacity key, given to every private cloud, does).
+        if let Some(t) = share.opacity_trapdoor {
+            let mut all = self.load_trapdoors::<H>(bits)?;
+            let fp = t.fingerprint();
+            all.retain(|k| k.fingerprint() != fp);
+            all.push(t);
+            container::save(&self.trapdoors_path(), Kind::Trapdoors, bits, &all)?;
+        }
         let mut keys = self.load_keys::<W>(bits)?;
         keys.users.insert(user.to_string());
         // One key per opacity instance (the same for every user).
@@ -194,11 +215,12 @@ impl PrivateCloudDir {
             return Err(Error::PixelsOutNeeded);
         }
         let bits = reader.head().header().modulus_bits();
-        let (keys, pks) = {
+        let (keys, pks, trapdoors) = {
             let _lock = self.lock()?;
             (
                 self.load_keys::<W>(bits)?,
                 self.load_colour_public::<L>(bits)?,
+                self.load_trapdoors::<H>(bits)?,
             )
         };
         let mut cloud = PrivateCloud::<W>::new();
@@ -211,6 +233,9 @@ impl PrivateCloudDir {
         }
         for pk in &pks {
             cloud.insert_colour_public_key(pk);
+        }
+        for t in trapdoors {
+            cloud.insert_opacity_trapdoor(t);
         }
         let done = cloud.finish_stream::<H, L, _, _>(reader, rng, progress)?;
         let pixels = done.predecryption.map(|p| p.encode()).transpose()?;

@@ -166,6 +166,79 @@ fn image_users_hold_no_opacity_key_and_the_private_cloud_holds_no_colour_share()
     assert!(keys.windows(colour.len()).any(|x| x == colour.as_slice()));
 }
 
+/// The KMA keeps the opacity instance's trapdoor (and no colour one) and
+/// hands it to the private cloud, which decrypts opacity with it; a
+/// private cloud enrolled by a KMA without one (initialised before
+/// trapdoors were kept) decrypts with the key, to the same image.
+#[test]
+fn the_private_cloud_gets_the_opacity_trapdoor_and_works_without_one() {
+    let w = world();
+    let params: crypt3d_core::ParamsBundle<16, 32> = w.kma.params().unwrap();
+    let at_kma: Vec<crypt3d_core::Trapdoor<16>> = container::load(
+        &w.kma.dir().join("opacity-trapdoor.3dk"),
+        Kind::Trapdoors,
+        BITS,
+    )
+    .unwrap();
+    let at_private: Vec<crypt3d_core::Trapdoor<16>> = container::load(
+        &w.private.dir().join("opacity-trapdoors.3dk"),
+        Kind::Trapdoors,
+        BITS,
+    )
+    .unwrap();
+    for list in [&at_kma, &at_private] {
+        assert_eq!(list.len(), 1, "one trapdoor, the opacity instance's");
+        list[0].check(&params.opacity).unwrap();
+        assert!(list[0].check(&params.colour).is_err());
+    }
+    // A per-voxel volume (the shared layout decrypts opacity by one factor
+    // per render, not per sample).
+    let a = w.root.join("pv.3dcv");
+    let v = classify(&shepp_logan(4), &TransferFunction::phantom(), None).unwrap();
+    outsourcer::pack::<16, 32, 34>(
+        &v,
+        &w.user("alice"),
+        ("alice", outsourcer::Ingest::TwoStage),
+        Layout::PerVoxelE1,
+        &[],
+        &a,
+        &mut Rng::seed_from_u64(3),
+        |_, _| {},
+    )
+    .unwrap();
+    w.public
+        .store::<16, 32, 34>("pv", &a, &["bob".into()], false, |_, _| {})
+        .unwrap();
+    let render = |w: &World| -> Vec<u8> {
+        let mut rng = Rng::seed_from_u64(5);
+        let (req, pending) = w
+            .user("bob")
+            .request::<16, 32, 34>("bob", view(), ColourPredecryption::PerSample, &mut rng)
+            .unwrap();
+        let partial = w.root.join("bob.partial");
+        w.public
+            .render::<16, 32, 34>("pv", &req, &partial, |_, _| {})
+            .unwrap();
+        let done = w
+            .private
+            .finish::<16, 32, 34>(&partial, false, &mut rng, |_, _| {})
+            .unwrap();
+        let img = w
+            .user("bob")
+            .decrypt::<16, 32, 34>(&pending, &done.image, None, [0; 3])
+            .unwrap();
+        img.pixels.iter().flatten().copied().collect()
+    };
+    let with = render(&w);
+    assert!(with.iter().any(|b| *b > 0));
+    // As if enrolled by an older KMA: no trapdoor file.
+    std::fs::remove_file(w.private.dir().join("opacity-trapdoors.3dk")).unwrap();
+    assert_eq!(render(&w), with);
+    std::fs::remove_file(w.kma.dir().join("opacity-trapdoor.3dk")).unwrap();
+    w.add("carol", 9);
+    assert!(!w.private.dir().join("opacity-trapdoors.3dk").exists());
+}
+
 #[test]
 fn key_files_record_their_user() {
     let w = world();
@@ -331,6 +404,8 @@ fn files_holding_seeds_samples_or_pixels_are_owner_only_and_public_files_must_no
         &w.user("bob").keys_path(),
         &stored.path,
         &packed,
+        &w.kma.dir().join("opacity-trapdoor.3dk"),
+        &w.private.dir().join("opacity-trapdoors.3dk"),
     ] {
         assert_eq!(mode(p), 0o600, "{}", p.display());
     }
@@ -610,6 +685,11 @@ fn a_flipped_bit_in_any_key_file_is_refused_as_corrupted() {
         (w.public.dir().join("keystore.3dk"), Kind::KeyStore),
         (w.private.dir().join("opacity-keys.3dk"), Kind::OpacityKeys),
         (w.kma.dir().join("master.3dk"), Kind::MasterSecret),
+        (w.kma.dir().join("opacity-trapdoor.3dk"), Kind::Trapdoors),
+        (
+            w.private.dir().join("opacity-trapdoors.3dk"),
+            Kind::Trapdoors,
+        ),
     ];
     for (path, kind) in files {
         let good = std::fs::read(&path).unwrap();
@@ -636,6 +716,10 @@ fn a_flipped_bit_in_any_key_file_is_refused_as_corrupted() {
                     std::collections::BTreeMap<String, UserKey<34>>,
                 >(&path, kind, BITS, &bad)
                 .err(),
+                Kind::Trapdoors => {
+                    container::decode::<Vec<crypt3d_core::Trapdoor<16>>>(&path, kind, BITS, &bad)
+                        .err()
+                }
                 _ => container::decode::<crypt3d_core::MasterSecretBundle<32>>(
                     &path, kind, BITS, &bad,
                 )

@@ -201,6 +201,68 @@ fn every_profile_matches_integer_reference() {
     }
 }
 
+/// A private cloud holding the opacity instance's trapdoor decrypts every
+/// sample's opacity by CRT to what the key gives, and renders bit-exact in
+/// both pre-decryption modes and every profile; a trapdoor that does not
+/// factor the render's `n` is refused, not used.
+#[test]
+fn opacity_by_trapdoor_matches_opacity_by_key() {
+    for (seed, profile) in [(41, Profile::Full), (42, Profile::Short)] {
+        let mut w = World::<16, 32, 34>::with_profile(
+            &mut ChaCha20Rng::seed_from_u64(seed),
+            &["alice", "bob"],
+            profile,
+        );
+        let v = common::phantom(6);
+        // The opacities of one partial render, both ways.
+        let sbytes = store_file(&w, &encrypt_file(&w, &v, Layout::PerVoxelE1, 5));
+        let sv = VolumeView::parse(&sbytes, &Limits::DEFAULT).unwrap();
+        let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+        let (req, _) = w
+            .image_user("bob")
+            .request_with(
+                views(6, 3)[0],
+                ColourPredecryption::PerPixel,
+                &mut ChaCha20Rng::seed_from_u64(6),
+            )
+            .unwrap();
+        let bytes = public
+            .render_to(&req, std::io::Cursor::new(Vec::new()), |_, _| {})
+            .unwrap()
+            .into_inner();
+        let pr = PartialRender::decode(&bytes, 1 << 30).unwrap();
+        let by_key = w.private.decrypt_opacities::<16, 32>(&pr).unwrap();
+        assert!(by_key.iter().flatten().any(|a| *a > 0));
+        let mut with_t = w.private.clone();
+        with_t.insert_opacity_trapdoor(w.opacity_trapdoor.clone());
+        assert_eq!(with_t.decrypt_opacities::<16, 32>(&pr).unwrap(), by_key);
+        // A forged trapdoor under the render's fingerprint: refused.
+        let other = World::<16, 32, 34>::new(&mut ChaCha20Rng::seed_from_u64(seed + 10), &["x"]);
+        let mut forged = postcard::to_allocvec(&other.opacity_trapdoor).unwrap();
+        forged[..32].copy_from_slice(&w.opacity_trapdoor.fingerprint().0);
+        let mut bad = w.private.clone();
+        bad.insert_opacity_trapdoor(
+            postcard::from_bytes::<crypt3d_core::Trapdoor<16>>(&forged).unwrap(),
+        );
+        assert!(bad.decrypt_opacities::<16, 32>(&pr).is_err());
+        assert!(
+            bad.finish::<16, 32, _>(&pr, &mut ChaCha20Rng::seed_from_u64(1))
+                .is_err()
+        );
+        // Whole renders, bit-exact.
+        w.private = with_t;
+        for mode in [
+            ColourPredecryption::PerSample,
+            ColourPredecryption::PerPixel,
+        ] {
+            for (got, want) in run_with(&w, &v, Layout::PerVoxelE1, &views(6, 3), "bob", mode) {
+                assert!(want.pixels.iter().any(|p| p[3] > 0));
+                assert_eq!(got, want, "{profile}, {mode:?}");
+            }
+        }
+    }
+}
+
 /// Direct ingest: a trusted outsourcer encrypting under the master public
 /// keys writes, for the same randomness, exactly the file the two-stage path
 /// stores (byte for byte, both layouts); the public cloud validates it and

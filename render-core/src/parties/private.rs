@@ -2,12 +2,14 @@
 //! key and composites the encrypted colours along each (permuted) ray.
 
 use std::{
+    any::Any,
     collections::{BTreeMap, BTreeSet},
     io::Read,
+    sync::Arc,
 };
 
 use crypt3d_core::{
-    Candidate, Ciphertext, Fingerprint, MasterPublicKey, Params, Rerandomizer, UserKey,
+    Candidate, Ciphertext, Fingerprint, MasterPublicKey, Params, Rerandomizer, Trapdoor, UserKey,
     crypto_bigint::Uint,
 };
 use rand_chacha::ChaCha20Rng;
@@ -28,13 +30,63 @@ use crate::{
 /// carry opacity still under the master key and the public cloud does no
 /// per-sample opacity work; SECURITY.md), and the colour instances' master
 /// public keys (for per-pixel colour pre-decryption), both by params
-/// fingerprint.
+/// fingerprint. With an opacity instance's [`Trapdoor`] (the factors of its
+/// `n`, from a KMA that kept them) it decrypts opacity by CRT from `e2`
+/// alone, about four times faster than with the key.
 #[derive(Debug, Clone, Default)]
 pub struct PrivateCloud<const W: usize> {
     users: BTreeSet<String>,
     opacity: BTreeMap<Fingerprint, UserKey<W>>,
+    trapdoors: BTreeMap<Fingerprint, StoredTrapdoor>,
     colour_public: BTreeMap<Fingerprint, (Vec<u8>, crypt3d_core::Profile)>,
     limits: crate::RenderLimits,
+}
+
+/// A [`Trapdoor`] of any modulus size (the cloud's type is generic in the
+/// key width only), shared by clones; it zeroizes when the last goes.
+#[derive(Clone)]
+struct StoredTrapdoor(Arc<dyn Any + Send + Sync>);
+
+impl core::fmt::Debug for StoredTrapdoor {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("Trapdoor(<redacted>)")
+    }
+}
+
+/// How the private cloud decrypts one render's opacity.
+enum OpacityDecryption<'k, const H: usize, const W: usize> {
+    /// With the instance's decryption key, from `(e1, e2)`.
+    Key(&'k UserKey<W>),
+    /// With the factors of `n`, from `e2` alone.
+    Trapdoor(&'k Trapdoor<H>),
+}
+
+impl<const H: usize, const W: usize> OpacityDecryption<'_, H, W> {
+    /// The opacity of a per-voxel sample whose opacity ciphertext is
+    /// `e1 ‖ e2` in `bytes`.
+    fn decrypt<const L: usize>(&self, po: &Params<H, L>, bytes: &[u8]) -> Result<Uint<H>> {
+        let eb = Params::<H, L>::ELEMENT_BYTES;
+        let (e1, e2) = bytes.split_at(eb);
+        Ok(match self {
+            Self::Key(key) => po.decrypt(
+                &Ciphertext::new(
+                    element(po, e1, MessageKind::PartialRender, Field::Sample)?,
+                    element(po, e2, MessageKind::PartialRender, Field::Sample)?,
+                ),
+                key,
+            )?,
+            Self::Trapdoor(t) => {
+                let cand = |b: &[u8]| {
+                    po.candidate_from_bytes(b).map_err(|e| {
+                        super::element_error(MessageKind::PartialRender, Field::Sample, None, e)
+                    })
+                };
+                // e1 goes unused, but must still be an encoding below n².
+                cand(e1)?;
+                po.decrypt_with_trapdoor(&cand(e2)?, t)?
+            }
+        })
+    }
 }
 
 /// What compositing produces: the image for the user and, with per-pixel
@@ -66,6 +118,7 @@ impl<const W: usize> PrivateCloud<W> {
         Self {
             users: BTreeSet::new(),
             opacity: BTreeMap::new(),
+            trapdoors: BTreeMap::new(),
             colour_public: BTreeMap::new(),
             limits: crate::RenderLimits::DEFAULT,
         }
@@ -104,6 +157,15 @@ impl<const W: usize> PrivateCloud<W> {
         self.opacity.insert(opacity_key.fingerprint(), opacity_key);
     }
 
+    /// Stores an opacity instance's [`Trapdoor`] (from the KMA; replacing
+    /// any previous one of the same params). Renders of that instance then
+    /// decrypt opacity with it; the instance's key is still needed (as the
+    /// sign that the KMA enrolled the cloud for it).
+    pub fn insert_opacity_trapdoor<const H: usize>(&mut self, trapdoor: Trapdoor<H>) {
+        self.trapdoors
+            .insert(trapdoor.fingerprint(), StoredTrapdoor(Arc::new(trapdoor)));
+    }
+
     /// Stops serving `user` (revocation at the private cloud).
     pub fn remove(&mut self, user: &str) -> bool {
         self.users.remove(user)
@@ -138,6 +200,28 @@ impl<const W: usize> PrivateCloud<W> {
         ))
     }
 
+    /// How a per-voxel render of `user` under `po` decrypts opacity: by the
+    /// instance's trapdoor if the cloud holds one (checked against `po`),
+    /// else by its key.
+    fn opacity_decryption<const H: usize, const L: usize>(
+        &self,
+        user: &str,
+        po: &Params<H, L>,
+    ) -> Result<OpacityDecryption<'_, H, W>> {
+        let key = self.opacity_key(user, po)?;
+        let trapdoor = self
+            .trapdoors
+            .get(&po.fingerprint())
+            .and_then(|t| t.0.downcast_ref::<Trapdoor<H>>());
+        Ok(match trapdoor {
+            Some(t) => {
+                t.check(po)?;
+                OpacityDecryption::Trapdoor(t)
+            }
+            None => OpacityDecryption::Key(key),
+        })
+    }
+
     /// What the private cloud learns in plaintext: every sample's opacity
     /// `A_s ∈ [0, 255·2^{3q}]`, per permuted ray (SPEC §4).
     pub fn decrypt_opacities<const H: usize, const L: usize>(
@@ -161,6 +245,7 @@ impl<const W: usize> PrivateCloud<W> {
             )?),
             MessageLayout::PerVoxelE1 => None,
         };
+        let per_voxel = self.opacity_decryption(pr.head().header().user(), &po)?;
         let mut out = Vec::with_capacity(pr.head().ray_lengths().len());
         let mut off = 0usize;
         for len in pr.head().ray_lengths() {
@@ -176,18 +261,7 @@ impl<const W: usize> PrivateCloud<W> {
                         )?,
                         f,
                     )?,
-                    None => po.decrypt(
-                        &Ciphertext::new(
-                            element(
-                                &po,
-                                &s[2 * eb..3 * eb],
-                                MessageKind::PartialRender,
-                                Field::Sample,
-                            )?,
-                            element(&po, &s[3 * eb..], MessageKind::PartialRender, Field::Sample)?,
-                        ),
-                        key,
-                    )?,
+                    None => per_voxel.decrypt(&po, &s[2 * eb..])?,
                 };
                 ray.push(opacity_value(&a, m)?);
             }
@@ -260,7 +334,7 @@ pub const RAY_BATCH: usize = 1024;
 /// Everything the private cloud derives from a partial render's head
 /// before compositing its rays.
 struct Compositing<'k, const H: usize, const L: usize, const W: usize> {
-    key: &'k UserKey<W>,
+    opacity: OpacityDecryption<'k, H, W>,
     pc: Params<H, L>,
     po: Params<H, L>,
     /// Shared layout: the opacity decryption factor of the common e1-part.
@@ -302,6 +376,7 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
         }
         let pc = Params::<H, L>::from_bytes(&head.params()[0])?;
         let po = Params::<H, L>::from_bytes(&head.params()[1])?;
+        let opacity = cloud.opacity_decryption(head.header().user(), &po)?;
         let key = cloud.opacity_key(head.header().user(), &po)?;
         let shared = match head.header().layout() {
             MessageLayout::SharedE1 => {
@@ -345,7 +420,7 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
             }
         };
         Ok(Self {
-            key,
+            opacity,
             pc,
             po,
             shared,
@@ -463,14 +538,6 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
                 if comp.is_opaque() {
                     break;
                 }
-                let el = |i: usize, p: &Params<H, L>| {
-                    element(
-                        p,
-                        &s[i * eb..(i + 1) * eb],
-                        MessageKind::PartialRender,
-                        Field::Sample,
-                    )
-                };
                 let cand = |i: usize, p: &Params<H, L>| {
                     p.candidate_from_bytes(&s[i * eb..(i + 1) * eb])
                         .map_err(bad)
@@ -484,9 +551,10 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
                         (a, (None, cand(0, pc)?))
                     }
                     None => {
-                        let co = Ciphertext::new(el(2, po)?, el(3, po)?);
-                        let a = po.decrypt(&co, self.key)?;
-                        (a, (Some(el(0, pc)?.into()), el(1, pc)?.into()))
+                        // Per-voxel layout: colour as candidates too (the
+                        // products are unit-checked once per ray).
+                        let a = self.opacity.decrypt(po, &s[2 * eb..])?;
+                        (a, (Some(cand(0, pc)?), cand(1, pc)?))
                     }
                 };
                 let w = comp.absorb(opacity_value(&a, m)?);

@@ -21,6 +21,9 @@ use rand_core::CryptoRng;
 pub struct World<const H: usize, const L: usize, const W: usize> {
     pub params: ParamsBundle<H, L>,
     pub master: MasterSecretBundle<L>,
+    /// The opacity instance's factors (not given to `private` unless a
+    /// test does).
+    pub opacity_trapdoor: crypt3d_core::Trapdoor<H>,
     pub users: Vec<(String, UserKeyBundle<W>)>,
     pub store: KeyStore<W>,
     pub private: PrivateCloud<W>,
@@ -39,8 +42,9 @@ impl<const H: usize, const L: usize, const W: usize> World<H, L, W> {
         names: &[&str],
         profile: crypt3d_core::Profile,
     ) -> Self {
-        let (params, master) =
-            ParamsBundle::<H, L>::generate_with_masters(rng, PrimeKind::Plain, profile).unwrap();
+        let (params, master, opacity_trapdoor) =
+            ParamsBundle::<H, L>::generate_with_opacity_trapdoor(rng, PrimeKind::Plain, profile)
+                .unwrap();
         let mut store = KeyStore::new();
         let mut private = PrivateCloud::new();
         private.insert_colour_public_key(&master.colour.public_key(&params.colour).unwrap());
@@ -56,6 +60,7 @@ impl<const H: usize, const L: usize, const W: usize> World<H, L, W> {
         Self {
             params,
             master,
+            opacity_trapdoor,
             users,
             store,
             private,
