@@ -49,6 +49,36 @@ const PAPER: [(&str, f64, f64, &str); 5] = [
     ("decrypt (image user)", 408.0, 65_536.0, "pixel"),
 ];
 
+/// Samples per pixel of the paper's workload (3.4 M samples, 256² pixels):
+/// the per-voxel bench renders at this ratio, so that per-pixel and
+/// per-image work (colour pre-decryption and re-randomisation per pixel,
+/// fixed-base tables per image) is amortised over as many samples as in
+/// the paper's totals.
+const PAPER_SAMPLES_PER_PIXEL: f64 = 3_400_000.0 / 65_536.0;
+
+/// The ray step giving about `per_pixel` samples per pixel of `view` on
+/// the volume `v` (samples scale as 1/step), from a count at step 1.
+fn step_for_samples_per_pixel(v: &crypt3d_render::Classified, view: &View, per_pixel: f64) -> f64 {
+    use crypt3d_render::sampling::{Grid, ray_samples};
+    let grid = Grid {
+        dims: v.dims,
+        spacing: v.spacing.map(f64::from),
+    };
+    let unit = View { step: 1.0, ..*view };
+    let mut n = 0usize;
+    for py in 0..view.height {
+        for px in 0..view.width {
+            n += ray_samples(&unit, &grid, px, py, 0, u32::MAX).len();
+        }
+    }
+    let at_one = n as f64 / view.pixels().max(1) as f64;
+    if at_one <= 0.0 {
+        1.0
+    } else {
+        (at_one / per_pixel).clamp(1.0 / 64.0, 1.0)
+    }
+}
+
 fn fmt_total(us: f64) -> String {
     let s = us / 1e6;
     if s >= 3600.0 {
@@ -69,6 +99,7 @@ struct Measured {
     per_pixel: bool,
     side: usize,
     image: u32,
+    step: f64,
     samples: u64,
     /// µs per item: encrypt, re-encrypt, public, private (per sample), user (per pixel).
     ours: [f64; 5],
@@ -284,7 +315,7 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     sp.finish_and_clear();
     let (encrypt_us, reencrypt_us, bytes_per_voxel, stored) =
         time_storage(&d, &v, (layout, a.ingest), &mut rng, progress)?;
-    let view = View {
+    let mut view = View {
         camera: Camera::orbit(
             [side as f64 - 1.0; 3],
             30.0,
@@ -298,6 +329,12 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
         height: image,
         step: 1.0,
     };
+    // The shared layout's bench volume is large enough; the per-voxel one
+    // (a few voxels a side, to keep encryption to seconds) is sampled
+    // finely to reach the paper's samples per pixel.
+    if layout == Layout::PerVoxelE1 {
+        view.step = step_for_samples_per_pixel(&v, &view, PAPER_SAMPLES_PER_PIXEL);
+    }
     let r = time_render(&d, &stored, view, mode, &mut rng, progress)?;
     let per_sample = |s: f64| s * 1e6 / r.samples.max(1) as f64;
     let m = Measured {
@@ -308,6 +345,7 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
         per_pixel,
         side,
         image,
+        step: view.step,
         samples: r.samples,
         ours: [
             encrypt_us,
@@ -333,13 +371,14 @@ fn report(m: &Measured, modulus_bits: usize, json: bool) {
     let samples = m.samples.max(1) as f64;
     println!(
         "3dcrypt bench: {modulus_bits}-bit n, {} profile, {} layout, colour pre-decrypted per {}, \
-         opacity decrypted by {}, {threads} threads; {}³ phantom, {}² image, {} samples",
+         opacity decrypted by {}, {threads} threads; {}³ phantom, {}² image, step {:.3}, {} samples",
         m.profile,
         m.layout.name(),
         if m.per_pixel { "pixel" } else { "sample" },
         m.opacity.name(),
         m.side,
         m.image,
+        m.step,
         m.samples
     );
     println!(
@@ -407,6 +446,8 @@ fn report(m: &Measured, modulus_bits: usize, json: bool) {
             "colour_predecryption": if m.per_pixel { "per-pixel" } else { "per-sample" },
             "public_predecrypt_us_per_pixel": m.predecrypt_us,
             "samples": m.samples,
+            "samples_per_pixel": samples / pixels,
+            "step": m.step,
             "threads": threads,
             "bytes_per_voxel": m.bytes_per_voxel,
             "bytes_to_private_per_sample": m.partial_bytes / samples,
