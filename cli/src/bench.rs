@@ -300,7 +300,7 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     let (side, image) = match (layout, H) {
         (Layout::SharedE1, 16) => (32usize, 24u32),
         (Layout::SharedE1, _) => (32, 12),
-        (Layout::PerVoxelE1, 16) => (6, 3),
+        (Layout::PerVoxelE1, 16) => (6, 4),
         (Layout::PerVoxelE1, _) => (4, 2),
     };
     let mut rng = os_rng()?;
@@ -428,13 +428,17 @@ fn report(m: &Measured, modulus_bits: usize, json: bool) {
         m.profile.share_bits(bits),
         m.profile.randomness_bits(bits),
     );
-    println!("exponents: x < 2^{xb}, user and server shares < 2^{sb}, r < 2^{rb}");
+    println!(
+        "exponents: x < 2^{xb}, user and server shares < 2^{sb}, r < 2^{rb}; secret powers by {}",
+        crypt3d_core::SECRET_POWER_BACKEND
+    );
     if json {
         let j = json!({
             "modulus_bits": modulus_bits,
             "profile": m.profile.name(),
             "ingest": m.ingest.name(),
             "opacity_decryption": m.opacity.name(),
+            "secret_power_backend": crypt3d_core::SECRET_POWER_BACKEND,
             "exponent_bits": { "x": xb, "user_share": sb, "server_share": sb, "r": rb },
             "layout": m.layout.name(),
             "encrypt_us_per_voxel": m.ours[0],

@@ -93,10 +93,17 @@ fn main() {
             .wrapping_sub(&Uint::ONE),
     )
     .unwrap();
-    // Fixed secrets: small and structured (a low-weight value), to maximise
-    // any data dependence; random secrets: full range.
-    let fixed_user = UserKey::from_uint(p, Uint::<34>::from_u64(1), full).unwrap();
-    let fixed_server_neg = ServerKey::from_parts(p, Uint::<34>::from_u64(1), true, full).unwrap();
+    // Fixed secrets: structured (Hamming weight 2: the top bit of the bound
+    // and 1), to maximise any data dependence; random secrets: full range.
+    // The fixed value has the bound's length, as every drawn key has but
+    // with probability below 2^-63: the `openssl` backend's time depends on
+    // the exponent's count of significant 64-bit words (SECURITY.md,
+    // Constant time), which this bench does not try to show.
+    let structured = Uint::<34>::ONE
+        .shl_vartime(full.share_bits(1024) - 1)
+        .wrapping_add(&Uint::ONE);
+    let fixed_user = UserKey::from_uint(p, structured, full).unwrap();
+    let fixed_server_neg = ServerKey::from_parts(p, structured, true, full).unwrap();
     println!("{samples} measurements per operation, 1024-bit n, fixed vs random secret");
 
     measure(
@@ -169,7 +176,8 @@ fn main() {
         &mut rng,
         |fixed, rng| {
             let x = if fixed {
-                Uint::<32>::ONE
+                // Structured, of the bound's length (see above).
+                Uint::<32>::ONE.shl_vartime(1023).wrapping_add(&Uint::ONE)
             } else {
                 Uint::random_mod_vartime(rng, &below_n).wrapping_add(&Uint::ONE)
             };

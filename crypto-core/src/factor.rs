@@ -221,32 +221,27 @@ impl<const H: usize, const L: usize> Params<H, L> {
         Ok(())
     }
 
-    /// The Montgomery representative of `x⁻¹ mod n²` for a public unit `x`
-    /// (representative `xm`), in variable time: `y₀ = x⁻¹ mod n` by a
-    /// half-size inversion, then one Hensel step `y = y₀·(2 − x·y₀)`
+    /// `x⁻¹ mod n²` for a public unit `x`, in variable time: `y₀ = x⁻¹ mod
+    /// n` by a half-size inversion, then one Hensel step `y = y₀·(2 − x·y₀)`
     /// (`x·y₀ = 1 + k·n` gives `x·y = 1 − k²n² ≡ 1 mod n²`): about a third
     /// of the cost of inverting modulo `n²` directly.
-    fn invert_public_monty(
-        &self,
-        mt: &crate::monty::RawMonty<'_, L>,
-        x: &Uint<L>,
-        xm: &Uint<L>,
-    ) -> Result<Uint<L>> {
+    fn invert_public(&self, mt: &crate::monty::RawMonty<'_, L>, x: &Uint<L>) -> Result<Uint<L>> {
         let r: Uint<H> = x.rem_vartime(self.n_odd().as_nz_ref());
         let y0 = Option::<Uint<H>>::from(r.invert_odd_mod_vartime(self.n_odd()))
             .ok_or(Error::ElementNotUnit)?;
         let y0m = mt.enter(&y0.resize());
         let m = self.monty_sq().modulus().as_nz_ref();
         let two = mt.one().add_mod(&mt.one(), m);
-        let t = two.sub_mod(&mt.mul(xm, &y0m), m);
-        Ok(mt.mul(&y0m, &t))
+        let t = two.sub_mod(&mt.mul(&mt.enter(x), &y0m), m);
+        Ok(mt.leave(&mt.mul(&y0m, &t)))
     }
 
     /// `base^{±magnitude}`, constant-time in `magnitude` (up to the public
     /// bound `bits`) and in the sign: `base` is public, so its inverse is
     /// computed in variable time, and the sign picks `base` or `base⁻¹` by
     /// mask before one constant-time exponentiation (no inversion of the
-    /// secret power).
+    /// secret power). With the `openssl` feature the exponentiation is
+    /// OpenSSL's constant-time one (`openssl_pow`).
     pub(crate) fn pow_signed<const W: usize>(
         &self,
         base: &Element<L>,
@@ -256,10 +251,15 @@ impl<const H: usize, const L: usize> Params<H, L> {
     ) -> Result<FixedMontyForm<L>> {
         self.check_e1(base)?;
         let mt = self.raw_monty();
-        let b = mt.enter(&base.0);
-        let b = b.ct_select(&self.invert_public_monty(&mt, &base.0, &b)?, negative);
+        let b = base
+            .0
+            .ct_select(&self.invert_public(&mt, &base.0)?, negative);
+        #[cfg(feature = "openssl")]
+        if let Some(p) = crate::openssl_pow::pow_ct(&b, magnitude, bits, self.n_squared()) {
+            return Ok(FixedMontyForm::new(&p, self.monty_sq()));
+        }
         Ok(FixedMontyForm::from_montgomery(
-            mt.pow_ct_bits(&b, magnitude, bits),
+            mt.pow_ct_bits(&mt.enter(&b), magnitude, bits),
             self.monty_sq(),
         ))
     }

@@ -23,6 +23,8 @@ mod keys;
 mod keystore;
 mod monty;
 mod multiexp;
+#[cfg(feature = "openssl")]
+mod openssl_pow;
 mod packing;
 mod params;
 mod predecrypt;
@@ -51,6 +53,15 @@ pub use params::{Fingerprint, GroupOrder, Params, PrimeKind};
 pub use profile::{Profile, SHARE_SLACK_BITS};
 pub use sizes::{KeySize, n1024, n2048, n3072};
 pub use trapdoor::Trapdoor;
+
+/// Which code runs the secret-exponent powers modulo `n²`: `"openssl"`
+/// (feature `openssl`: OpenSSL's constant-time exponentiation) or
+/// `"crypt3d-core"` (this crate's fixed-window power on its own product).
+pub const SECRET_POWER_BACKEND: &str = if cfg!(feature = "openssl") {
+    "openssl"
+} else {
+    "crypt3d-core"
+};
 
 /// Re-export of the big-integer crate whose types appear in this API.
 pub use crypto_bigint;
