@@ -127,15 +127,16 @@ fn deploy<const H: usize, const L: usize, const W: usize>(
     opacity: OpacityDecryptionArg,
     rng: &mut crypt3d_protocol::Rng,
 ) -> Result<Deployment<H, L, W>> {
-    let (params, master, trapdoor) =
-        ParamsBundle::<H, L>::generate_with_opacity_trapdoor(rng, PrimeKind::Plain, profile)?;
-    let (alice, sa): (UserKeyBundle<W>, _) = master.split(&params, rng)?;
+    let (params, master, trapdoors) =
+        ParamsBundle::<H, L>::generate_with_trapdoors(rng, PrimeKind::Plain, profile)?;
+    // As the KMA does: full-profile shares split modulo the group order.
+    let (alice, sa): (UserKeyBundle<W>, _) = master.split_mod_order(&params, &trapdoors, rng)?;
     let mut store = KeyStore::new();
     store.insert("alice", sa)?;
     let mut private = PrivateCloud::new();
     private.insert("alice", master.opacity.decryption_key());
     if opacity == OpacityDecryptionArg::Trapdoor {
-        private.insert_opacity_trapdoor(trapdoor);
+        private.insert_opacity_trapdoor(trapdoors.opacity);
     }
     private.insert_colour_public_key(&master.colour.public_key(&params.colour)?);
     let mut policy = AccessPolicy::new();

@@ -2,11 +2,12 @@
 
 use rand_core::CryptoRng;
 
+#[cfg(feature = "alloc")]
+use crate::PrimeKind;
+use crate::Trapdoor;
 use crate::{
     EncryptionKey, MasterPublicKey, MasterSecret, Params, Profile, Result, ServerKey, UserKey,
 };
-#[cfg(feature = "alloc")]
-use crate::{PrimeKind, Trapdoor};
 
 /// Which of the two scheme instances.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -72,6 +73,12 @@ bundle!(
     /// The master public keys `g^x` of both instances.
     MasterPublicKeyBundle<L> MasterPublicKey<L>
 );
+bundle!(
+    /// The factorisations of both instances' moduli: the KMA's, for
+    /// splitting full-profile keys modulo the group order; the private
+    /// cloud gets the opacity one only (SECURITY.md).
+    TrapdoorBundle<H> Trapdoor<H>
+);
 
 /// `profile()` of a bundle of keys: the profile both keys share.
 macro_rules! bundle_profile {
@@ -117,32 +124,62 @@ impl<const H: usize, const L: usize> ParamsBundle<H, L> {
         kind: PrimeKind,
         profile: Profile,
     ) -> Result<(Self, MasterSecretBundle<L>)> {
-        let (params, masters, _) = Self::generate_with_opacity_trapdoor(rng, kind, profile)?;
+        let (params, masters, _) = Self::generate_with_trapdoors(rng, kind, profile)?;
         Ok((params, masters))
     }
 
     /// [`ParamsBundle::generate_with_masters`], also returning the
-    /// factorisation of the opacity instance's `n` as a [`Trapdoor`] (for
-    /// the private cloud's CRT decryption of opacity; SECURITY.md). The
-    /// colour instance's factors are wiped.
+    /// factorisations of both moduli (the KMA keeps them: the colour one
+    /// to split full-profile keys modulo the group order, the opacity one
+    /// also for the private cloud's CRT decryption of opacity; SECURITY.md).
     #[cfg(feature = "alloc")]
-    pub fn generate_with_opacity_trapdoor<R: CryptoRng + ?Sized>(
+    pub fn generate_with_trapdoors<R: CryptoRng + ?Sized>(
         rng: &mut R,
         kind: PrimeKind,
         profile: Profile,
-    ) -> Result<(Self, MasterSecretBundle<L>, Trapdoor<H>)> {
+    ) -> Result<(Self, MasterSecretBundle<L>, TrapdoorBundle<H>)> {
         let (colour, oc) = Params::generate_with_order(rng, kind);
         let (opacity, oo) = Params::generate_with_order(rng, kind);
         let masters = MasterSecretBundle {
             colour: MasterSecret::generate(&colour, &oc, profile, rng)?,
             opacity: MasterSecret::generate(&opacity, &oo, profile, rng)?,
         };
-        let trapdoor = oo.trapdoor(&opacity)?;
-        Ok((Self { colour, opacity }, masters, trapdoor))
+        let trapdoors = TrapdoorBundle {
+            colour: oc.trapdoor(&colour)?,
+            opacity: oo.trapdoor(&opacity)?,
+        };
+        Ok((Self { colour, opacity }, masters, trapdoors))
     }
 }
 
 impl<const L: usize> MasterSecretBundle<L> {
+    /// [`MasterSecretBundle::split`] modulo the group orders the
+    /// trapdoors give ([`MasterSecret::split_mod_order`]): for the full
+    /// profile, shares of `|n| − 1` bits instead of `|n| + 128`.
+    pub fn split_mod_order<const H: usize, const W: usize, R: CryptoRng + ?Sized>(
+        &self,
+        params: &ParamsBundle<H, L>,
+        trapdoors: &TrapdoorBundle<H>,
+        rng: &mut R,
+    ) -> Result<(UserKeyBundle<W>, ServerKeyBundle<W>)> {
+        let (uc, sc) = self
+            .colour
+            .split_mod_order(&params.colour, &trapdoors.colour, rng)?;
+        let (uo, so) = self
+            .opacity
+            .split_mod_order(&params.opacity, &trapdoors.opacity, rng)?;
+        Ok((
+            UserKeyBundle {
+                colour: uc,
+                opacity: uo,
+            },
+            ServerKeyBundle {
+                colour: sc,
+                opacity: so,
+            },
+        ))
+    }
+
     /// `KeyGen` for both instances: a new user's user-side and server-side keys.
     pub fn split<const H: usize, const W: usize, R: CryptoRng + ?Sized>(
         &self,

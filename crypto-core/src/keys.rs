@@ -91,6 +91,27 @@ fn random_below_pow2<const W: usize, R: CryptoRng + ?Sized>(
     Ok(Uint::<W>::random_mod_vartime(rng, &bound).wrapping_add(&Uint::ONE))
 }
 
+/// The public bound on a share's bits for its constant-time
+/// exponentiation, after checking `v < 2^{share_bits}` (and `v ≠ 0` for a
+/// user share): the profile's reduced bound when `v` is below it (every
+/// share split modulo the group order, [`MasterSecret::split_mod_order`]),
+/// else `share_bits`. Which bound applies is the one thing the timing
+/// shows: a share drawn by [`MasterSecret::split`] is below the reduced
+/// bound with probability `2^{-129}`.
+fn share_exponent_bits<const H: usize, const L: usize, const W: usize>(
+    v: &Uint<W>,
+    profile: Profile,
+    nonzero: bool,
+) -> Result<u32> {
+    let k = Params::<H, L>::MODULUS_BITS;
+    let bits = profile.share_bits(k);
+    check_exponent(v, bits, nonzero)?;
+    Ok(match profile.reduced_share_bits(k) {
+        Some(r) if bool::from(!r.ct_lt(&v.bit_width())) => r,
+        _ => bits,
+    })
+}
+
 /// Checks `0 < v < 2^{bits}` (in constant time: only the verdict shows).
 pub(crate) fn check_exponent<const W: usize>(v: &Uint<W>, bits: u32, nonzero: bool) -> Result<()> {
     let ok = !bits.ct_lt(&v.bit_width()) & (v.is_nonzero() | Choice::from(u8::from(!nonzero)));
@@ -170,6 +191,65 @@ impl<const L: usize> MasterSecret<L> {
         let out = self.split_with(params, &x1);
         x1.zeroize();
         out
+    }
+
+    /// `KeyGen` modulo the group order, with the instance's [`Trapdoor`]
+    /// (the KMA's): `x_{i1}` uniform in `[1, M)` and
+    /// `x_{i2} = (x − x_{i1}) mod M ∈ [0, M)` for `M = φ(n)/2`, a multiple
+    /// of the order of `g`. For every element `e` of `⟨g⟩`,
+    /// `e^{x_{i1}}·e^{x_{i2}} = e^{x}`, so the pipeline's algebra is
+    /// unchanged; each share alone is exactly uniform in `[0, M)` and
+    /// independent of `x` (perfect hiding, where [`MasterSecret::split`] is
+    /// statistical), and both have `|n| − 1` bits instead of `|n| + 128`:
+    /// 11% less work in every exponentiation by a share at 1024 bits.
+    ///
+    /// For [`Profile::Full`] only (the shorter profiles' shares are shorter
+    /// than `M`): other profiles get [`MasterSecret::split`].
+    pub fn split_mod_order<const H: usize, const W: usize, R: CryptoRng + ?Sized>(
+        &self,
+        params: &Params<H, L>,
+        trapdoor: &crate::Trapdoor<H>,
+        rng: &mut R,
+    ) -> Result<(UserKey<W>, ServerKey<W>)> {
+        const { assert!(W >= L + 2, "the user share needs two limbs more than n²") };
+        if self
+            .profile
+            .reduced_share_bits(Params::<H, L>::MODULUS_BITS)
+            .is_none()
+        {
+            return self.split(params, rng);
+        }
+        params.check_fingerprint(&self.fingerprint)?;
+        trapdoor.check(params)?;
+        let mut m = trapdoor.order_multiple();
+        let (Some(m_nz), Some(m1_nz)) = (
+            Option::<NonZero<Uint<H>>>::from(m.to_nz()),
+            Option::<NonZero<Uint<H>>>::from(m.wrapping_sub(&Uint::ONE).to_nz()),
+        ) else {
+            return Err(Error::InvalidKey);
+        };
+        // x1 uniform in [1, M); x mod M (x ≤ M); x2 = x − x1 mod M.
+        let mut x1 = Uint::<H>::random_mod_vartime(rng, &m1_nz).wrapping_add(&Uint::ONE);
+        let mut xr: Uint<H> = self.x.rem(&m_nz);
+        let mut x2 = xr.sub_mod(&x1, &m_nz);
+        xr.zeroize();
+        m.zeroize();
+        let out = (
+            UserKey {
+                x1: x1.resize(),
+                fingerprint: self.fingerprint,
+                profile: self.profile,
+            },
+            ServerKey {
+                magnitude: x2.resize(),
+                negative: 0,
+                fingerprint: self.fingerprint,
+                profile: self.profile,
+            },
+        );
+        x1.zeroize();
+        x2.zeroize();
+        Ok(out)
     }
 
     /// The deterministic half of [`MasterSecret::split`]: the split for a
@@ -412,9 +492,7 @@ impl<const W: usize> UserKey<W> {
     /// after checking that the share is below it (a decoded key is
     /// unchecked until used).
     pub(crate) fn exponent_bits<const H: usize, const L: usize>(&self) -> Result<u32> {
-        let bits = self.profile.share_bits(Params::<H, L>::MODULUS_BITS);
-        check_exponent(&self.x1, bits, true)?;
-        Ok(bits)
+        share_exponent_bits::<H, L, W>(&self.x1, self.profile, true)
     }
 }
 
@@ -461,9 +539,7 @@ impl<const W: usize> ServerKey<W> {
     /// The public bound on the magnitude's bits at `Params<H, L>`'s size,
     /// after checking that the magnitude is below it.
     pub(crate) fn exponent_bits<const H: usize, const L: usize>(&self) -> Result<u32> {
-        let bits = self.profile.share_bits(Params::<H, L>::MODULUS_BITS);
-        check_exponent(&self.magnitude, bits, false)?;
-        Ok(bits)
+        share_exponent_bits::<H, L, W>(&self.magnitude, self.profile, false)
     }
 }
 
@@ -630,6 +706,61 @@ mod tests {
     /// `x` uniform in `[1, n²/2]`, up to that range's own distance
     /// `ord(g)/(n²/2) < 2^{-1022}`. Checked for safe and plain primes, with
     /// every drawn `x` in range and every share within its bound.
+    /// Splitting modulo the order: both shares below `M = φ(n)/2` (so
+    /// their exponentiations run over `|n| − 1` bits), `x1 + x2 ≡ x (mod
+    /// M)`, and the algebra of the pipeline holds (encrypt under the user,
+    /// re-encrypt, pre-decrypt for another user split the old way,
+    /// decrypt). Other profiles fall back to the plain split.
+    #[test]
+    fn splits_modulo_the_order_are_short_and_exact() {
+        let mut rng = ChaCha8Rng::seed_from_u64(14);
+        let (p, order) = crate::n1024::Params::generate_with_order(&mut rng, PrimeKind::Plain);
+        let t = order.trapdoor(&p).unwrap();
+        let m = *order.multiple();
+        assert_eq!(t.order_multiple(), m);
+        let x = MasterSecret::generate(&p, &order, Profile::Full, &mut rng).unwrap();
+        let xm: Uint<16> = x.exponent().resize();
+        let (old_u, old_s): (UserKey<34>, ServerKey<34>) = x.split(&p, &mut rng).unwrap();
+        assert_eq!(old_u.exponent_bits::<16, 32>().unwrap(), 1152);
+        assert_eq!(old_s.exponent_bits::<16, 32>().unwrap(), 1152);
+        for _ in 0..8 {
+            let (u, s): (UserKey<34>, ServerKey<34>) = x.split_mod_order(&p, &t, &mut rng).unwrap();
+            let (x1, x2): (Uint<16>, Uint<16>) = (u.exponent().resize(), s.magnitude().resize());
+            assert!(x1 < m && x2 < m && !bool::from(s.is_negative()));
+            let mnz = NonZero::new(m).unwrap();
+            assert_eq!(x1.add_mod(&x2, &mnz), xm.rem_vartime(&mnz));
+            assert_eq!(u.exponent_bits::<16, 32>().unwrap(), 1023);
+            assert_eq!(s.exponent_bits::<16, 32>().unwrap(), 1023);
+            let d = Uint::from_u64(777);
+            let ct = p.encrypt(&d, &u, &mut rng).unwrap();
+            assert_eq!(p.decrypt(&ct, &u).unwrap(), d);
+            let re = p.reencrypt(&ct, &s).unwrap();
+            assert_eq!(p.decrypt_master(&re, &x).unwrap(), d);
+            let pre = p.predecrypt(&re, &old_s).unwrap();
+            assert_eq!(p.decrypt(&pre, &old_u).unwrap(), d);
+            let pre = p
+                .predecrypt(
+                    &p.reencrypt(&p.encrypt(&d, &old_u, &mut rng).unwrap(), &old_s)
+                        .unwrap(),
+                    &s,
+                )
+                .unwrap();
+            assert_eq!(p.decrypt(&pre, &u).unwrap(), d);
+        }
+        // The other trapdoor's order is refused; short profiles split as before.
+        let (p2, o2) = crate::n1024::Params::generate_with_order(&mut rng, PrimeKind::Plain);
+        assert!(
+            x.split_mod_order::<16, 34, _>(&p, &o2.trapdoor(&p2).unwrap(), &mut rng)
+                .is_err()
+        );
+        let short = MasterSecret::generate(&p, &order, Profile::Short, &mut rng).unwrap();
+        let (u, _): (UserKey<34>, ServerKey<34>) = short.split_mod_order(&p, &t, &mut rng).unwrap();
+        assert_eq!(
+            u.exponent_bits::<16, 32>().unwrap(),
+            Profile::Short.share_bits(1024)
+        );
+    }
+
     #[test]
     fn full_profile_secrets_are_uniform_modulo_the_order_of_g() {
         for (seed, kind) in [

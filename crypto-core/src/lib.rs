@@ -35,7 +35,7 @@ mod trapdoor;
 
 pub use bundle::{
     EncryptionKeyBundle, Instance, MasterPublicKeyBundle, MasterSecretBundle, ParamsBundle,
-    ServerKeyBundle, UserKeyBundle,
+    ServerKeyBundle, TrapdoorBundle, UserKeyBundle,
 };
 pub use ciphertext::{Ciphertext, RawCiphertext};
 pub use element::Element;

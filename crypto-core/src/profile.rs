@@ -103,6 +103,17 @@ impl Profile {
         self.secret_bits(modulus_bits) + SHARE_SLACK_BITS
     }
 
+    /// The bits of a share split modulo the group order
+    /// ([`crate::MasterSecret::split_mod_order`]): for [`Profile::Full`],
+    /// `|n| − 1` (shares below `φ(n)/2 < 2^{|n|−1}`); the shorter profiles
+    /// keep their `secret_bits + 128` (`None`), which is shorter still.
+    pub const fn reduced_share_bits(self, modulus_bits: u32) -> Option<u32> {
+        match self {
+            Profile::Full => Some(modulus_bits - 1),
+            Profile::Half | Profile::Short => None,
+        }
+    }
+
     /// Upper bound on the bits of the encryption randomness `r` (and of a
     /// re-randomisation's `s`).
     pub const fn randomness_bits(self, modulus_bits: u32) -> u32 {

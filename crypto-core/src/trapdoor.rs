@@ -150,6 +150,14 @@ impl<const H: usize> Trapdoor<H> {
         })
     }
 
+    /// `φ(n)/2 = (p − 1)(q − 1)/2`, a multiple of the order of `g`.
+    pub(crate) fn order_multiple(&self) -> Uint<H> {
+        self.p
+            .exponent
+            .wrapping_mul(&self.q.exponent)
+            .shr_vartime(1)
+    }
+
     /// Fingerprint of the parameters it factors.
     pub fn fingerprint(&self) -> Fingerprint {
         self.fingerprint

@@ -37,9 +37,11 @@ pub enum Kind {
     /// The public cloud's list of trusted writers (owners whose volumes it
     /// accepts already server-encrypted).
     Writers,
-    /// Factorisations of opacity instances' moduli (the KMA's, and the
-    /// private cloud's for CRT decryption of opacity).
+    /// Factorisations of opacity instances' moduli (the private cloud's,
+    /// for CRT decryption of opacity).
     Trapdoors,
+    /// The KMA's factorisations of both instances' moduli.
+    KmaTrapdoors,
 }
 
 /// Protection of a kind's files.
@@ -53,7 +55,7 @@ enum Protection {
 }
 
 impl Kind {
-    const ALL: [Kind; 12] = [
+    const ALL: [Kind; 13] = [
         Kind::Params,
         Kind::MasterSecret,
         Kind::UserKeys,
@@ -66,6 +68,7 @@ impl Kind {
         Kind::WriterKeys,
         Kind::Writers,
         Kind::Trapdoors,
+        Kind::KmaTrapdoors,
     ];
 
     /// The kind's byte in the container.
@@ -83,6 +86,7 @@ impl Kind {
             Kind::WriterKeys => 10,
             Kind::Writers => 11,
             Kind::Trapdoors => 12,
+            Kind::KmaTrapdoors => 13,
         }
     }
 
@@ -101,6 +105,7 @@ impl Kind {
             Kind::WriterKeys => "writer keys",
             Kind::Writers => "trusted writers",
             Kind::Trapdoors => "opacity trapdoors",
+            Kind::KmaTrapdoors => "KMA trapdoors",
         }
     }
 

@@ -1,12 +1,13 @@
 //! Key Management Authority: params, master secrets, enrolment and
 //! revocation. Its directory holds `params.3dk`, `master.3dk` and (from
-//! KMAs initialised since trapdoors exist) `opacity-trapdoor.3dk`.
+//! KMAs initialised since trapdoors are kept) `trapdoors.3dk`, the
+//! factorisations of both moduli.
 
 use std::path::{Path, PathBuf};
 
 use crypt3d_core::{
     MasterPublicKey, MasterSecretBundle, Params, ParamsBundle, PrimeKind, Profile, ServerKeyBundle,
-    Trapdoor, UserKey, UserKeyBundle,
+    Trapdoor, TrapdoorBundle, UserKey, UserKeyBundle,
 };
 
 use crate::{
@@ -70,7 +71,7 @@ impl Kma {
     }
 
     fn trapdoor_path(dir: &Path) -> PathBuf {
-        dir.join("opacity-trapdoor.3dk")
+        dir.join("trapdoors.3dk")
     }
 
     /// `Init` for both instances: generates params and master secrets of
@@ -99,8 +100,8 @@ impl Kma {
             })?;
         }
         let staged = StagedDir::new(dir)?;
-        let (params, master, trapdoor) =
-            ParamsBundle::<H, L>::generate_with_opacity_trapdoor(rng, kind, profile)?;
+        let (params, master, trapdoors) =
+            ParamsBundle::<H, L>::generate_with_trapdoors(rng, kind, profile)?;
         let bits = Params::<H, L>::MODULUS_BITS;
         container::save(&Self::params_path(&staged.tmp), Kind::Params, bits, &params)?;
         container::save(
@@ -111,9 +112,9 @@ impl Kma {
         )?;
         container::save(
             &Self::trapdoor_path(&staged.tmp),
-            Kind::Trapdoors,
+            Kind::KmaTrapdoors,
             bits,
-            &vec![trapdoor],
+            &trapdoors,
         )?;
         staged.commit(dir)?;
         Ok(Self {
@@ -160,26 +161,22 @@ impl Kma {
         )
     }
 
-    /// The opacity instance's trapdoor, if this KMA kept one (checked
-    /// against the opacity params).
-    fn opacity_trapdoor<const H: usize, const L: usize>(
+    /// Both instances' trapdoors, if this KMA kept them (checked against
+    /// the params).
+    fn trapdoors<const H: usize, const L: usize>(
         &self,
         params: &ParamsBundle<H, L>,
-    ) -> Result<Option<Trapdoor<H>>> {
-        let all: Vec<Trapdoor<H>> = container::load_optional(
+    ) -> Result<Option<TrapdoorBundle<H>>> {
+        let t: Option<TrapdoorBundle<H>> = container::load_optional(
             &Self::trapdoor_path(&self.dir),
-            Kind::Trapdoors,
+            Kind::KmaTrapdoors,
             Params::<H, L>::MODULUS_BITS,
-        )?
-        .unwrap_or_default();
-        let fp = params.opacity.fingerprint();
-        match all.into_iter().find(|t| t.fingerprint() == fp) {
-            Some(t) => {
-                t.check(&params.opacity)?;
-                Ok(Some(t))
-            }
-            None => Ok(None),
+        )?;
+        if let Some(t) = &t {
+            t.colour.check(&params.colour)?;
+            t.opacity.check(&params.opacity)?;
         }
+        Ok(t)
     }
 
     /// `KeyGen` for both instances: a fresh split for `user`, sorted by the
@@ -192,12 +189,18 @@ impl Kma {
         check_name(user, "user id")?;
         let params: ParamsBundle<H, L> = self.params()?;
         let master = self.master::<H, L>()?;
-        let (uk, sk): (UserKeyBundle<W>, ServerKeyBundle<W>) = master.split(&params, rng)?;
+        // With the trapdoors, full-profile shares are split modulo the
+        // group order (|n| − 1 bits instead of |n| + 128; SECURITY.md).
+        let trapdoors = self.trapdoors(&params)?;
+        let (uk, sk): (UserKeyBundle<W>, ServerKeyBundle<W>) = match &trapdoors {
+            Some(t) => master.split_mod_order(&params, t, rng)?,
+            None => master.split(&params, rng)?,
+        };
         let encryption = uk.encryption_keys(&params)?;
         let colour_public = master.colour.public_key(&params.colour)?;
         let UserKeyBundle { colour, .. } = uk;
         let opacity = master.opacity.decryption_key();
-        let opacity_trapdoor = self.opacity_trapdoor(&params)?;
+        let opacity_trapdoor = trapdoors.map(|t| t.opacity);
         let user = UserKeys::new(user, colour, encryption, &params)?;
         Ok(Enrolment {
             params,

@@ -174,23 +174,27 @@ fn image_users_hold_no_opacity_key_and_the_private_cloud_holds_no_colour_share()
 fn the_private_cloud_gets_the_opacity_trapdoor_and_works_without_one() {
     let w = world();
     let params: crypt3d_core::ParamsBundle<16, 32> = w.kma.params().unwrap();
-    let at_kma: Vec<crypt3d_core::Trapdoor<16>> = container::load(
-        &w.kma.dir().join("opacity-trapdoor.3dk"),
-        Kind::Trapdoors,
-        BITS,
-    )
-    .unwrap();
+    let at_kma: crypt3d_core::TrapdoorBundle<16> =
+        container::load(&w.kma.dir().join("trapdoors.3dk"), Kind::KmaTrapdoors, BITS).unwrap();
+    at_kma.colour.check(&params.colour).unwrap();
+    at_kma.opacity.check(&params.opacity).unwrap();
     let at_private: Vec<crypt3d_core::Trapdoor<16>> = container::load(
         &w.private.dir().join("opacity-trapdoors.3dk"),
         Kind::Trapdoors,
         BITS,
     )
     .unwrap();
-    for list in [&at_kma, &at_private] {
-        assert_eq!(list.len(), 1, "one trapdoor, the opacity instance's");
-        list[0].check(&params.opacity).unwrap();
-        assert!(list[0].check(&params.colour).is_err());
-    }
+    assert_eq!(at_private.len(), 1, "one trapdoor, the opacity instance's");
+    at_private[0].check(&params.opacity).unwrap();
+    assert!(at_private[0].check(&params.colour).is_err());
+    // The private cloud's file holds no colour factor.
+    let private_file = std::fs::read(w.private.dir().join("opacity-trapdoors.3dk")).unwrap();
+    let colour_factor = postcard::to_allocvec(&at_kma.colour).unwrap();
+    assert!(
+        !private_file
+            .windows(64)
+            .any(|x| x == &colour_factor[34..98])
+    );
     // A per-voxel volume (the shared layout decrypts opacity by one factor
     // per render, not per sample).
     let a = w.root.join("pv.3dcv");
@@ -234,7 +238,7 @@ fn the_private_cloud_gets_the_opacity_trapdoor_and_works_without_one() {
     // As if enrolled by an older KMA: no trapdoor file.
     std::fs::remove_file(w.private.dir().join("opacity-trapdoors.3dk")).unwrap();
     assert_eq!(render(&w), with);
-    std::fs::remove_file(w.kma.dir().join("opacity-trapdoor.3dk")).unwrap();
+    std::fs::remove_file(w.kma.dir().join("trapdoors.3dk")).unwrap();
     w.add("carol", 9);
     assert!(!w.private.dir().join("opacity-trapdoors.3dk").exists());
 }
@@ -404,7 +408,7 @@ fn files_holding_seeds_samples_or_pixels_are_owner_only_and_public_files_must_no
         &w.user("bob").keys_path(),
         &stored.path,
         &packed,
-        &w.kma.dir().join("opacity-trapdoor.3dk"),
+        &w.kma.dir().join("trapdoors.3dk"),
         &w.private.dir().join("opacity-trapdoors.3dk"),
     ] {
         assert_eq!(mode(p), 0o600, "{}", p.display());
@@ -685,7 +689,7 @@ fn a_flipped_bit_in_any_key_file_is_refused_as_corrupted() {
         (w.public.dir().join("keystore.3dk"), Kind::KeyStore),
         (w.private.dir().join("opacity-keys.3dk"), Kind::OpacityKeys),
         (w.kma.dir().join("master.3dk"), Kind::MasterSecret),
-        (w.kma.dir().join("opacity-trapdoor.3dk"), Kind::Trapdoors),
+        (w.kma.dir().join("trapdoors.3dk"), Kind::KmaTrapdoors),
         (
             w.private.dir().join("opacity-trapdoors.3dk"),
             Kind::Trapdoors,
@@ -718,6 +722,10 @@ fn a_flipped_bit_in_any_key_file_is_refused_as_corrupted() {
                 .err(),
                 Kind::Trapdoors => {
                     container::decode::<Vec<crypt3d_core::Trapdoor<16>>>(&path, kind, BITS, &bad)
+                        .err()
+                }
+                Kind::KmaTrapdoors => {
+                    container::decode::<crypt3d_core::TrapdoorBundle<16>>(&path, kind, BITS, &bad)
                         .err()
                 }
                 _ => container::decode::<crypt3d_core::MasterSecretBundle<32>>(

@@ -24,6 +24,8 @@ pub struct World<const H: usize, const L: usize, const W: usize> {
     /// The opacity instance's factors (not given to `private` unless a
     /// test does).
     pub opacity_trapdoor: crypt3d_core::Trapdoor<H>,
+    /// The colour instance's factors.
+    pub colour_trapdoor: crypt3d_core::Trapdoor<H>,
     pub users: Vec<(String, UserKeyBundle<W>)>,
     pub store: KeyStore<W>,
     pub private: PrivateCloud<W>,
@@ -42,9 +44,12 @@ impl<const H: usize, const L: usize, const W: usize> World<H, L, W> {
         names: &[&str],
         profile: crypt3d_core::Profile,
     ) -> Self {
-        let (params, master, opacity_trapdoor) =
-            ParamsBundle::<H, L>::generate_with_opacity_trapdoor(rng, PrimeKind::Plain, profile)
-                .unwrap();
+        let (params, master, trapdoors) =
+            ParamsBundle::<H, L>::generate_with_trapdoors(rng, PrimeKind::Plain, profile).unwrap();
+        let crypt3d_core::TrapdoorBundle {
+            colour: colour_trapdoor,
+            opacity: opacity_trapdoor,
+        } = trapdoors;
         let mut store = KeyStore::new();
         let mut private = PrivateCloud::new();
         private.insert_colour_public_key(&master.colour.public_key(&params.colour).unwrap());
@@ -61,6 +66,7 @@ impl<const H: usize, const L: usize, const W: usize> World<H, L, W> {
             params,
             master,
             opacity_trapdoor,
+            colour_trapdoor,
             users,
             store,
             private,
