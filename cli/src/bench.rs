@@ -424,9 +424,13 @@ fn report(m: &Measured, modulus_bits: usize, json: bool) {
         );
     }
     let bits = modulus_bits as u32;
+    // The bench's keys are split as the KMA splits them (modulo the group
+    // order: the full profile's shares have the reduced bound).
     let (xb, sb, rb) = (
         m.profile.secret_bits(bits),
-        m.profile.share_bits(bits),
+        m.profile
+            .reduced_share_bits(bits)
+            .unwrap_or(m.profile.share_bits(bits)),
         m.profile.randomness_bits(bits),
     );
     println!(

@@ -718,3 +718,54 @@ fn per_pixel_predecryption_is_refused_when_it_should_be() {
         Err(Error::Revoked { .. })
     ));
 }
+
+/// Per-voxel layout: records are range-checked per sample and the products
+/// unit-checked once per ray; a non-unit element anywhere in a record that
+/// a ray interpolates is still found and named by its voxel.
+#[test]
+fn a_non_unit_record_in_a_per_voxel_volume_is_named_at_render() {
+    let w = world::<16, 32, 34>(51);
+    let v = common::phantom(6);
+    let good = store_file(&w, &encrypt_file(&w, &v, Layout::PerVoxelE1, 5));
+    let geometry = VolumeView::parse(&good, &Limits::DEFAULT)
+        .unwrap()
+        .geometry()
+        .clone();
+    let eb = 256;
+    // Each of the four elements in turn (colour e1, e2, opacity e1, e2) set
+    // to its instance's n, in every record of the slab x = 2, 3.
+    for k in 0..4 {
+        let p = if k < 2 {
+            &w.params.colour
+        } else {
+            &w.params.opacity
+        };
+        let n: Uint<32> = p.n().resize();
+        let mut bad = good.clone();
+        for z in 0..6 {
+            for y in 0..6 {
+                for x in 2..4 {
+                    let off = geometry
+                        .record_offset(geometry.index(x, y, z).unwrap())
+                        .unwrap() as usize;
+                    bad[off + k * eb..off + (k + 1) * eb].copy_from_slice(&n.to_le_bytes());
+                }
+            }
+        }
+        let sv = VolumeView::parse(&bad, &Limits::DEFAULT).unwrap();
+        let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+        let (req, _) = w
+            .image_user("bob")
+            .request_with(
+                views(6, 3)[0],
+                ColourPredecryption::PerPixel,
+                &mut ChaCha20Rng::seed_from_u64(6),
+            )
+            .unwrap();
+        let err = public
+            .render_to(&req, std::io::Cursor::new(Vec::new()), |_, _| {})
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("voxel"), "element {k}: {err}");
+    }
+}

@@ -267,9 +267,16 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         for s in samples {
             for o in self.grid.corner_offsets() {
                 let v = (s.base + o) as u64;
+                // A record is its colour elements, then as many opacity ones.
                 let check = self.volume.record(v).map_err(Error::from).and_then(|r| {
-                    self.params.colour.element_from_bytes(&r[..eb])?;
-                    self.params.opacity.element_from_bytes(&r[eb..2 * eb])?;
+                    let half = r.len() / 2;
+                    for (i, e) in r.chunks_exact(eb).enumerate() {
+                        if i * eb < half {
+                            self.params.colour.element_from_bytes(e)?;
+                        } else {
+                            self.params.opacity.element_from_bytes(e)?;
+                        }
+                    }
                     Ok(())
                 });
                 if let Err(e) = check {
@@ -556,14 +563,7 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
         let mut out = vec![0u8; samples.len() * self.sample_bytes()];
         match &self.shared {
             Some(f) => self.shared_ray(f, &samples, &mut out)?,
-            None => {
-                for (s, bytes) in samples
-                    .iter()
-                    .zip(out.chunks_exact_mut(self.sample_bytes()))
-                {
-                    self.per_voxel_sample(s, bytes)?;
-                }
-            }
+            None => self.per_voxel_ray(&samples, &mut out)?,
         }
         Ok(out)
     }
@@ -615,45 +615,64 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
         Ok(())
     }
 
-    /// Per-voxel layout: one sample's colour and opacity ciphertexts, the
+    /// Per-voxel layout: each sample's colour and opacity ciphertexts, the
     /// weighted products of its eight corners, the colour pre-decrypted in
     /// per-sample mode (the opacity never: the private cloud decrypts it),
-    /// into `bytes` (`e1_C ‖ e2_C ‖ e1_A ‖ e2_A`).
-    fn per_voxel_sample(&self, s: &crate::sampling::Sample, bytes: &mut [u8]) -> Result<()> {
+    /// into `out` (`e1_C ‖ e2_C ‖ e1_A ‖ e2_A` per sample). As in the shared
+    /// layout, records are only range-checked per sample and the products
+    /// are unit-checked once per ray and instance (a product is a unit
+    /// exactly when every base with a non-zero weight is): one gcd per ray
+    /// instead of four per sample.
+    fn per_voxel_ray(&self, samples: &[crate::sampling::Sample], out: &mut [u8]) -> Result<()> {
+        use crypt3d_core::Candidate;
         let eb = Element::<L>::BYTES;
         let (pc, po) = (&self.cloud.params.colour, &self.cloud.params.opacity);
-        let w = corner_weights(s.t, self.fixed.weight_bits);
-        let recs = self.records(s)?;
-        let at = |source| crypt3d_format::Error::Crypto {
-            at: Location::Voxel(s.base as u64),
-            source,
-        };
-        let part = |k: usize| -> [&[u8]; 8] { recs.map(|r| &r[k * eb..(k + 1) * eb]) };
-        let (c1, c2) = (
-            pc.elements_from_bytes_batch(part(0)).map_err(at)?,
-            pc.elements_from_bytes_batch(part(1)).map_err(at)?,
-        );
-        let (o1, o2) = (
-            po.elements_from_bytes_batch(part(2)).map_err(at)?,
-            po.elements_from_bytes_batch(part(3)).map_err(at)?,
-        );
-        // Public interpolation weights: variable-time products are fine.
-        let prod = |p: &crypt3d_core::Params<H, L>, e: &[Element<L>; 8]| {
-            p.multi_pow_vartime(&core::array::from_fn::<_, 8, _>(|k| (e[k], w[k])))
-        };
-        let cc = crypt3d_core::Ciphertext::new(prod(pc, &c1), prod(pc, &c2));
-        let co = crypt3d_core::Ciphertext::new(prod(po, &o1), prod(po, &o2));
-        // Per-pixel: the colour stays under the master key (pre-decrypted
-        // once per pixel, after compositing).
-        let cc = if self.per_pixel {
-            cc
-        } else {
-            pc.predecrypt(&cc, &self.sk.colour)?
-        };
-        put(&cc.e1, &mut bytes[..eb])?;
-        put(&cc.e2, &mut bytes[eb..2 * eb])?;
-        put(&co.e1, &mut bytes[2 * eb..3 * eb])?;
-        put(&co.e2, &mut bytes[3 * eb..])?;
+        let mut colour: Vec<Candidate<L>> = Vec::with_capacity(2 * samples.len());
+        let mut opacity: Vec<Candidate<L>> = Vec::with_capacity(2 * samples.len());
+        for s in samples {
+            let w = corner_weights(s.t, self.fixed.weight_bits);
+            let recs = self.records(s)?;
+            let at = |source| crypt3d_format::Error::Crypto {
+                at: Location::Voxel(s.base as u64),
+                source,
+            };
+            // Public interpolation weights: variable-time products are fine.
+            let prod = |p: &crypt3d_core::Params<H, L>, k: usize| -> Result<Candidate<L>> {
+                let mut t = [(Candidate::from(Element::ONE), 0u64); 8];
+                for ((dst, r), wk) in t.iter_mut().zip(recs).zip(w) {
+                    *dst = (
+                        p.candidate_from_bytes(&r[k * eb..(k + 1) * eb])
+                            .map_err(at)?,
+                        wk,
+                    );
+                }
+                Ok(p.multi_pow_candidates_vartime(&t))
+            };
+            colour.extend([prod(pc, 0)?, prod(pc, 1)?]);
+            opacity.extend([prod(po, 2)?, prod(po, 3)?]);
+        }
+        if pc.confirm_units_slice(&colour).is_err() || po.confirm_units_slice(&opacity).is_err() {
+            return Err(self.cloud.locate_bad_record(samples));
+        }
+        for ((c, o), bytes) in colour
+            .chunks_exact(2)
+            .zip(opacity.chunks_exact(2))
+            .zip(out.chunks_exact_mut(4 * eb))
+        {
+            if self.per_pixel {
+                // The colour stays under the master key (pre-decrypted
+                // once per pixel, after compositing).
+                c[0].write_bytes(&mut bytes[..eb])?;
+                c[1].write_bytes(&mut bytes[eb..2 * eb])?;
+            } else {
+                let [e1, e2] = pc.confirm_units(&[c[0], c[1]])?;
+                let cc = pc.predecrypt(&crypt3d_core::Ciphertext::new(e1, e2), &self.sk.colour)?;
+                put(&cc.e1, &mut bytes[..eb])?;
+                put(&cc.e2, &mut bytes[eb..2 * eb])?;
+            }
+            o[0].write_bytes(&mut bytes[2 * eb..3 * eb])?;
+            o[1].write_bytes(&mut bytes[3 * eb..])?;
+        }
         Ok(())
     }
 }
