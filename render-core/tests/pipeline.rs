@@ -727,10 +727,9 @@ fn a_non_unit_record_in_a_per_voxel_volume_is_named_at_render() {
     let w = world::<16, 32, 34>(51);
     let v = common::phantom(6);
     let good = store_file(&w, &encrypt_file(&w, &v, Layout::PerVoxelE1, 5));
-    let geometry = VolumeView::parse(&good, &Limits::DEFAULT)
+    let geometry = *VolumeView::parse(&good, &Limits::DEFAULT)
         .unwrap()
-        .geometry()
-        .clone();
+        .geometry();
     let eb = 256;
     // Each of the four elements in turn (colour e1, e2, opacity e1, e2) set
     // to its instance's n, in every record of the slab x = 2, 3.
