@@ -2,7 +2,7 @@
 
 use crypto_bigint::{Choice, Uint};
 
-use crate::{Ciphertext, Element, Error, Factor, MasterSecret, Params, Result, UserKey};
+use crate::{Candidate, Ciphertext, Element, Error, Factor, MasterSecret, Params, Result, UserKey};
 
 impl<const H: usize, const L: usize> Params<H, L> {
     /// `UserDec((ê1, ê2), x_{j1})`: `D = L(ê2 · ê1^{−x_{j1}} mod n²)`.
@@ -26,6 +26,25 @@ impl<const H: usize, const L: usize> Params<H, L> {
             .pow_signed(e1, key.exponent(), Choice::TRUE, bits)
             .map_err(|_| Error::Decryption)?;
         Ok(Factor::new(f))
+    }
+
+    /// [`Params::decrypt`] of a ciphertext whose parts are only known to be
+    /// below `n²` ([`Candidate`]s): no unit checks (two gcds) first, as
+    /// every decryption already fails on a non-unit — `e1` in the
+    /// inversion the signed power does, `e2` in `L` (a non-unit product
+    /// is never `≡ 1 mod n`). Every failure is [`Error::Decryption`].
+    pub fn decrypt_candidates<const W: usize>(
+        &self,
+        e1: &Candidate<L>,
+        e2: &Candidate<L>,
+        key: &UserKey<W>,
+    ) -> Result<Uint<H>> {
+        self.check_fingerprint(&key.fingerprint())?;
+        let bits = key.exponent_bits::<H, L>()?;
+        let f = self
+            .pow_signed_raw(e1.as_uint(), key.exponent(), Choice::TRUE, bits)
+            .map_err(|_| Error::Decryption)?;
+        self.decrypt_candidate_with_factor(e2, &Factor::new(f))
     }
 
     /// `L(e2 · factor)`: decryption with a precomputed factor.

@@ -249,11 +249,22 @@ impl<const H: usize, const L: usize> Params<H, L> {
         negative: Choice,
         bits: u32,
     ) -> Result<FixedMontyForm<L>> {
-        self.check_e1(base)?;
+        self.pow_signed_raw(&base.0, magnitude, negative, bits)
+    }
+
+    /// [`Params::pow_signed`] on a value below `n²` that need not be known
+    /// to be a unit: a non-unit fails the inversion
+    /// ([`Error::ElementNotUnit`]), which every signed power performs.
+    pub(crate) fn pow_signed_raw<const W: usize>(
+        &self,
+        base: &Uint<L>,
+        magnitude: &Uint<W>,
+        negative: Choice,
+        bits: u32,
+    ) -> Result<FixedMontyForm<L>> {
+        self.check_e1(&Element(*base))?;
         let mt = self.raw_monty();
-        let b = base
-            .0
-            .ct_select(&self.invert_public(&mt, &base.0)?, negative);
+        let b = base.ct_select(&self.invert_public(&mt, base)?, negative);
         #[cfg(feature = "openssl")]
         if let Some(p) = crate::openssl_pow::pow_ct(&b, magnitude, bits, self.n_squared()) {
             return Ok(FixedMontyForm::new(&p, self.monty_sq()));

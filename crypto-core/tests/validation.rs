@@ -466,3 +466,32 @@ fn e1_congruent_to_plus_or_minus_one_mod_n_is_refused() {
     let ct = p.encrypt(&Uint::from_u64(7), &f.user_a, &mut rng).unwrap();
     assert_eq!(p.check_e1(&ct.e1), Ok(()));
 }
+
+/// Decryption of unchecked candidates gives what decryption of elements
+/// gives, and fails opaquely on a non-unit part instead of needing a unit
+/// check first.
+#[test]
+fn decrypting_candidates_needs_no_unit_check_first() {
+    use crypt3d_core::{Candidate, Error, crypto_bigint::Uint};
+    let f = fixture1024();
+    let p = &f.params;
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    let d = Uint::<16>::from_u64(0xC0FFEE);
+    let ct = p.encrypt(&d, &f.user_a, &mut rng).unwrap();
+    let (e1, e2) = (Candidate::from(ct.e1), Candidate::from(ct.e2));
+    assert_eq!(p.decrypt_candidates(&e1, &e2, &f.user_a).unwrap(), d);
+    assert_eq!(p.decrypt(&ct, &f.user_a).unwrap(), d);
+    let n: Uint<32> = p.n().resize();
+    let non_unit = p
+        .candidate_from_bytes(&n.wrapping_add(&n).to_le_bytes())
+        .unwrap();
+    let zero = p
+        .candidate_from_bytes(&Uint::<32>::ZERO.to_le_bytes())
+        .unwrap();
+    for (a, b) in [(non_unit, e2), (e1, non_unit), (zero, e2), (e1, zero)] {
+        assert!(matches!(
+            p.decrypt_candidates(&a, &b, &f.user_a),
+            Err(Error::Decryption)
+        ));
+    }
+}

@@ -1,6 +1,6 @@
 //! Image User: asks for a view, decrypts the final colours, un-permutes.
 
-use crypt3d_core::{Ciphertext, Element, Fingerprint, Packing, Params, UserKey};
+use crypt3d_core::{Element, Fingerprint, Packing, Params, UserKey};
 use rand_core::CryptoRng;
 
 use super::element;
@@ -165,18 +165,22 @@ impl<'k, const W: usize> ImageUser<'k, W> {
                     pc.unmasked_plaintext(&u)?
                 }
                 None => {
-                    let ct = Ciphertext::new(
-                        element(&pc, &bytes[..eb], KIND, Field::Pixel)?,
-                        element(&pc, &bytes[eb..], KIND, Field::Pixel)?,
-                    );
+                    // Range-checked only: decryption itself fails on a
+                    // non-unit (`decrypt_candidates`).
+                    let cand = |b: &[u8]| {
+                        pc.candidate_from_bytes(b)
+                            .map_err(|e| super::element_error(KIND, Field::Pixel, None, e))
+                    };
+                    let (e1, e2) = (cand(&bytes[..eb])?, cand(&bytes[eb..])?);
                     // A ray without samples composites to the empty
                     // product (1, 1), the encryption of 0 that the
                     // homomorphism gives anyone (c^0): it involves no key.
                     // Every other e1 ≡ ±1 (mod n) is refused by `decrypt`.
-                    if ct == Ciphertext::new(Element::ONE, Element::ONE) {
+                    let one = crypt3d_core::Candidate::from(Element::ONE);
+                    if e1 == one && e2 == one {
                         crypt3d_core::crypto_bigint::Uint::ZERO
                     } else {
-                        pc.decrypt(&ct, self.colour)?
+                        pc.decrypt_candidates(&e1, &e2, self.colour)?
                     }
                 }
             };
