@@ -247,17 +247,23 @@ impl<'p, const L: usize> RawMonty<'p, L> {
 }
 
 /// `table[digit]` for a secret `digit < 16`, reading every entry and
-/// keeping the wanted one by mask (no secret-dependent index or branch).
+/// keeping the wanted one by mask (no secret-dependent index or branch):
+/// each entry's words ANDed with an all-ones or all-zeros mask from a
+/// constant-time comparison, ORed together (a loop the compiler
+/// vectorises).
 pub(crate) fn ct_lookup<const L: usize>(table: &[Uint<L>; 16], digit: Word) -> Uint<L> {
-    use crypto_bigint::{Choice, ctutils::CtSelect};
-    let mut entry = table[0];
-    for (j, t) in table.iter().enumerate().skip(1) {
+    use crypto_bigint::Choice;
+    let mut out = [0 as Word; L];
+    for (j, t) in table.iter().enumerate() {
         // `Word` is u32 on 32-bit targets.
         #[allow(clippy::useless_conversion)]
         let hit = Choice::from_u64_eq(u64::from(digit), j as u64);
-        entry = entry.ct_select(t, hit);
+        let mask = Word::from(hit.to_u8()).wrapping_neg();
+        for (o, w) in out.iter_mut().zip(t.as_words()) {
+            *o |= w & mask;
+        }
     }
-    entry
+    Uint::from_words(out)
 }
 
 #[cfg(test)]
