@@ -5,19 +5,22 @@
 # sample with per-pixel work amortised over the samples of a pixel; private
 # per sample; user per pixel).
 # Usage: [RUNS=9] [BITS=1024] [CONFIGS="full half short full:direct"] \
-#        [PYTHON=python3] scripts/peer/compare.sh
+#        [PYTHON=python3] [PEER_ARGS="--voxels 48 --pixels 32"] scripts/peer/compare.sh
 # A config is a profile, optionally with `:direct` (trusted-outsourcer
 # ingest: encryption under the master public keys, validation only).
 # Needs gmpy2 for PYTHON (pip install gmpy2, or Debian's python3-gmpy2).
 set -euo pipefail
 runs="${RUNS:-9}"; bits="${BITS:-1024}"; configs="${CONFIGS:-full half short full:direct}"
 py="${PYTHON:-python3}"; b="${B:-./target/release/3dcrypt}"
+# Enough items per step that the peer's per-item medians are not timer noise.
+peer_args="${PEER_ARGS:---voxels 48 --pixels 32}"
 here="$(cd "$(dirname "$0")" && pwd)"
 [ -x "$b" ] || cargo build --release -p crypt3d-cli
 "$py" -c 'import gmpy2' 2>/dev/null || { echo "compare.sh: $py has no gmpy2 (pip install gmpy2)" >&2; exit 2; }
 out="$(mktemp -d)"; trap 'rm -rf "$out"' EXIT
 for _ in $(seq "$runs"); do
-  "$py" "$here/gmp_peer.py" --bits "$bits" >> "$out/peer.jsonl"
+  # shellcheck disable=SC2086
+  "$py" "$here/gmp_peer.py" --bits "$bits" $peer_args >> "$out/peer.jsonl"
   for c in $configs; do
     ingest=two-stage; [ "${c#*:}" = direct ] && ingest=direct
     "$b" --quiet bench --modulus-bits "$bits" --layout per-voxel --profile "${c%%:*}" \
