@@ -301,7 +301,7 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     let (side, image) = match (layout, H) {
         (Layout::SharedE1, 16) => (32usize, 24u32),
         (Layout::SharedE1, _) => (32, 12),
-        (Layout::PerVoxelE1, 16) => (8, 4),
+        (Layout::PerVoxelE1, 16) => (8, 8),
         (Layout::PerVoxelE1, _) => (6, 4),
     };
     let mut rng = os_rng()?;
