@@ -162,22 +162,7 @@ impl<const L: usize> MasterSecretBundle<L> {
         trapdoors: &TrapdoorBundle<H>,
         rng: &mut R,
     ) -> Result<(UserKeyBundle<W>, ServerKeyBundle<W>)> {
-        let (uc, sc) = self
-            .colour
-            .split_mod_order(&params.colour, &trapdoors.colour, rng)?;
-        let (uo, so) = self
-            .opacity
-            .split_mod_order(&params.opacity, &trapdoors.opacity, rng)?;
-        Ok((
-            UserKeyBundle {
-                colour: uc,
-                opacity: uo,
-            },
-            ServerKeyBundle {
-                colour: sc,
-                opacity: so,
-            },
-        ))
+        self.split_each(|m, i| m.split_mod_order(params.get(i), trapdoors.get(i), rng))
     }
 
     /// `KeyGen` for both instances: a new user's user-side and server-side keys.
@@ -186,8 +171,16 @@ impl<const L: usize> MasterSecretBundle<L> {
         params: &ParamsBundle<H, L>,
         rng: &mut R,
     ) -> Result<(UserKeyBundle<W>, ServerKeyBundle<W>)> {
-        let (uc, sc) = self.colour.split(&params.colour, rng)?;
-        let (uo, so) = self.opacity.split(&params.opacity, rng)?;
+        self.split_each(|m, i| m.split(params.get(i), rng))
+    }
+
+    /// Both instances split by `one`, colour first.
+    fn split_each<const W: usize>(
+        &self,
+        mut one: impl FnMut(&MasterSecret<L>, Instance) -> Result<(UserKey<W>, ServerKey<W>)>,
+    ) -> Result<(UserKeyBundle<W>, ServerKeyBundle<W>)> {
+        let (uc, sc) = one(&self.colour, Instance::Colour)?;
+        let (uo, so) = one(&self.opacity, Instance::Opacity)?;
         Ok((
             UserKeyBundle {
                 colour: uc,

@@ -201,6 +201,21 @@ fn every_profile_matches_integer_reference() {
     }
 }
 
+/// The partial render, as bytes, of the first 3² view of a 6³ stored
+/// volume, requested by bob with per-pixel colour pre-decryption.
+fn render_for_bob(w: &World<16, 32, 34>, stored: &[u8]) -> Result<Vec<u8>, Error> {
+    let sv = VolumeView::parse(stored, &Limits::DEFAULT)?;
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)?;
+    let (req, _) = w.image_user("bob").request_with(
+        views(6, 3)[0],
+        ColourPredecryption::PerPixel,
+        &mut ChaCha20Rng::seed_from_u64(6),
+    )?;
+    Ok(public
+        .render_to(&req, std::io::Cursor::new(Vec::new()), |_, _| {})?
+        .into_inner())
+}
+
 /// A private cloud holding the opacity instance's trapdoor decrypts every
 /// sample's opacity by CRT to what the key gives, and renders bit-exact in
 /// both pre-decryption modes and every profile; a trapdoor that does not
@@ -216,20 +231,7 @@ fn opacity_by_trapdoor_matches_opacity_by_key() {
         let v = common::phantom(6);
         // The opacities of one partial render, both ways.
         let sbytes = store_file(&w, &encrypt_file(&w, &v, Layout::PerVoxelE1, 5));
-        let sv = VolumeView::parse(&sbytes, &Limits::DEFAULT).unwrap();
-        let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
-        let (req, _) = w
-            .image_user("bob")
-            .request_with(
-                views(6, 3)[0],
-                ColourPredecryption::PerPixel,
-                &mut ChaCha20Rng::seed_from_u64(6),
-            )
-            .unwrap();
-        let bytes = public
-            .render_to(&req, std::io::Cursor::new(Vec::new()), |_, _| {})
-            .unwrap()
-            .into_inner();
+        let bytes = render_for_bob(&w, &sbytes).unwrap();
         let pr = PartialRender::decode(&bytes, 1 << 30).unwrap();
         let by_key = w.private.decrypt_opacities::<16, 32>(&pr).unwrap();
         assert!(by_key.iter().flatten().any(|a| *a > 0));
@@ -751,20 +753,7 @@ fn a_non_unit_record_in_a_per_voxel_volume_is_named_at_render() {
                 }
             }
         }
-        let sv = VolumeView::parse(&bad, &Limits::DEFAULT).unwrap();
-        let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
-        let (req, _) = w
-            .image_user("bob")
-            .request_with(
-                views(6, 3)[0],
-                ColourPredecryption::PerPixel,
-                &mut ChaCha20Rng::seed_from_u64(6),
-            )
-            .unwrap();
-        let err = public
-            .render_to(&req, std::io::Cursor::new(Vec::new()), |_, _| {})
-            .unwrap_err()
-            .to_string();
+        let err = render_for_bob(&w, &bad).unwrap_err().to_string();
         assert!(err.contains("voxel"), "element {k}: {err}");
     }
 }

@@ -568,6 +568,36 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
         Ok(out)
     }
 
+    /// The interpolation terms of sample `s`: for element `k` of the corner
+    /// records (range-checked candidates of params `p`), each corner with
+    /// its trilinear weight. Errors name the sample's base voxel.
+    #[allow(clippy::type_complexity)]
+    fn corner_terms(
+        &self,
+        s: &crate::sampling::Sample,
+    ) -> Result<
+        impl Fn(&crypt3d_core::Params<H, L>, usize) -> Result<[(crypt3d_core::Candidate<L>, u64); 8]>,
+    > {
+        let eb = Element::<L>::BYTES;
+        let w = corner_weights(s.t, self.fixed.weight_bits);
+        let recs = self.records(s)?;
+        let base = s.base as u64;
+        Ok(move |p: &crypt3d_core::Params<H, L>, k: usize| {
+            let mut t = [(crypt3d_core::Candidate::from(Element::ONE), 0u64); 8];
+            for ((dst, r), wk) in t.iter_mut().zip(recs).zip(w) {
+                *dst = (
+                    p.candidate_from_bytes(&r[k * eb..(k + 1) * eb])
+                        .map_err(|source| crypt3d_format::Error::Crypto {
+                            at: Location::Voxel(base),
+                            source,
+                        })?,
+                    wk,
+                );
+            }
+            Ok(t)
+        })
+    }
+
     /// Shared layout: each sample's `e2` products with the prepared
     /// pre-decryption factors. Records are only range-checked here; the
     /// unit check is done once per ray on the products (a product is a unit
@@ -583,25 +613,9 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
         let mut ray_c = Vec::with_capacity(samples.len());
         let mut ray_o = Vec::with_capacity(samples.len());
         for s in samples {
-            let w = corner_weights(s.t, self.fixed.weight_bits);
-            let recs = self.records(s)?;
-            let at = |source| crypt3d_format::Error::Crypto {
-                at: Location::Voxel(s.base as u64),
-                source,
-            };
+            let terms = self.corner_terms(s)?;
             // The interpolation weights are public to this party, so the
             // variable-time products are fine.
-            let terms = |p: &crypt3d_core::Params<H, L>, k: usize| -> Result<_> {
-                let mut t = [(crypt3d_core::Candidate::from(Element::ONE), 0u64); 8];
-                for ((dst, r), wk) in t.iter_mut().zip(recs).zip(w) {
-                    *dst = (
-                        p.candidate_from_bytes(&r[k * eb..(k + 1) * eb])
-                            .map_err(at)?,
-                        wk,
-                    );
-                }
-                Ok(t)
-            };
             ray_c.push(f.colour.apply_product_vartime(&terms(pc, 0)?)?);
             ray_o.push(po.multi_pow_candidates_vartime(&terms(po, 1)?));
         }
@@ -630,23 +644,10 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
         let mut colour: Vec<Candidate<L>> = Vec::with_capacity(2 * samples.len());
         let mut opacity: Vec<Candidate<L>> = Vec::with_capacity(2 * samples.len());
         for s in samples {
-            let w = corner_weights(s.t, self.fixed.weight_bits);
-            let recs = self.records(s)?;
-            let at = |source| crypt3d_format::Error::Crypto {
-                at: Location::Voxel(s.base as u64),
-                source,
-            };
+            let terms = self.corner_terms(s)?;
             // Public interpolation weights: variable-time products are fine.
             let prod = |p: &crypt3d_core::Params<H, L>, k: usize| -> Result<Candidate<L>> {
-                let mut t = [(Candidate::from(Element::ONE), 0u64); 8];
-                for ((dst, r), wk) in t.iter_mut().zip(recs).zip(w) {
-                    *dst = (
-                        p.candidate_from_bytes(&r[k * eb..(k + 1) * eb])
-                            .map_err(at)?,
-                        wk,
-                    );
-                }
-                Ok(p.multi_pow_candidates_vartime(&t))
+                Ok(p.multi_pow_candidates_vartime(&terms(p, k)?))
             };
             colour.extend([prod(pc, 0)?, prod(pc, 1)?]);
             opacity.extend([prod(po, 2)?, prod(po, 3)?]);
