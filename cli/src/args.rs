@@ -248,11 +248,12 @@ pub enum Cmd {
         /// Where to write V' as raw RGBA u8, x fastest.
         #[arg(long)]
         out: PathBuf,
-        /// A voxel whose plaintext is known (default: the corner, usually air).
-        #[arg(long, value_delimiter = ',', default_values_t = [0u64, 0, 0])]
+        /// A voxel whose plaintext is known, `X Y Z` or `X,Y,Z` (default:
+        /// the corner, usually air).
+        #[arg(long, num_args = 1..=3, value_delimiter = ',', default_values_t = [0u64, 0, 0])]
         known_voxel: Vec<u64>,
-        /// Its RGBA (default transparent black).
-        #[arg(long, value_delimiter = ',', default_values_t = [0u8, 0, 0, 0])]
+        /// Its RGBA, `R G B A` or `R,G,B,A` (default transparent black).
+        #[arg(long, num_args = 1..=4, value_delimiter = ',', default_values_t = [0u8, 0, 0, 0])]
         known_rgba: Vec<u8>,
     },
 }
@@ -432,27 +433,34 @@ pub struct ViewArgs {
     /// Sampling step along rays, in voxels.
     #[arg(long, default_value_t = 1.0)]
     pub step: f64,
-    /// The volume's extent in world units (x,y,z), to aim the orbit.
-    #[arg(long, value_delimiter = ',', default_values_t = [255.0, 255.0, 255.0])]
+    /// The volume's extent in world units, `X Y Z` or `X,Y,Z`, to aim the
+    /// orbit.
+    #[arg(long, num_args = 1..=3, value_delimiter = ',', default_values_t = [255.0, 255.0, 255.0])]
     pub extent: Vec<f64>,
 }
 
 impl ViewArgs {
-    /// The view these arguments describe.
-    pub fn view(&self) -> View {
+    /// The view these arguments describe; `--extent` must have exactly
+    /// three values.
+    pub fn view(&self) -> anyhow::Result<View> {
+        let Ok(e) = <[f64; 3]>::try_from(self.extent.as_slice()) else {
+            anyhow::bail!(
+                "--extent needs three values, X Y Z or X,Y,Z (got {})",
+                self.extent.len()
+            );
+        };
         let projection = match self.ortho {
             Some(height) => Projection::Orthographic { height },
             None => Projection::Perspective {
                 fov_y_degrees: self.fov,
             },
         };
-        let e = [0, 1, 2].map(|i| self.extent.get(i).copied().unwrap_or(255.0));
-        View {
+        Ok(View {
             camera: Camera::orbit(e, self.azimuth, self.elevation, self.distance, projection),
             width: self.width,
             height: self.height,
             step: self.step,
-        }
+        })
     }
 }
 

@@ -130,7 +130,7 @@ fn request_sized<const H: usize, const L: usize, const W: usize>(a: &RequestArgs
     let mut rng = os_rng()?;
     let (req, pending) = UserDir::new(&a.keys).request::<H, L, W>(
         &a.user,
-        a.view.view(),
+        a.view.view()?,
         a.colour_predecryption.into(),
         &mut rng,
     )?;
@@ -387,9 +387,6 @@ fn store(
 }
 
 fn request(a: &RequestArgs, force: bool) -> Result<()> {
-    if a.view.extent.len() != 3 {
-        bail!("--extent needs three numbers: x,y,z");
-    }
     let user = UserDir::new(&a.keys);
     let keys = [
         (user.keys_path(), "user's key file"),
@@ -403,7 +400,7 @@ fn request(a: &RequestArgs, force: bool) -> Result<()> {
     if fsio::same_path(&a.out, &a.pending) {
         bail!("--out and --pending name the same file; give two paths");
     }
-    a.view.view().validate()?;
+    a.view.view()?.validate()?;
     with_size!(user.bits()?, request_sized, (a))?;
     println!("request written to {}", a.out.display());
     Ok(())
@@ -551,7 +548,9 @@ fn attack(
         <[u64; 3]>::try_from(known_voxel),
         <[u8; 4]>::try_from(known_rgba),
     ) else {
-        bail!("--known-voxel needs x,y,z and --known-rgba needs r,g,b,a");
+        bail!(
+            "--known-voxel needs three values (X Y Z or X,Y,Z) and --known-rgba four (R G B A or R,G,B,A)"
+        );
     };
     output(out, force, &[(file, "volume file")])?;
     let m = Mapped::open(file)?;

@@ -1060,3 +1060,54 @@ fn a_trusted_writer_packs_directly_and_is_refused_once_removed() {
     ]);
     assert!(err.contains("not a trusted writer"), "{err}");
 }
+
+/// List-valued options take their values as their help shows them
+/// (`X Y Z`) or comma-separated, and refuse any other count in one line.
+#[test]
+fn list_options_parse_spaced_or_comma_separated() {
+    let w = setup();
+    let req = |extent: &[&str]| -> Vec<String> {
+        let (out, pending) = (w.p("x.req"), w.p("x.pending"));
+        let mut args: Vec<String> = [
+            "request",
+            "--keys",
+            s(&w.p("users/bob")),
+            "--user",
+            "bob",
+            "--width",
+            "2",
+            "--height",
+            "2",
+            "--force",
+            "--out",
+            s(&out),
+            "--pending",
+            s(&pending),
+            "--extent",
+        ]
+        .iter()
+        .map(|a| a.to_string())
+        .collect();
+        args.extend(extent.iter().map(|a| a.to_string()));
+        args
+    };
+    fn strs(v: &[String]) -> Vec<&str> {
+        v.iter().map(String::as_str).collect()
+    }
+    ok(&strs(&req(&["127", "127", "83"])));
+    ok(&strs(&req(&["127,127,83"])));
+    let err = fails(&strs(&req(&["127", "127"])));
+    assert!(err.contains("--extent needs three values"), "{err}");
+    let err = fails(&strs(&req(&["1,2,3,4"])));
+    assert!(err.contains("--extent needs three values"), "{err}");
+    // attack's known voxel and colour, likewise.
+    let f = w.p("missing.3dcv");
+    for kv in [["1", "2", "3"].as_slice(), &["1,2,3"]] {
+        let mut a = vec!["attack", s(&f), "--out", "x.raw", "--known-voxel"];
+        a.extend(kv);
+        let err = fails(&a);
+        assert!(err.contains("not found"), "{err}");
+    }
+    let err = fails(&["attack", s(&f), "--out", "x.raw", "--known-rgba", "1", "2"]);
+    assert!(err.contains("--known-rgba four"), "{err}");
+}
