@@ -193,7 +193,7 @@ impl<const L: usize> MasterSecret<L> {
         out
     }
 
-    /// `KeyGen` modulo the group order, with the instance's [`Trapdoor`]
+    /// `KeyGen` modulo the group order, with the instance's [`Trapdoor`](crate::Trapdoor)
     /// (the KMA's): `x_{i1}` uniform in `[1, M)` and
     /// `x_{i2} = (x − x_{i1}) mod M ∈ [0, M)` for `M = φ(n)/2`, a multiple
     /// of the order of `g`. For every element `e` of `⟨g⟩`,
