@@ -4,9 +4,9 @@ use rand_core::CryptoRng;
 
 #[cfg(feature = "alloc")]
 use crate::PrimeKind;
-use crate::Trapdoor;
 use crate::{
-    EncryptionKey, MasterPublicKey, MasterSecret, Params, Profile, Result, ServerKey, UserKey,
+    EncryptionKey, MasterPublicKey, MasterSecret, Params, Profile, Result, ServerKey, Trapdoor,
+    UserKey,
 };
 
 /// Which of the two scheme instances.

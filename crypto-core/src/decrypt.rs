@@ -20,10 +20,20 @@ impl<const H: usize, const L: usize> Params<H, L> {
         e1: &Element<L>,
         key: &UserKey<W>,
     ) -> Result<Factor<L>> {
+        self.decryption_factor_raw(&e1.0, key)
+    }
+
+    /// [`Params::decryption_factor`] for any `e1 < n²`: a non-unit fails the
+    /// signed power's inversion, reported as [`Error::Decryption`].
+    fn decryption_factor_raw<const W: usize>(
+        &self,
+        e1: &Uint<L>,
+        key: &UserKey<W>,
+    ) -> Result<Factor<L>> {
         self.check_fingerprint(&key.fingerprint())?;
         let bits = key.exponent_bits::<H, L>()?;
         let f = self
-            .pow_signed(e1, key.exponent(), Choice::TRUE, bits)
+            .pow_signed_raw(e1, key.exponent(), Choice::TRUE, bits)
             .map_err(|_| Error::Decryption)?;
         Ok(Factor::new(f))
     }
@@ -39,12 +49,7 @@ impl<const H: usize, const L: usize> Params<H, L> {
         e2: &Candidate<L>,
         key: &UserKey<W>,
     ) -> Result<Uint<H>> {
-        self.check_fingerprint(&key.fingerprint())?;
-        let bits = key.exponent_bits::<H, L>()?;
-        let f = self
-            .pow_signed_raw(e1.as_uint(), key.exponent(), Choice::TRUE, bits)
-            .map_err(|_| Error::Decryption)?;
-        self.decrypt_candidate_with_factor(e2, &Factor::new(f))
+        self.decrypt_candidate_with_factor(e2, &self.decryption_factor_raw(e1.as_uint(), key)?)
     }
 
     /// `L(e2 · factor)`: decryption with a precomputed factor.

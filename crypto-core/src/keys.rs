@@ -135,8 +135,10 @@ impl<const L: usize> MasterSecret<L> {
         params.check_fingerprint(&order.fingerprint())?;
         let x: Uint<L> = match profile {
             Profile::Full => {
-                let m = Option::<NonZero<Uint<H>>>::from(order.multiple().to_nz())
-                    .ok_or(Error::InvalidKey)?;
+                let mut multiple = order.multiple();
+                let m = Option::<NonZero<Uint<H>>>::from(multiple.to_nz());
+                multiple.zeroize();
+                let m = m.ok_or(Error::InvalidKey)?;
                 let mut x = Uint::<H>::random_mod_vartime(rng, &m).wrapping_add(&Uint::ONE);
                 let wide = x.resize();
                 x.zeroize();
@@ -699,13 +701,6 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
     use rand_core::SeedableRng;
 
-    /// Why [`Profile::Full`]'s `x` gives exactly the distribution of longer
-    /// exponents: `φ(n)/2` is a multiple of the order of `g` (`g^{φ(n)/2} =
-    /// 1`), so `x` uniform in `[1, φ(n)/2]` is uniform modulo that order,
-    /// and `h = g^x` (and so every ciphertext) is uniform in `⟨g⟩`, as with
-    /// `x` uniform in `[1, n²/2]`, up to that range's own distance
-    /// `ord(g)/(n²/2) < 2^{-1022}`. Checked for safe and plain primes, with
-    /// every drawn `x` in range and every share within its bound.
     /// Splitting modulo the order: both shares below `M = φ(n)/2` (so
     /// their exponentiations run over `|n| − 1` bits), `x1 + x2 ≡ x (mod
     /// M)`, and the algebra of the pipeline holds (encrypt under the user,
@@ -716,7 +711,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(14);
         let (p, order) = crate::n1024::Params::generate_with_order(&mut rng, PrimeKind::Plain);
         let t = order.trapdoor(&p).unwrap();
-        let m = *order.multiple();
+        let m = order.multiple();
         assert_eq!(t.order_multiple(), m);
         let x = MasterSecret::generate(&p, &order, Profile::Full, &mut rng).unwrap();
         let xm: Uint<16> = x.exponent().resize();
@@ -761,6 +756,13 @@ mod tests {
         );
     }
 
+    /// Why [`Profile::Full`]'s `x` gives exactly the distribution of longer
+    /// exponents: `φ(n)/2` is a multiple of the order of `g` (`g^{φ(n)/2} =
+    /// 1`), so `x` uniform in `[1, φ(n)/2]` is uniform modulo that order,
+    /// and `h = g^x` (and so every ciphertext) is uniform in `⟨g⟩`, as with
+    /// `x` uniform in `[1, n²/2]`, up to that range's own distance
+    /// `ord(g)/(n²/2) < 2^{-1022}`. Checked for safe and plain primes, with
+    /// every drawn `x` in range and every share within its bound.
     #[test]
     fn full_profile_secrets_are_uniform_modulo_the_order_of_g() {
         for (seed, kind) in [
@@ -770,7 +772,7 @@ mod tests {
         ] {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             let (p, order) = crate::n1024::Params::generate_with_order(&mut rng, kind);
-            let m = *order.multiple();
+            let m = order.multiple();
             let mt = p.raw_monty();
             let g_m = mt.pow_ct_bits(p.g_monty().as_montgomery(), &m, 1024);
             assert_eq!(mt.leave(&g_m), Uint::ONE, "g^(phi/2) = 1");

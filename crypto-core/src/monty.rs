@@ -150,7 +150,8 @@ impl<'p, const L: usize> RawMonty<'p, L> {
                 cross.mac(a[j], a[i - j]);
                 acc.mac(u[j], m[i - j]);
             }
-            for j in half.max(lo)..L {
+            // (half ≥ lo in these columns.)
+            for j in half..L {
                 acc.mac(u[j], m[i - j]);
             }
             acc.add(&cross.doubled_plus_diagonal(a, i));

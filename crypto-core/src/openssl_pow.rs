@@ -16,37 +16,31 @@
 //! Results equal [`crate::monty::RawMonty::pow_ct_bits`]'s
 //! (`tests` below).
 
-use alloc::vec::Vec;
-
-use crypto_bigint::{Encoding, Uint};
+use crypto_bigint::Uint;
 use openssl::bn::{BigNum, BigNumContext};
 use zeroize::Zeroize;
 
 /// `base^e mod m` for `base < m`, `m` odd, and a secret `e < 2^{bits}`
-/// (its higher bits are ignored, as `pow_ct_bits` does); `None` if OpenSSL
-/// fails (the caller then uses its own code).
+/// (callers check that bound, as for `pow_ct_bits`; higher bits are masked
+/// off); `None` if OpenSSL fails (the caller then uses its own code).
 pub(crate) fn pow_ct<const L: usize, const W: usize>(
     base: &Uint<L>,
     e: &Uint<W>,
     bits: u32,
     m: &Uint<L>,
-) -> Option<Uint<L>>
-where
-    Uint<L>: Encoding,
-    Uint<W>: Encoding,
-{
+) -> Option<Uint<L>> {
     let bits = bits.min(Uint::<W>::BITS);
     let mut e = if bits == Uint::<W>::BITS {
         *e
     } else {
         e.bitand(&Uint::<W>::MAX.shr_vartime(Uint::<W>::BITS - bits))
     };
-    let mut e_bytes: Vec<u8> = e.to_be_bytes().as_ref().to_vec();
+    let mut e_bytes = e.to_be_bytes();
     e.zeroize();
     let out = (|| {
         let mut ctx = BigNumContext::new_secure().ok()?;
         let mut exponent = BigNum::new_secure().ok()?;
-        exponent.copy_from_slice(&e_bytes).ok()?;
+        exponent.copy_from_slice(e_bytes.as_ref()).ok()?;
         exponent.set_const_time();
         let b = BigNum::from_slice(base.to_be_bytes().as_ref()).ok()?;
         let modulus = BigNum::from_slice(m.to_be_bytes().as_ref()).ok()?;
@@ -62,7 +56,7 @@ where
         bytes.zeroize();
         Some(v)
     })();
-    e_bytes.zeroize();
+    e_bytes.as_mut().zeroize();
     out
 }
 
@@ -74,11 +68,7 @@ mod tests {
     use super::*;
     use crate::monty::RawMonty;
 
-    fn check<const L: usize, const W: usize>(m: Uint<L>, base: Uint<L>, e: Uint<W>, bits: u32)
-    where
-        Uint<L>: Encoding,
-        Uint<W>: Encoding,
-    {
+    fn check<const L: usize, const W: usize>(m: Uint<L>, base: Uint<L>, e: Uint<W>, bits: u32) {
         let m = m | Uint::ONE;
         let odd = Odd::new(m).unwrap();
         let params = FixedMontyParams::new_vartime(odd);

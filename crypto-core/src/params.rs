@@ -57,7 +57,8 @@ impl fmt::Debug for Fingerprint {
     }
 }
 
-/// A secret multiple of the order of `g`: `φ(n)/2`, which `λ(n)` divides (so
+/// The secret factors of `n`, and from them a multiple of the order of
+/// `g`: `φ(n)/2`, which `λ(n)` divides (so
 /// does the order of `g = −a^{2n}`, as `g^{λ(n)} = (−1)^{λ(n)} = 1`); for
 /// safe primes it is `λ(n) = 2p′q′` itself. An `x` uniform in `[1, φ(n)/2]`
 /// makes `g^x` exactly uniform in the group `g` generates. It reveals the
@@ -65,7 +66,6 @@ impl fmt::Debug for Fingerprint {
 /// the KMA to draw master secrets with; it zeroizes on drop.
 #[derive(Clone, zeroize::Zeroize, zeroize::ZeroizeOnDrop)]
 pub struct GroupOrder<const H: usize> {
-    multiple: Uint<H>,
     /// The prime factors of `n`.
     p: Uint<H>,
     q: Uint<H>,
@@ -88,8 +88,8 @@ impl<const H: usize> GroupOrder<H> {
         self.fingerprint
     }
 
-    pub(crate) fn multiple(&self) -> &Uint<H> {
-        &self.multiple
+    pub(crate) fn multiple(&self) -> Uint<H> {
+        phi_half(&self.p, &self.q)
     }
 
     /// The factorisation of `n` as a [`crate::Trapdoor`] of `params` (the
@@ -278,19 +278,13 @@ impl<const H: usize, const L: usize> Params<H, L> {
             // n = p·q with exactly MODULUS_BITS bits; with p ≡ q ≡ 3 (mod 4),
             // J(−1 | n) = 1, so g = −a^{2n} and every ciphertext have Jacobi
             // symbol 1 and leak no parity of r or of r·x through it.
-            let (n, phi_half, p, q) = loop {
+            let (n, p, q) = loop {
                 let mut p = zeroize::Zeroizing::new(prime(rng));
                 let mut q = zeroize::Zeroizing::new(prime(rng));
                 let distinct = p != q;
                 let n = p.wrapping_mul(&q);
-                // φ(n)/2 = (p − 1)(q − 1)/2 < n.
-                let phi_half = zeroize::Zeroizing::new(
-                    p.wrapping_sub(&Uint::ONE)
-                        .wrapping_mul(&q.wrapping_sub(&Uint::ONE))
-                        .shr_vartime(1),
-                );
                 if distinct && n.bit_width_vartime() == Self::MODULUS_BITS {
-                    break (n, phi_half, p, q);
+                    break (n, p, q);
                 }
                 p.zeroize();
                 q.zeroize();
@@ -324,7 +318,6 @@ impl<const H: usize, const L: usize> Params<H, L> {
                 a2n.zeroize();
                 if let Ok(params) = Self::from_parts(n, g) {
                     let order = GroupOrder {
-                        multiple: *phi_half,
                         p: *p,
                         q: *q,
                         fingerprint: params.fingerprint,
@@ -421,6 +414,14 @@ impl<const H: usize, const L: usize> Params<H, L> {
             Err(Error::Decryption)
         }
     }
+}
+
+/// `φ(n)/2 = (p − 1)(q − 1)/2` for `n = p·q` (below `n`): a multiple of the
+/// order of `g`.
+pub(crate) fn phi_half<const H: usize>(p: &Uint<H>, q: &Uint<H>) -> Uint<H> {
+    p.wrapping_sub(&Uint::ONE)
+        .wrapping_mul(&q.wrapping_sub(&Uint::ONE))
+        .shr_vartime(1)
 }
 
 /// `lo + hi·2^{64H}` as a `Uint<L>` with `L = 2H`.

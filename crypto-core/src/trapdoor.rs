@@ -152,10 +152,7 @@ impl<const H: usize> Trapdoor<H> {
 
     /// `φ(n)/2 = (p − 1)(q − 1)/2`, a multiple of the order of `g`.
     pub(crate) fn order_multiple(&self) -> Uint<H> {
-        self.p
-            .exponent
-            .wrapping_mul(&self.q.exponent)
-            .shr_vartime(1)
+        crate::params::phi_half(&self.p.prime, &self.q.prime)
     }
 
     /// Fingerprint of the parameters it factors.
@@ -180,9 +177,11 @@ impl<const H: usize, const L: usize> Params<H, L> {
     /// factorisation of `n` (see [`Trapdoor`]): two constant-time
     /// exponentiations by `p − 1` and `q − 1` modulo `p²` and `q²`.
     ///
-    /// `e2` is a public [`Candidate`]: one that is not a unit, or not of
-    /// the form `y·(1 + D·n)` with `y^{λ(n)} = 1`, fails with the opaque
-    /// [`Error::Decryption`]. [`Error::ParamsMismatch`] or
+    /// `e2` is a public [`Candidate`]. Every unit of `Z*_{n²}` is
+    /// `y·(1 + D·n)` for some `y` of order dividing `λ(n)`, so every unit
+    /// decrypts (as in Paillier's scheme: to `D` for a ciphertext of the
+    /// instance, to some value for anything else); a non-unit fails with the
+    /// opaque [`Error::Decryption`]. [`Error::ParamsMismatch`] or
     /// [`Error::InvalidKey`] when the trapdoor is not this instance's.
     pub fn decrypt_with_trapdoor(
         &self,
@@ -190,16 +189,9 @@ impl<const H: usize, const L: usize> Params<H, L> {
         trapdoor: &Trapdoor<H>,
     ) -> Result<Uint<H>> {
         trapdoor.check(self)?;
-        let x = e2.as_uint().as_words();
-        let mut lo = Uint::<H>::ZERO;
-        let mut hi = Uint::<H>::ZERO;
-        for (i, w) in x.iter().enumerate() {
-            if i < H {
-                lo.as_mut_words()[i] = *w;
-            } else if i < 2 * H {
-                hi.as_mut_words()[i - H] = *w;
-            }
-        }
+        // e2 = lo + hi·R (the shift is by a public constant).
+        let lo: Uint<H> = e2.as_uint().resize();
+        let hi: Uint<H> = e2.as_uint().shr_vartime(Uint::<H>::BITS).resize();
         let bits = trapdoor.exponent_bits;
         let (dp, okp) = trapdoor.p.decrypt(&lo, &hi, bits);
         let (dq, okq) = trapdoor.q.decrypt(&lo, &hi, bits);
