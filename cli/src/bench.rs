@@ -58,12 +58,13 @@ const PAPER_SAMPLES_PER_PIXEL: f64 = 3_400_000.0 / 65_536.0;
 
 /// The ray step giving about `per_pixel` samples per pixel of `view` on
 /// the volume `v` (samples scale as 1/step), from a count at step 1.
-fn step_for_samples_per_pixel(v: &crypt3d_render::Classified, view: &View, per_pixel: f64) -> f64 {
+fn step_for_samples_per_pixel(
+    v: &crypt3d_render::Classified,
+    view: &View,
+    per_pixel: f64,
+) -> Result<f64> {
     use crypt3d_render::sampling::{Grid, ray_samples};
-    let grid = Grid {
-        dims: v.dims,
-        spacing: v.spacing.map(f64::from),
-    };
+    let grid = Grid::new(v.dims, v.spacing)?;
     let unit = View { step: 1.0, ..*view };
     let mut n = 0usize;
     for py in 0..view.height {
@@ -72,11 +73,11 @@ fn step_for_samples_per_pixel(v: &crypt3d_render::Classified, view: &View, per_p
         }
     }
     let at_one = n as f64 / view.pixels().max(1) as f64;
-    if at_one <= 0.0 {
+    Ok(if at_one <= 0.0 {
         1.0
     } else {
         (at_one / per_pixel).clamp(1.0 / 64.0, 1.0)
-    }
+    })
 }
 
 fn fmt_total(us: f64) -> String {
@@ -334,7 +335,7 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     // (a few voxels a side, to keep encryption to seconds) is sampled
     // finely to reach the paper's samples per pixel.
     if layout == Layout::PerVoxelE1 {
-        view.step = step_for_samples_per_pixel(&v, &view, PAPER_SAMPLES_PER_PIXEL);
+        view.step = step_for_samples_per_pixel(&v, &view, PAPER_SAMPLES_PER_PIXEL)?;
     }
     let r = time_render(&d, &stored, view, mode, &mut rng, progress)?;
     let per_sample = |s: f64| s * 1e6 / r.samples.max(1) as f64;

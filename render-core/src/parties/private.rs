@@ -1,5 +1,6 @@
-//! Private Cloud Server: decrypts sample opacities with the user's opacity
-//! key and composites the encrypted colours along each (permuted) ray.
+//! Private Cloud Server: decrypts sample opacities with the opacity
+//! instance's key (or its trapdoor) and composites the encrypted colours
+//! along each (permuted) ray.
 
 use std::{
     any::Any,
@@ -53,12 +54,15 @@ impl core::fmt::Debug for StoredTrapdoor {
     }
 }
 
-/// How the private cloud decrypts one render's opacity.
-enum OpacityDecryption<'k, const H: usize, const W: usize> {
-    /// With the instance's decryption key, from `(e1, e2)`.
-    Key(&'k UserKey<W>),
-    /// With the factors of `n`, from `e2` alone.
-    Trapdoor(&'k Trapdoor<H>),
+/// The opacity instance's key for one render and, if the cloud holds it,
+/// its trapdoor (checked against the render's params).
+struct OpacityDecryption<'k, const H: usize, const W: usize> {
+    /// The decryption key: the shared layout's factor, and the per-voxel
+    /// layout's decryption without a trapdoor (from `(e1, e2)`).
+    key: &'k UserKey<W>,
+    /// The factors of `n`: the per-voxel layout's decryption from `e2`
+    /// alone.
+    trapdoor: Option<&'k Trapdoor<H>>,
 }
 
 impl<const H: usize, const W: usize> OpacityDecryption<'_, H, W> {
@@ -67,15 +71,15 @@ impl<const H: usize, const W: usize> OpacityDecryption<'_, H, W> {
     fn decrypt<const L: usize>(&self, po: &Params<H, L>, bytes: &[u8]) -> Result<Uint<H>> {
         let eb = Params::<H, L>::ELEMENT_BYTES;
         let (e1, e2) = bytes.split_at(eb);
-        Ok(match self {
-            Self::Key(key) => po.decrypt(
+        Ok(match self.trapdoor {
+            None => po.decrypt(
                 &Ciphertext::new(
                     element(po, e1, MessageKind::PartialRender, Field::Sample)?,
                     element(po, e2, MessageKind::PartialRender, Field::Sample)?,
                 ),
-                key,
+                self.key,
             )?,
-            Self::Trapdoor(t) => {
+            Some(t) => {
                 let cand = |b: &[u8]| {
                     po.candidate_from_bytes(b).map_err(|e| {
                         super::element_error(MessageKind::PartialRender, Field::Sample, None, e)
@@ -200,9 +204,8 @@ impl<const W: usize> PrivateCloud<W> {
         ))
     }
 
-    /// How a per-voxel render of `user` under `po` decrypts opacity: by the
-    /// instance's trapdoor if the cloud holds one (checked against `po`),
-    /// else by its key.
+    /// How a render of `user` under `po` decrypts opacity: the instance's
+    /// key, and its trapdoor if the cloud holds one (checked against `po`).
     fn opacity_decryption<const H: usize, const L: usize>(
         &self,
         user: &str,
@@ -213,13 +216,10 @@ impl<const W: usize> PrivateCloud<W> {
             .trapdoors
             .get(&po.fingerprint())
             .and_then(|t| t.0.downcast_ref::<Trapdoor<H>>());
-        Ok(match trapdoor {
-            Some(t) => {
-                t.check(po)?;
-                OpacityDecryption::Trapdoor(t)
-            }
-            None => OpacityDecryption::Key(key),
-        })
+        if let Some(t) = trapdoor {
+            t.check(po)?;
+        }
+        Ok(OpacityDecryption { key, trapdoor })
     }
 
     /// What the private cloud learns in plaintext: every sample's opacity
@@ -229,7 +229,7 @@ impl<const W: usize> PrivateCloud<W> {
         pr: &PartialRender,
     ) -> Result<Vec<Vec<u64>>> {
         let po = Params::<H, L>::from_bytes(&pr.head().params()[1])?;
-        let key = self.opacity_key(pr.head().header().user(), &po)?;
+        let opacity = self.opacity_decryption(pr.head().header().user(), &po)?;
         let m = 255u64 << (3 * pr.head().header().fixed().weight_bits);
         let eb = pr.head().element_bytes();
         let per = pr.head().elements_per_sample() * eb;
@@ -241,11 +241,10 @@ impl<const W: usize> PrivateCloud<W> {
                     MessageKind::PartialRender,
                     Field::SampleE1,
                 )?,
-                key,
+                opacity.key,
             )?),
             MessageLayout::PerVoxelE1 => None,
         };
-        let per_voxel = self.opacity_decryption(pr.head().header().user(), &po)?;
         let mut out = Vec::with_capacity(pr.head().ray_lengths().len());
         let mut off = 0usize;
         for len in pr.head().ray_lengths() {
@@ -261,7 +260,7 @@ impl<const W: usize> PrivateCloud<W> {
                         )?,
                         f,
                     )?,
-                    None => per_voxel.decrypt(&po, &s[2 * eb..])?,
+                    None => opacity.decrypt(&po, &s[2 * eb..])?,
                 };
                 ray.push(opacity_value(&a, m)?);
             }
@@ -377,7 +376,6 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
         let pc = Params::<H, L>::from_bytes(&head.params()[0])?;
         let po = Params::<H, L>::from_bytes(&head.params()[1])?;
         let opacity = cloud.opacity_decryption(head.header().user(), &po)?;
-        let key = cloud.opacity_key(head.header().user(), &po)?;
         let shared = match head.header().layout() {
             MessageLayout::SharedE1 => {
                 let e1o = element(
@@ -392,7 +390,7 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
                     MessageKind::PartialRender,
                     Field::SampleE1,
                 )?;
-                Some(po.decryption_factor(&e1o, key)?)
+                Some(po.decryption_factor(&e1o, opacity.key)?)
             }
             MessageLayout::PerVoxelE1 => None,
         };
