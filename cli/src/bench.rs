@@ -196,17 +196,16 @@ fn time_storage<const H: usize, const L: usize, const W: usize>(
     let bytes_per_voxel = uv.geometry().record_bytes;
     let sp = progress.spinner("ingesting");
     let t = Instant::now();
-    let stored = match ingest {
-        IngestArg::TwoStage => {
-            store_volume::<H, L, W>(&uv, &d.store, &spath, |_, _| {})?;
-            std::fs::read(&spath)?
-        }
-        IngestArg::Direct => {
-            validate_direct_volume::<H, L, W>(&uv, &d.store, |_, _| {})?;
-            ub.clone()
-        }
-    };
+    match ingest {
+        IngestArg::TwoStage => store_volume::<H, L, W>(&uv, &d.store, &spath, |_, _| {})?,
+        IngestArg::Direct => validate_direct_volume::<H, L, W>(&uv, &d.store, |_, _| {})?,
+    }
     let ingest_us = t.elapsed().as_secs_f64() * 1e6 / voxels;
+    // (Reading the stored file back for the render is not the ingest's.)
+    let stored = match ingest {
+        IngestArg::TwoStage => std::fs::read(&spath)?,
+        IngestArg::Direct => ub.clone(),
+    };
     sp.finish_and_clear();
     let _ = std::fs::remove_dir_all(&dir);
     Ok((encrypt_us, ingest_us, bytes_per_voxel, stored))

@@ -522,7 +522,8 @@ fn readable_secret_key_files_are_refused() {
 }
 
 /// Kills `pack` and `store` mid-write: no output verifies as complete, and
-/// an existing file of the same name is left intact.
+/// an existing file of the same name is left intact. (An 80³ phantom: a
+/// second or so to pack and to store, so that the kills land mid-write.)
 #[test]
 fn killed_pack_and_store_leave_no_complete_looking_output() {
     use std::{thread::sleep, time::Duration};
@@ -530,7 +531,7 @@ fn killed_pack_and_store_leave_no_complete_looking_output() {
     let target = w.p("victim.3dcv");
     let previous = b"an existing file that must survive".to_vec();
     let mut killed = 0;
-    for (i, delay) in [150u64, 300, 600, 1000].iter().enumerate() {
+    for (i, delay) in [10u64, 40, 120, 400].iter().enumerate() {
         std::fs::write(&target, &previous).unwrap();
         let mut child = bin()
             .args([
@@ -538,7 +539,7 @@ fn killed_pack_and_store_leave_no_complete_looking_output() {
                 "--force",
                 "pack",
                 "--phantom",
-                "40",
+                "80",
                 "--keys",
                 s(&w.p("users/alice")),
                 "--user",
@@ -586,7 +587,7 @@ fn killed_pack_and_store_leave_no_complete_looking_output() {
     ok(&[
         "pack",
         "--phantom",
-        "40",
+        "80",
         "--keys",
         s(&w.p("users/alice")),
         "--user",
@@ -609,7 +610,7 @@ fn killed_pack_and_store_leave_no_complete_looking_output() {
         ])
         .spawn()
         .unwrap();
-    sleep(Duration::from_millis(400));
+    sleep(Duration::from_millis(100));
     let was_running = child.try_wait().unwrap().is_none();
     child.kill().unwrap();
     child.wait().unwrap();

@@ -11,7 +11,7 @@ use std::time::Duration;
 use common::{Fixture, fixture1024, fixture2048};
 use criterion::{BenchmarkId, Criterion, black_box, criterion_group, criterion_main};
 use crypt3d_core::{
-    Candidate, FreshEncryptor, SharedEncryptor,
+    Candidate, FreshEncryptor, SharedEncryptor, SharedReencryptor,
     crypto_bigint::{NonZero, RandomMod, Uint},
 };
 use rand_chacha::ChaCha8Rng;
@@ -67,12 +67,35 @@ fn bench_size<const H: usize, const L: usize, const W: usize>(
     g.bench_function("encrypt shared (per value)", |bn| {
         bn.iter(|| shared.encrypt_e2(black_box(&d)).unwrap())
     });
+    // The pipeline's plaintexts: packed colour below 2^136, opacity 2^8.
+    let colour = Uint::<H>::from_u64(0x00AB_CDEF).shl_vartime(100);
+    g.bench_function("encrypt shared (packed colour, 136-bit bound)", |bn| {
+        bn.iter(|| shared.encrypt_e2_bounded(black_box(&colour), 136).unwrap())
+    });
+    g.bench_function("encrypt shared (opacity, 8-bit bound)", |bn| {
+        bn.iter(|| {
+            shared
+                .encrypt_e2_bounded(black_box(&Uint::from_u8(200)), 8)
+                .unwrap()
+        })
+    });
+    g.bench_function("validate 64 elements (batched unit check)", |bn| {
+        let xs = [*ct.e2.as_uint(); 64];
+        bn.iter(|| p.validate_batch(black_box(&xs)).unwrap())
+    });
     g.bench_function("reencrypt", |bn| {
         bn.iter(|| p.reencrypt(black_box(&ct), &f.server_a).unwrap())
     });
     let factor = p.reencryption_factor(&ct.e1, &f.server_a).unwrap();
     g.bench_function("reencrypt shared (per value)", |bn| {
         bn.iter(|| factor.apply(black_box(&ct.e2)))
+    });
+    // A volume's worth of one mask: the re-encryptor's fast path, with its
+    // validation.
+    let mut re = SharedReencryptor::new(p, &factor);
+    let e2 = *ct.e2.as_uint();
+    g.bench_function("reencrypt + validate shared (SharedReencryptor)", |bn| {
+        bn.iter(|| re.reencrypt_e2(black_box(&e2)).unwrap())
     });
     // The same single Montgomery product, through this crate's FIPS
     // product on raw limbs instead of crypto-bigint's FixedMontyForm.

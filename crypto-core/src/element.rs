@@ -2,7 +2,7 @@
 
 use crypto_bigint::{Uint, modular::FixedMontyForm};
 
-use crate::{Error, Params, Result, encoding};
+use crate::{Error, Params, Result, encoding, monty::RawMonty};
 
 /// A unit of `Z_{n²}` in `[1, n²)`, validated against the [`Params`] that
 /// built it.
@@ -60,43 +60,24 @@ impl<const H: usize, const L: usize> Params<H, L> {
     }
 
     /// Validates many elements at once: each must be in `[1, n²)`, and the
-    /// unit check is done once on their product (a product of residues is a
-    /// unit modulo `n` exactly when every factor is). One Montgomery
-    /// product per element and one gcd in all, instead of a gcd each; on
-    /// failure the elements are checked one by one so that the error is the
-    /// one [`Params::element`] would give for the first bad element.
+    /// unit check is done once on their product modulo `n` (a product of
+    /// residues is a unit modulo `n` exactly when every factor is). Per
+    /// element one Montgomery reduction modulo `n` and one product modulo
+    /// `n` — together under half the word products of one product modulo
+    /// `n²` — and one gcd in all, instead of a gcd each; on failure the
+    /// elements are checked one by one so that the error is the one
+    /// [`Params::element`] would give for the first bad element.
     ///
     /// Variable-time: elements are public (ciphertexts).
     pub fn validate_batch(&self, xs: &[Uint<L>]) -> Result<()> {
-        let mt = self.raw_monty();
-        let mut acc = mt.one();
+        let mut acc = UnitCheck::new(self);
         for x in xs {
             if x.is_zero_vartime() || x >= self.n_squared() {
                 return Err(Error::ElementOutOfRange);
             }
-            // Feeding the canonical value as a Montgomery representative
-            // multiplies by a power of R⁻¹, a unit: unit-ness is unchanged.
-            acc = mt.mul(&acc, x);
+            acc.push(x);
         }
-        self.check_unit_product(&acc, xs.iter().copied())
-    }
-
-    /// The gcd step of a batched unit check: `Ok` when `acc` (a product of
-    /// the values `xs`, times units) is prime to `n`; otherwise the error
-    /// [`Params::element`] gives for the first bad value.
-    pub(crate) fn check_unit_product(
-        &self,
-        acc: &Uint<L>,
-        xs: impl Iterator<Item = Uint<L>>,
-    ) -> Result<()> {
-        let r: Uint<H> = acc.rem_vartime(self.n_odd().as_nz_ref());
-        if r.gcd_vartime(self.n()) == Uint::ONE {
-            return Ok(());
-        }
-        for x in xs {
-            self.element(x)?;
-        }
-        Err(Error::ElementNotUnit)
+        acc.finish(xs.iter().copied())
     }
 
     /// Decodes and validates `N` elements from their byte encodings with
@@ -142,4 +123,53 @@ impl<const H: usize, const L: usize> Params<H, L> {
     pub(crate) fn from_monty(m: &FixedMontyForm<L>) -> Element<L> {
         Element(m.retrieve())
     }
+}
+
+/// A batched unit check: the running product modulo `n` of the pushed
+/// values, each reduced modulo `n` by one Montgomery reduction (so up to a
+/// power of `2^{-w}`, a unit), and one gcd at the end.
+pub(crate) struct UnitCheck<'p, const H: usize, const L: usize> {
+    params: &'p Params<H, L>,
+    mt: RawMonty<'p, H>,
+    acc: Uint<H>,
+}
+
+impl<'p, const H: usize, const L: usize> UnitCheck<'p, H, L> {
+    pub(crate) fn new(params: &'p Params<H, L>) -> Self {
+        let mt = RawMonty::new(params.monty_n());
+        Self {
+            params,
+            acc: mt.one(),
+            mt,
+        }
+    }
+
+    /// Multiplies in `x < n²`.
+    pub(crate) fn push(&mut self, x: &Uint<L>) {
+        let (lo, hi) = split_halves::<H, L>(x);
+        self.acc = self.mt.mul(&self.acc, &self.mt.reduce_wide(&lo, &hi));
+    }
+
+    /// `Ok` when the product is prime to `n`; otherwise the error
+    /// [`Params::element`] gives for the first bad value of `xs` (the
+    /// values pushed).
+    pub(crate) fn finish(self, xs: impl Iterator<Item = Uint<L>>) -> Result<()> {
+        if self.acc.gcd_vartime(self.params.n()) == Uint::ONE {
+            return Ok(());
+        }
+        for x in xs {
+            self.params.element(x)?;
+        }
+        Err(Error::ElementNotUnit)
+    }
+}
+
+/// The low and high `H` words of `x` (`L = 2·H`).
+pub(crate) fn split_halves<const H: usize, const L: usize>(x: &Uint<L>) -> (Uint<H>, Uint<H>) {
+    let w = x.as_words();
+    let mut lo = [0 as crypto_bigint::Word; H];
+    let mut hi = [0 as crypto_bigint::Word; H];
+    lo.copy_from_slice(&w[..H]);
+    hi.copy_from_slice(&w[H..2 * H]);
+    (Uint::from_words(lo), Uint::from_words(hi))
 }

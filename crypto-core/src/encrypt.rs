@@ -3,7 +3,7 @@
 
 use core::fmt;
 
-use crypto_bigint::{NonZero, RandomMod, Uint, modular::FixedMontyForm};
+use crypto_bigint::{NonZero, RandomMod, Uint, Word};
 use rand_core::CryptoRng;
 use zeroize::Zeroize;
 
@@ -89,9 +89,13 @@ impl<const H: usize, const L: usize> Params<H, L> {
 
 /// `ClientEnc` with one `r` for a whole volume (the paper's shared-e1 layout).
 ///
-/// The mask `M = g^{r·x_{i1}}` is computed once; each further plaintext then
-/// costs one multiplication modulo `n` and one `n × n` product, via the
-/// identity `M·(1 + D·n) = M + n·((M mod n)·D mod n) (mod n²)`.
+/// The mask `M = g^{r·x_{i1}}` is computed once; by the identity
+/// `M·(1 + D·n) = M + D·P (mod n²)` with `P = n·(M mod n)`, each further
+/// plaintext of at most `k` words then costs `k` rounds of a Montgomery
+/// reduction (`2·k·L` word products, against `2·L²` for one full product
+/// modulo `n²`): a few hundred for the pipeline's packed colour (3 words)
+/// and opacity (1 word). The constants `M·2^{wk}` and `P·2^{wk}` are
+/// precomputed for every `k`. See [`SharedEncryptor::encrypt_e2_bounded`].
 ///
 /// **Leak:** all ciphertexts share their mask, so
 /// `e2_v · e2_w⁻¹ = 1 + (D_v − D_w)·n` reveals every plaintext difference to
@@ -101,9 +105,10 @@ impl<const H: usize, const L: usize> Params<H, L> {
 pub struct SharedEncryptor<'a, const H: usize, const L: usize> {
     params: &'a Params<H, L>,
     e1: Element<L>,
-    mask: Uint<L>,
-    /// `(M mod n)` in Montgomery form modulo `n`.
-    mask_mod_n: FixedMontyForm<H>,
+    /// `M·2^{w(k+1)} mod n²` at index `k`.
+    scaled_mask: [Uint<L>; H],
+    /// `P·2^{w(k+1)} mod n²` at index `k`, `P = n·(M mod n)`.
+    scaled_step: [Uint<L>; H],
 }
 
 impl<const H: usize, const L: usize> fmt::Debug for SharedEncryptor<'_, H, L> {
@@ -117,8 +122,8 @@ impl<const H: usize, const L: usize> fmt::Debug for SharedEncryptor<'_, H, L> {
 
 impl<const H: usize, const L: usize> Drop for SharedEncryptor<'_, H, L> {
     fn drop(&mut self) {
-        self.mask.zeroize();
-        self.mask_mod_n.zeroize();
+        self.scaled_mask.zeroize();
+        self.scaled_step.zeroize();
     }
 }
 
@@ -143,17 +148,37 @@ impl<'a, const H: usize, const L: usize> SharedEncryptor<'a, H, L> {
         r: &Uint<H>,
     ) -> Result<Self> {
         // Encrypting zero gives e2 = mask exactly.
-        let ct = params.encrypt_with_randomness(&Uint::ZERO, key, r)?;
-        let mask = ct.e2.0;
+        let mut ct = params.encrypt_with_randomness(&Uint::ZERO, key, r)?;
+        let out = Self::from_mask(params, ct.e1, &ct.e2.0);
+        ct.e2.0.zeroize();
+        Ok(out)
+    }
+
+    /// The precomputed constants of a mask `M` (canonical, a unit).
+    fn from_mask(params: &'a Params<H, L>, e1: Element<L>, mask: &Uint<L>) -> Self {
+        let mt = params.raw_monty();
         let mut m0: Uint<H> = mask.rem(params.n_odd().as_nz_ref());
-        let mask_mod_n = FixedMontyForm::new(&m0, params.monty_n());
+        let mut step = params.times_n(&m0);
         m0.zeroize();
-        Ok(Self {
+        // The representative of 2^w: a product by it multiplies a canonical
+        // value by 2^w.
+        let two_w = mt.enter(&Uint::<L>::ONE.shl_vartime(Word::BITS));
+        let mut out = Self {
             params,
-            e1: ct.e1,
-            mask,
-            mask_mod_n,
-        })
+            e1,
+            scaled_mask: [Uint::ZERO; H],
+            scaled_step: [Uint::ZERO; H],
+        };
+        let mut m = *mask;
+        for k in 0..H {
+            m = mt.mul(&m, &two_w);
+            step = mt.mul(&step, &two_w);
+            out.scaled_mask[k] = m;
+            out.scaled_step[k] = step;
+        }
+        m.zeroize();
+        step.zeroize();
+        out
     }
 
     /// Like [`SharedEncryptor::new`] from the encryption key `h = g^{x_{i1}}`
@@ -181,20 +206,13 @@ impl<'a, const H: usize, const L: usize> SharedEncryptor<'a, H, L> {
         params.check_r(r, key.profile())?;
         let bits = key.profile().randomness_bits(Params::<H, L>::MODULUS_BITS);
         let mt = params.raw_monty();
-        let e1 = mt.pow_ct_bits(params.g_monty().as_montgomery(), r, bits);
-        let h = params.to_monty(key.element());
-        let mut hr = mt.pow_ct_bits(h.as_montgomery(), r, bits);
-        let mask = mt.leave(&hr);
+        let e1 = params.pow_secret(&params.g_monty().retrieve(), r, bits);
+        let mut hr = params.pow_secret(&key.element().0, r, bits);
+        let mut mask = mt.leave(&hr);
         hr.zeroize();
-        let mut m0: Uint<H> = mask.rem(params.n_odd().as_nz_ref());
-        let mask_mod_n = FixedMontyForm::new(&m0, params.monty_n());
-        m0.zeroize();
-        Ok(Self {
-            params,
-            e1: Element(mt.leave(&e1)),
-            mask,
-            mask_mod_n,
-        })
+        let out = Self::from_mask(params, Element(mt.leave(&e1)), &mask);
+        mask.zeroize();
+        Ok(out)
     }
 
     /// The shared `e1 = g^r`, stored once per volume.
@@ -204,12 +222,30 @@ impl<'a, const H: usize, const L: usize> SharedEncryptor<'a, H, L> {
 
     /// `e2 = M·(1 + D·n)` for one plaintext `D < n`.
     pub fn encrypt_e2(&self, d: &Uint<H>) -> Result<Element<L>> {
+        self.encrypt_e2_bounded(d, Uint::<H>::BITS)
+    }
+
+    /// [`SharedEncryptor::encrypt_e2`] for a plaintext below a public bound
+    /// `2^bits` (`bits ≥ 1`; larger than `n`'s width means `D < n` only):
+    /// `⌈bits / w⌉` rounds of reduction instead of `H`, so short plaintexts
+    /// (packed colour, opacity) cost a fraction of a product. The same
+    /// ciphertext as `encrypt_e2`; constant-time in `D` for a given `bits`
+    /// (the bound itself may leak). Fails with
+    /// [`Error::PlaintextOutOfRange`] when `D ≥ 2^bits` or `D ≥ n`.
+    pub fn encrypt_e2_bounded(&self, d: &Uint<H>, bits: u32) -> Result<Element<L>> {
         self.params.check_plaintext(d)?;
-        // Montgomery product of (M mod n)·R with D gives (M mod n)·D mod n.
-        let dm = FixedMontyForm::from_montgomery(*d, self.params.monty_n());
-        let t = *(self.mask_mod_n * dm).as_montgomery();
-        let nt = self.params.times_n(&t);
-        Ok(Element(self.mask.add_mod(&nt, self.params.n_sq_nz())))
+        let bits = bits.clamp(1, Uint::<H>::BITS);
+        if bits < Uint::<H>::BITS && !bool::from(d.shr_vartime(bits).is_zero()) {
+            return Err(Error::PlaintextOutOfRange);
+        }
+        let k = bits.div_ceil(Word::BITS) as usize;
+        // (P·2^{wk}·D + M·2^{wk})·2^{−wk} = M + D·P (mod n²).
+        let e2 = self.params.raw_monty().mul_short_add(
+            &self.scaled_step[k - 1],
+            &d.as_words()[..k],
+            &self.scaled_mask[k - 1],
+        );
+        Ok(Element(e2))
     }
 
     /// The full ciphertext `(e1, e2)` for one plaintext.

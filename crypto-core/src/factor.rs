@@ -35,8 +35,13 @@ impl<const L: usize> Factor<L> {
     /// fed in as if it were a Montgomery representative, so no conversion
     /// is needed on either side).
     pub fn apply(&self, e: &Element<L>) -> Element<L> {
-        let em = FixedMontyForm::from_montgomery(e.0, self.h.params());
-        Element(*(em * self.h).as_montgomery())
+        let mt = crate::monty::RawMonty::new(self.h.params());
+        Element(self.apply_raw(&mt, &e.0))
+    }
+
+    /// The factor's value (canonical, below `n²`).
+    pub(crate) fn value(&self) -> Uint<L> {
+        self.h.retrieve()
     }
 
     /// `h · x` for a raw value `x < n²` (the same product as
@@ -234,6 +239,23 @@ impl<const H: usize, const L: usize> Params<H, L> {
         let two = mt.one().add_mod(&mt.one(), m);
         let t = two.sub_mod(&mt.mul(&mt.enter(x), &y0m), m);
         Ok(mt.leave(&mt.mul(&y0m, &t)))
+    }
+
+    /// `base^e` for a public `base` (canonical) and a secret `e < 2^bits`,
+    /// as a Montgomery representative: the secret-power backend
+    /// ([`crate::SECRET_POWER_BACKEND`]), constant-time in `e`.
+    pub(crate) fn pow_secret<const W: usize>(
+        &self,
+        base: &Uint<L>,
+        e: &Uint<W>,
+        bits: u32,
+    ) -> Uint<L> {
+        let mt = self.raw_monty();
+        #[cfg(feature = "openssl")]
+        if let Some(p) = crate::openssl_pow::pow_ct(base, e, bits, self.n_squared()) {
+            return mt.enter(&p);
+        }
+        mt.pow_ct_bits(&mt.enter(base), e, bits)
     }
 
     /// `base^{±magnitude}`, constant-time in `magnitude` (up to the public

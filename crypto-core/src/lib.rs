@@ -51,6 +51,7 @@ pub use multiexp::Candidate;
 pub use packing::{FixedPoint, Packing};
 pub use params::{Fingerprint, GroupOrder, Params, PrimeKind};
 pub use profile::{Profile, SHARE_SLACK_BITS};
+pub use reencrypt::SharedReencryptor;
 pub use sizes::{KeySize, n1024, n2048, n3072};
 pub use trapdoor::Trapdoor;
 

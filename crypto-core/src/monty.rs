@@ -161,6 +161,63 @@ impl<'p, const L: usize> RawMonty<'p, L> {
         self.reduce_once(out, acc.low())
     }
 
+    /// `(a·d + c)·2^{-wk} mod m` for `a, c < m` and a short `d` of
+    /// `k = d.len() ≤ L` words: `k` rounds of operand-scanning Montgomery
+    /// reduction, `2·k·L` word products instead of a full product's
+    /// `2·L²`. The result is `< m`. Constant-time in `a`, `d` and `c` for a
+    /// given `k` (which is public: callers derive it from a public bound).
+    #[inline]
+    pub(crate) fn mul_short_add(&self, a: &Uint<L>, d: &[Word], c: &Uint<L>) -> Uint<L> {
+        let (a, m) = (a.as_words(), self.m);
+        // t = c, then per round t = (t + d_i·a + u_i·m) / 2^w, in L words
+        // and a top word: t < 2m throughout (t < 2m and d_i, u_i < 2^w give
+        // (2m + 2·(2^w − 1)·m) / 2^w < 2m).
+        let mut t = *c.as_words();
+        let mut top: Word = 0;
+        for &di in d.iter().take(L) {
+            // Two carry chains: t + d_i·a, and u_i·m added to its words.
+            let (p0, mut c1) = split(mac3(t[0], di, a[0], 0));
+            let ui = p0.wrapping_mul(self.inv);
+            let (_, mut c2) = split(mac3(p0, ui, m[0], 0));
+            for j in 1..L {
+                let (pj, k1) = split(mac3(t[j], di, a[j], c1));
+                let (qj, k2) = split(mac3(pj, ui, m[j], c2));
+                t[j - 1] = qj;
+                (c1, c2) = (k1, k2);
+            }
+            let (s, k) = split(WideWord::from(top) + WideWord::from(c1) + WideWord::from(c2));
+            t[L - 1] = s;
+            top = k;
+        }
+        self.reduce_once(t, top)
+    }
+
+    /// `(lo + hi·2^{wL})·2^{-wL} mod m` for a double-width value below
+    /// `m·2^{wL}` (Montgomery reduction, `L²` word products): for example
+    /// an element modulo `n²` reduced modulo `n`, up to the unit `2^{-wL}`.
+    /// The result is `< m`; constant-time.
+    #[inline]
+    pub(crate) fn reduce_wide(&self, lo: &Uint<L>, hi: &Uint<L>) -> Uint<L> {
+        let (hi, m) = (hi.as_words(), self.m);
+        // Per round: t = (t + u·m) / 2^w, then the next word of `hi` enters
+        // at the top. The window stays below 2^{wL} + m.
+        let mut t = *lo.as_words();
+        let mut top: Word = 0;
+        for &h in hi {
+            let ui = t[0].wrapping_mul(self.inv);
+            let (_, mut c) = split(mac3(t[0], ui, m[0], 0));
+            for j in 1..L {
+                let (w, k) = split(mac3(t[j], ui, m[j], c));
+                t[j - 1] = w;
+                c = k;
+            }
+            let (s, k) = split(WideWord::from(top) + WideWord::from(c) + WideWord::from(h));
+            t[L - 1] = s;
+            top = k;
+        }
+        self.reduce_once(t, top)
+    }
+
     /// `out + carry·2^{wL}` (below `2m`) reduced below `m`: `m` subtracted
     /// once when the sum carried out of `L` words or is at least `m`, by
     /// mask.
@@ -245,6 +302,19 @@ impl<'p, const L: usize> RawMonty<'p, L> {
         table.zeroize();
         acc
     }
+}
+
+/// `x + y·z + c` (never overflows two words).
+#[inline(always)]
+fn mac3(x: Word, y: Word, z: Word, c: Word) -> WideWord {
+    WideWord::from(x) + WideWord::from(y) * WideWord::from(z) + WideWord::from(c)
+}
+
+/// The low and high words of `x`.
+#[inline(always)]
+#[allow(clippy::cast_possible_truncation)]
+fn split(x: WideWord) -> (Word, Word) {
+    (x as Word, (x >> Word::BITS) as Word)
 }
 
 /// `table[digit]` for a secret `digit < 16`, reading every entry and
@@ -338,6 +408,44 @@ mod tests {
             );
         }
         assert_eq!(mt.pow_ct_bits(am.as_montgomery(), &e3, 0), mt.one());
+        // Wide reduction: (lo + hi·2^{wL})·2^{-wL}, checked as
+        // result·2^{wL} ≡ lo + hi·2^{wL}, for any lo and hi < m.
+        let r = FixedMontyForm::new(params.one(), &params);
+        for (lo, hi) in [(b, a), (b, top), (Uint::MAX, top)] {
+            let got = mt.reduce_wide(&lo, &hi);
+            assert!(got < m, "wide reduction not reduced");
+            let (lo_m, hi_m) = (
+                FixedMontyForm::new(&lo.rem_vartime(nz), &params),
+                FixedMontyForm::new(&hi, &params),
+            );
+            assert_eq!(FixedMontyForm::new(&got, &params) * r, lo_m + hi_m * r);
+        }
+        // Short products with an addend: result·2^{wk} ≡ a·d + c (mod m),
+        // for d of 1, 2, 3 and L words (d may exceed m), c = b and c = m − 1.
+        for c in [b, top] {
+            let cm = FixedMontyForm::new(&c, &params);
+            for k in [1, 2, 3, L] {
+                let k = k.min(L);
+                let d = &b.as_words()[..k];
+                let mut dw = [0 as Word; L];
+                dw[..k].copy_from_slice(d);
+                let dm = FixedMontyForm::new(&Uint::from_words(dw).rem_vartime(nz), &params);
+                let pow2 = if k == L {
+                    *params.one()
+                } else {
+                    Uint::<L>::ONE
+                        .shl_vartime(k as u32 * Word::BITS)
+                        .rem_vartime(nz)
+                };
+                let got = mt.mul_short_add(&a, d, &c);
+                assert!(got < m, "{k} words: not reduced");
+                assert_eq!(
+                    FixedMontyForm::new(&got, &params) * FixedMontyForm::new(&pow2, &params),
+                    am * dm + cm,
+                    "{k} words"
+                );
+            }
+        }
     }
 
     proptest! {

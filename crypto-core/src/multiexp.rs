@@ -193,7 +193,8 @@ impl<const H: usize, const L: usize> Params<H, L> {
     }
 
     /// Checks that every candidate is a unit (non-zero and prime to `n`):
-    /// one Montgomery product per candidate and one gcd in all (see
+    /// one reduction and one product modulo `n` per candidate and one gcd
+    /// in all (see
     /// [`Params::validate_batch`]), then returns them as elements.
     ///
     /// Variable-time: candidates are public.
@@ -204,15 +205,14 @@ impl<const H: usize, const L: usize> Params<H, L> {
 
     /// [`Params::confirm_units`] for a slice; returns nothing but the verdict.
     pub fn confirm_units_slice(&self, cs: &[Candidate<L>]) -> Result<()> {
-        let mt = self.raw_monty();
-        let mut acc = mt.one();
+        let mut acc = crate::element::UnitCheck::new(self);
         for c in cs {
             if c.0.is_zero_vartime() {
                 return Err(Error::ElementOutOfRange);
             }
-            acc = mt.mul(&acc, &c.0);
+            acc.push(&c.0);
         }
-        self.check_unit_product(&acc, cs.iter().map(|c| c.0))
+        acc.finish(cs.iter().map(|c| c.0))
     }
 
     /// Decryption with a precomputed factor of a candidate `e2`: no unit

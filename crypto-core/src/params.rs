@@ -369,12 +369,13 @@ impl<const H: usize, const L: usize> Params<H, L> {
         &self.g
     }
 
-    pub(crate) fn n_odd(&self) -> &Odd<Uint<H>> {
-        &self.n
+    /// `n⁻¹ mod 2^{wH}` (exact division by `n`).
+    pub(crate) fn n_inv_mod_r(&self) -> &Uint<H> {
+        &self.n_inv_mod_r
     }
 
-    pub(crate) fn n_sq_nz(&self) -> &NonZero<Uint<L>> {
-        &self.n_sq
+    pub(crate) fn n_odd(&self) -> &Odd<Uint<H>> {
+        &self.n
     }
 
     /// `n·t` for `t < n`, as an element-sized integer (`< n²`, no reduction).

@@ -6,7 +6,7 @@ mod common;
 
 use common::{Fixture, fixture1024, fixture2048};
 use crypt3d_core::{
-    FixedPoint, Packing, SharedEncryptor,
+    FixedPoint, Packing, SharedEncryptor, SharedReencryptor,
     crypto_bigint::{NonZero, RandomMod, Uint},
 };
 use proptest::prelude::*;
@@ -119,6 +119,42 @@ proptest! {
         prop_assert_eq!(p.decrypt(&pre, ured).unwrap(), d);
     }
 
+    /// The shared re-encryptor gives `Factor::apply`'s result for any
+    /// sequence of elements: runs of one mask (its fast path), fresh
+    /// ciphertexts with other `e2 mod n` in between (its slow path), and
+    /// after them the first mask again; and refuses what is not an element
+    /// as `Params::element` does.
+    #[test]
+    fn shared_reencryptor_matches_factor_1024(seed in any::<u64>(), ds in any::<[u32; 4]>()) {
+        let f = fixture1024();
+        let p = &f.params;
+        let mut r = rng(seed);
+        let shared = SharedEncryptor::new(p, &f.user_a, &mut r).unwrap();
+        let factor = p.reencryption_factor(shared.e1(), &f.server_a).unwrap();
+        let mut re = SharedReencryptor::new(p, &factor);
+        let mut inputs = Vec::new();
+        for d in ds {
+            inputs.push(*shared.encrypt_e2(&Uint::from_u32(d)).unwrap().as_uint());
+        }
+        inputs.push(*p.encrypt(&plaintext(f, &mut r), &f.user_a, &mut r).unwrap().e2.as_uint());
+        inputs.push(*shared.encrypt_e2(&plaintext(f, &mut r)).unwrap().as_uint());
+        inputs.push(Uint::ONE);
+        inputs.push(p.n_squared().wrapping_sub(&Uint::ONE));
+        for x in &inputs {
+            let want = factor.apply(&p.element(*x).unwrap());
+            prop_assert_eq!(re.reencrypt_e2(x).unwrap(), want);
+        }
+        let n: Uint<32> = p.n().resize();
+        let k = Uint::<32>::from_u32(ds[0] | 1);
+        for bad in [Uint::ZERO, *p.n_squared(), Uint::MAX, n, n.wrapping_mul(&k)] {
+            let want = p.element(bad).unwrap_err();
+            prop_assert_eq!(re.reencrypt_e2(&bad).unwrap_err(), want);
+        }
+        // Still right after refusals.
+        let want = factor.apply(&p.element(inputs[0]).unwrap());
+        prop_assert_eq!(re.reencrypt_e2(&inputs[0]).unwrap(), want);
+    }
+
     /// Shared-e1 encryption gives the same ciphertexts as fresh encryption
     /// with that r, and the precomputed factors agree with the direct stages.
     #[test]
@@ -137,6 +173,20 @@ proptest! {
             let fresh = p.encrypt_with_randomness(&d, &f.user_a, &rr).unwrap();
             let ct = shared.encrypt(&d).unwrap();
             prop_assert_eq!(ct, fresh);
+            // Bounded encryption: the same e2 for every bound at or above
+            // D's length (in, at and across words), refused below it.
+            let len = d.bit_width();
+            for bits in [len.max(1), len + 1, 63, 64, 65, 128, 192, 193, 1024, 4096] {
+                let got = shared.encrypt_e2_bounded(&d, bits);
+                if bits >= len {
+                    prop_assert_eq!(got.unwrap(), ct.e2, "{} bits", bits);
+                } else {
+                    prop_assert!(got.is_err());
+                }
+            }
+            if len > 1 {
+                prop_assert!(shared.encrypt_e2_bounded(&d, len - 1).is_err());
+            }
             let re = p.reencrypt(&ct, &f.server_a).unwrap();
             prop_assert_eq!(reenc.apply(&ct.e2), re.e2);
             let pre = p.predecrypt(&re, &f.server_b).unwrap();

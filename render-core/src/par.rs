@@ -15,6 +15,56 @@ pub fn map_indexed<T: Send, F: Fn(usize) -> T + Sync + Send>(n: usize, f: F) -> 
     (0..n).map(f).collect()
 }
 
+/// Fills `out` in pieces of `size` bytes (the last may be shorter):
+/// `f(i, piece)` for piece `i`, in parallel when enabled. On failure, the
+/// error of the first failing piece in order (whatever the thread count).
+#[cfg(feature = "parallel")]
+pub fn fill_pieces<E: Send, F: Fn(usize, &mut [u8]) -> Result<(), E> + Sync + Send>(
+    out: &mut [u8],
+    size: usize,
+    f: F,
+) -> Result<(), E> {
+    use rayon::prelude::*;
+    match out
+        .par_chunks_mut(size.max(1))
+        .enumerate()
+        .filter_map(|(i, piece)| f(i, piece).err().map(|e| (i, e)))
+        .min_by_key(|(i, _)| *i)
+    {
+        Some((_, e)) => Err(e),
+        None => Ok(()),
+    }
+}
+
+/// Fills `out` in pieces of `size` bytes (the last may be shorter):
+/// `f(i, piece)` for piece `i`, in parallel when enabled. On failure, the
+/// error of the first failing piece in order (whatever the thread count).
+#[cfg(not(feature = "parallel"))]
+pub fn fill_pieces<E: Send, F: Fn(usize, &mut [u8]) -> Result<(), E> + Sync + Send>(
+    out: &mut [u8],
+    size: usize,
+    f: F,
+) -> Result<(), E> {
+    out.chunks_mut(size.max(1))
+        .enumerate()
+        .try_for_each(|(i, piece)| f(i, piece))
+}
+
+/// `(a(), b())`, in parallel when enabled.
+pub fn join<A: Send, B: Send>(
+    a: impl FnOnce() -> A + Send,
+    b: impl FnOnce() -> B + Send,
+) -> (A, B) {
+    #[cfg(feature = "parallel")]
+    {
+        rayon::join(a, b)
+    }
+    #[cfg(not(feature = "parallel"))]
+    {
+        (a(), b())
+    }
+}
+
 /// Threads the renderer uses (rayon's pool size, or 1 without `parallel`).
 pub fn threads() -> usize {
     #[cfg(feature = "parallel")]

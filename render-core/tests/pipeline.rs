@@ -757,3 +757,58 @@ fn a_non_unit_record_in_a_per_voxel_volume_is_named_at_render() {
         assert!(err.contains("voxel"), "element {k}: {err}");
     }
 }
+
+/// The public cloud's store validates every element it re-encrypts: a
+/// record holding zero, `n` (not a unit) or `n²` (out of range) stops the
+/// store with an error naming that voxel, in both layouts, and leaves no
+/// output; the intact file stores and decrypts as before.
+#[test]
+fn store_refuses_a_bad_element_and_names_its_voxel() {
+    let w = world::<16, 32, 34>(41);
+    let v = common::phantom(8);
+    let mut rng = ChaCha20Rng::seed_from_u64(42);
+    let n: Uint<32> = w.params.colour.n().resize();
+    let n_sq = *w.params.opacity.n_squared();
+    for layout in [Layout::SharedE1, Layout::PerVoxelE1] {
+        let file = common::encrypt_file(&v, &w.params, w.user("alice"), layout, &mut rng);
+        let view = VolumeView::parse(&file, &Limits::DEFAULT).unwrap();
+        let rb = view.geometry().record_bytes as usize;
+        let eb = rb / layout.elements_per_record();
+        // The last element of a record is an opacity e2 in both layouts.
+        for (voxel, element, bad) in [
+            (300u64, 0, Uint::<32>::ZERO),
+            (7, 0, n),
+            (511, layout.elements_per_record() - 1, n_sq),
+        ] {
+            let dir = tempfile::tempdir().unwrap();
+            let src = dir.path().join("user.3dcv");
+            let mut wr = crypt3d_format::VolumeWriter::create(&src, view.header()).unwrap();
+            for i in 0..view.geometry().voxels {
+                let mut rec = view.record(i).unwrap().to_vec();
+                if i == voxel {
+                    rec[element * eb..(element + 1) * eb]
+                        .copy_from_slice(&bad.to_le_bytes().as_ref()[..eb]);
+                }
+                wr.write_records(&rec).unwrap();
+            }
+            wr.finish().unwrap();
+            let bytes = std::fs::read(&src).unwrap();
+            let bad_view = VolumeView::parse(&bytes, &Limits::DEFAULT).unwrap();
+            let dst = dir.path().join("server.3dcv");
+            let e = store_volume::<16, 32, 34>(&bad_view, &w.store, &dst, |_, _| {}).unwrap_err();
+            assert!(
+                matches!(
+                    e,
+                    Error::Format(crypt3d_format::Error::Crypto {
+                        at: crypt3d_format::Location::Voxel(at),
+                        ..
+                    }) if at == voxel
+                ),
+                "{}: {e}",
+                layout.name()
+            );
+            assert!(!dst.exists());
+        }
+        common::store_file::<16, 32, 34>(&file, &w.store);
+    }
+}

@@ -101,6 +101,45 @@ impl<W: Write> VolumeEncoder<W> {
         Ok(())
     }
 
+    /// Appends consecutive records (x fastest) at once: `records` holds a
+    /// whole number of records. The same file as one
+    /// [`VolumeEncoder::write_record`] per record.
+    pub fn write_records(&mut self, records: &[u8]) -> Result<()> {
+        let rb = self.geometry.record_bytes as usize;
+        if rb == 0 || !records.len().is_multiple_of(rb) {
+            return Err(Error::RecordSize {
+                expected: rb,
+                found: records.len() % rb.max(1),
+            });
+        }
+        let count = (records.len() / rb) as u64;
+        if self.written + count > self.geometry.voxels {
+            return Err(Error::VoxelCount {
+                expected: self.geometry.voxels,
+                written: self.written + count,
+            });
+        }
+        let mut rest = records;
+        while !rest.is_empty() {
+            // Up to the end of the current chunk (the last chunk ends with
+            // the volume, which the count check above bounds).
+            let room = (self.geometry.chunk_voxels - self.in_chunk) as usize;
+            let take = room.min(rest.len() / rb) * rb;
+            let (part, tail) = rest.split_at(take);
+            self.out.write_all(part)?;
+            self.crc.update(part);
+            self.written += (take / rb) as u64;
+            self.in_chunk += (take / rb) as u64;
+            if self.in_chunk == self.geometry.chunk_voxels || self.written == self.geometry.voxels {
+                let crc = std::mem::take(&mut self.crc).finalize();
+                self.out.write_all(&crc.to_le_bytes())?;
+                self.in_chunk = 0;
+            }
+            rest = tail;
+        }
+        Ok(())
+    }
+
     /// Checks that every record was written and returns the sink.
     pub fn finish(self) -> Result<W> {
         if self.written != self.geometry.voxels {
@@ -192,6 +231,11 @@ impl VolumeWriter {
         self.enc()?.write_record(record)
     }
 
+    /// Appends consecutive records at once ([`VolumeEncoder::write_records`]).
+    pub fn write_records(&mut self, records: &[u8]) -> Result<()> {
+        self.enc()?.write_records(records)
+    }
+
     /// Checks that every record was written, makes the file durable and
     /// moves it into place (replacing any file of that name atomically).
     pub fn finish(mut self) -> Result<()> {
@@ -270,16 +314,13 @@ pub fn transform<E: From<Error>>(
     }
     let mut w = VolumeWriter::create(path, header)?;
     let g = *input.geometry();
-    let rb = g.record_bytes as usize;
     let mut out = Vec::new();
     for c in 0..g.chunks {
         let data = input.checked_chunk(c)?;
         out.clear();
         out.resize(data.len(), 0);
         f(c * g.chunk_voxels, data, &mut out)?;
-        for rec in out.chunks_exact(rb) {
-            w.write_record(rec)?;
-        }
+        w.write_records(&out)?;
         progress(c + 1, g.chunks);
     }
     Ok(w.finish()?)

@@ -412,3 +412,51 @@ fn the_profile_byte_is_checked_by_version() {
         }
     }
 }
+
+/// `write_records` over spans that start, end and straddle chunk
+/// boundaries writes the same file as `write_record` per record, and
+/// refuses partial records and records past the volume's end.
+#[test]
+fn write_records_matches_write_record() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("src.3dcv");
+    // 10 voxels in chunks of 3: checksums after voxels 3, 6, 9 and 10.
+    let h = write_volume(&src, [10, 1, 1], 3, true);
+    let bytes = std::fs::read(&src).unwrap();
+    let view = VolumeView::parse(&bytes, &Limits::SMALL).unwrap();
+    let rb = h.record_bytes();
+    let records: Vec<u8> = (0..10)
+        .flat_map(|i| view.record(i).unwrap().to_vec())
+        .collect();
+    for spans in [
+        vec![10],
+        vec![4, 1, 5],
+        vec![3, 3, 3, 1],
+        vec![2, 2, 2, 2, 2],
+        vec![0, 7, 3],
+    ] {
+        let dst = dir.path().join("dst.3dcv");
+        let mut w = VolumeWriter::create(&dst, &h).unwrap();
+        let mut at = 0;
+        for s in spans {
+            w.write_records(&records[at * rb..(at + s) * rb]).unwrap();
+            at += s;
+        }
+        w.finish().unwrap();
+        assert_eq!(std::fs::read(&dst).unwrap(), bytes);
+    }
+    let dst = dir.path().join("bad.3dcv");
+    let mut w = VolumeWriter::create(&dst, &h).unwrap();
+    assert!(matches!(
+        w.write_records(&records[..rb + 1]),
+        Err(Error::RecordSize { expected, found: 1 }) if expected == rb
+    ));
+    w.write_records(&records[..9 * rb]).unwrap();
+    assert!(matches!(
+        w.write_records(&records[..2 * rb]),
+        Err(Error::VoxelCount {
+            expected: 10,
+            written: 11
+        })
+    ));
+}

@@ -91,10 +91,24 @@ pub fn encrypt_volume<'k, const H: usize, const L: usize, R: CryptoRng>(
         ));
     }
     let shared = match layout {
-        Layout::SharedE1 => Some((
-            SharedEncryptor::from_encryption_key(&params.colour, &keys.colour, rng)?,
-            SharedEncryptor::from_encryption_key(&params.opacity, &keys.opacity, rng)?,
-        )),
+        Layout::SharedE1 => {
+            // The two instances' masks (two secret powers each) in
+            // parallel, each from its own stream seeded from `rng`.
+            let (mut sc, mut so) = ([0u8; 32], [0u8; 32]);
+            rng.fill_bytes(&mut sc);
+            rng.fill_bytes(&mut so);
+            let (mut rc, mut ro) = (
+                rand_chacha::ChaCha20Rng::from_seed(sc),
+                rand_chacha::ChaCha20Rng::from_seed(so),
+            );
+            sc.zeroize();
+            so.zeroize();
+            let (c, o) = crate::par::join(
+                || SharedEncryptor::from_encryption_key(&params.colour, &keys.colour, &mut rc),
+                || SharedEncryptor::from_encryption_key(&params.opacity, &keys.opacity, &mut ro),
+            );
+            Some((c?, o?))
+        }
         Layout::PerVoxelE1 => None,
     };
     // Per-voxel layout: fixed-base tables of g and of each instance's
@@ -122,11 +136,17 @@ pub fn encrypt_volume<'k, const H: usize, const L: usize, R: CryptoRng>(
     let mut w = VolumeWriter::create(path, &header)?;
     let rb = header.record_bytes();
     let total = v.voxels.len() as u64;
+    // Public bounds of the plaintexts (channels are bytes): the packed
+    // colour is below 2^{2·slot + 8}, opacity below 2^8. Shared-layout
+    // encryption costs rounds of reduction in proportion to them.
+    let colour_bits = 2 * packing.slot_bits() + u8::BITS;
+    let opacity_bits = u8::BITS;
     // Chunks of voxels are encrypted in parallel and written in order; each
     // chunk of the per-voxel layout draws from its own ChaCha20 stream,
     // seeded from `rng`, so the output does not depend on the thread count.
     const CHUNK: usize = 4096;
     let mut done = 0u64;
+    let mut buf = Vec::new();
     for chunk in v.voxels.chunks(CHUNK) {
         let mut seed = [0u8; 32];
         rng.fill_bytes(&mut seed);
@@ -141,15 +161,17 @@ pub fn encrypt_volume<'k, const H: usize, const L: usize, R: CryptoRng>(
                 })
                 .collect(),
         };
-        let records = crate::par::map_indexed(chunk.len(), |i| -> Result<Vec<u8>> {
+        buf.clear();
+        buf.resize(chunk.len() * rb, 0);
+        let filled = crate::par::fill_pieces(&mut buf, rb, |i, rec| -> Result<()> {
             let vox = chunk[i];
             let colour: Uint<H> =
                 packing.pack([u64::from(vox[0]), u64::from(vox[1]), u64::from(vox[2])])?;
             let opacity = Uint::<H>::from_u64(u64::from(vox[3]));
             let cts = match (&shared, &fresh) {
                 (Some((c, o)), _) => VoxelCiphertexts::Shared {
-                    colour: c.encrypt_e2(&colour)?,
-                    opacity: o.encrypt_e2(&opacity)?,
+                    colour: c.encrypt_e2_bounded(&colour, colour_bits)?,
+                    opacity: o.encrypt_e2_bounded(&opacity, opacity_bits)?,
                 },
                 (None, Some((c, o))) => {
                     let mut r = rand_chacha::ChaCha20Rng::from_seed(seeds[i]);
@@ -160,17 +182,15 @@ pub fn encrypt_volume<'k, const H: usize, const L: usize, R: CryptoRng>(
                 }
                 (None, None) => return Err(Error::Mismatch("no encryptor for the layout")),
             };
-            let mut rec = vec![0u8; rb];
-            cts.write_record(&mut rec)?;
-            Ok(rec)
+            cts.write_record(rec)?;
+            Ok(())
         });
         // The per-voxel seeds determine every r of the chunk.
         seed.zeroize();
         let mut seeds = seeds;
         seeds.iter_mut().for_each(Zeroize::zeroize);
-        for r in records {
-            w.write_record(&r?)?;
-        }
+        filled?;
+        w.write_records(&buf)?;
         done += chunk.len() as u64;
         progress(done, total);
     }

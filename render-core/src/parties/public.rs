@@ -9,6 +9,7 @@ use std::{
 
 use crypt3d_core::{
     Element, Error as CryptoError, Factor, KeyStore, ParamsBundle, ServerKeyBundle,
+    SharedReencryptor,
 };
 use crypt3d_format::{
     Layout, Location, Stage, VolumeView, VoxelCiphertexts, decode_records, transform,
@@ -103,10 +104,11 @@ pub fn store_volume<const H: usize, const L: usize, const W: usize>(
     let factors: Option<(Factor<L>, Factor<L>)> = match h.layout {
         Layout::SharedE1 => {
             let [e1c, e1o] = h.shared_e1(&params)?;
-            Some((
-                params.colour.reencryption_factor(&e1c, &sk.colour)?,
-                params.opacity.reencryption_factor(&e1o, &sk.opacity)?,
-            ))
+            let (c, o) = par::join(
+                || params.colour.reencryption_factor(&e1c, &sk.colour),
+                || params.opacity.reencryption_factor(&e1o, &sk.opacity),
+            );
+            Some((c?, o?))
         }
         Layout::PerVoxelE1 => None,
     };
@@ -114,41 +116,91 @@ pub fn store_volume<const H: usize, const L: usize, const W: usize>(
     out_header.stage = Stage::ServerEncrypted;
     let layout = h.layout;
     let rb = input.geometry().record_bytes as usize;
+    // Shared records: one re-encryptor per instance, warmed on the first
+    // record (its mask's constants), cloned into each parallel block. A
+    // bad first record is reported by the block that holds it.
+    let shared = factors.as_ref().map(|(fc, fo)| {
+        let mut c = SharedReencryptor::new(&params.colour, fc);
+        let mut o = SharedReencryptor::new(&params.opacity, fo);
+        let eb = Element::<L>::BYTES;
+        if let Ok(rec) = input.record(0) {
+            let _ = c.reencrypt_bytes(&rec[..eb.min(rec.len())]);
+            let _ = o.reencrypt_bytes(&rec[eb.min(rec.len())..]);
+        }
+        (c, o)
+    });
+    // Per-voxel records (shared ones go through `reencrypt_shared_records`).
+    let reencrypt_record = |rec: &VoxelCiphertexts<L>, out: &mut [u8]| -> Result<()> {
+        let r = match rec {
+            VoxelCiphertexts::PerVoxel { colour, opacity } => VoxelCiphertexts::PerVoxel {
+                colour: params.colour.reencrypt(colour, &sk.colour)?,
+                opacity: params.opacity.reencrypt(opacity, &sk.opacity)?,
+            },
+            VoxelCiphertexts::Shared { .. } => {
+                return Err(Error::Mismatch("shared record without shared e1"));
+            }
+        };
+        Ok(r.write_record(out)?)
+    };
+    // Blocks of records are decoded (one batched unit check each) and
+    // re-encrypted in parallel, straight into the output chunk: large
+    // blocks where a record costs two products, small ones where it costs
+    // two exponentiations.
+    let block = match layout {
+        Layout::SharedE1 => 256,
+        Layout::PerVoxelE1 => 8,
+    };
     transform(
         input,
         path,
         &out_header,
         |first, data, out| -> Result<()> {
-            let records = decode_records(layout, &params, data, first)?;
-            let recs = par::map_indexed(records.len(), |j| -> Result<Vec<u8>> {
-                let r = match (&records[j], &factors) {
-                    (VoxelCiphertexts::Shared { colour, opacity }, Some((fc, fo))) => {
-                        VoxelCiphertexts::Shared {
-                            colour: fc.apply(colour),
-                            opacity: fo.apply(opacity),
-                        }
-                    }
-                    (VoxelCiphertexts::PerVoxel { colour, opacity }, _) => {
-                        VoxelCiphertexts::PerVoxel {
-                            colour: params.colour.reencrypt(colour, &sk.colour)?,
-                            opacity: params.opacity.reencrypt(opacity, &sk.opacity)?,
-                        }
-                    }
-                    (VoxelCiphertexts::Shared { .. }, None) => {
-                        return Err(Error::Mismatch("shared record without shared e1"));
-                    }
-                };
-                let mut buf = vec![0u8; rb];
-                r.write_record(&mut buf)?;
-                Ok(buf)
-            });
-            for (j, r) in recs.into_iter().enumerate() {
-                out[j * rb..(j + 1) * rb].copy_from_slice(&r?);
-            }
-            Ok(())
+            par::fill_pieces(out, block * rb, |b, out| -> Result<()> {
+                let at = b * block * rb;
+                let data = &data[at..at + out.len()];
+                let first = first + (b * block) as u64;
+                if let Some(warm) = &shared {
+                    return reencrypt_shared_records(warm.clone(), data, out, first);
+                }
+                let records = decode_records(layout, &params, data, first)?;
+                for (rec, out) in records.iter().zip(out.chunks_exact_mut(rb)) {
+                    reencrypt_record(rec, out)?;
+                }
+                Ok(())
+            })
         },
         progress,
     )?;
+    Ok(())
+}
+
+/// Re-encrypts consecutive shared-layout records (colour `e2`, opacity
+/// `e2`) from `data` into `out`, validating every element; an error names
+/// the voxel, as [`decode_records`] would.
+fn reencrypt_shared_records<const H: usize, const L: usize>(
+    (mut colour, mut opacity): (SharedReencryptor<'_, H, L>, SharedReencryptor<'_, H, L>),
+    data: &[u8],
+    out: &mut [u8],
+    first: u64,
+) -> Result<()> {
+    let eb = Element::<L>::BYTES;
+    for (j, (rec, o)) in data
+        .chunks_exact(2 * eb)
+        .zip(out.chunks_exact_mut(2 * eb))
+        .enumerate()
+    {
+        let at = |source| crypt3d_format::Error::Crypto {
+            at: Location::Voxel(first + j as u64),
+            source,
+        };
+        let c = colour.reencrypt_bytes(&rec[..eb]).map_err(at)?;
+        let a = opacity.reencrypt_bytes(&rec[eb..]).map_err(at)?;
+        VoxelCiphertexts::Shared {
+            colour: c,
+            opacity: a,
+        }
+        .write_record(o)?;
+    }
     Ok(())
 }
 
