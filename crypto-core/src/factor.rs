@@ -262,8 +262,7 @@ impl<const H: usize, const L: usize> Params<H, L> {
     /// bound `bits`) and in the sign: `base` is public, so its inverse is
     /// computed in variable time, and the sign picks `base` or `base⁻¹` by
     /// mask before one constant-time exponentiation (no inversion of the
-    /// secret power). With the `openssl` feature the exponentiation is
-    /// OpenSSL's constant-time one (`openssl_pow`).
+    /// secret power) by [`Params::pow_secret`].
     pub(crate) fn pow_signed<const W: usize>(
         &self,
         base: &Element<L>,
@@ -287,12 +286,8 @@ impl<const H: usize, const L: usize> Params<H, L> {
         self.check_e1(&Element(*base))?;
         let mt = self.raw_monty();
         let b = base.ct_select(&self.invert_public(&mt, base)?, negative);
-        #[cfg(feature = "openssl")]
-        if let Some(p) = crate::openssl_pow::pow_ct(&b, magnitude, bits, self.n_squared()) {
-            return Ok(FixedMontyForm::new(&p, self.monty_sq()));
-        }
         Ok(FixedMontyForm::from_montgomery(
-            mt.pow_ct_bits(&mt.enter(&b), magnitude, bits),
+            self.pow_secret(&b, magnitude, bits),
             self.monty_sq(),
         ))
     }
