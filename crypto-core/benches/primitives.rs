@@ -121,6 +121,13 @@ fn bench_size<const H: usize, const L: usize, const W: usize>(
                 .unwrap()
         })
     });
+    // Eight pixels' worth, one call: eight lanes of AVX-512 IFMA where the
+    // CPU has them (divide by 8 for the per-pixel cost).
+    let eight = [(c1, c2); 8];
+    g.bench_function(
+        "decrypt candidates ×8 at once (decrypt_candidates_many)",
+        |bn| bn.iter(|| p.decrypt_candidates_many(black_box(&eight), &short_user)),
+    );
     g.bench_function("predecrypt, share split modulo the order", |bn| {
         bn.iter(|| p.predecrypt(black_box(&stored), &short_server).unwrap())
     });

@@ -119,6 +119,25 @@ fn main() {
             black_box(p.decryption_factor(&ct.e1, &k).unwrap());
         },
     );
+    // Eight decryptions at once (the AVX-512 IFMA lanes where the CPU has
+    // them; one by one elsewhere).
+    let eight = [(
+        crypt3d_core::Candidate::from(ct.e1),
+        crypt3d_core::Candidate::from(ct.e2),
+    ); 8];
+    measure(
+        "8 decryptions at once (decrypt_candidates_many)",
+        samples / 4,
+        &mut rng,
+        |fixed, rng| {
+            let k = if fixed {
+                fixed_user.clone()
+            } else {
+                UserKey::from_uint(p, Uint::random_mod_vartime(rng, &share_bound), full).unwrap()
+            };
+            black_box(p.decrypt_candidates_many(&eight, &k));
+        },
+    );
     measure(
         "re-encryption factor e1^x2 (signed server share)",
         samples,

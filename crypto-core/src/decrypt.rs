@@ -52,6 +52,34 @@ impl<const H: usize, const L: usize> Params<H, L> {
         self.decrypt_candidate_with_factor(e2, &self.decryption_factor_raw(e1.as_uint(), key)?)
     }
 
+    /// [`Params::decrypt_candidates`] of many ciphertexts under one key:
+    /// the same results, in order, with the per-ciphertext powers computed
+    /// eight at a time on CPUs with AVX-512 IFMA (about twice the speed of
+    /// one at a time there; elsewhere the same code as one by one).
+    #[cfg(feature = "alloc")]
+    pub fn decrypt_candidates_many<const W: usize>(
+        &self,
+        cts: &[(Candidate<L>, Candidate<L>)],
+        key: &UserKey<W>,
+    ) -> alloc::vec::Vec<Result<Uint<H>>> {
+        let prepared = self
+            .check_fingerprint(&key.fingerprint())
+            .and_then(|()| key.exponent_bits::<H, L>());
+        let bits = match prepared {
+            Ok(bits) => bits,
+            Err(e) => return cts.iter().map(|_| Err(e)).collect(),
+        };
+        let e1s: alloc::vec::Vec<Uint<L>> = cts.iter().map(|(e1, _)| *e1.as_uint()).collect();
+        self.pow_signed_many(&e1s, key.exponent(), Choice::TRUE, bits)
+            .into_iter()
+            .zip(cts)
+            .map(|(f, (_, e2))| {
+                let f = Factor::new(f.map_err(|_| Error::Decryption)?);
+                self.decrypt_candidate_with_factor(e2, &f)
+            })
+            .collect()
+    }
+
     /// `L(e2 · factor)`: decryption with a precomputed factor.
     pub fn decrypt_with_factor(&self, e2: &Element<L>, factor: &Factor<L>) -> Result<Uint<H>> {
         self.l_function(factor.apply(e2).as_uint())

@@ -258,6 +258,66 @@ impl<const H: usize, const L: usize> Params<H, L> {
         mt.pow_ct_bits(&mt.enter(base), e, bits)
     }
 
+    /// [`Params::pow_signed_raw`] of many bases by one exponent: each base
+    /// checked and (by mask) inverted as there, then the powers eight at a
+    /// time on the AVX-512 IFMA code where this CPU has it (`ifma`), else
+    /// one by one on the secret-power backend. The same results, in order.
+    #[cfg(feature = "alloc")]
+    pub(crate) fn pow_signed_many<const W: usize>(
+        &self,
+        bases: &[Uint<L>],
+        magnitude: &Uint<W>,
+        negative: Choice,
+        bits: u32,
+    ) -> alloc::vec::Vec<Result<FixedMontyForm<L>>> {
+        let mt = self.raw_monty();
+        let signed: alloc::vec::Vec<Result<Uint<L>>> = bases
+            .iter()
+            .map(|base| {
+                self.check_e1(&Element(*base))?;
+                Ok(base.ct_select(&self.invert_public(&mt, base)?, negative))
+            })
+            .collect();
+        #[cfg(all(target_arch = "x86_64", feature = "std"))]
+        if let Some(ifma) = crate::ifma::Ifma::new(self.monty_sq()) {
+            use crate::ifma::LANES;
+            let ok: alloc::vec::Vec<usize> =
+                (0..signed.len()).filter(|i| signed[*i].is_ok()).collect();
+            let mut powers = alloc::vec![Uint::<L>::ZERO; signed.len()];
+            for group in ok.chunks(LANES) {
+                let mut lanes = [Uint::<L>::ONE; LANES];
+                for (lane, i) in lanes.iter_mut().zip(group) {
+                    if let Ok(b) = &signed[*i] {
+                        *lane = *b;
+                    }
+                }
+                let mut out = ifma.pow(&lanes, magnitude, bits);
+                for (p, i) in out.iter().zip(group) {
+                    powers[*i] = *p;
+                }
+                out.iter_mut().for_each(Zeroize::zeroize);
+            }
+            return signed
+                .into_iter()
+                .zip(powers)
+                .map(|(b, mut p)| {
+                    let out = b.map(|_| FixedMontyForm::new(&p, self.monty_sq()));
+                    p.zeroize();
+                    out
+                })
+                .collect();
+        }
+        signed
+            .into_iter()
+            .map(|b| {
+                Ok(FixedMontyForm::from_montgomery(
+                    self.pow_secret(&b?, magnitude, bits),
+                    self.monty_sq(),
+                ))
+            })
+            .collect()
+    }
+
     /// `base^{±magnitude}`, constant-time in `magnitude` (up to the public
     /// bound `bits`) and in the sign: `base` is public, so its inverse is
     /// computed in variable time, and the sign picks `base` or `base⁻¹` by

@@ -1,11 +1,15 @@
 #![no_std]
-#![forbid(unsafe_code)]
+// `unsafe` is denied everywhere but in `ifma` (AVX-512 IFMA intrinsics:
+// see that module's safety comments).
+#![deny(unsafe_code)]
 #![doc = include_str!("../README.md")]
 #![cfg_attr(docsrs, feature(doc_cfg))]
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
 #[cfg(feature = "alloc")]
 extern crate alloc;
+#[cfg(feature = "std")]
+extern crate std;
 
 mod bundle;
 mod ciphertext;
@@ -18,6 +22,8 @@ mod factor;
 #[cfg(feature = "alloc")]
 mod fixed_base;
 mod homomorphic;
+#[cfg(all(target_arch = "x86_64", feature = "std"))]
+mod ifma;
 mod keys;
 #[cfg(feature = "alloc")]
 mod keystore;

@@ -411,3 +411,57 @@ fn bad_encryption_keys_are_refused() {
     assert!(SharedEncryptor::from_encryption_key(p, &one, &mut r).is_err());
     assert_eq!(one.validate(p), Err(crypt3d_core::Error::InvalidKey));
 }
+
+/// `decrypt_candidates_many` gives what `decrypt_candidates` gives for
+/// each ciphertext, in order: batches that fill and do not fill the eight
+/// lanes of the IFMA code, with bad ciphertexts (non-units, zero, a
+/// degenerate `e1`) among good ones.
+fn decrypt_many_matches_one_by_one<const H: usize, const L: usize, const W: usize>(
+    f: &Fixture<H, L, W>,
+    seed: u64,
+    count: usize,
+) {
+    use crypt3d_core::{Candidate, Error};
+    let p = &f.params;
+    let mut r = rng(seed);
+    let mut cts: Vec<(Candidate<L>, Candidate<L>)> = (0..count)
+        .map(|_| {
+            let ct = p.encrypt(&plaintext(f, &mut r), &f.user_b, &mut r).unwrap();
+            (ct.e1.into(), ct.e2.into())
+        })
+        .collect();
+    let n: Uint<L> = p.n().resize();
+    let cand = |x: Uint<L>| p.candidate_from_bytes(&x.to_le_bytes()).unwrap();
+    let (good_e1, good_e2) = cts[0];
+    for (i, bad) in [
+        (cand(n.wrapping_add(&n)), good_e2),
+        (good_e1, cand(n)),
+        (cand(Uint::ZERO), good_e2),
+        (cand(Uint::ONE), good_e2),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let at = (3 * i + 1) % (cts.len() + 1);
+        cts.insert(at, bad);
+    }
+    let many = p.decrypt_candidates_many(&cts, &f.user_b);
+    assert_eq!(many.len(), cts.len());
+    for ((e1, e2), got) in cts.iter().zip(&many) {
+        assert_eq!(got, &p.decrypt_candidates(e1, e2, &f.user_b));
+    }
+    assert_eq!(many.iter().filter(|r| r.is_ok()).count(), count);
+    assert!(many.iter().any(|r| matches!(r, Err(Error::Decryption))));
+}
+
+#[test]
+fn decrypt_candidates_many_matches_one_by_one_1024() {
+    for (seed, count) in [(1, 1), (2, 8), (3, 13), (4, 16)] {
+        decrypt_many_matches_one_by_one(fixture1024(), seed, count);
+    }
+}
+
+#[test]
+fn decrypt_candidates_many_matches_one_by_one_2048() {
+    decrypt_many_matches_one_by_one(fixture2048(), 5, 9);
+}

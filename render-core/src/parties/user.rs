@@ -154,45 +154,70 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         };
         let pb = img.pixel_bytes();
         let perm = permutation(n, &pending.seed);
-        let decrypted = crate::par::map_indexed(n, |j| -> Result<[u8; 4]> {
-            let bytes = &img.pixels()[j * pb..(j + 1) * pb];
-            let p = match &shared {
-                Some(table) => {
-                    let u = table.apply_pow_vartime(
-                        img.weight_sums()[j],
-                        &element(&pc, bytes, KIND, Field::Pixel)?,
-                    )?;
-                    pc.unmasked_plaintext(&u)?
-                }
-                None => {
-                    // Range-checked only: decryption itself fails on a
-                    // non-unit (`decrypt_candidates`).
-                    let cand = |b: &[u8]| {
-                        pc.candidate_from_bytes(b)
-                            .map_err(|e| super::element_error(KIND, Field::Pixel, None, e))
-                    };
-                    let (e1, e2) = (cand(&bytes[..eb])?, cand(&bytes[eb..])?);
-                    // A ray without samples composites to the empty
-                    // product (1, 1), the encryption of 0 that the
-                    // homomorphism gives anyone (c^0): it involves no key.
-                    // Every other e1 ≡ ±1 (mod n) is refused by `decrypt`.
-                    let one = crypt3d_core::Candidate::from(Element::ONE);
-                    if e1 == one && e2 == one {
-                        crypt3d_core::crypto_bigint::Uint::ZERO
-                    } else {
-                        pc.decrypt_candidates(&e1, &e2, self.colour)?
-                    }
-                }
-            };
-            let slots = packing.unpack(&p)?;
-            let sums = slots.map(u128::from);
+        let pixel = |j: usize| &img.pixels()[j * pb..(j + 1) * pb];
+        let finish = |j: usize, p: &crypt3d_core::crypto_bigint::Uint<H>| -> Result<[u8; 4]> {
+            let slots = packing.unpack(p)?;
             Ok(finish_pixel(
-                sums,
+                slots.map(u128::from),
                 img.transmittance()[j],
                 &fixed,
                 background,
             ))
-        });
+        };
+        let decrypted: Vec<Result<[u8; 4]>> = match &shared {
+            Some(table) => crate::par::map_indexed(n, |j| -> Result<[u8; 4]> {
+                let u = table.apply_pow_vartime(
+                    img.weight_sums()[j],
+                    &element(&pc, pixel(j), KIND, Field::Pixel)?,
+                )?;
+                finish(j, &pc.unmasked_plaintext(&u)?)
+            }),
+            None => {
+                // Per-voxel layout: each pixel needs its own power of its e1
+                // by the key; groups of eight pixels share one call, which
+                // runs the eight powers at once where the CPU can.
+                const GROUP: usize = 8;
+                let one = crypt3d_core::Candidate::from(Element::ONE);
+                let groups = crate::par::map_indexed(n.div_ceil(GROUP), |g| {
+                    let range = g * GROUP..n.min((g + 1) * GROUP);
+                    // Range-checked only: decryption itself fails on a
+                    // non-unit. A ray without samples composites to the
+                    // empty product (1, 1), the encryption of 0 that the
+                    // homomorphism gives anyone (c^0): it involves no key.
+                    // Every other e1 ≡ ±1 (mod n) is refused by decryption.
+                    let parsed: Vec<Result<Option<_>>> = range
+                        .clone()
+                        .map(|j| {
+                            let bytes = pixel(j);
+                            let cand = |b: &[u8]| {
+                                pc.candidate_from_bytes(b)
+                                    .map_err(|e| super::element_error(KIND, Field::Pixel, None, e))
+                            };
+                            let (e1, e2) = (cand(&bytes[..eb])?, cand(&bytes[eb..])?);
+                            Ok((e1 != one || e2 != one).then_some((e1, e2)))
+                        })
+                        .collect();
+                    let todo: Vec<_> = parsed
+                        .iter()
+                        .filter_map(|p| p.as_ref().ok().copied().flatten())
+                        .collect();
+                    let mut plain = pc.decrypt_candidates_many(&todo, self.colour).into_iter();
+                    range
+                        .zip(parsed)
+                        .map(|(j, p)| -> Result<[u8; 4]> {
+                            let d = match p? {
+                                None => crypt3d_core::crypto_bigint::Uint::ZERO,
+                                Some(_) => plain
+                                    .next()
+                                    .ok_or(Error::Mismatch("a pixel without its decryption"))??,
+                            };
+                            finish(j, &d)
+                        })
+                        .collect::<Vec<_>>()
+                });
+                groups.into_iter().flatten().collect()
+            }
+        };
         let mut out = Image::new(head.width(), head.height());
         for (j, px) in decrypted.into_iter().enumerate() {
             out.pixels[perm[j] as usize] = px?;

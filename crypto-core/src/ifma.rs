@@ -1,0 +1,379 @@
+//! Eight constant-time modular exponentiations at once, by one secret
+//! exponent, with AVX-512 IFMA (52-bit multiply-accumulate): the image
+//! user's per-pixel powers `e1^{x}` share the exponent, so eight pixels run
+//! in lock-step, one per 64-bit lane.
+//!
+//! The only `unsafe` code of the crate lives here: calls of functions
+//! compiled for `avx512f` and `avx512ifma`, made only after runtime
+//! detection of both ([`Ifma::new`] returns `None` otherwise), and
+//! unaligned vector loads and stores of exactly eight `u64`s from and to
+//! arrays of eight `u64`s. Results are property-tested equal to the safe
+//! power (`tests` below, and `tests/properties.rs` through
+//! `Params::decrypt_candidates_many`).
+//!
+//! Arithmetic: numbers in `N = ⌈(64·L + 2)/52⌉` limbs of 52 bits (so
+//! `4m < R = 2^{52N}`), Montgomery products in the "almost Montgomery"
+//! form (inputs and outputs below `2m`, no final subtraction, carries
+//! normalised once per product), fixed 4-bit windows over the public
+//! bound's bits, and each window's table entry read by a masked scan of
+//! all sixteen. Every step is the same instruction sequence for every
+//! exponent and every base: constant-time.
+#![allow(unsafe_code)]
+
+use core::arch::x86_64::{
+    __m512i, _mm512_add_epi64, _mm512_and_si512, _mm512_cmpeq_epi64_mask, _mm512_loadu_si512,
+    _mm512_madd52hi_epu64, _mm512_madd52lo_epu64, _mm512_mask_blend_epi64, _mm512_set1_epi64,
+    _mm512_setzero_si512, _mm512_srli_epi64, _mm512_storeu_si512,
+};
+
+use alloc::{vec, vec::Vec};
+use crypto_bigint::{
+    Uint, Word,
+    ctutils::{CtLt, CtSelect},
+    modular::{FixedMontyForm, FixedMontyParams},
+};
+use zeroize::Zeroize;
+
+/// Lanes per vector: powers computed at once.
+pub(crate) const LANES: usize = 8;
+const LIMB_BITS: u32 = 52;
+const MASK: u64 = (1 << LIMB_BITS) - 1;
+/// Limbs of the largest modulus handled (`n²` of a 2048-bit `n`).
+const MAX_LIMBS: usize = 80;
+
+/// A modulus prepared for eight-lane products.
+pub(crate) struct Ifma<const L: usize> {
+    limbs: usize,
+    /// The modulus' limbs, each broadcast to all lanes.
+    m: Vec<[u64; LANES]>,
+    /// `−m⁻¹ mod 2^52`.
+    k0: u64,
+    /// `R² mod m` and `R mod m` (the representative of 1), as limbs.
+    r2: Vec<u64>,
+    one: Vec<u64>,
+    modulus: Uint<L>,
+}
+
+impl<const L: usize> core::fmt::Debug for Ifma<L> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Ifma").field("limbs", &self.limbs).finish()
+    }
+}
+
+/// Whether this CPU runs the eight-lane code.
+pub(crate) fn available() -> bool {
+    std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512ifma")
+}
+
+/// `x` in 52-bit limbs (`limbs` of them; bits past `x`'s width are zero).
+fn to_limbs<const L: usize>(x: &Uint<L>, limbs: usize) -> Vec<u64> {
+    let w = x.as_words();
+    let word = |i: usize| -> u64 { w.get(i).copied().unwrap_or(0) };
+    (0..limbs)
+        .map(|j| {
+            let bit = j * LIMB_BITS as usize;
+            let (i, s) = (bit / 64, (bit % 64) as u32);
+            let lo = word(i) >> s;
+            let hi = if s > 64 - LIMB_BITS {
+                word(i + 1) << (64 - s)
+            } else {
+                0
+            };
+            (lo | hi) & MASK
+        })
+        .collect()
+}
+
+/// The integer of normalised 52-bit limbs, truncated to `L` words.
+fn from_limbs<const L: usize>(limbs: &[u64]) -> Uint<L> {
+    let mut w = [0 as Word; L];
+    for (j, l) in limbs.iter().enumerate() {
+        let bit = j * LIMB_BITS as usize;
+        let (i, s) = (bit / 64, (bit % 64) as u32);
+        if let Some(x) = w.get_mut(i) {
+            #[allow(clippy::cast_possible_truncation, clippy::useless_conversion)]
+            {
+                *x |= (l << s) as Word;
+            }
+        }
+        if s > 64 - LIMB_BITS
+            && let Some(x) = w.get_mut(i + 1)
+        {
+            #[allow(clippy::cast_possible_truncation, clippy::useless_conversion)]
+            {
+                *x |= (l >> (64 - s)) as Word;
+            }
+        }
+    }
+    Uint::from_words(w)
+}
+
+impl<const L: usize> Ifma<L> {
+    /// The eight-lane code for the odd modulus of `params`, or `None` when
+    /// this CPU lacks AVX-512 IFMA, words are not 64 bits or the modulus is
+    /// too large.
+    pub(crate) fn new(params: &FixedMontyParams<L>) -> Option<Self> {
+        if Word::BITS != 64 || !available() {
+            return None;
+        }
+        let limbs = (64 * L + 2).div_ceil(LIMB_BITS as usize);
+        if limbs > MAX_LIMBS {
+            return None;
+        }
+        let modulus = *params.modulus().as_ref();
+        // R mod m from 2^{64L} mod m (crypto-bigint's R) by doublings.
+        let nz = params.modulus().as_nz_ref();
+        let mut r = *params.one();
+        for _ in 64 * L..limbs * LIMB_BITS as usize {
+            r = r.add_mod(&r, nz);
+        }
+        let r2 = FixedMontyForm::new(&r, params).square().retrieve();
+        let inv = params.mod_neg_inv().0;
+        Some(Self {
+            limbs,
+            m: to_limbs(&modulus, limbs)
+                .into_iter()
+                .map(|l| [l; LANES])
+                .collect(),
+            k0: inv & MASK,
+            r2: to_limbs(&r2, limbs),
+            one: to_limbs(&r, limbs),
+            modulus,
+        })
+    }
+
+    /// `bases[i]^e mod m` for each lane, for a secret `e < 2^bits` (higher
+    /// bits ignored) with a public bound `bits`, and bases below `m`.
+    /// Constant-time in `e` and the bases.
+    pub(crate) fn pow<const W: usize>(
+        &self,
+        bases: &[Uint<L>; LANES],
+        e: &Uint<W>,
+        bits: u32,
+    ) -> [Uint<L>; LANES] {
+        let bits = bits.min(Uint::<W>::BITS);
+        // Lane-interleaved limbs: limb j of lane k at [j][k].
+        let mut b = vec![[0u64; LANES]; self.limbs];
+        for (k, base) in bases.iter().enumerate() {
+            for (j, l) in to_limbs(base, self.limbs).into_iter().enumerate() {
+                b[j][k] = l;
+            }
+        }
+        let mut out = vec![[0u64; LANES]; self.limbs];
+        // SAFETY: `new` returned `Some` only after runtime detection of
+        // avx512f and avx512ifma, the features `pow_lanes` is compiled for.
+        unsafe { self.pow_lanes(&b, e.as_words(), bits, &mut out) };
+        let mut res = [Uint::<L>::ZERO; LANES];
+        for (k, r) in res.iter_mut().enumerate() {
+            let lane: Vec<u64> = out.iter().map(|l| l[k]).collect();
+            // Leaving Montgomery form gives a value below m + 1; a masked
+            // subtraction makes it canonical whatever the input.
+            let v = from_limbs::<L>(&lane);
+            let d = v.wrapping_sub(&self.modulus);
+            *r = d.ct_select(&v, v.ct_lt(&self.modulus));
+        }
+        out.iter_mut().for_each(Zeroize::zeroize);
+        res
+    }
+
+    #[target_feature(enable = "avx512f,avx512ifma")]
+    fn pow_lanes(&self, b: &[[u64; LANES]], e: &[Word], bits: u32, out: &mut [[u64; LANES]]) {
+        let n = self.limbs;
+        let v = |x: &[[u64; LANES]]| -> Vec<__m512i> { x.iter().map(|l| load(l)).collect() };
+        let bcast = |x: &[u64]| -> Vec<__m512i> {
+            x.iter().map(|l| _mm512_set1_epi64(*l as i64)).collect()
+        };
+        let m = v(&self.m);
+        let k0 = _mm512_set1_epi64(self.k0 as i64);
+        let r2 = bcast(&self.r2);
+        // Table: base^j in Montgomery form, j < 16.
+        let mut table = vec![bcast(&self.one)];
+        let mut base_m = vec![_mm512_setzero_si512(); n];
+        amm(&v(b), &r2, &m, k0, &mut base_m);
+        table.push(base_m.clone());
+        for j in 2..16 {
+            let mut t = vec![_mm512_setzero_si512(); n];
+            amm(&table[j - 1], &base_m, &m, k0, &mut t);
+            table.push(t);
+        }
+        let windows = bits.div_ceil(4) as usize;
+        let digit = |k: usize| -> u64 {
+            let bit = 4 * k;
+            e.get(bit / 64)
+                .map_or(0, |w| (*w >> (bit % 64)) & 15)
+        };
+        let mut acc = table[0].clone();
+        let mut tmp = vec![_mm512_setzero_si512(); n];
+        let mut entry = vec![_mm512_setzero_si512(); n];
+        for k in (0..windows).rev() {
+            if k + 1 < windows {
+                for _ in 0..4 {
+                    amm(&acc, &acc, &m, k0, &mut tmp);
+                    core::mem::swap(&mut acc, &mut tmp);
+                }
+            }
+            lookup(&table, digit(k), &mut entry);
+            amm(&acc, &entry, &m, k0, &mut tmp);
+            core::mem::swap(&mut acc, &mut tmp);
+        }
+        // Leave Montgomery form: a product by the integer 1.
+        let mut unit = vec![_mm512_setzero_si512(); n];
+        unit[0] = _mm512_set1_epi64(1);
+        amm(&acc, &unit, &m, k0, &mut tmp);
+        for (o, t) in out.iter_mut().zip(&tmp) {
+            store(t, o);
+        }
+        let zero = _mm512_setzero_si512();
+        for x in acc.iter_mut().chain(tmp.iter_mut()).chain(entry.iter_mut()) {
+            *x = zero;
+        }
+    }
+}
+
+#[target_feature(enable = "avx512f")]
+fn load(x: &[u64; LANES]) -> __m512i {
+    // SAFETY: reads exactly the 64 bytes of `x` (unaligned load).
+    unsafe { _mm512_loadu_si512(x.as_ptr().cast()) }
+}
+
+#[target_feature(enable = "avx512f")]
+fn store(v: &__m512i, x: &mut [u64; LANES]) {
+    // SAFETY: writes exactly the 64 bytes of `x` (unaligned store).
+    unsafe { _mm512_storeu_si512(x.as_mut_ptr().cast(), *v) }
+}
+
+/// `table[d]` into `out`, reading every entry (masked blends).
+#[target_feature(enable = "avx512f")]
+fn lookup(table: &[Vec<__m512i>], d: u64, out: &mut [__m512i]) {
+    let want = _mm512_set1_epi64(d as i64);
+    for x in out.iter_mut() {
+        *x = _mm512_setzero_si512();
+    }
+    for (t, entry) in table.iter().enumerate() {
+        let hit = _mm512_cmpeq_epi64_mask(_mm512_set1_epi64(t as i64), want);
+        for (o, e) in out.iter_mut().zip(entry) {
+            *o = _mm512_mask_blend_epi64(hit, *o, *e);
+        }
+    }
+}
+
+/// Almost-Montgomery product per lane: `out = a·b·R⁻¹ mod m` up to one `m`
+/// (`a, b < 2m` give `out < 2m`, as `4m < R`), limbs normalised.
+///
+/// Operand scanning, one pass over the columns per limb of `b`: column
+/// `i + j` takes `lo(a_j·b_i) + lo(m_j·y) + hi(a_{j−1}·b_i) + hi(m_{j−1}·y)`
+/// in one load and one store, with `y` chosen from column `i` first.
+#[target_feature(enable = "avx512f,avx512ifma")]
+fn amm(a: &[__m512i], b: &[__m512i], m: &[__m512i], k0: __m512i, out: &mut [__m512i]) {
+    let n = m.len();
+    let (a, b) = (&a[..n], &b[..n]);
+    let zero = _mm512_setzero_si512();
+    let mask = _mm512_set1_epi64(MASK as i64);
+    // acc[i..=i+n] is the running sum at step i; every column takes at
+    // most 4 terms below 2^52 (and a carry below 2^10) per step, n ≤ 80
+    // steps: below 2^61.
+    let mut acc = [zero; 2 * MAX_LIMBS + 1];
+    for (i, &bi) in b.iter().enumerate() {
+        let w = &mut acc[i..=i + n];
+        let c0 = _mm512_madd52lo_epu64(w[0], a[0], bi);
+        let y = _mm512_madd52lo_epu64(zero, c0, k0);
+        // Column i is now ≡ 0 (mod 2^52): its carry moves up.
+        let c0 = _mm512_madd52lo_epu64(c0, m[0], y);
+        w[1] = _mm512_add_epi64(w[1], _mm512_srli_epi64::<52>(c0));
+        for ((wj, (aj, ap)), (mj, mp)) in w[1..n]
+            .iter_mut()
+            .zip(a[1..].iter().zip(a))
+            .zip(m[1..].iter().zip(m))
+        {
+            let t = _mm512_madd52lo_epu64(*wj, *aj, bi);
+            let t = _mm512_madd52lo_epu64(t, *mj, y);
+            let t = _mm512_madd52hi_epu64(t, *ap, bi);
+            *wj = _mm512_madd52hi_epu64(t, *mp, y);
+        }
+        let t = _mm512_madd52hi_epu64(w[n], a[n - 1], bi);
+        w[n] = _mm512_madd52hi_epu64(t, m[n - 1], y);
+    }
+    for j in n..2 * n {
+        acc[j + 1] = _mm512_add_epi64(acc[j + 1], _mm512_srli_epi64::<52>(acc[j]));
+        out[j - n] = _mm512_and_si512(acc[j], mask);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crypto_bigint::{Odd, U2048, U4096};
+    use proptest::prelude::*;
+
+    use super::*;
+
+    fn check<const L: usize>(m: Uint<L>, bases: [Uint<L>; LANES], e: Uint<L>, bits: u32) {
+        let odd = Odd::new(m | Uint::ONE).unwrap();
+        let params = FixedMontyParams::new_vartime(odd);
+        let Some(ifma) = Ifma::new(&params) else {
+            return;
+        };
+        let nz = odd.as_nz_ref();
+        let bases = bases.map(|b| b.rem_vartime(nz));
+        let e = if bits == 0 {
+            Uint::ZERO
+        } else if bits < Uint::<L>::BITS {
+            e.bitand(&Uint::MAX.shr_vartime(Uint::<L>::BITS - bits))
+        } else {
+            e
+        };
+        let got = ifma.pow(&bases, &e, bits);
+        for (b, g) in bases.iter().zip(got) {
+            assert_eq!(g, FixedMontyForm::new(b, &params).pow(&e).retrieve());
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 24, .. ProptestConfig::default() })]
+
+        #[test]
+        fn matches_pow_2048(
+            m in proptest::collection::vec(any::<u64>(), 32),
+            b in proptest::collection::vec(any::<u64>(), 32 * 8),
+            e in proptest::collection::vec(any::<u64>(), 32),
+            bits in prop_oneof![Just(0u32), Just(1), Just(4), Just(63), Just(1023), Just(1024), Just(2048), 1u32..2048],
+        ) {
+            let mut mw: [u64; 32] = m.try_into().unwrap();
+            mw[31] |= 1 << 63;
+            let bases: [U2048; 8] = core::array::from_fn(|k| {
+                U2048::from_words(b[32 * k..32 * (k + 1)].try_into().unwrap())
+            });
+            check(U2048::from_words(mw), bases, U2048::from_words(e.try_into().unwrap()), bits);
+        }
+    }
+
+    /// Edge bases (0, 1, m − 1) and the 4096-bit size.
+    #[test]
+    fn edges_and_4096() {
+        let m = U2048::MAX.wrapping_sub(&Uint::from_u64(188));
+        let top = m.wrapping_sub(&Uint::ONE);
+        let bases = [
+            Uint::ZERO,
+            Uint::ONE,
+            top,
+            top,
+            Uint::from_u64(2),
+            Uint::ONE,
+            Uint::ZERO,
+            top,
+        ];
+        check(m, bases, U2048::MAX, 2048);
+        check(m, bases, Uint::from_u64(0xfedc_ba98), 37);
+        let m4 = U4096::MAX.shr_vartime(3).wrapping_sub(&Uint::from_u64(4));
+        let b4 = [
+            Uint::from_u64(3),
+            m4.shr_vartime(1),
+            Uint::ONE,
+            Uint::ZERO,
+            m4,
+            U4096::MAX,
+            Uint::from_u64(7),
+            Uint::from_u64(11),
+        ];
+        check(m4, b4, U4096::MAX.shr_vartime(7), 1100);
+    }
+}
