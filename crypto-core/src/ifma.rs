@@ -199,8 +199,7 @@ impl<const L: usize> Ifma<L> {
         let windows = bits.div_ceil(4) as usize;
         let digit = |k: usize| -> u64 {
             let bit = 4 * k;
-            e.get(bit / 64)
-                .map_or(0, |w| (*w >> (bit % 64)) & 15)
+            e.get(bit / 64).map_or(0, |w| (*w >> (bit % 64)) & 15)
         };
         let mut acc = table[0].clone();
         let mut tmp = vec![_mm512_setzero_si512(); n];

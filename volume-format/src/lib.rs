@@ -21,7 +21,7 @@ pub use header::{
 };
 pub use typed::{VoxelCiphertexts, decode_record, decode_records};
 pub use view::VolumeView;
-pub use writer::{VolumeEncoder, VolumeWriter, temp_path_for, transform};
+pub use writer::{BackgroundWriter, VolumeEncoder, VolumeWriter, temp_path_for, transform};
 
 /// A resource budget for reading untrusted files, checked before anything
 /// is allocated or mapped.

@@ -140,6 +140,11 @@ impl<W: Write> VolumeEncoder<W> {
         Ok(())
     }
 
+    /// The sink (to flush or sync what was written so far).
+    pub(crate) fn sink_mut(&mut self) -> &mut W {
+        &mut self.out
+    }
+
     /// Checks that every record was written and returns the sink.
     pub fn finish(self) -> Result<W> {
         if self.written != self.geometry.voxels {
@@ -236,6 +241,16 @@ impl VolumeWriter {
         self.enc()?.write_records(records)
     }
 
+    /// Flushes what was written so far and asks the system to make it
+    /// durable (`fdatasync`), so that [`VolumeWriter::finish`] has less
+    /// left to wait for. The file stays incomplete-looking until `finish`.
+    pub fn sync_data(&mut self) -> Result<()> {
+        let out = self.enc()?.sink_mut();
+        out.flush()?;
+        out.get_ref().sync_data()?;
+        Ok(())
+    }
+
     /// Checks that every record was written, makes the file durable and
     /// moves it into place (replacing any file of that name atomically).
     pub fn finish(mut self) -> Result<()> {
@@ -312,16 +327,108 @@ pub fn transform<E: From<Error>>(
         }
         .into());
     }
-    let mut w = VolumeWriter::create(path, header)?;
+    let mut w = BackgroundWriter::new(VolumeWriter::create(path, header)?);
     let g = *input.geometry();
-    let mut out = Vec::new();
     for c in 0..g.chunks {
         let data = input.checked_chunk(c)?;
-        out.clear();
+        let mut out = w.buffer();
         out.resize(data.len(), 0);
         f(c * g.chunk_voxels, data, &mut out)?;
-        w.write_records(&out)?;
+        w.write_records(out)?;
         progress(c + 1, g.chunks);
     }
     Ok(w.finish()?)
+}
+
+/// A [`VolumeWriter`] on its own thread: [`BackgroundWriter::write_records`]
+/// hands a buffer of whole records over and returns at once, so the next
+/// chunk is computed while this one is written; every
+/// [`BackgroundWriter::SYNC_BYTES`] written it also starts making them
+/// durable, so that the final `fsync` has little left. The file is the one
+/// the writer would write; an error is returned by the next call, and
+/// dropping the writer (after an error) waits for the thread and removes
+/// the temporary file, as the writer does.
+#[derive(Debug)]
+pub struct BackgroundWriter {
+    tx: Option<std::sync::mpsc::SyncSender<Vec<u8>>>,
+    free: std::sync::mpsc::Receiver<Vec<u8>>,
+    thread: Option<std::thread::JoinHandle<Result<VolumeWriter>>>,
+}
+
+impl BackgroundWriter {
+    /// Bytes between two `fdatasync`s of the thread.
+    pub const SYNC_BYTES: u64 = 8 << 20;
+
+    /// Moves `w` to a writing thread.
+    pub fn new(mut w: VolumeWriter) -> Self {
+        use std::sync::mpsc::sync_channel;
+        // One buffer queued while one is written; used buffers come back.
+        let (tx, rx) = sync_channel::<Vec<u8>>(1);
+        let (back, free) = sync_channel::<Vec<u8>>(2);
+        let thread = std::thread::spawn(move || -> Result<VolumeWriter> {
+            let mut since_sync = 0u64;
+            for mut buf in rx {
+                w.write_records(&buf)?;
+                since_sync += buf.len() as u64;
+                if since_sync >= Self::SYNC_BYTES {
+                    w.sync_data()?;
+                    since_sync = 0;
+                }
+                buf.clear();
+                let _ = back.try_send(buf);
+            }
+            Ok(w)
+        });
+        Self {
+            tx: Some(tx),
+            free,
+            thread: Some(thread),
+        }
+    }
+
+    /// An empty buffer to fill (one the thread has finished with, when
+    /// there is one).
+    pub fn buffer(&self) -> Vec<u8> {
+        self.free.try_recv().unwrap_or_default()
+    }
+
+    /// Queues `records` (a whole number of records) to be written.
+    pub fn write_records(&mut self, records: Vec<u8>) -> Result<()> {
+        let sent = self.tx.as_ref().map(|tx| tx.send(records));
+        match sent {
+            Some(Ok(())) => Ok(()),
+            // The thread stopped: it failed, and says why.
+            _ => Err(self.join().err().unwrap_or_else(stopped)),
+        }
+    }
+
+    /// Waits for the queued records, then [`VolumeWriter::finish`].
+    pub fn finish(mut self) -> Result<()> {
+        self.join()?.finish()
+    }
+
+    fn join(&mut self) -> Result<VolumeWriter> {
+        self.tx = None;
+        match self.thread.take().map(std::thread::JoinHandle::join) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => Err(Error::Io(std::io::Error::other(
+                "the volume writing thread panicked",
+            ))),
+            None => Err(stopped()),
+        }
+    }
+}
+
+fn stopped() -> Error {
+    Error::Io(std::io::Error::other(
+        "the volume writing thread has stopped",
+    ))
+}
+
+impl Drop for BackgroundWriter {
+    fn drop(&mut self) {
+        // Closing the queue ends the thread; its writer, dropped unfinished,
+        // removes the temporary file before this returns.
+        let _ = self.join();
+    }
 }

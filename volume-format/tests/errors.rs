@@ -460,3 +460,45 @@ fn write_records_matches_write_record() {
         })
     ));
 }
+
+/// The background writer writes the file `VolumeWriter` writes, reports a
+/// write error (records past the end) at a later call or at `finish`, and
+/// dropped unfinished leaves no temporary file and the old file intact.
+#[test]
+fn background_writer_matches_and_cleans_up() {
+    use crypt3d_format::BackgroundWriter;
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("src.3dcv");
+    let h = write_volume(&src, [10, 1, 1], 3, true);
+    let bytes = std::fs::read(&src).unwrap();
+    let view = VolumeView::parse(&bytes, &Limits::SMALL).unwrap();
+    let rb = h.record_bytes();
+    let records: Vec<u8> = (0..10).flat_map(|i| view.record(i).unwrap().to_vec()).collect();
+    let dst = dir.path().join("dst.3dcv");
+    let mut w = BackgroundWriter::new(VolumeWriter::create(&dst, &h).unwrap());
+    for span in records.chunks(4 * rb) {
+        let mut buf = w.buffer();
+        buf.extend_from_slice(span);
+        w.write_records(buf).unwrap();
+    }
+    w.finish().unwrap();
+    assert_eq!(std::fs::read(&dst).unwrap(), bytes);
+
+    std::fs::write(&dst, b"previous").unwrap();
+    let mut w = BackgroundWriter::new(VolumeWriter::create(&dst, &h).unwrap());
+    w.write_records(records.clone()).unwrap();
+    // One record too many: refused by the thread, reported by a later call.
+    let later = w
+        .write_records(records[..rb].to_vec())
+        .and_then(|()| w.write_records(records[..rb].to_vec()))
+        .and_then(|()| w.finish());
+    assert!(matches!(later, Err(Error::VoxelCount { .. })), "{later:?}");
+    assert_eq!(std::fs::read(&dst).unwrap(), b"previous");
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+
+    let mut w = BackgroundWriter::new(VolumeWriter::create(&dst, &h).unwrap());
+    w.write_records(records[..5 * rb].to_vec()).unwrap();
+    drop(w);
+    assert_eq!(std::fs::read(&dst).unwrap(), b"previous");
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+}

@@ -6,7 +6,7 @@ use crypt3d_core::{
     Element, EncryptionKeyBundle, FixedPoint, FreshEncryptor, MasterPublicKeyBundle, Packing,
     ParamsBundle, SharedEncryptor, crypto_bigint::Uint,
 };
-use crypt3d_format::{Header, Layout, Stage, VolumeWriter, VoxelCiphertexts};
+use crypt3d_format::{BackgroundWriter, Header, Layout, Stage, VolumeWriter, VoxelCiphertexts};
 use rand_core::{CryptoRng, Rng, SeedableRng};
 use zeroize::Zeroize;
 
@@ -133,7 +133,9 @@ pub fn encrypt_volume<'k, const H: usize, const L: usize, R: CryptoRng>(
         keys.profile()?,
     )?;
     header.metadata.extend_from_slice(metadata);
-    let mut w = VolumeWriter::create(path, &header)?;
+    // Chunks are written on a thread of their own while the next is
+    // encrypted.
+    let mut w = BackgroundWriter::new(VolumeWriter::create(path, &header)?);
     let rb = header.record_bytes();
     let total = v.voxels.len() as u64;
     // Public bounds of the plaintexts (channels are bytes): the packed
@@ -146,7 +148,6 @@ pub fn encrypt_volume<'k, const H: usize, const L: usize, R: CryptoRng>(
     // seeded from `rng`, so the output does not depend on the thread count.
     const CHUNK: usize = 4096;
     let mut done = 0u64;
-    let mut buf = Vec::new();
     for chunk in v.voxels.chunks(CHUNK) {
         let mut seed = [0u8; 32];
         rng.fill_bytes(&mut seed);
@@ -161,7 +162,7 @@ pub fn encrypt_volume<'k, const H: usize, const L: usize, R: CryptoRng>(
                 })
                 .collect(),
         };
-        buf.clear();
+        let mut buf = w.buffer();
         buf.resize(chunk.len() * rb, 0);
         let filled = crate::par::fill_pieces(&mut buf, rb, |i, rec| -> Result<()> {
             let vox = chunk[i];
@@ -190,7 +191,7 @@ pub fn encrypt_volume<'k, const H: usize, const L: usize, R: CryptoRng>(
         let mut seeds = seeds;
         seeds.iter_mut().for_each(Zeroize::zeroize);
         filled?;
-        w.write_records(&buf)?;
+        w.write_records(buf)?;
         done += chunk.len() as u64;
         progress(done, total);
     }
