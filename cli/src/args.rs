@@ -226,6 +226,10 @@ pub enum Cmd {
         /// The PNG to write.
         #[arg(long)]
         out: PathBuf,
+        /// What the image is composited over: black (default), white, R,G,B
+        /// or #rrggbb (an opaque RGB PNG), or none (straight-alpha RGBA).
+        #[arg(long, default_value = "black", value_parser = parse_background)]
+        background: Background,
     },
     /// Check a volume file completely: exit 0 if valid, 1 with the reason if not.
     Verify {
@@ -496,6 +500,55 @@ pub fn parse_bits(s: &str) -> Result<u32, String> {
     }
 }
 
+/// What a rendered image is composited over, and so how its PNG is written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Background {
+    /// An opaque colour: the PNG is RGB, the picture as composited.
+    Opaque([u8; 3]),
+    /// Nothing: the PNG is straight-alpha RGBA (composited over black,
+    /// then divided by the coverage).
+    Transparent,
+}
+
+impl Background {
+    /// The colour the renderer composites over (black when transparent:
+    /// associated colour).
+    pub fn colour(self) -> [u8; 3] {
+        match self {
+            Background::Opaque(c) => c,
+            Background::Transparent => [0, 0, 0],
+        }
+    }
+}
+
+/// `black`, `white`, `none` (transparent), `R,G,B` (0–255 each) or
+/// `#rrggbb`.
+pub fn parse_background(s: &str) -> Result<Background, String> {
+    const HELP: &str = "must be black, white, none, R,G,B (each 0-255) or #rrggbb";
+    let t = s.trim().to_ascii_lowercase();
+    match t.as_str() {
+        "black" => return Ok(Background::Opaque([0, 0, 0])),
+        "white" => return Ok(Background::Opaque([255, 255, 255])),
+        "none" | "transparent" => return Ok(Background::Transparent),
+        _ => {}
+    }
+    if let Some(hex) = t.strip_prefix('#') {
+        if hex.len() != 6 || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
+            return Err(HELP.into());
+        }
+        let c = |i: usize| u8::from_str_radix(&hex[i..i + 2], 16).map_err(|_| HELP.to_string());
+        return Ok(Background::Opaque([c(0)?, c(2)?, c(4)?]));
+    }
+    let parts: Vec<&str> = t.split(',').map(str::trim).collect();
+    match parts.as_slice() {
+        [r, g, b] => {
+            let c = |v: &str| v.parse::<u8>().map_err(|_| HELP.to_string());
+            Ok(Background::Opaque([c(r)?, c(g)?, c(b)?]))
+        }
+        _ => Err(HELP.into()),
+    }
+}
+
 /// `demo` arguments (this interface is fixed: scripts depend on it).
 #[derive(Debug, Args)]
 pub struct DemoArgs {
@@ -520,6 +573,10 @@ pub struct DemoArgs {
     /// Exponent-length profile of the keys.
     #[arg(long, value_enum, default_value_t = ProfileArg::Full)]
     pub profile: ProfileArg,
+    /// What the images are composited over: black (default), white, R,G,B
+    /// or #rrggbb (opaque RGB PNGs), or none (straight-alpha RGBA).
+    #[arg(long, default_value = "black", value_parser = parse_background)]
+    pub background: Background,
 }
 
 /// `bench` arguments (this interface is fixed: scripts depend on it).

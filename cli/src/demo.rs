@@ -18,7 +18,7 @@ use crypt3d_protocol::{
 };
 
 use crate::{
-    args::{DemoArgs, InputArgs},
+    args::{Background, DemoArgs, InputArgs},
     image_io,
     progress::Progress,
 };
@@ -264,7 +264,12 @@ impl<'a> Demo<'a> {
             None => None,
         };
         let decrypted = s.time("decrypt (bob)", || {
-            Ok(bob.decrypt::<H, L, W>(&pending, &image, pixels.as_deref(), [0, 0, 0])?)
+            Ok(bob.decrypt::<H, L, W>(
+                &pending,
+                &image,
+                pixels.as_deref(),
+                self.a.background.colour(),
+            )?)
         })?;
         Ok(Rendered {
             view,
@@ -286,9 +291,13 @@ impl<'a> Demo<'a> {
     ) -> Result<(bool, f64, Files)> {
         let d = &self.a.out;
         let user = d.join("user.png");
-        image_io::write_png(&user, &r.decrypted)?;
+        let bg = self.a.background;
+        image_io::write_png(&user, &r.decrypted, bg)?;
         self.steps.bytes(size_of(&user));
-        let opts = RenderOptions::default();
+        let opts = RenderOptions {
+            background: bg.colour(),
+            ..RenderOptions::default()
+        };
         let (int, fl) = self.steps.time("plaintext references", || {
             Ok((
                 render_integer(v, &r.view, &opts)?,
@@ -305,20 +314,23 @@ impl<'a> Demo<'a> {
             reference: d.join("reference.png"),
             difference: d.join("difference.png"),
         };
-        image_io::write_png(&files.reference, &fl)?;
+        image_io::write_png(&files.reference, &fl, bg)?;
+        // Diagnostic images are opaque.
+        let opaque = Background::Opaque([0, 0, 0]);
         if let Some(di) = difference(&int, &fl, 16) {
-            image_io::write_png(&files.difference, &di)?;
+            image_io::write_png(&files.difference, &di, opaque)?;
         }
         let m = Mapped::open(stored)?;
         let sv = VolumeView::parse(m.bytes(), &Limits::DEFAULT)?;
         if let Some(pv) = public_view(&sv, sv.header().dims[2] / 2) {
-            image_io::write_png(&files.public_view, &pv)?;
+            image_io::write_png(&files.public_view, &pv, opaque)?;
         }
         let ei = EncryptedImage::decode(&r.image, MAX_MESSAGE as usize)?;
-        image_io::write_png(&files.private_view, &private_view(&ei))?;
+        image_io::write_png(&files.private_view, &private_view(&ei), opaque)?;
         image_io::write_png(
             &files.private_unpermuted,
             &private_view_unpermuted(&ei, &r.pending.seed()),
+            opaque,
         )?;
         Ok((exact, psnr_db, files))
     }

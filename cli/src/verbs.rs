@@ -12,7 +12,7 @@ use crypt3d_protocol::{
 };
 
 use crate::{
-    args::{Cli, Cmd, InputArgs, KmaCmd, PackArgs, RequestArgs},
+    args::{Background, Cli, Cmd, InputArgs, KmaCmd, PackArgs, RequestArgs},
     image_io, inspect,
     progress::Progress,
 };
@@ -145,6 +145,7 @@ fn decrypt_sized<const H: usize, const L: usize, const W: usize>(
     input: &Path,
     pixels: Option<&Path>,
     out: &Path,
+    background: Background,
 ) -> Result<()> {
     let p = PendingFile::load(pending, crypt3d_core::Params::<H, L>::MODULUS_BITS)?;
     let pixels = pixels
@@ -154,9 +155,9 @@ fn decrypt_sized<const H: usize, const L: usize, const W: usize>(
         &p,
         &read(input, "encrypted image", MAX_MESSAGE)?,
         pixels.as_deref(),
-        [0, 0, 0],
+        background.colour(),
     )?;
-    image_io::write_png(out, &img)
+    image_io::write_png(out, &img, background)
 }
 
 fn finish_sized<const H: usize, const L: usize, const W: usize>(
@@ -512,7 +513,7 @@ fn decrypt(
     pending: &Path,
     input: &Path,
     pixels: Option<&Path>,
-    out: &Path,
+    (out, background): (&Path, Background),
     force: bool,
 ) -> Result<()> {
     let user = UserDir::new(keys);
@@ -530,7 +531,7 @@ fn decrypt(
     with_size!(
         user.bits()?,
         decrypt_sized,
-        (keys, pending, input, pixels, out)
+        (keys, pending, input, pixels, out, background)
     )?;
     println!("image written to {}", out.display());
     Ok(())
@@ -626,7 +627,15 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             input,
             pixels,
             out,
-        } => decrypt(&keys, &pending, &input, pixels.as_deref(), &out, force)?,
+            background,
+        } => decrypt(
+            &keys,
+            &pending,
+            &input,
+            pixels.as_deref(),
+            (&out, background),
+            force,
+        )?,
         Cmd::Verify { file } => {
             inspect::verify(&file, &progress)?;
             println!("{}: valid", file.display());

@@ -254,6 +254,81 @@ fn demo_runs_and_reports() {
     assert!(err.contains("earlier demo"), "{err}");
 }
 
+/// A PNG's colour type and bytes.
+fn read_png(path: &Path) -> (png::ColorType, Vec<u8>) {
+    let dec = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+    let mut r = dec.read_info().unwrap();
+    let mut buf = vec![0; r.output_buffer_size().unwrap()];
+    let info = r.next_frame(&mut buf).unwrap();
+    buf.truncate(info.buffer_size());
+    (info.color_type, buf)
+}
+
+/// `decrypt`'s default PNG (over black) is opaque RGB; over white and
+/// over none (straight alpha) it is what compositing that image over
+/// those backgrounds gives, to rounding; a bad value is refused in one line.
+fn backgrounds_agree(w: &Parties, image: &Path, pending: &Path, black_png: &Path) {
+    let decrypt = |bg: &str, out: &Path| {
+        ok(&[
+            "--force",
+            "decrypt",
+            "--keys",
+            s(&w.p("users/bob")),
+            "--pending",
+            s(pending),
+            "--in",
+            s(image),
+            "--out",
+            s(out),
+            "--background",
+            bg,
+        ]);
+        read_png(out)
+    };
+    let (t, black) = read_png(black_png);
+    assert_eq!(t, png::ColorType::Rgb);
+    assert_eq!(decrypt("0,0,0", &w.p("b.png")), (t, black.clone()));
+    let (t, white) = decrypt("white", &w.p("w.png"));
+    assert_eq!(t, png::ColorType::Rgb);
+    let (t, straight) = decrypt("none", &w.p("n.png"));
+    assert_eq!(t, png::ColorType::Rgba);
+    let mut covered = 0;
+    for (i, px) in straight.chunks_exact(4).enumerate() {
+        let a = i32::from(px[3]);
+        covered += usize::from(a > 0);
+        for c in 0..3 {
+            let (k, wh) = (i32::from(black[3 * i + c]), i32::from(white[3 * i + c]));
+            // Over black: associated colour ≈ straight · a.
+            assert!(
+                (k - (i32::from(px[c]) * a + 127) / 255).abs() <= 2,
+                "pixel {i}"
+            );
+            // Over white: associated colour plus 255·(1 − a).
+            assert!(
+                (wh - (k + 255 - a)).abs() <= 2,
+                "pixel {i}: {wh} vs {k} + 255 − {a}"
+            );
+        }
+    }
+    assert!(covered > 0, "the view shows nothing");
+    let o = run(&[
+        "decrypt",
+        "--keys",
+        s(&w.p("users/bob")),
+        "--pending",
+        s(pending),
+        "--in",
+        s(image),
+        "--out",
+        s(&w.p("x.png")),
+        "--background",
+        "grey",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("must be black, white, none"), "{err}");
+}
+
 #[test]
 fn parties_verbs_end_to_end_then_revocation() {
     let w = setup();
@@ -282,6 +357,7 @@ fn parties_verbs_end_to_end_then_revocation() {
     ]);
     finish_and_decrypt(&w, &partial, &image, &pending, &png);
     assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
+    backgrounds_agree(&w, &image, &pending, &png);
 
     // Wrong key: alice's key file cannot stand in for bob's with bob's
     // pending state (the key file names its user).

@@ -1,6 +1,14 @@
 //! RGBA images, PSNR and difference images.
 
 /// An 8-bit RGBA image, rows top to bottom.
+///
+/// Rendered images hold **associated** (premultiplied) colour composited
+/// over the request's background colour, and in alpha the coverage
+/// `1 − T`: over an opaque background the colour channels are the final
+/// picture ([`Image::to_rgb_bytes`]); for a transparent one (background
+/// black) [`Image::to_straight_rgba_bytes`] gives the straight-alpha form
+/// image viewers expect. Writing the stored RGBA as it is would make
+/// viewers apply the alpha a second time.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Image {
     /// Width in pixels.
@@ -21,9 +29,37 @@ impl Image {
         }
     }
 
-    /// The pixels as a flat RGBA byte buffer (for PNG encoders).
+    /// The pixels as a flat RGBA byte buffer, as stored.
     pub fn to_rgba_bytes(&self) -> Vec<u8> {
         self.pixels.iter().flatten().copied().collect()
+    }
+
+    /// The colour channels as a flat RGB buffer: the picture of an image
+    /// composited over an opaque background.
+    pub fn to_rgb_bytes(&self) -> Vec<u8> {
+        self.pixels
+            .iter()
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect()
+    }
+
+    /// Straight (unassociated) RGBA of an image composited over a black,
+    /// transparent background: each colour channel divided by the alpha,
+    /// `min(255, round(255·c / a))`, and fully transparent pixels all zero.
+    pub fn to_straight_rgba_bytes(&self) -> Vec<u8> {
+        self.pixels
+            .iter()
+            .flat_map(|&[r, g, b, a]| {
+                if a == 0 {
+                    return [0; 4];
+                }
+                let s = |c: u8| {
+                    let (c, a) = (u32::from(c), u32::from(a));
+                    ((255 * c + a / 2) / a).min(255) as u8
+                };
+                [s(r), s(g), s(b), a]
+            })
+            .collect()
     }
 }
 
@@ -67,4 +103,35 @@ pub fn difference(a: &Image, b: &Image, gain: u8) -> Option<Image> {
         height: a.height,
         pixels,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn straight_alpha_and_rgb() {
+        let img = Image {
+            width: 4,
+            height: 1,
+            // Opaque, half covered (associated 100 of 128 → straight 199),
+            // covered by a little, and empty.
+            pixels: vec![
+                [10, 20, 30, 255],
+                [100, 64, 0, 128],
+                [3, 1, 0, 2],
+                [0, 0, 0, 0],
+            ],
+        };
+        assert_eq!(
+            img.to_straight_rgba_bytes(),
+            vec![
+                10, 20, 30, 255, 199, 128, 0, 128, 255, 128, 0, 2, 0, 0, 0, 0
+            ]
+        );
+        assert_eq!(
+            img.to_rgb_bytes(),
+            vec![10, 20, 30, 100, 64, 0, 3, 1, 0, 0, 0, 0]
+        );
+    }
 }

@@ -14,7 +14,8 @@ and the encrypted image it got back, it:
   3. decrypts every pixel with the colour share (UserDec), unpacks the three
      slots of the image's slot width, scales and composites over black (SPEC section 3),
      undoes the ChaCha20 Fisher-Yates permutation, and
-  4. compares the result with the RGBA PNG the CLI wrote, pixel for pixel.
+  4. compares the result with the PNG the CLI wrote (by default RGB, the
+     image over opaque black), pixel for pixel.
 
 Exit 0 and one line "ok: ..." when everything matches; 1 with the reason
 otherwise. Standard library only.
@@ -243,7 +244,8 @@ def permutation(n, seed):
     return perm
 
 
-def read_png_rgba(path):
+def read_png(path):
+    """(width, height, pixels): 8-bit RGB (3-tuples) or RGBA (4-tuples)."""
     data = open(path, "rb").read()
     if data[:8] != b"\x89PNG\r\n\x1a\n":
         raise SystemExit(f"{path}: not a PNG")
@@ -253,18 +255,19 @@ def read_png_rgba(path):
         kind, body = data[i + 4:i + 8], data[i + 8:i + 8 + ln]
         if kind == b"IHDR":
             w, h, depth, colour = struct.unpack(">IIBB", body[:10])
-            if (depth, colour) != (8, 6):
-                raise SystemExit(f"{path}: not 8-bit RGBA")
+            if depth != 8 or colour not in (2, 6):
+                raise SystemExit(f"{path}: not 8-bit RGB or RGBA")
+            bpp = 3 if colour == 2 else 4
         elif kind == b"IDAT":
             idat += body
         i += 12 + ln
-    raw, stride, rows, prev = zlib.decompress(idat), 4 * w, [], bytearray(4 * w)
+    raw, stride, rows, prev = zlib.decompress(idat), bpp * w, [], bytearray(bpp * w)
     for y in range(h):
         f, line = raw[y * (stride + 1)], bytearray(raw[y * (stride + 1) + 1:(y + 1) * (stride + 1)])
         for x in range(stride):
-            a = line[x - 4] if x >= 4 else 0
+            a = line[x - bpp] if x >= bpp else 0
             b = prev[x]
-            c = prev[x - 4] if x >= 4 else 0
+            c = prev[x - bpp] if x >= bpp else 0
             if f == 1:
                 line[x] = (line[x] + a) & 255
             elif f == 2:
@@ -279,7 +282,7 @@ def read_png_rgba(path):
         rows.append(bytes(line))
         prev = line
     px = b"".join(rows)
-    return w, h, [tuple(px[k:k + 4]) for k in range(0, len(px), 4)]
+    return w, h, [tuple(px[k:k + bpp]) for k in range(0, len(px), bpp)]
 
 
 def main():
@@ -370,10 +373,14 @@ def main():
         alpha = min(rnd(((1 << f) - t[j]) * 255, f), 255)
         out[perm[j]] = (*rgb, alpha)
 
-    pw, ph, png = read_png_rgba(a.png)
+    pw, ph, png = read_png(a.png)
     if (pw, ph) != (w, h):
         raise SystemExit("the PNG has another size")
-    bad = sum(1 for x, y in zip(out, png) if x != y)
+    # The CLI's default PNG is RGB: the image over opaque black, whose
+    # colours are the associated ones computed here.
+    if png and len(png[0]) != 3:
+        raise SystemExit("compare needs the PNG of decrypt's default background (RGB)")
+    bad = sum(1 for x, y in zip(out, png) if tuple(x[:3]) != tuple(y))
     if bad:
         raise SystemExit(f"{bad} of {w * h} pixels differ from the CLI's decryption")
     print(f"ok: {user}'s {w}x{h} image decrypted independently, equal to the CLI's "

@@ -473,7 +473,9 @@ fn background_writer_matches_and_cleans_up() {
     let bytes = std::fs::read(&src).unwrap();
     let view = VolumeView::parse(&bytes, &Limits::SMALL).unwrap();
     let rb = h.record_bytes();
-    let records: Vec<u8> = (0..10).flat_map(|i| view.record(i).unwrap().to_vec()).collect();
+    let records: Vec<u8> = (0..10)
+        .flat_map(|i| view.record(i).unwrap().to_vec())
+        .collect();
     let dst = dir.path().join("dst.3dcv");
     let mut w = BackgroundWriter::new(VolumeWriter::create(&dst, &h).unwrap());
     for span in records.chunks(4 * rb) {
