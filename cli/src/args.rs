@@ -270,7 +270,10 @@ pub enum KmaCmd {
         /// The KMA's directory.
         #[arg(long)]
         dir: PathBuf,
-        /// Bits of n.
+        /// Bits of n. A deployment's default is 2048 (112-bit security, as
+        /// NIST SP 800-57 asks of new keys); 1024 is the paper's size and the
+        /// demo's and bench's default (about 7× faster per exponentiation),
+        /// for trials only.
         #[arg(long, default_value_t = 2048, value_parser = parse_bits)]
         modulus_bits: u32,
         /// Plain primes instead of safe primes (faster, for tests).
@@ -567,7 +570,8 @@ pub struct DemoArgs {
     /// Randomness layout.
     #[arg(long, value_enum, default_value_t = LayoutArg::Shared)]
     pub layout: LayoutArg,
-    /// Bits of n.
+    /// Bits of n: 1024 (the paper's size, fast) by default for a trial;
+    /// `kma init` defaults to 2048 for deployments.
     #[arg(long, default_value_t = 1024, value_parser = parse_bits)]
     pub modulus_bits: u32,
     /// Exponent-length profile of the keys.
