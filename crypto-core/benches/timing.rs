@@ -104,6 +104,13 @@ fn main() {
         .wrapping_add(&Uint::ONE);
     let fixed_user = UserKey::from_uint(p, structured, full).unwrap();
     let fixed_server_neg = ServerKey::from_parts(p, structured, true, full).unwrap();
+    let user_key = |fixed: bool, rng: &mut ChaCha8Rng| {
+        if fixed {
+            fixed_user.clone()
+        } else {
+            UserKey::from_uint(p, Uint::random_mod_vartime(rng, &share_bound), full).unwrap()
+        }
+    };
     println!("{samples} measurements per operation, 1024-bit n, fixed vs random secret");
 
     measure(
@@ -111,12 +118,7 @@ fn main() {
         samples,
         &mut rng,
         |fixed, rng| {
-            let k = if fixed {
-                fixed_user.clone()
-            } else {
-                UserKey::from_uint(p, Uint::random_mod_vartime(rng, &share_bound), full).unwrap()
-            };
-            black_box(p.decryption_factor(&ct.e1, &k).unwrap());
+            black_box(p.decryption_factor(&ct.e1, &user_key(fixed, rng)).unwrap());
         },
     );
     // Eight decryptions at once (the AVX-512 IFMA lanes where the CPU has
@@ -130,12 +132,7 @@ fn main() {
         samples / 4,
         &mut rng,
         |fixed, rng| {
-            let k = if fixed {
-                fixed_user.clone()
-            } else {
-                UserKey::from_uint(p, Uint::random_mod_vartime(rng, &share_bound), full).unwrap()
-            };
-            black_box(p.decrypt_candidates_many(&eight, &k));
+            black_box(p.decrypt_candidates_many(&eight, &user_key(fixed, rng)));
         },
     );
     measure(

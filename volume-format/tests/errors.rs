@@ -413,21 +413,27 @@ fn the_profile_byte_is_checked_by_version() {
     }
 }
 
+/// A 10-voxel file in chunks of 3 (checksums after voxels 3, 6, 9 and 10)
+/// written in `dir`: its header, bytes and records.
+fn ten_records(dir: &std::path::Path) -> (Header, Vec<u8>, Vec<u8>) {
+    let src = dir.join("src.3dcv");
+    let h = write_volume(&src, [10, 1, 1], 3, true);
+    let bytes = std::fs::read(&src).unwrap();
+    let view = VolumeView::parse(&bytes, &Limits::SMALL).unwrap();
+    let records = (0..10)
+        .flat_map(|i| view.record(i).unwrap().to_vec())
+        .collect();
+    (h, bytes, records)
+}
+
 /// `write_records` over spans that start, end and straddle chunk
 /// boundaries writes the same file as `write_record` per record, and
 /// refuses partial records and records past the volume's end.
 #[test]
 fn write_records_matches_write_record() {
     let dir = tempfile::tempdir().unwrap();
-    let src = dir.path().join("src.3dcv");
-    // 10 voxels in chunks of 3: checksums after voxels 3, 6, 9 and 10.
-    let h = write_volume(&src, [10, 1, 1], 3, true);
-    let bytes = std::fs::read(&src).unwrap();
-    let view = VolumeView::parse(&bytes, &Limits::SMALL).unwrap();
+    let (h, bytes, records) = ten_records(dir.path());
     let rb = h.record_bytes();
-    let records: Vec<u8> = (0..10)
-        .flat_map(|i| view.record(i).unwrap().to_vec())
-        .collect();
     for spans in [
         vec![10],
         vec![4, 1, 5],
@@ -468,14 +474,8 @@ fn write_records_matches_write_record() {
 fn background_writer_matches_and_cleans_up() {
     use crypt3d_format::BackgroundWriter;
     let dir = tempfile::tempdir().unwrap();
-    let src = dir.path().join("src.3dcv");
-    let h = write_volume(&src, [10, 1, 1], 3, true);
-    let bytes = std::fs::read(&src).unwrap();
-    let view = VolumeView::parse(&bytes, &Limits::SMALL).unwrap();
+    let (h, bytes, records) = ten_records(dir.path());
     let rb = h.record_bytes();
-    let records: Vec<u8> = (0..10)
-        .flat_map(|i| view.record(i).unwrap().to_vec())
-        .collect();
     let dst = dir.path().join("dst.3dcv");
     let mut w = BackgroundWriter::new(VolumeWriter::create(&dst, &h).unwrap());
     for span in records.chunks(4 * rb) {
