@@ -638,14 +638,19 @@ fn killed_pack_and_store_leave_no_complete_looking_output() {
         }
         // A temporary file the kill left behind says it was never finished
         // (unless the kill hit the last moment, after its final fsync and
-        // before the rename, when it is complete).
+        // before the rename, when it is complete, or the first, between
+        // creating the file and writing its header, when it is empty).
         for e in std::fs::read_dir(&w.root).unwrap() {
             let p = e.unwrap().path();
             if p.to_string_lossy().ends_with(".partial") {
                 let o = run(&["verify", s(&p)]);
                 if !o.status.success() {
                     let err = String::from_utf8_lossy(&o.stderr);
-                    assert!(err.contains("never finished"), "{err}");
+                    let empty = std::fs::metadata(&p).unwrap().len() == 0;
+                    assert!(
+                        err.contains("never finished") || (empty && err.contains("truncated")),
+                        "{err}"
+                    );
                 }
                 std::fs::remove_file(&p).unwrap();
             }

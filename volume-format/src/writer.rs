@@ -194,17 +194,20 @@ impl VolumeWriter {
             opts.mode(0o600);
         }
         let file = opts.open(&tmp)?;
-        let enc = match VolumeEncoder::with_magic(
-            BufWriter::with_capacity(1 << 20, file),
-            header,
-            true,
-        ) {
-            Ok(enc) => enc,
-            Err(e) => {
-                let _ = fs::remove_file(&tmp);
-                return Err(e);
-            }
-        };
+        // The header goes to the file at once: from here on a crash leaves
+        // a file that says it was never finished.
+        let enc =
+            match VolumeEncoder::with_magic(BufWriter::with_capacity(1 << 20, file), header, true)
+                .and_then(|mut enc| {
+                    enc.sink_mut().flush()?;
+                    Ok(enc)
+                }) {
+                Ok(enc) => enc,
+                Err(e) => {
+                    let _ = fs::remove_file(&tmp);
+                    return Err(e);
+                }
+            };
         Ok(Self {
             geometry: *enc.geometry(),
             enc: Some(enc),
