@@ -309,6 +309,10 @@ mod tests {
         let odd = Odd::new(m | Uint::ONE).unwrap();
         let params = FixedMontyParams::new_vartime(odd);
         let Some(ifma) = Ifma::new(&params) else {
+            // Only where the CPU lacks the instructions (then the crate runs
+            // the one-by-one path, which tests/properties.rs checks).
+            assert!(!available(), "IFMA detected but not used");
+            std::eprintln!("skipping: this CPU has no AVX-512 IFMA");
             return;
         };
         let nz = odd.as_nz_ref();
