@@ -165,12 +165,16 @@ impl<const L: usize> Ifma<L> {
         unsafe { self.pow_lanes(&b, e.as_words(), bits, &mut out) };
         let mut res = [Uint::<L>::ZERO; LANES];
         for (k, r) in res.iter_mut().enumerate() {
-            let lane: Vec<u64> = out.iter().map(|l| l[k]).collect();
+            let mut lane: Vec<u64> = out.iter().map(|l| l[k]).collect();
             // Leaving Montgomery form gives a value below m + 1; a masked
             // subtraction makes it canonical whatever the input.
-            let v = from_limbs::<L>(&lane);
-            let d = v.wrapping_sub(&self.modulus);
+            let mut v = from_limbs::<L>(&lane);
+            let mut d = v.wrapping_sub(&self.modulus);
             *r = d.ct_select(&v, v.ct_lt(&self.modulus));
+            // The powers are secrets (decryption factors).
+            lane.zeroize();
+            v.zeroize();
+            d.zeroize();
         }
         out.iter_mut().for_each(Zeroize::zeroize);
         res
