@@ -26,6 +26,9 @@ pub fn load_classified(
     let sp = progress.spinner("reading and classifying");
     let out = outsourcer::prepare(&source, &a.looks())?;
     sp.finish_and_clear();
+    if let Some(w) = out.0.opacity_counts().warning() {
+        eprintln!("warning: {w}");
+    }
     Ok(out)
 }
 

@@ -1193,3 +1193,52 @@ fn list_options_parse_spaced_or_comma_separated() {
     let err = fails(&["attack", s(&f), "--out", "x.raw", "--known-rgba", "1", "2"]);
     assert!(err.contains("--known-rgba four"), "{err}");
 }
+
+/// `pack` warns, in one line, when the transfer function leaves (almost)
+/// nothing visible or makes (almost) everything opaque, and says nothing
+/// with the phantom's own preset; the volume is packed either way.
+#[test]
+fn pack_warns_when_the_transfer_function_hides_everything() {
+    let w = setup();
+    let pack = |tf: &str, out: &str| {
+        let o = run(&[
+            "--force",
+            "pack",
+            "--phantom",
+            "12",
+            "--keys",
+            s(&w.p("users/alice")),
+            "--user",
+            "alice",
+            "--layout",
+            "per-voxel",
+            "--tf",
+            tf,
+            "--out",
+            s(&w.p(out)),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let hide = w.p("hide.tf");
+    std::fs::write(
+        &hide,
+        "3dcrypt-tf 1\nwindow 0 1\npoint 0 1 1 1 0\npoint 1 1 1 1 0\n",
+    )
+    .unwrap();
+    let err = pack(s(&hide), "hidden.3dcv");
+    assert!(
+        err.contains("warning: the transfer function leaves 0 of 1728 voxels visible"),
+        "{err}"
+    );
+    let solid = w.p("solid.tf");
+    std::fs::write(
+        &solid,
+        "3dcrypt-tf 1\nwindow 0 1\npoint 0 1 1 1 1\npoint 1 1 1 1 1\n",
+    )
+    .unwrap();
+    let err = pack(s(&solid), "solid.3dcv");
+    assert!(err.contains("voxels fully opaque"), "{err}");
+    let err = pack("phantom", "fine.3dcv");
+    assert!(!err.contains("transfer function"), "{err}");
+}

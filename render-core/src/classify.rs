@@ -61,6 +61,64 @@ impl Classified {
     pub fn index(&self, x: usize, y: usize, z: usize) -> usize {
         x + self.dims[0] * (y + self.dims[1] * z)
     }
+
+    /// How many voxels the transfer function left visible (opacity above
+    /// zero) and fully opaque.
+    pub fn opacity_counts(&self) -> OpacityCounts {
+        let (mut visible, mut opaque) = (0u64, 0u64);
+        for v in &self.voxels {
+            visible += u64::from(v[3] > 0);
+            opaque += u64::from(v[3] == 255);
+        }
+        OpacityCounts {
+            total: self.voxels.len() as u64,
+            visible,
+            opaque,
+        }
+    }
+}
+
+/// Voxel counts by opacity after classification ([`Classified::opacity_counts`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct OpacityCounts {
+    /// All voxels.
+    pub total: u64,
+    /// Voxels of opacity above zero.
+    pub visible: u64,
+    /// Voxels of opacity 255.
+    pub opaque: u64,
+}
+
+impl OpacityCounts {
+    /// A one-line warning when the transfer function leaves (almost) nothing
+    /// visible — under 0.1 % of the voxels: the render will be (nearly)
+    /// empty — or (almost) everything opaque — over 90 %: the render will
+    /// show only the volume's outer faces. `None` otherwise.
+    pub fn warning(&self) -> Option<String> {
+        if self.total == 0 {
+            return None;
+        }
+        let pct = |k: u64| 100.0 * k as f64 / self.total as f64;
+        if self.visible * 1000 < self.total {
+            return Some(format!(
+                "the transfer function leaves {} of {} voxels visible ({:.3} %): the render will \
+                 be (nearly) empty; is it meant for this kind of volume (CT or MRI)?",
+                self.visible,
+                self.total,
+                pct(self.visible)
+            ));
+        }
+        if self.opaque * 10 > self.total * 9 {
+            return Some(format!(
+                "the transfer function makes {} of {} voxels fully opaque ({:.1} %): the render \
+                 will show only the volume's outer faces",
+                self.opaque,
+                self.total,
+                pct(self.opaque)
+            ));
+        }
+        None
+    }
 }
 
 /// Central-difference gradient at a voxel, in scalar units per unit length
@@ -144,4 +202,44 @@ pub fn classify(
         spacing: v.spacing(),
         voxels,
     })
+}
+
+#[cfg(test)]
+mod opacity_tests {
+    use super::*;
+
+    fn counts(opacities: &[u8]) -> OpacityCounts {
+        Classified {
+            dims: [opacities.len(), 1, 1],
+            spacing: [1.0; 3],
+            voxels: opacities.iter().map(|a| [0, 0, 0, *a]).collect(),
+        }
+        .opacity_counts()
+    }
+
+    #[test]
+    fn warns_on_empty_and_on_opaque_only() {
+        let mut a = vec![0u8; 10_000];
+        let none = counts(&a);
+        assert_eq!((none.visible, none.opaque), (0, 0));
+        assert!(
+            none.warning()
+                .unwrap()
+                .contains("leaves 0 of 10000 voxels visible")
+        );
+        a[..9].fill(30);
+        assert!(counts(&a).warning().unwrap().contains("leaves 9 of 10000"));
+        a[..10].fill(30);
+        assert_eq!(counts(&a).warning(), None, "0.1 % visible is enough");
+        a.fill(255);
+        assert!(
+            counts(&a)
+                .warning()
+                .unwrap()
+                .contains("10000 of 10000 voxels fully opaque")
+        );
+        a[..1000].fill(200);
+        assert_eq!(counts(&a).warning(), None, "90 % opaque is not yet all");
+        assert_eq!(counts(&[]).warning(), None);
+    }
 }

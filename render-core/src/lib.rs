@@ -24,7 +24,7 @@ pub mod views;
 mod volume;
 
 pub use camera::{Camera, MAX_IMAGE_SIDE, Projection, View};
-pub use classify::{Classified, Shading, associate, classify, gradient};
+pub use classify::{Classified, OpacityCounts, Shading, associate, classify, gradient};
 pub use composite::{Compositor, finish_pixel};
 pub use error::{Error, Result, Work};
 pub use image::{Image, difference, psnr};
