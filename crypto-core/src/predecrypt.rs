@@ -14,6 +14,30 @@ impl<const H: usize, const L: usize> Params<H, L> {
         Ok(Ciphertext::new(ct.e1, f.apply(&ct.e2)))
     }
 
+    /// [`Params::predecrypt`] of many ciphertexts under one key: the same
+    /// results, in order, with the powers computed eight at a time on CPUs
+    /// with AVX-512 IFMA (one by one elsewhere).
+    #[cfg(feature = "alloc")]
+    pub fn predecrypt_many<const W: usize>(
+        &self,
+        cts: &[Ciphertext<L>],
+        key: &ServerKey<W>,
+    ) -> alloc::vec::Vec<Result<Ciphertext<L>>> {
+        let bits = match self
+            .check_fingerprint(&key.fingerprint())
+            .and_then(|()| key.exponent_bits::<H, L>())
+        {
+            Ok(bits) => bits,
+            Err(e) => return cts.iter().map(|_| Err(e)).collect(),
+        };
+        let e1s: alloc::vec::Vec<_> = cts.iter().map(|c| c.e1.0).collect();
+        self.pow_signed_many(&e1s, key.magnitude(), !key.is_negative(), bits)
+            .into_iter()
+            .zip(cts)
+            .map(|(f, ct)| Ok(Ciphertext::new(ct.e1, Factor::new(f?).apply(&ct.e2))))
+            .collect()
+    }
+
     /// The pre-decryption factor `e1^{−x_{j2}}` for a given `e1`.
     ///
     /// In the shared-e1 layout an interpolated sample has `e1`-part

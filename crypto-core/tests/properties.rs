@@ -465,3 +465,33 @@ fn decrypt_candidates_many_matches_one_by_one_1024() {
 fn decrypt_candidates_many_matches_one_by_one_2048() {
     decrypt_many_matches_one_by_one(fixture2048(), 5, 9);
 }
+
+/// `predecrypt_many` gives what `predecrypt` gives for each ciphertext, in
+/// order, for both fixture server keys, with a degenerate `e1` among them.
+#[test]
+fn predecrypt_many_matches_one_by_one() {
+    use crypt3d_core::{Ciphertext, Element};
+    let f = fixture1024();
+    let p = &f.params;
+    let mut r = rng(9);
+    let mut cts: Vec<Ciphertext<32>> = (0..11)
+        .map(|_| {
+            let ct = p.encrypt(&plaintext(f, &mut r), &f.user_a, &mut r).unwrap();
+            p.reencrypt(&ct, &f.server_a).unwrap()
+        })
+        .collect();
+    cts.insert(5, Ciphertext::new(Element::ONE, cts[0].e2));
+    for key in [&f.server_a, &f.server_b] {
+        let many = p.predecrypt_many(&cts, key);
+        assert_eq!(many.len(), cts.len());
+        for (ct, got) in cts.iter().zip(&many) {
+            assert_eq!(got, &p.predecrypt(ct, key));
+        }
+        assert!(many[5].is_err());
+    }
+    // Pre-decrypted for bob, bob's share decrypts them.
+    let pre = p.predecrypt_many(&cts, &f.server_b);
+    for (i, c) in pre.iter().enumerate().filter(|(i, _)| *i != 5) {
+        assert!(p.decrypt(c.as_ref().unwrap(), &f.user_b).is_ok(), "{i}");
+    }
+}

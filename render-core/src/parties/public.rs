@@ -467,24 +467,39 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         pc.check_fingerprint(&sk.colour.fingerprint())?;
         let eb = Element::<L>::BYTES;
         let n = req.pixels().len() / (2 * eb);
-        let out = par::map_indexed(n, |j| -> Result<Vec<u8>> {
-            let b = &req.pixels()[j * 2 * eb..(j + 1) * 2 * eb];
-            let at = |e| {
-                super::element_error(
-                    MessageKind::PixelPredecryptionRequest,
-                    Field::Pixel,
-                    Some(j as u64),
-                    e,
-                )
-            };
-            let c = crypt3d_core::Ciphertext::new(
-                pc.element_from_bytes(&b[..eb]).map_err(at)?,
-                pc.element_from_bytes(&b[eb..]).map_err(at)?,
-            );
-            let c = pc.predecrypt(&c, &sk.colour)?;
-            let mut px = vec![0u8; 2 * eb];
-            put(&c.e1, &mut px[..eb])?;
-            put(&c.e2, &mut px[eb..])?;
+        // Groups of eight pixels share one call, which runs their eight
+        // powers at once where the CPU can; an unreadable pixel is named.
+        const GROUP: usize = 8;
+        let out = par::map_indexed(n.div_ceil(GROUP), |g| -> Result<Vec<u8>> {
+            let range = g * GROUP..n.min((g + 1) * GROUP);
+            let cts = range
+                .clone()
+                .map(|j| {
+                    let b = &req.pixels()[j * 2 * eb..(j + 1) * 2 * eb];
+                    let at = |e| {
+                        super::element_error(
+                            MessageKind::PixelPredecryptionRequest,
+                            Field::Pixel,
+                            Some(j as u64),
+                            e,
+                        )
+                    };
+                    Ok(crypt3d_core::Ciphertext::new(
+                        pc.element_from_bytes(&b[..eb]).map_err(at)?,
+                        pc.element_from_bytes(&b[eb..]).map_err(at)?,
+                    ))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            let mut px = vec![0u8; 2 * eb * cts.len()];
+            for (c, out) in pc
+                .predecrypt_many(&cts, &sk.colour)
+                .into_iter()
+                .zip(px.chunks_exact_mut(2 * eb))
+            {
+                let c = c?;
+                put(&c.e1, &mut out[..eb])?;
+                put(&c.e2, &mut out[eb..])?;
+            }
             Ok(px)
         });
         let mut pixels = Vec::with_capacity(req.pixels().len());
