@@ -24,7 +24,7 @@ use crate::{
 /// instance's decryption key and (when the KMA kept it) its trapdoor, and
 /// the colour instance's master public key (for per-pixel colour
 /// pre-decryption).
-#[derive(Debug)]
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
 pub struct PrivateShare<const H: usize, const L: usize, const W: usize> {
     /// The opacity instance's decryption key: its master secret `x^A`
     /// ([`crypt3d_core::MasterSecret::decryption_key`]). Partial renders
@@ -269,6 +269,30 @@ impl Kma {
             return Err(err);
         }
         Ok(())
+    }
+
+    /// `add-user` for clouds reached over a network: enrols `user`,
+    /// delivers the user's keys to `user_dir` (which must hold none) and
+    /// returns what each cloud receives, for the caller to send. If the
+    /// sending fails, [`UserDir::discard`] takes the keys back.
+    #[allow(clippy::type_complexity)]
+    pub fn enrol_into<const H: usize, const L: usize, const W: usize>(
+        &self,
+        user: &str,
+        user_dir: &UserDir,
+        rng: &mut Rng,
+    ) -> Result<(ServerKeyBundle<W>, PrivateShare<H, L, W>)> {
+        check_name(user, "user id")?;
+        let _kma = DirLock::exclusive(&self.dir)?;
+        if user_dir.has_keys() {
+            return Err(Error::AlreadyEnrolled {
+                user: user.into(),
+                at: "the user directory holds a key file",
+            });
+        }
+        let e = self.enrol::<H, L, W>(user, rng)?;
+        user_dir.deliver(&e.params, &e.user)?;
+        Ok((e.public_cloud, e.private_cloud))
     }
 
     /// `add-writer`: makes `writer` a trusted outsourcer. Its directory

@@ -182,68 +182,107 @@ impl PrivateCloudDir {
         rng: &mut Rng,
         progress: impl FnMut(u64, u64),
     ) -> Result<Finished> {
-        let f = fsio::open_regular(partial, "partial render")?;
-        let file_len = f
-            .metadata()
-            .map_err(|e| Error::io("reading", partial, e))?
-            .len();
-        let reader =
-            PartialRenderReader::new(std::io::BufReader::with_capacity(1 << 20, f), MAX_HEAD)?;
-        // The samples the head claims must be in the file before anything
-        // is allocated for them.
-        let head = reader.head();
-        let claimed = head
-            .ray_lengths()
-            .iter()
-            .map(|l| u64::from(*l))
-            .sum::<u64>()
-            .saturating_mul(head.sample_bytes() as u64);
-        if claimed > file_len {
-            return Err(Error::Render(crypt3d_render::Error::Message(
-                MessageError::new(
-                    MessageKind::PartialRender,
-                    Problem::ShorterThanClaimed {
-                        claimed,
-                        available: file_len,
-                    },
-                ),
-            )));
-        }
-        let per_pixel =
-            reader.head().header().colour_predecryption() == ColourPredecryption::PerPixel;
-        if per_pixel && !pixels_wanted {
-            return Err(Error::PixelsOutNeeded);
-        }
-        let bits = reader.head().header().modulus_bits();
-        let (keys, pks, trapdoors) = {
+        let bits = partial_render_header(partial)?.modulus_bits();
+        let keys = {
             let _lock = self.lock()?;
-            (
-                self.load_keys::<W>(bits)?,
-                self.load_colour_public::<L>(bits)?,
-                self.load_trapdoors::<H>(bits)?,
-            )
+            let OpacityKeys { users, keys } = self.load_keys::<W>(bits)?;
+            FinishKeys {
+                users,
+                opacity: keys,
+                colour_public: self.load_colour_public::<L>(bits)?,
+                trapdoors: self.load_trapdoors::<H>(bits)?,
+            }
         };
-        let mut cloud = PrivateCloud::<W>::new();
-        let OpacityKeys { users, keys } = keys;
-        for k in keys {
-            cloud.insert_opacity_key(k);
-        }
-        for u in users {
-            cloud.allow(&u);
-        }
-        for pk in &pks {
-            cloud.insert_colour_public_key(pk);
-        }
-        for t in trapdoors {
-            cloud.insert_opacity_trapdoor(t);
-        }
-        let done = cloud.finish_stream::<H, L, _, _>(reader, rng, progress)?;
-        let pixels = done.predecryption.map(|p| p.encode()).transpose()?;
-        Ok(Finished {
-            image: done.image.encode()?,
-            pixels,
-        })
+        finish_with::<H, L, W>(partial, keys, pixels_wanted, rng, progress)
     }
+}
+
+/// What the Rendering Finisher needs, wherever it is kept: the users it
+/// serves, the opacity decryption keys, the colour master public keys
+/// and (optionally) the opacity trapdoors.
+#[derive(Debug)]
+pub struct FinishKeys<const H: usize, const L: usize, const W: usize> {
+    /// The users served (a partial render for anyone else is refused).
+    pub users: BTreeSet<String>,
+    /// The opacity instances' decryption keys.
+    pub opacity: Vec<UserKey<W>>,
+    /// The colour instances' master public keys.
+    pub colour_public: Vec<MasterPublicKey<L>>,
+    /// The opacity instances' factorisations (CRT decryption).
+    pub trapdoors: Vec<Trapdoor<H>>,
+}
+
+/// The header of the partial render in a file (read from its head only).
+pub fn partial_render_header(path: &Path) -> Result<crypt3d_render::messages::Header> {
+    let f = fsio::open_regular(path, "partial render")?;
+    let reader = PartialRenderReader::new(std::io::BufReader::new(f), MAX_HEAD)?;
+    Ok(reader.head().header().clone())
+}
+
+/// Rendering Finisher, without a directory: [`PrivateCloudDir::finish`]
+/// with the keys given.
+pub fn finish_with<const H: usize, const L: usize, const W: usize>(
+    partial: &Path,
+    keys: FinishKeys<H, L, W>,
+    pixels_wanted: bool,
+    rng: &mut Rng,
+    progress: impl FnMut(u64, u64),
+) -> Result<Finished> {
+    let f = fsio::open_regular(partial, "partial render")?;
+    let file_len = f
+        .metadata()
+        .map_err(|e| Error::io("reading", partial, e))?
+        .len();
+    let reader = PartialRenderReader::new(std::io::BufReader::with_capacity(1 << 20, f), MAX_HEAD)?;
+    // The samples the head claims must be in the file before anything
+    // is allocated for them.
+    let head = reader.head();
+    let claimed = head
+        .ray_lengths()
+        .iter()
+        .map(|l| u64::from(*l))
+        .sum::<u64>()
+        .saturating_mul(head.sample_bytes() as u64);
+    if claimed > file_len {
+        return Err(Error::Render(crypt3d_render::Error::Message(
+            MessageError::new(
+                MessageKind::PartialRender,
+                Problem::ShorterThanClaimed {
+                    claimed,
+                    available: file_len,
+                },
+            ),
+        )));
+    }
+    let per_pixel = reader.head().header().colour_predecryption() == ColourPredecryption::PerPixel;
+    if per_pixel && !pixels_wanted {
+        return Err(Error::PixelsOutNeeded);
+    }
+    let mut cloud = PrivateCloud::<W>::new();
+    let FinishKeys {
+        users,
+        opacity,
+        colour_public: pks,
+        trapdoors,
+    } = keys;
+    for k in opacity {
+        cloud.insert_opacity_key(k);
+    }
+    for u in users {
+        cloud.allow(&u);
+    }
+    for pk in &pks {
+        cloud.insert_colour_public_key(pk);
+    }
+    for t in trapdoors {
+        cloud.insert_opacity_trapdoor(t);
+    }
+    let done = cloud.finish_stream::<H, L, _, _>(reader, rng, progress)?;
+    let pixels = done.predecryption.map(|p| p.encode()).transpose()?;
+    Ok(Finished {
+        image: done.image.encode()?,
+        pixels,
+    })
 }
 
 /// Samples in the partial render in a file (read from its head only).

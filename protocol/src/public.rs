@@ -194,36 +194,8 @@ impl PublicCloudDir {
         fsio::ensure_private_dir(&self.dir.join("volumes"))?;
         fsio::ensure_private_dir(&self.dir.join("policies"))?;
         let staged = Staged::new(&out)?;
-        let mut pages = |d: u64, t: u64| {
-            progress(d, t);
-            // The input is read front to back: drop its pages after every
-            // chunk (4 MiB in the per-voxel layout at 1024 bits) so that
-            // resident memory does not grow to the file's size.
-            m.release();
-        };
-        let volume_error = |e| match e {
-            crypt3d_render::Error::Format(source) => Error::Volume {
-                path: input.to_path_buf(),
-                source,
-            },
-            other => other.into(),
-        };
-        if direct {
-            // Nothing to re-encrypt: the validated file is stored as it is.
-            validate_direct_volume::<H, L, W>(&view, &keys, &mut pages).map_err(volume_error)?;
-            // Copied in pieces, the pages dropped after each, so that
-            // resident memory stays bounded as it does for re-encryption.
-            let mut f = AtomicFile::create(&staged.staging)?;
-            for piece in m.bytes().chunks(8 << 20) {
-                f.write_all(piece)
-                    .map_err(|e| Error::io("writing", &staged.staging, e))?;
-                m.release();
-            }
-            f.commit()?;
-        } else {
-            store_volume::<H, L, W>(&view, &keys, &staged.staging, &mut pages)
-                .map_err(volume_error)?;
-        }
+        // The writer check was made above, under the lock.
+        ingest_into::<H, L, W>(&m, &view, input, &keys, &staged.staging, &mut progress)?;
         let _lock = self.lock()?;
         let old_policy = check_existing()?;
         let replaced = old_policy.is_some() || std::fs::symlink_metadata(&out).is_ok();
@@ -294,7 +266,7 @@ impl PublicCloudDir {
         name: &str,
         request: &[u8],
         out: &Path,
-        mut progress: impl FnMut(u64, u64),
+        progress: impl FnMut(u64, u64),
     ) -> Result<u64> {
         let req = RenderRequest::decode(request, MAX_REQUEST_BYTES)?;
         // The volume, its Key Store and policy are read under the lock (then
@@ -307,24 +279,8 @@ impl PublicCloudDir {
         let keys = self.load_keystore::<W>(bits)?;
         let policy: AccessPolicy = container::load(&self.policy_path(name)?, Kind::Policy, bits)?;
         drop(lock);
-        // Every chunk's checksum first: a corrupted volume is reported as
-        // corrupted, not later as a key that does not open the image.
-        view.verify_with(|_, _| m.release())
-            .map_err(|source| Error::Volume {
-                path: path.clone(),
-                source,
-            })?;
-        let cloud = PublicCloud::<H, L, W>::new(&view, &keys, &policy)?;
-        m.expect_random_access();
-        let file = AtomicFile::create(out)?;
-        let mut file = cloud.render_to(&req, file, |done, total| {
-            m.release();
-            progress(done, total);
-        })?;
-        let bytes = file
-            .seek(SeekFrom::End(0))
-            .map_err(|e| Error::io("writing", out, e))?;
-        file.commit()?;
+        let bytes =
+            render_mapped::<H, L, W>(&m, &view, &path, &keys, &policy, &req, out, progress)?;
         if req.colour_predecryption() == ColourPredecryption::PerPixel {
             // Kept until the pixels come back for pre-decryption (once).
             let record = RenderRecord {
@@ -366,18 +322,186 @@ impl PublicCloudDir {
         .ok_or(Error::NoPendingRender)?;
         let rendered = RenderRequest::decode(&record.request, MAX_REQUEST_BYTES)?;
         let path = self.volume_path(&record.volume)?;
-        let m = Mapped::open(&path)?;
-        let view = parse_volume(&m, &path)?;
-        let bits = view.header().modulus_bits;
+        let bits = volume_file_bits(&path)?;
         let keys = self.load_keystore::<W>(bits)?;
         let policy: AccessPolicy =
             container::load(&self.policy_path(&record.volume)?, Kind::Policy, bits)?;
-        let cloud = PublicCloud::<H, L, W>::new(&view, &keys, &policy)?;
-        let bytes = cloud.predecrypt_pixels(&req, &rendered)?.encode()?;
+        let bytes = predecrypt_stored::<H, L, W>(&path, &keys, &policy, &rendered, &req)?;
         fsio::write_atomic(out, &bytes)?;
         std::fs::remove_file(&record_path).map_err(|e| Error::io("removing", &record_path, e))?;
         Ok(bytes.len() as u64)
     }
+}
+
+/// What a volume file's header says publicly: enough for a catalogue
+/// (dimensions and spacing are not secret: SECURITY.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VolumeInfo {
+    /// The owner the file names.
+    pub owner: String,
+    /// Bits of n.
+    pub modulus_bits: u32,
+    /// Voxels along x, y, z.
+    pub dims: [u32; 3],
+    /// Voxel spacing along x, y, z.
+    pub spacing: [f32; 3],
+    /// `shared` or `per-voxel`.
+    pub layout: String,
+    /// Whether it was written already server-encrypted (direct ingest).
+    pub direct: bool,
+}
+
+impl VolumeInfo {
+    fn of(view: &VolumeView<'_>) -> Self {
+        let h = view.header();
+        Self {
+            owner: h.owner.clone(),
+            modulus_bits: h.modulus_bits,
+            dims: h.dims,
+            spacing: h.spacing,
+            layout: match h.layout {
+                crypt3d_format::Layout::SharedE1 => "shared".into(),
+                _ => "per-voxel".into(),
+            },
+            direct: h.stage == Stage::ServerEncrypted,
+        }
+    }
+}
+
+/// The header of the volume file at `path`.
+pub fn volume_info(path: &Path) -> Result<VolumeInfo> {
+    let m = Mapped::open(path)?;
+    Ok(VolumeInfo::of(&parse_volume(&m, path)?))
+}
+
+/// Store Keeper, without a directory: the volume file `input` (its owner
+/// and stage as its header says) → the stored volume at `out` (written
+/// atomically, owner-only), re-encrypted with `keys` or, already
+/// server-encrypted, validated against them. `trusted_writer(owner)`
+/// says whether a server-encrypted file of that owner may be accepted.
+/// `progress(done, total)` counts voxels. The caller checks the owner
+/// against whoever handed it the file.
+pub fn ingest<const H: usize, const L: usize, const W: usize>(
+    input: &Path,
+    keys: &KeyStore<W>,
+    trusted_writer: impl FnOnce(&str) -> bool,
+    out: &Path,
+    mut progress: impl FnMut(u64, u64),
+) -> Result<VolumeInfo> {
+    let m = Mapped::open(input)?;
+    let view = parse_volume(&m, input)?;
+    let info = VolumeInfo::of(&view);
+    if info.direct && !trusted_writer(&info.owner) {
+        return Err(Error::NotATrustedWriter { owner: info.owner });
+    }
+    ingest_into::<H, L, W>(&m, &view, input, keys, out, &mut progress)?;
+    Ok(info)
+}
+
+fn ingest_into<const H: usize, const L: usize, const W: usize>(
+    m: &Mapped,
+    view: &VolumeView<'_>,
+    input: &Path,
+    keys: &KeyStore<W>,
+    out: &Path,
+    progress: &mut impl FnMut(u64, u64),
+) -> Result<()> {
+    let mut pages = |d: u64, t: u64| {
+        progress(d, t);
+        // The input is read front to back: drop its pages after every
+        // chunk (4 MiB in the per-voxel layout at 1024 bits) so that
+        // resident memory does not grow to the file's size.
+        m.release();
+    };
+    let volume_error = |e| match e {
+        crypt3d_render::Error::Format(source) => Error::Volume {
+            path: input.to_path_buf(),
+            source,
+        },
+        other => other.into(),
+    };
+    if view.header().stage == Stage::ServerEncrypted {
+        // Nothing to re-encrypt: the validated file is stored as it is.
+        validate_direct_volume::<H, L, W>(view, keys, &mut pages).map_err(volume_error)?;
+        // Copied in pieces, the pages dropped after each, so that
+        // resident memory stays bounded as it does for re-encryption.
+        let mut f = AtomicFile::create(out)?;
+        for piece in m.bytes().chunks(8 << 20) {
+            f.write_all(piece)
+                .map_err(|e| Error::io("writing", out, e))?;
+            m.release();
+        }
+        f.commit()?;
+    } else {
+        store_volume::<H, L, W>(view, keys, out, &mut pages).map_err(volume_error)?;
+    }
+    Ok(())
+}
+
+/// Access Request Processor + Volume Renderer, without a directory: the
+/// decoded request `req` on the stored volume at `volume` with the given
+/// Key Store and policy → a partial render streamed into `out` (written
+/// atomically, owner-only). Returns the bytes written.
+pub fn render_stored<const H: usize, const L: usize, const W: usize>(
+    volume: &Path,
+    keys: &KeyStore<W>,
+    policy: &AccessPolicy,
+    req: &RenderRequest,
+    out: &Path,
+    progress: impl FnMut(u64, u64),
+) -> Result<u64> {
+    let m = Mapped::open(volume)?;
+    let view = parse_volume(&m, volume)?;
+    render_mapped::<H, L, W>(&m, &view, volume, keys, policy, req, out, progress)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn render_mapped<const H: usize, const L: usize, const W: usize>(
+    m: &Mapped,
+    view: &VolumeView<'_>,
+    path: &Path,
+    keys: &KeyStore<W>,
+    policy: &AccessPolicy,
+    req: &RenderRequest,
+    out: &Path,
+    mut progress: impl FnMut(u64, u64),
+) -> Result<u64> {
+    // Every chunk's checksum first: a corrupted volume is reported as
+    // corrupted, not later as a key that does not open the image.
+    view.verify_with(|_, _| m.release())
+        .map_err(|source| Error::Volume {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    let cloud = PublicCloud::<H, L, W>::new(view, keys, policy)?;
+    m.expect_random_access();
+    let file = AtomicFile::create(out)?;
+    let mut file = cloud.render_to(req, file, |done, total| {
+        m.release();
+        progress(done, total);
+    })?;
+    let bytes = file
+        .seek(SeekFrom::End(0))
+        .map_err(|e| Error::io("writing", out, e))?;
+    file.commit()?;
+    Ok(bytes)
+}
+
+/// Per-pixel colour pre-decryption, without a directory: the private
+/// cloud's pixels `req` of the render `rendered` (the request this cloud
+/// answered) on the stored volume at `volume` → the encoded pre-decrypted
+/// pixels for the user. The user's access and keys are checked again.
+pub fn predecrypt_stored<const H: usize, const L: usize, const W: usize>(
+    volume: &Path,
+    keys: &KeyStore<W>,
+    policy: &AccessPolicy,
+    rendered: &RenderRequest,
+    req: &PixelPredecryptionRequest,
+) -> Result<Vec<u8>> {
+    let m = Mapped::open(volume)?;
+    let view = parse_volume(&m, volume)?;
+    let cloud = PublicCloud::<H, L, W>::new(&view, keys, policy)?;
+    Ok(cloud.predecrypt_pixels(req, rendered)?.encode()?)
 }
 
 /// Parses the mapped volume file at `path` (header and chunk table; the

@@ -206,6 +206,13 @@ impl UserDir {
     }
 
     /// Removes the key files (undoing a failed enrolment).
+    /// Deletes the key files an enrolment just delivered (when the
+    /// clouds could not be told, the user must not keep keys they do not
+    /// know of).
+    pub fn discard(&self) {
+        self.remove();
+    }
+
     pub(crate) fn remove(&self) {
         let _ = std::fs::remove_file(self.keys_path());
         let _ = std::fs::remove_file(self.params_path());

@@ -1,0 +1,306 @@
+//! What both servers share: their limits, the checks that bind a request
+//! to an enrolled identity, routing helpers and start-up.
+
+use std::{net::SocketAddr, path::{Path, PathBuf}, sync::Arc, time::Duration};
+
+use http::StatusCode;
+use tokio::{net::TcpListener, sync::watch};
+
+use crate::{
+    Error, Result,
+    db::{Db, Value},
+    http::{Response, refuse},
+    pki::{Credentials, Peer, Role},
+};
+
+/// Caps on what one server takes on.
+#[derive(Debug, Clone)]
+pub struct ServerLimits {
+    /// The largest volume upload, in bytes.
+    pub max_upload: u64,
+    /// The largest partial render the private cloud fetches, in bytes.
+    pub max_partial: u64,
+    /// Render jobs running at once (others wait in the queue).
+    pub concurrent_jobs: usize,
+    /// Jobs one user may have queued or running.
+    pub jobs_per_user: usize,
+    /// Jobs queued or running in all.
+    pub max_queued: usize,
+    /// How long requests in flight may run on after SIGTERM.
+    pub grace: Duration,
+}
+
+impl Default for ServerLimits {
+    fn default() -> Self {
+        Self {
+            max_upload: 64 << 30,
+            max_partial: 64 << 30,
+            concurrent_jobs: 2,
+            jobs_per_user: 4,
+            max_queued: 64,
+            grace: Duration::from_secs(30),
+        }
+    }
+}
+
+/// A refusal for a request whose peer's role is not `want`.
+pub fn require_role(peer: &Peer, want: Role) -> std::result::Result<(), Response> {
+    if peer.identity.role == want {
+        Ok(())
+    } else {
+        Err(refuse(
+            StatusCode::FORBIDDEN,
+            format!(
+                "this endpoint answers the {} only, not {}",
+                want.as_str(),
+                peer.identity
+            ),
+        ))
+    }
+}
+
+/// The peer as an enrolled user: its certificate must be the one the KMA
+/// enrolled for its name, and the user not revoked.
+pub fn require_user(db: &Db, peer: &Peer) -> std::result::Result<String, Response> {
+    require_role(peer, Role::User)?;
+    let name = peer.identity.name.clone();
+    let rows = db
+        .tx(|t| t.query("SELECT cert FROM users WHERE name = $1", &[name.as_str().into()]))
+        .map_err(internal)?;
+    match rows.first().map(|r| r[0].text("cert")) {
+        Some(Ok(cert)) if cert == peer.fingerprint_hex() => Ok(name),
+        Some(Ok(_)) => Err(refuse(
+            StatusCode::FORBIDDEN,
+            format!("{name}'s certificate is not the one enrolled (revoked or replaced)"),
+        )),
+        Some(Err(e)) => Err(internal(e)),
+        None => Err(refuse(
+            StatusCode::FORBIDDEN,
+            format!("{name} is not enrolled here (never, or revoked)"),
+        )),
+    }
+}
+
+/// A 500 that names the cause.
+pub fn internal(e: impl std::fmt::Display) -> Response {
+    tracing::error!(error = %e, "internal error");
+    refuse(StatusCode::INTERNAL_SERVER_ERROR, e)
+}
+
+/// An error of the protocol library as a refusal: bad input is the
+/// client's (400), anything else the server's (500).
+pub fn protocol_refusal(e: &Error) -> Response {
+    use crypt3d_protocol::Error as P;
+    let status = match e {
+        Error::Protocol(P::Render(_) | P::Volume { .. } | P::NotATrustedWriter { .. }) => {
+            StatusCode::BAD_REQUEST
+        }
+        Error::Protocol(P::NoPendingRender) => StatusCode::CONFLICT,
+        Error::Protocol(_) => StatusCode::UNPROCESSABLE_ENTITY,
+        _ => StatusCode::INTERNAL_SERVER_ERROR,
+    };
+    refuse(status, e)
+}
+
+/// The path's segments after the leading `/`, and its query pairs.
+pub fn split_path(uri: &http::Uri) -> (Vec<String>, Vec<(String, String)>) {
+    let segs = uri
+        .path()
+        .trim_start_matches('/')
+        .split('/')
+        .filter(|s| !s.is_empty())
+        .map(String::from)
+        .collect();
+    let query = uri
+        .query()
+        .unwrap_or("")
+        .split('&')
+        .filter(|s| !s.is_empty())
+        .map(|kv| match kv.split_once('=') {
+            Some((k, v)) => (k.to_string(), v.to_string()),
+            None => (kv.to_string(), String::new()),
+        })
+        .collect();
+    (segs, query)
+}
+
+/// Loads a server's TLS identity from `dir` and checks its role.
+pub fn server_credentials(dir: &Path, role: Role) -> Result<Credentials> {
+    let c = Credentials::load(dir)?;
+    let id = c.identity()?;
+    if id.role != role {
+        return Err(Error::Config(format!(
+            "{} holds the TLS identity of {id}, not of a {} cloud",
+            dir.display(),
+            role.as_str()
+        )));
+    }
+    Ok(c)
+}
+
+/// Binds `listen`; once it accepts connections, writes the base URL to
+/// `ready_file` (atomically). Returns the listener and the URL.
+pub async fn bind(listen: &str, ready_file: Option<&Path>) -> Result<(TcpListener, String)> {
+    let addr: SocketAddr = listen
+        .parse()
+        .map_err(|_| Error::Config(format!("{listen:?} is not an address (HOST:PORT)")))?;
+    let l = TcpListener::bind(addr)
+        .await
+        .map_err(|e| Error::Network(format!("listening on {addr}: {e}")))?;
+    let local = l
+        .local_addr()
+        .map_err(|e| Error::Network(e.to_string()))?;
+    let url = if local.ip().is_ipv6() {
+        format!("https://[{}]:{}", local.ip(), local.port())
+    } else {
+        format!("https://{}:{}", local.ip(), local.port())
+    };
+    if let Some(f) = ready_file {
+        crypt3d_protocol::fsio::write_atomic(f, format!("{url}\n").as_bytes())?;
+    }
+    Ok((l, url))
+}
+
+/// A watch that turns true on SIGTERM or SIGINT.
+pub fn shutdown_signal() -> Result<watch::Receiver<bool>> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let (tx, rx) = watch::channel(false);
+    let mut term = signal(SignalKind::terminate()).map_err(|e| Error::Config(e.to_string()))?;
+    let mut int = signal(SignalKind::interrupt()).map_err(|e| Error::Config(e.to_string()))?;
+    tokio::spawn(async move {
+        tokio::select! {
+            _ = term.recv() => {}
+            _ = int.recv() => {}
+        }
+        tracing::info!("shutting down: no new connections, finishing those in flight");
+        let _ = tx.send(true);
+    });
+    Ok(rx)
+}
+
+/// Bits from a query pair.
+pub fn query_u32(q: &[(String, String)], key: &str) -> Option<u32> {
+    q.iter().find(|(k, _)| k == key).and_then(|(_, v)| v.parse().ok())
+}
+
+/// Text from a query pair.
+pub fn query_str<'q>(q: &'q [(String, String)], key: &str) -> Option<&'q str> {
+    q.iter().find(|(k, _)| k == key).map(|(_, v)| v.as_str())
+}
+
+/// A job id: 32 hex digits.
+pub fn check_job_id(id: &str) -> std::result::Result<(), Response> {
+    if id.len() == 32 && id.bytes().all(|b| b.is_ascii_hexdigit() && !b.is_ascii_uppercase()) {
+        Ok(())
+    } else {
+        Err(refuse(StatusCode::BAD_REQUEST, format!("{id:?} is not a job id")))
+    }
+}
+
+/// A job's row: its user, volume, mode, state, progress and error.
+#[derive(Debug, Clone)]
+pub struct JobRow {
+    /// Whose.
+    pub user: String,
+    /// Which volume.
+    pub volume: String,
+    /// `per-sample` or `per-pixel`.
+    pub mode: String,
+    /// Where it stands.
+    pub state: String,
+    /// Work done.
+    pub done: i64,
+    /// Work in all.
+    pub total: i64,
+    /// Why it failed.
+    pub error: Option<String>,
+}
+
+/// The job `id`, if there is one.
+pub fn job(db: &Db, id: &str) -> Result<Option<JobRow>> {
+    let rows = db.tx(|t| {
+        t.query(
+            "SELECT user_id, volume, mode, state, done, total, error FROM jobs WHERE id = $1",
+            &[id.into()],
+        )
+    })?;
+    rows.first()
+        .map(|r| {
+            Ok(JobRow {
+                user: r[0].text("user_id")?,
+                volume: r[1].text("volume")?,
+                mode: r[2].text("mode")?,
+                state: r[3].text("state")?,
+                done: r[4].int("done")?,
+                total: r[5].int("total")?,
+                error: r[6].opt_text("error")?,
+            })
+        })
+        .transpose()
+}
+
+/// Sets a job's state (and error), stamping the time.
+pub fn set_job_state(db: &Db, id: &str, state: &str, error: Option<&str>) -> Result<()> {
+    db.tx(|t| {
+        t.exec(
+            "UPDATE jobs SET state = $1, error = $2, updated_at = $3 WHERE id = $4",
+            &[state.into(), error.map(String::from).into(), crate::db::now().into(), id.into()],
+        )
+    })?;
+    Ok(())
+}
+
+/// Records a job's progress.
+pub fn set_job_progress(db: &Db, id: &str, done: u64, total: u64) -> Result<()> {
+    db.tx(|t| {
+        t.exec(
+            "UPDATE jobs SET done = $1, total = $2, updated_at = $3 WHERE id = $4",
+            &[
+                Value::Int(done as i64),
+                Value::Int(total as i64),
+                crate::db::now().into(),
+                id.into(),
+            ],
+        )
+    })?;
+    Ok(())
+}
+
+/// Jobs left running by a server that stopped (killed, crashed): failed,
+/// so that their users see it and can ask again.
+pub fn fail_interrupted(db: &Db, running: &[&str]) -> Result<u64> {
+    db.tx(|t| {
+        let mut n = 0;
+        for s in running {
+            n += t.exec(
+                "UPDATE jobs SET state = 'failed', error = 'the server stopped while it ran; ask again', updated_at = $1 WHERE state = $2",
+                &[crate::db::now().into(), (*s).into()],
+            )?;
+        }
+        Ok(n)
+    })
+}
+
+/// A job's JSON.
+pub fn job_json(id: &str, j: &JobRow) -> serde_json::Value {
+    serde_json::json!({
+        "job": id, "volume": j.volume, "mode": j.mode, "state": j.state,
+        "done": j.done, "total": j.total, "error": j.error,
+    })
+}
+
+/// A directory of the server's, made owner-only.
+pub fn private_subdir(dir: &Path, name: &str) -> Result<PathBuf> {
+    let d = dir.join(name);
+    crypt3d_protocol::fsio::ensure_private_dir(&d)?;
+    Ok(d)
+}
+
+/// Shared server state handed to handlers.
+pub type Shared<T> = Arc<T>;
+
+/// The refusal for a job that is not the caller's or does not exist (the
+/// same, so that job ids of others cannot be probed).
+pub fn refuse_job() -> Response {
+    refuse(StatusCode::NOT_FOUND, "no such job of yours")
+}

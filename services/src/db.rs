@@ -1,0 +1,315 @@
+//! The servers' SQL stores: SQLite (embedded, the default: WAL, one
+//! transaction per change) behind one small interface, so that every
+//! query is written once. Schema changes are numbered migrations,
+//! applied in order at open and recorded in `schema_version`.
+
+use std::{
+    path::Path,
+    sync::{Mutex, MutexGuard},
+    time::{SystemTime, UNIX_EPOCH},
+};
+
+use crate::{Error, Result};
+
+/// A value bound to or read from a query.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Value {
+    /// SQL NULL.
+    Null,
+    /// An integer.
+    Int(i64),
+    /// Text.
+    Text(String),
+    /// Bytes.
+    Blob(Vec<u8>),
+}
+
+impl From<&str> for Value {
+    fn from(s: &str) -> Self {
+        Value::Text(s.into())
+    }
+}
+impl From<String> for Value {
+    fn from(s: String) -> Self {
+        Value::Text(s)
+    }
+}
+impl From<i64> for Value {
+    fn from(i: i64) -> Self {
+        Value::Int(i)
+    }
+}
+impl From<Vec<u8>> for Value {
+    fn from(b: Vec<u8>) -> Self {
+        Value::Blob(b)
+    }
+}
+impl<T: Into<Value>> From<Option<T>> for Value {
+    fn from(v: Option<T>) -> Self {
+        v.map_or(Value::Null, Into::into)
+    }
+}
+
+impl Value {
+    /// The integer, or an error naming the column.
+    pub fn int(&self, what: &str) -> Result<i64> {
+        match self {
+            Value::Int(i) => Ok(*i),
+            _ => Err(Error::Db(format!("column {what} is not an integer"))),
+        }
+    }
+    /// The text, or an error naming the column.
+    pub fn text(&self, what: &str) -> Result<String> {
+        match self {
+            Value::Text(s) => Ok(s.clone()),
+            _ => Err(Error::Db(format!("column {what} is not text"))),
+        }
+    }
+    /// The text, `None` for NULL.
+    pub fn opt_text(&self, what: &str) -> Result<Option<String>> {
+        match self {
+            Value::Null => Ok(None),
+            v => v.text(what).map(Some),
+        }
+    }
+    /// The bytes, or an error naming the column.
+    pub fn blob(&self, what: &str) -> Result<Vec<u8>> {
+        match self {
+            Value::Blob(b) => Ok(b.clone()),
+            _ => Err(Error::Db(format!("column {what} is not bytes"))),
+        }
+    }
+}
+
+/// One row.
+pub type Row = Vec<Value>;
+
+/// Seconds since the Unix epoch.
+pub fn now() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| i64::try_from(d.as_secs()).unwrap_or(i64::MAX))
+}
+
+/// Statements run inside one transaction. Parameters are `$1`, `$2`, …
+/// in order.
+pub trait Sql {
+    /// Runs a statement; returns the rows it changed.
+    fn exec(&mut self, sql: &str, params: &[Value]) -> Result<u64>;
+    /// Runs a query; returns its rows.
+    fn query(&mut self, sql: &str, params: &[Value]) -> Result<Vec<Row>>;
+}
+
+struct Sqlite<'c>(&'c rusqlite::Transaction<'c>);
+
+fn to_sqlite(v: &Value) -> rusqlite::types::Value {
+    match v {
+        Value::Null => rusqlite::types::Value::Null,
+        Value::Int(i) => rusqlite::types::Value::Integer(*i),
+        Value::Text(s) => rusqlite::types::Value::Text(s.clone()),
+        Value::Blob(b) => rusqlite::types::Value::Blob(b.clone()),
+    }
+}
+
+impl Sql for Sqlite<'_> {
+    fn exec(&mut self, sql: &str, params: &[Value]) -> Result<u64> {
+        let p: Vec<_> = params.iter().map(to_sqlite).collect();
+        let n = self.0.execute(sql, rusqlite::params_from_iter(p))?;
+        Ok(n as u64)
+    }
+
+    fn query(&mut self, sql: &str, params: &[Value]) -> Result<Vec<Row>> {
+        let p: Vec<_> = params.iter().map(to_sqlite).collect();
+        let mut st = self.0.prepare_cached(sql)?;
+        let cols = st.column_count();
+        let rows = st.query_map(rusqlite::params_from_iter(p), |r| {
+            (0..cols)
+                .map(|i| {
+                    Ok(match r.get::<_, rusqlite::types::Value>(i)? {
+                        rusqlite::types::Value::Null => Value::Null,
+                        rusqlite::types::Value::Integer(i) => Value::Int(i),
+                        rusqlite::types::Value::Real(f) => Value::Int(f as i64),
+                        rusqlite::types::Value::Text(s) => Value::Text(s),
+                        rusqlite::types::Value::Blob(b) => Value::Blob(b),
+                    })
+                })
+                .collect::<rusqlite::Result<Row>>()
+        })?;
+        Ok(rows.collect::<rusqlite::Result<Vec<_>>>()?)
+    }
+}
+
+/// The schema, one migration per entry. `{blob}` and `{serial}` become
+/// each backend's types.
+const MIGRATIONS: &[&str] = &[
+    // 1: the public cloud's Key Store, trusted writers, volume catalogue
+    // and Policy Store; the private cloud's users and keys; both clouds'
+    // revoked certificates, render jobs and audit log.
+    "CREATE TABLE users (name TEXT PRIMARY KEY, cert TEXT NOT NULL, bits BIGINT NOT NULL, keys {blob} NOT NULL, enrolled_at BIGINT NOT NULL);
+     CREATE TABLE revoked_users (name TEXT PRIMARY KEY, revoked_at BIGINT NOT NULL);
+     CREATE TABLE writers (name TEXT PRIMARY KEY, added_at BIGINT NOT NULL);
+     CREATE TABLE volumes (name TEXT PRIMARY KEY, owner TEXT NOT NULL, file TEXT NOT NULL, info TEXT NOT NULL, stored_at BIGINT NOT NULL);
+     CREATE TABLE grants (volume TEXT NOT NULL, user_id TEXT NOT NULL, PRIMARY KEY (volume, user_id));
+     CREATE TABLE jobs (id TEXT PRIMARY KEY, user_id TEXT NOT NULL, volume TEXT NOT NULL, request {blob} NOT NULL,
+                        mode TEXT NOT NULL, state TEXT NOT NULL, done BIGINT NOT NULL, total BIGINT NOT NULL, error TEXT,
+                        created_at BIGINT NOT NULL, updated_at BIGINT NOT NULL);
+     CREATE INDEX jobs_by_user ON jobs (user_id, state);
+     CREATE TABLE audit (seq {serial}, at BIGINT NOT NULL, actor TEXT NOT NULL, action TEXT NOT NULL,
+                         object TEXT NOT NULL, detail TEXT NOT NULL);",
+];
+
+/// A server's database.
+pub struct Db {
+    conn: Mutex<rusqlite::Connection>,
+    url: String,
+}
+
+impl std::fmt::Debug for Db {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Db").field("url", &self.url).finish()
+    }
+}
+
+impl Db {
+    /// Opens the database a URL names (`sqlite:PATH`), or the embedded
+    /// SQLite database `DIR/cloud.db` when `url` is `None`, and applies
+    /// any migration it lacks.
+    pub fn open(url: Option<&str>, dir: &Path) -> Result<Self> {
+        let path = match url {
+            None => dir.join("cloud.db"),
+            Some(u) => match u.strip_prefix("sqlite:") {
+                Some(p) => p.trim_start_matches("//").into(),
+                None => {
+                    return Err(Error::Config(format!(
+                        "{u:?} is not a database URL this build takes (sqlite:PATH)"
+                    )));
+                }
+            },
+        };
+        // The Key Store is in here: the file (and SQLite's -wal and -shm
+        // beside it, which take its mode) is owner-only from the start.
+        if !path.exists() {
+            create_owner_only(&path)?;
+        }
+        crypt3d_protocol::fsio::check_owner_only(&path)?;
+        let conn = rusqlite::Connection::open(&path)
+            .map_err(|e| Error::Db(format!("opening {}: {e}", path.display())))?;
+        conn.busy_timeout(std::time::Duration::from_secs(10))?;
+        conn.pragma_update(None, "journal_mode", "WAL")?;
+        conn.pragma_update(None, "synchronous", "FULL")?;
+        conn.pragma_update(None, "foreign_keys", "ON")?;
+        let db = Self {
+            conn: Mutex::new(conn),
+            url: format!("sqlite:{}", path.display()),
+        };
+        db.migrate()?;
+        Ok(db)
+    }
+
+    /// The database's URL (for logs).
+    pub fn url(&self) -> &str {
+        &self.url
+    }
+
+    fn lock(&self) -> MutexGuard<'_, rusqlite::Connection> {
+        self.conn
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// Runs `f` in one transaction: committed if it returns `Ok`, rolled
+    /// back otherwise.
+    pub fn tx<T>(&self, f: impl FnOnce(&mut dyn Sql) -> Result<T>) -> Result<T> {
+        let mut conn = self.lock();
+        let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
+        let out = f(&mut Sqlite(&tx))?;
+        tx.commit()?;
+        Ok(out)
+    }
+
+    fn migrate(&self) -> Result<()> {
+        let mut conn = self.lock();
+        conn.execute_batch("CREATE TABLE IF NOT EXISTS schema_version (version BIGINT NOT NULL)")?;
+        let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
+        let have: i64 = tx.query_row(
+            "SELECT COALESCE(MAX(version), 0) FROM schema_version",
+            [],
+            |r| r.get(0),
+        )?;
+        let known = MIGRATIONS.len() as i64;
+        if have > known {
+            return Err(Error::Db(format!(
+                "the database is at schema version {have}, newer than this build's {known}"
+            )));
+        }
+        for (i, m) in MIGRATIONS.iter().enumerate().skip(have as usize) {
+            let sql = m
+                .replace("{blob}", "BLOB")
+                .replace("{serial}", "INTEGER PRIMARY KEY AUTOINCREMENT");
+            tx.execute_batch(&sql)?;
+            tx.execute(
+                "INSERT INTO schema_version (version) VALUES ($1)",
+                [i as i64 + 1],
+            )?;
+        }
+        tx.commit()?;
+        Ok(())
+    }
+
+    /// Appends to the audit log.
+    pub fn audit(&self, actor: &str, action: &str, object: &str, detail: &str) -> Result<()> {
+        self.tx(|t| audit(t, actor, action, object, detail))
+    }
+}
+
+fn create_owner_only(path: &Path) -> Result<()> {
+    let mut o = std::fs::OpenOptions::new();
+    o.write(true).create_new(true);
+    #[cfg(unix)]
+    std::os::unix::fs::OpenOptionsExt::mode(&mut o, 0o600);
+    o.open(path)
+        .map(drop)
+        .map_err(|e| Error::Db(format!("creating {}: {e}", path.display())))
+}
+
+/// Appends to the audit log inside a transaction.
+pub fn audit(t: &mut dyn Sql, actor: &str, action: &str, object: &str, detail: &str) -> Result<()> {
+    t.exec(
+        "INSERT INTO audit (at, actor, action, object, detail) VALUES ($1, $2, $3, $4, $5)",
+        &[
+            now().into(),
+            actor.into(),
+            action.into(),
+            object.into(),
+            detail.into(),
+        ],
+    )?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn migrations_apply_once_and_transactions_roll_back() {
+        let d = tempfile::tempdir().unwrap();
+        let db = Db::open(None, d.path()).unwrap();
+        drop(db);
+        let db = Db::open(None, d.path()).unwrap();
+        db.audit("kma kma", "enrol", "bob", "").unwrap();
+        let r: Result<()> = db.tx(|t| {
+            audit(t, "x", "y", "z", "")?;
+            Err(Error::Db("stop".into()))
+        });
+        assert!(r.is_err());
+        let rows = db
+            .tx(|t| t.query("SELECT actor, action FROM audit ORDER BY seq", &[]))
+            .unwrap();
+        assert_eq!(rows, vec![vec![Value::from("kma kma"), Value::from("enrol")]]);
+        let v = db
+            .tx(|t| t.query("SELECT MAX(version) FROM schema_version", &[]))
+            .unwrap();
+        assert_eq!(v, vec![vec![Value::Int(MIGRATIONS.len() as i64)]]);
+    }
+}

@@ -1,0 +1,421 @@
+//! HTTPS plumbing shared by both servers and the client: TLS 1.3 with
+//! client certificates on every connection, the authenticated peer handed
+//! to the handler with each request, bounded bodies with idle timeouts,
+//! a plain-HTTP probe answered with a clear refusal, and graceful
+//! shutdown.
+
+use std::{
+    convert::Infallible, future::Future, net::SocketAddr, path::Path, sync::Arc, time::Duration,
+};
+
+use bytes::Bytes;
+use futures_util::TryStreamExt;
+use http::{Method, StatusCode, header};
+use http_body_util::{BodyExt, Full, StreamBody, combinators::BoxBody};
+use hyper::body::{Frame, Incoming};
+use hyper_util::rt::{TokioIo, TokioTimer};
+use rustls::{ClientConfig, ServerConfig, pki_types::ServerName};
+use tokio::{
+    io::AsyncWriteExt,
+    net::{TcpListener, TcpStream},
+    sync::watch,
+};
+use tokio_rustls::{TlsAcceptor, TlsConnector};
+
+use crate::{
+    Error, Result,
+    pki::{Credentials, Peer, peer_of},
+};
+
+/// A request or response body.
+pub type Body = BoxBody<Bytes, std::io::Error>;
+/// What a handler returns.
+pub type Response = hyper::Response<Body>;
+
+/// How long a client may take to finish its TLS handshake and its
+/// request head.
+pub const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(10);
+/// How long a body may go without a byte before the request is dropped.
+pub const IDLE_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// A body of `bytes`.
+pub fn full(bytes: impl Into<Bytes>) -> Body {
+    Full::new(bytes.into())
+        .map_err(|e: Infallible| match e {})
+        .boxed()
+}
+
+/// A body streamed from the file at `path` (opened now).
+pub async fn file_body(path: &Path) -> std::io::Result<(Body, u64)> {
+    let f = tokio::fs::File::open(path).await?;
+    let len = f.metadata().await?.len();
+    let stream = tokio_util::io::ReaderStream::with_capacity(f, 1 << 16).map_ok(Frame::data);
+    Ok((BodyExt::boxed(StreamBody::new(stream)), len))
+}
+
+/// A response with `body` of content type `kind`.
+pub fn bytes_response(status: StatusCode, kind: &str, body: impl Into<Bytes>) -> Response {
+    let mut r = hyper::Response::new(full(body));
+    *r.status_mut() = status;
+    if let Ok(v) = kind.parse() {
+        r.headers_mut().insert(header::CONTENT_TYPE, v);
+    }
+    r
+}
+
+/// A JSON response.
+pub fn json(status: StatusCode, value: &serde_json::Value) -> Response {
+    bytes_response(status, "application/json", value.to_string())
+}
+
+/// A refusal: `{"error": reason}` with `status`.
+pub fn refuse(status: StatusCode, reason: impl std::fmt::Display) -> Response {
+    json(status, &serde_json::json!({ "error": reason.to_string() }))
+}
+
+/// Reads a whole body of at most `max` bytes, each frame within
+/// [`IDLE_TIMEOUT`]; a refusal (413, 408, 400) otherwise.
+pub async fn read_body(mut body: Incoming, max: u64) -> std::result::Result<Vec<u8>, Response> {
+    let mut out = Vec::new();
+    while let Some(frame) = next_frame(&mut body).await? {
+        if let Ok(data) = frame.into_data() {
+            if out.len() as u64 + data.len() as u64 > max {
+                return Err(too_large(max));
+            }
+            out.extend_from_slice(&data);
+        }
+    }
+    Ok(out)
+}
+
+fn too_large(max: u64) -> Response {
+    refuse(
+        StatusCode::PAYLOAD_TOO_LARGE,
+        format!("the request body is larger than this server's limit of {max} bytes"),
+    )
+}
+
+async fn next_frame(body: &mut Incoming) -> std::result::Result<Option<Frame<Bytes>>, Response> {
+    match tokio::time::timeout(IDLE_TIMEOUT, body.frame()).await {
+        Err(_) => Err(refuse(
+            StatusCode::REQUEST_TIMEOUT,
+            format!(
+                "the request body stalled for {} s",
+                IDLE_TIMEOUT.as_secs()
+            ),
+        )),
+        Ok(None) => Ok(None),
+        Ok(Some(Err(e))) => Err(refuse(
+            StatusCode::BAD_REQUEST,
+            format!("the request body broke off: {e}"),
+        )),
+        Ok(Some(Ok(f))) => Ok(Some(f)),
+    }
+}
+
+/// Streams a body of at most `max` bytes into a new owner-only file at
+/// `path` (synced); a refusal otherwise (the file is then removed).
+pub async fn body_to_file(
+    mut body: Incoming,
+    path: &Path,
+    max: u64,
+) -> std::result::Result<u64, Response> {
+    let internal = |e: std::io::Error| {
+        refuse(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("the server could not store the upload: {e}"),
+        )
+    };
+    let mut o = tokio::fs::OpenOptions::new();
+    o.write(true).create_new(true);
+    #[cfg(unix)]
+    o.mode(0o600);
+    let mut f = o.open(path).await.map_err(internal)?;
+    let mut n = 0u64;
+    let result = async {
+        while let Some(frame) = next_frame(&mut body).await? {
+            if let Ok(data) = frame.into_data() {
+                n += data.len() as u64;
+                if n > max {
+                    return Err(too_large(max));
+                }
+                f.write_all(&data).await.map_err(internal)?;
+            }
+        }
+        f.sync_all().await.map_err(internal)?;
+        Ok(n)
+    }
+    .await;
+    if result.is_err() {
+        let _ = tokio::fs::remove_file(path).await;
+    }
+    result
+}
+
+/// Serves HTTPS on `listener` until `shutdown` turns true, then lets the
+/// requests in flight finish (up to `grace`). Every request reaches
+/// `handler` with its connection's verified peer.
+pub async fn serve<H, F>(
+    listener: TcpListener,
+    tls: Arc<ServerConfig>,
+    handler: H,
+    mut shutdown: watch::Receiver<bool>,
+    grace: Duration,
+) where
+    H: Fn(Arc<Peer>, hyper::Request<Incoming>) -> F + Clone + Send + Sync + 'static,
+    F: Future<Output = Response> + Send + 'static,
+{
+    let acceptor = TlsAcceptor::from(tls);
+    let graceful = hyper_util::server::graceful::GracefulShutdown::new();
+    loop {
+        let (tcp, addr) = tokio::select! {
+            r = listener.accept() => match r {
+                Ok(c) => c,
+                Err(e) => {
+                    tracing::warn!(error = %e, "accept failed");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                    continue;
+                }
+            },
+            _ = shutdown.changed() => break,
+        };
+        let acceptor = acceptor.clone();
+        let handler = handler.clone();
+        let watcher = graceful.watcher();
+        tokio::spawn(async move {
+            let Some((tls, peer)) = handshake(&acceptor, tcp, addr).await else {
+                return;
+            };
+            let peer = Arc::new(peer);
+            let svc = hyper::service::service_fn(move |req| {
+                let (handler, peer) = (handler.clone(), peer.clone());
+                async move { Ok::<_, Infallible>(handler(peer, req).await) }
+            });
+            let conn = hyper::server::conn::http1::Builder::new()
+                .timer(TokioTimer::new())
+                .header_read_timeout(HANDSHAKE_TIMEOUT)
+                .serve_connection(TokioIo::new(tls), svc);
+            if let Err(e) = watcher.watch(conn).await {
+                tracing::debug!(%addr, error = %e, "connection ended with an error");
+            }
+        });
+    }
+    drop(listener);
+    tokio::select! {
+        _ = graceful.shutdown() => {}
+        _ = tokio::time::sleep(grace) => {
+            tracing::warn!("requests still running after the grace period were cut");
+        }
+    }
+}
+
+/// The TLS handshake, with a clear answer to a client speaking plain
+/// HTTP. `None` when the connection is not to be served.
+async fn handshake(
+    acceptor: &TlsAcceptor,
+    mut tcp: TcpStream,
+    addr: SocketAddr,
+) -> Option<(tokio_rustls::server::TlsStream<TcpStream>, Peer)> {
+    let mut first = [0u8; 1];
+    match tokio::time::timeout(HANDSHAKE_TIMEOUT, tcp.peek(&mut first)).await {
+        Ok(Ok(1)) => {}
+        _ => return None,
+    }
+    // A TLS connection starts with a handshake record (22); anything else
+    // is most likely plain HTTP.
+    if first[0] != 22 {
+        tracing::info!(%addr, "refused a plain-HTTP connection");
+        let body = "{\"error\":\"this server speaks HTTPS only (TLS 1.3 with a client certificate)\"}";
+        let msg = format!(
+            "HTTP/1.1 400 Bad Request\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
+            body.len()
+        );
+        let _ = tcp.write_all(msg.as_bytes()).await;
+        let _ = tcp.shutdown().await;
+        return None;
+    }
+    let tls = match tokio::time::timeout(HANDSHAKE_TIMEOUT, acceptor.accept(tcp)).await {
+        Ok(Ok(t)) => t,
+        Ok(Err(e)) => {
+            tracing::info!(%addr, error = %e, "TLS handshake refused");
+            return None;
+        }
+        Err(_) => {
+            tracing::info!(%addr, "TLS handshake timed out");
+            return None;
+        }
+    };
+    let chain = tls.get_ref().1.peer_certificates()?.to_vec();
+    match peer_of(&chain) {
+        Ok(p) => Some((tls, p)),
+        Err(e) => {
+            tracing::info!(%addr, error = %e, "peer certificate refused");
+            None
+        }
+    }
+}
+
+/// A server's address: `https://HOST:PORT`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Url {
+    host: String,
+    port: u16,
+}
+
+impl Url {
+    /// Parses `https://HOST:PORT` (a trailing `/` allowed).
+    pub fn parse(s: &str) -> Result<Self> {
+        let bad = || Error::BadUrl(s.into());
+        let rest = s.strip_prefix("https://").ok_or_else(bad)?;
+        let rest = rest.strip_suffix('/').unwrap_or(rest);
+        let (host, port) = rest.rsplit_once(':').ok_or_else(bad)?;
+        let port = port.parse().map_err(|_| bad())?;
+        let host = host.trim_start_matches('[').trim_end_matches(']');
+        if host.is_empty() || host.contains('/') {
+            return Err(bad());
+        }
+        Ok(Self {
+            host: host.into(),
+            port,
+        })
+    }
+}
+
+impl std::fmt::Display for Url {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.host.contains(':') {
+            write!(f, "https://[{}]:{}", self.host, self.port)
+        } else {
+            write!(f, "https://{}:{}", self.host, self.port)
+        }
+    }
+}
+
+/// An HTTPS client with this party's certificate, trusting the
+/// deployment's CA only. Each call is one connection.
+#[derive(Clone)]
+pub struct Client {
+    url: Url,
+    tls: Arc<ClientConfig>,
+    name: ServerName<'static>,
+}
+
+impl std::fmt::Debug for Client {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Client").field("url", &self.url).finish()
+    }
+}
+
+/// The most bytes a client reads of an answer held in memory.
+pub const MAX_ANSWER: u64 = 1 << 30;
+
+impl Client {
+    /// A client of the server at `url`.
+    pub fn new(creds: &Credentials, url: &str) -> Result<Self> {
+        let url = Url::parse(url)?;
+        let name = ServerName::try_from(url.host.clone()).map_err(|_| Error::BadUrl(url.to_string()))?;
+        Ok(Self {
+            tls: creds.client_config()?,
+            url,
+            name,
+        })
+    }
+
+    /// The server's URL.
+    pub fn url(&self) -> &Url {
+        &self.url
+    }
+
+    /// Sends one request; returns the response whatever its status.
+    pub async fn send(
+        &self,
+        method: Method,
+        path: &str,
+        body: Body,
+        length: Option<u64>,
+    ) -> Result<hyper::Response<Incoming>> {
+        let net = |e: &dyn std::fmt::Display| Error::Network(format!("{}: {e}", self.url));
+        let tcp = tokio::time::timeout(
+            HANDSHAKE_TIMEOUT,
+            TcpStream::connect((self.url.host.as_str(), self.url.port)),
+        )
+        .await
+        .map_err(|_| net(&"connecting timed out"))?
+        .map_err(|e| net(&e))?;
+        let _ = tcp.set_nodelay(true);
+        let tls = tokio::time::timeout(
+            HANDSHAKE_TIMEOUT,
+            TlsConnector::from(self.tls.clone()).connect(self.name.clone(), tcp),
+        )
+        .await
+        .map_err(|_| net(&"the TLS handshake timed out"))?
+        .map_err(|e| net(&format!("TLS handshake: {e}")))?;
+        let (mut sender, conn) = hyper::client::conn::http1::handshake(TokioIo::new(tls))
+            .await
+            .map_err(|e| net(&e))?;
+        tokio::spawn(async move {
+            let _ = conn.await;
+        });
+        let mut req = hyper::Request::builder()
+            .method(method)
+            .uri(path)
+            .header(header::HOST, format!("{}:{}", self.url.host, self.url.port));
+        if let Some(n) = length {
+            req = req.header(header::CONTENT_LENGTH, n);
+        }
+        let req = req
+            .body(body)
+            .map_err(|e| Error::Config(format!("bad request {path:?}: {e}")))?;
+        sender.send_request(req).await.map_err(|e| net(&e))
+    }
+
+    /// Sends a request and reads the whole answer (at most
+    /// [`MAX_ANSWER`] bytes): its status and body. A refusal (4xx, 5xx)
+    /// becomes [`Error::Refused`] with the server's reason.
+    pub async fn call(&self, method: Method, path: &str, body: Vec<u8>) -> Result<(StatusCode, Vec<u8>)> {
+        let n = body.len() as u64;
+        let resp = self.send(method, path, full(body), Some(n)).await?;
+        read_answer(resp).await
+    }
+
+    /// [`Client::call`] answered in JSON.
+    pub async fn call_json(
+        &self,
+        method: Method,
+        path: &str,
+        body: Vec<u8>,
+    ) -> Result<(StatusCode, serde_json::Value)> {
+        let (status, bytes) = self.call(method, path, body).await?;
+        let v = serde_json::from_slice(&bytes)
+            .map_err(|e| Error::BadResponse(format!("{path}: not JSON: {e}")))?;
+        Ok((status, v))
+    }
+}
+
+/// The status and whole body of a response; a refusal as
+/// [`Error::Refused`].
+pub async fn read_answer(resp: hyper::Response<Incoming>) -> Result<(StatusCode, Vec<u8>)> {
+    let status = resp.status();
+    let mut body = resp.into_body();
+    let mut out = Vec::new();
+    while let Some(f) = body.frame().await {
+        let f = f.map_err(|e| Error::Network(format!("reading the answer: {e}")))?;
+        if let Ok(d) = f.into_data() {
+            if out.len() as u64 + d.len() as u64 > MAX_ANSWER {
+                return Err(Error::BadResponse("the answer is too large".into()));
+            }
+            out.extend_from_slice(&d);
+        }
+    }
+    if status.is_client_error() || status.is_server_error() {
+        let reason = serde_json::from_slice::<serde_json::Value>(&out)
+            .ok()
+            .and_then(|v| v.get("error").and_then(|e| e.as_str()).map(String::from))
+            .unwrap_or_else(|| String::from_utf8_lossy(&out).chars().take(200).collect());
+        return Err(Error::Refused {
+            status: status.as_u16(),
+            reason,
+        });
+    }
+    Ok((status, out))
+}

@@ -1,0 +1,835 @@
+//! The public cloud as a server (Figure 3's Store Keeper, Access Request
+//! Processor, Volume Renderer and Volume, Key and Policy Store). The Key
+//! Store, trusted writers, volume catalogue, Policy Store, render jobs and
+//! audit log are in its database; volumes are files under `volumes/`,
+//! each written under a fresh name, synced and renamed into place before
+//! the catalogue row that points at it is committed.
+//!
+//! | endpoint | who may call | what |
+//! |---|---|---|
+//! | `GET /health` | any enrolled party | liveness |
+//! | `POST /v1/admin/users/NAME?cert=FP&bits=N` | the KMA | store a user's server-side keys |
+//! | `DELETE /v1/admin/users/NAME` | the KMA | revoke: delete them, fail the user's jobs |
+//! | `POST`/`DELETE /v1/admin/writers/NAME` | the KMA | trusted writers |
+//! | `PUT /v1/volumes/NAME?allow=U,V&replace=1` | the volume's owner | upload (re-encrypted or validated) |
+//! | `POST /v1/volumes/NAME/policy` | the volume's owner | allow / deny users |
+//! | `GET /v1/volumes` | a user | the volumes it may render |
+//! | `POST /v1/volumes/NAME/render` | a user (the request's) | start a render job |
+//! | `GET /v1/jobs/ID` | the job's user | state and progress |
+//! | `GET /v1/jobs/ID/pixels` | the job's user | pre-decrypted pixels (per-pixel mode) |
+//! | `GET /v1/private/next` | the private cloud | claim the next rendered job |
+//! | `GET /v1/private/partials/ID` | the private cloud | its partial render |
+//! | `POST /v1/private/pixels/ID` | the private cloud | pre-decrypt its pixels |
+//! | `POST /v1/private/done/ID` | the private cloud | report it finished or failed |
+
+use std::{
+    collections::BTreeSet,
+    path::{Path, PathBuf},
+    sync::Arc,
+    time::{Duration, Instant},
+};
+
+use crypt3d_core::{KeyStore, ServerKeyBundle};
+use crypt3d_protocol::{check_name, public as proto, with_size};
+use crypt3d_render::{
+    messages::{ColourPredecryption, MAX_REQUEST_BYTES, Message, PixelPredecryptionRequest, RenderRequest},
+    parties::AccessPolicy,
+};
+use http::{Method, StatusCode};
+use hyper::body::Incoming;
+use tokio::sync::{Notify, Semaphore};
+
+use crate::{
+    Error, Result,
+    common::{self, JobRow, ServerLimits, internal, protocol_refusal, refuse_job, require_role, require_user},
+    db::{self, Db, Value},
+    http::{self as h, Response, json, refuse},
+    pki::{Peer, Role, hex},
+};
+
+/// How to run a public cloud server.
+#[derive(Debug, Clone)]
+pub struct PublicConfig {
+    /// Its directory (TLS identity, database by default, volumes).
+    pub dir: PathBuf,
+    /// `HOST:PORT` to listen on (port 0: any free port).
+    pub listen: String,
+    /// A database URL (`sqlite:PATH`); `DIR/cloud.db` by default.
+    pub db: Option<String>,
+    /// Where to write the base URL once it accepts connections.
+    pub ready_file: Option<PathBuf>,
+    /// Its caps.
+    pub limits: ServerLimits,
+}
+
+/// A running public cloud's state.
+#[derive(Debug)]
+pub struct PublicServer {
+    dir: PathBuf,
+    db: Db,
+    limits: ServerLimits,
+    slots: Semaphore,
+    rendered: Notify,
+}
+
+/// Job states at the public cloud, in order.
+const QUEUED: &str = "queued";
+const RENDERING: &str = "rendering";
+const RENDERED: &str = "rendered";
+const SENDING: &str = "sending";
+const FINISHED: &str = "finished";
+const FAILED: &str = "failed";
+
+/// Runs the public cloud until SIGTERM.
+pub async fn run(config: PublicConfig) -> Result<()> {
+    let creds = common::server_credentials(&config.dir, Role::PublicCloud)?;
+    let tls = creds.server_config()?;
+    let server = Arc::new(PublicServer::open(&config.dir, config.db.as_deref(), config.limits.clone())?);
+    let shutdown = common::shutdown_signal()?;
+    let (listener, url) = common::bind(&config.listen, config.ready_file.as_deref()).await?;
+    tracing::info!(%url, db = server.db.url(), "public cloud serving");
+    let grace = config.limits.grace;
+    h::serve(
+        listener,
+        tls,
+        move |peer, req| {
+            let s = server.clone();
+            async move { s.handle(peer, req).await }
+        },
+        shutdown,
+        grace,
+    )
+    .await;
+    tracing::info!("public cloud stopped");
+    Ok(())
+}
+
+impl PublicServer {
+    /// Opens the state at `dir`: the database (migrated), jobs a stopped
+    /// server left running marked failed, leftover uploads and volume
+    /// files no catalogue row names removed.
+    pub fn open(dir: &Path, db_url: Option<&str>, limits: ServerLimits) -> Result<Self> {
+        crypt3d_protocol::fsio::ensure_private_dir(dir)?;
+        let db = Db::open(db_url, dir)?;
+        let n = common::fail_interrupted(&db, &[QUEUED, RENDERING])?;
+        if n > 0 {
+            tracing::warn!(jobs = n, "jobs interrupted by a stop were marked failed");
+        }
+        // A job the private cloud had claimed goes back to be claimed again.
+        db.tx(|t| {
+            t.exec(
+                "UPDATE jobs SET state = $1 WHERE state = $2",
+                &[RENDERED.into(), SENDING.into()],
+            )
+        })?;
+        for sub in ["uploads", "volumes", "partials", "pixels"] {
+            common::private_subdir(dir, sub)?;
+        }
+        remove_all(&dir.join("uploads"));
+        let named: BTreeSet<String> = db
+            .tx(|t| t.query("SELECT file FROM volumes", &[]))?
+            .iter()
+            .filter_map(|r| r[0].text("file").ok())
+            .collect();
+        if let Ok(rd) = std::fs::read_dir(dir.join("volumes")) {
+            for e in rd.flatten() {
+                let f = e.file_name().to_string_lossy().into_owned();
+                if !named.contains(&f) {
+                    tracing::info!(file = %f, "removing a volume file no catalogue entry names");
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            db,
+            slots: Semaphore::new(limits.concurrent_jobs.max(1)),
+            limits,
+            rendered: Notify::new(),
+        })
+    }
+
+    async fn handle(self: Arc<Self>, peer: Arc<Peer>, req: hyper::Request<Incoming>) -> Response {
+        let (segs, query) = common::split_path(req.uri());
+        let method = req.method().clone();
+        let segs: Vec<&str> = segs.iter().map(String::as_str).collect();
+        let t = Instant::now();
+        let r = match (&method, segs.as_slice()) {
+            (&Method::GET, ["health"]) => Ok(json(
+                StatusCode::OK,
+                &serde_json::json!({"status": "ok", "role": "public"}),
+            )),
+            (&Method::POST, ["v1", "admin", "users", name]) => self.enrol(&peer, name, &query, req.into_body()).await,
+            (&Method::DELETE, ["v1", "admin", "users", name]) => self.revoke(&peer, name).await,
+            (&Method::POST, ["v1", "admin", "writers", name]) => self.writer(&peer, name, true).await,
+            (&Method::DELETE, ["v1", "admin", "writers", name]) => self.writer(&peer, name, false).await,
+            (&Method::PUT, ["v1", "volumes", name]) => self.upload(&peer, name, &query, req.into_body()).await,
+            (&Method::POST, ["v1", "volumes", name, "policy"]) => self.policy(&peer, name, req.into_body()).await,
+            (&Method::GET, ["v1", "volumes"]) => self.list(&peer).await,
+            (&Method::POST, ["v1", "volumes", name, "render"]) => self.clone().render(&peer, name, req.into_body()).await,
+            (&Method::GET, ["v1", "jobs", id]) => self.job_status(&peer, id).await,
+            (&Method::GET, ["v1", "jobs", id, "pixels"]) => self.pixels(&peer, id).await,
+            (&Method::GET, ["v1", "private", "next"]) => self.next(&peer).await,
+            (&Method::GET, ["v1", "private", "partials", id]) => self.partial(&peer, id).await,
+            (&Method::POST, ["v1", "private", "pixels", id]) => self.predecrypt(&peer, id, req.into_body()).await,
+            (&Method::POST, ["v1", "private", "done", id]) => self.done(&peer, id, req.into_body()).await,
+            _ => Err(refuse(StatusCode::NOT_FOUND, format!("no endpoint {method} {}", req_path(&segs)))),
+        };
+        let resp = r.unwrap_or_else(|e| e);
+        tracing::info!(peer = %peer.identity, %method, path = %req_path(&segs), status = resp.status().as_u16(), ms = t.elapsed().as_millis() as u64, "request");
+        resp
+    }
+
+    async fn blocking<T: Send + 'static>(
+        self: &Arc<Self>,
+        f: impl FnOnce(&PublicServer) -> Result<T> + Send + 'static,
+    ) -> Result<T> {
+        let s = self.clone();
+        tokio::task::spawn_blocking(move || f(&s))
+            .await
+            .map_err(|e| Error::Config(format!("a worker failed: {e}")))?
+    }
+
+    async fn enrol(self: &Arc<Self>, peer: &Peer, name: &str, q: &[(String, String)], body: Incoming) -> Reply {
+        require_role(peer, Role::Kma)?;
+        check_name(name, "user id").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+        let cert = common::query_str(q, "cert").filter(|c| c.len() == 64).ok_or_else(|| refuse(StatusCode::BAD_REQUEST, "cert=FINGERPRINT (64 hex digits) is needed"))?.to_string();
+        let bits = common::query_u32(q, "bits").ok_or_else(|| refuse(StatusCode::BAD_REQUEST, "bits=N is needed"))?;
+        let keys = h::read_body(body, 1 << 20).await?;
+        let check: Result<()> = with_size!(bits, decode_server_keys, (&keys));
+        check.map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+        let (name, actor) = (name.to_string(), peer.identity.to_string());
+        self.blocking(move |s| {
+            s.db.tx(|t| {
+                if !t.query("SELECT 1 FROM users WHERE name = $1", &[name.as_str().into()])?.is_empty() {
+                    return Ok(false);
+                }
+                t.exec("DELETE FROM revoked_users WHERE name = $1", &[name.as_str().into()])?;
+                t.exec(
+                    "INSERT INTO users (name, cert, bits, keys, enrolled_at) VALUES ($1, $2, $3, $4, $5)",
+                    &[name.as_str().into(), cert.into(), Value::Int(bits.into()), keys.into(), db::now().into()],
+                )?;
+                db::audit(t, &actor, "enrol", &name, "")?;
+                Ok(true)
+            })
+        })
+        .await
+        .map_err(internal)
+        .and_then(|fresh| {
+            if fresh {
+                Ok(json(StatusCode::CREATED, &serde_json::json!({"enrolled": true})))
+            } else {
+                Err(refuse(StatusCode::CONFLICT, "the user holds server-side keys here already"))
+            }
+        })
+    }
+
+    async fn revoke(self: &Arc<Self>, peer: &Peer, name: &str) -> Reply {
+        require_role(peer, Role::Kma)?;
+        let (name, actor) = (name.to_string(), peer.identity.to_string());
+        let jobs = self
+            .blocking(move |s| {
+                s.db.tx(|t| {
+                    let n = t.exec("DELETE FROM users WHERE name = $1", &[name.as_str().into()])?;
+                    if n == 0 {
+                        return Ok(None);
+                    }
+                    t.exec(
+                        "INSERT INTO revoked_users (name, revoked_at) VALUES ($1, $2) ON CONFLICT (name) DO UPDATE SET revoked_at = $2",
+                        &[name.as_str().into(), db::now().into()],
+                    )?;
+                    let jobs: Vec<String> = t
+                        .query("SELECT id FROM jobs WHERE user_id = $1", &[name.as_str().into()])?
+                        .iter()
+                        .filter_map(|r| r[0].text("id").ok())
+                        .collect();
+                    t.exec(
+                        "UPDATE jobs SET state = $1, error = 'the user was revoked', updated_at = $2 WHERE user_id = $3 AND state <> $4",
+                        &[FAILED.into(), db::now().into(), name.as_str().into(), FINISHED.into()],
+                    )?;
+                    db::audit(t, &actor, "revoke", &name, &format!("{} jobs", jobs.len()))?;
+                    Ok(Some(jobs))
+                })
+            })
+            .await
+            .map_err(internal)?
+            .ok_or_else(|| refuse(StatusCode::NOT_FOUND, "the user holds no server-side keys here"))?;
+        for id in &jobs {
+            let _ = std::fs::remove_file(self.partial_path(id));
+            let _ = std::fs::remove_file(self.pixels_path(id));
+        }
+        Ok(json(StatusCode::OK, &serde_json::json!({"revoked": true, "jobs_failed": jobs.len()})))
+    }
+
+    async fn writer(self: &Arc<Self>, peer: &Peer, name: &str, add: bool) -> Reply {
+        require_role(peer, Role::Kma)?;
+        check_name(name, "writer id").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+        let (name, actor) = (name.to_string(), peer.identity.to_string());
+        let changed = self
+            .blocking(move |s| {
+                s.db.tx(|t| {
+                    let n = if add {
+                        t.exec(
+                            "INSERT INTO writers (name, added_at) VALUES ($1, $2) ON CONFLICT (name) DO NOTHING",
+                            &[name.as_str().into(), db::now().into()],
+                        )?
+                    } else {
+                        t.exec("DELETE FROM writers WHERE name = $1", &[name.as_str().into()])?
+                    };
+                    db::audit(t, &actor, if add { "add-writer" } else { "revoke-writer" }, &name, "")?;
+                    Ok(n)
+                })
+            })
+            .await
+            .map_err(internal)?;
+        match (add, changed) {
+            (true, 0) => Err(refuse(StatusCode::CONFLICT, "a trusted writer of that id exists")),
+            (false, 0) => Err(refuse(StatusCode::NOT_FOUND, "no trusted writer of that id")),
+            _ => Ok(json(StatusCode::OK, &serde_json::json!({"changed": true}))),
+        }
+    }
+
+    async fn upload(self: &Arc<Self>, peer: &Peer, name: &str, q: &[(String, String)], body: Incoming) -> Reply {
+        let user = require_user(&self.db, peer)?;
+        check_name(name, "volume name").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+        let allow: Vec<String> = common::query_str(q, "allow")
+            .unwrap_or("")
+            .split(',')
+            .filter(|s| !s.is_empty())
+            .map(String::from)
+            .collect();
+        for u in &allow {
+            check_name(u, "user id").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+        }
+        let replace = common::query_str(q, "replace").is_some_and(|v| v == "1" || v == "true");
+        let token = hex(&rand_token());
+        let part = self.dir.join("uploads").join(format!("{token}.part"));
+        let bytes = h::body_to_file(body, &part, self.limits.max_upload).await?;
+        let name = name.to_string();
+        let r = self
+            .blocking(move |s| s.store(&user, &name, &part, &token, &allow, replace))
+            .await;
+        match r {
+            Ok(v) => {
+                let mut v = v;
+                v["uploaded_bytes"] = bytes.into();
+                Ok(json(StatusCode::CREATED, &v))
+            }
+            Err(Error::Refused { status, reason }) => Err(refuse(
+                StatusCode::from_u16(status).unwrap_or(StatusCode::BAD_REQUEST),
+                reason,
+            )),
+            Err(e) => Err(protocol_refusal(&e)),
+        }
+    }
+
+    /// The upload at `part` → `volumes/NAME.TOKEN.3dcv` and its catalogue
+    /// row, or nothing at all.
+    fn store(&self, user: &str, name: &str, part: &Path, token: &str, allow: &[String], replace: bool) -> Result<serde_json::Value> {
+        let file = format!("{name}.{token}.3dcv");
+        let out = self.dir.join("volumes").join(&file);
+        let r = self.store_inner(user, name, part, &file, &out, allow, replace);
+        let _ = std::fs::remove_file(part);
+        if r.is_err() {
+            let _ = std::fs::remove_file(&out);
+        }
+        r
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn store_inner(&self, user: &str, name: &str, part: &Path, file: &str, out: &Path, allow: &[String], replace: bool) -> Result<serde_json::Value> {
+        let info = proto::volume_info(part)?;
+        if info.owner != user {
+            return Err(refused(StatusCode::FORBIDDEN, format!("the volume names {} as its owner, not {user}", info.owner)));
+        }
+        let existing = |t: &mut dyn db::Sql| -> Result<Option<(String, String)>> {
+            let rows = t.query("SELECT owner, file FROM volumes WHERE name = $1", &[name.into()])?;
+            rows.first().map(|r| Ok((r[0].text("owner")?, r[1].text("file")?))).transpose()
+        };
+        let check = |old: &Option<(String, String)>| -> Result<()> {
+            match old {
+                Some((owner, _)) if !replace => Err(refused(StatusCode::CONFLICT, format!("a volume {name:?} (owner {owner}) is stored; replace=1 replaces it"))),
+                Some((owner, _)) if owner != user => Err(refused(StatusCode::FORBIDDEN, format!("volume {name:?} belongs to {owner}"))),
+                _ => Ok(()),
+            }
+        };
+        let bits = info.modulus_bits;
+        let (keys, writers) = self.db.tx(|t| {
+            check(&existing(t)?)?;
+            let keys = t.query("SELECT name, keys FROM users WHERE bits = $1", &[Value::Int(bits.into())])?;
+            let writers: BTreeSet<String> = t
+                .query("SELECT name FROM writers", &[])?
+                .iter()
+                .filter_map(|r| r[0].text("name").ok())
+                .collect();
+            Ok((keys, writers))
+        })?;
+        let ingested: Result<proto::VolumeInfo> = with_size!(bits, ingest_rows, (&keys, &writers, part, out));
+        let info = ingested?;
+        let info_json = serde_json::to_string(&info).map_err(|e| Error::Db(e.to_string()))?;
+        let (old, allowed) = self.db.tx(|t| {
+            let old = existing(t)?;
+            check(&old)?;
+            if old.is_none() {
+                t.exec("DELETE FROM grants WHERE volume = $1", &[name.into()])?;
+            }
+            t.exec(
+                "INSERT INTO volumes (name, owner, file, info, stored_at) VALUES ($1, $2, $3, $4, $5)
+                 ON CONFLICT (name) DO UPDATE SET owner = $2, file = $3, info = $4, stored_at = $5",
+                &[name.into(), user.into(), file.into(), info_json.clone().into(), db::now().into()],
+            )?;
+            for u in std::iter::once(user).chain(allow.iter().map(String::as_str)) {
+                t.exec(
+                    "INSERT INTO grants (volume, user_id) VALUES ($1, $2) ON CONFLICT (volume, user_id) DO NOTHING",
+                    &[name.into(), u.into()],
+                )?;
+            }
+            db::audit(t, &format!("user {user}"), if old.is_some() { "replace" } else { "store" }, name, &format!("{} bits, {:?}", bits, info.dims))?;
+            Ok((old, grants(t, name)?))
+        })?;
+        if let Some((_, old_file)) = &old {
+            let _ = std::fs::remove_file(self.dir.join("volumes").join(old_file));
+        }
+        Ok(serde_json::json!({
+            "volume": name, "replaced": old.is_some(), "allowed": allowed, "info": info,
+        }))
+    }
+
+    async fn policy(self: &Arc<Self>, peer: &Peer, name: &str, body: Incoming) -> Reply {
+        let user = require_user(&self.db, peer)?;
+        let body = h::read_body(body, 1 << 16).await?;
+        let v: serde_json::Value = serde_json::from_slice(&body).map_err(|e| refuse(StatusCode::BAD_REQUEST, format!("the policy change is not JSON: {e}")))?;
+        let list = |k: &str| -> std::result::Result<Vec<String>, Response> {
+            let mut out = Vec::new();
+            for u in v.get(k).and_then(|a| a.as_array()).into_iter().flatten() {
+                let u = u.as_str().ok_or_else(|| refuse(StatusCode::BAD_REQUEST, format!("{k} holds a non-string")))?;
+                check_name(u, "user id").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+                out.push(u.to_string());
+            }
+            Ok(out)
+        };
+        let (allow, deny) = (list("allow")?, list("deny")?);
+        let name = name.to_string();
+        let volume = name.clone();
+        let r = self
+            .blocking(move |s| {
+                s.db.tx(|t| {
+                    let rows = t.query("SELECT owner FROM volumes WHERE name = $1", &[name.as_str().into()])?;
+                    let Some(owner) = rows.first().map(|r| r[0].text("owner")).transpose()? else {
+                        return Err(refused(StatusCode::NOT_FOUND, format!("no volume {name:?}")));
+                    };
+                    if owner != user {
+                        return Err(refused(StatusCode::FORBIDDEN, format!("volume {name:?} belongs to {owner}")));
+                    }
+                    for u in &allow {
+                        t.exec("INSERT INTO grants (volume, user_id) VALUES ($1, $2) ON CONFLICT (volume, user_id) DO NOTHING", &[name.as_str().into(), u.as_str().into()])?;
+                    }
+                    for u in deny.iter().filter(|u| **u != owner) {
+                        t.exec("DELETE FROM grants WHERE volume = $1 AND user_id = $2", &[name.as_str().into(), u.as_str().into()])?;
+                    }
+                    db::audit(t, &format!("user {user}"), "policy", &name, &format!("allow {allow:?} deny {deny:?}"))?;
+                    grants(t, &name)
+                })
+            })
+            .await;
+        match r {
+            Ok(allowed) => Ok(json(StatusCode::OK, &serde_json::json!({"volume": volume, "allowed": allowed}))),
+            Err(e) => Err(error_reply(e)),
+        }
+    }
+
+    async fn list(self: &Arc<Self>, peer: &Peer) -> Reply {
+        let user = require_user(&self.db, peer)?;
+        let rows = self
+            .blocking(move |s| {
+                s.db.tx(|t| {
+                    t.query(
+                        "SELECT v.name, v.owner, v.info FROM volumes v JOIN grants g ON g.volume = v.name WHERE g.user_id = $1 ORDER BY v.name",
+                        &[user.as_str().into()],
+                    )
+                })
+            })
+            .await
+            .map_err(internal)?;
+        let mut out = Vec::new();
+        for r in rows {
+            let info: serde_json::Value = serde_json::from_str(&r[2].text("info").map_err(internal)?).map_err(internal)?;
+            out.push(serde_json::json!({
+                "name": r[0].text("name").map_err(internal)?,
+                "owner": r[1].text("owner").map_err(internal)?,
+                "dims": info["dims"], "spacing": info["spacing"], "layout": info["layout"],
+                "modulus_bits": info["modulus_bits"],
+            }));
+        }
+        Ok(json(StatusCode::OK, &serde_json::json!({"volumes": out})))
+    }
+
+    async fn render(self: Arc<Self>, peer: &Peer, name: &str, body: Incoming) -> Reply {
+        let user = require_user(&self.db, peer)?;
+        let bytes = h::read_body(body, MAX_REQUEST_BYTES as u64).await?;
+        let req = RenderRequest::decode(&bytes, MAX_REQUEST_BYTES).map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+        if req.user() != user {
+            return Err(refuse(StatusCode::FORBIDDEN, format!("the request is {}'s, but this connection is {user}'s", req.user())));
+        }
+        let id = hex(&req.request_id());
+        let mode = match req.colour_predecryption() {
+            ColourPredecryption::PerPixel => "per-pixel",
+            _ => "per-sample",
+        };
+        let (name, limits) = (name.to_string(), self.limits.clone());
+        let (uid, jid) = (user.clone(), id.clone());
+        let r = self
+            .blocking(move |s| {
+                s.db.tx(|t| {
+                    let rows = t.query("SELECT file FROM volumes WHERE name = $1", &[name.as_str().into()])?;
+                    let Some(file) = rows.first().map(|r| r[0].text("file")).transpose()? else {
+                        return Err(refused(StatusCode::NOT_FOUND, format!("no volume {name:?}")));
+                    };
+                    if t.query("SELECT 1 FROM grants WHERE volume = $1 AND user_id = $2", &[name.as_str().into(), uid.as_str().into()])?.is_empty() {
+                        return Err(refused(StatusCode::FORBIDDEN, format!("{uid} may not render {name:?}")));
+                    }
+                    let active = [QUEUED, RENDERING, RENDERED, SENDING];
+                    let count = |t: &mut dyn db::Sql, user: Option<&str>| -> Result<usize> {
+                        let mut n = 0;
+                        for st in active {
+                            n += match user {
+                                Some(u) => t.query("SELECT COUNT(*) FROM jobs WHERE state = $1 AND user_id = $2", &[st.into(), u.into()])?,
+                                None => t.query("SELECT COUNT(*) FROM jobs WHERE state = $1", &[st.into()])?,
+                            }[0][0].int("count")? as usize;
+                        }
+                        Ok(n)
+                    };
+                    if count(t, Some(&uid))? >= limits.jobs_per_user {
+                        return Err(refused(StatusCode::TOO_MANY_REQUESTS, format!("{uid} has {} render jobs in progress, this server's limit per user", limits.jobs_per_user)));
+                    }
+                    if count(t, None)? >= limits.max_queued {
+                        return Err(refused(StatusCode::SERVICE_UNAVAILABLE, "the render queue is full; try again later"));
+                    }
+                    if !t.query("SELECT 1 FROM jobs WHERE id = $1", &[jid.as_str().into()])?.is_empty() {
+                        return Err(refused(StatusCode::CONFLICT, "a job of this request id exists (make a new request)"));
+                    }
+                    let now = db::now();
+                    t.exec(
+                        "INSERT INTO jobs (id, user_id, volume, request, mode, state, done, total, error, created_at, updated_at)
+                         VALUES ($1, $2, $3, $4, $5, $6, 0, 0, NULL, $7, $7)",
+                        &[jid.as_str().into(), uid.as_str().into(), name.as_str().into(), bytes.into(), mode.into(), QUEUED.into(), now.into()],
+                    )?;
+                    db::audit(t, &format!("user {uid}"), "render", &name, &jid)?;
+                    Ok(file)
+                })
+            })
+            .await
+            .map_err(error_reply)?;
+        let s = self.clone();
+        let job_id = id.clone();
+        tokio::spawn(async move { s.run_job(job_id, r, req).await });
+        Ok(json(StatusCode::ACCEPTED, &serde_json::json!({"job": id, "state": QUEUED})))
+    }
+
+    async fn run_job(self: Arc<Self>, id: String, file: String, req: RenderRequest) {
+        let Ok(_permit) = self.slots.acquire().await else { return };
+        if !self.transition(&id, &[QUEUED], RENDERING) {
+            return;
+        }
+        let jid = id.clone();
+        let r = self
+            .blocking(move |s| {
+                let volume = s.dir.join("volumes").join(&file);
+                let bits = proto::volume_info(&volume)?.modulus_bits;
+                let out = s.partial_path(&jid);
+                let mut last = Instant::now();
+                let progress = |d: u64, t: u64| {
+                    if last.elapsed() > Duration::from_millis(500) || d == t {
+                        last = Instant::now();
+                        let _ = common::set_job_progress(&s.db, &jid, d, t);
+                    }
+                };
+                let (keys, policy) = s.keys_and_policy(&jid, bits)?;
+                let r: Result<u64> = with_size!(bits, render_rows, (&keys, &policy, &volume, &req, &out, progress));
+                r
+            })
+            .await;
+        match r {
+            Ok(bytes) => {
+                if self.transition(&id, &[RENDERING], RENDERED) {
+                    tracing::info!(job = %id, bytes, "rendered");
+                    self.rendered.notify_waiters();
+                } else {
+                    let _ = std::fs::remove_file(self.partial_path(&id));
+                }
+            }
+            Err(e) => {
+                tracing::warn!(job = %id, error = %e, "render failed");
+                let _ = std::fs::remove_file(self.partial_path(&id));
+                let _ = common::set_job_state(&self.db, &id, FAILED, Some(&e.to_string()));
+            }
+        }
+    }
+
+    /// The Key Store rows of size `bits` and the policy of job `id`'s volume.
+    fn keys_and_policy(&self, id: &str, bits: u32) -> Result<(Vec<db::Row>, AccessPolicy)> {
+        self.db.tx(|t| {
+            let keys = t.query("SELECT name, keys FROM users WHERE bits = $1", &[Value::Int(bits.into())])?;
+            let volume = t.query("SELECT volume FROM jobs WHERE id = $1", &[id.into()])?;
+            let volume = volume.first().ok_or_else(|| Error::Db("the job vanished".into()))?[0].text("volume")?;
+            let mut policy = AccessPolicy::new();
+            for u in grants(t, &volume)? {
+                policy.allow(&u);
+            }
+            Ok((keys, policy))
+        })
+    }
+
+    /// Moves job `id` from one of `from` to `to`; false if it was elsewhere.
+    fn transition(&self, id: &str, from: &[&str], to: &str) -> bool {
+        self.db
+            .tx(|t| {
+                let mut n = 0;
+                for f in from {
+                    n += t.exec("UPDATE jobs SET state = $1, updated_at = $2 WHERE id = $3 AND state = $4", &[to.into(), db::now().into(), id.into(), (*f).into()])?;
+                }
+                Ok(n > 0)
+            })
+            .unwrap_or(false)
+    }
+
+    fn partial_path(&self, id: &str) -> PathBuf {
+        self.dir.join("partials").join(format!("{id}.3dpr"))
+    }
+
+    fn pixels_path(&self, id: &str) -> PathBuf {
+        self.dir.join("pixels").join(format!("{id}.3dpx"))
+    }
+
+    async fn user_job(self: &Arc<Self>, peer: &Peer, id: &str) -> std::result::Result<JobRow, Response> {
+        let user = require_user(&self.db, peer)?;
+        common::check_job_id(id)?;
+        let id = id.to_string();
+        let j = self.blocking(move |s| common::job(&s.db, &id)).await.map_err(internal)?;
+        match j {
+            Some(j) if j.user == user => Ok(j),
+            _ => Err(refuse_job()),
+        }
+    }
+
+    async fn job_status(self: &Arc<Self>, peer: &Peer, id: &str) -> Reply {
+        let j = self.user_job(peer, id).await?;
+        Ok(json(StatusCode::OK, &common::job_json(id, &j)))
+    }
+
+    async fn pixels(self: &Arc<Self>, peer: &Peer, id: &str) -> Reply {
+        let j = self.user_job(peer, id).await?;
+        if j.mode != "per-pixel" {
+            return Err(refuse(StatusCode::CONFLICT, "this job pre-decrypts per sample: its image needs no pixels from here"));
+        }
+        match h::file_body(&self.pixels_path(id)).await {
+            Ok((body, len)) => {
+                let mut r = hyper::Response::new(body);
+                r.headers_mut().insert(http::header::CONTENT_LENGTH, len.into());
+                Ok(r)
+            }
+            Err(_) if j.state == FAILED => Err(refuse(StatusCode::CONFLICT, format!("the job failed: {}", j.error.unwrap_or_default()))),
+            Err(_) => Ok(json(StatusCode::ACCEPTED, &common::job_json(id, &j))),
+        }
+    }
+
+    async fn next(self: &Arc<Self>, peer: &Peer) -> Reply {
+        require_role(peer, Role::PrivateCloud)?;
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            let notified = self.rendered.notified();
+            let claimed = self
+                .blocking(|s| {
+                    s.db.tx(|t| {
+                        let rows = t.query("SELECT id FROM jobs WHERE state = $1 ORDER BY created_at LIMIT 1", &[RENDERED.into()])?;
+                        let Some(id) = rows.first().map(|r| r[0].text("id")).transpose()? else { return Ok(None) };
+                        t.exec("UPDATE jobs SET state = $1, updated_at = $2 WHERE id = $3", &[SENDING.into(), db::now().into(), id.as_str().into()])?;
+                        Ok(Some(id))
+                    })
+                })
+                .await
+                .map_err(internal)?;
+            if let Some(id) = claimed {
+                return Ok(json(StatusCode::OK, &serde_json::json!({"job": id})));
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(json(StatusCode::OK, &serde_json::json!({"job": null})));
+            }
+            let _ = tokio::time::timeout(left.min(Duration::from_secs(2)), notified).await;
+        }
+    }
+
+    async fn private_job(self: &Arc<Self>, peer: &Peer, id: &str) -> std::result::Result<JobRow, Response> {
+        require_role(peer, Role::PrivateCloud)?;
+        common::check_job_id(id)?;
+        let id = id.to_string();
+        let j = self.blocking(move |s| common::job(&s.db, &id)).await.map_err(internal)?;
+        match j {
+            Some(j) if j.state == SENDING => Ok(j),
+            Some(j) if j.state == FAILED => Err(refuse(StatusCode::CONFLICT, format!("the job failed: {}", j.error.unwrap_or_default()))),
+            Some(_) => Err(refuse(StatusCode::CONFLICT, "the job is not claimed by the private cloud")),
+            None => Err(refuse_job()),
+        }
+    }
+
+    async fn partial(self: &Arc<Self>, peer: &Peer, id: &str) -> Reply {
+        self.private_job(peer, id).await?;
+        let (body, len) = h::file_body(&self.partial_path(id)).await.map_err(internal)?;
+        let mut r = hyper::Response::new(body);
+        r.headers_mut().insert(http::header::CONTENT_LENGTH, len.into());
+        Ok(r)
+    }
+
+    async fn predecrypt(self: &Arc<Self>, peer: &Peer, id: &str, body: Incoming) -> Reply {
+        let j = self.private_job(peer, id).await?;
+        if j.mode != "per-pixel" {
+            return Err(refuse(StatusCode::CONFLICT, "the job pre-decrypts per sample"));
+        }
+        let max = crypt3d_protocol::user::MAX_MESSAGE;
+        let bytes = h::read_body(body, max).await?;
+        let id = id.to_string();
+        self.blocking(move |s| {
+            let req = PixelPredecryptionRequest::decode(&bytes, usize::try_from(max).unwrap_or(usize::MAX))?;
+            if hex(&req.header().request_id()) != id {
+                return Err(refused(StatusCode::BAD_REQUEST, "the pixels are of another job"));
+            }
+            let (rows, file) = s.db.tx(|t| {
+                let rows = t.query("SELECT request, volume FROM jobs WHERE id = $1", &[id.as_str().into()])?;
+                let r = rows.first().ok_or_else(|| Error::Db("the job vanished".into()))?;
+                let (request, volume) = (r[0].blob("request")?, r[1].text("volume")?);
+                let f = t.query("SELECT file FROM volumes WHERE name = $1", &[volume.as_str().into()])?;
+                let file = f.first().ok_or_else(|| refused(StatusCode::CONFLICT, "the volume was removed"))?[0].text("file")?;
+                Ok((request, file))
+            })?;
+            let rendered = RenderRequest::decode(&rows, MAX_REQUEST_BYTES)?;
+            let volume = s.dir.join("volumes").join(file);
+            let bits = proto::volume_info(&volume)?.modulus_bits;
+            // Access and keys again, now: a revoked user's pixels are not
+            // pre-decrypted.
+            let (keys, policy) = s.keys_and_policy(&id, bits)?;
+            let out: Result<Vec<u8>> = with_size!(bits, predecrypt_rows, (&keys, &policy, &volume, &rendered, &req));
+            let out = out?;
+            crypt3d_protocol::fsio::write_atomic(&s.pixels_path(&id), &out)?;
+            s.db.audit("private private-cloud", "predecrypt", &id, "")?;
+            Ok(())
+        })
+        .await
+        .map_err(error_reply)?;
+        Ok(json(StatusCode::OK, &serde_json::json!({"predecrypted": true})))
+    }
+
+    async fn done(self: &Arc<Self>, peer: &Peer, id: &str, body: Incoming) -> Reply {
+        self.private_job(peer, id).await?;
+        let body = h::read_body(body, 1 << 16).await?;
+        let v: serde_json::Value = serde_json::from_slice(&body).map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+        let error = v.get("error").and_then(|e| e.as_str()).map(String::from);
+        let id = id.to_string();
+        self.blocking(move |s| {
+            let _ = std::fs::remove_file(s.partial_path(&id));
+            match error {
+                None => common::set_job_state(&s.db, &id, FINISHED, None),
+                Some(e) => common::set_job_state(&s.db, &id, FAILED, Some(&format!("the private cloud: {e}"))),
+            }
+        })
+        .await
+        .map_err(internal)?;
+        Ok(json(StatusCode::OK, &serde_json::json!({"ok": true})))
+    }
+}
+
+type Reply = std::result::Result<Response, Response>;
+
+fn req_path(segs: &[&str]) -> String {
+    format!("/{}", segs.join("/"))
+}
+
+
+/// An error that carries the HTTP refusal it should become.
+fn refused(status: StatusCode, reason: impl Into<String>) -> Error {
+    Error::Refused { status: status.as_u16(), reason: reason.into() }
+}
+
+fn error_reply(e: Error) -> Response {
+    match e {
+        Error::Refused { status, reason } => refuse(StatusCode::from_u16(status).unwrap_or(StatusCode::BAD_REQUEST), reason),
+        e => protocol_refusal(&e),
+    }
+}
+
+fn grants(t: &mut dyn db::Sql, volume: &str) -> Result<Vec<String>> {
+    t.query("SELECT user_id FROM grants WHERE volume = $1 ORDER BY user_id", &[volume.into()])?
+        .iter()
+        .map(|r| r[0].text("user_id"))
+        .collect()
+}
+
+fn rand_token() -> [u8; 16] {
+    let mut t = [0u8; 16];
+    // A name for a temporary file, not a secret: on failure the clock
+    // makes one unique enough (create_new refuses a clash).
+    if getrandom::fill(&mut t).is_err() {
+        let n = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos());
+        t = n.to_le_bytes();
+    }
+    t
+}
+
+fn remove_all(dir: &Path) {
+    if let Ok(rd) = std::fs::read_dir(dir) {
+        for e in rd.flatten() {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
+fn decode_server_keys<const H: usize, const L: usize, const W: usize>(bytes: &[u8]) -> Result<()> {
+    postcard::from_bytes::<ServerKeyBundle<W>>(bytes)
+        .map(drop)
+        .map_err(|e| Error::Config(format!("the server-side keys do not decode at that size: {e}")))
+}
+
+fn keystore<const W: usize>(rows: &[db::Row]) -> Result<KeyStore<W>> {
+    let mut ks = KeyStore::<W>::new();
+    for r in rows {
+        let keys: ServerKeyBundle<W> = postcard::from_bytes(&r[1].blob("keys")?)
+            .map_err(|e| Error::Db(format!("a Key Store row does not decode: {e}")))?;
+        ks.insert(&r[0].text("name")?, keys).map_err(|e| Error::Db(e.to_string()))?;
+    }
+    Ok(ks)
+}
+
+fn ingest_rows<const H: usize, const L: usize, const W: usize>(
+    rows: &[db::Row],
+    writers: &BTreeSet<String>,
+    part: &Path,
+    out: &Path,
+) -> Result<proto::VolumeInfo> {
+    let keys = keystore::<W>(rows)?;
+    Ok(proto::ingest::<H, L, W>(part, &keys, |o| writers.contains(o), out, |_, _| {})?)
+}
+
+fn render_rows<const H: usize, const L: usize, const W: usize>(
+    rows: &[db::Row],
+    policy: &AccessPolicy,
+    volume: &Path,
+    req: &RenderRequest,
+    out: &Path,
+    progress: impl FnMut(u64, u64),
+) -> Result<u64> {
+    let keys = keystore::<W>(rows)?;
+    Ok(proto::render_stored::<H, L, W>(volume, &keys, policy, req, out, progress)?)
+}
+
+fn predecrypt_rows<const H: usize, const L: usize, const W: usize>(
+    rows: &[db::Row],
+    policy: &AccessPolicy,
+    volume: &Path,
+    rendered: &RenderRequest,
+    req: &PixelPredecryptionRequest,
+) -> Result<Vec<u8>> {
+    let keys = keystore::<W>(rows)?;
+    Ok(proto::predecrypt_stored::<H, L, W>(volume, &keys, policy, rendered, req)?)
+}
