@@ -1,7 +1,12 @@
 //! What both servers share: their limits, the checks that bind a request
 //! to an enrolled identity, routing helpers and start-up.
 
-use std::{net::SocketAddr, path::{Path, PathBuf}, sync::Arc, time::Duration};
+use std::{
+    net::SocketAddr,
+    path::{Path, PathBuf},
+    sync::Arc,
+    time::Duration,
+};
 
 use http::StatusCode;
 use tokio::{net::TcpListener, sync::watch};
@@ -65,7 +70,12 @@ pub fn require_user(db: &Db, peer: &Peer) -> std::result::Result<String, Respons
     require_role(peer, Role::User)?;
     let name = peer.identity.name.clone();
     let rows = db
-        .tx(|t| t.query("SELECT cert FROM users WHERE name = $1", &[name.as_str().into()]))
+        .tx(|t| {
+            t.query(
+                "SELECT cert FROM users WHERE name = $1",
+                &[name.as_str().into()],
+            )
+        })
         .map_err(internal)?;
     match rows.first().map(|r| r[0].text("cert")) {
         Some(Ok(cert)) if cert == peer.fingerprint_hex() => Ok(name),
@@ -147,9 +157,7 @@ pub async fn bind(listen: &str, ready_file: Option<&Path>) -> Result<(TcpListene
     let l = TcpListener::bind(addr)
         .await
         .map_err(|e| Error::Network(format!("listening on {addr}: {e}")))?;
-    let local = l
-        .local_addr()
-        .map_err(|e| Error::Network(e.to_string()))?;
+    let local = l.local_addr().map_err(|e| Error::Network(e.to_string()))?;
     let url = if local.ip().is_ipv6() {
         format!("https://[{}]:{}", local.ip(), local.port())
     } else {
@@ -180,7 +188,9 @@ pub fn shutdown_signal() -> Result<watch::Receiver<bool>> {
 
 /// Bits from a query pair.
 pub fn query_u32(q: &[(String, String)], key: &str) -> Option<u32> {
-    q.iter().find(|(k, _)| k == key).and_then(|(_, v)| v.parse().ok())
+    q.iter()
+        .find(|(k, _)| k == key)
+        .and_then(|(_, v)| v.parse().ok())
 }
 
 /// Text from a query pair.
@@ -190,10 +200,17 @@ pub fn query_str<'q>(q: &'q [(String, String)], key: &str) -> Option<&'q str> {
 
 /// A job id: 32 hex digits.
 pub fn check_job_id(id: &str) -> std::result::Result<(), Response> {
-    if id.len() == 32 && id.bytes().all(|b| b.is_ascii_hexdigit() && !b.is_ascii_uppercase()) {
+    if id.len() == 32
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_hexdigit() && !b.is_ascii_uppercase())
+    {
         Ok(())
     } else {
-        Err(refuse(StatusCode::BAD_REQUEST, format!("{id:?} is not a job id")))
+        Err(refuse(
+            StatusCode::BAD_REQUEST,
+            format!("{id:?} is not a job id"),
+        ))
     }
 }
 
@@ -244,7 +261,12 @@ pub fn set_job_state(db: &Db, id: &str, state: &str, error: Option<&str>) -> Res
     db.tx(|t| {
         t.exec(
             "UPDATE jobs SET state = $1, error = $2, updated_at = $3 WHERE id = $4",
-            &[state.into(), error.map(String::from).into(), crate::db::now().into(), id.into()],
+            &[
+                state.into(),
+                error.map(String::from).into(),
+                crate::db::now().into(),
+                id.into(),
+            ],
         )
     })?;
     Ok(())

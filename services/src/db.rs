@@ -306,7 +306,10 @@ mod tests {
         let rows = db
             .tx(|t| t.query("SELECT actor, action FROM audit ORDER BY seq", &[]))
             .unwrap();
-        assert_eq!(rows, vec![vec![Value::from("kma kma"), Value::from("enrol")]]);
+        assert_eq!(
+            rows,
+            vec![vec![Value::from("kma kma"), Value::from("enrol")]]
+        );
         let v = db
             .tx(|t| t.query("SELECT MAX(version) FROM schema_version", &[]))
             .unwrap();

@@ -99,10 +99,7 @@ async fn next_frame(body: &mut Incoming) -> std::result::Result<Option<Frame<Byt
     match tokio::time::timeout(IDLE_TIMEOUT, body.frame()).await {
         Err(_) => Err(refuse(
             StatusCode::REQUEST_TIMEOUT,
-            format!(
-                "the request body stalled for {} s",
-                IDLE_TIMEOUT.as_secs()
-            ),
+            format!("the request body stalled for {} s", IDLE_TIMEOUT.as_secs()),
         )),
         Ok(None) => Ok(None),
         Ok(Some(Err(e))) => Err(refuse(
@@ -225,7 +222,8 @@ async fn handshake(
     // is most likely plain HTTP.
     if first[0] != 22 {
         tracing::info!(%addr, "refused a plain-HTTP connection");
-        let body = "{\"error\":\"this server speaks HTTPS only (TLS 1.3 with a client certificate)\"}";
+        let body =
+            "{\"error\":\"this server speaks HTTPS only (TLS 1.3 with a client certificate)\"}";
         let msg = format!(
             "HTTP/1.1 400 Bad Request\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
             body.len()
@@ -313,7 +311,8 @@ impl Client {
     /// A client of the server at `url`.
     pub fn new(creds: &Credentials, url: &str) -> Result<Self> {
         let url = Url::parse(url)?;
-        let name = ServerName::try_from(url.host.clone()).map_err(|_| Error::BadUrl(url.to_string()))?;
+        let name =
+            ServerName::try_from(url.host.clone()).map_err(|_| Error::BadUrl(url.to_string()))?;
         Ok(Self {
             tls: creds.client_config()?,
             url,
@@ -372,7 +371,12 @@ impl Client {
     /// Sends a request and reads the whole answer (at most
     /// [`MAX_ANSWER`] bytes): its status and body. A refusal (4xx, 5xx)
     /// becomes [`Error::Refused`] with the server's reason.
-    pub async fn call(&self, method: Method, path: &str, body: Vec<u8>) -> Result<(StatusCode, Vec<u8>)> {
+    pub async fn call(
+        &self,
+        method: Method,
+        path: &str,
+        body: Vec<u8>,
+    ) -> Result<(StatusCode, Vec<u8>)> {
         let n = body.len() as u64;
         let resp = self.send(method, path, full(body), Some(n)).await?;
         read_answer(resp).await

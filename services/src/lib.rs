@@ -1,11 +1,13 @@
 #![doc = include_str!("../README.md")]
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
-mod error;
-pub mod db;
+pub mod client;
 pub mod common;
+pub mod db;
+mod error;
 pub mod http;
 pub mod pki;
+pub mod private;
 pub mod public;
 
 pub use error::{Error, Result};

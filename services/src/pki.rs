@@ -14,8 +14,8 @@ use std::{
 };
 
 use rcgen::{
-    BasicConstraints, CertificateParams, DistinguishedName, DnType, ExtendedKeyUsagePurpose,
-    IsCa, Issuer, KeyPair, KeyUsagePurpose, SanType,
+    BasicConstraints, CertificateParams, DistinguishedName, DnType, ExtendedKeyUsagePurpose, IsCa,
+    Issuer, KeyPair, KeyUsagePurpose, SanType,
 };
 use rustls::{
     ClientConfig, RootCertStore, ServerConfig,
@@ -148,7 +148,6 @@ pub fn peer_of(chain: &[CertificateDer<'_>]) -> Result<Peer> {
 fn provider() -> Arc<CryptoProvider> {
     Arc::new(rustls::crypto::aws_lc_rs::default_provider())
 }
-
 
 fn read_text(path: &Path) -> Result<String> {
     // Certificates and keys are small; anything larger is not one.
@@ -398,7 +397,10 @@ mod tests {
         let again = Ca::open_or_create(&d.path().join("kma")).unwrap();
         assert_eq!(ca.cert_pem(), again.cert_pem());
         let c = ca
-            .issue(&Identity::new(Role::PublicCloud, "public-cloud"), &["127.0.0.1".into()])
+            .issue(
+                &Identity::new(Role::PublicCloud, "public-cloud"),
+                &["127.0.0.1".into()],
+            )
             .unwrap();
         c.save(&d.path().join("pub")).unwrap();
         let back = Credentials::load(&d.path().join("pub")).unwrap();

@@ -32,7 +32,9 @@ use std::{
 use crypt3d_core::{KeyStore, ServerKeyBundle};
 use crypt3d_protocol::{check_name, public as proto, with_size};
 use crypt3d_render::{
-    messages::{ColourPredecryption, MAX_REQUEST_BYTES, Message, PixelPredecryptionRequest, RenderRequest},
+    messages::{
+        ColourPredecryption, MAX_REQUEST_BYTES, Message, PixelPredecryptionRequest, RenderRequest,
+    },
     parties::AccessPolicy,
 };
 use http::{Method, StatusCode};
@@ -41,7 +43,10 @@ use tokio::sync::{Notify, Semaphore};
 
 use crate::{
     Error, Result,
-    common::{self, JobRow, ServerLimits, internal, protocol_refusal, refuse_job, require_role, require_user},
+    common::{
+        self, JobRow, ServerLimits, internal, protocol_refusal, refuse_job, require_role,
+        require_user,
+    },
     db::{self, Db, Value},
     http::{self as h, Response, json, refuse},
     pki::{Peer, Role, hex},
@@ -84,7 +89,11 @@ const FAILED: &str = "failed";
 pub async fn run(config: PublicConfig) -> Result<()> {
     let creds = common::server_credentials(&config.dir, Role::PublicCloud)?;
     let tls = creds.server_config()?;
-    let server = Arc::new(PublicServer::open(&config.dir, config.db.as_deref(), config.limits.clone())?);
+    let server = Arc::new(PublicServer::open(
+        &config.dir,
+        config.db.as_deref(),
+        config.limits.clone(),
+    )?);
     let shutdown = common::shutdown_signal()?;
     let (listener, url) = common::bind(&config.listen, config.ready_file.as_deref()).await?;
     tracing::info!(%url, db = server.db.url(), "public cloud serving");
@@ -159,21 +168,40 @@ impl PublicServer {
                 StatusCode::OK,
                 &serde_json::json!({"status": "ok", "role": "public"}),
             )),
-            (&Method::POST, ["v1", "admin", "users", name]) => self.enrol(&peer, name, &query, req.into_body()).await,
+            (&Method::POST, ["v1", "admin", "users", name]) => {
+                self.enrol(&peer, name, &query, req.into_body()).await
+            }
             (&Method::DELETE, ["v1", "admin", "users", name]) => self.revoke(&peer, name).await,
-            (&Method::POST, ["v1", "admin", "writers", name]) => self.writer(&peer, name, true).await,
-            (&Method::DELETE, ["v1", "admin", "writers", name]) => self.writer(&peer, name, false).await,
-            (&Method::PUT, ["v1", "volumes", name]) => self.upload(&peer, name, &query, req.into_body()).await,
-            (&Method::POST, ["v1", "volumes", name, "policy"]) => self.policy(&peer, name, req.into_body()).await,
+            (&Method::POST, ["v1", "admin", "writers", name]) => {
+                self.writer(&peer, name, true).await
+            }
+            (&Method::DELETE, ["v1", "admin", "writers", name]) => {
+                self.writer(&peer, name, false).await
+            }
+            (&Method::PUT, ["v1", "volumes", name]) => {
+                self.upload(&peer, name, &query, req.into_body()).await
+            }
+            (&Method::POST, ["v1", "volumes", name, "policy"]) => {
+                self.policy(&peer, name, req.into_body()).await
+            }
             (&Method::GET, ["v1", "volumes"]) => self.list(&peer).await,
-            (&Method::POST, ["v1", "volumes", name, "render"]) => self.clone().render(&peer, name, req.into_body()).await,
+            (&Method::POST, ["v1", "volumes", name, "render"]) => {
+                self.clone().render(&peer, name, req.into_body()).await
+            }
             (&Method::GET, ["v1", "jobs", id]) => self.job_status(&peer, id).await,
             (&Method::GET, ["v1", "jobs", id, "pixels"]) => self.pixels(&peer, id).await,
             (&Method::GET, ["v1", "private", "next"]) => self.next(&peer).await,
             (&Method::GET, ["v1", "private", "partials", id]) => self.partial(&peer, id).await,
-            (&Method::POST, ["v1", "private", "pixels", id]) => self.predecrypt(&peer, id, req.into_body()).await,
-            (&Method::POST, ["v1", "private", "done", id]) => self.done(&peer, id, req.into_body()).await,
-            _ => Err(refuse(StatusCode::NOT_FOUND, format!("no endpoint {method} {}", req_path(&segs)))),
+            (&Method::POST, ["v1", "private", "pixels", id]) => {
+                self.predecrypt(&peer, id, req.into_body()).await
+            }
+            (&Method::POST, ["v1", "private", "done", id]) => {
+                self.done(&peer, id, req.into_body()).await
+            }
+            _ => Err(refuse(
+                StatusCode::NOT_FOUND,
+                format!("no endpoint {method} {}", req_path(&segs)),
+            )),
         };
         let resp = r.unwrap_or_else(|e| e);
         tracing::info!(peer = %peer.identity, %method, path = %req_path(&segs), status = resp.status().as_u16(), ms = t.elapsed().as_millis() as u64, "request");
@@ -190,11 +218,26 @@ impl PublicServer {
             .map_err(|e| Error::Config(format!("a worker failed: {e}")))?
     }
 
-    async fn enrol(self: &Arc<Self>, peer: &Peer, name: &str, q: &[(String, String)], body: Incoming) -> Reply {
+    async fn enrol(
+        self: &Arc<Self>,
+        peer: &Peer,
+        name: &str,
+        q: &[(String, String)],
+        body: Incoming,
+    ) -> Reply {
         require_role(peer, Role::Kma)?;
         check_name(name, "user id").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
-        let cert = common::query_str(q, "cert").filter(|c| c.len() == 64).ok_or_else(|| refuse(StatusCode::BAD_REQUEST, "cert=FINGERPRINT (64 hex digits) is needed"))?.to_string();
-        let bits = common::query_u32(q, "bits").ok_or_else(|| refuse(StatusCode::BAD_REQUEST, "bits=N is needed"))?;
+        let cert = common::query_str(q, "cert")
+            .filter(|c| c.len() == 64)
+            .ok_or_else(|| {
+                refuse(
+                    StatusCode::BAD_REQUEST,
+                    "cert=FINGERPRINT (64 hex digits) is needed",
+                )
+            })?
+            .to_string();
+        let bits = common::query_u32(q, "bits")
+            .ok_or_else(|| refuse(StatusCode::BAD_REQUEST, "bits=N is needed"))?;
         let keys = h::read_body(body, 1 << 20).await?;
         let check: Result<()> = with_size!(bits, decode_server_keys, (&keys));
         check.map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
@@ -258,7 +301,10 @@ impl PublicServer {
             let _ = std::fs::remove_file(self.partial_path(id));
             let _ = std::fs::remove_file(self.pixels_path(id));
         }
-        Ok(json(StatusCode::OK, &serde_json::json!({"revoked": true, "jobs_failed": jobs.len()})))
+        Ok(json(
+            StatusCode::OK,
+            &serde_json::json!({"revoked": true, "jobs_failed": jobs.len()}),
+        ))
     }
 
     async fn writer(self: &Arc<Self>, peer: &Peer, name: &str, add: bool) -> Reply {
@@ -283,13 +329,25 @@ impl PublicServer {
             .await
             .map_err(internal)?;
         match (add, changed) {
-            (true, 0) => Err(refuse(StatusCode::CONFLICT, "a trusted writer of that id exists")),
-            (false, 0) => Err(refuse(StatusCode::NOT_FOUND, "no trusted writer of that id")),
+            (true, 0) => Err(refuse(
+                StatusCode::CONFLICT,
+                "a trusted writer of that id exists",
+            )),
+            (false, 0) => Err(refuse(
+                StatusCode::NOT_FOUND,
+                "no trusted writer of that id",
+            )),
             _ => Ok(json(StatusCode::OK, &serde_json::json!({"changed": true}))),
         }
     }
 
-    async fn upload(self: &Arc<Self>, peer: &Peer, name: &str, q: &[(String, String)], body: Incoming) -> Reply {
+    async fn upload(
+        self: &Arc<Self>,
+        peer: &Peer,
+        name: &str,
+        q: &[(String, String)],
+        body: Incoming,
+    ) -> Reply {
         let user = require_user(&self.db, peer)?;
         check_name(name, "volume name").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
         let allow: Vec<String> = common::query_str(q, "allow")
@@ -325,7 +383,15 @@ impl PublicServer {
 
     /// The upload at `part` → `volumes/NAME.TOKEN.3dcv` and its catalogue
     /// row, or nothing at all.
-    fn store(&self, user: &str, name: &str, part: &Path, token: &str, allow: &[String], replace: bool) -> Result<serde_json::Value> {
+    fn store(
+        &self,
+        user: &str,
+        name: &str,
+        part: &Path,
+        token: &str,
+        allow: &[String],
+        replace: bool,
+    ) -> Result<serde_json::Value> {
         let file = format!("{name}.{token}.3dcv");
         let out = self.dir.join("volumes").join(&file);
         let r = self.store_inner(user, name, part, &file, &out, allow, replace);
@@ -337,26 +403,52 @@ impl PublicServer {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn store_inner(&self, user: &str, name: &str, part: &Path, file: &str, out: &Path, allow: &[String], replace: bool) -> Result<serde_json::Value> {
+    fn store_inner(
+        &self,
+        user: &str,
+        name: &str,
+        part: &Path,
+        file: &str,
+        out: &Path,
+        allow: &[String],
+        replace: bool,
+    ) -> Result<serde_json::Value> {
         let info = proto::volume_info(part)?;
         if info.owner != user {
-            return Err(refused(StatusCode::FORBIDDEN, format!("the volume names {} as its owner, not {user}", info.owner)));
+            return Err(refused(
+                StatusCode::FORBIDDEN,
+                format!("the volume names {} as its owner, not {user}", info.owner),
+            ));
         }
         let existing = |t: &mut dyn db::Sql| -> Result<Option<(String, String)>> {
-            let rows = t.query("SELECT owner, file FROM volumes WHERE name = $1", &[name.into()])?;
-            rows.first().map(|r| Ok((r[0].text("owner")?, r[1].text("file")?))).transpose()
+            let rows = t.query(
+                "SELECT owner, file FROM volumes WHERE name = $1",
+                &[name.into()],
+            )?;
+            rows.first()
+                .map(|r| Ok((r[0].text("owner")?, r[1].text("file")?)))
+                .transpose()
         };
         let check = |old: &Option<(String, String)>| -> Result<()> {
             match old {
-                Some((owner, _)) if !replace => Err(refused(StatusCode::CONFLICT, format!("a volume {name:?} (owner {owner}) is stored; replace=1 replaces it"))),
-                Some((owner, _)) if owner != user => Err(refused(StatusCode::FORBIDDEN, format!("volume {name:?} belongs to {owner}"))),
+                Some((owner, _)) if !replace => Err(refused(
+                    StatusCode::CONFLICT,
+                    format!("a volume {name:?} (owner {owner}) is stored; replace=1 replaces it"),
+                )),
+                Some((owner, _)) if owner != user => Err(refused(
+                    StatusCode::FORBIDDEN,
+                    format!("volume {name:?} belongs to {owner}"),
+                )),
                 _ => Ok(()),
             }
         };
         let bits = info.modulus_bits;
         let (keys, writers) = self.db.tx(|t| {
             check(&existing(t)?)?;
-            let keys = t.query("SELECT name, keys FROM users WHERE bits = $1", &[Value::Int(bits.into())])?;
+            let keys = t.query(
+                "SELECT name, keys FROM users WHERE bits = $1",
+                &[Value::Int(bits.into())],
+            )?;
             let writers: BTreeSet<String> = t
                 .query("SELECT name FROM writers", &[])?
                 .iter()
@@ -364,7 +456,8 @@ impl PublicServer {
                 .collect();
             Ok((keys, writers))
         })?;
-        let ingested: Result<proto::VolumeInfo> = with_size!(bits, ingest_rows, (&keys, &writers, part, out));
+        let ingested: Result<proto::VolumeInfo> =
+            with_size!(bits, ingest_rows, (&keys, &writers, part, out));
         let info = ingested?;
         let info_json = serde_json::to_string(&info).map_err(|e| Error::Db(e.to_string()))?;
         let (old, allowed) = self.db.tx(|t| {
@@ -398,11 +491,18 @@ impl PublicServer {
     async fn policy(self: &Arc<Self>, peer: &Peer, name: &str, body: Incoming) -> Reply {
         let user = require_user(&self.db, peer)?;
         let body = h::read_body(body, 1 << 16).await?;
-        let v: serde_json::Value = serde_json::from_slice(&body).map_err(|e| refuse(StatusCode::BAD_REQUEST, format!("the policy change is not JSON: {e}")))?;
+        let v: serde_json::Value = serde_json::from_slice(&body).map_err(|e| {
+            refuse(
+                StatusCode::BAD_REQUEST,
+                format!("the policy change is not JSON: {e}"),
+            )
+        })?;
         let list = |k: &str| -> std::result::Result<Vec<String>, Response> {
             let mut out = Vec::new();
             for u in v.get(k).and_then(|a| a.as_array()).into_iter().flatten() {
-                let u = u.as_str().ok_or_else(|| refuse(StatusCode::BAD_REQUEST, format!("{k} holds a non-string")))?;
+                let u = u.as_str().ok_or_else(|| {
+                    refuse(StatusCode::BAD_REQUEST, format!("{k} holds a non-string"))
+                })?;
                 check_name(u, "user id").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
                 out.push(u.to_string());
             }
@@ -433,7 +533,10 @@ impl PublicServer {
             })
             .await;
         match r {
-            Ok(allowed) => Ok(json(StatusCode::OK, &serde_json::json!({"volume": volume, "allowed": allowed}))),
+            Ok(allowed) => Ok(json(
+                StatusCode::OK,
+                &serde_json::json!({"volume": volume, "allowed": allowed}),
+            )),
             Err(e) => Err(error_reply(e)),
         }
     }
@@ -453,7 +556,8 @@ impl PublicServer {
             .map_err(internal)?;
         let mut out = Vec::new();
         for r in rows {
-            let info: serde_json::Value = serde_json::from_str(&r[2].text("info").map_err(internal)?).map_err(internal)?;
+            let info: serde_json::Value =
+                serde_json::from_str(&r[2].text("info").map_err(internal)?).map_err(internal)?;
             out.push(serde_json::json!({
                 "name": r[0].text("name").map_err(internal)?,
                 "owner": r[1].text("owner").map_err(internal)?,
@@ -467,9 +571,16 @@ impl PublicServer {
     async fn render(self: Arc<Self>, peer: &Peer, name: &str, body: Incoming) -> Reply {
         let user = require_user(&self.db, peer)?;
         let bytes = h::read_body(body, MAX_REQUEST_BYTES as u64).await?;
-        let req = RenderRequest::decode(&bytes, MAX_REQUEST_BYTES).map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+        let req = RenderRequest::decode(&bytes, MAX_REQUEST_BYTES)
+            .map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
         if req.user() != user {
-            return Err(refuse(StatusCode::FORBIDDEN, format!("the request is {}'s, but this connection is {user}'s", req.user())));
+            return Err(refuse(
+                StatusCode::FORBIDDEN,
+                format!(
+                    "the request is {}'s, but this connection is {user}'s",
+                    req.user()
+                ),
+            ));
         }
         let id = hex(&req.request_id());
         let mode = match req.colour_predecryption() {
@@ -523,11 +634,16 @@ impl PublicServer {
         let s = self.clone();
         let job_id = id.clone();
         tokio::spawn(async move { s.run_job(job_id, r, req).await });
-        Ok(json(StatusCode::ACCEPTED, &serde_json::json!({"job": id, "state": QUEUED})))
+        Ok(json(
+            StatusCode::ACCEPTED,
+            &serde_json::json!({"job": id, "state": QUEUED}),
+        ))
     }
 
     async fn run_job(self: Arc<Self>, id: String, file: String, req: RenderRequest) {
-        let Ok(_permit) = self.slots.acquire().await else { return };
+        let Ok(_permit) = self.slots.acquire().await else {
+            return;
+        };
         if !self.transition(&id, &[QUEUED], RENDERING) {
             return;
         }
@@ -545,7 +661,11 @@ impl PublicServer {
                     }
                 };
                 let (keys, policy) = s.keys_and_policy(&jid, bits)?;
-                let r: Result<u64> = with_size!(bits, render_rows, (&keys, &policy, &volume, &req, &out, progress));
+                let r: Result<u64> = with_size!(
+                    bits,
+                    render_rows,
+                    (&keys, &policy, &volume, &req, &out, progress)
+                );
                 r
             })
             .await;
@@ -569,9 +689,15 @@ impl PublicServer {
     /// The Key Store rows of size `bits` and the policy of job `id`'s volume.
     fn keys_and_policy(&self, id: &str, bits: u32) -> Result<(Vec<db::Row>, AccessPolicy)> {
         self.db.tx(|t| {
-            let keys = t.query("SELECT name, keys FROM users WHERE bits = $1", &[Value::Int(bits.into())])?;
+            let keys = t.query(
+                "SELECT name, keys FROM users WHERE bits = $1",
+                &[Value::Int(bits.into())],
+            )?;
             let volume = t.query("SELECT volume FROM jobs WHERE id = $1", &[id.into()])?;
-            let volume = volume.first().ok_or_else(|| Error::Db("the job vanished".into()))?[0].text("volume")?;
+            let volume = volume
+                .first()
+                .ok_or_else(|| Error::Db("the job vanished".into()))?[0]
+                .text("volume")?;
             let mut policy = AccessPolicy::new();
             for u in grants(t, &volume)? {
                 policy.allow(&u);
@@ -586,7 +712,10 @@ impl PublicServer {
             .tx(|t| {
                 let mut n = 0;
                 for f in from {
-                    n += t.exec("UPDATE jobs SET state = $1, updated_at = $2 WHERE id = $3 AND state = $4", &[to.into(), db::now().into(), id.into(), (*f).into()])?;
+                    n += t.exec(
+                        "UPDATE jobs SET state = $1, updated_at = $2 WHERE id = $3 AND state = $4",
+                        &[to.into(), db::now().into(), id.into(), (*f).into()],
+                    )?;
                 }
                 Ok(n > 0)
             })
@@ -601,11 +730,18 @@ impl PublicServer {
         self.dir.join("pixels").join(format!("{id}.3dpx"))
     }
 
-    async fn user_job(self: &Arc<Self>, peer: &Peer, id: &str) -> std::result::Result<JobRow, Response> {
+    async fn user_job(
+        self: &Arc<Self>,
+        peer: &Peer,
+        id: &str,
+    ) -> std::result::Result<JobRow, Response> {
         let user = require_user(&self.db, peer)?;
         common::check_job_id(id)?;
         let id = id.to_string();
-        let j = self.blocking(move |s| common::job(&s.db, &id)).await.map_err(internal)?;
+        let j = self
+            .blocking(move |s| common::job(&s.db, &id))
+            .await
+            .map_err(internal)?;
         match j {
             Some(j) if j.user == user => Ok(j),
             _ => Err(refuse_job()),
@@ -620,15 +756,22 @@ impl PublicServer {
     async fn pixels(self: &Arc<Self>, peer: &Peer, id: &str) -> Reply {
         let j = self.user_job(peer, id).await?;
         if j.mode != "per-pixel" {
-            return Err(refuse(StatusCode::CONFLICT, "this job pre-decrypts per sample: its image needs no pixels from here"));
+            return Err(refuse(
+                StatusCode::CONFLICT,
+                "this job pre-decrypts per sample: its image needs no pixels from here",
+            ));
         }
         match h::file_body(&self.pixels_path(id)).await {
             Ok((body, len)) => {
                 let mut r = hyper::Response::new(body);
-                r.headers_mut().insert(http::header::CONTENT_LENGTH, len.into());
+                r.headers_mut()
+                    .insert(http::header::CONTENT_LENGTH, len.into());
                 Ok(r)
             }
-            Err(_) if j.state == FAILED => Err(refuse(StatusCode::CONFLICT, format!("the job failed: {}", j.error.unwrap_or_default()))),
+            Err(_) if j.state == FAILED => Err(refuse(
+                StatusCode::CONFLICT,
+                format!("the job failed: {}", j.error.unwrap_or_default()),
+            )),
             Err(_) => Ok(json(StatusCode::ACCEPTED, &common::job_json(id, &j))),
         }
     }
@@ -641,9 +784,17 @@ impl PublicServer {
             let claimed = self
                 .blocking(|s| {
                     s.db.tx(|t| {
-                        let rows = t.query("SELECT id FROM jobs WHERE state = $1 ORDER BY created_at LIMIT 1", &[RENDERED.into()])?;
-                        let Some(id) = rows.first().map(|r| r[0].text("id")).transpose()? else { return Ok(None) };
-                        t.exec("UPDATE jobs SET state = $1, updated_at = $2 WHERE id = $3", &[SENDING.into(), db::now().into(), id.as_str().into()])?;
+                        let rows = t.query(
+                            "SELECT id FROM jobs WHERE state = $1 ORDER BY created_at LIMIT 1",
+                            &[RENDERED.into()],
+                        )?;
+                        let Some(id) = rows.first().map(|r| r[0].text("id")).transpose()? else {
+                            return Ok(None);
+                        };
+                        t.exec(
+                            "UPDATE jobs SET state = $1, updated_at = $2 WHERE id = $3",
+                            &[SENDING.into(), db::now().into(), id.as_str().into()],
+                        )?;
                         Ok(Some(id))
                     })
                 })
@@ -660,46 +811,82 @@ impl PublicServer {
         }
     }
 
-    async fn private_job(self: &Arc<Self>, peer: &Peer, id: &str) -> std::result::Result<JobRow, Response> {
+    async fn private_job(
+        self: &Arc<Self>,
+        peer: &Peer,
+        id: &str,
+    ) -> std::result::Result<JobRow, Response> {
         require_role(peer, Role::PrivateCloud)?;
         common::check_job_id(id)?;
         let id = id.to_string();
-        let j = self.blocking(move |s| common::job(&s.db, &id)).await.map_err(internal)?;
+        let j = self
+            .blocking(move |s| common::job(&s.db, &id))
+            .await
+            .map_err(internal)?;
         match j {
             Some(j) if j.state == SENDING => Ok(j),
-            Some(j) if j.state == FAILED => Err(refuse(StatusCode::CONFLICT, format!("the job failed: {}", j.error.unwrap_or_default()))),
-            Some(_) => Err(refuse(StatusCode::CONFLICT, "the job is not claimed by the private cloud")),
+            Some(j) if j.state == FAILED => Err(refuse(
+                StatusCode::CONFLICT,
+                format!("the job failed: {}", j.error.unwrap_or_default()),
+            )),
+            Some(_) => Err(refuse(
+                StatusCode::CONFLICT,
+                "the job is not claimed by the private cloud",
+            )),
             None => Err(refuse_job()),
         }
     }
 
     async fn partial(self: &Arc<Self>, peer: &Peer, id: &str) -> Reply {
         self.private_job(peer, id).await?;
-        let (body, len) = h::file_body(&self.partial_path(id)).await.map_err(internal)?;
+        let (body, len) = h::file_body(&self.partial_path(id))
+            .await
+            .map_err(internal)?;
         let mut r = hyper::Response::new(body);
-        r.headers_mut().insert(http::header::CONTENT_LENGTH, len.into());
+        r.headers_mut()
+            .insert(http::header::CONTENT_LENGTH, len.into());
         Ok(r)
     }
 
     async fn predecrypt(self: &Arc<Self>, peer: &Peer, id: &str, body: Incoming) -> Reply {
         let j = self.private_job(peer, id).await?;
         if j.mode != "per-pixel" {
-            return Err(refuse(StatusCode::CONFLICT, "the job pre-decrypts per sample"));
+            return Err(refuse(
+                StatusCode::CONFLICT,
+                "the job pre-decrypts per sample",
+            ));
         }
         let max = crypt3d_protocol::user::MAX_MESSAGE;
         let bytes = h::read_body(body, max).await?;
         let id = id.to_string();
         self.blocking(move |s| {
-            let req = PixelPredecryptionRequest::decode(&bytes, usize::try_from(max).unwrap_or(usize::MAX))?;
+            let req = PixelPredecryptionRequest::decode(
+                &bytes,
+                usize::try_from(max).unwrap_or(usize::MAX),
+            )?;
             if hex(&req.header().request_id()) != id {
-                return Err(refused(StatusCode::BAD_REQUEST, "the pixels are of another job"));
+                return Err(refused(
+                    StatusCode::BAD_REQUEST,
+                    "the pixels are of another job",
+                ));
             }
             let (rows, file) = s.db.tx(|t| {
-                let rows = t.query("SELECT request, volume FROM jobs WHERE id = $1", &[id.as_str().into()])?;
-                let r = rows.first().ok_or_else(|| Error::Db("the job vanished".into()))?;
+                let rows = t.query(
+                    "SELECT request, volume FROM jobs WHERE id = $1",
+                    &[id.as_str().into()],
+                )?;
+                let r = rows
+                    .first()
+                    .ok_or_else(|| Error::Db("the job vanished".into()))?;
                 let (request, volume) = (r[0].blob("request")?, r[1].text("volume")?);
-                let f = t.query("SELECT file FROM volumes WHERE name = $1", &[volume.as_str().into()])?;
-                let file = f.first().ok_or_else(|| refused(StatusCode::CONFLICT, "the volume was removed"))?[0].text("file")?;
+                let f = t.query(
+                    "SELECT file FROM volumes WHERE name = $1",
+                    &[volume.as_str().into()],
+                )?;
+                let file = f
+                    .first()
+                    .ok_or_else(|| refused(StatusCode::CONFLICT, "the volume was removed"))?[0]
+                    .text("file")?;
                 Ok((request, file))
             })?;
             let rendered = RenderRequest::decode(&rows, MAX_REQUEST_BYTES)?;
@@ -708,7 +895,11 @@ impl PublicServer {
             // Access and keys again, now: a revoked user's pixels are not
             // pre-decrypted.
             let (keys, policy) = s.keys_and_policy(&id, bits)?;
-            let out: Result<Vec<u8>> = with_size!(bits, predecrypt_rows, (&keys, &policy, &volume, &rendered, &req));
+            let out: Result<Vec<u8>> = with_size!(
+                bits,
+                predecrypt_rows,
+                (&keys, &policy, &volume, &rendered, &req)
+            );
             let out = out?;
             crypt3d_protocol::fsio::write_atomic(&s.pixels_path(&id), &out)?;
             s.db.audit("private private-cloud", "predecrypt", &id, "")?;
@@ -716,20 +907,29 @@ impl PublicServer {
         })
         .await
         .map_err(error_reply)?;
-        Ok(json(StatusCode::OK, &serde_json::json!({"predecrypted": true})))
+        Ok(json(
+            StatusCode::OK,
+            &serde_json::json!({"predecrypted": true}),
+        ))
     }
 
     async fn done(self: &Arc<Self>, peer: &Peer, id: &str, body: Incoming) -> Reply {
         self.private_job(peer, id).await?;
         let body = h::read_body(body, 1 << 16).await?;
-        let v: serde_json::Value = serde_json::from_slice(&body).map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+        let v: serde_json::Value =
+            serde_json::from_slice(&body).map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
         let error = v.get("error").and_then(|e| e.as_str()).map(String::from);
         let id = id.to_string();
         self.blocking(move |s| {
             let _ = std::fs::remove_file(s.partial_path(&id));
             match error {
                 None => common::set_job_state(&s.db, &id, FINISHED, None),
-                Some(e) => common::set_job_state(&s.db, &id, FAILED, Some(&format!("the private cloud: {e}"))),
+                Some(e) => common::set_job_state(
+                    &s.db,
+                    &id,
+                    FAILED,
+                    Some(&format!("the private cloud: {e}")),
+                ),
             }
         })
         .await
@@ -744,24 +944,32 @@ fn req_path(segs: &[&str]) -> String {
     format!("/{}", segs.join("/"))
 }
 
-
 /// An error that carries the HTTP refusal it should become.
 fn refused(status: StatusCode, reason: impl Into<String>) -> Error {
-    Error::Refused { status: status.as_u16(), reason: reason.into() }
+    Error::Refused {
+        status: status.as_u16(),
+        reason: reason.into(),
+    }
 }
 
 fn error_reply(e: Error) -> Response {
     match e {
-        Error::Refused { status, reason } => refuse(StatusCode::from_u16(status).unwrap_or(StatusCode::BAD_REQUEST), reason),
+        Error::Refused { status, reason } => refuse(
+            StatusCode::from_u16(status).unwrap_or(StatusCode::BAD_REQUEST),
+            reason,
+        ),
         e => protocol_refusal(&e),
     }
 }
 
 fn grants(t: &mut dyn db::Sql, volume: &str) -> Result<Vec<String>> {
-    t.query("SELECT user_id FROM grants WHERE volume = $1 ORDER BY user_id", &[volume.into()])?
-        .iter()
-        .map(|r| r[0].text("user_id"))
-        .collect()
+    t.query(
+        "SELECT user_id FROM grants WHERE volume = $1 ORDER BY user_id",
+        &[volume.into()],
+    )?
+    .iter()
+    .map(|r| r[0].text("user_id"))
+    .collect()
 }
 
 fn rand_token() -> [u8; 16] {
@@ -788,7 +996,11 @@ fn remove_all(dir: &Path) {
 fn decode_server_keys<const H: usize, const L: usize, const W: usize>(bytes: &[u8]) -> Result<()> {
     postcard::from_bytes::<ServerKeyBundle<W>>(bytes)
         .map(drop)
-        .map_err(|e| Error::Config(format!("the server-side keys do not decode at that size: {e}")))
+        .map_err(|e| {
+            Error::Config(format!(
+                "the server-side keys do not decode at that size: {e}"
+            ))
+        })
 }
 
 fn keystore<const W: usize>(rows: &[db::Row]) -> Result<KeyStore<W>> {
@@ -796,7 +1008,8 @@ fn keystore<const W: usize>(rows: &[db::Row]) -> Result<KeyStore<W>> {
     for r in rows {
         let keys: ServerKeyBundle<W> = postcard::from_bytes(&r[1].blob("keys")?)
             .map_err(|e| Error::Db(format!("a Key Store row does not decode: {e}")))?;
-        ks.insert(&r[0].text("name")?, keys).map_err(|e| Error::Db(e.to_string()))?;
+        ks.insert(&r[0].text("name")?, keys)
+            .map_err(|e| Error::Db(e.to_string()))?;
     }
     Ok(ks)
 }
@@ -808,7 +1021,13 @@ fn ingest_rows<const H: usize, const L: usize, const W: usize>(
     out: &Path,
 ) -> Result<proto::VolumeInfo> {
     let keys = keystore::<W>(rows)?;
-    Ok(proto::ingest::<H, L, W>(part, &keys, |o| writers.contains(o), out, |_, _| {})?)
+    Ok(proto::ingest::<H, L, W>(
+        part,
+        &keys,
+        |o| writers.contains(o),
+        out,
+        |_, _| {},
+    )?)
 }
 
 fn render_rows<const H: usize, const L: usize, const W: usize>(
@@ -820,7 +1039,9 @@ fn render_rows<const H: usize, const L: usize, const W: usize>(
     progress: impl FnMut(u64, u64),
 ) -> Result<u64> {
     let keys = keystore::<W>(rows)?;
-    Ok(proto::render_stored::<H, L, W>(volume, &keys, policy, req, out, progress)?)
+    Ok(proto::render_stored::<H, L, W>(
+        volume, &keys, policy, req, out, progress,
+    )?)
 }
 
 fn predecrypt_rows<const H: usize, const L: usize, const W: usize>(
@@ -831,5 +1052,7 @@ fn predecrypt_rows<const H: usize, const L: usize, const W: usize>(
     req: &PixelPredecryptionRequest,
 ) -> Result<Vec<u8>> {
     let keys = keystore::<W>(rows)?;
-    Ok(proto::predecrypt_stored::<H, L, W>(volume, &keys, policy, rendered, req)?)
+    Ok(proto::predecrypt_stored::<H, L, W>(
+        volume, &keys, policy, rendered, req,
+    )?)
 }

@@ -1,0 +1,434 @@
+//! The clients of the two servers: the KMA's enrolments and revocations
+//! over the network, and the user's uploads, policies, volume list and
+//! one-call renders. Everything async; [`block_on`] runs one call from
+//! synchronous code.
+
+use std::{path::Path, time::Duration};
+
+use http::{Method, StatusCode};
+use serde::Deserialize;
+
+use crypt3d_protocol::{Kma, UserDir, with_size};
+use crypt3d_render::{Image, View, messages::ColourPredecryption};
+
+use crate::{
+    Error, Result,
+    http::{self as h, Client},
+    pki::{Ca, Credentials, Identity, Role, hex},
+};
+
+/// Runs one async call to completion on a fresh runtime.
+pub fn block_on<F: Future>(f: F) -> Result<F::Output> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| Error::Config(format!("cannot start the async runtime: {e}")))?;
+    Ok(rt.block_on(f))
+}
+
+/// The KMA's own TLS identity (`KMA/tls/`), issued by its CA on first use.
+pub fn kma_credentials(kma_dir: &Path) -> Result<Credentials> {
+    if Credentials::exist(kma_dir) {
+        return Credentials::load(kma_dir);
+    }
+    let ca = Ca::open_or_create(kma_dir)?;
+    let c = ca.issue(&Identity::new(Role::Kma, "kma"), &[])?;
+    c.save(kma_dir)?;
+    Ok(c)
+}
+
+/// `kma server`: issues a cloud server's TLS identity into `server_dir`
+/// (its certificate names `hosts`, the names and addresses clients reach
+/// it at). Refuses to replace one unless `replace`.
+pub fn issue_server(
+    kma_dir: &Path,
+    role: Role,
+    server_dir: &Path,
+    hosts: &[String],
+    replace: bool,
+) -> Result<Identity> {
+    let name = match role {
+        Role::PublicCloud => "public-cloud",
+        Role::PrivateCloud => "private-cloud",
+        _ => return Err(Error::Config("only the two clouds are servers".into())),
+    };
+    if hosts.is_empty() {
+        return Err(Error::Config(
+            "a server needs at least one --host it is reached at".into(),
+        ));
+    }
+    if Credentials::exist(server_dir) && !replace {
+        return Err(Error::Config(format!(
+            "{} holds a TLS identity already (--force replaces it)",
+            server_dir.display()
+        )));
+    }
+    let ca = Ca::open_or_create(kma_dir)?;
+    let id = Identity::new(role, name);
+    ca.issue(&id, hosts)?.save(server_dir)?;
+    Ok(id)
+}
+
+/// `kma add-user` over the network: enrols `user`, delivers the user's
+/// keys and a TLS identity to `user_dir`, the server-side keys to the
+/// public cloud and (for an image user) the opacity share to the private
+/// cloud. Undone everywhere if any step fails.
+pub async fn add_user<const H: usize, const L: usize, const W: usize>(
+    kma: &Kma,
+    user: &str,
+    user_dir: &UserDir,
+    public: &str,
+    private: Option<&str>,
+    rng: &mut crypt3d_protocol::Rng,
+) -> Result<()> {
+    let kma_creds = kma_credentials(kma.dir())?;
+    let public = Client::new(&kma_creds, public)?;
+    let private = private.map(|p| Client::new(&kma_creds, p)).transpose()?;
+    // Both servers answer before anything is made.
+    public.call(Method::GET, "/health", Vec::new()).await?;
+    if let Some(p) = &private {
+        p.call(Method::GET, "/health", Vec::new()).await?;
+    }
+    let ca = Ca::open_or_create(kma.dir())?;
+    let (server_keys, share) = kma.enrol_into::<H, L, W>(user, user_dir, rng)?;
+    let undo_user = || {
+        user_dir.discard();
+        let _ = std::fs::remove_dir_all(Credentials::dir_of(user_dir.dir()));
+    };
+    let r: Result<()> = async {
+        let creds = ca.issue(&Identity::new(Role::User, user), &[])?;
+        creds.save(user_dir.dir())?;
+        let q = format!("cert={}&bits={}", hex(&creds.fingerprint()?), kma.bits());
+        let keys = postcard::to_allocvec(&server_keys).map_err(|e| Error::Config(e.to_string()))?;
+        public
+            .call(Method::POST, &format!("/v1/admin/users/{user}?{q}"), keys)
+            .await?;
+        if let Some(p) = &private {
+            let share = postcard::to_allocvec(&share).map_err(|e| Error::Config(e.to_string()))?;
+            if let Err(e) = p
+                .call(Method::POST, &format!("/v1/admin/users/{user}?{q}"), share)
+                .await
+            {
+                let _ = public
+                    .call(
+                        Method::DELETE,
+                        &format!("/v1/admin/users/{user}"),
+                        Vec::new(),
+                    )
+                    .await;
+                return Err(e);
+            }
+        }
+        Ok(())
+    }
+    .await;
+    if r.is_err() {
+        undo_user();
+    }
+    r
+}
+
+/// `kma revoke` over the network: the public cloud deletes the user's
+/// server-side keys and fails their jobs; the private cloud (unless
+/// `None`) stops serving them.
+pub async fn revoke(kma_dir: &Path, user: &str, public: &str, private: Option<&str>) -> Result<()> {
+    let creds = kma_credentials(kma_dir)?;
+    Client::new(&creds, public)?
+        .call(
+            Method::DELETE,
+            &format!("/v1/admin/users/{user}"),
+            Vec::new(),
+        )
+        .await?;
+    if let Some(p) = private {
+        Client::new(&creds, p)?
+            .call(
+                Method::DELETE,
+                &format!("/v1/admin/users/{user}"),
+                Vec::new(),
+            )
+            .await?;
+    }
+    Ok(())
+}
+
+/// A volume a user may render, as the public cloud lists it.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct VolumeEntry {
+    /// Its name.
+    pub name: String,
+    /// Its owner.
+    pub owner: String,
+    /// Voxels along x, y, z.
+    pub dims: [u32; 3],
+    /// Voxel spacing.
+    pub spacing: [f32; 3],
+    /// `shared` or `per-voxel`.
+    pub layout: String,
+    /// Bits of n.
+    pub modulus_bits: u32,
+}
+
+/// Where a render stands, for progress reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    /// Waiting for a render slot at the public cloud.
+    Queued,
+    /// The public cloud casts rays (`done`/`total` rays).
+    Rendering,
+    /// The private cloud composites (`done`/`total` rays).
+    Finishing,
+    /// Fetching and decrypting the image.
+    Decrypting,
+}
+
+/// A user's client: its keys and TLS identity (from its key directory),
+/// the public cloud and, for renders, the private cloud.
+#[derive(Debug)]
+pub struct UserClient {
+    user: String,
+    dir: UserDir,
+    public: Client,
+    private: Option<Client>,
+}
+
+/// How often a render's state is asked for.
+const POLL: Duration = Duration::from_millis(150);
+
+impl UserClient {
+    /// The client of the user whose key directory is `keys`.
+    pub fn new(keys: &Path, public: &str, private: Option<&str>) -> Result<Self> {
+        let creds = Credentials::load(keys)?;
+        let id = creds.identity()?;
+        if id.role != Role::User {
+            return Err(Error::Config(format!(
+                "{} holds the identity of {id}, not of a user",
+                keys.display()
+            )));
+        }
+        Ok(Self {
+            user: id.name,
+            dir: UserDir::new(keys),
+            public: Client::new(&creds, public)?,
+            private: private.map(|p| Client::new(&creds, p)).transpose()?,
+        })
+    }
+
+    /// The user's id (from its certificate).
+    pub fn user(&self) -> &str {
+        &self.user
+    }
+
+    /// Uploads the packed volume `file` as `name`, streamed; returns the
+    /// public cloud's answer (`volume`, `replaced`, `allowed`, `info`).
+    pub async fn upload(
+        &self,
+        name: &str,
+        file: &Path,
+        allow: &[String],
+        replace: bool,
+    ) -> Result<serde_json::Value> {
+        let (body, len) = h::file_body(file)
+            .await
+            .map_err(|e| Error::Config(format!("reading {}: {e}", file.display())))?;
+        let mut path = format!("/v1/volumes/{name}?allow={}", allow.join(","));
+        if replace {
+            path.push_str("&replace=1");
+        }
+        let resp = self
+            .public
+            .send(Method::PUT, &path, body, Some(len))
+            .await?;
+        let (_, bytes) = h::read_answer(resp).await?;
+        serde_json::from_slice(&bytes).map_err(|e| Error::BadResponse(e.to_string()))
+    }
+
+    /// Changes who may render `name` (its owner only); returns who may now.
+    pub async fn policy(
+        &self,
+        name: &str,
+        allow: &[String],
+        deny: &[String],
+    ) -> Result<Vec<String>> {
+        let body = serde_json::json!({"allow": allow, "deny": deny})
+            .to_string()
+            .into_bytes();
+        let (_, v) = self
+            .public
+            .call_json(Method::POST, &format!("/v1/volumes/{name}/policy"), body)
+            .await?;
+        serde_json::from_value(v["allowed"].clone()).map_err(|e| Error::BadResponse(e.to_string()))
+    }
+
+    /// The volumes this user may render.
+    pub async fn volumes(&self) -> Result<Vec<VolumeEntry>> {
+        let (_, v) = self
+            .public
+            .call_json(Method::GET, "/v1/volumes", Vec::new())
+            .await?;
+        serde_json::from_value(v["volumes"].clone()).map_err(|e| Error::BadResponse(e.to_string()))
+    }
+
+    /// Renders `view` of `volume` through both clouds and decrypts it:
+    /// the request is made here, its answer decrypted here. `progress`
+    /// hears where it stands.
+    pub async fn render(
+        &self,
+        volume: &str,
+        view: View,
+        mode: ColourPredecryption,
+        background: [u8; 3],
+        mut progress: impl FnMut(Stage, u64, u64),
+    ) -> Result<Image> {
+        let bits = self.dir.bits()?;
+        let private = self
+            .private
+            .as_ref()
+            .ok_or_else(|| Error::Config("a render needs the private cloud's URL".into()))?;
+        let mut rng = crypt3d_protocol::os_rng()?;
+        let (req, pending) = request_sized(bits, &self.dir, &self.user, view, mode, &mut rng)?;
+        let (_, v) = self
+            .public
+            .call_json(Method::POST, &format!("/v1/volumes/{volume}/render"), req)
+            .await?;
+        let id = v["job"]
+            .as_str()
+            .ok_or_else(|| Error::BadResponse("no job id".into()))?
+            .to_string();
+        // The public cloud's side, until the private cloud reports back.
+        loop {
+            let (_, j) = self
+                .public
+                .call_json(Method::GET, &format!("/v1/jobs/{id}"), Vec::new())
+                .await?;
+            let state = j["state"].as_str().unwrap_or("");
+            let (done, total) = (
+                j["done"].as_u64().unwrap_or(0),
+                j["total"].as_u64().unwrap_or(0),
+            );
+            match state {
+                "queued" => progress(Stage::Queued, 0, 0),
+                "rendering" => progress(Stage::Rendering, done, total),
+                "rendered" | "sending" => {
+                    // The private cloud's progress, once it has the job.
+                    if let Ok((_, p)) = private
+                        .call_json(Method::GET, &format!("/v1/jobs/{id}"), Vec::new())
+                        .await
+                    {
+                        progress(
+                            Stage::Finishing,
+                            p["done"].as_u64().unwrap_or(0),
+                            p["total"].as_u64().unwrap_or(0),
+                        );
+                    }
+                }
+                "finished" => break,
+                "failed" => {
+                    return Err(Error::Refused {
+                        status: 409,
+                        reason: format!(
+                            "the render failed: {}",
+                            j["error"].as_str().unwrap_or("no reason given")
+                        ),
+                    });
+                }
+                other => return Err(Error::BadResponse(format!("unknown job state {other:?}"))),
+            }
+            tokio::time::sleep(POLL).await;
+        }
+        progress(Stage::Decrypting, 0, 0);
+        let (status, image) = private
+            .call(Method::GET, &format!("/v1/images/{id}"), Vec::new())
+            .await?;
+        if status != StatusCode::OK {
+            return Err(Error::BadResponse(
+                "the private cloud has no image for a finished job".into(),
+            ));
+        }
+        let pixels = if mode == ColourPredecryption::PerPixel {
+            let (status, p) = self
+                .public
+                .call(Method::GET, &format!("/v1/jobs/{id}/pixels"), Vec::new())
+                .await?;
+            if status != StatusCode::OK {
+                return Err(Error::BadResponse(
+                    "the public cloud has no pixels for a finished job".into(),
+                ));
+            }
+            Some(p)
+        } else {
+            None
+        };
+        decrypt_sized(
+            bits,
+            &self.dir,
+            &pending,
+            &image,
+            pixels.as_deref(),
+            background,
+        )
+    }
+}
+
+fn request_sized(
+    bits: u32,
+    dir: &UserDir,
+    user: &str,
+    view: View,
+    mode: ColourPredecryption,
+    rng: &mut crypt3d_protocol::Rng,
+) -> Result<(Vec<u8>, crypt3d_protocol::PendingFile)> {
+    fn go<const H: usize, const L: usize, const W: usize>(
+        dir: &UserDir,
+        user: &str,
+        view: View,
+        mode: ColourPredecryption,
+        rng: &mut crypt3d_protocol::Rng,
+    ) -> Result<(Vec<u8>, crypt3d_protocol::PendingFile)> {
+        Ok(dir.request::<H, L, W>(user, view, mode, rng)?)
+    }
+    with_size!(bits, go, (dir, user, view, mode, rng))
+}
+
+fn decrypt_sized(
+    bits: u32,
+    dir: &UserDir,
+    pending: &crypt3d_protocol::PendingFile,
+    image: &[u8],
+    pixels: Option<&[u8]>,
+    background: [u8; 3],
+) -> Result<Image> {
+    fn go<const H: usize, const L: usize, const W: usize>(
+        dir: &UserDir,
+        pending: &crypt3d_protocol::PendingFile,
+        image: &[u8],
+        pixels: Option<&[u8]>,
+        background: [u8; 3],
+    ) -> Result<Image> {
+        Ok(dir.decrypt::<H, L, W>(pending, image, pixels, background)?)
+    }
+    with_size!(bits, go, (dir, pending, image, pixels, background))
+}
+
+/// Reads a ready file (a server's base URL), waiting up to `timeout` for
+/// it to appear.
+pub fn wait_ready(file: &Path, timeout: Duration) -> Result<String> {
+    let t = std::time::Instant::now();
+    loop {
+        if let Ok(s) = std::fs::read_to_string(file) {
+            let s = s.trim();
+            if s.starts_with("https://") {
+                return Ok(s.to_string());
+            }
+        }
+        if t.elapsed() > timeout {
+            return Err(Error::Config(format!(
+                "{} did not appear within {} s",
+                file.display(),
+                timeout.as_secs()
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}

@@ -1,0 +1,478 @@
+//! The private cloud as a server (Figure 3's Rendering Finisher). It
+//! pulls each rendered job from the public cloud (so only it ever
+//! receives a partial render), composites it, sends per-pixel colour
+//! pixels back for pre-decryption, and hands the encrypted image to the
+//! job's user only. Its users (with the opacity keys and colour master
+//! public keys the KMA gave it), jobs and audit log are in its database.
+//!
+//! | endpoint | who may call | what |
+//! |---|---|---|
+//! | `GET /health` | any enrolled party | liveness |
+//! | `POST /v1/admin/users/NAME?cert=FP&bits=N` | the KMA | serve a user |
+//! | `DELETE /v1/admin/users/NAME` | the KMA | stop serving them, fail their jobs |
+//! | `GET /v1/jobs/ID` | the job's user | state and progress |
+//! | `GET /v1/images/ID` | the job's user | the encrypted image |
+
+use std::{
+    collections::BTreeSet,
+    path::{Path, PathBuf},
+    sync::Arc,
+    time::{Duration, Instant},
+};
+
+use crypt3d_protocol::{PrivateShare, check_name, private as proto, with_size};
+use http::{Method, StatusCode};
+use hyper::body::Incoming;
+use tokio::sync::Semaphore;
+
+use crate::{
+    Error, Result,
+    common::{self, ServerLimits, internal, refuse_job, require_role, require_user},
+    db::{self, Db, Value},
+    http::{self as h, Client, Response, json, refuse},
+    pki::{Peer, Role},
+};
+
+/// How to run a private cloud server.
+#[derive(Debug, Clone)]
+pub struct PrivateConfig {
+    /// Its directory (TLS identity, database by default, images).
+    pub dir: PathBuf,
+    /// `HOST:PORT` to listen on (port 0: any free port).
+    pub listen: String,
+    /// The public cloud's URL.
+    pub public: String,
+    /// A database URL (`sqlite:PATH`); `DIR/cloud.db` by default.
+    pub db: Option<String>,
+    /// Where to write the base URL once it accepts connections.
+    pub ready_file: Option<PathBuf>,
+    /// Its caps.
+    pub limits: ServerLimits,
+}
+
+/// A running private cloud's state.
+#[derive(Debug)]
+pub struct PrivateServer {
+    dir: PathBuf,
+    db: Db,
+    limits: ServerLimits,
+    public: Client,
+    slots: Arc<Semaphore>,
+}
+
+const FETCHING: &str = "fetching";
+const FINISHING: &str = "finishing";
+const PREDECRYPTING: &str = "predecrypting";
+const DONE: &str = "done";
+const FAILED: &str = "failed";
+
+/// Runs the private cloud until SIGTERM.
+pub async fn run(config: PrivateConfig) -> Result<()> {
+    let creds = common::server_credentials(&config.dir, Role::PrivateCloud)?;
+    let tls = creds.server_config()?;
+    let public = Client::new(&creds, &config.public)?;
+    crypt3d_protocol::fsio::ensure_private_dir(&config.dir)?;
+    let db = Db::open(config.db.as_deref(), &config.dir)?;
+    let interrupted: Vec<String> = db
+        .tx(|t| {
+            t.query(
+                "SELECT id FROM jobs WHERE state IN ($1, $2, $3)",
+                &[FETCHING.into(), FINISHING.into(), PREDECRYPTING.into()],
+            )
+        })?
+        .iter()
+        .filter_map(|r| r[0].text("id").ok())
+        .collect();
+    common::fail_interrupted(&db, &[FETCHING, FINISHING, PREDECRYPTING])?;
+    for sub in ["partials", "images"] {
+        common::private_subdir(&config.dir, sub)?;
+    }
+    let server = Arc::new(PrivateServer {
+        dir: config.dir.clone(),
+        db,
+        slots: Arc::new(Semaphore::new(config.limits.concurrent_jobs.max(1))),
+        limits: config.limits.clone(),
+        public,
+    });
+    for id in interrupted {
+        let _ = std::fs::remove_file(server.partial_path(&id));
+        server
+            .report(
+                &id,
+                Some("the private cloud stopped while it ran; ask again"),
+            )
+            .await;
+    }
+    let shutdown = common::shutdown_signal()?;
+    let (listener, url) = common::bind(&config.listen, config.ready_file.as_deref()).await?;
+    tracing::info!(%url, public = %config.public, db = server.db.url(), "private cloud serving");
+    let worker = tokio::spawn(server.clone().pull(shutdown.clone()));
+    let s = server.clone();
+    h::serve(
+        listener,
+        tls,
+        move |peer, req| {
+            let s = s.clone();
+            async move { s.handle(peer, req).await }
+        },
+        shutdown,
+        config.limits.grace,
+    )
+    .await;
+    worker.abort();
+    tracing::info!("private cloud stopped");
+    Ok(())
+}
+
+impl PrivateServer {
+    fn partial_path(&self, id: &str) -> PathBuf {
+        self.dir.join("partials").join(format!("{id}.3dpr"))
+    }
+
+    fn image_path(&self, id: &str) -> PathBuf {
+        self.dir.join("images").join(format!("{id}.3dei"))
+    }
+
+    /// Claims rendered jobs from the public cloud while a slot is free.
+    async fn pull(self: Arc<Self>, shutdown: tokio::sync::watch::Receiver<bool>) {
+        let mut backoff = Duration::from_millis(200);
+        loop {
+            if *shutdown.borrow() {
+                return;
+            }
+            let Ok(permit) = self.slots.clone().acquire_owned().await else {
+                return;
+            };
+            match self
+                .public
+                .call_json(Method::GET, "/v1/private/next", Vec::new())
+                .await
+            {
+                Ok((_, v)) => {
+                    backoff = Duration::from_millis(200);
+                    if let Some(id) = v.get("job").and_then(|j| j.as_str()).map(String::from) {
+                        let s = self.clone();
+                        tokio::spawn(async move {
+                            s.process(&id).await;
+                            drop(permit);
+                        });
+                    }
+                }
+                Err(e) => {
+                    drop(permit);
+                    tracing::warn!(error = %e, "cannot reach the public cloud; retrying");
+                    tokio::time::sleep(backoff).await;
+                    backoff = (backoff * 2).min(Duration::from_secs(5));
+                }
+            }
+        }
+    }
+
+    async fn process(self: &Arc<Self>, id: &str) {
+        if common::check_job_id(id).is_err() {
+            return;
+        }
+        let r = self.process_inner(id).await;
+        let _ = std::fs::remove_file(self.partial_path(id));
+        match r {
+            Ok(()) => {
+                let _ = common::set_job_state(&self.db, id, DONE, None);
+                self.report(id, None).await;
+                tracing::info!(job = %id, "finished");
+            }
+            Err(e) => {
+                tracing::warn!(job = %id, error = %e, "finishing failed");
+                let msg = e.to_string();
+                let _ = common::set_job_state(&self.db, id, FAILED, Some(&msg));
+                let _ = std::fs::remove_file(self.image_path(id));
+                self.report(id, Some(&msg)).await;
+            }
+        }
+    }
+
+    async fn report(&self, id: &str, error: Option<&str>) {
+        let body = serde_json::json!({ "error": error })
+            .to_string()
+            .into_bytes();
+        if let Err(e) = self
+            .public
+            .call(Method::POST, &format!("/v1/private/done/{id}"), body)
+            .await
+        {
+            tracing::warn!(job = %id, error = %e, "could not report to the public cloud");
+        }
+    }
+
+    async fn process_inner(self: &Arc<Self>, id: &str) -> Result<()> {
+        let partial = self.partial_path(id);
+        let _ = std::fs::remove_file(&partial);
+        let resp = self
+            .public
+            .send(
+                Method::GET,
+                &format!("/v1/private/partials/{id}"),
+                h::full(Vec::new()),
+                Some(0),
+            )
+            .await?;
+        if !resp.status().is_success() {
+            h::read_answer(resp).await?;
+            return Err(Error::BadResponse("the partial render was not sent".into()));
+        }
+        h::body_to_file(resp.into_body(), &partial, self.limits.max_partial)
+            .await
+            .map_err(|r| {
+                Error::Network(format!(
+                    "fetching the partial render failed ({})",
+                    r.status()
+                ))
+            })?;
+        let header = proto::partial_render_header(&partial)?;
+        let user = header.user().to_string();
+        let per_pixel = header.colour_predecryption()
+            == crypt3d_render::messages::ColourPredecryption::PerPixel;
+        let bits = header.modulus_bits();
+        let now = db::now();
+        self.db.tx(|t| {
+            t.exec(
+                "INSERT INTO jobs (id, user_id, volume, request, mode, state, done, total, error, created_at, updated_at)
+                 VALUES ($1, $2, '', $3, $4, $5, 0, 0, NULL, $6, $6)
+                 ON CONFLICT (id) DO UPDATE SET state = $5, error = NULL, updated_at = $6",
+                &[id.into(), user.as_str().into(), Vec::new().into(), (if per_pixel { "per-pixel" } else { "per-sample" }).into(), FINISHING.into(), now.into()],
+            )
+        })?;
+        let s = self.clone();
+        let jid = id.to_string();
+        let finished = tokio::task::spawn_blocking(move || -> Result<proto::Finished> {
+            let rows = s.db.tx(|t| {
+                t.query(
+                    "SELECT name, keys FROM users WHERE bits = $1",
+                    &[Value::Int(bits.into())],
+                )
+            })?;
+            let mut rng = crypt3d_protocol::os_rng()?;
+            let mut last = Instant::now();
+            let progress = |d: u64, t: u64| {
+                if last.elapsed() > Duration::from_millis(500) || d == t {
+                    last = Instant::now();
+                    let _ = common::set_job_progress(&s.db, &jid, d, t);
+                }
+            };
+            let path = s.partial_path(&jid);
+            with_size!(
+                bits,
+                finish_rows,
+                (&rows, &path, per_pixel, &mut rng, progress)
+            )
+        })
+        .await
+        .map_err(|e| Error::Config(format!("a worker failed: {e}")))??;
+        // The user may have been revoked while it ran.
+        if common::job(&self.db, id)?.is_none_or(|j| j.state != FINISHING) {
+            return Err(Error::Config("the job was cancelled".into()));
+        }
+        if let Some(pixels) = finished.pixels {
+            common::set_job_state(&self.db, id, PREDECRYPTING, None)?;
+            self.public
+                .call(Method::POST, &format!("/v1/private/pixels/{id}"), pixels)
+                .await?;
+        }
+        crypt3d_protocol::fsio::write_atomic(&self.image_path(id), &finished.image)?;
+        self.db
+            .audit("private private-cloud", "finish", id, &user)?;
+        Ok(())
+    }
+
+    async fn handle(self: Arc<Self>, peer: Arc<Peer>, req: hyper::Request<Incoming>) -> Response {
+        let (segs, query) = common::split_path(req.uri());
+        let method = req.method().clone();
+        let segs: Vec<&str> = segs.iter().map(String::as_str).collect();
+        let t = Instant::now();
+        let r = match (&method, segs.as_slice()) {
+            (&Method::GET, ["health"]) => Ok(json(
+                StatusCode::OK,
+                &serde_json::json!({"status": "ok", "role": "private"}),
+            )),
+            (&Method::POST, ["v1", "admin", "users", name]) => {
+                self.enrol(&peer, name, &query, req.into_body()).await
+            }
+            (&Method::DELETE, ["v1", "admin", "users", name]) => self.revoke(&peer, name).await,
+            (&Method::GET, ["v1", "jobs", id]) => self.status(&peer, id).await,
+            (&Method::GET, ["v1", "images", id]) => self.image(&peer, id).await,
+            _ => Err(refuse(
+                StatusCode::NOT_FOUND,
+                format!("no endpoint {method} /{}", segs.join("/")),
+            )),
+        };
+        let resp = r.unwrap_or_else(|e| e);
+        tracing::info!(peer = %peer.identity, %method, path = %format!("/{}", segs.join("/")), status = resp.status().as_u16(), ms = t.elapsed().as_millis() as u64, "request");
+        resp
+    }
+
+    async fn enrol(
+        self: &Arc<Self>,
+        peer: &Peer,
+        name: &str,
+        q: &[(String, String)],
+        body: Incoming,
+    ) -> Reply {
+        require_role(peer, Role::Kma)?;
+        check_name(name, "user id").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+        let cert = common::query_str(q, "cert")
+            .filter(|c| c.len() == 64)
+            .ok_or_else(|| {
+                refuse(
+                    StatusCode::BAD_REQUEST,
+                    "cert=FINGERPRINT (64 hex digits) is needed",
+                )
+            })?
+            .to_string();
+        let bits = common::query_u32(q, "bits")
+            .ok_or_else(|| refuse(StatusCode::BAD_REQUEST, "bits=N is needed"))?;
+        let share = h::read_body(body, 1 << 20).await?;
+        let check: Result<()> = with_size!(bits, decode_share, (&share));
+        check.map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+        let (name, actor) = (name.to_string(), peer.identity.to_string());
+        let db = &self.db;
+        let fresh = db
+            .tx(|t| {
+                if !t.query("SELECT 1 FROM users WHERE name = $1", &[name.as_str().into()])?.is_empty() {
+                    return Ok(false);
+                }
+                t.exec(
+                    "INSERT INTO users (name, cert, bits, keys, enrolled_at) VALUES ($1, $2, $3, $4, $5)",
+                    &[name.as_str().into(), cert.into(), Value::Int(bits.into()), share.into(), db::now().into()],
+                )?;
+                db::audit(t, &actor, "enrol", &name, "")?;
+                Ok(true)
+            })
+            .map_err(internal)?;
+        if fresh {
+            Ok(json(
+                StatusCode::CREATED,
+                &serde_json::json!({"enrolled": true}),
+            ))
+        } else {
+            Err(refuse(
+                StatusCode::CONFLICT,
+                "the private cloud serves that user already",
+            ))
+        }
+    }
+
+    async fn revoke(self: &Arc<Self>, peer: &Peer, name: &str) -> Reply {
+        require_role(peer, Role::Kma)?;
+        let actor = peer.identity.to_string();
+        let jobs = self
+            .db
+            .tx(|t| {
+                if t.exec("DELETE FROM users WHERE name = $1", &[name.into()])? == 0 {
+                    return Ok(None);
+                }
+                let jobs: Vec<String> = t
+                    .query("SELECT id FROM jobs WHERE user_id = $1", &[name.into()])?
+                    .iter()
+                    .filter_map(|r| r[0].text("id").ok())
+                    .collect();
+                t.exec(
+                    "UPDATE jobs SET state = $1, error = 'the user was revoked', updated_at = $2 WHERE user_id = $3",
+                    &[FAILED.into(), db::now().into(), name.into()],
+                )?;
+                db::audit(t, &actor, "revoke", name, "")?;
+                Ok(Some(jobs))
+            })
+            .map_err(internal)?
+            .ok_or_else(|| refuse(StatusCode::NOT_FOUND, "the private cloud does not serve that user"))?;
+        for id in &jobs {
+            let _ = std::fs::remove_file(self.image_path(id));
+        }
+        Ok(json(StatusCode::OK, &serde_json::json!({"revoked": true})))
+    }
+
+    async fn user_job(
+        &self,
+        peer: &Peer,
+        id: &str,
+    ) -> std::result::Result<common::JobRow, Response> {
+        let user = require_user(&self.db, peer)?;
+        common::check_job_id(id)?;
+        match common::job(&self.db, id).map_err(internal)? {
+            Some(j) if j.user == user => Ok(j),
+            _ => Err(refuse_job()),
+        }
+    }
+
+    async fn status(self: &Arc<Self>, peer: &Peer, id: &str) -> Reply {
+        // A job the public cloud has not handed over yet is not known
+        // here: the user asks the public cloud first.
+        let j = self.user_job(peer, id).await?;
+        Ok(json(StatusCode::OK, &common::job_json(id, &j)))
+    }
+
+    async fn image(self: &Arc<Self>, peer: &Peer, id: &str) -> Reply {
+        let j = self.user_job(peer, id).await?;
+        match j.state.as_str() {
+            DONE => {
+                let (body, len) = h::file_body(&self.image_path(id)).await.map_err(internal)?;
+                let mut r = hyper::Response::new(body);
+                r.headers_mut()
+                    .insert(http::header::CONTENT_LENGTH, len.into());
+                Ok(r)
+            }
+            FAILED => Err(refuse(
+                StatusCode::CONFLICT,
+                format!("the job failed: {}", j.error.unwrap_or_default()),
+            )),
+            _ => Ok(json(StatusCode::ACCEPTED, &common::job_json(id, &j))),
+        }
+    }
+}
+
+type Reply = std::result::Result<Response, Response>;
+
+fn decode_share<const H: usize, const L: usize, const W: usize>(bytes: &[u8]) -> Result<()> {
+    postcard::from_bytes::<PrivateShare<H, L, W>>(bytes)
+        .map(drop)
+        .map_err(|e| {
+            Error::Config(format!(
+                "the private share does not decode at that size: {e}"
+            ))
+        })
+}
+
+fn finish_rows<const H: usize, const L: usize, const W: usize>(
+    rows: &[db::Row],
+    partial: &Path,
+    per_pixel: bool,
+    rng: &mut crypt3d_protocol::Rng,
+    progress: impl FnMut(u64, u64),
+) -> Result<proto::Finished> {
+    let mut keys = proto::FinishKeys::<H, L, W> {
+        users: BTreeSet::new(),
+        opacity: Vec::new(),
+        colour_public: Vec::new(),
+        trapdoors: Vec::new(),
+    };
+    for r in rows {
+        let share: PrivateShare<H, L, W> = postcard::from_bytes(&r[1].blob("keys")?)
+            .map_err(|e| Error::Db(format!("a user row does not decode: {e}")))?;
+        keys.users.insert(r[0].text("name")?);
+        let fp = share.opacity.fingerprint();
+        if !keys.opacity.iter().any(|k| k.fingerprint() == fp) {
+            keys.opacity.push(share.opacity);
+        }
+        if let Some(t) = share.opacity_trapdoor {
+            let fp = t.fingerprint();
+            if !keys.trapdoors.iter().any(|k| k.fingerprint() == fp) {
+                keys.trapdoors.push(t);
+            }
+        }
+        let fp = share.colour_public.fingerprint();
+        if !keys.colour_public.iter().any(|k| k.fingerprint() == fp) {
+            keys.colour_public.push(share.colour_public);
+        }
+    }
+    Ok(proto::finish_with::<H, L, W>(
+        partial, keys, per_pixel, rng, progress,
+    )?)
+}

@@ -1,0 +1,364 @@
+//! The whole deployment over HTTPS, in-process: KMA → both servers →
+//! alice uploads → bob lists and renders → bit-exact against the integer
+//! reference; then the refusals (revoked, wrong role, plain HTTP,
+//! another CA, no certificate).
+#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+
+use std::{path::Path, time::Duration};
+
+use crypt3d_core::{PrimeKind, Profile};
+use crypt3d_format::Layout;
+use crypt3d_protocol::{Kma, UserDir, os_rng, outsourcer};
+use crypt3d_render::{
+    Camera, Projection, RenderOptions, View, messages::ColourPredecryption, render_integer,
+};
+use crypt3d_services::{
+    Error,
+    client::{self, UserClient, wait_ready},
+    common::ServerLimits,
+    pki::{Ca, Identity, Role},
+    private::{self, PrivateConfig},
+    public::{self, PublicConfig},
+};
+
+const H: usize = 16;
+const L: usize = 32;
+const W: usize = 34;
+
+struct Deployment {
+    _tmp: tempfile::TempDir,
+    root: std::path::PathBuf,
+    kma: Kma,
+    public: String,
+    private: String,
+}
+
+fn start(rt: &tokio::runtime::Runtime) -> Deployment {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().to_path_buf();
+    let mut rng = os_rng().unwrap();
+    let kma =
+        Kma::init::<H, L>(&root.join("kma"), PrimeKind::Plain, Profile::Full, &mut rng).unwrap();
+    let hosts = vec!["127.0.0.1".to_string()];
+    client::issue_server(
+        kma.dir(),
+        Role::PublicCloud,
+        &root.join("public"),
+        &hosts,
+        false,
+    )
+    .unwrap();
+    client::issue_server(
+        kma.dir(),
+        Role::PrivateCloud,
+        &root.join("private"),
+        &hosts,
+        false,
+    )
+    .unwrap();
+    let limits = ServerLimits::default();
+    rt.spawn(public::run(PublicConfig {
+        dir: root.join("public"),
+        listen: "127.0.0.1:0".into(),
+        db: None,
+        ready_file: Some(root.join("public.url")),
+        limits: limits.clone(),
+    }));
+    let public = wait_ready(&root.join("public.url"), Duration::from_secs(20)).unwrap();
+    rt.spawn(private::run(PrivateConfig {
+        dir: root.join("private"),
+        listen: "127.0.0.1:0".into(),
+        public: public.clone(),
+        db: None,
+        ready_file: Some(root.join("private.url")),
+        limits,
+    }));
+    let private = wait_ready(&root.join("private.url"), Duration::from_secs(20)).unwrap();
+    Deployment {
+        _tmp: tmp,
+        root,
+        kma,
+        public,
+        private,
+    }
+}
+
+fn view(dims: [usize; 3], spacing: [f32; 3], size: u32) -> View {
+    let extent = [0, 1, 2].map(|i| (dims[i] as f64 - 1.0) * f64::from(spacing[i]));
+    View {
+        camera: Camera::orbit(
+            extent,
+            30.0,
+            20.0,
+            1.1,
+            Projection::Perspective {
+                fov_y_degrees: 40.0,
+            },
+        ),
+        width: size,
+        height: size,
+        step: 1.0,
+    }
+}
+
+fn pack(d: &Deployment, user: &UserDir, layout: Layout, out: &Path) -> crypt3d_render::Classified {
+    let (v, meta) = outsourcer::prepare(
+        &outsourcer::Source::Phantom(12),
+        &outsourcer::Looks::default(),
+    )
+    .unwrap();
+    let mut rng = os_rng().unwrap();
+    let _ = d;
+    outsourcer::pack::<H, L, W>(
+        &v,
+        user,
+        ("alice", outsourcer::Ingest::TwoStage),
+        layout,
+        &meta,
+        out,
+        &mut rng,
+        |_, _| {},
+    )
+    .unwrap();
+    v
+}
+
+#[test]
+fn enrol_upload_render_revoke_over_https() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let d = start(&rt);
+    let mut rng = os_rng().unwrap();
+    let (alice_dir, bob_dir) = (
+        UserDir::new(&d.root.join("alice")),
+        UserDir::new(&d.root.join("bob")),
+    );
+    for (name, dir) in [("alice", &alice_dir), ("bob", &bob_dir)] {
+        rt.block_on(client::add_user::<H, L, W>(
+            &d.kma,
+            name,
+            dir,
+            &d.public,
+            Some(&d.private),
+            &mut rng,
+        ))
+        .unwrap();
+    }
+    // Enrolling bob again is refused, and leaves his keys as they were.
+    let again = rt.block_on(client::add_user::<H, L, W>(
+        &d.kma,
+        "bob",
+        &bob_dir,
+        &d.public,
+        Some(&d.private),
+        &mut rng,
+    ));
+    assert!(again.is_err());
+    assert!(bob_dir.has_keys());
+
+    let alice = UserClient::new(alice_dir.dir(), &d.public, Some(&d.private)).unwrap();
+    let bob = UserClient::new(bob_dir.dir(), &d.public, Some(&d.private)).unwrap();
+    assert_eq!(bob.user(), "bob");
+
+    for (layout, name, mode) in [
+        (Layout::SharedE1, "shared", ColourPredecryption::PerSample),
+        (
+            Layout::PerVoxelE1,
+            "pervoxel",
+            ColourPredecryption::PerPixel,
+        ),
+    ] {
+        let packed = d.root.join(format!("{name}.3dcv"));
+        let v = pack(&d, &alice_dir, layout, &packed);
+        // bob may not upload a volume that names alice as its owner.
+        let r = rt.block_on(bob.upload(name, &packed, &[], false));
+        assert!(
+            matches!(r, Err(Error::Refused { status: 403, .. })),
+            "{r:?}"
+        );
+        let up = rt
+            .block_on(alice.upload(name, &packed, &["bob".into()], false))
+            .unwrap();
+        assert_eq!(up["allowed"], serde_json::json!(["alice", "bob"]));
+        // A second upload of the name needs replace.
+        let r = rt.block_on(alice.upload(name, &packed, &[], false));
+        assert!(
+            matches!(r, Err(Error::Refused { status: 409, .. })),
+            "{r:?}"
+        );
+
+        let vw = view(v.dims, v.spacing, 8);
+        let img = rt
+            .block_on(bob.render(name, vw, mode, [0, 0, 0], |_, _, _| {}))
+            .unwrap();
+        let reference = render_integer(&v, &vw, &RenderOptions::default()).unwrap();
+        assert!(
+            img == reference,
+            "{name}: the network render is not bit-exact"
+        );
+    }
+    let listed = rt.block_on(bob.volumes()).unwrap();
+    let names: Vec<_> = listed.iter().map(|v| v.name.as_str()).collect();
+    assert_eq!(names, ["pervoxel", "shared"]);
+    assert_eq!(listed[0].dims, [12, 12, 12]);
+
+    // alice denies bob one volume: he no longer sees or renders it.
+    rt.block_on(alice.policy("shared", &[], &["bob".into()]))
+        .unwrap();
+    assert_eq!(rt.block_on(bob.volumes()).unwrap().len(), 1);
+    let r = rt.block_on(bob.render(
+        "shared",
+        view([12; 3], [1.0; 3], 4),
+        ColourPredecryption::PerSample,
+        [0; 3],
+        |_, _, _| {},
+    ));
+    assert!(
+        matches!(r, Err(Error::Refused { status: 403, .. })),
+        "{r:?}"
+    );
+    // bob cannot change alice's policy.
+    assert!(matches!(
+        rt.block_on(bob.policy("pervoxel", &["carol".into()], &[])),
+        Err(Error::Refused { status: 403, .. })
+    ));
+
+    // Revocation: bob's every request is refused at once.
+    rt.block_on(client::revoke(
+        d.kma.dir(),
+        "bob",
+        &d.public,
+        Some(&d.private),
+    ))
+    .unwrap();
+    let r = rt.block_on(bob.volumes());
+    assert!(
+        matches!(r, Err(Error::Refused { status: 403, .. })),
+        "{r:?}"
+    );
+    let r = rt.block_on(bob.render(
+        "pervoxel",
+        view([12; 3], [1.0; 3], 4),
+        ColourPredecryption::PerPixel,
+        [0; 3],
+        |_, _, _| {},
+    ));
+    assert!(
+        matches!(r, Err(Error::Refused { status: 403, .. })),
+        "{r:?}"
+    );
+    // alice is untouched.
+    assert_eq!(rt.block_on(alice.volumes()).unwrap().len(), 2);
+}
+
+#[test]
+fn strangers_and_wrong_roles_are_refused() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let d = start(&rt);
+    let mut rng = os_rng().unwrap();
+    let bob_dir = UserDir::new(&d.root.join("bob"));
+    rt.block_on(client::add_user::<H, L, W>(
+        &d.kma,
+        "bob",
+        &bob_dir,
+        &d.public,
+        Some(&d.private),
+        &mut rng,
+    ))
+    .unwrap();
+    let bob_creds = crypt3d_services::pki::Credentials::load(bob_dir.dir()).unwrap();
+
+    // A user calling the KMA's and the private cloud's endpoints.
+    let c = crypt3d_services::http::Client::new(&bob_creds, &d.public).unwrap();
+    for (m, p) in [
+        (http::Method::DELETE, "/v1/admin/users/alice"),
+        (http::Method::GET, "/v1/private/next"),
+        (
+            http::Method::GET,
+            "/v1/private/partials/00000000000000000000000000000000",
+        ),
+    ] {
+        let r = rt.block_on(c.call(m, p, Vec::new()));
+        assert!(
+            matches!(r, Err(Error::Refused { status: 403, .. })),
+            "{p}: {r:?}"
+        );
+    }
+    // Someone else's job ids are not probed.
+    let r = rt.block_on(c.call(
+        http::Method::GET,
+        "/v1/jobs/00000000000000000000000000000000",
+        Vec::new(),
+    ));
+    assert!(
+        matches!(r, Err(Error::Refused { status: 404, .. })),
+        "{r:?}"
+    );
+    let r = rt.block_on(c.call(http::Method::GET, "/v1/jobs/..%2f", Vec::new()));
+    assert!(
+        matches!(r, Err(Error::Refused { status: 400, .. })),
+        "{r:?}"
+    );
+    // A malformed render request.
+    let r = rt.block_on(c.call(
+        http::Method::POST,
+        "/v1/volumes/x/render",
+        b"garbage".to_vec(),
+    ));
+    assert!(
+        matches!(r, Err(Error::Refused { status: 400, .. })),
+        "{r:?}"
+    );
+
+    // A certificate of another CA, even for the same name, gets no
+    // connection.
+    let other = Ca::open_or_create(&d.root.join("other-kma")).unwrap();
+    let forged = other.issue(&Identity::new(Role::Kma, "kma"), &[]).unwrap();
+    let c = crypt3d_services::http::Client::new(&forged, &d.public).unwrap();
+    let r = rt.block_on(c.call(http::Method::GET, "/health", Vec::new()));
+    assert!(matches!(r, Err(Error::Network(_))), "{r:?}");
+
+    // Plain HTTP gets a clear refusal.
+    let addr = d.public.trim_start_matches("https://");
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    use std::io::{Read, Write};
+    s.write_all(b"GET /health HTTP/1.1\r\nhost: x\r\n\r\n")
+        .unwrap();
+    let mut answer = String::new();
+    s.read_to_string(&mut answer).unwrap();
+    assert!(
+        answer.starts_with("HTTP/1.1 400") && answer.contains("HTTPS only"),
+        "{answer}"
+    );
+
+    // No client certificate: the handshake is refused.
+    let roots = {
+        let mut r = rustls::RootCertStore::empty();
+        let pem = std::fs::read(d.root.join("public/tls/ca.pem")).unwrap();
+        use rustls::pki_types::{CertificateDer, pem::PemObject};
+        for c in CertificateDer::pem_slice_iter(&pem) {
+            r.add(c.unwrap()).unwrap();
+        }
+        r
+    };
+    let cfg = rustls::ClientConfig::builder_with_provider(std::sync::Arc::new(
+        rustls::crypto::aws_lc_rs::default_provider(),
+    ))
+    .with_protocol_versions(&[&rustls::version::TLS13])
+    .unwrap()
+    .with_root_certificates(roots)
+    .with_no_client_auth();
+    let mut conn =
+        rustls::ClientConnection::new(std::sync::Arc::new(cfg), "127.0.0.1".try_into().unwrap())
+            .unwrap();
+    let mut tcp = std::net::TcpStream::connect(addr).unwrap();
+    tcp.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    let mut tls = rustls::Stream::new(&mut conn, &mut tcp);
+    let _ = tls.write_all(b"GET /health HTTP/1.1\r\nhost: x\r\n\r\n");
+    let mut buf = Vec::new();
+    let r = tls.read_to_end(&mut buf);
+    assert!(
+        r.is_err() || buf.is_empty(),
+        "served without a client certificate: {}",
+        String::from_utf8_lossy(&buf)
+    );
+}
