@@ -151,9 +151,13 @@ pub enum Cmd {
     },
     /// Public cloud: change a stored volume's access policy.
     Policy {
-        /// The public cloud's directory.
+        /// The public cloud's directory, or its server's URL
+        /// (https://HOST:PORT; then --keys is the owner's key directory).
         #[arg(long)]
         public: PathBuf,
+        /// With a URL: the volume owner's key directory.
+        #[arg(long)]
+        keys: Option<PathBuf>,
         /// The stored volume.
         #[arg(long)]
         volume: String,
@@ -231,6 +235,46 @@ pub enum Cmd {
         #[arg(long, default_value = "black", value_parser = parse_background)]
         background: Background,
     },
+    /// Run a cloud as a network server (HTTPS with client certificates).
+    Serve {
+        #[command(subcommand)]
+        cmd: ServeCmd,
+    },
+    /// Outsourcer: upload a packed volume to the public cloud's server.
+    Upload {
+        /// The user's key directory (keys and TLS identity).
+        #[arg(long)]
+        keys: PathBuf,
+        /// The public cloud's URL (https://HOST:PORT).
+        #[arg(long)]
+        public: String,
+        /// Name to store the volume under.
+        #[arg(long)]
+        name: String,
+        /// Users (besides the owner) allowed to render it.
+        #[arg(long)]
+        allow: Vec<String>,
+        /// Replace a stored volume of that name (same owner only).
+        #[arg(long)]
+        replace: bool,
+        /// The packed volume file.
+        file: PathBuf,
+    },
+    /// Image user: list the volumes one may render, with their dimensions.
+    Volumes {
+        /// The user's key directory (keys and TLS identity).
+        #[arg(long)]
+        keys: PathBuf,
+        /// The public cloud's URL (https://HOST:PORT).
+        #[arg(long)]
+        public: String,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Image user: render a view of a stored volume through both servers
+    /// and decrypt it into a PNG, in one command.
+    View(NetViewArgs),
     /// Check a volume file completely: exit 0 if valid, 1 with the reason if not.
     Verify {
         /// The file.
@@ -294,12 +338,30 @@ pub enum KmaCmd {
         /// Where the user's keys go.
         #[arg(long)]
         user_dir: PathBuf,
-        /// The public cloud's directory (server-side keys).
+        /// The public cloud's directory (server-side keys), or its
+        /// server's URL (https://HOST:PORT: the keys are sent over TLS and
+        /// the user gets a certificate too).
         #[arg(long)]
         public: PathBuf,
-        /// The private cloud's directory (the user's opacity key, for image users).
+        /// The private cloud's directory or URL (the user's opacity key, for image users).
         #[arg(long)]
         private: Option<PathBuf>,
+    },
+    /// Issue a cloud server's TLS identity (the KMA is the deployment's
+    /// certificate authority).
+    Server {
+        /// Which cloud.
+        #[arg(value_enum)]
+        role: ServerRole,
+        /// The KMA's directory.
+        #[arg(long)]
+        dir: PathBuf,
+        /// The server's directory (its identity goes to DIR/tls/).
+        #[arg(long)]
+        out: PathBuf,
+        /// Names and addresses clients reach it at.
+        #[arg(long = "host", default_values_t = ["127.0.0.1".to_string(), "localhost".to_string()])]
+        hosts: Vec<String>,
     },
     /// Make a trusted outsourcer: it gets the master public keys and writes
     /// volumes the public cloud stores without re-encrypting (SECURITY.md:
@@ -338,10 +400,10 @@ pub enum KmaCmd {
         /// The user's id.
         #[arg(long)]
         user: String,
-        /// The public cloud's directory.
+        /// The public cloud's directory or server URL.
         #[arg(long)]
         public: PathBuf,
-        /// The private cloud's directory (its copy of the user's opacity key
+        /// The private cloud's directory or URL (its copy of the user's opacity key
         /// is deleted too).
         #[arg(long)]
         private: Option<PathBuf>,
@@ -350,6 +412,96 @@ pub enum KmaCmd {
         #[arg(long, conflicts_with = "private")]
         public_only: bool,
     },
+}
+
+/// A cloud server.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ServerRole {
+    /// The public cloud.
+    Public,
+    /// The private cloud.
+    Private,
+}
+
+/// `serve` subcommands.
+#[derive(Debug, Subcommand)]
+pub enum ServeCmd {
+    /// The public cloud: Key, Policy and Volume Store; renders; pre-decrypts pixels.
+    Public {
+        #[command(flatten)]
+        common: ServeArgs,
+    },
+    /// The private cloud: finishes renders, hands each image to its user.
+    Private {
+        #[command(flatten)]
+        common: ServeArgs,
+        /// The public cloud's URL (https://HOST:PORT).
+        #[arg(long)]
+        public: String,
+    },
+}
+
+/// What both servers take.
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    /// The server's directory (TLS identity from `kma server`, database,
+    /// volumes or images).
+    #[arg(long)]
+    pub dir: PathBuf,
+    /// Address to listen on; port 0 picks a free one.
+    #[arg(long, default_value = "127.0.0.1:0")]
+    pub listen: String,
+    /// Database URL: sqlite:PATH (default DIR/cloud.db) or postgres://…
+    #[arg(long)]
+    pub db: Option<String>,
+    /// Once it accepts connections, write its base URL here.
+    #[arg(long)]
+    pub ready_file: Option<PathBuf>,
+    /// Render jobs run at once.
+    #[arg(long, default_value_t = 2)]
+    pub concurrent_jobs: usize,
+    /// Jobs one user may have in progress.
+    #[arg(long, default_value_t = 4)]
+    pub jobs_per_user: usize,
+    /// Jobs in progress in all.
+    #[arg(long, default_value_t = 64)]
+    pub max_queued: usize,
+    /// Largest upload, in MiB.
+    #[arg(long, default_value_t = 65536)]
+    pub max_upload_mib: u64,
+    /// Log as JSON lines instead of text.
+    #[arg(long)]
+    pub log_json: bool,
+}
+
+/// `view` arguments.
+#[derive(Debug, Args)]
+pub struct NetViewArgs {
+    /// The user's key directory (keys and TLS identity).
+    #[arg(long)]
+    pub keys: PathBuf,
+    /// The public cloud's URL.
+    #[arg(long)]
+    pub public: String,
+    /// The private cloud's URL.
+    #[arg(long)]
+    pub private: String,
+    /// The stored volume.
+    #[arg(long)]
+    pub volume: String,
+    #[command(flatten)]
+    pub view: ViewArgs,
+    /// Where the colour is pre-decrypted (default: per pixel for per-voxel
+    /// volumes, per sample for shared ones).
+    #[arg(long, value_enum)]
+    pub colour_predecryption: Option<PredecryptionArg>,
+    /// What the image is composited over: black (default), white, R,G,B
+    /// or #rrggbb (an opaque RGB PNG), or none (straight-alpha RGBA).
+    #[arg(long, default_value = "black", value_parser = parse_background)]
+    pub background: Background,
+    /// The PNG to write.
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 /// Where a volume comes from.
@@ -441,8 +593,9 @@ pub struct ViewArgs {
     #[arg(long, default_value_t = 1.0)]
     pub step: f64,
     /// The volume's extent in world units, `X Y Z` or `X,Y,Z`, to aim the
-    /// orbit.
-    #[arg(long, num_args = 1..=3, value_delimiter = ',', default_values_t = [255.0, 255.0, 255.0])]
+    /// orbit (default: for `view`, the stored volume's own, from its
+    /// header; for `request`, 255 255 255).
+    #[arg(long, num_args = 1..=3, value_delimiter = ',')]
     pub extent: Vec<f64>,
 }
 
@@ -450,10 +603,20 @@ impl ViewArgs {
     /// The view these arguments describe; `--extent` must have exactly
     /// three values.
     pub fn view(&self) -> anyhow::Result<View> {
-        let Ok(e) = <[f64; 3]>::try_from(self.extent.as_slice()) else {
+        self.view_framing([255.0; 3])
+    }
+
+    /// The view, aimed at `extent` unless `--extent` was given.
+    pub fn view_framing(&self, extent: [f64; 3]) -> anyhow::Result<View> {
+        let given = if self.extent.is_empty() {
+            extent.to_vec()
+        } else {
+            self.extent.clone()
+        };
+        let Ok(e) = <[f64; 3]>::try_from(given.as_slice()) else {
             anyhow::bail!(
                 "--extent needs three values, X Y Z or X,Y,Z (got {})",
-                self.extent.len()
+                given.len()
             );
         };
         let projection = match self.ortho {
@@ -581,6 +744,14 @@ pub struct DemoArgs {
     /// or #rrggbb (opaque RGB PNGs), or none (straight-alpha RGBA).
     #[arg(long, default_value = "black", value_parser = parse_background)]
     pub background: Background,
+    /// Run the flow through both servers (`serve public`, `serve private`)
+    /// started on loopback as child processes, over HTTPS.
+    #[arg(long)]
+    pub services: bool,
+    /// With --services: the public cloud's database URL (default its
+    /// directory's SQLite file).
+    #[arg(long, requires = "services")]
+    pub db: Option<String>,
 }
 
 /// `bench` arguments (this interface is fixed: scripts depend on it).

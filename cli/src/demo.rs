@@ -23,26 +23,30 @@ use crate::{
     progress::Progress,
 };
 
-struct Steps {
-    rows: Vec<(&'static str, f64, Option<u64>)>,
+pub(crate) struct Steps {
+    pub(crate) rows: Vec<(&'static str, f64, Option<u64>)>,
 }
 
 impl Steps {
-    fn time<T>(&mut self, name: &'static str, f: impl FnOnce() -> Result<T>) -> Result<T> {
+    pub(crate) fn time<T>(
+        &mut self,
+        name: &'static str,
+        f: impl FnOnce() -> Result<T>,
+    ) -> Result<T> {
         let t = Instant::now();
         let out = f().with_context(|| format!("demo step {name:?} failed"))?;
         self.rows.push((name, t.elapsed().as_secs_f64(), None));
         Ok(out)
     }
 
-    fn bytes(&mut self, n: u64) {
+    pub(crate) fn bytes(&mut self, n: u64) {
         if let Some(last) = self.rows.last_mut() {
             last.2 = Some(n);
         }
     }
 }
 
-fn size_of(p: &Path) -> u64 {
+pub(crate) fn size_of(p: &Path) -> u64 {
     std::fs::metadata(p).map(|m| m.len()).unwrap_or(0)
 }
 
@@ -61,23 +65,23 @@ struct Demo<'a> {
 }
 
 /// What bob's render produced.
-struct Rendered {
-    view: View,
-    mode: ColourPredecryption,
-    image: Vec<u8>,
-    pending: crypt3d_protocol::PendingFile,
-    decrypted: crypt3d_render::Image,
-    partial: std::path::PathBuf,
+pub(crate) struct Rendered {
+    pub(crate) view: View,
+    pub(crate) mode: ColourPredecryption,
+    pub(crate) image: Vec<u8>,
+    pub(crate) pending: crypt3d_protocol::PendingFile,
+    pub(crate) decrypted: crypt3d_render::Image,
+    pub(crate) samples: u64,
 }
 
 /// The files of the party views and references, for the summary.
-struct Files {
-    user: std::path::PathBuf,
-    public_view: std::path::PathBuf,
-    private_view: std::path::PathBuf,
-    private_unpermuted: std::path::PathBuf,
-    reference: std::path::PathBuf,
-    difference: std::path::PathBuf,
+pub(crate) struct Files {
+    pub(crate) user: std::path::PathBuf,
+    pub(crate) public_view: std::path::PathBuf,
+    pub(crate) private_view: std::path::PathBuf,
+    pub(crate) private_unpermuted: std::path::PathBuf,
+    pub(crate) reference: std::path::PathBuf,
+    pub(crate) difference: std::path::PathBuf,
 }
 
 impl<'a> Demo<'a> {
@@ -277,28 +281,40 @@ impl<'a> Demo<'a> {
             image,
             pending,
             decrypted,
-            partial,
+            samples: partial_render_samples(&partial)?,
         })
     }
 
-    /// The plaintext references and what each party holds, as images.
-    /// Returns (exact, PSNR, files).
     fn references_and_views(
         &mut self,
         v: &crypt3d_render::Classified,
         r: &Rendered,
         stored: &Path,
     ) -> Result<(bool, f64, Files)> {
-        let d = &self.a.out;
+        references_and_views(self.a, &mut self.steps, v, r, stored)
+    }
+}
+
+/// The plaintext references and what each party holds, as images.
+/// Returns (exact, PSNR, files).
+pub(crate) fn references_and_views(
+    a: &DemoArgs,
+    steps: &mut Steps,
+    v: &crypt3d_render::Classified,
+    r: &Rendered,
+    stored: &Path,
+) -> Result<(bool, f64, Files)> {
+    {
+        let d = &a.out;
         let user = d.join("user.png");
-        let bg = self.a.background;
+        let bg = a.background;
         image_io::write_png(&user, &r.decrypted, bg)?;
-        self.steps.bytes(size_of(&user));
+        steps.bytes(size_of(&user));
         let opts = RenderOptions {
             background: bg.colour(),
             ..RenderOptions::default()
         };
-        let (int, fl) = self.steps.time("plaintext references", || {
+        let (int, fl) = steps.time("plaintext references", || {
             Ok((
                 render_integer(v, &r.view, &opts)?,
                 render_float(v, &r.view, &opts)?,
@@ -334,7 +350,9 @@ impl<'a> Demo<'a> {
         )?;
         Ok((exact, psnr_db, files))
     }
+}
 
+impl Demo<'_> {
     /// Revokes bob; his next request must be refused by the public cloud.
     /// Returns whether it was, and the refusal's message.
     fn revoke_bob<const H: usize, const L: usize, const W: usize>(
@@ -386,7 +404,7 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
         "modulus_bits": crypt3d_core::Params::<H, L>::MODULUS_BITS,
         "volume_dims": v.dims,
         "image": [a.image, a.image],
-        "samples": partial_render_samples(&rendered.partial)?,
+        "samples": rendered.samples,
         "timings_s": timings,
         "bytes": bytes,
         "files": {
@@ -420,7 +438,7 @@ fn demo_sized<const H: usize, const L: usize, const W: usize>(
     Ok(())
 }
 
-fn print_report(
+pub(crate) fn print_report(
     rows: &[(&'static str, f64, Option<u64>)],
     exact: bool,
     psnr_db: f64,
@@ -450,5 +468,12 @@ pub fn run(a: &DemoArgs, progress: &Progress) -> Result<()> {
         bail!("--image must be between 1 and 4096");
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    if a.services {
+        return with_size!(
+            a.modulus_bits,
+            crate::demo_net::demo_services,
+            (a, progress)
+        );
+    }
     with_size!(a.modulus_bits, demo_sized, (a, progress))
 }

@@ -6,8 +6,10 @@
 mod args;
 mod bench;
 mod demo;
+mod demo_net;
 mod image_io;
 mod inspect;
+mod net;
 mod progress;
 mod verbs;
 
@@ -16,10 +18,6 @@ use std::process::ExitCode;
 use clap::Parser;
 
 fn main() -> ExitCode {
-    // Temporary files in flight are removed on SIGINT/SIGTERM.
-    if let Err(e) = crypt3d_protocol::fsio::install_signal_cleanup() {
-        eprintln!("warning: {e}");
-    }
     let cli = match args::Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
@@ -31,6 +29,13 @@ fn main() -> ExitCode {
             };
         }
     };
+    // Temporary files in flight are removed on SIGINT/SIGTERM; the servers
+    // handle those signals themselves (a graceful shutdown).
+    if !matches!(cli.cmd, args::Cmd::Serve { .. })
+        && let Err(e) = crypt3d_protocol::fsio::install_signal_cleanup()
+    {
+        eprintln!("warning: {e}");
+    }
     match verbs::run(cli) {
         Ok(code) => code,
         Err(e) => {

@@ -235,7 +235,7 @@ fn policy_line(p: &crypt3d_render::parties::AccessPolicy) -> String {
     }
 }
 
-fn kma(cmd: KmaCmd, progress: &Progress) -> Result<()> {
+fn kma(cmd: KmaCmd, force: bool, progress: &Progress) -> Result<()> {
     match cmd {
         KmaCmd::Init {
             dir,
@@ -263,11 +263,15 @@ fn kma(cmd: KmaCmd, progress: &Progress) -> Result<()> {
             private,
         } => {
             let kma = Kma::open(&dir)?;
-            with_size!(
-                kma.bits(),
-                add_user_sized,
-                (&kma, &user, &user_dir, &public, private.as_deref())
-            )?;
+            if crate::net::is_url(&public) {
+                crate::net::add_user(&kma, &user, &user_dir, &public, private.as_deref())?;
+            } else {
+                with_size!(
+                    kma.bits(),
+                    add_user_sized,
+                    (&kma, &user, &user_dir, &public, private.as_deref())
+                )?;
+            }
             println!("user {user:?} added: keys in {}", user_dir.display());
             if private.is_none() {
                 eprintln!(
@@ -287,11 +291,15 @@ fn kma(cmd: KmaCmd, progress: &Progress) -> Result<()> {
                 return Err(crypt3d_protocol::Error::RevokeNeedsPrivate.into());
             }
             let kma = Kma::open(&dir)?;
-            with_size!(
-                kma.bits(),
-                revoke_sized,
-                (&kma, &user, &public, private.as_deref())
-            )?;
+            if crate::net::is_url(&public) {
+                crate::net::revoke(&kma, &user, &public, private.as_deref())?;
+            } else {
+                with_size!(
+                    kma.bits(),
+                    revoke_sized,
+                    (&kma, &user, &public, private.as_deref())
+                )?;
+            }
             if public_only {
                 eprintln!(
                     "warning: the private cloud still holds {user:?}'s opacity key; revoke \
@@ -300,6 +308,12 @@ fn kma(cmd: KmaCmd, progress: &Progress) -> Result<()> {
             }
             println!("user {user:?} revoked");
         }
+        KmaCmd::Server {
+            role,
+            dir,
+            out,
+            hosts,
+        } => crate::net::kma_server(role, &dir, &out, &hosts, force)?,
         KmaCmd::AddWriter {
             dir,
             writer,
@@ -583,7 +597,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
     let progress = Progress::new(cli.quiet);
     let force = cli.force;
     match cli.cmd {
-        Cmd::Kma { cmd } => kma(cmd, &progress)?,
+        Cmd::Kma { cmd } => kma(cmd, force, &progress)?,
         Cmd::Pack(a) => pack(&a, force, &progress)?,
         Cmd::Store {
             public,
@@ -594,13 +608,33 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         } => store(&public, &volume, &allow, replace, &file, &progress)?,
         Cmd::Policy {
             public,
+            keys,
             volume,
             allow,
             deny,
         } => {
-            let p = PublicCloudDir::new(&public).set_policy(&volume, &allow, &deny)?;
-            println!("volume {volume:?} may be rendered by: {}", policy_line(&p));
+            if crate::net::is_url(&public) {
+                let Some(keys) = keys else {
+                    bail!("--public is a URL: --keys names the owner's key directory");
+                };
+                let url = public.to_str().unwrap_or_default();
+                crate::net::policy(&keys, url, &volume, &allow, &deny)?;
+            } else {
+                let p = PublicCloudDir::new(&public).set_policy(&volume, &allow, &deny)?;
+                println!("volume {volume:?} may be rendered by: {}", policy_line(&p));
+            }
         }
+        Cmd::Serve { cmd } => crate::net::serve(cmd)?,
+        Cmd::Upload {
+            keys,
+            public,
+            name,
+            allow,
+            replace,
+            file,
+        } => crate::net::upload(&keys, &public, &name, &allow, replace, &file)?,
+        Cmd::Volumes { keys, public, json } => crate::net::volumes(&keys, &public, json)?,
+        Cmd::View(a) => crate::net::view(&a, force, &progress)?,
         Cmd::Request(a) => request(&a, force)?,
         Cmd::Render {
             public,

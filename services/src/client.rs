@@ -183,6 +183,21 @@ pub enum Stage {
     Decrypting,
 }
 
+/// A render and what came over the wire for it.
+#[derive(Debug)]
+pub struct Rendered {
+    /// The decrypted image.
+    pub image: Image,
+    /// The encrypted image as the private cloud sent it.
+    pub encrypted: Vec<u8>,
+    /// The request's secret state (the permutation seed).
+    pub pending: crypt3d_protocol::PendingFile,
+    /// The job's id.
+    pub job: String,
+    /// Samples the public cloud cast.
+    pub samples: u64,
+}
+
 /// A user's client: its keys and TLS identity (from its key directory),
 /// the public cloud and, for renders, the private cloud.
 #[derive(Debug)]
@@ -279,8 +294,23 @@ impl UserClient {
         view: View,
         mode: ColourPredecryption,
         background: [u8; 3],
-        mut progress: impl FnMut(Stage, u64, u64),
+        progress: impl FnMut(Stage, u64, u64),
     ) -> Result<Image> {
+        Ok(self
+            .render_detailed(volume, view, mode, background, progress)
+            .await?
+            .image)
+    }
+
+    /// [`UserClient::render`], keeping what came over the wire.
+    pub async fn render_detailed(
+        &self,
+        volume: &str,
+        view: View,
+        mode: ColourPredecryption,
+        background: [u8; 3],
+        mut progress: impl FnMut(Stage, u64, u64),
+    ) -> Result<Rendered> {
         let bits = self.dir.bits()?;
         let private = self
             .private
@@ -297,7 +327,7 @@ impl UserClient {
             .ok_or_else(|| Error::BadResponse("no job id".into()))?
             .to_string();
         // The public cloud's side, until the private cloud reports back.
-        loop {
+        let samples = loop {
             let (_, j) = self
                 .public
                 .call_json(Method::GET, &format!("/v1/jobs/{id}"), Vec::new())
@@ -323,7 +353,7 @@ impl UserClient {
                         );
                     }
                 }
-                "finished" => break,
+                "finished" => break j["samples"].as_u64().unwrap_or(0),
                 "failed" => {
                     return Err(Error::Refused {
                         status: 409,
@@ -336,7 +366,7 @@ impl UserClient {
                 other => return Err(Error::BadResponse(format!("unknown job state {other:?}"))),
             }
             tokio::time::sleep(POLL).await;
-        }
+        };
         progress(Stage::Decrypting, 0, 0);
         let (status, image) = private
             .call(Method::GET, &format!("/v1/images/{id}"), Vec::new())
@@ -360,14 +390,21 @@ impl UserClient {
         } else {
             None
         };
-        decrypt_sized(
+        let decrypted = decrypt_sized(
             bits,
             &self.dir,
             &pending,
             &image,
             pixels.as_deref(),
             background,
-        )
+        )?;
+        Ok(Rendered {
+            image: decrypted,
+            encrypted: image,
+            pending,
+            job: id,
+            samples,
+        })
     }
 }
 

@@ -229,6 +229,8 @@ pub struct JobRow {
     pub done: i64,
     /// Work in all.
     pub total: i64,
+    /// Samples its partial render holds (once rendered).
+    pub samples: i64,
     /// Why it failed.
     pub error: Option<String>,
 }
@@ -237,7 +239,7 @@ pub struct JobRow {
 pub fn job(db: &Db, id: &str) -> Result<Option<JobRow>> {
     let rows = db.tx(|t| {
         t.query(
-            "SELECT user_id, volume, mode, state, done, total, error FROM jobs WHERE id = $1",
+            "SELECT user_id, volume, mode, state, done, total, error, samples FROM jobs WHERE id = $1",
             &[id.into()],
         )
     })?;
@@ -251,6 +253,7 @@ pub fn job(db: &Db, id: &str) -> Result<Option<JobRow>> {
                 done: r[4].int("done")?,
                 total: r[5].int("total")?,
                 error: r[6].opt_text("error")?,
+                samples: r[7].int("samples")?,
             })
         })
         .transpose()
@@ -307,7 +310,7 @@ pub fn fail_interrupted(db: &Db, running: &[&str]) -> Result<u64> {
 pub fn job_json(id: &str, j: &JobRow) -> serde_json::Value {
     serde_json::json!({
         "job": id, "volume": j.volume, "mode": j.mode, "state": j.state,
-        "done": j.done, "total": j.total, "error": j.error,
+        "done": j.done, "total": j.total, "samples": j.samples, "error": j.error,
     })
 }
 

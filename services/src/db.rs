@@ -151,7 +151,7 @@ const MIGRATIONS: &[&str] = &[
      CREATE TABLE volumes (name TEXT PRIMARY KEY, owner TEXT NOT NULL, file TEXT NOT NULL, info TEXT NOT NULL, stored_at BIGINT NOT NULL);
      CREATE TABLE grants (volume TEXT NOT NULL, user_id TEXT NOT NULL, PRIMARY KEY (volume, user_id));
      CREATE TABLE jobs (id TEXT PRIMARY KEY, user_id TEXT NOT NULL, volume TEXT NOT NULL, request {blob} NOT NULL,
-                        mode TEXT NOT NULL, state TEXT NOT NULL, done BIGINT NOT NULL, total BIGINT NOT NULL, error TEXT,
+                        mode TEXT NOT NULL, state TEXT NOT NULL, done BIGINT NOT NULL, total BIGINT NOT NULL, samples BIGINT NOT NULL DEFAULT 0, error TEXT,
                         created_at BIGINT NOT NULL, updated_at BIGINT NOT NULL);
      CREATE INDEX jobs_by_user ON jobs (user_id, state);
      CREATE TABLE audit (seq {serial}, at BIGINT NOT NULL, actor TEXT NOT NULL, action TEXT NOT NULL,

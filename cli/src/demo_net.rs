@@ -1,0 +1,322 @@
+//! `3dcrypt demo --services`: the demo's flow through both servers,
+//! started on loopback as child processes (`serve public`, `serve
+//! private`), every hand-over over HTTPS with client certificates.
+
+use std::{
+    path::{Path, PathBuf},
+    process::{Child, Command, Stdio},
+    time::Duration,
+};
+
+use anyhow::{Context, Result, bail};
+use crypt3d_format::Layout;
+use crypt3d_protocol::{Kma, UserDir, fsio::write_atomic, os_rng, outsourcer};
+use crypt3d_render::{Camera, Projection, View, messages::ColourPredecryption};
+use crypt3d_services::{
+    Error as NetError,
+    client::{self, UserClient, block_on, wait_ready},
+    pki::Role,
+};
+use serde_json::json;
+
+use crate::{
+    args::{DemoArgs, InputArgs},
+    demo::{Rendered, Steps, print_report, references_and_views, size_of},
+    progress::Progress,
+};
+
+/// A server child process, stopped with SIGTERM (then waited for) when
+/// dropped.
+struct Server {
+    child: Child,
+    url: String,
+    name: &'static str,
+}
+
+impl Server {
+    fn start(name: &'static str, dir: &Path, extra: &[&str], log: &Path) -> Result<Self> {
+        let ready = dir.with_extension("url");
+        let _ = std::fs::remove_file(&ready);
+        let exe =
+            std::env::current_exe().context("cannot find this program to start the servers")?;
+        let log =
+            std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
+        let mut cmd = Command::new(exe);
+        cmd.args(["serve", name, "--dir"])
+            .arg(dir)
+            .args(["--listen", "127.0.0.1:0", "--ready-file"])
+            .arg(&ready)
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log);
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("starting the {name} cloud"))?;
+        let mut s = Self {
+            child,
+            url: String::new(),
+            name,
+        };
+        s.url = match wait_ready(&ready, Duration::from_secs(30)) {
+            Ok(u) => u,
+            Err(e) => {
+                if let Ok(Some(status)) = s.child.try_wait() {
+                    bail!("the {name} cloud exited ({status}) before it was ready: see its log");
+                }
+                return Err(e.into());
+            }
+        };
+        Ok(s)
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        use nix::{sys::signal, unistd::Pid};
+        if let Ok(pid) = i32::try_from(self.child.id()) {
+            let _ = signal::kill(Pid::from_raw(pid), signal::Signal::SIGTERM);
+        }
+        for _ in 0..100 {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        eprintln!(
+            "warning: the {} cloud did not stop on SIGTERM; killing it",
+            self.name
+        );
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Runs the demo through the servers.
+pub fn demo_services<const H: usize, const L: usize, const W: usize>(
+    a: &DemoArgs,
+    progress: &Progress,
+) -> Result<()> {
+    let d = &a.out;
+    let (kma_dir, public_dir, private_dir) = (d.join("kma"), d.join("public"), d.join("private"));
+    let (alice_dir, bob_dir) = (
+        UserDir::new(&d.join("users/alice")),
+        UserDir::new(&d.join("users/bob")),
+    );
+    if alice_dir.has_keys() || kma_dir.join("master.3dk").exists() {
+        bail!(
+            "{} holds an earlier demo; remove it or choose another --out",
+            d.display()
+        );
+    }
+    let layout: Layout = a.layout.into();
+    let mut rng = os_rng()?;
+    let mut steps = Steps { rows: Vec::new() };
+    let kma = steps.time("kma init", || {
+        Ok(Kma::init::<H, L>(
+            &kma_dir,
+            crypt3d_core::PrimeKind::Safe,
+            a.profile.into(),
+            &mut rng,
+        )?)
+    })?;
+    steps.time("kma server identities", || {
+        let hosts = ["127.0.0.1".to_string(), "localhost".to_string()];
+        client::issue_server(&kma_dir, Role::PublicCloud, &public_dir, &hosts, false)?;
+        client::issue_server(&kma_dir, Role::PrivateCloud, &private_dir, &hosts, false)?;
+        Ok(())
+    })?;
+    let db_args: Vec<&str> = a.db.as_deref().map(|u| vec!["--db", u]).unwrap_or_default();
+    let public = steps.time("start public cloud", || {
+        Server::start("public", &public_dir, &db_args, &d.join("public.log"))
+    })?;
+    let private = steps.time("start private cloud", || {
+        Server::start(
+            "private",
+            &private_dir,
+            &["--public", &public.url],
+            &d.join("private.log"),
+        )
+    })?;
+    steps.time("kma add users (https)", || {
+        for (name, dir) in [("alice", &alice_dir), ("bob", &bob_dir)] {
+            block_on(client::add_user::<H, L, W>(
+                &kma,
+                name,
+                dir,
+                &public.url,
+                Some(&private.url),
+                &mut rng,
+            ))??;
+        }
+        Ok(())
+    })?;
+    let input = InputArgs {
+        input: a.input.clone(),
+        phantom: a.input.is_none().then_some(a.size),
+        tf: None,
+        no_shading: false,
+    };
+    let (v, meta) = steps.time("read + classify", || {
+        crate::verbs::load_classified(&input, progress)
+    })?;
+    let raw = d.join("classified.raw");
+    write_atomic(&raw, &v.to_raw())?;
+    steps.bytes(size_of(&raw));
+    if layout == Layout::SharedE1 {
+        eprintln!(
+            "warning: the shared-e1 layout lets anyone holding the file learn every plaintext \
+             difference; use --layout per-voxel for confidential data"
+        );
+    }
+    let packed = alice_dir.dir().join("volume.3dcv");
+    steps.time("pack (alice)", || {
+        let bar = progress.bar(v.voxels.len() as u64, "encrypting voxels");
+        outsourcer::pack::<H, L, W>(
+            &v,
+            &alice_dir,
+            ("alice", outsourcer::Ingest::TwoStage),
+            layout,
+            &meta,
+            &packed,
+            &mut rng,
+            |d, _| bar.set_position(d),
+        )?;
+        bar.finish_and_clear();
+        Ok(())
+    })?;
+    steps.bytes(size_of(&packed));
+    let alice = UserClient::new(alice_dir.dir(), &public.url, None)?;
+    let bob = UserClient::new(bob_dir.dir(), &public.url, Some(&private.url))?;
+    steps.time("upload + store (https)", || {
+        let sp = progress.spinner("uploading; the public cloud re-encrypts");
+        block_on(alice.upload("demo", &packed, &["bob".to_string()], false))??;
+        sp.finish_and_clear();
+        Ok(())
+    })?;
+    let stored = stored_file(&public_dir.join("volumes"))?;
+    steps.bytes(size_of(&stored));
+    let extent = [0, 1, 2].map(|i| (v.dims[i] as f64 - 1.0) * f64::from(v.spacing[i]));
+    let view = View {
+        camera: Camera::orbit(
+            extent,
+            30.0,
+            20.0,
+            1.1,
+            Projection::Perspective {
+                fov_y_degrees: 40.0,
+            },
+        ),
+        width: a.image,
+        height: a.image,
+        step: 1.0,
+    };
+    let mode = match layout {
+        Layout::SharedE1 => ColourPredecryption::PerSample,
+        Layout::PerVoxelE1 => ColourPredecryption::PerPixel,
+    };
+    let bar = progress.bar(0, "rendering");
+    let r = steps.time("render, finish, decrypt (https, bob)", || {
+        Ok(block_on(bob.render_detailed(
+            "demo",
+            view,
+            mode,
+            a.background.colour(),
+            |_, done, total| {
+                bar.set_length(total);
+                bar.set_position(done);
+            },
+        ))??)
+    })?;
+    bar.finish_and_clear();
+    steps.bytes(r.encrypted.len() as u64);
+    let rendered = Rendered {
+        view,
+        mode,
+        image: r.encrypted,
+        pending: r.pending,
+        decrypted: r.image,
+        samples: r.samples,
+    };
+    let (exact, psnr_db, files) = references_and_views(a, &mut steps, &v, &rendered, &stored)?;
+    steps.time("revoke (bob, https)", || {
+        block_on(client::revoke(
+            &kma_dir,
+            "bob",
+            &public.url,
+            Some(&private.url),
+        ))??;
+        Ok(())
+    })?;
+    let refusal = block_on(bob.render("demo", view, mode, [0; 3], |_, _, _| {}))?;
+    let refused = matches!(&refusal, Err(NetError::Refused { status: 403, .. }));
+    let revocation_message = refusal.err().map(|e| e.to_string());
+    let (public_url, private_url) = (public.url.clone(), private.url.clone());
+    drop(private);
+    drop(public);
+
+    let rel = |p: &Path| p.display().to_string();
+    let rows = &steps.rows;
+    let timings: serde_json::Map<String, serde_json::Value> = rows
+        .iter()
+        .map(|(n, t, _)| ((*n).to_string(), json!(t)))
+        .collect();
+    let bytes: serde_json::Map<String, serde_json::Value> = rows
+        .iter()
+        .filter_map(|(n, _, b)| b.map(|b| ((*n).to_string(), json!(b))))
+        .collect();
+    let summary = json!({
+        "exact": exact,
+        "psnr_db": if psnr_db.is_finite() { json!(psnr_db) } else { json!("inf") },
+        "revoked_user_refused": refused,
+        "revocation_message": revocation_message,
+        "layout": layout.name(),
+        "modulus_bits": crypt3d_core::Params::<H, L>::MODULUS_BITS,
+        "volume_dims": v.dims,
+        "image": [a.image, a.image],
+        "samples": rendered.samples,
+        "timings_s": timings,
+        "bytes": bytes,
+        "transport": "https",
+        "urls": { "public": public_url, "private": private_url },
+        "files": {
+            "user": rel(&files.user),
+            "public_view": rel(&files.public_view),
+            "private_view": rel(&files.private_view),
+            "private_view_unpermuted": rel(&files.private_unpermuted),
+            "reference": rel(&files.reference),
+            "difference": rel(&files.difference),
+            "stored_volume": rel(&stored),
+            "classified_raw": rel(&raw),
+            "public_dir": rel(&public_dir),
+            "private_dir": rel(&private_dir),
+            "kma_dir": rel(&kma_dir),
+            "public_log": rel(&d.join("public.log")),
+            "private_log": rel(&d.join("private.log")),
+        },
+    });
+    let summary_path = d.join("summary.json");
+    write_atomic(
+        &summary_path,
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
+    print_report(rows, exact, psnr_db, refused, &summary_path);
+    if !exact || !refused {
+        bail!("the demo's checks failed (see {})", summary_path.display());
+    }
+    Ok(())
+}
+
+/// The one volume file in the public cloud's store.
+fn stored_file(dir: &Path) -> Result<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == "3dcv"))
+        .collect();
+    match (files.pop(), files.is_empty()) {
+        (Some(f), true) => Ok(f),
+        _ => bail!("{} does not hold exactly one stored volume", dir.display()),
+    }
+}

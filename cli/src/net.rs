@@ -1,0 +1,297 @@
+//! The network verbs: `serve`, `kma server`, the KMA's enrolment and
+//! revocation over HTTPS, `upload`, `volumes`, `policy` on a URL and
+//! `view`. They parse, call `crypt3d-services` and print.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use crypt3d_protocol::{Kma, UserDir, os_rng, with_size};
+use crypt3d_render::messages::ColourPredecryption;
+use crypt3d_services::{
+    client::{self, Stage, UserClient, block_on},
+    common::ServerLimits,
+    pki::Role,
+    private::{self, PrivateConfig},
+    public::{self, PublicConfig},
+};
+
+use crate::{
+    args::{NetViewArgs, ServeArgs, ServeCmd, ServerRole},
+    image_io,
+    progress::Progress,
+};
+
+/// Whether a `--public`/`--private` value names a server, not a directory.
+pub fn is_url(p: &Path) -> bool {
+    p.to_str().is_some_and(|s| s.starts_with("https://"))
+}
+
+fn url(p: &Path) -> Result<&str> {
+    p.to_str().context("the URL is not UTF-8")
+}
+
+fn limits(a: &ServeArgs) -> ServerLimits {
+    ServerLimits {
+        max_upload: a.max_upload_mib.saturating_mul(1 << 20),
+        concurrent_jobs: a.concurrent_jobs,
+        jobs_per_user: a.jobs_per_user,
+        max_queued: a.max_queued,
+        ..ServerLimits::default()
+    }
+}
+
+fn init_logs(json: bool) {
+    use tracing_subscriber::{EnvFilter, fmt};
+    let filter = EnvFilter::try_from_env("RUST_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
+    use std::io::IsTerminal;
+    let b = fmt()
+        .with_env_filter(filter)
+        .with_ansi(std::io::stderr().is_terminal())
+        .with_writer(std::io::stderr);
+    if json {
+        b.json().init();
+    } else {
+        b.init();
+    }
+}
+
+/// `serve public|private`.
+pub fn serve(cmd: ServeCmd) -> Result<()> {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    match cmd {
+        ServeCmd::Public { common } => {
+            init_logs(common.log_json);
+            rt.block_on(public::run(PublicConfig {
+                dir: common.dir.clone(),
+                listen: common.listen.clone(),
+                db: common.db.clone(),
+                ready_file: common.ready_file.clone(),
+                limits: limits(&common),
+            }))?;
+        }
+        ServeCmd::Private { common, public } => {
+            init_logs(common.log_json);
+            rt.block_on(private::run(PrivateConfig {
+                dir: common.dir.clone(),
+                listen: common.listen.clone(),
+                public,
+                db: common.db.clone(),
+                ready_file: common.ready_file.clone(),
+                limits: limits(&common),
+            }))?;
+        }
+    }
+    crypt3d_protocol::fsio::remove_temporaries();
+    Ok(())
+}
+
+/// `kma server`.
+pub fn kma_server(
+    role: ServerRole,
+    dir: &Path,
+    out: &Path,
+    hosts: &[String],
+    force: bool,
+) -> Result<()> {
+    Kma::open(dir)?;
+    let role = match role {
+        ServerRole::Public => Role::PublicCloud,
+        ServerRole::Private => Role::PrivateCloud,
+    };
+    let id = client::issue_server(dir, role, out, hosts, force)?;
+    println!(
+        "TLS identity of {id} (reached at {}) written to {}",
+        hosts.join(", "),
+        crypt3d_services::pki::Credentials::dir_of(out).display()
+    );
+    Ok(())
+}
+
+fn add_user_sized<const H: usize, const L: usize, const W: usize>(
+    kma: &Kma,
+    user: &str,
+    user_dir: &Path,
+    public: &str,
+    private: Option<&str>,
+) -> Result<()> {
+    let mut rng = os_rng()?;
+    block_on(client::add_user::<H, L, W>(
+        kma,
+        user,
+        &UserDir::new(user_dir),
+        public,
+        private,
+        &mut rng,
+    ))??;
+    Ok(())
+}
+
+/// `kma add-user` with server URLs.
+pub fn add_user(
+    kma: &Kma,
+    user: &str,
+    user_dir: &Path,
+    public: &Path,
+    private: Option<&Path>,
+) -> Result<()> {
+    let private = match private {
+        Some(p) if !is_url(p) => bail!("--public is a URL, so --private must be one too"),
+        Some(p) => Some(url(p)?),
+        None => None,
+    };
+    with_size!(
+        kma.bits(),
+        add_user_sized,
+        (kma, user, user_dir, url(public)?, private)
+    )
+}
+
+/// `kma revoke` with server URLs.
+pub fn revoke(kma: &Kma, user: &str, public: &Path, private: Option<&Path>) -> Result<()> {
+    let private = match private {
+        Some(p) if !is_url(p) => bail!("--public is a URL, so --private must be one too"),
+        Some(p) => Some(url(p)?),
+        None => None,
+    };
+    block_on(client::revoke(kma.dir(), user, url(public)?, private))??;
+    Ok(())
+}
+
+/// `upload`.
+pub fn upload(
+    keys: &Path,
+    public: &str,
+    name: &str,
+    allow: &[String],
+    replace: bool,
+    file: &Path,
+) -> Result<()> {
+    let c = UserClient::new(keys, public, None)?;
+    let size = std::fs::metadata(file)
+        .with_context(|| format!("reading {}", file.display()))?
+        .len();
+    eprintln!(
+        "uploading {} ({size} bytes) as {name:?}; the public cloud re-encrypts it once it has arrived",
+        file.display()
+    );
+    let v = block_on(c.upload(name, file, allow, replace))??;
+    println!(
+        "stored {name:?}{} ({}); may be rendered by: {}",
+        if v["replaced"].as_bool() == Some(true) {
+            ", replacing the earlier one"
+        } else {
+            ""
+        },
+        v["info"]["dims"],
+        v["allowed"]
+            .as_array()
+            .map(|a| a
+                .iter()
+                .filter_map(|u| u.as_str())
+                .collect::<Vec<_>>()
+                .join(", "))
+            .unwrap_or_default()
+    );
+    Ok(())
+}
+
+/// `volumes`.
+pub fn volumes(keys: &Path, public: &str, json: bool) -> Result<()> {
+    let c = UserClient::new(keys, public, None)?;
+    let list = block_on(c.volumes())??;
+    if json {
+        let v: Vec<_> = list
+            .iter()
+            .map(|v| serde_json::json!({"name": v.name, "owner": v.owner, "dims": v.dims, "spacing": v.spacing, "layout": v.layout, "modulus_bits": v.modulus_bits}))
+            .collect();
+        println!("{}", serde_json::Value::from(v));
+        return Ok(());
+    }
+    if list.is_empty() {
+        println!("no volume {} may render", c.user());
+    }
+    for v in list {
+        println!(
+            "{}\t{}×{}×{} voxels\tspacing {}×{}×{}\t{} layout\t{}-bit\towner {}",
+            v.name,
+            v.dims[0],
+            v.dims[1],
+            v.dims[2],
+            v.spacing[0],
+            v.spacing[1],
+            v.spacing[2],
+            v.layout,
+            v.modulus_bits,
+            v.owner
+        );
+    }
+    Ok(())
+}
+
+/// `policy` on a server.
+pub fn policy(
+    keys: &Path,
+    public: &str,
+    volume: &str,
+    allow: &[String],
+    deny: &[String],
+) -> Result<()> {
+    let c = UserClient::new(keys, public, None)?;
+    let users = block_on(c.policy(volume, allow, deny))??;
+    println!("volume {volume:?} may be rendered by: {}", users.join(", "));
+    Ok(())
+}
+
+/// `view`.
+pub fn view(a: &NetViewArgs, force: bool, progress: &Progress) -> Result<()> {
+    crypt3d_protocol::fsio::check_output(&a.out, force, &[])?;
+    let c = UserClient::new(&a.keys, &a.public, Some(&a.private))?;
+    let list = block_on(c.volumes())??;
+    let Some(entry) = list.iter().find(|v| v.name == a.volume) else {
+        bail!(
+            "{} may not render a volume {:?} (3dcrypt volumes lists those it may)",
+            c.user(),
+            a.volume
+        );
+    };
+    let extent = [0, 1, 2].map(|i| (f64::from(entry.dims[i]) - 1.0) * f64::from(entry.spacing[i]));
+    let view = a.view.view_framing(extent)?;
+    view.validate()?;
+    let mode = match a.colour_predecryption {
+        Some(m) => m.into(),
+        None if entry.layout == "per-voxel" => ColourPredecryption::PerPixel,
+        None => ColourPredecryption::PerSample,
+    };
+    let bar = progress.bar(0, "queued");
+    let t = std::time::Instant::now();
+    let img = block_on(c.render(
+        &a.volume,
+        view,
+        mode,
+        a.background.colour(),
+        |stage, done, total| {
+            bar.set_message(match stage {
+                Stage::Queued => "queued",
+                Stage::Rendering => "public cloud: rays",
+                Stage::Finishing => "private cloud: rays",
+                Stage::Decrypting => "decrypting",
+            });
+            bar.set_length(total);
+            bar.set_position(done);
+        },
+    ))??;
+    bar.finish_and_clear();
+    image_io::write_png(&a.out, &img, a.background)?;
+    println!(
+        "{}×{} image of {:?} decrypted in {:.1} s: {}",
+        view.width,
+        view.height,
+        a.volume,
+        t.elapsed().as_secs_f64(),
+        a.out.display()
+    );
+    Ok(())
+}
