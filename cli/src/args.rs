@@ -469,6 +469,12 @@ pub struct ServeArgs {
     /// Largest upload, in MiB.
     #[arg(long, default_value_t = 65536)]
     pub max_upload_mib: u64,
+    /// Seconds a client has for its TLS handshake and each request head.
+    #[arg(long, default_value_t = 10.0)]
+    pub handshake_timeout_s: f64,
+    /// Seconds a request body may stall before the request is dropped.
+    #[arg(long, default_value_t = 30.0)]
+    pub idle_timeout_s: f64,
     /// Log as JSON lines instead of text.
     #[arg(long)]
     pub log_json: bool,

@@ -30,14 +30,24 @@ fn url(p: &Path) -> Result<&str> {
     p.to_str().context("the URL is not UTF-8")
 }
 
-fn limits(a: &ServeArgs) -> ServerLimits {
-    ServerLimits {
+fn limits(a: &ServeArgs) -> Result<ServerLimits> {
+    let secs = |s: f64, what: &str| {
+        std::time::Duration::try_from_secs_f64(s)
+            .ok()
+            .filter(|d| !d.is_zero())
+            .with_context(|| format!("{what} must be a positive number of seconds"))
+    };
+    Ok(ServerLimits {
         max_upload: a.max_upload_mib.saturating_mul(1 << 20),
         concurrent_jobs: a.concurrent_jobs,
         jobs_per_user: a.jobs_per_user,
         max_queued: a.max_queued,
+        timeouts: crypt3d_services::http::Timeouts {
+            handshake: secs(a.handshake_timeout_s, "--handshake-timeout-s")?,
+            idle: secs(a.idle_timeout_s, "--idle-timeout-s")?,
+        },
         ..ServerLimits::default()
-    }
+    })
 }
 
 fn init_logs(json: bool) {
@@ -69,7 +79,7 @@ pub fn serve(cmd: ServeCmd) -> Result<()> {
                 listen: common.listen.clone(),
                 db: common.db.clone(),
                 ready_file: common.ready_file.clone(),
-                limits: limits(&common),
+                limits: limits(&common)?,
             }))?;
         }
         ServeCmd::Private { common, public } => {
@@ -80,7 +90,7 @@ pub fn serve(cmd: ServeCmd) -> Result<()> {
                 public,
                 db: common.db.clone(),
                 ready_file: common.ready_file.clone(),
-                limits: limits(&common),
+                limits: limits(&common)?,
             }))?;
         }
     }

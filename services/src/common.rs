@@ -33,6 +33,8 @@ pub struct ServerLimits {
     pub max_queued: usize,
     /// How long requests in flight may run on after SIGTERM.
     pub grace: Duration,
+    /// How long a slow client is waited for.
+    pub timeouts: crate::http::Timeouts,
 }
 
 impl Default for ServerLimits {
@@ -44,6 +46,7 @@ impl Default for ServerLimits {
             jobs_per_user: 4,
             max_queued: 64,
             grace: Duration::from_secs(30),
+            timeouts: crate::http::Timeouts::default(),
         }
     }
 }

@@ -32,11 +32,27 @@ pub type Body = BoxBody<Bytes, std::io::Error>;
 /// What a handler returns.
 pub type Response = hyper::Response<Body>;
 
-/// How long a client may take to finish its TLS handshake and its
-/// request head.
+/// How long a client may take to connect and finish its TLS handshake
+/// (the client's side).
 pub const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(10);
-/// How long a body may go without a byte before the request is dropped.
-pub const IDLE_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// How long a server waits for a slow client.
+#[derive(Debug, Clone, Copy)]
+pub struct Timeouts {
+    /// For the TLS handshake and then for each request's head.
+    pub handshake: Duration,
+    /// For each piece of a request body.
+    pub idle: Duration,
+}
+
+impl Default for Timeouts {
+    fn default() -> Self {
+        Self {
+            handshake: Duration::from_secs(10),
+            idle: Duration::from_secs(30),
+        }
+    }
+}
 
 /// A body of `bytes`.
 pub fn full(bytes: impl Into<Bytes>) -> Body {
@@ -74,10 +90,14 @@ pub fn refuse(status: StatusCode, reason: impl std::fmt::Display) -> Response {
 }
 
 /// Reads a whole body of at most `max` bytes, each frame within
-/// [`IDLE_TIMEOUT`]; a refusal (413, 408, 400) otherwise.
-pub async fn read_body(mut body: Incoming, max: u64) -> std::result::Result<Vec<u8>, Response> {
+/// `idle`; a refusal (413, 408, 400) otherwise.
+pub async fn read_body(
+    mut body: Incoming,
+    max: u64,
+    idle: Duration,
+) -> std::result::Result<Vec<u8>, Response> {
     let mut out = Vec::new();
-    while let Some(frame) = next_frame(&mut body).await? {
+    while let Some(frame) = next_frame(&mut body, idle).await? {
         if let Ok(data) = frame.into_data() {
             if out.len() as u64 + data.len() as u64 > max {
                 return Err(too_large(max));
@@ -95,11 +115,14 @@ fn too_large(max: u64) -> Response {
     )
 }
 
-async fn next_frame(body: &mut Incoming) -> std::result::Result<Option<Frame<Bytes>>, Response> {
-    match tokio::time::timeout(IDLE_TIMEOUT, body.frame()).await {
+async fn next_frame(
+    body: &mut Incoming,
+    idle: Duration,
+) -> std::result::Result<Option<Frame<Bytes>>, Response> {
+    match tokio::time::timeout(idle, body.frame()).await {
         Err(_) => Err(refuse(
             StatusCode::REQUEST_TIMEOUT,
-            format!("the request body stalled for {} s", IDLE_TIMEOUT.as_secs()),
+            format!("the request body stalled for {} s", idle.as_secs_f64()),
         )),
         Ok(None) => Ok(None),
         Ok(Some(Err(e))) => Err(refuse(
@@ -116,6 +139,7 @@ pub async fn body_to_file(
     mut body: Incoming,
     path: &Path,
     max: u64,
+    idle: Duration,
 ) -> std::result::Result<u64, Response> {
     let internal = |e: std::io::Error| {
         refuse(
@@ -130,7 +154,7 @@ pub async fn body_to_file(
     let mut f = o.open(path).await.map_err(internal)?;
     let mut n = 0u64;
     let result = async {
-        while let Some(frame) = next_frame(&mut body).await? {
+        while let Some(frame) = next_frame(&mut body, idle).await? {
             if let Ok(data) = frame.into_data() {
                 n += data.len() as u64;
                 if n > max {
@@ -158,6 +182,7 @@ pub async fn serve<H, F>(
     handler: H,
     mut shutdown: watch::Receiver<bool>,
     grace: Duration,
+    timeouts: Timeouts,
 ) where
     H: Fn(Arc<Peer>, hyper::Request<Incoming>) -> F + Clone + Send + Sync + 'static,
     F: Future<Output = Response> + Send + 'static,
@@ -180,7 +205,7 @@ pub async fn serve<H, F>(
         let handler = handler.clone();
         let watcher = graceful.watcher();
         tokio::spawn(async move {
-            let Some((tls, peer)) = handshake(&acceptor, tcp, addr).await else {
+            let Some((tls, peer)) = handshake(&acceptor, tcp, addr, timeouts.handshake).await else {
                 return;
             };
             let peer = Arc::new(peer);
@@ -190,7 +215,7 @@ pub async fn serve<H, F>(
             });
             let conn = hyper::server::conn::http1::Builder::new()
                 .timer(TokioTimer::new())
-                .header_read_timeout(HANDSHAKE_TIMEOUT)
+                .header_read_timeout(timeouts.handshake)
                 .serve_connection(TokioIo::new(tls), svc);
             if let Err(e) = watcher.watch(conn).await {
                 tracing::debug!(%addr, error = %e, "connection ended with an error");
@@ -212,9 +237,10 @@ async fn handshake(
     acceptor: &TlsAcceptor,
     mut tcp: TcpStream,
     addr: SocketAddr,
+    timeout: Duration,
 ) -> Option<(tokio_rustls::server::TlsStream<TcpStream>, Peer)> {
     let mut first = [0u8; 1];
-    match tokio::time::timeout(HANDSHAKE_TIMEOUT, tcp.peek(&mut first)).await {
+    match tokio::time::timeout(timeout, tcp.peek(&mut first)).await {
         Ok(Ok(1)) => {}
         _ => return None,
     }
@@ -232,7 +258,7 @@ async fn handshake(
         let _ = tcp.shutdown().await;
         return None;
     }
-    let tls = match tokio::time::timeout(HANDSHAKE_TIMEOUT, acceptor.accept(tcp)).await {
+    let tls = match tokio::time::timeout(timeout, acceptor.accept(tcp)).await {
         Ok(Ok(t)) => t,
         Ok(Err(e)) => {
             tracing::info!(%addr, error = %e, "TLS handshake refused");

@@ -117,6 +117,7 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
         },
         shutdown,
         config.limits.grace,
+        config.limits.timeouts,
     )
     .await;
     worker.abort();
@@ -219,8 +220,7 @@ impl PrivateServer {
             h::read_answer(resp).await?;
             return Err(Error::BadResponse("the partial render was not sent".into()));
         }
-        h::body_to_file(resp.into_body(), &partial, self.limits.max_partial)
-            .await
+        h::body_to_file(resp.into_body(), &partial, self.limits.max_partial, self.limits.timeouts.idle).await
             .map_err(|r| {
                 Error::Network(format!(
                     "fetching the partial render failed ({})",
@@ -329,7 +329,7 @@ impl PrivateServer {
             .to_string();
         let bits = common::query_u32(q, "bits")
             .ok_or_else(|| refuse(StatusCode::BAD_REQUEST, "bits=N is needed"))?;
-        let share = h::read_body(body, 1 << 20).await?;
+        let share = h::read_body(body, 1 << 20, self.limits.timeouts.idle).await?;
         let check: Result<()> = with_size!(bits, decode_share, (&share));
         check.map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
         let (name, actor) = (name.to_string(), peer.identity.to_string());

@@ -97,7 +97,7 @@ pub async fn run(config: PublicConfig) -> Result<()> {
     let shutdown = common::shutdown_signal()?;
     let (listener, url) = common::bind(&config.listen, config.ready_file.as_deref()).await?;
     tracing::info!(%url, db = server.db.url(), "public cloud serving");
-    let grace = config.limits.grace;
+    let (grace, timeouts) = (config.limits.grace, config.limits.timeouts);
     h::serve(
         listener,
         tls,
@@ -107,6 +107,7 @@ pub async fn run(config: PublicConfig) -> Result<()> {
         },
         shutdown,
         grace,
+        timeouts,
     )
     .await;
     tracing::info!("public cloud stopped");
@@ -238,7 +239,7 @@ impl PublicServer {
             .to_string();
         let bits = common::query_u32(q, "bits")
             .ok_or_else(|| refuse(StatusCode::BAD_REQUEST, "bits=N is needed"))?;
-        let keys = h::read_body(body, 1 << 20).await?;
+        let keys = h::read_body(body, 1 << 20, self.limits.timeouts.idle).await?;
         let check: Result<()> = with_size!(bits, decode_server_keys, (&keys));
         check.map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
         let (name, actor) = (name.to_string(), peer.identity.to_string());
@@ -362,7 +363,7 @@ impl PublicServer {
         let replace = common::query_str(q, "replace").is_some_and(|v| v == "1" || v == "true");
         let token = hex(&rand_token());
         let part = self.dir.join("uploads").join(format!("{token}.part"));
-        let bytes = h::body_to_file(body, &part, self.limits.max_upload).await?;
+        let bytes = h::body_to_file(body, &part, self.limits.max_upload, self.limits.timeouts.idle).await?;
         let name = name.to_string();
         let r = self
             .blocking(move |s| s.store(&user, &name, &part, &token, &allow, replace))
@@ -490,7 +491,7 @@ impl PublicServer {
 
     async fn policy(self: &Arc<Self>, peer: &Peer, name: &str, body: Incoming) -> Reply {
         let user = require_user(&self.db, peer)?;
-        let body = h::read_body(body, 1 << 16).await?;
+        let body = h::read_body(body, 1 << 16, self.limits.timeouts.idle).await?;
         let v: serde_json::Value = serde_json::from_slice(&body).map_err(|e| {
             refuse(
                 StatusCode::BAD_REQUEST,
@@ -570,7 +571,7 @@ impl PublicServer {
 
     async fn render(self: Arc<Self>, peer: &Peer, name: &str, body: Incoming) -> Reply {
         let user = require_user(&self.db, peer)?;
-        let bytes = h::read_body(body, MAX_REQUEST_BYTES as u64).await?;
+        let bytes = h::read_body(body, MAX_REQUEST_BYTES as u64, self.limits.timeouts.idle).await?;
         let req = RenderRequest::decode(&bytes, MAX_REQUEST_BYTES)
             .map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
         if req.user() != user {
@@ -857,7 +858,7 @@ impl PublicServer {
             ));
         }
         let max = crypt3d_protocol::user::MAX_MESSAGE;
-        let bytes = h::read_body(body, max).await?;
+        let bytes = h::read_body(body, max, self.limits.timeouts.idle).await?;
         let id = id.to_string();
         self.blocking(move |s| {
             let req = PixelPredecryptionRequest::decode(
@@ -915,7 +916,7 @@ impl PublicServer {
 
     async fn done(self: &Arc<Self>, peer: &Peer, id: &str, body: Incoming) -> Reply {
         self.private_job(peer, id).await?;
-        let body = h::read_body(body, 1 << 16).await?;
+        let body = h::read_body(body, 1 << 16, self.limits.timeouts.idle).await?;
         let v: serde_json::Value =
             serde_json::from_slice(&body).map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
         let error = v.get("error").and_then(|e| e.as_str()).map(String::from);
