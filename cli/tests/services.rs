@@ -48,11 +48,24 @@ fn databases(test: &str) -> Vec<Option<String>> {
         let name = format!("crypt3d_{test}_{}", std::process::id());
         let o = Command::new("psql")
             .arg(&url)
-            .args(["-q", "-c", &format!("DROP DATABASE IF EXISTS {name}"), "-c", &format!("CREATE DATABASE {name}")])
+            .args([
+                "-q",
+                "-c",
+                &format!("DROP DATABASE IF EXISTS {name}"),
+                "-c",
+                &format!("CREATE DATABASE {name}"),
+            ])
             .output()
             .expect("psql (for CRYPT3D_TEST_PG)");
-        assert!(o.status.success(), "creating {name}: {}", String::from_utf8_lossy(&o.stderr));
-        let base = url.rsplit_once('/').map_or(url.as_str(), |(b, _)| b).to_string();
+        assert!(
+            o.status.success(),
+            "creating {name}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let base = url
+            .rsplit_once('/')
+            .map_or(url.as_str(), |(b, _)| b)
+            .to_string();
         v.push(Some(format!("{base}/{name}")));
     }
     v
@@ -74,7 +87,10 @@ struct Deployment {
 
 impl Drop for Deployment {
     fn drop(&mut self) {
-        for c in [self.public.take(), self.private.take()].into_iter().flatten() {
+        for c in [self.public.take(), self.private.take()]
+            .into_iter()
+            .flatten()
+        {
             let mut c = c;
             let _ = c.child.kill();
             let _ = c.child.wait();
@@ -87,9 +103,33 @@ impl Deployment {
         let tmp = tempfile::tempdir().unwrap();
         let root = tmp.path().to_path_buf();
         let p = |s: &str| root.join(s).display().to_string();
-        ok(&["kma", "init", "--dir", &p("kma"), "--modulus-bits", "1024", "--plain-primes"]);
-        ok(&["kma", "server", "public", "--dir", &p("kma"), "--out", &p("public")]);
-        ok(&["kma", "server", "private", "--dir", &p("kma"), "--out", &p("private")]);
+        ok(&[
+            "kma",
+            "init",
+            "--dir",
+            &p("kma"),
+            "--modulus-bits",
+            "1024",
+            "--plain-primes",
+        ]);
+        ok(&[
+            "kma",
+            "server",
+            "public",
+            "--dir",
+            &p("kma"),
+            "--out",
+            &p("public"),
+        ]);
+        ok(&[
+            "kma",
+            "server",
+            "private",
+            "--dir",
+            &p("kma"),
+            "--out",
+            &p("private"),
+        ]);
         let mut d = Self {
             _tmp: tmp,
             root,
@@ -112,18 +152,42 @@ impl Deployment {
 
     fn spawn(&self, args: &[String], ready: &Path, log: &str) -> Cloud {
         let _ = std::fs::remove_file(ready);
-        let log = std::fs::OpenOptions::new().create(true).append(true).open(self.root.join(log)).unwrap();
-        let child = bin().args(args).stdout(Stdio::null()).stderr(log).spawn().unwrap();
-        wait_for("a server's ready file", Duration::from_secs(30), || ready.exists());
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.root.join(log))
+            .unwrap();
+        let child = bin()
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .unwrap();
+        wait_for("a server's ready file", Duration::from_secs(30), || {
+            ready.exists()
+        });
         let url = std::fs::read_to_string(ready).unwrap().trim().to_string();
         Cloud { child, url }
     }
 
     fn start_public(&mut self, listen: &str) {
-        let mut args: Vec<String> = ["serve", "public", "--dir", &self.p("public"), "--listen", listen, "--ready-file", &self.p("public.url"), "--handshake-timeout-s", "2", "--idle-timeout-s", "2"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
+        let mut args: Vec<String> = [
+            "serve",
+            "public",
+            "--dir",
+            &self.p("public"),
+            "--listen",
+            listen,
+            "--ready-file",
+            &self.p("public.url"),
+            "--handshake-timeout-s",
+            "2",
+            "--idle-timeout-s",
+            "2",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
         if let Some(db) = &self.db {
             args.extend(["--db".to_string(), db.clone()]);
         }
@@ -133,10 +197,19 @@ impl Deployment {
 
     fn start_private(&mut self) {
         let public = self.public_url();
-        let args: Vec<String> = ["serve", "private", "--dir", &self.p("private"), "--public", &public, "--ready-file", &self.p("private.url")]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
+        let args: Vec<String> = [
+            "serve",
+            "private",
+            "--dir",
+            &self.p("private"),
+            "--public",
+            &public,
+            "--ready-file",
+            &self.p("private.url"),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
         self.private = Some(self.spawn(&args, &self.root.join("private.url"), "private.log"));
     }
 
@@ -162,42 +235,123 @@ impl Deployment {
     }
 
     fn add_user(&self, u: &str) -> Output {
-        run(&["kma", "add-user", "--dir", &self.p("kma"), "--user", u, "--user-dir", &self.p(u), "--public", &self.public_url(), "--private", &self.private_url()])
+        run(&[
+            "kma",
+            "add-user",
+            "--dir",
+            &self.p("kma"),
+            "--user",
+            u,
+            "--user-dir",
+            &self.p(u),
+            "--public",
+            &self.public_url(),
+            "--private",
+            &self.private_url(),
+        ])
     }
 
     fn revoke(&self, u: &str) -> Output {
-        run(&["kma", "revoke", "--dir", &self.p("kma"), "--user", u, "--public", &self.public_url(), "--private", &self.private_url()])
+        run(&[
+            "kma",
+            "revoke",
+            "--dir",
+            &self.p("kma"),
+            "--user",
+            u,
+            "--public",
+            &self.public_url(),
+            "--private",
+            &self.private_url(),
+        ])
     }
 
     fn pack(&self, phantom: u32, layout: &str, out: &str) {
-        ok(&["--quiet", "pack", "--keys", &self.p("alice"), "--user", "alice", "--phantom", &phantom.to_string(), "--layout", layout, "--out", &self.p(out)]);
+        ok(&[
+            "--quiet",
+            "pack",
+            "--keys",
+            &self.p("alice"),
+            "--user",
+            "alice",
+            "--phantom",
+            &phantom.to_string(),
+            "--layout",
+            layout,
+            "--out",
+            &self.p(out),
+        ]);
     }
 
     fn upload(&self, name: &str, file: &str) -> Output {
-        run(&["upload", "--keys", &self.p("alice"), "--public", &self.public_url(), "--name", name, "--allow", "bob", &self.p(file)])
+        run(&[
+            "upload",
+            "--keys",
+            &self.p("alice"),
+            "--public",
+            &self.public_url(),
+            "--name",
+            name,
+            "--allow",
+            "bob",
+            &self.p(file),
+        ])
     }
 
     fn volumes(&self, user: &str) -> Output {
-        run(&["volumes", "--keys", &self.p(user), "--public", &self.public_url(), "--json"])
+        run(&[
+            "volumes",
+            "--keys",
+            &self.p(user),
+            "--public",
+            &self.public_url(),
+            "--json",
+        ])
     }
 
     fn listed(&self, user: &str) -> Vec<String> {
         let o = self.volumes(user);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-        v.as_array().unwrap().iter().map(|e| e["name"].as_str().unwrap().to_string()).collect()
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|e| e["name"].as_str().unwrap().to_string())
+            .collect()
     }
 
     fn view_cmd(&self, user: &str, volume: &str, size: u32, out: &str) -> Command {
         let mut c = bin();
-        c.args(["--quiet", "--force", "view", "--keys", &self.p(user), "--public", &self.public_url(), "--private", &self.private_url(), "--volume", volume, "--width", &size.to_string(), "--height", &size.to_string(), "--out", &self.p(out)]);
+        c.args([
+            "--quiet",
+            "--force",
+            "view",
+            "--keys",
+            &self.p(user),
+            "--public",
+            &self.public_url(),
+            "--private",
+            &self.private_url(),
+            "--volume",
+            volume,
+            "--width",
+            &size.to_string(),
+            "--height",
+            &size.to_string(),
+            "--out",
+            &self.p(out),
+        ]);
         c
     }
 
     /// A TLS connection as `user`.
     fn tls(&self, user: &str) -> rustls::StreamOwned<rustls::ClientConnection, TcpStream> {
         let creds = crypt3d_services::pki::Credentials::load(&self.root.join(user)).unwrap();
-        let conn = rustls::ClientConnection::new(creds.client_config().unwrap(), "127.0.0.1".try_into().unwrap()).unwrap();
+        let conn = rustls::ClientConnection::new(
+            creds.client_config().unwrap(),
+            "127.0.0.1".try_into().unwrap(),
+        )
+        .unwrap();
         let tcp = TcpStream::connect(self.public_url().trim_start_matches("https://")).unwrap();
         tcp.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
         rustls::StreamOwned::new(conn, tcp)
@@ -205,7 +359,11 @@ impl Deployment {
 
     fn entries(&self, sub: &str) -> Vec<String> {
         std::fs::read_dir(self.root.join("public").join(sub))
-            .map(|d| d.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect())
+            .map(|d| {
+                d.flatten()
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .collect()
+            })
             .unwrap_or_default()
     }
 }
@@ -220,29 +378,62 @@ fn kill_9_during_upload_and_render_then_restart() {
         // 1. Killed while the body streams in: half the volume sent.
         let bytes = std::fs::read(d.root.join("v.3dcv")).unwrap();
         let mut s = d.tls("alice");
-        write!(s, "PUT /v1/volumes/head?allow=bob HTTP/1.1\r\nhost: x\r\ncontent-length: {}\r\n\r\n", bytes.len()).unwrap();
+        write!(
+            s,
+            "PUT /v1/volumes/head?allow=bob HTTP/1.1\r\nhost: x\r\ncontent-length: {}\r\n\r\n",
+            bytes.len()
+        )
+        .unwrap();
         s.write_all(&bytes[..bytes.len() / 2]).unwrap();
         s.flush().unwrap();
-        wait_for("the upload's part file", Duration::from_secs(10), || !d.entries("uploads").is_empty());
+        wait_for("the upload's part file", Duration::from_secs(10), || {
+            !d.entries("uploads").is_empty()
+        });
         d.kill_public();
         d.restart_public(&url);
-        assert!(d.listed("alice").is_empty(), "a half-uploaded volume is listed");
+        assert!(
+            d.listed("alice").is_empty(),
+            "a half-uploaded volume is listed"
+        );
         assert!(d.entries("uploads").is_empty() && d.entries("volumes").is_empty());
 
         // 2. Killed while it re-encrypts the whole upload.
         let up = bin()
-            .args(["upload", "--keys", &d.p("alice"), "--public", &url, "--name", "head", "--allow", "bob", &d.p("v.3dcv")])
+            .args([
+                "upload",
+                "--keys",
+                &d.p("alice"),
+                "--public",
+                &url,
+                "--name",
+                "head",
+                "--allow",
+                "bob",
+                &d.p("v.3dcv"),
+            ])
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()
             .unwrap();
-        wait_for("re-encryption to start", Duration::from_secs(30), || !d.entries("volumes").is_empty());
+        wait_for("re-encryption to start", Duration::from_secs(30), || {
+            !d.entries("volumes").is_empty()
+        });
         d.kill_public();
         let out = up.wait_with_output().unwrap();
-        assert!(!out.status.success(), "the upload claims success although the server died");
+        assert!(
+            !out.status.success(),
+            "the upload claims success although the server died"
+        );
         d.restart_public(&url);
-        assert!(d.listed("alice").is_empty(), "a half-stored volume is listed");
-        assert!(d.entries("volumes").is_empty(), "a half-written volume file is left: {:?}", d.entries("volumes"));
+        assert!(
+            d.listed("alice").is_empty(),
+            "a half-stored volume is listed"
+        );
+        assert!(
+            d.entries("volumes").is_empty(),
+            "a half-written volume file is left: {:?}",
+            d.entries("volumes")
+        );
 
         // The upload, run again, lands whole.
         let o = d.upload("head", "v.3dcv");
@@ -250,14 +441,24 @@ fn kill_9_during_upload_and_render_then_restart() {
         assert_eq!(d.listed("bob"), ["head"]);
 
         // 3. Killed mid-render: the job fails, and runs again afterwards.
-        let view = d.view_cmd("bob", "head", 40, "bob.png").stderr(Stdio::piped()).spawn().unwrap();
-        wait_for("the render to start", Duration::from_secs(30), || !d.entries("partials").is_empty());
+        let view = d
+            .view_cmd("bob", "head", 40, "bob.png")
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        wait_for("the render to start", Duration::from_secs(30), || {
+            !d.entries("partials").is_empty()
+        });
         d.kill_public();
         let out = view.wait_with_output().unwrap();
         assert!(!out.status.success());
         d.restart_public(&url);
         let o = d.view_cmd("bob", "head", 16, "bob.png").output().unwrap();
-        assert!(o.status.success(), "render after restart: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "render after restart: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         assert!(d.root.join("bob.png").exists());
         // The Key Store is as it was: bob still enrolled, alice still owner.
         assert_eq!(d.listed("alice"), ["head"]);
@@ -280,24 +481,41 @@ fn twenty_concurrent_enrolments_revocations_uploads_and_renders() {
                 0 => d.add_user(&format!("u{}", i / 4)),
                 1 => d.revoke(&format!("r{}", i / 4)),
                 2 => d.upload(&format!("v{}", i / 4), "small.3dcv"),
-                _ => d.view_cmd("bob", "base", 8, &format!("bob{}.png", i / 4)).output().unwrap(),
+                _ => d
+                    .view_cmd("bob", "base", 8, &format!("bob{}.png", i / 4))
+                    .output()
+                    .unwrap(),
             }));
         }
         for (i, t) in threads.into_iter().enumerate() {
             let o = t.join().unwrap();
-            assert!(o.status.success(), "operation {i}: {}", String::from_utf8_lossy(&o.stderr));
+            assert!(
+                o.status.success(),
+                "operation {i}: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
         }
         for i in 0..5 {
-            assert!(d.volumes(&format!("u{i}")).status.success(), "u{i} was enrolled");
+            assert!(
+                d.volumes(&format!("u{i}")).status.success(),
+                "u{i} was enrolled"
+            );
             let o = d.volumes(&format!("r{i}"));
-            assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("403"), "r{i} was revoked");
+            assert!(
+                !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("403"),
+                "r{i} was revoked"
+            );
         }
         let mut listed = d.listed("alice");
         listed.sort();
         assert_eq!(listed, ["base", "v0", "v1", "v2", "v3", "v4"]);
         let first = std::fs::read(d.root.join("bob0.png")).unwrap();
         for i in 1..5 {
-            assert_eq!(std::fs::read(d.root.join(format!("bob{i}.png"))).unwrap(), first, "render {i} differs");
+            assert_eq!(
+                std::fs::read(d.root.join(format!("bob{i}.png"))).unwrap(),
+                first,
+                "render {i} differs"
+            );
         }
     }
 }
@@ -313,7 +531,11 @@ fn slow_malformed_and_oversized_requests_are_refused() {
         let mut buf = [0u8; 16];
         let n = tcp.read(&mut buf).unwrap_or(0);
         assert_eq!(n, 0);
-        assert!(t.elapsed() < Duration::from_secs(8), "the silent client was kept {:?}", t.elapsed());
+        assert!(
+            t.elapsed() < Duration::from_secs(8),
+            "the silent client was kept {:?}",
+            t.elapsed()
+        );
 
         // A body that stalls gets 408.
         let mut s = d.tls("alice");
@@ -333,12 +555,20 @@ fn slow_malformed_and_oversized_requests_are_refused() {
         assert!(answer.starts_with("HTTP/1.1 413"), "{answer}");
         d.pack(12, "per-voxel", "big.3dcv");
         let o = d.upload("big", "big.3dcv");
-        assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("413"), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("413"),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
 
         // Malformed: not a volume file.
         std::fs::write(d.root.join("junk.3dcv"), b"3DCV but not really").unwrap();
         let o = d.upload("junk", "junk.3dcv");
-        assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("400"), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("400"),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         assert!(d.listed("alice").is_empty());
         assert!(d.entries("volumes").is_empty() && d.entries("uploads").is_empty());
         // The server is still up.
@@ -351,9 +581,22 @@ fn demo_through_the_services_both_layouts_and_restart_from_its_dirs() {
     for layout in ["shared", "per-voxel"] {
         let tmp = tempfile::tempdir().unwrap();
         let out = tmp.path().join("demo");
-        let o = run(&["--quiet", "demo", "--services", "--out", &out.display().to_string(), "--size", "12", "--image", "8", "--layout", layout]);
+        let o = run(&[
+            "--quiet",
+            "demo",
+            "--services",
+            "--out",
+            &out.display().to_string(),
+            "--size",
+            "12",
+            "--image",
+            "8",
+            "--layout",
+            layout,
+        ]);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let s: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+        let s: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
         assert_eq!(s["transport"], "https");
         assert_eq!(s["exact"], true);
         assert_eq!(s["revoked_user_refused"], true);
@@ -361,16 +604,37 @@ fn demo_through_the_services_both_layouts_and_restart_from_its_dirs() {
         let public_dir = s["files"]["public_dir"].as_str().unwrap();
         let ready = tmp.path().join("again.url");
         let mut child = bin()
-            .args(["serve", "public", "--dir", public_dir, "--ready-file", &ready.display().to_string()])
+            .args([
+                "serve",
+                "public",
+                "--dir",
+                public_dir,
+                "--ready-file",
+                &ready.display().to_string(),
+            ])
             .stderr(Stdio::null())
             .spawn()
             .unwrap();
-        wait_for("the restarted public cloud", Duration::from_secs(30), || ready.exists());
+        wait_for(
+            "the restarted public cloud",
+            Duration::from_secs(30),
+            || ready.exists(),
+        );
         let url = std::fs::read_to_string(&ready).unwrap().trim().to_string();
-        let o = run(&["volumes", "--keys", &out.join("users/alice").display().to_string(), "--public", &url]);
+        let o = run(&[
+            "volumes",
+            "--keys",
+            &out.join("users/alice").display().to_string(),
+            "--public",
+            &url,
+        ]);
         let _ = child.kill();
         let _ = child.wait();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        assert!(String::from_utf8_lossy(&o.stdout).starts_with("demo\t12×12×12"), "{}", String::from_utf8_lossy(&o.stdout));
+        assert!(
+            String::from_utf8_lossy(&o.stdout).starts_with("demo\t12×12×12"),
+            "{}",
+            String::from_utf8_lossy(&o.stdout)
+        );
     }
 }

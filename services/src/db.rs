@@ -1,11 +1,15 @@
 //! The servers' SQL stores: SQLite (embedded, the default: WAL, one
-//! transaction per change) behind one small interface, so that every
-//! query is written once. Schema changes are numbered migrations,
-//! applied in order at open and recorded in `schema_version`.
+//! transaction per change) or PostgreSQL (selected by a `postgres://`
+//! URL) behind one small interface, so that every query is written once
+//! and the same tests run against both. Transactions are serialised on
+//! both (SQLite's `BEGIN IMMEDIATE`; a transaction-scoped advisory lock
+//! on PostgreSQL), so a check and the change it guards cannot interleave
+//! with another's. Schema changes are numbered migrations, applied in
+//! order at open and recorded in `schema_version`.
 
 use std::{
     path::Path,
-    sync::{Mutex, MutexGuard},
+    sync::Mutex,
     time::{SystemTime, UNIX_EPOCH},
 };
 
@@ -139,6 +143,88 @@ impl Sql for Sqlite<'_> {
     }
 }
 
+struct Pg<'t, 'c>(&'t mut postgres::Transaction<'c>);
+
+fn pg_params(params: &[Value]) -> Vec<Box<dyn postgres::types::ToSql + Sync>> {
+    params
+        .iter()
+        .map(|v| -> Box<dyn postgres::types::ToSql + Sync> {
+            match v {
+                Value::Null => Box::new(None::<String>),
+                Value::Int(i) => Box::new(*i),
+                Value::Text(s) => Box::new(s.clone()),
+                Value::Blob(b) => Box::new(b.clone()),
+            }
+        })
+        .collect()
+}
+
+fn pg_err(e: postgres::Error) -> Error {
+    Error::Db(match e.as_db_error() {
+        Some(d) => d.message().to_string(),
+        None => e.to_string(),
+    })
+}
+
+impl Sql for Pg<'_, '_> {
+    fn exec(&mut self, sql: &str, params: &[Value]) -> Result<u64> {
+        let p = pg_params(params);
+        let refs: Vec<&(dyn postgres::types::ToSql + Sync)> =
+            p.iter().map(|b| b.as_ref()).collect();
+        self.0.execute(sql, &refs).map_err(pg_err)
+    }
+
+    fn query(&mut self, sql: &str, params: &[Value]) -> Result<Vec<Row>> {
+        use postgres::types::Type;
+        let p = pg_params(params);
+        let refs: Vec<&(dyn postgres::types::ToSql + Sync)> =
+            p.iter().map(|b| b.as_ref()).collect();
+        let rows = self.0.query(sql, &refs).map_err(pg_err)?;
+        rows.iter()
+            .map(|r| {
+                (0..r.len())
+                    .map(|i| {
+                        let t = r.columns()[i].type_();
+                        Ok(if *t == Type::INT8 {
+                            r.try_get::<_, Option<i64>>(i)
+                                .map_err(pg_err)?
+                                .map_or(Value::Null, Value::Int)
+                        } else if *t == Type::INT4 {
+                            r.try_get::<_, Option<i32>>(i)
+                                .map_err(pg_err)?
+                                .map_or(Value::Null, |v| Value::Int(v.into()))
+                        } else if *t == Type::INT2 {
+                            r.try_get::<_, Option<i16>>(i)
+                                .map_err(pg_err)?
+                                .map_or(Value::Null, |v| Value::Int(v.into()))
+                        } else if *t == Type::BYTEA {
+                            r.try_get::<_, Option<Vec<u8>>>(i)
+                                .map_err(pg_err)?
+                                .map_or(Value::Null, Value::Blob)
+                        } else if *t == Type::TEXT || *t == Type::VARCHAR || *t == Type::NAME {
+                            r.try_get::<_, Option<String>>(i)
+                                .map_err(pg_err)?
+                                .map_or(Value::Null, Value::Text)
+                        } else {
+                            return Err(Error::Db(format!(
+                                "column {i} has type {t}, which this store does not read"
+                            )));
+                        })
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+}
+
+enum Backend {
+    Sqlite(Mutex<rusqlite::Connection>),
+    Postgres(Mutex<postgres::Client>),
+}
+
+/// The advisory lock every PostgreSQL transaction takes first.
+const PG_LOCK: i64 = 0x3dc4_9e7e;
+
 /// The schema, one migration per entry. `{blob}` and `{serial}` become
 /// each backend's types.
 const MIGRATIONS: &[&str] = &[
@@ -160,7 +246,7 @@ const MIGRATIONS: &[&str] = &[
 
 /// A server's database.
 pub struct Db {
-    conn: Mutex<rusqlite::Connection>,
+    backend: Backend,
     url: String,
 }
 
@@ -171,17 +257,23 @@ impl std::fmt::Debug for Db {
 }
 
 impl Db {
-    /// Opens the database a URL names (`sqlite:PATH`), or the embedded
-    /// SQLite database `DIR/cloud.db` when `url` is `None`, and applies
-    /// any migration it lacks.
+    /// Opens the database a URL names (`sqlite:PATH`, or
+    /// `postgres://…`/`postgresql://…`), or the embedded SQLite database
+    /// `DIR/cloud.db` when `url` is `None`, and applies any migration it
+    /// lacks.
     pub fn open(url: Option<&str>, dir: &Path) -> Result<Self> {
+        if let Some(u) =
+            url.filter(|u| u.starts_with("postgres://") || u.starts_with("postgresql://"))
+        {
+            return Self::open_postgres(u);
+        }
         let path = match url {
             None => dir.join("cloud.db"),
             Some(u) => match u.strip_prefix("sqlite:") {
                 Some(p) => p.trim_start_matches("//").into(),
                 None => {
                     return Err(Error::Config(format!(
-                        "{u:?} is not a database URL this build takes (sqlite:PATH)"
+                        "{u:?} is not a database URL (sqlite:PATH or postgres://USER@HOST/DB)"
                     )));
                 }
             },
@@ -197,68 +289,115 @@ impl Db {
         conn.busy_timeout(std::time::Duration::from_secs(10))?;
         conn.pragma_update(None, "journal_mode", "WAL")?;
         conn.pragma_update(None, "synchronous", "FULL")?;
-        conn.pragma_update(None, "foreign_keys", "ON")?;
         let db = Self {
-            conn: Mutex::new(conn),
+            backend: Backend::Sqlite(Mutex::new(conn)),
             url: format!("sqlite:{}", path.display()),
         };
         db.migrate()?;
         Ok(db)
     }
 
-    /// The database's URL (for logs).
+    fn open_postgres(url: &str) -> Result<Self> {
+        // Without a password in what is logged.
+        let shown = match (url.find("://"), url.rfind('@')) {
+            (Some(s), Some(a)) if a > s => format!("{}://…@{}", &url[..s], &url[a + 1..]),
+            _ => url.to_string(),
+        };
+        let client = blocking(|| postgres::Client::connect(url, postgres::NoTls))
+            .map_err(|e| Error::Db(format!("connecting to {shown}: {}", pg_err(e))))?;
+        let db = Self {
+            backend: Backend::Postgres(Mutex::new(client)),
+            url: shown,
+        };
+        db.migrate()?;
+        Ok(db)
+    }
+
+    /// The database's URL (for logs; no password).
     pub fn url(&self) -> &str {
         &self.url
     }
 
-    fn lock(&self) -> MutexGuard<'_, rusqlite::Connection> {
-        self.conn
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-    }
-
     /// Runs `f` in one transaction: committed if it returns `Ok`, rolled
-    /// back otherwise.
+    /// back otherwise. Transactions run one at a time.
     pub fn tx<T>(&self, f: impl FnOnce(&mut dyn Sql) -> Result<T>) -> Result<T> {
-        let mut conn = self.lock();
-        let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
-        let out = f(&mut Sqlite(&tx))?;
-        tx.commit()?;
-        Ok(out)
+        blocking(|| match &self.backend {
+            Backend::Sqlite(c) => {
+                let mut conn = c.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                let tx =
+                    conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
+                let out = f(&mut Sqlite(&tx))?;
+                tx.commit()?;
+                Ok(out)
+            }
+            Backend::Postgres(c) => {
+                let mut client = c.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                if client.is_closed() {
+                    return Err(Error::Db("the connection to PostgreSQL was lost".into()));
+                }
+                let mut tx = client.transaction().map_err(pg_err)?;
+                tx.execute("SELECT pg_advisory_xact_lock($1)", &[&PG_LOCK])
+                    .map_err(pg_err)?;
+                let out = f(&mut Pg(&mut tx))?;
+                tx.commit().map_err(pg_err)?;
+                Ok(out)
+            }
+        })
     }
 
     fn migrate(&self) -> Result<()> {
-        let mut conn = self.lock();
-        conn.execute_batch("CREATE TABLE IF NOT EXISTS schema_version (version BIGINT NOT NULL)")?;
-        let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
-        let have: i64 = tx.query_row(
-            "SELECT COALESCE(MAX(version), 0) FROM schema_version",
-            [],
-            |r| r.get(0),
-        )?;
-        let known = MIGRATIONS.len() as i64;
-        if have > known {
-            return Err(Error::Db(format!(
-                "the database is at schema version {have}, newer than this build's {known}"
-            )));
-        }
-        for (i, m) in MIGRATIONS.iter().enumerate().skip(have as usize) {
-            let sql = m
-                .replace("{blob}", "BLOB")
-                .replace("{serial}", "INTEGER PRIMARY KEY AUTOINCREMENT");
-            tx.execute_batch(&sql)?;
-            tx.execute(
-                "INSERT INTO schema_version (version) VALUES ($1)",
-                [i as i64 + 1],
+        let pg = matches!(self.backend, Backend::Postgres(_));
+        self.tx(|t| {
+            t.exec(
+                "CREATE TABLE IF NOT EXISTS schema_version (version BIGINT NOT NULL)",
+                &[],
             )?;
-        }
-        tx.commit()?;
-        Ok(())
+            let have = t.query("SELECT COALESCE(MAX(version), 0) FROM schema_version", &[])?[0][0]
+                .int("version")?;
+            let known = MIGRATIONS.len() as i64;
+            if have > known {
+                return Err(Error::Db(format!(
+                    "the database is at schema version {have}, newer than this build's {known}"
+                )));
+            }
+            for (i, m) in MIGRATIONS
+                .iter()
+                .enumerate()
+                .skip(usize::try_from(have).unwrap_or(0))
+            {
+                let sql = if pg {
+                    m.replace("{blob}", "BYTEA")
+                        .replace("{serial}", "BIGSERIAL PRIMARY KEY")
+                } else {
+                    m.replace("{blob}", "BLOB")
+                        .replace("{serial}", "INTEGER PRIMARY KEY AUTOINCREMENT")
+                };
+                for stmt in sql.split(';').map(str::trim).filter(|s| !s.is_empty()) {
+                    t.exec(stmt, &[])?;
+                }
+                t.exec(
+                    "INSERT INTO schema_version (version) VALUES ($1)",
+                    &[Value::Int(i as i64 + 1)],
+                )?;
+            }
+            Ok(())
+        })
     }
 
     /// Appends to the audit log.
     pub fn audit(&self, actor: &str, action: &str, object: &str, detail: &str) -> Result<()> {
         self.tx(|t| audit(t, actor, action, object, detail))
+    }
+}
+
+/// Runs blocking database work: off the async worker when called from
+/// one (the servers' multi-threaded runtime), directly otherwise.
+fn blocking<T>(f: impl FnOnce() -> T) -> T {
+    match tokio::runtime::Handle::try_current() {
+        Ok(h) if h.runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread => {
+            tokio::task::block_in_place(f)
+        }
+        _ => f(),
     }
 }
 

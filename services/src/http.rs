@@ -205,7 +205,8 @@ pub async fn serve<H, F>(
         let handler = handler.clone();
         let watcher = graceful.watcher();
         tokio::spawn(async move {
-            let Some((tls, peer)) = handshake(&acceptor, tcp, addr, timeouts.handshake).await else {
+            let Some((tls, peer)) = handshake(&acceptor, tcp, addr, timeouts.handshake).await
+            else {
                 return;
             };
             let peer = Arc::new(peer);

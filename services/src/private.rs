@@ -220,13 +220,19 @@ impl PrivateServer {
             h::read_answer(resp).await?;
             return Err(Error::BadResponse("the partial render was not sent".into()));
         }
-        h::body_to_file(resp.into_body(), &partial, self.limits.max_partial, self.limits.timeouts.idle).await
-            .map_err(|r| {
-                Error::Network(format!(
-                    "fetching the partial render failed ({})",
-                    r.status()
-                ))
-            })?;
+        h::body_to_file(
+            resp.into_body(),
+            &partial,
+            self.limits.max_partial,
+            self.limits.timeouts.idle,
+        )
+        .await
+        .map_err(|r| {
+            Error::Network(format!(
+                "fetching the partial render failed ({})",
+                r.status()
+            ))
+        })?;
         let header = proto::partial_render_header(&partial)?;
         let user = header.user().to_string();
         let per_pixel = header.colour_predecryption()

@@ -363,7 +363,13 @@ impl PublicServer {
         let replace = common::query_str(q, "replace").is_some_and(|v| v == "1" || v == "true");
         let token = hex(&rand_token());
         let part = self.dir.join("uploads").join(format!("{token}.part"));
-        let bytes = h::body_to_file(body, &part, self.limits.max_upload, self.limits.timeouts.idle).await?;
+        let bytes = h::body_to_file(
+            body,
+            &part,
+            self.limits.max_upload,
+            self.limits.timeouts.idle,
+        )
+        .await?;
         let name = name.to_string();
         let r = self
             .blocking(move |s| s.store(&user, &name, &part, &token, &allow, replace))

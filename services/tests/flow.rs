@@ -33,7 +33,38 @@ struct Deployment {
     private: String,
 }
 
-fn start(rt: &tokio::runtime::Runtime) -> Deployment {
+/// SQLite, and PostgreSQL when `CRYPT3D_TEST_PG` names a server (a fresh
+/// database per test).
+fn databases(test: &str) -> Vec<Option<String>> {
+    let mut v = vec![None];
+    if let Ok(url) = std::env::var("CRYPT3D_TEST_PG") {
+        let name = format!("crypt3d_lib_{test}_{}", std::process::id());
+        let o = std::process::Command::new("psql")
+            .arg(&url)
+            .args([
+                "-q",
+                "-c",
+                &format!("DROP DATABASE IF EXISTS {name}"),
+                "-c",
+                &format!("CREATE DATABASE {name}"),
+            ])
+            .output()
+            .expect("psql (for CRYPT3D_TEST_PG)");
+        assert!(
+            o.status.success(),
+            "creating {name}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let base = url
+            .rsplit_once('/')
+            .map_or(url.as_str(), |(b, _)| b)
+            .to_string();
+        v.push(Some(format!("{base}/{name}")));
+    }
+    v
+}
+
+fn start(rt: &tokio::runtime::Runtime, db: Option<String>) -> Deployment {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().to_path_buf();
     let mut rng = os_rng().unwrap();
@@ -60,7 +91,7 @@ fn start(rt: &tokio::runtime::Runtime) -> Deployment {
     rt.spawn(public::run(PublicConfig {
         dir: root.join("public"),
         listen: "127.0.0.1:0".into(),
-        db: None,
+        db,
         ready_file: Some(root.join("public.url")),
         limits: limits.clone(),
     }));
@@ -125,8 +156,14 @@ fn pack(d: &Deployment, user: &UserDir, layout: Layout, out: &Path) -> crypt3d_r
 
 #[test]
 fn enrol_upload_render_revoke_over_https() {
+    for db in databases("flow") {
+        enrol_upload_render_revoke(db);
+    }
+}
+
+fn enrol_upload_render_revoke(db: Option<String>) {
     let rt = tokio::runtime::Runtime::new().unwrap();
-    let d = start(&rt);
+    let d = start(&rt, db);
     let mut rng = os_rng().unwrap();
     let (alice_dir, bob_dir) = (
         UserDir::new(&d.root.join("alice")),
@@ -253,7 +290,7 @@ fn enrol_upload_render_revoke_over_https() {
 #[test]
 fn strangers_and_wrong_roles_are_refused() {
     let rt = tokio::runtime::Runtime::new().unwrap();
-    let d = start(&rt);
+    let d = start(&rt, None);
     let mut rng = os_rng().unwrap();
     let bob_dir = UserDir::new(&d.root.join("bob"));
     rt.block_on(client::add_user::<H, L, W>(
