@@ -275,6 +275,9 @@ pub enum Cmd {
     /// Image user: render a view of a stored volume through both servers
     /// and decrypt it into a PNG, in one command.
     View(NetViewArgs),
+    /// Measure the servers under N concurrent image users on loopback:
+    /// throughput, latency percentiles, peak memory, every image checked.
+    Load(LoadArgs),
     /// Check a volume file completely: exit 0 if valid, 1 with the reason if not.
     Verify {
         /// The file.
@@ -478,6 +481,41 @@ pub struct ServeArgs {
     /// Log as JSON lines instead of text.
     #[arg(long)]
     pub log_json: bool,
+}
+
+/// `load` arguments.
+#[derive(Debug, Args)]
+pub struct LoadArgs {
+    /// Concurrent image users, one run per value (`1,4,16`).
+    #[arg(long, value_delimiter = ',', default_values_t = [1usize, 4, 16])]
+    pub users: Vec<usize>,
+    /// Renders each user asks for, one after the other.
+    #[arg(long, default_value_t = 4)]
+    pub renders: usize,
+    /// Phantom size (voxels per side).
+    #[arg(long, default_value_t = 16)]
+    pub size: usize,
+    /// Image size (pixels per side).
+    #[arg(long, default_value_t = 16)]
+    pub image: u32,
+    /// Randomness layout of the volume rendered.
+    #[arg(long, value_enum, default_value_t = LayoutArg::PerVoxel)]
+    pub layout: LayoutArg,
+    /// Bits of n.
+    #[arg(long, default_value_t = 1024, value_parser = parse_bits)]
+    pub modulus_bits: u32,
+    /// Render jobs each server runs at once.
+    #[arg(long, default_value_t = 2)]
+    pub concurrent_jobs: usize,
+    /// The public cloud's database URL (default SQLite in its directory).
+    #[arg(long)]
+    pub db: Option<String>,
+    /// Where the deployment is made (default a fresh temporary directory).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print one JSON line per run.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `view` arguments.

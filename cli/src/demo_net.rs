@@ -27,14 +27,24 @@ use crate::{
 
 /// A server child process, stopped with SIGTERM (then waited for) when
 /// dropped.
-struct Server {
+pub(crate) struct Server {
     child: Child,
-    url: String,
+    pub(crate) url: String,
     name: &'static str,
 }
 
 impl Server {
-    fn start(name: &'static str, dir: &Path, extra: &[&str], log: &Path) -> Result<Self> {
+    /// The process id.
+    pub(crate) fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    pub(crate) fn start(
+        name: &'static str,
+        dir: &Path,
+        extra: &[&str],
+        log: &Path,
+    ) -> Result<Self> {
         let ready = dir.with_extension("url");
         let _ = std::fs::remove_file(&ready);
         let exe =

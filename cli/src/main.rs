@@ -9,6 +9,7 @@ mod demo;
 mod demo_net;
 mod image_io;
 mod inspect;
+mod load;
 mod net;
 mod progress;
 mod verbs;

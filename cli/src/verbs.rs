@@ -635,6 +635,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         } => crate::net::upload(&keys, &public, &name, &allow, replace, &file)?,
         Cmd::Volumes { keys, public, json } => crate::net::volumes(&keys, &public, json)?,
         Cmd::View(a) => crate::net::view(&a, force, &progress)?,
+        Cmd::Load(a) => crate::load::run(&a, &progress)?,
         Cmd::Request(a) => request(&a, force)?,
         Cmd::Render {
             public,

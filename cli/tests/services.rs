@@ -638,3 +638,33 @@ fn demo_through_the_services_both_layouts_and_restart_from_its_dirs() {
         );
     }
 }
+
+#[test]
+fn load_reports_every_render_bit_exact() {
+    let o = run(&[
+        "--quiet",
+        "load",
+        "--users",
+        "1,3",
+        "--renders",
+        "2",
+        "--size",
+        "8",
+        "--image",
+        "6",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2);
+    for (l, users) in lines.iter().zip([1, 3]) {
+        assert_eq!(l["users"], users);
+        assert_eq!(l["renders"], users * 2);
+        assert_eq!(l["exact"], users * 2);
+        assert!(l["p99_ms"].as_f64().unwrap() >= l["p50_ms"].as_f64().unwrap());
+        assert!(l["public_peak_mib"].as_f64().unwrap() > 0.0);
+    }
+}

@@ -35,6 +35,8 @@ pub struct ServerLimits {
     pub grace: Duration,
     /// How long a slow client is waited for.
     pub timeouts: crate::http::Timeouts,
+    /// How long the private cloud's claim of a rendered job waits for one.
+    pub poll_wait: Duration,
 }
 
 impl Default for ServerLimits {
@@ -47,6 +49,7 @@ impl Default for ServerLimits {
             max_queued: 64,
             grace: Duration::from_secs(30),
             timeouts: crate::http::Timeouts::default(),
+            poll_wait: Duration::from_secs(20),
         }
     }
 }

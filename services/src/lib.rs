@@ -5,6 +5,8 @@ pub mod client;
 pub mod common;
 pub mod db;
 mod error;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod http;
 pub mod pki;
 pub mod private;

@@ -159,7 +159,11 @@ impl PublicServer {
         })
     }
 
-    async fn handle(self: Arc<Self>, peer: Arc<Peer>, req: hyper::Request<Incoming>) -> Response {
+    pub(crate) async fn handle(
+        self: Arc<Self>,
+        peer: Arc<Peer>,
+        req: hyper::Request<Incoming>,
+    ) -> Response {
         let (segs, query) = common::split_path(req.uri());
         let method = req.method().clone();
         let segs: Vec<&str> = segs.iter().map(String::as_str).collect();
@@ -207,6 +211,10 @@ impl PublicServer {
         let resp = r.unwrap_or_else(|e| e);
         tracing::info!(peer = %peer.identity, %method, path = %req_path(&segs), status = resp.status().as_u16(), ms = t.elapsed().as_millis() as u64, "request");
         resp
+    }
+
+    pub(crate) fn db(&self) -> &Db {
+        &self.db
     }
 
     async fn blocking<T: Send + 'static>(
@@ -785,7 +793,7 @@ impl PublicServer {
 
     async fn next(self: &Arc<Self>, peer: &Peer) -> Reply {
         require_role(peer, Role::PrivateCloud)?;
-        let deadline = Instant::now() + Duration::from_secs(20);
+        let deadline = Instant::now() + self.limits.poll_wait;
         loop {
             let notified = self.rendered.notified();
             let claimed = self

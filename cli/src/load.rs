@@ -1,0 +1,290 @@
+//! `3dcrypt load`: N concurrent image users rendering one small volume
+//! through both servers on loopback. Every image is checked bit for bit
+//! against the integer reference; the report gives throughput, latency
+//! percentiles (nearest rank) and each server's peak resident memory
+//! (sampled every 20 ms from /proc).
+
+use std::{
+    sync::{
+        Arc,
+        atomic::{AtomicBool, AtomicU64, Ordering},
+    },
+    time::{Duration, Instant},
+};
+
+use anyhow::{Context, Result, bail};
+use crypt3d_format::Layout;
+use crypt3d_protocol::{Kma, UserDir, os_rng, outsourcer};
+use crypt3d_render::{
+    Camera, Projection, RenderOptions, View, messages::ColourPredecryption, render_integer,
+};
+use crypt3d_services::{
+    client::{self, UserClient, block_on},
+    pki::Role,
+};
+use serde_json::json;
+
+use crate::{args::LoadArgs, demo_net::Server, progress::Progress};
+
+/// Resident memory of a process, in bytes (0 where /proc has none).
+fn rss(pid: u32) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|k| k.parse::<u64>().ok())
+        })
+        .map_or(0, |k| k * 1024)
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let rank = ((p / 100.0) * sorted.len() as f64).ceil() as usize;
+    sorted[rank.clamp(1, sorted.len()) - 1]
+}
+
+/// Runs the load test.
+pub fn run(a: &LoadArgs, progress: &Progress) -> Result<()> {
+    if a.users.is_empty() || a.users.iter().any(|&n| n == 0 || n > 256) {
+        bail!("--users takes counts between 1 and 256");
+    }
+    if a.renders == 0 || a.size < 2 || a.size > 128 || a.image == 0 || a.image > 512 {
+        bail!("--renders ≥ 1, --size 2..=128 and --image 1..=512");
+    }
+    crypt3d_protocol::with_size!(a.modulus_bits, load_sized, (a, progress))
+}
+
+fn load_sized<const H: usize, const L: usize, const W: usize>(
+    a: &LoadArgs,
+    progress: &Progress,
+) -> Result<()> {
+    let tmp;
+    let root = match &a.out {
+        Some(d) => {
+            if d.exists() && std::fs::read_dir(d)?.next().is_some() {
+                bail!("{} is not empty", d.display());
+            }
+            d.clone()
+        }
+        None => {
+            tmp = tempfile::Builder::new().prefix("3dcrypt-load-").tempdir()?;
+            tmp.path().to_path_buf()
+        }
+    };
+    std::fs::create_dir_all(&root)?;
+    let mut rng = os_rng()?;
+    let sp = progress.spinner("setting up the deployment");
+    let kma = Kma::init::<H, L>(
+        &root.join("kma"),
+        crypt3d_core::PrimeKind::Safe,
+        crypt3d_core::Profile::Full,
+        &mut rng,
+    )?;
+    let hosts = ["127.0.0.1".to_string()];
+    client::issue_server(
+        kma.dir(),
+        Role::PublicCloud,
+        &root.join("public"),
+        &hosts,
+        false,
+    )?;
+    client::issue_server(
+        kma.dir(),
+        Role::PrivateCloud,
+        &root.join("private"),
+        &hosts,
+        false,
+    )?;
+    let jobs = a.concurrent_jobs.to_string();
+    let max_users = *a.users.iter().max().unwrap_or(&1);
+    let per_user = (a.renders + 1).to_string();
+    let queued = (max_users * 2 + 8).to_string();
+    let mut pub_args = vec![
+        "--concurrent-jobs",
+        &jobs,
+        "--jobs-per-user",
+        &per_user,
+        "--max-queued",
+        &queued,
+    ];
+    if let Some(db) = &a.db {
+        pub_args.extend(["--db", db.as_str()]);
+    }
+    let public = Server::start(
+        "public",
+        &root.join("public"),
+        &pub_args,
+        &root.join("public.log"),
+    )?;
+    let private = Server::start(
+        "private",
+        &root.join("private"),
+        &["--public", &public.url, "--concurrent-jobs", &jobs],
+        &root.join("private.log"),
+    )?;
+    let alice_dir = UserDir::new(&root.join("users/alice"));
+    block_on(client::add_user::<H, L, W>(
+        &kma,
+        "alice",
+        &alice_dir,
+        &public.url,
+        None,
+        &mut rng,
+    ))??;
+    let names: Vec<String> = (0..max_users).map(|i| format!("u{i}")).collect();
+    for n in &names {
+        block_on(client::add_user::<H, L, W>(
+            &kma,
+            n,
+            &UserDir::new(&root.join("users").join(n)),
+            &public.url,
+            Some(&private.url),
+            &mut rng,
+        ))??;
+    }
+    let (v, meta) = outsourcer::prepare(
+        &outsourcer::Source::Phantom(a.size),
+        &outsourcer::Looks::default(),
+    )?;
+    let layout: Layout = a.layout.into();
+    let packed = root.join("volume.3dcv");
+    outsourcer::pack::<H, L, W>(
+        &v,
+        &alice_dir,
+        ("alice", outsourcer::Ingest::TwoStage),
+        layout,
+        &meta,
+        &packed,
+        &mut rng,
+        |_, _| {},
+    )?;
+    let alice = UserClient::new(alice_dir.dir(), &public.url, None)?;
+    block_on(alice.upload("load", &packed, &names, false))??;
+    let extent = [0, 1, 2].map(|i| (v.dims[i] as f64 - 1.0) * f64::from(v.spacing[i]));
+    let view = View {
+        camera: Camera::orbit(
+            extent,
+            30.0,
+            20.0,
+            1.1,
+            Projection::Perspective {
+                fov_y_degrees: 40.0,
+            },
+        ),
+        width: a.image,
+        height: a.image,
+        step: 1.0,
+    };
+    let mode = match layout {
+        Layout::SharedE1 => ColourPredecryption::PerSample,
+        Layout::PerVoxelE1 => ColourPredecryption::PerPixel,
+    };
+    let reference = Arc::new(render_integer(&v, &view, &RenderOptions::default())?);
+    sp.finish_and_clear();
+    if !a.json {
+        println!(
+            "{}³ {} volume, {}² images, {}-bit n, {} render(s) per user, {} job(s) at once per server",
+            a.size,
+            layout.name(),
+            a.image,
+            a.modulus_bits,
+            a.renders,
+            a.concurrent_jobs
+        );
+        println!(
+            "{:>5} {:>8} {:>9} {:>11} {:>9} {:>9} {:>12} {:>13} {:>7}",
+            "users",
+            "renders",
+            "wall s",
+            "renders/s",
+            "p50 ms",
+            "p99 ms",
+            "public MiB",
+            "private MiB",
+            "exact"
+        );
+    }
+    for &n in &a.users {
+        let stop = Arc::new(AtomicBool::new(false));
+        let peaks = Arc::new([AtomicU64::new(0), AtomicU64::new(0)]);
+        let (pp, qp) = (public.pid(), private.pid());
+        let sampler = {
+            let (stop, peaks) = (stop.clone(), peaks.clone());
+            std::thread::spawn(move || {
+                while !stop.load(Ordering::Relaxed) {
+                    peaks[0].fetch_max(rss(pp), Ordering::Relaxed);
+                    peaks[1].fetch_max(rss(qp), Ordering::Relaxed);
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+            })
+        };
+        let t = Instant::now();
+        let mut threads = Vec::new();
+        for name in names.iter().take(n) {
+            let c = UserClient::new(
+                &root.join("users").join(name),
+                &public.url,
+                Some(&private.url),
+            )?;
+            let reference = reference.clone();
+            let renders = a.renders;
+            threads.push(std::thread::spawn(move || -> Result<Vec<(f64, bool)>> {
+                let mut out = Vec::new();
+                for _ in 0..renders {
+                    let t = Instant::now();
+                    let img = block_on(c.render("load", view, mode, [0; 3], |_, _, _| {}))??;
+                    out.push((t.elapsed().as_secs_f64() * 1e3, img == *reference));
+                }
+                Ok(out)
+            }));
+        }
+        let mut lat = Vec::new();
+        let mut exact = 0usize;
+        for th in threads {
+            for (ms, ok) in th
+                .join()
+                .map_err(|_| anyhow::anyhow!("a client thread panicked"))?
+                .context("a render failed")?
+            {
+                lat.push(ms);
+                exact += usize::from(ok);
+            }
+        }
+        let wall = t.elapsed().as_secs_f64();
+        stop.store(true, Ordering::Relaxed);
+        let _ = sampler.join();
+        lat.sort_by(f64::total_cmp);
+        let total = lat.len();
+        let mib = |b: u64| b as f64 / f64::from(1u32 << 20);
+        let (p50, p99) = (percentile(&lat, 50.0), percentile(&lat, 99.0));
+        let (pm, qm) = (
+            mib(peaks[0].load(Ordering::Relaxed)),
+            mib(peaks[1].load(Ordering::Relaxed)),
+        );
+        if a.json {
+            println!(
+                "{}",
+                json!({
+                    "users": n, "renders": total, "wall_s": wall, "renders_per_s": total as f64 / wall,
+                    "p50_ms": p50, "p99_ms": p99, "public_peak_mib": pm, "private_peak_mib": qm,
+                    "exact": exact, "size": a.size, "image": a.image, "layout": layout.name(),
+                    "modulus_bits": a.modulus_bits, "concurrent_jobs": a.concurrent_jobs,
+                })
+            );
+        } else {
+            println!(
+                "{n:>5} {total:>8} {wall:>9.2} {:>11.2} {p50:>9.0} {p99:>9.0} {pm:>12.1} {qm:>13.1} {:>7}",
+                total as f64 / wall,
+                format!("{exact}/{total}")
+            );
+        }
+        if exact != total {
+            bail!("{} of {total} images were not bit-exact", total - exact);
+        }
+    }
+    Ok(())
+}
