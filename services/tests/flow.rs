@@ -65,6 +65,10 @@ fn databases(test: &str) -> Vec<Option<String>> {
 }
 
 fn start(rt: &tokio::runtime::Runtime, db: Option<String>) -> Deployment {
+    start_opts(rt, db, true)
+}
+
+fn start_opts(rt: &tokio::runtime::Runtime, db: Option<String>, with_private: bool) -> Deployment {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().to_path_buf();
     let mut rng = os_rng().unwrap();
@@ -96,6 +100,15 @@ fn start(rt: &tokio::runtime::Runtime, db: Option<String>) -> Deployment {
         limits: limits.clone(),
     }));
     let public = wait_ready(&root.join("public.url"), Duration::from_secs(20)).unwrap();
+    if !with_private {
+        return Deployment {
+            _tmp: tmp,
+            root,
+            kma,
+            public,
+            private: String::new(),
+        };
+    }
     rt.spawn(private::run(PrivateConfig {
         dir: root.join("private"),
         listen: "127.0.0.1:0".into(),
@@ -398,4 +411,91 @@ fn strangers_and_wrong_roles_are_refused() {
         "served without a client certificate: {}",
         String::from_utf8_lossy(&buf)
     );
+}
+
+#[test]
+fn revocation_refuses_an_in_flight_pre_decryption_at_once() {
+    // No private cloud runs: the test plays it, with its certificate.
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let d = start_opts(&rt, None, false);
+    let mut rng = os_rng().unwrap();
+    let (alice_dir, bob_dir) = (
+        UserDir::new(&d.root.join("alice")),
+        UserDir::new(&d.root.join("bob")),
+    );
+    for (name, dir) in [("alice", &alice_dir), ("bob", &bob_dir)] {
+        rt.block_on(client::add_user::<H, L, W>(
+            &d.kma, name, dir, &d.public, None, &mut rng,
+        ))
+        .unwrap();
+    }
+    let packed = d.root.join("pv.3dcv");
+    let v = pack(&d, &alice_dir, Layout::PerVoxelE1, &packed);
+    let alice = UserClient::new(alice_dir.dir(), &d.public, None).unwrap();
+    rt.block_on(alice.upload("pv", &packed, &["bob".into()], false))
+        .unwrap();
+
+    let private = crypt3d_services::pki::Credentials::load(&d.root.join("private")).unwrap();
+    let as_private = crypt3d_services::http::Client::new(&private, &d.public).unwrap();
+    let bob_creds = crypt3d_services::pki::Credentials::load(bob_dir.dir()).unwrap();
+    let as_bob = crypt3d_services::http::Client::new(&bob_creds, &d.public).unwrap();
+    let (req, _) = bob_dir
+        .request::<H, L, W>(
+            "bob",
+            view(v.dims, v.spacing, 6),
+            ColourPredecryption::PerPixel,
+            &mut rng,
+        )
+        .unwrap();
+    let (_, j) = rt
+        .block_on(as_bob.call_json(http::Method::POST, "/v1/volumes/pv/render", req))
+        .unwrap();
+    let id = j["job"].as_str().unwrap().to_string();
+    // The private cloud claims the rendered job (the long poll waits for it).
+    let (_, n) = rt
+        .block_on(as_private.call_json(http::Method::GET, "/v1/private/next", Vec::new()))
+        .unwrap();
+    assert_eq!(n["job"].as_str(), Some(id.as_str()));
+    let (status, partial) = rt
+        .block_on(as_private.call(
+            http::Method::GET,
+            &format!("/v1/private/partials/{id}"),
+            Vec::new(),
+        ))
+        .unwrap();
+    assert_eq!(status, http::StatusCode::OK);
+    assert!(!partial.is_empty());
+
+    let path = format!("/v1/private/pixels/{id}");
+    let before = rt.block_on(as_private.call(http::Method::POST, &path, b"not pixels".to_vec()));
+    assert!(
+        matches!(&before, Err(Error::Refused { status: 400, .. })),
+        "{before:?}"
+    );
+    rt.block_on(client::revoke(d.kma.dir(), "bob", &d.public, None))
+        .unwrap();
+    let after = rt.block_on(as_private.call(http::Method::POST, &path, b"not pixels".to_vec()));
+    match &after {
+        Err(Error::Refused {
+            status: 409,
+            reason,
+        }) => assert!(reason.contains("revoked"), "{reason}"),
+        other => panic!("a revoked user's pre-decryption was not refused: {other:?}"),
+    }
+    let partial = rt.block_on(as_private.call(
+        http::Method::GET,
+        &format!("/v1/private/partials/{id}"),
+        Vec::new(),
+    ));
+    assert!(
+        matches!(&partial, Err(Error::Refused { status: 409, .. })),
+        "{partial:?}"
+    );
+    // bob himself is refused now, and alice is untouched.
+    let r = rt.block_on(as_bob.call(http::Method::GET, &format!("/v1/jobs/{id}"), Vec::new()));
+    assert!(
+        matches!(&r, Err(Error::Refused { status: 403, .. })),
+        "{r:?}"
+    );
+    assert_eq!(rt.block_on(alice.volumes()).unwrap().len(), 1);
 }
