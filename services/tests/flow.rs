@@ -2,7 +2,7 @@
 //! alice uploads → bob lists and renders → bit-exact against the integer
 //! reference; then the refusals (revoked, wrong role, plain HTTP,
 //! another CA, no certificate).
-#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic, missing_docs)]
 
 use std::{path::Path, time::Duration};
 
