@@ -208,9 +208,6 @@ pub struct UserClient {
     private: Option<Client>,
 }
 
-/// How often a render's state is asked for.
-const POLL: Duration = Duration::from_millis(150);
-
 impl UserClient {
     /// The client of the user whose key directory is `keys`.
     pub fn new(keys: &Path, public: &str, private: Option<&str>) -> Result<Self> {
@@ -327,16 +324,22 @@ impl UserClient {
             .ok_or_else(|| Error::BadResponse("no job id".into()))?
             .to_string();
         // The public cloud's side, until the private cloud reports back.
+        let (mut last_state, mut last_done) = (String::new(), 0u64);
         let samples = loop {
+            // A long poll: answered as soon as the state or the progress
+            // moves, or after a second (so that the private cloud's
+            // progress is asked for too).
+            let path = format!("/v1/jobs/{id}?after={last_state}&done={last_done}&wait_ms=1000");
             let (_, j) = self
                 .public
-                .call_json(Method::GET, &format!("/v1/jobs/{id}"), Vec::new())
+                .call_json(Method::GET, &path, Vec::new())
                 .await?;
             let state = j["state"].as_str().unwrap_or("");
             let (done, total) = (
                 j["done"].as_u64().unwrap_or(0),
                 j["total"].as_u64().unwrap_or(0),
             );
+            (last_state, last_done) = (state.to_string(), done);
             match state {
                 "queued" => progress(Stage::Queued, 0, 0),
                 "rendering" => progress(Stage::Rendering, done, total),
@@ -365,7 +368,6 @@ impl UserClient {
                 }
                 other => return Err(Error::BadResponse(format!("unknown job state {other:?}"))),
             }
-            tokio::time::sleep(POLL).await;
         };
         progress(Stage::Decrypting, 0, 0);
         let (status, image) = private

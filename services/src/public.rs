@@ -75,6 +75,8 @@ pub struct PublicServer {
     limits: ServerLimits,
     slots: Semaphore,
     rendered: Notify,
+    /// Told of every job's change of state or progress (long polls).
+    changed: Notify,
 }
 
 /// Job states at the public cloud, in order.
@@ -156,6 +158,7 @@ impl PublicServer {
             slots: Semaphore::new(limits.concurrent_jobs.max(1)),
             limits,
             rendered: Notify::new(),
+            changed: Notify::new(),
         })
     }
 
@@ -193,7 +196,7 @@ impl PublicServer {
             (&Method::POST, ["v1", "volumes", name, "render"]) => {
                 self.clone().render(&peer, name, req.into_body()).await
             }
-            (&Method::GET, ["v1", "jobs", id]) => self.job_status(&peer, id).await,
+            (&Method::GET, ["v1", "jobs", id]) => self.job_status(&peer, id, &query).await,
             (&Method::GET, ["v1", "jobs", id, "pixels"]) => self.pixels(&peer, id).await,
             (&Method::GET, ["v1", "private", "next"]) => self.next(&peer).await,
             (&Method::GET, ["v1", "private", "partials", id]) => self.partial(&peer, id).await,
@@ -673,6 +676,7 @@ impl PublicServer {
                     if last.elapsed() > Duration::from_millis(500) || d == t {
                         last = Instant::now();
                         let _ = common::set_job_progress(&s.db, &jid, d, t);
+                        s.changed.notify_waiters();
                     }
                 };
                 let (keys, policy) = s.keys_and_policy(&jid, bits)?;
@@ -697,6 +701,7 @@ impl PublicServer {
                 tracing::warn!(job = %id, error = %e, "render failed");
                 let _ = std::fs::remove_file(self.partial_path(&id));
                 let _ = common::set_job_state(&self.db, &id, FAILED, Some(&e.to_string()));
+                self.changed.notify_waiters();
             }
         }
     }
@@ -723,6 +728,14 @@ impl PublicServer {
 
     /// Moves job `id` from one of `from` to `to`; false if it was elsewhere.
     fn transition(&self, id: &str, from: &[&str], to: &str) -> bool {
+        let moved = self.transition_db(id, from, to);
+        if moved {
+            self.changed.notify_waiters();
+        }
+        moved
+    }
+
+    fn transition_db(&self, id: &str, from: &[&str], to: &str) -> bool {
         self.db
             .tx(|t| {
                 let mut n = 0;
@@ -763,9 +776,25 @@ impl PublicServer {
         }
     }
 
-    async fn job_status(self: &Arc<Self>, peer: &Peer, id: &str) -> Reply {
-        let j = self.user_job(peer, id).await?;
-        Ok(json(StatusCode::OK, &common::job_json(id, &j)))
+    /// A job's state; with `after=STATE&done=N&wait_ms=T`, the answer
+    /// waits (up to T ms, at most 10 s) until the state or the progress
+    /// differs from those.
+    async fn job_status(self: &Arc<Self>, peer: &Peer, id: &str, q: &[(String, String)]) -> Reply {
+        let wait = common::query_u32(q, "wait_ms").map_or(0, |w| w.min(10_000));
+        let deadline = Instant::now() + Duration::from_millis(wait.into());
+        let after = common::query_str(q, "after").map(String::from);
+        let done = common::query_str(q, "done").and_then(|d| d.parse::<i64>().ok());
+        loop {
+            let notified = self.changed.notified();
+            let j = self.user_job(peer, id).await?;
+            let same =
+                after.as_deref() == Some(j.state.as_str()) && done.is_none_or(|d| d == j.done);
+            let left = deadline.saturating_duration_since(Instant::now());
+            if !same || left.is_zero() {
+                return Ok(json(StatusCode::OK, &common::job_json(id, &j)));
+            }
+            let _ = tokio::time::timeout(left.min(Duration::from_secs(1)), notified).await;
+        }
     }
 
     async fn pixels(self: &Arc<Self>, peer: &Peer, id: &str) -> Reply {
@@ -949,6 +978,7 @@ impl PublicServer {
         })
         .await
         .map_err(internal)?;
+        self.changed.notify_waiters();
         Ok(json(StatusCode::OK, &serde_json::json!({"ok": true})))
     }
 }
