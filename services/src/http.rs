@@ -100,12 +100,31 @@ pub async fn read_body(
     while let Some(frame) = next_frame(&mut body, idle).await? {
         if let Ok(data) = frame.into_data() {
             if out.len() as u64 + data.len() as u64 > max {
-                return Err(too_large(max));
+                return Err(drain_then_too_large(&mut body, max, idle).await);
             }
             out.extend_from_slice(&data);
         }
     }
     Ok(out)
+}
+
+/// The most bytes of an oversized body read and dropped before the 413 is
+/// sent: a client still writing its body when the server answers and
+/// closes sees a broken write instead of the refusal, so the rest of a
+/// moderately oversized body is taken first.
+const DRAIN_LIMIT: u64 = 64 << 20;
+
+/// Reads and drops the rest of `body` (at most [`DRAIN_LIMIT`] bytes, each
+/// frame within `idle`), then gives the 413.
+async fn drain_then_too_large(body: &mut Incoming, max: u64, idle: Duration) -> Response {
+    let mut dropped = 0u64;
+    while dropped < DRAIN_LIMIT {
+        match next_frame(body, idle).await {
+            Ok(Some(f)) => dropped += f.data_ref().map_or(0, |d| d.len() as u64),
+            _ => break,
+        }
+    }
+    too_large(max)
 }
 
 fn too_large(max: u64) -> Response {
@@ -158,7 +177,7 @@ pub async fn body_to_file(
             if let Ok(data) = frame.into_data() {
                 n += data.len() as u64;
                 if n > max {
-                    return Err(too_large(max));
+                    return Err(drain_then_too_large(&mut body, max, idle).await);
                 }
                 f.write_all(&data).await.map_err(internal)?;
             }
