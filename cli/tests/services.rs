@@ -375,7 +375,8 @@ fn kill_9_during_upload_and_render_then_restart() {
         d.pack(28, "per-voxel", "v.3dcv");
         let url = d.public_url();
 
-        // 1. Killed while the body streams in: half the volume sent.
+        // 1. Killed while the body streams in (and is re-encrypted as it
+        // arrives): half the volume sent.
         let bytes = std::fs::read(d.root.join("v.3dcv")).unwrap();
         let mut s = d.tls("alice");
         write!(
@@ -386,9 +387,11 @@ fn kill_9_during_upload_and_render_then_restart() {
         .unwrap();
         s.write_all(&bytes[..bytes.len() / 2]).unwrap();
         s.flush().unwrap();
-        wait_for("the upload's part file", Duration::from_secs(10), || {
-            !d.entries("uploads").is_empty()
-        });
+        wait_for(
+            "the re-encryption of the arriving upload",
+            Duration::from_secs(10),
+            || !d.entries("volumes").is_empty(),
+        );
         d.kill_public();
         d.restart_public(&url);
         assert!(
@@ -397,7 +400,7 @@ fn kill_9_during_upload_and_render_then_restart() {
         );
         assert!(d.entries("uploads").is_empty() && d.entries("volumes").is_empty());
 
-        // 2. Killed while it re-encrypts the whole upload.
+        // 2. Killed while it re-encrypts an upload sent whole.
         let up = bin()
             .args([
                 "upload",
@@ -568,6 +571,29 @@ fn slow_malformed_and_oversized_requests_are_refused() {
             !o.status.success() && String::from_utf8_lossy(&o.stderr).contains("400"),
             "{}",
             String::from_utf8_lossy(&o.stderr)
+        );
+        // A volume cut short, or with bytes after its end, is refused as
+        // it streams in, and nothing of it is kept.
+        d.pack(6, "shared", "whole.3dcv");
+        let whole = std::fs::read(d.root.join("whole.3dcv")).unwrap();
+        let mut padded = whole.clone();
+        padded.extend_from_slice(b"extra");
+        for (name, bytes) in [
+            ("cut", &whole[..whole.len() * 2 / 3]),
+            ("padded", &padded[..]),
+        ] {
+            std::fs::write(d.root.join(format!("{name}.3dcv")), bytes).unwrap();
+            let o = d.upload(name, &format!("{name}.3dcv"));
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert!(
+                !o.status.success() && err.contains("400") && err.contains("truncated or padded"),
+                "{name}: {err}"
+            );
+        }
+        assert!(
+            d.entries("volumes").is_empty(),
+            "{:?}",
+            d.entries("volumes")
         );
         assert!(d.listed("alice").is_empty());
         assert!(d.entries("volumes").is_empty() && d.entries("uploads").is_empty());

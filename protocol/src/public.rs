@@ -6,17 +6,17 @@
 
 use std::{
     collections::BTreeSet,
-    io::{Seek, SeekFrom, Write},
+    io::{Read, Seek, SeekFrom},
     path::{Path, PathBuf},
 };
 
 use crypt3d_core::KeyStore;
-use crypt3d_format::{Limits, Stage, VolumeView};
+use crypt3d_format::{ChunkReader, Limits, Stage, VolumeStream, VolumeView};
 use crypt3d_render::{
     messages::{
         ColourPredecryption, MAX_REQUEST_BYTES, Message, PixelPredecryptionRequest, RenderRequest,
     },
-    parties::{AccessPolicy, PublicCloud, store_volume, validate_direct_volume},
+    parties::{AccessPolicy, PublicCloud, store_direct_volume_from, store_volume_from},
 };
 use serde::{Deserialize, Serialize};
 
@@ -151,17 +151,16 @@ impl PublicCloudDir {
         input: &Path,
         allow: &[String],
         replace: bool,
-        mut progress: impl FnMut(u64, u64),
+        progress: impl FnMut(u64, u64),
     ) -> Result<Stored> {
         check_name(name, "volume name")?;
         for u in allow {
             check_name(u, "user id")?;
         }
         let out = self.volume_path(name)?;
-        let m = Mapped::open(input)?;
-        let view = parse_volume(&m, input)?;
-        let bits = view.header().modulus_bits;
-        let owner = view.header().owner.clone();
+        let incoming = IncomingVolume::open_file(input)?;
+        let bits = incoming.info().modulus_bits;
+        let owner = incoming.info().owner.clone();
         let check_existing = || -> Result<Option<AccessPolicy>> {
             if std::fs::symlink_metadata(&out).is_err() {
                 return Ok(None);
@@ -182,7 +181,7 @@ impl PublicCloudDir {
             }
             container::load_optional(&self.policy_path(name)?, Kind::Policy, bits)
         };
-        let direct = view.header().stage == Stage::ServerEncrypted;
+        let direct = incoming.info().direct;
         let keys = {
             let _lock = self.lock()?;
             check_existing()?;
@@ -195,7 +194,7 @@ impl PublicCloudDir {
         fsio::ensure_private_dir(&self.dir.join("policies"))?;
         let staged = Staged::new(&out)?;
         // The writer check was made above, under the lock.
-        ingest_into::<H, L, W>(&m, &view, input, &keys, &staged.staging, &mut progress)?;
+        incoming.ingest::<H, L, W>(&keys, |_| true, &staged.staging, progress)?;
         let _lock = self.lock()?;
         let old_policy = check_existing()?;
         let replaced = old_policy.is_some() || std::fs::symlink_metadata(&out).is_ok();
@@ -353,7 +352,10 @@ pub struct VolumeInfo {
 
 impl VolumeInfo {
     fn of(view: &VolumeView<'_>) -> Self {
-        let h = view.header();
+        Self::of_header(view.header())
+    }
+
+    fn of_header(h: &crypt3d_format::Header) -> Self {
         Self {
             owner: h.owner.clone(),
             modulus_bits: h.modulus_bits,
@@ -386,56 +388,93 @@ pub fn ingest<const H: usize, const L: usize, const W: usize>(
     keys: &KeyStore<W>,
     trusted_writer: impl FnOnce(&str) -> bool,
     out: &Path,
-    mut progress: impl FnMut(u64, u64),
+    progress: impl FnMut(u64, u64),
 ) -> Result<VolumeInfo> {
-    let m = Mapped::open(input)?;
-    let view = parse_volume(&m, input)?;
-    let info = VolumeInfo::of(&view);
-    if info.direct && !trusted_writer(&info.owner) {
-        return Err(Error::NotATrustedWriter { owner: info.owner });
-    }
-    ingest_into::<H, L, W>(&m, &view, input, keys, out, &mut progress)?;
+    let incoming = IncomingVolume::open_file(input)?;
+    let info = incoming.info().clone();
+    incoming.ingest::<H, L, W>(keys, trusted_writer, out, progress)?;
     Ok(info)
 }
 
-fn ingest_into<const H: usize, const L: usize, const W: usize>(
-    m: &Mapped,
-    view: &VolumeView<'_>,
-    input: &Path,
-    keys: &KeyStore<W>,
-    out: &Path,
-    progress: &mut impl FnMut(u64, u64),
-) -> Result<()> {
-    let mut pages = |d: u64, t: u64| {
-        progress(d, t);
-        // The input is read front to back: drop its pages after every
-        // chunk (4 MiB in the per-voxel layout at 1024 bits) so that
-        // resident memory does not grow to the file's size.
-        m.release();
-    };
-    let volume_error = |e| match e {
-        crypt3d_render::Error::Format(source) => Error::Volume {
-            path: input.to_path_buf(),
-            source,
-        },
-        other => other.into(),
-    };
-    if view.header().stage == Stage::ServerEncrypted {
-        // Nothing to re-encrypt: the validated file is stored as it is.
-        validate_direct_volume::<H, L, W>(view, keys, &mut pages).map_err(volume_error)?;
-        // Copied in pieces, the pages dropped after each, so that
-        // resident memory stays bounded as it does for re-encryption.
-        let mut f = AtomicFile::create(out)?;
-        for piece in m.bytes().chunks(8 << 20) {
-            f.write_all(piece)
-                .map_err(|e| Error::io("writing", out, e))?;
-            m.release();
-        }
-        f.commit()?;
-    } else {
-        store_volume::<H, L, W>(view, keys, out, &mut pages).map_err(volume_error)?;
+/// A volume arriving front to back (an upload as it is received, or a
+/// file read in order), its header read and checked: who owns it, its
+/// size and stage are known before any record is read, and
+/// [`IncomingVolume::ingest`] then re-encrypts (or validates) each chunk
+/// as it arrives, holding one chunk in memory.
+#[derive(Debug)]
+pub struct IncomingVolume<R: Read> {
+    stream: VolumeStream<R>,
+    info: VolumeInfo,
+    source: PathBuf,
+}
+
+impl IncomingVolume<std::io::BufReader<std::fs::File>> {
+    /// The volume file at `path`.
+    pub fn open_file(path: &Path) -> Result<Self> {
+        let f = fsio::open_regular(path, "volume")?;
+        Self::open(std::io::BufReader::with_capacity(1 << 20, f), path)
     }
-    Ok(())
+}
+
+impl<R: Read> IncomingVolume<R> {
+    /// Reads the header from `input` (under the default limits); `source`
+    /// names the input in errors.
+    pub fn open(input: R, source: &Path) -> Result<Self> {
+        let stream = VolumeStream::open(input, &Limits::DEFAULT).map_err(|e| Error::Volume {
+            path: source.to_path_buf(),
+            source: e,
+        })?;
+        let info = VolumeInfo::of_header(stream.header());
+        Ok(Self {
+            stream,
+            info,
+            source: source.to_path_buf(),
+        })
+    }
+
+    /// What its header says.
+    pub fn info(&self) -> &VolumeInfo {
+        &self.info
+    }
+
+    /// Bytes the whole file has, as its header implies.
+    pub fn file_bytes(&self) -> u64 {
+        self.stream.geometry().file_bytes
+    }
+
+    /// Stores it at `out` (written atomically, owner-only): re-encrypted
+    /// with the owner's keys in `keys`, or, written already
+    /// server-encrypted by a writer `trusted_writer` accepts, validated
+    /// against them. Every chunk checksum and ciphertext is checked, and
+    /// the input must end exactly where its header says. `progress(done,
+    /// total)` counts voxels.
+    pub fn ingest<const H: usize, const L: usize, const W: usize>(
+        self,
+        keys: &KeyStore<W>,
+        trusted_writer: impl FnOnce(&str) -> bool,
+        out: &Path,
+        progress: impl FnMut(u64, u64),
+    ) -> Result<()> {
+        if self.info.direct && !trusted_writer(&self.info.owner) {
+            return Err(Error::NotATrustedWriter {
+                owner: self.info.owner,
+            });
+        }
+        let source = self.source;
+        let volume_error = |e| match e {
+            crypt3d_render::Error::Format(e) => Error::Volume {
+                path: source.clone(),
+                source: e,
+            },
+            other => other.into(),
+        };
+        if self.info.direct {
+            store_direct_volume_from::<H, L, W>(self.stream, keys, out, progress)
+                .map_err(volume_error)
+        } else {
+            store_volume_from::<H, L, W>(self.stream, keys, out, progress).map_err(volume_error)
+        }
+    }
 }
 
 /// Access Request Processor + Volume Renderer, without a directory: the

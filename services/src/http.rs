@@ -117,6 +117,12 @@ const DRAIN_LIMIT: u64 = 64 << 20;
 /// Reads and drops the rest of `body` (at most [`DRAIN_LIMIT`] bytes, each
 /// frame within `idle`), then gives the 413.
 async fn drain_then_too_large(body: &mut Incoming, max: u64, idle: Duration) -> Response {
+    drain(body, idle).await;
+    too_large(max)
+}
+
+/// Reads and drops the rest of `body` (at most [`DRAIN_LIMIT`] bytes).
+async fn drain(body: &mut Incoming, idle: Duration) {
     let mut dropped = 0u64;
     while dropped < DRAIN_LIMIT {
         match next_frame(body, idle).await {
@@ -124,7 +130,6 @@ async fn drain_then_too_large(body: &mut Incoming, max: u64, idle: Duration) -> 
             _ => break,
         }
     }
-    too_large(max)
 }
 
 fn too_large(max: u64) -> Response {
@@ -190,6 +195,96 @@ pub async fn body_to_file(
         let _ = tokio::fs::remove_file(path).await;
     }
     result
+}
+
+/// Hands a body of at most `max` bytes, while it arrives, to `consume`
+/// on a blocking thread as a [`BodyReader`]: the body is never whole in
+/// memory or on disk (a few frames are queued between the two). Returns
+/// what `consume` returned and the body's length, or the refusal (413,
+/// 408, 400) when the body was too large, stalled or broke off (then the
+/// reader saw an error too, and `consume`'s result is dropped). A
+/// consumer that stops reading early (it refused what it read) has the
+/// rest of the body read and dropped, up to 64 MiB, so that the client
+/// receives the answer.
+pub async fn body_to_reader<T: Send + 'static>(
+    mut body: Incoming,
+    max: u64,
+    idle: Duration,
+    consume: impl FnOnce(BodyReader) -> T + Send + 'static,
+) -> std::result::Result<(T, u64), Response> {
+    let (tx, rx) = tokio::sync::mpsc::channel::<std::io::Result<Bytes>>(8);
+    let worker = tokio::task::spawn_blocking(move || {
+        consume(BodyReader {
+            rx,
+            cur: Bytes::new(),
+        })
+    });
+    let mut n = 0u64;
+    let mut refusal = None;
+    loop {
+        match next_frame(&mut body, idle).await {
+            Ok(Some(frame)) => {
+                let Ok(data) = frame.into_data() else {
+                    continue;
+                };
+                n += data.len() as u64;
+                if n > max {
+                    let _ = tx
+                        .send(Err(std::io::Error::other("the body is too large")))
+                        .await;
+                    refusal = Some(drain_then_too_large(&mut body, max, idle).await);
+                    break;
+                }
+                if tx.send(Ok(data)).await.is_err() {
+                    // The consumer has its answer: drop the rest.
+                    drain(&mut body, idle).await;
+                    break;
+                }
+            }
+            Ok(None) => break,
+            Err(r) => {
+                let _ = tx
+                    .send(Err(std::io::Error::other("the request body broke off")))
+                    .await;
+                refusal = Some(r);
+                break;
+            }
+        }
+    }
+    drop(tx);
+    let out = worker.await.map_err(|e| {
+        refuse(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("the server's worker failed: {e}"),
+        )
+    })?;
+    match refusal {
+        Some(r) => Err(r),
+        None => Ok((out, n)),
+    }
+}
+
+/// A request body as a blocking [`std::io::Read`] ([`body_to_reader`]).
+#[derive(Debug)]
+pub struct BodyReader {
+    rx: tokio::sync::mpsc::Receiver<std::io::Result<Bytes>>,
+    cur: Bytes,
+}
+
+impl std::io::Read for BodyReader {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        while self.cur.is_empty() {
+            match self.rx.blocking_recv() {
+                Some(Ok(b)) => self.cur = b,
+                Some(Err(e)) => return Err(e),
+                None => return Ok(0),
+            }
+        }
+        let k = buf.len().min(self.cur.len());
+        buf[..k].copy_from_slice(&self.cur[..k]);
+        bytes::Buf::advance(&mut self.cur, k);
+        Ok(k)
+    }
 }
 
 /// Serves HTTPS on `listener` until `shutdown` turns true, then lets the

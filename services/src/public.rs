@@ -134,9 +134,11 @@ impl PublicServer {
                 &[RENDERED.into(), SENDING.into()],
             )
         })?;
-        for sub in ["uploads", "volumes", "partials", "pixels"] {
+        for sub in ["volumes", "partials", "pixels"] {
             common::private_subdir(dir, sub)?;
         }
+        // Uploads are re-encrypted as they arrive, into volumes/; an
+        // earlier version spooled them here first.
         remove_all(&dir.join("uploads"));
         let named: BTreeSet<String> = db
             .tx(|t| t.query("SELECT file FROM volumes", &[]))?
@@ -373,47 +375,34 @@ impl PublicServer {
         }
         let replace = common::query_str(q, "replace").is_some_and(|v| v == "1" || v == "true");
         let token = hex(&rand_token());
-        let part = self.dir.join("uploads").join(format!("{token}.part"));
-        let bytes = h::body_to_file(
+        let name = name.to_string();
+        let s = self.clone();
+        let (r, bytes) = h::body_to_reader(
             body,
-            &part,
             self.limits.max_upload,
             self.limits.timeouts.idle,
+            move |reader| s.store(&user, &name, reader, &token, &allow, replace),
         )
         .await?;
-        let name = name.to_string();
-        let r = self
-            .blocking(move |s| s.store(&user, &name, &part, &token, &allow, replace))
-            .await;
-        match r {
-            Ok(v) => {
-                let mut v = v;
-                v["uploaded_bytes"] = bytes.into();
-                Ok(json(StatusCode::CREATED, &v))
-            }
-            Err(Error::Refused { status, reason }) => Err(refuse(
-                StatusCode::from_u16(status).unwrap_or(StatusCode::BAD_REQUEST),
-                reason,
-            )),
-            Err(e) => Err(protocol_refusal(&e)),
-        }
+        let mut v = r.map_err(error_reply)?;
+        v["uploaded_bytes"] = bytes.into();
+        Ok(json(StatusCode::CREATED, &v))
     }
 
-    /// The upload at `part` → `volumes/NAME.TOKEN.3dcv` and its catalogue
-    /// row, or nothing at all.
+    /// The upload, re-encrypted as it arrives, → `volumes/NAME.TOKEN.3dcv`
+    /// and its catalogue row, or nothing at all.
     fn store(
         &self,
         user: &str,
         name: &str,
-        part: &Path,
+        upload: h::BodyReader,
         token: &str,
         allow: &[String],
         replace: bool,
     ) -> Result<serde_json::Value> {
         let file = format!("{name}.{token}.3dcv");
         let out = self.dir.join("volumes").join(&file);
-        let r = self.store_inner(user, name, part, &file, &out, allow, replace);
-        let _ = std::fs::remove_file(part);
+        let r = self.store_inner(user, name, upload, &file, &out, allow, replace);
         if r.is_err() {
             let _ = std::fs::remove_file(&out);
         }
@@ -425,13 +414,26 @@ impl PublicServer {
         &self,
         user: &str,
         name: &str,
-        part: &Path,
+        upload: h::BodyReader,
         file: &str,
         out: &Path,
         allow: &[String],
         replace: bool,
     ) -> Result<serde_json::Value> {
-        let info = proto::volume_info(part)?;
+        // The header first: who owns the volume and what it costs are
+        // known before any record is read.
+        let incoming = proto::IncomingVolume::open(upload, Path::new("the uploaded volume"))?;
+        let info = incoming.info().clone();
+        if incoming.file_bytes() > self.limits.max_upload {
+            return Err(refused(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                format!(
+                    "the volume is {} bytes, more than this server's limit of {} bytes",
+                    incoming.file_bytes(),
+                    self.limits.max_upload
+                ),
+            ));
+        }
         if info.owner != user {
             return Err(refused(
                 StatusCode::FORBIDDEN,
@@ -474,9 +476,8 @@ impl PublicServer {
                 .collect();
             Ok((keys, writers))
         })?;
-        let ingested: Result<proto::VolumeInfo> =
-            with_size!(bits, ingest_rows, (&keys, &writers, part, out));
-        let info = ingested?;
+        let ingested: Result<()> = with_size!(bits, ingest_rows, (&keys, &writers, incoming, out));
+        ingested?;
         let info_json = serde_json::to_string(&info).map_err(|e| Error::Db(e.to_string()))?;
         let (old, allowed) = self.db.tx(|t| {
             let old = existing(t)?;
@@ -1062,17 +1063,11 @@ fn keystore<const W: usize>(rows: &[db::Row]) -> Result<KeyStore<W>> {
 fn ingest_rows<const H: usize, const L: usize, const W: usize>(
     rows: &[db::Row],
     writers: &BTreeSet<String>,
-    part: &Path,
+    incoming: proto::IncomingVolume<h::BodyReader>,
     out: &Path,
-) -> Result<proto::VolumeInfo> {
+) -> Result<()> {
     let keys = keystore::<W>(rows)?;
-    Ok(proto::ingest::<H, L, W>(
-        part,
-        &keys,
-        |o| writers.contains(o),
-        out,
-        |_, _| {},
-    )?)
+    Ok(incoming.ingest::<H, L, W>(&keys, |o| writers.contains(o), out, |_, _| {})?)
 }
 
 fn render_rows<const H: usize, const L: usize, const W: usize>(

@@ -2,7 +2,10 @@
 //! replay committed regressions. Each returns normally on every input; a
 //! panic is a bug. Not a stable API.
 
-use crate::{Header, Layout, Limits, Stage, VolumeEncoder, VolumeView, parse_header};
+use crate::{
+    ChunkReader, Header, Layout, Limits, Stage, VolumeEncoder, VolumeStream, VolumeView,
+    parse_header,
+};
 
 /// Header parsing under small limits; a header that parses re-encodes and
 /// parses back to itself.
@@ -16,14 +19,28 @@ pub fn header(data: &[u8]) {
     }
 }
 
-/// Whole-file open, verify and typed access under small limits.
+/// Whole-file open, verify and typed access under small limits; reading
+/// the same bytes as a stream accepts exactly what the whole-file reader
+/// accepts, with the same records.
 pub fn open_verify(data: &[u8]) {
+    let streamed = streamed_records(data);
     let Ok(view) = VolumeView::parse(data, &Limits::SMALL) else {
+        assert!(
+            streamed.is_none(),
+            "the stream accepts what the view refuses"
+        );
         return;
     };
     if view.verify().is_err() {
+        assert!(streamed.is_none(), "the stream accepts what verify refuses");
         return;
     }
+    let records: Vec<u8> = view.records().flatten().flatten().copied().collect();
+    assert_eq!(
+        streamed.as_deref(),
+        Some(&records[..]),
+        "stream and view disagree"
+    );
     let g = *view.geometry();
     let _ = view.record(g.voxels.saturating_sub(1));
     let _ = view.record(g.voxels);
@@ -45,6 +62,29 @@ pub fn open_verify(data: &[u8]) {
         1024 => typed!(16, 32),
         2048 => typed!(32, 64),
         _ => typed!(48, 96),
+    }
+}
+
+/// Every record of `data` read as a stream (in small pieces), or `None`
+/// if the stream is refused.
+fn streamed_records(data: &[u8]) -> Option<Vec<u8>> {
+    struct Trickle<'a>(&'a [u8]);
+    impl std::io::Read for Trickle<'_> {
+        fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+            let n = buf.len().min(self.0.len()).min(7);
+            buf[..n].copy_from_slice(&self.0[..n]);
+            self.0 = &self.0[n..];
+            Ok(n)
+        }
+    }
+    let mut s = VolumeStream::open(Trickle(data), &Limits::SMALL).ok()?;
+    let mut out = Vec::new();
+    loop {
+        match s.next_chunk() {
+            Ok(Some(c)) => out.extend_from_slice(c),
+            Ok(None) => return Some(out),
+            Err(_) => return None,
+        }
     }
 }
 

@@ -8,6 +8,7 @@ mod error;
 pub mod fuzzing;
 mod geometry;
 mod header;
+mod stream;
 mod typed;
 mod view;
 mod writer;
@@ -19,6 +20,7 @@ pub use header::{
     MAX_METADATA_ENTRIES, MAX_OWNER_BYTES, MINOR, PENDING_MAGIC, PREAMBLE_BYTES, Preamble, Stage,
     parse_header, parse_preamble,
 };
+pub use stream::{ChunkReader, ViewChunks, VolumeStream};
 pub use typed::{VoxelCiphertexts, decode_record, decode_records};
 pub use view::VolumeView;
 pub use writer::{BackgroundWriter, VolumeEncoder, VolumeWriter, temp_path_for, transform};

@@ -305,15 +305,16 @@ impl Drop for VolumeWriter {
     }
 }
 
-/// Streams `input` into a new file at `path` with header `header` (same
+/// Streams `input` (a parsed file's [`crate::VolumeView::chunk_reader`]
+/// or a [`crate::VolumeStream`]) into a new file at `path` with header `header` (same
 /// dimensions and layout, typically another stage), one chunk at a time:
 /// `f(first_voxel, records_in, records_out)` fills the output records of
 /// each chunk (`records_out` is zeroed, `record_bytes` per voxel).
-/// `progress(done, total)` is called after each chunk. Memory: two chunks.
+/// `progress(done, total)` is called after each chunk, counting voxels. Memory: two chunks.
 /// `f` may fail with its own error type, which then aborts the transform
 /// (leaving no output file).
 pub fn transform<E: From<Error>>(
-    input: &crate::VolumeView<'_>,
+    mut input: impl crate::ChunkReader,
     path: &Path,
     header: &Header,
     mut f: impl FnMut(u64, &[u8], &mut [u8]) -> std::result::Result<(), E>,
@@ -332,13 +333,14 @@ pub fn transform<E: From<Error>>(
     }
     let mut w = BackgroundWriter::new(VolumeWriter::create(path, header)?);
     let g = *input.geometry();
-    for c in 0..g.chunks {
-        let data = input.checked_chunk(c)?;
+    let mut c = 0;
+    while let Some(data) = input.next_chunk()? {
         let mut out = w.buffer();
         out.resize(data.len(), 0);
         f(c * g.chunk_voxels, data, &mut out)?;
         w.write_records(out)?;
-        progress(c + 1, g.chunks);
+        c += 1;
+        progress((c * g.chunk_voxels).min(g.voxels), g.voxels);
     }
     Ok(w.finish()?)
 }

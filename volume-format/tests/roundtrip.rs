@@ -106,7 +106,7 @@ fn reencryption_streams_one_file_into_another() {
         };
         let rb = view.geometry().record_bytes as usize;
         transform(
-            &view,
+            view.chunk_reader(),
             &dst,
             &header,
             |first, input, output| -> crypt3d_format::Result<()> {

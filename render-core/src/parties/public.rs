@@ -12,7 +12,7 @@ use crypt3d_core::{
     SharedReencryptor,
 };
 use crypt3d_format::{
-    Layout, Location, Stage, VolumeView, VoxelCiphertexts, decode_records, transform,
+    ChunkReader, Layout, Location, Stage, VolumeView, VoxelCiphertexts, decode_records, transform,
 };
 use serde::{Deserialize, Serialize};
 
@@ -84,13 +84,27 @@ fn user_keys<'k, const W: usize>(
 /// file (the store step), streamed chunk by chunk with the owner's
 /// server-side keys. In the shared layout each instance's re-encryption
 /// factor is computed once and every record costs two multiplications.
+/// `progress(done, total)` counts voxels. See [`store_volume_from`] for a
+/// volume read from a stream.
 pub fn store_volume<const H: usize, const L: usize, const W: usize>(
     input: &VolumeView<'_>,
     keys: &KeyStore<W>,
     path: &Path,
     progress: impl FnMut(u64, u64),
 ) -> Result<()> {
-    let h = input.header();
+    store_volume_from::<H, L, W>(input.chunk_reader(), keys, path, progress)
+}
+
+/// [`store_volume`] of a volume read chunk by chunk (a parsed file or a
+/// [`crypt3d_format::VolumeStream`]): each chunk is re-encrypted as it
+/// arrives, so a volume can be stored while it is still being received.
+pub fn store_volume_from<const H: usize, const L: usize, const W: usize>(
+    input: impl ChunkReader,
+    keys: &KeyStore<W>,
+    path: &Path,
+    progress: impl FnMut(u64, u64),
+) -> Result<()> {
+    let h = input.header().clone();
     if h.stage != Stage::UserEncrypted {
         return Err(Error::WrongStage {
             expected: Stage::UserEncrypted.name(),
@@ -119,16 +133,7 @@ pub fn store_volume<const H: usize, const L: usize, const W: usize>(
     // Shared records: one re-encryptor per instance, warmed on the first
     // record (its mask's constants), cloned into each parallel block. A
     // bad first record is reported by the block that holds it.
-    let shared = factors.as_ref().map(|(fc, fo)| {
-        let mut c = SharedReencryptor::new(&params.colour, fc);
-        let mut o = SharedReencryptor::new(&params.opacity, fo);
-        let eb = Element::<L>::BYTES;
-        if let Ok(rec) = input.record(0) {
-            let _ = c.reencrypt_bytes(&rec[..eb.min(rec.len())]);
-            let _ = o.reencrypt_bytes(&rec[eb.min(rec.len())..]);
-        }
-        (c, o)
-    });
+    let mut shared: Option<(SharedReencryptor<'_, H, L>, SharedReencryptor<'_, H, L>)> = None;
     // Per-voxel records (shared ones go through `reencrypt_shared_records`).
     let reencrypt_record = |rec: &VoxelCiphertexts<L>, out: &mut [u8]| -> Result<()> {
         let r = match rec {
@@ -155,6 +160,15 @@ pub fn store_volume<const H: usize, const L: usize, const W: usize>(
         path,
         &out_header,
         |first, data, out| -> Result<()> {
+            if let (Some((fc, fo)), None) = (&factors, &shared) {
+                let mut c = SharedReencryptor::new(&params.colour, fc);
+                let mut o = SharedReencryptor::new(&params.opacity, fo);
+                let eb = Element::<L>::BYTES;
+                let rec = &data[..rb.min(data.len())];
+                let _ = c.reencrypt_bytes(&rec[..eb.min(rec.len())]);
+                let _ = o.reencrypt_bytes(&rec[eb.min(rec.len())..]);
+                shared = Some((c, o));
+            }
             par::fill_pieces(out, block * rb, |b, out| -> Result<()> {
                 let at = b * block * rb;
                 let data = &data[at..at + out.len()];
@@ -217,6 +231,49 @@ pub fn validate_direct_volume<const H: usize, const L: usize, const W: usize>(
     mut progress: impl FnMut(u64, u64),
 ) -> Result<()> {
     let h = input.header();
+    let params = check_direct_header::<H, L, W>(h, keys)?;
+    let total = input.geometry().voxels;
+    let mut done = 0u64;
+    let mut chunks = input.chunk_reader();
+    while let Some(data) = chunks.next_chunk()? {
+        let records = decode_records(h.layout, &params, data, done)?;
+        done += records.len() as u64;
+        progress(done, total);
+    }
+    Ok(())
+}
+
+/// [`validate_direct_volume`] of a volume read chunk by chunk, each chunk
+/// written to a new file at `path` once it holds: the stored copy of a
+/// directly written volume, made while it is received (the file is
+/// written atomically: nothing is left at `path` if any check fails).
+pub fn store_direct_volume_from<const H: usize, const L: usize, const W: usize>(
+    input: impl ChunkReader,
+    keys: &KeyStore<W>,
+    path: &Path,
+    progress: impl FnMut(u64, u64),
+) -> Result<()> {
+    let h = input.header().clone();
+    let params = check_direct_header::<H, L, W>(&h, keys)?;
+    transform(
+        input,
+        path,
+        &h,
+        |first, data, out| -> Result<()> {
+            decode_records(h.layout, &params, data, first)?;
+            out.copy_from_slice(data);
+            Ok(())
+        },
+        progress,
+    )
+}
+
+/// A directly written volume's header against the Key Store: its stage,
+/// params, profile and (shared layout) `e1`s.
+fn check_direct_header<const H: usize, const L: usize, const W: usize>(
+    h: &crypt3d_format::Header,
+    keys: &KeyStore<W>,
+) -> Result<ParamsBundle<H, L>> {
     if h.stage != Stage::ServerEncrypted {
         return Err(Error::WrongStage {
             expected: Stage::ServerEncrypted.name(),
@@ -244,16 +301,7 @@ pub fn validate_direct_volume<const H: usize, const L: usize, const W: usize>(
     if h.layout == Layout::SharedE1 {
         h.shared_e1(&params)?;
     }
-    let g = input.geometry();
-    let total = g.voxels;
-    let mut done = 0u64;
-    for c in 0..g.chunks {
-        let data = input.checked_chunk(c)?;
-        let records = decode_records(h.layout, &params, data, done)?;
-        done += records.len() as u64;
-        progress(done, total);
-    }
-    Ok(())
+    Ok(params)
 }
 
 /// The public cloud's view of one stored volume: the server-encrypted file,
