@@ -286,6 +286,7 @@ pub fn view(a: &NetViewArgs, force: bool, progress: &Progress) -> Result<()> {
             bar.set_message(match stage {
                 Stage::Queued => "queued",
                 Stage::Rendering => "public cloud: rays",
+                Stage::Streaming => "public cloud: rays, streamed to the private cloud",
                 Stage::Finishing => "private cloud: rays",
                 Stage::Decrypting => "decrypting",
             });

@@ -210,7 +210,9 @@ impl Error {
         )
     }
 
-    pub(crate) fn io(action: &'static str, path: impl Into<PathBuf>, source: io::Error) -> Self {
+    /// `action` ("reading", "writing", …) on `path` failed with `source`
+    /// (a missing file being read is [`Error::Missing`]).
+    pub fn io(action: &'static str, path: impl Into<PathBuf>, source: io::Error) -> Self {
         let path = path.into();
         if source.kind() == io::ErrorKind::NotFound && action == "reading" {
             return Error::Missing { what: "file", path };

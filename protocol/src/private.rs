@@ -233,9 +233,26 @@ pub fn finish_with<const H: usize, const L: usize, const W: usize>(
         .metadata()
         .map_err(|e| Error::io("reading", partial, e))?
         .len();
-    let reader = PartialRenderReader::new(std::io::BufReader::with_capacity(1 << 20, f), MAX_HEAD)?;
+    let reader = open_partial(std::io::BufReader::with_capacity(1 << 20, f))?;
     // The samples the head claims must be in the file before anything
     // is allocated for them.
+    check_partial_size(&reader, file_len)?;
+    finish_from::<H, L, W, _>(reader, keys, pixels_wanted, rng, progress)
+}
+
+/// A partial render arriving as a stream: its head read and validated
+/// (under this crate's head-size limit); `input` should be buffered.
+pub fn open_partial<R: std::io::Read>(input: R) -> Result<PartialRenderReader<R>> {
+    Ok(PartialRenderReader::new(input, MAX_HEAD)?)
+}
+
+/// Refuses a partial render whose head claims more sample bytes than
+/// `available` (a file's length, or a stream's size limit), before
+/// anything is allocated or read for them.
+pub fn check_partial_size<R: std::io::Read>(
+    reader: &PartialRenderReader<R>,
+    available: u64,
+) -> Result<()> {
     let head = reader.head();
     let claimed = head
         .ray_lengths()
@@ -243,17 +260,28 @@ pub fn finish_with<const H: usize, const L: usize, const W: usize>(
         .map(|l| u64::from(*l))
         .sum::<u64>()
         .saturating_mul(head.sample_bytes() as u64);
-    if claimed > file_len {
+    if claimed > available {
         return Err(Error::Render(crypt3d_render::Error::Message(
             MessageError::new(
                 MessageKind::PartialRender,
-                Problem::ShorterThanClaimed {
-                    claimed,
-                    available: file_len,
-                },
+                Problem::ShorterThanClaimed { claimed, available },
             ),
         )));
     }
+    Ok(())
+}
+
+/// Rendering Finisher over a partial render arriving as a stream (its
+/// head already read, as `reader` does on creation): each ray batch is
+/// composited as it arrives. The caller bounds what the head may claim
+/// (for a file: its length; for a network stream: a size limit).
+pub fn finish_from<const H: usize, const L: usize, const W: usize, R: std::io::Read>(
+    reader: PartialRenderReader<R>,
+    keys: FinishKeys<H, L, W>,
+    pixels_wanted: bool,
+    rng: &mut Rng,
+    progress: impl FnMut(u64, u64),
+) -> Result<Finished> {
     let per_pixel = reader.head().header().colour_predecryption() == ColourPredecryption::PerPixel;
     if per_pixel && !pixels_wanted {
         return Err(Error::PixelsOutNeeded);

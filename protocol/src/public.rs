@@ -494,6 +494,47 @@ pub fn render_stored<const H: usize, const L: usize, const W: usize>(
     render_mapped::<H, L, W>(&m, &view, volume, keys, policy, req, out, progress)
 }
 
+/// [`render_stored`] onto a stream: the partial render written to `out`
+/// front to back in slot order, `out` flushed after every batch of rays,
+/// so that whoever reads it receives each batch as it is rendered
+/// ([`PublicCloud::render_stream`]). Returns `out`.
+pub fn render_stored_stream<const H: usize, const L: usize, const W: usize, Wr: std::io::Write>(
+    volume: &Path,
+    keys: &KeyStore<W>,
+    policy: &AccessPolicy,
+    req: &RenderRequest,
+    out: Wr,
+    mut progress: impl FnMut(u64, u64),
+) -> Result<Wr> {
+    let m = Mapped::open(volume)?;
+    let view = parse_volume(&m, volume)?;
+    let cloud = verified_cloud::<H, L, W>(&m, &view, volume, keys, policy)?;
+    Ok(cloud.render_stream(req, out, |done, total| {
+        m.release();
+        progress(done, total);
+    })?)
+}
+
+/// Every chunk's checksum first (a corrupted volume is reported as
+/// corrupted, not later as a key that does not open the image), then the
+/// public cloud over the mapped volume, set for random access.
+fn verified_cloud<'v, const H: usize, const L: usize, const W: usize>(
+    m: &Mapped,
+    view: &'v VolumeView<'v>,
+    path: &Path,
+    keys: &'v KeyStore<W>,
+    policy: &'v AccessPolicy,
+) -> Result<PublicCloud<'v, H, L, W>> {
+    view.verify_with(|_, _| m.release())
+        .map_err(|source| Error::Volume {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    let cloud = PublicCloud::<H, L, W>::new(view, keys, policy)?;
+    m.expect_random_access();
+    Ok(cloud)
+}
+
 #[allow(clippy::too_many_arguments)]
 fn render_mapped<const H: usize, const L: usize, const W: usize>(
     m: &Mapped,
@@ -505,15 +546,7 @@ fn render_mapped<const H: usize, const L: usize, const W: usize>(
     out: &Path,
     mut progress: impl FnMut(u64, u64),
 ) -> Result<u64> {
-    // Every chunk's checksum first: a corrupted volume is reported as
-    // corrupted, not later as a key that does not open the image.
-    view.verify_with(|_, _| m.release())
-        .map_err(|source| Error::Volume {
-            path: path.to_path_buf(),
-            source,
-        })?;
-    let cloud = PublicCloud::<H, L, W>::new(view, keys, policy)?;
-    m.expect_random_access();
+    let cloud = verified_cloud::<H, L, W>(m, view, path, keys, policy)?;
     let file = AtomicFile::create(out)?;
     let mut file = cloud.render_to(req, file, |done, total| {
         m.release();

@@ -117,6 +117,13 @@ fn run_with<const H: usize, const L: usize, const W: usize>(
             .render_to(&req, std::io::Cursor::new(Vec::new()), |_, _| {})
             .unwrap()
             .into_inner();
+        // Rendered in slot order onto a plain stream: the same bytes.
+        let mut batches = 0;
+        let streamed = public
+            .render_stream(&req, Vec::new(), |_, _| batches += 1)
+            .unwrap();
+        assert!(streamed == bytes, "render_stream differs from render_to");
+        assert!(batches >= 1);
         let pr = PartialRender::decode(&bytes, 1 << 30).unwrap();
         let done = w
             .private

@@ -177,6 +177,9 @@ pub enum Stage {
     Queued,
     /// The public cloud casts rays (`done`/`total` rays).
     Rendering,
+    /// The public cloud casts rays (`done`/`total` rays) and streams them
+    /// to the private cloud, which composites each batch as it arrives.
+    Streaming,
     /// The private cloud composites (`done`/`total` rays).
     Finishing,
     /// Fetching and decrypting the image.
@@ -343,6 +346,7 @@ impl UserClient {
             match state {
                 "queued" => progress(Stage::Queued, 0, 0),
                 "rendering" => progress(Stage::Rendering, done, total),
+                "streaming" => progress(Stage::Streaming, done, total),
                 "rendered" | "sending" => {
                     // The private cloud's progress, once it has the job.
                     if let Ok((_, p)) = private

@@ -69,6 +69,70 @@ pub async fn file_body(path: &Path) -> std::io::Result<(Body, u64)> {
     Ok((BodyExt::boxed(StreamBody::new(stream)), len))
 }
 
+/// A body that follows a file as it is written: `flow` says how many
+/// bytes of it are written so far and whether that is all (`progress`
+/// reads that from the watched value); the body sends each new part as
+/// it appears and ends once everything is sent. If the watch's sender is
+/// dropped before it said "all", the body ends in an error, so that the
+/// receiver sees a broken transfer and not a short one.
+pub fn follow_body<T: Send + Sync + 'static>(
+    file: tokio::fs::File,
+    flow: watch::Receiver<T>,
+    progress: fn(&T) -> (u64, bool),
+) -> Body {
+    use tokio::io::AsyncReadExt;
+    struct Follow<T> {
+        file: tokio::fs::File,
+        flow: watch::Receiver<T>,
+        sent: u64,
+        ended: bool,
+    }
+    let start = Follow {
+        file,
+        flow,
+        sent: 0,
+        ended: false,
+    };
+    let stream = futures_util::stream::unfold(start, move |mut st| async move {
+        if st.ended {
+            return None;
+        }
+        loop {
+            let (written, all) = progress(&st.flow.borrow_and_update());
+            if st.sent < written {
+                let want = (written - st.sent).min(1 << 16) as usize;
+                let mut buf = vec![0u8; want];
+                return match st.file.read_exact(&mut buf).await {
+                    Ok(_) => {
+                        st.sent += want as u64;
+                        Some((Ok(Frame::data(Bytes::from(buf))), st))
+                    }
+                    Err(e) => {
+                        st.ended = true;
+                        Some((Err(e), st))
+                    }
+                };
+            }
+            if all {
+                return None;
+            }
+            if st.flow.changed().await.is_err() {
+                // The writer is gone: whole if its last word was "all".
+                let (written, all) = progress(&st.flow.borrow());
+                if all && st.sent < written {
+                    continue;
+                }
+                if all {
+                    return None;
+                }
+                st.ended = true;
+                return Some((Err(std::io::Error::other("the file's writer failed")), st));
+            }
+        }
+    });
+    BodyExt::boxed(StreamBody::new(stream))
+}
+
 /// A response with `body` of content type `kind`.
 pub fn bytes_response(status: StatusCode, kind: &str, body: impl Into<Bytes>) -> Response {
     let mut r = hyper::Response::new(full(body));
@@ -202,14 +266,15 @@ pub async fn body_to_file(
 /// memory or on disk (a few frames are queued between the two). Returns
 /// what `consume` returned and the body's length, or the refusal (413,
 /// 408, 400) when the body was too large, stalled or broke off (then the
-/// reader saw an error too, and `consume`'s result is dropped). A
-/// consumer that stops reading early (it refused what it read) has the
-/// rest of the body read and dropped, up to 64 MiB, so that the client
-/// receives the answer.
+/// reader saw an error too, and `consume`'s result is dropped). When a
+/// consumer stops reading early (it refused what it read), a server
+/// (`drain`) reads and drops the rest of the body, up to 64 MiB, so
+/// that its client receives the answer; a client just stops.
 pub async fn body_to_reader<T: Send + 'static>(
     mut body: Incoming,
     max: u64,
     idle: Duration,
+    drain_rest: bool,
     consume: impl FnOnce(BodyReader) -> T + Send + 'static,
 ) -> std::result::Result<(T, u64), Response> {
     let (tx, rx) = tokio::sync::mpsc::channel::<std::io::Result<Bytes>>(8);
@@ -237,7 +302,9 @@ pub async fn body_to_reader<T: Send + 'static>(
                 }
                 if tx.send(Ok(data)).await.is_err() {
                     // The consumer has its answer: drop the rest.
-                    drain(&mut body, idle).await;
+                    if drain_rest {
+                        drain(&mut body, idle).await;
+                    }
                     break;
                 }
             }

@@ -15,7 +15,7 @@
 
 use std::{
     collections::BTreeSet,
-    path::{Path, PathBuf},
+    path::PathBuf,
     sync::Arc,
     time::{Duration, Instant},
 };
@@ -84,9 +84,7 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
         .filter_map(|r| r[0].text("id").ok())
         .collect();
     common::fail_interrupted(&db, &[FETCHING, FINISHING, PREDECRYPTING])?;
-    for sub in ["partials", "images"] {
-        common::private_subdir(&config.dir, sub)?;
-    }
+    common::private_subdir(&config.dir, "images")?;
     let server = Arc::new(PrivateServer {
         dir: config.dir.clone(),
         db,
@@ -94,8 +92,10 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
         limits: config.limits.clone(),
         public,
     });
+    // Partial renders are composited as they stream in; an earlier
+    // version kept them here first.
+    let _ = std::fs::remove_dir_all(config.dir.join("partials"));
     for id in interrupted {
-        let _ = std::fs::remove_file(server.partial_path(&id));
         server
             .report(
                 &id,
@@ -126,10 +126,6 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
 }
 
 impl PrivateServer {
-    fn partial_path(&self, id: &str) -> PathBuf {
-        self.dir.join("partials").join(format!("{id}.3dpr"))
-    }
-
     fn image_path(&self, id: &str) -> PathBuf {
         self.dir.join("images").join(format!("{id}.3dei"))
     }
@@ -174,7 +170,6 @@ impl PrivateServer {
             return;
         }
         let r = self.process_inner(id).await;
-        let _ = std::fs::remove_file(self.partial_path(id));
         match r {
             Ok(()) => {
                 let _ = common::set_job_state(&self.db, id, DONE, None);
@@ -205,8 +200,6 @@ impl PrivateServer {
     }
 
     async fn process_inner(self: &Arc<Self>, id: &str) -> Result<()> {
-        let partial = self.partial_path(id);
-        let _ = std::fs::remove_file(&partial);
         let resp = self
             .public
             .send(
@@ -220,59 +213,29 @@ impl PrivateServer {
             h::read_answer(resp).await?;
             return Err(Error::BadResponse("the partial render was not sent".into()));
         }
-        h::body_to_file(
+        // Composited as it arrives: each batch of rays while the public
+        // cloud renders the next.
+        let s = self.clone();
+        let jid = id.to_string();
+        let (finished, _) = h::body_to_reader(
             resp.into_body(),
-            &partial,
             self.limits.max_partial,
-            self.limits.timeouts.idle,
+            PARTIAL_STALL,
+            false,
+            move |reader| s.finish_incoming(&jid, reader),
         )
         .await
         .map_err(|r| {
             Error::Network(format!(
-                "fetching the partial render failed ({})",
-                r.status()
+                "receiving the partial render failed: {}",
+                match r.status() {
+                    StatusCode::PAYLOAD_TOO_LARGE => "it is larger than this server's limit",
+                    StatusCode::REQUEST_TIMEOUT => "the public cloud's stream stalled",
+                    _ => "the public cloud's stream broke off",
+                }
             ))
         })?;
-        let header = proto::partial_render_header(&partial)?;
-        let user = header.user().to_string();
-        let per_pixel = header.colour_predecryption()
-            == crypt3d_render::messages::ColourPredecryption::PerPixel;
-        let bits = header.modulus_bits();
-        let now = db::now();
-        self.db.tx(|t| {
-            t.exec(
-                "INSERT INTO jobs (id, user_id, volume, request, mode, state, done, total, error, created_at, updated_at)
-                 VALUES ($1, $2, '', $3, $4, $5, 0, 0, NULL, $6, $6)
-                 ON CONFLICT (id) DO UPDATE SET state = $5, error = NULL, updated_at = $6",
-                &[id.into(), user.as_str().into(), Vec::new().into(), (if per_pixel { "per-pixel" } else { "per-sample" }).into(), FINISHING.into(), now.into()],
-            )
-        })?;
-        let s = self.clone();
-        let jid = id.to_string();
-        let finished = tokio::task::spawn_blocking(move || -> Result<proto::Finished> {
-            let rows = s.db.tx(|t| {
-                t.query(
-                    "SELECT name, keys FROM users WHERE bits = $1",
-                    &[Value::Int(bits.into())],
-                )
-            })?;
-            let mut rng = crypt3d_protocol::os_rng()?;
-            let mut last = Instant::now();
-            let progress = |d: u64, t: u64| {
-                if last.elapsed() > Duration::from_millis(500) || d == t {
-                    last = Instant::now();
-                    let _ = common::set_job_progress(&s.db, &jid, d, t);
-                }
-            };
-            let path = s.partial_path(&jid);
-            with_size!(
-                bits,
-                finish_rows,
-                (&rows, &path, per_pixel, &mut rng, progress)
-            )
-        })
-        .await
-        .map_err(|e| Error::Config(format!("a worker failed: {e}")))??;
+        let (finished, user) = finished?;
         // The user may have been revoked while it ran.
         if common::job(&self.db, id)?.is_none_or(|j| j.state != FINISHING) {
             return Err(Error::Config("the job was cancelled".into()));
@@ -287,6 +250,45 @@ impl PrivateServer {
         self.db
             .audit("private private-cloud", "finish", id, &user)?;
         Ok(())
+    }
+
+    /// Job `id`'s partial render, read from `body` as it arrives →
+    /// the encrypted image (and pixels), and the job's user.
+    fn finish_incoming(&self, id: &str, body: h::BodyReader) -> Result<(proto::Finished, String)> {
+        let reader = proto::open_partial(std::io::BufReader::with_capacity(1 << 20, body))?;
+        proto::check_partial_size(&reader, self.limits.max_partial)?;
+        let header = reader.head().header().clone();
+        let user = header.user().to_string();
+        let per_pixel = header.colour_predecryption()
+            == crypt3d_render::messages::ColourPredecryption::PerPixel;
+        let bits = header.modulus_bits();
+        let now = db::now();
+        let rows = self.db.tx(|t| {
+            t.exec(
+                "INSERT INTO jobs (id, user_id, volume, request, mode, state, done, total, error, created_at, updated_at)
+                 VALUES ($1, $2, '', $3, $4, $5, 0, 0, NULL, $6, $6)
+                 ON CONFLICT (id) DO UPDATE SET state = $5, error = NULL, updated_at = $6",
+                &[id.into(), user.as_str().into(), Vec::new().into(), (if per_pixel { "per-pixel" } else { "per-sample" }).into(), FINISHING.into(), now.into()],
+            )?;
+            t.query(
+                "SELECT name, keys FROM users WHERE bits = $1",
+                &[Value::Int(bits.into())],
+            )
+        })?;
+        let mut rng = crypt3d_protocol::os_rng()?;
+        let mut last = Instant::now();
+        let progress = |d: u64, t: u64| {
+            if last.elapsed() > Duration::from_millis(500) || d == t {
+                last = Instant::now();
+                let _ = common::set_job_progress(&self.db, id, d, t);
+            }
+        };
+        let finished: Result<proto::Finished> = with_size!(
+            bits,
+            finish_rows,
+            (&rows, reader, per_pixel, &mut rng, progress)
+        );
+        Ok((finished?, user))
     }
 
     async fn handle(self: Arc<Self>, peer: Arc<Peer>, req: hyper::Request<Incoming>) -> Response {
@@ -448,7 +450,7 @@ fn decode_share<const H: usize, const L: usize, const W: usize>(bytes: &[u8]) ->
 
 fn finish_rows<const H: usize, const L: usize, const W: usize>(
     rows: &[db::Row],
-    partial: &Path,
+    partial: Partial,
     per_pixel: bool,
     rng: &mut crypt3d_protocol::Rng,
     progress: impl FnMut(u64, u64),
@@ -478,7 +480,14 @@ fn finish_rows<const H: usize, const L: usize, const W: usize>(
             keys.colour_public.push(share.colour_public);
         }
     }
-    Ok(proto::finish_with::<H, L, W>(
+    Ok(proto::finish_from::<H, L, W, _>(
         partial, keys, per_pixel, rng, progress,
     )?)
 }
+
+/// A partial render as it streams in from the public cloud.
+type Partial = crypt3d_render::messages::PartialRenderReader<std::io::BufReader<h::BodyReader>>;
+
+/// How long the partial render's stream may pause (the public cloud
+/// renders a batch of rays between two pieces of it).
+const PARTIAL_STALL: Duration = Duration::from_secs(600);

@@ -17,15 +17,19 @@
 //! | `POST /v1/volumes/NAME/render` | a user (the request's) | start a render job |
 //! | `GET /v1/jobs/ID` | the job's user | state and progress |
 //! | `GET /v1/jobs/ID/pixels` | the job's user | pre-decrypted pixels (per-pixel mode) |
-//! | `GET /v1/private/next` | the private cloud | claim the next rendered job |
-//! | `GET /v1/private/partials/ID` | the private cloud | its partial render |
+//! | `GET /v1/private/next` | the private cloud | claim the next job being rendered or rendered |
+//! | `GET /v1/private/partials/ID` | the private cloud | its partial render, streamed as its rays are rendered |
 //! | `POST /v1/private/pixels/ID` | the private cloud | pre-decrypt its pixels |
 //! | `POST /v1/private/done/ID` | the private cloud | report it finished or failed |
 
 use std::{
-    collections::BTreeSet,
+    collections::{BTreeSet, HashMap},
+    io::Write as _,
     path::{Path, PathBuf},
-    sync::Arc,
+    sync::{
+        Arc,
+        atomic::{AtomicBool, Ordering},
+    },
     time::{Duration, Instant},
 };
 
@@ -39,7 +43,7 @@ use crypt3d_render::{
 };
 use http::{Method, StatusCode};
 use hyper::body::Incoming;
-use tokio::sync::{Notify, Semaphore};
+use tokio::sync::{Notify, Semaphore, watch};
 
 use crate::{
     Error, Result,
@@ -74,15 +78,64 @@ pub struct PublicServer {
     db: Db,
     limits: ServerLimits,
     slots: Semaphore,
-    rendered: Notify,
+    /// Told when a job can be claimed by the private cloud.
+    claimable: Notify,
     /// Told of every job's change of state or progress (long polls).
     changed: Notify,
+    /// The renders in progress, by job id: how far their partial render
+    /// is written, and their cancellation.
+    live: std::sync::Mutex<HashMap<String, Live>>,
+}
+
+/// A render in progress.
+#[derive(Debug, Clone)]
+struct Live {
+    flow: watch::Receiver<Flow>,
+    cancel: Arc<AtomicBool>,
+}
+
+/// How much of a partial render is written (and flushed) so far. The
+/// sender dropped before [`Flow::Done`] means the render failed.
+#[derive(Debug, Clone, Copy)]
+enum Flow {
+    Writing(u64),
+    Done(u64),
+}
+
+/// The partial render's file as the render writes it: every flush (one
+/// per ray batch) publishes the bytes written so far, and fails once the
+/// job is cancelled, which stops the render.
+struct Published {
+    out: std::io::BufWriter<std::fs::File>,
+    written: u64,
+    flow: watch::Sender<Flow>,
+    cancel: Arc<AtomicBool>,
+}
+
+impl std::io::Write for Published {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        let n = self.out.write(b)?;
+        self.written += n as u64;
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        if self.cancel.load(Ordering::Relaxed) {
+            return Err(std::io::Error::other("the render job was cancelled"));
+        }
+        self.out.flush()?;
+        self.flow.send_replace(Flow::Writing(self.written));
+        Ok(())
+    }
 }
 
 /// Job states at the public cloud, in order.
 const QUEUED: &str = "queued";
 const RENDERING: &str = "rendering";
+/// Being rendered and streamed to the private cloud, which claimed it.
+const STREAMING: &str = "streaming";
 const RENDERED: &str = "rendered";
+/// Rendered, and claimed by the private cloud.
 const SENDING: &str = "sending";
 const FINISHED: &str = "finished";
 const FAILED: &str = "failed";
@@ -123,7 +176,7 @@ impl PublicServer {
     pub fn open(dir: &Path, db_url: Option<&str>, limits: ServerLimits) -> Result<Self> {
         crypt3d_protocol::fsio::ensure_private_dir(dir)?;
         let db = Db::open(db_url, dir)?;
-        let n = common::fail_interrupted(&db, &[QUEUED, RENDERING])?;
+        let n = common::fail_interrupted(&db, &[QUEUED, RENDERING, STREAMING])?;
         if n > 0 {
             tracing::warn!(jobs = n, "jobs interrupted by a stop were marked failed");
         }
@@ -140,6 +193,20 @@ impl PublicServer {
         // Uploads are re-encrypted as they arrive, into volumes/; an
         // earlier version spooled them here first.
         remove_all(&dir.join("uploads"));
+        // Only complete partial renders waiting for the private cloud stay.
+        let waiting: BTreeSet<String> = db
+            .tx(|t| t.query("SELECT id FROM jobs WHERE state = $1", &[RENDERED.into()]))?
+            .iter()
+            .filter_map(|r| r[0].text("id").ok())
+            .map(|id| format!("{id}.3dpr"))
+            .collect();
+        if let Ok(rd) = std::fs::read_dir(dir.join("partials")) {
+            for e in rd.flatten() {
+                if !waiting.contains(&*e.file_name().to_string_lossy()) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
         let named: BTreeSet<String> = db
             .tx(|t| t.query("SELECT file FROM volumes", &[]))?
             .iter()
@@ -159,8 +226,9 @@ impl PublicServer {
             db,
             slots: Semaphore::new(limits.concurrent_jobs.max(1)),
             limits,
-            rendered: Notify::new(),
+            claimable: Notify::new(),
             changed: Notify::new(),
+            live: std::sync::Mutex::new(HashMap::new()),
         })
     }
 
@@ -312,6 +380,9 @@ impl PublicServer {
             .map_err(internal)?
             .ok_or_else(|| refuse(StatusCode::NOT_FOUND, "the user holds no server-side keys here"))?;
         for id in &jobs {
+            if let Some(l) = self.live_render(id) {
+                l.cancel.store(true, Ordering::Relaxed);
+            }
             let _ = std::fs::remove_file(self.partial_path(id));
             let _ = std::fs::remove_file(self.pixels_path(id));
         }
@@ -381,6 +452,7 @@ impl PublicServer {
             body,
             self.limits.max_upload,
             self.limits.timeouts.idle,
+            true,
             move |reader| s.store(&user, &name, reader, &token, &allow, replace),
         )
         .await?;
@@ -618,7 +690,7 @@ impl PublicServer {
                     if t.query("SELECT 1 FROM grants WHERE volume = $1 AND user_id = $2", &[name.as_str().into(), uid.as_str().into()])?.is_empty() {
                         return Err(refused(StatusCode::FORBIDDEN, format!("{uid} may not render {name:?}")));
                     }
-                    let active = [QUEUED, RENDERING, RENDERED, SENDING];
+                    let active = [QUEUED, RENDERING, STREAMING, RENDERED, SENDING];
                     let count = |t: &mut dyn db::Sql, user: Option<&str>| -> Result<usize> {
                         let mut n = 0;
                         for st in active {
@@ -663,15 +735,34 @@ impl PublicServer {
         let Ok(_permit) = self.slots.acquire().await else {
             return;
         };
+        let (tx, rx) = watch::channel(Flow::Writing(0));
+        let cancel = Arc::new(AtomicBool::new(false));
+        let out = match create_private(&self.partial_path(&id)) {
+            Ok(f) => f,
+            Err(e) => {
+                let _ = common::set_job_state(&self.db, &id, FAILED, Some(&e.to_string()));
+                self.changed.notify_waiters();
+                return;
+            }
+        };
+        self.lock_live().insert(
+            id.clone(),
+            Live {
+                flow: rx,
+                cancel: cancel.clone(),
+            },
+        );
         if !self.transition(&id, &[QUEUED], RENDERING) {
+            self.lock_live().remove(&id);
+            let _ = std::fs::remove_file(self.partial_path(&id));
             return;
         }
+        self.claimable.notify_waiters();
         let jid = id.clone();
         let r = self
             .blocking(move |s| {
                 let volume = s.dir.join("volumes").join(&file);
                 let bits = proto::volume_info(&volume)?.modulus_bits;
-                let out = s.partial_path(&jid);
                 let mut last = Instant::now();
                 let progress = |d: u64, t: u64| {
                     if last.elapsed() > Duration::from_millis(500) || d == t {
@@ -681,22 +772,40 @@ impl PublicServer {
                     }
                 };
                 let (keys, policy) = s.keys_and_policy(&jid, bits)?;
-                let r: Result<u64> = with_size!(
+                let out = Published {
+                    out: std::io::BufWriter::with_capacity(1 << 20, out),
+                    written: 0,
+                    flow: tx,
+                    cancel,
+                };
+                let r: Result<Published> = with_size!(
                     bits,
                     render_rows,
-                    (&keys, &policy, &volume, &req, &out, progress)
+                    (&keys, &policy, &volume, &req, out, progress)
                 );
-                r
+                let mut out = r?;
+                let path = s.partial_path(&jid);
+                let io = |e| Error::Protocol(crypt3d_protocol::Error::io("writing", &path, e));
+                out.out.flush().map_err(io)?;
+                out.out.get_ref().sync_all().map_err(io)?;
+                // Complete and durable: claimable (or, claimed while it
+                // streamed, sent) from now on; the stream's end is told
+                // after the state has moved.
+                let moved = s.transition_db(&jid, &[RENDERING], RENDERED)
+                    || s.transition_db(&jid, &[STREAMING], SENDING);
+                out.flow.send_replace(Flow::Done(out.written));
+                Ok((moved, out.written))
             })
             .await;
+        self.lock_live().remove(&id);
         match r {
-            Ok(bytes) => {
-                if self.transition(&id, &[RENDERING], RENDERED) {
-                    tracing::info!(job = %id, bytes, "rendered");
-                    self.rendered.notify_waiters();
-                } else {
-                    let _ = std::fs::remove_file(self.partial_path(&id));
-                }
+            Ok((true, bytes)) => {
+                tracing::info!(job = %id, bytes, "rendered");
+                self.changed.notify_waiters();
+                self.claimable.notify_waiters();
+            }
+            Ok((false, _)) => {
+                let _ = std::fs::remove_file(self.partial_path(&id));
             }
             Err(e) => {
                 tracing::warn!(job = %id, error = %e, "render failed");
@@ -705,6 +814,17 @@ impl PublicServer {
                 self.changed.notify_waiters();
             }
         }
+    }
+
+    fn lock_live(&self) -> std::sync::MutexGuard<'_, HashMap<String, Live>> {
+        // A panic elsewhere while it was held leaves the map usable.
+        self.live
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    fn live_render(&self, id: &str) -> Option<Live> {
+        self.lock_live().get(id).cloned()
     }
 
     /// The Key Store rows of size `bits` and the policy of job `id`'s volume.
@@ -825,20 +945,27 @@ impl PublicServer {
         require_role(peer, Role::PrivateCloud)?;
         let deadline = Instant::now() + self.limits.poll_wait;
         loop {
-            let notified = self.rendered.notified();
+            let notified = self.claimable.notified();
             let claimed = self
                 .blocking(|s| {
                     s.db.tx(|t| {
+                        // A job being rendered is claimed too: its partial
+                        // render streams to the private cloud as it is made.
                         let rows = t.query(
-                            "SELECT id FROM jobs WHERE state = $1 ORDER BY created_at LIMIT 1",
-                            &[RENDERED.into()],
+                            "SELECT id, state FROM jobs WHERE state = $1 OR state = $2 ORDER BY created_at LIMIT 1",
+                            &[RENDERING.into(), RENDERED.into()],
                         )?;
-                        let Some(id) = rows.first().map(|r| r[0].text("id")).transpose()? else {
+                        let Some((id, state)) = rows
+                            .first()
+                            .map(|r| Ok::<_, Error>((r[0].text("id")?, r[1].text("state")?)))
+                            .transpose()?
+                        else {
                             return Ok(None);
                         };
+                        let to = if state == RENDERING { STREAMING } else { SENDING };
                         t.exec(
                             "UPDATE jobs SET state = $1, updated_at = $2 WHERE id = $3",
-                            &[SENDING.into(), db::now().into(), id.as_str().into()],
+                            &[to.into(), db::now().into(), id.as_str().into()],
                         )?;
                         Ok(Some(id))
                     })
@@ -869,7 +996,7 @@ impl PublicServer {
             .await
             .map_err(internal)?;
         match j {
-            Some(j) if j.state == SENDING => Ok(j),
+            Some(j) if j.state == SENDING || j.state == STREAMING => Ok(j),
             Some(j) if j.state == FAILED => Err(refuse(
                 StatusCode::CONFLICT,
                 format!("the job failed: {}", j.error.unwrap_or_default()),
@@ -883,10 +1010,22 @@ impl PublicServer {
     }
 
     async fn partial(self: &Arc<Self>, peer: &Peer, id: &str) -> Reply {
+        // The render's progress first: if it is gone, the file is whole.
+        let live = self.live_render(id);
         self.private_job(peer, id).await?;
-        let (body, len) = h::file_body(&self.partial_path(id))
-            .await
-            .map_err(internal)?;
+        let path = self.partial_path(id);
+        if let Some(live) = live {
+            let f = tokio::fs::File::open(&path).await.map_err(internal)?;
+            return Ok(hyper::Response::new(h::follow_body(
+                f,
+                live.flow,
+                |f| match f {
+                    Flow::Writing(n) => (*n, false),
+                    Flow::Done(n) => (*n, true),
+                },
+            )));
+        }
+        let (body, len) = h::file_body(&path).await.map_err(internal)?;
         let mut r = hyper::Response::new(body);
         r.headers_mut()
             .insert(http::header::CONTENT_LENGTH, len.into());
@@ -1075,13 +1214,23 @@ fn render_rows<const H: usize, const L: usize, const W: usize>(
     policy: &AccessPolicy,
     volume: &Path,
     req: &RenderRequest,
-    out: &Path,
+    out: Published,
     progress: impl FnMut(u64, u64),
-) -> Result<u64> {
+) -> Result<Published> {
     let keys = keystore::<W>(rows)?;
-    Ok(proto::render_stored::<H, L, W>(
+    Ok(proto::render_stored_stream::<H, L, W, _>(
         volume, &keys, policy, req, out, progress,
     )?)
+}
+
+/// A new owner-only file (replacing any earlier one).
+fn create_private(path: &Path) -> Result<std::fs::File> {
+    let mut o = std::fs::OpenOptions::new();
+    o.write(true).create(true).truncate(true);
+    #[cfg(unix)]
+    std::os::unix::fs::OpenOptionsExt::mode(&mut o, 0o600);
+    o.open(path)
+        .map_err(|e| Error::Protocol(crypt3d_protocol::Error::io("creating", path, e)))
 }
 
 fn predecrypt_rows<const H: usize, const L: usize, const W: usize>(

@@ -14,7 +14,7 @@ use crypt3d_render::{
 };
 use crypt3d_services::{
     Error,
-    client::{self, UserClient, wait_ready},
+    client::{self, Stage, UserClient, wait_ready},
     common::ServerLimits,
     pki::{Ca, Identity, Role},
     private::{self, PrivateConfig},
@@ -236,10 +236,18 @@ fn enrol_upload_render_revoke(db: Option<String>) {
             "{r:?}"
         );
 
-        let vw = view(v.dims, v.spacing, 8);
+        // Large enough an image that the render outlasts the private
+        // cloud's claim: its rays then stream to the private cloud as they
+        // are made (the job is seen "streaming").
+        let vw = view(v.dims, v.spacing, 24);
+        let mut stages = Vec::new();
         let img = rt
-            .block_on(bob.render(name, vw, mode, [0, 0, 0], |_, _, _| {}))
+            .block_on(bob.render(name, vw, mode, [0, 0, 0], |s, _, _| stages.push(s)))
             .unwrap();
+        assert!(
+            stages.contains(&Stage::Streaming),
+            "{name}: the render never streamed: {stages:?}"
+        );
         let reference = render_integer(&v, &vw, &RenderOptions::default()).unwrap();
         assert!(
             img == reference,
@@ -498,4 +506,62 @@ fn revocation_refuses_an_in_flight_pre_decryption_at_once() {
         "{r:?}"
     );
     assert_eq!(rt.block_on(alice.volumes()).unwrap().len(), 1);
+
+    // A render in progress is stopped by its user's revocation: the
+    // partial render streaming to the private cloud breaks off, and the
+    // job fails.
+    let alice_creds = crypt3d_services::pki::Credentials::load(alice_dir.dir()).unwrap();
+    let as_alice = crypt3d_services::http::Client::new(&alice_creds, &d.public).unwrap();
+    let (req, _) = alice_dir
+        .request::<H, L, W>(
+            "alice",
+            view(v.dims, v.spacing, 64),
+            ColourPredecryption::PerPixel,
+            &mut rng,
+        )
+        .unwrap();
+    let (_, j) = rt
+        .block_on(as_alice.call_json(http::Method::POST, "/v1/volumes/pv/render", req))
+        .unwrap();
+    let id = j["job"].as_str().unwrap().to_string();
+    let (_, n) = rt
+        .block_on(as_private.call_json(http::Method::GET, "/v1/private/next", Vec::new()))
+        .unwrap();
+    assert_eq!(n["job"].as_str(), Some(id.as_str()));
+    let (_, st) = rt
+        .block_on(as_alice.call_json(http::Method::GET, &format!("/v1/jobs/{id}"), Vec::new()))
+        .unwrap();
+    assert_eq!(st["state"], "streaming", "{st}");
+    let stream = {
+        let c = as_private.clone();
+        let path = format!("/v1/private/partials/{id}");
+        rt.spawn(async move { c.call(http::Method::GET, &path, Vec::new()).await })
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    rt.block_on(client::revoke(d.kma.dir(), "alice", &d.public, None))
+        .unwrap();
+    let got = rt.block_on(stream).unwrap();
+    assert!(
+        got.is_err(),
+        "the stream of a revoked user's render completed"
+    );
+    // Stopped, not finished: the rays rendered fall short of the image.
+    let db = crypt3d_services::db::Db::open(None, &d.root.join("public")).unwrap();
+    let row = db
+        .tx(|t| {
+            t.query(
+                "SELECT state, done, total FROM jobs WHERE id = $1",
+                &[id.as_str().into()],
+            )
+        })
+        .unwrap();
+    let (state, done) = (
+        row[0][0].text("state").unwrap(),
+        row[0][1].int("done").unwrap(),
+    );
+    assert_eq!(state, "failed");
+    assert!(
+        done < 64 * 64,
+        "the revoked render ran to its end ({done} rays)"
+    );
 }

@@ -274,6 +274,12 @@ impl<W: Write> PartialRenderWriter<W> {
         Ok(())
     }
 
+    /// Flushes the output (what is written so far reaches it whole).
+    pub fn flush(&mut self) -> Result<()> {
+        self.out.flush()?;
+        Ok(())
+    }
+
     /// Checks that every ray was written and returns the output (after
     /// out-of-order placement it is positioned at the end of the last ray
     /// written, not necessarily at the end of the message).

@@ -415,12 +415,8 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         out: Wr,
         mut progress: impl FnMut(u64, u64),
     ) -> Result<Wr> {
-        let sk = self.authorise(req)?;
-        let job = RayJob::new(self, req, sk)?;
-        let ray_lengths = par::map_indexed(job.perm.len(), |slot| job.samples(slot).len() as u32);
-        self.limits
-            .check_samples(ray_lengths.iter().map(|l| u64::from(*l)).sum())?;
-        let mut writer = PartialRenderWriter::new(&job.head(req, ray_lengths)?, out)?;
+        let (job, head) = self.prepare(req)?;
+        let mut writer = PartialRenderWriter::new(&head, out)?;
         // Batches go in pixel order, each ray to its permuted slot: a batch
         // of neighbouring rays reads a slab of the volume, not all of it.
         let mut slot_of = vec![0usize; job.perm.len()];
@@ -439,6 +435,50 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             progress(done as u64, total as u64);
         }
         writer.finish()
+    }
+
+    /// Volume Renderer, streaming: the partial render written to `out` in
+    /// slot order, front to back, [`RENDER_BATCH`] rays at a time, with
+    /// `out` flushed after each batch, so that the private cloud can
+    /// receive (and composite) each batch while the next is rendered. The
+    /// bytes are [`PublicCloud::render_to`]'s. The order rays are produced
+    /// and sent in is the permuted one: it tells a receiver nothing of
+    /// where a ray's pixel is (a batch is 64 pixels drawn from the whole
+    /// image, so it reads more of the volume than a batch of neighbours).
+    pub fn render_stream<Wr: Write>(
+        &self,
+        req: &RenderRequest,
+        out: Wr,
+        mut progress: impl FnMut(u64, u64),
+    ) -> Result<Wr> {
+        let (job, head) = self.prepare(req)?;
+        let mut writer = PartialRenderWriter::new(&head, out)?;
+        writer.flush()?;
+        let total = job.perm.len();
+        let mut done = 0;
+        while done < total {
+            let n = RENDER_BATCH.min(total - done);
+            let rays = par::map_indexed(n, |i| job.ray(done + i));
+            for r in rays {
+                writer.write_ray(&r?)?;
+            }
+            writer.flush()?;
+            done += n;
+            progress(done as u64, total as u64);
+        }
+        writer.finish()
+    }
+
+    /// The checked request's ray job and the partial render's head (every
+    /// ray's length, the samples within the limits).
+    fn prepare(&self, req: &RenderRequest) -> Result<(RayJob<'_, 'a, H, L, W>, PartialRenderHead)> {
+        let sk = self.authorise(req)?;
+        let job = RayJob::new(self, req, sk)?;
+        let ray_lengths = par::map_indexed(job.perm.len(), |slot| job.samples(slot).len() as u32);
+        self.limits
+            .check_samples(ray_lengths.iter().map(|l| u64::from(*l)).sum())?;
+        let head = job.head(req, ray_lengths)?;
+        Ok((job, head))
     }
 
     /// Access Request Processor: the user is in the policy and holds server
