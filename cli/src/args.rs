@@ -376,10 +376,11 @@ pub enum KmaCmd {
         /// The writer's id (the owner its volumes name).
         #[arg(long)]
         writer: String,
-        /// Where the writer's keys go.
+        /// Where the writer's keys go (and, with a URL, its TLS identity).
         #[arg(long)]
         writer_dir: PathBuf,
-        /// The public cloud's directory (its list of trusted writers).
+        /// The public cloud's directory (its list of trusted writers), or
+        /// its `https://` URL.
         #[arg(long)]
         public: PathBuf,
     },
@@ -391,7 +392,7 @@ pub enum KmaCmd {
         /// The writer's id.
         #[arg(long)]
         writer: String,
-        /// The public cloud's directory.
+        /// The public cloud's directory, or its `https://` URL.
         #[arg(long)]
         public: PathBuf,
     },

@@ -170,6 +170,36 @@ pub fn revoke(kma: &Kma, user: &str, public: &Path, private: Option<&Path>) -> R
     Ok(())
 }
 
+/// `kma add-writer` with the public cloud's URL.
+pub fn add_writer(kma: &Kma, writer: &str, writer_dir: &Path, public: &Path) -> Result<()> {
+    with_size!(
+        kma.bits(),
+        add_writer_sized,
+        (kma, writer, writer_dir, url(public)?)
+    )
+}
+
+fn add_writer_sized<const H: usize, const L: usize, const W: usize>(
+    kma: &Kma,
+    writer: &str,
+    writer_dir: &Path,
+    public: &str,
+) -> Result<()> {
+    block_on(client::add_writer::<H, L>(
+        kma,
+        writer,
+        &UserDir::new(writer_dir),
+        public,
+    ))??;
+    Ok(())
+}
+
+/// `kma revoke-writer` with the public cloud's URL.
+pub fn revoke_writer(kma: &Kma, writer: &str, public: &Path) -> Result<()> {
+    block_on(client::revoke_writer(kma.dir(), writer, url(public)?))??;
+    Ok(())
+}
+
 /// `upload`.
 pub fn upload(
     keys: &Path,

@@ -321,8 +321,12 @@ fn kma(cmd: KmaCmd, force: bool, progress: &Progress) -> Result<()> {
             public,
         } => {
             let kma = Kma::open(&dir)?;
-            let (wd, pc) = (UserDir::new(&writer_dir), PublicCloudDir::new(&public));
-            with_size!(kma.bits(), add_writer_sized, (&kma, &writer, &wd, &pc))?;
+            if crate::net::is_url(&public) {
+                crate::net::add_writer(&kma, &writer, &writer_dir, &public)?;
+            } else {
+                let (wd, pc) = (UserDir::new(&writer_dir), PublicCloudDir::new(&public));
+                with_size!(kma.bits(), add_writer_sized, (&kma, &writer, &wd, &pc))?;
+            }
             println!(
                 "writer {writer:?} added: its keys are in {}; the public cloud stores its volumes \
                  (3dcrypt pack --direct) without re-encrypting them",
@@ -339,7 +343,12 @@ fn kma(cmd: KmaCmd, force: bool, progress: &Progress) -> Result<()> {
             writer,
             public,
         } => {
-            Kma::open(&dir)?.revoke_writer(&writer, &PublicCloudDir::new(&public))?;
+            let kma = Kma::open(&dir)?;
+            if crate::net::is_url(&public) {
+                crate::net::revoke_writer(&kma, &writer, &public)?;
+            } else {
+                kma.revoke_writer(&writer, &PublicCloudDir::new(&public))?;
+            }
             println!("writer {writer:?} removed from the public cloud's trusted writers");
         }
     }

@@ -694,3 +694,89 @@ fn load_reports_every_render_bit_exact() {
         assert!(l["public_peak_mib"].as_f64().unwrap() > 0.0);
     }
 }
+
+/// A trusted writer over the network: `kma add-writer` with the public
+/// cloud's URL gives it keys and a `writer:` identity; it uploads a
+/// volume it packed server-encrypted, which bob renders; a user-encrypted
+/// upload under its identity is refused, and so is everything once
+/// `kma revoke-writer` removed it.
+#[test]
+fn a_trusted_writer_uploads_over_the_network_until_removed() {
+    for db in databases("writer") {
+        let d = Deployment::new(db, &[]);
+        let url = d.public_url();
+        let writer = |verb: &str| {
+            let mut a = vec!["kma", verb, "--dir"];
+            let (kma, lab) = (d.p("kma"), d.p("lab"));
+            a.extend([kma.as_str(), "--writer", "lab"]);
+            if verb == "add-writer" {
+                a.extend(["--writer-dir", lab.as_str()]);
+            }
+            a.extend(["--public", url.as_str()]);
+            ok(&a)
+        };
+        let out = writer("add-writer");
+        assert!(out.contains("writer \"lab\" added"), "{out}");
+        // Added once only.
+        let again = run(&[
+            "kma",
+            "add-writer",
+            "--dir",
+            &d.p("kma"),
+            "--writer",
+            "lab",
+            "--writer-dir",
+            &d.p("lab2"),
+            "--public",
+            &url,
+        ]);
+        assert!(!again.status.success(), "a writer was added twice");
+        ok(&[
+            "--quiet",
+            "pack",
+            "--phantom",
+            "6",
+            "--layout",
+            "shared",
+            "--keys",
+            &d.p("lab"),
+            "--user",
+            "lab",
+            "--direct",
+            "--out",
+            &d.p("lab.3dcv"),
+        ]);
+        let upload = |name: &str, file: &str| {
+            run(&[
+                "upload",
+                "--keys",
+                &d.p("lab"),
+                "--public",
+                &url,
+                "--name",
+                name,
+                "--allow",
+                "bob",
+                &d.p(file),
+            ])
+        };
+        let o = upload("labvol", "lab.3dcv");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert_eq!(d.listed("bob"), ["labvol"]);
+        let o = d.view_cmd("bob", "labvol", 8, "lab.png").output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        // A user-encrypted volume is not the writer's to upload.
+        d.pack(6, "shared", "alice.3dcv");
+        let o = upload("other", "alice.3dcv");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains("403"), "{err}");
+        writer("revoke-writer");
+        let o = upload("labvol2", "lab.3dcv");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && err.contains("not a trusted writer"),
+            "{err}"
+        );
+        assert_eq!(d.listed("bob"), ["labvol"]);
+    }
+}

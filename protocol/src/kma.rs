@@ -317,19 +317,46 @@ impl Kma {
                 writer: writer.into(),
             });
         }
-        let params: ParamsBundle<H, L> = self.params()?;
-        let master = self.master::<H, L>()?;
-        let keys = WriterKeys {
-            writer: writer.into(),
-            keys: master.public_keys(&params)?,
-        };
-        writer_dir.deliver_writer(&params, &keys)?;
+        self.deliver_writer::<H, L>(writer, writer_dir)?;
         writers.insert(writer.into());
         if let Err(e) = public.save_writers(&writers, self.bits) {
             let _ = std::fs::remove_file(writer_dir.writer_path());
             return Err(e);
         }
         Ok(())
+    }
+
+    /// `add-writer` for a public cloud reached over a network: delivers
+    /// the writer's keys (params and `g^x`) to `writer_dir`, which must
+    /// hold none; the caller then registers the writer with the public
+    /// cloud, and on failure removes [`UserDir::writer_path`].
+    pub fn add_writer_into<const H: usize, const L: usize>(
+        &self,
+        writer: &str,
+        writer_dir: &UserDir,
+    ) -> Result<()> {
+        check_name(writer, "writer id")?;
+        let _kma = DirLock::exclusive(&self.dir)?;
+        if writer_dir.has_writer_keys() {
+            return Err(Error::WriterExists {
+                writer: writer.into(),
+            });
+        }
+        self.deliver_writer::<H, L>(writer, writer_dir)
+    }
+
+    fn deliver_writer<const H: usize, const L: usize>(
+        &self,
+        writer: &str,
+        writer_dir: &UserDir,
+    ) -> Result<()> {
+        let params: ParamsBundle<H, L> = self.params()?;
+        let master = self.master::<H, L>()?;
+        let keys = WriterKeys {
+            writer: writer.into(),
+            keys: master.public_keys(&params)?,
+        };
+        writer_dir.deliver_writer(&params, &keys)
     }
 
     /// Removes `writer` from the public cloud's trusted writers: its

@@ -129,6 +129,57 @@ pub async fn add_user<const H: usize, const L: usize, const W: usize>(
     r
 }
 
+/// `kma add-writer` over the network: delivers the writer's keys (params
+/// and the master public keys) and a TLS identity (`writer:NAME`) to
+/// `writer_dir`, and registers the writer and its certificate with the
+/// public cloud, which from then on accepts its server-encrypted uploads.
+/// Undone if the public cloud refuses.
+pub async fn add_writer<const H: usize, const L: usize>(
+    kma: &Kma,
+    writer: &str,
+    writer_dir: &UserDir,
+    public: &str,
+) -> Result<()> {
+    let kma_creds = kma_credentials(kma.dir())?;
+    let public = Client::new(&kma_creds, public)?;
+    public.call(Method::GET, "/health", Vec::new()).await?;
+    let ca = Ca::open_or_create(kma.dir())?;
+    kma.add_writer_into::<H, L>(writer, writer_dir)?;
+    let r: Result<()> = async {
+        let creds = ca.issue(&Identity::new(Role::Writer, writer), &[])?;
+        creds.save(writer_dir.dir())?;
+        let q = format!("cert={}", hex(&creds.fingerprint()?));
+        public
+            .call(
+                Method::POST,
+                &format!("/v1/admin/writers/{writer}?{q}"),
+                Vec::new(),
+            )
+            .await?;
+        Ok(())
+    }
+    .await;
+    if r.is_err() {
+        let _ = std::fs::remove_file(writer_dir.writer_path());
+        let _ = std::fs::remove_dir_all(Credentials::dir_of(writer_dir.dir()));
+    }
+    r
+}
+
+/// `kma revoke-writer` over the network: the public cloud no longer
+/// accepts the writer's server-encrypted volumes, nor its certificate.
+pub async fn revoke_writer(kma_dir: &Path, writer: &str, public: &str) -> Result<()> {
+    let creds = kma_credentials(kma_dir)?;
+    Client::new(&creds, public)?
+        .call(
+            Method::DELETE,
+            &format!("/v1/admin/writers/{writer}"),
+            Vec::new(),
+        )
+        .await?;
+    Ok(())
+}
+
 /// `kma revoke` over the network: the public cloud deletes the user's
 /// server-side keys and fails their jobs; the private cloud (unless
 /// `None`) stops serving them.
@@ -202,7 +253,9 @@ pub struct Rendered {
 }
 
 /// A user's client: its keys and TLS identity (from its key directory),
-/// the public cloud and, for renders, the private cloud.
+/// the public cloud and, for renders, the private cloud. A trusted
+/// writer's directory makes a client that uploads (and sets policies)
+/// only.
 #[derive(Debug)]
 pub struct UserClient {
     user: String,
@@ -216,9 +269,9 @@ impl UserClient {
     pub fn new(keys: &Path, public: &str, private: Option<&str>) -> Result<Self> {
         let creds = Credentials::load(keys)?;
         let id = creds.identity()?;
-        if id.role != Role::User {
+        if !matches!(id.role, Role::User | Role::Writer) {
             return Err(Error::Config(format!(
-                "{} holds the identity of {id}, not of a user",
+                "{} holds the identity of {id}, not of a user or a writer",
                 keys.display()
             )));
         }

@@ -97,6 +97,51 @@ pub fn require_user(db: &Db, peer: &Peer) -> std::result::Result<String, Respons
     }
 }
 
+/// The authenticated owner of an upload or a policy change: an enrolled
+/// user (as [`require_user`]) or a trusted writer whose certificate is
+/// the one the KMA registered. Returns the name and whether it is a
+/// writer.
+pub fn require_owner(db: &Db, peer: &Peer) -> std::result::Result<(String, bool), Response> {
+    if peer.identity.role != Role::Writer {
+        return require_user(db, peer).map(|u| (u, false));
+    }
+    let name = peer.identity.name.clone();
+    let rows = db
+        .tx(|t| {
+            t.query(
+                "SELECT cert FROM writers WHERE name = $1",
+                &[name.as_str().into()],
+            )
+        })
+        .map_err(internal)?;
+    match rows.first().map(|r| r[0].opt_text("cert")) {
+        Some(Ok(Some(cert))) if cert == peer.fingerprint_hex() => Ok((name, true)),
+        Some(Ok(_)) => Err(refuse(
+            StatusCode::FORBIDDEN,
+            format!("writer {name}'s certificate is not the one registered (removed or replaced)"),
+        )),
+        Some(Err(e)) => Err(internal(e)),
+        None => Err(refuse(
+            StatusCode::FORBIDDEN,
+            format!("{name} is not a trusted writer here (never, or removed)"),
+        )),
+    }
+}
+
+/// The `cert=` query parameter: a certificate's SHA-256 fingerprint, 64
+/// lowercase hex digits.
+pub fn query_cert(q: &[(String, String)]) -> std::result::Result<String, Response> {
+    query_str(q, "cert")
+        .filter(|c| c.len() == 64 && c.bytes().all(|b| matches!(b, b'0'..=b'9' | b'a'..=b'f')))
+        .map(String::from)
+        .ok_or_else(|| {
+            refuse(
+                StatusCode::BAD_REQUEST,
+                "cert=FINGERPRINT (64 lowercase hex digits) is needed",
+            )
+        })
+}
+
 /// A 500 that names the cause.
 pub fn internal(e: impl std::fmt::Display) -> Response {
     tracing::error!(error = %e, "internal error");

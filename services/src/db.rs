@@ -242,6 +242,8 @@ const MIGRATIONS: &[&str] = &[
      CREATE INDEX jobs_by_user ON jobs (user_id, state);
      CREATE TABLE audit (seq {serial}, at BIGINT NOT NULL, actor TEXT NOT NULL, action TEXT NOT NULL,
                          object TEXT NOT NULL, detail TEXT NOT NULL);",
+    // 2: a trusted writer's certificate (it uploads over the network).
+    "ALTER TABLE writers ADD COLUMN cert TEXT;",
 ];
 
 /// A server's database.

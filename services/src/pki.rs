@@ -40,6 +40,9 @@ pub enum Role {
     PrivateCloud,
     /// A user: outsourcer and/or image user.
     User,
+    /// A trusted writer: an outsourcer that uploads volumes written
+    /// already server-encrypted (`kma add-writer`).
+    Writer,
 }
 
 impl Role {
@@ -50,6 +53,7 @@ impl Role {
             Role::PublicCloud => "public",
             Role::PrivateCloud => "private",
             Role::User => "user",
+            Role::Writer => "writer",
         }
     }
 
@@ -59,6 +63,7 @@ impl Role {
             "public" => Role::PublicCloud,
             "private" => Role::PrivateCloud,
             "user" => Role::User,
+            "writer" => Role::Writer,
             _ => return None,
         })
     }

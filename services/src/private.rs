@@ -326,15 +326,7 @@ impl PrivateServer {
     ) -> Reply {
         require_role(peer, Role::Kma)?;
         check_name(name, "user id").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
-        let cert = common::query_str(q, "cert")
-            .filter(|c| c.len() == 64)
-            .ok_or_else(|| {
-                refuse(
-                    StatusCode::BAD_REQUEST,
-                    "cert=FINGERPRINT (64 hex digits) is needed",
-                )
-            })?
-            .to_string();
+        let cert = common::query_cert(q)?;
         let bits = common::query_u32(q, "bits")
             .ok_or_else(|| refuse(StatusCode::BAD_REQUEST, "bits=N is needed"))?;
         let share = h::read_body(body, 1 << 20, self.limits.timeouts.idle).await?;

@@ -251,10 +251,10 @@ impl PublicServer {
             }
             (&Method::DELETE, ["v1", "admin", "users", name]) => self.revoke(&peer, name).await,
             (&Method::POST, ["v1", "admin", "writers", name]) => {
-                self.writer(&peer, name, true).await
+                self.writer(&peer, name, Some(&query)).await
             }
             (&Method::DELETE, ["v1", "admin", "writers", name]) => {
-                self.writer(&peer, name, false).await
+                self.writer(&peer, name, None).await
             }
             (&Method::PUT, ["v1", "volumes", name]) => {
                 self.upload(&peer, name, &query, req.into_body()).await
@@ -309,15 +309,7 @@ impl PublicServer {
     ) -> Reply {
         require_role(peer, Role::Kma)?;
         check_name(name, "user id").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
-        let cert = common::query_str(q, "cert")
-            .filter(|c| c.len() == 64)
-            .ok_or_else(|| {
-                refuse(
-                    StatusCode::BAD_REQUEST,
-                    "cert=FINGERPRINT (64 hex digits) is needed",
-                )
-            })?
-            .to_string();
+        let cert = common::query_cert(q)?;
         let bits = common::query_u32(q, "bits")
             .ok_or_else(|| refuse(StatusCode::BAD_REQUEST, "bits=N is needed"))?;
         let keys = h::read_body(body, 1 << 20, self.limits.timeouts.idle).await?;
@@ -392,17 +384,25 @@ impl PublicServer {
         ))
     }
 
-    async fn writer(self: &Arc<Self>, peer: &Peer, name: &str, add: bool) -> Reply {
+    /// Adds (with the query's `cert=`) or removes a trusted writer.
+    async fn writer(
+        self: &Arc<Self>,
+        peer: &Peer,
+        name: &str,
+        add: Option<&[(String, String)]>,
+    ) -> Reply {
         require_role(peer, Role::Kma)?;
         check_name(name, "writer id").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+        let cert = add.map(common::query_cert).transpose()?;
+        let add = cert.is_some();
         let (name, actor) = (name.to_string(), peer.identity.to_string());
         let changed = self
             .blocking(move |s| {
                 s.db.tx(|t| {
                     let n = if add {
                         t.exec(
-                            "INSERT INTO writers (name, added_at) VALUES ($1, $2) ON CONFLICT (name) DO NOTHING",
-                            &[name.as_str().into(), db::now().into()],
+                            "INSERT INTO writers (name, added_at, cert) VALUES ($1, $2, $3) ON CONFLICT (name) DO NOTHING",
+                            &[name.as_str().into(), db::now().into(), cert.clone().map_or(Value::Null, Value::from)],
                         )?
                     } else {
                         t.exec("DELETE FROM writers WHERE name = $1", &[name.as_str().into()])?
@@ -433,7 +433,7 @@ impl PublicServer {
         q: &[(String, String)],
         body: Incoming,
     ) -> Reply {
-        let user = require_user(&self.db, peer)?;
+        let (user, writer) = common::require_owner(&self.db, peer)?;
         check_name(name, "volume name").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
         let allow: Vec<String> = common::query_str(q, "allow")
             .unwrap_or("")
@@ -453,7 +453,7 @@ impl PublicServer {
             self.limits.max_upload,
             self.limits.timeouts.idle,
             true,
-            move |reader| s.store(&user, &name, reader, &token, &allow, replace),
+            move |reader| s.store(&user, writer, &name, reader, &token, &allow, replace),
         )
         .await?;
         let mut v = r.map_err(error_reply)?;
@@ -463,9 +463,11 @@ impl PublicServer {
 
     /// The upload, re-encrypted as it arrives, → `volumes/NAME.TOKEN.3dcv`
     /// and its catalogue row, or nothing at all.
+    #[allow(clippy::too_many_arguments)]
     fn store(
         &self,
         user: &str,
+        writer: bool,
         name: &str,
         upload: h::BodyReader,
         token: &str,
@@ -474,7 +476,7 @@ impl PublicServer {
     ) -> Result<serde_json::Value> {
         let file = format!("{name}.{token}.3dcv");
         let out = self.dir.join("volumes").join(&file);
-        let r = self.store_inner(user, name, upload, &file, &out, allow, replace);
+        let r = self.store_inner(user, writer, name, upload, &file, &out, allow, replace);
         if r.is_err() {
             let _ = std::fs::remove_file(&out);
         }
@@ -485,6 +487,7 @@ impl PublicServer {
     fn store_inner(
         &self,
         user: &str,
+        writer: bool,
         name: &str,
         upload: h::BodyReader,
         file: &str,
@@ -503,6 +506,14 @@ impl PublicServer {
                     "the volume is {} bytes, more than this server's limit of {} bytes",
                     incoming.file_bytes(),
                     self.limits.max_upload
+                ),
+            ));
+        }
+        if writer && !info.direct {
+            return Err(refused(
+                StatusCode::FORBIDDEN,
+                format!(
+                    "writer {user} uploads volumes written server-encrypted (pack --direct) only"
                 ),
             ));
         }
@@ -580,7 +591,7 @@ impl PublicServer {
     }
 
     async fn policy(self: &Arc<Self>, peer: &Peer, name: &str, body: Incoming) -> Reply {
-        let user = require_user(&self.db, peer)?;
+        let (user, _) = common::require_owner(&self.db, peer)?;
         let body = h::read_body(body, 1 << 16, self.limits.timeouts.idle).await?;
         let v: serde_json::Value = serde_json::from_slice(&body).map_err(|e| {
             refuse(
