@@ -479,6 +479,10 @@ pub struct ServeArgs {
     /// Seconds a request body may stall before the request is dropped.
     #[arg(long, default_value_t = 30.0)]
     pub idle_timeout_s: f64,
+    /// Seconds an ended job's results (image, pixels) are kept before
+    /// they are deleted (the job then reads "expired").
+    #[arg(long, default_value_t = 86_400.0)]
+    pub retain_s: f64,
     /// Log as JSON lines instead of text.
     #[arg(long)]
     pub log_json: bool,

@@ -46,6 +46,7 @@ fn limits(a: &ServeArgs) -> Result<ServerLimits> {
             handshake: secs(a.handshake_timeout_s, "--handshake-timeout-s")?,
             idle: secs(a.idle_timeout_s, "--idle-timeout-s")?,
         },
+        retain: secs(a.retain_s, "--retain-s")?,
         ..ServerLimits::default()
     })
 }

@@ -423,6 +423,13 @@ impl UserClient {
                         ),
                     });
                 }
+                "expired" => {
+                    return Err(Error::Refused {
+                        status: 410,
+                        reason: "the job's results were deleted (kept for a while after it ended)"
+                            .into(),
+                    });
+                }
                 other => return Err(Error::BadResponse(format!("unknown job state {other:?}"))),
             }
         };

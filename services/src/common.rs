@@ -37,6 +37,10 @@ pub struct ServerLimits {
     pub timeouts: crate::http::Timeouts,
     /// How long the private cloud's claim of a rendered job waits for one.
     pub poll_wait: Duration,
+    /// How long an ended job's results (the image at the private cloud,
+    /// the pre-decrypted pixels at the public cloud) are kept; then they
+    /// are deleted and the job reads "expired".
+    pub retain: Duration,
 }
 
 impl Default for ServerLimits {
@@ -50,6 +54,7 @@ impl Default for ServerLimits {
             grace: Duration::from_secs(30),
             timeouts: crate::http::Timeouts::default(),
             poll_wait: Duration::from_secs(20),
+            retain: Duration::from_secs(24 * 3600),
         }
     }
 }
@@ -354,6 +359,66 @@ pub fn fail_interrupted(db: &Db, running: &[&str]) -> Result<u64> {
             )?;
         }
         Ok(n)
+    })
+}
+
+/// A job's state once its results were deleted ([`ServerLimits::retain`]).
+pub const EXPIRED: &str = "expired";
+
+/// Expires the jobs that ended (in one of `ended`) more than `retain`
+/// ago: `remove(id)` deletes their files, then each reads
+/// [`EXPIRED`] and its stored request is dropped. Returns how many.
+pub fn expire(db: &Db, ended: &[&str], retain: Duration, remove: impl Fn(&str)) -> Result<usize> {
+    let before =
+        crate::db::now().saturating_sub(i64::try_from(retain.as_secs()).unwrap_or(i64::MAX));
+    let mut ids = Vec::new();
+    db.tx(|t| {
+        for s in ended {
+            for r in t.query(
+                "SELECT id FROM jobs WHERE state = $1 AND updated_at < $2",
+                &[(*s).into(), before.into()],
+            )? {
+                ids.push(r[0].text("id")?);
+            }
+        }
+        Ok(())
+    })?;
+    for id in &ids {
+        remove(id);
+        db.tx(|t| {
+            t.exec(
+                "UPDATE jobs SET state = $1, request = $2, updated_at = $3 WHERE id = $4",
+                &[
+                    EXPIRED.into(),
+                    Vec::new().into(),
+                    crate::db::now().into(),
+                    id.as_str().into(),
+                ],
+            )
+        })?;
+    }
+    Ok(ids.len())
+}
+
+/// Runs [`expire`] now and then (a quarter of `retain`, between a second
+/// and ten minutes) until the server stops.
+pub fn spawn_expiry(
+    sweep: impl Fn() -> Result<usize> + Send + Sync + 'static,
+    retain: Duration,
+) -> tokio::task::JoinHandle<()> {
+    let every = (retain / 4).clamp(Duration::from_secs(1), Duration::from_secs(600));
+    let sweep = Arc::new(sweep);
+    tokio::spawn(async move {
+        loop {
+            tokio::time::sleep(every).await;
+            let s = sweep.clone();
+            match tokio::task::spawn_blocking(move || s()).await {
+                Ok(Ok(0)) => {}
+                Ok(Ok(n)) => tracing::info!(jobs = n, "ended jobs' results expired"),
+                Ok(Err(e)) => tracing::warn!(error = %e, "expiring ended jobs failed"),
+                Err(e) => tracing::warn!(error = %e, "the expiry task failed"),
+            }
+        }
     })
 }
 

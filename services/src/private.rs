@@ -108,6 +108,15 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
     tracing::info!(%url, public = %config.public, db = server.db.url(), "private cloud serving");
     let worker = tokio::spawn(server.clone().pull(shutdown.clone()));
     let s = server.clone();
+    let expiry = common::spawn_expiry(
+        move || {
+            common::expire(&s.db, &[DONE, FAILED], s.limits.retain, |id| {
+                let _ = std::fs::remove_file(s.image_path(id));
+            })
+        },
+        config.limits.retain,
+    );
+    let s = server.clone();
     h::serve(
         listener,
         tls,
@@ -121,6 +130,7 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
     )
     .await;
     worker.abort();
+    expiry.abort();
     tracing::info!("private cloud stopped");
     Ok(())
 }
@@ -423,6 +433,7 @@ impl PrivateServer {
                 StatusCode::CONFLICT,
                 format!("the job failed: {}", j.error.unwrap_or_default()),
             )),
+            common::EXPIRED => Err(crate::public::expired(self.limits.retain)),
             _ => Ok(json(StatusCode::ACCEPTED, &common::job_json(id, &j))),
         }
     }

@@ -153,6 +153,15 @@ pub async fn run(config: PublicConfig) -> Result<()> {
     let (listener, url) = common::bind(&config.listen, config.ready_file.as_deref()).await?;
     tracing::info!(%url, db = server.db.url(), "public cloud serving");
     let (grace, timeouts) = (config.limits.grace, config.limits.timeouts);
+    let s = server.clone();
+    let expiry = common::spawn_expiry(
+        move || {
+            common::expire(&s.db, &[FINISHED, FAILED], s.limits.retain, |id| {
+                let _ = std::fs::remove_file(s.pixels_path(id));
+            })
+        },
+        config.limits.retain,
+    );
     h::serve(
         listener,
         tls,
@@ -165,6 +174,7 @@ pub async fn run(config: PublicConfig) -> Result<()> {
         timeouts,
     )
     .await;
+    expiry.abort();
     tracing::info!("public cloud stopped");
     Ok(())
 }
@@ -948,6 +958,7 @@ impl PublicServer {
                 StatusCode::CONFLICT,
                 format!("the job failed: {}", j.error.unwrap_or_default()),
             )),
+            Err(_) if j.state == common::EXPIRED => Err(expired(self.limits.retain)),
             Err(_) => Ok(json(StatusCode::ACCEPTED, &common::job_json(id, &j))),
         }
     }
@@ -1135,6 +1146,17 @@ impl PublicServer {
 }
 
 type Reply = std::result::Result<Response, Response>;
+
+/// The refusal for an expired job's results.
+pub(crate) fn expired(retain: Duration) -> Response {
+    refuse(
+        StatusCode::GONE,
+        format!(
+            "the job's results were deleted: this server keeps them {} s after the job ends",
+            retain.as_secs()
+        ),
+    )
+}
 
 fn req_path(segs: &[&str]) -> String {
     format!("/{}", segs.join("/"))

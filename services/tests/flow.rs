@@ -69,6 +69,15 @@ fn start(rt: &tokio::runtime::Runtime, db: Option<String>) -> Deployment {
 }
 
 fn start_opts(rt: &tokio::runtime::Runtime, db: Option<String>, with_private: bool) -> Deployment {
+    start_with(rt, db, with_private, ServerLimits::default())
+}
+
+fn start_with(
+    rt: &tokio::runtime::Runtime,
+    db: Option<String>,
+    with_private: bool,
+    limits: ServerLimits,
+) -> Deployment {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().to_path_buf();
     let mut rng = os_rng().unwrap();
@@ -91,7 +100,6 @@ fn start_opts(rt: &tokio::runtime::Runtime, db: Option<String>, with_private: bo
         false,
     )
     .unwrap();
-    let limits = ServerLimits::default();
     rt.spawn(public::run(PublicConfig {
         dir: root.join("public"),
         listen: "127.0.0.1:0".into(),
@@ -564,4 +572,75 @@ fn revocation_refuses_an_in_flight_pre_decryption_at_once() {
         done < 64 * 64,
         "the revoked render ran to its end ({done} rays)"
     );
+}
+
+/// An ended job's results are deleted once the retention has passed: the
+/// image (private cloud) and the pixels (public cloud) are then refused
+/// with 410, and the job reads "expired".
+#[test]
+fn ended_jobs_results_expire() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let limits = ServerLimits {
+        retain: Duration::from_secs(1),
+        ..ServerLimits::default()
+    };
+    let d = start_with(&rt, None, true, limits);
+    let mut rng = os_rng().unwrap();
+    let alice_dir = UserDir::new(&d.root.join("alice"));
+    rt.block_on(client::add_user::<H, L, W>(
+        &d.kma,
+        "alice",
+        &alice_dir,
+        &d.public,
+        Some(&d.private),
+        &mut rng,
+    ))
+    .unwrap();
+    let packed = d.root.join("pv.3dcv");
+    let v = pack(&d, &alice_dir, Layout::PerVoxelE1, &packed);
+    let alice = UserClient::new(alice_dir.dir(), &d.public, Some(&d.private)).unwrap();
+    rt.block_on(alice.upload("pv", &packed, &[], false))
+        .unwrap();
+    let done = rt
+        .block_on(alice.render_detailed(
+            "pv",
+            view(v.dims, v.spacing, 4),
+            ColourPredecryption::PerPixel,
+            [0, 0, 0],
+            |_, _, _| {},
+        ))
+        .unwrap();
+    let creds = crypt3d_services::pki::Credentials::load(alice_dir.dir()).unwrap();
+    let at_private = crypt3d_services::http::Client::new(&creds, &d.private).unwrap();
+    let at_public = crypt3d_services::http::Client::new(&creds, &d.public).unwrap();
+    let image = format!("/v1/images/{}", done.job);
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        match rt.block_on(at_private.call(http::Method::GET, &image, Vec::new())) {
+            Err(Error::Refused { status: 410, .. }) => break,
+            Ok(_) if std::time::Instant::now() < deadline => {
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            other => panic!("the image did not expire: {other:?}"),
+        }
+    }
+    let pixels = format!("/v1/jobs/{}/pixels", done.job);
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        match rt.block_on(at_public.call(http::Method::GET, &pixels, Vec::new())) {
+            Err(Error::Refused { status: 410, .. }) => break,
+            Ok(_) if std::time::Instant::now() < deadline => {
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            other => panic!("the pixels did not expire: {other:?}"),
+        }
+    }
+    let (_, j) = rt
+        .block_on(at_public.call_json(
+            http::Method::GET,
+            &format!("/v1/jobs/{}", done.job),
+            Vec::new(),
+        ))
+        .unwrap();
+    assert_eq!(j["state"], "expired", "{j}");
 }
