@@ -43,32 +43,7 @@ fn wait_for(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
 /// The databases every test runs against: SQLite, and PostgreSQL when
 /// `CRYPT3D_TEST_PG` names a server (each test gets a database of its own).
 fn databases(test: &str) -> Vec<Option<String>> {
-    let mut v = vec![None];
-    if let Ok(url) = std::env::var("CRYPT3D_TEST_PG") {
-        let name = format!("crypt3d_{test}_{}", std::process::id());
-        let o = Command::new("psql")
-            .arg(&url)
-            .args([
-                "-q",
-                "-c",
-                &format!("DROP DATABASE IF EXISTS {name}"),
-                "-c",
-                &format!("CREATE DATABASE {name}"),
-            ])
-            .output()
-            .expect("psql (for CRYPT3D_TEST_PG)");
-        assert!(
-            o.status.success(),
-            "creating {name}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-        let base = url
-            .rsplit_once('/')
-            .map_or(url.as_str(), |(b, _)| b)
-            .to_string();
-        v.push(Some(format!("{base}/{name}")));
-    }
-    v
+    crypt3d_services::testing::databases(&format!("crypt3d_{test}"))
 }
 
 struct Cloud {

@@ -170,12 +170,13 @@ pub async fn add_writer<const H: usize, const L: usize>(
 /// accepts the writer's server-encrypted volumes, nor its certificate.
 pub async fn revoke_writer(kma_dir: &Path, writer: &str, public: &str) -> Result<()> {
     let creds = kma_credentials(kma_dir)?;
-    Client::new(&creds, public)?
-        .call(
-            Method::DELETE,
-            &format!("/v1/admin/writers/{writer}"),
-            Vec::new(),
-        )
+    kma_delete(&creds, public, &format!("/v1/admin/writers/{writer}")).await
+}
+
+/// `DELETE path` at `server`, as the KMA.
+async fn kma_delete(creds: &Credentials, server: &str, path: &str) -> Result<()> {
+    Client::new(creds, server)?
+        .call(Method::DELETE, path, Vec::new())
         .await?;
     Ok(())
 }
@@ -185,21 +186,10 @@ pub async fn revoke_writer(kma_dir: &Path, writer: &str, public: &str) -> Result
 /// `None`) stops serving them.
 pub async fn revoke(kma_dir: &Path, user: &str, public: &str, private: Option<&str>) -> Result<()> {
     let creds = kma_credentials(kma_dir)?;
-    Client::new(&creds, public)?
-        .call(
-            Method::DELETE,
-            &format!("/v1/admin/users/{user}"),
-            Vec::new(),
-        )
-        .await?;
+    let path = format!("/v1/admin/users/{user}");
+    kma_delete(&creds, public, &path).await?;
     if let Some(p) = private {
-        Client::new(&creds, p)?
-            .call(
-                Method::DELETE,
-                &format!("/v1/admin/users/{user}"),
-                Vec::new(),
-            )
-            .await?;
+        kma_delete(&creds, p, &path).await?;
     }
     Ok(())
 }

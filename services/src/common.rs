@@ -79,27 +79,13 @@ pub fn require_role(peer: &Peer, want: Role) -> std::result::Result<(), Response
 /// enrolled for its name, and the user not revoked.
 pub fn require_user(db: &Db, peer: &Peer) -> std::result::Result<String, Response> {
     require_role(peer, Role::User)?;
-    let name = peer.identity.name.clone();
-    let rows = db
-        .tx(|t| {
-            t.query(
-                "SELECT cert FROM users WHERE name = $1",
-                &[name.as_str().into()],
-            )
-        })
-        .map_err(internal)?;
-    match rows.first().map(|r| r[0].text("cert")) {
-        Some(Ok(cert)) if cert == peer.fingerprint_hex() => Ok(name),
-        Some(Ok(_)) => Err(refuse(
-            StatusCode::FORBIDDEN,
-            format!("{name}'s certificate is not the one enrolled (revoked or replaced)"),
-        )),
-        Some(Err(e)) => Err(internal(e)),
-        None => Err(refuse(
-            StatusCode::FORBIDDEN,
-            format!("{name} is not enrolled here (never, or revoked)"),
-        )),
-    }
+    require_bound(
+        db,
+        peer,
+        "SELECT cert FROM users WHERE name = $1",
+        ("", "enrolled (revoked or replaced)"),
+        "is not enrolled here (never, or revoked)",
+    )
 }
 
 /// The authenticated owner of an upload or a policy change: an enrolled
@@ -110,26 +96,37 @@ pub fn require_owner(db: &Db, peer: &Peer) -> std::result::Result<(String, bool)
     if peer.identity.role != Role::Writer {
         return require_user(db, peer).map(|u| (u, false));
     }
+    require_bound(
+        db,
+        peer,
+        "SELECT cert FROM writers WHERE name = $1",
+        ("writer ", "registered (removed or replaced)"),
+        "is not a trusted writer here (never, or removed)",
+    )
+    .map(|w| (w, true))
+}
+
+/// The peer's name, if `query` (by name) finds the certificate
+/// fingerprint it presented; a refusal naming why otherwise.
+fn require_bound(
+    db: &Db,
+    peer: &Peer,
+    query: &str,
+    (prefix, not_the_one): (&str, &str),
+    unknown: &str,
+) -> std::result::Result<String, Response> {
     let name = peer.identity.name.clone();
     let rows = db
-        .tx(|t| {
-            t.query(
-                "SELECT cert FROM writers WHERE name = $1",
-                &[name.as_str().into()],
-            )
-        })
+        .tx(|t| t.query(query, &[name.as_str().into()]))
         .map_err(internal)?;
     match rows.first().map(|r| r[0].opt_text("cert")) {
-        Some(Ok(Some(cert))) if cert == peer.fingerprint_hex() => Ok((name, true)),
+        Some(Ok(Some(cert))) if cert == peer.fingerprint_hex() => Ok(name),
         Some(Ok(_)) => Err(refuse(
             StatusCode::FORBIDDEN,
-            format!("writer {name}'s certificate is not the one registered (removed or replaced)"),
+            format!("{prefix}{name}'s certificate is not the one {not_the_one}"),
         )),
         Some(Err(e)) => Err(internal(e)),
-        None => Err(refuse(
-            StatusCode::FORBIDDEN,
-            format!("{name} is not a trusted writer here (never, or removed)"),
-        )),
+        None => Err(refuse(StatusCode::FORBIDDEN, format!("{name} {unknown}"))),
     }
 }
 

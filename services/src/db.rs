@@ -305,8 +305,15 @@ impl Db {
             (Some(s), Some(a)) if a > s => format!("{}://…@{}", &url[..s], &url[a + 1..]),
             _ => url.to_string(),
         };
-        let client = blocking(|| postgres::Client::connect(url, postgres::NoTls))
-            .map_err(|e| Error::Db(format!("connecting to {shown}: {}", pg_err(e))))?;
+        let client = match crate::pg_tls::for_url(url)? {
+            crate::pg_tls::PgTls::Plain(u) => {
+                blocking(|| postgres::Client::connect(&u, postgres::NoTls))
+            }
+            crate::pg_tls::PgTls::Verified(u, tls) => {
+                blocking(|| postgres::Client::connect(&u, tls))
+            }
+        }
+        .map_err(|e| Error::Db(format!("connecting to {shown}: {}", pg_err(e))))?;
         let db = Self {
             backend: Backend::Postgres(Mutex::new(client)),
             url: shown,

@@ -8,8 +8,11 @@ mod error;
 #[doc(hidden)]
 pub mod fuzzing;
 pub mod http;
+mod pg_tls;
 pub mod pki;
 pub mod private;
 pub mod public;
+#[doc(hidden)]
+pub mod testing;
 
 pub use error::{Error, Result};

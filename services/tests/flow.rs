@@ -36,32 +36,7 @@ struct Deployment {
 /// SQLite, and PostgreSQL when `CRYPT3D_TEST_PG` names a server (a fresh
 /// database per test).
 fn databases(test: &str) -> Vec<Option<String>> {
-    let mut v = vec![None];
-    if let Ok(url) = std::env::var("CRYPT3D_TEST_PG") {
-        let name = format!("crypt3d_lib_{test}_{}", std::process::id());
-        let o = std::process::Command::new("psql")
-            .arg(&url)
-            .args([
-                "-q",
-                "-c",
-                &format!("DROP DATABASE IF EXISTS {name}"),
-                "-c",
-                &format!("CREATE DATABASE {name}"),
-            ])
-            .output()
-            .expect("psql (for CRYPT3D_TEST_PG)");
-        assert!(
-            o.status.success(),
-            "creating {name}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-        let base = url
-            .rsplit_once('/')
-            .map_or(url.as_str(), |(b, _)| b)
-            .to_string();
-        v.push(Some(format!("{base}/{name}")));
-    }
-    v
+    crypt3d_services::testing::databases(&format!("crypt3d_lib_{test}"))
 }
 
 fn start(rt: &tokio::runtime::Runtime, db: Option<String>) -> Deployment {
@@ -455,23 +430,15 @@ fn revocation_refuses_an_in_flight_pre_decryption_at_once() {
     let as_private = crypt3d_services::http::Client::new(&private, &d.public).unwrap();
     let bob_creds = crypt3d_services::pki::Credentials::load(bob_dir.dir()).unwrap();
     let as_bob = crypt3d_services::http::Client::new(&bob_creds, &d.public).unwrap();
-    let (req, _) = bob_dir
-        .request::<H, L, W>(
-            "bob",
-            view(v.dims, v.spacing, 6),
-            ColourPredecryption::PerPixel,
-            &mut rng,
-        )
-        .unwrap();
-    let (_, j) = rt
-        .block_on(as_bob.call_json(http::Method::POST, "/v1/volumes/pv/render", req))
-        .unwrap();
-    let id = j["job"].as_str().unwrap().to_string();
-    // The private cloud claims the rendered job (the long poll waits for it).
-    let (_, n) = rt
-        .block_on(as_private.call_json(http::Method::GET, "/v1/private/next", Vec::new()))
-        .unwrap();
-    assert_eq!(n["job"].as_str(), Some(id.as_str()));
+    // The private cloud claims the job (the long poll waits for it).
+    let id = ask_and_claim(
+        &rt,
+        &bob_dir,
+        "bob",
+        &as_bob,
+        &as_private,
+        view(v.dims, v.spacing, 6),
+    );
     let (status, partial) = rt
         .block_on(as_private.call(
             http::Method::GET,
@@ -520,22 +487,14 @@ fn revocation_refuses_an_in_flight_pre_decryption_at_once() {
     // job fails.
     let alice_creds = crypt3d_services::pki::Credentials::load(alice_dir.dir()).unwrap();
     let as_alice = crypt3d_services::http::Client::new(&alice_creds, &d.public).unwrap();
-    let (req, _) = alice_dir
-        .request::<H, L, W>(
-            "alice",
-            view(v.dims, v.spacing, 64),
-            ColourPredecryption::PerPixel,
-            &mut rng,
-        )
-        .unwrap();
-    let (_, j) = rt
-        .block_on(as_alice.call_json(http::Method::POST, "/v1/volumes/pv/render", req))
-        .unwrap();
-    let id = j["job"].as_str().unwrap().to_string();
-    let (_, n) = rt
-        .block_on(as_private.call_json(http::Method::GET, "/v1/private/next", Vec::new()))
-        .unwrap();
-    assert_eq!(n["job"].as_str(), Some(id.as_str()));
+    let id = ask_and_claim(
+        &rt,
+        &alice_dir,
+        "alice",
+        &as_alice,
+        &as_private,
+        view(v.dims, v.spacing, 64),
+    );
     let (_, st) = rt
         .block_on(as_alice.call_json(http::Method::GET, &format!("/v1/jobs/{id}"), Vec::new()))
         .unwrap();
@@ -643,4 +602,79 @@ fn ended_jobs_results_expire() {
         ))
         .unwrap();
     assert_eq!(j["state"], "expired", "{j}");
+}
+
+/// `user` asks (over `client`) for a per-pixel render of volume `pv`,
+/// and the private cloud, played by `as_private`, claims the job; its id.
+fn ask_and_claim(
+    rt: &tokio::runtime::Runtime,
+    dir: &UserDir,
+    user: &str,
+    client: &crypt3d_services::http::Client,
+    as_private: &crypt3d_services::http::Client,
+    vw: View,
+) -> String {
+    let (req, _) = dir
+        .request::<H, L, W>(
+            user,
+            vw,
+            ColourPredecryption::PerPixel,
+            &mut os_rng().unwrap(),
+        )
+        .unwrap();
+    let (_, j) = rt
+        .block_on(client.call_json(http::Method::POST, "/v1/volumes/pv/render", req))
+        .unwrap();
+    let id = j["job"].as_str().unwrap().to_string();
+    let (_, n) = rt
+        .block_on(as_private.call_json(http::Method::GET, "/v1/private/next", Vec::new()))
+        .unwrap();
+    assert_eq!(n["job"].as_str(), Some(id.as_str()));
+    id
+}
+
+/// PostgreSQL over TLS: a URL with `sslrootcert=` connects only with TLS,
+/// verified against that CA (checked at the server: `pg_stat_ssl`); a
+/// CA that did not sign the server's certificate is refused, and so is
+/// `sslmode=require` without a CA to verify against.
+#[test]
+fn postgres_is_reached_over_verified_tls() {
+    let dir = tempfile::tempdir().unwrap();
+    let e = crypt3d_services::db::Db::open(
+        Some("postgres://u@127.0.0.1:1/db?sslmode=require"),
+        dir.path(),
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("sslrootcert"), "{e}");
+    let Some(url) = databases("tls").pop().flatten() else {
+        return;
+    };
+    if !url.contains("sslrootcert=") {
+        return;
+    }
+    let db = crypt3d_services::db::Db::open(Some(&url), dir.path()).unwrap();
+    let rows = db
+        .tx(|t| {
+            t.query(
+                "SELECT CASE WHEN ssl THEN 'tls' ELSE 'plain' END FROM pg_stat_ssl WHERE pid = pg_backend_pid()",
+                &[],
+            )
+        })
+        .unwrap();
+    assert_eq!(rows[0][0].text("ssl").unwrap(), "tls");
+    // Another CA (a fresh KMA's) does not vouch for the server.
+    let mut rng = os_rng().unwrap();
+    let kma = Kma::init::<H, L>(
+        &dir.path().join("kma"),
+        PrimeKind::Plain,
+        Profile::Full,
+        &mut rng,
+    )
+    .unwrap();
+    Ca::open_or_create(kma.dir()).unwrap();
+    let other = kma.dir().join("ca").join("ca.pem");
+    let (base, _) = url.split_once("sslrootcert=").unwrap();
+    let wrong = format!("{base}sslrootcert={}", other.display());
+    let e = crypt3d_services::db::Db::open(Some(&wrong), dir.path()).unwrap_err();
+    assert!(e.to_string().contains("connecting"), "{e}");
 }
