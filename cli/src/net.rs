@@ -209,16 +209,22 @@ pub fn upload(
     allow: &[String],
     replace: bool,
     file: &Path,
+    progress: &Progress,
 ) -> Result<()> {
     let c = UserClient::new(keys, public, None)?;
     let size = std::fs::metadata(file)
         .with_context(|| format!("reading {}", file.display()))?
         .len();
     eprintln!(
-        "uploading {} ({size} bytes) as {name:?}; the public cloud re-encrypts it once it has arrived",
+        "uploading {} ({size} bytes) as {name:?}; the public cloud re-encrypts it as it arrives",
         file.display()
     );
-    let v = block_on(c.upload(name, file, allow, replace))??;
+    let bar = progress.bar(size, "uploading");
+    let b = bar.clone();
+    let v = block_on(
+        c.upload_with_progress(name, file, allow, replace, move |d, _| b.set_position(d)),
+    )??;
+    bar.finish_and_clear();
     println!(
         "stored {name:?}{} ({}); may be rendered by: {}",
         if v["replaced"].as_bool() == Some(true) {

@@ -641,7 +641,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             allow,
             replace,
             file,
-        } => crate::net::upload(&keys, &public, &name, &allow, replace, &file)?,
+        } => crate::net::upload(&keys, &public, &name, &allow, replace, &file, &progress)?,
         Cmd::Volumes { keys, public, json } => crate::net::volumes(&keys, &public, json)?,
         Cmd::View(a) => crate::net::view(&a, force, &progress)?,
         Cmd::Load(a) => crate::load::run(&a, &progress)?,

@@ -287,9 +287,33 @@ impl UserClient {
         allow: &[String],
         replace: bool,
     ) -> Result<serde_json::Value> {
+        self.upload_with_progress(name, file, allow, replace, |_, _| {})
+            .await
+    }
+
+    /// [`UserClient::upload`], calling `progress(sent, total)` as the
+    /// bytes go out (the public cloud re-encrypts them as they arrive, so
+    /// this is the store's progress too).
+    pub async fn upload_with_progress(
+        &self,
+        name: &str,
+        file: &Path,
+        allow: &[String],
+        replace: bool,
+        mut progress: impl FnMut(u64, u64) + Send + Sync + 'static,
+    ) -> Result<serde_json::Value> {
         let (body, len) = h::file_body(file)
             .await
             .map_err(|e| Error::Config(format!("reading {}: {e}", file.display())))?;
+        let mut sent = 0u64;
+        let body =
+            http_body_util::BodyExt::boxed(http_body_util::BodyExt::map_frame(body, move |f| {
+                if let Some(d) = f.data_ref() {
+                    sent += d.len() as u64;
+                    progress(sent, len);
+                }
+                f
+            }));
         let mut path = format!("/v1/volumes/{name}?allow={}", allow.join(","));
         if replace {
             path.push_str("&replace=1");

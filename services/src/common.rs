@@ -130,6 +130,51 @@ fn require_bound(
     }
 }
 
+/// `POST /v1/admin/users/NAME?cert=FP&bits=N` at either cloud: the KMA
+/// stores what this cloud keeps of a user (the body, which `check` must
+/// accept at that size) bound to the certificate fingerprint; a user
+/// enrolled already gets `conflict` (409). One transaction, audited.
+pub async fn enrol_user(
+    db: &Db,
+    peer: &Peer,
+    (name, q, body): (&str, &[(String, String)], hyper::body::Incoming),
+    idle: Duration,
+    check: impl FnOnce(u32, &[u8]) -> Result<()>,
+    conflict: &str,
+) -> std::result::Result<Response, Response> {
+    require_role(peer, Role::Kma)?;
+    crypt3d_protocol::check_name(name, "user id")
+        .map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+    let cert = query_cert(q)?;
+    let bits =
+        query_u32(q, "bits").ok_or_else(|| refuse(StatusCode::BAD_REQUEST, "bits=N is needed"))?;
+    let keys = crate::http::read_body(body, 1 << 20, idle).await?;
+    check(bits, &keys).map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+    let actor = peer.identity.to_string();
+    let fresh = db
+        .tx(|t| {
+            if !t.query("SELECT 1 FROM users WHERE name = $1", &[name.into()])?.is_empty() {
+                return Ok(false);
+            }
+            t.exec("DELETE FROM revoked_users WHERE name = $1", &[name.into()])?;
+            t.exec(
+                "INSERT INTO users (name, cert, bits, keys, enrolled_at) VALUES ($1, $2, $3, $4, $5)",
+                &[name.into(), cert.into(), Value::Int(bits.into()), keys.into(), crate::db::now().into()],
+            )?;
+            crate::db::audit(t, &actor, "enrol", name, "")?;
+            Ok(true)
+        })
+        .map_err(internal)?;
+    if fresh {
+        Ok(crate::http::json(
+            StatusCode::CREATED,
+            &serde_json::json!({"enrolled": true}),
+        ))
+    } else {
+        Err(refuse(StatusCode::CONFLICT, conflict))
+    }
+}
+
 /// The `cert=` query parameter: a certificate's SHA-256 fingerprint, 64
 /// lowercase hex digits.
 pub fn query_cert(q: &[(String, String)]) -> std::result::Result<String, Response> {

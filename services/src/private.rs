@@ -20,7 +20,7 @@ use std::{
     time::{Duration, Instant},
 };
 
-use crypt3d_protocol::{PrivateShare, check_name, private as proto, with_size};
+use crypt3d_protocol::{PrivateShare, private as proto, with_size};
 use http::{Method, StatusCode};
 use hyper::body::Incoming;
 use tokio::sync::Semaphore;
@@ -334,40 +334,15 @@ impl PrivateServer {
         q: &[(String, String)],
         body: Incoming,
     ) -> Reply {
-        require_role(peer, Role::Kma)?;
-        check_name(name, "user id").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
-        let cert = common::query_cert(q)?;
-        let bits = common::query_u32(q, "bits")
-            .ok_or_else(|| refuse(StatusCode::BAD_REQUEST, "bits=N is needed"))?;
-        let share = h::read_body(body, 1 << 20, self.limits.timeouts.idle).await?;
-        let check: Result<()> = with_size!(bits, decode_share, (&share));
-        check.map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
-        let (name, actor) = (name.to_string(), peer.identity.to_string());
-        let db = &self.db;
-        let fresh = db
-            .tx(|t| {
-                if !t.query("SELECT 1 FROM users WHERE name = $1", &[name.as_str().into()])?.is_empty() {
-                    return Ok(false);
-                }
-                t.exec(
-                    "INSERT INTO users (name, cert, bits, keys, enrolled_at) VALUES ($1, $2, $3, $4, $5)",
-                    &[name.as_str().into(), cert.into(), Value::Int(bits.into()), share.into(), db::now().into()],
-                )?;
-                db::audit(t, &actor, "enrol", &name, "")?;
-                Ok(true)
-            })
-            .map_err(internal)?;
-        if fresh {
-            Ok(json(
-                StatusCode::CREATED,
-                &serde_json::json!({"enrolled": true}),
-            ))
-        } else {
-            Err(refuse(
-                StatusCode::CONFLICT,
-                "the private cloud serves that user already",
-            ))
-        }
+        common::enrol_user(
+            &self.db,
+            peer,
+            (name, q, body),
+            self.limits.timeouts.idle,
+            |bits, share| with_size!(bits, decode_share, (share)),
+            "the private cloud serves that user already",
+        )
+        .await
     }
 
     async fn revoke(self: &Arc<Self>, peer: &Peer, name: &str) -> Reply {

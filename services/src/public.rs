@@ -317,38 +317,15 @@ impl PublicServer {
         q: &[(String, String)],
         body: Incoming,
     ) -> Reply {
-        require_role(peer, Role::Kma)?;
-        check_name(name, "user id").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
-        let cert = common::query_cert(q)?;
-        let bits = common::query_u32(q, "bits")
-            .ok_or_else(|| refuse(StatusCode::BAD_REQUEST, "bits=N is needed"))?;
-        let keys = h::read_body(body, 1 << 20, self.limits.timeouts.idle).await?;
-        let check: Result<()> = with_size!(bits, decode_server_keys, (&keys));
-        check.map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
-        let (name, actor) = (name.to_string(), peer.identity.to_string());
-        self.blocking(move |s| {
-            s.db.tx(|t| {
-                if !t.query("SELECT 1 FROM users WHERE name = $1", &[name.as_str().into()])?.is_empty() {
-                    return Ok(false);
-                }
-                t.exec("DELETE FROM revoked_users WHERE name = $1", &[name.as_str().into()])?;
-                t.exec(
-                    "INSERT INTO users (name, cert, bits, keys, enrolled_at) VALUES ($1, $2, $3, $4, $5)",
-                    &[name.as_str().into(), cert.into(), Value::Int(bits.into()), keys.into(), db::now().into()],
-                )?;
-                db::audit(t, &actor, "enrol", &name, "")?;
-                Ok(true)
-            })
-        })
+        common::enrol_user(
+            &self.db,
+            peer,
+            (name, q, body),
+            self.limits.timeouts.idle,
+            |bits, keys| with_size!(bits, decode_server_keys, (keys)),
+            "the user holds server-side keys here already",
+        )
         .await
-        .map_err(internal)
-        .and_then(|fresh| {
-            if fresh {
-                Ok(json(StatusCode::CREATED, &serde_json::json!({"enrolled": true})))
-            } else {
-                Err(refuse(StatusCode::CONFLICT, "the user holds server-side keys here already"))
-            }
-        })
     }
 
     async fn revoke(self: &Arc<Self>, peer: &Peer, name: &str) -> Reply {
