@@ -171,6 +171,10 @@ impl Deployment {
     }
 
     fn start_private(&mut self) {
+        self.start_private_on("127.0.0.1:0");
+    }
+
+    fn start_private_on(&mut self, listen: &str) {
         let public = self.public_url();
         let args: Vec<String> = [
             "serve",
@@ -179,6 +183,8 @@ impl Deployment {
             &self.p("private"),
             "--public",
             &public,
+            "--listen",
+            listen,
             "--ready-file",
             &self.p("private.url"),
         ]
@@ -753,5 +759,51 @@ fn a_trusted_writer_uploads_over_the_network_until_removed() {
             "{err}"
         );
         assert_eq!(d.listed("bob"), ["labvol"]);
+    }
+}
+
+/// The private cloud killed while a partial render streams to it: started
+/// again (on its address), it is given the job anew, and the user's
+/// `view`, still waiting, gets its image.
+#[test]
+fn kill_9_of_the_private_cloud_mid_render_and_restart_finish_the_job() {
+    for db in databases("kill9private") {
+        let mut d = Deployment::new(db, &[]);
+        d.pack(20, "per-voxel", "v.3dcv");
+        let o = d.upload("head", "v.3dcv");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let view = d
+            .view_cmd("bob", "head", 40, "bob.png")
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        // The render has started, and the private cloud (long-polling)
+        // claims it at once.
+        wait_for("the render to start", Duration::from_secs(30), || {
+            !d.entries("partials").is_empty()
+        });
+        std::thread::sleep(Duration::from_millis(500));
+        let old = d.private_url();
+        let mut c = d.private.take().unwrap();
+        c.child.kill().unwrap();
+        c.child.wait().unwrap();
+        d.start_private_on(old.trim_start_matches("https://"));
+        assert_eq!(d.private_url(), old);
+        let mut view = view;
+        let t = Instant::now();
+        while view.try_wait().unwrap().is_none() {
+            if t.elapsed() > Duration::from_secs(180) {
+                let _ = view.kill();
+                panic!("the job was never finished after the private cloud's restart");
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let out = view.wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "the view did not survive the private cloud's restart: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(d.root.join("bob.png").exists());
     }
 }

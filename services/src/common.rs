@@ -35,7 +35,7 @@ pub struct ServerLimits {
     pub grace: Duration,
     /// How long a slow client is waited for.
     pub timeouts: crate::http::Timeouts,
-    /// How long the private cloud's claim of a rendered job waits for one.
+    /// How long the private cloud's claim of a job waits for one.
     pub poll_wait: Duration,
     /// How long an ended job's results (the image at the private cloud,
     /// the pre-decrypted pixels at the public cloud) are kept; then they

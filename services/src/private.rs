@@ -1,6 +1,7 @@
 //! The private cloud as a server (Figure 3's Rendering Finisher). It
-//! pulls each rendered job from the public cloud (so only it ever
-//! receives a partial render), composites it, sends per-pixel colour
+//! claims each job from the public cloud as its render starts (so only it
+//! ever receives a partial render), composites the partial render as it
+//! streams in, sends per-pixel colour
 //! pixels back for pre-decryption, and hands the encrypted image to the
 //! job's user only. Its users (with the opacity keys and colour master
 //! public keys the KMA gave it), jobs and audit log are in its database.
@@ -73,16 +74,8 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
     let public = Client::new(&creds, &config.public)?;
     crypt3d_protocol::fsio::ensure_private_dir(&config.dir)?;
     let db = Db::open(config.db.as_deref(), &config.dir)?;
-    let interrupted: Vec<String> = db
-        .tx(|t| {
-            t.query(
-                "SELECT id FROM jobs WHERE state IN ($1, $2, $3)",
-                &[FETCHING.into(), FINISHING.into(), PREDECRYPTING.into()],
-            )
-        })?
-        .iter()
-        .filter_map(|r| r[0].text("id").ok())
-        .collect();
+    // Jobs it was finishing when it stopped are done again from the
+    // start: the public cloud gives them out anew (below).
     common::fail_interrupted(&db, &[FETCHING, FINISHING, PREDECRYPTING])?;
     common::private_subdir(&config.dir, "images")?;
     let server = Arc::new(PrivateServer {
@@ -95,13 +88,17 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
     // Partial renders are composited as they stream in; an earlier
     // version kept them here first.
     let _ = std::fs::remove_dir_all(config.dir.join("partials"));
-    for id in interrupted {
-        server
-            .report(
-                &id,
-                Some("the private cloud stopped while it ran; ask again"),
-            )
-            .await;
+    // Whatever it had claimed before it stopped goes back to be claimed
+    // again, its partial render sent again from the start.
+    match server
+        .public
+        .call_json(Method::POST, "/v1/private/restarted", Vec::new())
+        .await
+    {
+        Ok((_, v)) => tracing::info!(released = %v["released"], "claims of the last run released"),
+        Err(e) => {
+            tracing::warn!(error = %e, "could not release the last run's claims at the public cloud")
+        }
     }
     let shutdown = common::shutdown_signal()?;
     let (listener, url) = common::bind(&config.listen, config.ready_file.as_deref()).await?;
@@ -140,7 +137,8 @@ impl PrivateServer {
         self.dir.join("images").join(format!("{id}.3dei"))
     }
 
-    /// Claims rendered jobs from the public cloud while a slot is free.
+    /// Claims jobs being rendered (or rendered) from the public cloud
+    /// while a slot is free.
     async fn pull(self: Arc<Self>, shutdown: tokio::sync::watch::Receiver<bool>) {
         let mut backoff = Duration::from_millis(200);
         loop {

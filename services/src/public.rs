@@ -21,6 +21,7 @@
 //! | `GET /v1/private/partials/ID` | the private cloud | its partial render, streamed as its rays are rendered |
 //! | `POST /v1/private/pixels/ID` | the private cloud | pre-decrypt its pixels |
 //! | `POST /v1/private/done/ID` | the private cloud | report it finished or failed |
+//! | `POST /v1/private/restarted` | the private cloud | release the jobs it claimed before it restarted |
 
 use std::{
     collections::{BTreeSet, HashMap},
@@ -286,6 +287,7 @@ impl PublicServer {
             (&Method::POST, ["v1", "private", "done", id]) => {
                 self.done(&peer, id, req.into_body()).await
             }
+            (&Method::POST, ["v1", "private", "restarted"]) => self.restarted(&peer).await,
             _ => Err(refuse(
                 StatusCode::NOT_FOUND,
                 format!("no endpoint {method} {}", req_path(&segs)),
@@ -980,6 +982,40 @@ impl PublicServer {
             }
             let _ = tokio::time::timeout(left.min(Duration::from_secs(2)), notified).await;
         }
+    }
+
+    /// The private cloud started afresh: the jobs it had claimed and not
+    /// reported go back to be claimed again (a rendered one from its file;
+    /// one still rendering streams again from its start).
+    async fn restarted(self: &Arc<Self>, peer: &Peer) -> Reply {
+        require_role(peer, Role::PrivateCloud)?;
+        let n = self
+            .blocking(|s| {
+                s.db.tx(|t| {
+                    let now = db::now();
+                    let a = t.exec(
+                        "UPDATE jobs SET state = $1, updated_at = $2 WHERE state = $3",
+                        &[RENDERED.into(), now.into(), SENDING.into()],
+                    )?;
+                    let b = t.exec(
+                        "UPDATE jobs SET state = $1, updated_at = $2 WHERE state = $3",
+                        &[RENDERING.into(), now.into(), STREAMING.into()],
+                    )?;
+                    db::audit(
+                        t,
+                        "private private-cloud",
+                        "restarted",
+                        "",
+                        &format!("{} jobs released", a + b),
+                    )?;
+                    Ok(a + b)
+                })
+            })
+            .await
+            .map_err(internal)?;
+        self.changed.notify_waiters();
+        self.claimable.notify_waiters();
+        Ok(json(StatusCode::OK, &serde_json::json!({"released": n})))
     }
 
     async fn private_job(
