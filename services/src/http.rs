@@ -185,6 +185,13 @@ async fn drain_then_too_large(body: &mut Incoming, max: u64, idle: Duration) -> 
     too_large(max)
 }
 
+/// Reads and drops `body` (at most 64 MiB, each piece within `idle`)
+/// before a refusal is sent, so that a client still writing it receives
+/// the refusal.
+pub async fn drain_body(mut body: Incoming, idle: Duration) {
+    drain(&mut body, idle).await;
+}
+
 /// Reads and drops the rest of `body` (at most [`DRAIN_LIMIT`] bytes).
 async fn drain(body: &mut Incoming, idle: Duration) {
     let mut dropped = 0u64;

@@ -422,17 +422,29 @@ impl PublicServer {
         q: &[(String, String)],
         body: Incoming,
     ) -> Reply {
-        let (user, writer) = common::require_owner(&self.db, peer)?;
-        check_name(name, "volume name").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
-        let allow: Vec<String> = common::query_str(q, "allow")
-            .unwrap_or("")
-            .split(',')
-            .filter(|s| !s.is_empty())
-            .map(String::from)
-            .collect();
-        for u in &allow {
-            check_name(u, "user id").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
-        }
+        let checked = (|| {
+            let (user, writer) = common::require_owner(&self.db, peer)?;
+            check_name(name, "volume name").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+            let allow: Vec<String> = common::query_str(q, "allow")
+                .unwrap_or("")
+                .split(',')
+                .filter(|s| !s.is_empty())
+                .map(String::from)
+                .collect();
+            for u in &allow {
+                check_name(u, "user id").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+            }
+            Ok((user, writer, allow))
+        })();
+        let (user, writer, allow) = match checked {
+            Ok(v) => v,
+            Err(r) => {
+                // Refused before its body was read: the client may still be
+                // writing it, and should get the refusal, not a broken write.
+                h::drain_body(body, self.limits.timeouts.idle).await;
+                return Err(r);
+            }
+        };
         let replace = common::query_str(q, "replace").is_some_and(|v| v == "1" || v == "true");
         let token = hex(&rand_token());
         let name = name.to_string();
@@ -1068,12 +1080,17 @@ impl PublicServer {
     }
 
     async fn predecrypt(self: &Arc<Self>, peer: &Peer, id: &str, body: Incoming) -> Reply {
-        let j = self.private_job(peer, id).await?;
-        if j.mode != "per-pixel" {
-            return Err(refuse(
+        let j = match self.private_job(peer, id).await {
+            Ok(j) if j.mode != "per-pixel" => Err(refuse(
                 StatusCode::CONFLICT,
                 "the job pre-decrypts per sample",
-            ));
+            )),
+            r => r,
+        };
+        if let Err(r) = j {
+            // The pixels (megabytes) may still be on their way.
+            h::drain_body(body, self.limits.timeouts.idle).await;
+            return Err(r);
         }
         let max = crypt3d_protocol::user::MAX_MESSAGE;
         let bytes = h::read_body(body, max, self.limits.timeouts.idle).await?;
