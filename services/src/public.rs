@@ -986,6 +986,8 @@ impl PublicServer {
                 .await
                 .map_err(internal)?;
             if let Some(id) = claimed {
+                // The job's user, long-polling, hears of the claim.
+                self.changed.notify_waiters();
                 return Ok(json(StatusCode::OK, &serde_json::json!({"job": id})));
             }
             let left = deadline.saturating_duration_since(Instant::now());
