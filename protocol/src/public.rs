@@ -479,23 +479,8 @@ impl<R: Read> IncomingVolume<R> {
 
 /// Access Request Processor + Volume Renderer, without a directory: the
 /// decoded request `req` on the stored volume at `volume` with the given
-/// Key Store and policy → a partial render streamed into `out` (written
-/// atomically, owner-only). Returns the bytes written.
-pub fn render_stored<const H: usize, const L: usize, const W: usize>(
-    volume: &Path,
-    keys: &KeyStore<W>,
-    policy: &AccessPolicy,
-    req: &RenderRequest,
-    out: &Path,
-    progress: impl FnMut(u64, u64),
-) -> Result<u64> {
-    let m = Mapped::open(volume)?;
-    let view = parse_volume(&m, volume)?;
-    render_mapped::<H, L, W>(&m, &view, volume, keys, policy, req, out, progress)
-}
-
-/// [`render_stored`] onto a stream: the partial render written to `out`
-/// front to back in slot order, `out` flushed after every batch of rays,
+/// Key Store and policy → the partial render written to `out` front to
+/// back in slot order, `out` flushed after every batch of rays,
 /// so that whoever reads it receives each batch as it is rendered
 /// ([`PublicCloud::render_stream`]). Returns `out`.
 pub fn render_stored_stream<const H: usize, const L: usize, const W: usize, Wr: std::io::Write>(

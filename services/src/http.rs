@@ -228,46 +228,6 @@ async fn next_frame(
     }
 }
 
-/// Streams a body of at most `max` bytes into a new owner-only file at
-/// `path` (synced); a refusal otherwise (the file is then removed).
-pub async fn body_to_file(
-    mut body: Incoming,
-    path: &Path,
-    max: u64,
-    idle: Duration,
-) -> std::result::Result<u64, Response> {
-    let internal = |e: std::io::Error| {
-        refuse(
-            StatusCode::INTERNAL_SERVER_ERROR,
-            format!("the server could not store the upload: {e}"),
-        )
-    };
-    let mut o = tokio::fs::OpenOptions::new();
-    o.write(true).create_new(true);
-    #[cfg(unix)]
-    o.mode(0o600);
-    let mut f = o.open(path).await.map_err(internal)?;
-    let mut n = 0u64;
-    let result = async {
-        while let Some(frame) = next_frame(&mut body, idle).await? {
-            if let Ok(data) = frame.into_data() {
-                n += data.len() as u64;
-                if n > max {
-                    return Err(drain_then_too_large(&mut body, max, idle).await);
-                }
-                f.write_all(&data).await.map_err(internal)?;
-            }
-        }
-        f.sync_all().await.map_err(internal)?;
-        Ok(n)
-    }
-    .await;
-    if result.is_err() {
-        let _ = tokio::fs::remove_file(path).await;
-    }
-    result
-}
-
 /// Hands a body of at most `max` bytes, while it arrives, to `consume`
 /// on a blocking thread as a [`BodyReader`]: the body is never whole in
 /// memory or on disk (a few frames are queued between the two). Returns

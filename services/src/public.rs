@@ -695,8 +695,7 @@ impl PublicServer {
         let r = self
             .blocking(move |s| {
                 s.db.tx(|t| {
-                    let rows = t.query("SELECT file FROM volumes WHERE name = $1", &[name.as_str().into()])?;
-                    let Some(file) = rows.first().map(|r| r[0].text("file")).transpose()? else {
+                    let Some(stored) = stored_volume(t, &name)? else {
                         return Err(refused(StatusCode::NOT_FOUND, format!("no volume {name:?}")));
                     };
                     if t.query("SELECT 1 FROM grants WHERE volume = $1 AND user_id = $2", &[name.as_str().into(), uid.as_str().into()])?.is_empty() {
@@ -729,7 +728,7 @@ impl PublicServer {
                         &[jid.as_str().into(), uid.as_str().into(), name.as_str().into(), bytes.into(), mode.into(), QUEUED.into(), now.into()],
                     )?;
                     db::audit(t, &format!("user {uid}"), "render", &name, &jid)?;
-                    Ok(file)
+                    Ok(stored)
                 })
             })
             .await
@@ -743,7 +742,7 @@ impl PublicServer {
         ))
     }
 
-    async fn run_job(self: Arc<Self>, id: String, file: String, req: RenderRequest) {
+    async fn run_job(self: Arc<Self>, id: String, (file, bits): (String, u32), req: RenderRequest) {
         let Ok(_permit) = self.slots.acquire().await else {
             return;
         };
@@ -774,7 +773,6 @@ impl PublicServer {
         let r = self
             .blocking(move |s| {
                 let volume = s.dir.join("volumes").join(&file);
-                let bits = proto::volume_info(&volume)?.modulus_bits;
                 let mut last = Instant::now();
                 let progress = |d: u64, t: u64| {
                     if last.elapsed() > Duration::from_millis(500) || d == t {
@@ -1108,7 +1106,7 @@ impl PublicServer {
                     "the pixels are of another job",
                 ));
             }
-            let (rows, file) = s.db.tx(|t| {
+            let (rows, (file, bits)) = s.db.tx(|t| {
                 let rows = t.query(
                     "SELECT request, volume FROM jobs WHERE id = $1",
                     &[id.as_str().into()],
@@ -1117,19 +1115,12 @@ impl PublicServer {
                     .first()
                     .ok_or_else(|| Error::Db("the job vanished".into()))?;
                 let (request, volume) = (r[0].blob("request")?, r[1].text("volume")?);
-                let f = t.query(
-                    "SELECT file FROM volumes WHERE name = $1",
-                    &[volume.as_str().into()],
-                )?;
-                let file = f
-                    .first()
-                    .ok_or_else(|| refused(StatusCode::CONFLICT, "the volume was removed"))?[0]
-                    .text("file")?;
-                Ok((request, file))
+                let stored = stored_volume(t, &volume)?
+                    .ok_or_else(|| refused(StatusCode::CONFLICT, "the volume was removed"))?;
+                Ok((request, stored))
             })?;
             let rendered = RenderRequest::decode(&rows, MAX_REQUEST_BYTES)?;
             let volume = s.dir.join("volumes").join(file);
-            let bits = proto::volume_info(&volume)?.modulus_bits;
             // Access and keys again, now: a revoked user's pixels are not
             // pre-decrypted.
             let (keys, policy) = s.keys_and_policy(&id, bits)?;
@@ -1210,6 +1201,21 @@ fn error_reply(e: Error) -> Response {
         ),
         e => protocol_refusal(&e),
     }
+}
+
+/// The catalogue's file of volume `name` and its modulus size (from the
+/// header, recorded when it was stored), if it is stored.
+fn stored_volume(t: &mut dyn db::Sql, name: &str) -> Result<Option<(String, u32)>> {
+    let rows = t.query(
+        "SELECT file, info FROM volumes WHERE name = $1",
+        &[name.into()],
+    )?;
+    let Some(r) = rows.first() else {
+        return Ok(None);
+    };
+    let info: proto::VolumeInfo = serde_json::from_str(&r[1].text("info")?)
+        .map_err(|e| Error::Db(format!("a catalogue entry does not decode: {e}")))?;
+    Ok(Some((r[0].text("file")?, info.modulus_bits)))
 }
 
 fn grants(t: &mut dyn db::Sql, volume: &str) -> Result<Vec<String>> {
