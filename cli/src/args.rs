@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use crypt3d_format::Layout;
 use crypt3d_protocol::outsourcer::{Looks, Source};
-use crypt3d_render::{Camera, Projection, View, messages::ColourPredecryption};
+use crypt3d_render::{Camera, NamedView, Projection, Shading, View, messages::ColourPredecryption};
 
 /// 3dcrypt: privacy-preserving volume rendering in the cloud.
 #[derive(Debug, Parser)]
@@ -290,6 +290,10 @@ pub enum Cmd {
     },
     /// Run the whole multi-party flow on a built-in phantom (or a real volume).
     Demo(DemoArgs),
+    /// Outsourcer: render the classified volume in plaintext, locally (the
+    /// float reference: no keys, no encryption), to choose a transfer
+    /// function and view before packing.
+    Preview(PreviewArgs),
     /// Measure every party's cost per item, next to the paper's numbers.
     Bench(BenchArgs),
     /// Recover V' from a shared-e1 volume file alone (the layout's leak, demonstrated).
@@ -556,36 +560,108 @@ pub struct NetViewArgs {
 /// Where a volume comes from.
 #[derive(Debug, Args)]
 pub struct InputArgs {
-    /// A volume file: .nii, .nii.gz, .nrrd, .nhdr, or raw with a `FILE.json` sidecar.
+    /// A volume file: .nii, .nii.gz, .nrrd, .nhdr, .dcm or a DICOM series
+    /// directory, or raw with a `FILE.json` sidecar.
     #[arg(long)]
     pub input: Option<PathBuf>,
     /// Use the built-in Shepp–Logan phantom of this size instead.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "head")]
     pub phantom: Option<usize>,
-    /// Transfer function: a preset (phantom, ct-skin, ct-bone, mri-head) or a file.
+    /// Use the built-in CT-like head phantom (HU: skin, skull, brain,
+    /// ventricles, eyes) of this size instead.
+    #[arg(long)]
+    pub head: Option<usize>,
+    #[command(flatten)]
+    pub looks: LooksArgs,
+}
+
+/// How the volume is classified and shaded before encryption.
+#[derive(Debug, Clone, Args)]
+pub struct LooksArgs {
+    /// Transfer function: a preset (phantom, ct-skin, ct-bone, ct-soft,
+    /// mri-head, mri-brain) or a file (README: transfer functions).
     #[arg(long)]
     pub tf: Option<String>,
     /// No shading.
     #[arg(long)]
     pub no_shading: bool,
+    /// Ambient shading term, 0 to 1.
+    #[arg(long, default_value_t = Shading::default().ambient)]
+    pub ambient: f32,
+    /// Diffuse shading term, 0 to 1.
+    #[arg(long, default_value_t = Shading::default().diffuse)]
+    pub diffuse: f32,
+    /// Specular shading term, 0 to 1 (a highlight as seen from the light).
+    #[arg(long, default_value_t = Shading::default().specular)]
+    pub specular: f32,
+    /// Specular exponent, 1 to 1000.
+    #[arg(long, default_value_t = Shading::default().shininess)]
+    pub shininess: f32,
+    /// Direction towards the light in patient space, `L P S` or `L,P,S`
+    /// (+x the patient's left, +y posterior, +z superior; default
+    /// 0.4,-0.75,0.5: in front, above, to the left).
+    #[arg(long, num_args = 3, value_delimiter = ',', allow_hyphen_values = true)]
+    pub light: Vec<f32>,
+    /// Crop the volume to the box of its visible voxels before encrypting
+    /// (smaller file, faster renders; the box becomes public: SECURITY.md).
+    #[arg(long)]
+    pub crop: bool,
+}
+
+impl Default for LooksArgs {
+    fn default() -> Self {
+        let s = Shading::default();
+        Self {
+            tf: None,
+            no_shading: false,
+            ambient: s.ambient,
+            diffuse: s.diffuse,
+            specular: s.specular,
+            shininess: s.shininess,
+            light: Vec::new(),
+            crop: false,
+        }
+    }
+}
+
+impl LooksArgs {
+    /// The transfer function, shading and crop asked for.
+    pub fn looks(&self) -> anyhow::Result<Looks> {
+        let light = match self.light.as_slice() {
+            [] => Shading::default().light,
+            [x, y, z] => [*x, *y, *z],
+            other => anyhow::bail!(
+                "--light needs three values, L P S or L,P,S (got {})",
+                other.len()
+            ),
+        };
+        Ok(Looks {
+            transfer_function: self.tf.clone(),
+            no_shading: self.no_shading,
+            shading: Some(Shading {
+                ambient: self.ambient,
+                diffuse: self.diffuse,
+                specular: self.specular,
+                shininess: self.shininess,
+                light,
+                ..Shading::default()
+            }),
+            crop: self.crop,
+        })
+    }
 }
 
 impl InputArgs {
     /// Where the volume comes from (the phantom of `--phantom` or 32³ by
     /// default).
     pub fn source(&self) -> anyhow::Result<Source> {
-        match (&self.input, self.phantom) {
-            (Some(_), Some(_)) => anyhow::bail!("give either --input or --phantom, not both"),
-            (Some(p), None) => Ok(Source::File(p.clone())),
-            (None, n) => Ok(Source::Phantom(n.unwrap_or(32))),
-        }
-    }
-
-    /// The transfer function and shading asked for.
-    pub fn looks(&self) -> Looks {
-        Looks {
-            transfer_function: self.tf.clone(),
-            no_shading: self.no_shading,
+        match (&self.input, self.phantom, self.head) {
+            (Some(_), Some(_), _) | (Some(_), _, Some(_)) => {
+                anyhow::bail!("give either --input or a phantom, not both")
+            }
+            (Some(p), None, None) => Ok(Source::File(p.clone())),
+            (None, _, Some(n)) => Ok(Source::Head(n)),
+            (None, n, None) => Ok(Source::Phantom(n.unwrap_or(32))),
         }
     }
 }
@@ -614,6 +690,91 @@ pub struct PackArgs {
     pub out: PathBuf,
 }
 
+/// A named view of the patient (LPS patient space, from the input's
+/// orientation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum NamedViewArg {
+    /// From the front, superior up, the patient's left on the image's right.
+    Anterior,
+    /// From behind, superior up.
+    Posterior,
+    /// From the patient's left side, superior up.
+    Left,
+    /// From the patient's right side, superior up.
+    Right,
+    /// From above the head, anterior up.
+    Superior,
+    /// From below, anterior up (the radiological axial convention).
+    Inferior,
+}
+
+impl From<NamedViewArg> for NamedView {
+    fn from(v: NamedViewArg) -> Self {
+        match v {
+            NamedViewArg::Anterior => NamedView::Anterior,
+            NamedViewArg::Posterior => NamedView::Posterior,
+            NamedViewArg::Left => NamedView::Left,
+            NamedViewArg::Right => NamedView::Right,
+            NamedViewArg::Superior => NamedView::Superior,
+            NamedViewArg::Inferior => NamedView::Inferior,
+        }
+    }
+}
+
+/// Where the camera is: a named view, turned and raised from it.
+#[derive(Debug, Clone, Args)]
+pub struct CameraArgs {
+    /// The named view the camera starts from.
+    #[arg(long = "view", value_enum, default_value_t = NamedViewArg::Anterior)]
+    pub named: NamedViewArg,
+    /// Degrees the camera turns about the view's up axis (positive: towards
+    /// the image's right).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub azimuth: f64,
+    /// Degrees the camera rises towards the view's up direction.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub elevation: f64,
+    /// Camera distance from the centre, in volume diagonals.
+    #[arg(long, default_value_t = 1.1)]
+    pub distance: f64,
+    /// Vertical field of view (degrees); ignored with --ortho.
+    #[arg(long, default_value_t = 40.0)]
+    pub fov: f64,
+    /// Orthographic projection with this view height (world units, mm for
+    /// most inputs).
+    #[arg(long)]
+    pub ortho: Option<f64>,
+    /// Sampling step along rays, in voxels.
+    #[arg(long, default_value_t = 1.0)]
+    pub step: f64,
+}
+
+impl CameraArgs {
+    /// The view of a `width`×`height` image of a volume of physical size
+    /// `extent`.
+    pub fn view(&self, extent: [f64; 3], width: u32, height: u32) -> View {
+        let projection = match self.ortho {
+            Some(height) => Projection::Orthographic { height },
+            None => Projection::Perspective {
+                fov_y_degrees: self.fov,
+            },
+        };
+        View {
+            camera: Camera::facing(
+                self.named.into(),
+                extent,
+                self.azimuth,
+                self.elevation,
+                self.distance,
+                projection,
+            ),
+            width,
+            height,
+            step: self.step,
+        }
+    }
+}
+
 /// The view of a request.
 #[derive(Debug, Clone, Args)]
 pub struct ViewArgs {
@@ -623,39 +784,16 @@ pub struct ViewArgs {
     /// Image height.
     #[arg(long, default_value_t = 256)]
     pub height: u32,
-    /// Orbit azimuth in degrees.
-    #[arg(long, default_value_t = 30.0, allow_hyphen_values = true)]
-    pub azimuth: f64,
-    /// Orbit elevation in degrees.
-    #[arg(long, default_value_t = 20.0, allow_hyphen_values = true)]
-    pub elevation: f64,
-    /// Camera distance in volume diagonals.
-    #[arg(long, default_value_t = 1.1)]
-    pub distance: f64,
-    /// Vertical field of view (degrees); ignored with --ortho.
-    #[arg(long, default_value_t = 40.0)]
-    pub fov: f64,
-    /// Orthographic projection with this view height (world units).
-    #[arg(long)]
-    pub ortho: Option<f64>,
-    /// Sampling step along rays, in voxels.
-    #[arg(long, default_value_t = 1.0)]
-    pub step: f64,
-    /// The volume's extent in world units, `X Y Z` or `X,Y,Z`, to aim the
-    /// orbit (default: for `view`, the stored volume's own, from its
-    /// header; for `request`, 255 255 255).
+    #[command(flatten)]
+    pub camera: CameraArgs,
+    /// The volume's physical size, `X Y Z` or `X,Y,Z`, to frame the view
+    /// (default: the stored volume's own, from its header).
     #[arg(long, num_args = 1..=3, value_delimiter = ',')]
     pub extent: Vec<f64>,
 }
 
 impl ViewArgs {
-    /// The view these arguments describe; `--extent` must have exactly
-    /// three values.
-    pub fn view(&self) -> anyhow::Result<View> {
-        self.view_framing([255.0; 3])
-    }
-
-    /// The view, aimed at `extent` unless `--extent` was given.
+    /// The view, framing `extent` unless `--extent` was given.
     pub fn view_framing(&self, extent: [f64; 3]) -> anyhow::Result<View> {
         let given = if self.extent.is_empty() {
             extent.to_vec()
@@ -668,18 +806,7 @@ impl ViewArgs {
                 given.len()
             );
         };
-        let projection = match self.ortho {
-            Some(height) => Projection::Orthographic { height },
-            None => Projection::Perspective {
-                fov_y_degrees: self.fov,
-            },
-        };
-        Ok(View {
-            camera: Camera::orbit(e, self.azimuth, self.elevation, self.distance, projection),
-            width: self.width,
-            height: self.height,
-            step: self.step,
-        })
+        Ok(self.camera.view(e, self.width, self.height))
     }
 }
 
@@ -694,6 +821,10 @@ pub struct RequestArgs {
     pub user: String,
     #[command(flatten)]
     pub view: ViewArgs,
+    /// A copy of the volume file to frame the view from (only its public
+    /// header is read: dimensions and spacing). Give it or --extent.
+    #[arg(long, conflicts_with = "extent")]
+    pub volume: Option<PathBuf>,
     /// Where the colour is pre-decrypted.
     #[arg(long, value_enum, default_value_t = PredecryptionArg::PerSample)]
     pub colour_predecryption: PredecryptionArg,
@@ -764,6 +895,22 @@ pub fn parse_background(s: &str) -> Result<Background, String> {
     }
 }
 
+/// `preview` arguments.
+#[derive(Debug, Args)]
+pub struct PreviewArgs {
+    #[command(flatten)]
+    pub input: InputArgs,
+    #[command(flatten)]
+    pub view: ViewArgs,
+    /// What the image is composited over: black (default), white, R,G,B
+    /// or #rrggbb (an opaque RGB PNG), or none (straight-alpha RGBA).
+    #[arg(long, default_value = "black", value_parser = parse_background)]
+    pub background: Background,
+    /// The PNG to write.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
 /// `demo` arguments (this interface is fixed: scripts depend on it).
 #[derive(Debug, Args)]
 pub struct DemoArgs {
@@ -774,8 +921,11 @@ pub struct DemoArgs {
     #[arg(long)]
     pub input: Option<PathBuf>,
     /// Phantom size (voxels per side).
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = 48)]
     pub size: usize,
+    /// The Shepp–Logan phantom instead of the head phantom.
+    #[arg(long, conflicts_with = "input")]
+    pub shepp_logan: bool,
     /// Image size (pixels per side).
     #[arg(long, default_value_t = 32)]
     pub image: u32,
@@ -801,6 +951,23 @@ pub struct DemoArgs {
     /// directory's SQLite file).
     #[arg(long, requires = "services")]
     pub db: Option<String>,
+    #[command(flatten)]
+    pub looks: LooksArgs,
+    #[command(flatten)]
+    pub camera: CameraArgs,
+}
+
+impl DemoArgs {
+    /// The volume the demo outsources: `--input`, else the chosen phantom.
+    pub fn input_args(&self) -> InputArgs {
+        let phantom = self.input.is_none();
+        InputArgs {
+            input: self.input.clone(),
+            phantom: (phantom && self.shepp_logan).then_some(self.size),
+            head: (phantom && !self.shepp_logan).then_some(self.size),
+            looks: self.looks.clone(),
+        }
+    }
 }
 
 /// `bench` arguments (this interface is fixed: scripts depend on it).

@@ -5,7 +5,7 @@ use std::{path::Path, time::Instant};
 use anyhow::{Context, Result, bail};
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
-    Camera, Projection, RenderOptions, View, difference,
+    RenderOptions, View, difference,
     messages::{ColourPredecryption, EncryptedImage, Message},
     psnr, render_float, render_integer,
     views::{private_view, private_view_unpermuted, public_view},
@@ -18,7 +18,7 @@ use crypt3d_protocol::{
 };
 
 use crate::{
-    args::{Background, DemoArgs, InputArgs},
+    args::{Background, DemoArgs},
     image_io,
     progress::Progress,
 };
@@ -138,12 +138,7 @@ impl<'a> Demo<'a> {
         &mut self,
         layout: Layout,
     ) -> Result<(crypt3d_render::Classified, std::path::PathBuf)> {
-        let input = InputArgs {
-            input: self.a.input.clone(),
-            phantom: self.a.input.is_none().then_some(self.a.size),
-            tf: None,
-            no_shading: false,
-        };
+        let input = self.a.input_args();
         let progress = self.progress;
         let (v, meta) = self.steps.time("read + classify", || {
             crate::verbs::load_classified(&input, progress)
@@ -199,20 +194,7 @@ impl<'a> Demo<'a> {
         layout: Layout,
     ) -> Result<Rendered> {
         let extent = [0, 1, 2].map(|i| (v.dims[i] as f64 - 1.0) * f64::from(v.spacing[i]));
-        let view = View {
-            camera: Camera::orbit(
-                extent,
-                30.0,
-                20.0,
-                1.1,
-                Projection::Perspective {
-                    fov_y_degrees: 40.0,
-                },
-            ),
-            width: self.a.image,
-            height: self.a.image,
-            step: 1.0,
-        };
+        let view = self.a.camera.view(extent, self.a.image, self.a.image);
         // The per-voxel layout pre-decrypts colour per pixel (one more hop, a
         // fraction of the public cloud's work); the shared one per sample.
         let mode = match layout {

@@ -11,7 +11,7 @@ use std::{
 use anyhow::{Context, Result, bail};
 use crypt3d_format::Layout;
 use crypt3d_protocol::{Kma, UserDir, fsio::write_atomic, os_rng, outsourcer};
-use crypt3d_render::{Camera, Projection, View, messages::ColourPredecryption};
+use crypt3d_render::messages::ColourPredecryption;
 use crypt3d_services::{
     Error as NetError,
     client::{self, UserClient, block_on, wait_ready},
@@ -20,7 +20,7 @@ use crypt3d_services::{
 use serde_json::json;
 
 use crate::{
-    args::{DemoArgs, InputArgs},
+    args::DemoArgs,
     demo::{Rendered, Steps, print_report, references_and_views, size_of},
     progress::Progress,
 };
@@ -161,12 +161,7 @@ pub fn demo_services<const H: usize, const L: usize, const W: usize>(
         }
         Ok(())
     })?;
-    let input = InputArgs {
-        input: a.input.clone(),
-        phantom: a.input.is_none().then_some(a.size),
-        tf: None,
-        no_shading: false,
-    };
+    let input = a.input_args();
     let (v, meta) = steps.time("read + classify", || {
         crate::verbs::load_classified(&input, progress)
     })?;
@@ -207,20 +202,7 @@ pub fn demo_services<const H: usize, const L: usize, const W: usize>(
     let stored = stored_file(&public_dir.join("volumes"))?;
     steps.bytes(size_of(&stored));
     let extent = [0, 1, 2].map(|i| (v.dims[i] as f64 - 1.0) * f64::from(v.spacing[i]));
-    let view = View {
-        camera: Camera::orbit(
-            extent,
-            30.0,
-            20.0,
-            1.1,
-            Projection::Perspective {
-                fov_y_degrees: 40.0,
-            },
-        ),
-        width: a.image,
-        height: a.image,
-        step: 1.0,
-    };
+    let view = a.camera.view(extent, a.image, a.image);
     let mode = match layout {
         Layout::SharedE1 => ColourPredecryption::PerSample,
         Layout::PerVoxelE1 => ColourPredecryption::PerPixel,

@@ -146,7 +146,11 @@ fn load_sized<const H: usize, const L: usize, const W: usize>(
             &mut rng,
         ))??;
     }
-    let (v, meta) = outsourcer::prepare(
+    let outsourcer::Prepared {
+        volume: v,
+        metadata: meta,
+        ..
+    } = outsourcer::prepare(
         &outsourcer::Source::Phantom(a.size),
         &outsourcer::Looks::default(),
     )?;

@@ -23,17 +23,46 @@ pub fn load_classified(
     progress: &Progress,
 ) -> Result<(crypt3d_render::Classified, Vec<(String, String)>)> {
     let source = a.source()?;
+    let looks = a.looks.looks()?;
     let sp = progress.spinner("reading and classifying");
-    let out = outsourcer::prepare(&source, &a.looks())?;
+    let out = outsourcer::prepare(&source, &looks)?;
     sp.finish_and_clear();
-    if let Some(w) = out.0.opacity_counts().warning() {
+    for note in &out.notes {
+        eprintln!("note: {note}");
+    }
+    for w in &out.warnings {
         eprintln!("warning: {w}");
     }
-    Ok(out)
+    Ok((out.volume, out.metadata))
 }
 
 fn read(path: &Path, what: &'static str, limit: u64) -> Result<Vec<u8>> {
     Ok(fsio::read_limited(path, what, limit)?)
+}
+
+/// `preview`: the float reference of the classified input, framed on it.
+fn preview(a: &crate::args::PreviewArgs, force: bool, progress: &Progress) -> Result<()> {
+    output(&a.out, force, &[])?;
+    let (v, _) = load_classified(&a.input, progress)?;
+    let extent = [0, 1, 2].map(|i| (v.dims[i] as f64 - 1.0) * f64::from(v.spacing[i]));
+    let view = a.view.view_framing(extent)?;
+    view.validate()?;
+    let t = std::time::Instant::now();
+    let sp = progress.spinner("rendering (float reference)");
+    let img = crypt3d_render::render_float(&v, &view, &crypt3d_render::RenderOptions::default())?;
+    sp.finish_and_clear();
+    image_io::write_png(&a.out, &img, a.background)?;
+    println!(
+        "{}x{} preview of a {}x{}x{} volume written to {} in {:.2} s",
+        view.width,
+        view.height,
+        v.dims[0],
+        v.dims[1],
+        v.dims[2],
+        a.out.display(),
+        t.elapsed().as_secs_f64()
+    );
+    Ok(())
 }
 
 /// The checks on a user-named output, before any work.
@@ -129,11 +158,34 @@ fn revoke_sized<const H: usize, const L: usize, const W: usize>(
     Ok(())
 }
 
+/// The request's view, framed from `--volume`'s header or `--extent`.
+fn request_view(a: &RequestArgs) -> Result<crypt3d_render::View> {
+    if let Some(path) = &a.volume {
+        let file = std::fs::File::open(path)
+            .map_err(|e| crypt3d_protocol::Error::io("reading", path, e))?;
+        let stream = crypt3d_format::VolumeStream::open(
+            std::io::BufReader::new(file),
+            &crypt3d_format::Limits::DEFAULT,
+        )
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let h = crypt3d_format::ChunkReader::header(&stream);
+        let extent = [0, 1, 2].map(|i| (f64::from(h.dims[i]) - 1.0) * f64::from(h.spacing[i]));
+        return a.view.view_framing(extent);
+    }
+    if a.view.extent.is_empty() {
+        bail!(
+            "give --volume FILE (a copy of the volume file: only its header is read) or \
+             --extent X,Y,Z to frame the view"
+        );
+    }
+    a.view.view_framing([0.0; 3])
+}
+
 fn request_sized<const H: usize, const L: usize, const W: usize>(a: &RequestArgs) -> Result<()> {
     let mut rng = os_rng()?;
     let (req, pending) = UserDir::new(&a.keys).request::<H, L, W>(
         &a.user,
-        a.view.view()?,
+        request_view(a)?,
         a.colour_predecryption.into(),
         &mut rng,
     )?;
@@ -427,7 +479,7 @@ fn request(a: &RequestArgs, force: bool) -> Result<()> {
     if fsio::same_path(&a.out, &a.pending) {
         bail!("--out and --pending name the same file; give two paths");
     }
-    a.view.view()?.validate()?;
+    request_view(a)?.validate()?;
     with_size!(user.bits()?, request_sized, (a))?;
     println!("request written to {}", a.out.display());
     Ok(())
@@ -689,6 +741,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         }
         Cmd::Inspect { file } => print!("{}", inspect::inspect(&file)?),
         Cmd::Demo(a) => crate::demo::run(&a, &progress)?,
+        Cmd::Preview(a) => preview(&a, force, &progress)?,
         Cmd::Bench(a) => crate::bench::run(&a, &progress)?,
         Cmd::Attack {
             file,

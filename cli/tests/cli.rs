@@ -482,6 +482,8 @@ fn unauthorised_user_and_wrong_volume_keys() {
         "4",
         "--height",
         "4",
+        "--extent",
+        "5,5,5",
         "--out",
         s(&r2),
         "--pending",

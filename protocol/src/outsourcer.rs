@@ -21,17 +21,42 @@ pub enum Source {
     File(PathBuf),
     /// The built-in Shepp–Logan phantom of this many voxels per side.
     Phantom(usize),
+    /// The built-in CT-like head phantom (HU) of this many voxels per side.
+    Head(usize),
 }
 
 /// What V′ is made with: a transfer function (a preset name or a file in
 /// the text format; default `mri-head` for files, `phantom` for the
-/// phantom) and whether to shade.
+/// phantom), the shading (default [`Shading::default`], or none), and
+/// whether to crop to the visible voxels.
 #[derive(Debug, Clone, Default)]
 pub struct Looks {
     /// Preset name or path of a transfer-function file.
     pub transfer_function: Option<String>,
     /// No shading.
     pub no_shading: bool,
+    /// Shading terms and light (default: [`Shading::default`]).
+    pub shading: Option<Shading>,
+    /// Crop the volume to the box of its visible voxels (after
+    /// classification) before encrypting: smaller files, less work per
+    /// ray, and the box's size and place become public (SECURITY.md).
+    pub crop: bool,
+}
+
+/// V′, ready to encrypt, with what its header should record and what the
+/// user should be told.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    /// The classified volume.
+    pub volume: Classified,
+    /// Header metadata: `transfer_function`, `shading`, `orientation`
+    /// (when not the identity), `cropped_from` (when cropped).
+    pub metadata: Vec<(String, String)>,
+    /// One-line notes: what the reader skipped or assumed, the crop.
+    pub notes: Vec<String>,
+    /// One-line warnings: a transfer function that leaves (almost) nothing
+    /// visible, or everything opaque.
+    pub warnings: Vec<String>,
 }
 
 /// Largest transfer-function file read.
@@ -39,13 +64,13 @@ const MAX_TF_BYTES: u64 = 1 << 20;
 
 /// Data preparation (SPEC §3): reads the scalar volume, classifies it with
 /// the transfer function and shades it, giving V′ and the metadata the
-/// volume header records (`transfer_function`, `shading`). The transfer
-/// function is resolved before the volume is read, so a bad one fails
-/// first.
-pub fn prepare(source: &Source, looks: &Looks) -> Result<(Classified, Vec<(String, String)>)> {
+/// volume header records. The transfer function and shading are checked
+/// before the volume is read, so a bad one fails first.
+pub fn prepare(source: &Source, looks: &Looks) -> Result<Prepared> {
     let default_tf = match source {
         Source::File(_) => "mri-head",
         Source::Phantom(_) => "phantom",
+        Source::Head(_) => "ct-skin",
     };
     let name = looks.transfer_function.as_deref().unwrap_or(default_tf);
     let tf = match TransferFunction::preset(name) {
@@ -68,17 +93,66 @@ pub fn prepare(source: &Source, looks: &Looks) -> Result<(Classified, Vec<(Strin
             TransferFunction::from_text(&text)?
         }
     };
-    let vol = match source {
-        Source::File(p) => crypt3d_readers::read_any(p).map_err(Error::Input)?,
-        Source::Phantom(n) => shepp_logan(*n),
+    let shading = (!looks.no_shading).then(|| looks.shading.unwrap_or_default());
+    if let Some(s) = &shading {
+        s.validate()?;
+    }
+    let (vol, mut notes) = match source {
+        Source::File(p) => crypt3d_readers::read_any_noted(p).map_err(Error::Input)?,
+        Source::Phantom(n) => (shepp_logan(*n), Vec::new()),
+        Source::Head(n) => (crypt3d_render::head_phantom(*n), Vec::new()),
     };
-    let shading = (!looks.no_shading).then(Shading::default);
-    let v = classify(&vol, &tf, shading.as_ref())?;
+    // A relative (percentile) window is fixed on this volume, and recorded so.
+    let tf = tf.resolve(&vol);
+    let mut v = classify(&vol, &tf, shading.as_ref())?;
+    let warnings: Vec<String> = v.opacity_counts().warning().into_iter().collect();
     let mut meta = vec![("transfer_function".to_string(), tf.to_text())];
     if let Some(s) = shading {
         meta.push(("shading".to_string(), s.to_text()));
     }
-    Ok((v, meta))
+    if looks.crop {
+        match v.visible_box() {
+            Some(b) if b != ([0; 3], v.dims.map(|d| d - 1)) => {
+                let before = v.dims;
+                if let Some(c) = v.crop(b) {
+                    notes.push(format!(
+                        "cropped to the visible voxels: {}x{}x{} of {}x{}x{}, from voxel {},{},{}",
+                        c.dims[0],
+                        c.dims[1],
+                        c.dims[2],
+                        before[0],
+                        before[1],
+                        before[2],
+                        b.0[0],
+                        b.0[1],
+                        b.0[2]
+                    ));
+                    meta.push((
+                        "cropped_from".to_string(),
+                        format!(
+                            "{} {} {} {} {} {}",
+                            before[0], before[1], before[2], b.0[0], b.0[1], b.0[2]
+                        ),
+                    ));
+                    v = c;
+                }
+            }
+            Some(_) => notes.push("nothing to crop: visible voxels reach every face".to_string()),
+            None => notes.push("nothing to crop to: no voxel is visible".to_string()),
+        }
+    }
+    if !v.orientation.is_identity() {
+        meta.push((
+            crypt3d_render::sampling::ORIENTATION_KEY.to_string(),
+            v.orientation.to_text(),
+        ));
+    }
+    Ok(Prepared {
+        volume: v,
+        metadata: meta,
+        notes,
+        warnings,
+    })
 }
 
 /// How `pack` encrypts a volume.

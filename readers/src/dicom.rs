@@ -4,9 +4,10 @@
 
 use std::path::Path;
 
-use crypt3d_render::{ScalarData, ScalarVolume};
+use crypt3d_render::{Orientation, ScalarData, ScalarVolume};
 use dicom_dictionary_std::tags;
 use dicom_object::{DefaultDicomObject, open_file};
+use glam::DVec3;
 
 use crate::{MAX_INPUT_VOXELS, Reason, Result, Scalar, at, decode, refuse};
 
@@ -23,6 +24,10 @@ struct Frames {
     frames: usize,
     spacing: [f32; 3],
     position_z: f64,
+    /// ImageOrientationPatient: the row then the column direction (LPS).
+    iop: Option<[f64; 6]>,
+    /// ImagePositionPatient (LPS, mm).
+    ipp: Option<[f64; 3]>,
     data: ScalarData,
 }
 
@@ -152,6 +157,15 @@ fn read_frames(path: &Path) -> std::result::Result<Frames, Reason> {
                 .map(|v| v as f64)
         })
         .unwrap_or(0.0);
+    let multi = |tag| {
+        obj.element_opt(tag)
+            .ok()
+            .flatten()
+            .and_then(|e| e.to_multi_float64().ok())
+            .filter(|v| v.iter().all(|x| x.is_finite()))
+    };
+    let iop = multi(tags::IMAGE_ORIENTATION_PATIENT).and_then(|v| <[f64; 6]>::try_from(v).ok());
+    let ipp = multi(tags::IMAGE_POSITION_PATIENT).and_then(|v| <[f64; 3]>::try_from(v).ok());
     let good = |s: f32| if s.is_finite() && s > 0.0 { s } else { 1.0 };
     // PixelSpacing is (row spacing, column spacing): y then x.
     let spacing = [
@@ -165,8 +179,25 @@ fn read_frames(path: &Path) -> std::result::Result<Frames, Reason> {
         frames,
         spacing,
         position_z,
+        iop,
+        ipp,
         data,
     })
+}
+
+/// The row and column directions of an ImageOrientationPatient, and their
+/// cross product (the slice normal), if they are usable.
+fn frame(iop: [f64; 6]) -> Option<[DVec3; 3]> {
+    let row = DVec3::new(iop[0], iop[1], iop[2]).try_normalize()?;
+    let col = DVec3::new(iop[3], iop[4], iop[5]).try_normalize()?;
+    let normal = row.cross(col).try_normalize()?;
+    Some([row, col, normal])
+}
+
+/// Orientation of x (along a row), y (down a column) and z (`normal`).
+fn orientation_of([row, col, normal]: [DVec3; 3]) -> std::result::Result<Orientation, Reason> {
+    Orientation::from_axes([row.to_array(), col.to_array(), normal.to_array()])
+        .map_err(|e| format!("DICOM ImageOrientationPatient: {e}"))
 }
 
 /// Whether a file carries the DICOM Part 10 preamble (`DICM` at byte 128).
@@ -185,11 +216,32 @@ fn is_dicom_file(path: &Path) -> bool {
 /// DICOM preamble (a README, a thumbnail, a DICOMDIR's neighbours) are
 /// skipped; a DICOM file that fails to read fails the series, naming it.
 pub fn read_dicom(path: &Path) -> Result<ScalarVolume> {
+    read_dicom_noted(path).map(|(v, _)| v)
+}
+
+/// [`read_dicom`], also returning notes on what was assumed or skipped (in
+/// a directory, the files that are not DICOM), for the user to see.
+pub fn read_dicom_noted(path: &Path) -> Result<(ScalarVolume, Vec<String>)> {
     if !path.is_dir() {
         let f = read_frames(path).map_err(at(path))?;
-        return crate::volume([f.cols, f.rows, f.frames], f.spacing, f.data).map_err(at(path));
+        let v = crate::volume([f.cols, f.rows, f.frames], f.spacing, f.data).map_err(at(path))?;
+        let mut notes = Vec::new();
+        let v = match f.iop.and_then(frame) {
+            Some(axes) => {
+                if f.frames > 1 {
+                    notes.push(
+                        "multi-frame DICOM: frames assumed stacked along the slice normal                          (row × column)"
+                            .to_string(),
+                    );
+                }
+                v.with_orientation(orientation_of(axes).map_err(at(path))?)
+            }
+            None => v,
+        };
+        return Ok((v, notes));
     }
     let mut slices = Vec::new();
+    let mut skipped = Vec::new();
     let entries = std::fs::read_dir(path).map_err(|source| crate::Error::Io {
         path: path.to_path_buf(),
         source,
@@ -204,7 +256,15 @@ pub fn read_dicom(path: &Path) -> Result<ScalarVolume> {
         let hidden = p
             .file_name()
             .is_some_and(|n| n.to_string_lossy().starts_with('.'));
-        if hidden || !p.is_file() || !is_dicom_file(&p) {
+        if hidden || !p.is_file() {
+            continue;
+        }
+        if !is_dicom_file(&p) {
+            skipped.push(
+                p.file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+            );
             continue;
         }
         if slices.len() >= 65536 {
@@ -212,12 +272,44 @@ pub fn read_dicom(path: &Path) -> Result<ScalarVolume> {
         }
         slices.push(read_frames(&p).map_err(at(&p))?);
     }
-    series(slices).map_err(at(path))
+    let mut notes = Vec::new();
+    if !skipped.is_empty() {
+        skipped.sort();
+        let shown: Vec<&str> = skipped.iter().take(5).map(String::as_str).collect();
+        notes.push(format!(
+            "skipped {} file{} without the DICOM preamble: {}{}",
+            skipped.len(),
+            if skipped.len() == 1 { "" } else { "s" },
+            shown.join(", "),
+            if skipped.len() > shown.len() {
+                ", …"
+            } else {
+                ""
+            }
+        ));
+    }
+    let v = series(slices).map_err(at(path))?;
+    Ok((v, notes))
 }
 
 fn series(mut slices: Vec<Frames>) -> std::result::Result<ScalarVolume, Reason> {
     if slices.is_empty() {
         refuse!("the directory holds no DICOM files");
+    }
+    // With one orientation and positions throughout, slices are ordered
+    // by their position along the slice normal (and the spacing measured
+    // there); otherwise by position z, else InstanceNumber.
+    let axes = slices[0].iop.and_then(frame).filter(|_| {
+        slices
+            .iter()
+            .all(|s| s.iop == slices[0].iop && s.ipp.is_some())
+    });
+    if let Some([_, _, normal]) = axes {
+        for s in &mut slices {
+            if let Some(p) = s.ipp {
+                s.position_z = DVec3::from(p).dot(normal);
+            }
+        }
     }
     slices.sort_by(|a, b| a.position_z.total_cmp(&b.position_z));
     let (rows, cols) = (slices[0].rows, slices[0].cols);
@@ -253,7 +345,11 @@ fn series(mut slices: Vec<Frames>) -> std::result::Result<ScalarVolume, Reason> 
     } else {
         ScalarData::F32(all)
     };
-    crate::volume([cols, rows, slices.len()], spacing, data)
+    let v = crate::volume([cols, rows, slices.len()], spacing, data)?;
+    Ok(match axes {
+        Some(a) => v.with_orientation(orientation_of(a)?),
+        None => v,
+    })
 }
 
 #[cfg(test)]

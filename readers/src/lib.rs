@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use crypt3d_render::{ScalarData, ScalarVolume};
 
-pub use dicom::read_dicom;
+pub use dicom::{read_dicom, read_dicom_noted};
 pub use nifti::{nifti_from_bytes, read_nifti};
 pub use nrrd::{nrrd_from_bytes, read_nrrd};
 pub use raw::{RawSpec, raw_from_bytes, read_raw};
@@ -244,23 +244,41 @@ pub(crate) fn volume(
 /// `.nhdr`, `.dcm` or a DICOM series directory, or a raw file with a
 /// `FILE.json` sidecar ([`RawSpec`]).
 pub fn read_any(path: &Path) -> Result<ScalarVolume> {
+    read_any_noted(path).map(|(v, _)| v)
+}
+
+/// [`read_any`], also returning one-line notes for the user: files skipped
+/// in a DICOM directory, and what was assumed when the input gives no
+/// patient orientation (x → left, y → posterior, z → superior).
+pub fn read_any_noted(path: &Path) -> Result<(ScalarVolume, Vec<String>)> {
+    let (v, mut notes) = read_any_inner(path)?;
+    if v.orientation().is_none() {
+        notes.push(
+            "the input gives no patient orientation: assuming x → left, y → posterior, z → superior (LPS), so named views may be turned or mirrored"
+                .to_string(),
+        );
+    }
+    Ok((v, notes))
+}
+
+fn read_any_inner(path: &Path) -> Result<(ScalarVolume, Vec<String>)> {
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
     if path.is_dir() || name.ends_with(".dcm") || name.ends_with(".dicom") {
-        read_dicom(path)
+        read_dicom_noted(path)
     } else if name.ends_with(".nii") || name.ends_with(".nii.gz") {
-        read_nifti(path)
+        Ok((read_nifti(path)?, Vec::new()))
     } else if name.ends_with(".nrrd") || name.ends_with(".nhdr") {
-        read_nrrd(path)
+        Ok((read_nrrd(path)?, Vec::new()))
     } else {
         let sidecar = PathBuf::from(format!("{}.json", path.display()));
         if sidecar.exists() {
             let text = read_file(&sidecar)?;
             let spec: RawSpec = serde_json::from_slice(&text)
                 .map_err(|e| at(&sidecar)(format!("malformed raw sidecar: {e}")))?;
-            read_raw(path, &spec)
+            Ok((read_raw(path, &spec)?, Vec::new()))
         } else if !path.exists() {
             Err(Error::Io {
                 path: path.to_path_buf(),

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use crypt3d_render::{ScalarData, ScalarVolume};
+use crypt3d_render::{Orientation, ScalarData, ScalarVolume};
 
 use crate::{
     MAX_INPUT_BYTES, Reason, Result, Scalar, at, decode, gunzip, read_file, refuse, spacing_value,
@@ -106,7 +106,65 @@ pub fn nifti_from_bytes(bytes: &[u8]) -> std::result::Result<ScalarVolume, Reaso
         }
         ScalarData::F32(v)
     };
-    volume(dims, spacing, data)
+    let v = volume(dims, spacing, data)?;
+    Ok(match orientation(&h)? {
+        Some(o) => v.with_orientation(o),
+        None => v,
+    })
+}
+
+/// The index axes' directions from the header: the sform when
+/// `sform_code > 0`, else the qform (quaternion and `qfac`) when
+/// `qform_code > 0`, else none (NIfTI "method 1": no orientation). NIfTI
+/// space is RAS; patient space here is LPS, so x and y change sign.
+fn orientation(h: &nifti::NiftiHeader) -> std::result::Result<Option<Orientation>, Reason> {
+    let ras_to_lps = |c: [f64; 3]| [-c[0], -c[1], c[2]];
+    let cols: [[f64; 3]; 3] = if h.sform_code > 0 {
+        let r = [h.srow_x, h.srow_y, h.srow_z].map(|row| row.map(f64::from));
+        [0, 1, 2].map(|j| [r[0][j], r[1][j], r[2][j]])
+    } else if h.qform_code > 0 {
+        let (b, c, d) = (
+            f64::from(h.quatern_b),
+            f64::from(h.quatern_c),
+            f64::from(h.quatern_d),
+        );
+        if !(b.is_finite() && c.is_finite() && d.is_finite()) {
+            refuse!("NIfTI qform quaternion is not finite");
+        }
+        let a = (1.0 - (b * b + c * c + d * d)).max(0.0).sqrt();
+        let qfac = if h.pixdim[0] < 0.0 { -1.0 } else { 1.0 };
+        let r = [
+            [
+                a * a + b * b - c * c - d * d,
+                2.0 * (b * c - a * d),
+                2.0 * (b * d + a * c),
+            ],
+            [
+                2.0 * (b * c + a * d),
+                a * a + c * c - b * b - d * d,
+                2.0 * (c * d - a * b),
+            ],
+            [
+                2.0 * (b * d - a * c),
+                2.0 * (c * d + a * b),
+                a * a + d * d - c * c - b * b,
+            ],
+        ];
+        [0, 1, 2].map(|j| {
+            let k = if j == 2 { qfac } else { 1.0 };
+            [r[0][j] * k, r[1][j] * k, r[2][j] * k]
+        })
+    } else {
+        return Ok(None);
+    };
+    Orientation::from_axes(cols.map(ras_to_lps))
+        .map(Some)
+        .map_err(|e| {
+            format!(
+                "NIfTI {} {e}",
+                if h.sform_code > 0 { "sform:" } else { "qform:" }
+            )
+        })
 }
 
 /// Reads a NIfTI-1 file (`.nii` or `.nii.gz`).

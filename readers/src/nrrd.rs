@@ -6,7 +6,7 @@ use std::{
     path::{Component, Path},
 };
 
-use crypt3d_render::ScalarVolume;
+use crypt3d_render::{Orientation, ScalarVolume};
 
 use crate::{
     Reason, Result, Scalar, at, decode, gunzip, read_file, refuse, spacing_value, volume,
@@ -142,6 +142,7 @@ fn parse(
         None => refuse!("NRRD header has no endian (needed for {ty:?} data)"),
         Some(o) => refuse!("unknown NRRD endian {o:?}"),
     };
+    let directions = get("space directions").map(space_directions).transpose()?;
     let spacing = if let Some(s) = get("spacings") {
         let v: Vec<f32> = numbers(s, "spacings")?;
         let [x, y, z] = v[..] else {
@@ -152,29 +153,29 @@ fn parse(
             spacing_value(y, "NRRD spacing")?,
             spacing_value(z, "NRRD spacing")?,
         ]
-    } else if let Some(d) = get("space directions") {
-        let mut out = Vec::new();
-        for part in d.split(')').map(str::trim).filter(|s| !s.is_empty()) {
-            let inner = part
-                .strip_prefix('(')
-                .ok_or_else(|| format!("bad NRRD space direction {part:?}"))?;
-            let comps: Vec<f32> = inner
-                .split(',')
-                .map(|x| {
-                    x.trim()
-                        .parse()
-                        .map_err(|_| format!("bad NRRD space direction component {x:?}"))
-                })
-                .collect::<std::result::Result<_, Reason>>()?;
-            let len = comps.iter().map(|x| x * x).sum::<f32>().sqrt();
-            out.push(spacing_value(len, "NRRD space direction length")?);
+    } else if let Some(d) = &directions {
+        let mut out = [0f32; 3];
+        for (o, v) in out.iter_mut().zip(d) {
+            let len = v.iter().map(|x| x * x).sum::<f64>().sqrt() as f32;
+            *o = spacing_value(len, "NRRD space direction length")?;
         }
-        let [x, y, z] = out[..] else {
-            refuse!("NRRD space directions must have three vectors")
-        };
-        [x, y, z]
+        out
     } else {
         [1.0; 3]
+    };
+    // The space the directions are in, as signs that take it to LPS.
+    let to_lps = match get("space").map(str::to_ascii_lowercase).as_deref() {
+        Some("left-posterior-superior" | "lps") => Some([1.0, 1.0, 1.0]),
+        Some("right-anterior-superior" | "ras") => Some([-1.0, -1.0, 1.0]),
+        Some("left-anterior-superior" | "las") => Some([1.0, -1.0, 1.0]),
+        _ => None,
+    };
+    let orientation = match (directions, to_lps) {
+        (Some(d), Some(sign)) => Some(
+            Orientation::from_axes(d.map(|v| [v[0] * sign[0], v[1] * sign[1], v[2] * sign[2]]))
+                .map_err(|e| format!("NRRD space directions: {e}"))?,
+        ),
+        _ => None,
     };
     if let Some(l) = get("line skip").filter(|l| *l != "0") {
         refuse!("NRRD line skip {l:?} is not supported");
@@ -207,5 +208,37 @@ fn parse(
         None => refuse!("NRRD header has no encoding"),
     };
     let data = decode(&data, ty, big, n)?;
-    volume(dims, spacing, data)
+    let v = volume(dims, spacing, data)?;
+    Ok(match orientation {
+        Some(o) => v.with_orientation(o),
+        None => v,
+    })
+}
+
+/// The three vectors of a `space directions` field, `(a,b,c) (d,e,f) (g,h,i)`.
+fn space_directions(d: &str) -> std::result::Result<[[f64; 3]; 3], Reason> {
+    let mut out = Vec::new();
+    for part in d.split(')').map(str::trim).filter(|s| !s.is_empty()) {
+        let inner = part
+            .strip_prefix('(')
+            .ok_or_else(|| format!("bad NRRD space direction {part:?}"))?;
+        let comps: Vec<f64> = inner
+            .split(',')
+            .map(|x| {
+                x.trim()
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|v| v.is_finite())
+                    .ok_or_else(|| format!("bad NRRD space direction component {x:?}"))
+            })
+            .collect::<std::result::Result<_, Reason>>()?;
+        let [a, b, c] = comps[..] else {
+            refuse!("NRRD space direction {part:?}) does not have three components")
+        };
+        out.push([a, b, c]);
+    }
+    let [x, y, z] = out[..] else {
+        refuse!("NRRD space directions must have three vectors")
+    };
+    Ok([x, y, z])
 }

@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use crypt3d_render::ScalarVolume;
+use crypt3d_render::{Orientation, ScalarVolume};
 
 use crate::{
     Reason, Result, Scalar, at, decode, read_file, refuse, spacing_value, volume, voxel_count,
@@ -26,6 +26,11 @@ pub struct RawSpec {
     /// Bytes to skip before the data (a header).
     #[serde(default)]
     pub offset: u64,
+    /// Patient directions of the index axes as a three-letter code, e.g.
+    /// `"LPS"` or `"RAS"` (x towards the first letter's side, and so on).
+    /// Default: none given (LPS assumed, with a note).
+    #[serde(default)]
+    pub orientation: Option<String>,
 }
 
 /// Decodes a raw volume from the file's bytes: exactly `offset` header
@@ -63,7 +68,13 @@ pub fn raw_from_bytes(bytes: &[u8], spec: &RawSpec) -> std::result::Result<Scala
         ],
         None => [1.0; 3],
     };
-    volume(spec.dims, spacing, data)
+    let v = volume(spec.dims, spacing, data)?;
+    Ok(match &spec.orientation {
+        Some(code) => v.with_orientation(
+            Orientation::from_code(code).map_err(|e| format!("raw sidecar orientation: {e}"))?,
+        ),
+        None => v,
+    })
 }
 
 /// Reads a raw volume with an explicit description.

@@ -208,6 +208,7 @@ fn raw_sidecar_offset_overflow_is_an_error_not_a_panic() {
         endian: None,
         spacing: None,
         offset: u64::MAX - 3,
+        orientation: None,
     };
     let err = raw_from_bytes(&[0u8; 16], &spec).unwrap_err();
     assert!(err.contains("overflow"), "{err}");

@@ -136,7 +136,7 @@ pub fn opacity_profiles(
     fixed: &crypt3d_core::FixedPoint,
 ) -> Result<Vec<Vec<u64>>> {
     view.validate()?;
-    let grid = crate::sampling::Grid::new(v.dims, v.spacing)?;
+    let grid = crate::sampling::Grid::new(v.dims, v.spacing)?.with_orientation(v.orientation);
     let off = grid.corner_offsets();
     Ok(par::map_indexed(view.pixels(), |i| {
         let (px, py) = crate::render::pixel_xy(view, i);

@@ -3,14 +3,25 @@
 
 use crate::{Result, ScalarVolume, TransferFunction};
 
-/// View-independent shading: `ambient + diffuse·|n·l|` for a fixed light.
+/// View-independent (pre-classification) shading of a fixed light:
+/// `colour · (ambient + diffuse·|n·l|) + specular·|n·l|^shininess`, `n` the
+/// unit gradient and `l` the unit direction towards the light, in patient
+/// space (LPS: `+x` left, `+y` posterior, `+z` superior). Two-sided (`|n·l|`)
+/// because a gradient's sign says nothing of which side is seen. The
+/// specular term is the highlight a viewer looking along the light would
+/// see: shading happens once, before encryption, so it cannot follow the
+/// camera.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Shading {
     /// Ambient term.
     pub ambient: f32,
     /// Diffuse term.
     pub diffuse: f32,
-    /// Direction towards the light (normalised on use).
+    /// Specular term (added to every colour channel, white light).
+    pub specular: f32,
+    /// Specular exponent (sharpness of the highlight), at least 1.
+    pub shininess: f32,
+    /// Direction towards the light in patient space (normalised on use).
     pub light: [f32; 3],
     /// Gradient magnitude (in scalar units per unit length) below which a
     /// voxel counts as homogeneous and is left unshaded.
@@ -18,24 +29,52 @@ pub struct Shading {
 }
 
 impl Default for Shading {
+    /// A light in front of the patient, above and to the patient's left
+    /// (the anterior view's upper right), mostly diffuse.
     fn default() -> Self {
         Self {
-            ambient: 0.35,
-            diffuse: 0.65,
-            light: [0.4, 0.5, -0.75],
+            ambient: 0.3,
+            diffuse: 0.6,
+            specular: 0.15,
+            shininess: 16.0,
+            light: [0.4, -0.75, 0.5],
             min_gradient: 1e-3,
         }
     }
 }
 
 impl Shading {
-    /// The text form used in volume metadata: `ambient diffuse lx ly lz`.
+    /// The text form used in volume metadata:
+    /// `ambient diffuse lx ly lz specular shininess`.
     pub fn to_text(&self) -> String {
         let l = self.light;
         format!(
-            "{} {} {} {} {}",
-            self.ambient, self.diffuse, l[0], l[1], l[2]
+            "{} {} {} {} {} {} {}",
+            self.ambient, self.diffuse, l[0], l[1], l[2], self.specular, self.shininess
         )
+    }
+
+    /// Checks the terms: each finite, ambient, diffuse and specular in
+    /// `[0, 1]`, shininess in `[1, 1000]`, a non-zero light direction.
+    pub fn validate(&self) -> Result<()> {
+        let unit = |v: f32| v.is_finite() && (0.0..=1.0).contains(&v);
+        if !(unit(self.ambient) && unit(self.diffuse) && unit(self.specular)) {
+            return Err(crate::Error::InvalidVolume(
+                "ambient, diffuse and specular must each be between 0 and 1".into(),
+            ));
+        }
+        if !(self.shininess.is_finite() && (1.0..=1000.0).contains(&self.shininess)) {
+            return Err(crate::Error::InvalidVolume(
+                "shininess must be between 1 and 1000".into(),
+            ));
+        }
+        let l = glam::Vec3::from(self.light);
+        if !l.is_finite() || l.length() < 1e-6 {
+            return Err(crate::Error::InvalidVolume(
+                "the light direction must be finite and non-zero".into(),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -47,6 +86,9 @@ pub struct Classified {
     pub dims: [usize; 3],
     /// Voxel spacing.
     pub spacing: [f32; 3],
+    /// Directions of the index axes in patient space (the identity when the
+    /// input said nothing).
+    pub orientation: crate::Orientation,
     /// RGBA per voxel.
     pub voxels: Vec<[u8; 4]>,
 }
@@ -60,6 +102,66 @@ impl Classified {
     /// Linear index of `(x, y, z)`.
     pub fn index(&self, x: usize, y: usize, z: usize) -> usize {
         x + self.dims[0] * (y + self.dims[1] * z)
+    }
+
+    /// The smallest box holding every visible voxel (opacity above zero),
+    /// widened by one voxel of transparent margin on each side where the
+    /// volume has it (so interpolation at the box's faces still reaches
+    /// zero), and at least 2 voxels along each axis: `(first, last)`
+    /// indices, inclusive. `None` when nothing is visible.
+    pub fn visible_box(&self) -> Option<([usize; 3], [usize; 3])> {
+        let [nx, ny, _] = self.dims;
+        let (mut lo, mut hi) = ([usize::MAX; 3], [0usize; 3]);
+        for (i, v) in self.voxels.iter().enumerate() {
+            if v[3] == 0 {
+                continue;
+            }
+            let p = [i % nx, (i / nx) % ny, i / (nx * ny)];
+            for a in 0..3 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+        if lo[0] == usize::MAX {
+            return None;
+        }
+        for a in 0..3 {
+            lo[a] = lo[a].saturating_sub(1);
+            hi[a] = (hi[a] + 1).min(self.dims[a] - 1);
+            // Two voxels at least (trilinear interpolation needs them).
+            if hi[a] == lo[a] {
+                if hi[a] + 1 < self.dims[a] {
+                    hi[a] += 1;
+                } else {
+                    lo[a] = lo[a].saturating_sub(1);
+                }
+            }
+        }
+        Some((lo, hi))
+    }
+
+    /// The voxels of the box `(first, last)` (inclusive, as
+    /// [`Classified::visible_box`] gives), as a volume of their own with
+    /// the same spacing and orientation. `None` if the box is not inside
+    /// the volume.
+    pub fn crop(&self, (lo, hi): ([usize; 3], [usize; 3])) -> Option<Classified> {
+        if (0..3).any(|a| lo[a] > hi[a] || hi[a] >= self.dims[a]) {
+            return None;
+        }
+        let dims = [0, 1, 2].map(|a| hi[a] - lo[a] + 1);
+        let mut voxels = Vec::with_capacity(dims.iter().product());
+        for z in lo[2]..=hi[2] {
+            for y in lo[1]..=hi[1] {
+                let row = self.index(lo[0], y, z);
+                voxels.extend_from_slice(self.voxels.get(row..row + dims[0])?);
+            }
+        }
+        Some(Classified {
+            dims,
+            spacing: self.spacing,
+            orientation: self.orientation,
+            voxels,
+        })
     }
 
     /// How many voxels the transfer function left visible (opacity above
@@ -169,8 +271,15 @@ pub fn classify(
     shading: Option<&Shading>,
 ) -> Result<Classified> {
     let [nx, ny, nz] = v.dims();
+    let tf = &tf.resolve(v);
+    if let Some(s) = shading {
+        s.validate()?;
+    }
+    let orientation = v.orientation().unwrap_or_default();
+    // The light in the index-aligned frame the gradient is computed in.
     let light = shading.map(|s| {
-        let l = glam::Vec3::from(s.light).normalize_or_zero();
+        let l = glam::DVec3::from(s.light.map(f64::from));
+        let l = orientation.to_index_frame(l).as_vec3().normalize_or_zero();
         (s, l)
     });
     let mut voxels = Vec::with_capacity(v.len());
@@ -178,21 +287,25 @@ pub fn classify(
         for y in 0..ny {
             for x in 0..nx {
                 let rgba = tf.eval(v.data().get(v.index(x, y, z)));
-                let factor = match light {
+                let (factor, highlight) = match light {
                     Some((s, l)) => {
                         let g = glam::Vec3::from(gradient(v, x, y, z));
                         let m = g.length();
                         if m < s.min_gradient {
-                            1.0
+                            (1.0, 0.0)
                         } else {
-                            (s.ambient + s.diffuse * (g / m).dot(l).abs()).clamp(0.0, 1.0)
+                            let nl = (g / m).dot(l).abs();
+                            (
+                                (s.ambient + s.diffuse * nl).clamp(0.0, 1.0),
+                                s.specular * nl.powf(s.shininess),
+                            )
                         }
                     }
-                    None => 1.0,
+                    None => (1.0, 0.0),
                 };
                 let to_u8 = |c: f32| (c.clamp(0.0, 1.0) * 255.0).round() as u8;
                 let a = to_u8(rgba[3]);
-                let c = |i: usize| associate(to_u8(rgba[i] * factor), a);
+                let c = |i: usize| associate(to_u8(rgba[i] * factor + highlight), a);
                 voxels.push([c(0), c(1), c(2), a]);
             }
         }
@@ -200,6 +313,7 @@ pub fn classify(
     Ok(Classified {
         dims: v.dims(),
         spacing: v.spacing(),
+        orientation: v.orientation().unwrap_or_default(),
         voxels,
     })
 }
@@ -208,10 +322,34 @@ pub fn classify(
 mod opacity_tests {
     use super::*;
 
+    #[test]
+    fn visible_box_keeps_a_margin_and_crop_keeps_the_voxels() {
+        let dims = [6, 5, 4];
+        let mut v = Classified {
+            dims,
+            spacing: [1.0, 2.0, 3.0],
+            orientation: Default::default(),
+            voxels: vec![[0; 4]; 120],
+        };
+        assert_eq!(v.visible_box(), None);
+        let i = v.index(2, 3, 0);
+        v.voxels[i] = [9, 8, 7, 200];
+        let b = v.visible_box().unwrap();
+        assert_eq!(b, ([1, 2, 0], [3, 4, 1]));
+        let c = v.crop(b).unwrap();
+        assert_eq!(c.dims, [3, 3, 2]);
+        assert_eq!(c.voxels[c.index(1, 1, 0)], [9, 8, 7, 200]);
+        assert_eq!(c.voxels.iter().filter(|x| x[3] > 0).count(), 1);
+        assert_eq!(c.spacing, v.spacing);
+        assert!(v.crop(([0, 0, 0], [6, 0, 0])).is_none());
+        assert!(v.crop(([2, 0, 0], [1, 0, 0])).is_none());
+    }
+
     fn counts(opacities: &[u8]) -> OpacityCounts {
         Classified {
             dims: [opacities.len(), 1, 1],
             spacing: [1.0; 3],
+            orientation: Default::default(),
             voxels: opacities.iter().map(|a| [0, 0, 0, *a]).collect(),
         }
         .opacity_counts()

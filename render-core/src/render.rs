@@ -30,7 +30,7 @@ impl Default for RenderOptions {
 }
 
 fn grid_of(v: &Classified) -> Result<Grid> {
-    Grid::new(v.dims, v.spacing)
+    Ok(Grid::new(v.dims, v.spacing)?.with_orientation(v.orientation))
 }
 
 /// Pixel `i` of the image as `(px, py)`.

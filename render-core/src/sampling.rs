@@ -3,7 +3,10 @@
 
 use glam::DVec3;
 
-use crate::{Error, Result, View};
+use crate::{Error, Orientation, Result, View};
+
+/// Metadata key of a volume's orientation ([`Orientation::to_text`]).
+pub const ORIENTATION_KEY: &str = "orientation";
 
 /// The volume's shape as the sampler needs it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -12,6 +15,8 @@ pub struct Grid {
     pub dims: [usize; 3],
     /// Voxel spacing (world units per voxel).
     pub spacing: [f64; 3],
+    /// Directions of the index axes in patient (world) space.
+    pub orientation: Orientation,
 }
 
 impl Grid {
@@ -31,7 +36,25 @@ impl Grid {
         Ok(Self {
             dims,
             spacing: spacing.map(f64::from),
+            orientation: Orientation::IDENTITY,
         })
+    }
+
+    /// The grid of a volume file: dimensions and spacing from its header,
+    /// orientation from its `orientation` metadata (the identity when the
+    /// key is absent; a malformed value is refused, never ignored).
+    pub fn of_header(header: &crypt3d_format::Header) -> Result<Self> {
+        let grid = Self::new(header.dims.map(|d| d as usize), header.spacing)?;
+        Ok(match header.metadata(ORIENTATION_KEY) {
+            Some(text) => grid.with_orientation(Orientation::from_text(text)?),
+            None => grid,
+        })
+    }
+
+    /// The same grid with its index axes pointing along `orientation`.
+    pub fn with_orientation(mut self, orientation: Orientation) -> Self {
+        self.orientation = orientation;
+        self
     }
 
     /// The volume's size in world units, `(d − 1)·spacing` per axis.
@@ -86,9 +109,11 @@ pub fn corner_weights_f64(frac: [f64; 3]) -> [f64; 8] {
 /// The samples of the ray through pixel `(px, py)`, front to back, at most
 /// `max_samples` of them.
 ///
-/// The ray is transformed into voxel index space (world = (index − (d−1)/2)
-/// · spacing), clipped to the box `[0, d−1]³` there, and sampled every
-/// `view.step` index-space units from the entry point.
+/// The ray is transformed into voxel index space (world = D · ((index −
+/// (d−1)/2) ∘ spacing), D the grid's orientation: index = (Dᵀ·world) /
+/// spacing + (d−1)/2, the direction normalised there), clipped to the box
+/// `[0, d−1]³` there, and sampled every `view.step` index-space units from
+/// the entry point.
 pub fn ray_samples(
     view: &View,
     grid: &Grid,
@@ -102,6 +127,10 @@ pub fn ray_samples(
     };
     let s = DVec3::from(grid.spacing);
     let half = DVec3::from(grid.dims.map(|v| (v - 1) as f64 / 2.0));
+    let (o, d) = (
+        grid.orientation.to_index_frame(o),
+        grid.orientation.to_index_frame(d),
+    );
     let oi = o / s + half;
     let Some(di) = (d / s).try_normalize() else {
         return Vec::new();

@@ -1,6 +1,6 @@
 //! Scalar volumes as read from CT/MRI files.
 
-use crate::{Error, Result};
+use crate::{Error, Orientation, Result};
 
 /// Voxel values of one of the supported scalar types, x fastest.
 #[derive(Debug, Clone, PartialEq)]
@@ -52,11 +52,12 @@ impl ScalarData {
     }
 }
 
-/// A scalar volume with voxel spacing.
+/// A scalar volume with voxel spacing and patient orientation.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ScalarVolume {
     dims: [usize; 3],
     spacing: [f32; 3],
+    orientation: Option<Orientation>,
     data: ScalarData,
 }
 
@@ -92,8 +93,21 @@ impl ScalarVolume {
         Ok(Self {
             dims,
             spacing,
+            orientation: None,
             data,
         })
+    }
+
+    /// The same volume with its index axes pointing along `orientation` in
+    /// patient space (as its file says).
+    pub fn with_orientation(mut self, orientation: Orientation) -> Self {
+        self.orientation = Some(orientation);
+        self
+    }
+
+    /// The orientation its file gave, if it gave one.
+    pub fn orientation(&self) -> Option<Orientation> {
+        self.orientation
     }
 
     /// For generators whose output is valid by construction.
@@ -106,6 +120,7 @@ impl ScalarVolume {
         Self {
             dims,
             spacing,
+            orientation: None,
             data,
         }
     }

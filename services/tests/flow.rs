@@ -129,7 +129,11 @@ fn view(dims: [usize; 3], spacing: [f32; 3], size: u32) -> View {
 }
 
 fn pack(d: &Deployment, user: &UserDir, layout: Layout, out: &Path) -> crypt3d_render::Classified {
-    let (v, meta) = outsourcer::prepare(
+    let outsourcer::Prepared {
+        volume: v,
+        metadata: meta,
+        ..
+    } = outsourcer::prepare(
         &outsourcer::Source::Phantom(12),
         &outsourcer::Looks::default(),
     )

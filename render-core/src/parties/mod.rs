@@ -10,7 +10,7 @@ mod user;
 pub use outsourcer::{Writer, encrypt_volume, sample_e1_exponent};
 pub use private::{Composited, PrivateCloud, RAY_BATCH};
 pub use public::{
-    AccessPolicy, PublicCloud, RENDER_BATCH, store_direct_volume_from, store_volume,
+    AccessPolicy, PublicCloud, RENDER_BATCH, RenderPlan, store_direct_volume_from, store_volume,
     store_volume_from, validate_direct_volume,
 };
 pub use user::{ImageUser, PendingRequest};

@@ -37,6 +37,20 @@ use crate::{
 /// fault, so a batch's resident set is far larger than the records it reads).
 pub const RENDER_BATCH: usize = 64;
 
+/// What one render request asks of the public cloud and the parties
+/// after it ([`PublicCloud::plan`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RenderPlan {
+    /// Rays (pixels).
+    pub rays: u64,
+    /// Samples of all rays together: the public cloud's unit of work.
+    pub samples: u64,
+    /// Bytes of the partial render (to the private cloud), about.
+    pub partial_bytes: u64,
+    /// Bytes of the encrypted image (to the user), about.
+    pub image_bytes: u64,
+}
+
 /// Who may render a volume (the Policy Store's entry for it).
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct AccessPolicy {
@@ -111,6 +125,8 @@ pub fn store_volume_from<const H: usize, const L: usize, const W: usize>(
             found: h.stage.name(),
         });
     }
+    // Renderable geometry (dimensions, orientation) checked before any work.
+    Grid::of_header(&h)?;
     let params: ParamsBundle<H, L> = h.params_bundle()?;
     let sk = user_keys(keys, &h.owner)?;
     h.check_keys(&params, [sk.colour.fingerprint(), sk.opacity.fingerprint()])?;
@@ -280,6 +296,7 @@ fn check_direct_header<const H: usize, const L: usize, const W: usize>(
             found: h.stage.name(),
         });
     }
+    Grid::of_header(h)?;
     let params: ParamsBundle<H, L> = h.params_bundle()?;
     // The KMA's params and profile, as the Key Store's keys name them.
     let reference = keys
@@ -336,7 +353,7 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             Layout::SharedE1 => Some(h.shared_e1(&params)?),
             Layout::PerVoxelE1 => None,
         };
-        let grid = Grid::new(h.dims.map(|d| d as usize), h.spacing)?;
+        let grid = Grid::of_header(h)?;
         Ok(Self {
             volume,
             params,
@@ -467,6 +484,50 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             progress(done as u64, total as u64);
         }
         writer.finish()
+    }
+
+    /// What answering `req` will take, without rendering: the request is
+    /// checked as [`PublicCloud::render`] checks it (access, keys, limits:
+    /// a request over [`crate::RenderLimits::max_samples`] is refused here),
+    /// then its rays' samples are counted.
+    pub fn plan(&self, req: &RenderRequest) -> Result<RenderPlan> {
+        let (_, head) = self.prepare(req)?;
+        let pixels = head.ray_lengths().len() as u64;
+        let element = head.element_bytes() as u64;
+        let pixel_ct = match self.volume.header().layout {
+            Layout::SharedE1 => element,
+            Layout::PerVoxelE1 => 2 * element,
+        };
+        Ok(RenderPlan {
+            rays: pixels,
+            samples: head.ray_lengths().iter().map(|l| u64::from(*l)).sum(),
+            // Samples, plus each ray's length and the head's params and e1s.
+            partial_bytes: head.samples_len() + 5 * pixels + 10 * element + 256,
+            // A ciphertext, a weight sum and a transmittance per pixel.
+            image_bytes: pixels * (pixel_ct + 20) + 6 * element + 256,
+        })
+    }
+
+    /// Times this machine on the request's own work: renders (and drops)
+    /// the first rays of `req` in permuted order, in parallel as
+    /// [`PublicCloud::render_to`] does, until about `target_samples`
+    /// samples are done. Returns `(samples, seconds)`; `seconds /
+    /// samples × plan.samples` estimates the whole render.
+    pub fn calibrate(&self, req: &RenderRequest, target_samples: u64) -> Result<(u64, f64)> {
+        let (job, head) = self.prepare(req)?;
+        let t = std::time::Instant::now();
+        let (mut rays, mut samples) = (0usize, 0u64);
+        for l in head.ray_lengths() {
+            if samples >= target_samples.max(1) {
+                break;
+            }
+            rays += 1;
+            samples += u64::from(*l);
+        }
+        for r in par::map_indexed(rays, |i| job.ray(i)) {
+            r?;
+        }
+        Ok((samples, t.elapsed().as_secs_f64()))
     }
 
     /// The checked request's ray job and the partial render's head (every
