@@ -597,10 +597,10 @@ pub struct LooksArgs {
     /// Specular exponent, 1 to 1000.
     #[arg(long, default_value_t = Shading::default().shininess)]
     pub shininess: f32,
-    /// Direction towards the light in patient space, `L P S` or `L,P,S`
+    /// Direction towards the light in patient space, `L,P,S`
     /// (+x the patient's left, +y posterior, +z superior; default
     /// 0.4,-0.75,0.5: in front, above, to the left).
-    #[arg(long, num_args = 3, value_delimiter = ',', allow_hyphen_values = true)]
+    #[arg(long, num_args = 1, value_delimiter = ',', allow_hyphen_values = true)]
     pub light: Vec<f32>,
     /// Crop the volume to the box of its visible voxels before encrypting
     /// (smaller file, faster renders; the box becomes public: SECURITY.md).
@@ -630,10 +630,7 @@ impl LooksArgs {
         let light = match self.light.as_slice() {
             [] => Shading::default().light,
             [x, y, z] => [*x, *y, *z],
-            other => anyhow::bail!(
-                "--light needs three values, L P S or L,P,S (got {})",
-                other.len()
-            ),
+            other => anyhow::bail!("--light needs three values, L,P,S (got {})", other.len()),
         };
         Ok(Looks {
             transfer_function: self.tf.clone(),

@@ -1244,3 +1244,110 @@ fn pack_warns_when_the_transfer_function_hides_everything() {
     let err = pack("phantom", "fine.3dcv");
     assert!(!err.contains("transfer function"), "{err}");
 }
+
+/// An oriented input (NRRD, not the identity) through the whole encrypted
+/// pipeline: the stored volume carries its orientation, the public cloud
+/// samples through it, and the decrypted named view equals the integer
+/// reference (which uses the same orientation) bit for bit; the crop and
+/// the shading options reach the header.
+#[test]
+fn oriented_input_renders_exactly_through_the_clouds() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (nx, ny, nz) = (10usize, 9usize, 8usize);
+    let mut bytes = format!(
+        "NRRD0004\ntype: uchar\ndimension: 3\nsizes: {nx} {ny} {nz}\nspace: RAS\n\
+         space directions: (0,0,1.5) (-1,0,0) (0,-2,0)\nencoding: raw\n\n"
+    )
+    .into_bytes();
+    for z in 0..nz {
+        for y in 0..ny {
+            for x in 0..nx {
+                let inside = (3..nx - 2).contains(&x) && (2..ny - 3).contains(&y) && z > 2;
+                bytes.push(if inside {
+                    (20 * x + 10 * y + 5 * z) as u8
+                } else {
+                    0
+                });
+            }
+        }
+    }
+    let input = tmp.path().join("o.nrrd");
+    std::fs::write(&input, bytes).unwrap();
+    let out = tmp.path().join("demo");
+    ok(&[
+        "demo",
+        "--out",
+        s(&out),
+        "--input",
+        s(&input),
+        "--tf",
+        "mri-head",
+        "--crop",
+        "--specular",
+        "0.4",
+        "--light",
+        "1,-1,0.5",
+        "--view",
+        "left",
+        "--azimuth",
+        "20",
+        "--image",
+        "5",
+    ]);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["exact"], true, "{summary}");
+    let header = ok(&[
+        "inspect",
+        summary["files"]["stored_volume"].as_str().unwrap(),
+    ]);
+    assert!(header.contains("orientation"), "{header}");
+    assert!(header.contains("cropped_from"), "{header}");
+    assert!(header.contains(" 0.4 16"), "{header}");
+}
+
+/// `request` frames its view from a volume file's header, or from
+/// --extent; with neither it says which to give.
+#[test]
+fn request_frames_from_the_volume_file() {
+    let w = setup();
+    // The packed file's header frames as well as the stored one's.
+    let packed = w.p("alice-head.3dcv");
+    let (bob, out, pending) = (w.p("users/bob"), w.p("f.req"), w.p("f.pending"));
+    let base = |extra: &[&str]| {
+        let mut a = vec![
+            "--force",
+            "request",
+            "--keys",
+            s(&bob),
+            "--user",
+            "bob",
+            "--width",
+            "3",
+            "--height",
+            "3",
+            "--out",
+            s(&out),
+            "--pending",
+            s(&pending),
+        ];
+        a.extend_from_slice(extra);
+        a.iter().map(|x| x.to_string()).collect::<Vec<_>>()
+    };
+    let err = fails(&base(&[]).iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(err.contains("give --volume FILE"), "{err}");
+    ok(&base(&["--volume", s(&packed)])
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>());
+    // The framed request renders at the public cloud.
+    let (public, partial) = (w.p("public"), w.p("f.partial"));
+    ok(&render_args(&public, &out, &partial));
+    let err = fails(
+        &base(&["--volume", s(&w.p("nope.3dcv"))])
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    assert!(err.contains("nope.3dcv"), "{err}");
+}

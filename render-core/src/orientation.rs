@@ -173,7 +173,8 @@ impl Orientation {
         self.axes
             .iter()
             .flatten()
-            .map(|v| format!("{v:?}"))
+            // `+ 0.0` writes −0 as 0.
+            .map(|v| format!("{:?}", v + 0.0))
             .collect::<Vec<_>>()
             .join(" ")
     }
