@@ -27,7 +27,7 @@ case "$den" in
   *) cp "$den" "$out/brainsmall.den" ;;
 esac
 cat > "$out/brainsmall.den.json" <<'JSON'
-{"dims": [128, 128, 84], "type": "u8", "endian": "little", "spacing": [1, 1, 1], "offset": 62}
+{"dims": [128, 128, 84], "type": "u8", "endian": "little", "spacing": [1, 1, 1], "offset": 62, "orientation": "PIR"}
 JSON
 itk=$(find "$work/extracted" -name 'KmeansTest_T1UCharRaw.nii.gz' | head -n 1 || true)
 [ -n "$itk" ] && cp "$itk" "$out/"

@@ -6,7 +6,9 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use crypt3d_format::Layout;
 use crypt3d_protocol::outsourcer::{Looks, Source};
-use crypt3d_render::{Camera, NamedView, Projection, Shading, View, messages::ColourPredecryption};
+use crypt3d_render::{
+    Camera, NamedView, Orientation, Projection, Shading, View, messages::ColourPredecryption,
+};
 
 /// 3dcrypt: privacy-preserving volume rendering in the cloud.
 #[derive(Debug, Parser)]
@@ -184,6 +186,11 @@ pub enum Cmd {
         /// Where to write the partial render (for the private cloud).
         #[arg(long)]
         out: PathBuf,
+        /// Refuse a request of more samples than this (all rays together;
+        /// the paper's 256² view of a 256³ volume takes 3.4 M). The work is
+        /// printed, with a time measured on this machine, before it starts.
+        #[arg(long, default_value_t = DEFAULT_MAX_SAMPLES)]
+        max_samples: u64,
     },
     /// Private cloud: composite a partial render into an encrypted image.
     Finish {
@@ -731,11 +738,12 @@ pub struct CameraArgs {
     /// Degrees the camera rises towards the view's up direction.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub elevation: f64,
-    /// Camera distance from the centre, in volume diagonals.
-    #[arg(long, default_value_t = 1.1)]
-    pub distance: f64,
+    /// Camera distance from the centre, in volume diagonals (default: the
+    /// nearest that keeps the whole volume in the image).
+    #[arg(long)]
+    pub distance: Option<f64>,
     /// Vertical field of view (degrees); ignored with --ortho.
-    #[arg(long, default_value_t = 40.0)]
+    #[arg(long, default_value_t = crypt3d_render::DEFAULT_FOV_DEGREES)]
     pub fov: f64,
     /// Orthographic projection with this view height (world units, mm for
     /// most inputs).
@@ -748,23 +756,44 @@ pub struct CameraArgs {
 
 impl CameraArgs {
     /// The view of a `width`×`height` image of a volume of physical size
-    /// `extent`.
-    pub fn view(&self, extent: [f64; 3], width: u32, height: u32) -> View {
+    /// `extent` (along its index axes) turned by `orientation`.
+    pub fn view(
+        &self,
+        extent: [f64; 3],
+        orientation: &Orientation,
+        width: u32,
+        height: u32,
+    ) -> View {
         let projection = match self.ortho {
             Some(height) => Projection::Orthographic { height },
             None => Projection::Perspective {
                 fov_y_degrees: self.fov,
             },
         };
-        View {
-            camera: Camera::facing(
+        let camera = match self.distance {
+            Some(d) => Camera::facing(
                 self.named.into(),
                 extent,
                 self.azimuth,
                 self.elevation,
-                self.distance,
+                d,
                 projection,
             ),
+            None => Camera {
+                // An --ortho height is the user's, not the fitted one.
+                projection,
+                ..Camera::framed(
+                    self.named.into(),
+                    extent,
+                    orientation,
+                    (self.azimuth, self.elevation),
+                    f64::from(width) / f64::from(height.max(1)),
+                    projection,
+                )
+            },
+        };
+        View {
+            camera,
             width,
             height,
             step: self.step,
@@ -790,8 +819,13 @@ pub struct ViewArgs {
 }
 
 impl ViewArgs {
-    /// The view, framing `extent` unless `--extent` was given.
-    pub fn view_framing(&self, extent: [f64; 3]) -> anyhow::Result<View> {
+    /// The view, framing `extent` (turned by `orientation`) unless
+    /// `--extent` was given.
+    pub fn view_framing(
+        &self,
+        extent: [f64; 3],
+        orientation: &Orientation,
+    ) -> anyhow::Result<View> {
         let given = if self.extent.is_empty() {
             extent.to_vec()
         } else {
@@ -803,7 +837,7 @@ impl ViewArgs {
                 given.len()
             );
         };
-        Ok(self.camera.view(e, self.width, self.height))
+        Ok(self.camera.view(e, orientation, self.width, self.height))
     }
 }
 
@@ -832,6 +866,10 @@ pub struct RequestArgs {
     #[arg(long)]
     pub pending: PathBuf,
 }
+
+/// The default `--max-samples` of `render` and `demo`: 2²⁵, room for a
+/// 256² view of a 256³ volume at step 1 (about 20 M samples).
+pub const DEFAULT_MAX_SAMPLES: u64 = 1 << 25;
 
 /// Parses a modulus size: 1024, 2048 or 3072.
 pub fn parse_bits(s: &str) -> Result<u32, String> {
@@ -924,7 +962,7 @@ pub struct DemoArgs {
     #[arg(long, conflicts_with = "input")]
     pub shepp_logan: bool,
     /// Image size (pixels per side).
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = 64)]
     pub image: u32,
     /// Randomness layout.
     #[arg(long, value_enum, default_value_t = LayoutArg::Shared)]
@@ -952,6 +990,10 @@ pub struct DemoArgs {
     pub looks: LooksArgs,
     #[command(flatten)]
     pub camera: CameraArgs,
+    /// Refuse a view of more samples than this (all rays together); the
+    /// work is printed, with a time measured on this machine, first.
+    #[arg(long, default_value_t = DEFAULT_MAX_SAMPLES)]
+    pub max_samples: u64,
 }
 
 impl DemoArgs {

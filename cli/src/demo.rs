@@ -153,6 +153,20 @@ impl<'a> Demo<'a> {
             );
         }
         let packed = self.alice.dir().join("volume.3dcv");
+        let bytes = outsourcer::packed_bytes(
+            &v,
+            layout,
+            crypt3d_core::Params::<H, L>::MODULUS_BITS,
+            "alice",
+            &meta,
+        )?;
+        eprintln!("{}", crate::cost::pack(&v, layout, bytes));
+        // The packed file and the stored copy.
+        crypt3d_protocol::fsio::check_space(
+            &self.a.out,
+            "the packed and stored volumes",
+            2 * bytes,
+        )?;
         let (alice, rng) = (&self.alice, &mut self.rng);
         self.steps.time("pack (alice)", || {
             let bar = progress.bar(v.voxels.len() as u64, "encrypting voxels");
@@ -194,7 +208,10 @@ impl<'a> Demo<'a> {
         layout: Layout,
     ) -> Result<Rendered> {
         let extent = [0, 1, 2].map(|i| (v.dims[i] as f64 - 1.0) * f64::from(v.spacing[i]));
-        let view = self.a.camera.view(extent, self.a.image, self.a.image);
+        let view = self
+            .a
+            .camera
+            .view(extent, &v.orientation, self.a.image, self.a.image);
         // The per-voxel layout pre-decrypts colour per pixel (one more hop, a
         // fraction of the public cloud's work); the shared one per sample.
         let mode = match layout {
@@ -202,6 +219,7 @@ impl<'a> Demo<'a> {
             Layout::PerVoxelE1 => ColourPredecryption::PerPixel,
         };
         let bits = crypt3d_core::Params::<H, L>::MODULUS_BITS;
+        let max_samples = self.a.max_samples;
         let (bob, public, private, rng, progress) = (
             &self.bob,
             &self.public,
@@ -219,10 +237,26 @@ impl<'a> Demo<'a> {
         let partial = private.dir().join("partial.bin");
         let bar = progress.bar(0, "public cloud: rays");
         let partial_bytes = s.time("render (public cloud)", || {
-            Ok(public.render::<H, L, W>("demo", &req, &partial, |d, t| {
-                bar.set_length(t);
-                bar.set_position(d);
-            })?)
+            let limits = crypt3d_render::RenderLimits {
+                max_samples,
+                ..crypt3d_render::RenderLimits::DEFAULT
+            };
+            public
+                .render_planned::<H, L, W>(
+                    "demo",
+                    &req,
+                    &partial,
+                    limits,
+                    |e| {
+                        bar.suspend(|| eprintln!("{}", crate::cost::render(e)));
+                        Ok(())
+                    },
+                    |d, t| {
+                        bar.set_length(t);
+                        bar.set_position(d);
+                    },
+                )
+                .map_err(|e| crate::cost::raise_hint(e.into(), "--max-samples"))
         })?;
         bar.finish_and_clear();
         s.bytes(partial_bytes);

@@ -5,6 +5,7 @@
 
 mod args;
 mod bench;
+mod cost;
 mod demo;
 mod demo_net;
 mod image_io;

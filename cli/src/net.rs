@@ -304,8 +304,7 @@ pub fn view(a: &NetViewArgs, force: bool, progress: &Progress) -> Result<()> {
             a.volume
         );
     };
-    let extent = [0, 1, 2].map(|i| (f64::from(entry.dims[i]) - 1.0) * f64::from(entry.spacing[i]));
-    let view = a.view.view_framing(extent)?;
+    let view = a.view.view_framing(entry.extent(), &entry.orientation())?;
     view.validate()?;
     let mode = match a.colour_predecryption {
         Some(m) => m.into(),

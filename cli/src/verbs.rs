@@ -45,7 +45,7 @@ fn preview(a: &crate::args::PreviewArgs, force: bool, progress: &Progress) -> Re
     output(&a.out, force, &[])?;
     let (v, _) = load_classified(&a.input, progress)?;
     let extent = [0, 1, 2].map(|i| (v.dims[i] as f64 - 1.0) * f64::from(v.spacing[i]));
-    let view = a.view.view_framing(extent)?;
+    let view = a.view.view_framing(extent, &v.orientation)?;
     view.validate()?;
     let t = std::time::Instant::now();
     let sp = progress.spinner("rendering (float reference)");
@@ -97,6 +97,20 @@ fn pack_sized<const H: usize, const L: usize, const W: usize>(
              (and so the whole volume, given one known voxel); use --layout per-voxel for confidential data"
         );
     }
+    eprintln!(
+        "{}",
+        crate::cost::pack(
+            &v,
+            layout,
+            outsourcer::packed_bytes(
+                &v,
+                layout,
+                crypt3d_core::Params::<H, L>::MODULUS_BITS,
+                &a.user,
+                &meta
+            )?
+        )
+    );
     let mut rng = os_rng()?;
     let bar = progress.bar(v.voxels.len() as u64, "encrypting voxels");
     outsourcer::pack::<H, L, W>(
@@ -170,7 +184,12 @@ fn request_view(a: &RequestArgs) -> Result<crypt3d_render::View> {
         .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         let h = crypt3d_format::ChunkReader::header(&stream);
         let extent = [0, 1, 2].map(|i| (f64::from(h.dims[i]) - 1.0) * f64::from(h.spacing[i]));
-        return a.view.view_framing(extent);
+        let orientation = match h.metadata(crypt3d_render::sampling::ORIENTATION_KEY) {
+            Some(t) => crypt3d_render::Orientation::from_text(t)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,
+            None => crypt3d_render::Orientation::IDENTITY,
+        };
+        return a.view.view_framing(extent, &orientation);
     }
     if a.view.extent.is_empty() {
         bail!(
@@ -178,7 +197,8 @@ fn request_view(a: &RequestArgs) -> Result<crypt3d_render::View> {
              --extent X,Y,Z to frame the view"
         );
     }
-    a.view.view_framing([0.0; 3])
+    a.view
+        .view_framing([0.0; 3], &crypt3d_render::Orientation::IDENTITY)
 }
 
 fn request_sized<const H: usize, const L: usize, const W: usize>(a: &RequestArgs) -> Result<()> {
@@ -253,9 +273,26 @@ fn render_sized<const H: usize, const L: usize, const W: usize>(
     volume: &str,
     request: &[u8],
     out: &Path,
+    max_samples: u64,
     progress: impl FnMut(u64, u64),
 ) -> Result<u64> {
-    Ok(PublicCloudDir::new(public).render::<H, L, W>(volume, request, out, progress)?)
+    let limits = crypt3d_render::RenderLimits {
+        max_samples,
+        ..crypt3d_render::RenderLimits::DEFAULT
+    };
+    PublicCloudDir::new(public)
+        .render_planned::<H, L, W>(
+            volume,
+            request,
+            out,
+            limits,
+            |e| {
+                eprintln!("{}", crate::cost::render(e));
+                Ok(())
+            },
+            progress,
+        )
+        .map_err(|e| crate::cost::raise_hint(e.into(), "--max-samples"))
 }
 
 fn predecrypt_sized<const H: usize, const L: usize, const W: usize>(
@@ -486,10 +523,8 @@ fn request(a: &RequestArgs, force: bool) -> Result<()> {
 }
 
 fn render(
-    public: &Path,
-    volume: &str,
-    request: &Path,
-    out: &Path,
+    (public, volume, request, out): (&Path, &str, &Path, &Path),
+    max_samples: u64,
     force: bool,
     progress: &Progress,
 ) -> Result<()> {
@@ -510,7 +545,7 @@ fn render(
     with_size!(
         bits,
         render_sized,
-        (public, volume, &request, out, |d, t| {
+        (public, volume, &request, out, max_samples, |d, t| {
             bar.set_length(t);
             bar.set_position(d);
         })
@@ -703,7 +738,13 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             volume,
             request,
             out,
-        } => render(&public, &volume, &request, &out, force, &progress)?,
+            max_samples,
+        } => render(
+            (&public, &volume, &request, &out),
+            max_samples,
+            force,
+            &progress,
+        )?,
         Cmd::Finish {
             private,
             input,

@@ -1351,3 +1351,35 @@ fn request_frames_from_the_volume_file() {
     );
     assert!(err.contains("nope.3dcv"), "{err}");
 }
+
+/// `render` says what it will take before it starts (rays, samples, a time
+/// measured on this machine, the partial render's size) and refuses a
+/// request over `--max-samples`, writing nothing, with the option named.
+#[test]
+fn render_prints_its_cost_and_refuses_over_budget() {
+    let w = setup();
+    let (req, _) = request(&w, "bob", "cost");
+    let (out, public) = (w.p("cost.partial"), w.p("public"));
+    let mut args = render_args(&public, &req, &out);
+    args.extend(["--max-samples", "10"]);
+    let o = run(&args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("samples exceed this party's limit of 10") && err.contains("--max-samples"),
+        "{err}"
+    );
+    assert!(!out.exists());
+    let o = run(&render_args(&public, &req, &out));
+    assert!(o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("render: 16 rays, "))
+        .unwrap_or_else(|| panic!("no cost line: {err}"));
+    assert!(
+        line.contains("on this machine") && line.contains("partial render"),
+        "{line}"
+    );
+    assert!(out.exists());
+}

@@ -34,6 +34,17 @@ pub enum Error {
         /// What it should be.
         wanted: &'static str,
     },
+    /// Not enough free disk space for what a step will write.
+    NoSpace {
+        /// The directory written to.
+        dir: PathBuf,
+        /// What would be written.
+        what: &'static str,
+        /// Bytes it needs.
+        need: u64,
+        /// Bytes free there.
+        available: u64,
+    },
     /// An output exists and overwriting was not asked for.
     OutputExists {
         /// The output.
@@ -259,6 +270,18 @@ impl fmt::Display for Error {
                 found,
                 wanted,
             } => write!(f, "{} is {found}, not {wanted}", path.display()),
+            Error::NoSpace {
+                dir,
+                what,
+                need,
+                available,
+            } => write!(
+                f,
+                "{what} needs {} but {} has {} free; free some space or write elsewhere",
+                human_bytes(*need),
+                dir.display(),
+                human_bytes(*available)
+            ),
             Error::OutputExists { path } => write!(
                 f,
                 "{} exists already; pass --force to overwrite it",
@@ -412,5 +435,19 @@ impl From<crypt3d_render::Error> for Error {
 impl From<crypt3d_core::Error> for Error {
     fn from(e: crypt3d_core::Error) -> Self {
         Error::Crypto(e)
+    }
+}
+
+/// `1.2 GB`, `345 MB`, `12 kB`, `17 bytes` (decimal units).
+pub fn human_bytes(b: u64) -> String {
+    let f = b as f64;
+    if b >= 1_000_000_000 {
+        format!("{:.1} GB", f / 1e9)
+    } else if b >= 1_000_000 {
+        format!("{:.1} MB", f / 1e6)
+    } else if b >= 10_000 {
+        format!("{:.0} kB", f / 1e3)
+    } else {
+        format!("{b} bytes")
     }
 }

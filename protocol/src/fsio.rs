@@ -590,3 +590,68 @@ impl Drop for StagedDir {
         }
     }
 }
+
+/// Bytes free to an unprivileged writer on the file system holding `dir`
+/// (its nearest existing ancestor, for a directory not yet made).
+pub fn available_bytes(dir: &Path) -> Result<u64> {
+    let mut d = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    while fs::symlink_metadata(d).is_err() {
+        match d.parent() {
+            Some(p) if !p.as_os_str().is_empty() => d = p,
+            _ => {
+                d = Path::new(".");
+                break;
+            }
+        }
+    }
+    let st = nix::sys::statvfs::statvfs(d)
+        .map_err(|e| Error::io("checking free space of", d, io::Error::from(e)))?;
+    #[allow(clippy::useless_conversion)] // the field types differ by platform
+    Ok(u64::from(st.blocks_available()).saturating_mul(u64::from(st.fragment_size())))
+}
+
+/// Refuses, before any work, to write `need` bytes of `what` into `dir`
+/// when its file system has less free (with 1 % and 16 MiB to spare).
+pub fn check_space(dir: &Path, what: &'static str, need: u64) -> Result<()> {
+    let available = available_bytes(dir)?;
+    let want = need.saturating_add(need / 100).saturating_add(16 << 20);
+    if available < want {
+        return Err(Error::NoSpace {
+            dir: dir.to_path_buf(),
+            what,
+            need,
+            available,
+        });
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod space_tests {
+    use super::*;
+
+    #[test]
+    fn free_space_is_measured_and_checked() {
+        let dir = tempfile::tempdir().unwrap();
+        let free = available_bytes(dir.path()).unwrap();
+        assert!(free > 0);
+        // A directory not made yet is measured at its nearest ancestor.
+        assert_eq!(
+            available_bytes(&dir.path().join("a/b/c")).unwrap() / (1 << 30),
+            free / (1 << 30)
+        );
+        check_space(dir.path(), "a small file", 1).unwrap();
+        let err = check_space(dir.path(), "a huge file", free.saturating_add(1 << 40)).unwrap_err();
+        assert!(matches!(err, Error::NoSpace { .. }), "{err}");
+        let msg = err.to_string();
+        assert!(msg.starts_with("a huge file needs "), "{msg}");
+        assert!(
+            msg.contains("free; free some space or write elsewhere"),
+            "{msg}"
+        );
+    }
+}

@@ -14,7 +14,7 @@ pub mod private;
 pub mod public;
 pub mod user;
 
-pub use error::{Error, Result};
+pub use error::{Error, Result, human_bytes};
 pub use kma::{Enrolment, Kma, PrivateShare};
 pub use mapped::Mapped;
 pub use names::check_name;

@@ -155,6 +155,20 @@ pub fn prepare(source: &Source, looks: &Looks) -> Result<Prepared> {
     })
 }
 
+/// Exact bytes of the file [`pack`] writes for `v` (checked against the
+/// free space before any work).
+pub fn packed_bytes(
+    v: &Classified,
+    layout: Layout,
+    modulus_bits: u32,
+    owner: &str,
+    metadata: &[(String, String)],
+) -> Result<u64> {
+    let dims = v.dims.map(|d| u32::try_from(d).unwrap_or(u32::MAX));
+    crypt3d_format::volume_file_bytes(dims, layout, modulus_bits, owner, metadata)
+        .map_err(|e| Error::Render(e.into()))
+}
+
 /// How `pack` encrypts a volume.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub enum Ingest {
@@ -203,6 +217,18 @@ pub fn pack<const H: usize, const L: usize, const W: usize>(
     {
         fsio::ensure_private_dir(dir)?;
     }
+    let bytes = packed_bytes(
+        v,
+        layout,
+        crypt3d_core::Params::<H, L>::MODULUS_BITS,
+        user,
+        metadata,
+    )?;
+    fsio::check_space(
+        staged.staging.parent().unwrap_or(Path::new(".")),
+        "the volume file",
+        bytes,
+    )?;
     encrypt_volume(
         v,
         &params,

@@ -13,10 +13,11 @@ use std::{
 use crypt3d_core::KeyStore;
 use crypt3d_format::{ChunkReader, Limits, Stage, VolumeStream, VolumeView};
 use crypt3d_render::{
+    RenderLimits,
     messages::{
         ColourPredecryption, MAX_REQUEST_BYTES, Message, PixelPredecryptionRequest, RenderRequest,
     },
-    parties::{AccessPolicy, PublicCloud, store_direct_volume_from, store_volume_from},
+    parties::{AccessPolicy, PublicCloud, RenderPlan, store_direct_volume_from, store_volume_from},
 };
 use serde::{Deserialize, Serialize};
 
@@ -267,6 +268,32 @@ impl PublicCloudDir {
         out: &Path,
         progress: impl FnMut(u64, u64),
     ) -> Result<u64> {
+        self.render_planned::<H, L, W>(
+            name,
+            request,
+            out,
+            RenderLimits::DEFAULT,
+            |_| Ok(()),
+            progress,
+        )
+    }
+
+    /// [`PublicCloudDir::render`] within `limits`, telling `before` what the
+    /// render will take before it starts: the request is checked and its
+    /// samples counted (a request over `limits` is refused here), this
+    /// machine is timed on its first rays ([`PublicCloud::calibrate`]), and
+    /// the free space for the partial render is checked. `before` may
+    /// refuse (its error is returned and nothing is written).
+    #[allow(clippy::too_many_arguments)]
+    pub fn render_planned<const H: usize, const L: usize, const W: usize>(
+        &self,
+        name: &str,
+        request: &[u8],
+        out: &Path,
+        limits: RenderLimits,
+        before: impl FnOnce(&RenderEstimate) -> Result<()>,
+        mut progress: impl FnMut(u64, u64),
+    ) -> Result<u64> {
         let req = RenderRequest::decode(request, MAX_REQUEST_BYTES)?;
         // The volume, its Key Store and policy are read under the lock (then
         // released: a render does not block revocation); the header is
@@ -278,8 +305,22 @@ impl PublicCloudDir {
         let keys = self.load_keystore::<W>(bits)?;
         let policy: AccessPolicy = container::load(&self.policy_path(name)?, Kind::Policy, bits)?;
         drop(lock);
-        let bytes =
-            render_mapped::<H, L, W>(&m, &view, &path, &keys, &policy, &req, out, progress)?;
+        let cloud =
+            verified_cloud::<H, L, W>(&m, &view, &path, &keys, &policy)?.with_limits(limits);
+        let plan = cloud.plan(&req)?;
+        let calibration = cloud.calibrate(&req, CALIBRATION_SAMPLES)?;
+        let dir = out.parent().unwrap_or(Path::new("."));
+        fsio::check_space(dir, "the partial render", plan.partial_bytes)?;
+        before(&RenderEstimate { plan, calibration })?;
+        let file = AtomicFile::create(out)?;
+        let mut file = cloud.render_to(&req, file, |done, total| {
+            m.release();
+            progress(done, total);
+        })?;
+        let bytes = file
+            .seek(SeekFrom::End(0))
+            .map_err(|e| Error::io("writing", out, e))?;
+        file.commit()?;
         if req.colour_predecryption() == ColourPredecryption::PerPixel {
             // Kept until the pixels come back for pre-decryption (once).
             let record = RenderRecord {
@@ -348,9 +389,28 @@ pub struct VolumeInfo {
     pub layout: String,
     /// Whether it was written already server-encrypted (direct ingest).
     pub direct: bool,
+    /// Directions of the index axes in patient space
+    /// ([`crypt3d_render::Orientation::to_text`]); absent: the identity.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub orientation: Option<String>,
 }
 
 impl VolumeInfo {
+    /// The volume's orientation (the identity when it records none or an
+    /// unreadable one: a catalogue entry is informative, the stored file's
+    /// own header is what the public cloud renders with).
+    pub fn orientation(&self) -> crypt3d_render::Orientation {
+        self.orientation
+            .as_deref()
+            .and_then(|t| crypt3d_render::Orientation::from_text(t).ok())
+            .unwrap_or_default()
+    }
+
+    /// The volume's physical size along its index axes, `(d − 1)·spacing`.
+    pub fn extent(&self) -> [f64; 3] {
+        [0, 1, 2].map(|i| (f64::from(self.dims[i]) - 1.0) * f64::from(self.spacing[i]))
+    }
+
     fn of(view: &VolumeView<'_>) -> Self {
         Self::of_header(view.header())
     }
@@ -361,6 +421,9 @@ impl VolumeInfo {
             modulus_bits: h.modulus_bits,
             dims: h.dims,
             spacing: h.spacing,
+            orientation: h
+                .metadata(crypt3d_render::sampling::ORIENTATION_KEY)
+                .map(str::to_string),
             layout: match h.layout {
                 crypt3d_format::Layout::SharedE1 => "shared".into(),
                 _ => "per-voxel".into(),
@@ -460,6 +523,8 @@ impl<R: Read> IncomingVolume<R> {
                 owner: self.info.owner,
             });
         }
+        let dir = out.parent().unwrap_or(Path::new("."));
+        fsio::check_space(dir, "the stored volume", self.file_bytes())?;
         let source = self.source;
         let volume_error = |e| match e {
             crypt3d_render::Error::Format(e) => Error::Volume {
@@ -521,27 +586,30 @@ fn verified_cloud<'v, const H: usize, const L: usize, const W: usize>(
 }
 
 #[allow(clippy::too_many_arguments)]
-fn render_mapped<const H: usize, const L: usize, const W: usize>(
-    m: &Mapped,
-    view: &VolumeView<'_>,
-    path: &Path,
-    keys: &KeyStore<W>,
-    policy: &AccessPolicy,
-    req: &RenderRequest,
-    out: &Path,
-    mut progress: impl FnMut(u64, u64),
-) -> Result<u64> {
-    let cloud = verified_cloud::<H, L, W>(m, view, path, keys, policy)?;
-    let file = AtomicFile::create(out)?;
-    let mut file = cloud.render_to(req, file, |done, total| {
-        m.release();
-        progress(done, total);
-    })?;
-    let bytes = file
-        .seek(SeekFrom::End(0))
-        .map_err(|e| Error::io("writing", out, e))?;
-    file.commit()?;
-    Ok(bytes)
+/// Samples the public cloud renders to time this machine before a render
+/// (about 0.3 s in the per-voxel layout on two cores, far less in the
+/// shared one).
+pub const CALIBRATION_SAMPLES: u64 = 1024;
+
+/// What a render will take, known before it starts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RenderEstimate {
+    /// Rays, samples and message sizes.
+    pub plan: RenderPlan,
+    /// Samples rendered to time this machine, and the seconds they took.
+    pub calibration: (u64, f64),
+}
+
+impl RenderEstimate {
+    /// Estimated seconds for the whole render on this machine.
+    pub fn seconds(&self) -> f64 {
+        let (n, t) = self.calibration;
+        if n == 0 {
+            0.0
+        } else {
+            t / n as f64 * self.plan.samples as f64
+        }
+    }
 }
 
 /// Per-pixel colour pre-decryption, without a directory: the private

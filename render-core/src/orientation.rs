@@ -258,6 +258,12 @@ impl NamedView {
     }
 }
 
+/// The default camera distance, in volume diagonals: the whole volume in
+/// view at the default field of view, its front filling most of the image.
+pub const DEFAULT_DISTANCE: f64 = 1.1;
+/// The default vertical field of view, in degrees.
+pub const DEFAULT_FOV_DEGREES: f64 = 30.0;
+
 impl Camera {
     /// A camera looking at the volume's centre from the named view, turned
     /// by `azimuth` degrees about the view's up axis (positive: the eye
@@ -291,9 +297,125 @@ impl Camera {
     }
 }
 
+impl Camera {
+    /// [`Camera::facing`] at the distance that frames the volume: the
+    /// nearest eye from which all eight corners of the box (physical
+    /// `extent` along the index axes, turned by `orientation` into patient
+    /// space) project inside the image of aspect `width / height` with 5 %
+    /// to spare. For an orthographic projection the eye stays at twice the
+    /// diagonal and the height is set to fit the box the same way.
+    pub fn framed(
+        view: NamedView,
+        extent: [f64; 3],
+        orientation: &Orientation,
+        (azimuth, elevation): (f64, f64),
+        aspect: f64,
+        projection: Projection,
+    ) -> Self {
+        let base = Self::facing(view, [1.0, 0.0, 0.0], azimuth, elevation, 1.0, projection);
+        let dir = DVec3::from(base.eye).normalize_or(DVec3::Z);
+        let up = DVec3::from(base.up);
+        let right = (-dir).cross(up);
+        let aspect = if aspect.is_finite() && aspect > 0.0 {
+            aspect
+        } else {
+            1.0
+        };
+        let half = DVec3::from(extent) / 2.0;
+        let corners = (0..8).map(|k| {
+            let s = DVec3::new(
+                if k & 1 == 0 { -1.0 } else { 1.0 },
+                if k & 2 == 0 { -1.0 } else { 1.0 },
+                if k & 4 == 0 { -1.0 } else { 1.0 },
+            );
+            orientation.to_patient(s * half)
+        });
+        let diag = DVec3::from(extent).length().max(1e-9);
+        let mut cam = base;
+        match projection {
+            Projection::Perspective { fov_y_degrees } => {
+                let k = 0.97 * (fov_y_degrees.to_radians() / 2.0).tan().max(1e-6);
+                let d = corners
+                    .map(|c| {
+                        let (x, y) = (c.dot(right).abs(), c.dot(up).abs());
+                        c.dot(dir) + (x / (k * aspect)).max(y / k)
+                    })
+                    .fold(0.0f64, f64::max)
+                    .max(1e-6 * diag);
+                cam.eye = (dir * d).to_array();
+            }
+            Projection::Orthographic { .. } => {
+                let h = corners
+                    .map(|c| (2.0 * c.dot(up).abs()).max(2.0 * c.dot(right).abs() / aspect))
+                    .fold(0.0f64, f64::max);
+                cam.eye = (dir * 2.0 * diag).to_array();
+                cam.projection = Projection::Orthographic {
+                    height: (h * 1.03).max(1e-6),
+                };
+            }
+        }
+        cam
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn framing_puts_every_corner_inside_the_image_and_one_near_its_edge() {
+        let o = Orientation::from_code("PIR").unwrap();
+        let extent = [127.0, 127.0, 83.0];
+        for proj in [
+            Projection::Perspective {
+                fov_y_degrees: 40.0,
+            },
+            Projection::Orthographic { height: 1.0 },
+        ] {
+            for (nv, az, el) in [
+                (NamedView::Anterior, 0.0, 0.0),
+                (NamedView::Left, 30.0, 20.0),
+                (NamedView::Superior, -45.0, 10.0),
+            ] {
+                let c = Camera::framed(nv, extent, &o, (az, el), 2.0, proj);
+                let view = crate::View {
+                    camera: c,
+                    width: 200,
+                    height: 100,
+                    step: 1.0,
+                };
+                view.validate().unwrap();
+                // Project each corner back to normalised image coordinates.
+                let (eye, f) = (
+                    DVec3::from(c.eye),
+                    (DVec3::from(c.target) - DVec3::from(c.eye)).normalize(),
+                );
+                let r = f.cross(DVec3::from(c.up)).normalize();
+                let u = r.cross(f);
+                let mut most = 0.0f64;
+                for k in 0..8 {
+                    let s = DVec3::new(
+                        if k & 1 == 0 { -0.5 } else { 0.5 },
+                        if k & 2 == 0 { -0.5 } else { 0.5 },
+                        if k & 4 == 0 { -0.5 } else { 0.5 },
+                    );
+                    let p = o.to_patient(s * DVec3::from(extent)) - eye;
+                    let (x, y) = match c.projection {
+                        Projection::Perspective { fov_y_degrees } => {
+                            let t = (fov_y_degrees.to_radians() / 2.0).tan() * p.dot(f);
+                            (p.dot(r) / (t * 2.0), p.dot(u) / t)
+                        }
+                        Projection::Orthographic { height } => {
+                            (p.dot(r) / height, 2.0 * p.dot(u) / height)
+                        }
+                    };
+                    assert!(x.abs() <= 1.0 && y.abs() <= 1.0, "{nv:?} {proj:?}: {x} {y}");
+                    most = most.max(x.abs()).max(y.abs());
+                }
+                assert!(most > 0.9, "{nv:?} {proj:?}: loose framing {most}");
+            }
+        }
+    }
 
     #[test]
     fn identity_round_trips_and_is_exact() {

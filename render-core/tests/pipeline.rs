@@ -125,6 +125,26 @@ fn run_with<const H: usize, const L: usize, const W: usize>(
         assert!(streamed == bytes, "render_stream differs from render_to");
         assert!(batches >= 1);
         let pr = PartialRender::decode(&bytes, 1 << 30).unwrap();
+        // The plan counts exactly the samples rendered, and sizes the
+        // partial render within its head's slack; calibration renders some.
+        let plan = public.plan(&req).unwrap();
+        assert_eq!(plan.rays, view.pixels() as u64);
+        assert_eq!(
+            plan.samples,
+            pr.head()
+                .ray_lengths()
+                .iter()
+                .map(|l| u64::from(*l))
+                .sum::<u64>()
+        );
+        let actual = bytes.len() as u64;
+        assert!(
+            plan.partial_bytes >= actual && plan.partial_bytes <= actual + actual / 10 + 4096,
+            "planned {} bytes, wrote {actual}",
+            plan.partial_bytes
+        );
+        let (timed, secs) = public.calibrate(&req, 5).unwrap();
+        assert!((timed >= 5 || timed == plan.samples) && secs >= 0.0);
         let done = w
             .private
             .finish::<H, L, _>(&pr, &mut ChaCha20Rng::seed_from_u64(7))

@@ -209,6 +209,26 @@ pub struct VolumeEntry {
     pub layout: String,
     /// Bits of n.
     pub modulus_bits: u32,
+    /// Directions of its index axes in patient space (text form); absent
+    /// for the identity.
+    #[serde(default)]
+    pub orientation: Option<String>,
+}
+
+impl VolumeEntry {
+    /// Its orientation (the identity when absent or unreadable: the public
+    /// cloud renders with the stored file's own).
+    pub fn orientation(&self) -> crypt3d_render::Orientation {
+        self.orientation
+            .as_deref()
+            .and_then(|t| crypt3d_render::Orientation::from_text(t).ok())
+            .unwrap_or_default()
+    }
+
+    /// Its physical size along its index axes, `(d − 1)·spacing`.
+    pub fn extent(&self) -> [f64; 3] {
+        [0, 1, 2].map(|i| (f64::from(self.dims[i]) - 1.0) * f64::from(self.spacing[i]))
+    }
 }
 
 /// Where a render stands, for progress reports.

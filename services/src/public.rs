@@ -665,7 +665,7 @@ impl PublicServer {
                 "name": r[0].text("name").map_err(internal)?,
                 "owner": r[1].text("owner").map_err(internal)?,
                 "dims": info["dims"], "spacing": info["spacing"], "layout": info["layout"],
-                "modulus_bits": info["modulus_bits"],
+                "modulus_bits": info["modulus_bits"], "orientation": info["orientation"],
             }));
         }
         Ok(json(StatusCode::OK, &serde_json::json!({"volumes": out})))

@@ -128,6 +128,47 @@ impl Geometry {
     }
 }
 
+/// Exact bytes of the volume file that encrypting `dims` voxels in
+/// `layout` under `modulus_bits`-bit keys for `owner` with `metadata` will
+/// write (chunks of 4096 voxels, as [`crate::Header::for_volume`] makes):
+/// for a disk-space check before the work. Unlimited (no [`Limits`] apply).
+pub fn volume_file_bytes(
+    dims: [u32; 3],
+    layout: crate::Layout,
+    modulus_bits: u32,
+    owner: &str,
+    metadata: &[(String, String)],
+) -> Result<u64> {
+    let k = modulus_bits as usize;
+    let header = Header {
+        dims,
+        spacing: [1.0; 3],
+        layout,
+        stage: crate::Stage::UserEncrypted,
+        owner: owner.into(),
+        modulus_bits,
+        weight_bits: 8,
+        transmittance_bits: 16,
+        slot_bits: 64,
+        profile: crypt3d_core::Profile::Full,
+        max_samples: 1 << 16,
+        chunk_voxels: 4096,
+        params: [vec![0; k / 8 * 3], vec![0; k / 8 * 3]],
+        shared_e1: match layout {
+            crate::Layout::SharedE1 => Some([vec![0; k / 4], vec![0; k / 4]]),
+            crate::Layout::PerVoxelE1 => None,
+        },
+        metadata: metadata.to_vec(),
+    };
+    let hlen = u32::try_from(header.encode_body()?.len()).map_err(|_| overflow())?;
+    let unlimited = Limits {
+        max_header_bytes: u32::MAX,
+        max_voxels: u64::MAX,
+        max_file_bytes: u64::MAX,
+    };
+    Ok(Geometry::new(&header, hlen, &unlimited)?.file_bytes)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -186,6 +227,27 @@ mod tests {
                 16 + u64::from(hlen) + 4 + payload + n.div_ceil(4096) * 4
             );
         }
+    }
+
+    #[test]
+    fn file_bytes_before_writing_match_a_written_header() {
+        let h = header(7, 1024, Layout::PerVoxelE1);
+        let hlen = h.encode_body().unwrap().len() as u32;
+        let limits = Limits {
+            max_header_bytes: 1 << 20,
+            max_voxels: u64::MAX,
+            max_file_bytes: u64::MAX,
+        };
+        let g = Geometry::new(&h, hlen, &limits).unwrap();
+        assert_eq!(
+            volume_file_bytes([7; 3], Layout::PerVoxelE1, 1024, "", &[]).unwrap(),
+            g.file_bytes
+        );
+        let meta = [("k".to_string(), "v".repeat(100))];
+        assert_eq!(
+            volume_file_bytes([7; 3], Layout::PerVoxelE1, 1024, "ab", &meta).unwrap(),
+            g.file_bytes + 2 + 2 + 1 + 4 + 100
+        );
     }
 
     #[test]

@@ -14,7 +14,7 @@ mod view;
 mod writer;
 
 pub use error::{Error, Location, Result};
-pub use geometry::Geometry;
+pub use geometry::{Geometry, volume_file_bytes};
 pub use header::{
     CRC_BYTES, HEADER_HARD_CAP, Header, Layout, MAGIC, MAJOR, MAX_CHUNK_VOXELS,
     MAX_METADATA_ENTRIES, MAX_OWNER_BYTES, MINOR, PENDING_MAGIC, PREAMBLE_BYTES, Preamble, Stage,
