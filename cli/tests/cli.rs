@@ -1376,7 +1376,7 @@ fn render_prints_its_cost_and_refuses_over_budget() {
     let line = err
         .lines()
         .find(|l| l.starts_with("render: 16 rays, "))
-        .unwrap_or_else(|| panic!("no cost line: {err}"));
+        .expect("a cost line before the render");
     assert!(
         line.contains("on this machine") && line.contains("partial render"),
         "{line}"
