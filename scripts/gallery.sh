@@ -4,6 +4,7 @@
 # default anterior view, --crop) at each image size, keeping bob's
 # decrypted image, the float reference and the timings.
 # Usage: scripts/gallery.sh [SIZES...]   (default: 128 256)
+#        ONLY="ch2 kmeans" scripts/gallery.sh 256   (some volumes only)
 # Needs scripts/fetch-data.sh first, a release build, and about 13 GB free
 # for the largest run (removed after each).
 set -euo pipefail
@@ -15,8 +16,10 @@ work="${GALLERY_WORK:-$(mktemp -d)}"
 mkdir -p "$work"
 mkdir -p "$out"
 for size in "${sizes[@]}"; do
-  for spec in "brainsmall:data/brainsmall.den:mri-head" "ch2:data/mricron/ch2.nii.gz:mri-head" "ch2bet:data/mricron/ch2bet.nii.gz:mri-brain"; do
+  for spec in "brainsmall:data/brainsmall.den:mri-head" "kmeans:data/KmeansTest_T1UCharRaw.nii.gz:mri-head" \
+              "ch2bet:data/mricron/ch2bet.nii.gz:mri-brain" "ch2:data/mricron/ch2.nii.gz:mri-head"; do
     IFS=: read -r name input tf <<< "$spec"
+    if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $name "* ]]; then continue; fi
     [ -e "$input" ] || { echo "skipping $name: $input absent (scripts/fetch-data.sh)"; continue; }
     d="$work/$name-$size"
     rm -rf "$d"

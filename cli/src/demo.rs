@@ -207,7 +207,7 @@ impl<'a> Demo<'a> {
         v: &crypt3d_render::Classified,
         layout: Layout,
     ) -> Result<Rendered> {
-        let extent = [0, 1, 2].map(|i| (v.dims[i] as f64 - 1.0) * f64::from(v.spacing[i]));
+        let extent = v.extent();
         let view = self
             .a
             .camera

@@ -201,7 +201,7 @@ pub fn demo_services<const H: usize, const L: usize, const W: usize>(
     })?;
     let stored = stored_file(&public_dir.join("volumes"))?;
     steps.bytes(size_of(&stored));
-    let extent = [0, 1, 2].map(|i| (v.dims[i] as f64 - 1.0) * f64::from(v.spacing[i]));
+    let extent = v.extent();
     let view = a.camera.view(extent, &v.orientation, a.image, a.image);
     let mode = match layout {
         Layout::SharedE1 => ColourPredecryption::PerSample,

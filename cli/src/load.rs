@@ -168,7 +168,7 @@ fn load_sized<const H: usize, const L: usize, const W: usize>(
     )?;
     let alice = UserClient::new(alice_dir.dir(), &public.url, None)?;
     block_on(alice.upload("load", &packed, &names, false))??;
-    let extent = [0, 1, 2].map(|i| (v.dims[i] as f64 - 1.0) * f64::from(v.spacing[i]));
+    let extent = v.extent();
     let view = View {
         camera: Camera::orbit(
             extent,

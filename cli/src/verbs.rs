@@ -44,7 +44,7 @@ fn read(path: &Path, what: &'static str, limit: u64) -> Result<Vec<u8>> {
 fn preview(a: &crate::args::PreviewArgs, force: bool, progress: &Progress) -> Result<()> {
     output(&a.out, force, &[])?;
     let (v, _) = load_classified(&a.input, progress)?;
-    let extent = [0, 1, 2].map(|i| (v.dims[i] as f64 - 1.0) * f64::from(v.spacing[i]));
+    let extent = v.extent();
     let view = a.view.view_framing(extent, &v.orientation)?;
     view.validate()?;
     let t = std::time::Instant::now();
@@ -183,7 +183,7 @@ fn request_view(a: &RequestArgs) -> Result<crypt3d_render::View> {
         )
         .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         let h = crypt3d_format::ChunkReader::header(&stream);
-        let extent = [0, 1, 2].map(|i| (f64::from(h.dims[i]) - 1.0) * f64::from(h.spacing[i]));
+        let extent = crypt3d_render::sampling::physical_extent(h.dims, h.spacing);
         let orientation = match h.metadata(crypt3d_render::sampling::ORIENTATION_KEY) {
             Some(t) => crypt3d_render::Orientation::from_text(t)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,

@@ -400,15 +400,12 @@ impl VolumeInfo {
     /// unreadable one: a catalogue entry is informative, the stored file's
     /// own header is what the public cloud renders with).
     pub fn orientation(&self) -> crypt3d_render::Orientation {
-        self.orientation
-            .as_deref()
-            .and_then(|t| crypt3d_render::Orientation::from_text(t).ok())
-            .unwrap_or_default()
+        crypt3d_render::Orientation::from_text_or_identity(self.orientation.as_deref())
     }
 
     /// The volume's physical size along its index axes, `(d − 1)·spacing`.
     pub fn extent(&self) -> [f64; 3] {
-        [0, 1, 2].map(|i| (f64::from(self.dims[i]) - 1.0) * f64::from(self.spacing[i]))
+        crypt3d_render::sampling::physical_extent(self.dims, self.spacing)
     }
 
     fn of(view: &VolumeView<'_>) -> Self {

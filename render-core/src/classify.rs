@@ -104,6 +104,11 @@ impl Classified {
         x + self.dims[0] * (y + self.dims[1] * z)
     }
 
+    /// The physical size along the index axes, `(d − 1)·spacing`.
+    pub fn extent(&self) -> [f64; 3] {
+        [0, 1, 2].map(|i| (self.dims[i] as f64 - 1.0) * f64::from(self.spacing[i]))
+    }
+
     /// The smallest box holding every visible voxel (opacity above zero),
     /// widened by one voxel of transparent margin on each side where the
     /// volume has it (so interpolation at the box's faces still reaches

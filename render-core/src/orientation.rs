@@ -166,6 +166,14 @@ impl Orientation {
         Self::from_axes(axes)
     }
 
+    /// A catalogue's orientation text, leniently: the identity when absent
+    /// or unreadable (a catalogue is informative; the public cloud renders
+    /// with the stored file's own header, which is checked).
+    pub fn from_text_or_identity(text: Option<&str>) -> Self {
+        text.and_then(|t| Self::from_text(t).ok())
+            .unwrap_or_default()
+    }
+
     /// The text form kept in volume metadata (key `orientation`): the nine
     /// components `x_L x_P x_S y_L y_P y_S z_L z_P z_S`, shortest
     /// round-trip decimal.

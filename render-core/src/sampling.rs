@@ -5,6 +5,11 @@ use glam::DVec3;
 
 use crate::{Error, Orientation, Result, View};
 
+/// A volume's physical size along its index axes, `(d − 1)·spacing`.
+pub fn physical_extent(dims: [u32; 3], spacing: [f32; 3]) -> [f64; 3] {
+    [0, 1, 2].map(|i| (f64::from(dims[i]) - 1.0) * f64::from(spacing[i]))
+}
+
 /// Metadata key of a volume's orientation ([`Orientation::to_text`]).
 pub const ORIENTATION_KEY: &str = "orientation";
 

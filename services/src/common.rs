@@ -196,7 +196,8 @@ pub fn internal(e: impl std::fmt::Display) -> Response {
 }
 
 /// An error of the protocol library as a refusal: bad input is the
-/// client's (400), anything else the server's (500).
+/// client's (400), a full disk 507, a refused step 422, anything else the
+/// server's (500).
 pub fn protocol_refusal(e: &Error) -> Response {
     use crypt3d_protocol::Error as P;
     let status = match e {
@@ -204,6 +205,8 @@ pub fn protocol_refusal(e: &Error) -> Response {
             StatusCode::BAD_REQUEST
         }
         Error::Protocol(P::NoPendingRender) => StatusCode::CONFLICT,
+        // The server's disk cannot hold the upload: retry later or elsewhere.
+        Error::Protocol(P::NoSpace { .. }) => StatusCode::INSUFFICIENT_STORAGE,
         Error::Protocol(_) => StatusCode::UNPROCESSABLE_ENTITY,
         _ => StatusCode::INTERNAL_SERVER_ERROR,
     };
