@@ -72,3 +72,23 @@ pub fn pack(v: &crypt3d_render::Classified, layout: crypt3d_format::Layout, byte
         human_bytes(bytes)
     )
 }
+
+/// One line on a render another machine (the public cloud) will do: the
+/// rays and samples, counted here from the volume's public header (the
+/// public cloud checks them against its own limit); and the samples.
+pub fn remote_render(
+    view: &crypt3d_render::View,
+    dims: [u32; 3],
+    spacing: [f32; 3],
+    orientation: crypt3d_render::Orientation,
+) -> anyhow::Result<(String, u64)> {
+    let grid = crypt3d_render::sampling::Grid::new(dims.map(|d| d as usize), spacing)?
+        .with_orientation(orientation);
+    let samples = crypt3d_render::sampling::count_samples(view, &grid, u32::MAX);
+    let line = format!(
+        "render: {} rays, {} samples at the public cloud",
+        count(view.pixels() as u64),
+        count(samples)
+    );
+    Ok((line, samples))
+}

@@ -203,6 +203,16 @@ pub fn demo_services<const H: usize, const L: usize, const W: usize>(
     steps.bytes(size_of(&stored));
     let extent = v.extent();
     let view = a.camera.view(extent, &v.orientation, a.image, a.image);
+    let dims = v.dims.map(|d| u32::try_from(d).unwrap_or(u32::MAX));
+    let (line, samples) = crate::cost::remote_render(&view, dims, v.spacing, v.orientation)?;
+    eprintln!("{line}");
+    if samples > a.max_samples {
+        anyhow::bail!(
+            "render refused: {samples} samples exceed --max-samples {} (use a smaller image or a \
+             larger step, or raise --max-samples)",
+            a.max_samples
+        );
+    }
     let mode = match layout {
         Layout::SharedE1 => ColourPredecryption::PerSample,
         Layout::PerVoxelE1 => ColourPredecryption::PerPixel,

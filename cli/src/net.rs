@@ -252,7 +252,7 @@ pub fn volumes(keys: &Path, public: &str, json: bool) -> Result<()> {
     if json {
         let v: Vec<_> = list
             .iter()
-            .map(|v| serde_json::json!({"name": v.name, "owner": v.owner, "dims": v.dims, "spacing": v.spacing, "layout": v.layout, "modulus_bits": v.modulus_bits}))
+            .map(|v| serde_json::json!({"name": v.name, "owner": v.owner, "dims": v.dims, "spacing": v.spacing, "orientation": v.orientation().code(), "layout": v.layout, "modulus_bits": v.modulus_bits}))
             .collect();
         println!("{}", serde_json::Value::from(v));
         return Ok(());
@@ -262,7 +262,7 @@ pub fn volumes(keys: &Path, public: &str, json: bool) -> Result<()> {
     }
     for v in list {
         println!(
-            "{}\t{}×{}×{} voxels\tspacing {}×{}×{}\t{} layout\t{}-bit\towner {}",
+            "{}\t{}×{}×{} voxels\tspacing {}×{}×{}\t{}\t{} layout\t{}-bit\towner {}",
             v.name,
             v.dims[0],
             v.dims[1],
@@ -270,6 +270,7 @@ pub fn volumes(keys: &Path, public: &str, json: bool) -> Result<()> {
             v.spacing[0],
             v.spacing[1],
             v.spacing[2],
+            v.orientation().code(),
             v.layout,
             v.modulus_bits,
             v.owner
@@ -306,6 +307,9 @@ pub fn view(a: &NetViewArgs, force: bool, progress: &Progress) -> Result<()> {
     };
     let view = a.view.view_framing(entry.extent(), &entry.orientation())?;
     view.validate()?;
+    let (line, _) =
+        crate::cost::remote_render(&view, entry.dims, entry.spacing, entry.orientation())?;
+    eprintln!("{line}");
     let mode = match a.colour_predecryption {
         Some(m) => m.into(),
         None if entry.layout == "per-voxel" => ColourPredecryption::PerPixel,

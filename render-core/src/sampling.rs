@@ -184,3 +184,16 @@ pub fn ray_samples(
     }
     out
 }
+
+/// Samples of every ray of `view` through `grid`, each ray at most
+/// `max_samples` (the lengths [`ray_samples`] gives, summed over the
+/// image in parallel): the public cloud's work for the view, countable by
+/// anyone who knows the volume's public header.
+pub fn count_samples(view: &View, grid: &Grid, max_samples: u32) -> u64 {
+    let rows: Vec<u64> = crate::par::map_indexed(view.height as usize, |py| {
+        (0..view.width)
+            .map(|px| ray_samples(view, grid, px, py as u32, 0, max_samples).len() as u64)
+            .sum()
+    });
+    rows.iter().sum()
+}

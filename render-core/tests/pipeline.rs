@@ -143,6 +143,12 @@ fn run_with<const H: usize, const L: usize, const W: usize>(
             "planned {} bytes, wrote {actual}",
             plan.partial_bytes
         );
+        // An image user counts the same from the public header alone.
+        let grid = crypt3d_render::sampling::Grid::of_header(sv.header()).unwrap();
+        assert_eq!(
+            crypt3d_render::sampling::count_samples(view, &grid, u32::MAX),
+            plan.samples
+        );
         let (timed, secs) = public.calibrate(&req, 5).unwrap();
         assert!((timed >= 5 || timed == plan.samples) && secs >= 0.0);
         let done = w
