@@ -13,6 +13,8 @@ names = {
 }
 print("| volume | image | decrypted (encrypted pipeline) | float reference | render | finish | decrypt | whole demo | exact |")
 print("|---|---|---|---|---|---|---|---|---|")
+order = {name: i for i, name in enumerate(names)}
+rows.sort(key=lambda r: (order.get(r["volume"], 99), r["image"]))
 for r in rows:
     v, n = r["volume"], r["image"]
     print(
