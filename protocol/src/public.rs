@@ -307,8 +307,7 @@ impl PublicCloudDir {
         drop(lock);
         let cloud =
             verified_cloud::<H, L, W>(&m, &view, &path, &keys, &policy)?.with_limits(limits);
-        let plan = cloud.plan(&req)?;
-        let calibration = cloud.calibrate(&req, CALIBRATION_SAMPLES)?;
+        let (plan, calibration) = cloud.calibrate(&req, CALIBRATION_SAMPLES)?;
         let dir = out.parent().unwrap_or(Path::new("."));
         fsio::check_space(dir, "the partial render", plan.partial_bytes)?;
         before(&RenderEstimate { plan, calibration })?;

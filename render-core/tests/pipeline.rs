@@ -149,7 +149,8 @@ fn run_with<const H: usize, const L: usize, const W: usize>(
             crypt3d_render::sampling::count_samples(view, &grid, u32::MAX),
             plan.samples
         );
-        let (timed, secs) = public.calibrate(&req, 5).unwrap();
+        let (timed_plan, (timed, secs)) = public.calibrate(&req, 5).unwrap();
+        assert_eq!(timed_plan, plan);
         assert!((timed >= 5 || timed == plan.samples) && secs >= 0.0);
         let done = w
             .private

@@ -491,30 +491,41 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
     /// a request over [`crate::RenderLimits::max_samples`] is refused here),
     /// then its rays' samples are counted.
     pub fn plan(&self, req: &RenderRequest) -> Result<RenderPlan> {
-        let (_, head) = self.prepare(req)?;
+        Ok(self.plan_of(&self.prepare(req)?.1))
+    }
+
+    /// The plan of a prepared request, from its head.
+    fn plan_of(&self, head: &PartialRenderHead) -> RenderPlan {
         let pixels = head.ray_lengths().len() as u64;
         let element = head.element_bytes() as u64;
         let pixel_ct = match self.volume.header().layout {
             Layout::SharedE1 => element,
             Layout::PerVoxelE1 => 2 * element,
         };
-        Ok(RenderPlan {
+        RenderPlan {
             rays: pixels,
             samples: head.ray_lengths().iter().map(|l| u64::from(*l)).sum(),
             // Samples, plus each ray's length and the head's params and e1s.
             partial_bytes: head.samples_len() + 5 * pixels + 10 * element + 256,
             // A ciphertext, a weight sum and a transmittance per pixel.
             image_bytes: pixels * (pixel_ct + 20) + 6 * element + 256,
-        })
+        }
     }
 
     /// Times this machine on the request's own work: renders (and drops)
     /// the first rays of `req` in permuted order, in parallel as
     /// [`PublicCloud::render_to`] does, until about `target_samples`
-    /// samples are done. Returns `(samples, seconds)`; `seconds /
-    /// samples × plan.samples` estimates the whole render.
-    pub fn calibrate(&self, req: &RenderRequest, target_samples: u64) -> Result<(u64, f64)> {
+    /// samples are done. Returns the request's [`PublicCloud::plan`] (the
+    /// request checked and its rays counted once for both) and `(samples,
+    /// seconds)`; `seconds / samples × plan.samples` estimates the whole
+    /// render.
+    pub fn calibrate(
+        &self,
+        req: &RenderRequest,
+        target_samples: u64,
+    ) -> Result<(RenderPlan, (u64, f64))> {
         let (job, head) = self.prepare(req)?;
+        let plan = self.plan_of(&head);
         let t = std::time::Instant::now();
         let (mut rays, mut samples) = (0usize, 0u64);
         for l in head.ray_lengths() {
@@ -527,7 +538,7 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         for r in par::map_indexed(rays, |i| job.ray(i)) {
             r?;
         }
-        Ok((samples, t.elapsed().as_secs_f64()))
+        Ok((plan, (samples, t.elapsed().as_secs_f64())))
     }
 
     /// The checked request's ray job and the partial render's head (every
