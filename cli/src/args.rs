@@ -6,9 +6,7 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use crypt3d_format::Layout;
 use crypt3d_protocol::outsourcer::{Looks, Source};
-use crypt3d_render::{
-    Camera, NamedView, Orientation, Projection, Shading, View, messages::ColourPredecryption,
-};
+use crypt3d_render::{NamedView, Orientation, Shading, View, messages::ColourPredecryption};
 
 /// 3dcrypt: privacy-preserving volume rendering in the cloud.
 #[derive(Debug, Parser)]
@@ -453,7 +451,26 @@ pub enum ServeCmd {
         /// The public cloud's URL (https://HOST:PORT).
         #[arg(long)]
         public: String,
+        #[command(flatten)]
+        viewer: ViewerArgs,
     },
+}
+
+/// The browser viewer's listener at the private cloud.
+#[derive(Debug, Clone, Args)]
+pub struct ViewerArgs {
+    /// Also serve the browser viewer on this address (HTTPS with the
+    /// private cloud's certificate, no client certificate: the page signs
+    /// its requests).
+    #[arg(long)]
+    pub viewer_listen: Option<String>,
+    /// The built page (default: `viewer/web` of this source tree, built by
+    /// scripts/build-viewer.sh).
+    #[arg(long)]
+    pub viewer_assets: Option<PathBuf>,
+    /// Where to write the viewer's URL once it accepts connections.
+    #[arg(long)]
+    pub viewer_ready_file: Option<PathBuf>,
 }
 
 /// What both servers take.
@@ -764,39 +781,21 @@ impl CameraArgs {
         width: u32,
         height: u32,
     ) -> View {
-        let projection = match self.ortho {
-            Some(height) => Projection::Orthographic { height },
-            None => Projection::Perspective {
-                fov_y_degrees: self.fov,
-            },
-        };
-        let camera = match self.distance {
-            Some(d) => Camera::facing(
-                self.named.into(),
-                extent,
-                self.azimuth,
-                self.elevation,
-                d,
-                projection,
-            ),
-            None => Camera {
-                // An --ortho height is the user's, not the fitted one.
-                projection,
-                ..Camera::framed(
-                    self.named.into(),
-                    extent,
-                    orientation,
-                    (self.azimuth, self.elevation),
-                    f64::from(width) / f64::from(height.max(1)),
-                    projection,
-                )
-            },
-        };
-        View {
-            camera,
+        self.spec(width, height).view(extent, orientation)
+    }
+
+    /// The choice as render-core takes it.
+    pub fn spec(&self, width: u32, height: u32) -> crypt3d_render::ViewSpec {
+        crypt3d_render::ViewSpec {
+            named: self.named.into(),
+            azimuth: self.azimuth,
+            elevation: self.elevation,
+            distance: self.distance,
+            fov: self.fov,
+            ortho: self.ortho,
+            step: self.step,
             width,
             height,
-            step: self.step,
         }
     }
 }
@@ -986,6 +985,16 @@ pub struct DemoArgs {
     /// directory's SQLite file).
     #[arg(long, requires = "services")]
     pub db: Option<String>,
+    /// With --services: also serve the browser viewer (at the private
+    /// cloud), write OUT/viewer.json (the page's URL, bob's key file, the
+    /// CLI's decryption of the page's default view, the command that
+    /// revokes bob) and keep the deployment running until SIGTERM.
+    #[arg(long, requires = "services")]
+    pub viewer: bool,
+    /// With --viewer: the built page (default: viewer/web of this source
+    /// tree, built by scripts/build-viewer.sh).
+    #[arg(long, requires = "viewer")]
+    pub viewer_assets: Option<PathBuf>,
     #[command(flatten)]
     pub looks: LooksArgs,
     #[command(flatten)]

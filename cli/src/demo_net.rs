@@ -120,6 +120,12 @@ pub fn demo_services<const H: usize, const L: usize, const W: usize>(
         );
     }
     let layout: Layout = a.layout.into();
+    // The page is looked for before any work.
+    let assets = match (&a.viewer, &a.viewer_assets) {
+        (false, _) => None,
+        (true, Some(p)) => Some(p.clone()),
+        (true, None) => Some(crate::net::viewer_assets()?),
+    };
     let mut rng = os_rng()?;
     let mut steps = Steps { rows: Vec::new() };
     let kma = steps.time("kma init", || {
@@ -140,13 +146,21 @@ pub fn demo_services<const H: usize, const L: usize, const W: usize>(
     let public = steps.time("start public cloud", || {
         Server::start("public", &public_dir, &db_args, &d.join("public.log"))
     })?;
+    let viewer_ready = d.join("viewer.url");
     let private = steps.time("start private cloud", || {
-        Server::start(
-            "private",
-            &private_dir,
-            &["--public", &public.url],
-            &d.join("private.log"),
-        )
+        let mut extra = vec!["--public".to_string(), public.url.clone()];
+        if let Some(assets) = &assets {
+            extra.extend([
+                "--viewer-listen".into(),
+                "127.0.0.1:0".into(),
+                "--viewer-ready-file".into(),
+                viewer_ready.display().to_string(),
+                "--viewer-assets".into(),
+                assets.display().to_string(),
+            ]);
+        }
+        let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
+        Server::start("private", &private_dir, &extra, &d.join("private.log"))
     })?;
     steps.time("kma add users (https)", || {
         for (name, dir) in [("alice", &alice_dir), ("bob", &bob_dir)] {
@@ -202,6 +216,34 @@ pub fn demo_services<const H: usize, const L: usize, const W: usize>(
     let stored = stored_file(&public_dir.join("volumes"))?;
     steps.bytes(size_of(&stored));
     let extent = v.extent();
+    if a.viewer {
+        let viewer_url = wait_ready(&viewer_ready, Duration::from_secs(30))?;
+        let spec = crypt3d_render::ViewSpec {
+            named: a.camera.named.into(),
+            azimuth: a.camera.azimuth,
+            elevation: a.camera.elevation,
+            width: a.image,
+            height: a.image,
+            ..crypt3d_render::ViewSpec::default()
+        };
+        let deployment = ViewerDeployment {
+            url: viewer_url,
+            spec,
+            kma: &kma_dir,
+            public: &public.url,
+            private: &private.url,
+            bob: &bob_dir,
+        };
+        return serve_viewer(
+            a,
+            &deployment,
+            &bob,
+            layout,
+            extent,
+            &v.orientation,
+            progress,
+        );
+    }
     let view = a.camera.view(extent, &v.orientation, a.image, a.image);
     let dims = v.dims.map(|d| u32::try_from(d).unwrap_or(u32::MAX));
     let (line, samples) = crate::cost::remote_render(&view, dims, v.spacing, v.orientation)?;
@@ -320,5 +362,111 @@ fn stored_file(dir: &Path) -> Result<PathBuf> {
     match (files.pop(), files.is_empty()) {
         (Some(f), true) => Ok(f),
         _ => bail!("{} does not hold exactly one stored volume", dir.display()),
+    }
+}
+
+/// What `demo --services --viewer` hands on.
+struct ViewerDeployment<'a> {
+    url: String,
+    spec: crypt3d_render::ViewSpec,
+    kma: &'a Path,
+    public: &'a str,
+    private: &'a str,
+    bob: &'a UserDir,
+}
+
+/// The viewer's part of the demo: bob's CLI decryption of the page's
+/// default view as the expected image, `viewer.json`, then the deployment
+/// kept up until SIGTERM (or Ctrl-C).
+fn serve_viewer(
+    a: &DemoArgs,
+    dep: &ViewerDeployment<'_>,
+    bob: &UserClient,
+    layout: Layout,
+    extent: [f64; 3],
+    orientation: &crypt3d_render::Orientation,
+    progress: &Progress,
+) -> Result<()> {
+    let d = &a.out;
+    let view = dep.spec.view(extent, orientation);
+    let mode = match layout {
+        Layout::SharedE1 => ColourPredecryption::PerSample,
+        Layout::PerVoxelE1 => ColourPredecryption::PerPixel,
+    };
+    let bar = progress.bar(0, "rendering the page's default view (bob, CLI)");
+    let img = block_on(bob.render("demo", view, mode, [0, 0, 0], |_, done, total| {
+        bar.set_length(total);
+        bar.set_position(done);
+    }))??;
+    bar.finish_and_clear();
+    let expected = d.join("expected.png");
+    crate::image_io::write_png(&expected, &img, crate::args::Background::Opaque([0, 0, 0]))?;
+    let abs = |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+    let exe = std::env::current_exe().context("cannot find this program")?;
+    let revoke = format!(
+        "{} kma revoke --dir {} --user bob --public {} --private {}",
+        shell_word(&abs(&exe).display().to_string()),
+        shell_word(&abs(dep.kma).display().to_string()),
+        dep.public,
+        dep.private
+    );
+    let s = &dep.spec;
+    let url = format!(
+        "{}/?size={}&view={}&azimuth={}&elevation={}",
+        dep.url,
+        s.width,
+        s.named.name(),
+        s.azimuth,
+        s.elevation
+    );
+    let info = json!({
+        "url": url,
+        "key_file": abs(&dep.bob.viewer_key_path()).display().to_string(),
+        "expected": abs(&expected).display().to_string(),
+        "revoke": revoke,
+        "user": "bob",
+        "volume": "demo",
+        "image": [s.width, s.height],
+    });
+    write_atomic(
+        &d.join("viewer.json"),
+        serde_json::to_string_pretty(&info)?.as_bytes(),
+    )?;
+    println!("viewer: {url}");
+    println!(
+        "  load {} (bob's key file) into the page, choose \"demo\", press Render",
+        dep.bob.viewer_key_path().display()
+    );
+    println!(
+        "  the CLI's decryption of that view: {}",
+        expected.display()
+    );
+    println!("  revoke bob: {revoke}");
+    println!(
+        "  (the page's certificate is the deployment's own CA's: the browser warns until that CA is trusted)"
+    );
+    println!(
+        "running until SIGTERM or Ctrl-C; {} describes it",
+        d.join("viewer.json").display()
+    );
+    let mut signals = signal_hook::iterator::Signals::new([
+        signal_hook::consts::SIGTERM,
+        signal_hook::consts::SIGINT,
+    ])
+    .context("cannot wait for SIGTERM")?;
+    let _ = signals.forever().next();
+    eprintln!("stopping the servers");
+    Ok(())
+}
+
+/// A word for a POSIX shell (quoted when it needs to be).
+fn shell_word(s: &str) -> String {
+    if !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "/._-+:=,@".contains(c))
+    {
+        s.to_string()
+    } else {
+        format!("'{}'", s.replace('\'', "'\\''"))
     }
 }

@@ -2,7 +2,7 @@
 //! revocation over HTTPS, `upload`, `volumes`, `policy` on a URL and
 //! `view`. They parse, call `crypt3d-services` and print.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use crypt3d_protocol::{Kma, UserDir, os_rng, with_size};
@@ -13,6 +13,7 @@ use crypt3d_services::{
     pki::Role,
     private::{self, PrivateConfig},
     public::{self, PublicConfig},
+    viewer::ViewerConfig,
 };
 
 use crate::{
@@ -83,8 +84,23 @@ pub fn serve(cmd: ServeCmd) -> Result<()> {
                 limits: limits(&common)?,
             }))?;
         }
-        ServeCmd::Private { common, public } => {
+        ServeCmd::Private {
+            common,
+            public,
+            viewer,
+        } => {
             init_logs(common.log_json);
+            let viewer = match viewer.viewer_listen {
+                None => None,
+                Some(listen) => Some(ViewerConfig {
+                    listen,
+                    assets: match viewer.viewer_assets {
+                        Some(a) => a,
+                        None => viewer_assets()?,
+                    },
+                    ready_file: viewer.viewer_ready_file,
+                }),
+            };
             rt.block_on(private::run(PrivateConfig {
                 dir: common.dir.clone(),
                 listen: common.listen.clone(),
@@ -92,11 +108,37 @@ pub fn serve(cmd: ServeCmd) -> Result<()> {
                 db: common.db.clone(),
                 ready_file: common.ready_file.clone(),
                 limits: limits(&common)?,
+                viewer,
             }))?;
         }
     }
     crypt3d_protocol::fsio::remove_temporaries();
     Ok(())
+}
+
+/// The built viewer page: `viewer/web` under the working directory or
+/// beside this program's build folder (`target/release/3dcrypt` of a
+/// source tree).
+pub fn viewer_assets() -> Result<PathBuf> {
+    let mut tried = vec![PathBuf::from("viewer/web")];
+    if let Ok(exe) = std::env::current_exe() {
+        tried.extend(
+            exe.ancestors()
+                .skip(1)
+                .take(4)
+                .map(|d| d.join("viewer/web")),
+        );
+    }
+    tried
+        .iter()
+        .find(|d| d.join("pkg/crypt3d_viewer_bg.wasm").is_file())
+        .cloned()
+        .ok_or_else(|| {
+            anyhow::anyhow!(
+                "the browser viewer is not built (no viewer/web/pkg here or beside this program): \
+                 run scripts/build-viewer.sh, or name it with --viewer-assets"
+            )
+        })
 }
 
 /// `kma server`.

@@ -101,6 +101,12 @@ impl UserDir {
         self.dir.join("keys.3dk")
     }
 
+    /// The browser viewer's key file (written at enrolment over the
+    /// network: the colour key with the user's TLS certificate and key).
+    pub fn viewer_key_path(&self) -> PathBuf {
+        self.dir.join("viewer.3dk")
+    }
+
     /// The params file.
     pub fn params_path(&self) -> PathBuf {
         self.dir.join("params.3dk")
@@ -216,6 +222,7 @@ impl UserDir {
     pub(crate) fn remove(&self) {
         let _ = std::fs::remove_file(self.keys_path());
         let _ = std::fs::remove_file(self.params_path());
+        let _ = std::fs::remove_file(self.viewer_key_path());
     }
 
     /// Loads params and keys, checking that the keys belong to `user` and

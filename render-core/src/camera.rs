@@ -63,7 +63,8 @@ impl Camera {
     ) -> Self {
         let diag = DVec3::from(extent).length().max(1e-9);
         let (az, el) = (azimuth.to_radians(), elevation.to_radians());
-        let dir = DVec3::new(el.cos() * az.sin(), el.sin(), -el.cos() * az.cos());
+        let (saz, caz, sel, cel) = (libm::sin(az), libm::cos(az), libm::sin(el), libm::cos(el));
+        let dir = DVec3::new(cel * saz, sel, -cel * caz);
         Self {
             eye: (dir * diag * distance).to_array(),
             target: [0.0; 3],

@@ -293,9 +293,13 @@ impl Camera {
         // The image's right as seen from the eye: forward × up.
         let right = (-d0).cross(up0);
         let (az, el) = (azimuth.to_radians(), elevation.to_radians());
-        let horizontal = d0 * az.cos() + right * az.sin();
-        let dir = horizontal * el.cos() + up0 * el.sin();
-        let up = up0 * el.cos() - horizontal * el.sin();
+        // libm, not the platform's: the same view gives the same bits on
+        // every platform (a request made in the browser's WebAssembly
+        // equals the CLI's).
+        let (saz, caz, sel, cel) = (libm::sin(az), libm::cos(az), libm::sin(el), libm::cos(el));
+        let horizontal = d0 * caz + right * saz;
+        let dir = horizontal * cel + up0 * sel;
+        let up = up0 * cel - horizontal * sel;
         Self {
             eye: (dir * diag * distance).to_array(),
             target: [0.0; 3],
@@ -342,7 +346,7 @@ impl Camera {
         let mut cam = base;
         match projection {
             Projection::Perspective { fov_y_degrees } => {
-                let k = 0.97 * (fov_y_degrees.to_radians() / 2.0).tan().max(1e-6);
+                let k = 0.97 * libm::tan(fov_y_degrees.to_radians() / 2.0).max(1e-6);
                 let d = corners
                     .map(|c| {
                         let (x, y) = (c.dot(right).abs(), c.dot(up).abs());
@@ -363,6 +367,95 @@ impl Camera {
             }
         }
         cam
+    }
+}
+
+/// What a user chooses of a view (the CLI's camera flags, the browser
+/// viewer's controls): one computation of the [`View`](crate::View) for
+/// both, its trigonometry from `libm` so that the same choice gives the
+/// same bits on every platform, WebAssembly included.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ViewSpec {
+    /// The named view the camera starts from.
+    pub named: NamedView,
+    /// Degrees the camera turns about the view's up axis (positive: towards
+    /// the image's right).
+    pub azimuth: f64,
+    /// Degrees the camera rises towards the view's up direction.
+    pub elevation: f64,
+    /// Camera distance from the centre in volume diagonals; `None`: the
+    /// nearest that keeps the whole volume in the image
+    /// ([`Camera::framed`]).
+    pub distance: Option<f64>,
+    /// Vertical field of view (degrees); ignored when `ortho` is set.
+    pub fov: f64,
+    /// Orthographic projection with this view height (world units).
+    pub ortho: Option<f64>,
+    /// Sampling step along rays, in voxels.
+    pub step: f64,
+    /// Image width in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+}
+
+impl Default for ViewSpec {
+    /// The anterior view, framed, at the default field of view, step 1,
+    /// 256×256.
+    fn default() -> Self {
+        Self {
+            named: NamedView::Anterior,
+            azimuth: 0.0,
+            elevation: 0.0,
+            distance: None,
+            fov: DEFAULT_FOV_DEGREES,
+            ortho: None,
+            step: 1.0,
+            width: 256,
+            height: 256,
+        }
+    }
+}
+
+impl ViewSpec {
+    /// The view of a volume of physical size `extent` (along its index
+    /// axes) turned by `orientation` into patient space. Not validated:
+    /// [`View::validate`](crate::View::validate) says what is wrong with it.
+    pub fn view(&self, extent: [f64; 3], orientation: &Orientation) -> crate::View {
+        let projection = match self.ortho {
+            Some(height) => Projection::Orthographic { height },
+            None => Projection::Perspective {
+                fov_y_degrees: self.fov,
+            },
+        };
+        let camera = match self.distance {
+            Some(d) => Camera::facing(
+                self.named,
+                extent,
+                self.azimuth,
+                self.elevation,
+                d,
+                projection,
+            ),
+            None => Camera {
+                // An orthographic height is the user's, not the fitted one.
+                projection,
+                ..Camera::framed(
+                    self.named,
+                    extent,
+                    orientation,
+                    (self.azimuth, self.elevation),
+                    f64::from(self.width) / f64::from(self.height.max(1)),
+                    projection,
+                )
+            },
+        };
+        crate::View {
+            camera,
+            width: self.width,
+            height: self.height,
+            step: self.step,
+        }
     }
 }
 

@@ -99,6 +99,7 @@ pub async fn add_user<const H: usize, const L: usize, const W: usize>(
     let r: Result<()> = async {
         let creds = ca.issue(&Identity::new(Role::User, user), &[])?;
         creds.save(user_dir.dir())?;
+        write_viewer_key::<H, L, W>(user_dir, user, &creds)?;
         let q = format!("cert={}&bits={}", hex(&creds.fingerprint()?), kma.bits());
         let keys = postcard::to_allocvec(&server_keys).map_err(|e| Error::Config(e.to_string()))?;
         public
@@ -127,6 +128,28 @@ pub async fn add_user<const H: usize, const L: usize, const W: usize>(
         undo_user();
     }
     r
+}
+
+/// Writes the user's viewer key file (`viewer.3dk`, owner-only): what the
+/// browser viewer's page loads, the colour key and the TLS certificate
+/// with its key, with which the page signs its requests.
+pub fn write_viewer_key<const H: usize, const L: usize, const W: usize>(
+    user_dir: &UserDir,
+    user: &str,
+    creds: &Credentials,
+) -> Result<()> {
+    let (_, keys) = user_dir.load::<H, L, W>(user)?;
+    let file = crypt3d_viewer::ViewerKeyFile::<W> {
+        user: user.into(),
+        colour: keys.colour().clone(),
+        opacity_params: keys.encryption().opacity.fingerprint(),
+        cert_der: creds.cert_der()?,
+        signing_key_pkcs8: creds.key_pkcs8_der()?,
+    };
+    let bytes = crypt3d_viewer::encode_key_file(crypt3d_core::Params::<H, L>::MODULUS_BITS, &file)
+        .map_err(|e| Error::Config(e.to_string()))?;
+    crypt3d_protocol::fsio::write_atomic(&user_dir.viewer_key_path(), &bytes)?;
+    Ok(())
 }
 
 /// `kma add-writer` over the network: delivers the writer's keys (params

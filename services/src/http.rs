@@ -323,7 +323,9 @@ impl std::io::Read for BodyReader {
 
 /// Serves HTTPS on `listener` until `shutdown` turns true, then lets the
 /// requests in flight finish (up to `grace`). Every request reaches
-/// `handler` with its connection's verified peer.
+/// `handler` with its connection's verified peer (`None` only on a
+/// listener whose TLS configuration asks for no client certificate, the
+/// browser viewer's).
 pub async fn serve<H, F>(
     listener: TcpListener,
     tls: Arc<ServerConfig>,
@@ -332,7 +334,7 @@ pub async fn serve<H, F>(
     grace: Duration,
     timeouts: Timeouts,
 ) where
-    H: Fn(Arc<Peer>, hyper::Request<Incoming>) -> F + Clone + Send + Sync + 'static,
+    H: Fn(Option<Arc<Peer>>, hyper::Request<Incoming>) -> F + Clone + Send + Sync + 'static,
     F: Future<Output = Response> + Send + 'static,
 {
     let acceptor = TlsAcceptor::from(tls);
@@ -357,7 +359,7 @@ pub async fn serve<H, F>(
             else {
                 return;
             };
-            let peer = Arc::new(peer);
+            let peer = peer.map(Arc::new);
             let svc = hyper::service::service_fn(move |req| {
                 let (handler, peer) = (handler.clone(), peer.clone());
                 async move { Ok::<_, Infallible>(handler(peer, req).await) }
@@ -387,7 +389,7 @@ async fn handshake(
     mut tcp: TcpStream,
     addr: SocketAddr,
     timeout: Duration,
-) -> Option<(tokio_rustls::server::TlsStream<TcpStream>, Peer)> {
+) -> Option<(tokio_rustls::server::TlsStream<TcpStream>, Option<Peer>)> {
     let mut first = [0u8; 1];
     match tokio::time::timeout(timeout, tcp.peek(&mut first)).await {
         Ok(Ok(1)) => {}
@@ -418,9 +420,12 @@ async fn handshake(
             return None;
         }
     };
-    let chain = tls.get_ref().1.peer_certificates()?.to_vec();
+    let Some(chain) = tls.get_ref().1.peer_certificates().map(<[_]>::to_vec) else {
+        // Only where the configuration asked for none.
+        return Some((tls, None));
+    };
     match peer_of(&chain) {
-        Ok(p) => Some((tls, p)),
+        Ok(p) => Some((tls, Some(p))),
         Err(e) => {
             tracing::info!(%addr, error = %e, "peer certificate refused");
             None
@@ -508,6 +513,18 @@ impl Client {
         body: Body,
         length: Option<u64>,
     ) -> Result<hyper::Response<Incoming>> {
+        self.send_with(method, path, body, length, &[]).await
+    }
+
+    /// [`Client::send`] with extra headers.
+    pub async fn send_with(
+        &self,
+        method: Method,
+        path: &str,
+        body: Body,
+        length: Option<u64>,
+        headers: &[(&str, &str)],
+    ) -> Result<hyper::Response<Incoming>> {
         let net = |e: &dyn std::fmt::Display| Error::Network(format!("{}: {e}", self.url));
         let tcp = tokio::time::timeout(
             HANDSHAKE_TIMEOUT,
@@ -536,6 +553,9 @@ impl Client {
             .header(header::HOST, format!("{}:{}", self.url.host, self.url.port));
         if let Some(n) = length {
             req = req.header(header::CONTENT_LENGTH, n);
+        }
+        for (k, v) in headers {
+            req = req.header(*k, *v);
         }
         let req = req
             .body(body)

@@ -12,7 +12,9 @@ mod pg_tls;
 pub mod pki;
 pub mod private;
 pub mod public;
+pub mod signed;
 #[doc(hidden)]
 pub mod testing;
+pub mod viewer;
 
 pub use error::{Error, Result};

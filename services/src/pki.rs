@@ -379,6 +379,33 @@ impl Credentials {
         Ok(Arc::new(cfg))
     }
 
+    /// A TLS 1.3 server configuration that asks for no client
+    /// certificate: the browser viewer's listener, whose requests are
+    /// signed instead ([`crate::signed`]).
+    pub fn server_config_without_client_auth(&self) -> Result<Arc<ServerConfig>> {
+        let mut cfg = ServerConfig::builder_with_provider(provider())
+            .with_protocol_versions(&[&rustls::version::TLS13])?
+            .with_no_client_auth()
+            .with_single_cert(self.chain()?, self.key()?)?;
+        cfg.alpn_protocols = vec![b"http/1.1".to_vec()];
+        Ok(Arc::new(cfg))
+    }
+
+    /// The certificate (DER).
+    pub fn cert_der(&self) -> Result<Vec<u8>> {
+        Ok(self
+            .chain()?
+            .into_iter()
+            .next()
+            .ok_or_else(|| Error::Tls("no certificate".into()))?
+            .to_vec())
+    }
+
+    /// The private key (PKCS#8 DER, zeroized when dropped).
+    pub fn key_pkcs8_der(&self) -> Result<Zeroizing<Vec<u8>>> {
+        Ok(Zeroizing::new(self.key()?.secret_der().to_vec()))
+    }
+
     /// A TLS 1.3 client configuration that trusts the deployment's CA only
     /// and presents this certificate.
     pub fn client_config(&self) -> Result<Arc<ClientConfig>> {

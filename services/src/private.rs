@@ -49,6 +49,8 @@ pub struct PrivateConfig {
     pub ready_file: Option<PathBuf>,
     /// Its caps.
     pub limits: ServerLimits,
+    /// The browser viewer's listener, if it serves one.
+    pub viewer: Option<crate::viewer::ViewerConfig>,
 }
 
 /// A running private cloud's state.
@@ -113,19 +115,31 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
         },
         config.limits.retain,
     );
+    let viewer = match &config.viewer {
+        Some(v) => Some(crate::viewer::start(server.clone(), &creds, v, shutdown.clone()).await?),
+        None => None,
+    };
     let s = server.clone();
     h::serve(
         listener,
         tls,
         move |peer, req| {
             let s = s.clone();
-            async move { s.handle(peer, req).await }
+            async move {
+                match peer {
+                    Some(peer) => s.handle(peer, req).await,
+                    None => common::no_certificate(),
+                }
+            }
         },
         shutdown,
         config.limits.grace,
         config.limits.timeouts,
     )
     .await;
+    if let Some(v) = viewer {
+        let _ = v.await;
+    }
     worker.abort();
     expiry.abort();
     tracing::info!("private cloud stopped");
@@ -383,6 +397,42 @@ impl PrivateServer {
             Some(j) if j.user == user => Ok(j),
             _ => Err(refuse_job()),
         }
+    }
+
+    /// A request signed in the browser viewer for this cloud (verified
+    /// by the caller): the user endpoints the viewer needs.
+    pub(crate) async fn viewer_call(
+        self: &Arc<Self>,
+        peer: &Peer,
+        method: &Method,
+        segs: &[&str],
+    ) -> Response {
+        let r = match (method, segs) {
+            (&Method::GET, ["v1", "jobs", id]) => self.status(peer, id).await,
+            (&Method::GET, ["v1", "images", id]) => self.image(peer, id).await,
+            _ => Err(refuse(
+                StatusCode::NOT_FOUND,
+                format!("the viewer cannot call {method} /{}", segs.join("/")),
+            )),
+        };
+        r.unwrap_or_else(|e| e)
+    }
+
+    /// Whether `peer` is a user this cloud serves (a signed request for
+    /// the public cloud is checked here first, so that no unauthenticated
+    /// request is passed on).
+    pub(crate) fn serves(&self, peer: &Peer) -> std::result::Result<String, Response> {
+        require_user(&self.db, peer)
+    }
+
+    /// The client of the public cloud.
+    pub(crate) fn public(&self) -> &Client {
+        &self.public
+    }
+
+    /// Its caps.
+    pub(crate) fn limits(&self) -> &ServerLimits {
+        &self.limits
     }
 
     async fn status(self: &Arc<Self>, peer: &Peer, id: &str) -> Reply {

@@ -168,7 +168,12 @@ pub async fn run(config: PublicConfig) -> Result<()> {
         tls,
         move |peer, req| {
             let s = server.clone();
-            async move { s.handle(peer, req).await }
+            async move {
+                match peer {
+                    Some(peer) => s.handle(peer, req).await,
+                    None => common::no_certificate(),
+                }
+            }
         },
         shutdown,
         grace,
@@ -288,6 +293,7 @@ impl PublicServer {
                 self.done(&peer, id, req.into_body()).await
             }
             (&Method::POST, ["v1", "private", "restarted"]) => self.restarted(&peer).await,
+            (_, ["v1", "relay", ..]) => self.clone().relay(&peer, req).await,
             _ => Err(refuse(
                 StatusCode::NOT_FOUND,
                 format!("no endpoint {method} {}", req_path(&segs)),
@@ -672,8 +678,55 @@ impl PublicServer {
     }
 
     async fn render(self: Arc<Self>, peer: &Peer, name: &str, body: Incoming) -> Reply {
-        let user = require_user(&self.db, peer)?;
+        require_user(&self.db, peer)?;
         let bytes = h::read_body(body, MAX_REQUEST_BYTES as u64, self.limits.timeouts.idle).await?;
+        self.render_bytes(peer, name, &bytes).await
+    }
+
+    /// A request signed in the browser viewer, passed on by the private
+    /// cloud (its only caller): verified here against the user's enrolled
+    /// certificate ([`crate::signed`]), so the private cloud cannot speak
+    /// for a user, then answered as if the user had called the endpoint
+    /// itself. Only the endpoints the viewer needs are reachable.
+    async fn relay(self: Arc<Self>, peer: &Peer, req: hyper::Request<Incoming>) -> Reply {
+        require_role(peer, Role::PrivateCloud)?;
+        let (parts, body) = req.into_parts();
+        let full = parts.uri.path_and_query().map_or("", |p| p.as_str());
+        let inner = full
+            .strip_prefix("/v1/relay")
+            .filter(|p| p.starts_with("/v1/"))
+            .ok_or_else(|| refuse(StatusCode::NOT_FOUND, format!("no endpoint {full}")))?
+            .to_string();
+        let body = h::read_body(body, MAX_REQUEST_BYTES as u64, self.limits.timeouts.idle).await?;
+        let user = crate::signed::verify(
+            &parts.headers,
+            "public",
+            parts.method.as_str(),
+            &inner,
+            &body,
+        )?;
+        let uri: http::Uri = inner
+            .parse()
+            .map_err(|_| refuse(StatusCode::BAD_REQUEST, "an unreadable path"))?;
+        let (segs, query) = common::split_path(&uri);
+        let segs: Vec<&str> = segs.iter().map(String::as_str).collect();
+        match (&parts.method, segs.as_slice()) {
+            (&Method::GET, ["v1", "volumes"]) => self.list(&user).await,
+            (&Method::POST, ["v1", "volumes", name, "render"]) => {
+                self.clone().render_bytes(&user, name, &body).await
+            }
+            (&Method::GET, ["v1", "jobs", id]) => self.job_status(&user, id, &query).await,
+            (&Method::GET, ["v1", "jobs", id, "pixels"]) => self.pixels(&user, id).await,
+            _ => Err(refuse(
+                StatusCode::NOT_FOUND,
+                format!("the viewer cannot call {} {}", parts.method, uri.path()),
+            )),
+        }
+    }
+
+    async fn render_bytes(self: Arc<Self>, peer: &Peer, name: &str, bytes: &[u8]) -> Reply {
+        let bytes = bytes.to_vec();
+        let user = require_user(&self.db, peer)?;
         let req = RenderRequest::decode(&bytes, MAX_REQUEST_BYTES)
             .map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
         if req.user() != user {
@@ -725,7 +778,7 @@ impl PublicServer {
                     t.exec(
                         "INSERT INTO jobs (id, user_id, volume, request, mode, state, done, total, error, created_at, updated_at)
                          VALUES ($1, $2, $3, $4, $5, $6, 0, 0, NULL, $7, $7)",
-                        &[jid.as_str().into(), uid.as_str().into(), name.as_str().into(), bytes.into(), mode.into(), QUEUED.into(), now.into()],
+                        &[jid.as_str().into(), uid.as_str().into(), name.as_str().into(), bytes.clone().into(), mode.into(), QUEUED.into(), now.into()],
                     )?;
                     db::audit(t, &format!("user {uid}"), "render", &name, &jid)?;
                     Ok(stored)

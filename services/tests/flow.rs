@@ -99,6 +99,7 @@ fn start_with(
         db: None,
         ready_file: Some(root.join("private.url")),
         limits,
+        viewer: None,
     }));
     let private = wait_ready(&root.join("private.url"), Duration::from_secs(20)).unwrap();
     Deployment {

@@ -1,0 +1,232 @@
+//! The browser viewer's listener at the private cloud (`serve private
+//! --viewer-listen`): the page, its script and its WebAssembly, and the
+//! viewer's API, over HTTPS with the private cloud's certificate but no
+//! client certificate (a browser has none); every API request is signed
+//! in the page instead ([`crate::signed`]).
+//!
+//! | path | what |
+//! |---|---|
+//! | `GET /`, `/viewer.js`, `/viewer.css`, `/pkg/crypt3d_viewer.js`, `/pkg/crypt3d_viewer_bg.wasm` | the page (from `--viewer-assets`, read once at start) |
+//! | `/api/private/v1/jobs/ID`, `/api/private/v1/images/ID` | this cloud's user endpoints, signed for `private` |
+//! | `/api/public/v1/...` | the public cloud's user endpoints, signed for `public`: checked here, then passed on to `/v1/relay/v1/...` where the public cloud checks the signature again |
+//!
+//! Every answer forbids caching, framing, sniffing and referrers; the
+//! page's content security policy lets it load only its own script and
+//! WebAssembly and talk only to this origin.
+
+use std::{path::PathBuf, sync::Arc};
+
+use bytes::Bytes;
+use crypt3d_render::messages::MAX_REQUEST_BYTES;
+use http::{HeaderValue, Method, StatusCode, header};
+use http_body_util::BodyExt;
+use hyper::body::Incoming;
+use tokio::{sync::watch, task::JoinHandle};
+
+use crate::{
+    Error, Result, common,
+    http::{self as h, Response, bytes_response, full, refuse},
+    pki::Credentials,
+    private::PrivateServer,
+    signed,
+};
+
+/// How the private cloud serves the browser viewer.
+#[derive(Debug, Clone)]
+pub struct ViewerConfig {
+    /// `HOST:PORT` to listen on (port 0: any free port).
+    pub listen: String,
+    /// The folder of the built page (`viewer/web` after
+    /// `scripts/build-viewer.sh`).
+    pub assets: PathBuf,
+    /// Where to write the page's URL once it accepts connections.
+    pub ready_file: Option<PathBuf>,
+}
+
+/// The page's files: URL path, file under the assets folder, type.
+const FILES: [(&str, &str, &str); 5] = [
+    ("/", "index.html", "text/html; charset=utf-8"),
+    ("/viewer.js", "viewer.js", "text/javascript; charset=utf-8"),
+    ("/viewer.css", "viewer.css", "text/css; charset=utf-8"),
+    (
+        "/pkg/crypt3d_viewer.js",
+        "pkg/crypt3d_viewer.js",
+        "text/javascript; charset=utf-8",
+    ),
+    (
+        "/pkg/crypt3d_viewer_bg.wasm",
+        "pkg/crypt3d_viewer_bg.wasm",
+        "application/wasm",
+    ),
+];
+
+/// Largest page file read.
+const MAX_ASSET: u64 = 32 << 20;
+
+/// The page's content security policy: its own script and WebAssembly
+/// only, requests to its own origin only, images from its canvas.
+pub const CSP: &str = "default-src 'none'; script-src 'self' 'wasm-unsafe-eval'; \
+    connect-src 'self'; style-src 'self'; img-src 'self' blob: data:; \
+    base-uri 'none'; form-action 'none'; frame-ancestors 'none'";
+
+struct Assets(Vec<(&'static str, &'static str, Bytes)>);
+
+impl Assets {
+    fn load(dir: &std::path::Path) -> Result<Self> {
+        let mut files = Vec::new();
+        for (path, file, kind) in FILES {
+            let p = dir.join(file);
+            if !p.exists() {
+                return Err(Error::Config(format!(
+                    "the viewer's page is not built: {} is missing (scripts/build-viewer.sh \
+                     builds it)",
+                    p.display()
+                )));
+            }
+            let bytes = crypt3d_protocol::fsio::read_limited(&p, "viewer page file", MAX_ASSET)?;
+            files.push((path, kind, Bytes::from(bytes)));
+        }
+        Ok(Self(files))
+    }
+}
+
+fn harden(mut r: Response) -> Response {
+    let h = r.headers_mut();
+    for (k, v) in [
+        ("content-security-policy", CSP),
+        ("x-content-type-options", "nosniff"),
+        ("referrer-policy", "no-referrer"),
+        ("cache-control", "no-store"),
+        ("x-frame-options", "DENY"),
+        ("cross-origin-opener-policy", "same-origin"),
+        ("cross-origin-resource-policy", "same-origin"),
+    ] {
+        h.insert(k, HeaderValue::from_static(v));
+    }
+    r
+}
+
+/// Binds the viewer's listener and serves it until `shutdown`.
+pub(crate) async fn start(
+    server: Arc<PrivateServer>,
+    creds: &Credentials,
+    config: &ViewerConfig,
+    shutdown: watch::Receiver<bool>,
+) -> Result<JoinHandle<()>> {
+    let assets = Arc::new(Assets::load(&config.assets)?);
+    let tls = creds.server_config_without_client_auth()?;
+    let (listener, url) = common::bind(&config.listen, config.ready_file.as_deref()).await?;
+    tracing::info!(%url, "browser viewer serving");
+    let (grace, timeouts) = (server.limits().grace, server.limits().timeouts);
+    Ok(tokio::spawn(h::serve(
+        listener,
+        tls,
+        move |_, req| {
+            let (s, a) = (server.clone(), assets.clone());
+            async move { harden(handle(s, &a, req).await) }
+        },
+        shutdown,
+        grace,
+        timeouts,
+    )))
+}
+
+async fn handle(
+    server: Arc<PrivateServer>,
+    assets: &Assets,
+    req: hyper::Request<Incoming>,
+) -> Response {
+    let path = req.uri().path().to_string();
+    if req.method() == Method::GET
+        && let Some((_, kind, bytes)) = assets.0.iter().find(|(p, _, _)| *p == path)
+    {
+        return bytes_response(StatusCode::OK, kind, bytes.clone());
+    }
+    let full_path = req
+        .uri()
+        .path_and_query()
+        .map_or_else(|| path.clone(), |p| p.as_str().to_string());
+    let t = std::time::Instant::now();
+    let (audience, inner) = if let Some(rest) = full_path.strip_prefix("/api/private") {
+        ("private", rest.to_string())
+    } else if let Some(rest) = full_path.strip_prefix("/api/public") {
+        ("public", rest.to_string())
+    } else {
+        return refuse(StatusCode::NOT_FOUND, format!("no page {path}"));
+    };
+    let (parts, body) = req.into_parts();
+    let body = match h::read_body(
+        body,
+        MAX_REQUEST_BYTES as u64,
+        server.limits().timeouts.idle,
+    )
+    .await
+    {
+        Ok(b) => b,
+        Err(r) => return r,
+    };
+    let r = api(&server, audience, &inner, &parts, &body).await;
+    tracing::info!(audience, method = %parts.method, path = %inner, status = r.status().as_u16(), ms = t.elapsed().as_millis() as u64, "viewer request");
+    r
+}
+
+async fn api(
+    server: &Arc<PrivateServer>,
+    audience: &str,
+    inner: &str,
+    parts: &http::request::Parts,
+    body: &[u8],
+) -> Response {
+    if !inner.starts_with("/v1/") {
+        return refuse(StatusCode::NOT_FOUND, format!("no endpoint {inner}"));
+    }
+    let peer = match signed::verify(&parts.headers, audience, parts.method.as_str(), inner, body) {
+        Ok(p) => p,
+        Err(r) => return r,
+    };
+    // Users this cloud does not serve (never enrolled, revoked) are
+    // refused here, whichever cloud the request is for.
+    if let Err(r) = server.serves(&peer) {
+        return r;
+    }
+    if audience == "private" {
+        let uri: http::Uri = match inner.parse() {
+            Ok(u) => u,
+            Err(_) => return refuse(StatusCode::BAD_REQUEST, "an unreadable path"),
+        };
+        let (segs, _) = common::split_path(&uri);
+        let segs: Vec<&str> = segs.iter().map(String::as_str).collect();
+        return server.viewer_call(&peer, &parts.method, &segs).await;
+    }
+    let headers: Vec<(&str, &str)> = signed::HEADERS
+        .iter()
+        .filter_map(|k| Some((*k, parts.headers.get(*k)?.to_str().ok()?)))
+        .collect();
+    let sent = server
+        .public()
+        .send_with(
+            parts.method.clone(),
+            &format!("/v1/relay{inner}"),
+            full(body.to_vec()),
+            Some(body.len() as u64),
+            &headers,
+        )
+        .await;
+    match sent {
+        Ok(resp) => {
+            let (p, b) = resp.into_parts();
+            let mut out = hyper::Response::new(b.map_err(std::io::Error::other).boxed());
+            *out.status_mut() = p.status;
+            for k in [header::CONTENT_TYPE, header::CONTENT_LENGTH] {
+                if let Some(v) = p.headers.get(&k) {
+                    out.headers_mut().insert(k, v.clone());
+                }
+            }
+            out
+        }
+        Err(e) => refuse(
+            StatusCode::BAD_GATEWAY,
+            format!("the public cloud cannot be reached: {e}"),
+        ),
+    }
+}

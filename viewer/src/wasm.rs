@@ -1,0 +1,136 @@
+//! The WebAssembly face of [`ViewerKey`], as the page's script calls it.
+//! Errors come back as JavaScript `Error`s whose message is the
+//! [`Error`](crate::Error)'s sentence.
+
+use crypt3d_render::{NamedView, ViewSpec};
+use wasm_bindgen::prelude::*;
+
+use crate::{Pending, ViewerKey};
+
+fn js(e: crate::Error) -> JsError {
+    JsError::new(&e.to_string())
+}
+
+/// A user's key in the page, with at most one request pending. Call
+/// `free()` when done: the key is zeroized then.
+#[wasm_bindgen]
+#[derive(Debug)]
+pub struct Viewer {
+    key: ViewerKey,
+    pending: Option<Pending>,
+}
+
+#[wasm_bindgen]
+impl Viewer {
+    /// Reads the key file's bytes and zeroizes them (the caller's copy
+    /// included: wasm-bindgen copies a `&mut [u8]` back).
+    #[wasm_bindgen(constructor)]
+    pub fn new(key_file: &mut [u8]) -> Result<Viewer, JsError> {
+        let key = ViewerKey::from_bytes(key_file);
+        zeroize::Zeroize::zeroize(key_file);
+        Ok(Viewer {
+            key: key.map_err(js)?,
+            pending: None,
+        })
+    }
+
+    /// The user's id.
+    pub fn user(&self) -> String {
+        self.key.user().to_string()
+    }
+
+    /// The user's certificate, hex of its DER (the request header).
+    pub fn cert_hex(&self) -> String {
+        crate::signing::hex(self.key.cert_der())
+    }
+
+    /// A request's signature, hex of its DER.
+    pub fn sign(&self, audience: &str, method: &str, path: &str, time: f64, body: &[u8]) -> String {
+        // Unix seconds from Date.now(): whole and far below 2^53.
+        let time = if time.is_finite() && time > 0.0 {
+            time as u64
+        } else {
+            0
+        };
+        self.key.sign(audience, method, path, time, body)
+    }
+
+    /// A render request's bytes for the named view turned by `azimuth`
+    /// and raised by `elevation` degrees, `size`² pixels, of a volume of
+    /// `dims` voxels spaced `spacing` oriented `orientation`; the
+    /// request is kept pending. `seed`: 32 random bytes (zeroized).
+    #[allow(clippy::too_many_arguments)]
+    pub fn request(
+        &mut self,
+        named: &str,
+        azimuth: f64,
+        elevation: f64,
+        size: u32,
+        dims: Vec<u32>,
+        spacing: Vec<f32>,
+        orientation: Option<String>,
+        per_pixel: bool,
+        seed: &mut [u8],
+    ) -> Result<Vec<u8>, JsError> {
+        let named = NamedView::from_name(named)
+            .ok_or_else(|| JsError::new(&format!("there is no view named {named:?}")))?;
+        let dims: [u32; 3] = dims
+            .try_into()
+            .map_err(|_| JsError::new("a volume has three dimensions"))?;
+        let spacing: [f32; 3] = spacing
+            .try_into()
+            .map_err(|_| JsError::new("a volume has three spacings"))?;
+        let mut s = [0u8; 32];
+        if seed.len() != 32 {
+            return Err(JsError::new("the seed is 32 bytes"));
+        }
+        s.copy_from_slice(seed);
+        zeroize::Zeroize::zeroize(seed);
+        let spec = ViewSpec {
+            named,
+            azimuth,
+            elevation,
+            width: size,
+            height: size,
+            ..ViewSpec::default()
+        };
+        let (bytes, pending) = self
+            .key
+            .request(
+                &spec,
+                dims,
+                spacing,
+                orientation.as_deref(),
+                per_pixel,
+                &mut s,
+            )
+            .map_err(js)?;
+        self.pending = Some(pending);
+        Ok(bytes)
+    }
+
+    /// Whether the pending request needs the public cloud's pixels.
+    pub fn needs_pixels(&self) -> bool {
+        self.pending.as_ref().is_some_and(Pending::per_pixel)
+    }
+
+    /// Decrypts the pending request's image (and pixels) over a black
+    /// background: opaque RGBA bytes, row-major, for `ImageData` (the
+    /// colours the CLI's `decrypt` writes to its RGB PNG). The pending
+    /// request is used up, whatever the outcome.
+    pub fn decrypt(&mut self, image: &[u8], pixels: Option<Vec<u8>>) -> Result<Vec<u8>, JsError> {
+        let pending = self
+            .pending
+            .take()
+            .ok_or_else(|| js(crate::Error::NoPendingRequest))?;
+        let img = self
+            .key
+            .decrypt(pending, image, pixels.as_deref(), [0, 0, 0])
+            .map_err(js)?;
+        Ok(img
+            .pixels
+            .iter()
+            .flat_map(|p| [p[0], p[1], p[2], 255])
+            .collect())
+    }
+}
