@@ -124,7 +124,25 @@ pub fn demo_services<const H: usize, const L: usize, const W: usize>(
     let assets = match (&a.viewer, &a.viewer_assets) {
         (false, _) => None,
         (true, Some(p)) => Some(p.clone()),
-        (true, None) => Some(crate::net::viewer_assets()?),
+        (true, None) => Some(match crate::net::viewer_assets() {
+            Ok(a) => a,
+            // In a source tree, the demo builds the page's WebAssembly
+            // itself (a minute or two the first time) rather than stop.
+            Err(e) if Path::new("scripts/build-viewer.sh").is_file() => {
+                eprintln!("{e}\nbuilding it now: bash scripts/build-viewer.sh");
+                let ok = Command::new("bash")
+                    .arg("scripts/build-viewer.sh")
+                    .stdout(Stdio::null())
+                    .status()
+                    .context("running scripts/build-viewer.sh")?
+                    .success();
+                if !ok {
+                    bail!("scripts/build-viewer.sh failed (see above)");
+                }
+                crate::net::viewer_assets()?
+            }
+            Err(e) => return Err(e),
+        }),
     };
     let mut rng = os_rng()?;
     let mut steps = Steps { rows: Vec::new() };

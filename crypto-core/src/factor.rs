@@ -39,6 +39,11 @@ impl<const L: usize> Factor<L> {
         Element(self.apply_raw(&mt, &e.0))
     }
 
+    /// The factor in Montgomery form.
+    pub(crate) fn monty(&self) -> FixedMontyForm<L> {
+        self.h
+    }
+
     /// The factor's value (canonical, below `n²`).
     pub(crate) fn value(&self) -> Uint<L> {
         self.h.retrieve()

@@ -38,6 +38,8 @@ mod profile;
 mod reencrypt;
 mod sizes;
 mod trapdoor;
+#[cfg(feature = "alloc")]
+mod window;
 
 pub use bundle::{
     EncryptionKeyBundle, Instance, MasterPublicKeyBundle, MasterSecretBundle, ParamsBundle,
@@ -60,6 +62,8 @@ pub use profile::{Profile, SHARE_SLACK_BITS};
 pub use reencrypt::SharedReencryptor;
 pub use sizes::{KeySize, n1024, n2048, n3072};
 pub use trapdoor::Trapdoor;
+#[cfg(feature = "alloc")]
+pub use window::{WINDOW_BITS, WindowTable};
 
 /// Which code runs the secret-exponent powers modulo `n²`: `"openssl"`
 /// (feature `openssl`: OpenSSL's constant-time exponentiation) or

@@ -369,6 +369,36 @@ proptest! {
         prop_assert!(table.apply_pow_vartime(1u64 << bits, &ct.e2).is_err());
         prop_assert_eq!(format!("{table:?}"), format!("PowerTable({bits} bits, <redacted>)"));
     }
+
+    /// A window table gives the same element as the power table (and so
+    /// as raising the factor directly), for any exponent and bound.
+    #[test]
+    fn window_table_matches_power_table(seed in any::<u64>(), k in any::<u64>(), bits in 1u32..=64) {
+        let f = fixture1024();
+        let p = &f.params;
+        let mut r = rng(seed);
+        let ct = p.encrypt(&Uint::from_u64(5), &f.user_a, &mut r).unwrap();
+        let factor = p.decryption_factor(&ct.e1, &f.user_b).unwrap();
+        let k = if bits == 64 { k } else { k & ((1u64 << bits) - 1) };
+        let window = factor.window_table(bits);
+        let binary = factor.power_table(bits);
+        prop_assert_eq!(window.apply_pow_vartime(k, &ct.e2).unwrap(), binary.apply_pow_vartime(k, &ct.e2).unwrap());
+        prop_assert_eq!(window.apply_pow_vartime(0, &ct.e2).unwrap(), ct.e2);
+        if bits < 64 {
+            prop_assert!(window.apply_pow_vartime(1u64 << bits, &ct.e2).is_err());
+        }
+        prop_assert_eq!(format!("{window:?}"), format!("WindowTable({bits} bits, <redacted>)"));
+        // Decrypting a candidate: the plaintext of h^k·e2 where that is an
+        // unmasked element, a refusal for a non-unit.
+        let e2 = p.candidate_from_bytes(&ct.e2.to_bytes()).unwrap();
+        let want = p.unmasked_plaintext(&binary.apply_pow_vartime(k, &ct.e2).unwrap());
+        prop_assert_eq!(window.decrypt_candidate_vartime(p, k, &e2).is_ok(), want.is_ok());
+        if let Ok(w) = want {
+            prop_assert_eq!(window.decrypt_candidate_vartime(p, k, &e2).unwrap(), w);
+        }
+        let zero = p.candidate_from_bytes(&vec![0u8; ct.e2.to_bytes().len()]).unwrap();
+        prop_assert!(window.decrypt_candidate_vartime(p, k, &zero).is_err());
+    }
 }
 
 proptest! {

@@ -129,9 +129,10 @@ try {
   await page.setInputFiles('#key-file', info.key_file);
   await waitStatus(page, (s) => s.text.startsWith('Signed in as bob'), 'loading the key file', 60000);
   const options = await page.$$eval('#volume option', (os) => os.map((o) => [o.value, o.textContent]));
-  const demoOption = options.find(([, t]) => t.startsWith('demo ('));
-  if (!demoOption) fail(`the demo volume is not listed: ${JSON.stringify(options)}`);
-  await page.selectOption('#volume', demoOption[0]);
+  if (!options.some(([v, t]) => v === 'demo' && t.startsWith('demo ('))) {
+    fail(`the demo volume is not listed: ${JSON.stringify(options)}`);
+  }
+  await page.selectOption('#volume', 'demo');
   const t0 = Date.now();
   await page.click('#render');
   const done = await waitStatus(page, (s) => s.text.endsWith('done'), 'rendering', 900000);

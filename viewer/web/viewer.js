@@ -101,9 +101,9 @@ async function loadVolumes() {
   volumes = list.volumes;
   const select = $('volume');
   select.replaceChildren();
-  for (const [i, v] of volumes.entries()) {
+  for (const v of volumes) {
     const o = document.createElement('option');
-    o.value = String(i);
+    o.value = v.name;
     o.textContent = `${v.name} (${v.dims.join('×')}, ${v.layout === 'per-voxel' ? 'per-voxel' : 'shared-e1'})`;
     select.append(o);
   }
@@ -115,7 +115,7 @@ async function loadVolumes() {
 }
 
 async function render() {
-  const vol = volumes[Number($('volume').value)];
+  const vol = volumes.find((v) => v.name === $('volume').value);
   if (!vol) throw new Plain('Choose a volume first.');
   const view = $('view').value;
   const azimuth = Number($('azimuth').value);

@@ -143,12 +143,13 @@ impl<'k, const W: usize> ImageUser<'k, W> {
             - ((1u64 << fixed.transmittance_bits).saturating_mul(u64::from(fixed.max_samples)))
                 .leading_zeros();
         // Shared layout: every pixel's e1-part is sample_e1^K for its public
-        // weight sum K, so one table of squarings of the decryption factor
-        // serves the whole image (one product per set bit of K per pixel).
+        // weight sum K, so one table of powers of the decryption factor
+        // serves the whole image (one product per non-zero byte of K per
+        // pixel).
         let shared = match head.layout() {
             MessageLayout::SharedE1 => {
                 let e1 = element(&pc, img.sample_e1(), KIND, Field::SampleE1)?;
-                Some(pc.decryption_factor(&e1, self.colour)?.power_table(kbits))
+                Some(pc.decryption_factor(&e1, self.colour)?.window_table(kbits))
             }
             MessageLayout::PerVoxelE1 => None,
         };
@@ -166,11 +167,15 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         };
         let decrypted: Vec<Result<[u8; 4]>> = match &shared {
             Some(table) => crate::par::map_indexed(n, |j| -> Result<[u8; 4]> {
-                let u = table.apply_pow_vartime(
-                    img.weight_sums()[j],
-                    &element(&pc, pixel(j), KIND, Field::Pixel)?,
-                )?;
-                finish(j, &pc.unmasked_plaintext(&u)?)
+                // Range-checked only: a non-unit pixel fails decryption
+                // itself (no gcd per pixel).
+                let e2 = pc
+                    .candidate_from_bytes(pixel(j))
+                    .map_err(|e| super::element_error(KIND, Field::Pixel, None, e))?;
+                finish(
+                    j,
+                    &table.decrypt_candidate_vartime(&pc, img.weight_sums()[j], &e2)?,
+                )
             }),
             None => {
                 // Per-voxel layout: each pixel needs its own power of its e1
