@@ -31,6 +31,33 @@ pub(crate) struct Server {
     child: Child,
     pub(crate) url: String,
     name: &'static str,
+    /// Stops the server if this process is ended by a signal (whose
+    /// handler exits without running destructors).
+    _on_signal: crypt3d_protocol::fsio::OnSignal,
+}
+
+/// SIGTERM to `pid`, then up to 5 s for it to exit, then SIGKILL.
+fn stop(pid: u32, name: &str) {
+    use nix::{
+        sys::{
+            signal,
+            wait::{WaitPidFlag, WaitStatus, waitpid},
+        },
+        unistd::Pid,
+    };
+    let Ok(pid) = i32::try_from(pid).map(Pid::from_raw) else {
+        return;
+    };
+    let _ = signal::kill(pid, signal::Signal::SIGTERM);
+    for _ in 0..100 {
+        match waitpid(pid, Some(WaitPidFlag::WNOHANG)) {
+            Ok(WaitStatus::StillAlive) => std::thread::sleep(Duration::from_millis(50)),
+            _ => return,
+        }
+    }
+    eprintln!("warning: the {name} cloud did not stop on SIGTERM; killing it");
+    let _ = signal::kill(pid, signal::Signal::SIGKILL);
+    let _ = waitpid(pid, None);
 }
 
 impl Server {
@@ -63,10 +90,12 @@ impl Server {
         let child = cmd
             .spawn()
             .with_context(|| format!("starting the {name} cloud"))?;
+        let pid = child.id();
         let mut s = Self {
             child,
             url: String::new(),
             name,
+            _on_signal: crypt3d_protocol::fsio::OnSignal::new(move || stop(pid, name)),
         };
         s.url = match wait_ready(&ready, Duration::from_secs(30)) {
             Ok(u) => u,
@@ -83,22 +112,10 @@ impl Server {
 
 impl Drop for Server {
     fn drop(&mut self) {
-        use nix::{sys::signal, unistd::Pid};
-        if let Ok(pid) = i32::try_from(self.child.id()) {
-            let _ = signal::kill(Pid::from_raw(pid), signal::Signal::SIGTERM);
+        if let Ok(Some(_)) = self.child.try_wait() {
+            return;
         }
-        for _ in 0..100 {
-            if let Ok(Some(_)) = self.child.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        eprintln!(
-            "warning: the {} cloud did not stop on SIGTERM; killing it",
-            self.name
-        );
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        stop(self.child.id(), self.name);
     }
 }
 
@@ -467,14 +484,12 @@ fn serve_viewer(
         "running until SIGTERM or Ctrl-C; {} describes it",
         d.join("viewer.json").display()
     );
-    let mut signals = signal_hook::iterator::Signals::new([
-        signal_hook::consts::SIGTERM,
-        signal_hook::consts::SIGINT,
-    ])
-    .context("cannot wait for SIGTERM")?;
-    let _ = signals.forever().next();
-    eprintln!("stopping the servers");
-    Ok(())
+    // Until a signal: its handler stops both servers (the hooks each
+    // server registered) and exits with 128 + the signal.
+    let _notice = crypt3d_protocol::fsio::OnSignal::new(|| eprintln!("stopping the servers"));
+    loop {
+        std::thread::park();
+    }
 }
 
 /// A word for a POSIX shell (quoted when it needs to be).

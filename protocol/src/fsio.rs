@@ -59,9 +59,41 @@ pub fn remove_temporaries() {
     }
 }
 
-/// Installs a handler thread that, on SIGINT or SIGTERM, removes every
-/// temporary file in flight and exits with status 128 + the signal number.
-/// For binaries; call once, early.
+type SignalHook = Box<dyn Fn() + Send>;
+
+fn hooks() -> std::sync::MutexGuard<'static, Vec<(u64, SignalHook)>> {
+    static HOOKS: Mutex<Vec<(u64, SignalHook)>> = Mutex::new(Vec::new());
+    HOOKS
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Work to do before the process exits on SIGINT or SIGTERM (stopping
+/// child processes it started, say), run by [`install_signal_cleanup`]'s
+/// thread, the latest registered first; forgotten when the guard drops.
+#[must_use = "the hook is removed when the guard is dropped"]
+#[derive(Debug)]
+pub struct OnSignal(u64);
+
+impl OnSignal {
+    /// Registers `f`.
+    pub fn new(f: impl Fn() + Send + 'static) -> Self {
+        static NEXT: AtomicU64 = AtomicU64::new(0);
+        let id = NEXT.fetch_add(1, Ordering::Relaxed);
+        hooks().push((id, Box::new(f)));
+        Self(id)
+    }
+}
+
+impl Drop for OnSignal {
+    fn drop(&mut self) {
+        hooks().retain(|(id, _)| *id != self.0);
+    }
+}
+
+/// Installs a handler thread that, on SIGINT or SIGTERM, runs the
+/// [`OnSignal`] hooks, removes every temporary file in flight and exits
+/// with status 128 + the signal number. For binaries; call once, early.
 pub fn install_signal_cleanup() -> Result<()> {
     use signal_hook::consts::{SIGINT, SIGTERM};
     let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM])
@@ -70,6 +102,10 @@ pub fn install_signal_cleanup() -> Result<()> {
         .name("cleanup-on-signal".into())
         .spawn(move || {
             if let Some(sig) = signals.forever().next() {
+                let hooks = std::mem::take(&mut *hooks());
+                for (_, f) in hooks.iter().rev() {
+                    f();
+                }
                 remove_temporaries();
                 std::process::exit(128 + sig);
             }

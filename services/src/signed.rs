@@ -5,7 +5,7 @@
 //! [`signing_input`]. A cloud accepts such a request as the user's when
 //! the signature verifies under the certificate's key, the time is within
 //! [`MAX_SKEW_S`] of its clock, and the certificate is the very one the
-//! KMA enrolled for that user ([`common::require_user`] compares its
+//! KMA enrolled for that user ([`crate::common::require_user`] compares its
 //! fingerprint); a revoked user's certificate is enrolled nowhere.
 
 use std::time::{SystemTime, UNIX_EPOCH};

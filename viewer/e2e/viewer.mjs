@@ -89,10 +89,15 @@ async function waitStatus(page, ok, what, timeout) {
 }
 
 const demo = spawn(bin, ['--quiet', 'demo', '--services', '--viewer', '--out', out, '--image', String(size), ...extra],
-  { stdio: ['ignore', 'inherit', 'inherit'] });
+  { stdio: ['ignore', 'inherit', 'inherit'], detached: true });
 let demoExited = null;
 demo.on('exit', (code, sig) => { demoExited = `${code ?? sig}`; });
 let browser;
+const leaks = [];
+// Whatever happens to this script, the demo's process group (the demo and
+// both servers) goes with it.
+const stopDemo = (sig) => { try { process.kill(-demo.pid, sig); } catch { /* gone */ } };
+process.on('exit', () => stopDemo('SIGKILL'));
 try {
   const infoPath = path.join(out, 'viewer.json');
   for (let i = 0; !fs.existsSync(infoPath); i++) {
@@ -114,6 +119,16 @@ try {
   const context = await browser.newContext({ ignoreHTTPSErrors: true });
   const page = await context.newPage();
   page.on('pageerror', (e) => console.error(`page error: ${e.message}`));
+  // The signing key's private scalar (in the PKCS#8 ECPrivateKey:
+  // INTEGER 1, then a 48-byte OCTET STRING) must never appear in a request.
+  const keyHex = fs.readFileSync(info.key_file).toString('hex');
+  const at = keyHex.indexOf('0201010430', keyHex.indexOf('06052b81040022'));
+  if (at < 0) fail('no P-384 private key found in the key file');
+  const scalar = keyHex.slice(at + 10, at + 10 + 96);
+  page.on('request', (r) => {
+    const blob = r.url() + JSON.stringify(r.headers()) + (r.postDataBuffer()?.toString('hex') ?? '');
+    if (blob.includes(scalar)) leaks.push(r.url());
+  });
   await page.goto(info.url);
   await waitStatus(page, (s) => s.text.includes('Load your key file'), 'loading the page', 30000);
 
@@ -160,6 +175,15 @@ try {
       browser: browser.version(), cores: os.cpus().length }) + '\n');
   }
 
+  // Nothing of the key is kept by the page: no storage, no cookie, and no
+  // request the page made carried more than the certificate and
+  // signatures (checked on every request below).
+  const kept = await page.evaluate(() => ({ local: localStorage.length, session: sessionStorage.length,
+    cookie: document.cookie, url: location.href }));
+  if (kept.local || kept.session || kept.cookie) fail(`the page stored something: ${JSON.stringify(kept)}`);
+  if (leaks.length) fail(`requests carried the private key: ${leaks.join(', ')}`);
+  if (process.env.SCREENSHOT) await page.screenshot({ path: process.env.SCREENSHOT, fullPage: true });
+
   // Revoked: the page shows the refusal.
   execSync(info.revoke, { stdio: 'inherit' });
   await page.click('#render');
@@ -169,11 +193,27 @@ try {
   })();
   if (!/revoked|not enrolled/.test(refused.text)) fail(`revocation message: "${refused.text}"`);
   console.log(`after revocation: "${refused.text}"`);
+
+  // The servers gone: the page says so in words.
+  demo.kill('SIGTERM');
+  for (let i = 0; i < 200 && demoExited === null; i++) await sleep(50);
+  if (demoExited === null) fail('the demo did not stop on SIGTERM');
+  await page.click('#render');
+  const gone = await (async () => {
+    for (let i = 0; i < 300; i++) {
+      const s = await status(page);
+      if (s.error && s.text !== refused.text) return s;
+      await sleep(100);
+    }
+    fail('no message once the servers stopped');
+  })();
+  if (!/cannot be reached/.test(gone.text)) fail(`unreachable message: "${gone.text}"`);
+  console.log(`servers stopped: "${gone.text}"`);
   console.log('PASS');
 } finally {
   if (browser) await browser.close();
-  demo.kill('SIGTERM');
+  stopDemo('SIGTERM');
   for (let i = 0; i < 200 && demoExited === null; i++) await sleep(50);
-  if (demoExited === null) { demo.kill('SIGKILL'); }
+  stopDemo('SIGKILL');
   fs.rmSync(work, { recursive: true, force: true });
 }
