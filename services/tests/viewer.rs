@@ -39,6 +39,34 @@ fn now() -> u64 {
         .as_secs()
 }
 
+/// Sends a request to the viewer listener with the three signature
+/// headers as given.
+fn send_signed(
+    rt: &tokio::runtime::Runtime,
+    c: &Client,
+    (method, url): (Method, &str),
+    body: Vec<u8>,
+    (cert, time, sig): (&str, &str, &str),
+) -> Result<Vec<u8>, Error> {
+    let n = body.len() as u64;
+    rt.block_on(async {
+        let resp = c
+            .send_with(
+                method,
+                url,
+                full(body),
+                Some(n),
+                &[
+                    (CERT_HEADER, cert),
+                    (TIME_HEADER, time),
+                    (SIGNATURE_HEADER, sig),
+                ],
+            )
+            .await?;
+        read_answer(resp).await.map(|(_, b)| b)
+    })
+}
+
 /// A page's request: signed by `key` for `audience` at `time`, sent to
 /// the viewer's `/api/AUDIENCE` + `path`.
 #[allow(clippy::too_many_arguments)]
@@ -53,25 +81,14 @@ fn page_call(
     time: u64,
 ) -> Result<Vec<u8>, Error> {
     let sig = key.sign(audience, method.as_str(), path, time, &body);
-    let cert = hex(key.cert_der());
-    let t = time.to_string();
-    let n = body.len() as u64;
-    rt.block_on(async {
-        let resp = c
-            .send_with(
-                method,
-                &format!("/api/{audience}{path}"),
-                full(body),
-                Some(n),
-                &[
-                    (CERT_HEADER, &cert),
-                    (TIME_HEADER, &t),
-                    (SIGNATURE_HEADER, &sig),
-                ],
-            )
-            .await?;
-        read_answer(resp).await.map(|(_, b)| b)
-    })
+    let url = format!("/api/{audience}{path}");
+    send_signed(
+        rt,
+        c,
+        (method, &url),
+        body,
+        (&hex(key.cert_der()), &time.to_string(), &sig),
+    )
 }
 
 fn refused(r: Result<Vec<u8>, Error>, status: u16) -> String {
@@ -386,41 +403,23 @@ fn the_page_renders_bit_exact_and_forged_requests_are_refused() {
     };
     // Signed for the private cloud, sent to the public one.
     let sig = bob_key.sign("private", "GET", "/v1/volumes", now(), b"");
-    let r = rt.block_on(async {
-        let resp = c
-            .send_with(
-                Method::GET,
-                "/api/public/v1/volumes",
-                full(Vec::new()),
-                Some(0),
-                &[
-                    (CERT_HEADER, &hex(bob_key.cert_der())),
-                    (TIME_HEADER, &now().to_string()),
-                    (SIGNATURE_HEADER, &sig),
-                ],
-            )
-            .await?;
-        read_answer(resp).await.map(|(_, b)| b)
-    });
+    let r = send_signed(
+        &rt,
+        &c,
+        (Method::GET, "/api/public/v1/volumes"),
+        Vec::new(),
+        (&hex(bob_key.cert_der()), &now().to_string(), &sig),
+    );
     assert!(refused(r, 401).contains("does not verify"));
     // bob's certificate with alice's signature.
     let sig = alice_key.sign("public", "GET", "/v1/volumes", now(), b"");
-    let r = rt.block_on(async {
-        let resp = c
-            .send_with(
-                Method::GET,
-                "/api/public/v1/volumes",
-                full(Vec::new()),
-                Some(0),
-                &[
-                    (CERT_HEADER, &hex(bob_key.cert_der())),
-                    (TIME_HEADER, &now().to_string()),
-                    (SIGNATURE_HEADER, &sig),
-                ],
-            )
-            .await?;
-        read_answer(resp).await.map(|(_, b)| b)
-    });
+    let r = send_signed(
+        &rt,
+        &c,
+        (Method::GET, "/api/public/v1/volumes"),
+        Vec::new(),
+        (&hex(bob_key.cert_der()), &now().to_string(), &sig),
+    );
     assert!(refused(r, 401).contains("does not verify"));
     // Stale.
     assert!(refused(list(&bob_key, "public", now() - 3600), 401).contains("clock"));
