@@ -175,6 +175,14 @@ try {
       browser: browser.version(), cores: os.cpus().length }) + '\n');
   }
 
+  // The download button gives the same picture as a PNG.
+  const [download] = await Promise.all([page.waitForEvent('download'), page.click('#download')]);
+  const saved = path.join(work, 'download.png');
+  await download.saveAs(saved);
+  const got = decodePng(fs.readFileSync(saved));
+  if (got.width !== expected.width || !got.rgba.equals(expected.rgba)) fail('the downloaded PNG differs from the CLI\'s');
+  console.log(`downloaded ${download.suggestedFilename()}: the CLI's pixels`);
+
   // Nothing of the key is kept by the page: no storage, no cookie, and no
   // request the page made carried more than the certificate and
   // signatures (checked on every request below).
