@@ -680,7 +680,7 @@ impl PublicServer {
     async fn render(self: Arc<Self>, peer: &Peer, name: &str, body: Incoming) -> Reply {
         require_user(&self.db, peer)?;
         let bytes = h::read_body(body, MAX_REQUEST_BYTES as u64, self.limits.timeouts.idle).await?;
-        self.render_bytes(peer, name, &bytes).await
+        self.render_bytes(peer, name, bytes).await
     }
 
     /// A request signed in the browser viewer, passed on by the private
@@ -713,7 +713,7 @@ impl PublicServer {
         match (&parts.method, segs.as_slice()) {
             (&Method::GET, ["v1", "volumes"]) => self.list(&user).await,
             (&Method::POST, ["v1", "volumes", name, "render"]) => {
-                self.clone().render_bytes(&user, name, &body).await
+                self.clone().render_bytes(&user, name, body).await
             }
             (&Method::GET, ["v1", "jobs", id]) => self.job_status(&user, id, &query).await,
             (&Method::GET, ["v1", "jobs", id, "pixels"]) => self.pixels(&user, id).await,
@@ -724,8 +724,7 @@ impl PublicServer {
         }
     }
 
-    async fn render_bytes(self: Arc<Self>, peer: &Peer, name: &str, bytes: &[u8]) -> Reply {
-        let bytes = bytes.to_vec();
+    async fn render_bytes(self: Arc<Self>, peer: &Peer, name: &str, bytes: Vec<u8>) -> Reply {
         let user = require_user(&self.db, peer)?;
         let req = RenderRequest::decode(&bytes, MAX_REQUEST_BYTES)
             .map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
@@ -778,7 +777,7 @@ impl PublicServer {
                     t.exec(
                         "INSERT INTO jobs (id, user_id, volume, request, mode, state, done, total, error, created_at, updated_at)
                          VALUES ($1, $2, $3, $4, $5, $6, 0, 0, NULL, $7, $7)",
-                        &[jid.as_str().into(), uid.as_str().into(), name.as_str().into(), bytes.clone().into(), mode.into(), QUEUED.into(), now.into()],
+                        &[jid.as_str().into(), uid.as_str().into(), name.as_str().into(), bytes.into(), mode.into(), QUEUED.into(), now.into()],
                     )?;
                     db::audit(t, &format!("user {uid}"), "render", &name, &jid)?;
                     Ok(stored)

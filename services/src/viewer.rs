@@ -184,11 +184,6 @@ async fn api(
         Ok(p) => p,
         Err(r) => return r,
     };
-    // Users this cloud does not serve (never enrolled, revoked) are
-    // refused here, whichever cloud the request is for.
-    if let Err(r) = server.serves(&peer) {
-        return r;
-    }
     if audience == "private" {
         let uri: http::Uri = match inner.parse() {
             Ok(u) => u,
@@ -197,6 +192,12 @@ async fn api(
         let (segs, _) = common::split_path(&uri);
         let segs: Vec<&str> = segs.iter().map(String::as_str).collect();
         return server.viewer_call(&peer, &parts.method, &segs).await;
+    }
+    // A user this cloud does not serve (never enrolled, revoked) is refused
+    // here, so nothing unauthenticated is passed on (this cloud's own
+    // endpoints above check it themselves).
+    if let Err(r) = server.serves(&peer) {
+        return r;
     }
     let headers: Vec<(&str, &str)> = signed::HEADERS
         .iter()
