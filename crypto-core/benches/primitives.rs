@@ -111,8 +111,10 @@ fn bench_size<const H: usize, const L: usize, const W: usize>(
     });
     // A user share split modulo the group order (what a KMA with
     // trapdoors gives: |n| − 1 bits instead of |n| + 128).
-    let (short_user, short_server): (crypt3d_core::UserKey<W>, crypt3d_core::ServerKey<W>) =
-        f.master.split_mod_order(p, &f.trapdoor, &mut rng).unwrap();
+    let (short_user, short_server): (crypt3d_core::UserKey<W>, crypt3d_core::ServerKey<W>) = f
+        .master
+        .split_annihilating(p, &f.trapdoor, &mut rng)
+        .unwrap();
     let pre_short = p.predecrypt(&stored, &short_server).unwrap();
     let (c1, c2): (Candidate<L>, Candidate<L>) = (pre_short.e1.into(), pre_short.e2.into());
     g.bench_function("decrypt candidates, share split modulo the order", |bn| {

@@ -75,7 +75,7 @@ bundle!(
 );
 bundle!(
     /// The factorisations of both instances' moduli: the KMA's, for
-    /// splitting full-profile keys modulo the group order; the private
+    /// splitting keys with annihilating server shares; the private
     /// cloud gets the opacity one only (SECURITY.md).
     TrapdoorBundle<H> Trapdoor<H>
 );
@@ -103,6 +103,15 @@ bundle_profile!(MasterSecretBundle<L>);
 bundle_profile!(UserKeyBundle<W>);
 bundle_profile!(EncryptionKeyBundle<L>);
 bundle_profile!(ServerKeyBundle<W>);
+
+impl<const W: usize> ServerKeyBundle<W> {
+    /// Whether both shares are annihilating shares of their instances
+    /// ([`ServerKey::annihilates`]): the only server shares a public cloud
+    /// may use.
+    pub fn annihilates<const H: usize, const L: usize>(&self, params: &ParamsBundle<H, L>) -> bool {
+        self.colour.annihilates(&params.colour) & self.opacity.annihilates(&params.opacity)
+    }
+}
 
 impl<const H: usize, const L: usize> ParamsBundle<H, L> {
     /// `Init` for both instances, independently.
@@ -153,19 +162,24 @@ impl<const H: usize, const L: usize> ParamsBundle<H, L> {
 }
 
 impl<const L: usize> MasterSecretBundle<L> {
-    /// [`MasterSecretBundle::split`] modulo the group orders the
-    /// trapdoors give ([`MasterSecret::split_mod_order`]): for the full
-    /// profile, shares of `|n| − 1` bits instead of `|n| + 128`.
-    pub fn split_mod_order<const H: usize, const W: usize, R: CryptoRng + ?Sized>(
+    /// `KeyGen` for both instances with annihilating server shares
+    /// ([`MasterSecret::split_annihilating`]), the split a KMA uses: no
+    /// ciphertext submitted to the public cloud turns its pre-decryption or
+    /// re-encryption into an oracle on a share.
+    pub fn split_annihilating<const H: usize, const W: usize, R: CryptoRng + ?Sized>(
         &self,
         params: &ParamsBundle<H, L>,
         trapdoors: &TrapdoorBundle<H>,
         rng: &mut R,
     ) -> Result<(UserKeyBundle<W>, ServerKeyBundle<W>)> {
-        self.split_each(|m, i| m.split_mod_order(params.get(i), trapdoors.get(i), rng))
+        self.split_each(|m, i| m.split_annihilating(params.get(i), trapdoors.get(i), rng))
     }
 
-    /// `KeyGen` for both instances: a new user's user-side and server-side keys.
+    /// `KeyGen` for both instances over the integers (no trapdoor needed):
+    /// a new user's user-side and server-side keys. Its server shares do
+    /// not annihilate, so a public cloud must not hold them (known-answer
+    /// tests and the scheme's algebra only); a KMA uses
+    /// [`MasterSecretBundle::split_annihilating`].
     pub fn split<const H: usize, const W: usize, R: CryptoRng + ?Sized>(
         &self,
         params: &ParamsBundle<H, L>,

@@ -16,8 +16,9 @@ use zeroize::{Zeroize, ZeroizeOnDrop};
 use crate::{Error, Fingerprint, GroupOrder, Params, Profile, Result};
 
 /// The master secret `x` of one instance, below `2^{secret_bits}` of its
-/// [`Profile`] (for [`Profile::Full`], uniform in `[1, φ(n)/2]`). Held by the
-/// KMA only.
+/// [`Profile`] (for [`Profile::Full`], in `[1, φ(n)/2]`); a generated one is
+/// even (uniform among the even values of that range). Held by the KMA
+/// only.
 #[derive(Clone, Zeroize, ZeroizeOnDrop)]
 pub struct MasterSecret<const L: usize> {
     x: Uint<L>,
@@ -92,24 +93,37 @@ fn random_below_pow2<const W: usize, R: CryptoRng + ?Sized>(
 }
 
 /// The public bound on a share's bits for its constant-time
-/// exponentiation, after checking `v < 2^{share_bits}` (and `v ≠ 0` for a
-/// user share): the profile's reduced bound when `v` is below it (every
-/// share split modulo the group order, [`MasterSecret::split_mod_order`]),
-/// else `share_bits`. Which bound applies is the one thing the timing
-/// shows: a share drawn by [`MasterSecret::split`] is below the reduced
-/// bound with probability `2^{-129}`.
-fn share_exponent_bits<const H: usize, const L: usize, const W: usize>(
-    v: &Uint<W>,
-    profile: Profile,
-    nonzero: bool,
-) -> Result<u32> {
-    let k = Params::<H, L>::MODULUS_BITS;
-    let bits = profile.share_bits(k);
-    check_exponent(v, bits, nonzero)?;
-    Ok(match profile.reduced_share_bits(k) {
-        Some(r) if bool::from(!r.ct_lt(&v.bit_width())) => r,
-        _ => bits,
-    })
+/// exponentiation, after checking `v` against the largest bound (and
+/// `v ≠ 0` for a user share): the smallest of `bounds` (ascending) that `v`
+/// fits under. The bounds are the profile's `share_bits` (a share of
+/// [`MasterSecret::split`]), `|n| − 1` (a user share, or a server share of
+/// the old split, modulo the group order) and, for a server share,
+/// `2·|n|` (an annihilating share, [`MasterSecret::split_annihilating`]).
+/// Which bound applies is the one thing the timing shows: it tells which
+/// split made the key, nothing of its value.
+fn share_exponent_bits<const W: usize>(v: &Uint<W>, bounds: &[u32], nonzero: bool) -> Result<u32> {
+    let max = bounds.iter().copied().max().ok_or(Error::InvalidKey)?;
+    check_exponent(v, max, nonzero)?;
+    let width = v.bit_width();
+    let mut sorted = [0u32; 3];
+    let n = bounds.len().min(3);
+    sorted[..n].copy_from_slice(&bounds[..n]);
+    sorted[..n].sort_unstable();
+    Ok(sorted[..n]
+        .iter()
+        .copied()
+        .find(|b| bool::from(!b.ct_lt(&width)))
+        .unwrap_or(max))
+}
+
+/// The bounds a user share may lie under (see [`share_exponent_bits`]).
+fn user_share_bounds(profile: Profile, k: u32) -> [u32; 2] {
+    [profile.share_bits(k), k - 1]
+}
+
+/// The bounds a server share's magnitude may lie under.
+fn server_share_bounds(profile: Profile, k: u32) -> [u32; 3] {
+    [profile.share_bits(k), k - 1, 2 * k]
 }
 
 /// Checks `0 < v < 2^{bits}` (in constant time: only the verdict shows).
@@ -133,18 +147,29 @@ impl<const L: usize> MasterSecret<L> {
         rng: &mut R,
     ) -> Result<Self> {
         params.check_fingerprint(&order.fingerprint())?;
+        // x = 2·u: an even secret, so that the user share of an
+        // annihilating split (x − 2n·y mod φ(n)/2, always ≡ x mod 2) tells
+        // its holder nothing of x, not even its parity.
         let x: Uint<L> = match profile {
             Profile::Full => {
                 let mut multiple = order.multiple();
-                let m = Option::<NonZero<Uint<H>>>::from(multiple.to_nz());
+                let half = multiple.shr_vartime(1);
+                let m = Option::<NonZero<Uint<H>>>::from(half.to_nz());
                 multiple.zeroize();
                 let m = m.ok_or(Error::InvalidKey)?;
-                let mut x = Uint::<H>::random_mod_vartime(rng, &m).wrapping_add(&Uint::ONE);
-                let wide = x.resize();
-                x.zeroize();
-                wide
+                // u uniform in [1, M/2], x = 2u in [2, M].
+                let mut u = Uint::<H>::random_mod_vartime(rng, &m).wrapping_add(&Uint::ONE);
+                let wide: Uint<L> = u.resize();
+                u.zeroize();
+                wide.shl_vartime(1)
             }
-            _ => random_below_pow2(profile.secret_bits(Params::<H, L>::MODULUS_BITS), rng)?,
+            _ => {
+                let bits = profile.secret_bits(Params::<H, L>::MODULUS_BITS);
+                let mut u: Uint<L> = random_below_pow2(bits - 1, rng)?;
+                let x = u.shl_vartime(1);
+                u.zeroize();
+                x
+            }
         };
         Ok(Self {
             x,
@@ -195,63 +220,83 @@ impl<const L: usize> MasterSecret<L> {
         out
     }
 
-    /// `KeyGen` modulo the group order, with the instance's [`Trapdoor`](crate::Trapdoor)
-    /// (the KMA's): `x_{i1}` uniform in `[1, M)` and
-    /// `x_{i2} = (x − x_{i1}) mod M ∈ [0, M)` for `M = φ(n)/2`, a multiple
-    /// of the order of `g`. For every element `e` of `⟨g⟩`,
+    /// `KeyGen` with an **annihilating** server share, with the instance's
+    /// [`Trapdoor`](crate::Trapdoor) (the KMA's): for `M = φ(n)/2` (a
+    /// multiple of the order of `g`), `y` uniform in `[1, M)`, the server
+    /// share is the integer `x_{i2} = 2n·y` and the user share
+    /// `x_{i1} = (x − x_{i2}) mod M`. For every element `e` of `⟨g⟩`,
     /// `e^{x_{i1}}·e^{x_{i2}} = e^{x}`, so the pipeline's algebra is
-    /// unchanged; each share alone is exactly uniform in `[0, M)` and
-    /// independent of `x` (perfect hiding, where [`MasterSecret::split`] is
-    /// statistical), and both have `|n| − 1` bits instead of `|n| + 128`:
-    /// 11% less work in every exponentiation by a share at 1024 bits.
+    /// unchanged.
     ///
-    /// For [`Profile::Full`] only (the shorter profiles' shares are shorter
-    /// than `M`): other profiles get [`MasterSecret::split`].
-    pub fn split_mod_order<const H: usize, const W: usize, R: CryptoRng + ?Sized>(
+    /// Why `2n·y`: every unit of `Z*_{n²}` is uniquely `u·(1 + n)^a` with
+    /// `u` of order dividing `λ(n)` and `a ∈ Z_n` (`λ(n)` and `n` are
+    /// coprime); a power by a multiple of `2n` sends the `(1 + n)`-part and
+    /// every element of order 2 (such as `−1`) to 1. So whatever `e1` a party
+    /// submits to the public cloud (`g·(1 + n)`, say), `e1^{x_{i2}}` is a
+    /// power of the `⟨g²⟩`-part of `e1` only and carries no function of
+    /// `x_{i2} mod n`: pre-decryption and re-encryption are no oracle on the
+    /// share (SECURITY.md, "Annihilating server shares"). A decryption of such
+    /// an `e1` by the user gives `D − a·x_{i1} (mod n)`, a function of the
+    /// user's own share only, which clients refuse as out of range.
+    ///
+    /// Each share alone hides `x`: `x_{i1}` is uniform among the residues
+    /// `≡ x (mod 2)` of `[0, M)` (and a generated `x` is even), and
+    /// `x_{i2}` is a uniform `y` times a public constant. The server share
+    /// has `2·|n|` bits, so an exponentiation by it costs about twice one by
+    /// `x_{i1}` (`|n| − 1` bits in every profile).
+    pub fn split_annihilating<const H: usize, const W: usize, R: CryptoRng + ?Sized>(
         &self,
         params: &Params<H, L>,
         trapdoor: &crate::Trapdoor<H>,
         rng: &mut R,
     ) -> Result<(UserKey<W>, ServerKey<W>)> {
         const { assert!(W >= L + 2, "the user share needs two limbs more than n²") };
-        if self
-            .profile
-            .reduced_share_bits(Params::<H, L>::MODULUS_BITS)
-            .is_none()
-        {
-            return self.split(params, rng);
-        }
         params.check_fingerprint(&self.fingerprint)?;
         trapdoor.check(params)?;
         let mut m = trapdoor.order_multiple();
-        let (Some(m_nz), Some(m1_nz)) = (
+        let (Some(m_nz), Some(m1_nz), Some(m_wide)) = (
             Option::<NonZero<Uint<H>>>::from(m.to_nz()),
             Option::<NonZero<Uint<H>>>::from(m.wrapping_sub(&Uint::ONE).to_nz()),
+            Option::<NonZero<Uint<L>>>::from(m.resize::<L>().to_nz()),
         ) else {
             return Err(Error::InvalidKey);
         };
-        // x1 uniform in [1, M); x mod M (x ≤ M); x2 = x − x1 mod M.
-        let mut x1 = Uint::<H>::random_mod_vartime(rng, &m1_nz).wrapping_add(&Uint::ONE);
-        let mut xr: Uint<H> = self.x.rem(&m_nz);
-        let mut x2 = xr.sub_mod(&x1, &m_nz);
-        xr.zeroize();
-        m.zeroize();
-        let out = (
-            UserKey {
-                x1: x1.resize(),
-                fingerprint: self.fingerprint,
-                profile: self.profile,
-            },
-            ServerKey {
-                magnitude: x2.resize(),
-                negative: 0,
-                fingerprint: self.fingerprint,
-                profile: self.profile,
-            },
-        );
-        x1.zeroize();
-        x2.zeroize();
-        Ok(out)
+        // 2n as an L-limb integer (n has |n| bits, 2n one more), and
+        // 2n mod M: both public.
+        let two_n: Uint<L> = params.n().resize::<L>().shl_vartime(1);
+        let two_n_mod_m: Uint<H> = two_n.rem(&m_wide).resize();
+        let mut xr: Uint<H> = self.x.rem(&m_wide).resize();
+        loop {
+            // y uniform in [1, M); x2 = 2n·y < 2n·M < n²; x1 = x − x2 mod M.
+            let mut y = Uint::<H>::random_mod_vartime(rng, &m1_nz).wrapping_add(&Uint::ONE);
+            let mut x2m = two_n_mod_m.mul_mod(&y, &m_nz);
+            let mut x1 = xr.sub_mod(&x2m, &m_nz);
+            x2m.zeroize();
+            if bool::from(x1.is_nonzero()) {
+                let mut x2: Uint<L> = two_n.wrapping_mul(&y.resize::<L>());
+                y.zeroize();
+                let out = (
+                    UserKey {
+                        x1: x1.resize(),
+                        fingerprint: self.fingerprint,
+                        profile: self.profile,
+                    },
+                    ServerKey {
+                        magnitude: x2.resize(),
+                        negative: 0,
+                        fingerprint: self.fingerprint,
+                        profile: self.profile,
+                    },
+                );
+                x1.zeroize();
+                x2.zeroize();
+                xr.zeroize();
+                m.zeroize();
+                return Ok(out);
+            }
+            // x1 = 0 would hand the user x itself (probability 1/M).
+            y.zeroize();
+        }
     }
 
     /// The deterministic half of [`MasterSecret::split`]: the split for a
@@ -462,13 +507,18 @@ impl<const L: usize> MasterSecret<L> {
 
 impl<const W: usize> UserKey<W> {
     /// A user key with a given value (known-answer tests, key import):
-    /// `x1` must lie in `[1, 2^{share_bits})` of `profile`.
+    /// `x1` must lie in `[1, 2^{b})` for `b` the larger of `profile`'s
+    /// `share_bits` and `|n| − 1`.
     pub fn from_uint<const H: usize, const L: usize>(
         params: &Params<H, L>,
         x1: Uint<W>,
         profile: Profile,
     ) -> Result<Self> {
-        check_exponent(&x1, profile.share_bits(Params::<H, L>::MODULUS_BITS), true)?;
+        share_exponent_bits(
+            &x1,
+            &user_share_bounds(profile, Params::<H, L>::MODULUS_BITS),
+            true,
+        )?;
         Ok(Self {
             x1,
             fingerprint: params.fingerprint(),
@@ -494,22 +544,27 @@ impl<const W: usize> UserKey<W> {
     /// after checking that the share is below it (a decoded key is
     /// unchecked until used).
     pub(crate) fn exponent_bits<const H: usize, const L: usize>(&self) -> Result<u32> {
-        share_exponent_bits::<H, L, W>(&self.x1, self.profile, true)
+        share_exponent_bits(
+            &self.x1,
+            &user_share_bounds(self.profile, Params::<H, L>::MODULUS_BITS),
+            true,
+        )
     }
 }
 
 impl<const W: usize> ServerKey<W> {
     /// A server key `±magnitude` (known-answer tests, key import):
-    /// `magnitude` must be below `2^{share_bits}` of `profile`.
+    /// `magnitude` must be below `2^{2·|n|}` (the bound of an annihilating
+    /// share; [`ServerKey::annihilates`] tells whether it is one).
     pub fn from_parts<const H: usize, const L: usize>(
         params: &Params<H, L>,
         magnitude: Uint<W>,
         negative: bool,
         profile: Profile,
     ) -> Result<Self> {
-        check_exponent(
+        share_exponent_bits(
             &magnitude,
-            profile.share_bits(Params::<H, L>::MODULUS_BITS),
+            &server_share_bounds(profile, Params::<H, L>::MODULUS_BITS),
             false,
         )?;
         Ok(Self {
@@ -534,6 +589,27 @@ impl<const W: usize> ServerKey<W> {
         &self.magnitude
     }
 
+    /// Whether this is an annihilating share of `params`' instance
+    /// ([`MasterSecret::split_annihilating`]): non-negative, non-zero and a
+    /// multiple of `2n`, so that no `e1` raised to it carries a function of
+    /// the share modulo `n`. Constant-time in the share (only the verdict
+    /// shows). A public cloud must hold only such shares: with any other,
+    /// its pre-decryption of a chosen `(e1·(1 + n), e2)` reveals the share
+    /// modulo `n` (SECURITY.md).
+    pub fn annihilates<const H: usize, const L: usize>(&self, params: &Params<H, L>) -> bool {
+        if params.check_fingerprint(&self.fingerprint).is_err() {
+            return false;
+        }
+        let two_n: Uint<L> = params.n().resize::<L>().shl_vartime(1);
+        let Some(two_n) = Option::<NonZero<Uint<W>>>::from(two_n.resize::<W>().to_nz()) else {
+            return false;
+        };
+        let mut r = self.magnitude.rem(&two_n);
+        let ok = r.is_zero() & self.magnitude.is_nonzero() & Choice::from_u8_eq(self.negative, 0);
+        r.zeroize();
+        bool::from(ok)
+    }
+
     pub(crate) fn is_negative(&self) -> Choice {
         Choice::from_u8_lsb(self.negative)
     }
@@ -541,7 +617,11 @@ impl<const W: usize> ServerKey<W> {
     /// The public bound on the magnitude's bits at `Params<H, L>`'s size,
     /// after checking that the magnitude is below it.
     pub(crate) fn exponent_bits<const H: usize, const L: usize>(&self) -> Result<u32> {
-        share_exponent_bits::<H, L, W>(&self.magnitude, self.profile, false)
+        share_exponent_bits(
+            &self.magnitude,
+            &server_share_bounds(self.profile, Params::<H, L>::MODULUS_BITS),
+            false,
+        )
     }
 }
 
@@ -707,7 +787,7 @@ mod tests {
     /// re-encrypt, pre-decrypt for another user split the old way,
     /// decrypt). Other profiles fall back to the plain split.
     #[test]
-    fn splits_modulo_the_order_are_short_and_exact() {
+    fn annihilating_splits_are_exact_and_kill_the_plaintext_part() {
         let mut rng = ChaCha8Rng::seed_from_u64(14);
         let (p, order) = crate::n1024::Params::generate_with_order(&mut rng, PrimeKind::Plain);
         let t = order.trapdoor(&p).unwrap();
@@ -715,17 +795,30 @@ mod tests {
         assert_eq!(t.order_multiple(), m);
         let x = MasterSecret::generate(&p, &order, Profile::Full, &mut rng).unwrap();
         let xm: Uint<16> = x.exponent().resize();
+        assert!(!bool::from(xm.is_odd()), "a generated x is even");
         let (old_u, old_s): (UserKey<34>, ServerKey<34>) = x.split(&p, &mut rng).unwrap();
         assert_eq!(old_u.exponent_bits::<16, 32>().unwrap(), 1152);
         assert_eq!(old_s.exponent_bits::<16, 32>().unwrap(), 1152);
+        assert!(
+            !old_s.annihilates(&p),
+            "the integer split's share does not annihilate"
+        );
+        let two_n: Uint<34> = p.n().resize::<34>().shl_vartime(1);
+        let mnz = NonZero::new(m).unwrap();
         for _ in 0..8 {
-            let (u, s): (UserKey<34>, ServerKey<34>) = x.split_mod_order(&p, &t, &mut rng).unwrap();
-            let (x1, x2): (Uint<16>, Uint<16>) = (u.exponent().resize(), s.magnitude().resize());
-            assert!(x1 < m && x2 < m && !bool::from(s.is_negative()));
-            let mnz = NonZero::new(m).unwrap();
-            assert_eq!(x1.add_mod(&x2, &mnz), xm.rem_vartime(&mnz));
+            let (u, s): (UserKey<34>, ServerKey<34>) =
+                x.split_annihilating(&p, &t, &mut rng).unwrap();
+            assert!(s.annihilates(&p));
+            let x1: Uint<16> = u.exponent().resize();
+            assert!(x1 < m && !bool::from(s.is_negative()));
+            assert!(s.magnitude().rem_vartime(&NonZero::new(two_n).unwrap()) == Uint::ZERO);
+            let x2m: Uint<16> = s
+                .magnitude()
+                .rem_vartime(&NonZero::new(m.resize::<16>()).unwrap())
+                .resize();
+            assert_eq!(x1.add_mod(&x2m, &mnz), xm.rem_vartime(&mnz));
             assert_eq!(u.exponent_bits::<16, 32>().unwrap(), 1023);
-            assert_eq!(s.exponent_bits::<16, 32>().unwrap(), 1023);
+            assert_eq!(s.exponent_bits::<16, 32>().unwrap(), 2048);
             let d = Uint::from_u64(777);
             let ct = p.encrypt(&d, &u, &mut rng).unwrap();
             assert_eq!(p.decrypt(&ct, &u).unwrap(), d);
@@ -742,18 +835,101 @@ mod tests {
                 .unwrap();
             assert_eq!(p.decrypt(&pre, &u).unwrap(), d);
         }
-        // The other trapdoor's order is refused; short profiles split as before.
+        // The other trapdoor is refused; every profile's user share is
+        // below M (|n| − 1 bits).
         let (p2, o2) = crate::n1024::Params::generate_with_order(&mut rng, PrimeKind::Plain);
         assert!(
-            x.split_mod_order::<16, 34, _>(&p, &o2.trapdoor(&p2).unwrap(), &mut rng)
+            x.split_annihilating::<16, 34, _>(&p, &o2.trapdoor(&p2).unwrap(), &mut rng)
                 .is_err()
         );
-        let short = MasterSecret::generate(&p, &order, Profile::Short, &mut rng).unwrap();
-        let (u, _): (UserKey<34>, ServerKey<34>) = short.split_mod_order(&p, &t, &mut rng).unwrap();
+        for profile in [Profile::Half, Profile::Short] {
+            let short = MasterSecret::generate(&p, &order, profile, &mut rng).unwrap();
+            let (u, s): (UserKey<34>, ServerKey<34>) =
+                short.split_annihilating(&p, &t, &mut rng).unwrap();
+            assert_eq!(u.exponent_bits::<16, 32>().unwrap(), 1023);
+            assert!(s.annihilates(&p));
+            let d = Uint::from_u64(31);
+            let re = p
+                .reencrypt(&p.encrypt(&d, &u, &mut rng).unwrap(), &s)
+                .unwrap();
+            assert_eq!(p.decrypt_master(&re, &short).unwrap(), d);
+        }
+    }
+
+    /// The review's pre-decryption oracle (H2): submitting `(g, 1)` and
+    /// `(g·(1 + n), 1)` for pre-decryption gives `1 − x_{i2}·n` as the
+    /// ratio of the results. With the integer split that ratio is the
+    /// share modulo `n`, and with the user's `x_{i1}` the master secret;
+    /// with an annihilating share the ratio is 1 and nothing is learnt.
+    #[test]
+    fn predecryption_of_a_crafted_e1_reveals_nothing_of_an_annihilating_share() {
+        let mut rng = ChaCha8Rng::seed_from_u64(15);
+        let (p, order) = crate::n1024::Params::generate_with_order(&mut rng, PrimeKind::Plain);
+        let t = order.trapdoor(&p).unwrap();
+        let x = MasterSecret::generate(&p, &order, Profile::Full, &mut rng).unwrap();
+        let n = p.n().resize::<32>();
+        let n2 = NonZero::new(n.widening_mul(&n).0).unwrap();
+        let g = p.g();
+        let g1n = g.mul_mod(&n.wrapping_add(&Uint::ONE), &n2);
+        let one = crate::Element(Uint::<32>::ONE);
+        let oracle = |s: &ServerKey<34>| -> Uint<32> {
+            let a = p
+                .predecrypt(&crate::Ciphertext::new(crate::Element(g), one), s)
+                .unwrap();
+            let b = p
+                .predecrypt(&crate::Ciphertext::new(crate::Element(g1n), one), s)
+                .unwrap();
+            // ratio b/a = (1 + n)^{−x2} = 1 − x2·n (mod n²).
+            let inv = a.e2.0.invert_mod(&n2).unwrap();
+            b.e2.0.mul_mod(&inv, &n2)
+        };
+        // The integer split: the ratio gives x2 mod n, and x1 + x2 = x.
+        let (old_u, old_s): (UserKey<34>, ServerKey<34>) = x.split(&p, &mut rng).unwrap();
+        let r = oracle(&old_s);
+        let minus_x2 = (r.wrapping_sub(&Uint::ONE)).wrapping_div_vartime(&NonZero::new(n).unwrap());
+        let x1_mod_n = old_u
+            .exponent()
+            .rem_vartime(&NonZero::new(n.resize::<34>()).unwrap());
+        let nnz = NonZero::new(n).unwrap();
+        let recovered = x1_mod_n
+            .resize::<32>()
+            .sub_mod(&minus_x2.rem_vartime(&nnz), &nnz);
         assert_eq!(
-            u.exponent_bits::<16, 32>().unwrap(),
-            Profile::Short.share_bits(1024)
+            recovered,
+            x.exponent().resize::<32>(),
+            "the attack works on the old split"
         );
+        // The annihilating split: the ratio is 1.
+        let (u, s): (UserKey<34>, ServerKey<34>) = x.split_annihilating(&p, &t, &mut rng).unwrap();
+        assert_eq!(oracle(&s), Uint::ONE);
+        // And a user's decryption of such a ciphertext is a function of
+        // its own share only: D − a·x1 (mod n), the same whatever the
+        // server share (M1, M2: no two users' results differ by a multiple
+        // of φ(n)/2).
+        let (u2, s2): (UserKey<34>, ServerKey<34>) =
+            x.split_annihilating(&p, &t, &mut rng).unwrap();
+        let d = Uint::from_u64(5);
+        let honest = p
+            .reencrypt(&p.encrypt(&d, &u, &mut rng).unwrap(), &s)
+            .unwrap();
+        let planted = crate::Ciphertext::new(
+            crate::Element(honest.e1.0.mul_mod(&n.wrapping_add(&Uint::ONE), &n2)),
+            honest.e2,
+        );
+        let x1a = u
+            .exponent()
+            .rem_vartime(&NonZero::new(n.resize::<34>()).unwrap())
+            .resize::<32>();
+        let x1b = u2
+            .exponent()
+            .rem_vartime(&NonZero::new(n.resize::<34>()).unwrap())
+            .resize::<32>();
+        for (uk, sk, x1) in [(&u, &s, x1a), (&u2, &s2, x1b)] {
+            let pre = p.predecrypt(&planted, sk).unwrap();
+            let got: Uint<16> = p.decrypt(&pre, uk).unwrap();
+            let want = d.resize::<32>().sub_mod(&x1.rem_vartime(&nnz), &nnz);
+            assert_eq!(got.resize::<32>(), want);
+        }
     }
 
     /// Why [`Profile::Full`]'s `x` gives exactly the distribution of longer

@@ -135,12 +135,16 @@ fn keys_are_validated_against_their_profiles_bounds() {
         assert_eq!(sb, xb + 128);
         assert!(UserKey::<34>::from_uint(p, top(sb), profile).is_ok());
         assert!(ServerKey::<34>::from_parts(p, top(sb), true, profile).is_ok());
+        // User shares of the annihilating split lie below the group order
+        // (`|n| − 1` bits), server shares below `2^{2·|n|}` (`2n·y`).
+        assert!(UserKey::<34>::from_uint(p, top(1023), profile).is_ok());
+        assert!(ServerKey::<34>::from_parts(p, top(2048), false, profile).is_ok());
         assert_eq!(
-            UserKey::<34>::from_uint(p, top(sb + 1), profile).unwrap_err(),
+            UserKey::<34>::from_uint(p, top(sb.max(1023) + 1), profile).unwrap_err(),
             Error::InvalidKey
         );
         assert_eq!(
-            ServerKey::<34>::from_parts(p, top(sb + 1), false, profile).unwrap_err(),
+            ServerKey::<34>::from_parts(p, top(2049), false, profile).unwrap_err(),
             Error::InvalidKey
         );
         let master = MasterSecret::from_uint(p, x, profile).unwrap();
@@ -187,8 +191,14 @@ fn an_oversized_decoded_share_is_refused_when_used() {
     };
     let big_user: UserKey<34> =
         postcard::from_bytes(&relabel(postcard::to_allocvec(&f.user_a).unwrap())).unwrap();
-    let big_server: ServerKey<34> =
-        postcard::from_bytes(&relabel(postcard::to_allocvec(&f.server_a).unwrap())).unwrap();
+    // A server share of `2^{2·|n|} + 1`, above every bound: its encoding
+    // ends with the 272-byte little-endian magnitude, then the sign.
+    let one = ServerKey::<34>::from_parts(p, Uint::ONE, false, Profile::Short).unwrap();
+    let mut bytes = postcard::to_allocvec(&one).unwrap();
+    let start = bytes.len() - 1 - Uint::<34>::BYTES;
+    assert_eq!(bytes[start], 1);
+    bytes[start + 2048 / 8] = 1;
+    let big_server: ServerKey<34> = postcard::from_bytes(&bytes).unwrap();
     assert_eq!(big_user.profile(), Profile::Short);
     let ct = p
         .encrypt(&Uint::from_u64(5), &u, &mut ChaCha8Rng::seed_from_u64(2))
