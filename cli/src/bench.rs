@@ -121,6 +121,7 @@ struct Deployment<const H: usize, const L: usize, const W: usize> {
     store: KeyStore<W>,
     private: PrivateCloud<W>,
     policy: AccessPolicy,
+    seal: crypt3d_render::SealSecretKey,
 }
 
 fn deploy<const H: usize, const L: usize, const W: usize>(
@@ -130,8 +131,8 @@ fn deploy<const H: usize, const L: usize, const W: usize>(
 ) -> Result<Deployment<H, L, W>> {
     let (params, master, trapdoors) =
         ParamsBundle::<H, L>::generate_with_trapdoors(rng, PrimeKind::Plain, profile)?;
-    // As the KMA does: full-profile shares split modulo the group order.
-    let (alice, sa): (UserKeyBundle<W>, _) = master.split_mod_order(&params, &trapdoors, rng)?;
+    // As the KMA does: annihilating server shares.
+    let (alice, sa): (UserKeyBundle<W>, _) = master.split_annihilating(&params, &trapdoors, rng)?;
     let mut store = KeyStore::new();
     store.insert("alice", sa)?;
     let mut private = PrivateCloud::new();
@@ -149,6 +150,7 @@ fn deploy<const H: usize, const L: usize, const W: usize>(
         store,
         private,
         policy,
+        seal: crypt3d_render::SealSecretKey::generate(rng),
     })
 }
 
@@ -234,8 +236,9 @@ fn time_render<const H: usize, const L: usize, const W: usize>(
     progress: &Progress,
 ) -> Result<RenderTimes> {
     let sv = VolumeView::parse(stored, &Limits::DEFAULT)?;
-    let public = PublicCloud::<H, L, W>::new(&sv, &d.store, &d.policy)?;
-    let me = ImageUser::new("alice", &d.alice.colour, d.alice.opacity.fingerprint());
+    let public = PublicCloud::<H, L, W>::new(&sv, &d.store, &d.policy)?.with_seal_key(&d.seal);
+    let me = ImageUser::new("alice", &d.alice.colour, d.alice.opacity.fingerprint())
+        .with_seal_key(d.seal.public_key().map_err(crypt3d_render::Error::from)?);
     let (req, pending) = me.request_with(view, mode, rng)?;
     let sp = progress.spinner("public cloud: rendering");
     let t = Instant::now();

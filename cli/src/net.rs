@@ -109,6 +109,7 @@ pub fn serve(cmd: ServeCmd) -> Result<()> {
                 ready_file: common.ready_file.clone(),
                 limits: limits(&common)?,
                 viewer,
+                tap: None,
             }))?;
         }
     }

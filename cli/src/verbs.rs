@@ -450,7 +450,7 @@ fn add_writer_sized<const H: usize, const L: usize, const W: usize>(
     writer_dir: &UserDir,
     public: &PublicCloudDir,
 ) -> Result<()> {
-    Ok(kma.add_writer::<H, L>(writer, writer_dir, public)?)
+    Ok(kma.add_writer::<H, L, W>(writer, writer_dir, public)?)
 }
 
 fn pack(a: &PackArgs, force: bool, progress: &Progress) -> Result<()> {

@@ -42,6 +42,12 @@ pub enum Kind {
     Trapdoors,
     /// The KMA's factorisations of both instances' moduli.
     KmaTrapdoors,
+    /// The public cloud's seal key (public), which users seal their
+    /// requests' permutation seeds to: in each user's directory.
+    PublicCloudKey,
+    /// The public cloud's seal secret key: at the KMA, which made it, and
+    /// at the public cloud.
+    SealSecret,
 }
 
 /// Protection of a kind's files.
@@ -55,7 +61,7 @@ enum Protection {
 }
 
 impl Kind {
-    const ALL: [Kind; 13] = [
+    const ALL: [Kind; 15] = [
         Kind::Params,
         Kind::MasterSecret,
         Kind::UserKeys,
@@ -69,6 +75,8 @@ impl Kind {
         Kind::Writers,
         Kind::Trapdoors,
         Kind::KmaTrapdoors,
+        Kind::PublicCloudKey,
+        Kind::SealSecret,
     ];
 
     /// The kind's byte in the container.
@@ -87,6 +95,8 @@ impl Kind {
             Kind::Writers => 11,
             Kind::Trapdoors => 12,
             Kind::KmaTrapdoors => 13,
+            Kind::PublicCloudKey => 15,
+            Kind::SealSecret => 16,
         }
     }
 
@@ -106,14 +116,18 @@ impl Kind {
             Kind::Writers => "trusted writers",
             Kind::Trapdoors => "opacity trapdoors",
             Kind::KmaTrapdoors => "KMA trapdoors",
+            Kind::PublicCloudKey => "public cloud seal key",
+            Kind::SealSecret => "seal secret key",
         }
     }
 
     fn protection(self) -> Protection {
         match self {
-            Kind::Params | Kind::Policy | Kind::ColourPublicKey | Kind::Writers => {
-                Protection::Integrity
-            }
+            Kind::Params
+            | Kind::Policy
+            | Kind::ColourPublicKey
+            | Kind::Writers
+            | Kind::PublicCloudKey => Protection::Integrity,
             _ => Protection::Secret,
         }
     }

@@ -186,6 +186,23 @@ pub enum Error {
     PixelsNeeded,
     /// Pixels given for an image that carries its own.
     PixelsNotExpected,
+    /// A public cloud's directory holds another KMA's seal key.
+    OtherSealKey {
+        /// The seal key file.
+        path: PathBuf,
+    },
+    /// An id is taken in the one namespace of owners that users and
+    /// trusted writers share.
+    IdTaken {
+        /// The id.
+        id: String,
+        /// Who holds it.
+        by: &'static str,
+    },
+    /// A KMA initialised without the moduli's factorisations cannot split
+    /// keys with annihilating server shares, and any other split makes the
+    /// public cloud a decryption oracle on the share (SECURITY.md).
+    NoTrapdoors,
     /// Revoking a user at the public cloud only (the private cloud would
     /// keep its opacity key): refused unless asked for explicitly.
     RevokeNeedsPrivate,
@@ -387,6 +404,21 @@ impl fmt::Display for Error {
             Error::WriterExists { writer } => {
                 write!(f, "writer {writer:?} is enrolled already")
             }
+            Error::OtherSealKey { path } => write!(
+                f,
+                "{} holds the seal key of another KMA: this is another deployment's public cloud",
+                path.display()
+            ),
+            Error::IdTaken { id, by } => write!(
+                f,
+                "the id {id:?} names {by} already: users and trusted writers share one \
+                 namespace of volume owners"
+            ),
+            Error::NoTrapdoors => f.write_str(
+                "this KMA keeps no factorisations of its moduli (initialised by an older \
+                 release), so it cannot split keys safely; initialise a new KMA (kma init) and \
+                 enrol the users again",
+            ),
             Error::NoPendingRender => f.write_str(
                 "the public cloud has no pending per-pixel render for these pixels (never \
                  rendered here, or its pixels were pre-decrypted already)",

@@ -1,7 +1,9 @@
 //! Key Management Authority: params, master secrets, enrolment and
 //! revocation. Its directory holds `params.3dk`, `master.3dk` and (from
 //! KMAs initialised since trapdoors are kept) `trapdoors.3dk`, the
-//! factorisations of both moduli.
+//! factorisations of both moduli, and `public-cloud-seal.3dk`, the public
+//! cloud's seal key pair (made here; its public half goes to every user,
+//! its secret to the public cloud).
 
 use std::path::{Path, PathBuf};
 
@@ -9,6 +11,8 @@ use crypt3d_core::{
     MasterPublicKey, MasterSecretBundle, Params, ParamsBundle, PrimeKind, Profile, ServerKeyBundle,
     Trapdoor, TrapdoorBundle, UserKey, UserKeyBundle,
 };
+
+use crypt3d_render::{SealPublicKey, SealSecretKey};
 
 use crate::{
     Error, Result, Rng,
@@ -48,6 +52,9 @@ pub struct Enrolment<const H: usize, const L: usize, const W: usize> {
     pub params: ParamsBundle<H, L>,
     /// For the user: id, colour user-side key, encryption keys.
     pub user: UserKeys<L, W>,
+    /// For the user too: the public cloud's seal key, which its requests'
+    /// permutation seeds are sealed to.
+    pub seal: SealPublicKey,
     /// For the public cloud's Key Store: the server-side keys.
     pub public_cloud: ServerKeyBundle<W>,
     /// For the private cloud.
@@ -72,6 +79,32 @@ impl Kma {
 
     fn trapdoor_path(dir: &Path) -> PathBuf {
         dir.join("trapdoors.3dk")
+    }
+
+    fn seal_path(dir: &Path) -> PathBuf {
+        dir.join("public-cloud-seal.3dk")
+    }
+
+    /// The public cloud's seal secret key, made (and kept here) the first
+    /// time it is needed by a KMA initialised before seal keys existed.
+    /// Callers hold the KMA's lock.
+    fn seal_key(&self, rng: &mut Rng) -> Result<SealSecretKey> {
+        let path = Self::seal_path(&self.dir);
+        if let Some(k) = container::load_optional(&path, Kind::SealSecret, self.bits)? {
+            return Ok(k);
+        }
+        let k = SealSecretKey::generate(rng);
+        container::save(&path, Kind::SealSecret, self.bits, &k)?;
+        Ok(k)
+    }
+
+    /// The public cloud's seal key pair's secret, for the public cloud's
+    /// directory (`kma issue --role public` writes it beside the cloud's
+    /// TLS identity; the file flow's enrolment writes it into the public
+    /// cloud's directory).
+    pub fn public_cloud_seal_key(&self, rng: &mut Rng) -> Result<SealSecretKey> {
+        let _kma = DirLock::exclusive(&self.dir)?;
+        self.seal_key(rng)
     }
 
     /// `Init` for both instances: generates params and master secrets of
@@ -115,6 +148,12 @@ impl Kma {
             Kind::KmaTrapdoors,
             bits,
             &trapdoors,
+        )?;
+        container::save(
+            &Self::seal_path(&staged.tmp),
+            Kind::SealSecret,
+            bits,
+            &SealSecretKey::generate(rng),
         )?;
         staged.commit(dir)?;
         Ok(Self {
@@ -180,7 +219,9 @@ impl Kma {
     }
 
     /// `KeyGen` for both instances: a fresh split for `user`, sorted by the
-    /// party that receives each part. Writes nothing.
+    /// party that receives each part. Writes nothing (but the public
+    /// cloud's seal key, the first time a KMA of an older release needs
+    /// it).
     pub fn enrol<const H: usize, const L: usize, const W: usize>(
         &self,
         user: &str,
@@ -189,22 +230,26 @@ impl Kma {
         check_name(user, "user id")?;
         let params: ParamsBundle<H, L> = self.params()?;
         let master = self.master::<H, L>()?;
-        // With the trapdoors, full-profile shares are split modulo the
-        // group order (|n| − 1 bits instead of |n| + 128; SECURITY.md).
-        let trapdoors = self.trapdoors(&params)?;
-        let (uk, sk): (UserKeyBundle<W>, ServerKeyBundle<W>) = match &trapdoors {
-            Some(t) => master.split_mod_order(&params, t, rng)?,
-            None => master.split(&params, rng)?,
-        };
+        // Annihilating server shares (multiples of 2n): no ciphertext a
+        // party submits makes the public cloud an oracle on them
+        // (SECURITY.md, "Annihilating server shares"). They need the factorisations.
+        let trapdoors = self.trapdoors(&params)?.ok_or(Error::NoTrapdoors)?;
+        let (uk, sk): (UserKeyBundle<W>, ServerKeyBundle<W>) =
+            master.split_annihilating(&params, &trapdoors, rng)?;
         let encryption = uk.encryption_keys(&params)?;
         let colour_public = master.colour.public_key(&params.colour)?;
         let UserKeyBundle { colour, .. } = uk;
         let opacity = master.opacity.decryption_key();
-        let opacity_trapdoor = trapdoors.map(|t| t.opacity);
+        let opacity_trapdoor = Some(trapdoors.opacity);
         let user = UserKeys::new(user, colour, encryption, &params)?;
+        let seal = self
+            .seal_key(rng)?
+            .public_key()
+            .map_err(crypt3d_render::Error::from)?;
         Ok(Enrolment {
             params,
             user,
+            seal,
             public_cloud: sk,
             private_cloud: PrivateShare {
                 opacity,
@@ -238,6 +283,12 @@ impl Kma {
                 at: "the user directory holds a key file",
             });
         }
+        if public.load_writers(self.bits)?.contains(user) {
+            return Err(Error::IdTaken {
+                id: user.into(),
+                by: "a trusted writer",
+            });
+        }
         let mut store = public.load_keystore::<W>(self.bits)?;
         if store.is_active(user) {
             return Err(Error::AlreadyEnrolled {
@@ -254,7 +305,9 @@ impl Kma {
             });
         }
         let e = self.enrol::<H, L, W>(user, rng)?;
-        user_dir.deliver(&e.params, &e.user)?;
+        // The public cloud's seal key goes with its first user.
+        public.ensure_seal(&self.seal_key(rng)?, self.bits)?;
+        user_dir.deliver(&e.params, &e.user, &e.seal)?;
         store.insert(user, e.public_cloud)?;
         if let Err(err) = public.save_keystore(&store, self.bits) {
             user_dir.remove();
@@ -291,7 +344,7 @@ impl Kma {
             });
         }
         let e = self.enrol::<H, L, W>(user, rng)?;
-        user_dir.deliver(&e.params, &e.user)?;
+        user_dir.deliver(&e.params, &e.user, &e.seal)?;
         Ok((e.public_cloud, e.private_cloud))
     }
 
@@ -302,7 +355,7 @@ impl Kma {
     /// instead of re-encrypting. `g^x` is a write capability that only a
     /// rotation of `x` revokes (SECURITY.md). Under the KMA's and the
     /// public cloud's locks; nothing is written if the writer exists.
-    pub fn add_writer<const H: usize, const L: usize>(
+    pub fn add_writer<const H: usize, const L: usize, const W: usize>(
         &self,
         writer: &str,
         writer_dir: &UserDir,
@@ -315,6 +368,15 @@ impl Kma {
         if writer_dir.has_writer_keys() || writers.contains(writer) {
             return Err(Error::WriterExists {
                 writer: writer.into(),
+            });
+        }
+        // Users and writers share one namespace of owner ids: a writer
+        // named like a user would own that user's volumes.
+        let store = public.load_keystore::<W>(self.bits)?;
+        if store.is_active(writer) || store.is_revoked(writer) {
+            return Err(Error::IdTaken {
+                id: writer.into(),
+                by: "a user (enrolled or revoked)",
             });
         }
         self.deliver_writer::<H, L>(writer, writer_dir)?;

@@ -13,7 +13,7 @@ use std::{
 use crypt3d_core::KeyStore;
 use crypt3d_format::{ChunkReader, Limits, Stage, VolumeStream, VolumeView};
 use crypt3d_render::{
-    RenderLimits,
+    RenderLimits, SealSecretKey,
     messages::{
         ColourPredecryption, MAX_REQUEST_BYTES, Message, PixelPredecryptionRequest, RenderRequest,
     },
@@ -79,6 +79,25 @@ impl PublicCloudDir {
 
     fn writers_path(&self) -> PathBuf {
         self.dir.join("writers.3dk")
+    }
+
+    /// The seal key file (`seal.3dk`): the secret that opens the
+    /// permutation seeds users seal to this cloud.
+    pub fn seal_path(dir: &Path) -> PathBuf {
+        dir.join("seal.3dk")
+    }
+
+    /// This cloud's seal key (from the KMA): [`Error::Missing`] for a
+    /// directory set up by an older release.
+    pub fn load_seal(&self) -> Result<SealSecretKey> {
+        load_seal(&self.dir)
+    }
+
+    /// Stores the KMA's seal key here, unless this cloud holds it already
+    /// (another key is refused: this directory is another KMA's cloud).
+    /// Callers hold the lock.
+    pub(crate) fn ensure_seal(&self, key: &SealSecretKey, bits: u32) -> Result<()> {
+        save_seal_into(&self.dir, key, bits)
     }
 
     /// The trusted writers: owners whose volumes this cloud accepts already
@@ -305,8 +324,10 @@ impl PublicCloudDir {
         let keys = self.load_keystore::<W>(bits)?;
         let policy: AccessPolicy = container::load(&self.policy_path(name)?, Kind::Policy, bits)?;
         drop(lock);
-        let cloud =
-            verified_cloud::<H, L, W>(&m, &view, &path, &keys, &policy)?.with_limits(limits);
+        let seal = self.load_seal()?;
+        let cloud = verified_cloud::<H, L, W>(&m, &view, &path, &keys, &policy)?
+            .with_limits(limits)
+            .with_seal_key(&seal);
         let (plan, calibration) = cloud.calibrate(&req, CALIBRATION_SAMPLES)?;
         let dir = out.parent().unwrap_or(Path::new("."));
         fsio::check_space(dir, "the partial render", plan.partial_bytes)?;
@@ -429,6 +450,31 @@ impl VolumeInfo {
     }
 }
 
+/// The public cloud's seal key in the directory `dir` (a public cloud's
+/// directory or a server's): [`Error::Missing`] when it has none.
+pub fn load_seal(dir: &Path) -> Result<SealSecretKey> {
+    let path = PublicCloudDir::seal_path(dir);
+    // The key does not depend on the modulus size: take the file's.
+    let bits = container::peek_bits(&path, Kind::SealSecret)?;
+    container::load(&path, Kind::SealSecret, bits)
+}
+
+/// Writes the KMA's seal key into the public cloud's directory `dir`
+/// (owner-only), unless it holds the same key already; a different key is
+/// refused ([`Error::WrongKey`]-like: the directory is another KMA's).
+pub fn save_seal_into(dir: &Path, key: &SealSecretKey, bits: u32) -> Result<()> {
+    let path = PublicCloudDir::seal_path(dir);
+    let held: Option<SealSecretKey> = container::load_optional(&path, Kind::SealSecret, bits)?;
+    match held {
+        None => {
+            fsio::ensure_private_dir(dir)?;
+            container::save(&path, Kind::SealSecret, bits, key)
+        }
+        Some(h) if h.public_key().ok() == key.public_key().ok() => Ok(()),
+        Some(_) => Err(Error::OtherSealKey { path }),
+    }
+}
+
 /// The header of the volume file at `path`.
 pub fn volume_info(path: &Path) -> Result<VolumeInfo> {
     let m = Mapped::open(path)?;
@@ -544,17 +590,19 @@ impl<R: Read> IncomingVolume<R> {
 /// back in slot order, `out` flushed after every batch of rays,
 /// so that whoever reads it receives each batch as it is rendered
 /// ([`PublicCloud::render_stream`]). Returns `out`.
+#[allow(clippy::too_many_arguments)]
 pub fn render_stored_stream<const H: usize, const L: usize, const W: usize, Wr: std::io::Write>(
     volume: &Path,
     keys: &KeyStore<W>,
     policy: &AccessPolicy,
+    seal: &SealSecretKey,
     req: &RenderRequest,
     out: Wr,
     mut progress: impl FnMut(u64, u64),
 ) -> Result<Wr> {
     let m = Mapped::open(volume)?;
     let view = parse_volume(&m, volume)?;
-    let cloud = verified_cloud::<H, L, W>(&m, &view, volume, keys, policy)?;
+    let cloud = verified_cloud::<H, L, W>(&m, &view, volume, keys, policy)?.with_seal_key(seal);
     Ok(cloud.render_stream(req, out, |done, total| {
         m.release();
         progress(done, total);

@@ -1,5 +1,6 @@
-//! Image User (and Volume Outsourcer) directory: `params.3dk` and
-//! `keys.3dk` (the user's id, colour user-side key and encryption keys);
+//! Image User (and Volume Outsourcer) directory: `params.3dk`,
+//! `keys.3dk` (the user's id, colour user-side key and encryption keys)
+//! and `public-cloud.3dk` (the public cloud's seal key, from the KMA);
 //! for a trusted outsourcer, `writer.3dk` (its id and the master public
 //! keys). The user holds no opacity share: that lives at the private cloud
 //! only.
@@ -8,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use crypt3d_core::{EncryptionKeyBundle, MasterPublicKeyBundle, Params, ParamsBundle, UserKey};
 use crypt3d_render::{
-    Image, PermutationSeed, View,
+    Image, PermutationSeed, SealPublicKey, View,
     messages::{ColourPredecryption, EncryptedImage, Message, PredecryptedPixels},
     parties::{ImageUser, PendingRequest},
 };
@@ -127,8 +128,29 @@ impl UserDir {
         &self,
         params: &ParamsBundle<H, L>,
         keys: &UserKeys<L, W>,
+        seal: &SealPublicKey,
     ) -> Result<()> {
-        self.deliver_as(params, &self.keys_path(), Kind::UserKeys, keys)
+        self.deliver_as(params, &self.keys_path(), Kind::UserKeys, keys)?;
+        container::save(
+            &self.seal_path(),
+            Kind::PublicCloudKey,
+            Params::<H, L>::MODULUS_BITS,
+            seal,
+        )
+    }
+
+    /// The public cloud's seal key, as the KMA delivered it: what this
+    /// user's requests' permutation seeds are sealed to.
+    pub fn seal_path(&self) -> PathBuf {
+        self.dir.join("public-cloud.3dk")
+    }
+
+    /// Loads the public cloud's seal key ([`UserDir::seal_path`]); a user
+    /// directory of an older release has none and is enrolled again.
+    pub fn load_seal(&self, bits: u32) -> Result<SealPublicKey> {
+        let k: SealPublicKey = container::load(&self.seal_path(), Kind::PublicCloudKey, bits)?;
+        // Re-checked: the file is untrusted bytes.
+        SealPublicKey::from_bytes(k.to_bytes()).map_err(|e| crypt3d_render::Error::from(e).into())
     }
 
     /// Writes the params and a key file of `kind` at `path`.
@@ -223,6 +245,7 @@ impl UserDir {
         let _ = std::fs::remove_file(self.keys_path());
         let _ = std::fs::remove_file(self.params_path());
         let _ = std::fs::remove_file(self.viewer_key_path());
+        let _ = std::fs::remove_file(self.seal_path());
     }
 
     /// Loads params and keys, checking that the keys belong to `user` and
@@ -250,7 +273,9 @@ impl UserDir {
         rng: &mut Rng,
     ) -> Result<(Vec<u8>, PendingFile)> {
         let (_, keys) = self.load::<H, L, W>(user)?;
-        let me = ImageUser::new(user, &keys.colour, keys.encryption.opacity.fingerprint());
+        let seal = self.load_seal(Params::<H, L>::MODULUS_BITS)?;
+        let me = ImageUser::new(user, &keys.colour, keys.encryption.opacity.fingerprint())
+            .with_seal_key(seal);
         let (req, pending) = me.request_with(view, colour_predecryption, rng)?;
         let file = PendingFile {
             user: user.into(),

@@ -16,7 +16,7 @@ use crypt3d_protocol::{
 };
 use crypt3d_render::{
     Camera, Error as RenderError, Projection, TransferFunction, View, Work, classify,
-    messages::{ColourPredecryption, Problem},
+    messages::{ColourPredecryption, Message, Problem},
     shepp_logan,
 };
 use rand_core::SeedableRng;
@@ -238,9 +238,23 @@ fn the_private_cloud_gets_the_opacity_trapdoor_and_works_without_one() {
     // As if enrolled by an older KMA: no trapdoor file.
     std::fs::remove_file(w.private.dir().join("opacity-trapdoors.3dk")).unwrap();
     assert_eq!(render(&w), with);
+    // A KMA without the factorisations cannot make annihilating server
+    // shares, so it enrols nobody (SECURITY.md, "Annihilating server
+    // shares"), and writes nothing for the refused user.
     std::fs::remove_file(w.kma.dir().join("trapdoors.3dk")).unwrap();
-    w.add("carol", 9);
+    let err = w
+        .kma
+        .add_user::<16, 32, 34>(
+            "carol",
+            &w.user("carol"),
+            &w.public,
+            Some(&w.private),
+            &mut Rng::seed_from_u64(9),
+        )
+        .unwrap_err();
+    assert!(matches!(err, Error::NoTrapdoors), "{err}");
     assert!(!w.private.dir().join("opacity-trapdoors.3dk").exists());
+    assert!(!w.root.join("users").join("carol").exists());
 }
 
 #[test]
@@ -553,7 +567,7 @@ fn errors_name_the_real_cause_in_one_line() {
 }
 
 #[test]
-fn a_flipped_byte_of_the_request_seed_is_refused_not_a_scrambled_image() {
+fn a_flipped_byte_of_the_sealed_seed_is_refused_not_a_scrambled_image() {
     let w = world();
     store_head(&w);
     let mut rng = Rng::seed_from_u64(5);
@@ -561,36 +575,41 @@ fn a_flipped_byte_of_the_request_seed_is_refused_not_a_scrambled_image() {
     let (req, pending) = bob
         .request::<16, 32, 34>("bob", view(), ColourPredecryption::PerSample, &mut rng)
         .unwrap();
-    let finish = |req: &[u8], rng: &mut Rng| {
-        let partial = w.root.join("p");
+    let partial = w.root.join("p");
+    let render = |req: &[u8]| {
         w.public
             .render::<16, 32, 34>("head", req, &partial, |_, _| {})
-            .unwrap();
-        let done = w
-            .private
-            .finish::<16, 32, 34>(&partial, false, rng, |_, _| {})
-            .unwrap();
-        std::fs::remove_file(&partial).unwrap();
-        done.image
     };
-    // The honest request decrypts.
-    let image = finish(&req, &mut rng);
-    bob.decrypt::<16, 32, 34>(&pending, &image, None, [0; 3])
+    // The honest request renders and decrypts.
+    render(&req).unwrap();
+    let done = w
+        .private
+        .finish::<16, 32, 34>(&partial, false, &mut rng, |_, _| {})
         .unwrap();
-    // The seed sits right after the view, 32 bytes before the fingerprints:
-    // flip each of its bytes' lowest bit in turn (a few of them).
-    let seed_at = req
-        .windows(32)
-        .position(|x| x == pending.seed().0.as_slice())
-        .expect("the request carries the seed");
-    for k in [0, 13, 31] {
+    std::fs::remove_file(&partial).unwrap();
+    bob.decrypt::<16, 32, 34>(&pending, &done.image, None, [0; 3])
+        .unwrap();
+    // The request does not carry the seed in the clear, only sealed to
+    // the public cloud: flip a bit of the sealed bytes (the encapsulated
+    // key, the ciphertext, the tag) and the public cloud refuses the
+    // request instead of rendering with another permutation.
+    assert!(
+        !req.windows(32).any(|x| x == pending.seed().0.as_slice()),
+        "the request carries the seed in the clear"
+    );
+    let decoded =
+        <crypt3d_render::messages::RenderRequest as Message>::decode(&req, usize::MAX).unwrap();
+    let sealed = decoded.sealed_seed();
+    let at = req
+        .windows(sealed.len())
+        .position(|x| x == sealed)
+        .expect("the request carries the sealed seed");
+    for k in [0, 40, sealed.len() - 1] {
         let mut tampered = req.clone();
-        tampered[seed_at + k] ^= 1;
-        let image = finish(&tampered, &mut rng);
-        let err = bob
-            .decrypt::<16, 32, 34>(&pending, &image, None, [0; 3])
-            .unwrap_err();
-        assert!(err.to_string().contains("altered request"), "{err}");
+        tampered[at + k] ^= 1;
+        let err = render(&tampered).unwrap_err().to_string();
+        assert!(err.contains("sealed permutation seed"), "{err}");
+        assert!(!partial.exists());
     }
 }
 
@@ -760,9 +779,11 @@ fn a_flipped_bit_in_any_key_file_is_refused_as_corrupted() {
 fn direct_ingest_needs_a_trusted_writer() {
     let w = world();
     let lab = w.user("lab");
-    w.kma.add_writer::<16, 32>("lab", &lab, &w.public).unwrap();
+    w.kma
+        .add_writer::<16, 32, 34>("lab", &lab, &w.public)
+        .unwrap();
     assert!(matches!(
-        w.kma.add_writer::<16, 32>("lab", &lab, &w.public),
+        w.kma.add_writer::<16, 32, 34>("lab", &lab, &w.public),
         Err(Error::WriterExists { .. })
     ));
     let v = classify(&shepp_logan(4), &TransferFunction::phantom(), None).unwrap();
@@ -815,4 +836,57 @@ fn direct_ingest_needs_a_trusted_writer() {
         Err(Error::NotATrustedWriter { owner }) if owner == "lab"
     ));
     assert!(!w.public.dir().join("volumes/again.3dcv").exists());
+}
+
+/// The review's writer-namespace case: `add-writer --writer bob` made the
+/// writer owner of user bob's volumes (it could grant others and replace
+/// them). Users and writers now share one namespace of owner ids: a writer
+/// named like an enrolled or revoked user is refused, and so is a user
+/// named like a writer; bob's volume stays his.
+#[test]
+fn writer_ids_cannot_take_a_users_volumes() {
+    let w = world();
+    pack(&w, "bob", &w.root.join("bob.3dcv"));
+    w.public
+        .store::<16, 32, 34>("bobs", &w.root.join("bob.3dcv"), &[], false, |_, _| {})
+        .unwrap();
+    let writer_dir = UserDir::new(&w.root.join("writer-bob"));
+    let e = w
+        .kma
+        .add_writer::<16, 32, 34>("bob", &writer_dir, &w.public)
+        .unwrap_err();
+    assert!(matches!(e, Error::IdTaken { .. }), "{e}");
+    assert!(
+        !writer_dir.has_writer_keys(),
+        "no writer keys were delivered"
+    );
+    assert!(!w.public.load_writers(w.kma.bits()).unwrap().contains("bob"));
+    // A revoked user's id is not free for a writer either.
+    w.kma
+        .revoke::<34>("alice", &w.public, Some(&w.private))
+        .unwrap();
+    let e = w
+        .kma
+        .add_writer::<16, 32, 34>(
+            "alice",
+            &UserDir::new(&w.root.join("writer-alice")),
+            &w.public,
+        )
+        .unwrap_err();
+    assert!(matches!(e, Error::IdTaken { .. }), "{e}");
+    // And a writer's id is not free for a user.
+    w.kma
+        .add_writer::<16, 32, 34>("lab", &UserDir::new(&w.root.join("lab")), &w.public)
+        .unwrap();
+    let e = w
+        .kma
+        .add_user::<16, 32, 34>(
+            "lab",
+            &UserDir::new(&w.root.join("lab-user")),
+            &w.public,
+            Some(&w.private),
+            &mut Rng::seed_from_u64(5),
+        )
+        .unwrap_err();
+    assert!(matches!(e, Error::IdTaken { .. }), "{e}");
 }

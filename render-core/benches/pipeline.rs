@@ -46,7 +46,9 @@ fn stages<const H: usize, const L: usize, const W: usize>(
     let ub = common::encrypt_file(&v, &params, alice, layout, &mut rng);
     let sb = common::store_file::<H, L, W>(&ub, &store);
     let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
-    let public = PublicCloud::<H, L, W>::new(&sv, &store, &policy).unwrap();
+    let public = PublicCloud::<H, L, W>::new(&sv, &store, &policy)
+        .unwrap()
+        .with_seal_key(common::seal());
     let view = View {
         camera: Camera::orbit(
             [n as f64 - 1.0; 3],
@@ -61,7 +63,8 @@ fn stages<const H: usize, const L: usize, const W: usize>(
         height: side,
         step: 1.0,
     };
-    let me = ImageUser::new("alice", &alice.colour, alice.opacity.fingerprint());
+    let me = ImageUser::new("alice", &alice.colour, alice.opacity.fingerprint())
+        .with_seal_key(common::seal_public());
     let (req, pending) = me.request_with(view, mode, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
     let samples: u64 = pr.head().ray_lengths().iter().map(|l| u64::from(*l)).sum();

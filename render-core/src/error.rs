@@ -25,6 +25,13 @@ pub enum Error {
         /// The user.
         user: String,
     },
+    /// The user's server-side keys are not annihilating shares (an older
+    /// KMA's split, or keys of other params): the public cloud refuses to
+    /// use them, since a crafted ciphertext would reveal them (SECURITY.md).
+    LegacyServerShare {
+        /// The user.
+        user: String,
+    },
     /// The user has no server-side keys at the public cloud.
     UnknownUser {
         /// The user.
@@ -67,6 +74,12 @@ pub enum Error {
         /// The party's limit.
         limit: u64,
     },
+    /// A request was made, or asked to be rendered, without the public
+    /// cloud's seal key.
+    NoSealKey,
+    /// A render request's sealed permutation seed does not open with the
+    /// public cloud's seal key.
+    Seal(crate::SealError),
     /// A cryptographic operation failed.
     Crypto(crypt3d_core::Error),
     /// The volume file failed.
@@ -87,6 +100,11 @@ impl fmt::Display for Error {
             Error::Revoked { user } => write!(
                 f,
                 "user {user:?} has been revoked: the public cloud no longer holds their keys"
+            ),
+            Error::LegacyServerShare { user } => write!(
+                f,
+                "the server-side keys of user {user:?} come from an older key split that a \
+                 crafted ciphertext would reveal; enrol the user again with a current KMA"
             ),
             Error::UnknownUser { user } => {
                 write!(f, "user {user:?} has no keys at the public cloud")
@@ -136,6 +154,12 @@ impl fmt::Display for Error {
                 f,
                 "render refused: not enough memory for an image of {asked} bytes"
             ),
+            Error::NoSealKey => f.write_str(
+                "no public cloud seal key: a request's permutation seed is sealed to the public \
+                 cloud's seal key, which the KMA delivers (to each user at enrolment, to the \
+                 public cloud with its identity)",
+            ),
+            Error::Seal(e) => write!(f, "{e}"),
             Error::Crypto(e) => write!(f, "{e}"),
             Error::Format(e) => write!(f, "{e}"),
             Error::Io(e) => write!(f, "message I/O: {e}"),
@@ -163,6 +187,12 @@ impl std::error::Error for Error {}
 impl From<crypt3d_core::Error> for Error {
     fn from(e: crypt3d_core::Error) -> Self {
         Error::Crypto(e)
+    }
+}
+
+impl From<crate::SealError> for Error {
+    fn from(e: crate::SealError) -> Self {
+        Error::Seal(e)
     }
 }
 

@@ -30,13 +30,15 @@ struct Setup {
 
 fn setup(layout: Layout, n: usize) -> Setup {
     let mut rng = ChaCha20Rng::seed_from_u64(11);
-    let (params, master) = n1024::ParamsBundle::generate_with_masters(
+    let (params, master, trapdoors) = n1024::ParamsBundle::generate_with_trapdoors(
         &mut rng,
         PrimeKind::Plain,
         crypt3d_core::Profile::Full,
     )
     .unwrap();
-    let (alice, sa): (UserKeyBundle<34>, _) = master.split(&params, &mut rng).unwrap();
+    let (alice, sa): (UserKeyBundle<34>, _) = master
+        .split_annihilating(&params, &trapdoors, &mut rng)
+        .unwrap();
     let mut store = KeyStore::new();
     store.insert("alice", sa).unwrap();
     let v = common::phantom(n);
@@ -107,7 +109,9 @@ fn private_cloud_recovers_every_colour_sample_in_the_shared_layout() {
     let sv = VolumeView::parse(&s.server_file, &Limits::DEFAULT).unwrap();
     let mut policy = AccessPolicy::new();
     policy.allow("alice");
-    let public = PublicCloud::<16, 32, 34>::new(&sv, &s.store, &policy).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &s.store, &policy)
+        .unwrap()
+        .with_seal_key(common::seal());
     let view = View {
         camera: Camera::orbit(
             [9.0; 3],
@@ -123,7 +127,8 @@ fn private_cloud_recovers_every_colour_sample_in_the_shared_layout() {
         step: 1.0,
     };
     let mut rng = ChaCha20Rng::seed_from_u64(12);
-    let me = ImageUser::new("alice", &s.alice.colour, s.alice.opacity.fingerprint());
+    let me = ImageUser::new("alice", &s.alice.colour, s.alice.opacity.fingerprint())
+        .with_seal_key(common::seal_public());
     let (req, pending) = me.request(view, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
     let mut private = PrivateCloud::new();
@@ -169,7 +174,9 @@ fn private_cloud_profiles_are_the_measured_ones_in_permuted_order() {
     let sv = VolumeView::parse(&s.server_file, &Limits::DEFAULT).unwrap();
     let mut policy = AccessPolicy::new();
     policy.allow("alice");
-    let public = PublicCloud::<16, 32, 34>::new(&sv, &s.store, &policy).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &s.store, &policy)
+        .unwrap()
+        .with_seal_key(common::seal());
     let view = View {
         camera: Camera::orbit(
             [7.0; 3],
@@ -185,7 +192,8 @@ fn private_cloud_profiles_are_the_measured_ones_in_permuted_order() {
         step: 1.0,
     };
     let mut rng = ChaCha20Rng::seed_from_u64(13);
-    let me = ImageUser::new("alice", &s.alice.colour, s.alice.opacity.fingerprint());
+    let me = ImageUser::new("alice", &s.alice.colour, s.alice.opacity.fingerprint())
+        .with_seal_key(common::seal_public());
     let (req, pending) = me.request(view, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
     let mut private = PrivateCloud::new();

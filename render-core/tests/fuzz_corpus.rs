@@ -36,7 +36,9 @@ fn seed_messages() -> Vec<Vec<u8>> {
     let user_file = common::encrypt_file(&v, &w.params, alice, Layout::PerVoxelE1, &mut rng);
     let stored = common::store_file::<16, 32, 34>(&user_file, &w.store);
     let sv = VolumeView::parse(&stored, &Limits::DEFAULT).unwrap();
-    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
+        .unwrap()
+        .with_seal_key(common::seal());
     let view = View {
         camera: Camera::orbit(
             [2.0; 3],
@@ -51,7 +53,8 @@ fn seed_messages() -> Vec<Vec<u8>> {
         height: 2,
         step: 0.5,
     };
-    let me = ImageUser::new("alice", &alice.colour, alice.opacity.fingerprint());
+    let me = ImageUser::new("alice", &alice.colour, alice.opacity.fingerprint())
+        .with_seal_key(common::seal_public());
     let (req, _) = me
         .request_with(view, ColourPredecryption::PerPixel, &mut rng)
         .unwrap();

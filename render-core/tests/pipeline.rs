@@ -105,9 +105,12 @@ fn run_with<const H: usize, const L: usize, const W: usize>(
     let sbytes = store_file(w, &encrypt_file(w, v, layout, 98));
     let sv = VolumeView::parse(&sbytes, &Limits::DEFAULT).unwrap();
     sv.verify().unwrap();
-    let public = PublicCloud::<H, L, W>::new(&sv, &w.store, &w.policy).unwrap();
+    let public = PublicCloud::<H, L, W>::new(&sv, &w.store, &w.policy)
+        .unwrap()
+        .with_seal_key(common::seal());
     let keys = w.user(user);
-    let me = ImageUser::new(user, &keys.colour, keys.opacity.fingerprint());
+    let me = ImageUser::new(user, &keys.colour, keys.opacity.fingerprint())
+        .with_seal_key(common::seal_public());
     let mut out = Vec::new();
     for view in views {
         let (req, pending) = me.request_with(*view, mode, &mut rng).unwrap();
@@ -239,7 +242,8 @@ fn every_profile_matches_integer_reference() {
 /// volume, requested by bob with per-pixel colour pre-decryption.
 fn render_for_bob(w: &World<16, 32, 34>, stored: &[u8]) -> Result<Vec<u8>, Error> {
     let sv = VolumeView::parse(stored, &Limits::DEFAULT)?;
-    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)?;
+    let public =
+        PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)?.with_seal_key(common::seal());
     let (req, _) = w.image_user("bob").request_with(
         views(6, 3)[0],
         ColourPredecryption::PerPixel,
@@ -361,7 +365,9 @@ fn direct_ingest_writes_the_stored_file_itself() {
     let dv = VolumeView::parse(&bytes, &Limits::DEFAULT).unwrap();
     assert!(validate_direct_volume::<16, 32, 34>(&dv, &other.store, |_, _| {}).is_err());
     // And it renders bit-exact for bob.
-    let public = PublicCloud::<16, 32, 34>::new(&dv, &w.store, &w.policy).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&dv, &w.store, &w.policy)
+        .unwrap()
+        .with_seal_key(common::seal());
     let me = w.image_user("bob");
     let mut rng = ChaCha20Rng::seed_from_u64(39);
     let view = views(5, 3)[0];
@@ -400,8 +406,13 @@ fn keys_of_another_profile_are_refused() {
         )
         .unwrap(),
     };
-    let (short_alice, short_server): (UserKeyBundle<34>, _) =
-        short.split(&w.params, &mut rng).unwrap();
+    let trapdoors = crypt3d_core::TrapdoorBundle {
+        colour: w.colour_trapdoor.clone(),
+        opacity: w.opacity_trapdoor.clone(),
+    };
+    let (short_alice, short_server): (UserKeyBundle<34>, _) = short
+        .split_annihilating(&w.params, &trapdoors, &mut rng)
+        .unwrap();
     let file = common::encrypt_file(&v, &w.params, &short_alice, Layout::PerVoxelE1, &mut rng);
     let view = VolumeView::parse(&file, &Limits::DEFAULT).unwrap();
     assert_eq!(view.header().profile, Profile::Short);
@@ -426,18 +437,26 @@ fn keys_of_another_profile_are_refused() {
     short_store.insert("alice", short_server).unwrap();
     let stored = common::store_file::<16, 32, 34>(&file, &short_store);
     let sv = VolumeView::parse(&stored, &Limits::DEFAULT).unwrap();
-    let public = PublicCloud::<16, 32, 34>::new(&sv, &short_store, &w.policy).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &short_store, &w.policy)
+        .unwrap()
+        .with_seal_key(common::seal());
     let me = ImageUser::new(
         "alice",
         &short_alice.colour,
         short_alice.opacity.fingerprint(),
-    );
+    )
+    .with_seal_key(common::seal_public());
     let (req, _) = me.request(views(4, 2)[0], &mut rng).unwrap();
     public.render(&req).unwrap();
     let mut mixed = crypt3d_core::KeyStore::new();
-    let (_, full_server): (UserKeyBundle<34>, _) = w.master.split(&w.params, &mut rng).unwrap();
+    let (_, full_server): (UserKeyBundle<34>, _) = w
+        .master
+        .split_annihilating(&w.params, &trapdoors, &mut rng)
+        .unwrap();
     mixed.insert("alice", full_server).unwrap();
-    let public = PublicCloud::<16, 32, 34>::new(&sv, &mixed, &w.policy).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &mixed, &w.policy)
+        .unwrap()
+        .with_seal_key(common::seal());
     assert!(matches!(
         public.render(&req),
         Err(Error::Format(crypt3d_format::Error::Crypto { .. }))
@@ -492,7 +511,9 @@ fn unauthorised_and_revoked_users_are_refused() {
     // Not in the policy.
     w.policy.deny("bob");
     {
-        let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+        let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
+            .unwrap()
+            .with_seal_key(common::seal());
         let (req, _) = w.image_user("bob").request(view, &mut rng).unwrap();
         let e = public.render(&req).unwrap_err();
         assert!(matches!(e, Error::Unauthorized { .. }), "{e}");
@@ -502,10 +523,13 @@ fn unauthorised_and_revoked_users_are_refused() {
     let (old_req, _) = w.image_user("bob").request(view, &mut rng).unwrap();
     let old_partial = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
         .unwrap()
+        .with_seal_key(common::seal())
         .render(&old_req)
         .unwrap();
     w.store.revoke("bob").unwrap();
-    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
+        .unwrap()
+        .with_seal_key(common::seal());
     let (req, _) = w.image_user("bob").request(view, &mut rng).unwrap();
     let e = public.render(&req).unwrap_err();
     assert!(matches!(e, Error::Revoked { .. }));
@@ -534,7 +558,9 @@ fn views_of_each_party() {
     let mut rng = ChaCha20Rng::seed_from_u64(8);
     let sb = store_file(&w, &encrypt_file(&w, &v, Layout::SharedE1, 108));
     let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
-    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
+        .unwrap()
+        .with_seal_key(common::seal());
     let me = w.image_user("bob");
     let view = views(10, 12)[0];
     let (req, pending) = me.request(view, &mut rng).unwrap();
@@ -610,7 +636,9 @@ fn per_pixel_render(
     let mut rng = ChaCha20Rng::seed_from_u64(seed);
     let sb = store_file(w, &encrypt_file(w, v, Layout::PerVoxelE1, seed + 1));
     let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
-    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
+        .unwrap()
+        .with_seal_key(common::seal());
     let (req, _) = w
         .image_user("bob")
         .request_with(views(6, 3)[0], ColourPredecryption::PerPixel, &mut rng)
@@ -680,7 +708,9 @@ fn per_pixel_predecryption_is_refused_when_it_should_be() {
     let pp = done.predecryption.clone().unwrap();
     let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
     {
-        let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+        let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
+            .unwrap()
+            .with_seal_key(common::seal());
         let px = public.predecrypt_pixels(&pp, &req).unwrap();
         // Another request, a per-sample request, another size.
         let other = req.clone().altered(|r| r.request_id[0] ^= 1).unwrap();
@@ -715,7 +745,7 @@ fn per_pixel_predecryption_is_refused_when_it_should_be() {
         }
         // Pixels of another (altered) request are refused even with the
         // same id: the digest differs.
-        let other = req.clone().altered(|r| r.seed[0] ^= 1).unwrap();
+        let other = req.clone().altered(|r| r.sealed_seed[0] ^= 1).unwrap();
         assert!(matches!(
             public.predecrypt_pixels(&pp, &other),
             Err(Error::Mismatch(_))
@@ -729,7 +759,9 @@ fn per_pixel_predecryption_is_refused_when_it_should_be() {
         // A shared-layout volume refuses per-pixel requests.
         let shared = store_file(&w, &encrypt_file(&w, &v, Layout::SharedE1, 25));
         let shv = VolumeView::parse(&shared, &Limits::DEFAULT).unwrap();
-        let sp = PublicCloud::<16, 32, 34>::new(&shv, &w.store, &w.policy).unwrap();
+        let sp = PublicCloud::<16, 32, 34>::new(&shv, &w.store, &w.policy)
+            .unwrap()
+            .with_seal_key(common::seal());
         assert!(matches!(sp.render(&req), Err(Error::Mismatch(_))));
     }
     // A private cloud without the colour public key cannot re-randomise.
@@ -741,14 +773,18 @@ fn per_pixel_predecryption_is_refused_when_it_should_be() {
     ));
     // Denied or revoked after the render: no pre-decryption.
     w.policy.deny("bob");
-    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
+        .unwrap()
+        .with_seal_key(common::seal());
     assert!(matches!(
         public.predecrypt_pixels(&pp, &req),
         Err(Error::Unauthorized { .. })
     ));
     w.policy.allow("bob");
     w.store.revoke("bob").unwrap();
-    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
+        .unwrap()
+        .with_seal_key(common::seal());
     assert!(matches!(
         public.predecrypt_pixels(&pp, &req),
         Err(Error::Revoked { .. })

@@ -190,8 +190,8 @@ def message(path, magic):
     if data[:4] != magic:
         raise SystemExit(f"{path}: magic {data[:4]!r}, {magic!r} expected")
     (version,) = struct.unpack("<H", data[4:6])
-    if version != 5:
-        raise SystemExit(f"{path}: message version {version}, 5 expected")
+    if version != 6:
+        raise SystemExit(f"{path}: message version {version}, 6 expected")
     return data, Reader(data[6:], str(path))
 
 
@@ -324,10 +324,19 @@ def main():
     req_bytes, r = message(a.request, b"3DRQ")
     r_user, r_id = r.string(), r.raw(16)
     read_view(r)
-    r_seed, fps, mode = r.raw(32), r.raw(64), r.u32()
+    # The seed travels sealed to the public cloud (HPKE, 80 bytes): the
+    # user takes its own copy from the pending state, and checks that the
+    # request does not carry it in the clear.
+    sealed_len = r.varint(32)
+    if sealed_len != 80:
+        raise SystemExit(f"the sealed seed has {sealed_len} bytes, 80 expected")
+    r.raw(sealed_len)
+    fps, mode = r.raw(64), r.u32()
     r.end()
+    if seed in req_bytes:
+        raise SystemExit("the request carries the permutation seed in the clear")
     digest = hashlib.sha256(b"3dcrypt-render-request-v1\0" + req_bytes).digest()
-    if (r_user, r_id, r_seed) != (user, p_id, seed) or fps != fpc + fpo or digest != p_digest:
+    if (r_user, r_id) != (user, p_id) or fps != fpc + fpo or digest != p_digest:
         raise SystemExit("the request and the pending state disagree")
 
     _, r = message(a.image, b"3DEI")

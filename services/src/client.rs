@@ -66,6 +66,13 @@ pub fn issue_server(
     }
     let ca = Ca::open_or_create(kma_dir)?;
     let id = Identity::new(role, name);
+    if role == Role::PublicCloud {
+        // The public cloud's seal key goes with its identity: it opens
+        // the permutation seeds users seal to it (SECURITY.md).
+        let kma = Kma::open(kma_dir)?;
+        let seal = kma.public_cloud_seal_key(&mut crypt3d_protocol::os_rng()?)?;
+        crypt3d_protocol::public::save_seal_into(server_dir, &seal, kma.bits())?;
+    }
     ca.issue(&id, hosts)?.save(server_dir)?;
     Ok(id)
 }
@@ -143,6 +150,7 @@ pub fn write_viewer_key<const H: usize, const L: usize, const W: usize>(
         user: user.into(),
         colour: keys.colour().clone(),
         opacity_params: keys.encryption().opacity.fingerprint(),
+        seal: user_dir.load_seal(crypt3d_core::Params::<H, L>::MODULUS_BITS)?,
         cert_der: creds.cert_der()?,
         signing_key_pkcs8: creds.key_pkcs8_der()?,
     };

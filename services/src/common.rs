@@ -160,10 +160,15 @@ pub async fn enrol_user(
     let keys = crate::http::read_body(body, 1 << 20, idle).await?;
     check(bits, &keys).map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
     let actor = peer.identity.to_string();
+    // Users and trusted writers share one namespace of owner ids: a
+    // writer named like a user would own that user's volumes.
     let fresh = db
         .tx(|t| {
+            if !t.query("SELECT 1 FROM writers WHERE name = $1", &[name.into()])?.is_empty() {
+                return Ok(None);
+            }
             if !t.query("SELECT 1 FROM users WHERE name = $1", &[name.into()])?.is_empty() {
-                return Ok(false);
+                return Ok(Some(false));
             }
             t.exec("DELETE FROM revoked_users WHERE name = $1", &[name.into()])?;
             t.exec(
@@ -171,9 +176,15 @@ pub async fn enrol_user(
                 &[name.into(), cert.into(), Value::Int(bits.into()), keys.into(), crate::db::now().into()],
             )?;
             crate::db::audit(t, &actor, "enrol", name, "")?;
-            Ok(true)
+            Ok(Some(true))
         })
         .map_err(internal)?;
+    let Some(fresh) = fresh else {
+        return Err(refuse(
+            StatusCode::CONFLICT,
+            "that id names a trusted writer: users and writers share one namespace of owners",
+        ));
+    };
     if fresh {
         Ok(crate::http::json(
             StatusCode::CREATED,

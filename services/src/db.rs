@@ -244,6 +244,10 @@ const MIGRATIONS: &[&str] = &[
                          object TEXT NOT NULL, detail TEXT NOT NULL);",
     // 2: a trusted writer's certificate (it uploads over the network).
     "ALTER TABLE writers ADD COLUMN cert TEXT;",
+    // 3: a per-pixel job's pixels are pre-decrypted at most once (the claim
+    // is taken before the work, so a second submission is refused even
+    // while the first runs).
+    "ALTER TABLE jobs ADD COLUMN predecrypted BIGINT NOT NULL DEFAULT 0;",
 ];
 
 /// A server's database.

@@ -41,6 +41,16 @@ fn state() -> &'static State {
             poll_wait: Duration::from_millis(10),
             ..ServerLimits::default()
         };
+        // The seal key the KMA would have delivered with the identity.
+        #[allow(clippy::expect_used)]
+        crypt3d_protocol::public::save_seal_into(
+            &dir,
+            &crypt3d_render::SealSecretKey::generate(
+                &mut crypt3d_protocol::os_rng().expect("randomness"),
+            ),
+            1024,
+        )
+        .expect("a fuzzing seal key");
         #[allow(clippy::expect_used)]
         let server = PublicServer::open(&dir, None, limits).expect("a fuzzing server");
         // An enrolled user (keys that do not decode: the handlers must say so).

@@ -32,6 +32,78 @@ pub type Body = BoxBody<Bytes, std::io::Error>;
 /// What a handler returns.
 pub type Response = hyper::Response<Body>;
 
+/// A record of every byte a party reads from its connections, after TLS
+/// (request heads and bodies it serves, answers it receives as a client):
+/// what the party *receives*, for a test or an audit to search (the
+/// private cloud must never receive a permutation seed: SECURITY.md). It
+/// keeps everything in memory, so it is for tests and short audits only.
+#[derive(Debug, Clone, Default)]
+pub struct Tap(Arc<std::sync::Mutex<Vec<u8>>>);
+
+impl Tap {
+    /// An empty record.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Everything recorded so far, in arrival order (connections
+    /// interleaved).
+    pub fn bytes(&self) -> Vec<u8> {
+        self.0.lock().map(|b| b.clone()).unwrap_or_default()
+    }
+
+    fn record(&self, b: &[u8]) {
+        if let Ok(mut v) = self.0.lock() {
+            v.extend_from_slice(b);
+        }
+    }
+}
+
+/// A stream whose reads are copied into a [`Tap`] (when there is one).
+struct Tapped<S> {
+    inner: S,
+    tap: Option<Tap>,
+}
+
+impl<S: tokio::io::AsyncRead + Unpin> tokio::io::AsyncRead for Tapped<S> {
+    fn poll_read(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &mut tokio::io::ReadBuf<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        let before = buf.filled().len();
+        let r = std::pin::Pin::new(&mut self.inner).poll_read(cx, buf);
+        if let (std::task::Poll::Ready(Ok(())), Some(tap)) = (&r, &self.tap) {
+            tap.record(&buf.filled()[before..]);
+        }
+        r
+    }
+}
+
+impl<S: tokio::io::AsyncWrite + Unpin> tokio::io::AsyncWrite for Tapped<S> {
+    fn poll_write(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &[u8],
+    ) -> std::task::Poll<std::io::Result<usize>> {
+        std::pin::Pin::new(&mut self.inner).poll_write(cx, buf)
+    }
+
+    fn poll_flush(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.inner).poll_flush(cx)
+    }
+
+    fn poll_shutdown(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.inner).poll_shutdown(cx)
+    }
+}
+
 /// How long a client may take to connect and finish its TLS handshake
 /// (the client's side).
 pub const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(10);
@@ -330,9 +402,26 @@ pub async fn serve<H, F>(
     listener: TcpListener,
     tls: Arc<ServerConfig>,
     handler: H,
+    shutdown: watch::Receiver<bool>,
+    grace: Duration,
+    timeouts: Timeouts,
+) where
+    H: Fn(Option<Arc<Peer>>, hyper::Request<Incoming>) -> F + Clone + Send + Sync + 'static,
+    F: Future<Output = Response> + Send + 'static,
+{
+    serve_tapped(listener, tls, handler, shutdown, grace, timeouts, None).await;
+}
+
+/// [`serve`], every byte read from its connections after TLS copied into
+/// `tap` (when given).
+pub async fn serve_tapped<H, F>(
+    listener: TcpListener,
+    tls: Arc<ServerConfig>,
+    handler: H,
     mut shutdown: watch::Receiver<bool>,
     grace: Duration,
     timeouts: Timeouts,
+    tap: Option<Tap>,
 ) where
     H: Fn(Option<Arc<Peer>>, hyper::Request<Incoming>) -> F + Clone + Send + Sync + 'static,
     F: Future<Output = Response> + Send + 'static,
@@ -354,6 +443,7 @@ pub async fn serve<H, F>(
         let acceptor = acceptor.clone();
         let handler = handler.clone();
         let watcher = graceful.watcher();
+        let tap = tap.clone();
         tokio::spawn(async move {
             let Some((tls, peer)) = handshake(&acceptor, tcp, addr, timeouts.handshake).await
             else {
@@ -367,7 +457,7 @@ pub async fn serve<H, F>(
             let conn = hyper::server::conn::http1::Builder::new()
                 .timer(TokioTimer::new())
                 .header_read_timeout(timeouts.handshake)
-                .serve_connection(TokioIo::new(tls), svc);
+                .serve_connection(TokioIo::new(Tapped { inner: tls, tap }), svc);
             if let Err(e) = watcher.watch(conn).await {
                 tracing::debug!(%addr, error = %e, "connection ended with an error");
             }
@@ -476,6 +566,7 @@ pub struct Client {
     url: Url,
     tls: Arc<ClientConfig>,
     name: ServerName<'static>,
+    tap: Option<Tap>,
 }
 
 impl std::fmt::Debug for Client {
@@ -497,7 +588,15 @@ impl Client {
             tls: creds.client_config()?,
             url,
             name,
+            tap: None,
         })
+    }
+
+    /// The same client, every byte of the answers it reads (after TLS)
+    /// copied into `tap`.
+    pub fn with_tap(mut self, tap: Option<Tap>) -> Self {
+        self.tap = tap;
+        self
     }
 
     /// The server's URL.
@@ -541,6 +640,10 @@ impl Client {
         .await
         .map_err(|_| net(&"the TLS handshake timed out"))?
         .map_err(|e| net(&format!("TLS handshake: {e}")))?;
+        let tls = Tapped {
+            inner: tls,
+            tap: self.tap.clone(),
+        };
         let (mut sender, conn) = hyper::client::conn::http1::handshake(TokioIo::new(tls))
             .await
             .map_err(|e| net(&e))?;

@@ -51,6 +51,9 @@ pub struct PrivateConfig {
     pub limits: ServerLimits,
     /// The browser viewer's listener, if it serves one.
     pub viewer: Option<crate::viewer::ViewerConfig>,
+    /// A record of every byte this cloud receives (tests and audits; see
+    /// [`crate::http::Tap`]); `None` in service.
+    pub tap: Option<crate::http::Tap>,
 }
 
 /// A running private cloud's state.
@@ -73,7 +76,7 @@ const FAILED: &str = "failed";
 pub async fn run(config: PrivateConfig) -> Result<()> {
     let creds = common::server_credentials(&config.dir, Role::PrivateCloud)?;
     let tls = creds.server_config()?;
-    let public = Client::new(&creds, &config.public)?;
+    let public = Client::new(&creds, &config.public)?.with_tap(config.tap.clone());
     crypt3d_protocol::fsio::ensure_private_dir(&config.dir)?;
     let db = Db::open(config.db.as_deref(), &config.dir)?;
     // Jobs it was finishing when it stopped are done again from the
@@ -116,11 +119,20 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
         config.limits.retain,
     );
     let viewer = match &config.viewer {
-        Some(v) => Some(crate::viewer::start(server.clone(), &creds, v, shutdown.clone()).await?),
+        Some(v) => Some(
+            crate::viewer::start(
+                server.clone(),
+                &creds,
+                v,
+                shutdown.clone(),
+                config.tap.clone(),
+            )
+            .await?,
+        ),
         None => None,
     };
     let s = server.clone();
-    h::serve(
+    h::serve_tapped(
         listener,
         tls,
         move |peer, req| {
@@ -135,6 +147,7 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
         shutdown,
         config.limits.grace,
         config.limits.timeouts,
+        config.tap.clone(),
     )
     .await;
     if let Some(v) = viewer {

@@ -77,6 +77,8 @@ pub struct PublicConfig {
 pub struct PublicServer {
     dir: PathBuf,
     db: Db,
+    /// The seal key that opens the requests' permutation seeds.
+    seal: crypt3d_render::SealSecretKey,
     limits: ServerLimits,
     slots: Semaphore,
     /// Told when a job can be claimed by the private cloud.
@@ -191,6 +193,8 @@ impl PublicServer {
     /// files no catalogue row names removed.
     pub fn open(dir: &Path, db_url: Option<&str>, limits: ServerLimits) -> Result<Self> {
         crypt3d_protocol::fsio::ensure_private_dir(dir)?;
+        // Before anything else: without it no request can be rendered.
+        let seal = proto::load_seal(dir)?;
         let db = Db::open(db_url, dir)?;
         let n = common::fail_interrupted(&db, &[QUEUED, RENDERING, STREAMING])?;
         if n > 0 {
@@ -240,6 +244,7 @@ impl PublicServer {
         Ok(Self {
             dir: dir.to_path_buf(),
             db,
+            seal,
             slots: Semaphore::new(limits.concurrent_jobs.max(1)),
             limits,
             claimable: Notify::new(),
@@ -394,6 +399,13 @@ impl PublicServer {
         let changed = self
             .blocking(move |s| {
                 s.db.tx(|t| {
+                    // One namespace of owner ids: a writer named like a
+                    // user (enrolled or revoked) would own their volumes.
+                    let user = !t.query("SELECT 1 FROM users WHERE name = $1", &[name.as_str().into()])?.is_empty()
+                        || !t.query("SELECT 1 FROM revoked_users WHERE name = $1", &[name.as_str().into()])?.is_empty();
+                    if add && user {
+                        return Ok(None);
+                    }
                     let n = if add {
                         t.exec(
                             "INSERT INTO writers (name, added_at, cert) VALUES ($1, $2, $3) ON CONFLICT (name) DO NOTHING",
@@ -403,11 +415,17 @@ impl PublicServer {
                         t.exec("DELETE FROM writers WHERE name = $1", &[name.as_str().into()])?
                     };
                     db::audit(t, &actor, if add { "add-writer" } else { "revoke-writer" }, &name, "")?;
-                    Ok(n)
+                    Ok(Some(n))
                 })
             })
             .await
             .map_err(internal)?;
+        let Some(changed) = changed else {
+            return Err(refuse(
+                StatusCode::CONFLICT,
+                "that id names a user (enrolled or revoked): users and writers share one namespace of owners",
+            ));
+        };
         match (add, changed) {
             (true, 0) => Err(refuse(
                 StatusCode::CONFLICT,
@@ -843,7 +861,7 @@ impl PublicServer {
                 let r: Result<Published> = with_size!(
                     bits,
                     render_rows,
-                    (&keys, &policy, &volume, &req, out, progress)
+                    (&keys, &policy, &s.seal, &volume, &req, out, progress)
                 );
                 let mut out = r?;
                 let path = s.partial_path(&jid);
@@ -1144,6 +1162,25 @@ impl PublicServer {
             h::drain_body(body, self.limits.timeouts.idle).await;
             return Err(r);
         }
+        // One pre-decryption per job, claimed before the body is read: a
+        // second submission (a retry, or pixels the private cloud chose)
+        // is refused, even while the first is still being worked on.
+        let claimed = self
+            .db
+            .tx(|t| {
+                t.exec(
+                    "UPDATE jobs SET predecrypted = 1 WHERE id = $1 AND predecrypted = 0",
+                    &[id.into()],
+                )
+            })
+            .map_err(error_reply)?;
+        if claimed == 0 {
+            h::drain_body(body, self.limits.timeouts.idle).await;
+            return Err(refuse(
+                StatusCode::CONFLICT,
+                "this job's pixels were submitted for pre-decryption already (one submission per job)",
+            ));
+        }
         let max = crypt3d_protocol::user::MAX_MESSAGE;
         let bytes = h::read_body(body, max, self.limits.timeouts.idle).await?;
         let id = id.to_string();
@@ -1332,9 +1369,11 @@ fn ingest_rows<const H: usize, const L: usize, const W: usize>(
     Ok(incoming.ingest::<H, L, W>(&keys, |o| writers.contains(o), out, |_, _| {})?)
 }
 
+#[allow(clippy::too_many_arguments)]
 fn render_rows<const H: usize, const L: usize, const W: usize>(
     rows: &[db::Row],
     policy: &AccessPolicy,
+    seal: &crypt3d_render::SealSecretKey,
     volume: &Path,
     req: &RenderRequest,
     out: Published,
@@ -1342,7 +1381,7 @@ fn render_rows<const H: usize, const L: usize, const W: usize>(
 ) -> Result<Published> {
     let keys = keystore::<W>(rows)?;
     Ok(proto::render_stored_stream::<H, L, W, _>(
-        volume, &keys, policy, req, out, progress,
+        volume, &keys, policy, seal, req, out, progress,
     )?)
 }
 

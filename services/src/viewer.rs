@@ -112,13 +112,14 @@ pub(crate) async fn start(
     creds: &Credentials,
     config: &ViewerConfig,
     shutdown: watch::Receiver<bool>,
+    tap: Option<crate::http::Tap>,
 ) -> Result<JoinHandle<()>> {
     let assets = Arc::new(Assets::load(&config.assets)?);
     let tls = creds.server_config_without_client_auth()?;
     let (listener, url) = common::bind(&config.listen, config.ready_file.as_deref()).await?;
     tracing::info!(%url, "browser viewer serving");
     let (grace, timeouts) = (server.limits().grace, server.limits().timeouts);
-    Ok(tokio::spawn(h::serve(
+    Ok(tokio::spawn(h::serve_tapped(
         listener,
         tls,
         move |_, req| {
@@ -128,6 +129,7 @@ pub(crate) async fn start(
         shutdown,
         grace,
         timeouts,
+        tap,
     )))
 }
 

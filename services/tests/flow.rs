@@ -100,6 +100,7 @@ fn start_with(
         ready_file: Some(root.join("private.url")),
         limits,
         viewer: None,
+        tap: None,
     }));
     let private = wait_ready(&root.join("private.url"), Duration::from_secs(20)).unwrap();
     Deployment {
@@ -682,4 +683,107 @@ fn postgres_is_reached_over_verified_tls() {
     let wrong = format!("{base}sslrootcert={}", other.display());
     let e = crypt3d_services::db::Db::open(Some(&wrong), dir.path()).unwrap_err();
     assert!(e.to_string().contains("connecting"), "{e}");
+}
+
+/// The review's pre-decryption oracle (H2), over loopback, against the
+/// real endpoint: the private cloud (played by the test, with its
+/// certificate) submits `(g, 1)` and `(g·(1 + n), 1)` as pixels of a job it
+/// claimed. With a share of the old split, the ratio of the two results
+/// would be `1 − x₂·n`, the user's server share modulo `n` (and with any
+/// user's `x₁`, the colour master secret); with the KMA's annihilating
+/// shares it is exactly 1. A second submission for the job is refused.
+#[test]
+fn pixel_predecryption_is_no_oracle_on_the_server_share() {
+    use crypt3d_core::{
+        Params,
+        crypto_bigint::{NonZero, Uint},
+    };
+    use crypt3d_render::messages::{
+        Message, PartialRender, PixelPredecryptionRequest, PredecryptedPixels, wire,
+    };
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let d = start_opts(&rt, None, false);
+    let mut rng = os_rng().unwrap();
+    let alice_dir = UserDir::new(&d.root.join("alice"));
+    rt.block_on(client::add_user::<H, L, W>(
+        &d.kma, "alice", &alice_dir, &d.public, None, &mut rng,
+    ))
+    .unwrap();
+    let packed = d.root.join("pv.3dcv");
+    let v = pack(&d, &alice_dir, Layout::PerVoxelE1, &packed);
+    let alice = UserClient::new(alice_dir.dir(), &d.public, None).unwrap();
+    rt.block_on(alice.upload("pv", &packed, &[], false))
+        .unwrap();
+    let private = crypt3d_services::pki::Credentials::load(&d.root.join("private")).unwrap();
+    let as_private = crypt3d_services::http::Client::new(&private, &d.public).unwrap();
+    let creds = crypt3d_services::pki::Credentials::load(alice_dir.dir()).unwrap();
+    let as_alice = crypt3d_services::http::Client::new(&creds, &d.public).unwrap();
+    let id = ask_and_claim(
+        &rt,
+        &alice_dir,
+        "alice",
+        &as_alice,
+        &as_private,
+        view(v.dims, v.spacing, 2),
+    );
+    let (_, partial) = rt
+        .block_on(as_private.call(
+            http::Method::GET,
+            &format!("/v1/private/partials/{id}"),
+            Vec::new(),
+        ))
+        .unwrap();
+    let partial = PartialRender::decode(&partial, 1 << 30).unwrap();
+    let colour = partial.head().params()[0].clone();
+    let pc = Params::<H, L>::from_bytes(&colour).unwrap();
+    let n: Uint<L> = pc.n().resize();
+    let n2 = NonZero::new(n.widening_mul(&n).0).unwrap();
+    let g = pc.g();
+    let g1n = g.mul_mod(&n.wrapping_add(&Uint::ONE), &n2);
+    let eb = Uint::<L>::BYTES;
+    let mut pixels = Vec::new();
+    for i in 0..(partial.head().header().width() * partial.head().header().height()) as usize {
+        let e1 = if i == 1 { g1n } else { g };
+        pixels.extend_from_slice(&e1.to_le_bytes());
+        pixels.extend_from_slice(&Uint::<L>::ONE.to_le_bytes());
+    }
+    let crafted = PixelPredecryptionRequest::encode_wire(&wire::PixelPredecryptionRequest {
+        header: partial.head().header().clone().into(),
+        colour_params: colour,
+        pixels,
+    })
+    .unwrap();
+    let path = format!("/v1/private/pixels/{id}");
+    rt.block_on(as_private.call(http::Method::POST, &path, crafted.clone()))
+        .unwrap();
+    // The one-shot rule: no second set of pixels for the job.
+    let again = rt.block_on(as_private.call(http::Method::POST, &path, crafted));
+    match &again {
+        Err(Error::Refused {
+            status: 409,
+            reason,
+        }) => {
+            assert!(reason.contains("already"), "{reason}")
+        }
+        other => panic!("a second pre-decryption was not refused: {other:?}"),
+    }
+    let (_, out) = rt
+        .block_on(as_alice.call(
+            http::Method::GET,
+            &format!("/v1/jobs/{id}/pixels"),
+            Vec::new(),
+        ))
+        .unwrap();
+    let out = PredecryptedPixels::decode(&out, 1 << 30).unwrap();
+    let e2 = |j: usize| {
+        let b = &out.pixels()[j * 2 * eb + eb..(j + 1) * 2 * eb];
+        Uint::<L>::from_le_slice(b)
+    };
+    let inv = e2(0).invert_mod(&n2).unwrap();
+    let ratio = e2(1).mul_mod(&inv, &n2);
+    assert_eq!(
+        ratio,
+        Uint::ONE,
+        "the ratio carries the server share modulo n: the oracle is open"
+    );
 }

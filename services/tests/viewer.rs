@@ -124,6 +124,10 @@ fn the_page_renders_bit_exact_and_forged_requests_are_refused() {
     ] {
         std::fs::write(assets.join(f), format!("the file {f}")).unwrap();
     }
+    // Every byte the private cloud receives, after TLS, on every
+    // connection (its API, its viewer listener, its answers from the
+    // public cloud).
+    let tap = crypt3d_services::http::Tap::new();
     rt.spawn(public::run(PublicConfig {
         dir: root.join("public"),
         listen: "127.0.0.1:0".into(),
@@ -144,6 +148,7 @@ fn the_page_renders_bit_exact_and_forged_requests_are_refused() {
             assets: assets.clone(),
             ready_file: Some(root.join("viewer.url")),
         }),
+        tap: Some(tap.clone()),
     }));
     let private = wait_ready(&root.join("private.url"), Duration::from_secs(20)).unwrap();
     let viewer = wait_ready(&root.join("viewer.url"), Duration::from_secs(20)).unwrap();
@@ -330,6 +335,7 @@ fn the_page_renders_bit_exact_and_forged_requests_are_refused() {
             .unwrap()
         });
         assert_eq!(pending.per_pixel(), per_pixel);
+        let page_seed = *pending.seed();
         let img = bob_key
             .decrypt(pending, &image, pixels.as_deref(), [0, 0, 0])
             .unwrap();
@@ -342,12 +348,26 @@ fn the_page_renders_bit_exact_and_forged_requests_are_refused() {
             ColourPredecryption::PerSample
         };
         let cli = rt
-            .block_on(bob.render(name, view, mode, [0, 0, 0], |_, _, _| {}))
+            .block_on(bob.render_detailed(name, view, mode, [0, 0, 0], |_, _, _| {}))
             .unwrap();
         assert!(
-            img == cli,
+            img == cli.image,
             "{name}: the page's image differs from the CLI's"
         );
+        // The review's H1: neither request's permutation seed is among the
+        // bytes the private cloud received, though the page's request
+        // passed through it (its magic is there: the tap sees requests).
+        let seen = tap.bytes();
+        assert!(
+            seen.windows(4).any(|w| w == b"3DRQ"),
+            "the tap did not see the relayed request"
+        );
+        for (who, s) in [("page", page_seed), ("CLI", cli.pending.seed().0)] {
+            assert!(
+                !seen.windows(32).any(|w| w == s),
+                "{name}: the private cloud received the {who} request's seed"
+            );
+        }
         assert!(
             img.pixels.iter().any(|p| p[..3] != [0, 0, 0]),
             "{name}: an empty image"

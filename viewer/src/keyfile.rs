@@ -1,9 +1,10 @@
 //! The viewer key file, `viewer.3dk` (KEYS.md kind 14): the same `3DCKEY`
-//! container as every key file, `"3DCKEY" ‖ version u16 LE (3) ‖ kind u8
+//! container as every key file, `"3DCKEY" ‖ version u16 LE (4) ‖ kind u8
 //! (14) ‖ modulus_bits u16 LE ‖ postcard body ‖ SHA-256 of all before`,
 //! whose body is [`ViewerKeyFile`].
 
 use crypt3d_core::{Fingerprint, UserKey};
+use crypt3d_render::SealPublicKey;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use zeroize::{Zeroize, Zeroizing};
@@ -12,8 +13,10 @@ use crate::{Error, Result};
 
 /// The container magic.
 pub const MAGIC: &[u8; 6] = b"3DCKEY";
-/// The container version.
-pub const VERSION: u16 = 3;
+/// The container version of a viewer key file (4: it carries the public
+/// cloud's seal key; a version 3 file predates it and is made again by
+/// enrolling the user again).
+pub const VERSION: u16 = 4;
 /// The kind byte of a viewer key file.
 pub const KIND: u8 = 14;
 /// Bytes before the body.
@@ -33,6 +36,10 @@ pub struct ViewerKeyFile<const W: usize> {
     pub colour: UserKey<W>,
     /// Fingerprint of the opacity params the user was enrolled under.
     pub opacity_params: Fingerprint,
+    /// The public cloud's seal key (from the KMA): the page seals each
+    /// request's permutation seed to it, so the private cloud, which
+    /// relays the request, never reads the seed.
+    pub seal: SealPublicKey,
     /// The user's TLS certificate (DER), which the KMA enrolled at both
     /// clouds.
     pub cert_der: Vec<u8>,

@@ -2,7 +2,7 @@
 
 use crypt3d_core::{Fingerprint, UserKey};
 use crypt3d_render::{
-    Image, Orientation, ViewSpec,
+    Image, Orientation, SealPublicKey, ViewSpec,
     messages::{ColourPredecryption, EncryptedImage, Message, MessageError, PredecryptedPixels},
     parties::{ImageUser, PendingRequest},
     sampling::physical_extent,
@@ -29,6 +29,7 @@ pub struct ViewerKey {
     user: String,
     colour: Colour,
     opacity_params: Fingerprint,
+    seal: SealPublicKey,
     cert_der: Vec<u8>,
     signing: SigningKey,
 }
@@ -55,6 +56,12 @@ impl Pending {
     pub fn per_pixel(&self) -> bool {
         self.per_pixel
     }
+
+    /// The request's permutation seed: the page keeps it, and it never
+    /// leaves it (the request carries it sealed to the public cloud).
+    pub fn seed(&self) -> &[u8; 32] {
+        &self.request.seed.0
+    }
 }
 
 impl Drop for Pending {
@@ -80,6 +87,7 @@ impl ViewerKey {
                     user,
                     colour,
                     opacity_params,
+                    seal,
                     cert_der,
                     ..
                 } = f;
@@ -87,12 +95,13 @@ impl ViewerKey {
                     user,
                     Colour::$variant(Box::new(colour)),
                     opacity_params,
+                    seal,
                     cert_der,
                     signing,
                 )
             }};
         }
-        let (user, colour, opacity_params, cert_der, signing) = match keyfile::check(bytes)? {
+        let (user, colour, opacity_params, seal, cert_der, signing) = match keyfile::check(bytes)? {
             1024 => load!(34, B1024),
             2048 => load!(66, B2048),
             3072 => load!(98, B3072),
@@ -101,10 +110,13 @@ impl ViewerKey {
         if cert_der.is_empty() {
             return Err(Error::BadSigningKey);
         }
+        // Re-checked: the file is untrusted bytes.
+        let seal = SealPublicKey::from_bytes(seal.to_bytes()).map_err(|_| Error::Corrupted)?;
         Ok(Self {
             user,
             colour,
             opacity_params,
+            seal,
             cert_der,
             signing,
         })
@@ -164,10 +176,13 @@ impl ViewerKey {
         };
         let made = match &self.colour {
             Colour::B1024(k) => ImageUser::new(&self.user, k, self.opacity_params)
+                .with_seal_key(self.seal)
                 .request_with(view, mode, &mut rng),
             Colour::B2048(k) => ImageUser::new(&self.user, k, self.opacity_params)
+                .with_seal_key(self.seal)
                 .request_with(view, mode, &mut rng),
             Colour::B3072(k) => ImageUser::new(&self.user, k, self.opacity_params)
+                .with_seal_key(self.seal)
                 .request_with(view, mode, &mut rng),
         };
         let (req, pending) = made.map_err(|e| Error::View(e.to_string()))?;

@@ -17,13 +17,20 @@
 //!     Error,
 //!     messages::{Message, Problem, RenderRequest, MAX_REQUEST_BYTES, wire},
 //! };
-//! # fn main() -> Result<(), Error> {
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! # use rand_core::SeedableRng;
 //! # use crypt3d_render::{Camera, Projection, View};
 //! # let camera = Camera::orbit([16.0; 3], 30.0, 20.0, 2.0, Projection::Orthographic { height: 30.0 });
 //! # let view = View { camera, width: 8, height: 8, step: 0.5 };
 //! # let seed = crypt3d_render::PermutationSeed([7; 32]);
 //! # let fps = [crypt3d_core::Fingerprint([1; 32]), crypt3d_core::Fingerprint([2; 32])];
-//! let req = RenderRequest::new("alice", [9; 16], view, &seed, fps, Default::default())?;
+//! # let mut rng = rand_chacha::ChaCha20Rng::from_seed([3; 32]);
+//! # let seal = crypt3d_render::SealSecretKey::generate(&mut rng);
+//! let seal_pk = seal.public_key()?; // the public cloud's, from the KMA
+//! let req = RenderRequest::new(
+//!     "alice", [9; 16], view, &seed, &seal_pk, fps, Default::default(), &mut rng,
+//! )?;
+//! assert_eq!(req.open_seed(&seal)?, seed); // only the public cloud can
 //! let bytes = req.encode()?;
 //! assert_eq!(RenderRequest::decode(&bytes, MAX_REQUEST_BYTES)?, req);
 //!
@@ -62,8 +69,9 @@ use crate::{Error, Result};
 /// and the per-pixel pre-decryption messages; 3: partial renders and images
 /// carry the digest of the request they answer; 4: every answer starts
 /// with one shared [`Header`]; 5: a partial render's opacity samples stay
-/// under the master key, for the private cloud's opacity key).
-pub const MESSAGE_VERSION: u16 = 5;
+/// under the master key, for the private cloud's opacity key; 6: a render
+/// request carries its permutation seed sealed to the public cloud).
+pub const MESSAGE_VERSION: u16 = 6;
 
 /// Most bytes a render request may have.
 pub const MAX_REQUEST_BYTES: usize = 64 << 10;

@@ -57,6 +57,8 @@ pub enum Field {
     Transmittance,
     /// A colour master public key.
     ColourPublicKey,
+    /// A render request's sealed permutation seed.
+    SealedSeed,
 }
 
 impl fmt::Display for Field {
@@ -73,6 +75,7 @@ impl fmt::Display for Field {
             Field::WeightSums => "weight sums",
             Field::Transmittance => "transmittance",
             Field::ColourPublicKey => "colour public key",
+            Field::SealedSeed => "sealed permutation seed",
         })
     }
 }

@@ -4,31 +4,39 @@ use crypt3d_core::Fingerprint;
 use serde::Serialize;
 
 use super::{ColourPredecryption, Message, MessageKind, header::check_user, wire};
-use crate::{PermutationSeed, Result, View};
+use crate::{PermutationSeed, Result, SealPublicKey, SealSecretKey, View};
+use rand_core::CryptoRng;
 
 /// Image user → public cloud: render this volume from this view for me.
-/// Validated: a 1–256-byte user id and a usable [`View`]. The seed is
-/// zeroized on drop and redacted from `Debug` (by its wire form).
+/// Validated: a 1–256-byte user id, a usable [`View`] and a sealed seed of
+/// [`crate::SEALED_SEED_BYTES`] bytes. The permutation seed is not in the
+/// request in the clear: it is sealed to the public cloud's seal key
+/// (HPKE), so a request may pass through the private cloud.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(transparent)]
 pub struct RenderRequest(wire::RenderRequest);
 
 impl RenderRequest {
-    /// A validated request. `request_id` and `seed` MUST be fresh random
-    /// values ([`crate::parties::ImageUser::request`] draws them).
-    pub fn new(
+    /// A validated request, its `seed` sealed to the public cloud's `key`.
+    /// `request_id` and `seed` MUST be fresh random values
+    /// ([`crate::parties::ImageUser::request`] draws them).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new<R: CryptoRng + ?Sized>(
         user: &str,
         request_id: [u8; 16],
         view: View,
         seed: &PermutationSeed,
+        key: &SealPublicKey,
         fingerprints: [Fingerprint; 2],
         colour_predecryption: ColourPredecryption,
+        rng: &mut R,
     ) -> Result<Self> {
+        let sealed_seed = crate::seal::seal(key, seed, user, &request_id, rng)?;
         Self::try_from(wire::RenderRequest {
             user: user.into(),
             request_id,
             view,
-            seed: seed.0,
+            sealed_seed,
             fingerprints,
             colour_predecryption,
         })
@@ -49,9 +57,21 @@ impl RenderRequest {
         &self.0.view
     }
 
-    /// The ray permutation seed: secret from the private cloud.
-    pub fn seed(&self) -> PermutationSeed {
-        PermutationSeed(self.0.seed)
+    /// The ray permutation seed, opened with the public cloud's seal key:
+    /// [`crate::Error::Seal`] if the seed was sealed to another key, for
+    /// another request, or altered.
+    pub fn open_seed(&self, key: &SealSecretKey) -> Result<PermutationSeed> {
+        Ok(crate::seal::open(
+            key,
+            &self.0.sealed_seed,
+            &self.0.user,
+            &self.0.request_id,
+        )?)
+    }
+
+    /// The sealed seed's bytes.
+    pub fn sealed_seed(&self) -> &[u8] {
+        &self.0.sealed_seed
     }
 
     /// Fingerprints of the colour and opacity params of the user's keys.
@@ -66,8 +86,8 @@ impl RenderRequest {
 
     /// SHA-256 of the request's encoding (domain-separated): what the
     /// public cloud rendered, as the answers' [`super::Header`] carries it.
-    /// The seed has 256 bits of entropy, so the digest reveals nothing of
-    /// it to the private cloud.
+    /// The encoding holds the seed sealed only, so the digest reveals
+    /// nothing of it.
     pub fn digest(&self) -> Result<[u8; 32]> {
         use sha2::{Digest, Sha256};
         let mut h = Sha256::new();
@@ -83,6 +103,12 @@ impl TryFrom<wire::RenderRequest> for RenderRequest {
     fn try_from(w: wire::RenderRequest) -> Result<Self> {
         check_user(MessageKind::RenderRequest, &w.user)?;
         w.view.validate()?;
+        if w.sealed_seed.len() != crate::SEALED_SEED_BYTES {
+            return super::problem::bad(
+                MessageKind::RenderRequest,
+                super::Problem::Length(super::Field::SealedSeed),
+            );
+        }
         Ok(Self(w))
     }
 }

@@ -41,7 +41,7 @@ pub struct Header {
 }
 
 /// Image user → public cloud.
-#[derive(Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RenderRequest {
     /// The requesting user's id.
     pub user: String,
@@ -49,28 +49,14 @@ pub struct RenderRequest {
     pub request_id: [u8; 16],
     /// The view.
     pub view: View,
-    /// The ray permutation seed (secret from the private cloud).
-    pub seed: [u8; 32],
+    /// The ray permutation seed sealed to the public cloud
+    /// ([`crate::SEALED_SEED_BYTES`] bytes: HPKE's encapsulated key, then
+    /// the encrypted seed with its tag).
+    pub sealed_seed: Vec<u8>,
     /// Fingerprints of the colour and opacity params of the user's keys.
     pub fingerprints: [Fingerprint; 2],
     /// Where the colour is to be pre-decrypted.
     pub colour_predecryption: ColourPredecryption,
-}
-
-impl Drop for RenderRequest {
-    fn drop(&mut self) {
-        zeroize::Zeroize::zeroize(&mut self.seed);
-    }
-}
-
-impl core::fmt::Debug for RenderRequest {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("RenderRequest")
-            .field("user", &self.user)
-            .field("view", &self.view)
-            .field("seed", &"<redacted>")
-            .finish_non_exhaustive()
-    }
 }
 
 /// The part of a partial render before its samples.

@@ -84,14 +84,25 @@ impl AccessPolicy {
     }
 }
 
-fn user_keys<'k, const W: usize>(
+/// The user's server-side keys, if they are annihilating shares of
+/// `params` (the only ones this cloud uses: with any other, pre-decrypting
+/// or re-encrypting a crafted `e1·(1 + n)` reveals the share modulo `n`).
+fn user_keys<'k, const H: usize, const L: usize, const W: usize>(
     keys: &'k KeyStore<W>,
     user: &str,
+    params: &ParamsBundle<H, L>,
 ) -> Result<&'k ServerKeyBundle<W>> {
-    keys.get(user).map_err(|e| match e {
+    let sk = keys.get(user).map_err(|e| match e {
         CryptoError::RevokedUser => Error::Revoked { user: user.into() },
         _ => Error::UnknownUser { user: user.into() },
-    })
+    })?;
+    // Keys of other params are refused by the caller's fingerprint check.
+    let same = sk.colour.fingerprint() == params.colour.fingerprint()
+        && sk.opacity.fingerprint() == params.opacity.fingerprint();
+    if same && !sk.annihilates(params) {
+        return Err(Error::LegacyServerShare { user: user.into() });
+    }
+    Ok(sk)
 }
 
 /// `ServerReEnc` of a whole user-encrypted volume into a server-encrypted
@@ -128,7 +139,7 @@ pub fn store_volume_from<const H: usize, const L: usize, const W: usize>(
     // Renderable geometry (dimensions, orientation) checked before any work.
     Grid::of_header(&h)?;
     let params: ParamsBundle<H, L> = h.params_bundle()?;
-    let sk = user_keys(keys, &h.owner)?;
+    let sk = user_keys(keys, &h.owner, &params)?;
     h.check_keys(&params, [sk.colour.fingerprint(), sk.opacity.fingerprint()])?;
     h.check_profile(sk.profile()?)?;
     let factors: Option<(Factor<L>, Factor<L>)> = match h.layout {
@@ -330,12 +341,16 @@ pub struct PublicCloud<'a, const H: usize, const L: usize, const W: usize> {
     shared_e1: Option<[Element<L>; 2]>,
     keys: &'a KeyStore<W>,
     policy: &'a AccessPolicy,
+    seal: Option<&'a crate::SealSecretKey>,
     grid: Grid,
     limits: crate::RenderLimits,
 }
 
 impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W> {
-    /// Binds a stored (server-encrypted) volume to the key and policy stores.
+    /// Binds a stored (server-encrypted) volume to the key and policy
+    /// stores. Rendering also needs this cloud's seal key
+    /// ([`PublicCloud::with_seal_key`]), which opens the requests' sealed
+    /// permutation seeds.
     pub fn new(
         volume: &'a VolumeView<'a>,
         keys: &'a KeyStore<W>,
@@ -360,9 +375,17 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             shared_e1,
             keys,
             policy,
+            seal: None,
             grid,
             limits: crate::RenderLimits::DEFAULT,
         })
+    }
+
+    /// The same cloud with its seal key, the secret that opens the
+    /// permutation seeds users seal to it (the KMA made it; SECURITY.md).
+    pub fn with_seal_key(mut self, key: &'a crate::SealSecretKey) -> Self {
+        self.seal = Some(key);
+        self
     }
 
     /// The same cloud with other bounds on one render.
@@ -562,7 +585,7 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         if !self.policy.allows(user) {
             return Err(Error::Unauthorized { user: user.into() });
         }
-        let sk = user_keys(self.keys, user)?;
+        let sk = user_keys(self.keys, user, &self.params)?;
         let h = self.volume.header();
         h.check_keys(&self.params, req.fingerprints())
             .map_err(|_| Error::Mismatch("the request's keys do not belong to this volume"))?;
@@ -615,7 +638,7 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         if !self.policy.allows(user) {
             return Err(Error::Unauthorized { user: user.into() });
         }
-        let sk = user_keys(self.keys, user)?;
+        let sk = user_keys(self.keys, user, &self.params)?;
         let pc = &self.params.colour;
         if head.modulus_bits() != self.volume.header().modulus_bits
             || req.colour_params() != pc.to_bytes()
@@ -717,11 +740,14 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
             }
             None => None,
         };
+        let mut seed = req.open_seed(cloud.seal.ok_or(Error::NoSealKey)?)?;
+        let perm = permutation(req.view().pixels(), &seed);
+        zeroize::Zeroize::zeroize(&mut seed.0);
         Ok(Self {
             cloud,
             view: *req.view(),
             fixed,
-            perm: permutation(req.view().pixels(), &req.seed()),
+            perm,
             sk,
             shared,
             per_pixel: req.colour_predecryption() == ColourPredecryption::PerPixel,

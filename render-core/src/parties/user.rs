@@ -5,7 +5,7 @@ use rand_core::CryptoRng;
 
 use super::element;
 use crate::{
-    Error, Image, Result, View, finish_pixel,
+    Error, Image, Result, SealPublicKey, View, finish_pixel,
     messages::{
         ColourPredecryption, EncryptedImage, Field, MessageKind, MessageLayout, RenderRequest,
     },
@@ -25,6 +25,7 @@ pub struct ImageUser<'k, const W: usize> {
     id: String,
     colour: &'k UserKey<W>,
     opacity_params: Fingerprint,
+    seal: Option<SealPublicKey>,
 }
 
 /// What the user keeps between sending a request and decrypting its image.
@@ -42,13 +43,23 @@ pub struct PendingRequest {
 
 impl<'k, const W: usize> ImageUser<'k, W> {
     /// A user with its colour key and the fingerprint of the opacity
-    /// params its enrolment belongs to.
+    /// params its enrolment belongs to. Making requests also needs the
+    /// public cloud's seal key ([`ImageUser::with_seal_key`]).
     pub fn new(id: &str, colour: &'k UserKey<W>, opacity_params: Fingerprint) -> Self {
         Self {
             id: id.into(),
             colour,
             opacity_params,
+            seal: None,
         }
+    }
+
+    /// The same user with the public cloud's seal key (from the KMA, in the
+    /// user's directory), which its requests' permutation seeds are sealed
+    /// to, so that nobody else (the private cloud above all) reads them.
+    pub fn with_seal_key(mut self, key: SealPublicKey) -> Self {
+        self.seal = Some(key);
+        self
     }
 
     /// A render request with a fresh permutation seed and request id, the
@@ -70,6 +81,7 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         rng: &mut R,
     ) -> Result<(RenderRequest, PendingRequest)> {
         view.validate()?;
+        let seal = self.seal.ok_or(Error::NoSealKey)?;
         let seed = PermutationSeed::random(rng);
         let mut request_id = [0u8; 16];
         rng.fill_bytes(&mut request_id);
@@ -79,8 +91,10 @@ impl<'k, const W: usize> ImageUser<'k, W> {
             request_id,
             view,
             &seed,
+            &seal,
             fingerprints,
             colour_predecryption,
+            rng,
         )?;
         let request_digest = req.digest()?;
         Ok((

@@ -56,7 +56,12 @@ impl<const H: usize, const L: usize, const W: usize> World<H, L, W> {
         let mut policy = AccessPolicy::new();
         let mut users = Vec::new();
         for name in names {
-            let (keys, server): (UserKeyBundle<W>, _) = master.split(&params, rng).unwrap();
+            let trapdoors = crypt3d_core::TrapdoorBundle {
+                colour: colour_trapdoor.clone(),
+                opacity: opacity_trapdoor.clone(),
+            };
+            let (keys, server): (UserKeyBundle<W>, _) =
+                master.split_annihilating(&params, &trapdoors, rng).unwrap();
             store.insert(name, server).unwrap();
             private.insert(name, master.opacity.decryption_key());
             policy.allow(name);
@@ -83,8 +88,25 @@ impl<const H: usize, const L: usize, const W: usize> World<H, L, W> {
     /// of the opacity params (it holds no opacity key).
     pub fn image_user(&self, name: &str) -> ImageUser<'_, W> {
         let keys = self.user(name);
-        ImageUser::new(name, &keys.colour, keys.opacity.fingerprint())
+        ImageUser::new(name, &keys.colour, keys.opacity.fingerprint()).with_seal_key(seal_public())
     }
+}
+
+/// The public cloud's seal key of every test (fixed, so runs repeat).
+pub fn seal() -> &'static crypt3d_render::SealSecretKey {
+    static KEY: std::sync::LazyLock<crypt3d_render::SealSecretKey> =
+        std::sync::LazyLock::new(|| {
+            use rand_chacha::rand_core::SeedableRng;
+            crypt3d_render::SealSecretKey::generate(&mut rand_chacha::ChaCha20Rng::seed_from_u64(
+                0x5ea1,
+            ))
+        });
+    &KEY
+}
+
+/// Its public half, as users hold it.
+pub fn seal_public() -> crypt3d_render::SealPublicKey {
+    seal().public_key().unwrap()
 }
 
 /// The classified, shaded Shepp–Logan phantom of side `n`.
