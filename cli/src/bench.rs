@@ -427,17 +427,16 @@ fn report(m: &Measured, modulus_bits: usize, json: bool) {
         );
     }
     let bits = modulus_bits as u32;
-    // The bench's keys are split as the KMA splits them (modulo the group
-    // order: the full profile's shares have the reduced bound).
-    let (xb, sb, rb) = (
+    // The bench's keys are split as the KMA splits them (annihilating:
+    // the user share below the group order, the server share 2n·y).
+    let (xb, ub, sb, rb) = (
         m.profile.secret_bits(bits),
-        m.profile
-            .reduced_share_bits(bits)
-            .unwrap_or(m.profile.share_bits(bits)),
+        m.profile.annihilating_user_share_bits(bits),
+        m.profile.annihilating_server_share_bits(bits),
         m.profile.randomness_bits(bits),
     );
     println!(
-        "exponents: x < 2^{xb}, user and server shares < 2^{sb}, r < 2^{rb}; secret powers by {}",
+        "exponents: x < 2^{xb}, user share < 2^{ub}, server share < 2^{sb}, r < 2^{rb}; secret powers by {}",
         crypt3d_core::SECRET_POWER_BACKEND
     );
     if json {
@@ -447,7 +446,7 @@ fn report(m: &Measured, modulus_bits: usize, json: bool) {
             "ingest": m.ingest.name(),
             "opacity_decryption": m.opacity.name(),
             "secret_power_backend": crypt3d_core::SECRET_POWER_BACKEND,
-            "exponent_bits": { "x": xb, "user_share": sb, "server_share": sb, "r": rb },
+            "exponent_bits": { "x": xb, "user_share": ub, "server_share": sb, "r": rb },
             "layout": m.layout.name(),
             "encrypt_us_per_voxel": m.ours[0],
             "reencrypt_us_per_voxel": if m.ingest == IngestArg::TwoStage { m.ours[1] } else { 0.0 },

@@ -109,20 +109,23 @@ fn bench_size<const H: usize, const L: usize, const W: usize>(
     g.bench_function("decrypt", |bn| {
         bn.iter(|| p.decrypt(black_box(&pre), &f.user_b).unwrap())
     });
-    // A user share split modulo the group order (what a KMA with
-    // trapdoors gives: |n| − 1 bits instead of |n| + 128).
+    // An annihilating split (what the KMA gives: a user share of |n| − 1
+    // bits instead of |n| + 128, a server share of 2·|n| bits).
     let (short_user, short_server): (crypt3d_core::UserKey<W>, crypt3d_core::ServerKey<W>) = f
         .master
         .split_annihilating(p, &f.trapdoor, &mut rng)
         .unwrap();
     let pre_short = p.predecrypt(&stored, &short_server).unwrap();
     let (c1, c2): (Candidate<L>, Candidate<L>) = (pre_short.e1.into(), pre_short.e2.into());
-    g.bench_function("decrypt candidates, share split modulo the order", |bn| {
-        bn.iter(|| {
-            p.decrypt_candidates(black_box(&c1), black_box(&c2), &short_user)
-                .unwrap()
-        })
-    });
+    g.bench_function(
+        "decrypt candidates, annihilating split's user share",
+        |bn| {
+            bn.iter(|| {
+                p.decrypt_candidates(black_box(&c1), black_box(&c2), &short_user)
+                    .unwrap()
+            })
+        },
+    );
     // Eight pixels' worth, one call: eight lanes of AVX-512 IFMA where the
     // CPU has them (divide by 8 for the per-pixel cost).
     let eight = [(c1, c2); 8];
@@ -130,7 +133,7 @@ fn bench_size<const H: usize, const L: usize, const W: usize>(
         "decrypt candidates ×8 at once (decrypt_candidates_many)",
         |bn| bn.iter(|| p.decrypt_candidates_many(black_box(&eight), &short_user)),
     );
-    g.bench_function("predecrypt, share split modulo the order", |bn| {
+    g.bench_function("predecrypt, annihilating server share", |bn| {
         bn.iter(|| p.predecrypt(black_box(&stored), &short_server).unwrap())
     });
     let stored_e2: Candidate<L> = stored.e2.into();

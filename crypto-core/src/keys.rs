@@ -118,12 +118,19 @@ fn share_exponent_bits<const W: usize>(v: &Uint<W>, bounds: &[u32], nonzero: boo
 
 /// The bounds a user share may lie under (see [`share_exponent_bits`]).
 fn user_share_bounds(profile: Profile, k: u32) -> [u32; 2] {
-    [profile.share_bits(k), k - 1]
+    [
+        profile.share_bits(k),
+        profile.annihilating_user_share_bits(k),
+    ]
 }
 
 /// The bounds a server share's magnitude may lie under.
 fn server_share_bounds(profile: Profile, k: u32) -> [u32; 3] {
-    [profile.share_bits(k), k - 1, 2 * k]
+    [
+        profile.share_bits(k),
+        k - 1,
+        profile.annihilating_server_share_bits(k),
+    ]
 }
 
 /// Checks `0 < v < 2^{bits}` (in constant time: only the verdict shows).
@@ -781,11 +788,12 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
     use rand_core::SeedableRng;
 
-    /// Splitting modulo the order: both shares below `M = φ(n)/2` (so
-    /// their exponentiations run over `|n| − 1` bits), `x1 + x2 ≡ x (mod
-    /// M)`, and the algebra of the pipeline holds (encrypt under the user,
+    /// The annihilating split: the user share below `M = φ(n)/2` (its
+    /// exponentiations run over `|n| − 1` bits), the server share a
+    /// non-zero multiple of `2n` (`2·|n|` bits), `x1 + x2 ≡ x (mod M)`, and
+    /// the algebra of the pipeline holds (encrypt under the user,
     /// re-encrypt, pre-decrypt for another user split the old way,
-    /// decrypt). Other profiles fall back to the plain split.
+    /// decrypt).
     #[test]
     fn annihilating_splits_are_exact_and_kill_the_plaintext_part() {
         let mut rng = ChaCha8Rng::seed_from_u64(14);

@@ -103,15 +103,17 @@ impl Profile {
         self.secret_bits(modulus_bits) + SHARE_SLACK_BITS
     }
 
-    /// The bits of a share split modulo the group order
-    /// ([`crate::MasterSecret::split_mod_order`]): for [`Profile::Full`],
-    /// `|n| − 1` (shares below `φ(n)/2 < 2^{|n|−1}`); the shorter profiles
-    /// keep their `secret_bits + 128` (`None`), which is shorter still.
-    pub const fn reduced_share_bits(self, modulus_bits: u32) -> Option<u32> {
-        match self {
-            Profile::Full => Some(modulus_bits - 1),
-            Profile::Half | Profile::Short => None,
-        }
+    /// The bits of an annihilating split's user share
+    /// ([`crate::MasterSecret::split_annihilating`]), in every profile:
+    /// `|n| − 1` (`x_{i1} < φ(n)/2 < 2^{|n|−1}`).
+    pub const fn annihilating_user_share_bits(self, modulus_bits: u32) -> u32 {
+        modulus_bits - 1
+    }
+
+    /// The bits of an annihilating split's server share, in every profile:
+    /// `2·|n|` (`x_{i2} = 2n·y < 2n·φ(n)/2 < n² < 2^{2·|n|}`).
+    pub const fn annihilating_server_share_bits(self, modulus_bits: u32) -> u32 {
+        2 * modulus_bits
     }
 
     /// Upper bound on the bits of the encryption randomness `r` (and of a
