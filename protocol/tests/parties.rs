@@ -890,3 +890,165 @@ fn writer_ids_cannot_take_a_users_volumes() {
         .unwrap_err();
     assert!(matches!(e, Error::IdTaken { .. }), "{e}");
 }
+
+/// The user share `x1` as an integer, read from its encoding (what the
+/// user holds in its key file): the 272-byte little-endian value sits
+/// just before the final sign byte.
+fn share_value(k: &UserKey<34>) -> crypt3d_core::crypto_bigint::Uint<34> {
+    use crypt3d_core::crypto_bigint::Uint;
+    let bytes = postcard::to_allocvec(k).unwrap();
+    let end = bytes.len() - 1;
+    Uint::from_le_slice(&bytes[end - Uint::<34>::BYTES..end])
+}
+
+/// The review's M1 (a trusted writer plants colour ciphertexts with
+/// `e1·(1 + n)`) and M2 (two users compare their decryptions of them),
+/// through the real file path: direct ingest, store, render, finish,
+/// decrypt. The public cloud cannot tell such a ciphertext from an honest
+/// one, so it stores it (the documented precondition: writers are trusted
+/// to write well-formed volumes); each user's client refuses the image;
+/// and the raw decryptions the colluders compute are, for every pixel,
+/// `δ = A·x1` for a weight `A` common to both users — a function of each
+/// user's own share only. With the old splits it was `A·x^C` (M1: the
+/// writer checks a candidate against the `h` it holds) or differed
+/// between users by a multiple of `φ(n)/2` (M2).
+#[test]
+fn a_planted_colour_ciphertext_gives_colluders_only_their_own_shares() {
+    use crypt3d_core::crypto_bigint::{NonZero, Odd, Uint};
+    let w = world();
+    let lab = w.user("lab");
+    w.kma
+        .add_writer::<16, 32, 34>("lab", &lab, &w.public)
+        .unwrap();
+    let (params, h) = lab.load_writer::<16, 32>("lab").unwrap();
+    let pc = &params.colour;
+    let n: Uint<16> = *pc.n();
+    let n_nz = NonZero::new(n).unwrap();
+    let n_odd = Odd::new(n).unwrap();
+    let n_wide = NonZero::new(n.resize::<34>()).unwrap();
+    let n2 = NonZero::new(*pc.n_squared()).unwrap();
+    let one_plus_n: Uint<32> = n.resize::<32>().wrapping_add(&Uint::ONE);
+    let v = classify(&shepp_logan(4), &TransferFunction::phantom(), None).unwrap();
+    let honest = w.root.join("honest.3dcv");
+    outsourcer::pack::<16, 32, 34>(
+        &v,
+        &lab,
+        ("lab", outsourcer::Ingest::Direct),
+        Layout::PerVoxelE1,
+        &[],
+        &honest,
+        &mut Rng::seed_from_u64(21),
+        |_, _| {},
+    )
+    .unwrap();
+    // The writer multiplies every voxel's colour e1 by (1 + n): still a
+    // unit, not ±1 modulo n, with valid checksums.
+    let planted = w.root.join("planted.3dcv");
+    let bytes = std::fs::read(&honest).unwrap();
+    let view_h =
+        crypt3d_format::VolumeView::parse(&bytes, &crypt3d_format::Limits::DEFAULT).unwrap();
+    let eb = crypt3d_core::n1024::Params::ELEMENT_BYTES;
+    crypt3d_format::transform::<crypt3d_format::Error>(
+        view_h.chunk_reader(),
+        &planted,
+        view_h.header(),
+        |_, inp, out| {
+            out.copy_from_slice(inp);
+            for rec in out.chunks_mut(4 * eb) {
+                let e1 = Uint::<32>::from_le_slice(&rec[..eb]).mul_mod(&one_plus_n, &n2);
+                rec[..eb].copy_from_slice(&e1.to_le_bytes());
+            }
+            Ok(())
+        },
+        |_, _| {},
+    )
+    .unwrap();
+    for (name, file) in [("honest", &honest), ("planted", &planted)] {
+        w.public
+            .store::<16, 32, 34>(
+                name,
+                file,
+                &["alice".into(), "bob".into()],
+                false,
+                |_, _| {},
+            )
+            .expect("the public cloud cannot tell a planted volume from an honest one");
+    }
+    // Each user renders both volumes with one request (one permutation)
+    // and computes δ = D_honest − D_planted per pixel with its own share.
+    let mut deltas = Vec::new();
+    for (user, seed) in [("alice", 31), ("bob", 32)] {
+        let dir = w.user(user);
+        let mut rng = Rng::seed_from_u64(seed);
+        let (req, pending) = dir
+            .request::<16, 32, 34>(user, view(), ColourPredecryption::PerSample, &mut rng)
+            .unwrap();
+        let (_, keys) = dir.load::<16, 32, 34>(user).unwrap();
+        let mut raw = Vec::new();
+        for name in ["honest", "planted"] {
+            let partial = w.root.join(format!("{user}-{name}.partial"));
+            w.public
+                .render::<16, 32, 34>(name, &req, &partial, |_, _| {})
+                .unwrap();
+            let done = w
+                .private
+                .finish::<16, 32, 34>(&partial, false, &mut rng, |_, _| {})
+                .unwrap();
+            let client = dir.decrypt::<16, 32, 34>(&pending, &done.image, None, [0; 3]);
+            match name {
+                "honest" => assert!(client.is_ok(), "{client:?}"),
+                _ => {
+                    let err = client.unwrap_err().to_string();
+                    assert!(err.contains("slot"), "{user}: {err}");
+                }
+            }
+            let img = <crypt3d_render::messages::EncryptedImage as Message>::decode(
+                &done.image,
+                usize::MAX,
+            )
+            .unwrap();
+            let pb = img.pixel_bytes();
+            let d: Vec<Uint<16>> = img
+                .pixels()
+                .chunks(pb)
+                .map(|px| {
+                    let ct = pc.ciphertext_from_bytes(px).unwrap();
+                    pc.decrypt(&ct, keys.colour()).unwrap()
+                })
+                .collect();
+            raw.push(d);
+        }
+        // In pixel order: ray j of the images is pixel perm[j].
+        let perm = crypt3d_render::permutation(raw[0].len(), &pending.seed());
+        let mut delta = vec![Uint::<16>::ZERO; raw[0].len()];
+        for (j, (a, b)) in raw[0].iter().zip(&raw[1]).enumerate() {
+            delta[perm[j] as usize] = a.sub_mod(b, &n_nz);
+        }
+        let x1 = share_value(keys.colour()).rem(&n_wide).resize::<16>();
+        deltas.push((x1, delta));
+    }
+    let [(x1_a, d_a), (x1_b, d_b)] = <[_; 2]>::try_from(deltas).ok().unwrap();
+    let mut planted_pixels = 0;
+    let g = pc.element(pc.g()).unwrap();
+    for (da, db) in d_a.iter().zip(&d_b) {
+        // δ_alice·x1_bob = δ_bob·x1_alice: both are A·x1_alice·x1_bob.
+        assert_eq!(da.mul_mod(&x1_b, &n_nz), db.mul_mod(&x1_a, &n_nz));
+        if bool::from(da.is_zero()) {
+            continue;
+        }
+        planted_pixels += 1;
+        // The weight A, from alice's share; the candidates the old attacks
+        // would take: M1 `x^C = δ_bob / A` (checked against h, which the
+        // writer holds), M2 `M = (δ_bob − δ_alice) / A`, which would have
+        // g^{2M} = 1.
+        let a = da.mul_mod(&x1_a.invert_odd_mod(&n_odd).unwrap(), &n_nz);
+        let a_inv = a.invert_odd_mod(&n_odd).unwrap();
+        let x_cand = db.mul_mod(&a_inv, &n_nz);
+        assert_eq!(x_cand, x1_b, "the writer and bob get bob's own share");
+        assert_ne!(pc.pow_element(&g, &x_cand), *h.colour.element());
+        let m_cand = db.sub_mod(da, &n_nz).mul_mod(&a_inv, &n_nz);
+        let two_m = m_cand.resize::<17>().shl_vartime(1);
+        assert_ne!(pc.pow_element(&g, &two_m), crypt3d_core::Element::ONE);
+    }
+    assert!(planted_pixels > 0, "the planted part reached no pixel");
+}
