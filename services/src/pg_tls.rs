@@ -37,7 +37,7 @@ pub(crate) enum PgTls {
 pub(crate) fn for_url(url: &str) -> Result<PgTls> {
     let (base, query) = match url.split_once('?') {
         Some((b, q)) => (b, q),
-        None => return Ok(PgTls::Plain(url.to_string())),
+        None => return plain(url),
     };
     let mut root = None;
     let mut mode = None;
@@ -51,7 +51,7 @@ pub(crate) fn for_url(url: &str) -> Result<PgTls> {
     }
     let Some(root) = root else {
         return match mode.as_deref() {
-            None | Some("disable") => Ok(PgTls::Plain(url.to_string())),
+            None | Some("disable") => plain(url),
             Some(m) => Err(Error::Config(format!(
                 "sslmode={m} needs sslrootcert=FILE (the CA of the PostgreSQL server's \
                  certificate): an unverified TLS connection is not accepted"
@@ -70,6 +70,37 @@ pub(crate) fn for_url(url: &str) -> Result<PgTls> {
     rest.push("sslmode=require");
     let url = format!("{base}?{}", rest.join("&"));
     Ok(PgTls::Verified(url, MakeRustls::new(&root)?))
+}
+
+/// A plaintext connection, allowed only where nothing crosses a network:
+/// every host of `url` a Unix socket, `localhost` or a loopback address
+/// (and every `hostaddr=` a loopback address).
+fn plain(url: &str) -> Result<PgTls> {
+    let cfg: postgres::Config = url
+        .parse()
+        .map_err(|e| Error::Config(format!("not a PostgreSQL URL: {e}")))?;
+    let loopback = |h: &str| {
+        h.eq_ignore_ascii_case("localhost")
+            || h.trim_start_matches('[')
+                .trim_end_matches(']')
+                .parse::<std::net::IpAddr>()
+                .is_ok_and(|ip| ip.is_loopback())
+    };
+    for h in cfg.get_hosts() {
+        if let postgres::config::Host::Tcp(name) = h
+            && !loopback(name)
+        {
+            return Err(Error::Config(format!(
+                "a plaintext PostgreSQL connection to {name} would cross a network with the                  Key Store in it: add sslrootcert=FILE (verified TLS), or connect over                  loopback or a Unix socket"
+            )));
+        }
+    }
+    if let Some(ip) = cfg.get_hostaddrs().iter().find(|ip| !ip.is_loopback()) {
+        return Err(Error::Config(format!(
+            "a plaintext PostgreSQL connection to hostaddr={ip} would cross a network: add              sslrootcert=FILE (verified TLS), or connect over loopback or a Unix socket"
+        )));
+    }
+    Ok(PgTls::Plain(url.to_string()))
 }
 
 /// Makes a rustls connection for each PostgreSQL connection.
@@ -194,6 +225,29 @@ mod tests {
             for_url("postgres://u@127.0.0.1/db?sslmode=disable").unwrap(),
             PgTls::Plain(_)
         ));
+        for local in [
+            "postgres://u@localhost/db",
+            "postgres://u@[::1]:5433/db",
+            "postgresql://u@127.0.0.1,localhost/db",
+            "postgres://u@%2Fvar%2Frun%2Fpostgresql/db",
+            "postgres:///db?host=/run/postgresql",
+        ] {
+            assert!(
+                matches!(for_url(local).unwrap(), PgTls::Plain(_)),
+                "{local}"
+            );
+        }
+        // The review's finding: a plaintext URL to another host.
+        for remote in [
+            "postgres://u@db.example/db",
+            "postgres://u@10.0.0.5/db?sslmode=disable",
+            "postgres://u@127.0.0.1,db.example/db",
+            "postgres://u@localhost/db?hostaddr=10.0.0.5",
+        ] {
+            let e = for_url(remote).unwrap_err().to_string();
+            assert!(e.contains("sslrootcert=FILE"), "{remote}: {e}");
+            assert!(!e.contains('\n'), "{e}");
+        }
         let e = for_url("postgres://u@127.0.0.1/db?sslmode=require").unwrap_err();
         assert!(e.to_string().contains("sslrootcert"), "{e}");
         let e = for_url("postgres://u@h/db?sslrootcert=/nonexistent/ca.pem").unwrap_err();
