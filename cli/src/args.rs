@@ -498,6 +498,10 @@ pub struct ServeArgs {
     /// Jobs in progress in all.
     #[arg(long, default_value_t = 64)]
     pub max_queued: usize,
+    /// Connections served at once (each listener); the next is answered
+    /// 503.
+    #[arg(long, default_value_t = 256, value_parser = clap::value_parser!(u32).range(1..))]
+    pub max_connections: u32,
     /// Largest upload, in MiB.
     #[arg(long, default_value_t = 65536)]
     pub max_upload_mib: u64,

@@ -43,6 +43,7 @@ fn limits(a: &ServeArgs) -> Result<ServerLimits> {
         concurrent_jobs: a.concurrent_jobs,
         jobs_per_user: a.jobs_per_user,
         max_queued: a.max_queued,
+        max_connections: a.max_connections as usize,
         timeouts: crypt3d_services::http::Timeouts {
             handshake: secs(a.handshake_timeout_s, "--handshake-timeout-s")?,
             idle: secs(a.idle_timeout_s, "--idle-timeout-s")?,

@@ -35,6 +35,9 @@ pub struct ServerLimits {
     pub grace: Duration,
     /// How long a slow client is waited for.
     pub timeouts: crate::http::Timeouts,
+    /// Connections served at once; the next gets `503` (each listener
+    /// counts its own).
+    pub max_connections: usize,
     /// How long the private cloud's claim of a job waits for one.
     pub poll_wait: Duration,
     /// How long an ended job's results (the image at the private cloud,
@@ -53,6 +56,7 @@ impl Default for ServerLimits {
             max_queued: 64,
             grace: Duration::from_secs(30),
             timeouts: crate::http::Timeouts::default(),
+            max_connections: 256,
             poll_wait: Duration::from_secs(20),
             retain: Duration::from_secs(24 * 3600),
         }

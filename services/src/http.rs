@@ -18,7 +18,7 @@ use rustls::{ClientConfig, ServerConfig, pki_types::ServerName};
 use tokio::{
     io::AsyncWriteExt,
     net::{TcpListener, TcpStream},
-    sync::watch,
+    sync::{Semaphore, watch},
 };
 use tokio_rustls::{TlsAcceptor, TlsConnector};
 
@@ -398,6 +398,12 @@ impl std::io::Read for BodyReader {
 /// `handler` with its connection's verified peer (`None` only on a
 /// listener whose TLS configuration asks for no client certificate, the
 /// browser viewer's).
+///
+/// At most `max_connections` connections are served at once: the next one
+/// gets `503 Service Unavailable` with a one-line reason (after its TLS
+/// handshake, so that the client can read it), and beyond a few such
+/// refusals at once, further connections are closed unanswered.
+#[allow(clippy::too_many_arguments)]
 pub async fn serve<H, F>(
     listener: TcpListener,
     tls: Arc<ServerConfig>,
@@ -405,15 +411,60 @@ pub async fn serve<H, F>(
     shutdown: watch::Receiver<bool>,
     grace: Duration,
     timeouts: Timeouts,
+    max_connections: usize,
 ) where
     H: Fn(Option<Arc<Peer>>, hyper::Request<Incoming>) -> F + Clone + Send + Sync + 'static,
     F: Future<Output = Response> + Send + 'static,
 {
-    serve_tapped(listener, tls, handler, shutdown, grace, timeouts, None).await;
+    serve_tapped(
+        listener,
+        tls,
+        handler,
+        shutdown,
+        grace,
+        timeouts,
+        max_connections,
+        None,
+    )
+    .await;
+}
+
+/// Connections answered `503` at once when the cap is reached; more are
+/// closed unanswered (a refusal costs a handshake).
+const REFUSING_AT_ONCE: usize = 16;
+
+/// Answers one request on a connection over the cap with `503`, then
+/// closes it.
+async fn refuse_busy(
+    acceptor: TlsAcceptor,
+    tcp: TcpStream,
+    addr: SocketAddr,
+    timeouts: Timeouts,
+    max_connections: usize,
+) {
+    let Some((tls, _)) = handshake(&acceptor, tcp, addr, timeouts.handshake).await else {
+        return;
+    };
+    let svc = hyper::service::service_fn(move |_req| async move {
+        Ok::<_, Infallible>(refuse(
+            StatusCode::SERVICE_UNAVAILABLE,
+            format!(
+                "the server is serving its maximum of {max_connections} connections; \
+                 try again shortly"
+            ),
+        ))
+    });
+    let conn = hyper::server::conn::http1::Builder::new()
+        .timer(TokioTimer::new())
+        .header_read_timeout(timeouts.handshake)
+        .keep_alive(false)
+        .serve_connection(TokioIo::new(tls), svc);
+    let _ = tokio::time::timeout(timeouts.idle, conn).await;
 }
 
 /// [`serve`], every byte read from its connections after TLS copied into
 /// `tap` (when given).
+#[allow(clippy::too_many_arguments)]
 pub async fn serve_tapped<H, F>(
     listener: TcpListener,
     tls: Arc<ServerConfig>,
@@ -421,6 +472,7 @@ pub async fn serve_tapped<H, F>(
     mut shutdown: watch::Receiver<bool>,
     grace: Duration,
     timeouts: Timeouts,
+    max_connections: usize,
     tap: Option<Tap>,
 ) where
     H: Fn(Option<Arc<Peer>>, hyper::Request<Incoming>) -> F + Clone + Send + Sync + 'static,
@@ -428,6 +480,8 @@ pub async fn serve_tapped<H, F>(
 {
     let acceptor = TlsAcceptor::from(tls);
     let graceful = hyper_util::server::graceful::GracefulShutdown::new();
+    let serving = Arc::new(Semaphore::new(max_connections.max(1)));
+    let refusing = Arc::new(Semaphore::new(REFUSING_AT_ONCE));
     loop {
         let (tcp, addr) = tokio::select! {
             r = listener.accept() => match r {
@@ -441,10 +495,21 @@ pub async fn serve_tapped<H, F>(
             _ = shutdown.changed() => break,
         };
         let acceptor = acceptor.clone();
+        let Ok(permit) = serving.clone().try_acquire_owned() else {
+            tracing::warn!(%addr, max_connections, "connection refused: too many connections");
+            if let Ok(slot) = refusing.clone().try_acquire_owned() {
+                tokio::spawn(async move {
+                    refuse_busy(acceptor, tcp, addr, timeouts, max_connections).await;
+                    drop(slot);
+                });
+            }
+            continue;
+        };
         let handler = handler.clone();
         let watcher = graceful.watcher();
         let tap = tap.clone();
         tokio::spawn(async move {
+            let _permit = permit;
             let Some((tls, peer)) = handshake(&acceptor, tcp, addr, timeouts.handshake).await
             else {
                 return;

@@ -147,6 +147,7 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
         shutdown,
         config.limits.grace,
         config.limits.timeouts,
+        config.limits.max_connections,
         config.tap.clone(),
     )
     .await;

@@ -180,6 +180,7 @@ pub async fn run(config: PublicConfig) -> Result<()> {
         shutdown,
         grace,
         timeouts,
+        config.limits.max_connections,
     )
     .await;
     expiry.abort();

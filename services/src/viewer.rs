@@ -118,7 +118,11 @@ pub(crate) async fn start(
     let tls = creds.server_config_without_client_auth()?;
     let (listener, url) = common::bind(&config.listen, config.ready_file.as_deref()).await?;
     tracing::info!(%url, "browser viewer serving");
-    let (grace, timeouts) = (server.limits().grace, server.limits().timeouts);
+    let (grace, timeouts, max_connections) = (
+        server.limits().grace,
+        server.limits().timeouts,
+        server.limits().max_connections,
+    );
     Ok(tokio::spawn(h::serve_tapped(
         listener,
         tls,
@@ -129,6 +133,7 @@ pub(crate) async fn start(
         shutdown,
         grace,
         timeouts,
+        max_connections,
         tap,
     )))
 }

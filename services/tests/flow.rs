@@ -787,3 +787,63 @@ fn pixel_predecryption_is_no_oracle_on_the_server_share() {
         "the ratio carries the server share modulo n: the oracle is open"
     );
 }
+
+/// Connections past the cap get a clear 503, and the cap frees with the
+/// connections that held it.
+#[test]
+fn connections_past_the_cap_are_refused_with_a_reason() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let limits = ServerLimits {
+        max_connections: 1,
+        ..ServerLimits::default()
+    };
+    let d = start_with(&rt, None, false, limits);
+    let mut rng = os_rng().unwrap();
+    let bob_dir = UserDir::new(&d.root.join("bob"));
+    rt.block_on(client::add_user::<H, L, W>(
+        &d.kma, "bob", &bob_dir, &d.public, None, &mut rng,
+    ))
+    .unwrap();
+    let bob = UserClient::new(bob_dir.dir(), &d.public, None).unwrap();
+    let addr = d
+        .public
+        .trim_start_matches("https://")
+        .trim_end_matches('/');
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    // A connection that says nothing holds the one place (once the
+    // server has let go of the previous call's connection, which it does
+    // a moment after the call returns; until then the idle one is the
+    // refused one, and the call is served).
+    let reason = loop {
+        assert!(std::time::Instant::now() < deadline, "never refused");
+        let idle = std::net::TcpStream::connect(addr).unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+        match rt.block_on(bob.volumes()) {
+            Err(Error::Refused {
+                status: 503,
+                reason,
+            }) => break reason,
+            Ok(v) => assert!(v.is_empty()),
+            Err(e) => panic!("{e}"),
+        }
+        drop(idle);
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(
+        reason.contains("maximum of 1 connections") && !reason.contains('\n'),
+        "{reason}"
+    );
+    // Once the idle connection is gone, the place is free again.
+    loop {
+        match rt.block_on(bob.volumes()) {
+            Ok(v) => {
+                assert!(v.is_empty());
+                break;
+            }
+            Err(Error::Refused { status: 503, .. }) if std::time::Instant::now() < deadline => {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(e) => panic!("{e}"),
+        }
+    }
+}
