@@ -90,8 +90,10 @@ pub async fn add_user<const H: usize, const L: usize, const W: usize>(
     rng: &mut crypt3d_protocol::Rng,
 ) -> Result<()> {
     let kma_creds = kma_credentials(kma.dir())?;
-    let public = Client::new(&kma_creds, public)?;
-    let private = private.map(|p| Client::new(&kma_creds, p)).transpose()?;
+    let public = Client::new(&kma_creds, public, Role::PublicCloud)?;
+    let private = private
+        .map(|p| Client::new(&kma_creds, p, Role::PrivateCloud))
+        .transpose()?;
     // Both servers answer before anything is made.
     public.call(Method::GET, "/health", Vec::new()).await?;
     if let Some(p) = &private {
@@ -172,7 +174,7 @@ pub async fn add_writer<const H: usize, const L: usize>(
     public: &str,
 ) -> Result<()> {
     let kma_creds = kma_credentials(kma.dir())?;
-    let public = Client::new(&kma_creds, public)?;
+    let public = Client::new(&kma_creds, public, Role::PublicCloud)?;
     public.call(Method::GET, "/health", Vec::new()).await?;
     let ca = Ca::open_or_create(kma.dir())?;
     kma.add_writer_into::<H, L>(writer, writer_dir)?;
@@ -201,12 +203,18 @@ pub async fn add_writer<const H: usize, const L: usize>(
 /// accepts the writer's server-encrypted volumes, nor its certificate.
 pub async fn revoke_writer(kma_dir: &Path, writer: &str, public: &str) -> Result<()> {
     let creds = kma_credentials(kma_dir)?;
-    kma_delete(&creds, public, &format!("/v1/admin/writers/{writer}")).await
+    kma_delete(
+        &creds,
+        public,
+        Role::PublicCloud,
+        &format!("/v1/admin/writers/{writer}"),
+    )
+    .await
 }
 
-/// `DELETE path` at `server`, as the KMA.
-async fn kma_delete(creds: &Credentials, server: &str, path: &str) -> Result<()> {
-    Client::new(creds, server)?
+/// `DELETE path` at `server` (which must answer as `role`), as the KMA.
+async fn kma_delete(creds: &Credentials, server: &str, role: Role, path: &str) -> Result<()> {
+    Client::new(creds, server, role)?
         .call(Method::DELETE, path, Vec::new())
         .await?;
     Ok(())
@@ -218,9 +226,9 @@ async fn kma_delete(creds: &Credentials, server: &str, path: &str) -> Result<()>
 pub async fn revoke(kma_dir: &Path, user: &str, public: &str, private: Option<&str>) -> Result<()> {
     let creds = kma_credentials(kma_dir)?;
     let path = format!("/v1/admin/users/{user}");
-    kma_delete(&creds, public, &path).await?;
+    kma_delete(&creds, public, Role::PublicCloud, &path).await?;
     if let Some(p) = private {
-        kma_delete(&creds, p, &path).await?;
+        kma_delete(&creds, p, Role::PrivateCloud, &path).await?;
     }
     Ok(())
 }
@@ -316,8 +324,10 @@ impl UserClient {
         Ok(Self {
             user: id.name,
             dir: UserDir::new(keys),
-            public: Client::new(&creds, public)?,
-            private: private.map(|p| Client::new(&creds, p)).transpose()?,
+            public: Client::new(&creds, public, Role::PublicCloud)?,
+            private: private
+                .map(|p| Client::new(&creds, p, Role::PrivateCloud))
+                .transpose()?,
         })
     }
 

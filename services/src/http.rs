@@ -631,6 +631,7 @@ pub struct Client {
     url: Url,
     tls: Arc<ClientConfig>,
     name: ServerName<'static>,
+    role: crate::pki::Role,
     tap: Option<Tap>,
 }
 
@@ -644,8 +645,12 @@ impl std::fmt::Debug for Client {
 pub const MAX_ANSWER: u64 = 1 << 30;
 
 impl Client {
-    /// A client of the server at `url`.
-    pub fn new(creds: &Credentials, url: &str) -> Result<Self> {
+    /// A client of the server at `url`, which must present a certificate
+    /// of the deployment's CA for its host name **and** of `role`: a
+    /// server of another role answering at that address (the private
+    /// cloud at the public cloud's, say) is refused before any request
+    /// is sent.
+    pub fn new(creds: &Credentials, url: &str, role: crate::pki::Role) -> Result<Self> {
         let url = Url::parse(url)?;
         let name =
             ServerName::try_from(url.host.clone()).map_err(|_| Error::BadUrl(url.to_string()))?;
@@ -653,6 +658,7 @@ impl Client {
             tls: creds.client_config()?,
             url,
             name,
+            role,
             tap: None,
         })
     }
@@ -705,6 +711,16 @@ impl Client {
         .await
         .map_err(|_| net(&"the TLS handshake timed out"))?
         .map_err(|e| net(&format!("TLS handshake: {e}")))?;
+        let chain = tls.get_ref().1.peer_certificates().unwrap_or_default();
+        let peer = peer_of(chain).map_err(|e| net(&e))?;
+        if peer.identity.role != self.role {
+            return Err(Error::Tls(format!(
+                "{} answered as {}, not as the {} server expected there",
+                self.url,
+                peer.identity,
+                self.role.as_str()
+            )));
+        }
         let tls = Tapped {
             inner: tls,
             tap: self.tap.clone(),

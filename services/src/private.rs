@@ -76,7 +76,8 @@ const FAILED: &str = "failed";
 pub async fn run(config: PrivateConfig) -> Result<()> {
     let creds = common::server_credentials(&config.dir, Role::PrivateCloud)?;
     let tls = creds.server_config()?;
-    let public = Client::new(&creds, &config.public)?.with_tap(config.tap.clone());
+    let public =
+        Client::new(&creds, &config.public, Role::PublicCloud)?.with_tap(config.tap.clone());
     crypt3d_protocol::fsio::ensure_private_dir(&config.dir)?;
     let db = Db::open(config.db.as_deref(), &config.dir)?;
     // Jobs it was finishing when it stopped are done again from the

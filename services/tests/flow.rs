@@ -315,7 +315,7 @@ fn strangers_and_wrong_roles_are_refused() {
     let bob_creds = crypt3d_services::pki::Credentials::load(bob_dir.dir()).unwrap();
 
     // A user calling the KMA's and the private cloud's endpoints.
-    let c = crypt3d_services::http::Client::new(&bob_creds, &d.public).unwrap();
+    let c = crypt3d_services::http::Client::new(&bob_creds, &d.public, Role::PublicCloud).unwrap();
     for (m, p) in [
         (http::Method::DELETE, "/v1/admin/users/alice"),
         (http::Method::GET, "/v1/private/next"),
@@ -360,7 +360,7 @@ fn strangers_and_wrong_roles_are_refused() {
     // connection.
     let other = Ca::open_or_create(&d.root.join("other-kma")).unwrap();
     let forged = other.issue(&Identity::new(Role::Kma, "kma"), &[]).unwrap();
-    let c = crypt3d_services::http::Client::new(&forged, &d.public).unwrap();
+    let c = crypt3d_services::http::Client::new(&forged, &d.public, Role::PublicCloud).unwrap();
     let r = rt.block_on(c.call(http::Method::GET, "/health", Vec::new()));
     assert!(matches!(r, Err(Error::Network(_))), "{r:?}");
 
@@ -433,9 +433,11 @@ fn revocation_refuses_an_in_flight_pre_decryption_at_once() {
         .unwrap();
 
     let private = crypt3d_services::pki::Credentials::load(&d.root.join("private")).unwrap();
-    let as_private = crypt3d_services::http::Client::new(&private, &d.public).unwrap();
+    let as_private =
+        crypt3d_services::http::Client::new(&private, &d.public, Role::PublicCloud).unwrap();
     let bob_creds = crypt3d_services::pki::Credentials::load(bob_dir.dir()).unwrap();
-    let as_bob = crypt3d_services::http::Client::new(&bob_creds, &d.public).unwrap();
+    let as_bob =
+        crypt3d_services::http::Client::new(&bob_creds, &d.public, Role::PublicCloud).unwrap();
     // The private cloud claims the job (the long poll waits for it).
     let id = ask_and_claim(
         &rt,
@@ -492,7 +494,8 @@ fn revocation_refuses_an_in_flight_pre_decryption_at_once() {
     // partial render streaming to the private cloud breaks off, and the
     // job fails.
     let alice_creds = crypt3d_services::pki::Credentials::load(alice_dir.dir()).unwrap();
-    let as_alice = crypt3d_services::http::Client::new(&alice_creds, &d.public).unwrap();
+    let as_alice =
+        crypt3d_services::http::Client::new(&alice_creds, &d.public, Role::PublicCloud).unwrap();
     let id = ask_and_claim(
         &rt,
         &alice_dir,
@@ -576,8 +579,10 @@ fn ended_jobs_results_expire() {
         ))
         .unwrap();
     let creds = crypt3d_services::pki::Credentials::load(alice_dir.dir()).unwrap();
-    let at_private = crypt3d_services::http::Client::new(&creds, &d.private).unwrap();
-    let at_public = crypt3d_services::http::Client::new(&creds, &d.public).unwrap();
+    let at_private =
+        crypt3d_services::http::Client::new(&creds, &d.private, Role::PrivateCloud).unwrap();
+    let at_public =
+        crypt3d_services::http::Client::new(&creds, &d.public, Role::PublicCloud).unwrap();
     let image = format!("/v1/images/{}", done.job);
     let deadline = std::time::Instant::now() + Duration::from_secs(30);
     loop {
@@ -715,9 +720,11 @@ fn pixel_predecryption_is_no_oracle_on_the_server_share() {
     rt.block_on(alice.upload("pv", &packed, &[], false))
         .unwrap();
     let private = crypt3d_services::pki::Credentials::load(&d.root.join("private")).unwrap();
-    let as_private = crypt3d_services::http::Client::new(&private, &d.public).unwrap();
+    let as_private =
+        crypt3d_services::http::Client::new(&private, &d.public, Role::PublicCloud).unwrap();
     let creds = crypt3d_services::pki::Credentials::load(alice_dir.dir()).unwrap();
-    let as_alice = crypt3d_services::http::Client::new(&creds, &d.public).unwrap();
+    let as_alice =
+        crypt3d_services::http::Client::new(&creds, &d.public, Role::PublicCloud).unwrap();
     let id = ask_and_claim(
         &rt,
         &alice_dir,
@@ -846,4 +853,41 @@ fn connections_past_the_cap_are_refused_with_a_reason() {
             Err(e) => panic!("{e}"),
         }
     }
+}
+
+/// Roles are checked both ways: a client pins the role of the server it
+/// expects, so the private cloud answering at the public cloud's address
+/// (with its own, valid certificate for that host) gets no request — the
+/// KMA's enrolment, which sends server shares, stops at the handshake.
+#[test]
+fn clients_refuse_a_server_of_another_role() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let d = start(&rt, None);
+    let mut rng = os_rng().unwrap();
+    let eve_dir = UserDir::new(&d.root.join("eve"));
+    let err = rt
+        .block_on(client::add_user::<H, L, W>(
+            &d.kma, "eve", &eve_dir, &d.private, None, &mut rng,
+        ))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("answered as private") && err.contains("not as the public server"),
+        "{err}"
+    );
+    assert!(!eve_dir.has_keys());
+    // And the other way: the public cloud where the private one should be.
+    let err = rt
+        .block_on(client::add_user::<H, L, W>(
+            &d.kma,
+            "eve",
+            &eve_dir,
+            &d.public,
+            Some(&d.public),
+            &mut rng,
+        ))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("not as the private server"), "{err}");
+    assert!(!eve_dir.has_keys());
 }

@@ -175,7 +175,12 @@ fn the_page_renders_bit_exact_and_forged_requests_are_refused() {
     assert!(!format!("{bob_key:?}").contains("signing"));
     // The page's client has no certificate the listener asks for; bob's
     // TLS identity here only makes it trust the deployment's CA.
-    let c = Client::new(&Credentials::load(bob_dir.dir()).unwrap(), &viewer).unwrap();
+    let c = Client::new(
+        &Credentials::load(bob_dir.dir()).unwrap(),
+        &viewer,
+        Role::PrivateCloud,
+    )
+    .unwrap();
 
     // The page itself, with its hardening headers.
     let resp = rt
