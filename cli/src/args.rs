@@ -511,6 +511,11 @@ pub struct ServeArgs {
     /// Seconds a request body may stall before the request is dropped.
     #[arg(long, default_value_t = 30.0)]
     pub idle_timeout_s: f64,
+    /// Seconds the private cloud may go without word on a job it claimed
+    /// before the public cloud fails the job (the private cloud renews it
+    /// four times per lease while it works).
+    #[arg(long, default_value_t = 300.0)]
+    pub lease_s: f64,
     /// Seconds an ended job's results (image, pixels) are kept before
     /// they are deleted (the job then reads "expired").
     #[arg(long, default_value_t = 86_400.0)]

@@ -49,6 +49,7 @@ fn limits(a: &ServeArgs) -> Result<ServerLimits> {
             idle: secs(a.idle_timeout_s, "--idle-timeout-s")?,
         },
         retain: secs(a.retain_s, "--retain-s")?,
+        lease: secs(a.lease_s, "--lease-s")?,
         ..ServerLimits::default()
     })
 }

@@ -38,6 +38,10 @@ pub struct ServerLimits {
     /// Connections served at once; the next gets `503` (each listener
     /// counts its own).
     pub max_connections: usize,
+    /// How long the private cloud may go without word on a job it
+    /// claimed (it renews the lease a few times per lease while it works)
+    /// before the public cloud fails the job and frees its place.
+    pub lease: Duration,
     /// How long the private cloud's claim of a job waits for one.
     pub poll_wait: Duration,
     /// How long an ended job's results (the image at the private cloud,
@@ -57,6 +61,7 @@ impl Default for ServerLimits {
             grace: Duration::from_secs(30),
             timeouts: crate::http::Timeouts::default(),
             max_connections: 256,
+            lease: Duration::from_secs(300),
             poll_wait: Duration::from_secs(20),
             retain: Duration::from_secs(24 * 3600),
         }
@@ -475,6 +480,17 @@ pub fn spawn_expiry(
     sweep: impl Fn() -> Result<usize> + Send + Sync + 'static,
     retain: Duration,
 ) -> tokio::task::JoinHandle<()> {
+    spawn_sweep("ended jobs' results expired", sweep, retain)
+}
+
+/// Runs `sweep` every quarter of `period` (between a second and ten
+/// minutes) until the server stops, logging `what` when it did something.
+pub fn spawn_sweep(
+    what: &'static str,
+    sweep: impl Fn() -> Result<usize> + Send + Sync + 'static,
+    period: Duration,
+) -> tokio::task::JoinHandle<()> {
+    let retain = period;
     let every = (retain / 4).clamp(Duration::from_secs(1), Duration::from_secs(600));
     let sweep = Arc::new(sweep);
     tokio::spawn(async move {
@@ -483,8 +499,8 @@ pub fn spawn_expiry(
             let s = sweep.clone();
             match tokio::task::spawn_blocking(move || s()).await {
                 Ok(Ok(0)) => {}
-                Ok(Ok(n)) => tracing::info!(jobs = n, "ended jobs' results expired"),
-                Ok(Err(e)) => tracing::warn!(error = %e, "expiring ended jobs failed"),
+                Ok(Ok(n)) => tracing::info!(jobs = n, "{what}"),
+                Ok(Err(e)) => tracing::warn!(error = %e, "{what}: the sweep failed"),
                 Err(e) => tracing::warn!(error = %e, "the expiry task failed"),
             }
         }

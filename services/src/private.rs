@@ -185,9 +185,18 @@ impl PrivateServer {
                 Ok((_, v)) => {
                     backoff = Duration::from_millis(200);
                     if let Some(id) = v.get("job").and_then(|j| j.as_str()).map(String::from) {
+                        let lease = v
+                            .get("lease_s")
+                            .and_then(serde_json::Value::as_f64)
+                            .filter(|s| s.is_finite() && *s > 0.0)
+                            .map(Duration::from_secs_f64);
                         let s = self.clone();
                         tokio::spawn(async move {
+                            let renewing = lease.map(|l| s.clone().renew(id.clone(), l));
                             s.process(&id).await;
+                            if let Some(r) = renewing {
+                                r.abort();
+                            }
                             drop(permit);
                         });
                     }
@@ -200,6 +209,24 @@ impl PrivateServer {
                 }
             }
         }
+    }
+
+    /// Renews the lease on job `id` four times per `lease` until aborted,
+    /// so that the public cloud does not fail a job that is being worked on.
+    fn renew(self: Arc<Self>, id: String, lease: Duration) -> tokio::task::JoinHandle<()> {
+        let every = (lease / 4).max(Duration::from_millis(250));
+        tokio::spawn(async move {
+            loop {
+                tokio::time::sleep(every).await;
+                if let Err(e) = self
+                    .public
+                    .call(Method::POST, &format!("/v1/private/lease/{id}"), Vec::new())
+                    .await
+                {
+                    tracing::warn!(job = %id, error = %e, "could not renew the job's lease");
+                }
+            }
+        })
     }
 
     async fn process(self: &Arc<Self>, id: &str) {

@@ -165,6 +165,12 @@ pub async fn run(config: PublicConfig) -> Result<()> {
         },
         config.limits.retain,
     );
+    let s = server.clone();
+    let leases = common::spawn_sweep(
+        "jobs failed: the private cloud's lease ran out",
+        move || s.expire_leases(),
+        config.limits.lease,
+    );
     h::serve(
         listener,
         tls,
@@ -184,6 +190,7 @@ pub async fn run(config: PublicConfig) -> Result<()> {
     )
     .await;
     expiry.abort();
+    leases.abort();
     tracing::info!("public cloud stopped");
     Ok(())
 }
@@ -299,6 +306,7 @@ impl PublicServer {
                 self.done(&peer, id, req.into_body()).await
             }
             (&Method::POST, ["v1", "private", "restarted"]) => self.restarted(&peer).await,
+            (&Method::POST, ["v1", "private", "lease", id]) => self.renew(&peer, id).await,
             (_, ["v1", "relay", ..]) => self.clone().relay(&peer, req).await,
             _ => Err(refuse(
                 StatusCode::NOT_FOUND,
@@ -1057,7 +1065,10 @@ impl PublicServer {
             if let Some(id) = claimed {
                 // The job's user, long-polling, hears of the claim.
                 self.changed.notify_waiters();
-                return Ok(json(StatusCode::OK, &serde_json::json!({"job": id})));
+                return Ok(json(
+                    StatusCode::OK,
+                    &serde_json::json!({"job": id, "lease_s": self.limits.lease.as_secs_f64()}),
+                ));
             }
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
@@ -1099,6 +1110,78 @@ impl PublicServer {
         self.changed.notify_waiters();
         self.claimable.notify_waiters();
         Ok(json(StatusCode::OK, &serde_json::json!({"released": n})))
+    }
+
+    /// The private cloud renews its lease on a job it works on.
+    async fn renew(self: &Arc<Self>, peer: &Peer, id: &str) -> Reply {
+        self.private_job(peer, id).await?;
+        let id = id.to_string();
+        let renewed = self
+            .blocking(move |s| {
+                s.db.tx(|t| {
+                    t.exec(
+                        "UPDATE jobs SET updated_at = $1 WHERE id = $2 AND (state = $3 OR state = $4)",
+                        &[
+                            db::now().into(),
+                            id.as_str().into(),
+                            SENDING.into(),
+                            STREAMING.into(),
+                        ],
+                    )
+                })
+            })
+            .await
+            .map_err(internal)?;
+        if renewed == 0 {
+            return Err(refuse(
+                StatusCode::CONFLICT,
+                "the job is not claimed by the private cloud",
+            ));
+        }
+        Ok(json(StatusCode::OK, &serde_json::json!({"ok": true})))
+    }
+
+    /// Fails the jobs the private cloud claimed and then went silent on
+    /// for longer than the lease (a private cloud that never comes back
+    /// would otherwise hold their places forever). Returns how many.
+    fn expire_leases(&self) -> Result<usize> {
+        let lease = self.limits.lease;
+        let before = db::now().saturating_sub(i64::try_from(lease.as_secs()).unwrap_or(i64::MAX));
+        let msg = format!(
+            "the private cloud claimed the job and then sent no word for {} s; \
+             render it again",
+            lease.as_secs()
+        );
+        let ids = self.db.tx(|t| {
+            let mut ids = Vec::new();
+            for r in t.query(
+                "SELECT id FROM jobs WHERE state = $1 AND updated_at < $2",
+                &[SENDING.into(), before.into()],
+            )? {
+                ids.push(r[0].text("id")?);
+            }
+            for id in &ids {
+                t.exec(
+                    "UPDATE jobs SET state = $1, error = $2, updated_at = $3 WHERE id = $4 AND state = $5",
+                    &[
+                        FAILED.into(),
+                        msg.as_str().into(),
+                        db::now().into(),
+                        id.as_str().into(),
+                        SENDING.into(),
+                    ],
+                )?;
+                db::audit(t, "public public-cloud", "lease-expired", id, &msg)?;
+            }
+            Ok(ids)
+        })?;
+        for id in &ids {
+            let _ = std::fs::remove_file(self.partial_path(id));
+        }
+        if !ids.is_empty() {
+            self.changed.notify_waiters();
+        }
+        Ok(ids.len())
     }
 
     async fn private_job(

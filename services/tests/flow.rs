@@ -891,3 +891,87 @@ fn clients_refuse_a_server_of_another_role() {
     assert!(err.contains("not as the private server"), "{err}");
     assert!(!eve_dir.has_keys());
 }
+
+/// A private cloud that claims a job and never comes back: the job fails
+/// when its lease runs out (the claim says how long it is), with a reason,
+/// and frees its place in the user's quota; a renewed lease keeps a job.
+#[test]
+fn a_vanished_private_clouds_jobs_fail_when_the_lease_runs_out() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let limits = ServerLimits {
+        lease: Duration::from_secs(2),
+        jobs_per_user: 1,
+        ..ServerLimits::default()
+    };
+    let d = start_with(&rt, None, false, limits);
+    let mut rng = os_rng().unwrap();
+    let alice_dir = UserDir::new(&d.root.join("alice"));
+    rt.block_on(client::add_user::<H, L, W>(
+        &d.kma, "alice", &alice_dir, &d.public, None, &mut rng,
+    ))
+    .unwrap();
+    let packed = d.root.join("pv.3dcv");
+    let v = pack(&d, &alice_dir, Layout::PerVoxelE1, &packed);
+    let alice = UserClient::new(alice_dir.dir(), &d.public, None).unwrap();
+    rt.block_on(alice.upload("pv", &packed, &[], false))
+        .unwrap();
+    let private = crypt3d_services::pki::Credentials::load(&d.root.join("private")).unwrap();
+    let as_private =
+        crypt3d_services::http::Client::new(&private, &d.public, Role::PublicCloud).unwrap();
+    let creds = crypt3d_services::pki::Credentials::load(alice_dir.dir()).unwrap();
+    let as_alice =
+        crypt3d_services::http::Client::new(&creds, &d.public, Role::PublicCloud).unwrap();
+    let vw = view(v.dims, v.spacing, 2);
+    let state = |id: &str| {
+        let (_, j) = rt
+            .block_on(as_alice.call_json(http::Method::GET, &format!("/v1/jobs/{id}"), Vec::new()))
+            .unwrap();
+        j
+    };
+    // Claimed, then kept alive by renewals for longer than the lease.
+    let kept = ask_and_claim(&rt, &alice_dir, "alice", &as_alice, &as_private, vw);
+    for _ in 0..8 {
+        std::thread::sleep(Duration::from_millis(500));
+        rt.block_on(as_private.call(
+            http::Method::POST,
+            &format!("/v1/private/lease/{kept}"),
+            Vec::new(),
+        ))
+        .unwrap();
+    }
+    let j = state(&kept);
+    assert_ne!(j["state"], "failed", "{j}");
+    // Its place is taken: a second job is refused.
+    let (req, _) = alice_dir
+        .request::<H, L, W>("alice", vw, ColourPredecryption::PerPixel, &mut rng)
+        .unwrap();
+    let r = rt.block_on(as_alice.call(http::Method::POST, "/v1/volumes/pv/render", req.clone()));
+    assert!(
+        matches!(r, Err(Error::Refused { status: 429, .. })),
+        "{r:?}"
+    );
+    // The private cloud goes silent: the job fails within a few leases.
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    let j = loop {
+        let j = state(&kept);
+        if j["state"] == "failed" {
+            break j;
+        }
+        assert!(std::time::Instant::now() < deadline, "never failed: {j}");
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let err = j["error"].as_str().unwrap();
+    assert!(err.contains("sent no word for 2 s"), "{err}");
+    // A late renewal or report is refused, and the place is free again.
+    let r = rt.block_on(as_private.call(
+        http::Method::POST,
+        &format!("/v1/private/lease/{kept}"),
+        Vec::new(),
+    ));
+    assert!(
+        matches!(r, Err(Error::Refused { status: 409, .. })),
+        "{r:?}"
+    );
+    rt.block_on(as_alice.call(http::Method::POST, "/v1/volumes/pv/render", req))
+        .unwrap();
+}
