@@ -354,6 +354,12 @@ impl Credentials {
         Ok(roots)
     }
 
+    /// The deployment's CA certificates as trust anchors (what signed
+    /// viewer requests' certificates must chain to).
+    pub fn trust_anchors(&self) -> Result<Vec<rustls::pki_types::TrustAnchor<'static>>> {
+        Ok(self.roots()?.roots)
+    }
+
     /// The identity its certificate names.
     pub fn identity(&self) -> Result<Identity> {
         Ok(peer_of(&self.chain()?)?.identity)

@@ -64,6 +64,9 @@ pub struct PrivateServer {
     limits: ServerLimits,
     public: Client,
     slots: Arc<Semaphore>,
+    /// The deployment's CA, which signed viewer requests' certificates
+    /// must chain to.
+    anchors: Vec<rustls::pki_types::TrustAnchor<'static>>,
 }
 
 const FETCHING: &str = "fetching";
@@ -90,6 +93,7 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
         slots: Arc::new(Semaphore::new(config.limits.concurrent_jobs.max(1))),
         limits: config.limits.clone(),
         public,
+        anchors: creds.trust_anchors()?,
     });
     // Partial renders are composited as they stream in; an earlier
     // version kept them here first.
@@ -465,6 +469,11 @@ impl PrivateServer {
     /// request is passed on).
     pub(crate) fn serves(&self, peer: &Peer) -> std::result::Result<String, Response> {
         require_user(&self.db, peer)
+    }
+
+    /// The deployment's CA certificates.
+    pub(crate) fn anchors(&self) -> &[rustls::pki_types::TrustAnchor<'static>] {
+        &self.anchors
     }
 
     /// The client of the public cloud.

@@ -79,6 +79,10 @@ pub struct PublicServer {
     db: Db,
     /// The seal key that opens the requests' permutation seeds.
     seal: crypt3d_render::SealSecretKey,
+    /// The deployment's CA, which signed viewer requests' certificates
+    /// must chain to (none until [`run`] loads it: then every signed
+    /// request is refused).
+    anchors: Vec<rustls::pki_types::TrustAnchor<'static>>,
     limits: ServerLimits,
     slots: Semaphore,
     /// Told when a job can be claimed by the private cloud.
@@ -147,11 +151,9 @@ const FAILED: &str = "failed";
 pub async fn run(config: PublicConfig) -> Result<()> {
     let creds = common::server_credentials(&config.dir, Role::PublicCloud)?;
     let tls = creds.server_config()?;
-    let server = Arc::new(PublicServer::open(
-        &config.dir,
-        config.db.as_deref(),
-        config.limits.clone(),
-    )?);
+    let mut server = PublicServer::open(&config.dir, config.db.as_deref(), config.limits.clone())?;
+    server.anchors = creds.trust_anchors()?;
+    let server = Arc::new(server);
     let shutdown = common::shutdown_signal()?;
     let (listener, url) = common::bind(&config.listen, config.ready_file.as_deref()).await?;
     tracing::info!(%url, db = server.db.url(), "public cloud serving");
@@ -253,6 +255,7 @@ impl PublicServer {
             dir: dir.to_path_buf(),
             db,
             seal,
+            anchors: Vec::new(),
             slots: Semaphore::new(limits.concurrent_jobs.max(1)),
             limits,
             claimable: Notify::new(),
@@ -727,10 +730,9 @@ impl PublicServer {
         let body = h::read_body(body, MAX_REQUEST_BYTES as u64, self.limits.timeouts.idle).await?;
         let user = crate::signed::verify(
             &parts.headers,
-            "public",
-            parts.method.as_str(),
-            &inner,
+            ("public", parts.method.as_str(), &inner),
             &body,
+            &self.anchors,
         )?;
         let uri: http::Uri = inner
             .parse()

@@ -187,7 +187,12 @@ async fn api(
     if !inner.starts_with("/v1/") {
         return refuse(StatusCode::NOT_FOUND, format!("no endpoint {inner}"));
     }
-    let peer = match signed::verify(&parts.headers, audience, parts.method.as_str(), inner, body) {
+    let peer = match signed::verify(
+        &parts.headers,
+        (audience, parts.method.as_str(), inner),
+        body,
+        server.anchors(),
+    ) {
         Ok(p) => p,
         Err(r) => return r,
     };
