@@ -426,18 +426,8 @@ fn revocation_refuses_an_in_flight_pre_decryption_at_once() {
         ))
         .unwrap();
     }
-    let packed = d.root.join("pv.3dcv");
-    let v = pack(&d, &alice_dir, Layout::PerVoxelE1, &packed);
-    let alice = UserClient::new(alice_dir.dir(), &d.public, None).unwrap();
-    rt.block_on(alice.upload("pv", &packed, &["bob".into()], false))
-        .unwrap();
-
-    let private = crypt3d_services::pki::Credentials::load(&d.root.join("private")).unwrap();
-    let as_private =
-        crypt3d_services::http::Client::new(&private, &d.public, Role::PublicCloud).unwrap();
-    let bob_creds = crypt3d_services::pki::Credentials::load(bob_dir.dir()).unwrap();
-    let as_bob =
-        crypt3d_services::http::Client::new(&bob_creds, &d.public, Role::PublicCloud).unwrap();
+    let (v, as_private, as_bob) =
+        upload_and_play_private(&rt, &d, &alice_dir, &["bob".into()], &bob_dir);
     // The private cloud claims the job (the long poll waits for it).
     let id = ask_and_claim(
         &rt,
@@ -488,6 +478,7 @@ fn revocation_refuses_an_in_flight_pre_decryption_at_once() {
         matches!(&r, Err(Error::Refused { status: 403, .. })),
         "{r:?}"
     );
+    let alice = UserClient::new(alice_dir.dir(), &d.public, None).unwrap();
     assert_eq!(rt.block_on(alice.volumes()).unwrap().len(), 1);
 
     // A render in progress is stopped by its user's revocation: the
@@ -615,6 +606,33 @@ fn ended_jobs_results_expire() {
     assert_eq!(j["state"], "expired", "{j}");
 }
 
+/// Alice's per-voxel volume `pv` packed and uploaded (shared with
+/// `allowed`), and two clients of the public cloud: as the private cloud
+/// (the test holds its certificate and plays it) and as the user whose
+/// directory is `user`.
+fn upload_and_play_private(
+    rt: &tokio::runtime::Runtime,
+    d: &Deployment,
+    alice_dir: &UserDir,
+    allowed: &[String],
+    user: &UserDir,
+) -> (
+    crypt3d_render::Classified,
+    crypt3d_services::http::Client,
+    crypt3d_services::http::Client,
+) {
+    let packed = d.root.join("pv.3dcv");
+    let v = pack(d, alice_dir, Layout::PerVoxelE1, &packed);
+    let alice = UserClient::new(alice_dir.dir(), &d.public, None).unwrap();
+    rt.block_on(alice.upload("pv", &packed, allowed, false))
+        .unwrap();
+    let client = |dir: &Path| {
+        let creds = crypt3d_services::pki::Credentials::load(dir).unwrap();
+        crypt3d_services::http::Client::new(&creds, &d.public, Role::PublicCloud).unwrap()
+    };
+    (v, client(&d.root.join("private")), client(user.dir()))
+}
+
 /// `user` asks (over `client`) for a per-pixel render of volume `pv`,
 /// and the private cloud, played by `as_private`, claims the job; its id.
 fn ask_and_claim(
@@ -714,17 +732,7 @@ fn pixel_predecryption_is_no_oracle_on_the_server_share() {
         &d.kma, "alice", &alice_dir, &d.public, None, &mut rng,
     ))
     .unwrap();
-    let packed = d.root.join("pv.3dcv");
-    let v = pack(&d, &alice_dir, Layout::PerVoxelE1, &packed);
-    let alice = UserClient::new(alice_dir.dir(), &d.public, None).unwrap();
-    rt.block_on(alice.upload("pv", &packed, &[], false))
-        .unwrap();
-    let private = crypt3d_services::pki::Credentials::load(&d.root.join("private")).unwrap();
-    let as_private =
-        crypt3d_services::http::Client::new(&private, &d.public, Role::PublicCloud).unwrap();
-    let creds = crypt3d_services::pki::Credentials::load(alice_dir.dir()).unwrap();
-    let as_alice =
-        crypt3d_services::http::Client::new(&creds, &d.public, Role::PublicCloud).unwrap();
+    let (v, as_private, as_alice) = upload_and_play_private(&rt, &d, &alice_dir, &[], &alice_dir);
     let id = ask_and_claim(
         &rt,
         &alice_dir,
@@ -910,17 +918,7 @@ fn a_vanished_private_clouds_jobs_fail_when_the_lease_runs_out() {
         &d.kma, "alice", &alice_dir, &d.public, None, &mut rng,
     ))
     .unwrap();
-    let packed = d.root.join("pv.3dcv");
-    let v = pack(&d, &alice_dir, Layout::PerVoxelE1, &packed);
-    let alice = UserClient::new(alice_dir.dir(), &d.public, None).unwrap();
-    rt.block_on(alice.upload("pv", &packed, &[], false))
-        .unwrap();
-    let private = crypt3d_services::pki::Credentials::load(&d.root.join("private")).unwrap();
-    let as_private =
-        crypt3d_services::http::Client::new(&private, &d.public, Role::PublicCloud).unwrap();
-    let creds = crypt3d_services::pki::Credentials::load(alice_dir.dir()).unwrap();
-    let as_alice =
-        crypt3d_services::http::Client::new(&creds, &d.public, Role::PublicCloud).unwrap();
+    let (v, as_private, as_alice) = upload_and_play_private(&rt, &d, &alice_dir, &[], &alice_dir);
     let vw = view(v.dims, v.spacing, 2);
     let state = |id: &str| {
         let (_, j) = rt
