@@ -43,8 +43,11 @@ pub struct UserKey<const W: usize> {
     profile: Profile,
 }
 
-/// A server-side key `K_S = x_{i2} = x − x_{i1}`: a signed integer, almost
-/// always negative, stored as magnitude (below `2^{share_bits}`) and sign.
+/// A server-side key `K_S = x_{i2}`: a signed integer stored as magnitude
+/// and sign. The KMA's split ([`MasterSecret::split_annihilating`]) makes
+/// it `2n·y`, non-negative and below `2^{2·|n|}`; the plain split
+/// ([`MasterSecret::split`]) makes it `x − x_{i1}`, almost always negative
+/// and below `2^{share_bits}`.
 #[derive(Clone, Zeroize, ZeroizeOnDrop)]
 pub struct ServerKey<const W: usize> {
     magnitude: Uint<W>,
@@ -210,9 +213,15 @@ impl<const L: usize> MasterSecret<L> {
         self.profile
     }
 
-    /// `KeyGen(x, i)`: splits `x` into a fresh user-side key `x_{i1}`
-    /// (uniform in `[1, 2^{share_bits})`) and server-side key
-    /// `x_{i2} = x − x_{i1}`.
+    /// `KeyGen(x, i)` as the paper states it: splits `x` into a fresh
+    /// user-side key `x_{i1}` (uniform in `[1, 2^{share_bits})`) and
+    /// server-side key `x_{i2} = x − x_{i1}`.
+    ///
+    /// Not for a public cloud that pre-decrypts or re-encrypts what others
+    /// submit: a crafted `e1·(1 + n)` makes such a share show itself modulo
+    /// `n` (SECURITY.md, "Against active parties"), and the public cloud
+    /// refuses to use it. Deployments use
+    /// [`MasterSecret::split_annihilating`].
     pub fn split<const H: usize, const W: usize, R: CryptoRng + ?Sized>(
         &self,
         params: &Params<H, L>,
