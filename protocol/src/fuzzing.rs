@@ -30,6 +30,8 @@ pub fn key_files(data: &[u8]) {
     let _ = decode::<BTreeSet<String>>(p, Kind::Writers, 1024, data);
     let _ = decode::<Vec<crypt3d_core::Trapdoor<16>>>(p, Kind::Trapdoors, 1024, data);
     let _ = decode::<crypt3d_core::TrapdoorBundle<16>>(p, Kind::KmaTrapdoors, 1024, data);
+    let _ = decode::<crypt3d_render::SealPublicKey>(p, Kind::PublicCloudKey, 1024, data);
+    let _ = decode::<crypt3d_render::SealSecretKey>(p, Kind::SealSecret, 1024, data);
     // With the container prefix forced to each kind, the body decoders see
     // every input too.
     if data.len() >= crate::container::PREFIX {
@@ -40,7 +42,7 @@ pub fn key_files(data: &[u8]) {
         // A valid checksum, so that the body decoders run.
         if d.len() >= crate::container::PREFIX + crate::container::CHECKSUM {
             let at = d.len() - crate::container::CHECKSUM;
-            for code in 1..=13u8 {
+            for code in 1..=16u8 {
                 d[8] = code;
                 let sum = crate::container::checksum(&d[..at]);
                 d[at..].copy_from_slice(&sum);
@@ -63,4 +65,6 @@ fn key_files_body(d: &[u8]) {
     let _ = decode::<BTreeSet<String>>(p, Kind::Writers, 1024, d);
     let _ = decode::<Vec<crypt3d_core::Trapdoor<16>>>(p, Kind::Trapdoors, 1024, d);
     let _ = decode::<crypt3d_core::TrapdoorBundle<16>>(p, Kind::KmaTrapdoors, 1024, d);
+    let _ = decode::<crypt3d_render::SealPublicKey>(p, Kind::PublicCloudKey, 1024, d);
+    let _ = decode::<crypt3d_render::SealSecretKey>(p, Kind::SealSecret, 1024, d);
 }

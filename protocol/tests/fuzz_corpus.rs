@@ -35,6 +35,8 @@ fn key_files_corpus_replays_and_seeds_are_current_containers() {
         ("seed-colour-public", Kind::ColourPublicKey),
         ("seed-writer-keys", Kind::WriterKeys),
         ("seed-writers", Kind::Writers),
+        ("seed-public-cloud-key", Kind::PublicCloudKey),
+        ("seed-seal-secret", Kind::SealSecret),
     ];
     for (name, kind) in seeds {
         let p = root.join(name);
