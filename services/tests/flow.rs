@@ -437,15 +437,7 @@ fn revocation_refuses_an_in_flight_pre_decryption_at_once() {
         &as_private,
         view(v.dims, v.spacing, 6),
     );
-    let (status, partial) = rt
-        .block_on(as_private.call(
-            http::Method::GET,
-            &format!("/v1/private/partials/{id}"),
-            Vec::new(),
-        ))
-        .unwrap();
-    assert_eq!(status, http::StatusCode::OK);
-    assert!(!partial.is_empty());
+    assert!(!fetch_partial(&rt, &as_private, &id).is_empty());
 
     let path = format!("/v1/private/pixels/{id}");
     let before = rt.block_on(as_private.call(http::Method::POST, &path, b"not pixels".to_vec()));
@@ -662,6 +654,23 @@ fn ask_and_claim(
     id
 }
 
+/// The partial render of job `id`, fetched as the private cloud.
+fn fetch_partial(
+    rt: &tokio::runtime::Runtime,
+    as_private: &crypt3d_services::http::Client,
+    id: &str,
+) -> Vec<u8> {
+    let (status, partial) = rt
+        .block_on(as_private.call(
+            http::Method::GET,
+            &format!("/v1/private/partials/{id}"),
+            Vec::new(),
+        ))
+        .unwrap();
+    assert_eq!(status, http::StatusCode::OK);
+    partial
+}
+
 /// PostgreSQL over TLS: a URL with `sslrootcert=` connects only with TLS,
 /// verified against that CA (checked at the server: `pg_stat_ssl`); a
 /// CA that did not sign the server's certificate is refused, and so is
@@ -741,14 +750,7 @@ fn pixel_predecryption_is_no_oracle_on_the_server_share() {
         &as_private,
         view(v.dims, v.spacing, 2),
     );
-    let (_, partial) = rt
-        .block_on(as_private.call(
-            http::Method::GET,
-            &format!("/v1/private/partials/{id}"),
-            Vec::new(),
-        ))
-        .unwrap();
-    let partial = PartialRender::decode(&partial, 1 << 30).unwrap();
+    let partial = PartialRender::decode(&fetch_partial(&rt, &as_private, &id), 1 << 30).unwrap();
     let colour = partial.head().params()[0].clone();
     let pc = Params::<H, L>::from_bytes(&colour).unwrap();
     let n: Uint<L> = pc.n().resize();
