@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Fetches the real MRI volumes of SPEC §6 from Debian packages into data/
+# Fetches the real MRI volumes from Debian packages into data/
 # (without installing anything system-wide):
 #   data/mricron/ch2.nii.gz, ch2bet.nii.gz   181x217x181 u8 T1 head (MNI Colin27)
 #   data/brainsmall.den + .json sidecar      128x128x84 u8 head MRI (62-byte header)

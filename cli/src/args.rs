@@ -105,7 +105,7 @@ impl OpacityDecryptionArg {
 /// Where the public cloud pre-decrypts the colour.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum PredecryptionArg {
-    /// Every colour sample, during rendering (SPEC §3).
+    /// Every colour sample, during rendering (the 3DCrypt paper's pipeline).
     PerSample,
     /// Once per pixel, after compositing (per-voxel layout only; one more
     /// hop: private cloud → public cloud `predecrypt` → user).

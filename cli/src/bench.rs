@@ -1,6 +1,6 @@
 //! `3dcrypt bench`: wall-clock cost per item of every party's step, with all
 //! cores, next to the paper's numbers extrapolated to a 256³ volume and a
-//! 256² image (SPEC §5).
+//! 256² image (the 3DCrypt paper's figures, SECRYPT 2016).
 
 use std::time::Instant;
 
@@ -25,7 +25,7 @@ use crate::{
     progress::Progress,
 };
 
-/// The paper's per-item costs (µs) and item counts for 256³ / 256² (SPEC §5).
+/// The 3DCrypt paper's per-item costs (µs) and item counts for 256³ / 256².
 const PAPER: [(&str, f64, f64, &str); 5] = [
     (
         "encrypt colour + opacity (outsourcer)",

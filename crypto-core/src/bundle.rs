@@ -1,4 +1,4 @@
-//! Two-instance bundles: one instance for colour, one for opacity (SPEC §2).
+//! Two-instance bundles: one instance for colour, one for opacity (the 3DCrypt paper).
 
 use rand_core::CryptoRng;
 

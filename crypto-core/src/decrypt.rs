@@ -1,4 +1,4 @@
-//! `UserDec` (SPEC §2).
+//! `UserDec` (the 3DCrypt paper).
 
 use crypto_bigint::{Choice, Uint};
 

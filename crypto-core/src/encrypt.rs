@@ -1,5 +1,5 @@
-//! `ClientEnc` (SPEC §2): fresh randomness, and shared randomness for a
-//! whole volume (SPEC §2.1).
+//! `ClientEnc` (the 3DCrypt paper): fresh randomness, and shared randomness for a
+//! whole volume (SECURITY.md, the shared-e1 leak).
 
 use core::fmt;
 
@@ -59,7 +59,7 @@ impl<const H: usize, const L: usize> Params<H, L> {
 
     /// `ClientEnc` with a caller-chosen `r ∈ [1, n/4]` (known-answer tests).
     ///
-    /// Reusing `r` for two plaintexts reveals their difference (SPEC §2.1);
+    /// Reusing `r` for two plaintexts reveals their difference (SECURITY.md, the shared-e1 leak);
     /// use [`Params::encrypt`] or, knowingly, [`SharedEncryptor`].
     pub fn encrypt_with_randomness<const W: usize>(
         &self,

@@ -1,4 +1,4 @@
-//! `ServerSum`, `ServerScalMul` and products `Π E_i^{c_i}` (SPEC §2):
+//! `ServerSum`, `ServerScalMul` and products `Π E_i^{c_i}` (the 3DCrypt paper):
 //! the operations rendering is built on.
 
 use crypto_bigint::{
@@ -96,7 +96,7 @@ impl<const H: usize, const L: usize> Params<H, L> {
     /// it fails with the opaque [`Error::Decryption`] (the quotient is not
     /// `≡ 1 mod n`, except with negligible probability).
     ///
-    /// Exists to demonstrate and test the leak (SPEC §2.1); it is no
+    /// Exists to demonstrate and test the leak (SECURITY.md, the shared-e1 leak); it is no
     /// weakness of the scheme beyond what that layout already gives away.
     pub fn difference_under_shared_mask(
         &self,

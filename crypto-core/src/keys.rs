@@ -1,5 +1,5 @@
 //! Secret keys: the KMA's master secret and the per-user additive split
-//! (SPEC §2, `KeyGen`).
+//! (the 3DCrypt paper, `KeyGen`).
 //!
 //! All three types zeroize on drop, print redacted `Debug`, implement no
 //! `PartialEq`, and are only ever used as exponents by constant-time code.
@@ -419,7 +419,7 @@ macro_rules! public_key {
 public_key!(
     /// The master public key `h = g^x` of one instance (BCP's public key).
     ///
-    /// Not needed by the SPEC §3 pipeline. It lets a party that holds no
+    /// Not needed by the paper's pipeline. It lets a party that holds no
     /// secret re-randomise ciphertexts under the master key (`(e1·g^s,
     /// e2·h^s)` for a fresh `s`, see [`Rerandomizer`](crate::Rerandomizer)),
     /// which per-pixel colour pre-decryption needs. Public: ordinary `Debug`

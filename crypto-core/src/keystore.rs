@@ -1,4 +1,4 @@
-//! The public cloud's Key Store, with `Revoke` (SPEC §2).
+//! The public cloud's Key Store, with `Revoke` (the 3DCrypt paper).
 
 use alloc::{
     collections::{BTreeMap, BTreeSet},

@@ -1,10 +1,10 @@
-//! Packed RGB plaintexts and the fixed-point bound (SPEC §2.2, §3).
+//! Packed RGB plaintexts and the fixed-point bound (the 3DCrypt paper's pipeline).
 
 use crypto_bigint::Uint;
 
 use crate::{Error, Result};
 
-/// Fixed-point parameters of the rendering pipeline (SPEC §3).
+/// Fixed-point parameters of the rendering pipeline (the 3DCrypt paper's pipeline).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct FixedPoint {

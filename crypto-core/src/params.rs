@@ -1,4 +1,4 @@
-//! Public parameters `(n, g)` of one scheme instance (SPEC §2, `Init`).
+//! Public parameters `(n, g)` of one scheme instance (the 3DCrypt paper, `Init`).
 
 use core::fmt;
 

@@ -1,4 +1,4 @@
-//! `ServerPreDec` (SPEC §2): the public cloud turns a ciphertext under `x`
+//! `ServerPreDec` (the 3DCrypt paper): the public cloud turns a ciphertext under `x`
 //! into one under user `j`'s share `x_{j1}`.
 
 use crate::{Ciphertext, Element, Factor, Params, Result, ServerKey};

@@ -1,4 +1,4 @@
-//! `ServerReEnc` (SPEC §2): the public cloud's second encryption stage.
+//! `ServerReEnc` (the 3DCrypt paper): the public cloud's second encryption stage.
 
 use core::fmt;
 

@@ -235,7 +235,10 @@ proptest! {
 fn pipeline_bound() {
     let fp = FixedPoint::DEFAULT;
     let bound = fp.max_slot_value().unwrap();
-    assert!(bound < 1u128 << 49, "SPEC §2.2: below 2^49 for q=8, f=16");
+    assert!(
+        bound < 1u128 << 49,
+        "the packing bound: below 2^49 for q=8, f=16"
+    );
     assert_eq!(bound, 255u128 * (1 << 24) * ((1 << 16) + (1 << 16)));
     assert!(Packing::for_pipeline(&fp, 64, 1024).is_ok());
     assert!(

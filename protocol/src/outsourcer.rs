@@ -62,7 +62,7 @@ pub struct Prepared {
 /// Largest transfer-function file read.
 const MAX_TF_BYTES: u64 = 1 << 20;
 
-/// Data preparation (SPEC §3): reads the scalar volume, classifies it with
+/// Data preparation (the 3DCrypt paper's pipeline): reads the scalar volume, classifies it with
 /// the transfer function and shades it, giving V′ and the metadata the
 /// volume header records. The transfer function and shading are checked
 /// before the volume is read, so a bad one fails first.

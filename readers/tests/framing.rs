@@ -113,7 +113,7 @@ fn the_shepp_logan_phantom_shows_with_its_preset() {
     check_preset("shepp-logan", "phantom", &classified(&v, "phantom"));
 }
 
-/// The real MRI volumes of SPEC §6 (scripts/fetch-data.sh), when present.
+/// The real MRI volumes from Debian packages (scripts/fetch-data.sh), when present.
 #[test]
 fn given_mri_volumes_are_framed_and_their_presets_show_them() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data");

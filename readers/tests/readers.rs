@@ -177,7 +177,7 @@ fn raw_with_sidecar() {
     );
 }
 
-/// The real volumes of SPEC §6, when `scripts/fetch-data.sh` has fetched
+/// The real MRI volumes (Debian packages), when `scripts/fetch-data.sh` has fetched
 /// them; skipped with a message otherwise.
 #[test]
 fn real_mri_volumes_if_present() {

@@ -1,4 +1,4 @@
-//! The shared-e1 leak, demonstrated (SPEC §2.1, §4): what the public cloud
+//! The shared-e1 leak, demonstrated (SECURITY.md): what the public cloud
 //! can recover from a stored volume, and what the private cloud can recover
 //! from a partial render, with no key at all.
 

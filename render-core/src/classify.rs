@@ -1,4 +1,4 @@
-//! Data preparation (SPEC §3): gradients, classification, view-independent
+//! Data preparation (the 3DCrypt paper's pipeline): gradients, classification, view-independent
 //! shading, opacity-weighted colours → V′.
 
 use crate::{Result, ScalarVolume, TransferFunction};

@@ -1,4 +1,4 @@
-//! Exact integer front-to-back compositing (SPEC §3), shared by the integer
+//! Exact integer front-to-back compositing (the 3DCrypt paper's pipeline), shared by the integer
 //! reference renderer, the private cloud and the image user, so that the
 //! encrypted result equals the reference bit for bit.
 

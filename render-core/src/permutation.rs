@@ -1,4 +1,4 @@
-//! The image user's ray permutation (SPEC §3): ChaCha20-seeded
+//! The image user's ray permutation (the 3DCrypt paper's pipeline): ChaCha20-seeded
 //! Fisher–Yates, so that the private cloud sees no pixel positions.
 
 use rand_chacha::ChaCha20Rng;

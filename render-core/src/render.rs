@@ -1,5 +1,5 @@
 //! The two plaintext reference renderers over V′: float (no quantisation)
-//! and integer fixed point (exactly SPEC §3, the definition of the
+//! and integer fixed point (exactly the paper's pipeline, the definition of the
 //! encrypted result).
 
 use crypt3d_core::FixedPoint;

@@ -81,7 +81,7 @@ fn store_file<const H: usize, const L: usize, const W: usize>(
 }
 
 /// Outsourced by alice, stored, rendered for `user` with the colour
-/// pre-decrypted per sample (SPEC §3), decrypted.
+/// pre-decrypted per sample (the 3DCrypt paper's pipeline), decrypted.
 fn run<const H: usize, const L: usize, const W: usize>(
     w: &World<H, L, W>,
     v: &Classified,
@@ -573,7 +573,7 @@ fn views_of_each_party() {
 
     // Public cloud, shared layout: equal voxels have equal ciphertexts (the
     // mask is common), so the stored bytes show the volume's structure:
-    // records are equal exactly where V' is equal. This is the leak of SPEC §2.1.
+    // records are equal exactly where V' is equal. This is the shared-e1 leak (SECURITY.md).
     let pv = public_view(&sv, 5).unwrap();
     assert_eq!((pv.width, pv.height), (10, 10));
     assert!(public_view(&sv, 10).is_none());

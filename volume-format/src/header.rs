@@ -24,7 +24,7 @@ pub const MAX_METADATA_ENTRIES: usize = 1024;
 /// Most voxels per chunk.
 pub const MAX_CHUNK_VOXELS: u32 = 1 << 24;
 
-/// How randomness is laid out (SPEC §2.1).
+/// How randomness is laid out (SECURITY.md, the shared-e1 leak).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Layout {
     /// One `e1` per instance per volume in the header, one `e2` per voxel

@@ -102,7 +102,7 @@ impl From<crypt3d_format::Layout> for MessageLayout {
 /// Where the public cloud pre-decrypts the colour of a render.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub enum ColourPredecryption {
-    /// SPEC §3: every colour sample, before the private cloud composites.
+    /// The paper's placement: every colour sample, before the private cloud composites.
     #[default]
     PerSample,
     /// Per-voxel layout only: the private cloud composites colour samples

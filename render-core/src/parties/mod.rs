@@ -1,4 +1,4 @@
-//! The three parties of the encrypted pipeline (SPEC §3), one type each,
+//! The three parties of the encrypted pipeline (the 3DCrypt paper's pipeline), one type each,
 //! each given only what that party may hold, plus the outsourcer's and the
 //! public cloud's volume stages.
 

@@ -223,7 +223,7 @@ impl<const W: usize> PrivateCloud<W> {
     }
 
     /// What the private cloud learns in plaintext: every sample's opacity
-    /// `A_s ∈ [0, 255·2^{3q}]`, per permuted ray (SPEC §4).
+    /// `A_s ∈ [0, 255·2^{3q}]`, per permuted ray (SECURITY.md).
     pub fn decrypt_opacities<const H: usize, const L: usize>(
         &self,
         pr: &PartialRender,

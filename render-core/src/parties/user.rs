@@ -63,7 +63,7 @@ impl<'k, const W: usize> ImageUser<'k, W> {
     }
 
     /// A render request with a fresh permutation seed and request id, the
-    /// colour pre-decrypted per sample (SPEC §3).
+    /// colour pre-decrypted per sample (the 3DCrypt paper's pipeline).
     pub fn request<R: CryptoRng + ?Sized>(
         &self,
         view: View,
