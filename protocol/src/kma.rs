@@ -1,7 +1,7 @@
 //! Key Management Authority: params, master secrets, enrolment and
-//! revocation. Its directory holds `params.3dk`, `master.3dk` and (from
-//! KMAs initialised since trapdoors are kept) `trapdoors.3dk`, the
-//! factorisations of both moduli, and `public-cloud-seal.3dk`, the public
+//! revocation. Its directory holds `params.3dk`, `master.3dk`,
+//! `trapdoors.3dk` (the factorisations of both moduli, without which it
+//! enrols nobody: the annihilating split needs them), and `public-cloud-seal.3dk`, the public
 //! cloud's seal key pair (made here; its public half goes to every user,
 //! its secret to the public cloud).
 
@@ -232,7 +232,8 @@ impl Kma {
         let master = self.master::<H, L>()?;
         // Annihilating server shares (multiples of 2n): no ciphertext a
         // party submits makes the public cloud an oracle on them
-        // (SECURITY.md, "Annihilating server shares"). They need the factorisations.
+        // (SECURITY.md, "Annihilating server shares"). They need the
+        // factorisations.
         let trapdoors = self.trapdoors(&params)?.ok_or(Error::NoTrapdoors)?;
         let (uk, sk): (UserKeyBundle<W>, ServerKeyBundle<W>) =
             master.split_annihilating(&params, &trapdoors, rng)?;
