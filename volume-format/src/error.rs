@@ -163,6 +163,7 @@ impl fmt::Display for Location {
 }
 
 impl fmt::Display for Error {
+    // Long by design: one arm per variant, each its one-line message.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Error::Io(e) => write!(f, "I/O error: {e}"),

@@ -61,7 +61,9 @@ pub fn open_verify(data: &[u8]) {
     match view.header().modulus_bits {
         1024 => typed!(16, 32),
         2048 => typed!(32, 64),
-        _ => typed!(48, 96),
+        3072 => typed!(48, 96),
+        // The header parser refuses any other size.
+        _ => {}
     }
 }
 

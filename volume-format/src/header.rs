@@ -173,8 +173,10 @@ impl Header {
         if !(8..=64).contains(&self.slot_bits) {
             return inv("slot_bits", "must be between 8 and 64");
         }
-        if self.max_samples == 0 {
-            return inv("max_samples", "must be at least 1");
+        // A render carries the volume's fixed point in every message, whose
+        // readers take at most the pipeline's default (2^16).
+        if !(1..=crypt3d_core::FixedPoint::DEFAULT.max_samples).contains(&self.max_samples) {
+            return inv("max_samples", "must be between 1 and 65536");
         }
         if !(1..=MAX_CHUNK_VOXELS).contains(&self.chunk_voxels) {
             return inv("chunk_voxels", "must be between 1 and 2^24");
