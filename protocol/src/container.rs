@@ -285,3 +285,36 @@ pub fn load_optional<T: DeserializeOwned>(
         _ => load(path, kind, modulus_bits).map(Some),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    /// KEYS.md §2's varint rules, as the decoder every key file and
+    /// message goes through applies them.
+    #[test]
+    fn varints_are_read_as_keys_md_says() {
+        let u16_of = |b: &[u8]| postcard::from_bytes::<u16>(b).ok();
+        let u32_of = |b: &[u8]| postcard::from_bytes::<u32>(b).ok();
+        let u64_of = |b: &[u8]| postcard::from_bytes::<u64>(b).ok();
+        // The type's maximum in its widest encoding, and one above it.
+        assert_eq!(u16_of(&[0xff, 0xff, 0x03]), Some(u16::MAX));
+        assert_eq!(u16_of(&[0xff, 0xff, 0x04]), None);
+        assert_eq!(u32_of(&[0xff, 0xff, 0xff, 0xff, 0x0f]), Some(u32::MAX));
+        assert_eq!(u32_of(&[0xff, 0xff, 0xff, 0xff, 0x1f]), None);
+        let mut max64 = [0xffu8; 10];
+        max64[9] = 0x01;
+        assert_eq!(u64_of(&max64), Some(u64::MAX));
+        max64[9] = 0x02;
+        assert_eq!(u64_of(&max64), None);
+        // More bytes than the type allows, even for a small value.
+        assert_eq!(u16_of(&[0x80, 0x80, 0x80, 0x00]), None);
+        assert_eq!(u32_of(&[0x80, 0x80, 0x80, 0x80, 0x80, 0x00]), None);
+        // A non-minimal encoding within the type's bytes is accepted.
+        assert_eq!(u32_of(&[0x80, 0x00]), Some(0));
+        assert_eq!(u32_of(&[0x80, 0x80, 0x80, 0x80, 0x00]), Some(0));
+        // Lengths are varints too.
+        assert_eq!(
+            postcard::from_bytes::<Vec<u8>>(&[0x81, 0x00, 7]).ok(),
+            Some(vec![7])
+        );
+    }
+}

@@ -160,6 +160,35 @@ pub enum Error {
         /// The owner of the replacement.
         user: String,
     },
+    /// An upload that names another owner than its authenticated uploader.
+    NotTheUploader {
+        /// The owner the volume names.
+        owner: String,
+        /// Who uploaded it.
+        uploader: String,
+    },
+    /// A trusted writer's upload that is not server-encrypted (a writer
+    /// writes with `pack --direct`; a user-encrypted volume is a user's).
+    WriterUploadsDirectOnly {
+        /// The writer.
+        writer: String,
+    },
+    /// A change of a volume's grants by another than its owner.
+    NotYourVolume {
+        /// The volume.
+        name: String,
+        /// Its owner.
+        owner: String,
+        /// Who asked.
+        user: String,
+    },
+    /// A render of a volume whose grants do not name the user.
+    MayNotRender {
+        /// The user.
+        user: String,
+        /// The volume.
+        name: String,
+    },
     /// The public cloud stores no volume of that name.
     NoSuchVolume {
         /// The name.
@@ -274,6 +303,8 @@ fn io_cause(e: &io::Error) -> String {
 }
 
 impl fmt::Display for Error {
+    // Long by design: one arm per variant, each its one-line message, so
+    // that every message of the crate reads in one place.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Error::Io {
@@ -389,13 +420,32 @@ impl fmt::Display for Error {
             Error::VolumeExists { name, owner } => write!(
                 f,
                 "the public cloud stores a volume {name:?} of {owner:?} already; its owner may \
-                 pass --replace to replace it"
+                 replace it (store --replace, upload --replace)"
             ),
             Error::NotVolumeOwner { name, owner, user } => write!(
                 f,
                 "volume {name:?} belongs to {owner:?}: a volume of {user:?} cannot replace it"
             ),
             Error::NoSuchVolume { name } => write!(f, "the public cloud has no volume {name:?}"),
+            Error::NotTheUploader { owner, uploader } => write!(
+                f,
+                "the volume names {owner:?} as its owner, not its uploader {uploader:?}"
+            ),
+            Error::WriterUploadsDirectOnly { writer } => write!(
+                f,
+                "writer {writer:?} uploads volumes written server-encrypted (pack --direct) only"
+            ),
+            Error::NotYourVolume { name, owner, user } => write!(
+                f,
+                "volume {name:?} belongs to {owner:?}: only its owner changes who may render it, \
+                 not {user:?}"
+            ),
+            Error::MayNotRender { user, name } => {
+                write!(
+                    f,
+                    "user {user:?} is not authorised to render volume {name:?} (its owner grants that)"
+                )
+            }
             Error::NotATrustedWriter { owner } => write!(
                 f,
                 "the volume is already server-encrypted, but its owner {owner:?} is not a trusted \

@@ -20,7 +20,7 @@ use crate::{
     fsio::{self, DirLock, StagedDir},
     names::check_name,
     private::PrivateCloudDir,
-    public::PublicCloudDir,
+    public::{PublicCloudDir, rules},
     user::{UserDir, UserKeys, WriterKeys},
 };
 
@@ -113,7 +113,21 @@ impl Kma {
     /// empty). The
     /// directory is built under a temporary name and renamed into place, so
     /// a failure or a signal leaves nothing half-made.
-    pub fn init<const H: usize, const L: usize>(
+    pub fn init(
+        dir: &Path,
+        size: crate::KeySize,
+        kind: PrimeKind,
+        profile: Profile,
+        rng: &mut Rng,
+    ) -> Result<Self> {
+        crate::with_size!(
+            size.modulus_bits(),
+            Self::init_at,
+            (dir, kind, profile, rng)
+        )
+    }
+
+    fn init_at<const H: usize, const L: usize, const W: usize>(
         dir: &Path,
         kind: PrimeKind,
         profile: Profile,
@@ -266,7 +280,22 @@ impl Kma {
     /// public key to the private cloud. Runs under the locks of the KMA and
     /// both clouds (in that order), checks that the user is new everywhere
     /// before writing anything, and undoes its writes if a later one fails.
-    pub fn add_user<const H: usize, const L: usize, const W: usize>(
+    pub fn add_user(
+        &self,
+        user: &str,
+        user_dir: &UserDir,
+        public: &PublicCloudDir,
+        private: Option<&PrivateCloudDir>,
+        rng: &mut Rng,
+    ) -> Result<()> {
+        crate::with_size!(
+            self.bits,
+            Self::add_user_at,
+            (self, user, user_dir, public, private, rng)
+        )
+    }
+
+    fn add_user_at<const H: usize, const L: usize, const W: usize>(
         &self,
         user: &str,
         user_dir: &UserDir,
@@ -284,12 +313,7 @@ impl Kma {
                 at: "the user directory holds a key file",
             });
         }
-        if public.load_writers(self.bits)?.contains(user) {
-            return Err(Error::IdTaken {
-                id: user.into(),
-                by: "a trusted writer",
-            });
-        }
+        rules::admit_user(&mut public.catalogue(self.bits), user)?;
         let mut store = public.load_keystore::<W>(self.bits)?;
         if store.is_active(user) {
             return Err(Error::AlreadyEnrolled {
@@ -356,7 +380,20 @@ impl Kma {
     /// instead of re-encrypting. `g^x` is a write capability that only a
     /// rotation of `x` revokes (SECURITY.md). Under the KMA's and the
     /// public cloud's locks; nothing is written if the writer exists.
-    pub fn add_writer<const H: usize, const L: usize, const W: usize>(
+    pub fn add_writer(
+        &self,
+        writer: &str,
+        writer_dir: &UserDir,
+        public: &PublicCloudDir,
+    ) -> Result<()> {
+        crate::with_size!(
+            self.bits,
+            Self::add_writer_at,
+            (self, writer, writer_dir, public)
+        )
+    }
+
+    fn add_writer_at<const H: usize, const L: usize, const W: usize>(
         &self,
         writer: &str,
         writer_dir: &UserDir,
@@ -365,21 +402,13 @@ impl Kma {
         check_name(writer, "writer id")?;
         let _kma = DirLock::exclusive(&self.dir)?;
         let _pub = public.lock()?;
-        let mut writers = public.load_writers(self.bits)?;
-        if writer_dir.has_writer_keys() || writers.contains(writer) {
+        if writer_dir.has_writer_keys() {
             return Err(Error::WriterExists {
                 writer: writer.into(),
             });
         }
-        // Users and writers share one namespace of owner ids: a writer
-        // named like a user would own that user's volumes.
-        let store = public.load_keystore::<W>(self.bits)?;
-        if store.is_active(writer) || store.is_revoked(writer) {
-            return Err(Error::IdTaken {
-                id: writer.into(),
-                by: "a user (enrolled or revoked)",
-            });
-        }
+        rules::admit_writer(&mut public.catalogue(self.bits), writer)?;
+        let mut writers = public.load_writers(self.bits)?;
         self.deliver_writer::<H, L>(writer, writer_dir)?;
         writers.insert(writer.into());
         if let Err(e) = public.save_writers(&writers, self.bits) {
@@ -393,7 +422,15 @@ impl Kma {
     /// the writer's keys (params and `g^x`) to `writer_dir`, which must
     /// hold none; the caller then registers the writer with the public
     /// cloud, and on failure removes [`UserDir::writer_path`].
-    pub fn add_writer_into<const H: usize, const L: usize>(
+    pub fn add_writer_into(&self, writer: &str, writer_dir: &UserDir) -> Result<()> {
+        crate::with_size!(
+            self.bits,
+            Self::add_writer_into_at,
+            (self, writer, writer_dir)
+        )
+    }
+
+    fn add_writer_into_at<const H: usize, const L: usize, const W: usize>(
         &self,
         writer: &str,
         writer_dir: &UserDir,
@@ -443,7 +480,16 @@ impl Kma {
     /// `Revoke(i)`: deletes the user's server-side keys at the public cloud
     /// and (given `private`) its opacity key at the private cloud. Nothing
     /// is re-encrypted. Under the KMA's and both clouds' locks.
-    pub fn revoke<const W: usize>(
+    pub fn revoke(
+        &self,
+        user: &str,
+        public: &PublicCloudDir,
+        private: Option<&PrivateCloudDir>,
+    ) -> Result<()> {
+        crate::with_size!(self.bits, Self::revoke_at, (self, user, public, private))
+    }
+
+    fn revoke_at<const H: usize, const L: usize, const W: usize>(
         &self,
         user: &str,
         public: &PublicCloudDir,

@@ -185,9 +185,41 @@ pub enum Ingest {
 /// `pack`: encrypts `v` for owner `user` (whose key file must name it) and
 /// writes the volume file `out` atomically, under `user`'s encryption keys
 /// or, with [`Ingest::Direct`], under the master public keys of its writer
-/// key file. `progress(done, total)` counts voxels.
+/// key file. The size is the key file's. `progress(done, total)` counts
+/// voxels.
 #[allow(clippy::too_many_arguments)]
-pub fn pack<const H: usize, const L: usize, const W: usize>(
+pub fn pack(
+    v: &Classified,
+    user_dir: &UserDir,
+    (user, ingest): (&str, Ingest),
+    layout: Layout,
+    metadata: &[(String, String)],
+    out: &Path,
+    rng: &mut Rng,
+    progress: impl FnMut(u64, u64),
+) -> Result<()> {
+    let bits = match ingest {
+        Ingest::TwoStage => user_dir.bits()?,
+        Ingest::Direct => user_dir.writer_bits()?,
+    };
+    crate::with_size!(
+        bits,
+        pack_at,
+        (
+            v,
+            user_dir,
+            (user, ingest),
+            layout,
+            metadata,
+            out,
+            rng,
+            progress
+        )
+    )
+}
+
+#[allow(clippy::too_many_arguments)]
+fn pack_at<const H: usize, const L: usize, const W: usize>(
     v: &Classified,
     user_dir: &UserDir,
     (user, ingest): (&str, Ingest),

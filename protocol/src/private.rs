@@ -174,8 +174,9 @@ impl PrivateCloudDir {
     /// (for the user) and, with per-pixel colour pre-decryption, the pixels
     /// (for the public cloud). `pixels_wanted` says whether the caller has
     /// somewhere to put the pixels: a per-pixel render without it is
-    /// refused before any work. `progress(done, total)` counts rays.
-    pub fn finish<const H: usize, const L: usize, const W: usize>(
+    /// refused before any work. The size is the partial render's.
+    /// `progress(done, total)` counts rays.
+    pub fn finish(
         &self,
         partial: &Path,
         pixels_wanted: bool,
@@ -183,6 +184,21 @@ impl PrivateCloudDir {
         progress: impl FnMut(u64, u64),
     ) -> Result<Finished> {
         let bits = partial_render_header(partial)?.modulus_bits();
+        crate::with_size!(
+            bits,
+            Self::finish_at,
+            (self, partial, bits, pixels_wanted, rng, progress)
+        )
+    }
+
+    fn finish_at<const H: usize, const L: usize, const W: usize>(
+        &self,
+        partial: &Path,
+        bits: u32,
+        pixels_wanted: bool,
+        rng: &mut Rng,
+        progress: impl FnMut(u64, u64),
+    ) -> Result<Finished> {
         let keys = {
             let _lock = self.lock()?;
             let OpacityKeys { users, keys } = self.load_keys::<W>(bits)?;

@@ -21,6 +21,10 @@ use crypt3d_render::{
 };
 use serde::{Deserialize, Serialize};
 
+pub mod rules;
+
+pub use rules::{Admission, Catalogue, Uploader};
+
 use crate::{
     Error, Result,
     container::{self, Kind},
@@ -164,11 +168,30 @@ impl PublicCloudDir {
     /// profile against the Key Store's). The re-encryption runs
     /// without the lock, into a staging file; the check, the rename and
     /// the policy are done under it, so a reader never sees a half-written
-    /// volume and two stores of one name cannot interleave.
-    pub fn store<const H: usize, const L: usize, const W: usize>(
+    /// volume and two stores of one name cannot interleave. The size is
+    /// the volume's.
+    pub fn store(
         &self,
         name: &str,
         input: &Path,
+        allow: &[String],
+        replace: bool,
+        progress: impl FnMut(u64, u64),
+    ) -> Result<Stored> {
+        // The header is read once: it gives the size, then the volume
+        // streams from where it stopped.
+        let incoming = IncomingVolume::open_file(input)?;
+        crate::with_size!(
+            incoming.info().modulus_bits,
+            Self::store_at,
+            (self, name, incoming, allow, replace, progress)
+        )
+    }
+
+    fn store_at<const H: usize, const L: usize, const W: usize>(
+        &self,
+        name: &str,
+        incoming: IncomingVolume<std::io::BufReader<std::fs::File>>,
         allow: &[String],
         replace: bool,
         progress: impl FnMut(u64, u64),
@@ -178,91 +201,67 @@ impl PublicCloudDir {
             check_name(u, "user id")?;
         }
         let out = self.volume_path(name)?;
-        let incoming = IncomingVolume::open_file(input)?;
-        let bits = incoming.info().modulus_bits;
-        let owner = incoming.info().owner.clone();
-        let check_existing = || -> Result<Option<AccessPolicy>> {
-            if std::fs::symlink_metadata(&out).is_err() {
-                return Ok(None);
-            }
-            let old_owner = volume_owner(&out)?;
-            if !replace {
-                return Err(Error::VolumeExists {
-                    name: name.into(),
-                    owner: old_owner,
-                });
-            }
-            if old_owner != owner {
-                return Err(Error::NotVolumeOwner {
-                    name: name.into(),
-                    owner: old_owner,
-                    user: owner.clone(),
-                });
-            }
-            container::load_optional(&self.policy_path(name)?, Kind::Policy, bits)
-        };
-        let direct = incoming.info().direct;
+        let info = incoming.info().clone();
+        let bits = info.modulus_bits;
         let keys = {
             let _lock = self.lock()?;
-            check_existing()?;
-            if direct && !self.load_writers(bits)?.contains(&owner) {
-                return Err(Error::NotATrustedWriter { owner });
-            }
+            let _ = rules::admit_volume(
+                &mut self.catalogue(bits),
+                name,
+                &info,
+                Uploader::Operator,
+                replace,
+            )?;
             self.load_keystore::<W>(bits)?
         };
         fsio::ensure_private_dir(&self.dir.join("volumes"))?;
         fsio::ensure_private_dir(&self.dir.join("policies"))?;
         let staged = Staged::new(&out)?;
-        // The writer check was made above, under the lock.
+        // The writer check was made above, under the lock, and is made
+        // again below.
         incoming.ingest::<H, L, W>(&keys, |_| true, &staged.staging, progress)?;
         let _lock = self.lock()?;
-        let old_policy = check_existing()?;
-        let replaced = old_policy.is_some() || std::fs::symlink_metadata(&out).is_ok();
-        let mut policy = old_policy.unwrap_or_default();
-        // The owner may always render its volume.
-        policy.allow(&owner);
-        for u in allow {
-            policy.allow(u);
-        }
-        container::save(&self.policy_path(name)?, Kind::Policy, bits, &policy)?;
+        let mut catalogue = self.catalogue(bits);
+        let admitted =
+            rules::admit_volume(&mut catalogue, name, &info, Uploader::Operator, replace)?;
+        let policy = rules::grant_stored(&mut catalogue, name, &admitted, allow)?;
         staged.commit(&out)?;
         Ok(Stored {
             path: out,
             policy,
-            replaced,
+            replaced: admitted.replaces.is_some(),
         })
     }
 
     /// `policy`: changes who may render volume `name`; returns the
-    /// resulting access list. The owner cannot be denied.
+    /// resulting access list ([`rules::change_grants`]: the owner cannot be
+    /// denied).
     pub fn set_policy(
         &self,
         name: &str,
         allow: &[String],
         deny: &[String],
     ) -> Result<AccessPolicy> {
-        for u in allow.iter().chain(deny) {
-            check_name(u, "user id")?;
-        }
+        check_name(name, "volume name")?;
         let _lock = self.lock()?;
         let path = self.volume_path(name)?;
         if std::fs::symlink_metadata(&path).is_err() {
             return Err(Error::NoSuchVolume { name: name.into() });
         }
-        let owner = volume_owner(&path)?;
-        let p = self.policy_path(name)?;
-        let bits = container::peek_bits(&p, Kind::Policy)?;
-        let mut policy: AccessPolicy = container::load(&p, Kind::Policy, bits)?;
-        for u in allow {
-            policy.allow(u);
-        }
-        for u in deny {
-            if *u != owner {
-                policy.deny(u);
-            }
-        }
-        container::save(&p, Kind::Policy, bits, &policy)?;
-        Ok(policy)
+        let bits = volume_file_bits(&path)?;
+        rules::change_grants(
+            &mut self.catalogue(bits),
+            name,
+            Uploader::Operator,
+            allow,
+            deny,
+        )
+    }
+
+    /// This directory as the rules' [`Catalogue`], for modulus size `bits`
+    /// (callers hold the lock).
+    pub fn catalogue(&self, bits: u32) -> DirCatalogue<'_> {
+        DirCatalogue { dir: self, bits }
     }
 
     /// The stored volume `name`, mapped.
@@ -280,14 +279,14 @@ impl PublicCloudDir {
     /// mapped volume's pages are released after each batch, so memory
     /// stays bounded by a batch. `progress(done, total)` counts rays.
     /// Returns the bytes written.
-    pub fn render<const H: usize, const L: usize, const W: usize>(
+    pub fn render(
         &self,
         name: &str,
         request: &[u8],
         out: &Path,
         progress: impl FnMut(u64, u64),
     ) -> Result<u64> {
-        self.render_planned::<H, L, W>(
+        self.render_planned(
             name,
             request,
             out,
@@ -303,8 +302,25 @@ impl PublicCloudDir {
     /// machine is timed on its first rays ([`PublicCloud::calibrate`]), and
     /// the free space for the partial render is checked. `before` may
     /// refuse (its error is returned and nothing is written).
+    /// The size is the stored volume's.
+    pub fn render_planned(
+        &self,
+        name: &str,
+        request: &[u8],
+        out: &Path,
+        limits: RenderLimits,
+        before: impl FnOnce(&RenderEstimate) -> Result<()>,
+        progress: impl FnMut(u64, u64),
+    ) -> Result<u64> {
+        crate::with_size!(
+            self.volume_bits(name)?,
+            Self::render_planned_at,
+            (self, name, request, out, limits, before, progress)
+        )
+    }
+
     #[allow(clippy::too_many_arguments)]
-    pub fn render_planned<const H: usize, const L: usize, const W: usize>(
+    fn render_planned_at<const H: usize, const L: usize, const W: usize>(
         &self,
         name: &str,
         request: &[u8],
@@ -322,7 +338,7 @@ impl PublicCloudDir {
         let view = parse_volume(&m, &path)?;
         let bits = view.header().modulus_bits;
         let keys = self.load_keystore::<W>(bits)?;
-        let policy: AccessPolicy = container::load(&self.policy_path(name)?, Kind::Policy, bits)?;
+        let policy = rules::authorise_render(&mut self.catalogue(bits), name, req.user())?;
         drop(lock);
         let seal = self.load_seal()?;
         let cloud = verified_cloud::<H, L, W>(&m, &view, &path, &keys, &policy)?
@@ -364,8 +380,18 @@ impl PublicCloudDir {
     /// pre-decrypted for its user, written to `out`. One pre-decryption per
     /// render: under the lock, the render's record is read, the user's
     /// access and keys checked again, `out` written, then the record
-    /// deleted. Returns the bytes written.
-    pub fn predecrypt<const H: usize, const L: usize, const W: usize>(
+    /// deleted. The size is the pixels' header's. Returns the bytes
+    /// written.
+    pub fn predecrypt(&self, pixel_request: &[u8], out: &Path) -> Result<u64> {
+        let (_, header) = crypt3d_render::messages::peek_header(pixel_request)?;
+        crate::with_size!(
+            header.modulus_bits(),
+            Self::predecrypt_at,
+            (self, pixel_request, out)
+        )
+    }
+
+    fn predecrypt_at<const H: usize, const L: usize, const W: usize>(
         &self,
         pixel_request: &[u8],
         out: &Path,
@@ -384,13 +410,73 @@ impl PublicCloudDir {
         let path = self.volume_path(&record.volume)?;
         let bits = volume_file_bits(&path)?;
         let keys = self.load_keystore::<W>(bits)?;
-        let policy: AccessPolicy =
-            container::load(&self.policy_path(&record.volume)?, Kind::Policy, bits)?;
+        // Access again, now: a user denied since the render gets no pixels.
+        let policy =
+            rules::authorise_render(&mut self.catalogue(bits), &record.volume, rendered.user())?;
         let bytes = predecrypt_stored::<H, L, W>(&path, &keys, &policy, &rendered, &req)?;
         fsio::write_atomic(out, &bytes)?;
         std::fs::remove_file(&record_path).map_err(|e| Error::io("removing", &record_path, e))?;
         Ok(bytes.len() as u64)
     }
+}
+
+/// A public cloud's directory as the rules' [`Catalogue`]: volume owners
+/// from the stored files' headers, grants in `policies/`, writers in
+/// `writers.3dk`, users in the Key Store. Made by
+/// [`PublicCloudDir::catalogue`], under the directory's lock.
+#[derive(Debug)]
+pub struct DirCatalogue<'d> {
+    dir: &'d PublicCloudDir,
+    bits: u32,
+}
+
+impl Catalogue for DirCatalogue<'_> {
+    type Error = Error;
+
+    fn volume_owner(&mut self, name: &str) -> Result<Option<String>> {
+        let path = self.dir.volume_path(name)?;
+        if std::fs::symlink_metadata(&path).is_err() {
+            return Ok(None);
+        }
+        volume_owner(&path).map(Some)
+    }
+
+    fn grants(&mut self, name: &str) -> Result<AccessPolicy> {
+        let p = self.dir.policy_path(name)?;
+        if std::fs::symlink_metadata(&p).is_err() {
+            return Ok(AccessPolicy::new());
+        }
+        // A policy keeps the size it was written at.
+        let bits = container::peek_bits(&p, Kind::Policy)?;
+        container::load(&p, Kind::Policy, bits)
+    }
+
+    fn set_grants(&mut self, name: &str, grants: &AccessPolicy) -> Result<()> {
+        fsio::ensure_private_dir(&self.dir.dir.join("policies"))?;
+        container::save(
+            &self.dir.policy_path(name)?,
+            Kind::Policy,
+            self.bits,
+            grants,
+        )
+    }
+
+    fn is_writer(&mut self, id: &str) -> Result<bool> {
+        Ok(self.dir.load_writers(self.bits)?.contains(id))
+    }
+
+    fn is_or_was_user(&mut self, id: &str) -> Result<bool> {
+        crate::with_size!(self.bits, is_or_was_user, (self.dir, self.bits, id))
+    }
+}
+
+fn is_or_was_user<const H: usize, const L: usize, const W: usize>(
+    dir: &PublicCloudDir,
+    bits: u32,
+    id: &str,
+) -> Result<bool> {
+    let store = dir.load_keystore::<W>(bits)?;
+    Ok(store.is_active(id) || store.is_revoked(id))
 }
 
 /// What a volume file's header says publicly: enough for a catalogue

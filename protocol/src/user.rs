@@ -263,9 +263,50 @@ impl UserDir {
         Ok((params, keys))
     }
 
+    /// Checks that the user's key file (or, `writer`, the writer's) is
+    /// whole, of a supported size, and `user`'s; returns its modulus size.
+    pub fn check_keys(&self, user: &str, writer: bool) -> Result<u32> {
+        fn user_keys<const H: usize, const L: usize, const W: usize>(
+            d: &UserDir,
+            user: &str,
+        ) -> Result<()> {
+            d.load::<H, L, W>(user).map(drop)
+        }
+        fn writer_keys<const H: usize, const L: usize, const W: usize>(
+            d: &UserDir,
+            user: &str,
+        ) -> Result<()> {
+            d.load_writer::<H, L>(user).map(drop)
+        }
+        if writer {
+            let bits = self.writer_bits()?;
+            crate::with_size!(bits, writer_keys, (self, user))?;
+            Ok(bits)
+        } else {
+            let bits = self.bits()?;
+            crate::with_size!(bits, user_keys, (self, user))?;
+            Ok(bits)
+        }
+    }
+
     /// `request`: a render request (for the public cloud) and the pending
-    /// state the user keeps until the image comes back.
-    pub fn request<const H: usize, const L: usize, const W: usize>(
+    /// state the user keeps until the image comes back; the size is the
+    /// user's keys'.
+    pub fn request(
+        &self,
+        user: &str,
+        view: View,
+        colour_predecryption: ColourPredecryption,
+        rng: &mut Rng,
+    ) -> Result<(Vec<u8>, PendingFile)> {
+        crate::with_size!(
+            self.bits()?,
+            Self::request_at,
+            (self, user, view, colour_predecryption, rng)
+        )
+    }
+
+    fn request_at<const H: usize, const L: usize, const W: usize>(
         &self,
         user: &str,
         view: View,
@@ -288,8 +329,24 @@ impl UserDir {
     }
 
     /// `decrypt`: the encrypted image (and, for a per-pixel render, the
-    /// public cloud's pre-decrypted pixels) → the image.
-    pub fn decrypt<const H: usize, const L: usize, const W: usize>(
+    /// public cloud's pre-decrypted pixels) → the image; the size is the
+    /// image header's.
+    pub fn decrypt(
+        &self,
+        pending: &PendingFile,
+        image: &[u8],
+        pixels: Option<&[u8]>,
+        background: [u8; 3],
+    ) -> Result<Image> {
+        let (_, header) = crypt3d_render::messages::peek_header(image)?;
+        crate::with_size!(
+            header.modulus_bits(),
+            Self::decrypt_at,
+            (self, pending, image, pixels, background)
+        )
+    }
+
+    fn decrypt_at<const H: usize, const L: usize, const W: usize>(
         &self,
         pending: &PendingFile,
         image: &[u8],

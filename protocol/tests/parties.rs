@@ -10,7 +10,7 @@ use std::{
 use crypt3d_core::{PrimeKind, UserKey};
 use crypt3d_format::Layout;
 use crypt3d_protocol::{
-    Error, Kma, PrivateCloudDir, PublicCloudDir, UserDir,
+    Error, KeySize, Kma, PrivateCloudDir, PublicCloudDir, UserDir,
     container::{self, Kind},
     fsio, outsourcer,
 };
@@ -40,7 +40,7 @@ impl World {
     fn add(&self, name: &str, seed: u64) {
         let mut rng = Rng::seed_from_u64(seed);
         self.kma
-            .add_user::<16, 32, 34>(
+            .add_user(
                 name,
                 &self.user(name),
                 &self.public,
@@ -55,8 +55,9 @@ fn world() -> World {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().to_path_buf();
     let mut rng = Rng::seed_from_u64(7);
-    let kma = Kma::init::<16, 32>(
+    let kma = Kma::init(
         &root.join("kma"),
+        KeySize::N1024,
         PrimeKind::Plain,
         Default::default(),
         &mut rng,
@@ -78,7 +79,7 @@ fn pack(w: &World, owner: &str, out: &Path) {
     let vol = shepp_logan(4);
     let v = classify(&vol, &TransferFunction::phantom(), None).unwrap();
     let mut rng = Rng::seed_from_u64(3);
-    outsourcer::pack::<16, 32, 34>(
+    outsourcer::pack(
         &v,
         &w.user(owner),
         (owner, outsourcer::Ingest::TwoStage),
@@ -96,7 +97,7 @@ fn store_head(w: &World) -> crypt3d_protocol::public::Stored {
     let a = w.root.join("a.3dcv");
     pack(w, "alice", &a);
     w.public
-        .store::<16, 32, 34>("head", &a, &["bob".into()], false, |_, _| {})
+        .store("head", &a, &["bob".into()], false, |_, _| {})
         .unwrap()
 }
 
@@ -199,7 +200,7 @@ fn the_private_cloud_gets_the_opacity_trapdoor_and_works_without_one() {
     // per render, not per sample).
     let a = w.root.join("pv.3dcv");
     let v = classify(&shepp_logan(4), &TransferFunction::phantom(), None).unwrap();
-    outsourcer::pack::<16, 32, 34>(
+    outsourcer::pack(
         &v,
         &w.user("alice"),
         ("alice", outsourcer::Ingest::TwoStage),
@@ -211,25 +212,23 @@ fn the_private_cloud_gets_the_opacity_trapdoor_and_works_without_one() {
     )
     .unwrap();
     w.public
-        .store::<16, 32, 34>("pv", &a, &["bob".into()], false, |_, _| {})
+        .store("pv", &a, &["bob".into()], false, |_, _| {})
         .unwrap();
     let render = |w: &World| -> Vec<u8> {
         let mut rng = Rng::seed_from_u64(5);
         let (req, pending) = w
             .user("bob")
-            .request::<16, 32, 34>("bob", view(), ColourPredecryption::PerSample, &mut rng)
+            .request("bob", view(), ColourPredecryption::PerSample, &mut rng)
             .unwrap();
         let partial = w.root.join("bob.partial");
-        w.public
-            .render::<16, 32, 34>("pv", &req, &partial, |_, _| {})
-            .unwrap();
+        w.public.render("pv", &req, &partial, |_, _| {}).unwrap();
         let done = w
             .private
-            .finish::<16, 32, 34>(&partial, false, &mut rng, |_, _| {})
+            .finish(&partial, false, &mut rng, |_, _| {})
             .unwrap();
         let img = w
             .user("bob")
-            .decrypt::<16, 32, 34>(&pending, &done.image, None, [0; 3])
+            .decrypt(&pending, &done.image, None, [0; 3])
             .unwrap();
         img.pixels.iter().flatten().copied().collect()
     };
@@ -244,7 +243,7 @@ fn the_private_cloud_gets_the_opacity_trapdoor_and_works_without_one() {
     std::fs::remove_file(w.kma.dir().join("trapdoors.3dk")).unwrap();
     let err = w
         .kma
-        .add_user::<16, 32, 34>(
+        .add_user(
             "carol",
             &w.user("carol"),
             &w.public,
@@ -269,7 +268,7 @@ fn key_files_record_their_user() {
     let vol = shepp_logan(4);
     let v = classify(&vol, &TransferFunction::phantom(), None).unwrap();
     let mut rng = Rng::seed_from_u64(3);
-    let err = outsourcer::pack::<16, 32, 34>(
+    let err = outsourcer::pack(
         &v,
         &w.user("alice"),
         ("bob", outsourcer::Ingest::TwoStage),
@@ -287,7 +286,7 @@ fn key_files_record_their_user() {
     let before = std::fs::read(w.user("bob").keys_path()).unwrap();
     let err = w
         .kma
-        .add_user::<16, 32, 34>(
+        .add_user(
             "bob",
             &w.user("bob2"),
             &w.public,
@@ -313,9 +312,7 @@ fn parallel_enrolments_and_a_racing_revocation_lose_nothing() {
         }
         let wr = Arc::clone(&w);
         handles.push(std::thread::spawn(move || {
-            wr.kma
-                .revoke::<34>("bob", &wr.public, Some(&wr.private))
-                .unwrap();
+            wr.kma.revoke("bob", &wr.public, Some(&wr.private)).unwrap();
         }));
         for h in handles {
             h.join().unwrap();
@@ -343,14 +340,14 @@ fn store_refuses_an_existing_name_unless_its_owner_replaces_it() {
     pack(&w, "bob", &b);
     let stored = w
         .public
-        .store::<16, 32, 34>("head", &a, &["bob".into()], false, |_, _| {})
+        .store("head", &a, &["bob".into()], false, |_, _| {})
         .unwrap();
     assert!(!stored.replaced);
     assert_eq!(stored.policy.users().collect::<Vec<_>>(), ["alice", "bob"]);
     let before = std::fs::read(&stored.path).unwrap();
     let err = w
         .public
-        .store::<16, 32, 34>("head", &b, &[], false, |_, _| {})
+        .store("head", &b, &[], false, |_, _| {})
         .unwrap_err();
     assert!(
         matches!(&err, Error::VolumeExists { owner, .. } if owner == "alice"),
@@ -358,7 +355,7 @@ fn store_refuses_an_existing_name_unless_its_owner_replaces_it() {
     );
     let err = w
         .public
-        .store::<16, 32, 34>("head", &b, &[], true, |_, _| {})
+        .store("head", &b, &[], true, |_, _| {})
         .unwrap_err();
     assert!(
         matches!(&err, Error::NotVolumeOwner { owner, user, .. } if owner == "alice" && user == "bob"),
@@ -367,10 +364,7 @@ fn store_refuses_an_existing_name_unless_its_owner_replaces_it() {
     assert_eq!(std::fs::read(&stored.path).unwrap(), before);
     // The owner replaces it; its access list is kept.
     pack(&w, "alice", &a);
-    let again = w
-        .public
-        .store::<16, 32, 34>("head", &a, &[], true, |_, _| {})
-        .unwrap();
+    let again = w.public.store("head", &a, &[], true, |_, _| {}).unwrap();
     assert!(again.replaced);
     assert_eq!(again.policy.users().collect::<Vec<_>>(), ["alice", "bob"]);
     // The owner cannot be denied; the resulting list is returned.
@@ -397,18 +391,16 @@ fn files_holding_seeds_samples_or_pixels_are_owner_only_and_public_files_must_no
     let mut rng = Rng::seed_from_u64(5);
     let (req, pending) = w
         .user("bob")
-        .request::<16, 32, 34>("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .request("bob", view(), ColourPredecryption::PerSample, &mut rng)
         .unwrap();
     let req_path = w.root.join("bob.req");
     fsio::write_atomic(&req_path, &req).unwrap();
     pending.save(&w.root.join("bob.pending"), BITS).unwrap();
     let partial = w.root.join("bob.partial");
-    w.public
-        .render::<16, 32, 34>("head", &req, &partial, |_, _| {})
-        .unwrap();
+    w.public.render("head", &req, &partial, |_, _| {}).unwrap();
     let done = w
         .private
-        .finish::<16, 32, 34>(&partial, false, &mut rng, |_, _| {})
+        .finish(&partial, false, &mut rng, |_, _| {})
         .unwrap();
     let image = w.root.join("bob.image");
     fsio::write_atomic(&image, &done.image).unwrap();
@@ -440,7 +432,7 @@ fn files_holding_seeds_samples_or_pixels_are_owner_only_and_public_files_must_no
     std::fs::set_permissions(&policy, std::fs::Permissions::from_mode(0o620)).unwrap();
     let err = w
         .public
-        .render::<16, 32, 34>("head", &req, &w.root.join("x"), |_, _| {})
+        .render("head", &req, &w.root.join("x"), |_, _| {})
         .unwrap_err();
     assert!(matches!(err, Error::WritableByOthers { .. }), "{err}");
     std::fs::set_permissions(&policy, std::fs::Permissions::from_mode(0o600)).unwrap();
@@ -449,7 +441,7 @@ fn files_holding_seeds_samples_or_pixels_are_owner_only_and_public_files_must_no
     std::fs::set_permissions(&pk, std::fs::Permissions::from_mode(0o606)).unwrap();
     let err = w
         .private
-        .finish::<16, 32, 34>(&partial, false, &mut rng, |_, _| {})
+        .finish(&partial, false, &mut rng, |_, _| {})
         .unwrap_err();
     assert!(matches!(err, Error::WritableByOthers { .. }), "{err}");
 }
@@ -459,8 +451,14 @@ fn kma_init_never_overwrites_and_leaves_nothing_half_made() {
     let w = world();
     let master = std::fs::read(w.kma.dir().join("master.3dk")).unwrap();
     let mut rng = Rng::seed_from_u64(11);
-    let err = Kma::init::<16, 32>(w.kma.dir(), PrimeKind::Plain, Default::default(), &mut rng)
-        .unwrap_err();
+    let err = Kma::init(
+        w.kma.dir(),
+        KeySize::N1024,
+        PrimeKind::Plain,
+        Default::default(),
+        &mut rng,
+    )
+    .unwrap_err();
     assert!(matches!(err, Error::AlreadyInitialised { .. }), "{err}");
     assert_eq!(
         std::fs::read(w.kma.dir().join("master.3dk")).unwrap(),
@@ -471,13 +469,26 @@ fn kma_init_never_overwrites_and_leaves_nothing_half_made() {
     std::fs::create_dir(&d).unwrap();
     std::fs::write(d.join("params.3dk"), b"half").unwrap();
     assert!(matches!(
-        Kma::init::<16, 32>(&d, PrimeKind::Plain, Default::default(), &mut rng),
+        Kma::init(
+            &d,
+            KeySize::N1024,
+            PrimeKind::Plain,
+            Default::default(),
+            &mut rng
+        ),
         Err(Error::AlreadyInitialised { .. })
     ));
     // An empty directory is initialised, and no temporary directory stays.
     let e = w.root.join("empty");
     std::fs::create_dir(&e).unwrap();
-    Kma::init::<16, 32>(&e, PrimeKind::Plain, Default::default(), &mut rng).unwrap();
+    Kma::init(
+        &e,
+        KeySize::N1024,
+        PrimeKind::Plain,
+        Default::default(),
+        &mut rng,
+    )
+    .unwrap();
     let names: Vec<_> = std::fs::read_dir(&w.root)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
@@ -573,22 +584,18 @@ fn a_flipped_byte_of_the_sealed_seed_is_refused_not_a_scrambled_image() {
     let mut rng = Rng::seed_from_u64(5);
     let bob = w.user("bob");
     let (req, pending) = bob
-        .request::<16, 32, 34>("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .request("bob", view(), ColourPredecryption::PerSample, &mut rng)
         .unwrap();
     let partial = w.root.join("p");
-    let render = |req: &[u8]| {
-        w.public
-            .render::<16, 32, 34>("head", req, &partial, |_, _| {})
-    };
+    let render = |req: &[u8]| w.public.render("head", req, &partial, |_, _| {});
     // The honest request renders and decrypts.
     render(&req).unwrap();
     let done = w
         .private
-        .finish::<16, 32, 34>(&partial, false, &mut rng, |_, _| {})
+        .finish(&partial, false, &mut rng, |_, _| {})
         .unwrap();
     std::fs::remove_file(&partial).unwrap();
-    bob.decrypt::<16, 32, 34>(&pending, &done.image, None, [0; 3])
-        .unwrap();
+    bob.decrypt(&pending, &done.image, None, [0; 3]).unwrap();
     // The request does not carry the seed in the clear, only sealed to
     // the public cloud: flip a bit of the sealed bytes (the encapsulated
     // key, the ciphertext, the tag) and the public cloud refuses the
@@ -624,11 +631,11 @@ fn a_corrupted_stored_volume_is_reported_as_corrupted_and_runaway_requests_are_r
     big.width = 8192;
     big.height = 8192;
     let (req, _) = bob
-        .request::<16, 32, 34>("bob", big, ColourPredecryption::PerSample, &mut rng)
+        .request("bob", big, ColourPredecryption::PerSample, &mut rng)
         .unwrap();
     let err = w
         .public
-        .render::<16, 32, 34>("head", &req, &w.root.join("p"), |_, _| {})
+        .render("head", &req, &w.root.join("p"), |_, _| {})
         .unwrap_err();
     assert!(
         matches!(
@@ -644,7 +651,7 @@ fn a_corrupted_stored_volume_is_reported_as_corrupted_and_runaway_requests_are_r
     assert!(!w.root.join("p").exists());
     // Flip one byte of the last voxel's ciphertext.
     let (req, _) = bob
-        .request::<16, 32, 34>("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .request("bob", view(), ColourPredecryption::PerSample, &mut rng)
         .unwrap();
     let mut bytes = std::fs::read(&stored.path).unwrap();
     let at = bytes.len() - 100;
@@ -652,7 +659,7 @@ fn a_corrupted_stored_volume_is_reported_as_corrupted_and_runaway_requests_are_r
     std::fs::write(&stored.path, &bytes).unwrap();
     let err = w
         .public
-        .render::<16, 32, 34>("head", &req, &w.root.join("p"), |_, _| {})
+        .render("head", &req, &w.root.join("p"), |_, _| {})
         .unwrap_err()
         .to_string();
     assert!(err.contains("corrupted"), "{err}");
@@ -665,17 +672,15 @@ fn a_truncated_partial_render_is_refused_before_its_samples_are_allocated() {
     let mut rng = Rng::seed_from_u64(5);
     let (req, _) = w
         .user("bob")
-        .request::<16, 32, 34>("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .request("bob", view(), ColourPredecryption::PerSample, &mut rng)
         .unwrap();
     let partial = w.root.join("p");
-    w.public
-        .render::<16, 32, 34>("head", &req, &partial, |_, _| {})
-        .unwrap();
+    w.public.render("head", &req, &partial, |_, _| {}).unwrap();
     let bytes = std::fs::read(&partial).unwrap();
     std::fs::write(&partial, &bytes[..bytes.len() / 2]).unwrap();
     let err = w
         .private
-        .finish::<16, 32, 34>(&partial, false, &mut rng, |_, _| {})
+        .finish(&partial, false, &mut rng, |_, _| {})
         .unwrap_err();
     assert!(
         matches!(
@@ -697,7 +702,7 @@ fn a_flipped_bit_in_any_key_file_is_refused_as_corrupted() {
     let mut rng = Rng::seed_from_u64(5);
     let (_, pending) = w
         .user("bob")
-        .request::<16, 32, 34>("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .request("bob", view(), ColourPredecryption::PerSample, &mut rng)
         .unwrap();
     let pending_path = w.root.join("bob.pending");
     pending.save(&pending_path, BITS).unwrap();
@@ -779,17 +784,15 @@ fn a_flipped_bit_in_any_key_file_is_refused_as_corrupted() {
 fn direct_ingest_needs_a_trusted_writer() {
     let w = world();
     let lab = w.user("lab");
-    w.kma
-        .add_writer::<16, 32, 34>("lab", &lab, &w.public)
-        .unwrap();
+    w.kma.add_writer("lab", &lab, &w.public).unwrap();
     assert!(matches!(
-        w.kma.add_writer::<16, 32, 34>("lab", &lab, &w.public),
+        w.kma.add_writer("lab", &lab, &w.public),
         Err(Error::WriterExists { .. })
     ));
     let v = classify(&shepp_logan(4), &TransferFunction::phantom(), None).unwrap();
     let file = w.root.join("direct.3dcv");
     let pack_as = |dir: &UserDir, who: &str, out: &Path| {
-        outsourcer::pack::<16, 32, 34>(
+        outsourcer::pack(
             &v,
             dir,
             (who, outsourcer::Ingest::Direct),
@@ -805,7 +808,7 @@ fn direct_ingest_needs_a_trusted_writer() {
     assert!(pack_as(&w.user("alice"), "alice", &w.root.join("x.3dcv")).is_err());
     let stored = w
         .public
-        .store::<16, 32, 34>("direct", &file, &["bob".into()], false, |_, _| {})
+        .store("direct", &file, &["bob".into()], false, |_, _| {})
         .unwrap();
     // Stored as it was written: nothing re-encrypted.
     assert_eq!(
@@ -815,24 +818,24 @@ fn direct_ingest_needs_a_trusted_writer() {
     let mut rng = Rng::seed_from_u64(10);
     let (req, pending) = w
         .user("bob")
-        .request::<16, 32, 34>("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .request("bob", view(), ColourPredecryption::PerSample, &mut rng)
         .unwrap();
     let partial = w.root.join("direct-partial");
     w.public
-        .render::<16, 32, 34>("direct", &req, &partial, |_, _| {})
+        .render("direct", &req, &partial, |_, _| {})
         .unwrap();
     let done = w
         .private
-        .finish::<16, 32, 34>(&partial, false, &mut rng, |_, _| {})
+        .finish(&partial, false, &mut rng, |_, _| {})
         .unwrap();
     w.user("bob")
-        .decrypt::<16, 32, 34>(&pending, &done.image, None, [0, 0, 0])
+        .decrypt(&pending, &done.image, None, [0, 0, 0])
         .unwrap();
     // Removed from the list, the writer's files are refused.
     w.kma.revoke_writer("lab", &w.public).unwrap();
     assert!(matches!(
         w.public
-            .store::<16, 32, 34>("again", &file, &[], false, |_, _| {}),
+            .store("again", &file, &[], false, |_, _| {}),
         Err(Error::NotATrustedWriter { owner }) if owner == "lab"
     ));
     assert!(!w.public.dir().join("volumes/again.3dcv").exists());
@@ -848,13 +851,10 @@ fn writer_ids_cannot_take_a_users_volumes() {
     let w = world();
     pack(&w, "bob", &w.root.join("bob.3dcv"));
     w.public
-        .store::<16, 32, 34>("bobs", &w.root.join("bob.3dcv"), &[], false, |_, _| {})
+        .store("bobs", &w.root.join("bob.3dcv"), &[], false, |_, _| {})
         .unwrap();
     let writer_dir = UserDir::new(&w.root.join("writer-bob"));
-    let e = w
-        .kma
-        .add_writer::<16, 32, 34>("bob", &writer_dir, &w.public)
-        .unwrap_err();
+    let e = w.kma.add_writer("bob", &writer_dir, &w.public).unwrap_err();
     assert!(matches!(e, Error::IdTaken { .. }), "{e}");
     assert!(
         !writer_dir.has_writer_keys(),
@@ -862,12 +862,10 @@ fn writer_ids_cannot_take_a_users_volumes() {
     );
     assert!(!w.public.load_writers(w.kma.bits()).unwrap().contains("bob"));
     // A revoked user's id is not free for a writer either.
-    w.kma
-        .revoke::<34>("alice", &w.public, Some(&w.private))
-        .unwrap();
+    w.kma.revoke("alice", &w.public, Some(&w.private)).unwrap();
     let e = w
         .kma
-        .add_writer::<16, 32, 34>(
+        .add_writer(
             "alice",
             &UserDir::new(&w.root.join("writer-alice")),
             &w.public,
@@ -876,11 +874,11 @@ fn writer_ids_cannot_take_a_users_volumes() {
     assert!(matches!(e, Error::IdTaken { .. }), "{e}");
     // And a writer's id is not free for a user.
     w.kma
-        .add_writer::<16, 32, 34>("lab", &UserDir::new(&w.root.join("lab")), &w.public)
+        .add_writer("lab", &UserDir::new(&w.root.join("lab")), &w.public)
         .unwrap();
     let e = w
         .kma
-        .add_user::<16, 32, 34>(
+        .add_user(
             "lab",
             &UserDir::new(&w.root.join("lab-user")),
             &w.public,
@@ -917,9 +915,7 @@ fn a_planted_colour_ciphertext_gives_colluders_only_their_own_shares() {
     use crypt3d_core::crypto_bigint::{NonZero, Odd, Uint};
     let w = world();
     let lab = w.user("lab");
-    w.kma
-        .add_writer::<16, 32, 34>("lab", &lab, &w.public)
-        .unwrap();
+    w.kma.add_writer("lab", &lab, &w.public).unwrap();
     let (params, h) = lab.load_writer::<16, 32>("lab").unwrap();
     let pc = &params.colour;
     let n: Uint<16> = *pc.n();
@@ -930,7 +926,7 @@ fn a_planted_colour_ciphertext_gives_colluders_only_their_own_shares() {
     let one_plus_n: Uint<32> = n.resize::<32>().wrapping_add(&Uint::ONE);
     let v = classify(&shepp_logan(4), &TransferFunction::phantom(), None).unwrap();
     let honest = w.root.join("honest.3dcv");
-    outsourcer::pack::<16, 32, 34>(
+    outsourcer::pack(
         &v,
         &lab,
         ("lab", outsourcer::Ingest::Direct),
@@ -965,7 +961,7 @@ fn a_planted_colour_ciphertext_gives_colluders_only_their_own_shares() {
     .unwrap();
     for (name, file) in [("honest", &honest), ("planted", &planted)] {
         w.public
-            .store::<16, 32, 34>(
+            .store(
                 name,
                 file,
                 &["alice".into(), "bob".into()],
@@ -981,20 +977,18 @@ fn a_planted_colour_ciphertext_gives_colluders_only_their_own_shares() {
         let dir = w.user(user);
         let mut rng = Rng::seed_from_u64(seed);
         let (req, pending) = dir
-            .request::<16, 32, 34>(user, view(), ColourPredecryption::PerSample, &mut rng)
+            .request(user, view(), ColourPredecryption::PerSample, &mut rng)
             .unwrap();
         let (_, keys) = dir.load::<16, 32, 34>(user).unwrap();
         let mut raw = Vec::new();
         for name in ["honest", "planted"] {
             let partial = w.root.join(format!("{user}-{name}.partial"));
-            w.public
-                .render::<16, 32, 34>(name, &req, &partial, |_, _| {})
-                .unwrap();
+            w.public.render(name, &req, &partial, |_, _| {}).unwrap();
             let done = w
                 .private
-                .finish::<16, 32, 34>(&partial, false, &mut rng, |_, _| {})
+                .finish(&partial, false, &mut rng, |_, _| {})
                 .unwrap();
-            let client = dir.decrypt::<16, 32, 34>(&pending, &done.image, None, [0; 3]);
+            let client = dir.decrypt(&pending, &done.image, None, [0; 3]);
             match name {
                 "honest" => assert!(client.is_ok(), "{client:?}"),
                 _ => {
@@ -1051,4 +1045,66 @@ fn a_planted_colour_ciphertext_gives_colluders_only_their_own_shares() {
         assert_ne!(pc.pow_element(&g, &two_m), crypt3d_core::Element::ONE);
     }
     assert!(planted_pixels > 0, "the planted part reached no pixel");
+}
+
+/// A key file, a volume or a message of a size this release does not
+/// support is refused by name at every step, never read as another size.
+#[test]
+fn an_unsupported_key_size_is_refused_at_every_step() {
+    let w = world();
+    let dir = w.root.join("odd");
+    std::fs::create_dir(&dir).unwrap();
+    let odd = UserDir::new(&dir);
+    // Containers whose header says 4096 bits (their bodies are never read).
+    container::save(&odd.keys_path(), Kind::UserKeys, 4096, &()).unwrap();
+    container::save(&odd.params_path(), Kind::Params, 4096, &()).unwrap();
+    let mut rng = Rng::seed_from_u64(9);
+    let unsupported = |e: Error| {
+        assert!(matches!(e, Error::UnsupportedModulus { bits: 4096 }), "{e}");
+        true
+    };
+    let e = odd
+        .request("odd", view(), ColourPredecryption::PerSample, &mut rng)
+        .unwrap_err();
+    assert!(unsupported(e));
+    assert!(unsupported(odd.check_keys("odd", false).unwrap_err()));
+    let kma_dir = w.root.join("kma4096");
+    std::fs::create_dir(&kma_dir).unwrap();
+    container::save(&kma_dir.join("params.3dk"), Kind::Params, 4096, &()).unwrap();
+    let kma = Kma::open(&kma_dir).unwrap();
+    let e = kma
+        .add_user("carol", &w.user("carol"), &w.public, None, &mut rng)
+        .unwrap_err();
+    assert!(unsupported(e));
+    assert!(unsupported(kma.revoke("bob", &w.public, None).unwrap_err()));
+}
+
+/// The file flow's store follows the rules as the servers' and the
+/// reference model do: the same scenario over a public cloud's directory
+/// (`DirCatalogue`: owners from the stored files' headers, grants in
+/// `policies/`, writers and users as the KMA leaves them).
+#[test]
+fn the_public_clouds_directory_passes_the_rules_conformance_scenario() {
+    let w = world();
+    let alices = w.root.join("alices.3dcv");
+    pack(&w, "alice", &alices);
+    let lab = w.root.join("lab");
+    let catalogue = &mut w.public.catalogue(BITS);
+    crypt3d_protocol::public::rules::conformance(
+        catalogue,
+        |_, name, info| {
+            // Only alice's volumes are stored in the scenario.
+            assert_eq!(info.owner, "alice");
+            let to = w.public.volume_path(name).unwrap();
+            std::fs::create_dir_all(to.parent().unwrap()).unwrap();
+            std::fs::copy(&alices, to).unwrap();
+        },
+        // alice and bob were enrolled by the KMA.
+        |_, id| assert!(["alice", "bob"].contains(&id), "{id}"),
+        |_, id| {
+            w.kma
+                .add_writer(id, &UserDir::new(&lab), &w.public)
+                .unwrap();
+        },
+    );
 }
