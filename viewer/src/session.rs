@@ -3,7 +3,10 @@
 use crypt3d_core::{Fingerprint, UserKey};
 use crypt3d_render::{
     Image, Orientation, SealPublicKey, ViewSpec,
-    messages::{ColourPredecryption, EncryptedImage, Message, MessageError, PredecryptedPixels},
+    messages::{
+        ColourPredecryption, EncryptedImage, Message, MessageError, MessageLayout,
+        PredecryptedPixels,
+    },
     parties::{ImageUser, PendingRequest},
     sampling::physical_extent,
 };
@@ -158,7 +161,7 @@ impl ViewerKey {
         dims: [u32; 3],
         spacing: [f32; 3],
         orientation: Option<&str>,
-        per_pixel: bool,
+        layout: MessageLayout,
         seed: &mut [u8; 32],
     ) -> Result<(Vec<u8>, Pending)> {
         let orientation = match orientation {
@@ -169,11 +172,8 @@ impl ViewerKey {
         view.validate().map_err(|e| Error::View(e.to_string()))?;
         let mut rng = ChaCha20Rng::from_seed(*seed);
         seed.zeroize();
-        let mode = if per_pixel {
-            ColourPredecryption::PerPixel
-        } else {
-            ColourPredecryption::PerSample
-        };
+        let mode = ColourPredecryption::default_for(layout);
+        let per_pixel = mode == ColourPredecryption::PerPixel;
         let made = match &self.colour {
             Colour::B1024(k) => ImageUser::new(&self.user, k, self.opacity_params)
                 .with_seal_key(self.seal)

@@ -2,7 +2,7 @@
 //! Errors come back as JavaScript `Error`s whose message is the
 //! [`Error`](crate::Error)'s sentence.
 
-use crypt3d_render::{NamedView, ViewSpec};
+use crypt3d_render::{NamedView, ViewSpec, messages::MessageLayout};
 use wasm_bindgen::prelude::*;
 
 use crate::{Pending, ViewerKey};
@@ -57,8 +57,10 @@ impl Viewer {
 
     /// A render request's bytes for the named view turned by `azimuth`
     /// and raised by `elevation` degrees, `size`² pixels, of a volume of
-    /// `dims` voxels spaced `spacing` oriented `orientation`; the
-    /// request is kept pending. `seed`: 32 random bytes (zeroized).
+    /// `dims` voxels spaced `spacing` oriented `orientation`, in the
+    /// per-voxel layout or the shared one (which says where its colour is
+    /// pre-decrypted); the request is kept pending. `seed`: 32 random bytes
+    /// (zeroized).
     #[allow(clippy::too_many_arguments)]
     pub fn request(
         &mut self,
@@ -69,7 +71,7 @@ impl Viewer {
         dims: Vec<u32>,
         spacing: Vec<f32>,
         orientation: Option<String>,
-        per_pixel: bool,
+        per_voxel: bool,
         seed: &mut [u8],
     ) -> Result<Vec<u8>, JsError> {
         let named = NamedView::from_name(named)
@@ -101,7 +103,11 @@ impl Viewer {
                 dims,
                 spacing,
                 orientation.as_deref(),
-                per_pixel,
+                if per_voxel {
+                    MessageLayout::PerVoxelE1
+                } else {
+                    MessageLayout::SharedE1
+                },
                 &mut s,
             )
             .map_err(js)?;

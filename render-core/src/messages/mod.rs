@@ -113,6 +113,20 @@ pub enum ColourPredecryption {
     PerPixel,
 }
 
+impl ColourPredecryption {
+    /// The mode a render of a volume of `layout` uses unless asked
+    /// otherwise: per pixel in the per-voxel layout (one ciphertext per
+    /// pixel instead of one per sample at the public cloud, for one more
+    /// hop); per sample in the shared one, which cannot pre-decrypt per
+    /// pixel.
+    pub fn default_for(layout: impl Into<MessageLayout>) -> Self {
+        match layout.into() {
+            MessageLayout::PerVoxelE1 => Self::PerPixel,
+            MessageLayout::SharedE1 => Self::PerSample,
+        }
+    }
+}
+
 /// A message type: its magic, its wire form, and validation through
 /// `TryFrom` of the wire form.
 pub trait Message: Serialize + Sized + TryFrom<Self::Wire, Error = Error> {
