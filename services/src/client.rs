@@ -6,13 +6,12 @@
 use std::{path::Path, time::Duration};
 
 use http::{Method, StatusCode};
-use serde::Deserialize;
 
 use crypt3d_protocol::{Kma, UserDir, with_size};
 use crypt3d_render::{Image, View, messages::ColourPredecryption};
 
 use crate::{
-    Error, Result,
+    Error, Result, api,
     http::{self as h, Client},
     pki::{Ca, Credentials, Identity, Role, hex},
 };
@@ -81,7 +80,7 @@ pub fn issue_server(
 /// keys and a TLS identity to `user_dir`, the server-side keys to the
 /// public cloud and (for an image user) the opacity share to the private
 /// cloud. Undone everywhere if any step fails.
-pub async fn add_user<const H: usize, const L: usize, const W: usize>(
+pub async fn add_user(
     kma: &Kma,
     user: &str,
     user_dir: &UserDir,
@@ -100,7 +99,7 @@ pub async fn add_user<const H: usize, const L: usize, const W: usize>(
         p.call(Method::GET, "/health", Vec::new()).await?;
     }
     let ca = Ca::open_or_create(kma.dir())?;
-    let (server_keys, share) = kma.enrol_into::<H, L, W>(user, user_dir, rng)?;
+    let (server_keys, share) = with_size!(kma.bits(), enrol_encoded, (kma, user, user_dir, rng))?;
     let undo_user = || {
         user_dir.discard();
         let _ = std::fs::remove_dir_all(Credentials::dir_of(user_dir.dir()));
@@ -108,27 +107,28 @@ pub async fn add_user<const H: usize, const L: usize, const W: usize>(
     let r: Result<()> = async {
         let creds = ca.issue(&Identity::new(Role::User, user), &[])?;
         creds.save(user_dir.dir())?;
-        write_viewer_key::<H, L, W>(user_dir, user, &creds)?;
+        with_size!(kma.bits(), write_viewer_key, (user_dir, user, &creds))?;
         let q = format!("cert={}&bits={}", hex(&creds.fingerprint()?), kma.bits());
-        let keys = postcard::to_allocvec(&server_keys).map_err(|e| Error::Config(e.to_string()))?;
         public
-            .call(Method::POST, &format!("/v1/admin/users/{user}?{q}"), keys)
+            .call(
+                Method::POST,
+                &format!("/v1/admin/users/{user}?{q}"),
+                server_keys,
+            )
             .await?;
-        if let Some(p) = &private {
-            let share = postcard::to_allocvec(&share).map_err(|e| Error::Config(e.to_string()))?;
-            if let Err(e) = p
+        if let Some(p) = &private
+            && let Err(e) = p
                 .call(Method::POST, &format!("/v1/admin/users/{user}?{q}"), share)
                 .await
-            {
-                let _ = public
-                    .call(
-                        Method::DELETE,
-                        &format!("/v1/admin/users/{user}"),
-                        Vec::new(),
-                    )
-                    .await;
-                return Err(e);
-            }
+        {
+            let _ = public
+                .call(
+                    Method::DELETE,
+                    &format!("/v1/admin/users/{user}"),
+                    Vec::new(),
+                )
+                .await;
+            return Err(e);
         }
         Ok(())
     }
@@ -137,6 +137,23 @@ pub async fn add_user<const H: usize, const L: usize, const W: usize>(
         undo_user();
     }
     r
+}
+
+/// The KMA's enrolment of `user` into `user_dir`, at its key size: the
+/// user's server-side keys (for the public cloud) and the private cloud's
+/// share, each encoded as its enrolment endpoint takes it.
+fn enrol_encoded<const H: usize, const L: usize, const W: usize>(
+    kma: &Kma,
+    user: &str,
+    user_dir: &UserDir,
+    rng: &mut crypt3d_protocol::Rng,
+) -> Result<(Vec<u8>, Vec<u8>)> {
+    let (server_keys, share) = kma.enrol_into::<H, L, W>(user, user_dir, rng)?;
+    let encode = |e: postcard::Error| Error::Config(e.to_string());
+    Ok((
+        postcard::to_allocvec(&server_keys).map_err(encode)?,
+        postcard::to_allocvec(&share).map_err(encode)?,
+    ))
 }
 
 /// Writes the user's viewer key file (`viewer.3dk`, owner-only): what the
@@ -167,17 +184,12 @@ pub fn write_viewer_key<const H: usize, const L: usize, const W: usize>(
 /// `writer_dir`, and registers the writer and its certificate with the
 /// public cloud, which from then on accepts its server-encrypted uploads.
 /// Undone if the public cloud refuses.
-pub async fn add_writer<const H: usize, const L: usize>(
-    kma: &Kma,
-    writer: &str,
-    writer_dir: &UserDir,
-    public: &str,
-) -> Result<()> {
+pub async fn add_writer(kma: &Kma, writer: &str, writer_dir: &UserDir, public: &str) -> Result<()> {
     let kma_creds = kma_credentials(kma.dir())?;
     let public = Client::new(&kma_creds, public, Role::PublicCloud)?;
     public.call(Method::GET, "/health", Vec::new()).await?;
     let ca = Ca::open_or_create(kma.dir())?;
-    kma.add_writer_into::<H, L>(writer, writer_dir)?;
+    kma.add_writer_into(writer, writer_dir)?;
     let r: Result<()> = async {
         let creds = ca.issue(&Identity::new(Role::Writer, writer), &[])?;
         creds.save(writer_dir.dir())?;
@@ -233,39 +245,7 @@ pub async fn revoke(kma_dir: &Path, user: &str, public: &str, private: Option<&s
     Ok(())
 }
 
-/// A volume a user may render, as the public cloud lists it.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-pub struct VolumeEntry {
-    /// Its name.
-    pub name: String,
-    /// Its owner.
-    pub owner: String,
-    /// Voxels along x, y, z.
-    pub dims: [u32; 3],
-    /// Voxel spacing.
-    pub spacing: [f32; 3],
-    /// `shared` or `per-voxel`.
-    pub layout: String,
-    /// Bits of n.
-    pub modulus_bits: u32,
-    /// Directions of its index axes in patient space (text form); absent
-    /// for the identity.
-    #[serde(default)]
-    pub orientation: Option<String>,
-}
-
-impl VolumeEntry {
-    /// Its orientation (the identity when absent or unreadable: the public
-    /// cloud renders with the stored file's own).
-    pub fn orientation(&self) -> crypt3d_render::Orientation {
-        crypt3d_render::Orientation::from_text_or_identity(self.orientation.as_deref())
-    }
-
-    /// Its physical size along its index axes, `(d − 1)·spacing`.
-    pub fn extent(&self) -> [f64; 3] {
-        crypt3d_render::sampling::physical_extent(self.dims, self.spacing)
-    }
-}
+pub use crate::api::VolumeEntry;
 
 /// Where a render stands, for progress reports.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -337,14 +317,14 @@ impl UserClient {
     }
 
     /// Uploads the packed volume `file` as `name`, streamed; returns the
-    /// public cloud's answer (`volume`, `replaced`, `allowed`, `info`).
+    /// public cloud's answer.
     pub async fn upload(
         &self,
         name: &str,
         file: &Path,
         allow: &[String],
         replace: bool,
-    ) -> Result<serde_json::Value> {
+    ) -> Result<api::Uploaded> {
         self.upload_with_progress(name, file, allow, replace, |_, _| {})
             .await
     }
@@ -359,7 +339,7 @@ impl UserClient {
         allow: &[String],
         replace: bool,
         mut progress: impl FnMut(u64, u64) + Send + Sync + 'static,
-    ) -> Result<serde_json::Value> {
+    ) -> Result<api::Uploaded> {
         let (body, len) = h::file_body(file)
             .await
             .map_err(|e| Error::Config(format!("reading {}: {e}", file.display())))?;
@@ -391,23 +371,25 @@ impl UserClient {
         allow: &[String],
         deny: &[String],
     ) -> Result<Vec<String>> {
-        let body = serde_json::json!({"allow": allow, "deny": deny})
-            .to_string()
-            .into_bytes();
-        let (_, v) = self
+        let change = api::PolicyChange {
+            allow: allow.to_vec(),
+            deny: deny.to_vec(),
+        };
+        let body = serde_json::to_vec(&change).map_err(|e| Error::Config(e.to_string()))?;
+        let (_, g): (_, api::Grants) = self
             .public
             .call_json(Method::POST, &format!("/v1/volumes/{name}/policy"), body)
             .await?;
-        serde_json::from_value(v["allowed"].clone()).map_err(|e| Error::BadResponse(e.to_string()))
+        Ok(g.allowed)
     }
 
     /// The volumes this user may render.
     pub async fn volumes(&self) -> Result<Vec<VolumeEntry>> {
-        let (_, v) = self
+        let (_, list): (_, api::VolumeList) = self
             .public
             .call_json(Method::GET, "/v1/volumes", Vec::new())
             .await?;
-        serde_json::from_value(v["volumes"].clone()).map_err(|e| Error::BadResponse(e.to_string()))
+        Ok(list.volumes)
     }
 
     /// Renders `view` of `volume` through both clouds and decrypts it:
@@ -436,21 +418,17 @@ impl UserClient {
         background: [u8; 3],
         mut progress: impl FnMut(Stage, u64, u64),
     ) -> Result<Rendered> {
-        let bits = self.dir.bits()?;
         let private = self
             .private
             .as_ref()
             .ok_or_else(|| Error::Config("a render needs the private cloud's URL".into()))?;
         let mut rng = crypt3d_protocol::os_rng()?;
-        let (req, pending) = request_sized(bits, &self.dir, &self.user, view, mode, &mut rng)?;
-        let (_, v) = self
+        let (req, pending) = self.dir.request(&self.user, view, mode, &mut rng)?;
+        let (_, accepted): (_, api::Accepted) = self
             .public
             .call_json(Method::POST, &format!("/v1/volumes/{volume}/render"), req)
             .await?;
-        let id = v["job"]
-            .as_str()
-            .ok_or_else(|| Error::BadResponse("no job id".into()))?
-            .to_string();
+        let id = accepted.job;
         // The public cloud's side, until the private cloud reports back.
         let (mut last_state, mut last_done) = (String::new(), 0u64);
         let samples = loop {
@@ -458,40 +436,36 @@ impl UserClient {
             // moves, or after a second (so that the private cloud's
             // progress is asked for too).
             let path = format!("/v1/jobs/{id}?after={last_state}&done={last_done}&wait_ms=1000");
-            let (_, j) = self
+            let (_, j): (_, api::JobStatus) = self
                 .public
                 .call_json(Method::GET, &path, Vec::new())
                 .await?;
-            let state = j["state"].as_str().unwrap_or("");
-            let (done, total) = (
-                j["done"].as_u64().unwrap_or(0),
-                j["total"].as_u64().unwrap_or(0),
-            );
-            (last_state, last_done) = (state.to_string(), done);
-            match state {
+            let (done, total) = (j.done, j.total);
+            (last_state, last_done) = (j.state.clone(), done);
+            match j.state.as_str() {
                 "queued" => progress(Stage::Queued, 0, 0),
                 "rendering" => progress(Stage::Rendering, done, total),
                 "streaming" => progress(Stage::Streaming, done, total),
                 "rendered" | "sending" => {
                     // The private cloud's progress, once it has the job.
                     if let Ok((_, p)) = private
-                        .call_json(Method::GET, &format!("/v1/jobs/{id}"), Vec::new())
+                        .call_json::<api::JobStatus>(
+                            Method::GET,
+                            &format!("/v1/jobs/{id}"),
+                            Vec::new(),
+                        )
                         .await
                     {
-                        progress(
-                            Stage::Finishing,
-                            p["done"].as_u64().unwrap_or(0),
-                            p["total"].as_u64().unwrap_or(0),
-                        );
+                        progress(Stage::Finishing, p.done, p.total);
                     }
                 }
-                "finished" => break j["samples"].as_u64().unwrap_or(0),
+                "finished" => break j.samples,
                 "failed" => {
                     return Err(Error::Refused {
                         status: 409,
                         reason: format!(
                             "the render failed: {}",
-                            j["error"].as_str().unwrap_or("no reason given")
+                            j.error.as_deref().unwrap_or("no reason given")
                         ),
                     });
                 }
@@ -528,14 +502,9 @@ impl UserClient {
         } else {
             None
         };
-        let decrypted = decrypt_sized(
-            bits,
-            &self.dir,
-            &pending,
-            &image,
-            pixels.as_deref(),
-            background,
-        )?;
+        let decrypted = self
+            .dir
+            .decrypt(&pending, &image, pixels.as_deref(), background)?;
         Ok(Rendered {
             image: decrypted,
             encrypted: image,
@@ -544,46 +513,6 @@ impl UserClient {
             samples,
         })
     }
-}
-
-fn request_sized(
-    bits: u32,
-    dir: &UserDir,
-    user: &str,
-    view: View,
-    mode: ColourPredecryption,
-    rng: &mut crypt3d_protocol::Rng,
-) -> Result<(Vec<u8>, crypt3d_protocol::PendingFile)> {
-    fn go<const H: usize, const L: usize, const W: usize>(
-        dir: &UserDir,
-        user: &str,
-        view: View,
-        mode: ColourPredecryption,
-        rng: &mut crypt3d_protocol::Rng,
-    ) -> Result<(Vec<u8>, crypt3d_protocol::PendingFile)> {
-        Ok(dir.request::<H, L, W>(user, view, mode, rng)?)
-    }
-    with_size!(bits, go, (dir, user, view, mode, rng))
-}
-
-fn decrypt_sized(
-    bits: u32,
-    dir: &UserDir,
-    pending: &crypt3d_protocol::PendingFile,
-    image: &[u8],
-    pixels: Option<&[u8]>,
-    background: [u8; 3],
-) -> Result<Image> {
-    fn go<const H: usize, const L: usize, const W: usize>(
-        dir: &UserDir,
-        pending: &crypt3d_protocol::PendingFile,
-        image: &[u8],
-        pixels: Option<&[u8]>,
-        background: [u8; 3],
-    ) -> Result<Image> {
-        Ok(dir.decrypt::<H, L, W>(pending, image, pixels, background)?)
-    }
-    with_size!(bits, go, (dir, pending, image, pixels, background))
 }
 
 /// Reads a ready file (a server's base URL), waiting up to `timeout` for

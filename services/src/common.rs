@@ -11,6 +11,8 @@ use std::{
 use http::StatusCode;
 use tokio::{net::TcpListener, sync::watch};
 
+use crypt3d_protocol::JobState;
+
 use crate::{
     Error, Result,
     db::{Db, Value},
@@ -169,15 +171,16 @@ pub async fn enrol_user(
     let keys = crate::http::read_body(body, 1 << 20, idle).await?;
     check(bits, &keys).map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
     let actor = peer.identity.to_string();
-    // Users and trusted writers share one namespace of owner ids: a
-    // writer named like a user would own that user's volumes.
     let fresh = db
         .tx(|t| {
-            if !t.query("SELECT 1 FROM writers WHERE name = $1", &[name.into()])?.is_empty() {
-                return Ok(None);
-            }
+            // Users and trusted writers share one namespace of owner ids
+            // (the private cloud keeps no writers: the rule finds none).
+            crypt3d_protocol::public::rules::admit_user(
+                &mut crate::catalogue::SqlCatalogue(t),
+                name,
+            )?;
             if !t.query("SELECT 1 FROM users WHERE name = $1", &[name.into()])?.is_empty() {
-                return Ok(Some(false));
+                return Ok(false);
             }
             t.exec("DELETE FROM revoked_users WHERE name = $1", &[name.into()])?;
             t.exec(
@@ -185,19 +188,13 @@ pub async fn enrol_user(
                 &[name.into(), cert.into(), Value::Int(bits.into()), keys.into(), crate::db::now().into()],
             )?;
             crate::db::audit(t, &actor, "enrol", name, "")?;
-            Ok(Some(true))
+            Ok(true)
         })
-        .map_err(internal)?;
-    let Some(fresh) = fresh else {
-        return Err(refuse(
-            StatusCode::CONFLICT,
-            "that id names a trusted writer: users and writers share one namespace of owners",
-        ));
-    };
+        .map_err(error_reply)?;
     if fresh {
         Ok(crate::http::json(
             StatusCode::CREATED,
-            &serde_json::json!({"enrolled": true}),
+            &crate::api::Enrolled { enrolled: true },
         ))
     } else {
         Err(refuse(StatusCode::CONFLICT, conflict))
@@ -224,22 +221,50 @@ pub fn internal(e: impl std::fmt::Display) -> Response {
     refuse(StatusCode::INTERNAL_SERVER_ERROR, e)
 }
 
-/// An error of the protocol library as a refusal: bad input is the
-/// client's (400), a full disk 507, a refused step 422, anything else the
-/// server's (500).
+/// An error of the protocol library as a refusal: the one mapping from
+/// the library's errors to HTTP statuses. A rule's refusal gets the status
+/// that names it (no such volume 404; not the caller's to do 403; a
+/// clash with what is stored 409); other bad input is the client's (400);
+/// a full disk 507; a refused step 422; anything else the server's (500).
 pub fn protocol_refusal(e: &Error) -> Response {
     use crypt3d_protocol::Error as P;
     let status = match e {
-        Error::Protocol(P::Render(_) | P::Volume { .. } | P::NotATrustedWriter { .. }) => {
-            StatusCode::BAD_REQUEST
-        }
-        Error::Protocol(P::NoPendingRender) => StatusCode::CONFLICT,
-        // The server's disk cannot hold the upload: retry later or elsewhere.
-        Error::Protocol(P::NoSpace { .. }) => StatusCode::INSUFFICIENT_STORAGE,
-        Error::Protocol(_) => StatusCode::UNPROCESSABLE_ENTITY,
+        Error::Protocol(p) => match p {
+            P::NoSuchVolume { .. } => StatusCode::NOT_FOUND,
+            P::NotTheUploader { .. }
+            | P::WriterUploadsDirectOnly { .. }
+            | P::NotVolumeOwner { .. }
+            | P::NotYourVolume { .. }
+            | P::MayNotRender { .. } => StatusCode::FORBIDDEN,
+            P::VolumeExists { .. }
+            | P::IdTaken { .. }
+            | P::WriterExists { .. }
+            | P::NoPendingRender => StatusCode::CONFLICT,
+            P::Render(_)
+            | P::Volume { .. }
+            | P::NotATrustedWriter { .. }
+            | P::InvalidName { .. } => StatusCode::BAD_REQUEST,
+            // The server's disk cannot hold the upload: retry later or elsewhere.
+            P::NoSpace { .. } => StatusCode::INSUFFICIENT_STORAGE,
+            _ => StatusCode::UNPROCESSABLE_ENTITY,
+        },
         _ => StatusCode::INTERNAL_SERVER_ERROR,
     };
     refuse(status, e)
+}
+
+/// An error as the refusal it should become: one that carries its status
+/// ([`Error::Refused`]) keeps it; the protocol library's get theirs from
+/// [`protocol_refusal`]; anything else is the server's (500).
+pub fn error_reply(e: Error) -> Response {
+    match e {
+        Error::Refused { status, reason } => refuse(
+            StatusCode::from_u16(status).unwrap_or(StatusCode::BAD_REQUEST),
+            reason,
+        ),
+        e @ Error::Protocol(_) => protocol_refusal(&e),
+        e => internal(e),
+    }
 }
 
 /// The path's segments after the leading `/`, and its query pairs.
@@ -389,20 +414,101 @@ pub fn job(db: &Db, id: &str) -> Result<Option<JobRow>> {
         .transpose()
 }
 
-/// Sets a job's state (and error), stamping the time.
-pub fn set_job_state(db: &Db, id: &str, state: &str, error: Option<&str>) -> Result<()> {
-    db.tx(|t| {
-        t.exec(
-            "UPDATE jobs SET state = $1, error = $2, updated_at = $3 WHERE id = $4",
+/// Moves job `id` to `to`, stamping the time, from whichever state
+/// [`JobState::may_become`] allows; false if the job is in none of them
+/// (it moved on, or ended). `error` records why (a reason kept already
+/// stays when it is `None`).
+pub fn move_job<S: JobState>(
+    t: &mut dyn crate::db::Sql,
+    id: &str,
+    to: S,
+    error: Option<&str>,
+) -> Result<bool> {
+    let mut n = 0;
+    for from in S::sources(to) {
+        n += t.exec(
+            "UPDATE jobs SET state = $1, error = COALESCE($2, error), updated_at = $3 WHERE id = $4 AND state = $5",
             &[
-                state.into(),
+                to.as_str().into(),
                 error.map(String::from).into(),
                 crate::db::now().into(),
                 id.into(),
+                from.as_str().into(),
             ],
-        )
-    })?;
-    Ok(())
+        )?;
+    }
+    Ok(n > 0)
+}
+
+/// Revokes `user` at this cloud in the transaction `t`: its row (and so
+/// its keys) deleted, the revocation remembered where ids must stay taken
+/// (`remember`: the public cloud's one namespace of owners), every job of
+/// the user that can still fail moved to `failed`, and the change audited
+/// as `actor`'s. Returns the user's job ids (their files are the caller's
+/// to remove), or `None` if the user was not enrolled here.
+pub fn revoke_user<S: JobState>(
+    t: &mut dyn crate::db::Sql,
+    (user, actor): (&str, &str),
+    failed: S,
+    remember: bool,
+) -> Result<Option<Vec<String>>> {
+    if t.exec("DELETE FROM users WHERE name = $1", &[user.into()])? == 0 {
+        return Ok(None);
+    }
+    if remember {
+        t.exec(
+            "INSERT INTO revoked_users (name, revoked_at) VALUES ($1, $2) ON CONFLICT (name) DO UPDATE SET revoked_at = $2",
+            &[user.into(), crate::db::now().into()],
+        )?;
+    }
+    let jobs: Vec<String> = t
+        .query("SELECT id FROM jobs WHERE user_id = $1", &[user.into()])?
+        .iter()
+        .map(|r| r[0].text("id"))
+        .collect::<Result<_>>()?;
+    for id in &jobs {
+        move_job(t, id, failed, Some("the user was revoked"))?;
+    }
+    crate::db::audit(t, actor, "revoke", user, &format!("{} jobs", jobs.len()))?;
+    Ok(Some(jobs))
+}
+
+/// [`move_job`] in a transaction of its own.
+pub fn set_job_state<S: JobState>(db: &Db, id: &str, to: S, error: Option<&str>) -> Result<bool> {
+    db.tx(|t| move_job(t, id, to, error))
+}
+
+/// Moves every job in `from` to `to` (with `error`), if the life cycle
+/// allows that move (none otherwise). Returns how many moved.
+pub fn move_all<S: JobState>(
+    t: &mut dyn crate::db::Sql,
+    from: S,
+    to: S,
+    error: Option<&str>,
+) -> Result<u64> {
+    if !from.may_become(to) {
+        return Ok(0);
+    }
+    t.exec(
+        "UPDATE jobs SET state = $1, error = COALESCE($2, error), updated_at = $3 WHERE state = $4",
+        &[
+            to.as_str().into(),
+            error.map(String::from).into(),
+            crate::db::now().into(),
+            from.as_str().into(),
+        ],
+    )
+}
+
+/// The ids of the jobs in `state`.
+pub fn jobs_in<S: JobState>(t: &mut dyn crate::db::Sql, state: S) -> Result<Vec<String>> {
+    t.query(
+        "SELECT id FROM jobs WHERE state = $1",
+        &[state.as_str().into()],
+    )?
+    .iter()
+    .map(|r| r[0].text("id"))
+    .collect()
 }
 
 /// Records a job's progress.
@@ -423,34 +529,38 @@ pub fn set_job_progress(db: &Db, id: &str, done: u64, total: u64) -> Result<()> 
 
 /// Jobs left running by a server that stopped (killed, crashed): failed,
 /// so that their users see it and can ask again.
-pub fn fail_interrupted(db: &Db, running: &[&str]) -> Result<u64> {
+pub fn fail_interrupted<S: JobState>(db: &Db, running: &[S], failed: S) -> Result<u64> {
     db.tx(|t| {
         let mut n = 0;
         for s in running {
-            n += t.exec(
-                "UPDATE jobs SET state = 'failed', error = 'the server stopped while it ran; ask again', updated_at = $1 WHERE state = $2",
-                &[crate::db::now().into(), (*s).into()],
+            n += move_all(
+                t,
+                *s,
+                failed,
+                Some("the server stopped while it ran; ask again"),
             )?;
         }
         Ok(n)
     })
 }
 
-/// A job's state once its results were deleted ([`ServerLimits::retain`]).
-pub const EXPIRED: &str = "expired";
-
-/// Expires the jobs that ended (in one of `ended`) more than `retain`
-/// ago: `remove(id)` deletes their files, then each reads
-/// [`EXPIRED`] and its stored request is dropped. Returns how many.
-pub fn expire(db: &Db, ended: &[&str], retain: Duration, remove: impl Fn(&str)) -> Result<usize> {
+/// Expires the jobs that ended more than `retain` ago: `remove(id)`
+/// deletes their files, then each moves to `expired` and its stored
+/// request is dropped. Returns how many.
+pub fn expire<S: JobState>(
+    db: &Db,
+    expired: S,
+    retain: Duration,
+    remove: impl Fn(&str),
+) -> Result<usize> {
     let before =
         crate::db::now().saturating_sub(i64::try_from(retain.as_secs()).unwrap_or(i64::MAX));
     let mut ids = Vec::new();
     db.tx(|t| {
-        for s in ended {
+        for s in S::sources(expired) {
             for r in t.query(
                 "SELECT id FROM jobs WHERE state = $1 AND updated_at < $2",
-                &[(*s).into(), before.into()],
+                &[s.as_str().into(), before.into()],
             )? {
                 ids.push(r[0].text("id")?);
             }
@@ -460,15 +570,13 @@ pub fn expire(db: &Db, ended: &[&str], retain: Duration, remove: impl Fn(&str)) 
     for id in &ids {
         remove(id);
         db.tx(|t| {
-            t.exec(
-                "UPDATE jobs SET state = $1, request = $2, updated_at = $3 WHERE id = $4",
-                &[
-                    EXPIRED.into(),
-                    Vec::new().into(),
-                    crate::db::now().into(),
-                    id.as_str().into(),
-                ],
-            )
+            if move_job(t, id, expired, None)? {
+                t.exec(
+                    "UPDATE jobs SET request = $1 WHERE id = $2",
+                    &[Vec::new().into(), id.as_str().into()],
+                )?;
+            }
+            Ok(())
         })?;
     }
     Ok(ids.len())
@@ -507,12 +615,19 @@ pub fn spawn_sweep(
     })
 }
 
-/// A job's JSON.
-pub fn job_json(id: &str, j: &JobRow) -> serde_json::Value {
-    serde_json::json!({
-        "job": id, "volume": j.volume, "mode": j.mode, "state": j.state,
-        "done": j.done, "total": j.total, "samples": j.samples, "error": j.error,
-    })
+/// A job's status, as both clouds answer `GET /v1/jobs/ID`.
+pub fn job_json(id: &str, j: &JobRow) -> crate::api::JobStatus {
+    let n = |v: i64| u64::try_from(v).unwrap_or(0);
+    crate::api::JobStatus {
+        job: id.into(),
+        volume: j.volume.clone(),
+        mode: j.mode.clone(),
+        state: j.state.clone(),
+        done: n(j.done),
+        total: n(j.total),
+        samples: n(j.samples),
+        error: j.error.clone(),
+    }
 }
 
 /// A directory of the server's, made owner-only.

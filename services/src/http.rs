@@ -216,13 +216,20 @@ pub fn bytes_response(status: StatusCode, kind: &str, body: impl Into<Bytes>) ->
 }
 
 /// A JSON response.
-pub fn json(status: StatusCode, value: &serde_json::Value) -> Response {
-    bytes_response(status, "application/json", value.to_string())
+pub fn json(status: StatusCode, value: &impl serde::Serialize) -> Response {
+    // Serialising these bodies (strings, numbers, lists) cannot fail.
+    let body = serde_json::to_string(value).unwrap_or_else(|_| "{}".into());
+    bytes_response(status, "application/json", body)
 }
 
 /// A refusal: `{"error": reason}` with `status`.
 pub fn refuse(status: StatusCode, reason: impl std::fmt::Display) -> Response {
-    json(status, &serde_json::json!({ "error": reason.to_string() }))
+    json(
+        status,
+        &crate::api::Refusal {
+            error: reason.to_string(),
+        },
+    )
 }
 
 /// Reads a whole body of at most `max` bytes, each frame within
@@ -761,13 +768,14 @@ impl Client {
         read_answer(resp).await
     }
 
-    /// [`Client::call`] answered in JSON.
-    pub async fn call_json(
+    /// [`Client::call`] answered in JSON of type `T` (one of
+    /// [`crate::api`]'s bodies, or `serde_json::Value`).
+    pub async fn call_json<T: serde::de::DeserializeOwned>(
         &self,
         method: Method,
         path: &str,
         body: Vec<u8>,
-    ) -> Result<(StatusCode, serde_json::Value)> {
+    ) -> Result<(StatusCode, T)> {
         let (status, bytes) = self.call(method, path, body).await?;
         let v = serde_json::from_slice(&bytes)
             .map_err(|e| Error::BadResponse(format!("{path}: not JSON: {e}")))?;

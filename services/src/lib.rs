@@ -1,9 +1,12 @@
 #![doc = include_str!("../README.md")]
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
+pub mod api;
+pub mod catalogue;
 pub mod client;
 pub mod common;
 pub mod db;
+pub mod deploy;
 mod error;
 #[doc(hidden)]
 pub mod fuzzing;

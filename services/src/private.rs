@@ -21,7 +21,7 @@ use std::{
     time::{Duration, Instant},
 };
 
-use crypt3d_protocol::{PrivateShare, private as proto, with_size};
+use crypt3d_protocol::{FinishJob, JobState, PrivateShare, private as proto, with_size};
 use http::{Method, StatusCode};
 use hyper::body::Incoming;
 use tokio::sync::Semaphore;
@@ -69,12 +69,6 @@ pub struct PrivateServer {
     anchors: Vec<rustls::pki_types::TrustAnchor<'static>>,
 }
 
-const FETCHING: &str = "fetching";
-const FINISHING: &str = "finishing";
-const PREDECRYPTING: &str = "predecrypting";
-const DONE: &str = "done";
-const FAILED: &str = "failed";
-
 /// Runs the private cloud until SIGTERM.
 pub async fn run(config: PrivateConfig) -> Result<()> {
     let creds = common::server_credentials(&config.dir, Role::PrivateCloud)?;
@@ -85,7 +79,11 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
     let db = Db::open(config.db.as_deref(), &config.dir)?;
     // Jobs it was finishing when it stopped are done again from the
     // start: the public cloud gives them out anew (below).
-    common::fail_interrupted(&db, &[FETCHING, FINISHING, PREDECRYPTING])?;
+    common::fail_interrupted(
+        &db,
+        &[FinishJob::Finishing, FinishJob::Predecrypting],
+        FinishJob::Failed,
+    )?;
     common::private_subdir(&config.dir, "images")?;
     let server = Arc::new(PrivateServer {
         dir: config.dir.clone(),
@@ -102,10 +100,10 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
     // again, its partial render sent again from the start.
     match server
         .public
-        .call_json(Method::POST, "/v1/private/restarted", Vec::new())
+        .call_json::<crate::api::Released>(Method::POST, "/v1/private/restarted", Vec::new())
         .await
     {
-        Ok((_, v)) => tracing::info!(released = %v["released"], "claims of the last run released"),
+        Ok((_, v)) => tracing::info!(released = v.released, "claims of the last run released"),
         Err(e) => {
             tracing::warn!(error = %e, "could not release the last run's claims at the public cloud")
         }
@@ -117,7 +115,7 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
     let s = server.clone();
     let expiry = common::spawn_expiry(
         move || {
-            common::expire(&s.db, &[DONE, FAILED], s.limits.retain, |id| {
+            common::expire(&s.db, FinishJob::Expired, s.limits.retain, |id| {
                 let _ = std::fs::remove_file(s.image_path(id));
             })
         },
@@ -183,15 +181,14 @@ impl PrivateServer {
             };
             match self
                 .public
-                .call_json(Method::GET, "/v1/private/next", Vec::new())
+                .call_json::<crate::api::Claim>(Method::GET, "/v1/private/next", Vec::new())
                 .await
             {
-                Ok((_, v)) => {
+                Ok((_, claim)) => {
                     backoff = Duration::from_millis(200);
-                    if let Some(id) = v.get("job").and_then(|j| j.as_str()).map(String::from) {
-                        let lease = v
-                            .get("lease_s")
-                            .and_then(serde_json::Value::as_f64)
+                    if let Some(id) = claim.job {
+                        let lease = claim
+                            .lease_s
                             .filter(|s| s.is_finite() && *s > 0.0)
                             .map(Duration::from_secs_f64);
                         let s = self.clone();
@@ -240,14 +237,14 @@ impl PrivateServer {
         let r = self.process_inner(id).await;
         match r {
             Ok(()) => {
-                let _ = common::set_job_state(&self.db, id, DONE, None);
+                let _ = common::set_job_state(&self.db, id, FinishJob::Done, None);
                 self.report(id, None).await;
                 tracing::info!(job = %id, "finished");
             }
             Err(e) => {
                 tracing::warn!(job = %id, error = %e, "finishing failed");
                 let msg = e.to_string();
-                let _ = common::set_job_state(&self.db, id, FAILED, Some(&msg));
+                let _ = common::set_job_state(&self.db, id, FinishJob::Failed, Some(&msg));
                 let _ = std::fs::remove_file(self.image_path(id));
                 self.report(id, Some(&msg)).await;
             }
@@ -255,9 +252,10 @@ impl PrivateServer {
     }
 
     async fn report(&self, id: &str, error: Option<&str>) {
-        let body = serde_json::json!({ "error": error })
-            .to_string()
-            .into_bytes();
+        let report = crate::api::DoneReport {
+            error: error.map(String::from),
+        };
+        let body = serde_json::to_vec(&report).unwrap_or_default();
         if let Err(e) = self
             .public
             .call(Method::POST, &format!("/v1/private/done/{id}"), body)
@@ -305,11 +303,11 @@ impl PrivateServer {
         })?;
         let (finished, user) = finished?;
         // The user may have been revoked while it ran.
-        if common::job(&self.db, id)?.is_none_or(|j| j.state != FINISHING) {
+        if common::job(&self.db, id)?.is_none_or(|j| j.state != FinishJob::Finishing.as_str()) {
             return Err(Error::Config("the job was cancelled".into()));
         }
         if let Some(pixels) = finished.pixels {
-            common::set_job_state(&self.db, id, PREDECRYPTING, None)?;
+            common::set_job_state(&self.db, id, FinishJob::Predecrypting, None)?;
             self.public
                 .call(Method::POST, &format!("/v1/private/pixels/{id}"), pixels)
                 .await?;
@@ -331,13 +329,29 @@ impl PrivateServer {
             == crypt3d_render::messages::ColourPredecryption::PerPixel;
         let bits = header.modulus_bits();
         let now = db::now();
+        let mode = if per_pixel { "per-pixel" } else { "per-sample" };
         let rows = self.db.tx(|t| {
-            t.exec(
-                "INSERT INTO jobs (id, user_id, volume, request, mode, state, done, total, error, created_at, updated_at)
-                 VALUES ($1, $2, '', $3, $4, $5, 0, 0, NULL, $6, $6)
-                 ON CONFLICT (id) DO UPDATE SET state = $5, error = NULL, updated_at = $6",
-                &[id.into(), user.as_str().into(), Vec::new().into(), (if per_pixel { "per-pixel" } else { "per-sample" }).into(), FINISHING.into(), now.into()],
-            )?;
+            // A job given out again (after a restart of either cloud)
+            // starts afresh, if the life cycle allows that from where it
+            // stands.
+            let known = !t.query("SELECT 1 FROM jobs WHERE id = $1", &[id.into()])?.is_empty();
+            if known {
+                if !common::move_job(t, id, FinishJob::Finishing, None)? {
+                    return Err(Error::Config(
+                        "the job was given out again, but it cannot start again here".into(),
+                    ));
+                }
+                t.exec(
+                    "UPDATE jobs SET error = NULL, done = 0, total = 0 WHERE id = $1",
+                    &[id.into()],
+                )?;
+            } else {
+                t.exec(
+                    "INSERT INTO jobs (id, user_id, volume, request, mode, state, done, total, error, created_at, updated_at)
+                     VALUES ($1, $2, '', $3, $4, $5, 0, 0, NULL, $6, $6)",
+                    &[id.into(), user.as_str().into(), Vec::new().into(), mode.into(), FinishJob::Finishing.as_str().into(), now.into()],
+                )?;
+            }
             t.query(
                 "SELECT name, keys FROM users WHERE bits = $1",
                 &[Value::Int(bits.into())],
@@ -367,7 +381,10 @@ impl PrivateServer {
         let r = match (&method, segs.as_slice()) {
             (&Method::GET, ["health"]) => Ok(json(
                 StatusCode::OK,
-                &serde_json::json!({"status": "ok", "role": "private"}),
+                &crate::api::Health {
+                    status: "ok".into(),
+                    role: "private".into(),
+                },
             )),
             (&Method::POST, ["v1", "admin", "users", name]) => {
                 self.enrol(&peer, name, &query, req.into_body()).await
@@ -408,28 +425,24 @@ impl PrivateServer {
         let actor = peer.identity.to_string();
         let jobs = self
             .db
-            .tx(|t| {
-                if t.exec("DELETE FROM users WHERE name = $1", &[name.into()])? == 0 {
-                    return Ok(None);
-                }
-                let jobs: Vec<String> = t
-                    .query("SELECT id FROM jobs WHERE user_id = $1", &[name.into()])?
-                    .iter()
-                    .filter_map(|r| r[0].text("id").ok())
-                    .collect();
-                t.exec(
-                    "UPDATE jobs SET state = $1, error = 'the user was revoked', updated_at = $2 WHERE user_id = $3",
-                    &[FAILED.into(), db::now().into(), name.into()],
-                )?;
-                db::audit(t, &actor, "revoke", name, "")?;
-                Ok(Some(jobs))
-            })
+            .tx(|t| common::revoke_user(t, (name, &actor), FinishJob::Failed, false))
             .map_err(internal)?
-            .ok_or_else(|| refuse(StatusCode::NOT_FOUND, "the private cloud does not serve that user"))?;
+            .ok_or_else(|| {
+                refuse(
+                    StatusCode::NOT_FOUND,
+                    "the private cloud does not serve that user",
+                )
+            })?;
         for id in &jobs {
             let _ = std::fs::remove_file(self.image_path(id));
         }
-        Ok(json(StatusCode::OK, &serde_json::json!({"revoked": true})))
+        Ok(json(
+            StatusCode::OK,
+            &crate::api::Revoked {
+                revoked: true,
+                jobs_failed: None,
+            },
+        ))
     }
 
     async fn user_job(
@@ -495,19 +508,19 @@ impl PrivateServer {
 
     async fn image(self: &Arc<Self>, peer: &Peer, id: &str) -> Reply {
         let j = self.user_job(peer, id).await?;
-        match j.state.as_str() {
-            DONE => {
+        match FinishJob::parse(&j.state) {
+            Some(FinishJob::Done) => {
                 let (body, len) = h::file_body(&self.image_path(id)).await.map_err(internal)?;
                 let mut r = hyper::Response::new(body);
                 r.headers_mut()
                     .insert(http::header::CONTENT_LENGTH, len.into());
                 Ok(r)
             }
-            FAILED => Err(refuse(
+            Some(FinishJob::Failed) => Err(refuse(
                 StatusCode::CONFLICT,
                 format!("the job failed: {}", j.error.unwrap_or_default()),
             )),
-            common::EXPIRED => Err(crate::public::expired(self.limits.retain)),
+            Some(FinishJob::Expired) => Err(crate::public::expired(self.limits.retain)),
             _ => Ok(json(StatusCode::ACCEPTED, &common::job_json(id, &j))),
         }
     }

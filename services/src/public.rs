@@ -35,7 +35,11 @@ use std::{
 };
 
 use crypt3d_core::{KeyStore, ServerKeyBundle};
-use crypt3d_protocol::{check_name, public as proto, with_size};
+use crypt3d_protocol::{
+    JobState, RenderJob, check_name,
+    public::{self as proto, Uploader, rules},
+    with_size,
+};
 use crypt3d_render::{
     messages::{
         ColourPredecryption, MAX_REQUEST_BYTES, Message, PixelPredecryptionRequest, RenderRequest,
@@ -47,10 +51,10 @@ use hyper::body::Incoming;
 use tokio::sync::{Notify, Semaphore, watch};
 
 use crate::{
-    Error, Result,
+    Error, Result, api,
+    catalogue::SqlCatalogue,
     common::{
-        self, JobRow, ServerLimits, internal, protocol_refusal, refuse_job, require_role,
-        require_user,
+        self, JobRow, ServerLimits, error_reply, internal, refuse_job, require_role, require_user,
     },
     db::{self, Db, Value},
     http::{self as h, Response, json, refuse},
@@ -136,17 +140,6 @@ impl std::io::Write for Published {
     }
 }
 
-/// Job states at the public cloud, in order.
-const QUEUED: &str = "queued";
-const RENDERING: &str = "rendering";
-/// Being rendered and streamed to the private cloud, which claimed it.
-const STREAMING: &str = "streaming";
-const RENDERED: &str = "rendered";
-/// Rendered, and claimed by the private cloud.
-const SENDING: &str = "sending";
-const FINISHED: &str = "finished";
-const FAILED: &str = "failed";
-
 /// Runs the public cloud until SIGTERM.
 pub async fn run(config: PublicConfig) -> Result<()> {
     let creds = common::server_credentials(&config.dir, Role::PublicCloud)?;
@@ -161,7 +154,7 @@ pub async fn run(config: PublicConfig) -> Result<()> {
     let s = server.clone();
     let expiry = common::spawn_expiry(
         move || {
-            common::expire(&s.db, &[FINISHED, FAILED], s.limits.retain, |id| {
+            common::expire(&s.db, RenderJob::Expired, s.limits.retain, |id| {
                 let _ = std::fs::remove_file(s.pixels_path(id));
             })
         },
@@ -206,17 +199,20 @@ impl PublicServer {
         // Before anything else: without it no request can be rendered.
         let seal = proto::load_seal(dir)?;
         let db = Db::open(db_url, dir)?;
-        let n = common::fail_interrupted(&db, &[QUEUED, RENDERING, STREAMING])?;
+        let n = common::fail_interrupted(
+            &db,
+            &[
+                RenderJob::Queued,
+                RenderJob::Rendering,
+                RenderJob::Streaming,
+            ],
+            RenderJob::Failed,
+        )?;
         if n > 0 {
             tracing::warn!(jobs = n, "jobs interrupted by a stop were marked failed");
         }
         // A job the private cloud had claimed goes back to be claimed again.
-        db.tx(|t| {
-            t.exec(
-                "UPDATE jobs SET state = $1 WHERE state = $2",
-                &[RENDERED.into(), SENDING.into()],
-            )
-        })?;
+        db.tx(|t| common::move_all(t, RenderJob::Sending, RenderJob::Rendered, None))?;
         for sub in ["volumes", "partials", "pixels"] {
             common::private_subdir(dir, sub)?;
         }
@@ -225,9 +221,8 @@ impl PublicServer {
         remove_all(&dir.join("uploads"));
         // Only complete partial renders waiting for the private cloud stay.
         let waiting: BTreeSet<String> = db
-            .tx(|t| t.query("SELECT id FROM jobs WHERE state = $1", &[RENDERED.into()]))?
+            .tx(|t| common::jobs_in(t, RenderJob::Rendered))?
             .iter()
-            .filter_map(|r| r[0].text("id").ok())
             .map(|id| format!("{id}.3dpr"))
             .collect();
         if let Ok(rd) = std::fs::read_dir(dir.join("partials")) {
@@ -276,7 +271,10 @@ impl PublicServer {
         let r = match (&method, segs.as_slice()) {
             (&Method::GET, ["health"]) => Ok(json(
                 StatusCode::OK,
-                &serde_json::json!({"status": "ok", "role": "public"}),
+                &api::Health {
+                    status: "ok".into(),
+                    role: "public".into(),
+                },
             )),
             (&Method::POST, ["v1", "admin", "users", name]) => {
                 self.enrol(&peer, name, &query, req.into_body()).await
@@ -358,31 +356,16 @@ impl PublicServer {
         let (name, actor) = (name.to_string(), peer.identity.to_string());
         let jobs = self
             .blocking(move |s| {
-                s.db.tx(|t| {
-                    let n = t.exec("DELETE FROM users WHERE name = $1", &[name.as_str().into()])?;
-                    if n == 0 {
-                        return Ok(None);
-                    }
-                    t.exec(
-                        "INSERT INTO revoked_users (name, revoked_at) VALUES ($1, $2) ON CONFLICT (name) DO UPDATE SET revoked_at = $2",
-                        &[name.as_str().into(), db::now().into()],
-                    )?;
-                    let jobs: Vec<String> = t
-                        .query("SELECT id FROM jobs WHERE user_id = $1", &[name.as_str().into()])?
-                        .iter()
-                        .filter_map(|r| r[0].text("id").ok())
-                        .collect();
-                    t.exec(
-                        "UPDATE jobs SET state = $1, error = 'the user was revoked', updated_at = $2 WHERE user_id = $3 AND state <> $4",
-                        &[FAILED.into(), db::now().into(), name.as_str().into(), FINISHED.into()],
-                    )?;
-                    db::audit(t, &actor, "revoke", &name, &format!("{} jobs", jobs.len()))?;
-                    Ok(Some(jobs))
-                })
+                s.db.tx(|t| common::revoke_user(t, (&name, &actor), RenderJob::Failed, true))
             })
             .await
             .map_err(internal)?
-            .ok_or_else(|| refuse(StatusCode::NOT_FOUND, "the user holds no server-side keys here"))?;
+            .ok_or_else(|| {
+                refuse(
+                    StatusCode::NOT_FOUND,
+                    "the user holds no server-side keys here",
+                )
+            })?;
         for id in &jobs {
             if let Some(l) = self.live_render(id) {
                 l.cancel.store(true, Ordering::Relaxed);
@@ -392,7 +375,10 @@ impl PublicServer {
         }
         Ok(json(
             StatusCode::OK,
-            &serde_json::json!({"revoked": true, "jobs_failed": jobs.len()}),
+            &api::Revoked {
+                revoked: true,
+                jobs_failed: Some(jobs.len() as u64),
+            },
         ))
     }
 
@@ -408,47 +394,36 @@ impl PublicServer {
         let cert = add.map(common::query_cert).transpose()?;
         let add = cert.is_some();
         let (name, actor) = (name.to_string(), peer.identity.to_string());
-        let changed = self
-            .blocking(move |s| {
-                s.db.tx(|t| {
-                    // One namespace of owner ids: a writer named like a
-                    // user (enrolled or revoked) would own their volumes.
-                    let user = !t.query("SELECT 1 FROM users WHERE name = $1", &[name.as_str().into()])?.is_empty()
-                        || !t.query("SELECT 1 FROM revoked_users WHERE name = $1", &[name.as_str().into()])?.is_empty();
-                    if add && user {
-                        return Ok(None);
-                    }
-                    let n = if add {
-                        t.exec(
-                            "INSERT INTO writers (name, added_at, cert) VALUES ($1, $2, $3) ON CONFLICT (name) DO NOTHING",
-                            &[name.as_str().into(), db::now().into(), cert.clone().map_or(Value::Null, Value::from)],
-                        )?
-                    } else {
-                        t.exec("DELETE FROM writers WHERE name = $1", &[name.as_str().into()])?
-                    };
-                    db::audit(t, &actor, if add { "add-writer" } else { "revoke-writer" }, &name, "")?;
-                    Ok(Some(n))
-                })
+        self.blocking(move |s| {
+            s.db.tx(|t| {
+                if let Some(cert) = cert {
+                    rules::admit_writer(&mut SqlCatalogue(t), &name)?;
+                    t.exec(
+                        "INSERT INTO writers (name, added_at, cert) VALUES ($1, $2, $3)",
+                        &[name.as_str().into(), db::now().into(), cert.into()],
+                    )?;
+                } else if t.exec(
+                    "DELETE FROM writers WHERE name = $1",
+                    &[name.as_str().into()],
+                )? == 0
+                {
+                    return Err(refused(
+                        StatusCode::NOT_FOUND,
+                        "no trusted writer of that id",
+                    ));
+                }
+                db::audit(
+                    t,
+                    &actor,
+                    if add { "add-writer" } else { "revoke-writer" },
+                    &name,
+                    "",
+                )
             })
-            .await
-            .map_err(internal)?;
-        let Some(changed) = changed else {
-            return Err(refuse(
-                StatusCode::CONFLICT,
-                "that id names a user (enrolled or revoked): users and writers share one namespace of owners",
-            ));
-        };
-        match (add, changed) {
-            (true, 0) => Err(refuse(
-                StatusCode::CONFLICT,
-                "a trusted writer of that id exists",
-            )),
-            (false, 0) => Err(refuse(
-                StatusCode::NOT_FOUND,
-                "no trusted writer of that id",
-            )),
-            _ => Ok(json(StatusCode::OK, &serde_json::json!({"changed": true}))),
-        }
+        })
+        .await
+        .map_err(error_reply)?;
+        Ok(json(StatusCode::OK, &api::Changed { changed: true }))
     }
 
     async fn upload(
@@ -494,7 +469,7 @@ impl PublicServer {
         )
         .await?;
         let mut v = r.map_err(error_reply)?;
-        v["uploaded_bytes"] = bytes.into();
+        v.uploaded_bytes = bytes;
         Ok(json(StatusCode::CREATED, &v))
     }
 
@@ -510,7 +485,7 @@ impl PublicServer {
         token: &str,
         allow: &[String],
         replace: bool,
-    ) -> Result<serde_json::Value> {
+    ) -> Result<api::Uploaded> {
         let file = format!("{name}.{token}.3dcv");
         let out = self.dir.join("volumes").join(&file);
         let r = self.store_inner(user, writer, name, upload, &file, &out, allow, replace);
@@ -531,7 +506,7 @@ impl PublicServer {
         out: &Path,
         allow: &[String],
         replace: bool,
-    ) -> Result<serde_json::Value> {
+    ) -> Result<api::Uploaded> {
         // The header first: who owns the volume and what it costs are
         // known before any record is read.
         let incoming = proto::IncomingVolume::open(upload, Path::new("the uploaded volume"))?;
@@ -546,45 +521,14 @@ impl PublicServer {
                 ),
             ));
         }
-        if writer && !info.direct {
-            return Err(refused(
-                StatusCode::FORBIDDEN,
-                format!(
-                    "writer {user} uploads volumes written server-encrypted (pack --direct) only"
-                ),
-            ));
-        }
-        if info.owner != user {
-            return Err(refused(
-                StatusCode::FORBIDDEN,
-                format!("the volume names {} as its owner, not {user}", info.owner),
-            ));
-        }
-        let existing = |t: &mut dyn db::Sql| -> Result<Option<(String, String)>> {
-            let rows = t.query(
-                "SELECT owner, file FROM volumes WHERE name = $1",
-                &[name.into()],
-            )?;
-            rows.first()
-                .map(|r| Ok((r[0].text("owner")?, r[1].text("file")?)))
-                .transpose()
-        };
-        let check = |old: &Option<(String, String)>| -> Result<()> {
-            match old {
-                Some((owner, _)) if !replace => Err(refused(
-                    StatusCode::CONFLICT,
-                    format!("a volume {name:?} (owner {owner}) is stored; replace=1 replaces it"),
-                )),
-                Some((owner, _)) if owner != user => Err(refused(
-                    StatusCode::FORBIDDEN,
-                    format!("volume {name:?} belongs to {owner}"),
-                )),
-                _ => Ok(()),
-            }
+        let by = if writer {
+            Uploader::Writer(user)
+        } else {
+            Uploader::User(user)
         };
         let bits = info.modulus_bits;
         let (keys, writers) = self.db.tx(|t| {
-            check(&existing(t)?)?;
+            let _ = rules::admit_volume(&mut SqlCatalogue(t), name, &info, by, replace)?;
             let keys = t.query(
                 "SELECT name, keys FROM users WHERE bits = $1",
                 &[Value::Int(bits.into())],
@@ -599,83 +543,70 @@ impl PublicServer {
         let ingested: Result<()> = with_size!(bits, ingest_rows, (&keys, &writers, incoming, out));
         ingested?;
         let info_json = serde_json::to_string(&info).map_err(|e| Error::Db(e.to_string()))?;
-        let (old, allowed) = self.db.tx(|t| {
-            let old = existing(t)?;
-            check(&old)?;
-            if old.is_none() {
-                t.exec("DELETE FROM grants WHERE volume = $1", &[name.into()])?;
-            }
+        let (old_file, allowed) = self.db.tx(|t| {
+            let mut c = SqlCatalogue(t);
+            let admitted = rules::admit_volume(&mut c, name, &info, by, replace)?;
+            let grants = rules::grant_stored(&mut c, name, &admitted, allow)?;
+            let old_file = t
+                .query("SELECT file FROM volumes WHERE name = $1", &[name.into()])?
+                .first()
+                .map(|r| r[0].text("file"))
+                .transpose()?;
             t.exec(
                 "INSERT INTO volumes (name, owner, file, info, stored_at) VALUES ($1, $2, $3, $4, $5)
                  ON CONFLICT (name) DO UPDATE SET owner = $2, file = $3, info = $4, stored_at = $5",
                 &[name.into(), user.into(), file.into(), info_json.clone().into(), db::now().into()],
             )?;
-            for u in std::iter::once(user).chain(allow.iter().map(String::as_str)) {
-                t.exec(
-                    "INSERT INTO grants (volume, user_id) VALUES ($1, $2) ON CONFLICT (volume, user_id) DO NOTHING",
-                    &[name.into(), u.into()],
-                )?;
-            }
-            db::audit(t, &format!("user {user}"), if old.is_some() { "replace" } else { "store" }, name, &format!("{} bits, {:?}", bits, info.dims))?;
-            Ok((old, grants(t, name)?))
+            db::audit(t, &format!("user {user}"), if old_file.is_some() { "replace" } else { "store" }, name, &format!("{} bits, {:?}", bits, info.dims))?;
+            Ok((old_file, grants.users().map(String::from).collect::<Vec<_>>()))
         })?;
-        if let Some((_, old_file)) = &old {
+        if let Some(old_file) = &old_file {
             let _ = std::fs::remove_file(self.dir.join("volumes").join(old_file));
         }
-        Ok(serde_json::json!({
-            "volume": name, "replaced": old.is_some(), "allowed": allowed, "info": info,
-        }))
+        Ok(api::Uploaded {
+            volume: name.into(),
+            replaced: old_file.is_some(),
+            allowed,
+            info,
+            uploaded_bytes: 0,
+        })
     }
 
     async fn policy(self: &Arc<Self>, peer: &Peer, name: &str, body: Incoming) -> Reply {
         let (user, _) = common::require_owner(&self.db, peer)?;
         let body = h::read_body(body, 1 << 16, self.limits.timeouts.idle).await?;
-        let v: serde_json::Value = serde_json::from_slice(&body).map_err(|e| {
+        let api::PolicyChange { allow, deny } = serde_json::from_slice(&body).map_err(|e| {
             refuse(
                 StatusCode::BAD_REQUEST,
-                format!("the policy change is not JSON: {e}"),
+                format!("the policy change is not {{\"allow\": [ids], \"deny\": [ids]}}: {e}"),
             )
         })?;
-        let list = |k: &str| -> std::result::Result<Vec<String>, Response> {
-            let mut out = Vec::new();
-            for u in v.get(k).and_then(|a| a.as_array()).into_iter().flatten() {
-                let u = u.as_str().ok_or_else(|| {
-                    refuse(StatusCode::BAD_REQUEST, format!("{k} holds a non-string"))
-                })?;
-                check_name(u, "user id").map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
-                out.push(u.to_string());
-            }
-            Ok(out)
-        };
-        let (allow, deny) = (list("allow")?, list("deny")?);
+
         let name = name.to_string();
         let volume = name.clone();
         let r = self
             .blocking(move |s| {
                 s.db.tx(|t| {
-                    let rows = t.query("SELECT owner FROM volumes WHERE name = $1", &[name.as_str().into()])?;
-                    let Some(owner) = rows.first().map(|r| r[0].text("owner")).transpose()? else {
-                        return Err(refused(StatusCode::NOT_FOUND, format!("no volume {name:?}")));
-                    };
-                    if owner != user {
-                        return Err(refused(StatusCode::FORBIDDEN, format!("volume {name:?} belongs to {owner}")));
-                    }
-                    for u in &allow {
-                        t.exec("INSERT INTO grants (volume, user_id) VALUES ($1, $2) ON CONFLICT (volume, user_id) DO NOTHING", &[name.as_str().into(), u.as_str().into()])?;
-                    }
-                    for u in deny.iter().filter(|u| **u != owner) {
-                        t.exec("DELETE FROM grants WHERE volume = $1 AND user_id = $2", &[name.as_str().into(), u.as_str().into()])?;
-                    }
-                    db::audit(t, &format!("user {user}"), "policy", &name, &format!("allow {allow:?} deny {deny:?}"))?;
-                    grants(t, &name)
+                    let grants = rules::change_grants(
+                        &mut SqlCatalogue(t),
+                        &name,
+                        Uploader::User(&user),
+                        &allow,
+                        &deny,
+                    )?;
+                    db::audit(
+                        t,
+                        &format!("user {user}"),
+                        "policy",
+                        &name,
+                        &format!("allow {allow:?} deny {deny:?}"),
+                    )?;
+                    Ok(grants.users().map(String::from).collect::<Vec<_>>())
                 })
             })
             .await;
         match r {
-            Ok(allowed) => Ok(json(
-                StatusCode::OK,
-                &serde_json::json!({"volume": volume, "allowed": allowed}),
-            )),
+            Ok(allowed) => Ok(json(StatusCode::OK, &api::Grants { volume, allowed })),
             Err(e) => Err(error_reply(e)),
         }
     }
@@ -693,18 +624,15 @@ impl PublicServer {
             })
             .await
             .map_err(internal)?;
-        let mut out = Vec::new();
+        let mut volumes = Vec::new();
         for r in rows {
-            let info: serde_json::Value =
+            let info: proto::VolumeInfo =
                 serde_json::from_str(&r[2].text("info").map_err(internal)?).map_err(internal)?;
-            out.push(serde_json::json!({
-                "name": r[0].text("name").map_err(internal)?,
-                "owner": r[1].text("owner").map_err(internal)?,
-                "dims": info["dims"], "spacing": info["spacing"], "layout": info["layout"],
-                "modulus_bits": info["modulus_bits"], "orientation": info["orientation"],
-            }));
+            let mut entry = api::VolumeEntry::of(&r[0].text("name").map_err(internal)?, &info);
+            entry.owner = r[1].text("owner").map_err(internal)?;
+            volumes.push(entry);
         }
-        Ok(json(StatusCode::OK, &serde_json::json!({"volumes": out})))
+        Ok(json(StatusCode::OK, &api::VolumeList { volumes }))
     }
 
     async fn render(self: Arc<Self>, peer: &Peer, name: &str, body: Incoming) -> Reply {
@@ -776,16 +704,14 @@ impl PublicServer {
         let r = self
             .blocking(move |s| {
                 s.db.tx(|t| {
-                    let Some(stored) = stored_volume(t, &name)? else {
-                        return Err(refused(StatusCode::NOT_FOUND, format!("no volume {name:?}")));
-                    };
-                    if t.query("SELECT 1 FROM grants WHERE volume = $1 AND user_id = $2", &[name.as_str().into(), uid.as_str().into()])?.is_empty() {
-                        return Err(refused(StatusCode::FORBIDDEN, format!("{uid} may not render {name:?}")));
-                    }
-                    let active = [QUEUED, RENDERING, STREAMING, RENDERED, SENDING];
+                    rules::authorise_render(&mut SqlCatalogue(t), &name, &uid)?;
+                    let stored = stored_volume(t, &name)?
+                        .ok_or_else(|| Error::Db("a catalogue row vanished in its transaction".into()))?;
+                    let active = RenderJob::ALL.iter().filter(|s| s.is_active());
                     let count = |t: &mut dyn db::Sql, user: Option<&str>| -> Result<usize> {
                         let mut n = 0;
-                        for st in active {
+                        for st in active.clone() {
+                            let st = st.as_str();
                             n += match user {
                                 Some(u) => t.query("SELECT COUNT(*) FROM jobs WHERE state = $1 AND user_id = $2", &[st.into(), u.into()])?,
                                 None => t.query("SELECT COUNT(*) FROM jobs WHERE state = $1", &[st.into()])?,
@@ -806,7 +732,7 @@ impl PublicServer {
                     t.exec(
                         "INSERT INTO jobs (id, user_id, volume, request, mode, state, done, total, error, created_at, updated_at)
                          VALUES ($1, $2, $3, $4, $5, $6, 0, 0, NULL, $7, $7)",
-                        &[jid.as_str().into(), uid.as_str().into(), name.as_str().into(), bytes.into(), mode.into(), QUEUED.into(), now.into()],
+                        &[jid.as_str().into(), uid.as_str().into(), name.as_str().into(), bytes.into(), mode.into(), RenderJob::Queued.as_str().into(), now.into()],
                     )?;
                     db::audit(t, &format!("user {uid}"), "render", &name, &jid)?;
                     Ok(stored)
@@ -819,7 +745,10 @@ impl PublicServer {
         tokio::spawn(async move { s.run_job(job_id, r, req).await });
         Ok(json(
             StatusCode::ACCEPTED,
-            &serde_json::json!({"job": id, "state": QUEUED}),
+            &api::Accepted {
+                job: id,
+                state: RenderJob::Queued.as_str().into(),
+            },
         ))
     }
 
@@ -832,7 +761,8 @@ impl PublicServer {
         let out = match create_private(&self.partial_path(&id)) {
             Ok(f) => f,
             Err(e) => {
-                let _ = common::set_job_state(&self.db, &id, FAILED, Some(&e.to_string()));
+                let _ =
+                    common::set_job_state(&self.db, &id, RenderJob::Failed, Some(&e.to_string()));
                 self.changed.notify_waiters();
                 return;
             }
@@ -844,7 +774,7 @@ impl PublicServer {
                 cancel: cancel.clone(),
             },
         );
-        if !self.transition(&id, &[QUEUED], RENDERING) {
+        if !self.transition(&id, RenderJob::Rendering) {
             self.lock_live().remove(&id);
             let _ = std::fs::remove_file(self.partial_path(&id));
             return;
@@ -882,8 +812,10 @@ impl PublicServer {
                 // Complete and durable: claimable (or, claimed while it
                 // streamed, sent) from now on; the stream's end is told
                 // after the state has moved.
-                let moved = s.transition_db(&jid, &[RENDERING], RENDERED)
-                    || s.transition_db(&jid, &[STREAMING], SENDING);
+                // (Both moves are tried: one of them is allowed from the
+                // state the job is in.)
+                let moved = s.transition_db(&jid, RenderJob::Rendered)
+                    || s.transition_db(&jid, RenderJob::Sending);
                 out.flow.send_replace(Flow::Done(out.written));
                 Ok((moved, out.written))
             })
@@ -901,7 +833,8 @@ impl PublicServer {
             Err(e) => {
                 tracing::warn!(job = %id, error = %e, "render failed");
                 let _ = std::fs::remove_file(self.partial_path(&id));
-                let _ = common::set_job_state(&self.db, &id, FAILED, Some(&e.to_string()));
+                let _ =
+                    common::set_job_state(&self.db, &id, RenderJob::Failed, Some(&e.to_string()));
                 self.changed.notify_waiters();
             }
         }
@@ -925,40 +858,34 @@ impl PublicServer {
                 "SELECT name, keys FROM users WHERE bits = $1",
                 &[Value::Int(bits.into())],
             )?;
-            let volume = t.query("SELECT volume FROM jobs WHERE id = $1", &[id.into()])?;
-            let volume = volume
+            let volume = t.query(
+                "SELECT volume, user_id FROM jobs WHERE id = $1",
+                &[id.into()],
+            )?;
+            let r = volume
                 .first()
-                .ok_or_else(|| Error::Db("the job vanished".into()))?[0]
-                .text("volume")?;
-            let mut policy = AccessPolicy::new();
-            for u in grants(t, &volume)? {
-                policy.allow(&u);
-            }
+                .ok_or_else(|| Error::Db("the job vanished".into()))?;
+            let (volume, user) = (r[0].text("volume")?, r[1].text("user_id")?);
+            // Access again, now: a user denied since the job was accepted
+            // is not served.
+            let policy = rules::authorise_render(&mut SqlCatalogue(t), &volume, &user)?;
             Ok((keys, policy))
         })
     }
 
-    /// Moves job `id` from one of `from` to `to`; false if it was elsewhere.
-    fn transition(&self, id: &str, from: &[&str], to: &str) -> bool {
-        let moved = self.transition_db(id, from, to);
+    /// Moves job `id` to `to` (from a state that allows it), telling the
+    /// long polls; false if the job was in no such state.
+    fn transition(&self, id: &str, to: RenderJob) -> bool {
+        let moved = self.transition_db(id, to);
         if moved {
             self.changed.notify_waiters();
         }
         moved
     }
 
-    fn transition_db(&self, id: &str, from: &[&str], to: &str) -> bool {
+    fn transition_db(&self, id: &str, to: RenderJob) -> bool {
         self.db
-            .tx(|t| {
-                let mut n = 0;
-                for f in from {
-                    n += t.exec(
-                        "UPDATE jobs SET state = $1, updated_at = $2 WHERE id = $3 AND state = $4",
-                        &[to.into(), db::now().into(), id.into(), (*f).into()],
-                    )?;
-                }
-                Ok(n > 0)
-            })
+            .tx(|t| common::move_job(t, id, to, None))
             .unwrap_or(false)
     }
 
@@ -1024,11 +951,11 @@ impl PublicServer {
                     .insert(http::header::CONTENT_LENGTH, len.into());
                 Ok(r)
             }
-            Err(_) if j.state == FAILED => Err(refuse(
+            Err(_) if j.state == RenderJob::Failed.as_str() => Err(refuse(
                 StatusCode::CONFLICT,
                 format!("the job failed: {}", j.error.unwrap_or_default()),
             )),
-            Err(_) if j.state == common::EXPIRED => Err(expired(self.limits.retain)),
+            Err(_) if j.state == RenderJob::Expired.as_str() => Err(expired(self.limits.retain)),
             Err(_) => Ok(json(StatusCode::ACCEPTED, &common::job_json(id, &j))),
         }
     }
@@ -1045,7 +972,7 @@ impl PublicServer {
                         // render streams to the private cloud as it is made.
                         let rows = t.query(
                             "SELECT id, state FROM jobs WHERE state = $1 OR state = $2 ORDER BY created_at LIMIT 1",
-                            &[RENDERING.into(), RENDERED.into()],
+                            &[RenderJob::Rendering.as_str().into(), RenderJob::Rendered.as_str().into()],
                         )?;
                         let Some((id, state)) = rows
                             .first()
@@ -1054,12 +981,10 @@ impl PublicServer {
                         else {
                             return Ok(None);
                         };
-                        let to = if state == RENDERING { STREAMING } else { SENDING };
-                        t.exec(
-                            "UPDATE jobs SET state = $1, updated_at = $2 WHERE id = $3",
-                            &[to.into(), db::now().into(), id.as_str().into()],
-                        )?;
-                        Ok(Some(id))
+                        let Some(to) = RenderJob::parse(&state).and_then(RenderJob::claimed) else {
+                            return Ok(None);
+                        };
+                        Ok(common::move_job(t, &id, to, None)?.then_some(id))
                     })
                 })
                 .await
@@ -1069,12 +994,21 @@ impl PublicServer {
                 self.changed.notify_waiters();
                 return Ok(json(
                     StatusCode::OK,
-                    &serde_json::json!({"job": id, "lease_s": self.limits.lease.as_secs_f64()}),
+                    &api::Claim {
+                        job: Some(id),
+                        lease_s: Some(self.limits.lease.as_secs_f64()),
+                    },
                 ));
             }
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
-                return Ok(json(StatusCode::OK, &serde_json::json!({"job": null})));
+                return Ok(json(
+                    StatusCode::OK,
+                    &api::Claim {
+                        job: None,
+                        lease_s: None,
+                    },
+                ));
             }
             let _ = tokio::time::timeout(left.min(Duration::from_secs(2)), notified).await;
         }
@@ -1088,30 +1022,27 @@ impl PublicServer {
         let n = self
             .blocking(|s| {
                 s.db.tx(|t| {
-                    let now = db::now();
-                    let a = t.exec(
-                        "UPDATE jobs SET state = $1, updated_at = $2 WHERE state = $3",
-                        &[RENDERED.into(), now.into(), SENDING.into()],
-                    )?;
-                    let b = t.exec(
-                        "UPDATE jobs SET state = $1, updated_at = $2 WHERE state = $3",
-                        &[RENDERING.into(), now.into(), STREAMING.into()],
-                    )?;
+                    let mut n = 0;
+                    for claimed in [RenderJob::Sending, RenderJob::Streaming] {
+                        if let Some(released) = claimed.released() {
+                            n += common::move_all(t, claimed, released, None)?;
+                        }
+                    }
                     db::audit(
                         t,
                         "private private-cloud",
                         "restarted",
                         "",
-                        &format!("{} jobs released", a + b),
+                        &format!("{n} jobs released"),
                     )?;
-                    Ok(a + b)
+                    Ok(n)
                 })
             })
             .await
             .map_err(internal)?;
         self.changed.notify_waiters();
         self.claimable.notify_waiters();
-        Ok(json(StatusCode::OK, &serde_json::json!({"released": n})))
+        Ok(json(StatusCode::OK, &api::Released { released: n }))
     }
 
     /// The private cloud renews its lease on a job it works on.
@@ -1126,8 +1057,8 @@ impl PublicServer {
                         &[
                             db::now().into(),
                             id.as_str().into(),
-                            SENDING.into(),
-                            STREAMING.into(),
+                            RenderJob::Sending.as_str().into(),
+                            RenderJob::Streaming.as_str().into(),
                         ],
                     )
                 })
@@ -1140,7 +1071,7 @@ impl PublicServer {
                 "the job is not claimed by the private cloud",
             ));
         }
-        Ok(json(StatusCode::OK, &serde_json::json!({"ok": true})))
+        Ok(json(StatusCode::OK, &api::Ack { ok: true }))
     }
 
     /// Fails the jobs the private cloud claimed and then went silent on
@@ -1158,21 +1089,12 @@ impl PublicServer {
             let mut ids = Vec::new();
             for r in t.query(
                 "SELECT id FROM jobs WHERE state = $1 AND updated_at < $2",
-                &[SENDING.into(), before.into()],
+                &[RenderJob::Sending.as_str().into(), before.into()],
             )? {
                 ids.push(r[0].text("id")?);
             }
             for id in &ids {
-                t.exec(
-                    "UPDATE jobs SET state = $1, error = $2, updated_at = $3 WHERE id = $4 AND state = $5",
-                    &[
-                        FAILED.into(),
-                        msg.as_str().into(),
-                        db::now().into(),
-                        id.as_str().into(),
-                        SENDING.into(),
-                    ],
-                )?;
+                common::move_job(t, id, RenderJob::Failed, Some(&msg))?;
                 db::audit(t, "public public-cloud", "lease-expired", id, &msg)?;
             }
             Ok(ids)
@@ -1199,8 +1121,8 @@ impl PublicServer {
             .await
             .map_err(internal)?;
         match j {
-            Some(j) if j.state == SENDING || j.state == STREAMING => Ok(j),
-            Some(j) if j.state == FAILED => Err(refuse(
+            Some(j) if RenderJob::parse(&j.state).is_some_and(RenderJob::is_claimed) => Ok(j),
+            Some(j) if j.state == RenderJob::Failed.as_str() => Err(refuse(
                 StatusCode::CONFLICT,
                 format!("the job failed: {}", j.error.unwrap_or_default()),
             )),
@@ -1313,25 +1235,24 @@ impl PublicServer {
         .map_err(error_reply)?;
         Ok(json(
             StatusCode::OK,
-            &serde_json::json!({"predecrypted": true}),
+            &api::Predecrypted { predecrypted: true },
         ))
     }
 
     async fn done(self: &Arc<Self>, peer: &Peer, id: &str, body: Incoming) -> Reply {
         self.private_job(peer, id).await?;
         let body = h::read_body(body, 1 << 16, self.limits.timeouts.idle).await?;
-        let v: serde_json::Value =
+        let api::DoneReport { error } =
             serde_json::from_slice(&body).map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
-        let error = v.get("error").and_then(|e| e.as_str()).map(String::from);
         let id = id.to_string();
         self.blocking(move |s| {
             let _ = std::fs::remove_file(s.partial_path(&id));
             match error {
-                None => common::set_job_state(&s.db, &id, FINISHED, None),
+                None => common::set_job_state(&s.db, &id, RenderJob::Finished, None),
                 Some(e) => common::set_job_state(
                     &s.db,
                     &id,
-                    FAILED,
+                    RenderJob::Failed,
                     Some(&format!("the private cloud: {e}")),
                 ),
             }
@@ -1339,7 +1260,7 @@ impl PublicServer {
         .await
         .map_err(internal)?;
         self.changed.notify_waiters();
-        Ok(json(StatusCode::OK, &serde_json::json!({"ok": true})))
+        Ok(json(StatusCode::OK, &api::Ack { ok: true }))
     }
 }
 
@@ -1368,16 +1289,6 @@ fn refused(status: StatusCode, reason: impl Into<String>) -> Error {
     }
 }
 
-fn error_reply(e: Error) -> Response {
-    match e {
-        Error::Refused { status, reason } => refuse(
-            StatusCode::from_u16(status).unwrap_or(StatusCode::BAD_REQUEST),
-            reason,
-        ),
-        e => protocol_refusal(&e),
-    }
-}
-
 /// The catalogue's file of volume `name` and its modulus size (from the
 /// header, recorded when it was stored), if it is stored.
 fn stored_volume(t: &mut dyn db::Sql, name: &str) -> Result<Option<(String, u32)>> {
@@ -1391,16 +1302,6 @@ fn stored_volume(t: &mut dyn db::Sql, name: &str) -> Result<Option<(String, u32)
     let info: proto::VolumeInfo = serde_json::from_str(&r[1].text("info")?)
         .map_err(|e| Error::Db(format!("a catalogue entry does not decode: {e}")))?;
     Ok(Some((r[0].text("file")?, info.modulus_bits)))
-}
-
-fn grants(t: &mut dyn db::Sql, volume: &str) -> Result<Vec<String>> {
-    t.query(
-        "SELECT user_id FROM grants WHERE volume = $1 ORDER BY user_id",
-        &[volume.into()],
-    )?
-    .iter()
-    .map(|r| r[0].text("user_id"))
-    .collect()
 }
 
 fn rand_token() -> [u8; 16] {

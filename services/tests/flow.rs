@@ -23,7 +23,6 @@ use crypt3d_services::{
 
 const H: usize = 16;
 const L: usize = 32;
-const W: usize = 34;
 
 struct Deployment {
     _tmp: tempfile::TempDir,
@@ -37,6 +36,21 @@ struct Deployment {
 /// database per test).
 fn databases(test: &str) -> Vec<Option<String>> {
     crypt3d_services::testing::databases(&format!("crypt3d_lib_{test}"))
+}
+
+/// The KMA and both clouds' identities under `root`, as every loopback
+/// deployment makes them (`crypt3d_services::deploy`).
+fn made(root: &Path, rng: &mut crypt3d_protocol::Rng) -> Kma {
+    let hosts = ["127.0.0.1".to_string()];
+    let dep = crypt3d_services::deploy::Deployment::create(
+        root,
+        crypt3d_protocol::KeySize::N1024,
+        (PrimeKind::Plain, Profile::Full),
+        &hosts,
+        rng,
+    )
+    .unwrap();
+    Kma::open(dep.kma().dir()).unwrap()
 }
 
 fn start(rt: &tokio::runtime::Runtime, db: Option<String>) -> Deployment {
@@ -56,25 +70,7 @@ fn start_with(
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().to_path_buf();
     let mut rng = os_rng().unwrap();
-    let kma =
-        Kma::init::<H, L>(&root.join("kma"), PrimeKind::Plain, Profile::Full, &mut rng).unwrap();
-    let hosts = vec!["127.0.0.1".to_string()];
-    client::issue_server(
-        kma.dir(),
-        Role::PublicCloud,
-        &root.join("public"),
-        &hosts,
-        false,
-    )
-    .unwrap();
-    client::issue_server(
-        kma.dir(),
-        Role::PrivateCloud,
-        &root.join("private"),
-        &hosts,
-        false,
-    )
-    .unwrap();
+    let kma = made(&root, &mut rng);
     rt.spawn(public::run(PublicConfig {
         dir: root.join("public"),
         listen: "127.0.0.1:0".into(),
@@ -142,7 +138,7 @@ fn pack(d: &Deployment, user: &UserDir, layout: Layout, out: &Path) -> crypt3d_r
     .unwrap();
     let mut rng = os_rng().unwrap();
     let _ = d;
-    outsourcer::pack::<H, L, W>(
+    outsourcer::pack(
         &v,
         user,
         ("alice", outsourcer::Ingest::TwoStage),
@@ -172,7 +168,7 @@ fn enrol_upload_render_revoke(db: Option<String>) {
         UserDir::new(&d.root.join("bob")),
     );
     for (name, dir) in [("alice", &alice_dir), ("bob", &bob_dir)] {
-        rt.block_on(client::add_user::<H, L, W>(
+        rt.block_on(client::add_user(
             &d.kma,
             name,
             dir,
@@ -183,7 +179,7 @@ fn enrol_upload_render_revoke(db: Option<String>) {
         .unwrap();
     }
     // Enrolling bob again is refused, and leaves his keys as they were.
-    let again = rt.block_on(client::add_user::<H, L, W>(
+    let again = rt.block_on(client::add_user(
         &d.kma,
         "bob",
         &bob_dir,
@@ -217,7 +213,7 @@ fn enrol_upload_render_revoke(db: Option<String>) {
         let up = rt
             .block_on(alice.upload(name, &packed, &["bob".into()], false))
             .unwrap();
-        assert_eq!(up["allowed"], serde_json::json!(["alice", "bob"]));
+        assert_eq!(up.allowed, ["alice", "bob"]);
         // A second upload of the name needs replace.
         let r = rt.block_on(alice.upload(name, &packed, &[], false));
         assert!(
@@ -303,7 +299,7 @@ fn strangers_and_wrong_roles_are_refused() {
     let d = start(&rt, None);
     let mut rng = os_rng().unwrap();
     let bob_dir = UserDir::new(&d.root.join("bob"));
-    rt.block_on(client::add_user::<H, L, W>(
+    rt.block_on(client::add_user(
         &d.kma,
         "bob",
         &bob_dir,
@@ -421,7 +417,7 @@ fn revocation_refuses_an_in_flight_pre_decryption_at_once() {
         UserDir::new(&d.root.join("bob")),
     );
     for (name, dir) in [("alice", &alice_dir), ("bob", &bob_dir)] {
-        rt.block_on(client::add_user::<H, L, W>(
+        rt.block_on(client::add_user(
             &d.kma, name, dir, &d.public, None, &mut rng,
         ))
         .unwrap();
@@ -488,7 +484,11 @@ fn revocation_refuses_an_in_flight_pre_decryption_at_once() {
         view(v.dims, v.spacing, 64),
     );
     let (_, st) = rt
-        .block_on(as_alice.call_json(http::Method::GET, &format!("/v1/jobs/{id}"), Vec::new()))
+        .block_on(as_alice.call_json::<serde_json::Value>(
+            http::Method::GET,
+            &format!("/v1/jobs/{id}"),
+            Vec::new(),
+        ))
         .unwrap();
     assert_eq!(st["state"], "streaming", "{st}");
     let stream = {
@@ -538,7 +538,7 @@ fn ended_jobs_results_expire() {
     let d = start_with(&rt, None, true, limits);
     let mut rng = os_rng().unwrap();
     let alice_dir = UserDir::new(&d.root.join("alice"));
-    rt.block_on(client::add_user::<H, L, W>(
+    rt.block_on(client::add_user(
         &d.kma,
         "alice",
         &alice_dir,
@@ -589,7 +589,7 @@ fn ended_jobs_results_expire() {
         }
     }
     let (_, j) = rt
-        .block_on(at_public.call_json(
+        .block_on(at_public.call_json::<serde_json::Value>(
             http::Method::GET,
             &format!("/v1/jobs/{}", done.job),
             Vec::new(),
@@ -636,7 +636,7 @@ fn ask_and_claim(
     vw: View,
 ) -> String {
     let (req, _) = dir
-        .request::<H, L, W>(
+        .request(
             user,
             vw,
             ColourPredecryption::PerPixel,
@@ -644,11 +644,19 @@ fn ask_and_claim(
         )
         .unwrap();
     let (_, j) = rt
-        .block_on(client.call_json(http::Method::POST, "/v1/volumes/pv/render", req))
+        .block_on(client.call_json::<serde_json::Value>(
+            http::Method::POST,
+            "/v1/volumes/pv/render",
+            req,
+        ))
         .unwrap();
     let id = j["job"].as_str().unwrap().to_string();
     let (_, n) = rt
-        .block_on(as_private.call_json(http::Method::GET, "/v1/private/next", Vec::new()))
+        .block_on(as_private.call_json::<serde_json::Value>(
+            http::Method::GET,
+            "/v1/private/next",
+            Vec::new(),
+        ))
         .unwrap();
     assert_eq!(n["job"].as_str(), Some(id.as_str()));
     id
@@ -702,8 +710,9 @@ fn postgres_is_reached_over_verified_tls() {
     assert_eq!(rows[0][0].text("ssl").unwrap(), "tls");
     // Another CA (a fresh KMA's) does not vouch for the server.
     let mut rng = os_rng().unwrap();
-    let kma = Kma::init::<H, L>(
+    let kma = Kma::init(
         &dir.path().join("kma"),
+        crypt3d_protocol::KeySize::N1024,
         PrimeKind::Plain,
         Profile::Full,
         &mut rng,
@@ -737,7 +746,7 @@ fn pixel_predecryption_is_no_oracle_on_the_server_share() {
     let d = start_opts(&rt, None, false);
     let mut rng = os_rng().unwrap();
     let alice_dir = UserDir::new(&d.root.join("alice"));
-    rt.block_on(client::add_user::<H, L, W>(
+    rt.block_on(client::add_user(
         &d.kma, "alice", &alice_dir, &d.public, None, &mut rng,
     ))
     .unwrap();
@@ -817,7 +826,7 @@ fn connections_past_the_cap_are_refused_with_a_reason() {
     let d = start_with(&rt, None, false, limits);
     let mut rng = os_rng().unwrap();
     let bob_dir = UserDir::new(&d.root.join("bob"));
-    rt.block_on(client::add_user::<H, L, W>(
+    rt.block_on(client::add_user(
         &d.kma, "bob", &bob_dir, &d.public, None, &mut rng,
     ))
     .unwrap();
@@ -876,7 +885,7 @@ fn clients_refuse_a_server_of_another_role() {
     let mut rng = os_rng().unwrap();
     let eve_dir = UserDir::new(&d.root.join("eve"));
     let err = rt
-        .block_on(client::add_user::<H, L, W>(
+        .block_on(client::add_user(
             &d.kma, "eve", &eve_dir, &d.private, None, &mut rng,
         ))
         .unwrap_err()
@@ -888,7 +897,7 @@ fn clients_refuse_a_server_of_another_role() {
     assert!(!eve_dir.has_keys());
     // And the other way: the public cloud where the private one should be.
     let err = rt
-        .block_on(client::add_user::<H, L, W>(
+        .block_on(client::add_user(
             &d.kma,
             "eve",
             &eve_dir,
@@ -916,7 +925,7 @@ fn a_vanished_private_clouds_jobs_fail_when_the_lease_runs_out() {
     let d = start_with(&rt, None, false, limits);
     let mut rng = os_rng().unwrap();
     let alice_dir = UserDir::new(&d.root.join("alice"));
-    rt.block_on(client::add_user::<H, L, W>(
+    rt.block_on(client::add_user(
         &d.kma, "alice", &alice_dir, &d.public, None, &mut rng,
     ))
     .unwrap();
@@ -924,7 +933,11 @@ fn a_vanished_private_clouds_jobs_fail_when_the_lease_runs_out() {
     let vw = view(v.dims, v.spacing, 2);
     let state = |id: &str| {
         let (_, j) = rt
-            .block_on(as_alice.call_json(http::Method::GET, &format!("/v1/jobs/{id}"), Vec::new()))
+            .block_on(as_alice.call_json::<serde_json::Value>(
+                http::Method::GET,
+                &format!("/v1/jobs/{id}"),
+                Vec::new(),
+            ))
             .unwrap();
         j
     };
@@ -943,7 +956,7 @@ fn a_vanished_private_clouds_jobs_fail_when_the_lease_runs_out() {
     assert_ne!(j["state"], "failed", "{j}");
     // Its place is taken: a second job is refused.
     let (req, _) = alice_dir
-        .request::<H, L, W>("alice", vw, ColourPredecryption::PerPixel, &mut rng)
+        .request("alice", vw, ColourPredecryption::PerPixel, &mut rng)
         .unwrap();
     let r = rt.block_on(as_alice.call(http::Method::POST, "/v1/volumes/pv/render", req.clone()));
     assert!(

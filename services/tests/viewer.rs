@@ -28,10 +28,6 @@ use crypt3d_viewer::{
 };
 use http::Method;
 
-const H: usize = 16;
-const L: usize = 32;
-const W: usize = 34;
-
 fn now() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -98,21 +94,43 @@ fn refused(r: Result<Vec<u8>, Error>, status: u16) -> String {
     }
 }
 
-#[test]
-fn the_page_renders_bit_exact_and_forged_requests_are_refused() {
+/// One deployment: a KMA, both clouds (the private one with its viewer
+/// listener and a tap on every byte it receives), alice and bob enrolled,
+/// and the page's client.
+struct Fixture {
+    rt: tokio::runtime::Runtime,
+    _tmp: tempfile::TempDir,
+    root: std::path::PathBuf,
+    rng: crypt3d_protocol::Rng,
+    kma: Kma,
+    public: String,
+    private: String,
+    tap: crypt3d_services::http::Tap,
+    alice_dir: UserDir,
+    bob_dir: UserDir,
+    alice_key: ViewerKey,
+    bob_key: ViewerKey,
+    /// The page's connection to the viewer listener.
+    c: Client,
+}
+
+fn deployment() -> Fixture {
     let rt = tokio::runtime::Runtime::new().unwrap();
     let tmp = tempfile::tempdir().unwrap();
-    let root = tmp.path();
+    let root = tmp.path().to_path_buf();
+    let root = root.as_path();
     let mut rng = os_rng().unwrap();
-    let kma =
-        Kma::init::<H, L>(&root.join("kma"), PrimeKind::Plain, Profile::Full, &mut rng).unwrap();
-    let hosts = vec!["127.0.0.1".to_string()];
-    for (role, dir) in [
-        (Role::PublicCloud, "public"),
-        (Role::PrivateCloud, "private"),
-    ] {
-        client::issue_server(kma.dir(), role, &root.join(dir), &hosts, false).unwrap();
-    }
+    // The KMA and both clouds' identities, as every loopback deployment
+    // makes them.
+    let made = crypt3d_services::deploy::Deployment::create(
+        root,
+        crypt3d_protocol::KeySize::N1024,
+        (PrimeKind::Plain, Profile::Full),
+        &["127.0.0.1".to_string()],
+        &mut rng,
+    )
+    .unwrap();
+    let kma = Kma::open(made.kma().dir()).unwrap();
     let assets = root.join("assets");
     std::fs::create_dir_all(assets.join("pkg")).unwrap();
     for f in [
@@ -157,7 +175,7 @@ fn the_page_renders_bit_exact_and_forged_requests_are_refused() {
         UserDir::new(&root.join("bob")),
     );
     for (name, dir) in [("alice", &alice_dir), ("bob", &bob_dir)] {
-        rt.block_on(client::add_user::<H, L, W>(
+        rt.block_on(client::add_user(
             &kma,
             name,
             dir,
@@ -182,9 +200,54 @@ fn the_page_renders_bit_exact_and_forged_requests_are_refused() {
     )
     .unwrap();
 
+    Fixture {
+        rt,
+        root: root.to_path_buf(),
+        _tmp: tmp,
+        rng,
+        kma,
+        public,
+        private,
+        tap,
+        alice_dir,
+        bob_dir,
+        alice_key,
+        bob_key,
+        c,
+    }
+}
+
+impl Fixture {
+    /// A page's request signed by `key` for `audience` at `time`.
+    fn page(
+        &self,
+        key: &ViewerKey,
+        audience: &str,
+        (method, path): (Method, &str),
+        body: Vec<u8>,
+        time: u64,
+    ) -> Result<Vec<u8>, Error> {
+        page_call(&self.rt, &self.c, key, audience, method, path, body, time)
+    }
+
+    fn list(&self, key: &ViewerKey, audience: &str, time: u64) -> Result<Vec<u8>, Error> {
+        self.page(
+            key,
+            audience,
+            (Method::GET, "/v1/volumes"),
+            Vec::new(),
+            time,
+        )
+    }
+}
+
+#[test]
+fn the_page_is_served_with_its_hardening_headers() {
+    let fx = deployment();
     // The page itself, with its hardening headers.
-    let resp = rt
-        .block_on(c.send(Method::GET, "/", full(Vec::new()), Some(0)))
+    let resp = fx
+        .rt
+        .block_on(fx.c.send(Method::GET, "/", full(Vec::new()), Some(0)))
         .unwrap();
     assert_eq!(resp.status(), 200);
     let csp = resp.headers()["content-security-policy"]
@@ -193,231 +256,264 @@ fn the_page_renders_bit_exact_and_forged_requests_are_refused() {
         .to_string();
     assert!(csp.contains("connect-src 'self'"), "{csp}");
     assert_eq!(
-        rt.block_on(read_answer(resp)).unwrap().1,
+        fx.rt.block_on(read_answer(resp)).unwrap().1,
         b"the file index.html"
     );
+}
 
-    let alice = UserClient::new(alice_dir.dir(), &public, None).unwrap();
-    let bob = UserClient::new(bob_dir.dir(), &public, Some(&private)).unwrap();
-    for (layout, name, per_pixel) in [
-        (Layout::SharedE1, "shared", false),
-        (Layout::PerVoxelE1, "pervoxel", true),
-    ] {
-        let outsourcer::Prepared {
-            volume: v,
-            metadata,
-            ..
-        } = outsourcer::prepare(
-            &outsourcer::Source::Phantom(10),
-            &outsourcer::Looks::default(),
-        )
+/// Through the page, as the browser drives it: bob's view of alice's
+/// volume in `layout`, decrypted by the viewer's code bit for bit as the
+/// CLI's client decrypts the same view; neither request's permutation
+/// seed reaches the private cloud, though the page's request passes
+/// through it; another request's image, and alice's key, are refused.
+fn the_page_renders(layout: Layout, name: &str, per_pixel: bool) {
+    let mut fx = deployment();
+    let alice = UserClient::new(fx.alice_dir.dir(), &fx.public, None).unwrap();
+    let bob = UserClient::new(fx.bob_dir.dir(), &fx.public, Some(&fx.private)).unwrap();
+    let outsourcer::Prepared {
+        volume: v,
+        metadata,
+        ..
+    } = outsourcer::prepare(
+        &outsourcer::Source::Phantom(10),
+        &outsourcer::Looks::default(),
+    )
+    .unwrap();
+    let packed = fx.root.join(format!("{name}.3dcv"));
+    outsourcer::pack(
+        &v,
+        &fx.alice_dir,
+        ("alice", outsourcer::Ingest::TwoStage),
+        layout,
+        &metadata,
+        &packed,
+        &mut fx.rng,
+        |_, _| {},
+    )
+    .unwrap();
+    fx.rt
+        .block_on(alice.upload(name, &packed, &["bob".into()], false))
         .unwrap();
-        let packed = root.join(format!("{name}.3dcv"));
-        outsourcer::pack::<H, L, W>(
-            &v,
-            &alice_dir,
-            ("alice", outsourcer::Ingest::TwoStage),
-            layout,
-            &metadata,
-            &packed,
-            &mut rng,
-            |_, _| {},
-        )
-        .unwrap();
-        rt.block_on(alice.upload(name, &packed, &["bob".into()], false))
-            .unwrap();
 
-        // The page lists what bob may render …
-        let listed: serde_json::Value = serde_json::from_slice(
-            &page_call(
-                &rt,
-                &c,
-                &bob_key,
-                "public",
-                Method::GET,
-                "/v1/volumes",
-                Vec::new(),
-                now(),
-            )
-            .unwrap(),
-        )
-        .unwrap();
-        let entry = listed["volumes"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|e| e["name"] == name)
-            .unwrap_or_else(|| panic!("{name} not listed: {listed}"))
-            .clone();
-        let dims: [u32; 3] = serde_json::from_value(entry["dims"].clone()).unwrap();
-        let spacing: [f32; 3] = serde_json::from_value(entry["spacing"].clone()).unwrap();
-        let orientation = entry["orientation"].as_str().map(String::from);
-        // … asks for a view …
-        let spec = ViewSpec {
-            azimuth: 25.0,
-            elevation: 10.0,
-            width: 12,
-            height: 12,
-            ..ViewSpec::default()
-        };
-        let mut seed = [u8::from(per_pixel) + 7; 32];
-        let (req, pending) = bob_key
-            .request(
-                &spec,
-                dims,
-                spacing,
-                orientation.as_deref(),
-                per_pixel,
-                &mut seed,
-            )
-            .unwrap();
-        assert_eq!(seed, [0; 32], "the seed is zeroized");
-        let path = format!("/v1/volumes/{name}/render");
-        let job: serde_json::Value = serde_json::from_slice(
-            &page_call(
-                &rt,
-                &c,
-                &bob_key,
-                "public",
-                Method::POST,
-                &path,
-                req.clone(),
-                now(),
-            )
-            .unwrap(),
-        )
-        .unwrap();
-        let id = job["job"].as_str().unwrap().to_string();
-        // The same signed request again (a replay) makes no second job.
-        let again = page_call(&rt, &c, &bob_key, "public", Method::POST, &path, req, now());
-        assert!(again.is_err(), "{again:?}");
-        // … follows the job …
-        let mut state = String::new();
-        for _ in 0..300 {
-            let j: serde_json::Value = serde_json::from_slice(
-                &page_call(
-                    &rt,
-                    &c,
-                    &bob_key,
-                    "public",
-                    Method::GET,
-                    &format!("/v1/jobs/{id}?after={state}&wait_ms=1000"),
-                    Vec::new(),
-                    now(),
-                )
-                .unwrap(),
-            )
-            .unwrap();
-            state = j["state"].as_str().unwrap().to_string();
-            if state == "finished" || state == "failed" {
-                break;
-            }
-        }
-        assert_eq!(state, "finished");
-        // … fetches and decrypts.
-        let image = page_call(
-            &rt,
-            &c,
-            &bob_key,
-            "private",
+    // The page lists what bob may render …
+    let listed: serde_json::Value = serde_json::from_slice(
+        &page_call(
+            &fx.rt,
+            &fx.c,
+            &fx.bob_key,
+            "public",
             Method::GET,
-            &format!("/v1/images/{id}"),
+            "/v1/volumes",
             Vec::new(),
             now(),
         )
+        .unwrap(),
+    )
+    .unwrap();
+    let entry = listed["volumes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|e| e["name"] == name)
+        .unwrap_or_else(|| panic!("{name} not listed: {listed}"))
+        .clone();
+    let dims: [u32; 3] = serde_json::from_value(entry["dims"].clone()).unwrap();
+    let spacing: [f32; 3] = serde_json::from_value(entry["spacing"].clone()).unwrap();
+    let orientation = entry["orientation"].as_str().map(String::from);
+    // … asks for a view …
+    let spec = ViewSpec {
+        azimuth: 25.0,
+        elevation: 10.0,
+        width: 12,
+        height: 12,
+        ..ViewSpec::default()
+    };
+    let mut seed = [u8::from(per_pixel) + 7; 32];
+    let (req, pending) = fx
+        .bob_key
+        .request(
+            &spec,
+            dims,
+            spacing,
+            orientation.as_deref(),
+            layout.into(),
+            &mut seed,
+        )
         .unwrap();
-        let pixels = per_pixel.then(|| {
-            page_call(
-                &rt,
-                &c,
-                &bob_key,
+    assert_eq!(seed, [0; 32], "the seed is zeroized");
+    let path = format!("/v1/volumes/{name}/render");
+    let job: serde_json::Value = serde_json::from_slice(
+        &page_call(
+            &fx.rt,
+            &fx.c,
+            &fx.bob_key,
+            "public",
+            Method::POST,
+            &path,
+            req.clone(),
+            now(),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let id = job["job"].as_str().unwrap().to_string();
+    // The same signed request again (a replay) makes no second job.
+    let again = page_call(
+        &fx.rt,
+        &fx.c,
+        &fx.bob_key,
+        "public",
+        Method::POST,
+        &path,
+        req,
+        now(),
+    );
+    assert!(again.is_err(), "{again:?}");
+    // … follows the job …
+    let mut state = String::new();
+    for _ in 0..300 {
+        let j: serde_json::Value = serde_json::from_slice(
+            &page_call(
+                &fx.rt,
+                &fx.c,
+                &fx.bob_key,
                 "public",
                 Method::GET,
-                &format!("/v1/jobs/{id}/pixels"),
+                &format!("/v1/jobs/{id}?after={state}&wait_ms=1000"),
                 Vec::new(),
                 now(),
             )
-            .unwrap()
-        });
-        assert_eq!(pending.per_pixel(), per_pixel);
-        let page_seed = *pending.seed();
-        let img = bob_key
-            .decrypt(pending, &image, pixels.as_deref(), [0, 0, 0])
-            .unwrap();
-        // The CLI's client, same view: the same pixels.
-        let o = Orientation::from_text_or_identity(orientation.as_deref());
-        let view = spec.view(crypt3d_render::sampling::physical_extent(dims, spacing), &o);
-        let mode = if per_pixel {
-            ColourPredecryption::PerPixel
-        } else {
-            ColourPredecryption::PerSample
-        };
-        let cli = rt
-            .block_on(bob.render_detailed(name, view, mode, [0, 0, 0], |_, _, _| {}))
-            .unwrap();
-        assert!(
-            img == cli.image,
-            "{name}: the page's image differs from the CLI's"
-        );
-        // The review's H1: neither request's permutation seed is among the
-        // bytes the private cloud received, though the page's request
-        // passed through it (its magic is there: the tap sees requests).
-        let seen = tap.bytes();
-        assert!(
-            seen.windows(4).any(|w| w == b"3DRQ"),
-            "the tap did not see the relayed request"
-        );
-        for (who, s) in [("page", page_seed), ("CLI", cli.pending.seed().0)] {
-            assert!(
-                !seen.windows(32).any(|w| w == s),
-                "{name}: the private cloud received the {who} request's seed"
-            );
+            .unwrap(),
+        )
+        .unwrap();
+        state = j["state"].as_str().unwrap().to_string();
+        if state == "finished" || state == "failed" {
+            break;
         }
+    }
+    assert_eq!(state, "finished");
+    // … fetches and decrypts.
+    let image = page_call(
+        &fx.rt,
+        &fx.c,
+        &fx.bob_key,
+        "private",
+        Method::GET,
+        &format!("/v1/images/{id}"),
+        Vec::new(),
+        now(),
+    )
+    .unwrap();
+    let pixels = per_pixel.then(|| {
+        page_call(
+            &fx.rt,
+            &fx.c,
+            &fx.bob_key,
+            "public",
+            Method::GET,
+            &format!("/v1/jobs/{id}/pixels"),
+            Vec::new(),
+            now(),
+        )
+        .unwrap()
+    });
+    assert_eq!(pending.per_pixel(), per_pixel);
+    let page_seed = *pending.seed();
+    let img = fx
+        .bob_key
+        .decrypt(pending, &image, pixels.as_deref(), [0, 0, 0])
+        .unwrap();
+    // The CLI's client, same view: the same pixels.
+    let o = Orientation::from_text_or_identity(orientation.as_deref());
+    let view = spec.view(crypt3d_render::sampling::physical_extent(dims, spacing), &o);
+    let mode = if per_pixel {
+        ColourPredecryption::PerPixel
+    } else {
+        ColourPredecryption::PerSample
+    };
+    let cli = fx
+        .rt
+        .block_on(bob.render_detailed(name, view, mode, [0, 0, 0], |_, _, _| {}))
+        .unwrap();
+    assert!(
+        img == cli.image,
+        "{name}: the page's image differs from the CLI's"
+    );
+    // The review's H1: neither request's permutation seed is among the
+    // bytes the private cloud received, though the page's request
+    // passed through it (its magic is there: the tap sees requests).
+    let seen = fx.tap.bytes();
+    assert!(
+        seen.windows(4).any(|w| w == b"3DRQ"),
+        "the tap did not see the relayed request"
+    );
+    for (who, s) in [("page", page_seed), ("CLI", cli.pending.seed().0)] {
         assert!(
-            img.pixels.iter().any(|p| p[..3] != [0, 0, 0]),
-            "{name}: an empty image"
-        );
-
-        // Another request's image is refused before any decryption.
-        let mut seed = [u8::from(per_pixel) + 9; 32];
-        let (_, other) = bob_key
-            .request(
-                &spec,
-                dims,
-                spacing,
-                orientation.as_deref(),
-                per_pixel,
-                &mut seed,
-            )
-            .unwrap();
-        let e = bob_key
-            .decrypt(other, &image, pixels.as_deref(), [0, 0, 0])
-            .unwrap_err();
-        assert!(e.to_string().contains("another request"), "{e}");
-        // alice's key cannot decrypt bob's image.
-        let mut seed = [u8::from(per_pixel) + 1; 32];
-        let (_, hers) = alice_key
-            .request(
-                &spec,
-                dims,
-                spacing,
-                orientation.as_deref(),
-                per_pixel,
-                &mut seed,
-            )
-            .unwrap();
-        assert!(
-            alice_key
-                .decrypt(hers, &image, pixels.as_deref(), [0, 0, 0])
-                .is_err()
+            !seen.windows(32).any(|w| w == s),
+            "{name}: the private cloud received the {who} request's seed"
         );
     }
+    assert!(
+        img.pixels.iter().any(|p| p[..3] != [0, 0, 0]),
+        "{name}: an empty image"
+    );
 
+    // Another request's image is refused before any decryption.
+    let mut seed = [u8::from(per_pixel) + 9; 32];
+    let (_, other) = fx
+        .bob_key
+        .request(
+            &spec,
+            dims,
+            spacing,
+            orientation.as_deref(),
+            layout.into(),
+            &mut seed,
+        )
+        .unwrap();
+    let e = fx
+        .bob_key
+        .decrypt(other, &image, pixels.as_deref(), [0, 0, 0])
+        .unwrap_err();
+    assert!(e.to_string().contains("another request"), "{e}");
+    // alice's key cannot decrypt bob's image.
+    let mut seed = [u8::from(per_pixel) + 1; 32];
+    let (_, hers) = fx
+        .alice_key
+        .request(
+            &spec,
+            dims,
+            spacing,
+            orientation.as_deref(),
+            layout.into(),
+            &mut seed,
+        )
+        .unwrap();
+    assert!(
+        fx.alice_key
+            .decrypt(hers, &image, pixels.as_deref(), [0, 0, 0])
+            .is_err()
+    );
+}
+
+#[test]
+fn the_page_renders_a_shared_layout_view_bit_exact() {
+    the_page_renders(Layout::SharedE1, "shared", false);
+}
+
+#[test]
+fn the_page_renders_a_per_voxel_view_bit_exact_with_pixels_pre_decrypted() {
+    the_page_renders(Layout::PerVoxelE1, "pervoxel", true);
+}
+
+#[test]
+fn forged_stale_misdirected_and_foreign_signatures_are_refused() {
+    let fx = deployment();
     // Forged and misdirected signatures.
     let list = |key: &ViewerKey, audience: &str, time: u64| {
         page_call(
-            &rt,
-            &c,
+            &fx.rt,
+            &fx.c,
             key,
             audience,
             Method::GET,
@@ -427,31 +523,33 @@ fn the_page_renders_bit_exact_and_forged_requests_are_refused() {
         )
     };
     // Signed for the private cloud, sent to the public one.
-    let sig = bob_key.sign("private", "GET", "/v1/volumes", now(), b"");
+    let sig = fx.bob_key.sign("private", "GET", "/v1/volumes", now(), b"");
     let r = send_signed(
-        &rt,
-        &c,
+        &fx.rt,
+        &fx.c,
         (Method::GET, "/api/public/v1/volumes"),
         Vec::new(),
-        (&hex(bob_key.cert_der()), &now().to_string(), &sig),
+        (&hex(fx.bob_key.cert_der()), &now().to_string(), &sig),
     );
     assert!(refused(r, 401).contains("does not verify"));
     // bob's certificate with alice's signature.
-    let sig = alice_key.sign("public", "GET", "/v1/volumes", now(), b"");
+    let sig = fx
+        .alice_key
+        .sign("public", "GET", "/v1/volumes", now(), b"");
     let r = send_signed(
-        &rt,
-        &c,
+        &fx.rt,
+        &fx.c,
         (Method::GET, "/api/public/v1/volumes"),
         Vec::new(),
-        (&hex(bob_key.cert_der()), &now().to_string(), &sig),
+        (&hex(fx.bob_key.cert_der()), &now().to_string(), &sig),
     );
     assert!(refused(r, 401).contains("does not verify"));
     // Stale.
-    assert!(refused(list(&bob_key, "public", now() - 3600), 401).contains("clock"));
+    assert!(refused(list(&fx.bob_key, "public", now() - 3600), 401).contains("clock"));
     // No signature at all.
-    let r = rt.block_on(async {
-        let resp = c
-            .send(
+    let r = fx.rt.block_on(async {
+        let resp =
+            fx.c.send(
                 Method::GET,
                 "/api/public/v1/volumes",
                 full(Vec::new()),
@@ -463,7 +561,8 @@ fn the_page_renders_bit_exact_and_forged_requests_are_refused() {
     assert!(refused(r, 401).contains("no x-3dcrypt-cert"));
     // alice may not ask for a render in bob's name.
     let mut seed = [3u8; 32];
-    let (bobs, _) = bob_key
+    let (bobs, _) = fx
+        .bob_key
         .request(
             &ViewSpec {
                 width: 4,
@@ -473,14 +572,14 @@ fn the_page_renders_bit_exact_and_forged_requests_are_refused() {
             [10; 3],
             [1.0; 3],
             None,
-            false,
+            Layout::SharedE1.into(),
             &mut seed,
         )
         .unwrap();
     let r = page_call(
-        &rt,
-        &c,
-        &alice_key,
+        &fx.rt,
+        &fx.c,
+        &fx.alice_key,
         "public",
         Method::POST,
         "/v1/volumes/shared/render",
@@ -491,9 +590,9 @@ fn the_page_renders_bit_exact_and_forged_requests_are_refused() {
     // The public cloud's other endpoints are out of the viewer's reach.
     refused(
         page_call(
-            &rt,
-            &c,
-            &bob_key,
+            &fx.rt,
+            &fx.c,
+            &fx.bob_key,
             "public",
             Method::GET,
             "/v1/private/next",
@@ -502,16 +601,26 @@ fn the_page_renders_bit_exact_and_forged_requests_are_refused() {
         ),
         404,
     );
+}
 
+#[test]
+fn a_revoked_users_signed_requests_are_refused() {
+    let fx = deployment();
     // Revoked: every signed request of bob's is refused.
-    rt.block_on(client::revoke(kma.dir(), "bob", &public, Some(&private)))
+    fx.rt
+        .block_on(client::revoke(
+            fx.kma.dir(),
+            "bob",
+            &fx.public,
+            Some(&fx.private),
+        ))
         .unwrap();
-    refused(list(&bob_key, "public", now()), 403);
+    refused(fx.list(&fx.bob_key, "public", now()), 403);
     refused(
         page_call(
-            &rt,
-            &c,
-            &bob_key,
+            &fx.rt,
+            &fx.c,
+            &fx.bob_key,
             "private",
             Method::GET,
             "/v1/jobs/00000000000000000000000000000000",
@@ -520,5 +629,5 @@ fn the_page_renders_bit_exact_and_forged_requests_are_refused() {
         ),
         403,
     );
-    assert!(list(&alice_key, "public", now()).is_ok());
+    assert!(fx.list(&fx.alice_key, "public", now()).is_ok());
 }
