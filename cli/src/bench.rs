@@ -21,7 +21,7 @@ use serde_json::json;
 use crypt3d_protocol::{os_rng, with_size};
 
 use crate::{
-    args::{BenchArgs, IngestArg, OpacityDecryptionArg, PredecryptionArg},
+    args::{BenchArgs, IngestArg, OpacityDecryptionArg},
     progress::Progress,
 };
 
@@ -289,13 +289,9 @@ fn bench_sized<const H: usize, const L: usize, const W: usize>(
     progress: &Progress,
 ) -> Result<()> {
     let layout: Layout = a.layout.into();
-    let mode: ColourPredecryption = a
+    let mode = a
         .colour_predecryption
-        .unwrap_or(match layout {
-            Layout::SharedE1 => PredecryptionArg::PerSample,
-            Layout::PerVoxelE1 => PredecryptionArg::PerPixel,
-        })
-        .into();
+        .map_or(ColourPredecryption::default_for(layout), Into::into);
     let per_pixel = mode == ColourPredecryption::PerPixel;
     if per_pixel && layout == Layout::SharedE1 {
         anyhow::bail!("per-pixel colour pre-decryption needs --layout per-voxel");

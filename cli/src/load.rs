@@ -14,17 +14,17 @@ use std::{
 
 use anyhow::{Context, Result, bail};
 use crypt3d_format::Layout;
-use crypt3d_protocol::{Kma, UserDir, os_rng, outsourcer};
+use crypt3d_protocol::{os_rng, outsourcer};
 use crypt3d_render::{
     Camera, Projection, RenderOptions, View, messages::ColourPredecryption, render_integer,
 };
 use crypt3d_services::{
-    client::{self, UserClient, block_on},
-    pki::Role,
+    client::{UserClient, block_on},
+    deploy::Deployment,
 };
 use serde_json::json;
 
-use crate::{args::LoadArgs, demo_net::Server, progress::Progress};
+use crate::{args::LoadArgs, progress::Progress, servers::Server};
 
 /// Resident memory of a process, in bytes (0 where /proc has none).
 fn rss(pid: u32) -> u64 {
@@ -55,13 +55,10 @@ pub fn run(a: &LoadArgs, progress: &Progress) -> Result<()> {
     if a.renders == 0 || a.size < 2 || a.size > 128 || a.image == 0 || a.image > 512 {
         bail!("--renders ≥ 1, --size 2..=128 and --image 1..=512");
     }
-    crypt3d_protocol::with_size!(a.modulus_bits, load_sized, (a, progress))
+    load_with(a, crypt3d_protocol::key_size(a.modulus_bits)?, progress)
 }
 
-fn load_sized<const H: usize, const L: usize, const W: usize>(
-    a: &LoadArgs,
-    progress: &Progress,
-) -> Result<()> {
+fn load_with(a: &LoadArgs, size: crypt3d_protocol::KeySize, progress: &Progress) -> Result<()> {
     let tmp;
     let root = match &a.out {
         Some(d) => {
@@ -78,26 +75,12 @@ fn load_sized<const H: usize, const L: usize, const W: usize>(
     std::fs::create_dir_all(&root)?;
     let mut rng = os_rng()?;
     let sp = progress.spinner("setting up the deployment");
-    let kma = Kma::init::<H, L>(
-        &root.join("kma"),
-        crypt3d_core::PrimeKind::Safe,
-        crypt3d_core::Profile::Full,
+    let dep = Deployment::create(
+        &root,
+        size,
+        (crypt3d_core::PrimeKind::Safe, crypt3d_core::Profile::Full),
+        &["127.0.0.1".to_string()],
         &mut rng,
-    )?;
-    let hosts = ["127.0.0.1".to_string()];
-    client::issue_server(
-        kma.dir(),
-        Role::PublicCloud,
-        &root.join("public"),
-        &hosts,
-        false,
-    )?;
-    client::issue_server(
-        kma.dir(),
-        Role::PrivateCloud,
-        &root.join("private"),
-        &hosts,
-        false,
     )?;
     let jobs = a.concurrent_jobs.to_string();
     let max_users = *a.users.iter().max().unwrap_or(&1);
@@ -116,35 +99,20 @@ fn load_sized<const H: usize, const L: usize, const W: usize>(
     }
     let public = Server::start(
         "public",
-        &root.join("public"),
+        &dep.public_dir(),
         &pub_args,
         &root.join("public.log"),
     )?;
     let private = Server::start(
         "private",
-        &root.join("private"),
+        &dep.private_dir(),
         &["--public", &public.url, "--concurrent-jobs", &jobs],
         &root.join("private.log"),
     )?;
-    let alice_dir = UserDir::new(&root.join("users/alice"));
-    block_on(client::add_user::<H, L, W>(
-        &kma,
-        "alice",
-        &alice_dir,
-        &public.url,
-        None,
-        &mut rng,
-    ))??;
+    let alice_dir = block_on(dep.enrol("alice", (&public.url, None), &mut rng))??;
     let names: Vec<String> = (0..max_users).map(|i| format!("u{i}")).collect();
     for n in &names {
-        block_on(client::add_user::<H, L, W>(
-            &kma,
-            n,
-            &UserDir::new(&root.join("users").join(n)),
-            &public.url,
-            Some(&private.url),
-            &mut rng,
-        ))??;
+        block_on(dep.enrol(n, (&public.url, Some(&private.url)), &mut rng))??;
     }
     let outsourcer::Prepared {
         volume: v,
@@ -156,7 +124,7 @@ fn load_sized<const H: usize, const L: usize, const W: usize>(
     )?;
     let layout: Layout = a.layout.into();
     let packed = root.join("volume.3dcv");
-    outsourcer::pack::<H, L, W>(
+    outsourcer::pack(
         &v,
         &alice_dir,
         ("alice", outsourcer::Ingest::TwoStage),
@@ -183,10 +151,7 @@ fn load_sized<const H: usize, const L: usize, const W: usize>(
         height: a.image,
         step: 1.0,
     };
-    let mode = match layout {
-        Layout::SharedE1 => ColourPredecryption::PerSample,
-        Layout::PerVoxelE1 => ColourPredecryption::PerPixel,
-    };
+    let mode = ColourPredecryption::default_for(layout);
     let reference = Arc::new(render_integer(&v, &view, &RenderOptions::default())?);
     sp.finish_and_clear();
     if !a.json {
@@ -213,62 +178,19 @@ fn load_sized<const H: usize, const L: usize, const W: usize>(
         );
     }
     for &n in &a.users {
-        let stop = Arc::new(AtomicBool::new(false));
-        let peaks = Arc::new([AtomicU64::new(0), AtomicU64::new(0)]);
-        let (pp, qp) = (public.pid(), private.pid());
-        let sampler = {
-            let (stop, peaks) = (stop.clone(), peaks.clone());
-            std::thread::spawn(move || {
-                while !stop.load(Ordering::Relaxed) {
-                    peaks[0].fetch_max(rss(pp), Ordering::Relaxed);
-                    peaks[1].fetch_max(rss(qp), Ordering::Relaxed);
-                    std::thread::sleep(Duration::from_millis(20));
-                }
-            })
-        };
-        let t = Instant::now();
-        let mut threads = Vec::new();
-        for name in names.iter().take(n) {
-            let c = UserClient::new(
-                &root.join("users").join(name),
-                &public.url,
-                Some(&private.url),
-            )?;
-            let reference = reference.clone();
-            let renders = a.renders;
-            threads.push(std::thread::spawn(move || -> Result<Vec<(f64, bool)>> {
-                let mut out = Vec::new();
-                for _ in 0..renders {
-                    let t = Instant::now();
-                    let img = block_on(c.render("load", view, mode, [0; 3], |_, _, _| {}))??;
-                    out.push((t.elapsed().as_secs_f64() * 1e3, img == *reference));
-                }
-                Ok(out)
-            }));
-        }
-        let mut lat = Vec::new();
-        let mut exact = 0usize;
-        for th in threads {
-            for (ms, ok) in th
-                .join()
-                .map_err(|_| anyhow::anyhow!("a client thread panicked"))?
-                .context("a render failed")?
-            {
-                lat.push(ms);
-                exact += usize::from(ok);
-            }
-        }
-        let wall = t.elapsed().as_secs_f64();
-        stop.store(true, Ordering::Relaxed);
-        let _ = sampler.join();
+        let r = round(
+            &names[..n.min(names.len())],
+            &dep,
+            (&public, &private),
+            (view, mode, &reference),
+            a.renders,
+        )?;
+        let (wall, mut lat, exact, peaks) = (r.wall, r.latencies_ms, r.exact, r.peak_rss);
         lat.sort_by(f64::total_cmp);
         let total = lat.len();
         let mib = |b: u64| b as f64 / f64::from(1u32 << 20);
         let (p50, p99) = (percentile(&lat, 50.0), percentile(&lat, 99.0));
-        let (pm, qm) = (
-            mib(peaks[0].load(Ordering::Relaxed)),
-            mib(peaks[1].load(Ordering::Relaxed)),
-        );
+        let (pm, qm) = (mib(peaks[0]), mib(peaks[1]));
         if a.json {
             println!(
                 "{}",
@@ -291,4 +213,77 @@ fn load_sized<const H: usize, const L: usize, const W: usize>(
         }
     }
     Ok(())
+}
+
+/// What one round of `load` measured.
+struct Round {
+    wall: f64,
+    latencies_ms: Vec<f64>,
+    exact: usize,
+    /// The servers' peak resident memory, public then private (bytes).
+    peak_rss: [u64; 2],
+}
+
+/// One round: each of `users` renders `renders` times at once through the
+/// clouds, each image compared with `reference`, the servers' memory
+/// sampled every 20 ms.
+fn round(
+    users: &[String],
+    dep: &Deployment,
+    (public, private): (&Server, &Server),
+    (view, mode, reference): (View, ColourPredecryption, &Arc<crypt3d_render::Image>),
+    renders: usize,
+) -> Result<Round> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let peaks = Arc::new([AtomicU64::new(0), AtomicU64::new(0)]);
+    let (pp, qp) = (public.pid(), private.pid());
+    let sampler = {
+        let (stop, peaks) = (stop.clone(), peaks.clone());
+        std::thread::spawn(move || {
+            while !stop.load(Ordering::Relaxed) {
+                peaks[0].fetch_max(rss(pp), Ordering::Relaxed);
+                peaks[1].fetch_max(rss(qp), Ordering::Relaxed);
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        })
+    };
+    let t = Instant::now();
+    let mut threads = Vec::new();
+    for name in users {
+        let c = UserClient::new(dep.user_dir(name).dir(), &public.url, Some(&private.url))?;
+        let reference = reference.clone();
+        threads.push(std::thread::spawn(move || -> Result<Vec<(f64, bool)>> {
+            let mut out = Vec::new();
+            for _ in 0..renders {
+                let t = Instant::now();
+                let img = block_on(c.render("load", view, mode, [0; 3], |_, _, _| {}))??;
+                out.push((t.elapsed().as_secs_f64() * 1e3, img == *reference));
+            }
+            Ok(out)
+        }));
+    }
+    let mut latencies_ms = Vec::new();
+    let mut exact = 0usize;
+    for th in threads {
+        for (ms, ok) in th
+            .join()
+            .map_err(|_| anyhow::anyhow!("a client thread panicked"))?
+            .context("a render failed")?
+        {
+            latencies_ms.push(ms);
+            exact += usize::from(ok);
+        }
+    }
+    let wall = t.elapsed().as_secs_f64();
+    stop.store(true, Ordering::Relaxed);
+    let _ = sampler.join();
+    Ok(Round {
+        wall,
+        latencies_ms,
+        exact,
+        peak_rss: [
+            peaks[0].load(Ordering::Relaxed),
+            peaks[1].load(Ordering::Relaxed),
+        ],
+    })
 }

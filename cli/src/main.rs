@@ -9,10 +9,13 @@ mod cost;
 mod demo;
 mod demo_net;
 mod image_io;
+mod input;
 mod inspect;
 mod load;
 mod net;
 mod progress;
+mod report;
+mod servers;
 mod verbs;
 
 use std::process::ExitCode;

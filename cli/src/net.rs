@@ -5,8 +5,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use crypt3d_protocol::{Kma, UserDir, os_rng, with_size};
-use crypt3d_render::messages::ColourPredecryption;
+use crypt3d_protocol::{Kma, UserDir, os_rng};
+use crypt3d_render::messages::{ColourPredecryption, MessageLayout};
 use crypt3d_services::{
     client::{self, Stage, UserClient, block_on},
     common::ServerLimits,
@@ -166,25 +166,6 @@ pub fn kma_server(
     Ok(())
 }
 
-fn add_user_sized<const H: usize, const L: usize, const W: usize>(
-    kma: &Kma,
-    user: &str,
-    user_dir: &Path,
-    public: &str,
-    private: Option<&str>,
-) -> Result<()> {
-    let mut rng = os_rng()?;
-    block_on(client::add_user::<H, L, W>(
-        kma,
-        user,
-        &UserDir::new(user_dir),
-        public,
-        private,
-        &mut rng,
-    ))??;
-    Ok(())
-}
-
 /// `kma add-user` with server URLs.
 pub fn add_user(
     kma: &Kma,
@@ -198,11 +179,15 @@ pub fn add_user(
         Some(p) => Some(url(p)?),
         None => None,
     };
-    with_size!(
-        kma.bits(),
-        add_user_sized,
-        (kma, user, user_dir, url(public)?, private)
-    )
+    block_on(client::add_user(
+        kma,
+        user,
+        &UserDir::new(user_dir),
+        url(public)?,
+        private,
+        &mut os_rng()?,
+    ))??;
+    Ok(())
 }
 
 /// `kma revoke` with server URLs.
@@ -218,24 +203,11 @@ pub fn revoke(kma: &Kma, user: &str, public: &Path, private: Option<&Path>) -> R
 
 /// `kma add-writer` with the public cloud's URL.
 pub fn add_writer(kma: &Kma, writer: &str, writer_dir: &Path, public: &Path) -> Result<()> {
-    with_size!(
-        kma.bits(),
-        add_writer_sized,
-        (kma, writer, writer_dir, url(public)?)
-    )
-}
-
-fn add_writer_sized<const H: usize, const L: usize, const W: usize>(
-    kma: &Kma,
-    writer: &str,
-    writer_dir: &Path,
-    public: &str,
-) -> Result<()> {
-    block_on(client::add_writer::<H, L>(
+    block_on(client::add_writer(
         kma,
         writer,
         &UserDir::new(writer_dir),
-        public,
+        url(public)?,
     ))??;
     Ok(())
 }
@@ -272,20 +244,18 @@ pub fn upload(
     bar.finish_and_clear();
     println!(
         "stored {name:?}{} ({}); may be rendered by: {}",
-        if v["replaced"].as_bool() == Some(true) {
+        if v.replaced {
             ", replacing the earlier one"
         } else {
             ""
         },
-        v["info"]["dims"],
-        v["allowed"]
-            .as_array()
-            .map(|a| a
-                .iter()
-                .filter_map(|u| u.as_str())
-                .collect::<Vec<_>>()
-                .join(", "))
-            .unwrap_or_default()
+        v.info
+            .dims
+            .iter()
+            .map(u32::to_string)
+            .collect::<Vec<_>>()
+            .join("×"),
+        v.allowed.join(", ")
     );
     Ok(())
 }
@@ -357,8 +327,11 @@ pub fn view(a: &NetViewArgs, force: bool, progress: &Progress) -> Result<()> {
     eprintln!("{line}");
     let mode = match a.colour_predecryption {
         Some(m) => m.into(),
-        None if entry.layout == "per-voxel" => ColourPredecryption::PerPixel,
-        None => ColourPredecryption::PerSample,
+        None => ColourPredecryption::default_for(if entry.layout == "per-voxel" {
+            MessageLayout::PerVoxelE1
+        } else {
+            MessageLayout::SharedE1
+        }),
     };
     let bar = progress.bar(0, "queued");
     let t = std::time::Instant::now();

@@ -7,34 +7,17 @@ use anyhow::{Context, Result, bail};
 use crypt3d_core::PrimeKind;
 use crypt3d_format::Layout;
 use crypt3d_protocol::{
-    Kma, Mapped, PendingFile, PrivateCloudDir, PublicCloudDir, UserDir, fsio, os_rng, outsourcer,
-    public::volume_file_bits, user::MAX_MESSAGE, with_size,
+    Kma, Mapped, PendingFile, PrivateCloudDir, PublicCloudDir, UserDir, fsio, key_size, os_rng,
+    outsourcer, user::MAX_MESSAGE,
 };
 
 use crate::{
-    args::{Background, Cli, Cmd, InputArgs, KmaCmd, PackArgs, RequestArgs},
-    image_io, inspect,
+    args::{Background, Cli, Cmd, KmaCmd, PackArgs, RequestArgs},
+    image_io,
+    input::load_classified,
+    inspect,
     progress::Progress,
 };
-
-/// Reads and classifies the chosen input (with a spinner).
-pub fn load_classified(
-    a: &InputArgs,
-    progress: &Progress,
-) -> Result<(crypt3d_render::Classified, Vec<(String, String)>)> {
-    let source = a.source()?;
-    let looks = a.looks.looks()?;
-    let sp = progress.spinner("reading and classifying");
-    let out = outsourcer::prepare(&source, &looks)?;
-    sp.finish_and_clear();
-    for note in &out.notes {
-        eprintln!("note: {note}");
-    }
-    for w in &out.warnings {
-        eprintln!("warning: {w}");
-    }
-    Ok((out.volume, out.metadata))
-}
 
 fn read(path: &Path, what: &'static str, limit: u64) -> Result<Vec<u8>> {
     Ok(fsio::read_limited(path, what, limit)?)
@@ -70,10 +53,7 @@ fn output(path: &Path, force: bool, inputs: &[(&Path, &'static str)]) -> Result<
     Ok(fsio::check_output(path, force, inputs)?)
 }
 
-fn pack_sized<const H: usize, const L: usize, const W: usize>(
-    a: &PackArgs,
-    progress: &Progress,
-) -> Result<()> {
+fn pack_checked(a: &PackArgs, progress: &Progress) -> Result<()> {
     let user = UserDir::new(&a.keys);
     let ingest = if a.direct {
         outsourcer::Ingest::Direct
@@ -81,39 +61,21 @@ fn pack_sized<const H: usize, const L: usize, const W: usize>(
         outsourcer::Ingest::TwoStage
     };
     // The keys are checked (and belong to --user) before the volume is read.
-    match ingest {
-        outsourcer::Ingest::TwoStage => {
-            user.load::<H, L, W>(&a.user)?;
-        }
-        outsourcer::Ingest::Direct => {
-            user.load_writer::<H, L>(&a.user)?;
-        }
-    }
+    let bits = user.check_keys(&a.user, a.direct)?;
     let (v, meta) = load_classified(&a.input, progress)?;
     let layout: Layout = a.layout.into();
-    if layout == Layout::SharedE1 {
-        eprintln!(
-            "warning: the shared-e1 layout lets anyone holding the file learn every plaintext difference \
-             (and so the whole volume, given one known voxel); use --layout per-voxel for confidential data"
-        );
-    }
+    crate::input::warn_if_shared(layout);
     eprintln!(
         "{}",
         crate::cost::pack(
             &v,
             layout,
-            outsourcer::packed_bytes(
-                &v,
-                layout,
-                crypt3d_core::Params::<H, L>::MODULUS_BITS,
-                &a.user,
-                &meta
-            )?
+            outsourcer::packed_bytes(&v, layout, bits, &a.user, &meta)?
         )
     );
     let mut rng = os_rng()?;
     let bar = progress.bar(v.voxels.len() as u64, "encrypting voxels");
-    outsourcer::pack::<H, L, W>(
+    outsourcer::pack(
         &v,
         &user,
         (&a.user, ingest),
@@ -124,51 +86,6 @@ fn pack_sized<const H: usize, const L: usize, const W: usize>(
         |d, _| bar.set_position(d),
     )?;
     bar.finish_and_clear();
-    Ok(())
-}
-
-fn kma_init_sized<const H: usize, const L: usize, const W: usize>(
-    dir: &Path,
-    plain: bool,
-    profile: crypt3d_core::Profile,
-) -> Result<()> {
-    let mut rng = os_rng()?;
-    let kind = if plain {
-        PrimeKind::Plain
-    } else {
-        PrimeKind::Safe
-    };
-    Kma::init::<H, L>(dir, kind, profile, &mut rng)?;
-    Ok(())
-}
-
-fn add_user_sized<const H: usize, const L: usize, const W: usize>(
-    kma: &Kma,
-    user: &str,
-    user_dir: &Path,
-    public: &Path,
-    private: Option<&Path>,
-) -> Result<()> {
-    let mut rng = os_rng()?;
-    let private = private.map(PrivateCloudDir::new);
-    kma.add_user::<H, L, W>(
-        user,
-        &UserDir::new(user_dir),
-        &PublicCloudDir::new(public),
-        private.as_ref(),
-        &mut rng,
-    )?;
-    Ok(())
-}
-
-fn revoke_sized<const H: usize, const L: usize, const W: usize>(
-    kma: &Kma,
-    user: &str,
-    public: &Path,
-    private: Option<&Path>,
-) -> Result<()> {
-    let private = private.map(PrivateCloudDir::new);
-    kma.revoke::<W>(user, &PublicCloudDir::new(public), private.as_ref())?;
     Ok(())
 }
 
@@ -201,120 +118,6 @@ fn request_view(a: &RequestArgs) -> Result<crypt3d_render::View> {
         .view_framing([0.0; 3], &crypt3d_render::Orientation::IDENTITY)
 }
 
-fn request_sized<const H: usize, const L: usize, const W: usize>(a: &RequestArgs) -> Result<()> {
-    let mut rng = os_rng()?;
-    let (req, pending) = UserDir::new(&a.keys).request::<H, L, W>(
-        &a.user,
-        request_view(a)?,
-        a.colour_predecryption.into(),
-        &mut rng,
-    )?;
-    fsio::write_atomic(&a.out, &req)?;
-    pending.save(&a.pending, crypt3d_core::Params::<H, L>::MODULUS_BITS)?;
-    Ok(())
-}
-
-fn decrypt_sized<const H: usize, const L: usize, const W: usize>(
-    keys: &Path,
-    pending: &Path,
-    input: &Path,
-    pixels: Option<&Path>,
-    out: &Path,
-    background: Background,
-) -> Result<()> {
-    let p = PendingFile::load(pending, crypt3d_core::Params::<H, L>::MODULUS_BITS)?;
-    let pixels = pixels
-        .map(|p| read(p, "pre-decrypted pixels", MAX_MESSAGE))
-        .transpose()?;
-    let img = UserDir::new(keys).decrypt::<H, L, W>(
-        &p,
-        &read(input, "encrypted image", MAX_MESSAGE)?,
-        pixels.as_deref(),
-        background.colour(),
-    )?;
-    image_io::write_png(out, &img, background)
-}
-
-fn finish_sized<const H: usize, const L: usize, const W: usize>(
-    private: &Path,
-    input: &Path,
-    pixels_out: Option<&Path>,
-    progress: impl FnMut(u64, u64),
-) -> Result<crypt3d_protocol::private::Finished> {
-    let mut rng = os_rng()?;
-    Ok(PrivateCloudDir::new(private).finish::<H, L, W>(
-        input,
-        pixels_out.is_some(),
-        &mut rng,
-        progress,
-    )?)
-}
-
-fn store_sized<const H: usize, const L: usize, const W: usize>(
-    public: &Path,
-    volume: &str,
-    file: &Path,
-    allow: &[String],
-    replace: bool,
-    progress: &Progress,
-) -> Result<crypt3d_protocol::public::Stored> {
-    let bar = progress.bar(0, "re-encrypting");
-    let out =
-        PublicCloudDir::new(public).store::<H, L, W>(volume, file, allow, replace, |d, t| {
-            bar.set_length(t);
-            bar.set_position(d);
-        })?;
-    bar.finish_and_clear();
-    Ok(out)
-}
-
-fn render_sized<const H: usize, const L: usize, const W: usize>(
-    public: &Path,
-    volume: &str,
-    request: &[u8],
-    out: &Path,
-    max_samples: u64,
-    progress: impl FnMut(u64, u64),
-) -> Result<u64> {
-    let limits = crypt3d_render::RenderLimits {
-        max_samples,
-        ..crypt3d_render::RenderLimits::DEFAULT
-    };
-    PublicCloudDir::new(public)
-        .render_planned::<H, L, W>(
-            volume,
-            request,
-            out,
-            limits,
-            |e| {
-                eprintln!("{}", crate::cost::render(e));
-                Ok(())
-            },
-            progress,
-        )
-        .map_err(|e| crate::cost::raise_hint(e.into(), "--max-samples"))
-}
-
-fn predecrypt_sized<const H: usize, const L: usize, const W: usize>(
-    public: &Path,
-    pixels: &[u8],
-    out: &Path,
-) -> Result<u64> {
-    Ok(PublicCloudDir::new(public).predecrypt::<H, L, W>(pixels, out)?)
-}
-
-fn message_bits(path: &Path) -> Result<u32> {
-    use std::io::Read;
-    let mut prefix = Vec::with_capacity(512);
-    fsio::open_regular(path, "message")?
-        .take(512)
-        .read_to_end(&mut prefix)
-        .with_context(|| format!("reading {}", path.display()))?;
-    crypt3d_render::messages::peek_header(&prefix)
-        .map(|(_, h)| h.modulus_bits())
-        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
-}
-
 fn policy_line(p: &crypt3d_render::parties::AccessPolicy) -> String {
     let users: Vec<&str> = p.users().collect();
     if users.is_empty() {
@@ -324,6 +127,8 @@ fn policy_line(p: &crypt3d_render::parties::AccessPolicy) -> String {
     }
 }
 
+/// `kma …`. Long by design: one arm per subcommand, each a call into the
+/// libraries and its printed outcome.
 fn kma(cmd: KmaCmd, force: bool, progress: &Progress) -> Result<()> {
     match cmd {
         KmaCmd::Init {
@@ -333,10 +138,17 @@ fn kma(cmd: KmaCmd, force: bool, progress: &Progress) -> Result<()> {
             profile,
         } => {
             let sp = progress.spinner("generating primes");
-            with_size!(
-                modulus_bits,
-                kma_init_sized,
-                (&dir, plain_primes, profile.into())
+            let kind = if plain_primes {
+                PrimeKind::Plain
+            } else {
+                PrimeKind::Safe
+            };
+            Kma::init(
+                &dir,
+                key_size(modulus_bits)?,
+                kind,
+                profile.into(),
+                &mut os_rng()?,
             )?;
             sp.finish_and_clear();
             println!(
@@ -355,10 +167,12 @@ fn kma(cmd: KmaCmd, force: bool, progress: &Progress) -> Result<()> {
             if crate::net::is_url(&public) {
                 crate::net::add_user(&kma, &user, &user_dir, &public, private.as_deref())?;
             } else {
-                with_size!(
-                    kma.bits(),
-                    add_user_sized,
-                    (&kma, &user, &user_dir, &public, private.as_deref())
+                kma.add_user(
+                    &user,
+                    &UserDir::new(&user_dir),
+                    &PublicCloudDir::new(&public),
+                    private.as_deref().map(PrivateCloudDir::new).as_ref(),
+                    &mut os_rng()?,
                 )?;
             }
             println!("user {user:?} added: keys in {}", user_dir.display());
@@ -383,10 +197,10 @@ fn kma(cmd: KmaCmd, force: bool, progress: &Progress) -> Result<()> {
             if crate::net::is_url(&public) {
                 crate::net::revoke(&kma, &user, &public, private.as_deref())?;
             } else {
-                with_size!(
-                    kma.bits(),
-                    revoke_sized,
-                    (&kma, &user, &public, private.as_deref())
+                kma.revoke(
+                    &user,
+                    &PublicCloudDir::new(&public),
+                    private.as_deref().map(PrivateCloudDir::new).as_ref(),
                 )?;
             }
             if public_only {
@@ -413,8 +227,11 @@ fn kma(cmd: KmaCmd, force: bool, progress: &Progress) -> Result<()> {
             if crate::net::is_url(&public) {
                 crate::net::add_writer(&kma, &writer, &writer_dir, &public)?;
             } else {
-                let (wd, pc) = (UserDir::new(&writer_dir), PublicCloudDir::new(&public));
-                with_size!(kma.bits(), add_writer_sized, (&kma, &writer, &wd, &pc))?;
+                kma.add_writer(
+                    &writer,
+                    &UserDir::new(&writer_dir),
+                    &PublicCloudDir::new(&public),
+                )?;
             }
             println!(
                 "writer {writer:?} added: its keys are in {}; the public cloud stores its volumes \
@@ -444,15 +261,6 @@ fn kma(cmd: KmaCmd, force: bool, progress: &Progress) -> Result<()> {
     Ok(())
 }
 
-fn add_writer_sized<const H: usize, const L: usize, const W: usize>(
-    kma: &Kma,
-    writer: &str,
-    writer_dir: &UserDir,
-    public: &PublicCloudDir,
-) -> Result<()> {
-    Ok(kma.add_writer::<H, L, W>(writer, writer_dir, public)?)
-}
-
 fn pack(a: &PackArgs, force: bool, progress: &Progress) -> Result<()> {
     let user = UserDir::new(&a.keys);
     let mut inputs = vec![
@@ -466,12 +274,7 @@ fn pack(a: &PackArgs, force: bool, progress: &Progress) -> Result<()> {
     let inputs: Vec<(&Path, &'static str)> =
         inputs.iter().map(|(p, w)| (p.as_path(), *w)).collect();
     output(&a.out, force, &inputs)?;
-    let bits = if a.direct {
-        user.writer_bits()?
-    } else {
-        user.bits()?
-    };
-    with_size!(bits, pack_sized, (a, progress))?;
+    pack_checked(a, progress)?;
     println!("packed {}", a.out.display());
     Ok(())
 }
@@ -484,11 +287,12 @@ fn store(
     file: &Path,
     progress: &Progress,
 ) -> Result<()> {
-    let stored = with_size!(
-        volume_file_bits(file)?,
-        store_sized,
-        (public, volume, file, allow, replace, progress)
-    )?;
+    let bar = progress.bar(0, "re-encrypting");
+    let stored = PublicCloudDir::new(public).store(volume, file, allow, replace, |d, t| {
+        bar.set_length(t);
+        bar.set_position(d);
+    })?;
+    bar.finish_and_clear();
     println!(
         "{} {}; may render: {}",
         if stored.replaced {
@@ -517,7 +321,14 @@ fn request(a: &RequestArgs, force: bool) -> Result<()> {
         bail!("--out and --pending name the same file; give two paths");
     }
     request_view(a)?.validate()?;
-    with_size!(user.bits()?, request_sized, (a))?;
+    let (req, pending) = user.request(
+        &a.user,
+        request_view(a)?,
+        a.colour_predecryption.into(),
+        &mut os_rng()?,
+    )?;
+    fsio::write_atomic(&a.out, &req)?;
+    pending.save(&a.pending, user.bits()?)?;
     println!("request written to {}", a.out.display());
     Ok(())
 }
@@ -535,21 +346,32 @@ fn render(
         force,
         &[(request, "request"), (&stored, "stored volume")],
     )?;
-    let bits = cloud.volume_bits(volume)?;
     let request = read(
         request,
         "request",
         crypt3d_render::messages::MAX_REQUEST_BYTES as u64,
     )?;
     let bar = progress.bar(0, "rendering rays");
-    with_size!(
-        bits,
-        render_sized,
-        (public, volume, &request, out, max_samples, |d, t| {
-            bar.set_length(t);
-            bar.set_position(d);
-        })
-    )?;
+    let limits = crypt3d_render::RenderLimits {
+        max_samples,
+        ..crypt3d_render::RenderLimits::DEFAULT
+    };
+    cloud
+        .render_planned(
+            volume,
+            &request,
+            out,
+            limits,
+            |e| {
+                eprintln!("{}", crate::cost::render(e));
+                Ok(())
+            },
+            |d, t| {
+                bar.set_length(t);
+                bar.set_position(d);
+            },
+        )
+        .map_err(|e| crate::cost::raise_hint(e.into(), "--max-samples"))?;
     bar.finish_and_clear();
     println!("partial render written to {}", out.display());
     Ok(())
@@ -575,13 +397,14 @@ fn finish(
         }
     }
     let bar = progress.bar(0, "compositing rays");
-    let done = with_size!(
-        message_bits(input)?,
-        finish_sized,
-        (private, input, pixels_out, |d, t| {
+    let done = PrivateCloudDir::new(private).finish(
+        input,
+        pixels_out.is_some(),
+        &mut os_rng()?,
+        |d, t| {
             bar.set_length(t);
             bar.set_position(d);
-        })
+        },
     )?;
     bar.finish_and_clear();
     fsio::write_atomic(out, &done.image)?;
@@ -611,11 +434,8 @@ fn predecrypt(
 ) -> Result<()> {
     output(out, force, &[(input, "pixels")])?;
     let pixels = read(input, "pixels", MAX_MESSAGE)?;
-    let bits = crypt3d_render::messages::peek_header(&pixels)
-        .map(|(_, h)| h.modulus_bits())
-        .map_err(|e| anyhow::anyhow!("{}: {e}", input.display()))?;
     let sp = progress.spinner("pre-decrypting pixels");
-    with_size!(bits, predecrypt_sized, (public, &pixels, out))?;
+    PublicCloudDir::new(public).predecrypt(&pixels, out)?;
     sp.finish_and_clear();
     println!("pre-decrypted pixels written to {}", out.display());
     Ok(())
@@ -641,11 +461,17 @@ fn decrypt(
         inputs.push((p, "pre-decrypted pixels"));
     }
     output(out, force, &inputs)?;
-    with_size!(
-        user.bits()?,
-        decrypt_sized,
-        (keys, pending, input, pixels, out, background)
+    let pending = PendingFile::load(pending, user.bits()?)?;
+    let pixels = pixels
+        .map(|p| read(p, "pre-decrypted pixels", MAX_MESSAGE))
+        .transpose()?;
+    let img = user.decrypt(
+        &pending,
+        &read(input, "encrypted image", MAX_MESSAGE)?,
+        pixels.as_deref(),
+        background.colour(),
     )?;
+    image_io::write_png(out, &img, background)?;
     println!("image written to {}", out.display());
     Ok(())
 }
@@ -675,7 +501,8 @@ fn attack(
     let raw = match view.header().modulus_bits {
         1024 => crypt3d_render::attack::recover_shared::<16, 32>(&view, idx, rgba),
         2048 => crypt3d_render::attack::recover_shared::<32, 64>(&view, idx, rgba),
-        _ => crypt3d_render::attack::recover_shared::<48, 96>(&view, idx, rgba),
+        3072 => crypt3d_render::attack::recover_shared::<48, 96>(&view, idx, rgba),
+        bits => return Err(crypt3d_protocol::Error::UnsupportedModulus { bits }.into()),
     }
     .map_err(|e| anyhow::anyhow!("attack failed on {}: {e}", file.display()))?;
     sp.finish_and_clear();
@@ -688,7 +515,8 @@ fn attack(
     Ok(())
 }
 
-/// Runs a parsed command line.
+/// Runs a parsed command line. Long by design: the dispatch, one arm per
+/// command.
 pub fn run(cli: Cli) -> Result<ExitCode> {
     let progress = Progress::new(cli.quiet);
     let force = cli.force;

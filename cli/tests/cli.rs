@@ -816,70 +816,124 @@ fn per_pixel_colour_predecryption_flow() {
     assert!(err.contains("pixel pre-decryption request"), "{err}");
 }
 
+/// The files of one render through the file flow, tagged `tag`.
+struct Flow {
+    req: PathBuf,
+    pending: PathBuf,
+    partial: PathBuf,
+    image: PathBuf,
+    png: PathBuf,
+}
+
+/// bob's request of `volume`, rendered, finished and decrypted by the CLI.
+fn render_finish_decrypt(w: &Parties, volume: &str, tag: &str) -> Flow {
+    let (req, pending) = request(w, "bob", tag);
+    let f = Flow {
+        req,
+        pending,
+        partial: w.p(&format!("{tag}.partial")),
+        image: w.p(&format!("{tag}.image")),
+        png: w.p(&format!("{tag}.png")),
+    };
+    let public = w.p("public");
+    let mut args = render_args(&public, &f.req, &f.partial);
+    args[4] = volume;
+    ok(&args);
+    ok(&[
+        "finish",
+        "--private",
+        s(&w.p("private")),
+        "--in",
+        s(&f.partial),
+        "--out",
+        s(&f.image),
+    ]);
+    ok(&[
+        "decrypt",
+        "--keys",
+        s(&w.p("users/bob")),
+        "--pending",
+        s(&f.pending),
+        "--in",
+        s(&f.image),
+        "--out",
+        s(&f.png),
+    ]);
+    f
+}
+
 /// Runs the independent Python reader (written from KEYS.md and MESSAGES.md
-/// alone) on an image user's files; skipped with a message without python3.
-fn independent_decrypt(user_dir: &Path, pending: &Path, req: &Path, image: &Path, png: &Path) {
+/// alone) on bob's files of `f`, and, with `finished_from` (the private
+/// cloud's directory), has it redo the private cloud's compositing from
+/// the partial render; `None` without python3.
+fn run_independent(w: &Parties, f: &Flow, finished_from: Option<&Path>) -> Option<Output> {
     let script =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/independent/decrypt_image.py");
-    let out = match Command::new("python3")
-        .arg(&script)
-        .args(["--user-dir", s(user_dir), "--pending", s(pending)])
-        .args(["--request", s(req), "--image", s(image), "--png", s(png)])
-        .output()
-    {
-        Ok(o) => o,
+    let mut cmd = Command::new("python3");
+    cmd.arg(&script)
+        .args([
+            "--user-dir",
+            s(&w.p("users/bob")),
+            "--pending",
+            s(&f.pending),
+        ])
+        .args([
+            "--request",
+            s(&f.req),
+            "--image",
+            s(&f.image),
+            "--png",
+            s(&f.png),
+        ]);
+    if let Some(private) = finished_from {
+        cmd.args(["--partial", s(&f.partial), "--private-dir", s(private)]);
+    }
+    match cmd.output() {
+        Ok(o) => Some(o),
         Err(_) => {
             eprintln!("skipping the independent reader: python3 is not installed");
-            return;
+            None
         }
-    };
-    assert!(
-        out.status.success(),
-        "independent reader: {}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(String::from_utf8_lossy(&out.stdout).starts_with("ok: "));
+    }
 }
 
 /// An implementation in another language, following the specs, reads the
-/// key files and messages of both layouts and decrypts the same image.
+/// key files and messages of both layouts, recomputes the private cloud's
+/// image from the partial render byte for byte and decrypts the same
+/// image as the CLI.
 #[test]
 fn an_independent_python_reader_decrypts_what_the_cli_decrypts() {
     let w = setup();
     pack_and_store(&w, "pv", "5", "per-voxel");
+    let private = w.p("private");
     for (volume, tag) in [("head", "sh"), ("pv", "pv")] {
-        let (req, pending) = request(&w, "bob", tag);
-        let (partial, image, png) = (
-            w.p(&format!("{tag}.partial")),
-            w.p(&format!("{tag}.image")),
-            w.p(&format!("{tag}.png")),
+        let f = render_finish_decrypt(&w, volume, tag);
+        let Some(out) = run_independent(&w, &f, Some(&private)) else {
+            return;
+        };
+        let said = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success()
+                && said.starts_with("ok: ")
+                && said.contains("compositing recomputed"),
+            "independent reader: {said}{}",
+            String::from_utf8_lossy(&out.stderr)
         );
-        let public = w.p("public");
-        let mut args = render_args(&public, &req, &partial);
-        args[4] = volume;
-        ok(&args);
-        ok(&[
-            "finish",
-            "--private",
-            s(&w.p("private")),
-            "--in",
-            s(&partial),
-            "--out",
-            s(&image),
-        ]);
-        ok(&[
-            "decrypt",
-            "--keys",
-            s(&w.p("users/bob")),
-            "--pending",
-            s(&pending),
-            "--in",
-            s(&image),
-            "--out",
-            s(&png),
-        ]);
-        independent_decrypt(&w.p("users/bob"), &pending, &req, &image, &png);
+    }
+    // A private cloud's image that is not the compositing of its partial
+    // render is told apart: the last transmittance varint's low bit
+    // flipped, a change the image's own checks do not catch.
+    let f = render_finish_decrypt(&w, "head", "tampered");
+    let mut bytes = std::fs::read(&f.image).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    std::fs::write(&f.image, &bytes).unwrap();
+    if let Some(out) = run_independent(&w, &f, Some(&private)) {
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("differs from its recomputation"),
+            "{err}"
+        );
     }
 }
 
