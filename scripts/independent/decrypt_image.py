@@ -12,10 +12,16 @@ and the encrypted image it got back, it:
      body, no trailing bytes) and checks the image's request digest against
      SHA-256("3dcrypt-render-request-v1\\0" || request);
   3. decrypts every pixel with the colour share (UserDec), unpacks the three
-     slots of the image's slot width, scales and composites over black (SPEC section 3),
-     undoes the ChaCha20 Fisher-Yates permutation, and
+     slots of the image's slot width, scales and composites over black
+     (MESSAGES.md section 7), undoes the ChaCha20 Fisher-Yates permutation,
   4. compares the result with the PNG the CLI wrote (by default RGB, the
-     image over opaque black), pixel for pixel.
+     image over opaque black), pixel for pixel, and
+  5. given the partial render the image was made from and the private
+     cloud's directory (--partial, --private-dir), does the private cloud's
+     work again (MESSAGES.md section 5.1: opacity decryption with the
+     opacity keys of opacity-keys.3dk, front-to-back weights, the weighted
+     products) and compares the encrypted image it gets with the one the
+     private cloud wrote, byte for byte.
 
 Exit 0 and one line "ok: ..." when everything matches; 1 with the reason
 otherwise. Standard library only.
@@ -48,14 +54,16 @@ class Reader:
         return self.raw(1)[0]
 
     def varint(self, max_bits=64):
-        v, shift = 0, 0
+        """KEYS.md section 2: at most ceil(max_bits / 7) bytes, the value
+        within the type; a non-minimal encoding within that is accepted."""
+        v, count = 0, 0
         while True:
             b = self.u8()
-            v |= (b & 0x7F) << shift
+            v |= (b & 0x7F) << (7 * count)
+            count += 1
             if not b & 0x80:
                 break
-            shift += 7
-            if shift >= max_bits + 7:
+            if count >= -(-max_bits // 7):
                 self.fail("overlong varint")
         if v >> max_bits:
             self.fail("varint out of range")
@@ -199,6 +207,108 @@ def read_fixed(r):
     return dict(q=r.u32(), f=r.u32(), max_samples=r.u32())
 
 
+def read_header(r):
+    """The header every answer starts with (MESSAGES.md section 1.1)."""
+    hd = dict(user=r.string(), request_id=r.raw(16), digest=r.raw(32),
+              bits=r.u32(), layout=r.u32(), mode=r.u32(), fixed=read_fixed(r),
+              slot=r.u32(), width=r.u32(), height=r.u32())
+    if hd["layout"] > 1 or hd["mode"] > 1:
+        r.fail("unknown layout or mode")
+    if not 8 <= hd["slot"] <= 64:
+        r.fail("slot_bits out of range")
+    return hd
+
+
+def read_opacity_keys(path, bits):
+    """opacity-keys.3dk (KEYS.md kind 5): the users served, then one
+    opacity decryption key per opacity instance (fingerprint -> x^A)."""
+    kbits, r = container(path, "opacity keys")
+    if kbits != bits:
+        raise SystemExit(f"{path}: keys of {kbits} bits, {bits} expected")
+    _, _, width_w = sizes(bits)
+    users = [r.string() for _ in range(r.varint())]
+    keys = {}
+    for _ in range(r.varint()):
+        fp, x, negative = read_share(r, width_w, bits)
+        if negative:
+            r.fail("a negative opacity key")
+        keys[fp] = x
+    r.end()
+    return users, keys
+
+
+def finish_again(partial_path, opacity_keys):
+    """The private cloud's Rendering Finisher (MESSAGES.md section 5.1) in
+    per-sample mode: the partial render -> the encrypted image's body
+    fields (pixels, weight sums, transmittances), computed here."""
+    _, r = message(partial_path, b"3DPR")
+    hd = read_header(r)
+    bits = hd["bits"]
+    hb, lb, _ = sizes(bits)
+    params = []
+    for _ in range(2):
+        p = r.bytes()
+        if len(p) != hb + lb:
+            r.fail("params of the wrong width")
+        n, g = int.from_bytes(p[:hb], "little"), int.from_bytes(p[hb:], "little")
+        params.append((n, g, fingerprint(bits, n, g)))
+    sample_e1 = [r.bytes() for _ in range(2)]
+    lengths = [r.u32() for _ in range(r.varint())]
+    samples = r.bytes()
+    r.end()
+    (nc, _, _), (no, _, fpo) = params
+    n2c, n2o = nc * nc, no * no
+    if fpo not in opacity_keys:
+        raise SystemExit("the private cloud holds no key of the partial render's opacity params")
+    xa = opacity_keys[fpo]
+    w, h = hd["width"], hd["height"]
+    shared = hd["layout"] == 0
+    per = (2 if shared else 4) * lb
+    if len(lengths) != w * h or len(samples) != sum(lengths) * per:
+        raise SystemExit("the partial render's lengths disagree with its size")
+    if hd["mode"] != 0:
+        raise SystemExit("per-pixel renders are re-randomised: not recomputable here")
+    q, f = hd["fixed"]["q"], hd["fixed"]["f"]
+    big_m = 255 << (3 * q)
+    el = lambda b: int.from_bytes(b, "little")
+    if shared:
+        e1_inv_a = pow(el(sample_e1[1]), -xa, n2o)
+    pixels, sums, trans, at = bytearray(), [], [], 0
+    for length in lengths:
+        t, k, p1, p2 = 1 << f, 0, 1, 1
+        for _ in range(length):
+            s = samples[at:at + per]
+            at += per
+            if t == 0:
+                continue  # nothing behind an opaque sample contributes
+            if shared:
+                c2, a2 = el(s[:lb]), el(s[lb:])
+                u = a2 * e1_inv_a % n2o
+            else:
+                c1, c2 = el(s[:lb]), el(s[lb:2 * lb])
+                a1, a2 = el(s[2 * lb:3 * lb]), el(s[3 * lb:])
+                u = a2 * pow(a1, -xa, n2o) % n2o
+            if (u - 1) % no:
+                raise SystemExit("an opacity sample does not decrypt")
+            a = (u - 1) // no
+            if a > big_m:
+                raise SystemExit("an opacity sample above M")
+            weight = t
+            t -= t * a // big_m
+            if weight:
+                p2 = p2 * pow(c2, weight, n2c) % n2c
+                if not shared:
+                    p1 = p1 * pow(c1, weight, n2c) % n2c
+                k += weight
+        if not shared:
+            pixels += p1.to_bytes(lb, "little")
+        pixels += p2.to_bytes(lb, "little")
+        if shared:
+            sums.append(k)
+        trans.append(t)
+    return hd, bytes(pixels), sums, trans
+
+
 # ChaCha20 (RFC 7539 block function, 64-bit counter, 64-bit stream id 0),
 # as the permutation's generator.
 def chacha20_blocks(key):
@@ -292,7 +402,11 @@ def main():
     ap.add_argument("--request", required=True)
     ap.add_argument("--image", required=True)
     ap.add_argument("--png", required=True)
+    ap.add_argument("--partial", help="the partial render the image was finished from")
+    ap.add_argument("--private-dir", help="the private cloud's directory (its opacity keys)")
     a = ap.parse_args()
+    if (a.partial is None) != (a.private_dir is None):
+        raise SystemExit("--partial and --private-dir go together")
 
     bits, r = container(f"{a.user_dir}/params.3dk", "params")
     (nc, gc, fpc), (_, _, fpo) = read_params(r, bits)
@@ -340,18 +454,24 @@ def main():
         raise SystemExit("the request and the pending state disagree")
 
     _, r = message(a.image, b"3DEI")
-    # The header every answer starts with (MESSAGES.md section 1.1).
-    i_user, i_id, i_digest, mbits = r.string(), r.raw(16), r.raw(32), r.u32()
-    layout, i_mode, fixed = r.u32(), r.u32(), read_fixed(r)
-    slot = r.u32()
-    if not 8 <= slot <= 64:
-        r.fail("slot_bits out of range")
-    w, h = r.u32(), r.u32()
+    hd = read_header(r)
+    i_user, i_id, i_digest, mbits = hd["user"], hd["request_id"], hd["digest"], hd["bits"]
+    layout, i_mode, fixed, slot = hd["layout"], hd["mode"], hd["fixed"], hd["slot"]
+    w, h = hd["width"], hd["height"]
     cparams, sample_e1 = r.bytes(), r.bytes()
     pixels = r.bytes()
     k = [r.u64() for _ in range(r.varint())]
     t = [r.u64() for _ in range(r.varint())]
     r.end()
+    finished_again = ""
+    if a.partial:
+        _, opacity = read_opacity_keys(f"{a.private_dir}/opacity-keys.3dk", bits)
+        p_hd, p_pixels, p_sums, p_trans = finish_again(a.partial, opacity)
+        if p_hd != hd:
+            raise SystemExit("the image's header is not the partial render's")
+        if (p_pixels, p_sums, p_trans) != (pixels, k, t):
+            raise SystemExit("the private cloud's image differs from its recomputation")
+        finished_again = "; the private cloud's compositing recomputed, byte for byte"
     hb, lb, _ = sizes(bits)
     if (i_user, i_id, mbits) != (user, p_id, bits) or i_digest != digest:
         raise SystemExit("the image answers another request")
@@ -393,7 +513,7 @@ def main():
     if bad:
         raise SystemExit(f"{bad} of {w * h} pixels differ from the CLI's decryption")
     print(f"ok: {user}'s {w}x{h} image decrypted independently, equal to the CLI's "
-          f"({'shared' if layout == 0 else 'per-voxel'} layout, {bits}-bit n)")
+          f"({'shared' if layout == 0 else 'per-voxel'} layout, {bits}-bit n){finished_again}")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 """A straightforward, single-threaded GMP implementation of the paper's
 per-voxel pipeline: the peer `3dcrypt bench` is compared against.
 
-It follows SPEC sections 2-3 in the per-voxel-randomness layout with the
+It follows the 3DCrypt paper's scheme and pipeline in the per-voxel-randomness layout with the
 exponent lengths the project used before its profiles (x uniform in
 [1, n^2/2], user shares in [1, 2^127 n^2], r in [1, n/4]) and per-sample
 colour and opacity pre-decryption, each step written the obvious way with
@@ -150,7 +150,7 @@ def main():
         for c, o in ray:
             alpha = opacity.decrypt(o)  # in [0, 255 * 2^(3q)]
             assert alpha <= 255 << (3 * Q)
-            # Integer compositing (SPEC section 3): weight T_s, then T *= (1 - alpha).
+            # Integer compositing (the paper's front-to-back order): weight T_s, then T *= (1 - alpha).
             a16 = (alpha * full + (255 << (3 * Q)) // 2) // (255 << (3 * Q))
             w = (t * a16 + full // 2) >> F
             t = t - w
