@@ -344,14 +344,16 @@ impl UserClient {
             .await
             .map_err(|e| Error::Config(format!("reading {}: {e}", file.display())))?;
         let mut sent = 0u64;
-        let body =
-            http_body_util::BodyExt::boxed(http_body_util::BodyExt::map_frame(body, move |f| {
+        let body = http_body_util::BodyExt::boxed_unsync(http_body_util::BodyExt::map_frame(
+            body,
+            move |f| {
                 if let Some(d) = f.data_ref() {
                     sent += d.len() as u64;
                     progress(sent, len);
                 }
                 f
-            }));
+            },
+        ));
         let mut path = format!("/v1/volumes/{name}?allow={}", allow.join(","));
         if replace {
             path.push_str("&replace=1");

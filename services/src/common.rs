@@ -16,7 +16,7 @@ use crypt3d_protocol::JobState;
 use crate::{
     Error, Result,
     db::{Db, Value},
-    http::{Response, refuse},
+    http::{Refusal, Response, refuse},
     pki::{Credentials, Peer, Role},
 };
 
@@ -72,7 +72,7 @@ impl Default for ServerLimits {
 
 /// The answer to a connection without a client certificate on a listener
 /// that demands one (never reached: the handshake refuses it first).
-pub fn no_certificate() -> Response {
+pub fn no_certificate() -> Refusal {
     refuse(
         StatusCode::UNAUTHORIZED,
         "this server answers only connections with a client certificate",
@@ -80,7 +80,7 @@ pub fn no_certificate() -> Response {
 }
 
 /// A refusal for a request whose peer's role is not `want`.
-pub fn require_role(peer: &Peer, want: Role) -> std::result::Result<(), Response> {
+pub fn require_role(peer: &Peer, want: Role) -> std::result::Result<(), Refusal> {
     if peer.identity.role == want {
         Ok(())
     } else {
@@ -97,7 +97,7 @@ pub fn require_role(peer: &Peer, want: Role) -> std::result::Result<(), Response
 
 /// The peer as an enrolled user: its certificate must be the one the KMA
 /// enrolled for its name, and the user not revoked.
-pub fn require_user(db: &Db, peer: &Peer) -> std::result::Result<String, Response> {
+pub fn require_user(db: &Db, peer: &Peer) -> std::result::Result<String, Refusal> {
     require_role(peer, Role::User)?;
     require_bound(
         db,
@@ -112,7 +112,7 @@ pub fn require_user(db: &Db, peer: &Peer) -> std::result::Result<String, Respons
 /// user (as [`require_user`]) or a trusted writer whose certificate is
 /// the one the KMA registered. Returns the name and whether it is a
 /// writer.
-pub fn require_owner(db: &Db, peer: &Peer) -> std::result::Result<(String, bool), Response> {
+pub fn require_owner(db: &Db, peer: &Peer) -> std::result::Result<(String, bool), Refusal> {
     if peer.identity.role != Role::Writer {
         return require_user(db, peer).map(|u| (u, false));
     }
@@ -134,7 +134,7 @@ fn require_bound(
     query: &str,
     (prefix, not_the_one): (&str, &str),
     unknown: &str,
-) -> std::result::Result<String, Response> {
+) -> std::result::Result<String, Refusal> {
     let name = peer.identity.name.clone();
     let rows = db
         .tx(|t| t.query(query, &[name.as_str().into()]))
@@ -157,11 +157,11 @@ fn require_bound(
 pub async fn enrol_user(
     db: &Db,
     peer: &Peer,
-    (name, q, body): (&str, &[(String, String)], hyper::body::Incoming),
+    (name, q, body): (&str, &[(String, String)], crate::http::RequestBody),
     idle: Duration,
     check: impl FnOnce(u32, &[u8]) -> Result<()>,
     conflict: &str,
-) -> std::result::Result<Response, Response> {
+) -> std::result::Result<Response, Refusal> {
     require_role(peer, Role::Kma)?;
     crypt3d_protocol::check_name(name, "user id")
         .map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
@@ -203,7 +203,7 @@ pub async fn enrol_user(
 
 /// The `cert=` query parameter: a certificate's SHA-256 fingerprint, 64
 /// lowercase hex digits.
-pub fn query_cert(q: &[(String, String)]) -> std::result::Result<String, Response> {
+pub fn query_cert(q: &[(String, String)]) -> std::result::Result<String, Refusal> {
     query_str(q, "cert")
         .filter(|c| c.len() == 64 && c.bytes().all(|b| matches!(b, b'0'..=b'9' | b'a'..=b'f')))
         .map(String::from)
@@ -216,7 +216,7 @@ pub fn query_cert(q: &[(String, String)]) -> std::result::Result<String, Respons
 }
 
 /// A 500 that names the cause.
-pub fn internal(e: impl std::fmt::Display) -> Response {
+pub fn internal(e: impl std::fmt::Display) -> Refusal {
     tracing::error!(error = %e, "internal error");
     refuse(StatusCode::INTERNAL_SERVER_ERROR, e)
 }
@@ -226,7 +226,7 @@ pub fn internal(e: impl std::fmt::Display) -> Response {
 /// that names it (no such volume 404; not the caller's to do 403; a
 /// clash with what is stored 409); other bad input is the client's (400);
 /// a full disk 507; a refused step 422; anything else the server's (500).
-pub fn protocol_refusal(e: &Error) -> Response {
+pub fn protocol_refusal(e: &Error) -> Refusal {
     use crypt3d_protocol::Error as P;
     let status = match e {
         Error::Protocol(p) => match p {
@@ -256,7 +256,7 @@ pub fn protocol_refusal(e: &Error) -> Response {
 /// An error as the refusal it should become: one that carries its status
 /// ([`Error::Refused`]) keeps it; the protocol library's get theirs from
 /// [`protocol_refusal`]; anything else is the server's (500).
-pub fn error_reply(e: Error) -> Response {
+pub fn error_reply(e: Error) -> Refusal {
     match e {
         Error::Refused { status, reason } => refuse(
             StatusCode::from_u16(status).unwrap_or(StatusCode::BAD_REQUEST),
@@ -265,28 +265,6 @@ pub fn error_reply(e: Error) -> Response {
         e @ Error::Protocol(_) => protocol_refusal(&e),
         e => internal(e),
     }
-}
-
-/// The path's segments after the leading `/`, and its query pairs.
-pub fn split_path(uri: &http::Uri) -> (Vec<String>, Vec<(String, String)>) {
-    let segs = uri
-        .path()
-        .trim_start_matches('/')
-        .split('/')
-        .filter(|s| !s.is_empty())
-        .map(String::from)
-        .collect();
-    let query = uri
-        .query()
-        .unwrap_or("")
-        .split('&')
-        .filter(|s| !s.is_empty())
-        .map(|kv| match kv.split_once('=') {
-            Some((k, v)) => (k.to_string(), v.to_string()),
-            None => (kv.to_string(), String::new()),
-        })
-        .collect();
-    (segs, query)
 }
 
 /// Loads a server's TLS identity from `dir` and checks its role.
@@ -354,7 +332,7 @@ pub fn query_str<'q>(q: &'q [(String, String)], key: &str) -> Option<&'q str> {
 }
 
 /// A job id: 32 hex digits.
-pub fn check_job_id(id: &str) -> std::result::Result<(), Response> {
+pub fn check_job_id(id: &str) -> std::result::Result<(), Refusal> {
     if id.len() == 32
         && id
             .bytes()
@@ -642,6 +620,6 @@ pub type Shared<T> = Arc<T>;
 
 /// The refusal for a job that is not the caller's or does not exist (the
 /// same, so that job ids of others cannot be probed).
-pub fn refuse_job() -> Response {
+pub fn refuse_job() -> Refusal {
     refuse(StatusCode::NOT_FOUND, "no such job of yours")
 }

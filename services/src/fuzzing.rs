@@ -93,13 +93,17 @@ pub fn public_requests(data: &[u8]) {
         fingerprint: [7; 32],
     });
     let s = state();
-    let server = s.server.clone();
+    let routes = crate::public::router(s.server.clone());
     let bytes = bytes.to_vec();
     s.rt.block_on(async move {
         let (mut client, io) = tokio::io::duplex(1 << 16);
         let svc = hyper::service::service_fn(move |req| {
-            let (server, peer) = (server.clone(), peer.clone());
-            async move { Ok::<_, std::convert::Infallible>(server.handle(peer, req).await) }
+            let (routes, peer) = (routes.clone(), peer.clone());
+            async move {
+                Ok::<_, std::convert::Infallible>(
+                    crate::http::route(&routes, Some(peer), req).await,
+                )
+            }
         });
         let conn = hyper::server::conn::http1::Builder::new()
             .timer(hyper_util::rt::TokioTimer::new())

@@ -11,7 +11,7 @@ use std::{
 use bytes::Bytes;
 use futures_util::TryStreamExt;
 use http::{Method, StatusCode, header};
-use http_body_util::{BodyExt, Full, StreamBody, combinators::BoxBody};
+use http_body_util::{BodyExt, Full, StreamBody, combinators::UnsyncBoxBody};
 use hyper::body::{Frame, Incoming};
 use hyper_util::rt::{TokioIo, TokioTimer};
 use rustls::{ClientConfig, ServerConfig, pki_types::ServerName};
@@ -28,7 +28,7 @@ use crate::{
 };
 
 /// A request or response body.
-pub type Body = BoxBody<Bytes, std::io::Error>;
+pub type Body = UnsyncBoxBody<Bytes, std::io::Error>;
 /// What a handler returns.
 pub type Response = hyper::Response<Body>;
 
@@ -130,7 +130,7 @@ impl Default for Timeouts {
 pub fn full(bytes: impl Into<Bytes>) -> Body {
     Full::new(bytes.into())
         .map_err(|e: Infallible| match e {})
-        .boxed()
+        .boxed_unsync()
 }
 
 /// A body streamed from the file at `path` (opened now).
@@ -138,7 +138,7 @@ pub async fn file_body(path: &Path) -> std::io::Result<(Body, u64)> {
     let f = tokio::fs::File::open(path).await?;
     let len = f.metadata().await?.len();
     let stream = tokio_util::io::ReaderStream::with_capacity(f, 1 << 16).map_ok(Frame::data);
-    Ok((BodyExt::boxed(StreamBody::new(stream)), len))
+    Ok((BodyExt::boxed_unsync(StreamBody::new(stream)), len))
 }
 
 /// A body that follows a file as it is written: `flow` says how many
@@ -202,7 +202,7 @@ pub fn follow_body<T: Send + Sync + 'static>(
             }
         }
     });
-    BodyExt::boxed(StreamBody::new(stream))
+    BodyExt::boxed_unsync(StreamBody::new(stream))
 }
 
 /// A response with `body` of content type `kind`.
@@ -222,23 +222,135 @@ pub fn json(status: StatusCode, value: &impl serde::Serialize) -> Response {
     bytes_response(status, "application/json", body)
 }
 
-/// A refusal: `{"error": reason}` with `status`.
-pub fn refuse(status: StatusCode, reason: impl std::fmt::Display) -> Response {
-    json(
+/// A refusal: an HTTP status and a one-line reason, answered as
+/// `{"error": reason}`. Every handler's error is one; the library's errors
+/// become one in exactly one place (`common::protocol_refusal`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Refusal {
+    status: StatusCode,
+    reason: String,
+}
+
+impl Refusal {
+    /// Its status.
+    pub fn status(&self) -> StatusCode {
+        self.status
+    }
+
+    /// Its reason.
+    pub fn reason(&self) -> &str {
+        &self.reason
+    }
+
+    /// It as a response.
+    pub fn response(self) -> Response {
+        json(self.status, &crate::api::Refusal { error: self.reason })
+    }
+}
+
+impl axum::response::IntoResponse for Refusal {
+    fn into_response(self) -> axum::response::Response {
+        self.response().into_response()
+    }
+}
+
+/// What a handler answers: a response, or a refusal.
+pub type Reply = std::result::Result<Response, Refusal>;
+
+/// A refusal with `status` and `reason`.
+pub fn refuse(status: StatusCode, reason: impl std::fmt::Display) -> Refusal {
+    Refusal {
         status,
-        &crate::api::Refusal {
-            error: reason.to_string(),
-        },
+        reason: reason.to_string(),
+    }
+}
+
+/// A request body as the routes receive it.
+pub type RequestBody = axum::body::Body;
+
+/// The query's `key=value` pairs, as sent (not percent-decoded: every
+/// value a route reads is checked against a plain alphabet).
+#[derive(Debug, Clone, Default)]
+pub struct QueryPairs(pub Vec<(String, String)>);
+
+impl QueryPairs {
+    /// The pairs of `uri`'s query.
+    pub fn of(uri: &http::Uri) -> Self {
+        Self(
+            uri.query()
+                .unwrap_or("")
+                .split('&')
+                .filter(|s| !s.is_empty())
+                .map(|kv| match kv.split_once('=') {
+                    Some((k, v)) => (k.to_string(), v.to_string()),
+                    None => (kv.to_string(), String::new()),
+                })
+                .collect(),
+        )
+    }
+}
+
+impl<S: Send + Sync> axum::extract::FromRequestParts<S> for QueryPairs {
+    type Rejection = Infallible;
+
+    async fn from_request_parts(
+        parts: &mut http::request::Parts,
+        _: &S,
+    ) -> std::result::Result<Self, Infallible> {
+        Ok(Self::of(&parts.uri))
+    }
+}
+
+/// The authenticated peer of a request's connection, as the routes
+/// receive it ([`route`] puts it in the request's extensions).
+pub type PeerOf = axum::Extension<Arc<Peer>>;
+
+/// Answers `req` from `router` as `peer`'s (the connection's verified
+/// client, or the user a signed request speaks for), then logs one line:
+/// who, what, the status and how long it took. A request with no peer
+/// (a listener that asks for no client certificate) is refused.
+pub async fn route(
+    router: &axum::Router,
+    peer: Option<Arc<Peer>>,
+    req: http::Request<
+        impl hyper::body::Body<Data = Bytes, Error: Into<axum::BoxError>> + Send + 'static,
+    >,
+) -> Response {
+    use tower::ServiceExt as _;
+    let Some(peer) = peer else {
+        return refuse(
+            StatusCode::UNAUTHORIZED,
+            "this server answers only connections with a client certificate",
+        )
+        .response();
+    };
+    let (method, path) = (req.method().clone(), req.uri().path().to_string());
+    let t = std::time::Instant::now();
+    let mut req = req.map(axum::body::Body::new);
+    req.extensions_mut().insert(peer.clone());
+    let resp = match router.clone().oneshot(req).await {
+        Ok(r) => r,
+        Err(e) => match e {},
+    };
+    tracing::info!(peer = %peer.identity, %method, %path, status = resp.status().as_u16(), ms = t.elapsed().as_millis() as u64, "request");
+    resp.map(|b| BodyExt::boxed_unsync(b.map_err(std::io::Error::other)))
+}
+
+/// The answer to a request no route matches.
+pub async fn no_endpoint(method: Method, uri: http::Uri) -> Refusal {
+    refuse(
+        StatusCode::NOT_FOUND,
+        format!("no endpoint {method} {}", uri.path()),
     )
 }
 
 /// Reads a whole body of at most `max` bytes, each frame within
 /// `idle`; a refusal (413, 408, 400) otherwise.
-pub async fn read_body(
-    mut body: Incoming,
+pub async fn read_body<B: FrameSource>(
+    mut body: B,
     max: u64,
     idle: Duration,
-) -> std::result::Result<Vec<u8>, Response> {
+) -> std::result::Result<Vec<u8>, Refusal> {
     let mut out = Vec::new();
     while let Some(frame) = next_frame(&mut body, idle).await? {
         if let Ok(data) = frame.into_data() {
@@ -259,7 +371,7 @@ const DRAIN_LIMIT: u64 = 64 << 20;
 
 /// Reads and drops the rest of `body` (at most [`DRAIN_LIMIT`] bytes, each
 /// frame within `idle`), then gives the 413.
-async fn drain_then_too_large(body: &mut Incoming, max: u64, idle: Duration) -> Response {
+async fn drain_then_too_large<B: FrameSource>(body: &mut B, max: u64, idle: Duration) -> Refusal {
     drain(body, idle).await;
     too_large(max)
 }
@@ -267,12 +379,12 @@ async fn drain_then_too_large(body: &mut Incoming, max: u64, idle: Duration) -> 
 /// Reads and drops `body` (at most 64 MiB, each piece within `idle`)
 /// before a refusal is sent, so that a client still writing it receives
 /// the refusal.
-pub async fn drain_body(mut body: Incoming, idle: Duration) {
+pub async fn drain_body<B: FrameSource>(mut body: B, idle: Duration) {
     drain(&mut body, idle).await;
 }
 
 /// Reads and drops the rest of `body` (at most [`DRAIN_LIMIT`] bytes).
-async fn drain(body: &mut Incoming, idle: Duration) {
+async fn drain<B: FrameSource>(body: &mut B, idle: Duration) {
     let mut dropped = 0u64;
     while dropped < DRAIN_LIMIT {
         match next_frame(body, idle).await {
@@ -282,17 +394,29 @@ async fn drain(body: &mut Incoming, idle: Duration) {
     }
 }
 
-fn too_large(max: u64) -> Response {
+fn too_large(max: u64) -> Refusal {
     refuse(
         StatusCode::PAYLOAD_TOO_LARGE,
         format!("the request body is larger than this server's limit of {max} bytes"),
     )
 }
 
-async fn next_frame(
-    body: &mut Incoming,
+/// A body read frame by frame: a request's (as a route receives it) or an
+/// answer's (as the client receives it).
+pub trait FrameSource:
+    hyper::body::Body<Data = Bytes, Error: std::fmt::Display> + Unpin + Send
+{
+}
+
+impl<B: hyper::body::Body<Data = Bytes, Error: std::fmt::Display> + Unpin + Send> FrameSource
+    for B
+{
+}
+
+async fn next_frame<B: FrameSource>(
+    body: &mut B,
     idle: Duration,
-) -> std::result::Result<Option<Frame<Bytes>>, Response> {
+) -> std::result::Result<Option<Frame<Bytes>>, Refusal> {
     match tokio::time::timeout(idle, body.frame()).await {
         Err(_) => Err(refuse(
             StatusCode::REQUEST_TIMEOUT,
@@ -316,13 +440,13 @@ async fn next_frame(
 /// consumer stops reading early (it refused what it read), a server
 /// (`drain`) reads and drops the rest of the body, up to 64 MiB, so
 /// that its client receives the answer; a client just stops.
-pub async fn body_to_reader<T: Send + 'static>(
-    mut body: Incoming,
+pub async fn body_to_reader<T: Send + 'static, B: FrameSource>(
+    mut body: B,
     max: u64,
     idle: Duration,
     drain_rest: bool,
     consume: impl FnOnce(BodyReader) -> T + Send + 'static,
-) -> std::result::Result<(T, u64), Response> {
+) -> std::result::Result<(T, u64), Refusal> {
     let (tx, rx) = tokio::sync::mpsc::channel::<std::io::Result<Bytes>>(8);
     let worker = tokio::task::spawn_blocking(move || {
         consume(BodyReader {
@@ -453,13 +577,16 @@ async fn refuse_busy(
         return;
     };
     let svc = hyper::service::service_fn(move |_req| async move {
-        Ok::<_, Infallible>(refuse(
-            StatusCode::SERVICE_UNAVAILABLE,
-            format!(
-                "the server is serving its maximum of {max_connections} connections; \
+        Ok::<_, Infallible>(
+            refuse(
+                StatusCode::SERVICE_UNAVAILABLE,
+                format!(
+                    "the server is serving its maximum of {max_connections} connections; \
                  try again shortly"
-            ),
-        ))
+                ),
+            )
+            .response(),
+        )
     });
     let conn = hyper::server::conn::http1::Builder::new()
         .timer(TokioTimer::new())
@@ -799,10 +926,9 @@ pub async fn read_answer(resp: hyper::Response<Incoming>) -> Result<(StatusCode,
         }
     }
     if status.is_client_error() || status.is_server_error() {
-        let reason = serde_json::from_slice::<serde_json::Value>(&out)
-            .ok()
-            .and_then(|v| v.get("error").and_then(|e| e.as_str()).map(String::from))
-            .unwrap_or_else(|| String::from_utf8_lossy(&out).chars().take(200).collect());
+        let reason = serde_json::from_slice::<crate::api::Refusal>(&out)
+            .map(|r| r.error)
+            .unwrap_or_else(|_| String::from_utf8_lossy(&out).chars().take(200).collect());
         return Err(Error::Refused {
             status: status.as_u16(),
             reason,

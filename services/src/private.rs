@@ -21,16 +21,21 @@ use std::{
     time::{Duration, Instant},
 };
 
+use axum::{
+    Extension, Router,
+    extract::{Path as UrlPath, State},
+};
 use crypt3d_protocol::{FinishJob, JobState, PrivateShare, private as proto, with_size};
 use http::{Method, StatusCode};
-use hyper::body::Incoming;
 use tokio::sync::Semaphore;
 
 use crate::{
     Error, Result,
     common::{self, ServerLimits, internal, refuse_job, require_role, require_user},
     db::{self, Db, Value},
-    http::{self as h, Client, Response, json, refuse},
+    http::{
+        self as h, Client, PeerOf, QueryPairs, Refusal, Reply, RequestBody, Response, json, refuse,
+    },
     pki::{Peer, Role},
 };
 
@@ -134,18 +139,13 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
         ),
         None => None,
     };
-    let s = server.clone();
+    let routes = router(server.clone());
     h::serve_tapped(
         listener,
         tls,
         move |peer, req| {
-            let s = s.clone();
-            async move {
-                match peer {
-                    Some(peer) => s.handle(peer, req).await,
-                    None => common::no_certificate(),
-                }
-            }
+            let routes = routes.clone();
+            async move { h::route(&routes, peer, req).await }
         },
         shutdown,
         config.limits.grace,
@@ -161,6 +161,69 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
     expiry.abort();
     tracing::info!("private cloud stopped");
     Ok(())
+}
+
+/// The private cloud's endpoints.
+fn router(server: Arc<PrivateServer>) -> Router {
+    use axum::routing::{get, post};
+    Router::new()
+        .route(
+            "/health",
+            get(|| async { crate::public::health("private") }),
+        )
+        .route("/v1/admin/users/{name}", post(enrol).delete(revoke))
+        .route("/v1/jobs/{id}", get(status))
+        .route("/v1/images/{id}", get(image))
+        .fallback(h::no_endpoint)
+        .method_not_allowed_fallback(h::no_endpoint)
+        .with_state(server)
+}
+
+/// The endpoints of this cloud a signed request from the browser viewer
+/// may reach.
+fn viewer_router(server: Arc<PrivateServer>) -> Router {
+    use axum::routing::get;
+    Router::new()
+        .route("/v1/jobs/{id}", get(status))
+        .route("/v1/images/{id}", get(image))
+        .fallback(viewer_cannot)
+        .method_not_allowed_fallback(viewer_cannot)
+        .with_state(server)
+}
+
+async fn viewer_cannot(method: Method, uri: http::Uri) -> Refusal {
+    refuse(
+        StatusCode::NOT_FOUND,
+        format!("the viewer cannot call {method} {}", uri.path()),
+    )
+}
+
+type Server = State<Arc<PrivateServer>>;
+
+async fn enrol(
+    State(s): Server,
+    Extension(peer): PeerOf,
+    UrlPath(name): UrlPath<String>,
+    QueryPairs(q): QueryPairs,
+    body: RequestBody,
+) -> Reply {
+    s.enrol(&peer, &name, &q, body).await
+}
+
+async fn revoke(
+    State(s): Server,
+    Extension(peer): PeerOf,
+    UrlPath(name): UrlPath<String>,
+) -> Reply {
+    s.revoke(&peer, &name).await
+}
+
+async fn status(State(s): Server, Extension(peer): PeerOf, UrlPath(id): UrlPath<String>) -> Reply {
+    s.status(&peer, &id).await
+}
+
+async fn image(State(s): Server, Extension(peer): PeerOf, UrlPath(id): UrlPath<String>) -> Reply {
+    s.image(&peer, &id).await
 }
 
 impl PrivateServer {
@@ -373,41 +436,12 @@ impl PrivateServer {
         Ok((finished?, user))
     }
 
-    async fn handle(self: Arc<Self>, peer: Arc<Peer>, req: hyper::Request<Incoming>) -> Response {
-        let (segs, query) = common::split_path(req.uri());
-        let method = req.method().clone();
-        let segs: Vec<&str> = segs.iter().map(String::as_str).collect();
-        let t = Instant::now();
-        let r = match (&method, segs.as_slice()) {
-            (&Method::GET, ["health"]) => Ok(json(
-                StatusCode::OK,
-                &crate::api::Health {
-                    status: "ok".into(),
-                    role: "private".into(),
-                },
-            )),
-            (&Method::POST, ["v1", "admin", "users", name]) => {
-                self.enrol(&peer, name, &query, req.into_body()).await
-            }
-            (&Method::DELETE, ["v1", "admin", "users", name]) => self.revoke(&peer, name).await,
-            (&Method::GET, ["v1", "jobs", id]) => self.status(&peer, id).await,
-            (&Method::GET, ["v1", "images", id]) => self.image(&peer, id).await,
-            _ => Err(refuse(
-                StatusCode::NOT_FOUND,
-                format!("no endpoint {method} /{}", segs.join("/")),
-            )),
-        };
-        let resp = r.unwrap_or_else(|e| e);
-        tracing::info!(peer = %peer.identity, %method, path = %format!("/{}", segs.join("/")), status = resp.status().as_u16(), ms = t.elapsed().as_millis() as u64, "request");
-        resp
-    }
-
     async fn enrol(
         self: &Arc<Self>,
         peer: &Peer,
         name: &str,
         q: &[(String, String)],
-        body: Incoming,
+        body: RequestBody,
     ) -> Reply {
         common::enrol_user(
             &self.db,
@@ -449,7 +483,7 @@ impl PrivateServer {
         &self,
         peer: &Peer,
         id: &str,
-    ) -> std::result::Result<common::JobRow, Response> {
+    ) -> std::result::Result<common::JobRow, Refusal> {
         let user = require_user(&self.db, peer)?;
         common::check_job_id(id)?;
         match common::job(&self.db, id).map_err(internal)? {
@@ -459,28 +493,28 @@ impl PrivateServer {
     }
 
     /// A request signed in the browser viewer for this cloud (verified
-    /// by the caller): the user endpoints the viewer needs.
+    /// by the caller): the user endpoints the viewer needs, answered as
+    /// the user's own calls.
     pub(crate) async fn viewer_call(
         self: &Arc<Self>,
-        peer: &Peer,
+        peer: Peer,
         method: &Method,
-        segs: &[&str],
+        inner: &str,
     ) -> Response {
-        let r = match (method, segs) {
-            (&Method::GET, ["v1", "jobs", id]) => self.status(peer, id).await,
-            (&Method::GET, ["v1", "images", id]) => self.image(peer, id).await,
-            _ => Err(refuse(
-                StatusCode::NOT_FOUND,
-                format!("the viewer cannot call {method} /{}", segs.join("/")),
-            )),
-        };
-        r.unwrap_or_else(|e| e)
+        match http::Request::builder()
+            .method(method)
+            .uri(inner)
+            .body(RequestBody::empty())
+        {
+            Ok(req) => h::route(&viewer_router(self.clone()), Some(Arc::new(peer)), req).await,
+            Err(_) => refuse(StatusCode::BAD_REQUEST, "an unreadable path").response(),
+        }
     }
 
     /// Whether `peer` is a user this cloud serves (a signed request for
     /// the public cloud is checked here first, so that no unauthenticated
     /// request is passed on).
-    pub(crate) fn serves(&self, peer: &Peer) -> std::result::Result<String, Response> {
+    pub(crate) fn serves(&self, peer: &Peer) -> std::result::Result<String, Refusal> {
         require_user(&self.db, peer)
     }
 
@@ -525,8 +559,6 @@ impl PrivateServer {
         }
     }
 }
-
-type Reply = std::result::Result<Response, Response>;
 
 fn decode_share<const H: usize, const L: usize, const W: usize>(bytes: &[u8]) -> Result<()> {
     postcard::from_bytes::<PrivateShare<H, L, W>>(bytes)

@@ -34,6 +34,10 @@ use std::{
     time::{Duration, Instant},
 };
 
+use axum::{
+    Extension, Router,
+    extract::{Path as UrlPath, State},
+};
 use crypt3d_core::{KeyStore, ServerKeyBundle};
 use crypt3d_protocol::{
     JobState, RenderJob, check_name,
@@ -47,7 +51,6 @@ use crypt3d_render::{
     parties::AccessPolicy,
 };
 use http::{Method, StatusCode};
-use hyper::body::Incoming;
 use tokio::sync::{Notify, Semaphore, watch};
 
 use crate::{
@@ -57,7 +60,7 @@ use crate::{
         self, JobRow, ServerLimits, error_reply, internal, refuse_job, require_role, require_user,
     },
     db::{self, Db, Value},
-    http::{self as h, Response, json, refuse},
+    http::{self as h, PeerOf, QueryPairs, Refusal, Reply, RequestBody, Response, json, refuse},
     pki::{Peer, Role, hex},
 };
 
@@ -166,17 +169,13 @@ pub async fn run(config: PublicConfig) -> Result<()> {
         move || s.expire_leases(),
         config.limits.lease,
     );
+    let routes = router(server);
     h::serve(
         listener,
         tls,
         move |peer, req| {
-            let s = server.clone();
-            async move {
-                match peer {
-                    Some(peer) => s.handle(peer, req).await,
-                    None => common::no_certificate(),
-                }
-            }
+            let routes = routes.clone();
+            async move { h::route(&routes, peer, req).await }
         },
         shutdown,
         grace,
@@ -188,6 +187,186 @@ pub async fn run(config: PublicConfig) -> Result<()> {
     leases.abort();
     tracing::info!("public cloud stopped");
     Ok(())
+}
+
+/// The public cloud's endpoints (the table at the top of this module).
+pub(crate) fn router(server: Arc<PublicServer>) -> Router {
+    use axum::routing::{any, get, post, put};
+    Router::new()
+        .route("/health", get(|| async { health("public") }))
+        .route("/v1/admin/users/{name}", post(enrol).delete(revoke))
+        .route(
+            "/v1/admin/writers/{name}",
+            post(add_writer).delete(remove_writer),
+        )
+        .route("/v1/volumes", get(list))
+        .route("/v1/volumes/{name}", put(upload))
+        .route("/v1/volumes/{name}/policy", post(policy))
+        .route("/v1/volumes/{name}/render", post(render))
+        .route("/v1/jobs/{id}", get(job_status))
+        .route("/v1/jobs/{id}/pixels", get(pixels))
+        .route("/v1/private/next", get(next))
+        .route("/v1/private/partials/{id}", get(partial))
+        .route("/v1/private/pixels/{id}", post(predecrypt))
+        .route("/v1/private/done/{id}", post(done))
+        .route("/v1/private/restarted", post(restarted))
+        .route("/v1/private/lease/{id}", post(renew))
+        .route("/v1/relay/{*inner}", any(relay))
+        .fallback(h::no_endpoint)
+        .method_not_allowed_fallback(h::no_endpoint)
+        .with_state(server)
+}
+
+/// The endpoints a signed request from the browser viewer may reach
+/// through the private cloud's relay, answered as its user's own calls.
+fn viewer_router(server: Arc<PublicServer>) -> Router {
+    use axum::routing::{get, post};
+    Router::new()
+        .route("/v1/volumes", get(list))
+        .route("/v1/volumes/{name}/render", post(render))
+        .route("/v1/jobs/{id}", get(job_status))
+        .route("/v1/jobs/{id}/pixels", get(pixels))
+        .fallback(viewer_cannot)
+        .method_not_allowed_fallback(viewer_cannot)
+        .with_state(server)
+}
+
+async fn viewer_cannot(method: Method, uri: http::Uri) -> Refusal {
+    refuse(
+        StatusCode::NOT_FOUND,
+        format!("the viewer cannot call {method} {}", uri.path()),
+    )
+}
+
+/// `GET /health` at either cloud.
+pub(crate) fn health(role: &str) -> Response {
+    json(
+        StatusCode::OK,
+        &api::Health {
+            status: "ok".into(),
+            role: role.into(),
+        },
+    )
+}
+
+type Server = State<Arc<PublicServer>>;
+
+async fn enrol(
+    State(s): Server,
+    Extension(peer): PeerOf,
+    UrlPath(name): UrlPath<String>,
+    QueryPairs(q): QueryPairs,
+    body: RequestBody,
+) -> Reply {
+    s.enrol(&peer, &name, &q, body).await
+}
+
+async fn revoke(
+    State(s): Server,
+    Extension(peer): PeerOf,
+    UrlPath(name): UrlPath<String>,
+) -> Reply {
+    s.revoke(&peer, &name).await
+}
+
+async fn add_writer(
+    State(s): Server,
+    Extension(peer): PeerOf,
+    UrlPath(name): UrlPath<String>,
+    QueryPairs(q): QueryPairs,
+) -> Reply {
+    s.writer(&peer, &name, Some(&q)).await
+}
+
+async fn remove_writer(
+    State(s): Server,
+    Extension(peer): PeerOf,
+    UrlPath(name): UrlPath<String>,
+) -> Reply {
+    s.writer(&peer, &name, None).await
+}
+
+async fn list(State(s): Server, Extension(peer): PeerOf) -> Reply {
+    s.list(&peer).await
+}
+
+async fn upload(
+    State(s): Server,
+    Extension(peer): PeerOf,
+    UrlPath(name): UrlPath<String>,
+    QueryPairs(q): QueryPairs,
+    body: RequestBody,
+) -> Reply {
+    s.upload(&peer, &name, &q, body).await
+}
+
+async fn policy(
+    State(s): Server,
+    Extension(peer): PeerOf,
+    UrlPath(name): UrlPath<String>,
+    body: RequestBody,
+) -> Reply {
+    s.policy(&peer, &name, body).await
+}
+
+async fn render(
+    State(s): Server,
+    Extension(peer): PeerOf,
+    UrlPath(name): UrlPath<String>,
+    body: RequestBody,
+) -> Reply {
+    s.render(&peer, &name, body).await
+}
+
+async fn job_status(
+    State(s): Server,
+    Extension(peer): PeerOf,
+    UrlPath(id): UrlPath<String>,
+    QueryPairs(q): QueryPairs,
+) -> Reply {
+    s.job_status(&peer, &id, &q).await
+}
+
+async fn pixels(State(s): Server, Extension(peer): PeerOf, UrlPath(id): UrlPath<String>) -> Reply {
+    s.pixels(&peer, &id).await
+}
+
+async fn next(State(s): Server, Extension(peer): PeerOf) -> Reply {
+    s.next(&peer).await
+}
+
+async fn partial(State(s): Server, Extension(peer): PeerOf, UrlPath(id): UrlPath<String>) -> Reply {
+    s.partial(&peer, &id).await
+}
+
+async fn predecrypt(
+    State(s): Server,
+    Extension(peer): PeerOf,
+    UrlPath(id): UrlPath<String>,
+    body: RequestBody,
+) -> Reply {
+    s.predecrypt(&peer, &id, body).await
+}
+
+async fn done(
+    State(s): Server,
+    Extension(peer): PeerOf,
+    UrlPath(id): UrlPath<String>,
+    body: RequestBody,
+) -> Reply {
+    s.done(&peer, &id, body).await
+}
+
+async fn restarted(State(s): Server, Extension(peer): PeerOf) -> Reply {
+    s.restarted(&peer).await
+}
+
+async fn renew(State(s): Server, Extension(peer): PeerOf, UrlPath(id): UrlPath<String>) -> Reply {
+    s.renew(&peer, &id).await
+}
+
+async fn relay(State(s): Server, Extension(peer): PeerOf, req: axum::extract::Request) -> Reply {
+    s.relay(&peer, req).await
 }
 
 impl PublicServer {
@@ -259,66 +438,6 @@ impl PublicServer {
         })
     }
 
-    pub(crate) async fn handle(
-        self: Arc<Self>,
-        peer: Arc<Peer>,
-        req: hyper::Request<Incoming>,
-    ) -> Response {
-        let (segs, query) = common::split_path(req.uri());
-        let method = req.method().clone();
-        let segs: Vec<&str> = segs.iter().map(String::as_str).collect();
-        let t = Instant::now();
-        let r = match (&method, segs.as_slice()) {
-            (&Method::GET, ["health"]) => Ok(json(
-                StatusCode::OK,
-                &api::Health {
-                    status: "ok".into(),
-                    role: "public".into(),
-                },
-            )),
-            (&Method::POST, ["v1", "admin", "users", name]) => {
-                self.enrol(&peer, name, &query, req.into_body()).await
-            }
-            (&Method::DELETE, ["v1", "admin", "users", name]) => self.revoke(&peer, name).await,
-            (&Method::POST, ["v1", "admin", "writers", name]) => {
-                self.writer(&peer, name, Some(&query)).await
-            }
-            (&Method::DELETE, ["v1", "admin", "writers", name]) => {
-                self.writer(&peer, name, None).await
-            }
-            (&Method::PUT, ["v1", "volumes", name]) => {
-                self.upload(&peer, name, &query, req.into_body()).await
-            }
-            (&Method::POST, ["v1", "volumes", name, "policy"]) => {
-                self.policy(&peer, name, req.into_body()).await
-            }
-            (&Method::GET, ["v1", "volumes"]) => self.list(&peer).await,
-            (&Method::POST, ["v1", "volumes", name, "render"]) => {
-                self.clone().render(&peer, name, req.into_body()).await
-            }
-            (&Method::GET, ["v1", "jobs", id]) => self.job_status(&peer, id, &query).await,
-            (&Method::GET, ["v1", "jobs", id, "pixels"]) => self.pixels(&peer, id).await,
-            (&Method::GET, ["v1", "private", "next"]) => self.next(&peer).await,
-            (&Method::GET, ["v1", "private", "partials", id]) => self.partial(&peer, id).await,
-            (&Method::POST, ["v1", "private", "pixels", id]) => {
-                self.predecrypt(&peer, id, req.into_body()).await
-            }
-            (&Method::POST, ["v1", "private", "done", id]) => {
-                self.done(&peer, id, req.into_body()).await
-            }
-            (&Method::POST, ["v1", "private", "restarted"]) => self.restarted(&peer).await,
-            (&Method::POST, ["v1", "private", "lease", id]) => self.renew(&peer, id).await,
-            (_, ["v1", "relay", ..]) => self.clone().relay(&peer, req).await,
-            _ => Err(refuse(
-                StatusCode::NOT_FOUND,
-                format!("no endpoint {method} {}", req_path(&segs)),
-            )),
-        };
-        let resp = r.unwrap_or_else(|e| e);
-        tracing::info!(peer = %peer.identity, %method, path = %req_path(&segs), status = resp.status().as_u16(), ms = t.elapsed().as_millis() as u64, "request");
-        resp
-    }
-
     pub(crate) fn db(&self) -> &Db {
         &self.db
     }
@@ -338,7 +457,7 @@ impl PublicServer {
         peer: &Peer,
         name: &str,
         q: &[(String, String)],
-        body: Incoming,
+        body: RequestBody,
     ) -> Reply {
         common::enrol_user(
             &self.db,
@@ -431,7 +550,7 @@ impl PublicServer {
         peer: &Peer,
         name: &str,
         q: &[(String, String)],
-        body: Incoming,
+        body: RequestBody,
     ) -> Reply {
         let checked = (|| {
             let (user, writer) = common::require_owner(&self.db, peer)?;
@@ -572,7 +691,7 @@ impl PublicServer {
         })
     }
 
-    async fn policy(self: &Arc<Self>, peer: &Peer, name: &str, body: Incoming) -> Reply {
+    async fn policy(self: &Arc<Self>, peer: &Peer, name: &str, body: RequestBody) -> Reply {
         let (user, _) = common::require_owner(&self.db, peer)?;
         let body = h::read_body(body, 1 << 16, self.limits.timeouts.idle).await?;
         let api::PolicyChange { allow, deny } = serde_json::from_slice(&body).map_err(|e| {
@@ -635,7 +754,7 @@ impl PublicServer {
         Ok(json(StatusCode::OK, &api::VolumeList { volumes }))
     }
 
-    async fn render(self: Arc<Self>, peer: &Peer, name: &str, body: Incoming) -> Reply {
+    async fn render(self: Arc<Self>, peer: &Peer, name: &str, body: RequestBody) -> Reply {
         require_user(&self.db, peer)?;
         let bytes = h::read_body(body, MAX_REQUEST_BYTES as u64, self.limits.timeouts.idle).await?;
         self.render_bytes(peer, name, bytes).await
@@ -646,7 +765,7 @@ impl PublicServer {
     /// certificate ([`crate::signed`]), so the private cloud cannot speak
     /// for a user, then answered as if the user had called the endpoint
     /// itself. Only the endpoints the viewer needs are reachable.
-    async fn relay(self: Arc<Self>, peer: &Peer, req: hyper::Request<Incoming>) -> Reply {
+    async fn relay(self: Arc<Self>, peer: &Peer, req: axum::extract::Request) -> Reply {
         require_role(peer, Role::PrivateCloud)?;
         let (parts, body) = req.into_parts();
         let full = parts.uri.path_and_query().map_or("", |p| p.as_str());
@@ -662,23 +781,12 @@ impl PublicServer {
             &body,
             &self.anchors,
         )?;
-        let uri: http::Uri = inner
-            .parse()
+        let req = http::Request::builder()
+            .method(parts.method)
+            .uri(inner)
+            .body(RequestBody::from(body))
             .map_err(|_| refuse(StatusCode::BAD_REQUEST, "an unreadable path"))?;
-        let (segs, query) = common::split_path(&uri);
-        let segs: Vec<&str> = segs.iter().map(String::as_str).collect();
-        match (&parts.method, segs.as_slice()) {
-            (&Method::GET, ["v1", "volumes"]) => self.list(&user).await,
-            (&Method::POST, ["v1", "volumes", name, "render"]) => {
-                self.clone().render_bytes(&user, name, body).await
-            }
-            (&Method::GET, ["v1", "jobs", id]) => self.job_status(&user, id, &query).await,
-            (&Method::GET, ["v1", "jobs", id, "pixels"]) => self.pixels(&user, id).await,
-            _ => Err(refuse(
-                StatusCode::NOT_FOUND,
-                format!("the viewer cannot call {} {}", parts.method, uri.path()),
-            )),
-        }
+        Ok(h::route(&viewer_router(self), Some(Arc::new(user)), req).await)
     }
 
     async fn render_bytes(self: Arc<Self>, peer: &Peer, name: &str, bytes: Vec<u8>) -> Reply {
@@ -901,7 +1009,7 @@ impl PublicServer {
         self: &Arc<Self>,
         peer: &Peer,
         id: &str,
-    ) -> std::result::Result<JobRow, Response> {
+    ) -> std::result::Result<JobRow, Refusal> {
         let user = require_user(&self.db, peer)?;
         common::check_job_id(id)?;
         let id = id.to_string();
@@ -1112,7 +1220,7 @@ impl PublicServer {
         self: &Arc<Self>,
         peer: &Peer,
         id: &str,
-    ) -> std::result::Result<JobRow, Response> {
+    ) -> std::result::Result<JobRow, Refusal> {
         require_role(peer, Role::PrivateCloud)?;
         common::check_job_id(id)?;
         let id = id.to_string();
@@ -1157,7 +1265,7 @@ impl PublicServer {
         Ok(r)
     }
 
-    async fn predecrypt(self: &Arc<Self>, peer: &Peer, id: &str, body: Incoming) -> Reply {
+    async fn predecrypt(self: &Arc<Self>, peer: &Peer, id: &str, body: RequestBody) -> Reply {
         let j = match self.private_job(peer, id).await {
             Ok(j) if j.mode != "per-pixel" => Err(refuse(
                 StatusCode::CONFLICT,
@@ -1239,7 +1347,7 @@ impl PublicServer {
         ))
     }
 
-    async fn done(self: &Arc<Self>, peer: &Peer, id: &str, body: Incoming) -> Reply {
+    async fn done(self: &Arc<Self>, peer: &Peer, id: &str, body: RequestBody) -> Reply {
         self.private_job(peer, id).await?;
         let body = h::read_body(body, 1 << 16, self.limits.timeouts.idle).await?;
         let api::DoneReport { error } =
@@ -1264,10 +1372,8 @@ impl PublicServer {
     }
 }
 
-type Reply = std::result::Result<Response, Response>;
-
 /// The refusal for an expired job's results.
-pub(crate) fn expired(retain: Duration) -> Response {
+pub(crate) fn expired(retain: Duration) -> Refusal {
     refuse(
         StatusCode::GONE,
         format!(
@@ -1275,10 +1381,6 @@ pub(crate) fn expired(retain: Duration) -> Response {
             retain.as_secs()
         ),
     )
-}
-
-fn req_path(segs: &[&str]) -> String {
-    format!("/{}", segs.join("/"))
 }
 
 /// An error that carries the HTTP refusal it should become.

@@ -21,7 +21,7 @@ use http::{HeaderMap, StatusCode};
 use rustls::pki_types::{CertificateDer, TrustAnchor, UnixTime};
 
 use crate::{
-    http::{Response, refuse},
+    http::{Refusal, refuse},
     pki::{Peer, Role, peer_of},
 };
 
@@ -47,7 +47,7 @@ pub fn verify(
     (audience, method, path): (&str, &str, &str),
     body: &[u8],
     anchors: &[TrustAnchor<'_>],
-) -> Result<Peer, Response> {
+) -> Result<Peer, Refusal> {
     let now = SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0, |d| d.as_secs());
@@ -61,7 +61,7 @@ pub fn verify_at(
     body: &[u8],
     anchors: &[TrustAnchor<'_>],
     now: u64,
-) -> Result<Peer, Response> {
+) -> Result<Peer, Refusal> {
     let no = |why: &str| {
         refuse(
             StatusCode::UNAUTHORIZED,
@@ -123,7 +123,6 @@ pub fn verify_at(
 mod tests {
     use super::*;
     use crate::pki::{Ca, Identity};
-    use http_body_util::BodyExt;
     use p384::{ecdsa::SigningKey, pkcs8::DecodePrivateKey};
 
     fn headers(cert: &[u8], key: &[u8], time: u64) -> HeaderMap {
@@ -137,16 +136,9 @@ mod tests {
         h
     }
 
-    fn refusal(r: Result<Peer, Response>) -> (u16, String) {
-        let resp = r.unwrap_err();
-        let status = resp.status().as_u16();
-        let body = tokio::runtime::Builder::new_current_thread()
-            .build()
-            .unwrap()
-            .block_on(resp.into_body().collect())
-            .unwrap()
-            .to_bytes();
-        (status, String::from_utf8(body.to_vec()).unwrap())
+    fn refusal(r: Result<Peer, Refusal>) -> (u16, String) {
+        let r = r.unwrap_err();
+        (r.status().as_u16(), r.reason().to_string())
     }
 
     /// A signed request's certificate must come from the deployment's CA

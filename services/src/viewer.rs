@@ -159,7 +159,7 @@ async fn handle(
     } else if let Some(rest) = full_path.strip_prefix("/api/public") {
         ("public", rest.to_string())
     } else {
-        return refuse(StatusCode::NOT_FOUND, format!("no page {path}"));
+        return refuse(StatusCode::NOT_FOUND, format!("no page {path}")).response();
     };
     let (parts, body) = req.into_parts();
     let body = match h::read_body(
@@ -170,7 +170,7 @@ async fn handle(
     .await
     {
         Ok(b) => b,
-        Err(r) => return r,
+        Err(r) => return r.response(),
     };
     let r = api(&server, audience, &inner, &parts, &body).await;
     tracing::info!(audience, method = %parts.method, path = %inner, status = r.status().as_u16(), ms = t.elapsed().as_millis() as u64, "viewer request");
@@ -185,7 +185,7 @@ async fn api(
     body: &[u8],
 ) -> Response {
     if !inner.starts_with("/v1/") {
-        return refuse(StatusCode::NOT_FOUND, format!("no endpoint {inner}"));
+        return refuse(StatusCode::NOT_FOUND, format!("no endpoint {inner}")).response();
     }
     let peer = match signed::verify(
         &parts.headers,
@@ -194,22 +194,16 @@ async fn api(
         server.anchors(),
     ) {
         Ok(p) => p,
-        Err(r) => return r,
+        Err(r) => return r.response(),
     };
     if audience == "private" {
-        let uri: http::Uri = match inner.parse() {
-            Ok(u) => u,
-            Err(_) => return refuse(StatusCode::BAD_REQUEST, "an unreadable path"),
-        };
-        let (segs, _) = common::split_path(&uri);
-        let segs: Vec<&str> = segs.iter().map(String::as_str).collect();
-        return server.viewer_call(&peer, &parts.method, &segs).await;
+        return server.viewer_call(peer, &parts.method, inner).await;
     }
     // A user this cloud does not serve (never enrolled, revoked) is refused
     // here, so nothing unauthenticated is passed on (this cloud's own
     // endpoints above check it themselves).
     if let Err(r) = server.serves(&peer) {
-        return r;
+        return r.response();
     }
     let headers: Vec<(&str, &str)> = signed::HEADERS
         .iter()
@@ -228,7 +222,7 @@ async fn api(
     match sent {
         Ok(resp) => {
             let (p, b) = resp.into_parts();
-            let mut out = hyper::Response::new(b.map_err(std::io::Error::other).boxed());
+            let mut out = hyper::Response::new(b.map_err(std::io::Error::other).boxed_unsync());
             *out.status_mut() = p.status;
             for k in [header::CONTENT_TYPE, header::CONTENT_LENGTH] {
                 if let Some(v) = p.headers.get(&k) {
@@ -240,6 +234,7 @@ async fn api(
         Err(e) => refuse(
             StatusCode::BAD_GATEWAY,
             format!("the public cloud cannot be reached: {e}"),
-        ),
+        )
+        .response(),
     }
 }

@@ -336,6 +336,21 @@ fn strangers_and_wrong_roles_are_refused() {
         matches!(r, Err(Error::Refused { status: 404, .. })),
         "{r:?}"
     );
+    // No route, or a route called with another method: the same 404,
+    // naming what was asked.
+    for (m, p) in [
+        (http::Method::GET, "/v1/nothing"),
+        (
+            http::Method::PUT,
+            "/v1/jobs/00000000000000000000000000000000",
+        ),
+    ] {
+        let r = rt.block_on(c.call(m.clone(), p, Vec::new()));
+        assert!(
+            matches!(&r, Err(Error::Refused { status: 404, reason }) if reason == &format!("no endpoint {m} {p}")),
+            "{m} {p}: {r:?}"
+        );
+    }
     let r = rt.block_on(c.call(http::Method::GET, "/v1/jobs/..%2f", Vec::new()));
     assert!(
         matches!(r, Err(Error::Refused { status: 400, .. })),
