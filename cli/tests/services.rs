@@ -353,7 +353,10 @@ impl Deployment {
 fn kill_9_during_upload_and_render_then_restart() {
     for db in databases("kill9") {
         let mut d = Deployment::new(db, &[]);
-        d.pack(28, "per-voxel", "v.3dcv");
+        // Big enough that each stage is still under way when it is
+        // killed (a re-encryption of seconds), small enough to keep the
+        // test short.
+        d.pack(20, "per-voxel", "v.3dcv");
         let url = d.public_url();
 
         // 1. Killed while the body streams in (and is re-encrypted as it
@@ -772,8 +775,10 @@ fn kill_9_of_the_private_cloud_mid_render_and_restart_finish_the_job() {
         d.pack(20, "per-voxel", "v.3dcv");
         let o = d.upload("head", "v.3dcv");
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        // A render of seconds: still under way when the private cloud is
+        // killed half a second after it started.
         let view = d
-            .view_cmd("bob", "head", 40, "bob.png")
+            .view_cmd("bob", "head", 28, "bob.png")
             .stderr(Stdio::piped())
             .spawn()
             .unwrap();
