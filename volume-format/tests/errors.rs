@@ -504,3 +504,106 @@ fn background_writer_matches_and_cleans_up() {
     assert_eq!(std::fs::read(&dst).unwrap(), b"previous");
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
 }
+
+/// Every header field FORMAT.md §3 bounds, set just outside its range in
+/// an otherwise valid file (checksum recomputed): refused, naming the
+/// field. The writer refuses the same headers.
+#[test]
+fn every_header_field_range_is_enforced() {
+    let at = |off: usize| PREAMBLE_BYTES + off;
+    let cases: [(&str, usize, &[u8]); 15] = [
+        ("stage", at(25), &[2]),
+        ("modulus_bits", at(26), &1536u16.to_le_bytes()),
+        ("weight_bits", at(28), &[0]),
+        ("weight_bits", at(28), &[17]),
+        ("transmittance_bits", at(29), &[0]),
+        ("transmittance_bits", at(29), &[33]),
+        ("slot_bits", at(30), &[7]),
+        ("slot_bits", at(30), &[65]),
+        ("profile", at(31), &[3]),
+        ("max_samples", at(32), &0u32.to_le_bytes()),
+        ("max_samples", at(32), &65_537u32.to_le_bytes()),
+        ("chunk_voxels", at(36), &0u32.to_le_bytes()),
+        ("chunk_voxels", at(36), &((1u32 << 24) + 1).to_le_bytes()),
+        ("owner", at(40), &257u16.to_le_bytes()),
+        ("layout", at(24), &[2]),
+    ];
+    for (field, off, bytes) in cases {
+        let (mut b, _) = small_file(true);
+        b[off..off + bytes.len()].copy_from_slice(bytes);
+        reseal(&mut b);
+        match parse(&b) {
+            Error::InvalidField { field: f, .. } => assert_eq!(f, field, "{bytes:?} at {off}"),
+            e => panic!("{field} {bytes:?}: {e}"),
+        }
+    }
+    // The metadata count, after the owner, the params and the shared e1.
+    let (mut b, h) = small_file(true);
+    let off = at(42 + h.owner.len() + 2 * h.params_bytes() + 2 * h.element_bytes());
+    b[off..off + 2].copy_from_slice(&1025u16.to_le_bytes());
+    reseal(&mut b);
+    assert!(matches!(
+        parse(&b),
+        Error::InvalidField {
+            field: "metadata",
+            ..
+        }
+    ));
+    // The writer refuses what the reader would.
+    let (_, h) = small_file(true);
+    for bad in [
+        Header {
+            max_samples: 0,
+            ..h.clone()
+        },
+        Header {
+            slot_bits: 65,
+            ..h.clone()
+        },
+        Header {
+            owner: "o".repeat(257),
+            ..h.clone()
+        },
+        Header {
+            metadata: vec![(String::new(), String::new()); 1025],
+            ..h.clone()
+        },
+    ] {
+        assert!(matches!(
+            bad.encode_body(),
+            Err(Error::InvalidField { .. })
+        ));
+    }
+}
+
+/// FORMAT.md §3's params rules, checked before the params are used: `n`
+/// odd, `1 < g < n²`.
+#[test]
+fn params_are_checked_before_use() {
+    let (b, h) = small_file(true);
+    let params = at_params(&h);
+    // n even (its lowest byte comes first).
+    let mut even = b.clone();
+    even[params] &= 0xfe;
+    reseal(&mut even);
+    // g = 1.
+    let mut one = b.clone();
+    let g = params + h.params_bytes() / 3;
+    one[g..params + h.params_bytes()].fill(0);
+    one[g] = 1;
+    reseal(&mut one);
+    for bad in [even, one] {
+        let v = VolumeView::parse(&bad, &Limits::SMALL).unwrap();
+        assert!(
+            matches!(
+                v.header().params_bundle::<16, 32>(),
+                Err(Error::Crypto { .. })
+            ),
+            "bad params were accepted"
+        );
+    }
+}
+
+fn at_params(h: &Header) -> usize {
+    PREAMBLE_BYTES + 42 + h.owner.len()
+}
