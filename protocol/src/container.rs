@@ -288,6 +288,88 @@ pub fn load_optional<T: DeserializeOwned>(
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
+    /// KEYS.md §1: magic, version (named), kind (naming what the file is),
+    /// modulus size, checksum before decoding, no trailing bytes, the
+    /// 256 MiB cap before reading; and §2's `bool`.
+    #[test]
+    fn containers_are_read_as_keys_md_section_1_says() {
+        let path = Path::new("k.3dk");
+        let good = encode(Kind::Policy, 1024, &vec![String::from("bob")]).unwrap();
+        let policy = |b: &[u8]| decode::<Vec<String>>(path, Kind::Policy, 1024, b);
+        assert_eq!(policy(&good).unwrap(), ["bob"]);
+        let edit = |at: usize, v: u8| {
+            let mut b = good.clone();
+            b[at] = v;
+            b
+        };
+        let resealed = |mut b: Vec<u8>| {
+            let n = b.len() - CHECKSUM;
+            let sum = checksum(&b[..n]);
+            b[n..].copy_from_slice(&sum);
+            b
+        };
+        assert!(matches!(
+            policy(&edit(0, b'4')),
+            Err(Error::WrongFile { .. })
+        ));
+        match policy(&edit(6, 2)) {
+            Err(e @ Error::Version { version: 2, .. }) => assert!(e.to_string().contains('2')),
+            r => panic!("version 2 read: {r:?}"),
+        }
+        match policy(&edit(8, Kind::Params.code())) {
+            Err(Error::WrongFile { found, .. }) => assert!(found.contains("params"), "{found}"),
+            r => panic!("another kind read: {r:?}"),
+        }
+        match policy(&edit(8, 200)) {
+            Err(Error::WrongFile { found, .. }) => assert!(found.contains("unknown kind 200")),
+            r => panic!("an unknown kind read: {r:?}"),
+        }
+        assert!(matches!(
+            decode::<Vec<String>>(path, Kind::Policy, 2048, &good),
+            Err(Error::ModulusMismatch {
+                found: 1024,
+                expected: 2048,
+                ..
+            })
+        ));
+        // A flipped body bit: corrupted (the checksum, before decoding).
+        let last = good.len() - CHECKSUM - 1;
+        assert!(matches!(
+            policy(&edit(last, good[last] ^ 1)),
+            Err(Error::Corrupted { .. })
+        ));
+        // A byte after the body, checksum recomputed: still refused.
+        let mut longer = good[..good.len() - CHECKSUM].to_vec();
+        longer.push(0);
+        longer.extend_from_slice(&[0; CHECKSUM]);
+        assert!(matches!(
+            policy(&resealed(longer)),
+            Err(Error::Corrupted { .. })
+        ));
+        // bool: 0 or 1 only.
+        let flag = encode(Kind::Policy, 1024, &true).unwrap();
+        assert!(decode::<bool>(path, Kind::Policy, 1024, &flag).unwrap());
+        let mut two = flag.clone();
+        two[PREFIX] = 2;
+        assert!(matches!(
+            decode::<bool>(path, Kind::Policy, 1024, &resealed(two)),
+            Err(Error::Corrupted { .. })
+        ));
+        // Over 256 MiB: refused before a byte is read (a sparse file).
+        let dir = tempfile::tempdir().unwrap();
+        let big = dir.path().join("big.3dk");
+        std::fs::File::create(&big)
+            .unwrap()
+            .set_len(MAX_CONTAINER + 1)
+            .unwrap();
+        assert!(matches!(
+            load::<Vec<String>>(&big, Kind::Policy, 1024),
+            Err(Error::TooLarge { .. })
+        ));
+    }
+
     /// KEYS.md §2's varint rules, as the decoder every key file and
     /// message goes through applies them.
     #[test]

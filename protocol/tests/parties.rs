@@ -1108,3 +1108,58 @@ fn the_public_clouds_directory_passes_the_rules_conformance_scenario() {
         },
     );
 }
+
+/// KEYS.md §3, pending request (7): an image is decrypted only with the
+/// pending request it answers; another request's pending file refuses it.
+#[test]
+fn an_image_is_decrypted_only_with_the_request_it_answers() {
+    let w = world();
+    store_head(&w);
+    let mut rng = Rng::seed_from_u64(8);
+    let bob = w.user("bob");
+    let (req, pending) = bob
+        .request("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .unwrap();
+    let (_, other) = bob
+        .request("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .unwrap();
+    let partial = w.root.join("p");
+    w.public.render("head", &req, &partial, |_, _| {}).unwrap();
+    let done = w
+        .private
+        .finish(&partial, false, &mut rng, |_, _| {})
+        .unwrap();
+    let err = bob
+        .decrypt(&other, &done.image, None, [0; 3])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("another request"), "{err}");
+    bob.decrypt(&pending, &done.image, None, [0; 3]).unwrap();
+}
+
+/// MESSAGES.md §5.1: an opacity sample that does not decrypt (here the
+/// last sample's opacity `e2`, one byte flipped) makes the private cloud
+/// refuse the whole partial render: no image comes back.
+#[test]
+fn a_partial_render_with_a_bad_opacity_sample_is_refused_whole() {
+    let w = world();
+    store_head(&w);
+    let mut rng = Rng::seed_from_u64(9);
+    let bob = w.user("bob");
+    let (req, _) = bob
+        .request("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .unwrap();
+    let partial = w.root.join("p");
+    w.public.render("head", &req, &partial, |_, _| {}).unwrap();
+    let mut bytes = std::fs::read(&partial).unwrap();
+    let at = bytes.len() - 10;
+    bytes[at] ^= 0x40;
+    std::fs::write(&partial, &bytes).unwrap();
+    let err = w
+        .private
+        .finish(&partial, false, &mut rng, |_, _| {})
+        .unwrap_err()
+        .to_string();
+    // The one opaque decryption error: nothing about the sample's value.
+    assert_eq!(err, "decryption failed");
+}
