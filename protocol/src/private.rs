@@ -228,6 +228,40 @@ pub struct FinishKeys<const H: usize, const L: usize, const W: usize> {
     pub trapdoors: Vec<Trapdoor<H>>,
 }
 
+impl<const H: usize, const L: usize, const W: usize> Default for FinishKeys<H, L, W> {
+    fn default() -> Self {
+        Self {
+            users: BTreeSet::new(),
+            opacity: Vec::new(),
+            colour_public: Vec::new(),
+            trapdoors: Vec::new(),
+        }
+    }
+}
+
+impl<const H: usize, const L: usize, const W: usize> FinishKeys<H, L, W> {
+    /// Adds a user this cloud serves with what the KMA gave it for them
+    /// (the store of a server keeps one share per user): one key, public
+    /// key and trapdoor per params, whoever else holds the same.
+    pub fn serve(&mut self, user: String, share: PrivateShare<H, L, W>) {
+        self.users.insert(user);
+        let fp = share.opacity.fingerprint();
+        if !self.opacity.iter().any(|k| k.fingerprint() == fp) {
+            self.opacity.push(share.opacity);
+        }
+        if let Some(t) = share.opacity_trapdoor {
+            let fp = t.fingerprint();
+            if !self.trapdoors.iter().any(|k| k.fingerprint() == fp) {
+                self.trapdoors.push(t);
+            }
+        }
+        let fp = share.colour_public.fingerprint();
+        if !self.colour_public.iter().any(|k| k.fingerprint() == fp) {
+            self.colour_public.push(share.colour_public);
+        }
+    }
+}
+
 /// The header of the partial render in a file (read from its head only).
 pub fn partial_render_header(path: &Path) -> Result<crypt3d_render::messages::Header> {
     let f = fsio::open_regular(path, "partial render")?;

@@ -15,7 +15,6 @@
 //! | `GET /v1/images/ID` | the job's user | the encrypted image |
 
 use std::{
-    collections::BTreeSet,
     path::PathBuf,
     sync::Arc,
     time::{Duration, Instant},
@@ -577,30 +576,11 @@ fn finish_rows<const H: usize, const L: usize, const W: usize>(
     rng: &mut crypt3d_protocol::Rng,
     progress: impl FnMut(u64, u64),
 ) -> Result<proto::Finished> {
-    let mut keys = proto::FinishKeys::<H, L, W> {
-        users: BTreeSet::new(),
-        opacity: Vec::new(),
-        colour_public: Vec::new(),
-        trapdoors: Vec::new(),
-    };
+    let mut keys = proto::FinishKeys::<H, L, W>::default();
     for r in rows {
         let share: PrivateShare<H, L, W> = postcard::from_bytes(&r[1].blob("keys")?)
             .map_err(|e| Error::Db(format!("a user row does not decode: {e}")))?;
-        keys.users.insert(r[0].text("name")?);
-        let fp = share.opacity.fingerprint();
-        if !keys.opacity.iter().any(|k| k.fingerprint() == fp) {
-            keys.opacity.push(share.opacity);
-        }
-        if let Some(t) = share.opacity_trapdoor {
-            let fp = t.fingerprint();
-            if !keys.trapdoors.iter().any(|k| k.fingerprint() == fp) {
-                keys.trapdoors.push(t);
-            }
-        }
-        let fp = share.colour_public.fingerprint();
-        if !keys.colour_public.iter().any(|k| k.fingerprint() == fp) {
-            keys.colour_public.push(share.colour_public);
-        }
+        keys.serve(r[0].text("name")?, share);
     }
     Ok(proto::finish_from::<H, L, W, _>(
         partial, keys, per_pixel, rng, progress,
