@@ -1,6 +1,6 @@
 //! A loaded viewer key: requests and decryption, over every modulus size.
 
-use crypt3d_core::{Fingerprint, UserKey};
+use crypt3d_core::{Fingerprint, KeySize, UserKey};
 use crypt3d_render::{
     Image, Orientation, SealPublicKey, ViewSpec,
     messages::{
@@ -20,6 +20,8 @@ use crate::{Error, Result, keyfile, signing};
 /// image at 3072 bits is far below).
 pub const MAX_MESSAGE: usize = 1 << 30;
 
+/// The colour key, at its size (a key of each supported
+/// [`KeySize`] has its own type).
 enum Colour {
     B1024(Box<UserKey<34>>),
     B2048(Box<UserKey<66>>),
@@ -104,11 +106,12 @@ impl ViewerKey {
                 )
             }};
         }
-        let (user, colour, opacity_params, seal, cert_der, signing) = match keyfile::check(bytes)? {
-            1024 => load!(34, B1024),
-            2048 => load!(66, B2048),
-            3072 => load!(98, B3072),
-            bits => return Err(Error::UnsupportedModulus(bits)),
+        let bits = keyfile::check(bytes)?;
+        let size = KeySize::from_modulus_bits(bits).ok_or(Error::UnsupportedModulus(bits))?;
+        let (user, colour, opacity_params, seal, cert_der, signing) = match size {
+            KeySize::N1024 => load!(34, B1024),
+            KeySize::N2048 => load!(66, B2048),
+            KeySize::N3072 => load!(98, B3072),
         };
         if cert_der.is_empty() {
             return Err(Error::BadSigningKey);
@@ -130,13 +133,18 @@ impl ViewerKey {
         &self.user
     }
 
-    /// The modulus size of the keys.
-    pub fn modulus_bits(&self) -> u32 {
+    /// The size of the keys.
+    pub fn key_size(&self) -> KeySize {
         match self.colour {
-            Colour::B1024(_) => 1024,
-            Colour::B2048(_) => 2048,
-            Colour::B3072(_) => 3072,
+            Colour::B1024(_) => KeySize::N1024,
+            Colour::B2048(_) => KeySize::N2048,
+            Colour::B3072(_) => KeySize::N3072,
         }
+    }
+
+    /// The modulus size of the keys, in bits.
+    pub fn modulus_bits(&self) -> u32 {
+        self.key_size().modulus_bits()
     }
 
     /// The user's certificate (DER).
