@@ -569,10 +569,7 @@ fn every_header_field_range_is_enforced() {
             ..h.clone()
         },
     ] {
-        assert!(matches!(
-            bad.encode_body(),
-            Err(Error::InvalidField { .. })
-        ));
+        assert!(matches!(bad.encode_body(), Err(Error::InvalidField { .. })));
     }
 }
 
