@@ -70,15 +70,6 @@ impl Default for ServerLimits {
     }
 }
 
-/// The answer to a connection without a client certificate on a listener
-/// that demands one (never reached: the handshake refuses it first).
-pub fn no_certificate() -> Refusal {
-    refuse(
-        StatusCode::UNAUTHORIZED,
-        "this server answers only connections with a client certificate",
-    )
-}
-
 /// A refusal for a request whose peer's role is not `want`.
 pub fn require_role(peer: &Peer, want: Role) -> std::result::Result<(), Refusal> {
     if peer.identity.role == want {

@@ -317,6 +317,8 @@ pub async fn route(
     >,
 ) -> Response {
     use tower::ServiceExt as _;
+    // Never reached on a listener that demands a certificate (the
+    // handshake refuses a client without one first).
     let Some(peer) = peer else {
         return refuse(
             StatusCode::UNAUTHORIZED,

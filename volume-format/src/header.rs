@@ -409,6 +409,9 @@ pub fn parse_header(bytes: &[u8], limits: &Limits) -> Result<(Preamble, Header)>
     Ok((pre, header))
 }
 
+/// The header body, field after field in FORMAT.md §3's order (long on
+/// purpose: one straight read mirrors the table, each bound checked as
+/// its field is read).
 fn decode_body(body: &[u8], minor: u16) -> Result<Header> {
     let mut c = Cursor {
         bytes: body,
