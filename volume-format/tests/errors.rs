@@ -1,6 +1,6 @@
 //! One handcrafted input per error variant; truncation at every offset and
 //! every single bit flip of a small file give errors, never panics.
-#![allow(clippy::unwrap_used, clippy::expect_used)]
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod common;
 
