@@ -338,6 +338,15 @@ pub async fn route(
     resp.map(|b| BodyExt::boxed_unsync(b.map_err(std::io::Error::other)))
 }
 
+/// The answer to a signed request from the browser viewer for an endpoint
+/// the viewer may not call (either cloud's viewer route table).
+pub async fn viewer_cannot(method: Method, uri: http::Uri) -> Refusal {
+    refuse(
+        StatusCode::NOT_FOUND,
+        format!("the viewer cannot call {method} {}", uri.path()),
+    )
+}
+
 /// The answer to a request no route matches.
 pub async fn no_endpoint(method: Method, uri: http::Uri) -> Refusal {
     refuse(

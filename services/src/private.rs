@@ -185,16 +185,9 @@ fn viewer_router(server: Arc<PrivateServer>) -> Router {
     Router::new()
         .route("/v1/jobs/{id}", get(status))
         .route("/v1/images/{id}", get(image))
-        .fallback(viewer_cannot)
-        .method_not_allowed_fallback(viewer_cannot)
+        .fallback(h::viewer_cannot)
+        .method_not_allowed_fallback(h::viewer_cannot)
         .with_state(server)
-}
-
-async fn viewer_cannot(method: Method, uri: http::Uri) -> Refusal {
-    refuse(
-        StatusCode::NOT_FOUND,
-        format!("the viewer cannot call {method} {}", uri.path()),
-    )
 }
 
 type Server = State<Arc<PrivateServer>>;

@@ -50,7 +50,7 @@ use crypt3d_render::{
     },
     parties::AccessPolicy,
 };
-use http::{Method, StatusCode};
+use http::StatusCode;
 use tokio::sync::{Notify, Semaphore, watch};
 
 use crate::{
@@ -226,16 +226,9 @@ fn viewer_router(server: Arc<PublicServer>) -> Router {
         .route("/v1/volumes/{name}/render", post(render))
         .route("/v1/jobs/{id}", get(job_status))
         .route("/v1/jobs/{id}/pixels", get(pixels))
-        .fallback(viewer_cannot)
-        .method_not_allowed_fallback(viewer_cannot)
+        .fallback(h::viewer_cannot)
+        .method_not_allowed_fallback(h::viewer_cannot)
         .with_state(server)
-}
-
-async fn viewer_cannot(method: Method, uri: http::Uri) -> Refusal {
-    refuse(
-        StatusCode::NOT_FOUND,
-        format!("the viewer cannot call {method} {}", uri.path()),
-    )
 }
 
 /// `GET /health` at either cloud.
