@@ -228,6 +228,17 @@ pub enum Error {
         /// Who holds it.
         by: &'static str,
     },
+    /// A render request over the server's cap of unended jobs per user.
+    TooManyJobs {
+        /// The user.
+        user: String,
+        /// The cap.
+        limit: usize,
+    },
+    /// A render request over the server's cap of unended jobs in all.
+    QueueFull,
+    /// A render request whose request id made a job already.
+    JobExists,
     /// A KMA initialised without the moduli's factorisations cannot split
     /// keys with annihilating server shares, and any other split makes the
     /// public cloud a decryption oracle on the share (SECURITY.md).
@@ -464,6 +475,12 @@ impl fmt::Display for Error {
                 "the id {id:?} names {by} already: users and trusted writers share one \
                  namespace of volume owners"
             ),
+            Error::TooManyJobs { user, limit } => write!(
+                f,
+                "{user} has {limit} render jobs in progress, this server's limit per user"
+            ),
+            Error::QueueFull => f.write_str("the render queue is full; try again later"),
+            Error::JobExists => f.write_str("a job of this request id exists (make a new request)"),
             Error::NoTrapdoors => f.write_str(
                 "this KMA keeps no factorisations of its moduli (initialised by an older \
                  release), so it cannot split keys safely; initialise a new KMA (kma init) and \

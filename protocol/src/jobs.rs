@@ -12,8 +12,21 @@
 //!                finishing, predecrypting → failed; done, failed → expired
 //!                done, failed → finishing (the public cloud gave it out again)
 //! ```
+//!
+//! The queue's rules over these states (admission, claims, leases,
+//! revocation, restarts, expiry) are functions over a [`JobStore`], from
+//! [`admit_job`] to [`expirable`], each written once.
 
 use core::fmt;
+
+mod store;
+
+pub use store::{
+    JobLimits, JobStore, MemoryJobs, admit_job, claim_next, cutoff, expirable, fail_interrupted,
+    fail_jobs_of, lapsed_leases, move_all, move_job, release_claims, renew_lease,
+};
+#[doc(hidden)]
+pub use store::{ScenarioStore, conformance};
 
 /// A job's state at one cloud: the names kept in a database and shown to
 /// users, and the allowed moves between them.
