@@ -1,11 +1,15 @@
-//! The public cloud's database as the protocol's rules see it
-//! ([`crypt3d_protocol::public::Catalogue`]): the rules run inside the
-//! transaction that makes the change they allow.
+//! The servers' databases as the protocol's rules see them: the public
+//! cloud's catalogue ([`crypt3d_protocol::public::Catalogue`]) and either
+//! cloud's jobs ([`crypt3d_protocol::jobs::JobStore`]). The rules run
+//! inside the transaction that makes the change they allow.
 
-use crypt3d_protocol::public::Catalogue;
+use crypt3d_protocol::{JobState, jobs::JobStore, public::Catalogue};
 use crypt3d_render::parties::AccessPolicy;
 
-use crate::{Error, Result, db::Sql};
+use crate::{
+    Error, Result,
+    db::{Sql, Value},
+};
 
 /// One transaction of the public cloud's database.
 pub struct SqlCatalogue<'t>(pub &'t mut dyn Sql);
@@ -68,6 +72,118 @@ impl Catalogue for SqlCatalogue<'_> {
     }
 }
 
+/// One transaction of a cloud's `jobs` table (the same at both clouds:
+/// the state names tell the life cycles apart).
+pub struct SqlJobs<'t> {
+    t: &'t mut dyn Sql,
+    /// The clock, if not the system's (the rules' scenario sets it).
+    clock: Option<i64>,
+}
+
+impl<'t> SqlJobs<'t> {
+    /// The jobs as transaction `t` sees them.
+    pub fn new(t: &'t mut dyn Sql) -> Self {
+        Self { t, clock: None }
+    }
+
+    fn now(&self) -> i64 {
+        self.clock.unwrap_or_else(crate::db::now)
+    }
+}
+
+impl std::fmt::Debug for SqlJobs<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("SqlJobs")
+    }
+}
+
+impl<S: JobState> JobStore<S> for SqlJobs<'_> {
+    type Error = Error;
+
+    fn job(&mut self, id: &str) -> Result<Option<(S, String)>> {
+        let rows = self.t.query(
+            "SELECT state, user_id FROM jobs WHERE id = $1",
+            &[id.into()],
+        )?;
+        let Some(r) = rows.first() else {
+            return Ok(None);
+        };
+        let state = r[0].text("state")?;
+        let state = S::parse(&state)
+            .ok_or_else(|| Error::Db(format!("job {id} is in an unknown state {state:?}")))?;
+        Ok(Some((state, r[1].text("user_id")?)))
+    }
+
+    fn count(&mut self, state: S, user: Option<&str>) -> Result<u64> {
+        let rows = match user {
+            Some(u) => self.t.query(
+                "SELECT COUNT(*) FROM jobs WHERE state = $1 AND user_id = $2",
+                &[state.as_str().into(), u.into()],
+            )?,
+            None => self.t.query(
+                "SELECT COUNT(*) FROM jobs WHERE state = $1",
+                &[state.as_str().into()],
+            )?,
+        };
+        let n = rows
+            .first()
+            .ok_or_else(|| Error::Db("COUNT(*) gave no row".into()))?[0]
+            .int("count")?;
+        Ok(u64::try_from(n).unwrap_or(0))
+    }
+
+    fn in_states(&mut self, states: &[S], before: Option<i64>) -> Result<Vec<String>> {
+        if states.is_empty() {
+            return Ok(Vec::new());
+        }
+        let mut params: Vec<Value> = vec![before.unwrap_or(i64::MAX).into()];
+        let mut marks = Vec::new();
+        for s in states {
+            params.push(s.as_str().into());
+            marks.push(format!("${}", params.len()));
+        }
+        let sql = format!(
+            "SELECT id FROM jobs WHERE updated_at < $1 AND state IN ({}) ORDER BY created_at, id",
+            marks.join(", ")
+        );
+        self.t
+            .query(&sql, &params)?
+            .iter()
+            .map(|r| r[0].text("id"))
+            .collect()
+    }
+
+    fn of_user(&mut self, user: &str) -> Result<Vec<String>> {
+        self.t
+            .query("SELECT id FROM jobs WHERE user_id = $1", &[user.into()])?
+            .iter()
+            .map(|r| r[0].text("id"))
+            .collect()
+    }
+
+    fn set_state(&mut self, id: &str, from: S, to: S, error: Option<&str>) -> Result<bool> {
+        let now = self.now();
+        Ok(self.t.exec(
+            "UPDATE jobs SET state = $1, error = COALESCE($2, error), updated_at = $3 WHERE id = $4 AND state = $5",
+            &[
+                to.as_str().into(),
+                error.map(String::from).into(),
+                now.into(),
+                id.into(),
+                from.as_str().into(),
+            ],
+        )? > 0)
+    }
+
+    fn touch(&mut self, id: &str, state: S) -> Result<bool> {
+        let now = self.now();
+        Ok(self.t.exec(
+            "UPDATE jobs SET updated_at = $1 WHERE id = $2 AND state = $3",
+            &[now.into(), id.into(), state.as_str().into()],
+        )? > 0)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -108,6 +224,44 @@ mod tests {
                         .unwrap();
                     },
                 );
+                Ok(())
+            })
+            .unwrap();
+        }
+    }
+
+    impl<S: JobState> crypt3d_protocol::jobs::ScenarioStore<S> for SqlJobs<'_> {
+        fn insert(&mut self, id: &str, user: &str, state: S) {
+            let now = self.now();
+            self.t
+                .exec(
+                    "INSERT INTO jobs (id, user_id, volume, request, mode, state, done, total, error, created_at, updated_at)
+                     VALUES ($1, $2, 'v', $3, 'per-sample', $4, 0, 0, NULL, $5, $5)",
+                    &[id.into(), user.into(), Vec::new().into(), state.as_str().into(), now.into()],
+                )
+                .unwrap();
+        }
+        fn set_clock(&mut self, now: i64) {
+            self.clock = Some(now);
+        }
+        fn error_of(&mut self, id: &str) -> Option<String> {
+            let rows = self
+                .t
+                .query("SELECT error FROM jobs WHERE id = $1", &[id.into()])
+                .unwrap();
+            rows.first().and_then(|r| r[0].opt_text("error").unwrap())
+        }
+    }
+
+    /// Both clouds' job tables follow the queue's rules as the reference
+    /// model does, over SQLite and (with `CRYPT3D_TEST_PG`) PostgreSQL.
+    #[test]
+    fn the_database_passes_the_queue_conformance_scenario() {
+        for url in crate::testing::databases("crypt3d_jobs") {
+            let dir = tempfile::tempdir().unwrap();
+            let db = Db::open(url.as_deref(), dir.path()).unwrap();
+            db.tx(|t| {
+                crypt3d_protocol::jobs::conformance(&mut SqlJobs::new(t));
                 Ok(())
             })
             .unwrap();

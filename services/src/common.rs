@@ -11,10 +11,11 @@ use std::{
 use http::StatusCode;
 use tokio::{net::TcpListener, sync::watch};
 
-use crypt3d_protocol::JobState;
+use crypt3d_protocol::{JobState, jobs};
 
 use crate::{
     Error, Result,
+    catalogue::SqlJobs,
     db::{Db, Value},
     http::{Refusal, Response, refuse},
     pki::{Credentials, Peer, Role},
@@ -230,7 +231,10 @@ pub fn protocol_refusal(e: &Error) -> Refusal {
             P::VolumeExists { .. }
             | P::IdTaken { .. }
             | P::WriterExists { .. }
+            | P::JobExists
             | P::NoPendingRender => StatusCode::CONFLICT,
+            P::TooManyJobs { .. } => StatusCode::TOO_MANY_REQUESTS,
+            P::QueueFull => StatusCode::SERVICE_UNAVAILABLE,
             P::Render(_)
             | P::Volume { .. }
             | P::NotATrustedWriter { .. }
@@ -383,32 +387,6 @@ pub fn job(db: &Db, id: &str) -> Result<Option<JobRow>> {
         .transpose()
 }
 
-/// Moves job `id` to `to`, stamping the time, from whichever state
-/// [`JobState::may_become`] allows; false if the job is in none of them
-/// (it moved on, or ended). `error` records why (a reason kept already
-/// stays when it is `None`).
-pub fn move_job<S: JobState>(
-    t: &mut dyn crate::db::Sql,
-    id: &str,
-    to: S,
-    error: Option<&str>,
-) -> Result<bool> {
-    let mut n = 0;
-    for from in S::sources(to) {
-        n += t.exec(
-            "UPDATE jobs SET state = $1, error = COALESCE($2, error), updated_at = $3 WHERE id = $4 AND state = $5",
-            &[
-                to.as_str().into(),
-                error.map(String::from).into(),
-                crate::db::now().into(),
-                id.into(),
-                from.as_str().into(),
-            ],
-        )?;
-    }
-    Ok(n > 0)
-}
-
 /// Revokes `user` at this cloud in the transaction `t`: its row (and so
 /// its keys) deleted, the revocation remembered where ids must stay taken
 /// (`remember`: the public cloud's one namespace of owners), every job of
@@ -430,54 +408,14 @@ pub fn revoke_user<S: JobState>(
             &[user.into(), crate::db::now().into()],
         )?;
     }
-    let jobs: Vec<String> = t
-        .query("SELECT id FROM jobs WHERE user_id = $1", &[user.into()])?
-        .iter()
-        .map(|r| r[0].text("id"))
-        .collect::<Result<_>>()?;
-    for id in &jobs {
-        move_job(t, id, failed, Some("the user was revoked"))?;
-    }
+    let jobs = jobs::fail_jobs_of(&mut SqlJobs::new(t), user, failed)?;
     crate::db::audit(t, actor, "revoke", user, &format!("{} jobs", jobs.len()))?;
     Ok(Some(jobs))
 }
 
-/// [`move_job`] in a transaction of its own.
+/// [`jobs::move_job`] in a transaction of its own.
 pub fn set_job_state<S: JobState>(db: &Db, id: &str, to: S, error: Option<&str>) -> Result<bool> {
-    db.tx(|t| move_job(t, id, to, error))
-}
-
-/// Moves every job in `from` to `to` (with `error`), if the life cycle
-/// allows that move (none otherwise). Returns how many moved.
-pub fn move_all<S: JobState>(
-    t: &mut dyn crate::db::Sql,
-    from: S,
-    to: S,
-    error: Option<&str>,
-) -> Result<u64> {
-    if !from.may_become(to) {
-        return Ok(0);
-    }
-    t.exec(
-        "UPDATE jobs SET state = $1, error = COALESCE($2, error), updated_at = $3 WHERE state = $4",
-        &[
-            to.as_str().into(),
-            error.map(String::from).into(),
-            crate::db::now().into(),
-            from.as_str().into(),
-        ],
-    )
-}
-
-/// The ids of the jobs in `state`.
-pub fn jobs_in<S: JobState>(t: &mut dyn crate::db::Sql, state: S) -> Result<Vec<String>> {
-    t.query(
-        "SELECT id FROM jobs WHERE state = $1",
-        &[state.as_str().into()],
-    )?
-    .iter()
-    .map(|r| r[0].text("id"))
-    .collect()
+    db.tx(|t| jobs::move_job(&mut SqlJobs::new(t), id, to, error))
 }
 
 /// Records a job's progress.
@@ -496,50 +434,26 @@ pub fn set_job_progress(db: &Db, id: &str, done: u64, total: u64) -> Result<()> 
     Ok(())
 }
 
-/// Jobs left running by a server that stopped (killed, crashed): failed,
-/// so that their users see it and can ask again.
+/// [`jobs::fail_interrupted`] in a transaction of its own.
 pub fn fail_interrupted<S: JobState>(db: &Db, running: &[S], failed: S) -> Result<u64> {
-    db.tx(|t| {
-        let mut n = 0;
-        for s in running {
-            n += move_all(
-                t,
-                *s,
-                failed,
-                Some("the server stopped while it ran; ask again"),
-            )?;
-        }
-        Ok(n)
-    })
+    db.tx(|t| jobs::fail_interrupted(&mut SqlJobs::new(t), running, failed))
 }
 
-/// Expires the jobs that ended more than `retain` ago: `remove(id)`
-/// deletes their files, then each moves to `expired` and its stored
-/// request is dropped. Returns how many.
+/// Expires the jobs that ended more than `retain` ago
+/// ([`jobs::expirable`]): `remove(id)` deletes their files, then each
+/// moves to `expired` and its stored request is dropped. Returns how many.
 pub fn expire<S: JobState>(
     db: &Db,
     expired: S,
     retain: Duration,
     remove: impl Fn(&str),
 ) -> Result<usize> {
-    let before =
-        crate::db::now().saturating_sub(i64::try_from(retain.as_secs()).unwrap_or(i64::MAX));
-    let mut ids = Vec::new();
-    db.tx(|t| {
-        for s in S::sources(expired) {
-            for r in t.query(
-                "SELECT id FROM jobs WHERE state = $1 AND updated_at < $2",
-                &[s.as_str().into(), before.into()],
-            )? {
-                ids.push(r[0].text("id")?);
-            }
-        }
-        Ok(())
-    })?;
+    let before = jobs::cutoff(crate::db::now(), retain);
+    let ids = db.tx(|t| jobs::expirable(&mut SqlJobs::new(t), expired, before))?;
     for id in &ids {
         remove(id);
         db.tx(|t| {
-            if move_job(t, id, expired, None)? {
+            if jobs::move_job(&mut SqlJobs::new(t), id, expired, None)? {
                 t.exec(
                     "UPDATE jobs SET request = $1 WHERE id = $2",
                     &[Vec::new().into(), id.as_str().into()],

@@ -24,12 +24,13 @@ use axum::{
     Extension, Router,
     extract::{Path as UrlPath, State},
 };
-use crypt3d_protocol::{FinishJob, JobState, PrivateShare, private as proto, with_size};
+use crypt3d_protocol::{FinishJob, JobState, PrivateShare, jobs, private as proto, with_size};
 use http::{Method, StatusCode};
 use tokio::sync::Semaphore;
 
 use crate::{
     Error, Result,
+    catalogue::SqlJobs,
     common::{self, ServerLimits, internal, refuse_job, require_role, require_user},
     db::{self, Db, Value},
     http::{
@@ -391,7 +392,7 @@ impl PrivateServer {
             // stands.
             let known = !t.query("SELECT 1 FROM jobs WHERE id = $1", &[id.into()])?.is_empty();
             if known {
-                if !common::move_job(t, id, FinishJob::Finishing, None)? {
+                if !jobs::move_job(&mut SqlJobs::new(t), id, FinishJob::Finishing, None)? {
                     return Err(Error::Config(
                         "the job was given out again, but it cannot start again here".into(),
                     ));

@@ -41,6 +41,7 @@ use axum::{
 use crypt3d_core::{KeyStore, ServerKeyBundle};
 use crypt3d_protocol::{
     JobState, RenderJob, check_name,
+    jobs::{self, JobLimits, JobStore},
     public::{self as proto, Uploader, rules},
     with_size,
 };
@@ -55,7 +56,7 @@ use tokio::sync::{Notify, Semaphore, watch};
 
 use crate::{
     Error, Result, api,
-    catalogue::SqlCatalogue,
+    catalogue::{SqlCatalogue, SqlJobs},
     common::{
         self, JobRow, ServerLimits, error_reply, internal, refuse_job, require_role, require_user,
     },
@@ -384,7 +385,7 @@ impl PublicServer {
             tracing::warn!(jobs = n, "jobs interrupted by a stop were marked failed");
         }
         // A job the private cloud had claimed goes back to be claimed again.
-        db.tx(|t| common::move_all(t, RenderJob::Sending, RenderJob::Rendered, None))?;
+        db.tx(|t| jobs::release_claims(&mut SqlJobs::new(t)))?;
         for sub in ["volumes", "partials", "pixels"] {
             common::private_subdir(dir, sub)?;
         }
@@ -393,7 +394,9 @@ impl PublicServer {
         remove_all(&dir.join("uploads"));
         // Only complete partial renders waiting for the private cloud stay.
         let waiting: BTreeSet<String> = db
-            .tx(|t| common::jobs_in(t, RenderJob::Rendered))?
+            .tx(|t| {
+                JobStore::<RenderJob>::in_states(&mut SqlJobs::new(t), &[RenderJob::Rendered], None)
+            })?
             .iter()
             .map(|id| format!("{id}.3dpr"))
             .collect();
@@ -808,27 +811,15 @@ impl PublicServer {
                     rules::authorise_render(&mut SqlCatalogue(t), &name, &uid)?;
                     let stored = stored_volume(t, &name)?
                         .ok_or_else(|| Error::Db("a catalogue row vanished in its transaction".into()))?;
-                    let active = RenderJob::ALL.iter().filter(|s| s.is_active());
-                    let count = |t: &mut dyn db::Sql, user: Option<&str>| -> Result<usize> {
-                        let mut n = 0;
-                        for st in active.clone() {
-                            let st = st.as_str();
-                            n += match user {
-                                Some(u) => t.query("SELECT COUNT(*) FROM jobs WHERE state = $1 AND user_id = $2", &[st.into(), u.into()])?,
-                                None => t.query("SELECT COUNT(*) FROM jobs WHERE state = $1", &[st.into()])?,
-                            }[0][0].int("count")? as usize;
-                        }
-                        Ok(n)
-                    };
-                    if count(t, Some(&uid))? >= limits.jobs_per_user {
-                        return Err(refused(StatusCode::TOO_MANY_REQUESTS, format!("{uid} has {} render jobs in progress, this server's limit per user", limits.jobs_per_user)));
-                    }
-                    if count(t, None)? >= limits.max_queued {
-                        return Err(refused(StatusCode::SERVICE_UNAVAILABLE, "the render queue is full; try again later"));
-                    }
-                    if !t.query("SELECT 1 FROM jobs WHERE id = $1", &[jid.as_str().into()])?.is_empty() {
-                        return Err(refused(StatusCode::CONFLICT, "a job of this request id exists (make a new request)"));
-                    }
+                    jobs::admit_job::<RenderJob, _>(
+                        &mut SqlJobs::new(t),
+                        &jid,
+                        &uid,
+                        JobLimits {
+                            per_user: limits.jobs_per_user,
+                            queued: limits.max_queued,
+                        },
+                    )?;
                     let now = db::now();
                     t.exec(
                         "INSERT INTO jobs (id, user_id, volume, request, mode, state, done, total, error, created_at, updated_at)
@@ -986,7 +977,7 @@ impl PublicServer {
 
     fn transition_db(&self, id: &str, to: RenderJob) -> bool {
         self.db
-            .tx(|t| common::move_job(t, id, to, None))
+            .tx(|t| jobs::move_job(&mut SqlJobs::new(t), id, to, None))
             .unwrap_or(false)
     }
 
@@ -1068,25 +1059,9 @@ impl PublicServer {
             let notified = self.claimable.notified();
             let claimed = self
                 .blocking(|s| {
-                    s.db.tx(|t| {
-                        // A job being rendered is claimed too: its partial
-                        // render streams to the private cloud as it is made.
-                        let rows = t.query(
-                            "SELECT id, state FROM jobs WHERE state = $1 OR state = $2 ORDER BY created_at LIMIT 1",
-                            &[RenderJob::Rendering.as_str().into(), RenderJob::Rendered.as_str().into()],
-                        )?;
-                        let Some((id, state)) = rows
-                            .first()
-                            .map(|r| Ok::<_, Error>((r[0].text("id")?, r[1].text("state")?)))
-                            .transpose()?
-                        else {
-                            return Ok(None);
-                        };
-                        let Some(to) = RenderJob::parse(&state).and_then(RenderJob::claimed) else {
-                            return Ok(None);
-                        };
-                        Ok(common::move_job(t, &id, to, None)?.then_some(id))
-                    })
+                    // A job being rendered is claimed too: its partial
+                    // render streams to the private cloud as it is made.
+                    s.db.tx(|t| jobs::claim_next(&mut SqlJobs::new(t)))
                 })
                 .await
                 .map_err(internal)?;
@@ -1123,12 +1098,7 @@ impl PublicServer {
         let n = self
             .blocking(|s| {
                 s.db.tx(|t| {
-                    let mut n = 0;
-                    for claimed in [RenderJob::Sending, RenderJob::Streaming] {
-                        if let Some(released) = claimed.released() {
-                            n += common::move_all(t, claimed, released, None)?;
-                        }
-                    }
+                    let n = jobs::release_claims(&mut SqlJobs::new(t))?;
                     db::audit(
                         t,
                         "private private-cloud",
@@ -1151,22 +1121,10 @@ impl PublicServer {
         self.private_job(peer, id).await?;
         let id = id.to_string();
         let renewed = self
-            .blocking(move |s| {
-                s.db.tx(|t| {
-                    t.exec(
-                        "UPDATE jobs SET updated_at = $1 WHERE id = $2 AND (state = $3 OR state = $4)",
-                        &[
-                            db::now().into(),
-                            id.as_str().into(),
-                            RenderJob::Sending.as_str().into(),
-                            RenderJob::Streaming.as_str().into(),
-                        ],
-                    )
-                })
-            })
+            .blocking(move |s| s.db.tx(|t| jobs::renew_lease(&mut SqlJobs::new(t), &id)))
             .await
             .map_err(internal)?;
-        if renewed == 0 {
+        if !renewed {
             return Err(refuse(
                 StatusCode::CONFLICT,
                 "the job is not claimed by the private cloud",
@@ -1180,22 +1138,16 @@ impl PublicServer {
     /// would otherwise hold their places forever). Returns how many.
     fn expire_leases(&self) -> Result<usize> {
         let lease = self.limits.lease;
-        let before = db::now().saturating_sub(i64::try_from(lease.as_secs()).unwrap_or(i64::MAX));
+        let before = jobs::cutoff(db::now(), lease);
         let msg = format!(
             "the private cloud claimed the job and then sent no word for {} s; \
              render it again",
             lease.as_secs()
         );
         let ids = self.db.tx(|t| {
-            let mut ids = Vec::new();
-            for r in t.query(
-                "SELECT id FROM jobs WHERE state = $1 AND updated_at < $2",
-                &[RenderJob::Sending.as_str().into(), before.into()],
-            )? {
-                ids.push(r[0].text("id")?);
-            }
+            let ids = jobs::lapsed_leases(&mut SqlJobs::new(t), before)?;
             for id in &ids {
-                common::move_job(t, id, RenderJob::Failed, Some(&msg))?;
+                jobs::move_job(&mut SqlJobs::new(t), id, RenderJob::Failed, Some(&msg))?;
                 db::audit(t, "public public-cloud", "lease-expired", id, &msg)?;
             }
             Ok(ids)
