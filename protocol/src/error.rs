@@ -135,6 +135,13 @@ pub enum Error {
         /// Where their keys were found.
         at: &'static str,
     },
+    /// Revoking a user who holds no keys at that cloud.
+    NotEnrolled {
+        /// The user.
+        user: String,
+        /// Where keys were looked for ("at the public cloud").
+        at: &'static str,
+    },
     /// A key file belongs to another user than the one named.
     KeyFileUser {
         /// The key file.
@@ -418,6 +425,9 @@ impl fmt::Display for Error {
             ),
             Error::AlreadyEnrolled { user, at } => {
                 write!(f, "user {user:?} is enrolled already ({at})")
+            }
+            Error::NotEnrolled { user, at } => {
+                write!(f, "user {user:?} is not enrolled {at}")
             }
             Error::KeyFileUser {
                 path,

@@ -22,6 +22,7 @@ use crate::{
     private::PrivateCloudDir,
     public::{PublicCloudDir, rules},
     user::{UserDir, UserKeys, WriterKeys},
+    users::{self, KeyHolders},
 };
 
 /// What the private cloud receives for one image user: the opacity
@@ -314,21 +315,11 @@ impl Kma {
             });
         }
         rules::admit_user(&mut public.catalogue(self.bits), user)?;
+        users::may_enrol(&mut public.catalogue(self.bits), user)?;
+        if let Some(p) = private {
+            users::may_enrol(&mut p.key_holders(self.bits), user)?;
+        }
         let mut store = public.load_keystore::<W>(self.bits)?;
-        if store.is_active(user) {
-            return Err(Error::AlreadyEnrolled {
-                user: user.into(),
-                at: "the public cloud holds their server-side keys",
-            });
-        }
-        if let Some(p) = private
-            && p.has_user::<W>(user, self.bits)?
-        {
-            return Err(Error::AlreadyEnrolled {
-                user: user.into(),
-                at: "the private cloud serves them already",
-            });
-        }
         let e = self.enrol::<H, L, W>(user, rng)?;
         // The public cloud's seal key goes with its first user.
         public.ensure_seal(&self.seal_key(rng)?, self.bits)?;
@@ -499,11 +490,14 @@ impl Kma {
         let _kma = DirLock::exclusive(&self.dir)?;
         let _pub = public.lock()?;
         let _priv = private.map(PrivateCloudDir::lock).transpose()?;
-        let mut store = public.load_keystore::<W>(self.bits)?;
-        store.revoke(user)?;
-        public.save_keystore(&store, self.bits)?;
+        users::revoke(&mut public.catalogue(self.bits), user)?;
         if let Some(p) = private {
-            p.remove::<W>(user, self.bits)?;
+            // Enrolled while no private cloud was named, a user holds no
+            // keys there: nothing to revoke.
+            let mut held = p.key_holders(self.bits);
+            if held.holds_keys(user)? {
+                users::revoke(&mut held, user)?;
+            }
         }
         Ok(())
     }

@@ -14,6 +14,7 @@ pub mod outsourcer;
 pub mod private;
 pub mod public;
 pub mod user;
+pub mod users;
 
 pub use error::{Error, Result, human_bytes};
 pub use jobs::{FinishJob, JobState, RenderJob};

@@ -118,6 +118,12 @@ impl PrivateCloudDir {
         )
     }
 
+    /// The users this cloud serves, as the enrolment rules see them
+    /// ([`crate::users`]), at one key size (callers hold the lock).
+    pub fn key_holders(&self, bits: u32) -> PrivateKeyHolders<'_> {
+        PrivateKeyHolders { dir: self, bits }
+    }
+
     /// Whether the cloud serves `user`.
     pub fn has_user<const W: usize>(&self, user: &str, bits: u32) -> Result<bool> {
         Ok(self.load_keys::<W>(bits)?.users.contains(user))
@@ -260,6 +266,47 @@ impl<const H: usize, const L: usize, const W: usize> FinishKeys<H, L, W> {
             self.colour_public.push(share.colour_public);
         }
     }
+}
+
+/// The users a private cloud's directory serves, as the enrolment rules'
+/// [`crate::users::KeyHolders`] (it keeps no memory of revoked users: its
+/// ids name no owners). Made by [`PrivateCloudDir::key_holders`].
+#[derive(Debug)]
+pub struct PrivateKeyHolders<'d> {
+    dir: &'d PrivateCloudDir,
+    bits: u32,
+}
+
+impl crate::users::KeyHolders for PrivateKeyHolders<'_> {
+    type Error = Error;
+
+    fn holder(&self) -> &'static str {
+        "at the private cloud"
+    }
+
+    fn holds_keys(&mut self, id: &str) -> Result<bool> {
+        crate::with_size!(self.bits, serves, (self.dir, self.bits, id))
+    }
+
+    fn drop_keys(&mut self, id: &str) -> Result<()> {
+        crate::with_size!(self.bits, stop_serving, (self.dir, self.bits, id))
+    }
+}
+
+fn serves<const H: usize, const L: usize, const W: usize>(
+    dir: &PrivateCloudDir,
+    bits: u32,
+    id: &str,
+) -> Result<bool> {
+    dir.has_user::<W>(id, bits)
+}
+
+fn stop_serving<const H: usize, const L: usize, const W: usize>(
+    dir: &PrivateCloudDir,
+    bits: u32,
+    id: &str,
+) -> Result<()> {
+    dir.remove::<W>(id, bits)
 }
 
 /// The header of the partial render in a file (read from its head only).

@@ -470,6 +470,41 @@ impl Catalogue for DirCatalogue<'_> {
     }
 }
 
+impl crate::users::KeyHolders for DirCatalogue<'_> {
+    type Error = Error;
+
+    fn holder(&self) -> &'static str {
+        "at the public cloud"
+    }
+
+    fn holds_keys(&mut self, id: &str) -> Result<bool> {
+        crate::with_size!(self.bits, holds_keys, (self.dir, self.bits, id))
+    }
+
+    fn drop_keys(&mut self, id: &str) -> Result<()> {
+        crate::with_size!(self.bits, drop_keys, (self.dir, self.bits, id))
+    }
+}
+
+fn holds_keys<const H: usize, const L: usize, const W: usize>(
+    dir: &PublicCloudDir,
+    bits: u32,
+    id: &str,
+) -> Result<bool> {
+    Ok(dir.load_keystore::<W>(bits)?.is_active(id))
+}
+
+/// The Key Store forgets the keys and remembers the id (`KeyStore::revoke`).
+fn drop_keys<const H: usize, const L: usize, const W: usize>(
+    dir: &PublicCloudDir,
+    bits: u32,
+    id: &str,
+) -> Result<()> {
+    let mut store = dir.load_keystore::<W>(bits)?;
+    store.revoke(id)?;
+    dir.save_keystore(&store, bits)
+}
+
 fn is_or_was_user<const H: usize, const L: usize, const W: usize>(
     dir: &PublicCloudDir,
     bits: u32,

@@ -1109,6 +1109,31 @@ fn the_public_clouds_directory_passes_the_rules_conformance_scenario() {
     );
 }
 
+/// The file flow's key holders follow the enrolment rules as the servers'
+/// and the reference model do: the public cloud's Key Store (which
+/// remembers revoked ids) and the private cloud's opacity keys, users
+/// enrolled by the KMA.
+#[test]
+fn the_clouds_directories_pass_the_enrolment_conformance_scenario() {
+    use crypt3d_protocol::users;
+    let w = world();
+    let mut was_user = |_: &mut crypt3d_protocol::public::DirCatalogue<'_>, id: &str| {
+        let store = w.public.load_keystore::<34>(BITS);
+        store.unwrap().is_revoked(id)
+    };
+    users::conformance(
+        &mut w.public.catalogue(BITS),
+        |_, id| w.add(id, 21),
+        Some(&mut was_user),
+    );
+    let w = world();
+    users::conformance(
+        &mut w.private.key_holders(BITS),
+        |_, id| w.add(id, 22),
+        None,
+    );
+}
+
 /// KEYS.md §3, pending request (7): an image is decrypted only with the
 /// pending request it answers; another request's pending file refuses it.
 #[test]
