@@ -3,7 +3,7 @@
 //! cloud's jobs ([`crypt3d_protocol::jobs::JobStore`]). The rules run
 //! inside the transaction that makes the change they allow.
 
-use crypt3d_protocol::{JobState, jobs::JobStore, public::Catalogue};
+use crypt3d_protocol::{JobState, jobs::JobStore, public::Catalogue, users::KeyHolders};
 use crypt3d_render::parties::AccessPolicy;
 
 use crate::{
@@ -69,6 +69,51 @@ impl Catalogue for SqlCatalogue<'_> {
                 .0
                 .query("SELECT 1 FROM revoked_users WHERE name = $1", &[id.into()])?
                 .is_empty())
+    }
+}
+
+/// One transaction of a cloud's `users` table, as the enrolment rules'
+/// [`KeyHolders`].
+pub struct SqlUsers<'t> {
+    /// The transaction.
+    pub t: &'t mut dyn Sql,
+    /// Which cloud's ("at the public cloud").
+    pub at: &'static str,
+    /// Whether a revoked id is remembered (`revoked_users`: at the public
+    /// cloud, owner ids stay taken).
+    pub remember: bool,
+}
+
+impl std::fmt::Debug for SqlUsers<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("SqlUsers")
+    }
+}
+
+impl KeyHolders for SqlUsers<'_> {
+    type Error = Error;
+
+    fn holder(&self) -> &'static str {
+        self.at
+    }
+
+    fn holds_keys(&mut self, id: &str) -> Result<bool> {
+        Ok(!self
+            .t
+            .query("SELECT 1 FROM users WHERE name = $1", &[id.into()])?
+            .is_empty())
+    }
+
+    fn drop_keys(&mut self, id: &str) -> Result<()> {
+        self.t
+            .exec("DELETE FROM users WHERE name = $1", &[id.into()])?;
+        if self.remember {
+            self.t.exec(
+                "INSERT INTO revoked_users (name, revoked_at) VALUES ($1, $2) ON CONFLICT (name) DO UPDATE SET revoked_at = $2",
+                &[id.into(), crate::db::now().into()],
+            )?;
+        }
+        Ok(())
     }
 }
 
@@ -250,6 +295,39 @@ mod tests {
                 .query("SELECT error FROM jobs WHERE id = $1", &[id.into()])
                 .unwrap();
             rows.first().and_then(|r| r[0].opt_text("error").unwrap())
+        }
+    }
+
+    /// Both clouds' users tables follow the enrolment rules as the
+    /// reference model does, over SQLite and (with `CRYPT3D_TEST_PG`)
+    /// PostgreSQL; the public cloud's remembers the revoked.
+    #[test]
+    fn the_database_passes_the_enrolment_conformance_scenario() {
+        for url in crate::testing::databases("crypt3d_users") {
+            for remember in [true, false] {
+                let dir = tempfile::tempdir().unwrap();
+                let db = Db::open(url.as_deref(), dir.path()).unwrap();
+                db.tx(|t| {
+                    let mut was_user = |u: &mut SqlUsers<'_>, id: &str| {
+                        !u.t.query("SELECT 1 FROM revoked_users WHERE name = $1", &[id.into()])
+                            .unwrap()
+                            .is_empty()
+                    };
+                    crypt3d_protocol::users::conformance(
+                        &mut SqlUsers { t, at: "here", remember },
+                        |u, id| {
+                            u.t.exec(
+                                "INSERT INTO users (name, cert, bits, keys, enrolled_at) VALUES ($1, '', 1024, $2, 0)",
+                                &[id.into(), Vec::new().into()],
+                            )
+                            .unwrap();
+                        },
+                        remember.then_some(&mut was_user as _),
+                    );
+                    Ok(())
+                })
+                .unwrap();
+            }
         }
     }
 

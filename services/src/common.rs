@@ -11,11 +11,11 @@ use std::{
 use http::StatusCode;
 use tokio::{net::TcpListener, sync::watch};
 
-use crypt3d_protocol::{JobState, jobs};
+use crypt3d_protocol::{JobState, jobs, users};
 
 use crate::{
     Error, Result,
-    catalogue::SqlJobs,
+    catalogue::{SqlJobs, SqlUsers},
     db::{Db, Value},
     http::{Refusal, Response, refuse},
     pki::{Credentials, Peer, Role},
@@ -142,17 +142,18 @@ fn require_bound(
     }
 }
 
-/// `POST /v1/admin/users/NAME?cert=FP&bits=N` at either cloud: the KMA
-/// stores what this cloud keeps of a user (the body, which `check` must
-/// accept at that size) bound to the certificate fingerprint; a user
-/// enrolled already gets `conflict` (409). One transaction, audited.
+/// `POST /v1/admin/users/NAME?cert=FP&bits=N` at either cloud (`at`
+/// names which, as [`SqlUsers::at`]): the KMA stores what this cloud keeps
+/// of a user (the body, which `check` must accept at that size) bound to
+/// the certificate fingerprint; a user enrolled already gets 409 (the
+/// rule: [`users::may_enrol`]). One transaction, audited.
 pub async fn enrol_user(
     db: &Db,
     peer: &Peer,
     (name, q, body): (&str, &[(String, String)], crate::http::RequestBody),
     idle: Duration,
     check: impl FnOnce(u32, &[u8]) -> Result<()>,
-    conflict: &str,
+    at: &'static str,
 ) -> std::result::Result<Response, Refusal> {
     require_role(peer, Role::Kma)?;
     crypt3d_protocol::check_name(name, "user id")
@@ -163,34 +164,36 @@ pub async fn enrol_user(
     let keys = crate::http::read_body(body, 1 << 20, idle).await?;
     check(bits, &keys).map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
     let actor = peer.identity.to_string();
-    let fresh = db
-        .tx(|t| {
-            // Users and trusted writers share one namespace of owner ids
-            // (the private cloud keeps no writers: the rule finds none).
-            crypt3d_protocol::public::rules::admit_user(
-                &mut crate::catalogue::SqlCatalogue(t),
-                name,
-            )?;
-            if !t.query("SELECT 1 FROM users WHERE name = $1", &[name.into()])?.is_empty() {
-                return Ok(false);
-            }
-            t.exec("DELETE FROM revoked_users WHERE name = $1", &[name.into()])?;
-            t.exec(
-                "INSERT INTO users (name, cert, bits, keys, enrolled_at) VALUES ($1, $2, $3, $4, $5)",
-                &[name.into(), cert.into(), Value::Int(bits.into()), keys.into(), crate::db::now().into()],
-            )?;
-            crate::db::audit(t, &actor, "enrol", name, "")?;
-            Ok(true)
-        })
-        .map_err(error_reply)?;
-    if fresh {
-        Ok(crate::http::json(
-            StatusCode::CREATED,
-            &crate::api::Enrolled { enrolled: true },
-        ))
-    } else {
-        Err(refuse(StatusCode::CONFLICT, conflict))
-    }
+    db.tx(|t| {
+        // Users and trusted writers share one namespace of owner ids
+        // (the private cloud keeps no writers: the rule finds none).
+        crypt3d_protocol::public::rules::admit_user(&mut crate::catalogue::SqlCatalogue(t), name)?;
+        users::may_enrol(
+            &mut SqlUsers {
+                t,
+                at,
+                remember: false,
+            },
+            name,
+        )?;
+        t.exec("DELETE FROM revoked_users WHERE name = $1", &[name.into()])?;
+        t.exec(
+            "INSERT INTO users (name, cert, bits, keys, enrolled_at) VALUES ($1, $2, $3, $4, $5)",
+            &[
+                name.into(),
+                cert.into(),
+                Value::Int(bits.into()),
+                keys.into(),
+                crate::db::now().into(),
+            ],
+        )?;
+        crate::db::audit(t, &actor, "enrol", name, "")
+    })
+    .map_err(error_reply)?;
+    Ok(crate::http::json(
+        StatusCode::CREATED,
+        &crate::api::Enrolled { enrolled: true },
+    ))
 }
 
 /// The `cert=` query parameter: a certificate's SHA-256 fingerprint, 64
@@ -232,7 +235,9 @@ pub fn protocol_refusal(e: &Error) -> Refusal {
             | P::IdTaken { .. }
             | P::WriterExists { .. }
             | P::JobExists
+            | P::AlreadyEnrolled { .. }
             | P::NoPendingRender => StatusCode::CONFLICT,
+            P::NotEnrolled { .. } => StatusCode::NOT_FOUND,
             P::TooManyJobs { .. } => StatusCode::TOO_MANY_REQUESTS,
             P::QueueFull => StatusCode::SERVICE_UNAVAILABLE,
             P::Render(_)
@@ -387,30 +392,26 @@ pub fn job(db: &Db, id: &str) -> Result<Option<JobRow>> {
         .transpose()
 }
 
-/// Revokes `user` at this cloud in the transaction `t`: its row (and so
-/// its keys) deleted, the revocation remembered where ids must stay taken
-/// (`remember`: the public cloud's one namespace of owners), every job of
-/// the user that can still fail moved to `failed`, and the change audited
-/// as `actor`'s. Returns the user's job ids (their files are the caller's
-/// to remove), or `None` if the user was not enrolled here.
+/// Revokes `user` at this cloud in the transaction `t`
+/// ([`users::revoke`]: its keys deleted, the id remembered where `users`
+/// says), every job of the user that can still fail moved to `failed`
+/// ([`jobs::fail_jobs_of`]), and the change audited as `actor`'s. Returns
+/// the user's job ids (their files are the caller's to remove).
 pub fn revoke_user<S: JobState>(
-    t: &mut dyn crate::db::Sql,
+    users: &mut SqlUsers<'_>,
     (user, actor): (&str, &str),
     failed: S,
-    remember: bool,
-) -> Result<Option<Vec<String>>> {
-    if t.exec("DELETE FROM users WHERE name = $1", &[user.into()])? == 0 {
-        return Ok(None);
-    }
-    if remember {
-        t.exec(
-            "INSERT INTO revoked_users (name, revoked_at) VALUES ($1, $2) ON CONFLICT (name) DO UPDATE SET revoked_at = $2",
-            &[user.into(), crate::db::now().into()],
-        )?;
-    }
-    let jobs = jobs::fail_jobs_of(&mut SqlJobs::new(t), user, failed)?;
-    crate::db::audit(t, actor, "revoke", user, &format!("{} jobs", jobs.len()))?;
-    Ok(Some(jobs))
+) -> Result<Vec<String>> {
+    users::revoke(users, user)?;
+    let jobs = jobs::fail_jobs_of(&mut SqlJobs::new(users.t), user, failed)?;
+    crate::db::audit(
+        users.t,
+        actor,
+        "revoke",
+        user,
+        &format!("{} jobs", jobs.len()),
+    )?;
+    Ok(jobs)
 }
 
 /// [`jobs::move_job`] in a transaction of its own.

@@ -30,7 +30,7 @@ use tokio::sync::Semaphore;
 
 use crate::{
     Error, Result,
-    catalogue::SqlJobs,
+    catalogue::{SqlJobs, SqlUsers},
     common::{self, ServerLimits, internal, refuse_job, require_role, require_user},
     db::{self, Db, Value},
     http::{
@@ -442,7 +442,7 @@ impl PrivateServer {
             (name, q, body),
             self.limits.timeouts.idle,
             |bits, share| with_size!(bits, decode_share, (share)),
-            "the private cloud serves that user already",
+            PRIVATE_CLOUD,
         )
         .await
     }
@@ -452,14 +452,15 @@ impl PrivateServer {
         let actor = peer.identity.to_string();
         let jobs = self
             .db
-            .tx(|t| common::revoke_user(t, (name, &actor), FinishJob::Failed, false))
-            .map_err(internal)?
-            .ok_or_else(|| {
-                refuse(
-                    StatusCode::NOT_FOUND,
-                    "the private cloud does not serve that user",
-                )
-            })?;
+            .tx(|t| {
+                let mut users = SqlUsers {
+                    t,
+                    at: PRIVATE_CLOUD,
+                    remember: false,
+                };
+                common::revoke_user(&mut users, (name, &actor), FinishJob::Failed)
+            })
+            .map_err(common::error_reply)?;
         for id in &jobs {
             let _ = std::fs::remove_file(self.image_path(id));
         }
@@ -583,6 +584,9 @@ fn finish_rows<const H: usize, const L: usize, const W: usize>(
 
 /// A partial render as it streams in from the public cloud.
 type Partial = crypt3d_render::messages::PartialRenderReader<std::io::BufReader<h::BodyReader>>;
+
+/// Where this cloud keeps users' keys, for refusals.
+const PRIVATE_CLOUD: &str = "at the private cloud";
 
 /// How long the partial render's stream may pause (the public cloud
 /// renders a batch of rays between two pieces of it).

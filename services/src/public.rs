@@ -56,7 +56,7 @@ use tokio::sync::{Notify, Semaphore, watch};
 
 use crate::{
     Error, Result, api,
-    catalogue::{SqlCatalogue, SqlJobs},
+    catalogue::{SqlCatalogue, SqlJobs, SqlUsers},
     common::{
         self, JobRow, ServerLimits, error_reply, internal, refuse_job, require_role, require_user,
     },
@@ -64,6 +64,9 @@ use crate::{
     http::{self as h, PeerOf, QueryPairs, Refusal, Reply, RequestBody, Response, json, refuse},
     pki::{Peer, Role, hex},
 };
+
+/// Where this cloud keeps users' keys, for refusals.
+const PUBLIC_CLOUD: &str = "at the public cloud";
 
 /// How to run a public cloud server.
 #[derive(Debug, Clone)]
@@ -461,7 +464,7 @@ impl PublicServer {
             (name, q, body),
             self.limits.timeouts.idle,
             |bits, keys| with_size!(bits, decode_server_keys, (keys)),
-            "the user holds server-side keys here already",
+            PUBLIC_CLOUD,
         )
         .await
     }
@@ -471,16 +474,17 @@ impl PublicServer {
         let (name, actor) = (name.to_string(), peer.identity.to_string());
         let jobs = self
             .blocking(move |s| {
-                s.db.tx(|t| common::revoke_user(t, (&name, &actor), RenderJob::Failed, true))
+                s.db.tx(|t| {
+                    let mut users = SqlUsers {
+                        t,
+                        at: PUBLIC_CLOUD,
+                        remember: true,
+                    };
+                    common::revoke_user(&mut users, (&name, &actor), RenderJob::Failed)
+                })
             })
             .await
-            .map_err(internal)?
-            .ok_or_else(|| {
-                refuse(
-                    StatusCode::NOT_FOUND,
-                    "the user holds no server-side keys here",
-                )
-            })?;
+            .map_err(error_reply)?;
         for id in &jobs {
             if let Some(l) = self.live_render(id) {
                 l.cancel.store(true, Ordering::Relaxed);
