@@ -59,20 +59,7 @@ pub fn run(a: &LoadArgs, progress: &Progress) -> Result<()> {
 }
 
 fn load_with(a: &LoadArgs, size: crypt3d_protocol::KeySize, progress: &Progress) -> Result<()> {
-    let tmp;
-    let root = match &a.out {
-        Some(d) => {
-            if d.exists() && std::fs::read_dir(d)?.next().is_some() {
-                bail!("{} is not empty", d.display());
-            }
-            d.clone()
-        }
-        None => {
-            tmp = tempfile::Builder::new().prefix("3dcrypt-load-").tempdir()?;
-            tmp.path().to_path_buf()
-        }
-    };
-    std::fs::create_dir_all(&root)?;
+    let (_tmp, root) = load_dir(a.out.as_deref())?;
     let mut rng = os_rng()?;
     let sp = progress.spinner("setting up the deployment");
     let dep = Deployment::create(
@@ -82,8 +69,73 @@ fn load_with(a: &LoadArgs, size: crypt3d_protocol::KeySize, progress: &Progress)
         &["127.0.0.1".to_string()],
         &mut rng,
     )?;
-    let jobs = a.concurrent_jobs.to_string();
     let max_users = *a.users.iter().max().unwrap_or(&1);
+    let (public, private) = start_servers(&dep, a, max_users, &root)?;
+    let names: Vec<String> = (0..max_users).map(|i| format!("u{i}")).collect();
+    let (v, layout) = enrol_and_upload(&dep, a, (&public, &private), &names, &root, &mut rng)?;
+    let view = View {
+        camera: Camera::orbit(
+            v.extent(),
+            30.0,
+            20.0,
+            1.1,
+            Projection::Perspective {
+                fov_y_degrees: 40.0,
+            },
+        ),
+        width: a.image,
+        height: a.image,
+        step: 1.0,
+    };
+    let mode = ColourPredecryption::default_for(layout);
+    let reference = Arc::new(render_integer(&v, &view, &RenderOptions::default())?);
+    sp.finish_and_clear();
+    if !a.json {
+        print_header(a, layout);
+    }
+    for &n in &a.users {
+        let r = round(
+            &names[..n.min(names.len())],
+            &dep,
+            (&public, &private),
+            (view, mode, &reference),
+            a.renders,
+        )?;
+        report_round(a, n, layout, r)?;
+    }
+    Ok(())
+}
+
+/// Where the deployment lives: `out` (which must be empty) or a temporary
+/// directory, removed with the guard returned.
+fn load_dir(
+    out: Option<&std::path::Path>,
+) -> Result<(Option<tempfile::TempDir>, std::path::PathBuf)> {
+    let (tmp, root) = match out {
+        Some(d) => {
+            if d.exists() && std::fs::read_dir(d)?.next().is_some() {
+                bail!("{} is not empty", d.display());
+            }
+            (None, d.to_path_buf())
+        }
+        None => {
+            let t = tempfile::Builder::new().prefix("3dcrypt-load-").tempdir()?;
+            let root = t.path().to_path_buf();
+            (Some(t), root)
+        }
+    };
+    std::fs::create_dir_all(&root)?;
+    Ok((tmp, root))
+}
+
+/// Both servers, with caps that let every user's renders queue at once.
+fn start_servers(
+    dep: &Deployment,
+    a: &LoadArgs,
+    max_users: usize,
+    root: &std::path::Path,
+) -> Result<(Server, Server)> {
+    let jobs = a.concurrent_jobs.to_string();
     let per_user = (a.renders + 1).to_string();
     let queued = (max_users * 2 + 8).to_string();
     let mut pub_args = vec![
@@ -109,10 +161,23 @@ fn load_with(a: &LoadArgs, size: crypt3d_protocol::KeySize, progress: &Progress)
         &["--public", &public.url, "--concurrent-jobs", &jobs],
         &root.join("private.log"),
     )?;
-    let alice_dir = block_on(dep.enrol("alice", (&public.url, None), &mut rng))??;
-    let names: Vec<String> = (0..max_users).map(|i| format!("u{i}")).collect();
-    for n in &names {
-        block_on(dep.enrol(n, (&public.url, Some(&private.url)), &mut rng))??;
+    Ok((public, private))
+}
+
+/// Enrols the owner `alice` and the image users `names`, then packs the
+/// phantom as alice's and uploads it for all of them. The plain volume
+/// (the reference is rendered from it) and its layout.
+fn enrol_and_upload(
+    dep: &Deployment,
+    a: &LoadArgs,
+    (public, private): (&Server, &Server),
+    names: &[String],
+    root: &std::path::Path,
+    rng: &mut crypt3d_protocol::Rng,
+) -> Result<(crypt3d_render::Classified, Layout)> {
+    let alice_dir = block_on(dep.enrol("alice", (&public.url, None), rng))??;
+    for n in names {
+        block_on(dep.enrol(n, (&public.url, Some(&private.url)), rng))??;
     }
     let outsourcer::Prepared {
         volume: v,
@@ -131,86 +196,66 @@ fn load_with(a: &LoadArgs, size: crypt3d_protocol::KeySize, progress: &Progress)
         layout,
         &meta,
         &packed,
-        &mut rng,
+        rng,
         |_, _| {},
     )?;
     let alice = UserClient::new(alice_dir.dir(), &public.url, None)?;
-    block_on(alice.upload("load", &packed, &names, false))??;
-    let extent = v.extent();
-    let view = View {
-        camera: Camera::orbit(
-            extent,
-            30.0,
-            20.0,
-            1.1,
-            Projection::Perspective {
-                fov_y_degrees: 40.0,
-            },
-        ),
-        width: a.image,
-        height: a.image,
-        step: 1.0,
-    };
-    let mode = ColourPredecryption::default_for(layout);
-    let reference = Arc::new(render_integer(&v, &view, &RenderOptions::default())?);
-    sp.finish_and_clear();
-    if !a.json {
+    block_on(alice.upload("load", &packed, names, false))??;
+    Ok((v, layout))
+}
+
+fn print_header(a: &LoadArgs, layout: Layout) {
+    println!(
+        "{}³ {} volume, {}² images, {}-bit n, {} render(s) per user, {} job(s) at once per server",
+        a.size,
+        layout.name(),
+        a.image,
+        a.modulus_bits,
+        a.renders,
+        a.concurrent_jobs
+    );
+    println!(
+        "{:>5} {:>8} {:>9} {:>11} {:>9} {:>9} {:>12} {:>13} {:>7}",
+        "users",
+        "renders",
+        "wall s",
+        "renders/s",
+        "p50 ms",
+        "p99 ms",
+        "public MiB",
+        "private MiB",
+        "exact"
+    );
+}
+
+/// One round's line (or JSON object); an error if an image was not
+/// bit-exact.
+fn report_round(a: &LoadArgs, n: usize, layout: Layout, r: Round) -> Result<()> {
+    let (wall, mut lat, exact, peaks) = (r.wall, r.latencies_ms, r.exact, r.peak_rss);
+    lat.sort_by(f64::total_cmp);
+    let total = lat.len();
+    let mib = |b: u64| b as f64 / f64::from(1u32 << 20);
+    let (p50, p99) = (percentile(&lat, 50.0), percentile(&lat, 99.0));
+    let (pm, qm) = (mib(peaks[0]), mib(peaks[1]));
+    if a.json {
         println!(
-            "{}³ {} volume, {}² images, {}-bit n, {} render(s) per user, {} job(s) at once per server",
-            a.size,
-            layout.name(),
-            a.image,
-            a.modulus_bits,
-            a.renders,
-            a.concurrent_jobs
+            "{}",
+            json!({
+                "users": n, "renders": total, "wall_s": wall, "renders_per_s": total as f64 / wall,
+                "p50_ms": p50, "p99_ms": p99, "public_peak_mib": pm, "private_peak_mib": qm,
+                "exact": exact, "size": a.size, "image": a.image, "layout": layout.name(),
+                "modulus_bits": a.modulus_bits, "concurrent_jobs": a.concurrent_jobs,
+            })
         );
+    } else {
         println!(
-            "{:>5} {:>8} {:>9} {:>11} {:>9} {:>9} {:>12} {:>13} {:>7}",
-            "users",
-            "renders",
-            "wall s",
-            "renders/s",
-            "p50 ms",
-            "p99 ms",
-            "public MiB",
-            "private MiB",
-            "exact"
+            "{n:>5} {total:>8} {wall:>9.2} {:>11.2} {p50:>9.0} {p99:>9.0} {pm:>12.1} {qm:>13.1} {:>7}",
+            total as f64 / wall,
+            format!("{exact}/{total}")
         );
     }
-    for &n in &a.users {
-        let r = round(
-            &names[..n.min(names.len())],
-            &dep,
-            (&public, &private),
-            (view, mode, &reference),
-            a.renders,
-        )?;
-        let (wall, mut lat, exact, peaks) = (r.wall, r.latencies_ms, r.exact, r.peak_rss);
-        lat.sort_by(f64::total_cmp);
-        let total = lat.len();
-        let mib = |b: u64| b as f64 / f64::from(1u32 << 20);
-        let (p50, p99) = (percentile(&lat, 50.0), percentile(&lat, 99.0));
-        let (pm, qm) = (mib(peaks[0]), mib(peaks[1]));
-        if a.json {
-            println!(
-                "{}",
-                json!({
-                    "users": n, "renders": total, "wall_s": wall, "renders_per_s": total as f64 / wall,
-                    "p50_ms": p50, "p99_ms": p99, "public_peak_mib": pm, "private_peak_mib": qm,
-                    "exact": exact, "size": a.size, "image": a.image, "layout": layout.name(),
-                    "modulus_bits": a.modulus_bits, "concurrent_jobs": a.concurrent_jobs,
-                })
-            );
-        } else {
-            println!(
-                "{n:>5} {total:>8} {wall:>9.2} {:>11.2} {p50:>9.0} {p99:>9.0} {pm:>12.1} {qm:>13.1} {:>7}",
-                total as f64 / wall,
-                format!("{exact}/{total}")
-            );
-        }
-        if exact != total {
-            bail!("{} of {total} images were not bit-exact", total - exact);
-        }
+    if exact != total {
+        bail!("{} of {total} images were not bit-exact", total - exact);
     }
     Ok(())
 }
