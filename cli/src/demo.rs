@@ -260,7 +260,6 @@ fn demo_files(a: &DemoArgs, size: KeySize, progress: &Progress) -> Result<()> {
     let (revoked_user_refused, revocation_message) = demo.revoke_bob(&rendered)?;
 
     let d = &a.out;
-    let rel = |p: &Path| p.display().to_string();
     let rows = &demo.steps.rows;
     let (timings, bytes) = (demo.steps.timings_json(), demo.steps.bytes_json());
     let summary = json!({
@@ -275,16 +274,7 @@ fn demo_files(a: &DemoArgs, size: KeySize, progress: &Progress) -> Result<()> {
         "samples": rendered.samples,
         "timings_s": timings,
         "bytes": bytes,
-        "files": {
-            "user": rel(&files.user),
-            "public_view": rel(&files.public_view),
-            "private_view": rel(&files.private_view),
-            "private_view_unpermuted": rel(&files.private_unpermuted),
-            "reference": rel(&files.reference),
-            "difference": rel(&files.difference),
-            "stored_volume": rel(&stored),
-            "classified_raw": rel(&d.join("classified.raw")),
-        },
+        "files": files.to_json(&stored, &d.join("classified.raw")),
     });
     write_atomic(
         &d.join("summary.json"),

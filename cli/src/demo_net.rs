@@ -67,19 +67,10 @@ pub fn demo_services(
     })?;
     let (v, stored, raw) = outsource(a, &clouds, &alice_dir, &mut steps, &mut rng, progress)?;
     let bob = UserClient::new(bob_dir.dir(), &clouds.public.url, Some(&clouds.private.url))?;
-    let extent = v.extent();
     if let Some(viewer_ready) = &clouds.viewer_ready {
-        let spec = crypt3d_render::ViewSpec {
-            named: a.camera.named.into(),
-            azimuth: a.camera.azimuth,
-            elevation: a.camera.elevation,
-            width: a.image,
-            height: a.image,
-            ..crypt3d_render::ViewSpec::default()
-        };
         let deployment = ViewerDeployment {
             url: wait_ready(viewer_ready, Duration::from_secs(30))?,
-            spec,
+            spec: default_view_spec(a),
             kma: dep.kma().dir(),
             public: &clouds.public.url,
             private: &clouds.private.url,
@@ -90,7 +81,7 @@ pub fn demo_services(
             &deployment,
             &bob,
             layout,
-            extent,
+            v.extent(),
             &v.orientation,
             progress,
         );
@@ -112,7 +103,6 @@ pub fn demo_services(
     let urls = json!({ "public": clouds.public.url, "private": clouds.private.url });
     drop(clouds);
 
-    let rel = |p: &Path| p.display().to_string();
     let summary = json!({
         "exact": exact,
         "psnr_db": if psnr_db.is_finite() { json!(psnr_db) } else { json!("inf") },
@@ -127,21 +117,7 @@ pub fn demo_services(
         "bytes": steps.bytes_json(),
         "transport": "https",
         "urls": urls,
-        "files": {
-            "user": rel(&files.user),
-            "public_view": rel(&files.public_view),
-            "private_view": rel(&files.private_view),
-            "private_view_unpermuted": rel(&files.private_unpermuted),
-            "reference": rel(&files.reference),
-            "difference": rel(&files.difference),
-            "stored_volume": rel(&stored),
-            "classified_raw": rel(&raw),
-            "public_dir": rel(&dep.public_dir()),
-            "private_dir": rel(&dep.private_dir()),
-            "kma_dir": rel(dep.kma().dir()),
-            "public_log": rel(&d.join("public.log")),
-            "private_log": rel(&d.join("private.log")),
-        },
+        "files": files_json(d, &dep, &files, (&stored, &raw)),
     });
     let summary_path = d.join("summary.json");
     write_atomic(
@@ -153,6 +129,40 @@ pub fn demo_services(
         bail!("the demo's checks failed (see {})", summary_path.display());
     }
     Ok(())
+}
+
+/// The view the page opens on (the demo's camera and image size).
+fn default_view_spec(a: &DemoArgs) -> crypt3d_render::ViewSpec {
+    crypt3d_render::ViewSpec {
+        named: a.camera.named.into(),
+        azimuth: a.camera.azimuth,
+        elevation: a.camera.elevation,
+        width: a.image,
+        height: a.image,
+        ..crypt3d_render::ViewSpec::default()
+    }
+}
+
+/// The summary's `files`: every file the demo wrote, and each party's
+/// directory.
+fn files_json(
+    d: &Path,
+    dep: &Deployment,
+    files: &crate::report::Files,
+    (stored, raw): (&Path, &Path),
+) -> serde_json::Value {
+    let rel = |p: &Path| serde_json::Value::from(p.display().to_string());
+    let mut all = files.to_json(stored, raw);
+    for (k, p) in [
+        ("public_dir", dep.public_dir()),
+        ("private_dir", dep.private_dir()),
+        ("kma_dir", dep.kma().dir().to_path_buf()),
+        ("public_log", d.join("public.log")),
+        ("private_log", d.join("private.log")),
+    ] {
+        all.insert(k.into(), rel(&p));
+    }
+    all.into()
 }
 
 /// The browser viewer's page: `--viewer-assets`, the installed page, or

@@ -82,6 +82,31 @@ pub(crate) struct Files {
     pub(crate) difference: std::path::PathBuf,
 }
 
+impl Files {
+    /// The summary's `files`: these images, the stored volume and the
+    /// classified volume as raw bytes.
+    pub(crate) fn to_json(
+        &self,
+        stored: &Path,
+        raw: &Path,
+    ) -> serde_json::Map<String, serde_json::Value> {
+        let rel = |p: &Path| serde_json::Value::from(p.display().to_string());
+        [
+            ("user", rel(&self.user)),
+            ("public_view", rel(&self.public_view)),
+            ("private_view", rel(&self.private_view)),
+            ("private_view_unpermuted", rel(&self.private_unpermuted)),
+            ("reference", rel(&self.reference)),
+            ("difference", rel(&self.difference)),
+            ("stored_volume", rel(stored)),
+            ("classified_raw", rel(raw)),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect()
+    }
+}
+
 /// The plaintext references and what each party holds, as images.
 /// Returns (exact, PSNR, files).
 pub(crate) fn references_and_views(
