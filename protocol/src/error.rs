@@ -141,6 +141,8 @@ pub enum Error {
         user: String,
         /// Where keys were looked for ("at the public cloud").
         at: &'static str,
+        /// Whether the user was enrolled there and revoked.
+        revoked: bool,
     },
     /// A key file belongs to another user than the one named.
     KeyFileUser {
@@ -426,8 +428,12 @@ impl fmt::Display for Error {
             Error::AlreadyEnrolled { user, at } => {
                 write!(f, "user {user:?} is enrolled already ({at})")
             }
-            Error::NotEnrolled { user, at } => {
-                write!(f, "user {user:?} is not enrolled {at}")
+            Error::NotEnrolled { user, at, revoked } => {
+                if *revoked {
+                    write!(f, "user {user:?} was revoked already {at}")
+                } else {
+                    write!(f, "user {user:?} is not enrolled {at}")
+                }
             }
             Error::KeyFileUser {
                 path,

@@ -481,9 +481,21 @@ impl crate::users::KeyHolders for DirCatalogue<'_> {
         crate::with_size!(self.bits, holds_keys, (self.dir, self.bits, id))
     }
 
+    fn was_revoked(&mut self, id: &str) -> Result<bool> {
+        crate::with_size!(self.bits, was_revoked, (self.dir, self.bits, id))
+    }
+
     fn drop_keys(&mut self, id: &str) -> Result<()> {
         crate::with_size!(self.bits, drop_keys, (self.dir, self.bits, id))
     }
+}
+
+fn was_revoked<const H: usize, const L: usize, const W: usize>(
+    dir: &PublicCloudDir,
+    bits: u32,
+    id: &str,
+) -> Result<bool> {
+    Ok(dir.load_keystore::<W>(bits)?.is_revoked(id))
 }
 
 fn holds_keys<const H: usize, const L: usize, const W: usize>(

@@ -24,6 +24,13 @@ pub trait KeyHolders {
     /// Whether `id` holds keys here now.
     fn holds_keys(&mut self, id: &str) -> Result<bool, Self::Error>;
 
+    /// Whether `id` was a user here and was revoked (a store that keeps no
+    /// memory of revoked users says no).
+    fn was_revoked(&mut self, id: &str) -> Result<bool, Self::Error> {
+        let _ = id;
+        Ok(false)
+    }
+
     /// Deletes `id`'s keys (the rules call it only for a holder),
     /// remembering that `id` was a user where the cloud keeps such a memory
     /// (the public cloud: its owner ids stay taken).
@@ -55,6 +62,7 @@ pub fn revoke<K: KeyHolders + ?Sized>(k: &mut K, id: &str) -> Result<(), K::Erro
         return Err(Error::NotEnrolled {
             user: id.into(),
             at: k.holder(),
+            revoked: k.was_revoked(id)?,
         }
         .into());
     }
@@ -79,6 +87,10 @@ impl KeyHolders for MemoryKeyHolders {
 
     fn holds_keys(&mut self, id: &str) -> crate::Result<bool> {
         Ok(self.holders.contains(id))
+    }
+
+    fn was_revoked(&mut self, id: &str) -> crate::Result<bool> {
+        Ok(self.revoked.contains(id))
     }
 
     fn drop_keys(&mut self, id: &str) -> crate::Result<()> {
@@ -128,7 +140,16 @@ pub fn conformance<K: KeyHolders + ?Sized>(
     if let Some(w) = was_user.as_mut() {
         assert!(w(k, "ursula"), "a revoked user is forgotten");
     }
-    refused(revoke(k, "ursula"), "revoked twice", "ursula");
+    let remembers = was_user.is_some();
+    refused(
+        revoke(k, "ursula"),
+        "revoked twice",
+        if remembers {
+            "revoked already"
+        } else {
+            "ursula"
+        },
+    );
     // A revoked user may be enrolled again (with new keys).
     may_enrol(k, "ursula").map_err(|e| e.to_string()).unwrap();
 }

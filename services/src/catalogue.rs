@@ -104,6 +104,14 @@ impl KeyHolders for SqlUsers<'_> {
             .is_empty())
     }
 
+    fn was_revoked(&mut self, id: &str) -> Result<bool> {
+        Ok(self.remember
+            && !self
+                .t
+                .query("SELECT 1 FROM revoked_users WHERE name = $1", &[id.into()])?
+                .is_empty())
+    }
+
     fn drop_keys(&mut self, id: &str) -> Result<()> {
         self.t
             .exec("DELETE FROM users WHERE name = $1", &[id.into()])?;
