@@ -381,6 +381,33 @@ fn report(m: &Measured, modulus_bits: usize, json: bool) {
         m.step,
         m.samples
     );
+    print_steps(m);
+    print_bytes(m, samples, pixels);
+    let bits = modulus_bits as u32;
+    // The bench's keys are split as the KMA splits them (annihilating:
+    // the user share below the group order, the server share 2n·y).
+    let (xb, ub, sb, rb) = (
+        m.profile.secret_bits(bits),
+        m.profile.annihilating_user_share_bits(bits),
+        m.profile.annihilating_server_share_bits(bits),
+        m.profile.randomness_bits(bits),
+    );
+    println!(
+        "exponents: x < 2^{xb}, user share < 2^{ub}, server share < 2^{sb}, r < 2^{rb}; secret powers by {}",
+        crypt3d_core::SECRET_POWER_BACKEND
+    );
+    if json {
+        let bits = (xb, ub, sb, rb);
+        println!(
+            "{}",
+            json_report(m, modulus_bits, bits, (samples, pixels, threads))
+        );
+    }
+}
+
+/// Each step's time per item against the paper's, with totals at 256³
+/// and 256².
+fn print_steps(m: &Measured) {
     println!(
         "{:<46} {:>12} {:>12} {:>14} {:>14}",
         "step", "ours µs/item", "paper µs", "ours 256³/256²", "paper total"
@@ -410,6 +437,10 @@ fn report(m: &Measured, modulus_bits: usize, json: bool) {
             "-"
         );
     }
+}
+
+/// What each message weighs, per item.
+fn print_bytes(m: &Measured, samples: f64, pixels: f64) {
     println!(
         "bytes: {} per voxel stored, {:.0} per sample to the private cloud, {:.0} per pixel to the user",
         m.bytes_per_voxel,
@@ -422,48 +453,41 @@ fn report(m: &Measured, modulus_bits: usize, json: bool) {
             m.pixel_bytes / pixels / 2.0
         );
     }
-    let bits = modulus_bits as u32;
-    // The bench's keys are split as the KMA splits them (annihilating:
-    // the user share below the group order, the server share 2n·y).
-    let (xb, ub, sb, rb) = (
-        m.profile.secret_bits(bits),
-        m.profile.annihilating_user_share_bits(bits),
-        m.profile.annihilating_server_share_bits(bits),
-        m.profile.randomness_bits(bits),
-    );
-    println!(
-        "exponents: x < 2^{xb}, user share < 2^{ub}, server share < 2^{sb}, r < 2^{rb}; secret powers by {}",
-        crypt3d_core::SECRET_POWER_BACKEND
-    );
-    if json {
-        let j = json!({
-            "modulus_bits": modulus_bits,
-            "profile": m.profile.name(),
-            "ingest": m.ingest.name(),
-            "opacity_decryption": m.opacity.name(),
-            "secret_power_backend": crypt3d_core::SECRET_POWER_BACKEND,
-            "exponent_bits": { "x": xb, "user_share": ub, "server_share": sb, "r": rb },
-            "layout": m.layout.name(),
-            "encrypt_us_per_voxel": m.ours[0],
-            "reencrypt_us_per_voxel": if m.ingest == IngestArg::TwoStage { m.ours[1] } else { 0.0 },
-            "ingest_us_per_voxel": m.ours[1],
-            "public_us_per_sample": m.ours[2],
-            "private_us_per_sample": m.ours[3],
-            "user_us_per_pixel": m.ours[4],
-            "colour_predecryption": if m.per_pixel { "per-pixel" } else { "per-sample" },
-            "public_predecrypt_us_per_pixel": m.predecrypt_us,
-            "samples": m.samples,
-            "samples_per_pixel": samples / pixels,
-            "step": m.step,
-            "threads": threads,
-            "bytes_per_voxel": m.bytes_per_voxel,
-            "bytes_to_private_per_sample": m.partial_bytes / samples,
-            "bytes_to_user_per_pixel": m.image_bytes / pixels,
-            "volume_side": m.side,
-            "image_side": m.image,
-        });
-        println!("{j}");
-    }
+}
+
+/// The report as one JSON object.
+fn json_report(
+    m: &Measured,
+    modulus_bits: usize,
+    (xb, ub, sb, rb): (u32, u32, u32, u32),
+    (samples, pixels, threads): (f64, f64, usize),
+) -> serde_json::Value {
+    json!({
+        "modulus_bits": modulus_bits,
+        "profile": m.profile.name(),
+        "ingest": m.ingest.name(),
+        "opacity_decryption": m.opacity.name(),
+        "secret_power_backend": crypt3d_core::SECRET_POWER_BACKEND,
+        "exponent_bits": { "x": xb, "user_share": ub, "server_share": sb, "r": rb },
+        "layout": m.layout.name(),
+        "encrypt_us_per_voxel": m.ours[0],
+        "reencrypt_us_per_voxel": if m.ingest == IngestArg::TwoStage { m.ours[1] } else { 0.0 },
+        "ingest_us_per_voxel": m.ours[1],
+        "public_us_per_sample": m.ours[2],
+        "private_us_per_sample": m.ours[3],
+        "user_us_per_pixel": m.ours[4],
+        "colour_predecryption": if m.per_pixel { "per-pixel" } else { "per-sample" },
+        "public_predecrypt_us_per_pixel": m.predecrypt_us,
+        "samples": m.samples,
+        "samples_per_pixel": samples / pixels,
+        "step": m.step,
+        "threads": threads,
+        "bytes_per_voxel": m.bytes_per_voxel,
+        "bytes_to_private_per_sample": m.partial_bytes / samples,
+        "bytes_to_user_per_pixel": m.image_bytes / pixels,
+        "volume_side": m.side,
+        "image_side": m.image,
+    })
 }
 
 fn tempfile_dir() -> Result<std::path::PathBuf> {
