@@ -74,7 +74,47 @@ fn parse(
     if !bytes.starts_with(b"NRRD000") {
         refuse!("not an NRRD file (no NRRD000x magic)");
     }
-    // The header ends at the first empty line (or the end, for detached data).
+    let (fields, data_start) = header(bytes)?;
+    let get = |k: &str| fields.get(k).map(String::as_str);
+    let ty = match get("type").ok_or("NRRD header has no type")? {
+        "uchar" | "unsigned char" | "uint8" | "uint8_t" => Scalar::U8,
+        "short" | "short int" | "signed short" | "signed short int" | "int16" | "int16_t" => {
+            Scalar::I16
+        }
+        "ushort" | "unsigned short" | "unsigned short int" | "uint16" | "uint16_t" => Scalar::U16,
+        "float" => Scalar::F32,
+        other => refuse!("unsupported NRRD type {other:?}: use u8, u16, i16 or f32 volumes"),
+    };
+    if get("dimension") != Some("3") {
+        refuse!("only 3-dimensional NRRD volumes are supported");
+    }
+    let sizes: Vec<usize> = numbers(get("sizes").ok_or("NRRD header has no sizes")?, "sizes")?;
+    let [a, b, c] = sizes[..] else {
+        refuse!("NRRD sizes must have three numbers")
+    };
+    let dims = [a, b, c];
+    let n = voxel_count(dims)?;
+    let big = match get("endian") {
+        Some("big") => true,
+        Some("little") => false,
+        None if ty.size() == 1 => false,
+        None => refuse!("NRRD header has no endian (needed for {ty:?} data)"),
+        Some(o) => refuse!("unknown NRRD endian {o:?}"),
+    };
+    let (spacing, orientation) = geometry(&get)?;
+    let data = samples(&get, &bytes[data_start..], detached, (n * ty.size()) as u64)?;
+    let data = decode(&data, ty, big, n)?;
+    let v = volume(dims, spacing, data)?;
+    Ok(match orientation {
+        Some(o) => v.with_orientation(o),
+        None => v,
+    })
+}
+
+/// The header's fields (lower-case names; comments and `key:=value` pairs
+/// skipped; a field given twice refused), and where the data starts. The
+/// header ends at the first empty line (or the end, for detached data).
+fn header(bytes: &[u8]) -> std::result::Result<(BTreeMap<String, String>, usize), Reason> {
     let mut end = None;
     let mut i = 0;
     while i < bytes.len().min(MAX_HEADER) {
@@ -116,32 +156,15 @@ fn parse(
             );
         }
     }
-    let get = |k: &str| fields.get(k).map(String::as_str);
-    let ty = match get("type").ok_or("NRRD header has no type")? {
-        "uchar" | "unsigned char" | "uint8" | "uint8_t" => Scalar::U8,
-        "short" | "short int" | "signed short" | "signed short int" | "int16" | "int16_t" => {
-            Scalar::I16
-        }
-        "ushort" | "unsigned short" | "unsigned short int" | "uint16" | "uint16_t" => Scalar::U16,
-        "float" => Scalar::F32,
-        other => refuse!("unsupported NRRD type {other:?}: use u8, u16, i16 or f32 volumes"),
-    };
-    if get("dimension") != Some("3") {
-        refuse!("only 3-dimensional NRRD volumes are supported");
-    }
-    let sizes: Vec<usize> = numbers(get("sizes").ok_or("NRRD header has no sizes")?, "sizes")?;
-    let [a, b, c] = sizes[..] else {
-        refuse!("NRRD sizes must have three numbers")
-    };
-    let dims = [a, b, c];
-    let n = voxel_count(dims)?;
-    let big = match get("endian") {
-        Some("big") => true,
-        Some("little") => false,
-        None if ty.size() == 1 => false,
-        None => refuse!("NRRD header has no endian (needed for {ty:?} data)"),
-        Some(o) => refuse!("unknown NRRD endian {o:?}"),
-    };
+    Ok((fields, data_start))
+}
+
+/// The voxel spacing (`spacings`, else the lengths of the `space
+/// directions`, else 1) and, where the directions and their `space` are
+/// known, the orientation in LPS.
+fn geometry<'f>(
+    get: &impl Fn(&str) -> Option<&'f str>,
+) -> std::result::Result<([f32; 3], Option<Orientation>), Reason> {
     let directions = get("space directions").map(space_directions).transpose()?;
     let spacing = if let Some(s) = get("spacings") {
         let v: Vec<f32> = numbers(s, "spacings")?;
@@ -177,6 +200,18 @@ fn parse(
         ),
         _ => None,
     };
+    Ok((spacing, orientation))
+}
+
+/// The sample bytes: from the data file the header names (`detached`) or
+/// `inline` (what follows the header), past the byte skip, decompressed
+/// (to at most `raw_len` bytes past the skip) where gzipped.
+fn samples<'f>(
+    get: &impl Fn(&str) -> Option<&'f str>,
+    inline: &[u8],
+    detached: impl FnOnce(&str) -> std::result::Result<Vec<u8>, Reason>,
+    raw_len: u64,
+) -> std::result::Result<Vec<u8>, Reason> {
     if let Some(l) = get("line skip").filter(|l| *l != "0") {
         refuse!("NRRD line skip {l:?} is not supported");
     }
@@ -188,10 +223,9 @@ fn parse(
     };
     let payload: Vec<u8> = match get("data file").or_else(|| get("datafile")) {
         Some(f) => detached(f)?,
-        None => bytes[data_start..].to_vec(),
+        None => inline.to_vec(),
     };
-    let raw_len = (n * ty.size()) as u64;
-    let data = match get("encoding") {
+    Ok(match get("encoding") {
         Some("raw") => payload
             .get(skip..)
             .ok_or("NRRD byte skip beyond the data")?
@@ -206,12 +240,6 @@ fn parse(
         }
         Some(o) => refuse!("unsupported NRRD encoding {o:?}: use raw or gzip"),
         None => refuse!("NRRD header has no encoding"),
-    };
-    let data = decode(&data, ty, big, n)?;
-    let v = volume(dims, spacing, data)?;
-    Ok(match orientation {
-        Some(o) => v.with_orientation(o),
-        None => v,
     })
 }
 
