@@ -42,6 +42,15 @@ fn int(
         .map_err(|_| format!("DICOM {what} is not a number"))
 }
 
+/// An optional element's value, `None` where it is missing or unreadable.
+fn opt<T>(
+    obj: &DefaultDicomObject,
+    tag: dicom_core::Tag,
+    read: impl FnOnce(&dicom_object::mem::InMemElement) -> Option<T>,
+) -> Option<T> {
+    obj.element_opt(tag).ok().flatten().and_then(read)
+}
+
 fn read_frames(path: &Path) -> std::result::Result<Frames, Reason> {
     let obj = open_file(path).map_err(|e| format!("not a readable DICOM file: {e}"))?;
     let ts = obj
@@ -52,7 +61,6 @@ fn read_frames(path: &Path) -> std::result::Result<Frames, Reason> {
     if !NATIVE.contains(&ts.as_str()) {
         refuse!("DICOM transfer syntax {ts} is compressed; only uncompressed DICOM is supported");
     }
-    let big_endian = ts == NATIVE[2];
     let rows = int(&obj, tags::ROWS, "Rows")? as usize;
     let cols = int(&obj, tags::COLUMNS, "Columns")? as usize;
     let frames = obj
@@ -65,27 +73,37 @@ fn read_frames(path: &Path) -> std::result::Result<Frames, Reason> {
         })
         .transpose()?
         .unwrap_or(1) as usize;
-    let samples = obj
-        .element_opt(tags::SAMPLES_PER_PIXEL)
-        .ok()
-        .flatten()
-        .and_then(|e| e.to_int::<u32>().ok())
-        .unwrap_or(1);
+    let samples = opt(&obj, tags::SAMPLES_PER_PIXEL, |e| e.to_int::<u32>().ok()).unwrap_or(1);
     if samples != 1 {
         refuse!("DICOM image has {samples} samples per pixel; only grey images are supported");
     }
-    let bits = int(&obj, tags::BITS_ALLOCATED, "BitsAllocated")?;
-    let signed = obj
-        .element_opt(tags::PIXEL_REPRESENTATION)
-        .ok()
-        .flatten()
-        .and_then(|e| e.to_int::<u32>().ok())
-        .unwrap_or(0)
-        == 1;
     let n = (rows as u64) * (cols as u64) * (frames as u64);
     if n == 0 || n > MAX_INPUT_VOXELS {
         refuse!("DICOM volume of {rows}x{cols}x{frames} voxels is empty or too large");
     }
+    let data = pixels(&obj, n as usize, ts == NATIVE[2])?;
+    let (spacing, position_z, iop, ipp) = placement(&obj);
+    Ok(Frames {
+        rows,
+        cols,
+        frames,
+        spacing,
+        position_z,
+        iop,
+        ipp,
+        data,
+    })
+}
+
+/// The `n` pixels, rescaled to `f32` where a rescale slope or intercept
+/// other than the identity is given.
+fn pixels(
+    obj: &DefaultDicomObject,
+    n: usize,
+    big_endian: bool,
+) -> std::result::Result<ScalarData, Reason> {
+    let bits = int(obj, tags::BITS_ALLOCATED, "BitsAllocated")?;
+    let signed = opt(obj, tags::PIXEL_REPRESENTATION, |e| e.to_int::<u32>().ok()).unwrap_or(0) == 1;
     let bytes = obj
         .element(tags::PIXEL_DATA)
         .map_err(|_| "DICOM file has no PixelData".to_string())?
@@ -100,69 +118,38 @@ fn read_frames(path: &Path) -> std::result::Result<Frames, Reason> {
             if signed { "signed" } else { "unsigned" }
         ),
     };
-    let need = n as usize * (bits as usize / 8);
+    let need = n * (bits as usize / 8);
     if bytes.len() < need {
         refuse!("DICOM PixelData has {} bytes, {need} needed", bytes.len());
     }
-    let mut data = decode(&bytes[..need], ty, big_endian, n as usize)?;
-    let slope = obj
-        .element_opt(tags::RESCALE_SLOPE)
-        .ok()
-        .flatten()
-        .and_then(|e| e.to_float32().ok())
-        .unwrap_or(1.0);
-    let intercept = obj
-        .element_opt(tags::RESCALE_INTERCEPT)
-        .ok()
-        .flatten()
-        .and_then(|e| e.to_float32().ok())
-        .unwrap_or(0.0);
+    let data = decode(&bytes[..need], ty, big_endian, n)?;
+    let slope = opt(obj, tags::RESCALE_SLOPE, |e| e.to_float32().ok()).unwrap_or(1.0);
+    let intercept = opt(obj, tags::RESCALE_INTERCEPT, |e| e.to_float32().ok()).unwrap_or(0.0);
     if slope != 1.0 || intercept != 0.0 {
         let v: Vec<f32> = (0..data.len())
             .map(|i| data.get(i) * slope + intercept)
             .collect();
-        data = ScalarData::F32(v);
+        return Ok(ScalarData::F32(v));
     }
-    let ps = obj
-        .element_opt(tags::PIXEL_SPACING)
-        .ok()
-        .flatten()
-        .and_then(|e| e.to_multi_float32().ok())
-        .unwrap_or_default();
-    let dz = obj
-        .element_opt(tags::SPACING_BETWEEN_SLICES)
-        .ok()
-        .flatten()
-        .and_then(|e| e.to_float32().ok())
-        .or_else(|| {
-            obj.element_opt(tags::SLICE_THICKNESS)
-                .ok()
-                .flatten()
-                .and_then(|e| e.to_float32().ok())
-        })
+    Ok(data)
+}
+
+/// Where the frames lie: the voxel spacing (x, y, z), the slice's
+/// position along z (for sorting a series), and the patient orientation
+/// and position where given (finite).
+#[allow(clippy::type_complexity)]
+fn placement(obj: &DefaultDicomObject) -> ([f32; 3], f64, Option<[f64; 6]>, Option<[f64; 3]>) {
+    let ps = opt(obj, tags::PIXEL_SPACING, |e| e.to_multi_float32().ok()).unwrap_or_default();
+    let dz = opt(obj, tags::SPACING_BETWEEN_SLICES, |e| e.to_float32().ok())
+        .or_else(|| opt(obj, tags::SLICE_THICKNESS, |e| e.to_float32().ok()))
         .unwrap_or(1.0);
-    let pos = |i: usize| {
-        obj.element_opt(tags::IMAGE_POSITION_PATIENT)
-            .ok()
-            .flatten()
-            .and_then(|e| e.to_multi_float64().ok())
-            .and_then(|v| v.get(i).copied())
-    };
-    let position_z = pos(2)
-        .or_else(|| {
-            obj.element_opt(tags::INSTANCE_NUMBER)
-                .ok()
-                .flatten()
-                .and_then(|e| e.to_int::<i64>().ok())
-                .map(|v| v as f64)
-        })
-        .unwrap_or(0.0);
+    let position_z = opt(obj, tags::IMAGE_POSITION_PATIENT, |e| {
+        e.to_multi_float64().ok().and_then(|v| v.get(2).copied())
+    })
+    .or_else(|| opt(obj, tags::INSTANCE_NUMBER, |e| e.to_int::<i64>().ok()).map(|v| v as f64))
+    .unwrap_or(0.0);
     let multi = |tag| {
-        obj.element_opt(tag)
-            .ok()
-            .flatten()
-            .and_then(|e| e.to_multi_float64().ok())
-            .filter(|v| v.iter().all(|x| x.is_finite()))
+        opt(obj, tag, |e| e.to_multi_float64().ok()).filter(|v| v.iter().all(|x| x.is_finite()))
     };
     let iop = multi(tags::IMAGE_ORIENTATION_PATIENT).and_then(|v| <[f64; 6]>::try_from(v).ok());
     let ipp = multi(tags::IMAGE_POSITION_PATIENT).and_then(|v| <[f64; 3]>::try_from(v).ok());
@@ -173,16 +160,7 @@ fn read_frames(path: &Path) -> std::result::Result<Frames, Reason> {
         good(ps.first().copied().unwrap_or(1.0)),
         good(dz),
     ];
-    Ok(Frames {
-        rows,
-        cols,
-        frames,
-        spacing,
-        position_z,
-        iop,
-        ipp,
-        data,
-    })
+    (spacing, position_z, iop, ipp)
 }
 
 /// The row and column directions of an ImageOrientationPatient, and their
