@@ -117,40 +117,11 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         pending: &PendingRequest,
         background: [u8; 3],
     ) -> Result<Image> {
+        let pc = self.check_answer::<H, L>(img, pending)?;
         let head = img.header();
-        if head.user() != self.id {
-            return Err(Error::Mismatch("the image was rendered for another user"));
-        }
-        if img.pixels_detached() {
-            return Err(Error::PixelsDetached);
-        }
-        if head.request_id() != pending.request_id {
-            return Err(Error::Mismatch("the image answers another request"));
-        }
-        if head.request_digest() != pending.request_digest {
-            return Err(Error::Mismatch(
-                "the image answers an altered request (its seed or view differs from the one \
-                 sent): refused rather than decrypted to a scrambled image",
-            ));
-        }
-        if head.width() != pending.view.width || head.height() != pending.view.height {
-            return Err(Error::Mismatch("the image size differs from the request"));
-        }
-        if head.modulus_bits() != Params::<H, L>::MODULUS_BITS {
-            return Err(Error::Mismatch(
-                "the image's modulus size differs from the keys'",
-            ));
-        }
-        let pc = Params::<H, L>::from_bytes(img.colour_params())?;
-        if self.colour.fingerprint() != pc.fingerprint() {
-            return Err(Error::Mismatch(
-                "the colour key does not belong to this image",
-            ));
-        }
         let fixed = head.fixed();
         let packing =
             Packing::for_pipeline(&fixed, head.slot_bits(), Params::<H, L>::MODULUS_BITS)?;
-        let eb = Params::<H, L>::ELEMENT_BYTES;
         let n = img.transmittance().len();
         // K ≤ 2^f · max_samples: a public bound on the e1 exponent.
         let kbits = 64
@@ -191,56 +162,112 @@ impl<'k, const W: usize> ImageUser<'k, W> {
                     &table.decrypt_candidate_vartime(&pc, img.weight_sums()[j], &e2)?,
                 )
             }),
-            None => {
-                // Per-voxel layout: each pixel needs its own power of its e1
-                // by the key; groups of eight pixels share one call, which
-                // runs the eight powers at once where the CPU can.
-                const GROUP: usize = 8;
-                let one = crypt3d_core::Candidate::from(Element::ONE);
-                let groups = crate::par::map_indexed(n.div_ceil(GROUP), |g| {
-                    let range = g * GROUP..n.min((g + 1) * GROUP);
-                    // Range-checked only: decryption itself fails on a
-                    // non-unit. A ray without samples composites to the
-                    // empty product (1, 1), the encryption of 0 that the
-                    // homomorphism gives anyone (c^0): it involves no key.
-                    // Every other e1 ≡ ±1 (mod n) is refused by decryption.
-                    let parsed: Vec<Result<Option<_>>> = range
-                        .clone()
-                        .map(|j| {
-                            let bytes = pixel(j);
-                            let cand = |b: &[u8]| {
-                                pc.candidate_from_bytes(b)
-                                    .map_err(|e| super::element_error(KIND, Field::Pixel, None, e))
-                            };
-                            let (e1, e2) = (cand(&bytes[..eb])?, cand(&bytes[eb..])?);
-                            Ok((e1 != one || e2 != one).then_some((e1, e2)))
-                        })
-                        .collect();
-                    let todo: Vec<_> = parsed
-                        .iter()
-                        .filter_map(|p| p.as_ref().ok().copied().flatten())
-                        .collect();
-                    let mut plain = pc.decrypt_candidates_many(&todo, self.colour).into_iter();
-                    range
-                        .zip(parsed)
-                        .map(|(j, p)| -> Result<[u8; 4]> {
-                            let d = match p? {
-                                None => crypt3d_core::crypto_bigint::Uint::ZERO,
-                                Some(_) => plain
-                                    .next()
-                                    .ok_or(Error::Mismatch("a pixel without its decryption"))??,
-                            };
-                            finish(j, &d)
-                        })
-                        .collect::<Vec<_>>()
-                });
-                groups.into_iter().flatten().collect()
-            }
+            None => self.per_voxel_pixels(&pc, img, &finish),
         };
         let mut out = Image::new(head.width(), head.height());
         for (j, px) in decrypted.into_iter().enumerate() {
             out.pixels[perm[j] as usize] = px?;
         }
         Ok(out)
+    }
+
+    /// The checks before any decryption: the image is this user's, whole
+    /// (its pixels not detached), answers `pending` (id and digest), of
+    /// the request's size, at the keys' modulus size and under this
+    /// user's colour params (returned).
+    fn check_answer<const H: usize, const L: usize>(
+        &self,
+        img: &EncryptedImage,
+        pending: &PendingRequest,
+    ) -> Result<Params<H, L>> {
+        let head = img.header();
+        if head.user() != self.id {
+            return Err(Error::Mismatch("the image was rendered for another user"));
+        }
+        if img.pixels_detached() {
+            return Err(Error::PixelsDetached);
+        }
+        if head.request_id() != pending.request_id {
+            return Err(Error::Mismatch("the image answers another request"));
+        }
+        if head.request_digest() != pending.request_digest {
+            return Err(Error::Mismatch(
+                "the image answers an altered request (its seed or view differs from the one \
+                 sent): refused rather than decrypted to a scrambled image",
+            ));
+        }
+        if head.width() != pending.view.width || head.height() != pending.view.height {
+            return Err(Error::Mismatch("the image size differs from the request"));
+        }
+        if head.modulus_bits() != Params::<H, L>::MODULUS_BITS {
+            return Err(Error::Mismatch(
+                "the image's modulus size differs from the keys'",
+            ));
+        }
+        let pc = Params::<H, L>::from_bytes(img.colour_params())?;
+        if self.colour.fingerprint() != pc.fingerprint() {
+            return Err(Error::Mismatch(
+                "the colour key does not belong to this image",
+            ));
+        }
+        Ok(pc)
+    }
+
+    /// The per-voxel layout's pixels: each needs its own power of its e1
+    /// by the key; groups of eight pixels share one call, which runs the
+    /// eight powers at once where the CPU can. `finish(j, plain)` unpacks
+    /// and composites pixel `j`.
+    fn per_voxel_pixels<const H: usize, const L: usize>(
+        &self,
+        pc: &Params<H, L>,
+        img: &EncryptedImage,
+        finish: &(impl Fn(usize, &crypt3d_core::crypto_bigint::Uint<H>) -> Result<[u8; 4]> + Sync),
+    ) -> Vec<Result<[u8; 4]>> {
+        const GROUP: usize = 8;
+        let (n, pb, eb) = (
+            img.transmittance().len(),
+            img.pixel_bytes(),
+            Params::<H, L>::ELEMENT_BYTES,
+        );
+        let pixel = |j: usize| &img.pixels()[j * pb..(j + 1) * pb];
+        let one = crypt3d_core::Candidate::from(Element::ONE);
+        let groups = crate::par::map_indexed(n.div_ceil(GROUP), |g| {
+            let range = g * GROUP..n.min((g + 1) * GROUP);
+            // Range-checked only: decryption itself fails on a
+            // non-unit. A ray without samples composites to the
+            // empty product (1, 1), the encryption of 0 that the
+            // homomorphism gives anyone (c^0): it involves no key.
+            // Every other e1 ≡ ±1 (mod n) is refused by decryption.
+            let parsed: Vec<Result<Option<_>>> = range
+                .clone()
+                .map(|j| {
+                    let bytes = pixel(j);
+                    let cand = |b: &[u8]| {
+                        pc.candidate_from_bytes(b)
+                            .map_err(|e| super::element_error(KIND, Field::Pixel, None, e))
+                    };
+                    let (e1, e2) = (cand(&bytes[..eb])?, cand(&bytes[eb..])?);
+                    Ok((e1 != one || e2 != one).then_some((e1, e2)))
+                })
+                .collect();
+            let todo: Vec<_> = parsed
+                .iter()
+                .filter_map(|p| p.as_ref().ok().copied().flatten())
+                .collect();
+            let mut plain = pc.decrypt_candidates_many(&todo, self.colour).into_iter();
+            range
+                .zip(parsed)
+                .map(|(j, p)| -> Result<[u8; 4]> {
+                    let d = match p? {
+                        None => crypt3d_core::crypto_bigint::Uint::ZERO,
+                        Some(_) => plain
+                            .next()
+                            .ok_or(Error::Mismatch("a pixel without its decryption"))??,
+                    };
+                    finish(j, &d)
+                })
+                .collect::<Vec<_>>()
+        });
+        groups.into_iter().flatten().collect()
     }
 }
