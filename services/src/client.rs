@@ -7,7 +7,7 @@ use std::{path::Path, time::Duration};
 
 use http::{Method, StatusCode};
 
-use crypt3d_protocol::{Kma, UserDir, with_size};
+use crypt3d_protocol::{JobState, Kma, RenderJob, UserDir, with_size};
 use crypt3d_render::{Image, View, messages::ColourPredecryption};
 
 use crate::{
@@ -431,9 +431,33 @@ impl UserClient {
             .call_json(Method::POST, &format!("/v1/volumes/{volume}/render"), req)
             .await?;
         let id = accepted.job;
-        // The public cloud's side, until the private cloud reports back.
+        let samples = self.wait_finished(private, &id, &mut progress).await?;
+        progress(Stage::Decrypting, 0, 0);
+        let (image, pixels) = self.results(private, &id, mode).await?;
+        let decrypted = self
+            .dir
+            .decrypt(&pending, &image, pixels.as_deref(), background)?;
+        Ok(Rendered {
+            image: decrypted,
+            encrypted: image,
+            pending,
+            job: id,
+            samples,
+        })
+    }
+
+    /// Follows job `id` by long poll at the public cloud (and, once the
+    /// private cloud has it, asks that one for its progress) until it is
+    /// finished: the samples its partial render held. A failed or expired
+    /// job is an error.
+    async fn wait_finished(
+        &self,
+        private: &Client,
+        id: &str,
+        progress: &mut impl FnMut(Stage, u64, u64),
+    ) -> Result<u64> {
         let (mut last_state, mut last_done) = (String::new(), 0u64);
-        let samples = loop {
+        loop {
             // A long poll: answered as soon as the state or the progress
             // moves, or after a second (so that the private cloud's
             // progress is asked for too).
@@ -444,11 +468,17 @@ impl UserClient {
                 .await?;
             let (done, total) = (j.done, j.total);
             (last_state, last_done) = (j.state.clone(), done);
-            match j.state.as_str() {
-                "queued" => progress(Stage::Queued, 0, 0),
-                "rendering" => progress(Stage::Rendering, done, total),
-                "streaming" => progress(Stage::Streaming, done, total),
-                "rendered" | "sending" => {
+            let Some(state) = RenderJob::parse(&j.state) else {
+                return Err(Error::BadResponse(format!(
+                    "unknown job state {:?}",
+                    j.state
+                )));
+            };
+            match state {
+                RenderJob::Queued => progress(Stage::Queued, 0, 0),
+                RenderJob::Rendering => progress(Stage::Rendering, done, total),
+                RenderJob::Streaming => progress(Stage::Streaming, done, total),
+                RenderJob::Rendered | RenderJob::Sending => {
                     // The private cloud's progress, once it has the job.
                     if let Ok((_, p)) = private
                         .call_json::<api::JobStatus>(
@@ -461,8 +491,8 @@ impl UserClient {
                         progress(Stage::Finishing, p.done, p.total);
                     }
                 }
-                "finished" => break j.samples,
-                "failed" => {
+                RenderJob::Finished => return Ok(j.samples),
+                RenderJob::Failed => {
                     return Err(Error::Refused {
                         status: 409,
                         reason: format!(
@@ -471,17 +501,31 @@ impl UserClient {
                         ),
                     });
                 }
-                "expired" => {
+                RenderJob::Expired => {
                     return Err(Error::Refused {
                         status: 410,
                         reason: "the job's results were deleted (kept for a while after it ended)"
                             .into(),
                     });
                 }
-                other => return Err(Error::BadResponse(format!("unknown job state {other:?}"))),
+                // A state this client does not know (a newer server).
+                other => {
+                    return Err(Error::BadResponse(format!(
+                        "job state {other} is not known to this client"
+                    )));
+                }
             }
-        };
-        progress(Stage::Decrypting, 0, 0);
+        }
+    }
+
+    /// A finished job's encrypted image (from the private cloud) and, per
+    /// pixel, its pre-decrypted pixels (from the public cloud).
+    async fn results(
+        &self,
+        private: &Client,
+        id: &str,
+        mode: ColourPredecryption,
+    ) -> Result<(Vec<u8>, Option<Vec<u8>>)> {
         let (status, image) = private
             .call(Method::GET, &format!("/v1/images/{id}"), Vec::new())
             .await?;
@@ -504,16 +548,7 @@ impl UserClient {
         } else {
             None
         };
-        let decrypted = self
-            .dir
-            .decrypt(&pending, &image, pixels.as_deref(), background)?;
-        Ok(Rendered {
-            image: decrypted,
-            encrypted: image,
-            pending,
-            job: id,
-            samples,
-        })
+        Ok((image, pixels))
     }
 }
 
