@@ -88,18 +88,7 @@ pub fn demo_services(
     }
     let rendered = render(a, &v, layout, &bob, &mut steps, progress)?;
     let (exact, psnr_db, files) = references_and_views(a, &mut steps, &v, &rendered, &stored)?;
-    steps.time("revoke (bob, https)", || {
-        block_on(client::revoke(
-            dep.kma().dir(),
-            "bob",
-            &clouds.public.url,
-            Some(&clouds.private.url),
-        ))??;
-        Ok(())
-    })?;
-    let refusal = block_on(bob.render("demo", rendered.view, rendered.mode, [0; 3], |_, _, _| {}))?;
-    let refused = matches!(&refusal, Err(NetError::Refused { status: 403, .. }));
-    let revocation_message = refusal.err().map(|e| e.to_string());
+    let (refused, revocation_message) = revoke_bob(&dep, &clouds, &bob, &rendered, &mut steps)?;
     let urls = json!({ "public": clouds.public.url, "private": clouds.private.url });
     drop(clouds);
 
@@ -129,6 +118,30 @@ pub fn demo_services(
         bail!("the demo's checks failed (see {})", summary_path.display());
     }
     Ok(())
+}
+
+/// Revokes bob at both clouds, then asks for his view again: whether he
+/// was refused (403), and the refusal's message.
+fn revoke_bob(
+    dep: &Deployment,
+    clouds: &Clouds,
+    bob: &UserClient,
+    rendered: &Rendered,
+    steps: &mut Steps,
+) -> Result<(bool, Option<String>)> {
+    steps.time("revoke (bob, https)", || {
+        block_on(client::revoke(
+            dep.kma().dir(),
+            "bob",
+            &clouds.public.url,
+            Some(&clouds.private.url),
+        ))??;
+        Ok(())
+    })?;
+    let refusal = block_on(bob.render("demo", rendered.view, rendered.mode, [0; 3], |_, _, _| {}))?;
+    let refused = matches!(&refusal, Err(NetError::Refused { status: 403, .. }));
+    let revocation_message = refusal.err().map(|e| e.to_string());
+    Ok((refused, revocation_message))
 }
 
 /// The view the page opens on (the demo's camera and image size).
