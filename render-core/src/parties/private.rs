@@ -523,81 +523,11 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
                 "a batch's bytes disagree with its ray lengths",
             ));
         }
-        let (pc, po) = (&self.pc, &self.po);
-        let m = 255u64 << (3 * self.fixed.weight_bits);
         let results = par::map_indexed(lengths.len(), |r| -> Result<(Vec<u8>, u64, u64)> {
             let ray = &bytes[starts[r]..starts[r] + lengths[r] as usize * per];
-            let mut comp = Compositor::new(&self.fixed);
-            let mut e2_terms: Vec<(Candidate<L>, u64)> = Vec::new();
-            let mut e1_terms: Vec<(Candidate<L>, u64)> = Vec::new();
-            let mut k = 0u64;
-            let bad = |e| super::element_error(MessageKind::PartialRender, Field::Sample, None, e);
-            for s in ray.chunks_exact(per) {
-                if comp.is_opaque() {
-                    break;
-                }
-                let cand = |i: usize, p: &Params<H, L>| {
-                    p.candidate_from_bytes(&s[i * eb..(i + 1) * eb])
-                        .map_err(bad)
-                };
-                let (a, colour) = match &self.shared {
-                    Some(dec) => {
-                        // Shared layout: candidates only. A non-unit opacity
-                        // cannot decrypt (the opaque decryption error), and
-                        // the colour product is unit-checked once per ray.
-                        let a = po.decrypt_candidate_with_factor(&cand(1, po)?, dec)?;
-                        (a, (None, cand(0, pc)?))
-                    }
-                    None => {
-                        // Per-voxel layout: colour as candidates too (the
-                        // products are unit-checked once per ray).
-                        let a = self.opacity.decrypt(po, &s[2 * eb..])?;
-                        (a, (Some(cand(0, pc)?), cand(1, pc)?))
-                    }
-                };
-                let w = comp.absorb(opacity_value(&a, m)?);
-                if w > 0 {
-                    e2_terms.push((colour.1, w));
-                    if let Some(e1) = colour.0 {
-                        e1_terms.push((e1, w));
-                    }
-                    k += w;
-                }
-            }
-            // The weights T_s are the private cloud's own plaintext values,
-            // so the variable-time product reveals nothing it does not know.
-            // Every colour sample with a non-zero weight is a factor of the
-            // product, so one unit check of the product covers them all.
-            let prod = |t: &[(Candidate<L>, u64)]| -> Result<Candidate<L>> {
-                let c = pc.multi_pow_candidates_vartime(t);
-                pc.confirm_units_slice(&[c]).map_err(bad)?;
-                Ok(c)
-            };
-            let mut px = vec![0u8; self.pixel_bytes()];
-            match self.layout {
-                MessageLayout::SharedE1 => prod(&e2_terms)?.write_bytes(&mut px)?,
-                MessageLayout::PerVoxelE1 => match (rr, &self.rerandomize) {
-                    (Some(rr), Some((_, seed))) => {
-                        // Per-pixel pre-decryption: the pixel goes to the
-                        // public cloud, which must not recognise it as the
-                        // product of its samples: re-randomise it, from a
-                        // stream of its own (the same for any batching).
-                        let [e1, e2] = pc
-                            .confirm_units(&[prod(&e1_terms)?, prod(&e2_terms)?])
-                            .map_err(bad)?;
-                        let mut g = ChaCha20Rng::from_seed(*seed);
-                        g.set_stream(first + r as u64);
-                        let c = rr.rerandomize(&Ciphertext::new(e1, e2), &mut g)?;
-                        c.e1.write_bytes(&mut px[..eb])?;
-                        c.e2.write_bytes(&mut px[eb..])?;
-                    }
-                    _ => {
-                        prod(&e1_terms)?.write_bytes(&mut px[..eb])?;
-                        prod(&e2_terms)?.write_bytes(&mut px[eb..])?;
-                    }
-                },
-            }
-            Ok((px, k, comp.transmittance()))
+            let (e1_terms, e2_terms, k, t) = self.composite_ray(ray, per)?;
+            let px = self.pixel(&e1_terms, &e2_terms, first + r as u64, rr)?;
+            Ok((px, k, t))
         });
         for r in results {
             let (px, k, t) = r?;
@@ -608,5 +538,107 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
             img.transmittance.push(t);
         }
         Ok(())
+    }
+
+    /// One ray's samples composited front to back until opaque: the
+    /// colour terms `(E(C_s), T_s)` with a non-zero weight (e1 parts, then
+    /// e2 parts; no e1 parts in the shared layout), `K = Σ T_s` and the
+    /// remaining transmittance.
+    #[allow(clippy::type_complexity)]
+    fn composite_ray(
+        &self,
+        ray: &[u8],
+        per: usize,
+    ) -> Result<(Vec<(Candidate<L>, u64)>, Vec<(Candidate<L>, u64)>, u64, u64)> {
+        let eb = Params::<H, L>::ELEMENT_BYTES;
+        let (pc, po) = (&self.pc, &self.po);
+        let m = 255u64 << (3 * self.fixed.weight_bits);
+        let mut comp = Compositor::new(&self.fixed);
+        let mut e2_terms: Vec<(Candidate<L>, u64)> = Vec::new();
+        let mut e1_terms: Vec<(Candidate<L>, u64)> = Vec::new();
+        let mut k = 0u64;
+        let bad = |e| super::element_error(MessageKind::PartialRender, Field::Sample, None, e);
+        for s in ray.chunks_exact(per) {
+            if comp.is_opaque() {
+                break;
+            }
+            let cand = |i: usize, p: &Params<H, L>| {
+                p.candidate_from_bytes(&s[i * eb..(i + 1) * eb])
+                    .map_err(bad)
+            };
+            let (a, colour) = match &self.shared {
+                Some(dec) => {
+                    // Shared layout: candidates only. A non-unit opacity
+                    // cannot decrypt (the opaque decryption error), and
+                    // the colour product is unit-checked once per ray.
+                    let a = po.decrypt_candidate_with_factor(&cand(1, po)?, dec)?;
+                    (a, (None, cand(0, pc)?))
+                }
+                None => {
+                    // Per-voxel layout: colour as candidates too (the
+                    // products are unit-checked once per ray).
+                    let a = self.opacity.decrypt(po, &s[2 * eb..])?;
+                    (a, (Some(cand(0, pc)?), cand(1, pc)?))
+                }
+            };
+            let w = comp.absorb(opacity_value(&a, m)?);
+            if w > 0 {
+                e2_terms.push((colour.1, w));
+                if let Some(e1) = colour.0 {
+                    e1_terms.push((e1, w));
+                }
+                k += w;
+            }
+        }
+        Ok((e1_terms, e2_terms, k, comp.transmittance()))
+    }
+
+    /// A ray's pixel, `Π E(C_s)^{T_s}`, as its bytes: the e2 product in the
+    /// shared layout; both products in the per-voxel layout, re-randomised
+    /// (by `rr`, from stream `index`) when its pixels go to the public cloud.
+    fn pixel(
+        &self,
+        e1_terms: &[(Candidate<L>, u64)],
+        e2_terms: &[(Candidate<L>, u64)],
+        index: u64,
+        rr: Option<&Rerandomizer<'_, H, L>>,
+    ) -> Result<Vec<u8>> {
+        let eb = Params::<H, L>::ELEMENT_BYTES;
+        let pc = &self.pc;
+        let bad = |e| super::element_error(MessageKind::PartialRender, Field::Sample, None, e);
+        // The weights T_s are the private cloud's own plaintext values,
+        // so the variable-time product reveals nothing it does not know.
+        // Every colour sample with a non-zero weight is a factor of the
+        // product, so one unit check of the product covers them all.
+        let prod = |t: &[(Candidate<L>, u64)]| -> Result<Candidate<L>> {
+            let c = pc.multi_pow_candidates_vartime(t);
+            pc.confirm_units_slice(&[c]).map_err(bad)?;
+            Ok(c)
+        };
+        let mut px = vec![0u8; self.pixel_bytes()];
+        match self.layout {
+            MessageLayout::SharedE1 => prod(e2_terms)?.write_bytes(&mut px)?,
+            MessageLayout::PerVoxelE1 => match (rr, &self.rerandomize) {
+                (Some(rr), Some((_, seed))) => {
+                    // Per-pixel pre-decryption: the pixel goes to the
+                    // public cloud, which must not recognise it as the
+                    // product of its samples: re-randomise it, from a
+                    // stream of its own (the same for any batching).
+                    let [e1, e2] = pc
+                        .confirm_units(&[prod(e1_terms)?, prod(e2_terms)?])
+                        .map_err(bad)?;
+                    let mut g = ChaCha20Rng::from_seed(*seed);
+                    g.set_stream(index);
+                    let c = rr.rerandomize(&Ciphertext::new(e1, e2), &mut g)?;
+                    c.e1.write_bytes(&mut px[..eb])?;
+                    c.e2.write_bytes(&mut px[eb..])?;
+                }
+                _ => {
+                    prod(e1_terms)?.write_bytes(&mut px[..eb])?;
+                    prod(e2_terms)?.write_bytes(&mut px[eb..])?;
+                }
+            },
+        }
+        Ok(px)
     }
 }

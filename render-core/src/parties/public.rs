@@ -120,16 +120,19 @@ pub fn store_volume<const H: usize, const L: usize, const W: usize>(
     store_volume_from::<H, L, W>(input.chunk_reader(), keys, path, progress)
 }
 
-/// [`store_volume`] of a volume read chunk by chunk (a parsed file or a
-/// [`crypt3d_format::VolumeStream`]): each chunk is re-encrypted as it
-/// arrives, so a volume can be stored while it is still being received.
-pub fn store_volume_from<const H: usize, const L: usize, const W: usize>(
-    input: impl ChunkReader,
-    keys: &KeyStore<W>,
-    path: &Path,
-    progress: impl FnMut(u64, u64),
-) -> Result<()> {
-    let h = input.header().clone();
+/// What storing a volume of header `h` needs, checked before any work:
+/// a user-encrypted, renderable volume under its owner's keys and profile;
+/// its params, the owner's server keys and (shared layout) the colour and
+/// opacity re-encryption factors of its e1.
+#[allow(clippy::type_complexity)]
+fn check_upload<'k, const H: usize, const L: usize, const W: usize>(
+    h: &crypt3d_format::Header,
+    keys: &'k KeyStore<W>,
+) -> Result<(
+    ParamsBundle<H, L>,
+    &'k ServerKeyBundle<W>,
+    Option<(Factor<L>, Factor<L>)>,
+)> {
     if h.stage != Stage::UserEncrypted {
         return Err(Error::WrongStage {
             expected: Stage::UserEncrypted.name(),
@@ -137,7 +140,7 @@ pub fn store_volume_from<const H: usize, const L: usize, const W: usize>(
         });
     }
     // Renderable geometry (dimensions, orientation) checked before any work.
-    Grid::of_header(&h)?;
+    Grid::of_header(h)?;
     let params: ParamsBundle<H, L> = h.params_bundle()?;
     let sk = user_keys(keys, &h.owner, &params)?;
     h.check_keys(&params, [sk.colour.fingerprint(), sk.opacity.fingerprint()])?;
@@ -153,6 +156,20 @@ pub fn store_volume_from<const H: usize, const L: usize, const W: usize>(
         }
         Layout::PerVoxelE1 => None,
     };
+    Ok((params, sk, factors))
+}
+
+/// [`store_volume`] of a volume read chunk by chunk (a parsed file or a
+/// [`crypt3d_format::VolumeStream`]): each chunk is re-encrypted as it
+/// arrives, so a volume can be stored while it is still being received.
+pub fn store_volume_from<const H: usize, const L: usize, const W: usize>(
+    input: impl ChunkReader,
+    keys: &KeyStore<W>,
+    path: &Path,
+    progress: impl FnMut(u64, u64),
+) -> Result<()> {
+    let h = input.header().clone();
+    let (params, sk, factors) = check_upload::<H, L, W>(&h, keys)?;
     let mut out_header = h.clone();
     out_header.stage = Stage::ServerEncrypted;
     let layout = h.layout;
