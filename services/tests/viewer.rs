@@ -261,15 +261,9 @@ fn the_page_is_served_with_its_hardening_headers() {
     );
 }
 
-/// Through the page, as the browser drives it: bob's view of alice's
-/// volume in `layout`, decrypted by the viewer's code bit for bit as the
-/// CLI's client decrypts the same view; neither request's permutation
-/// seed reaches the private cloud, though the page's request passes
-/// through it; another request's image, and alice's key, are refused.
-fn the_page_renders(layout: Layout, name: &str, per_pixel: bool) {
-    let mut fx = deployment();
+/// alice packs the phantom in `layout` and uploads it as `name` for bob.
+fn upload_phantom(fx: &mut Fixture, layout: Layout, name: &str) {
     let alice = UserClient::new(fx.alice_dir.dir(), &fx.public, None).unwrap();
-    let bob = UserClient::new(fx.bob_dir.dir(), &fx.public, Some(&fx.private)).unwrap();
     let outsourcer::Prepared {
         volume: v,
         metadata,
@@ -294,22 +288,13 @@ fn the_page_renders(layout: Layout, name: &str, per_pixel: bool) {
     fx.rt
         .block_on(alice.upload(name, &packed, &["bob".into()], false))
         .unwrap();
+}
 
-    // The page lists what bob may render …
-    let listed: serde_json::Value = serde_json::from_slice(
-        &page_call(
-            &fx.rt,
-            &fx.c,
-            &fx.bob_key,
-            "public",
-            Method::GET,
-            "/v1/volumes",
-            Vec::new(),
-            now(),
-        )
-        .unwrap(),
-    )
-    .unwrap();
+/// What the page's catalogue says of volume `name`: dimensions, spacing
+/// and orientation.
+fn listed(fx: &Fixture, name: &str) -> ([u32; 3], [f32; 3], Option<String>) {
+    let listed: serde_json::Value =
+        serde_json::from_slice(&fx.list(&fx.bob_key, "public", now()).unwrap()).unwrap();
     let entry = listed["volumes"]
         .as_array()
         .unwrap()
@@ -317,10 +302,47 @@ fn the_page_renders(layout: Layout, name: &str, per_pixel: bool) {
         .find(|e| e["name"] == name)
         .unwrap_or_else(|| panic!("{name} not listed: {listed}"))
         .clone();
-    let dims: [u32; 3] = serde_json::from_value(entry["dims"].clone()).unwrap();
-    let spacing: [f32; 3] = serde_json::from_value(entry["spacing"].clone()).unwrap();
-    let orientation = entry["orientation"].as_str().map(String::from);
-    // … asks for a view …
+    (
+        serde_json::from_value(entry["dims"].clone()).unwrap(),
+        serde_json::from_value(entry["spacing"].clone()).unwrap(),
+        entry["orientation"].as_str().map(String::from),
+    )
+}
+
+/// bob's page follows job `id` by long poll until it ends; its last state.
+fn follow(fx: &Fixture, id: &str) -> String {
+    let mut state = String::new();
+    for _ in 0..300 {
+        let path = format!("/v1/jobs/{id}?after={state}&wait_ms=1000");
+        let body = fx
+            .page(
+                &fx.bob_key,
+                "public",
+                (Method::GET, &path),
+                Vec::new(),
+                now(),
+            )
+            .unwrap();
+        let j: serde_json::Value = serde_json::from_slice(&body).unwrap();
+        state = j["state"].as_str().unwrap().to_string();
+        if state == "finished" || state == "failed" {
+            break;
+        }
+    }
+    state
+}
+
+/// Through the page, as the browser drives it: bob's view of alice's
+/// volume in `layout`, decrypted by the viewer's code bit for bit as the
+/// CLI's client decrypts the same view; neither request's permutation
+/// seed reaches the private cloud, though the page's request passes
+/// through it; another request's image, and alice's key, are refused.
+fn the_page_renders(layout: Layout, name: &str, per_pixel: bool) {
+    let mut fx = deployment();
+    upload_phantom(&mut fx, layout, name);
+    let bob = UserClient::new(fx.bob_dir.dir(), &fx.public, Some(&fx.private)).unwrap();
+    // The page lists what bob may render, asks for a view …
+    let (dims, spacing, orientation) = listed(&fx, name);
     let spec = ViewSpec {
         azimuth: 25.0,
         elevation: 10.0,
@@ -328,95 +350,43 @@ fn the_page_renders(layout: Layout, name: &str, per_pixel: bool) {
         height: 12,
         ..ViewSpec::default()
     };
-    let mut seed = [u8::from(per_pixel) + 7; 32];
-    let (req, pending) = fx
-        .bob_key
-        .request(
-            &spec,
-            dims,
-            spacing,
-            orientation.as_deref(),
-            layout.into(),
-            &mut seed,
-        )
-        .unwrap();
-    assert_eq!(seed, [0; 32], "the seed is zeroized");
+    let request = |key: &ViewerKey, seed: u8| {
+        let mut seed = [seed; 32];
+        let r = key
+            .request(
+                &spec,
+                dims,
+                spacing,
+                orientation.as_deref(),
+                layout.into(),
+                &mut seed,
+            )
+            .unwrap();
+        assert_eq!(seed, [0; 32], "the seed is zeroized");
+        r
+    };
+    let (req, pending) = request(&fx.bob_key, u8::from(per_pixel) + 7);
     let path = format!("/v1/volumes/{name}/render");
-    let job: serde_json::Value = serde_json::from_slice(
-        &page_call(
-            &fx.rt,
-            &fx.c,
-            &fx.bob_key,
-            "public",
-            Method::POST,
-            &path,
-            req.clone(),
-            now(),
-        )
-        .unwrap(),
-    )
-    .unwrap();
+    let post = |req: Vec<u8>| fx.page(&fx.bob_key, "public", (Method::POST, &path), req, now());
+    let job: serde_json::Value = serde_json::from_slice(&post(req.clone()).unwrap()).unwrap();
     let id = job["job"].as_str().unwrap().to_string();
     // The same signed request again (a replay) makes no second job.
-    let again = page_call(
-        &fx.rt,
-        &fx.c,
-        &fx.bob_key,
-        "public",
-        Method::POST,
-        &path,
-        req,
-        now(),
-    );
+    let again = post(req);
     assert!(again.is_err(), "{again:?}");
-    // … follows the job …
-    let mut state = String::new();
-    for _ in 0..300 {
-        let j: serde_json::Value = serde_json::from_slice(
-            &page_call(
-                &fx.rt,
-                &fx.c,
-                &fx.bob_key,
-                "public",
-                Method::GET,
-                &format!("/v1/jobs/{id}?after={state}&wait_ms=1000"),
-                Vec::new(),
-                now(),
-            )
-            .unwrap(),
-        )
-        .unwrap();
-        state = j["state"].as_str().unwrap().to_string();
-        if state == "finished" || state == "failed" {
-            break;
-        }
-    }
-    assert_eq!(state, "finished");
-    // … fetches and decrypts.
-    let image = page_call(
-        &fx.rt,
-        &fx.c,
-        &fx.bob_key,
-        "private",
-        Method::GET,
-        &format!("/v1/images/{id}"),
-        Vec::new(),
-        now(),
-    )
-    .unwrap();
-    let pixels = per_pixel.then(|| {
-        page_call(
-            &fx.rt,
-            &fx.c,
+    // … follows the job, fetches and decrypts.
+    assert_eq!(follow(&fx, &id), "finished");
+    let get = |audience: &str, path: String| {
+        fx.page(
             &fx.bob_key,
-            "public",
-            Method::GET,
-            &format!("/v1/jobs/{id}/pixels"),
+            audience,
+            (Method::GET, &path),
             Vec::new(),
             now(),
         )
         .unwrap()
-    });
+    };
+    let image = get("private", format!("/v1/images/{id}"));
+    let pixels = per_pixel.then(|| get("public", format!("/v1/jobs/{id}/pixels")));
     assert_eq!(pending.per_pixel(), per_pixel);
     let page_seed = *pending.seed();
     let img = fx
@@ -457,38 +427,15 @@ fn the_page_renders(layout: Layout, name: &str, per_pixel: bool) {
         img.pixels.iter().any(|p| p[..3] != [0, 0, 0]),
         "{name}: an empty image"
     );
-
     // Another request's image is refused before any decryption.
-    let mut seed = [u8::from(per_pixel) + 9; 32];
-    let (_, other) = fx
-        .bob_key
-        .request(
-            &spec,
-            dims,
-            spacing,
-            orientation.as_deref(),
-            layout.into(),
-            &mut seed,
-        )
-        .unwrap();
+    let (_, other) = request(&fx.bob_key, u8::from(per_pixel) + 9);
     let e = fx
         .bob_key
         .decrypt(other, &image, pixels.as_deref(), [0, 0, 0])
         .unwrap_err();
     assert!(e.to_string().contains("another request"), "{e}");
     // alice's key cannot decrypt bob's image.
-    let mut seed = [u8::from(per_pixel) + 1; 32];
-    let (_, hers) = fx
-        .alice_key
-        .request(
-            &spec,
-            dims,
-            spacing,
-            orientation.as_deref(),
-            layout.into(),
-            &mut seed,
-        )
-        .unwrap();
+    let (_, hers) = request(&fx.alice_key, u8::from(per_pixel) + 1);
     assert!(
         fx.alice_key
             .decrypt(hers, &image, pixels.as_deref(), [0, 0, 0])
