@@ -331,6 +331,8 @@ fn backgrounds_agree(w: &Parties, image: &Path, pending: &Path, black_png: &Path
 
 #[test]
 fn parties_verbs_end_to_end_then_revocation() {
+    // Kept whole: one scenario through the verbs, each step reading the files the steps before
+    // wrote.
     let w = setup();
     let stored = w.p("public/volumes/head.3dcv");
     assert!(ok(&["verify", s(&stored)]).contains("valid"));
@@ -604,6 +606,7 @@ fn readable_secret_key_files_are_refused() {
 /// second or so to pack and to store, so that the kills land mid-write.)
 #[test]
 fn killed_pack_and_store_leave_no_complete_looking_output() {
+    // Kept whole: one scenario: each kill is checked against the files the runs before left.
     use std::{thread::sleep, time::Duration};
     let w = setup();
     let target = w.p("victim.3dcv");
@@ -710,6 +713,8 @@ fn killed_pack_and_store_leave_no_complete_looking_output() {
 
 #[test]
 fn per_pixel_colour_predecryption_flow() {
+    // Kept whole: one scenario through the verbs, each step reading the files the steps before
+    // wrote.
     let w = setup();
     let (public, private) = (w.p("public"), w.p("private"));
     pack_and_store(&w, "pv", "4", "per-voxel");
@@ -942,6 +947,7 @@ fn an_independent_python_reader_decrypts_what_the_cli_decrypts() {
 #[cfg(unix)]
 #[test]
 fn sigterm_leaves_no_temporary_files() {
+    // Kept whole: one scenario: each signal is checked against the files the runs before left.
     use std::{thread::sleep, time::Duration};
     let w = setup();
     let out_dir = w.p("out");
@@ -1105,6 +1111,7 @@ fn concurrent_kma_commands_lose_no_update() {
 /// `store` refuses its file with one line naming the cause.
 #[test]
 fn a_trusted_writer_packs_directly_and_is_refused_once_removed() {
+    // Kept whole: one scenario: the refusal at its end is of the volume its first steps made.
     let w = setup();
     let (kma, public, lab) = (w.p("kma"), w.p("public"), w.p("lab"));
     let add = ok(&[

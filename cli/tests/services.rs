@@ -351,6 +351,7 @@ impl Deployment {
 
 #[test]
 fn kill_9_during_upload_and_render_then_restart() {
+    // Kept whole: one scenario: the restarts act on the state the kills before left.
     for db in databases("kill9") {
         let mut d = Deployment::new(db, &[]);
         // Big enough that each stage is still under way when it is

@@ -21,6 +21,8 @@ fn bench_size<const H: usize, const L: usize, const W: usize>(
     c: &mut Criterion,
     f: &Fixture<H, L, W>,
 ) {
+    // Kept whole: one list of measurements at one key size, a few lines each, over keys made
+    // once.
     let bits = H * 64;
     let p = &f.params;
     let mut rng = ChaCha8Rng::seed_from_u64(1);

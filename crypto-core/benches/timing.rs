@@ -78,6 +78,7 @@ fn measure(
 }
 
 fn main() {
+    // Kept whole: one list of measurements, a few lines each, over keys made once.
     let samples: usize = std::env::args()
         .skip(1)
         .find_map(|a| a.parse().ok())

@@ -11,6 +11,7 @@ use crypt3d_core::{
 };
 
 fn kat<const H: usize, const L: usize, const W: usize>(f: &Fixture<H, L, W>) {
+    // Kept whole: one check per field of the known-answer file, in the file's order.
     let p = &f.params;
     let el = |v: Uint<L>| p.element(v).unwrap();
 

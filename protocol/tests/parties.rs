@@ -173,6 +173,8 @@ fn image_users_hold_no_opacity_key_and_the_private_cloud_holds_no_colour_share()
 /// trapdoors were kept) decrypts with the key, to the same image.
 #[test]
 fn the_private_cloud_gets_the_opacity_trapdoor_and_works_without_one() {
+    // Kept whole: one comparison: the two KMAs' deployments render the same view, step for
+    // step.
     let w = world();
     let params: crypt3d_core::ParamsBundle<16, 32> = w.kma.params().unwrap();
     let at_kma: crypt3d_core::TrapdoorBundle<16> =
@@ -912,6 +914,8 @@ fn share_value(k: &UserKey<34>) -> crypt3d_core::crypto_bigint::Uint<34> {
 /// between users by a multiple of `φ(n)/2` (M2).
 #[test]
 fn a_planted_colour_ciphertext_gives_colluders_only_their_own_shares() {
+    // Kept whole: one attack, computed step by step as the colluders would; the steps share its
+    // numbers.
     use crypt3d_core::crypto_bigint::{NonZero, Odd, Uint};
     let w = world();
     let lab = w.user("lab");

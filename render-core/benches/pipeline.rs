@@ -31,6 +31,8 @@ fn stages<const H: usize, const L: usize, const W: usize>(
     mode: ColourPredecryption,
     side: u32,
 ) {
+    // Kept whole: one list of measurements, one per stage of the pipeline, each over what the
+    // stage before made.
     let n = 12;
     let v = common::phantom(n);
     let mut rng = ChaCha20Rng::seed_from_u64(1);

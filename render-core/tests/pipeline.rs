@@ -101,6 +101,8 @@ fn run_with<const H: usize, const L: usize, const W: usize>(
     user: &str,
     mode: ColourPredecryption,
 ) -> Vec<(Image, Image)> {
+    // Kept whole: the whole pipeline in the paper's order, every party's step once; what each
+    // step hands on is what the next takes.
     let mut rng = ChaCha20Rng::seed_from_u64(99);
     let sbytes = store_file(w, &encrypt_file(w, v, layout, 98));
     let sv = VolumeView::parse(&sbytes, &Limits::DEFAULT).unwrap();
@@ -701,6 +703,7 @@ fn per_pixel_pixels_are_rerandomised() {
 
 #[test]
 fn per_pixel_predecryption_is_refused_when_it_should_be() {
+    // Kept whole: one table of refusals over one rendered request; each case is a few lines.
     let mut w = world::<16, 32, 34>(22);
     let v = common::phantom(6);
     let mut rng = ChaCha20Rng::seed_from_u64(23);

@@ -160,6 +160,8 @@ fn enrol_upload_render_revoke_over_https() {
 }
 
 fn enrol_upload_render_revoke(db: Option<String>) {
+    // Kept whole: one scenario: each step (enrol, upload, render, grants, revoke) acts on the
+    // deployment the steps before made.
     let rt = tokio::runtime::Runtime::new().unwrap();
     let d = start(&rt, db);
     let mut rng = os_rng().unwrap();
@@ -295,6 +297,8 @@ fn enrol_upload_render_revoke(db: Option<String>) {
 
 #[test]
 fn strangers_and_wrong_roles_are_refused() {
+    // Kept whole: one table of refusals over one deployment; each case is a few lines, and a
+    // deployment per case would cost seconds each.
     let rt = tokio::runtime::Runtime::new().unwrap();
     let d = start(&rt, None);
     let mut rng = os_rng().unwrap();
@@ -423,6 +427,8 @@ fn strangers_and_wrong_roles_are_refused() {
 
 #[test]
 fn revocation_refuses_an_in_flight_pre_decryption_at_once() {
+    // Kept whole: one race, played step by step as the private cloud (claim, stream, revoke,
+    // pre-decrypt); the steps share the job they act on.
     // No private cloud runs: the test plays it, with its certificate.
     let rt = tokio::runtime::Runtime::new().unwrap();
     let d = start_opts(&rt, None, false);

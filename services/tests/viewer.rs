@@ -115,6 +115,8 @@ struct Fixture {
 }
 
 fn deployment() -> Fixture {
+    // Kept whole: one fixture: the deployment's parties, made in order, each from what the
+    // steps before made.
     let rt = tokio::runtime::Runtime::new().unwrap();
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().to_path_buf();
@@ -338,6 +340,8 @@ fn follow(fx: &Fixture, id: &str) -> String {
 /// seed reaches the private cloud, though the page's request passes
 /// through it; another request's image, and alice's key, are refused.
 fn the_page_renders(layout: Layout, name: &str, per_pixel: bool) {
+    // Kept whole: one scenario as the page drives it; each step uses the request, job and image
+    // the steps before made.
     let mut fx = deployment();
     upload_phantom(&mut fx, layout, name);
     let bob = UserClient::new(fx.bob_dir.dir(), &fx.public, Some(&fx.private)).unwrap();
@@ -455,6 +459,7 @@ fn the_page_renders_a_per_voxel_view_bit_exact_with_pixels_pre_decrypted() {
 
 #[test]
 fn forged_stale_misdirected_and_foreign_signatures_are_refused() {
+    // Kept whole: one table of refusals over one deployment; each case is a few lines.
     let fx = deployment();
     // Forged and misdirected signatures.
     let list = |key: &ViewerKey, audience: &str, time: u64| {

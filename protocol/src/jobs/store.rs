@@ -393,6 +393,7 @@ pub fn conformance<J: ScenarioStore<RenderJob> + ?Sized>(j: &mut J)
 where
     J::Error: core::fmt::Debug + core::fmt::Display,
 {
+    // Kept whole: one scenario; each step reads the state the steps before left in the store.
     use RenderJob::*;
     let state = |j: &mut J, id: &str| j.job(id).unwrap().map(|(s, _)| s);
     let limits = JobLimits {

@@ -272,6 +272,7 @@ pub fn conformance<C: Catalogue + ?Sized>(
 ) where
     C::Error: core::fmt::Display,
 {
+    // Kept whole: one scenario; each step reads the state the steps before left in the store.
     let info = |owner: &str, direct: bool| VolumeInfo {
         owner: owner.into(),
         modulus_bits: 1024,
