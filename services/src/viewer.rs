@@ -18,7 +18,7 @@ use std::{path::PathBuf, sync::Arc};
 
 use bytes::Bytes;
 use crypt3d_render::messages::MAX_REQUEST_BYTES;
-use http::{HeaderValue, Method, StatusCode, header};
+use http::{HeaderValue, StatusCode, header};
 use http_body_util::BodyExt;
 use hyper::body::Incoming;
 use tokio::{sync::watch, task::JoinHandle};
@@ -123,12 +123,19 @@ pub(crate) async fn start(
         server.limits().timeouts,
         server.limits().max_connections,
     );
+    let router = router(Gateway { server, assets });
     Ok(tokio::spawn(h::serve_tapped(
         listener,
         tls,
-        move |_, req| {
-            let (s, a) = (server.clone(), assets.clone());
-            async move { harden(handle(s, &a, req).await) }
+        move |_, req: hyper::Request<Incoming>| {
+            let router = router.clone();
+            async move {
+                use tower::ServiceExt as _;
+                match router.oneshot(req.map(axum::body::Body::new)).await {
+                    Ok(r) => r.map(|b| b.map_err(std::io::Error::other).boxed_unsync()),
+                    Err(e) => match e {},
+                }
+            }
         },
         shutdown,
         grace,
@@ -138,41 +145,72 @@ pub(crate) async fn start(
     )))
 }
 
-async fn handle(
+/// What the listener's handlers share.
+#[derive(Clone)]
+struct Gateway {
     server: Arc<PrivateServer>,
-    assets: &Assets,
-    req: hyper::Request<Incoming>,
-) -> Response {
-    let path = req.uri().path().to_string();
-    if req.method() == Method::GET
-        && let Some((_, kind, bytes)) = assets.0.iter().find(|(p, _, _)| *p == path)
-    {
-        return bytes_response(StatusCode::OK, kind, bytes.clone());
+    assets: Arc<Assets>,
+}
+
+/// The listener's route table: the page's files (GET), the signed API
+/// under `/api/{audience}/`, and one refusal for anything else; every
+/// answer hardened.
+fn router(g: Gateway) -> axum::Router {
+    use axum::routing::{any, get};
+    let mut r = axum::Router::new();
+    for (path, kind, bytes) in g.assets.0.iter().cloned() {
+        r = r.route(
+            path,
+            get(move || async move { bytes_response(StatusCode::OK, kind, bytes) })
+                .fallback(no_page),
+        );
     }
-    let full_path = req
+    r.route("/api/{audience}/{*rest}", any(handle))
+        .fallback(no_page)
+        .layer(axum::middleware::map_response(
+            |r: axum::response::Response| async move {
+                harden(r.map(|b| b.map_err(std::io::Error::other).boxed_unsync()))
+            },
+        ))
+        .with_state(g)
+}
+
+async fn no_page(uri: http::Uri) -> h::Refusal {
+    refuse(StatusCode::NOT_FOUND, format!("no page {}", uri.path()))
+}
+
+/// `/api/{audience}/...`: the body read (bounded), then [`api`].
+async fn handle(
+    axum::extract::State(g): axum::extract::State<Gateway>,
+    axum::extract::Path((audience, _)): axum::extract::Path<(String, String)>,
+    req: axum::extract::Request,
+) -> Response {
+    let audience = match audience.as_str() {
+        "private" => "private",
+        "public" => "public",
+        _ => return no_page(req.uri().clone()).await.response(),
+    };
+    let prefix_len = "/api/".len() + audience.len();
+    let inner = req
         .uri()
         .path_and_query()
-        .map_or_else(|| path.clone(), |p| p.as_str().to_string());
+        .map_or("", |p| p.as_str())
+        .get(prefix_len..)
+        .unwrap_or("")
+        .to_string();
     let t = std::time::Instant::now();
-    let (audience, inner) = if let Some(rest) = full_path.strip_prefix("/api/private") {
-        ("private", rest.to_string())
-    } else if let Some(rest) = full_path.strip_prefix("/api/public") {
-        ("public", rest.to_string())
-    } else {
-        return refuse(StatusCode::NOT_FOUND, format!("no page {path}")).response();
-    };
     let (parts, body) = req.into_parts();
     let body = match h::read_body(
         body,
         MAX_REQUEST_BYTES as u64,
-        server.limits().timeouts.idle,
+        g.server.limits().timeouts.idle,
     )
     .await
     {
         Ok(b) => b,
         Err(r) => return r.response(),
     };
-    let r = api(&server, audience, &inner, &parts, &body).await;
+    let r = api(&g.server, audience, &inner, &parts, &body).await;
     tracing::info!(audience, method = %parts.method, path = %inner, status = r.status().as_u16(), ms = t.elapsed().as_millis() as u64, "viewer request");
     r
 }

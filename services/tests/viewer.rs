@@ -263,6 +263,30 @@ fn the_page_is_served_with_its_hardening_headers() {
     );
 }
 
+/// Anything but the page's files (by GET) and the signed API under
+/// `/api/private/` or `/api/public/` is one 404 naming the page, hardened
+/// like every answer.
+#[test]
+fn unknown_pages_methods_and_audiences_get_one_hardened_404() {
+    let fx = deployment();
+    for (method, path) in [
+        (Method::GET, "/nosuch.html"),
+        (Method::POST, "/"),
+        (Method::DELETE, "/viewer.js"),
+        (Method::GET, "/api/kma/v1/volumes"),
+        (Method::GET, "/api/public"),
+    ] {
+        let resp = fx
+            .rt
+            .block_on(fx.c.send(method.clone(), path, full(Vec::new()), Some(0)))
+            .unwrap();
+        assert_eq!(resp.status(), 404, "{method} {path}");
+        assert_eq!(resp.headers()["x-frame-options"], "DENY", "{method} {path}");
+        let refusal = fx.rt.block_on(read_answer(resp)).unwrap_err().to_string();
+        assert!(refusal.contains("no page"), "{method} {path}: {refusal}");
+    }
+}
+
 /// alice packs the phantom in `layout` and uploads it as `name` for bob.
 fn upload_phantom(fx: &mut Fixture, layout: Layout, name: &str) {
     let alice = UserClient::new(fx.alice_dir.dir(), &fx.public, None).unwrap();
