@@ -828,6 +828,9 @@ struct Flow {
     partial: PathBuf,
     image: PathBuf,
     png: PathBuf,
+    /// Per pixel: the pixels sent for pre-decryption, and those the public
+    /// cloud pre-decrypted.
+    pixels: Option<(PathBuf, PathBuf)>,
 }
 
 /// bob's request of `volume`, rendered, finished and decrypted by the CLI.
@@ -839,6 +842,7 @@ fn render_finish_decrypt(w: &Parties, volume: &str, tag: &str) -> Flow {
         partial: w.p(&format!("{tag}.partial")),
         image: w.p(&format!("{tag}.image")),
         png: w.p(&format!("{tag}.png")),
+        pixels: None,
     };
     let public = w.p("public");
     let mut args = render_args(&public, &f.req, &f.partial);
@@ -861,6 +865,74 @@ fn render_finish_decrypt(w: &Parties, volume: &str, tag: &str) -> Flow {
         s(&f.pending),
         "--in",
         s(&f.image),
+        "--out",
+        s(&f.png),
+    ]);
+    f
+}
+
+/// bob's per-pixel request of the per-voxel `volume`, rendered, finished,
+/// its pixels pre-decrypted by the public cloud, and decrypted by the CLI.
+fn render_per_pixel(w: &Parties, volume: &str, tag: &str) -> Flow {
+    let t = |ext: &str| w.p(&format!("{tag}.{ext}"));
+    let f = Flow {
+        req: t("req"),
+        pending: t("pending"),
+        partial: t("partial"),
+        image: t("image"),
+        png: t("png"),
+        pixels: Some((t("pixels"), t("pre"))),
+    };
+    let (public, bob) = (w.p("public"), w.p("users/bob"));
+    ok(&[
+        "request",
+        "--keys",
+        s(&bob),
+        "--user",
+        "bob",
+        "--width",
+        "4",
+        "--height",
+        "4",
+        "--extent",
+        "5,5,5",
+        "--colour-predecryption",
+        "per-pixel",
+        "--out",
+        s(&f.req),
+        "--pending",
+        s(&f.pending),
+    ]);
+    let mut args = render_args(&public, &f.req, &f.partial);
+    args[4] = volume;
+    ok(&args);
+    let (pixels, pre) = f.pixels.as_ref().unwrap();
+    let private = w.p("private");
+    let finish = ["finish", "--private", s(&private), "--in", s(&f.partial)];
+    ok(&[
+        &finish[..],
+        &["--out", s(&f.image), "--pixels-out", s(pixels)],
+    ]
+    .concat());
+    ok(&[
+        "predecrypt",
+        "--public",
+        s(&public),
+        "--in",
+        s(pixels),
+        "--out",
+        s(pre),
+    ]);
+    ok(&[
+        "decrypt",
+        "--keys",
+        s(&bob),
+        "--pending",
+        s(&f.pending),
+        "--in",
+        s(&f.image),
+        "--pixels",
+        s(pre),
         "--out",
         s(&f.png),
     ]);
@@ -893,6 +965,10 @@ fn run_independent(w: &Parties, f: &Flow, finished_from: Option<&Path>) -> Optio
     if let Some(private) = finished_from {
         cmd.args(["--partial", s(&f.partial), "--private-dir", s(private)]);
     }
+    if let Some((pixels, pre)) = &f.pixels {
+        cmd.args(["--pixels", s(pre), "--pixel-request", s(pixels)])
+            .args(["--public-dir", s(&w.p("public"))]);
+    }
     match cmd.output() {
         Ok(o) => Some(o),
         Err(_) => {
@@ -904,25 +980,45 @@ fn run_independent(w: &Parties, f: &Flow, finished_from: Option<&Path>) -> Optio
 
 /// An implementation in another language, following the specs, reads the
 /// key files and messages of both layouts, recomputes the private cloud's
-/// image from the partial render byte for byte and decrypts the same
-/// image as the CLI.
+/// image from the partial render byte for byte (per pixel: each product's
+/// plaintext, and the public cloud's pre-decryption byte for byte) and
+/// decrypts the same image as the CLI.
 #[test]
 fn an_independent_python_reader_decrypts_what_the_cli_decrypts() {
     let w = setup();
     pack_and_store(&w, "pv", "5", "per-voxel");
     let private = w.p("private");
-    for (volume, tag) in [("head", "sh"), ("pv", "pv")] {
-        let f = render_finish_decrypt(&w, volume, tag);
-        let Some(out) = run_independent(&w, &f, Some(&private)) else {
+    let flows = [
+        render_finish_decrypt(&w, "head", "sh"),
+        render_finish_decrypt(&w, "pv", "pv"),
+        render_per_pixel(&w, "pv", "pp"),
+    ];
+    for f in &flows {
+        let Some(out) = run_independent(&w, f, Some(&private)) else {
             return;
         };
         let said = String::from_utf8_lossy(&out.stdout);
         assert!(
             out.status.success()
                 && said.starts_with("ok: ")
-                && said.contains("compositing recomputed"),
+                && said.contains("compositing recomputed")
+                && (f.pixels.is_none() || said.contains("pre-decryption recomputed")),
             "independent reader: {said}{}",
             String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    // Pre-decrypted pixels that are not the public cloud's pre-decryption
+    // of what it was sent are told apart (one byte of the last pixel).
+    let (_, pre) = flows[2].pixels.as_ref().unwrap();
+    let mut bytes = std::fs::read(pre).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    std::fs::write(pre, &bytes).unwrap();
+    if let Some(out) = run_independent(&w, &flows[2], Some(&private)) {
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("pre-decryption differs"),
+            "{err}"
         );
     }
     // A private cloud's image that is not the compositing of its partial

@@ -21,7 +21,16 @@ and the encrypted image it got back, it:
      work again (MESSAGES.md section 5.1: opacity decryption with the
      opacity keys of opacity-keys.3dk, front-to-back weights, the weighted
      products) and compares the encrypted image it gets with the one the
-     private cloud wrote, byte for byte.
+     private cloud wrote, byte for byte;
+  6. for a per-pixel image, decrypts the pre-decrypted pixels the public
+     cloud sent (--pixels, 3DPX) instead; given the pixels the private
+     cloud sent for pre-decryption and the public cloud's directory
+     (--pixel-request, --public-dir), does the public cloud's
+     pre-decryption again with the user's server share from keystore.3dk
+     (MESSAGES.md section 6) and compares it byte for byte; and with
+     --partial too, checks that each recomputed product encrypts the pixel
+     the user decrypted (the private cloud re-randomises it, so its bytes
+     cannot be recomputed, only its plaintext).
 
 Exit 0 and one line "ok: ..." when everything matches; 1 with the reason
 otherwise. Standard library only.
@@ -237,10 +246,67 @@ def read_opacity_keys(path, bits):
     return users, keys
 
 
+def read_server_share(public_dir, user, bits, fpc, nc):
+    """The user's colour server share x2 from the public cloud's
+    keystore.3dk (KEYS.md kind 4), signed; it MUST be a non-zero multiple
+    of 2n (an annihilating share)."""
+    kbits, r = container(f"{public_dir}/keystore.3dk", "key store")
+    if kbits != bits:
+        raise SystemExit(f"keystore.3dk: keys of {kbits} bits, {bits} expected")
+    _, _, width_w = sizes(bits)
+    found = None
+    for _ in range(r.varint()):
+        name = r.string()
+        shares = []
+        for _ in range(2):  # colour, then opacity
+            fp, _profile, value = r.raw(32), read_profile(r), r.uint(width_w)
+            negative = r.bool()
+            if value >= 1 << (2 * bits):
+                r.fail("a server share above 2^(2k)")
+            shares.append((fp, -value if negative else value))
+        if name == user:
+            found = shares[0]
+    for _ in range(r.varint()):
+        r.string()
+    r.end()
+    if found is None:
+        raise SystemExit(f"the public cloud holds no server share of {user}")
+    fp, x2 = found
+    if fp != fpc:
+        raise SystemExit("the server share names other params")
+    if x2 == 0 or x2 % (2 * nc):
+        raise SystemExit("the server share is not a non-zero multiple of 2n")
+    return x2
+
+
+def predecrypt_again(pixel_request, hd, nc, x2):
+    """The public cloud's pre-decryption (MESSAGES.md section 6): each
+    pixel (e1, e2) of the 3DPP message -> (e1, e2 * e1^(-x2)) mod n^2."""
+    _, r = message(pixel_request, b"3DPP")
+    if read_header(r) != hd:
+        raise SystemExit("the pixel request's header is not the image's")
+    hb, lb, _ = sizes(hd["bits"])
+    cparams = r.bytes()
+    pixels = r.bytes()
+    r.end()
+    if int.from_bytes(cparams[:hb], "little") != nc:
+        raise SystemExit("the pixel request is for other params")
+    if len(pixels) != hd["width"] * hd["height"] * 2 * lb:
+        raise SystemExit("the pixel request has the wrong length")
+    n2, out = nc * nc, bytearray()
+    for j in range(hd["width"] * hd["height"]):
+        e1 = int.from_bytes(pixels[2 * j * lb:(2 * j + 1) * lb], "little")
+        e2 = int.from_bytes(pixels[(2 * j + 1) * lb:(2 * j + 2) * lb], "little")
+        out += e1.to_bytes(lb, "little")
+        out += (e2 * pow(e1, -x2, n2) % n2).to_bytes(lb, "little")
+    return bytes(out)
+
+
 def finish_again(partial_path, opacity_keys):
-    """The private cloud's Rendering Finisher (MESSAGES.md section 5.1) in
-    per-sample mode: the partial render -> the encrypted image's body
-    fields (pixels, weight sums, transmittances), computed here."""
+    """The private cloud's Rendering Finisher (MESSAGES.md section 5.1):
+    the partial render -> the encrypted image's body fields (pixels,
+    weight sums, transmittances), computed here. In per-pixel mode the
+    pixels are the products before the private cloud re-randomises them."""
     _, r = message(partial_path, b"3DPR")
     hd = read_header(r)
     bits = hd["bits"]
@@ -266,8 +332,6 @@ def finish_again(partial_path, opacity_keys):
     per = (2 if shared else 4) * lb
     if len(lengths) != w * h or len(samples) != sum(lengths) * per:
         raise SystemExit("the partial render's lengths disagree with its size")
-    if hd["mode"] != 0:
-        raise SystemExit("per-pixel renders are re-randomised: not recomputable here")
     q, f = hd["fixed"]["q"], hd["fixed"]["f"]
     big_m = 255 << (3 * q)
     el = lambda b: int.from_bytes(b, "little")
@@ -395,6 +459,23 @@ def read_png(path):
     return w, h, [tuple(px[k:k + bpp]) for k in range(0, len(px), bpp)]
 
 
+def attach_pixels(a, hd, own, lb):
+    """A per-pixel image's pixels: the 3DPX message the public cloud sent
+    (MESSAGES.md section 6), whose header MUST equal the image's."""
+    if not a.pixels:
+        raise SystemExit("a per-pixel image needs its pre-decrypted pixels (--pixels)")
+    if own:
+        raise SystemExit("a per-pixel image carries pixels of its own")
+    _, r = message(a.pixels, b"3DPX")
+    if read_header(r) != hd:
+        raise SystemExit("the pre-decrypted pixels' header is not the image's")
+    pixels = r.bytes()
+    r.end()
+    if len(pixels) != hd["width"] * hd["height"] * 2 * lb:
+        raise SystemExit("the pre-decrypted pixels have the wrong length")
+    return pixels
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--user-dir", required=True)
@@ -404,9 +485,14 @@ def main():
     ap.add_argument("--png", required=True)
     ap.add_argument("--partial", help="the partial render the image was finished from")
     ap.add_argument("--private-dir", help="the private cloud's directory (its opacity keys)")
+    ap.add_argument("--pixels", help="a per-pixel image's pre-decrypted pixels (3DPX)")
+    ap.add_argument("--pixel-request", help="the pixels sent for pre-decryption (3DPP)")
+    ap.add_argument("--public-dir", help="the public cloud's directory (its key store)")
     a = ap.parse_args()
     if (a.partial is None) != (a.private_dir is None):
         raise SystemExit("--partial and --private-dir go together")
+    if (a.pixel_request is None) != (a.public_dir is None):
+        raise SystemExit("--pixel-request and --public-dir go together")
 
     bits, r = container(f"{a.user_dir}/params.3dk", "params")
     (nc, gc, fpc), (_, _, fpo) = read_params(r, bits)
@@ -463,22 +549,39 @@ def main():
     k = [r.u64() for _ in range(r.varint())]
     t = [r.u64() for _ in range(r.varint())]
     r.end()
-    finished_again = ""
-    if a.partial:
-        _, opacity = read_opacity_keys(f"{a.private_dir}/opacity-keys.3dk", bits)
-        p_hd, p_pixels, p_sums, p_trans = finish_again(a.partial, opacity)
-        if p_hd != hd:
-            raise SystemExit("the image's header is not the partial render's")
-        if (p_pixels, p_sums, p_trans) != (pixels, k, t):
-            raise SystemExit("the private cloud's image differs from its recomputation")
-        finished_again = "; the private cloud's compositing recomputed, byte for byte"
     hb, lb, _ = sizes(bits)
     if (i_user, i_id, mbits) != (user, p_id, bits) or i_digest != digest:
         raise SystemExit("the image answers another request")
     if int.from_bytes(cparams[:hb], "little") != nc or (w, h) != (view["width"], view["height"]):
         raise SystemExit("the image is for other params or another size")
-    if i_mode != 0 or len(t) != w * h:
-        raise SystemExit("unsupported image (per-pixel pre-decryption needs the pixels message)")
+    if len(t) != w * h:
+        raise SystemExit("the image's transmittances do not cover its pixels")
+    checks, x2 = [], None
+    if i_mode == 1:
+        pixels = attach_pixels(a, hd, pixels, lb)
+        if a.pixel_request:
+            x2 = read_server_share(a.public_dir, user, bits, fpc, nc)
+            if predecrypt_again(a.pixel_request, hd, nc, x2) != pixels:
+                raise SystemExit("the public cloud's pre-decryption differs from its recomputation")
+            checks.append("the public cloud's pre-decryption recomputed, byte for byte")
+    products = None
+    if a.partial:
+        _, opacity = read_opacity_keys(f"{a.private_dir}/opacity-keys.3dk", bits)
+        p_hd, p_pixels, p_sums, p_trans = finish_again(a.partial, opacity)
+        if p_hd != hd:
+            raise SystemExit("the image's header is not the partial render's")
+        if i_mode == 0:
+            if (p_pixels, p_sums, p_trans) != (pixels, k, t):
+                raise SystemExit("the private cloud's image differs from its recomputation")
+            checks.append("the private cloud's compositing recomputed, byte for byte")
+        else:
+            if (p_sums, p_trans) != (k, t):
+                raise SystemExit("the private cloud's image differs from its recomputation")
+            if x2 is None:
+                raise SystemExit("--partial of a per-pixel image needs --pixel-request and --public-dir")
+            products = p_pixels
+            checks.append("the private cloud's compositing recomputed (each product encrypts "
+                          "the pixel decrypted; its bytes are re-randomised)")
 
     shift, f = 3 * fixed["q"] + fixed["f"], fixed["f"]
     rnd = lambda v, s: (v + ((1 << s) >> 1)) >> s
@@ -495,6 +598,12 @@ def main():
         if (u - 1) % nc:
             raise SystemExit(f"pixel {j} does not decrypt")
         d = (u - 1) // nc
+        if products is not None:
+            p1 = int.from_bytes(products[2 * j * lb:(2 * j + 1) * lb], "little")
+            p2 = int.from_bytes(products[(2 * j + 1) * lb:(2 * j + 2) * lb], "little")
+            if p2 * pow(p1, -(x1 + x2), n2) % n2 != u:
+                raise SystemExit(f"the private cloud's image differs from its recomputation "
+                                 f"(pixel {j} is not the product of its samples)")
         slots = [(d >> (slot * c)) & ((1 << slot) - 1) for c in range(3)]
         if d >> (3 * slot):
             raise SystemExit(f"pixel {j} overflows its slots")
@@ -512,8 +621,10 @@ def main():
     bad = sum(1 for x, y in zip(out, png) if tuple(x[:3]) != tuple(y))
     if bad:
         raise SystemExit(f"{bad} of {w * h} pixels differ from the CLI's decryption")
+    mode = "per-pixel" if i_mode == 1 else "per-sample"
     print(f"ok: {user}'s {w}x{h} image decrypted independently, equal to the CLI's "
-          f"({'shared' if layout == 0 else 'per-voxel'} layout, {bits}-bit n){finished_again}")
+          f"({'shared' if layout == 0 else 'per-voxel'} layout, {mode}, {bits}-bit n)"
+          + "".join(f"; {c}" for c in checks))
 
 
 if __name__ == "__main__":
