@@ -248,6 +248,8 @@ pub enum Error {
     QueueFull,
     /// A render request whose request id made a job already.
     JobExists,
+    /// A per-pixel job's pixels submitted for pre-decryption a second time.
+    PredecryptedAlready,
     /// A KMA initialised without the moduli's factorisations cannot split
     /// keys with annihilating server shares, and any other split makes the
     /// public cloud a decryption oracle on the share (SECURITY.md).
@@ -497,6 +499,10 @@ impl fmt::Display for Error {
             ),
             Error::QueueFull => f.write_str("the render queue is full; try again later"),
             Error::JobExists => f.write_str("a job of this request id exists (make a new request)"),
+            Error::PredecryptedAlready => f.write_str(
+                "this job's pixels were submitted for pre-decryption already (one submission \
+                 per job)",
+            ),
             Error::NoTrapdoors => f.write_str(
                 "this KMA keeps no factorisations of its moduli (initialised by an older \
                  release), so it cannot split keys safely; initialise a new KMA (kma init) and \

@@ -22,8 +22,8 @@ use core::fmt;
 mod store;
 
 pub use store::{
-    JobLimits, JobStore, MemoryJobs, admit_job, claim_next, cutoff, expirable, fail_interrupted,
-    fail_jobs_of, lapsed_leases, move_all, move_job, release_claims, renew_lease,
+    JobLimits, JobStore, MemoryJobs, admit_job, claim_next, claim_predecryption, cutoff, expirable,
+    fail_interrupted, fail_jobs_of, lapsed_leases, move_all, move_job, release_claims, renew_lease,
 };
 #[doc(hidden)]
 pub use store::{ScenarioStore, conformance};

@@ -235,6 +235,13 @@ impl<S: JobState> JobStore<S> for SqlJobs<'_> {
             &[now.into(), id.into(), state.as_str().into()],
         )? > 0)
     }
+
+    fn mark_predecrypted(&mut self, id: &str) -> Result<bool> {
+        Ok(self.t.exec(
+            "UPDATE jobs SET predecrypted = 1 WHERE id = $1 AND predecrypted = 0",
+            &[id.into()],
+        )? > 0)
+    }
 }
 
 #[cfg(test)]

@@ -235,6 +235,7 @@ pub fn protocol_refusal(e: &Error) -> Refusal {
             | P::IdTaken { .. }
             | P::WriterExists { .. }
             | P::JobExists
+            | P::PredecryptedAlready
             | P::AlreadyEnrolled { .. }
             | P::NoPendingRender => StatusCode::CONFLICT,
             P::NotEnrolled { .. } => StatusCode::NOT_FOUND,

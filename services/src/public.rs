@@ -1232,19 +1232,10 @@ impl PublicServer {
         // is refused, even while the first is still being worked on.
         let claimed = self
             .db
-            .tx(|t| {
-                t.exec(
-                    "UPDATE jobs SET predecrypted = 1 WHERE id = $1 AND predecrypted = 0",
-                    &[id.into()],
-                )
-            })
-            .map_err(error_reply)?;
-        if claimed == 0 {
+            .tx(|t| jobs::claim_predecryption::<RenderJob, _>(&mut SqlJobs::new(t), id));
+        if let Err(e) = claimed {
             h::drain_body(body, self.limits.timeouts.idle).await;
-            return Err(refuse(
-                StatusCode::CONFLICT,
-                "this job's pixels were submitted for pre-decryption already (one submission per job)",
-            ));
+            return Err(error_reply(e));
         }
         let max = crypt3d_protocol::user::MAX_MESSAGE;
         let bytes = h::read_body(body, max, self.limits.timeouts.idle).await?;

@@ -13,6 +13,7 @@
 //! | the private cloud claims the oldest claimable job, and a restart of it releases its claims | [`claim_next`], [`release_claims`] |
 //! | a lease is renewed only on a claimed job, and one not renewed in time fails | [`renew_lease`], [`lapsed_leases`] |
 //! | ended jobs expire after the retention time | [`expirable`] |
+//! | a per-pixel job's pixels are pre-decrypted once (claimed before the work) | [`claim_predecryption`] |
 
 use std::collections::BTreeMap;
 
@@ -53,6 +54,10 @@ pub trait JobStore<S: JobState> {
 
     /// Stamps the time on job `id` if it is in `state`; whether it was.
     fn touch(&mut self, id: &str, state: S) -> Result<bool, Self::Error>;
+
+    /// Marks job `id`'s pixels as pre-decrypted if they were not yet;
+    /// whether this call marked them.
+    fn mark_predecrypted(&mut self, id: &str) -> Result<bool, Self::Error>;
 }
 
 /// How many jobs a server takes on.
@@ -243,6 +248,20 @@ pub fn expirable<S: JobState, J: JobStore<S> + ?Sized>(
     j.in_states(&ended, Some(before))
 }
 
+/// A per-pixel job's pixels are pre-decrypted once: the claim is taken
+/// before the work (and before the pixels are read), so a second
+/// submission is refused even while the first is worked on.
+pub fn claim_predecryption<S: JobState, J: JobStore<S> + ?Sized>(
+    j: &mut J,
+    id: &str,
+) -> Result<(), J::Error> {
+    if j.mark_predecrypted(id)? {
+        Ok(())
+    } else {
+        Err(Error::PredecryptedAlready.into())
+    }
+}
+
 /// The time `age` before `now` (whole seconds, never before the epoch's
 /// zero by more than the clock can say).
 pub fn cutoff(now: i64, age: std::time::Duration) -> i64 {
@@ -267,6 +286,7 @@ struct MemoryJob<S> {
     error: Option<String>,
     changed: i64,
     made: u64,
+    predecrypted: bool,
 }
 
 impl<S> Default for MemoryJobs<S> {
@@ -291,6 +311,7 @@ impl<S: JobState> MemoryJobs<S> {
                 error: None,
                 changed: self.now,
                 made: self.made,
+                predecrypted: false,
             },
         );
     }
@@ -356,6 +377,16 @@ impl<S: JobState> JobStore<S> for MemoryJobs<S> {
         Ok(match self.jobs.get_mut(id) {
             Some(j) if j.state == state => {
                 j.changed = now;
+                true
+            }
+            _ => false,
+        })
+    }
+
+    fn mark_predecrypted(&mut self, id: &str) -> crate::Result<bool> {
+        Ok(match self.jobs.get_mut(id) {
+            Some(j) if !j.predecrypted => {
+                j.predecrypted = true;
                 true
             }
             _ => false,
@@ -447,6 +478,13 @@ where
     assert!(!renew_lease(j, "b1").unwrap(), "a failed job has no lease");
     assert_eq!(lapsed_leases(j, 102).unwrap(), Vec::<String>::new());
     assert_eq!(lapsed_leases(j, 103).unwrap(), vec!["a1".to_string()]);
+    // Pixels are pre-decrypted once per job.
+    claim_predecryption(j, "a1").unwrap();
+    match claim_predecryption(j, "a1") {
+        Err(e) => assert!(e.to_string().contains("already"), "{e}"),
+        Ok(()) => panic!("a job's pixels pre-decrypted twice"),
+    }
+    claim_predecryption(j, "a2").unwrap();
     // A restart of the private cloud releases both claims.
     assert_eq!(release_claims(j).unwrap(), 2);
     assert_eq!(state(j, "a1"), Some(Rendered));
