@@ -54,6 +54,12 @@ pub trait JobState: Copy + Eq + fmt::Debug + fmt::Display + 'static {
     /// Whether the job has ended (nothing more will happen to it but
     /// expiry).
     fn is_ended(self) -> bool;
+
+    /// Whether the job holds a place in the server's caps (it has not
+    /// ended).
+    fn is_active(self) -> bool {
+        !self.is_ended()
+    }
 }
 
 /// A render job at the public cloud.
@@ -130,12 +136,6 @@ impl JobState for RenderJob {
 }
 
 impl RenderJob {
-    /// Whether the job holds a place in the server's caps (it has not
-    /// ended).
-    pub fn is_active(self) -> bool {
-        !self.is_ended()
-    }
-
     /// Whether the private cloud holds a claim on it.
     pub fn is_claimed(self) -> bool {
         matches!(self, Self::Streaming | Self::Sending)

@@ -466,7 +466,14 @@ impl Catalogue for DirCatalogue<'_> {
     }
 
     fn is_or_was_user(&mut self, id: &str) -> Result<bool> {
-        crate::with_size!(self.bits, is_or_was_user, (self.dir, self.bits, id))
+        let (active, revoked) = self.key_store_status(id)?;
+        Ok(active || revoked)
+    }
+}
+
+impl DirCatalogue<'_> {
+    fn key_store_status(&self, id: &str) -> Result<(bool, bool)> {
+        crate::with_size!(self.bits, key_store_status, (self.dir, self.bits, id))
     }
 }
 
@@ -478,11 +485,11 @@ impl crate::users::KeyHolders for DirCatalogue<'_> {
     }
 
     fn holds_keys(&mut self, id: &str) -> Result<bool> {
-        crate::with_size!(self.bits, holds_keys, (self.dir, self.bits, id))
+        Ok(self.key_store_status(id)?.0)
     }
 
     fn was_revoked(&mut self, id: &str) -> Result<bool> {
-        crate::with_size!(self.bits, was_revoked, (self.dir, self.bits, id))
+        Ok(self.key_store_status(id)?.1)
     }
 
     fn drop_keys(&mut self, id: &str) -> Result<()> {
@@ -490,20 +497,15 @@ impl crate::users::KeyHolders for DirCatalogue<'_> {
     }
 }
 
-fn was_revoked<const H: usize, const L: usize, const W: usize>(
+/// Whether `id` is active in the Key Store (holds keys), and whether it
+/// was revoked there.
+fn key_store_status<const H: usize, const L: usize, const W: usize>(
     dir: &PublicCloudDir,
     bits: u32,
     id: &str,
-) -> Result<bool> {
-    Ok(dir.load_keystore::<W>(bits)?.is_revoked(id))
-}
-
-fn holds_keys<const H: usize, const L: usize, const W: usize>(
-    dir: &PublicCloudDir,
-    bits: u32,
-    id: &str,
-) -> Result<bool> {
-    Ok(dir.load_keystore::<W>(bits)?.is_active(id))
+) -> Result<(bool, bool)> {
+    let store = dir.load_keystore::<W>(bits)?;
+    Ok((store.is_active(id), store.is_revoked(id)))
 }
 
 /// The Key Store forgets the keys and remembers the id (`KeyStore::revoke`).
@@ -515,15 +517,6 @@ fn drop_keys<const H: usize, const L: usize, const W: usize>(
     let mut store = dir.load_keystore::<W>(bits)?;
     store.revoke(id)?;
     dir.save_keystore(&store, bits)
-}
-
-fn is_or_was_user<const H: usize, const L: usize, const W: usize>(
-    dir: &PublicCloudDir,
-    bits: u32,
-    id: &str,
-) -> Result<bool> {
-    let store = dir.load_keystore::<W>(bits)?;
-    Ok(store.is_active(id) || store.is_revoked(id))
 }
 
 /// What a volume file's header says publicly: enough for a catalogue

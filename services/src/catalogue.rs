@@ -61,14 +61,14 @@ impl Catalogue for SqlCatalogue<'_> {
     }
 
     fn is_or_was_user(&mut self, id: &str) -> Result<bool> {
-        Ok(!self
-            .0
-            .query("SELECT 1 FROM users WHERE name = $1", &[id.into()])?
-            .is_empty()
-            || !self
-                .0
-                .query("SELECT 1 FROM revoked_users WHERE name = $1", &[id.into()])?
-                .is_empty())
+        // The users table as the enrolment rules read it (the revoked
+        // remembered, as at the public cloud).
+        let mut users = SqlUsers {
+            t: &mut *self.0,
+            at: "here",
+            remember: true,
+        };
+        Ok(users.holds_keys(id)? || users.was_revoked(id)?)
     }
 }
 

@@ -70,7 +70,7 @@ pub struct JobLimits {
 }
 
 fn active<S: JobState>() -> impl Iterator<Item = S> + Clone {
-    S::ALL.iter().copied().filter(|s| !s.is_ended())
+    S::ALL.iter().copied().filter(|s| s.is_active())
 }
 
 fn count_active<S: JobState, J: JobStore<S> + ?Sized>(
