@@ -116,11 +116,17 @@ fn pack_and_store(w: &Parties, volume: &str, side: &str, layout: &str) {
 }
 
 fn request(w: &Parties, user: &str, tag: &str) -> (PathBuf, PathBuf) {
+    request_with(w, user, tag, &[])
+}
+
+/// [`request`] with `extra` arguments.
+fn request_with(w: &Parties, user: &str, tag: &str, extra: &[&str]) -> (PathBuf, PathBuf) {
     let (req, pending) = (w.p(&format!("{tag}.req")), w.p(&format!("{tag}.pending")));
-    ok(&[
+    let keys = w.p(&format!("users/{user}"));
+    let args = [
         "request",
         "--keys",
-        s(&w.p(&format!("users/{user}"))),
+        s(&keys),
         "--user",
         user,
         "--width",
@@ -133,7 +139,8 @@ fn request(w: &Parties, user: &str, tag: &str) -> (PathBuf, PathBuf) {
         s(&req),
         "--pending",
         s(&pending),
-    ]);
+    ];
+    ok(&[&args[..], extra].concat());
     (req, pending)
 }
 
@@ -833,97 +840,32 @@ struct Flow {
     pixels: Option<(PathBuf, PathBuf)>,
 }
 
-/// bob's request of `volume`, rendered, finished and decrypted by the CLI.
-fn render_finish_decrypt(w: &Parties, volume: &str, tag: &str) -> Flow {
-    let (req, pending) = request(w, "bob", tag);
+/// bob's request of `volume`, rendered, finished and decrypted by the CLI;
+/// `per_pixel`: a per-pixel request (of a per-voxel volume), its pixels
+/// pre-decrypted by the public cloud before decryption.
+fn render_finish_decrypt(w: &Parties, volume: &str, tag: &str, per_pixel: bool) -> Flow {
+    let t = |ext: &str| w.p(&format!("{tag}.{ext}"));
+    let extra: &[&str] = if per_pixel {
+        &["--colour-predecryption", "per-pixel"]
+    } else {
+        &[]
+    };
+    let (req, pending) = request_with(w, "bob", tag, extra);
     let f = Flow {
         req,
         pending,
-        partial: w.p(&format!("{tag}.partial")),
-        image: w.p(&format!("{tag}.image")),
-        png: w.p(&format!("{tag}.png")),
-        pixels: None,
-    };
-    let public = w.p("public");
-    let mut args = render_args(&public, &f.req, &f.partial);
-    args[4] = volume;
-    ok(&args);
-    ok(&[
-        "finish",
-        "--private",
-        s(&w.p("private")),
-        "--in",
-        s(&f.partial),
-        "--out",
-        s(&f.image),
-    ]);
-    ok(&[
-        "decrypt",
-        "--keys",
-        s(&w.p("users/bob")),
-        "--pending",
-        s(&f.pending),
-        "--in",
-        s(&f.image),
-        "--out",
-        s(&f.png),
-    ]);
-    f
-}
-
-/// bob's per-pixel request of the per-voxel `volume`, rendered, finished,
-/// its pixels pre-decrypted by the public cloud, and decrypted by the CLI.
-fn render_per_pixel(w: &Parties, volume: &str, tag: &str) -> Flow {
-    let t = |ext: &str| w.p(&format!("{tag}.{ext}"));
-    let f = Flow {
-        req: t("req"),
-        pending: t("pending"),
         partial: t("partial"),
         image: t("image"),
         png: t("png"),
-        pixels: Some((t("pixels"), t("pre"))),
+        pixels: per_pixel.then(|| (t("pixels"), t("pre"))),
     };
     let (public, bob) = (w.p("public"), w.p("users/bob"));
-    ok(&[
-        "request",
-        "--keys",
-        s(&bob),
-        "--user",
-        "bob",
-        "--width",
-        "4",
-        "--height",
-        "4",
-        "--extent",
-        "5,5,5",
-        "--colour-predecryption",
-        "per-pixel",
-        "--out",
-        s(&f.req),
-        "--pending",
-        s(&f.pending),
-    ]);
     let mut args = render_args(&public, &f.req, &f.partial);
     args[4] = volume;
     ok(&args);
-    let (pixels, pre) = f.pixels.as_ref().unwrap();
     let private = w.p("private");
     let finish = ["finish", "--private", s(&private), "--in", s(&f.partial)];
-    ok(&[
-        &finish[..],
-        &["--out", s(&f.image), "--pixels-out", s(pixels)],
-    ]
-    .concat());
-    ok(&[
-        "predecrypt",
-        "--public",
-        s(&public),
-        "--in",
-        s(pixels),
-        "--out",
-        s(pre),
-    ]);
-    ok(&[
+    let decrypt = [
         "decrypt",
         "--keys",
         s(&bob),
@@ -931,11 +873,32 @@ fn render_per_pixel(w: &Parties, volume: &str, tag: &str) -> Flow {
         s(&f.pending),
         "--in",
         s(&f.image),
-        "--pixels",
-        s(pre),
         "--out",
         s(&f.png),
-    ]);
+    ];
+    match &f.pixels {
+        None => {
+            ok(&[&finish[..], &["--out", s(&f.image)]].concat());
+            ok(&decrypt);
+        }
+        Some((pixels, pre)) => {
+            ok(&[
+                &finish[..],
+                &["--out", s(&f.image), "--pixels-out", s(pixels)],
+            ]
+            .concat());
+            ok(&[
+                "predecrypt",
+                "--public",
+                s(&public),
+                "--in",
+                s(pixels),
+                "--out",
+                s(pre),
+            ]);
+            ok(&[&decrypt[..], &["--pixels", s(pre)]].concat());
+        }
+    }
     f
 }
 
@@ -989,9 +952,9 @@ fn an_independent_python_reader_decrypts_what_the_cli_decrypts() {
     pack_and_store(&w, "pv", "5", "per-voxel");
     let private = w.p("private");
     let flows = [
-        render_finish_decrypt(&w, "head", "sh"),
-        render_finish_decrypt(&w, "pv", "pv"),
-        render_per_pixel(&w, "pv", "pp"),
+        render_finish_decrypt(&w, "head", "sh", false),
+        render_finish_decrypt(&w, "pv", "pv", false),
+        render_finish_decrypt(&w, "pv", "pp", true),
     ];
     for f in &flows {
         let Some(out) = run_independent(&w, f, Some(&private)) else {
@@ -1024,7 +987,7 @@ fn an_independent_python_reader_decrypts_what_the_cli_decrypts() {
     // A private cloud's image that is not the compositing of its partial
     // render is told apart: the last transmittance varint's low bit
     // flipped, a change the image's own checks do not catch.
-    let f = render_finish_decrypt(&w, "head", "tampered");
+    let f = render_finish_decrypt(&w, "head", "tampered", false);
     let mut bytes = std::fs::read(&f.image).unwrap();
     let last = bytes.len() - 1;
     bytes[last] ^= 1;
