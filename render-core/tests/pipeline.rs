@@ -13,10 +13,11 @@ use crypt3d_render::{
     Camera, Classified, Error, Image, Projection, RenderOptions, View,
     messages::{
         ColourPredecryption, EncryptedImage, Field, Message, PartialRender, PartialRenderReader,
-        PixelPredecryptionRequest, PredecryptedPixels, Problem, RenderRequest,
+        PartialRenderWriter, PixelPredecryptionRequest, PredecryptedPixels, Problem, RenderRequest,
     },
     parties::{
-        ImageUser, PrivateCloud, PublicCloud, encrypt_volume, store_volume, validate_direct_volume,
+        Composited, CompositingSeed, ImagePiece, ImageUser, PrivateCloud, PublicCloud,
+        encrypt_volume, store_volume, validate_direct_volume,
     },
     render_integer,
 };
@@ -59,6 +60,70 @@ fn views(n: usize, side: u32) -> Vec<View> {
             step: 0.7,
         },
     ]
+}
+
+/// Slot ranges `(first, count)` covering `n` slots in pieces of uneven
+/// sizes (1, 2, 3, … slots), as a scale-out splits a render.
+fn uneven_ranges(n: usize) -> Vec<(usize, usize)> {
+    let (mut out, mut at, mut size) = (Vec::new(), 0, 1);
+    while at < n {
+        let k = size.min(n - at);
+        out.push((at, k));
+        at += k;
+        size += 1;
+    }
+    out
+}
+
+/// The partial render of `req` made range by range, as workers make it:
+/// the head, then each range's rays written in order.
+fn split_render<const H: usize, const L: usize, const W: usize>(
+    public: &PublicCloud<'_, H, L, W>,
+    req: &RenderRequest,
+    ranges: &[(usize, usize)],
+) -> Vec<u8> {
+    let head = public.head(req).unwrap();
+    let per = head.sample_bytes();
+    let mut w = PartialRenderWriter::new(&head, Vec::new()).unwrap();
+    for (first, count) in ranges {
+        let piece = public.render_slots(req, *first, *count, |_, _| {}).unwrap();
+        let mut off = 0;
+        for l in &head.ray_lengths()[*first..first + count] {
+            let n = *l as usize * per;
+            w.write_ray(&piece[off..off + n]).unwrap();
+            off += n;
+        }
+        assert_eq!(off, piece.len(), "a piece holds its rays' samples only");
+    }
+    w.finish().unwrap()
+}
+
+/// `pr` composited range by range with one seed, as workers composite it,
+/// and assembled (the pieces through their stored encoding).
+fn split_finish<const H: usize, const L: usize, const W: usize>(
+    private: &PrivateCloud<W>,
+    pr: &PartialRender,
+    seed: &CompositingSeed,
+    ranges: &[(usize, usize)],
+) -> Composited {
+    let (head, per) = (pr.head(), pr.head().sample_bytes());
+    let mut off = 0;
+    let mut pieces = Vec::new();
+    for (first, count) in ranges {
+        let bytes: usize = head.ray_lengths()[*first..first + count]
+            .iter()
+            .map(|l| *l as usize * per)
+            .sum();
+        let samples = &pr.samples()[off..off + bytes];
+        off += bytes;
+        let piece = private
+            .composite_rays::<H, L>(head, seed, *first, *count, samples, |_, _| {})
+            .unwrap();
+        assert_eq!((piece.first(), piece.len()), (*first as u64, *count));
+        let stored = postcard::to_allocvec(&piece).unwrap();
+        pieces.push(postcard::from_bytes::<ImagePiece>(&stored).unwrap());
+    }
+    private.assemble::<H, L>(head, pieces).unwrap()
 }
 
 /// Alice's user-encrypted file of `v` in `layout`.
@@ -130,6 +195,8 @@ fn run_with<const H: usize, const L: usize, const W: usize>(
         assert!(streamed == bytes, "render_stream differs from render_to");
         assert!(batches >= 1);
         let pr = PartialRender::decode(&bytes, 1 << 30).unwrap();
+        let ranges = uneven_ranges(view.pixels());
+        assert_eq!(split_render(&public, &req, &ranges), bytes);
         // The plan counts exactly the samples rendered, and sizes the
         // partial render within its head's slack; calibration renders some.
         let plan = public.plan(&req).unwrap();
@@ -169,6 +236,12 @@ fn run_with<const H: usize, const L: usize, const W: usize>(
             .finish_stream::<H, L, _, _>(reader, &mut ChaCha20Rng::seed_from_u64(7), |_, _| {})
             .unwrap();
         assert_eq!(streamed, done);
+        // Composited in pieces, with the seed `finish` drew: the same again.
+        let seed = CompositingSeed::generate(&mut ChaCha20Rng::seed_from_u64(7));
+        assert_eq!(
+            split_finish::<H, L, W>(&w.private, &pr, &seed, &ranges),
+            done
+        );
         let mut img = EncryptedImage::decode(&done.image.encode().unwrap(), 1 << 30).unwrap();
         match mode {
             ColourPredecryption::PerSample => assert!(done.predecryption.is_none()),
@@ -213,6 +286,79 @@ fn per_voxel_layout_1024_matches_integer_reference() {
         assert!(want.pixels.iter().any(|p| p[3] > 0));
         assert_eq!(got, want);
     }
+}
+
+/// A split render refuses what does not fit it: slot ranges past the last
+/// slot, a piece's samples too short or too long, and pieces out of
+/// order, missing, repeated or of the wrong size.
+#[test]
+fn split_renders_refuse_ranges_and_pieces_that_do_not_fit() {
+    let w = world::<16, 32, 34>(5);
+    let v = common::phantom(6);
+    let sbytes = store_file(&w, &encrypt_file(&w, &v, Layout::PerVoxelE1, 4));
+    let sv = VolumeView::parse(&sbytes, &Limits::DEFAULT).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
+        .unwrap()
+        .with_seal_key(common::seal());
+    let (req, _) = w
+        .image_user("bob")
+        .request_with(
+            views(6, 3)[0],
+            ColourPredecryption::PerPixel,
+            &mut ChaCha20Rng::seed_from_u64(3),
+        )
+        .unwrap();
+    let n = req.view().pixels();
+    for (first, count) in [(n, 1), (0, n + 1), (usize::MAX, 2)] {
+        assert!(matches!(
+            public.render_slots(&req, first, count, |_, _| {}),
+            Err(Error::Stream(_))
+        ));
+    }
+    let head = public.head(&req).unwrap();
+    let seed = CompositingSeed::generate(&mut ChaCha20Rng::seed_from_u64(1));
+    let piece = |first: usize, count: usize| {
+        let s = public.render_slots(&req, first, count, |_, _| {}).unwrap();
+        w.private
+            .composite_rays::<16, 32>(&head, &seed, first, count, &s, |_, _| {})
+            .unwrap()
+    };
+    let s = public.render_slots(&req, 0, 2, |_, _| {}).unwrap();
+    for bad in [&s[..s.len() - 1], &[s.as_slice(), &[0]].concat()[..]] {
+        assert!(matches!(
+            w.private
+                .composite_rays::<16, 32>(&head, &seed, 0, 2, bad, |_, _| {}),
+            Err(Error::Stream(_))
+        ));
+    }
+    let (a, b, c) = (piece(0, 2), piece(2, 3), piece(5, n - 5));
+    assert!(
+        w.private
+            .assemble::<16, 32>(&head, [a.clone(), b.clone(), c.clone()])
+            .is_ok()
+    );
+    for pieces in [
+        vec![b.clone(), a.clone(), c.clone()],
+        vec![a.clone(), c.clone()],
+        vec![a.clone(), b.clone()],
+        vec![a.clone(), a.clone(), b.clone(), c.clone()],
+        vec![a.clone(), b.clone(), c.clone(), c.clone()],
+    ] {
+        assert!(matches!(
+            w.private.assemble::<16, 32>(&head, pieces),
+            Err(Error::Stream(_))
+        ));
+    }
+    // A piece whose pixels were cut short is refused, not spliced in.
+    // (A piece encodes as its fields in order.)
+    type Fields = (u64, Vec<u8>, Vec<u64>, Vec<u64>);
+    let mut f: Fields = postcard::from_bytes(&postcard::to_allocvec(&b).unwrap()).unwrap();
+    f.1.pop();
+    let short: ImagePiece = postcard::from_bytes(&postcard::to_allocvec(&f).unwrap()).unwrap();
+    assert!(matches!(
+        w.private.assemble::<16, 32>(&head, [a, short, c]),
+        Err(Error::Stream(_))
+    ));
 }
 
 /// Every exponent profile renders bit-exact, in both layouts and both
@@ -629,12 +775,7 @@ fn per_pixel_render(
     w: &World<16, 32, 34>,
     v: &Classified,
     seed: u64,
-) -> (
-    Vec<u8>,
-    RenderRequest,
-    PartialRender,
-    crypt3d_render::parties::Composited,
-) {
+) -> (Vec<u8>, RenderRequest, PartialRender, Composited) {
     let mut rng = ChaCha20Rng::seed_from_u64(seed);
     let sb = store_file(w, &encrypt_file(w, v, Layout::PerVoxelE1, seed + 1));
     let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();

@@ -8,7 +8,7 @@ mod public;
 mod user;
 
 pub use outsourcer::{Writer, encrypt_volume, sample_e1_exponent};
-pub use private::{Composited, PrivateCloud, RAY_BATCH};
+pub use private::{Composited, CompositingSeed, ImagePiece, PrivateCloud, RAY_BATCH};
 pub use public::{
     AccessPolicy, PublicCloud, RENDER_BATCH, RenderPlan, store_direct_volume_from, store_volume,
     store_volume_from, validate_direct_volume,

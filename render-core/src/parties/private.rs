@@ -280,7 +280,8 @@ impl<const W: usize> PrivateCloud<W> {
         pr: &PartialRender,
         rng: &mut G,
     ) -> Result<Composited> {
-        let c = Compositing::<H, L, W>::new(self, pr.head(), rng)?;
+        let seed = CompositingSeed::generate(rng);
+        let c = Compositing::<H, L, W>::new(self, pr.head(), &seed)?;
         let mut img = c.empty_image(pr.head())?;
         let rr = c.rerandomizer()?;
         let per = pr.head().sample_bytes();
@@ -289,7 +290,8 @@ impl<const W: usize> PrivateCloud<W> {
             let bytes: usize = lengths.iter().map(|l| *l as usize * per).sum();
             // (A validated render has every sample its ray lengths name.)
             let batch = &pr.samples()[off..off + bytes];
-            c.batch(lengths, batch, &mut img, rr.as_ref())?;
+            let first = img.transmittance.len() as u64;
+            c.batch(lengths, batch, first, &mut img, rr.as_ref())?;
             off += bytes;
         }
         c.split(img)
@@ -305,7 +307,8 @@ impl<const W: usize> PrivateCloud<W> {
         mut progress: impl FnMut(u64, u64),
     ) -> Result<Composited> {
         let head = reader.head().clone();
-        let c = Compositing::<H, L, W>::new(self, &head, rng)?;
+        let seed = CompositingSeed::generate(rng);
+        let c = Compositing::<H, L, W>::new(self, &head, &seed)?;
         let mut img = c.empty_image(&head)?;
         let rr = c.rerandomizer()?;
         let total = head.ray_lengths().len();
@@ -316,6 +319,7 @@ impl<const W: usize> PrivateCloud<W> {
             c.batch(
                 &head.ray_lengths()[done..done + n],
                 &buf,
+                done as u64,
                 &mut img,
                 rr.as_ref(),
             )?;
@@ -324,6 +328,158 @@ impl<const W: usize> PrivateCloud<W> {
         }
         reader.finish()?;
         c.split(img)
+    }
+
+    /// Composites the rays of slots `first .. first + count` only, from
+    /// their samples (`samples`: those rays' bytes in the partial render,
+    /// in slot order), into a piece of the image: what a scale-out worker
+    /// does with its share of a render. Every piece of one render must be
+    /// made with the same `seed` (the per-pixel re-randomisation's, drawn
+    /// once per render): then [`PrivateCloud::assemble`] of the pieces, in
+    /// order, is byte for byte what [`PrivateCloud::finish_stream`] makes
+    /// when it draws that seed, however the render is split.
+    pub fn composite_rays<const H: usize, const L: usize>(
+        &self,
+        head: &PartialRenderHead,
+        seed: &CompositingSeed,
+        first: usize,
+        count: usize,
+        samples: &[u8],
+        mut progress: impl FnMut(u64, u64),
+    ) -> Result<ImagePiece> {
+        let lengths = head.ray_lengths();
+        let end = first
+            .checked_add(count)
+            .filter(|e| *e <= lengths.len())
+            .ok_or(Error::Stream("a range of slots past the render's last"))?;
+        let c = Compositing::<H, L, W>::new(self, head, seed)?;
+        let rr = c.rerandomizer()?;
+        let mut piece = wire::EncryptedImage {
+            header: head.header().clone().into(),
+            colour_params: Vec::new(),
+            sample_e1: Vec::new(),
+            pixels: Vec::new(),
+            weight_sums: Vec::new(),
+            transmittance: Vec::new(),
+        };
+        let per = head.sample_bytes();
+        let (mut at, mut off) = (first, 0usize);
+        while at < end {
+            let batch = &lengths[at..end.min(at + RAY_BATCH)];
+            let bytes: usize = batch.iter().map(|l| *l as usize * per).sum();
+            let slice = samples
+                .get(off..off + bytes)
+                .ok_or(Error::Stream("a piece shorter than its rays' samples"))?;
+            c.batch(batch, slice, at as u64, &mut piece, rr.as_ref())?;
+            at += batch.len();
+            off += bytes;
+            progress((at - first) as u64, count as u64);
+        }
+        if off != samples.len() {
+            return Err(Error::Stream("a piece longer than its rays' samples"));
+        }
+        Ok(ImagePiece {
+            first: first as u64,
+            pixels: piece.pixels,
+            weight_sums: piece.weight_sums,
+            transmittance: piece.transmittance,
+        })
+    }
+
+    /// The image (and, per pixel, the public cloud's request) from the
+    /// pieces [`PrivateCloud::composite_rays`] made of every ray of the
+    /// render whose head is `head`, given in slot order: each piece must
+    /// start where the one before it ended, hold what its rays make, and
+    /// the last must end at the last ray.
+    pub fn assemble<const H: usize, const L: usize>(
+        &self,
+        head: &PartialRenderHead,
+        pieces: impl IntoIterator<Item = ImagePiece>,
+    ) -> Result<Composited> {
+        // Assembly composites nothing: the seed goes unused.
+        let c = Compositing::<H, L, W>::new(self, head, &CompositingSeed([0; 32]))?;
+        let mut img = c.empty_image(head)?;
+        let total = head.ray_lengths().len() as u64;
+        let px = c.pixel_bytes();
+        for p in pieces {
+            let at = img.transmittance.len() as u64;
+            let n = p.transmittance.len();
+            let fits = p.first == at
+                && at + n as u64 <= total
+                && n > 0
+                && Some(p.pixels.len()) == n.checked_mul(px)
+                && p.weight_sums.len() == if c.shared.is_some() { n } else { 0 };
+            if !fits {
+                return Err(Error::Stream(
+                    "an image piece out of order, or not the size of its rays",
+                ));
+            }
+            img.pixels.extend_from_slice(&p.pixels);
+            img.weight_sums.extend_from_slice(&p.weight_sums);
+            img.transmittance.extend_from_slice(&p.transmittance);
+        }
+        if img.transmittance.len() as u64 != total {
+            return Err(Error::Stream("image pieces missing after the last given"));
+        }
+        c.split(img)
+    }
+}
+
+/// The per-render secret of compositing: the seed of the per-pixel
+/// re-randomisation streams (unused with per-sample colour
+/// pre-decryption). One render's pieces share it, so that any split of the
+/// render composites to the same bytes. Zeroized on drop; `Debug` redacts.
+#[derive(Clone, serde::Serialize, serde::Deserialize)]
+pub struct CompositingSeed([u8; 32]);
+
+impl CompositingSeed {
+    /// A fresh seed from `rng`.
+    pub fn generate<G: CryptoRng + ?Sized>(rng: &mut G) -> Self {
+        let mut s = [0u8; 32];
+        rng.fill_bytes(&mut s);
+        Self(s)
+    }
+}
+
+impl Drop for CompositingSeed {
+    fn drop(&mut self) {
+        zeroize::Zeroize::zeroize(&mut self.0);
+    }
+}
+
+impl core::fmt::Debug for CompositingSeed {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("CompositingSeed(<redacted>)")
+    }
+}
+
+/// Consecutive pixels of an encrypted image, in slot order, as
+/// [`PrivateCloud::composite_rays`] makes them: their ciphertexts, weight
+/// sums (shared layout) and remaining transmittances. Checked against the
+/// render when [`PrivateCloud::assemble`]d.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ImagePiece {
+    first: u64,
+    pixels: Vec<u8>,
+    weight_sums: Vec<u64>,
+    transmittance: Vec<u64>,
+}
+
+impl ImagePiece {
+    /// The slot of the piece's first pixel.
+    pub fn first(&self) -> u64 {
+        self.first
+    }
+
+    /// Pixels in the piece.
+    pub fn len(&self) -> usize {
+        self.transmittance.len()
+    }
+
+    /// Whether the piece has no pixel (never so for a piece made by
+    /// [`PrivateCloud::composite_rays`] of at least one ray).
+    pub fn is_empty(&self) -> bool {
+        self.transmittance.is_empty()
     }
 }
 
@@ -354,10 +510,10 @@ impl<const H: usize, const L: usize, const W: usize> Drop for Compositing<'_, H,
 }
 
 impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W> {
-    fn new<G: CryptoRng + ?Sized>(
+    fn new(
         cloud: &'k PrivateCloud<W>,
         head: &PartialRenderHead,
-        rng: &mut G,
+        seed: &CompositingSeed,
     ) -> Result<Self> {
         cloud.limits.check_pixels(head.ray_lengths().len() as u64)?;
         cloud
@@ -412,9 +568,7 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
                     )?,
                     h.1,
                 );
-                let mut seed = [0u8; 32];
-                rng.fill_bytes(&mut seed);
-                Some((pk, seed))
+                Some((pk, seed.0))
             }
         };
         Ok(Self {
@@ -495,19 +649,19 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
     }
 
     /// Composites consecutive rays of the given lengths from their sample
-    /// bytes, in parallel, and appends their pixels to `img` (re-randomised
-    /// by `rr` with per-pixel colour pre-decryption).
+    /// bytes, in parallel, and appends their pixels to `img`; `first` is
+    /// the slot of the first (the stream of its re-randomisation, so that
+    /// any batching gives the same bytes). Pixels are re-randomised
+    /// by `rr` with per-pixel colour pre-decryption.
     fn batch(
         &self,
         lengths: &[u32],
         bytes: &[u8],
+        first: u64,
         img: &mut wire::EncryptedImage,
         rr: Option<&Rerandomizer<'_, H, L>>,
     ) -> Result<()> {
         let eb = Params::<H, L>::ELEMENT_BYTES;
-        // Index of the batch's first pixel in the image (the stream of its
-        // re-randomisation).
-        let first = img.transmittance.len() as u64;
         let per = match self.layout {
             MessageLayout::SharedE1 => 2 * eb,
             MessageLayout::PerVoxelE1 => 4 * eb,

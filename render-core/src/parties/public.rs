@@ -526,6 +526,53 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
         writer.finish()
     }
 
+    /// The partial render's head for `req`, checked as
+    /// [`PublicCloud::render`] checks the request, without rendering a
+    /// ray: what a scale-out gatherer writes before the pieces
+    /// [`PublicCloud::render_slots`] makes.
+    pub fn head(&self, req: &RenderRequest) -> Result<PartialRenderHead> {
+        Ok(self.prepare(req)?.1)
+    }
+
+    /// Rays of the permuted slots `first .. first + count` only, their
+    /// samples in slot order, concatenated: the bytes those rays have in
+    /// [`PublicCloud::render_stream`]'s output, so that the head followed
+    /// by every range's piece, in order, is that output byte for byte.
+    /// Rendered [`RENDER_BATCH`] rays at a time in parallel;
+    /// `progress(done, count)` is called after each batch. A range past
+    /// the last slot is refused.
+    pub fn render_slots(
+        &self,
+        req: &RenderRequest,
+        first: usize,
+        count: usize,
+        mut progress: impl FnMut(u64, u64),
+    ) -> Result<Vec<u8>> {
+        let (job, head) = self.prepare(req)?;
+        let lengths = head.ray_lengths();
+        let end = first
+            .checked_add(count)
+            .filter(|e| *e <= lengths.len())
+            .ok_or(Error::Stream("a range of slots past the render's last"))?;
+        let bytes: u64 = lengths[first..end]
+            .iter()
+            .map(|l| u64::from(*l) * head.sample_bytes() as u64)
+            .sum();
+        let mut out = Vec::new();
+        out.try_reserve_exact(bytes as usize)
+            .map_err(|_| Error::Stream("a range of slots larger than memory"))?;
+        let mut done = 0;
+        while done < count {
+            let n = RENDER_BATCH.min(count - done);
+            for r in par::map_indexed(n, |i| job.ray(first + done + i)) {
+                out.extend_from_slice(&r?);
+            }
+            done += n;
+            progress(done as u64, count as u64);
+        }
+        Ok(out)
+    }
+
     /// What answering `req` will take, without rendering: the request is
     /// checked as [`PublicCloud::render`] checks it (access, keys, limits:
     /// a request over [`crate::RenderLimits::max_samples`] is refused here),
