@@ -14,9 +14,10 @@ use serde::{Deserialize, Serialize};
 use crypt3d_core::{MasterPublicKey, Trapdoor, UserKey};
 use crypt3d_render::{
     messages::{
-        ColourPredecryption, Message, MessageError, MessageKind, PartialRenderReader, Problem,
+        ColourPredecryption, Message, MessageError, MessageKind, PartialRenderHead,
+        PartialRenderReader, Problem,
     },
-    parties::PrivateCloud,
+    parties::{CompositingSeed, ImagePiece, PrivateCloud},
 };
 
 use crate::{
@@ -246,6 +247,30 @@ impl<const H: usize, const L: usize, const W: usize> Default for FinishKeys<H, L
 }
 
 impl<const H: usize, const L: usize, const W: usize> FinishKeys<H, L, W> {
+    /// The Rendering Finisher holding these keys.
+    fn into_cloud(self) -> PrivateCloud<W> {
+        let mut cloud = PrivateCloud::<W>::new();
+        let FinishKeys {
+            users,
+            opacity,
+            colour_public: pks,
+            trapdoors,
+        } = self;
+        for k in opacity {
+            cloud.insert_opacity_key(k);
+        }
+        for u in users {
+            cloud.allow(&u);
+        }
+        for pk in &pks {
+            cloud.insert_colour_public_key(pk);
+        }
+        for t in trapdoors {
+            cloud.insert_opacity_trapdoor(t);
+        }
+        cloud
+    }
+
     /// Adds a user this cloud serves with what the KMA gave it for them
     /// (the store of a server keeps one share per user): one key, public
     /// key and trapdoor per params, whoever else holds the same.
@@ -383,26 +408,44 @@ pub fn finish_from<const H: usize, const L: usize, const W: usize, R: std::io::R
     if per_pixel && !pixels_wanted {
         return Err(Error::PixelsOutNeeded);
     }
-    let mut cloud = PrivateCloud::<W>::new();
-    let FinishKeys {
-        users,
-        opacity,
-        colour_public: pks,
-        trapdoors,
-    } = keys;
-    for k in opacity {
-        cloud.insert_opacity_key(k);
-    }
-    for u in users {
-        cloud.allow(&u);
-    }
-    for pk in &pks {
-        cloud.insert_colour_public_key(pk);
-    }
-    for t in trapdoors {
-        cloud.insert_opacity_trapdoor(t);
-    }
+    let cloud = keys.into_cloud();
     let done = cloud.finish_stream::<H, L, _, _>(reader, rng, progress)?;
+    let pixels = done.predecryption.map(|p| p.encode()).transpose()?;
+    Ok(Finished {
+        image: done.image.encode()?,
+        pixels,
+    })
+}
+
+/// One scale-out task of the Rendering Finisher: the rays of slots
+/// `first .. first + count` of the partial render whose head is `head`,
+/// from their samples, composited into a piece of the image with the
+/// render's one `seed` ([`PrivateCloud::composite_rays`]).
+pub fn composite_piece<const H: usize, const L: usize, const W: usize>(
+    keys: FinishKeys<H, L, W>,
+    head: &PartialRenderHead,
+    seed: &CompositingSeed,
+    (first, count): (usize, usize),
+    samples: &[u8],
+    progress: impl FnMut(u64, u64),
+) -> Result<ImagePiece> {
+    let cloud = keys.into_cloud();
+    Ok(cloud.composite_rays::<H, L>(head, seed, first, count, samples, progress)?)
+}
+
+/// The Rendering Finisher's result from the pieces of every ray of the
+/// render whose head is `head`, in slot order ([`PrivateCloud::assemble`]):
+/// what [`finish_from`] gives for the same render and seed.
+pub fn assemble_pieces<const H: usize, const L: usize, const W: usize>(
+    keys: FinishKeys<H, L, W>,
+    head: &PartialRenderHead,
+    pieces: impl IntoIterator<Item = ImagePiece>,
+    pixels_wanted: bool,
+) -> Result<Finished> {
+    if head.header().colour_predecryption() == ColourPredecryption::PerPixel && !pixels_wanted {
+        return Err(Error::PixelsOutNeeded);
+    }
+    let done = keys.into_cloud().assemble::<H, L>(head, pieces)?;
     let pixels = done.predecryption.map(|p| p.encode()).transpose()?;
     Ok(Finished {
         image: done.image.encode()?,

@@ -15,7 +15,8 @@ use crypt3d_format::{ChunkReader, Limits, Stage, VolumeStream, VolumeView};
 use crypt3d_render::{
     RenderLimits, SealSecretKey,
     messages::{
-        ColourPredecryption, MAX_REQUEST_BYTES, Message, PixelPredecryptionRequest, RenderRequest,
+        ColourPredecryption, MAX_REQUEST_BYTES, Message, PartialRenderHead,
+        PixelPredecryptionRequest, RenderRequest,
     },
     parties::{AccessPolicy, PublicCloud, RenderPlan, store_direct_volume_from, store_volume_from},
 };
@@ -730,6 +731,56 @@ pub fn render_stored_stream<const H: usize, const L: usize, const W: usize, Wr: 
     let view = parse_volume(&m, volume)?;
     let cloud = verified_cloud::<H, L, W>(&m, &view, volume, keys, policy)?.with_seal_key(seal);
     Ok(cloud.render_stream(req, out, |done, total| {
+        m.release();
+        progress(done, total);
+    })?)
+}
+
+/// The partial render's head for `req` on the stored volume at `volume`
+/// (verified first, as [`render_stored_stream`] verifies it), without
+/// rendering a ray: what a scale-out's gatherer writes before the pieces
+/// [`render_stored_slots`] makes.
+pub fn stored_head<const H: usize, const L: usize, const W: usize>(
+    volume: &Path,
+    keys: &KeyStore<W>,
+    policy: &AccessPolicy,
+    seal: &SealSecretKey,
+    req: &RenderRequest,
+) -> Result<PartialRenderHead> {
+    let m = Mapped::open(volume)?;
+    let view = parse_volume(&m, volume)?;
+    let cloud = verified_cloud::<H, L, W>(&m, &view, volume, keys, policy)?.with_seal_key(seal);
+    Ok(cloud.head(req)?)
+}
+
+/// One scale-out task of the Volume Renderer: the rays of permuted slots
+/// `first .. first + count` of `req` on the stored volume at `volume`,
+/// their samples in slot order ([`PublicCloud::render_slots`]: the bytes
+/// they have in [`render_stored_stream`]'s output). With `verify` every
+/// chunk's checksum is checked first (a worker does so once per copy of a
+/// volume it fetched, not once per task).
+#[allow(clippy::too_many_arguments)]
+pub fn render_stored_slots<const H: usize, const L: usize, const W: usize>(
+    volume: &Path,
+    keys: &KeyStore<W>,
+    policy: &AccessPolicy,
+    seal: &SealSecretKey,
+    req: &RenderRequest,
+    (first, count): (usize, usize),
+    verify: bool,
+    mut progress: impl FnMut(u64, u64),
+) -> Result<Vec<u8>> {
+    let m = Mapped::open(volume)?;
+    let view = parse_volume(&m, volume)?;
+    let cloud = if verify {
+        verified_cloud::<H, L, W>(&m, &view, volume, keys, policy)?
+    } else {
+        let c = PublicCloud::<H, L, W>::new(&view, keys, policy)?;
+        m.expect_random_access();
+        c
+    }
+    .with_seal_key(seal);
+    Ok(cloud.render_slots(req, first, count, |done, total| {
         m.release();
         progress(done, total);
     })?)

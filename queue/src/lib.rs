@@ -73,12 +73,15 @@ pub struct QueueConfig {
     pub max_deliver: i64,
     /// How long a task published twice is recognised as the same.
     pub duplicate_window: Duration,
+    /// How long a recorded result or failure is kept (a job's gatherer
+    /// reads them within its lease; then they are no longer needed).
+    pub result_ttl: Duration,
 }
 
 impl QueueConfig {
     /// The defaults for `name` over `urls`: three replicas on a cluster of
     /// three or more (one otherwise), 30 s to acknowledge, five deliveries,
-    /// duplicates recognised for ten minutes.
+    /// duplicates recognised for ten minutes, results kept for a day.
     pub fn new(urls: Vec<String>, name: &str) -> Self {
         let replicas = if urls.len() >= 3 { 3 } else { 1 };
         Self {
@@ -88,6 +91,7 @@ impl QueueConfig {
             ack_wait: Duration::from_secs(30),
             max_deliver: 5,
             duplicate_window: Duration::from_secs(600),
+            result_ttl: Duration::from_secs(24 * 3600),
         }
     }
 }
@@ -122,6 +126,17 @@ impl fmt::Debug for Queue {
             .field("stream", &self.stream)
             .finish_non_exhaustive()
     }
+}
+
+/// The key of task `index`'s result: every key of a job starts with its
+/// id, so that one watch follows the job.
+fn done_key(job: &str, index: u32) -> String {
+    format!("{job}.done.{index}")
+}
+
+/// The key of a job's failure.
+fn failed_key(job: &str) -> String {
+    format!("{job}.failed")
 }
 
 /// A job id as it may appear in a key of the bucket.
@@ -196,6 +211,7 @@ impl Queue {
             deny_delete: true,
             allow_direct: true,
             discard: stream::DiscardPolicy::New,
+            max_age: c.result_ttl,
             ..Default::default()
         })
         .await
@@ -284,7 +300,7 @@ impl Queue {
         check_job(job)?;
         match self
             .results
-            .create(format!("done.{job}.{index}"), result.to_vec().into())
+            .create(done_key(job, index), result.to_vec().into())
             .await
         {
             Ok(_) => Ok(true),
@@ -297,7 +313,7 @@ impl Queue {
     pub async fn result(&self, job: &str, index: u32) -> Result<Option<Vec<u8>>> {
         check_job(job)?;
         self.results
-            .get(format!("done.{job}.{index}"))
+            .get(done_key(job, index))
             .await
             .map(|v| v.map(|b| b.to_vec()))
             .map_err(|e| Error::Store(e.to_string()))
@@ -309,7 +325,7 @@ impl Queue {
         check_job(job)?;
         match self
             .results
-            .create(format!("failed.{job}"), reason.as_bytes().to_vec().into())
+            .create(failed_key(job), reason.as_bytes().to_vec().into())
             .await
         {
             Ok(_) => Ok(()),
@@ -322,10 +338,26 @@ impl Queue {
     pub async fn failure(&self, job: &str) -> Result<Option<String>> {
         check_job(job)?;
         self.results
-            .get(format!("failed.{job}"))
+            .get(failed_key(job))
             .await
             .map(|v| v.map(|b| String::from_utf8_lossy(&b).into_owned()))
             .map_err(|e| Error::Store(e.to_string()))
+    }
+
+    /// Follows `job`'s results and failure as they are recorded, those
+    /// recorded before this call first (a gatherer restarted mid-job
+    /// sees every result so far).
+    pub async fn watch(&self, job: &str) -> Result<JobWatch> {
+        check_job(job)?;
+        let watch = self
+            .results
+            .watch_with_history(format!("{job}.>"))
+            .await
+            .map_err(|e| Error::Store(e.to_string()))?;
+        Ok(JobWatch {
+            watch,
+            prefix: format!("{job}."),
+        })
     }
 
     /// Tasks stored and not yet acknowledged (done or given up).
@@ -354,6 +386,67 @@ impl Queue {
             .await
             .map_err(|e| Error::Setup(e.to_string()))?;
         Ok(())
+    }
+}
+
+/// What a job's watch reports.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum JobEvent {
+    /// Task `index` recorded its result.
+    Done {
+        /// The task's number.
+        index: u32,
+        /// What it recorded.
+        result: Vec<u8>,
+    },
+    /// The job failed, for this reason.
+    Failed(String),
+}
+
+/// A job's results and failure as they are recorded ([`Queue::watch`]).
+pub struct JobWatch {
+    watch: kv::Watch,
+    prefix: String,
+}
+
+impl fmt::Debug for JobWatch {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("JobWatch")
+            .field("job", &self.prefix.trim_end_matches('.'))
+            .finish_non_exhaustive()
+    }
+}
+
+impl JobWatch {
+    /// The next event, waiting up to `wait` for one (`None`: none came).
+    /// Keys of the job that are neither a result nor a failure, and
+    /// deletions, are skipped.
+    pub async fn next(&mut self, wait: Duration) -> Result<Option<JobEvent>> {
+        let deadline = tokio::time::Instant::now() + wait;
+        loop {
+            let entry = match tokio::time::timeout_at(deadline, self.watch.next()).await {
+                Err(_) => return Ok(None),
+                Ok(None) => return Err(Error::Store("the watch of the job ended".into())),
+                Ok(Some(e)) => e.map_err(|e| Error::Store(e.to_string()))?,
+            };
+            if entry.operation != kv::Operation::Put {
+                continue;
+            }
+            let Some(rest) = entry.key.strip_prefix(&self.prefix) else {
+                continue;
+            };
+            if rest == "failed" {
+                return Ok(Some(JobEvent::Failed(
+                    String::from_utf8_lossy(&entry.value).into_owned(),
+                )));
+            }
+            if let Some(index) = rest.strip_prefix("done.").and_then(|i| i.parse().ok()) {
+                return Ok(Some(JobEvent::Done {
+                    index,
+                    result: entry.value.to_vec(),
+                }));
+            }
+        }
     }
 }
 
@@ -405,6 +498,16 @@ impl Delivery {
     pub async fn ack(self) -> Result<()> {
         self.msg
             .double_ack()
+            .await
+            .map_err(|e| Error::Ack(e.to_string()))
+    }
+
+    /// Hands the task back after a failure that another try may not
+    /// meet: it is delivered again after `delay` (rather than after
+    /// `ack_wait`).
+    pub async fn retry(self, delay: Duration) -> Result<()> {
+        self.msg
+            .ack_with(AckKind::Nak(Some(delay)))
             .await
             .map_err(|e| Error::Ack(e.to_string()))
     }

@@ -7,7 +7,7 @@
 
 use std::time::{Duration, Instant};
 
-use crypt3d_queue::{Queue, QueueConfig, Task};
+use crypt3d_queue::{JobEvent, Queue, QueueConfig, Task};
 
 /// The cluster's URLs, or `None` (the test then skips).
 fn cluster() -> Option<Vec<String>> {
@@ -159,5 +159,60 @@ async fn a_task_published_twice_is_queued_once_and_job_ids_are_checked() {
         assert!(e.contains("not a job id"), "{bad:?}: {e}");
         assert!(q.record(bad, 0, b"").await.is_err(), "{bad:?}");
     }
+    q.destroy().await.unwrap();
+}
+
+#[tokio::test]
+async fn a_watch_sees_a_jobs_results_recorded_before_and_after_it_and_its_failure() {
+    let Some(urls) = cluster() else { return };
+    let q = queue(urls, "watched", Duration::from_secs(30), 5).await;
+    assert!(q.record("jobA", 0, b"zero").await.unwrap());
+    assert!(q.record("jobB", 0, b"another job's").await.unwrap());
+    let mut w = q.watch("jobA").await.unwrap();
+    assert_eq!(
+        w.next(Duration::from_secs(5)).await.unwrap(),
+        Some(JobEvent::Done {
+            index: 0,
+            result: b"zero".to_vec()
+        })
+    );
+    // Nothing else of job A yet (job B's result is not job A's).
+    assert_eq!(w.next(Duration::from_millis(300)).await.unwrap(), None);
+    assert!(q.record("jobA", 1, b"one").await.unwrap());
+    // A duplicate's record is not seen: it did not count.
+    assert!(!q.record("jobA", 1, b"again").await.unwrap());
+    q.fail("jobA", "a test failure").await.unwrap();
+    assert_eq!(
+        w.next(Duration::from_secs(5)).await.unwrap(),
+        Some(JobEvent::Done {
+            index: 1,
+            result: b"one".to_vec()
+        })
+    );
+    assert_eq!(
+        w.next(Duration::from_secs(5)).await.unwrap(),
+        Some(JobEvent::Failed("a test failure".into()))
+    );
+    assert_eq!(w.next(Duration::from_millis(300)).await.unwrap(), None);
+    assert!(q.watch("bad.id").await.is_err());
+    q.destroy().await.unwrap();
+}
+
+#[tokio::test]
+async fn a_task_handed_back_is_delivered_again_after_its_delay_not_ack_wait() {
+    let Some(urls) = cluster() else { return };
+    let q = queue(urls, "retried", Duration::from_secs(60), 5).await;
+    q.publish(&task("job9", 0)).await.unwrap();
+    let d = q.next(Duration::from_secs(5)).await.unwrap().unwrap();
+    let t = Instant::now();
+    d.retry(Duration::from_millis(500)).await.unwrap();
+    let d = q.next(Duration::from_secs(10)).await.unwrap().unwrap();
+    let waited = t.elapsed();
+    assert_eq!(d.delivered(), 2);
+    assert!(
+        waited >= Duration::from_millis(400) && waited < Duration::from_secs(30),
+        "delivered again after {waited:?}"
+    );
+    d.ack().await.unwrap();
     q.destroy().await.unwrap();
 }
