@@ -316,6 +316,8 @@ async fn split_renders_on_workers_give_the_single_process_bytes_on_every_store()
             for q in [pq, vq] {
                 Queue::connect(&q).await.unwrap().destroy().await.unwrap();
             }
+            pub_store.delete_under("volumes").await.unwrap();
+            assert!(pub_store.version(&job.volume).await.unwrap().is_none());
         }
     }
 }
