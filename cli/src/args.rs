@@ -245,6 +245,12 @@ pub enum Cmd {
         #[command(subcommand)]
         cmd: ServeCmd,
     },
+    /// Run a worker of a cloud's scale-out: take tasks from its queue,
+    /// compute them, store the pieces (services/SCALE-OUT.md).
+    Worker {
+        #[command(subcommand)]
+        cmd: WorkerCmd,
+    },
     /// Outsourcer: upload a packed volume to the public cloud's server.
     Upload {
         /// The user's key directory (keys and TLS identity).
@@ -520,6 +526,82 @@ pub struct ServeArgs {
     /// they are deleted (the job then reads "expired").
     #[arg(long, default_value_t = 86_400.0)]
     pub retain_s: f64,
+    /// Log as JSON lines instead of text.
+    #[arg(long)]
+    pub log_json: bool,
+    #[command(flatten)]
+    pub scale: ScaleArgs,
+}
+
+/// Scale-out: a cloud's queue and object store (services/SCALE-OUT.md).
+#[derive(Debug, Clone, Args)]
+pub struct ScaleArgs {
+    /// Render on workers: the cloud's NATS JetStream servers
+    /// (nats://HOST:PORT, comma-separated). Without it the server renders
+    /// itself.
+    #[arg(long, value_delimiter = ',')]
+    pub queue: Vec<String>,
+    /// The cloud's object store: s3://BUCKET[/PREFIX] (the AWS_*
+    /// variables give the endpoint and credentials) or a directory
+    /// (default: the server's directory).
+    #[arg(long)]
+    pub store: Option<String>,
+    /// The queue's name (its stream; default crypt3d_public or
+    /// crypt3d_private).
+    #[arg(long)]
+    pub queue_name: Option<String>,
+    /// Rays per task.
+    #[arg(long, default_value_t = 1024, value_parser = clap::value_parser!(u64).range(1..))]
+    pub rays_per_task: u64,
+    /// Seconds a job may go without any of its tasks finishing before it
+    /// fails (its workers are gone, or too slow for the lease).
+    #[arg(long, default_value_t = 300.0)]
+    pub task_lease_s: f64,
+    /// Seconds a task may go without word from its worker before it is
+    /// delivered again (workers report every third of it).
+    #[arg(long, default_value_t = 30.0)]
+    pub ack_wait_s: f64,
+    /// Deliveries of one task at most; the last failing fails its job.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(i64).range(1..))]
+    pub max_deliver: i64,
+}
+
+/// `worker` subcommands.
+#[derive(Debug, Subcommand)]
+pub enum WorkerCmd {
+    /// Renders the public cloud's tasks (ray casting on ciphertexts).
+    Public {
+        /// The public cloud's directory, or a copy of its seal key's
+        /// file: the worker opens the requests' permutation seeds.
+        #[arg(long)]
+        dir: PathBuf,
+        /// Where fetched volumes are kept (default DIR/worker-cache).
+        #[arg(long)]
+        cache: Option<PathBuf>,
+        /// Their bound, in MiB.
+        #[arg(long, default_value_t = 16384)]
+        cache_mib: u64,
+        #[command(flatten)]
+        common: WorkerArgs,
+    },
+    /// Composites the private cloud's tasks.
+    Private {
+        #[command(flatten)]
+        common: WorkerArgs,
+    },
+}
+
+/// What both workers take.
+#[derive(Debug, Args)]
+pub struct WorkerArgs {
+    #[command(flatten)]
+    pub scale: ScaleArgs,
+    /// Threads it computes with (default: one per core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Stop after this many tasks.
+    #[arg(long)]
+    pub max_tasks: Option<u64>,
     /// Log as JSON lines instead of text.
     #[arg(long)]
     pub log_json: bool,
@@ -1004,6 +1086,28 @@ pub struct DemoArgs {
     /// tree, built by scripts/build-viewer.sh).
     #[arg(long, requires = "viewer")]
     pub viewer_assets: Option<PathBuf>,
+    /// With --services: render on N worker processes per cloud (`worker
+    /// public`, `worker private`), through NATS JetStream and an object
+    /// store (services/SCALE-OUT.md).
+    #[arg(long, requires = "services", value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=256))]
+    pub workers: Option<usize>,
+    /// With --workers: threads per worker (default: one per core).
+    #[arg(long, requires = "workers")]
+    pub worker_threads: Option<usize>,
+    /// With --workers: a NATS server both clouds' queues use
+    /// (nats://HOST:PORT, comma-separated for a cluster); default: one
+    /// `nats-server` per cloud, started here.
+    #[arg(long, requires = "workers", value_delimiter = ',')]
+    pub queue: Vec<String>,
+    /// With --workers: an S3 bucket for both clouds' objects
+    /// (s3://BUCKET[/PREFIX]; each cloud under a prefix of its own);
+    /// default: a directory of each cloud's.
+    #[arg(long, requires = "workers")]
+    pub store: Option<String>,
+    /// With --workers: rays per task (default: about four tasks per
+    /// worker, at least 64 rays).
+    #[arg(long, requires = "workers")]
+    pub rays_per_task: Option<u64>,
     #[command(flatten)]
     pub looks: LooksArgs,
     #[command(flatten)]

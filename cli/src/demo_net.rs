@@ -57,7 +57,13 @@ pub fn demo_services(
             &mut rng,
         )?)
     })?;
-    let clouds = start_clouds(a, &dep, assets.as_deref(), &mut steps)?;
+    let mut scale = crate::demo_scale::prepare(a, d)?;
+    let clouds = start_clouds(a, &dep, assets.as_deref(), scale.as_ref(), &mut steps)?;
+    if let Some(s) = &mut scale {
+        steps.time("start workers", || {
+            s.start_workers(d, &dep.public_dir(), a.worker_threads)
+        })?;
+    }
     let (alice_dir, bob_dir) = steps.time("kma add users (https)", || {
         let (public, private) = (clouds.public.url.as_str(), clouds.private.url.as_str());
         Ok((
@@ -86,11 +92,20 @@ pub fn demo_services(
             progress,
         );
     }
-    let rendered = render(a, &v, layout, &bob, &mut steps, progress)?;
+    let (rendered, clouds_s) = render(a, &v, layout, &bob, &mut steps, progress)?;
     let (exact, psnr_db, files) = references_and_views(a, &mut steps, &v, &rendered, &stored)?;
     let (refused, revocation_message) = revoke_bob(&dep, &clouds, &bob, &rendered, &mut steps)?;
     let urls = json!({ "public": clouds.public.url, "private": clouds.private.url });
-    drop(clouds);
+    let workers = scale.as_ref().map_or(0, |s| s.n);
+    // The servers first, while their queues still answer; the private
+    // cloud before the public one, whose shutdown would otherwise wait
+    // out the private cloud's long poll.
+    let Clouds {
+        public, private, ..
+    } = clouds;
+    drop(private);
+    drop(public);
+    drop(scale);
 
     let summary = json!({
         "exact": exact,
@@ -105,6 +120,12 @@ pub fn demo_services(
         "timings_s": steps.timings_json(),
         "bytes": steps.bytes_json(),
         "transport": "https",
+        "workers": workers,
+        "engine": if workers > 0 { "nats-jetstream" } else { "in-process" },
+        "clouds_s": {
+            "public_render": clouds_s.0,
+            "private_finish": clouds_s.1,
+        },
         "urls": urls,
         "files": files_json(d, &dep, &files, (&stored, &raw)),
     });
@@ -220,16 +241,23 @@ fn start_clouds(
     a: &DemoArgs,
     dep: &Deployment,
     assets: Option<&Path>,
+    scale: Option<&crate::demo_scale::ScaleOut>,
     steps: &mut Steps,
 ) -> Result<Clouds> {
     let d = &a.out;
-    let db_args: Vec<&str> = a.db.as_deref().map(|u| vec!["--db", u]).unwrap_or_default();
+    let mut db_args: Vec<&str> = a.db.as_deref().map(|u| vec!["--db", u]).unwrap_or_default();
+    if let Some(s) = scale {
+        db_args.extend(s.public_args().iter().map(String::as_str));
+    }
     let public = steps.time("start public cloud", || {
         Server::start("public", &dep.public_dir(), &db_args, &d.join("public.log"))
     })?;
     let viewer_ready = assets.map(|_| d.join("viewer.url"));
     let private = steps.time("start private cloud", || {
         let mut extra = vec!["--public".to_string(), public.url.clone()];
+        if let Some(s) = scale {
+            extra.extend(s.private_args().iter().cloned());
+        }
         if let (Some(assets), Some(ready)) = (assets, &viewer_ready) {
             extra.extend([
                 "--viewer-listen".into(),
@@ -303,7 +331,10 @@ fn outsource(
 }
 
 /// bob's view of the volume through both clouds, after the cost warning
-/// (refused over `--max-samples` before any work).
+/// (refused over `--max-samples` before any work), and the seconds of the
+/// public cloud's render (from the request until its partial render is
+/// complete) and of the private cloud's finish after it, as bob's client
+/// saw the job's stages.
 fn render(
     a: &DemoArgs,
     v: &crypt3d_render::Classified,
@@ -311,7 +342,7 @@ fn render(
     bob: &UserClient,
     steps: &mut Steps,
     progress: &Progress,
-) -> Result<Rendered> {
+) -> Result<(Rendered, (f64, f64))> {
     let view = a.camera.view(v.extent(), &v.orientation, a.image, a.image);
     let dims = v.dims.map(|d| u32::try_from(d).unwrap_or(u32::MAX));
     let (line, samples) = crate::cost::remote_render(&view, dims, v.spacing, v.orientation)?;
@@ -325,28 +356,42 @@ fn render(
     }
     let mode = ColourPredecryption::default_for(layout);
     let bar = progress.bar(0, "rendering");
+    let start = std::time::Instant::now();
+    let (mut public_end, mut private_end) = (None, None);
     let r = steps.time("render, finish, decrypt (https, bob)", || {
         Ok(block_on(bob.render_detailed(
             "demo",
             view,
             mode,
             a.background.colour(),
-            |_, done, total| {
+            |stage, done, total| {
+                use crypt3d_services::client::Stage;
+                if matches!(stage, Stage::Finishing | Stage::Decrypting) {
+                    public_end.get_or_insert_with(|| start.elapsed().as_secs_f64());
+                }
+                if stage == Stage::Decrypting {
+                    private_end.get_or_insert_with(|| start.elapsed().as_secs_f64());
+                }
                 bar.set_length(total);
                 bar.set_position(done);
             },
         ))??)
     })?;
+    let public_s = public_end.unwrap_or_default();
+    let clouds_s = (public_s, private_end.unwrap_or(public_s) - public_s);
     bar.finish_and_clear();
     steps.bytes(r.encrypted.len() as u64);
-    Ok(Rendered {
-        view,
-        mode,
-        image: r.encrypted,
-        pending: r.pending,
-        decrypted: r.image,
-        samples: r.samples,
-    })
+    Ok((
+        Rendered {
+            view,
+            mode,
+            image: r.encrypted,
+            pending: r.pending,
+            decrypted: r.image,
+            samples: r.samples,
+        },
+        clouds_s,
+    ))
 }
 
 /// The one volume file in the public cloud's store.

@@ -8,6 +8,7 @@ mod bench;
 mod cost;
 mod demo;
 mod demo_net;
+mod demo_scale;
 mod image_io;
 mod input;
 mod inspect;
@@ -36,7 +37,7 @@ fn main() -> ExitCode {
     };
     // Temporary files in flight are removed on SIGINT/SIGTERM; the servers
     // handle those signals themselves (a graceful shutdown).
-    if !matches!(cli.cmd, args::Cmd::Serve { .. })
+    if !matches!(cli.cmd, args::Cmd::Serve { .. } | args::Cmd::Worker { .. })
         && let Err(e) = crypt3d_protocol::fsio::install_signal_cleanup()
     {
         eprintln!("warning: {e}");

@@ -17,7 +17,7 @@ use crypt3d_services::{
 };
 
 use crate::{
-    args::{NetViewArgs, ServeArgs, ServeCmd, ServerRole},
+    args::{NetViewArgs, ScaleArgs, ServeArgs, ServeCmd, ServerRole, WorkerCmd},
     image_io,
     progress::Progress,
 };
@@ -54,6 +54,106 @@ fn limits(a: &ServeArgs) -> Result<ServerLimits> {
     })
 }
 
+fn seconds(s: f64, what: &str) -> Result<std::time::Duration> {
+    std::time::Duration::try_from_secs_f64(s)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .with_context(|| format!("{what} must be a positive number of seconds"))
+}
+
+/// The scale-out a server or worker was given: `None` without `--queue`.
+/// The store defaults to `dir` (a server's own directory).
+fn scale(a: &ScaleArgs, cloud: &str, dir: &Path) -> Result<Option<crypt3d_workers::ScaleConfig>> {
+    if a.queue.is_empty() {
+        if a.store.is_some() {
+            bail!("--store needs --queue: without workers the server keeps its volumes itself");
+        }
+        return Ok(None);
+    }
+    let name = a
+        .queue_name
+        .clone()
+        .unwrap_or_else(|| format!("crypt3d_{cloud}"));
+    let mut queue = crypt3d_queue::QueueConfig::new(a.queue.clone(), &name);
+    queue.ack_wait = seconds(a.ack_wait_s, "--ack-wait-s")?;
+    queue.max_deliver = a.max_deliver;
+    let store = match &a.store {
+        Some(s) => s.clone(),
+        None => dir
+            .to_str()
+            .context("the directory's path is not UTF-8")?
+            .to_string(),
+    };
+    Ok(Some(crypt3d_workers::ScaleConfig {
+        queue,
+        store,
+        rays_per_task: a.rays_per_task,
+        lease: seconds(a.task_lease_s, "--task-lease-s")?,
+    }))
+}
+
+/// `worker public|private`.
+pub fn worker(cmd: WorkerCmd) -> Result<()> {
+    use crypt3d_workers::worker::{self, Role, WorkerConfig};
+    let (common, role, cloud, dir) = match cmd {
+        WorkerCmd::Public {
+            dir,
+            cache,
+            cache_mib,
+            common,
+        } => {
+            let seal = crypt3d_protocol::public::load_seal(&dir)?;
+            let role = Role::Public {
+                seal,
+                cache_dir: cache.unwrap_or_else(|| dir.join("worker-cache")),
+                cache_bytes: cache_mib.saturating_mul(1 << 20),
+            };
+            (common, role, "public", Some(dir))
+        }
+        WorkerCmd::Private { common } => (common, Role::Private, "private", None),
+    };
+    init_logs(common.log_json);
+    if let Some(t) = common.threads {
+        crypt3d_render::set_threads(t).map_err(anyhow::Error::msg)?;
+    }
+    let Some(sc) = scale(
+        &common.scale,
+        cloud,
+        dir.as_deref().unwrap_or(Path::new(".")),
+    )?
+    else {
+        bail!("a worker needs its cloud's queue: --queue nats://HOST:PORT[,…]");
+    };
+    if common.scale.store.is_none() && cloud == "private" {
+        bail!("a private worker needs its cloud's object store: --store");
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    let report = rt.block_on(async {
+        let mut stop = crypt3d_services::common::shutdown_signal()?;
+        let config = WorkerConfig {
+            role,
+            queue: sc.queue,
+            store: crypt3d_workers::Store::open(&sc.store)?,
+            max_piece: 64 << 30,
+            max_tasks: common.max_tasks,
+        };
+        Ok::<_, anyhow::Error>(
+            worker::run(config, async move {
+                let _ = stop.wait_for(|s| *s).await;
+            })
+            .await?,
+        )
+    })?;
+    eprintln!(
+        "worker stopped: {} tasks done, {} duplicates, {} handed back, {} given up",
+        report.done, report.duplicates, report.retried, report.given_up
+    );
+    Ok(())
+}
+
 fn init_logs(json: bool) {
     use tracing_subscriber::{EnvFilter, fmt};
     let filter = EnvFilter::try_from_env("RUST_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
@@ -84,6 +184,7 @@ pub fn serve(cmd: ServeCmd) -> Result<()> {
                 db: common.db.clone(),
                 ready_file: common.ready_file.clone(),
                 limits: limits(&common)?,
+                scale: scale(&common.scale, "public", &common.dir)?,
             }))?;
         }
         ServeCmd::Private {
@@ -112,6 +213,7 @@ pub fn serve(cmd: ServeCmd) -> Result<()> {
                 limits: limits(&common)?,
                 viewer,
                 tap: None,
+                scale: scale(&common.scale, "private", &common.dir)?,
             }))?;
         }
     }

@@ -41,7 +41,7 @@ fn stop(pid: u32, name: &str) {
             _ => return,
         }
     }
-    eprintln!("warning: the {name} cloud did not stop on SIGTERM; killing it");
+    eprintln!("warning: the {name} did not stop on SIGTERM; killing it");
     let _ = signal::kill(pid, signal::Signal::SIGKILL);
     let _ = waitpid(pid, None);
 }
@@ -77,11 +77,12 @@ impl Server {
             .spawn()
             .with_context(|| format!("starting the {name} cloud"))?;
         let pid = child.id();
+        let label = label(name);
         let mut s = Self {
             child,
             url: String::new(),
             name,
-            _on_signal: crypt3d_protocol::fsio::OnSignal::new(move || stop(pid, name)),
+            _on_signal: crypt3d_protocol::fsio::OnSignal::new(move || stop(pid, label)),
         };
         s.url = match wait_ready(&ready, Duration::from_secs(30)) {
             Ok(u) => u,
@@ -101,6 +102,62 @@ impl Drop for Server {
         if let Ok(Some(_)) = self.child.try_wait() {
             return;
         }
-        stop(self.child.id(), self.name);
+        stop(self.child.id(), label(self.name));
     }
+}
+
+/// What a cloud server is called in messages.
+fn label(name: &str) -> &'static str {
+    match name {
+        "public" => "public cloud",
+        _ => "private cloud",
+    }
+}
+
+/// Another child process of a deployment the CLI runs (a worker, a
+/// `nats-server`), stopped with SIGTERM (then waited for) when dropped.
+pub(crate) struct Process {
+    child: Child,
+    name: &'static str,
+    _on_signal: crypt3d_protocol::fsio::OnSignal,
+}
+
+impl Process {
+    /// Starts `cmd` (its stderr to `log`, stdin and stdout closed).
+    pub(crate) fn start(name: &'static str, mut cmd: Command, log: &Path) -> Result<Self> {
+        let log =
+            std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .with_context(|| format!("starting the {name}"))?;
+        let pid = child.id();
+        Ok(Self {
+            child,
+            name,
+            _on_signal: crypt3d_protocol::fsio::OnSignal::new(move || stop(pid, name)),
+        })
+    }
+
+    /// Whether it has exited.
+    pub(crate) fn exited(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(Some(_)))
+    }
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        if !self.exited() {
+            stop(self.child.id(), self.name);
+        }
+    }
+}
+
+/// This program, for starting its own children.
+pub(crate) fn this_program() -> Result<Command> {
+    Ok(Command::new(std::env::current_exe().context(
+        "cannot find this program to start its children",
+    )?))
 }

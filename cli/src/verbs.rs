@@ -549,6 +549,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             }
         }
         Cmd::Serve { cmd } => crate::net::serve(cmd)?,
+        Cmd::Worker { cmd } => crate::net::worker(cmd)?,
         Cmd::Upload {
             keys,
             public,

@@ -32,7 +32,7 @@ pub use error::{Error, Result, Work};
 pub use image::{Image, difference, psnr};
 pub use limits::RenderLimits;
 pub use orientation::{DEFAULT_DISTANCE, DEFAULT_FOV_DEGREES, NamedView, Orientation, ViewSpec};
-pub use par::threads;
+pub use par::{set_threads, threads};
 pub use permutation::{PermutationSeed, permutation};
 pub use phantom::{density, head_hu, head_phantom, shepp_logan};
 pub use render::{RenderOptions, render_float, render_integer};

@@ -65,6 +65,27 @@ pub fn join<A: Send, B: Send>(
     }
 }
 
+/// Sets the threads the renderer uses to `n` (rayon's global pool), once,
+/// before any rendering: a later call, or one after the pool started, is
+/// refused. Without `parallel` only 1 is taken.
+pub fn set_threads(n: usize) -> Result<(), String> {
+    #[cfg(feature = "parallel")]
+    {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n.max(1))
+            .build_global()
+            .map_err(|e| format!("the renderer's threads are set already: {e}"))
+    }
+    #[cfg(not(feature = "parallel"))]
+    {
+        if n == 1 {
+            Ok(())
+        } else {
+            Err("this build renders on one thread".into())
+        }
+    }
+}
+
 /// Threads the renderer uses (rayon's pool size, or 1 without `parallel`).
 pub fn threads() -> usize {
     #[cfg(feature = "parallel")]

@@ -530,3 +530,31 @@ pub type Shared<T> = Arc<T>;
 pub fn refuse_job() -> Refusal {
     refuse(StatusCode::NOT_FOUND, "no such job of yours")
 }
+
+/// Connects a server to its cloud's queue and object store, and tells
+/// the workers that the jobs in `interrupted` (left running by a stop,
+/// failed on opening) are over.
+pub(crate) async fn connect_scale(
+    c: &crypt3d_workers::ScaleConfig,
+    interrupted: &mut Vec<String>,
+    cloud: &str,
+) -> Result<crypt3d_workers::Scale> {
+    let scale = c.connect().await.map_err(|e| {
+        Error::Config(format!(
+            "the {cloud} cloud's workers cannot be reached: {e}"
+        ))
+    })?;
+    for id in std::mem::take(interrupted) {
+        if let Err(e) = scale
+            .end(
+                &id,
+                &format!("the {cloud} cloud restarted while the job ran"),
+            )
+            .await
+        {
+            tracing::warn!(job = %id, error = %e, "could not end an interrupted job's tasks");
+        }
+    }
+    tracing::info!(store = scale.store().url(), "rendering on workers");
+    Ok(scale)
+}

@@ -59,6 +59,9 @@ pub struct PrivateConfig {
     /// A record of every byte this cloud receives (tests and audits; see
     /// [`crate::http::Tap`]); `None` in service.
     pub tap: Option<crate::http::Tap>,
+    /// Composite on workers (services/SCALE-OUT.md) rather than in this
+    /// process.
+    pub scale: Option<crypt3d_workers::ScaleConfig>,
 }
 
 /// A running private cloud's state.
@@ -72,6 +75,8 @@ pub struct PrivateServer {
     /// The deployment's CA, which signed viewer requests' certificates
     /// must chain to.
     anchors: Vec<rustls::pki_types::TrustAnchor<'static>>,
+    /// The workers' queue and store, when compositing is scaled out.
+    scale: Option<crypt3d_workers::Scale>,
 }
 
 /// Runs the private cloud until SIGTERM.
@@ -90,6 +95,12 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
         FinishJob::Failed,
     )?;
     common::private_subdir(&config.dir, "images")?;
+    // (A job given out again is a new attempt on the queue: nothing of
+    // the interrupted one is taken for it.)
+    let scale = match &config.scale {
+        Some(c) => Some(common::connect_scale(c, &mut Vec::new(), "private").await?),
+        None => None,
+    };
     let server = Arc::new(PrivateServer {
         dir: config.dir.clone(),
         db,
@@ -97,6 +108,7 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
         limits: config.limits.clone(),
         public,
         anchors: creds.trust_anchors()?,
+        scale,
     });
     // Partial renders are composited as they stream in; an earlier
     // version kept them here first.
@@ -421,11 +433,37 @@ impl PrivateServer {
                 let _ = common::set_job_progress(&self.db, id, d, t);
             }
         };
-        let finished: Result<proto::Finished> = with_size!(
-            bits,
-            finish_rows,
-            (&rows, reader, per_pixel, &mut rng, progress)
-        );
+        let finished: Result<proto::Finished> = match &self.scale {
+            None => with_size!(
+                bits,
+                finish_rows,
+                (&rows, reader, per_pixel, &mut rng, progress)
+            ),
+            Some(scale) => {
+                let share = rows
+                    .iter()
+                    .find(|r| r[0].text("name").is_ok_and(|n| n == user))
+                    .map(|r| r[1].blob("keys"))
+                    .transpose()?
+                    .ok_or_else(|| {
+                        Error::from(crypt3d_render::Error::NoOpacityKey { user: user.clone() })
+                    })?;
+                // Each attempt at a job is a job of its own on the queue.
+                let attempt = format!("{id}-{}", crate::pki::hex(&rand_nonce()?));
+                let seed = crypt3d_render::parties::CompositingSeed::generate(&mut rng);
+                scale
+                    .finish_blocking(
+                        &tokio::runtime::Handle::current(),
+                        &attempt,
+                        reader,
+                        share,
+                        seed,
+                        progress,
+                        || false,
+                    )
+                    .map_err(|e| Error::Config(e.to_string()))
+            }
+        };
         Ok((finished?, user))
     }
 
@@ -580,6 +618,13 @@ fn finish_rows<const H: usize, const L: usize, const W: usize>(
     Ok(proto::finish_from::<H, L, W, _>(
         partial, keys, per_pixel, rng, progress,
     )?)
+}
+
+/// Eight random bytes.
+fn rand_nonce() -> Result<[u8; 8]> {
+    let mut b = [0u8; 8];
+    getrandom::fill(&mut b).map_err(|e| Error::Config(format!("no randomness: {e}")))?;
+    Ok(b)
 }
 
 /// A partial render as it streams in from the public cloud.

@@ -47,7 +47,8 @@ use crypt3d_protocol::{
 };
 use crypt3d_render::{
     messages::{
-        ColourPredecryption, MAX_REQUEST_BYTES, Message, PixelPredecryptionRequest, RenderRequest,
+        ColourPredecryption, MAX_REQUEST_BYTES, Message, PartialRenderHead,
+        PixelPredecryptionRequest, RenderRequest,
     },
     parties::AccessPolicy,
 };
@@ -81,6 +82,9 @@ pub struct PublicConfig {
     pub ready_file: Option<PathBuf>,
     /// Its caps.
     pub limits: ServerLimits,
+    /// Render on workers (services/SCALE-OUT.md) rather than in this
+    /// process.
+    pub scale: Option<crypt3d_workers::ScaleConfig>,
 }
 
 /// A running public cloud's state.
@@ -103,6 +107,11 @@ pub struct PublicServer {
     /// The renders in progress, by job id: how far their partial render
     /// is written, and their cancellation.
     live: std::sync::Mutex<HashMap<String, Live>>,
+    /// The workers' queue and store, when rendering is scaled out.
+    scale: Option<crypt3d_workers::Scale>,
+    /// Jobs a stop left running (failed on opening): their workers are
+    /// told once the queue is reached.
+    interrupted: Vec<String>,
 }
 
 /// A render in progress.
@@ -153,6 +162,9 @@ pub async fn run(config: PublicConfig) -> Result<()> {
     let tls = creds.server_config()?;
     let mut server = PublicServer::open(&config.dir, config.db.as_deref(), config.limits.clone())?;
     server.anchors = creds.trust_anchors()?;
+    if let Some(c) = &config.scale {
+        server.scale = Some(common::connect_scale(c, &mut server.interrupted, "public").await?);
+    }
     let server = Arc::new(server);
     let shutdown = common::shutdown_signal()?;
     let (listener, url) = common::bind(&config.listen, config.ready_file.as_deref()).await?;
@@ -375,15 +387,14 @@ impl PublicServer {
         // Before anything else: without it no request can be rendered.
         let seal = proto::load_seal(dir)?;
         let db = Db::open(db_url, dir)?;
-        let n = common::fail_interrupted(
-            &db,
-            &[
-                RenderJob::Queued,
-                RenderJob::Rendering,
-                RenderJob::Streaming,
-            ],
-            RenderJob::Failed,
-        )?;
+        let running = [
+            RenderJob::Queued,
+            RenderJob::Rendering,
+            RenderJob::Streaming,
+        ];
+        let interrupted =
+            db.tx(|t| JobStore::<RenderJob>::in_states(&mut SqlJobs::new(t), &running, None))?;
+        let n = common::fail_interrupted(&db, &running, RenderJob::Failed)?;
         if n > 0 {
             tracing::warn!(jobs = n, "jobs interrupted by a stop were marked failed");
         }
@@ -434,6 +445,8 @@ impl PublicServer {
             claimable: Notify::new(),
             changed: Notify::new(),
             live: std::sync::Mutex::new(HashMap::new()),
+            scale: None,
+            interrupted,
         })
     }
 
@@ -876,46 +889,34 @@ impl PublicServer {
             return;
         }
         self.claimable.notify_waiters();
-        let jid = id.clone();
-        let r = self
-            .blocking(move |s| {
-                let volume = s.dir.join("volumes").join(&file);
-                let mut last = Instant::now();
-                let progress = |d: u64, t: u64| {
-                    if last.elapsed() > Duration::from_millis(500) || d == t {
-                        last = Instant::now();
-                        let _ = common::set_job_progress(&s.db, &jid, d, t);
-                        s.changed.notify_waiters();
-                    }
-                };
-                let (keys, policy) = s.keys_and_policy(&jid, bits)?;
-                let out = Published {
-                    out: std::io::BufWriter::with_capacity(1 << 20, out),
-                    written: 0,
-                    flow: tx,
-                    cancel,
-                };
-                let r: Result<Published> = with_size!(
-                    bits,
-                    render_rows,
-                    (&keys, &policy, &s.seal, &volume, &req, out, progress)
-                );
-                let mut out = r?;
-                let path = s.partial_path(&jid);
-                let io = |e| Error::Protocol(crypt3d_protocol::Error::io("writing", &path, e));
-                out.out.flush().map_err(io)?;
-                out.out.get_ref().sync_all().map_err(io)?;
-                // Complete and durable: claimable (or, claimed while it
-                // streamed, sent) from now on; the stream's end is told
-                // after the state has moved.
-                // (Both moves are tried: one of them is allowed from the
-                // state the job is in.)
-                let moved = s.transition_db(&jid, RenderJob::Rendered)
-                    || s.transition_db(&jid, RenderJob::Sending);
-                out.flow.send_replace(Flow::Done(out.written));
-                Ok((moved, out.written))
-            })
-            .await;
+        let out = Published {
+            out: std::io::BufWriter::with_capacity(1 << 20, out),
+            written: 0,
+            flow: tx,
+            cancel,
+        };
+        let r = match self.scale.clone() {
+            Some(scale) => {
+                self.clone()
+                    .render_scaled(scale, &id, (&file, bits), req, out)
+                    .await
+            }
+            None => {
+                let jid = id.clone();
+                self.blocking(move |s| {
+                    let volume = s.dir.join("volumes").join(&file);
+                    let (keys, policy) = s.keys_and_policy(&jid, bits)?;
+                    let progress = s.progress_of(&jid);
+                    let r: Result<Published> = with_size!(
+                        bits,
+                        render_rows,
+                        (&keys, &policy, &s.seal, &volume, &req, out, progress)
+                    );
+                    s.complete_partial(&jid, r?)
+                })
+                .await
+            }
+        };
         self.lock_live().remove(&id);
         match r {
             Ok((true, bytes)) => {
@@ -934,6 +935,96 @@ impl PublicServer {
                 self.changed.notify_waiters();
             }
         }
+    }
+
+    /// Job `id`'s render by the workers: the head made here, the job's
+    /// description (the request, the user's server keys) and the volume
+    /// put in the store, the pieces written to `out` as they are gathered.
+    async fn render_scaled(
+        self: Arc<Self>,
+        scale: crypt3d_workers::Scale,
+        id: &str,
+        (file, bits): (&str, u32),
+        req: RenderRequest,
+        out: Published,
+    ) -> Result<(bool, u64)> {
+        let volume = self.dir.join("volumes").join(file);
+        let (jid, v, r) = (id.to_string(), volume.clone(), req.clone());
+        let key = format!("volumes/{file}");
+        let (head, mut job) = self
+            .blocking(move |s| {
+                let (keys, policy) = s.keys_and_policy(&jid, bits)?;
+                let head: Result<PartialRenderHead> =
+                    with_size!(bits, head_rows, (&keys, &policy, &s.seal, &v, &r));
+                let user = r.user();
+                let server_keys = keys
+                    .iter()
+                    .find(|k| k[0].text("name").is_ok_and(|n| n == user))
+                    .map(|k| k[1].blob("keys"))
+                    .transpose()?
+                    .ok_or_else(|| Error::Db(format!("no Key Store row for {user}")))?;
+                Ok((
+                    head?,
+                    crypt3d_workers::PublicJob {
+                        request: r.encode()?,
+                        user: user.to_string(),
+                        bits,
+                        server_keys,
+                        volume: key,
+                        version: crypt3d_workers::ObjectVersion {
+                            size: 0,
+                            e_tag: None,
+                        },
+                    },
+                ))
+            })
+            .await?;
+        let scaled = |e: crypt3d_workers::Error| Error::Config(e.to_string());
+        job.version = scale
+            .ensure_volume(&job.volume, &volume)
+            .await
+            .map_err(scaled)?;
+        let cancel = out.cancel.clone();
+        // Pieces are written as they come (one flush each, to a local
+        // file), as the single process's batches are.
+        let out = scale
+            .render(id, &job, &head, out, self.progress_of(id), || {
+                cancel.load(Ordering::Relaxed)
+            })
+            .await
+            .map_err(scaled)?;
+        let jid = id.to_string();
+        self.blocking(move |s| s.complete_partial(&jid, out)).await
+    }
+
+    /// Reports job `id`'s progress `(done, total)` to the database and
+    /// the long polls, at most twice a second (and at the end).
+    fn progress_of<'a>(&'a self, id: &'a str) -> impl FnMut(u64, u64) + 'a {
+        let mut last = Instant::now();
+        move |d: u64, t: u64| {
+            if last.elapsed() > Duration::from_millis(500) || d == t {
+                last = Instant::now();
+                let _ = common::set_job_progress(&self.db, id, d, t);
+                self.changed.notify_waiters();
+            }
+        }
+    }
+
+    /// A partial render written whole: flushed, made durable, and the job
+    /// moved on (claimable, or, claimed while it streamed, sent); the
+    /// stream's end is told after the state has moved. Whether the job
+    /// moved (it was cancelled otherwise), and the bytes written.
+    fn complete_partial(&self, id: &str, mut out: Published) -> Result<(bool, u64)> {
+        let path = self.partial_path(id);
+        let io = |e| Error::Protocol(crypt3d_protocol::Error::io("writing", &path, e));
+        out.out.flush().map_err(io)?;
+        out.out.get_ref().sync_all().map_err(io)?;
+        // (Both moves are tried: one of them is allowed from the state the
+        // job is in.)
+        let moved = self.transition_db(id, RenderJob::Rendered)
+            || self.transition_db(id, RenderJob::Sending);
+        out.flow.send_replace(Flow::Done(out.written));
+        Ok((moved, out.written))
     }
 
     fn lock_live(&self) -> std::sync::MutexGuard<'_, HashMap<String, Live>> {
@@ -1396,6 +1487,20 @@ fn ingest_rows<const H: usize, const L: usize, const W: usize>(
 ) -> Result<()> {
     let keys = keystore::<W>(rows)?;
     Ok(incoming.ingest::<H, L, W>(&keys, |o| writers.contains(o), out, |_, _| {})?)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn head_rows<const H: usize, const L: usize, const W: usize>(
+    rows: &[db::Row],
+    policy: &AccessPolicy,
+    seal: &crypt3d_render::SealSecretKey,
+    volume: &Path,
+    req: &RenderRequest,
+) -> Result<PartialRenderHead> {
+    let keys = keystore::<W>(rows)?;
+    Ok(proto::stored_head::<H, L, W>(
+        volume, &keys, policy, seal, req,
+    )?)
 }
 
 #[allow(clippy::too_many_arguments)]

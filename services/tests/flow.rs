@@ -77,6 +77,7 @@ fn start_with(
         db,
         ready_file: Some(root.join("public.url")),
         limits: limits.clone(),
+        scale: None,
     }));
     let public = wait_ready(&root.join("public.url"), Duration::from_secs(20)).unwrap();
     if !with_private {
@@ -97,6 +98,7 @@ fn start_with(
         limits,
         viewer: None,
         tap: None,
+        scale: None,
     }));
     let private = wait_ready(&root.join("private.url"), Duration::from_secs(20)).unwrap();
     Deployment {

@@ -154,6 +154,7 @@ fn deployment() -> Fixture {
         db: None,
         ready_file: Some(root.join("public.url")),
         limits: ServerLimits::default(),
+        scale: None,
     }));
     let public = wait_ready(&root.join("public.url"), Duration::from_secs(20)).unwrap();
     rt.spawn(private::run(PrivateConfig {
@@ -169,6 +170,7 @@ fn deployment() -> Fixture {
             ready_file: Some(root.join("viewer.url")),
         }),
         tap: Some(tap.clone()),
+        scale: None,
     }));
     let private = wait_ready(&root.join("private.url"), Duration::from_secs(20)).unwrap();
     let viewer = wait_ready(&root.join("viewer.url"), Duration::from_secs(20)).unwrap();

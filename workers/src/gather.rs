@@ -39,6 +39,30 @@ pub const DEFAULT_RAYS_PER_TASK: u64 = 1024;
 /// How long a job waits for its next task by default.
 pub const DEFAULT_LEASE: Duration = Duration::from_secs(300);
 
+/// How an API server scales out: its cloud's queue and object store, and
+/// how jobs are cut.
+#[derive(Debug, Clone)]
+pub struct ScaleConfig {
+    /// The cloud's queue.
+    pub queue: QueueConfig,
+    /// The cloud's object store (`s3://…`, or a directory).
+    pub store: String,
+    /// Rays per task.
+    pub rays_per_task: u64,
+    /// How long a job may go without a task finishing.
+    pub lease: Duration,
+}
+
+impl ScaleConfig {
+    /// Connects: the queue, and the store opened.
+    pub async fn connect(&self) -> Result<Scale> {
+        let mut s = Scale::connect(&self.queue, Store::open(&self.store)?).await?;
+        s.rays_per_task = self.rays_per_task.max(1);
+        s.lease = self.lease;
+        Ok(s)
+    }
+}
+
 impl Scale {
     /// Connects to the cloud's queue and opens its store.
     pub async fn connect(queue: &QueueConfig, store: Store) -> Result<Self> {
