@@ -1,6 +1,6 @@
 #![doc = include_str!("../README.md")]
 
-use std::{fmt, time::Duration};
+use std::{fmt, future::Future, time::Duration};
 
 use async_nats::jetstream::{
     self, AckKind,
@@ -139,6 +139,33 @@ fn failed_key(job: &str) -> String {
     format!("{job}.failed")
 }
 
+/// How long an operation is tried again while the cluster recovers from
+/// the loss of a node (a stream's new leader is elected within seconds).
+const RECOVERY: Duration = Duration::from_secs(20);
+
+/// `op` until it succeeds, fails for good (`permanent`), or [`RECOVERY`]
+/// has passed: the cluster answers "no responders" or "no stream" while
+/// it elects a new leader for a stream whose leader went.
+async fn again<T, E: fmt::Display, F: Future<Output = std::result::Result<T, E>>>(
+    mut op: impl FnMut() -> F,
+    permanent: impl Fn(&E) -> bool,
+) -> std::result::Result<T, E> {
+    let deadline = tokio::time::Instant::now() + RECOVERY;
+    let mut pause = Duration::from_millis(100);
+    loop {
+        match op().await {
+            Ok(v) => return Ok(v),
+            Err(e) if permanent(&e) || tokio::time::Instant::now() + pause > deadline => {
+                return Err(e);
+            }
+            Err(_) => {
+                tokio::time::sleep(pause).await;
+                pause = (pause * 2).min(Duration::from_secs(2));
+            }
+        }
+    }
+}
+
 /// A job id as it may appear in a key of the bucket.
 fn check_job(job: &str) -> Result<()> {
     if !job.is_empty()
@@ -235,16 +262,24 @@ impl Queue {
     /// Returns when the stream has stored it.
     pub async fn publish(&self, task: &Task) -> Result<()> {
         check_job(&task.job)?;
-        let body = postcard::to_allocvec(task).map_err(|e| Error::Publish(e.to_string()))?;
-        let msg = jetstream::message::PublishMessage::build()
-            .payload(body.into())
-            .message_id(format!("{}.{}", task.job, task.index));
-        self.js
-            .send_publish(self.subject.clone(), msg)
-            .await
-            .map_err(|e| Error::Publish(e.to_string()))?
-            .await
-            .map_err(|e| Error::Publish(e.to_string()))?;
+        let body = bytes::Bytes::from(
+            postcard::to_allocvec(task).map_err(|e| Error::Publish(e.to_string()))?,
+        );
+        again(
+            || async {
+                let msg = jetstream::message::PublishMessage::build()
+                    .payload(body.clone())
+                    .message_id(format!("{}.{}", task.job, task.index));
+                self.js
+                    .send_publish(self.subject.clone(), msg)
+                    .await
+                    .map_err(|e| Error::Publish(e.to_string()))?
+                    .await
+                    .map_err(|e| Error::Publish(e.to_string()))
+            },
+            |_| false,
+        )
+        .await?;
         Ok(())
     }
 
@@ -298,10 +333,12 @@ impl Queue {
     /// of a task counts, and a duplicate's changes nothing.
     pub async fn record(&self, job: &str, index: u32, result: &[u8]) -> Result<bool> {
         check_job(job)?;
-        match self
-            .results
-            .create(done_key(job, index), result.to_vec().into())
-            .await
+        let value = bytes::Bytes::from(result.to_vec());
+        match again(
+            || self.results.create(done_key(job, index), value.clone()),
+            |e| e.kind() == kv::CreateErrorKind::AlreadyExists,
+        )
+        .await
         {
             Ok(_) => Ok(true),
             Err(e) if e.kind() == kv::CreateErrorKind::AlreadyExists => Ok(false),
@@ -312,8 +349,7 @@ impl Queue {
     /// The recorded result of task `index` of `job`, if any.
     pub async fn result(&self, job: &str, index: u32) -> Result<Option<Vec<u8>>> {
         check_job(job)?;
-        self.results
-            .get(done_key(job, index))
+        again(|| self.results.get(done_key(job, index)), |_| false)
             .await
             .map(|v| v.map(|b| b.to_vec()))
             .map_err(|e| Error::Store(e.to_string()))
@@ -323,10 +359,12 @@ impl Queue {
     /// first reason recorded stays.
     pub async fn fail(&self, job: &str, reason: &str) -> Result<()> {
         check_job(job)?;
-        match self
-            .results
-            .create(failed_key(job), reason.as_bytes().to_vec().into())
-            .await
+        let value = bytes::Bytes::from(reason.as_bytes().to_vec());
+        match again(
+            || self.results.create(failed_key(job), value.clone()),
+            |e| e.kind() == kv::CreateErrorKind::AlreadyExists,
+        )
+        .await
         {
             Ok(_) => Ok(()),
             Err(e) if e.kind() == kv::CreateErrorKind::AlreadyExists => Ok(()),
@@ -337,8 +375,7 @@ impl Queue {
     /// Why `job` failed, if a task recorded a reason.
     pub async fn failure(&self, job: &str) -> Result<Option<String>> {
         check_job(job)?;
-        self.results
-            .get(failed_key(job))
+        again(|| self.results.get(failed_key(job)), |_| false)
             .await
             .map(|v| v.map(|b| String::from_utf8_lossy(&b).into_owned()))
             .map_err(|e| Error::Store(e.to_string()))
@@ -349,6 +386,8 @@ impl Queue {
     /// sees every result so far).
     pub async fn watch(&self, job: &str) -> Result<JobWatch> {
         check_job(job)?;
+        // One try: a caller can read results directly while the cluster
+        // recovers ([`Queue::result`]).
         let watch = self
             .results
             .watch_with_history(format!("{job}.>"))
@@ -356,6 +395,7 @@ impl Queue {
             .map_err(|e| Error::Store(e.to_string()))?;
         Ok(JobWatch {
             watch,
+            results: self.results.clone(),
             prefix: format!("{job}."),
         })
     }
@@ -406,6 +446,7 @@ pub enum JobEvent {
 /// A job's results and failure as they are recorded ([`Queue::watch`]).
 pub struct JobWatch {
     watch: kv::Watch,
+    results: kv::Store,
     prefix: String,
 }
 
@@ -420,14 +461,25 @@ impl fmt::Debug for JobWatch {
 impl JobWatch {
     /// The next event, waiting up to `wait` for one (`None`: none came).
     /// Keys of the job that are neither a result nor a failure, and
-    /// deletions, are skipped.
+    /// deletions, are skipped. A watch broken by the loss of a node is
+    /// made again (and reports the job's events from the start again); if
+    /// that fails too, the error is returned and the next call tries again.
     pub async fn next(&mut self, wait: Duration) -> Result<Option<JobEvent>> {
         let deadline = tokio::time::Instant::now() + wait;
         loop {
             let entry = match tokio::time::timeout_at(deadline, self.watch.next()).await {
                 Err(_) => return Ok(None),
-                Ok(None) => return Err(Error::Store("the watch of the job ended".into())),
-                Ok(Some(e)) => e.map_err(|e| Error::Store(e.to_string()))?,
+                Ok(Some(Ok(e))) => e,
+                Ok(None | Some(Err(_))) => {
+                    // Made again at once, or the caller hears of it (and
+                    // may read results directly: [`Queue::result`]).
+                    let key = format!("{}>", self.prefix);
+                    self.watch =
+                        self.results.watch_with_history(&key).await.map_err(|e| {
+                            Error::Store(format!("the watch of the job broke: {e}"))
+                        })?;
+                    continue;
+                }
             };
             if entry.operation != kv::Operation::Put {
                 continue;

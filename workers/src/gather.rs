@@ -268,7 +268,9 @@ impl Scale {
         key: impl Fn(u32) -> String,
     ) -> Result<()> {
         let tasks = ranges.len() as u32;
-        let mut watch = self.queue.watch(id).await?;
+        // Results are followed by a watch; while the cluster cannot give
+        // one (a node lost), they are read directly, twice a second.
+        let mut watch = self.queue.watch(id).await.ok();
         let mut recorded: BTreeMap<u32, PieceRecord> = BTreeMap::new();
         let mut next = 0u32;
         let mut since = tokio::time::Instant::now();
@@ -284,8 +286,24 @@ impl Scale {
                     tasks,
                 });
             }
-            match watch.next(left.min(Duration::from_secs(1))).await? {
-                None => continue,
+            let event = match &mut watch {
+                Some(w) => match w.next(left.min(Duration::from_secs(1))).await {
+                    Ok(e) => e,
+                    Err(e) => {
+                        tracing::warn!(job = id, error = %e, "the job's watch broke; reading its results directly");
+                        watch = None;
+                        None
+                    }
+                },
+                None => self.poll(id, next).await?,
+            };
+            match event {
+                None => {
+                    if watch.is_none() {
+                        watch = self.queue.watch(id).await.ok();
+                    }
+                    continue;
+                }
                 Some(JobEvent::Failed(reason)) => return Err(Error::JobFailed(reason)),
                 Some(JobEvent::Done { index, result }) if index < tasks => {
                     let rec: PieceRecord = postcard::from_bytes(&result)
@@ -307,6 +325,23 @@ impl Scale {
             }
         }
         Ok(())
+    }
+
+    /// Without a watch: task `next`'s result or the job's failure, read
+    /// directly, after a pause (`None`: neither yet; errors of a cluster
+    /// that is recovering count as neither).
+    async fn poll(&self, id: &str, next: u32) -> Result<Option<JobEvent>> {
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        if let Ok(Some(reason)) = self.queue.failure(id).await {
+            return Ok(Some(JobEvent::Failed(reason)));
+        }
+        Ok(match self.queue.result(id, next).await {
+            Ok(Some(result)) => Some(JobEvent::Done {
+                index: next,
+                result,
+            }),
+            _ => None,
+        })
     }
 
     /// After the job's end: on failure its workers are told (remaining

@@ -238,6 +238,10 @@ impl Store {
                 Err(e) => return Err(Self::failed(what())(e)),
             }
         }
+        // A directory store keeps the emptied directories otherwise.
+        if let Some(root) = &self.root {
+            let _ = std::fs::remove_dir_all(root.join(prefix));
+        }
         Ok(())
     }
 }

@@ -129,6 +129,7 @@ impl Worker {
             }
             Ok(Outcome::Duplicate) => {
                 self.report.duplicates += 1;
+                tracing::info!(job = %task.job, task = task.index, "task done already");
                 d.ack().await
             }
             Ok(Outcome::JobOver) => {
@@ -169,6 +170,12 @@ impl Worker {
         if self.queue.result(&task.job, task.index).await?.is_some() {
             return Ok(Outcome::Duplicate);
         }
+        tracing::info!(
+            job = %task.job,
+            task = task.index,
+            delivery = d.delivered(),
+            "task started"
+        );
         let every = self.config.queue.ack_wait / 3;
         let piece = match &self.config.role {
             Role::Public { .. } => self.public_task(d, task, every).await?,
@@ -184,8 +191,11 @@ impl Worker {
         // Counted once, whoever records first: a redelivered task writes
         // the same bytes under the same key (renders are deterministic
         // given the job), so the piece stored matches either record.
-        self.queue.record(&task.job, task.index, &record).await?;
-        Ok(Outcome::Done)
+        if self.queue.record(&task.job, task.index, &record).await? {
+            Ok(Outcome::Done)
+        } else {
+            Ok(Outcome::Duplicate)
+        }
     }
 
     async fn public_task(&mut self, d: &Delivery, task: &Task, every: Duration) -> Result<Vec<u8>> {
