@@ -17,35 +17,24 @@ use std::{
     time::{Duration, Instant},
 };
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_3dcrypt"))
-}
+mod common;
 
-fn ok(args: &[&str]) -> String {
-    let o = bin().args(args).output().unwrap();
-    assert!(
-        o.status.success(),
-        "{args:?} failed:\n{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
+use common::{bin, ok, wait_for};
 
-fn wait_for(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
-    let t = Instant::now();
-    while !f() {
-        assert!(t.elapsed() < timeout, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-fn enabled() -> bool {
-    let on = std::env::var("CRYPT3D_TEST_NATS").is_ok_and(|v| !v.is_empty());
-    if !on {
+/// Whether these tests run here, and, if so, this test's turn: they run
+/// one at a time (each deployment is a dozen processes on two cores,
+/// whose timings the tests bound).
+fn enabled() -> Option<std::sync::MutexGuard<'static, ()>> {
+    static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    if !std::env::var("CRYPT3D_TEST_NATS").is_ok_and(|v| !v.is_empty()) {
         eprintln!("skipping: CRYPT3D_TEST_NATS is not set (scripts/start-nats.sh)");
+        return None;
     }
-    on
+    Some(
+        ONE_AT_A_TIME
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner),
+    )
 }
 
 fn free_port() -> u16 {
@@ -304,7 +293,7 @@ impl Scaled {
             args.extend(self.scale[usize::from(cloud == "private")].iter().cloned());
         }
         let child = self.spawn(&args, &format!("{cloud}.log"));
-        wait_for("a server's ready file", Duration::from_secs(30), || {
+        wait_for("a server's ready file", Duration::from_secs(60), || {
             ready.exists()
         });
         let url = std::fs::read_to_string(&ready).unwrap().trim().to_string();
@@ -399,20 +388,37 @@ impl Scaled {
         child.wait_with_output().unwrap()
     }
 
+    /// Bob's view to `out`, waited for: its output.
+    fn view_done(&self, out: &str) -> Output {
+        self.finish(
+            self.view(out).stderr(Stdio::piped()).spawn().unwrap(),
+            Duration::from_secs(120),
+        )
+    }
+
+    /// Bob's view to `out`, which must succeed: the PNG's bytes.
+    fn view_png(&self, out: &str) -> Vec<u8> {
+        let o = self.view_done(out);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        std::fs::read(self.root.join(out)).unwrap()
+    }
+
+    /// Bob's view to `out`, which must fail within `within`: its error.
+    fn view_fails(&self, out: &str, within: Duration) -> String {
+        let t = Instant::now();
+        let o = self.view_done(out);
+        assert!(!o.status.success(), "the view to {out} did not fail");
+        assert!(t.elapsed() < within, "it failed after {:?}", t.elapsed());
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    }
+
     /// The view rendered by the servers alone (no queue), for comparison:
     /// the servers are restarted without their scale-out and then with it.
     fn single_process_png(&mut self) -> Vec<u8> {
         self.start_servers(false);
-        let o = self.finish(
-            self.view("single.png")
-                .stderr(Stdio::piped())
-                .spawn()
-                .unwrap(),
-            Duration::from_secs(120),
-        );
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let png = self.view_png("single.png");
         self.start_servers(true);
-        std::fs::read(self.root.join("single.png")).unwrap()
+        png
     }
 
     /// The last lines of every log of the deployment's processes (for a
@@ -476,13 +482,11 @@ fn stores() -> Vec<Option<String>> {
 }
 
 /// A worker killed with SIGKILL mid-task, then one NATS node of three:
-/// the task is delivered again, the job completes, each task's result is
-/// counted once, and the image is the single process's, bit for bit.
+/// the task is delivered again, the job completes, each task's piece is
+/// taken once, and the image is the single process's, bit for bit.
 #[test]
 fn a_worker_killed_mid_task_and_a_nats_node_killed_mid_render_lose_nothing() {
-    if !enabled() {
-        return;
-    }
+    let Some(_turn) = enabled() else { return };
     for store in stores() {
         let mut d = Scaled::new("kill9", store.as_deref(), &[]);
         let want = d.single_process_png();
@@ -514,10 +518,21 @@ fn a_worker_killed_mid_task_and_a_nats_node_killed_mid_render_lose_nothing() {
             8 + 8,
             "256 rays in tasks of 32 at each cloud: {counts:?}"
         );
-        assert!(
-            counts.values().all(|n| *n == 1),
-            "a task counted twice: {counts:?}"
-        );
+        // Each task was done (recorded), and each cloud's gatherer took
+        // one piece per task. (Two records of one task can both be
+        // accepted by nats-server before 2.9.21 when they race during a
+        // leader change, nats-io/nats-server#4320: the gatherer takes
+        // the first, and both pieces have the same bytes.)
+        assert!(counts.values().all(|n| *n >= 1), "{counts:?}");
+        for cloud in ["public", "private"] {
+            let log = d.log(&format!("{cloud}.log"));
+            assert!(
+                log.lines()
+                    .any(|l| l.contains("pieces gathered, one per task") && l.contains(" tasks=8 ")),
+                "{cloud}: {}",
+                d.tails()
+            );
+        }
         assert!(
             d.log("worker-public-b.log").contains("delivery=2"),
             "the killed worker's task was delivered again"
@@ -532,21 +547,14 @@ fn a_worker_killed_mid_task_and_a_nats_node_killed_mid_render_lose_nothing() {
 /// cleanly and its tasks are dropped; each time the next view works.
 #[test]
 fn failing_tasks_vanished_workers_and_a_restarted_server_end_jobs_cleanly() {
-    if !enabled() {
-        return;
-    }
+    let Some(_turn) = enabled() else { return };
     let mut d = Scaled::new("faults", None, &["--jobs-per-user", "1"]);
     let want = d.single_process_png();
     for w in ["public-a", "private-a"] {
         d.worker(w.split('-').next().unwrap(), w);
     }
     // A first view uploads the volume to the store.
-    let o = d.finish(
-        d.view("first.png").stderr(Stdio::piped()).spawn().unwrap(),
-        Duration::from_secs(120),
-    );
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(std::fs::read(d.root.join("first.png")).unwrap() == want);
+    assert!(d.view_png("first.png") == want);
 
     // Damaged in the store (the server's own copy is intact).
     let stored = std::fs::read_dir(d.root.join("public-store/volumes"))
@@ -559,51 +567,24 @@ fn failing_tasks_vanished_workers_and_a_restarted_server_end_jobs_cleanly() {
     let at = bytes.len() / 2;
     bytes[at] ^= 0x40;
     std::fs::write(&stored, &bytes).unwrap();
-    let t = Instant::now();
-    let o = d.finish(
-        d.view("bad.png").stderr(Stdio::piped()).spawn().unwrap(),
-        Duration::from_secs(120),
-    );
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success());
+    let err = d.view_fails("bad.png", Duration::from_secs(60));
     assert!(
         err.contains("deliveries") && err.contains("checksum"),
         "{err}"
     );
-    assert!(t.elapsed() < Duration::from_secs(60), "{:?}", t.elapsed());
     // Repaired, it renders again (the damaged copy was not kept).
     bytes[at] ^= 0x40;
     std::fs::write(&stored, &bytes).unwrap();
-    let o = d.finish(
-        d.view("again.png").stderr(Stdio::piped()).spawn().unwrap(),
-        Duration::from_secs(120),
-    );
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(std::fs::read(d.root.join("again.png")).unwrap() == want);
+    assert!(d.view_png("again.png") == want);
 
     // Every public worker gone: the job fails within its lease (15 s) and
     // bob's one job slot is free again.
     d.kill_worker("public-a");
-    let t = Instant::now();
-    let o = d.finish(
-        d.view("gone.png").stderr(Stdio::piped()).spawn().unwrap(),
-        Duration::from_secs(120),
-    );
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success());
+    let err = d.view_fails("gone.png", Duration::from_secs(45));
     assert!(err.contains("lease") && err.contains("workers"), "{err}");
-    assert!(t.elapsed() < Duration::from_secs(45), "{:?}", t.elapsed());
     d.worker("public", "public-b");
-    let o = d.finish(
-        d.view("back.png").stderr(Stdio::piped()).spawn().unwrap(),
-        Duration::from_secs(120),
-    );
-    assert!(
-        o.status.success(),
-        "the job slot was not freed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    assert!(std::fs::read(d.root.join("back.png")).unwrap() == want);
+    // (A job slot still held would refuse this view: --jobs-per-user 1.)
+    assert!(d.view_png("back.png") == want);
 
     // The public cloud killed mid-job and restarted: the job fails with a
     // clear reason, its tasks are dropped, and the next view works.
@@ -625,14 +606,60 @@ fn failing_tasks_vanished_workers_and_a_restarted_server_end_jobs_cleanly() {
         String::from_utf8_lossy(&o.stderr)
     );
     d.worker("public", "public-c");
-    let o = d.finish(
-        d.view("after.png").stderr(Stdio::piped()).spawn().unwrap(),
-        Duration::from_secs(120),
-    );
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(std::fs::read(d.root.join("after.png")).unwrap() == want);
+    assert!(d.view_png("after.png") == want);
     // Only the last job's 8 tasks were done: the interrupted job's were
     // dropped unrun.
     let c = d.log("worker-public-c.log");
     assert_eq!(c.matches("task done").count(), 8, "{c}");
+}
+
+/// The demo through both servers on workers, as its contract has it:
+/// `exact` for every worker count, and the summary says how it ran.
+#[test]
+fn the_demo_on_workers_is_exact_and_says_so() {
+    let Some(_turn) = enabled() else { return };
+    for (workers, layout) in [("1", "shared"), ("3", "per-voxel")] {
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("demo");
+        ok(&[
+            "--quiet",
+            "demo",
+            "--services",
+            "--workers",
+            workers,
+            "--worker-threads",
+            "1",
+            "--size",
+            "12",
+            "--image",
+            "12",
+            "--layout",
+            layout,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let s: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(s["exact"], true, "{s}");
+        assert_eq!(s["workers"], workers.parse::<u64>().unwrap());
+        assert_eq!(s["engine"], "nats-jetstream");
+        assert!(s["clouds_s"]["public_render"].as_f64().unwrap() > 0.0);
+        // Each cloud's workers did the tasks: 144 rays, at least 64 a task.
+        let done: usize = std::fs::read_dir(out.join("workers"))
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().ends_with(".log"))
+            .map(|e| {
+                std::fs::read_to_string(e.path())
+                    .unwrap()
+                    .matches("task done")
+                    .count()
+            })
+            .sum();
+        assert_eq!(
+            done,
+            2 * 3,
+            "{layout}: 144 rays in 3 tasks of 64 at each cloud"
+        );
+    }
 }

@@ -13,32 +13,9 @@ use std::{
     time::{Duration, Instant},
 };
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_3dcrypt"))
-}
+mod common;
 
-fn run(args: &[&str]) -> Output {
-    bin().args(args).output().unwrap()
-}
-
-fn ok(args: &[&str]) -> String {
-    let o = run(args);
-    assert!(
-        o.status.success(),
-        "{args:?} failed:\n{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn wait_for(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
-    let t = Instant::now();
-    while !f() {
-        assert!(t.elapsed() < timeout, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
+use common::{bin, ok, run, wait_for};
 
 /// The databases every test runs against: SQLite, and PostgreSQL when
 /// `CRYPT3D_TEST_PG` names a server (each test gets a database of its own).

@@ -268,6 +268,7 @@ impl Scale {
         key: impl Fn(u32) -> String,
     ) -> Result<()> {
         let tasks = ranges.len() as u32;
+        let mut repeated = 0u32;
         // Results are followed by a watch; while the cluster cannot give
         // one (a node lost), they are read directly, twice a second.
         let mut watch = self.queue.watch(id).await.ok();
@@ -305,6 +306,16 @@ impl Scale {
                     continue;
                 }
                 Some(JobEvent::Failed(reason)) => return Err(Error::JobFailed(reason)),
+                // A task taken already, or recorded already, is not taken
+                // again: the first record counts (a watch made again
+                // reports old records again, and nats-server before 2.9.21
+                // could let two concurrent creates of one key both succeed,
+                // nats-io/nats-server#4320; either piece has the same bytes).
+                Some(JobEvent::Done { index, .. })
+                    if index < next || recorded.contains_key(&index) =>
+                {
+                    repeated += 1;
+                }
                 Some(JobEvent::Done { index, result }) if index < tasks => {
                     let rec: PieceRecord = postcard::from_bytes(&result)
                         .map_err(|e| Error::Corrupt(format!("task {index}'s record: {e}")))?;
@@ -324,6 +335,7 @@ impl Scale {
                 next += 1;
             }
         }
+        tracing::info!(job = id, tasks, repeated, "pieces gathered, one per task");
         Ok(())
     }
 

@@ -246,6 +246,80 @@ impl Store {
     }
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_cache_removes_only_its_own_copies_and_keeps_its_bound() {
+        let tmp = tempfile::tempdir().unwrap_or_else(|e| unreachable!("{e}"));
+        let d = tmp.path();
+        for f in [
+            "0123456789abcdef.3dcv",
+            "fedcba9876543210.part",
+            "notes.txt",
+            "0123.3dcv",
+        ] {
+            std::fs::write(d.join(f), b"x").unwrap_or_else(|e| unreachable!("{e}"));
+        }
+        let c = VolumeCache::new(d, 10).unwrap_or_else(|e| unreachable!("{e}"));
+        let mut left: Vec<String> = std::fs::read_dir(d)
+            .unwrap_or_else(|e| unreachable!("{e}"))
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        assert_eq!(left, ["0123.3dcv", "notes.txt"]);
+        assert_eq!(c.bytes(), 0);
+    }
+
+    #[tokio::test]
+    async fn a_volume_over_the_bound_is_refused_and_the_oldest_copy_goes_first() {
+        let tmp = tempfile::tempdir().unwrap_or_else(|e| unreachable!("{e}"));
+        let store = Store::open(tmp.path().join("s").to_str().unwrap_or_default())
+            .unwrap_or_else(|e| unreachable!("{e}"));
+        for (k, n) in [
+            ("volumes/a", 4),
+            ("volumes/b", 4),
+            ("volumes/c", 4),
+            ("volumes/big", 11),
+        ] {
+            store
+                .put(k, vec![7; n])
+                .await
+                .unwrap_or_else(|e| unreachable!("{e}"));
+        }
+        let mut c =
+            VolumeCache::new(&tmp.path().join("c"), 10).unwrap_or_else(|e| unreachable!("{e}"));
+        let v = |n| ObjectVersion {
+            size: n,
+            e_tag: None,
+        };
+        let big = c.get(&store, "volumes/big", &v(11)).await;
+        assert!(matches!(big, Err(Error::TooLarge { .. })));
+        let (a, _) = c
+            .get(&store, "volumes/a", &v(4))
+            .await
+            .unwrap_or_else(|e| unreachable!("{e}"));
+        assert_eq!(std::fs::read(&a).unwrap_or_default(), vec![7; 4]);
+        c.get(&store, "volumes/b", &v(4))
+            .await
+            .unwrap_or_else(|e| unreachable!("{e}"));
+        // a used again: b is now the least recently used, and goes for c.
+        c.get(&store, "volumes/a", &v(4))
+            .await
+            .unwrap_or_else(|e| unreachable!("{e}"));
+        c.get(&store, "volumes/c", &v(4))
+            .await
+            .unwrap_or_else(|e| unreachable!("{e}"));
+        assert_eq!(c.bytes(), 8);
+        assert!(a.exists());
+        assert!(c.entries.contains_key("volumes/a") && !c.entries.contains_key("volumes/b"));
+        // A version the object does not have is refused, not taken.
+        assert!(c.get(&store, "volumes/a", &v(5)).await.is_err());
+    }
+}
+
 /// The first line of an error's text (the crate's messages may carry a
 /// response body).
 fn one_line(s: &str) -> String {
@@ -273,15 +347,15 @@ struct Cached {
 }
 
 impl VolumeCache {
-    /// A cache in `dir` (made if missing; copies left there by an earlier
-    /// run are removed) holding at most `max_bytes`.
+    /// A cache in `dir` (made if missing; copies an earlier run left there
+    /// are removed, and nothing else) holding at most `max_bytes`.
     pub fn new(dir: &Path, max_bytes: u64) -> Result<Self> {
         let io = |e: std::io::Error| Error::Io(format!("{}: {e}", dir.display()));
         std::fs::create_dir_all(dir).map_err(io)?;
         for e in std::fs::read_dir(dir).map_err(io)? {
-            let p = e.map_err(io)?.path();
-            if p.is_file() {
-                std::fs::remove_file(&p).map_err(io)?;
+            let e = e.map_err(io)?;
+            if e.file_type().map_err(io)?.is_file() && is_copy_name(&e.file_name()) {
+                std::fs::remove_file(e.path()).map_err(io)?;
             }
         }
         Ok(Self {
@@ -386,6 +460,16 @@ async fn fetch(store: &Store, key: &str, version: &ObjectVersion, file: &Path) -
     drop(out);
     tokio::fs::rename(&tmp, file).await.map_err(io)?;
     Ok(())
+}
+
+/// Whether `name` is one this cache gives its copies: 16 hex digits, then
+/// `.3dcv` (or `.part` while it is fetched).
+fn is_copy_name(name: &std::ffi::OsStr) -> bool {
+    let Some(n) = name.to_str() else { return false };
+    let (stem, ext) = n.split_once('.').unwrap_or((n, ""));
+    stem.len() == 16
+        && stem.bytes().all(|b| b.is_ascii_hexdigit())
+        && matches!(ext, "3dcv" | "part")
 }
 
 /// FNV-1a of a key: a file name for its copy that names nothing.
