@@ -152,6 +152,9 @@ impl Scaled {
     /// The deployment with `store` (`None`: each cloud's directory store)
     /// and extra arguments for the public cloud.
     fn new(test: &str, store: Option<&str>, public_extra: &[&str]) -> Self {
+        // A job whose tasks all stop fails after this; the node-kill test
+        // gives the cluster's recovery (a new leader, redelivery) longer.
+        let lease = if test == "kill9" { "60" } else { "15" };
         let tmp = tempfile::tempdir().unwrap();
         let root = tmp.path().to_path_buf();
         let nats = Nats::start(&root.join("nats"));
@@ -187,7 +190,7 @@ impl Scaled {
                 "--max-deliver",
                 "3",
                 "--task-lease-s",
-                "15",
+                lease,
             ]
             .iter()
             .map(|s| s.to_string())
