@@ -199,15 +199,7 @@ impl Worker {
     }
 
     async fn public_task(&mut self, d: &Delivery, task: &Task, every: Duration) -> Result<Vec<u8>> {
-        let job = match &self.public {
-            Some((id, j)) if *id == task.job => j.clone(),
-            _ => {
-                let j: PublicJob = decode(&self.config.store, &task.job).await?;
-                let j = Arc::new(j);
-                self.public = Some((task.job.clone(), j.clone()));
-                j
-            }
-        };
+        let job = described(&mut self.public, &self.config.store, &task.job).await?;
         let Role::Public { seal, .. } = &self.config.role else {
             return Err(Error::Corrupt("a public task at a private worker".into()));
         };
@@ -239,15 +231,7 @@ impl Worker {
         task: &Task,
         every: Duration,
     ) -> Result<Vec<u8>> {
-        let job = match &self.private {
-            Some((id, j)) if *id == task.job => j.clone(),
-            _ => {
-                let j: PrivateJob = decode(&self.config.store, &task.job).await?;
-                let j = Arc::new(j);
-                self.private = Some((task.job.clone(), j.clone()));
-                j
-            }
-        };
+        let job = described(&mut self.private, &self.config.store, &task.job).await?;
         let samples = self
             .config
             .store
@@ -265,6 +249,23 @@ enum Outcome {
     Done,
     Duplicate,
     JobOver,
+}
+
+/// Job `id`'s description: the one in `last` if it is that job's (tasks
+/// of one job come in runs), else read from the store and kept there.
+async fn described<T: serde::de::DeserializeOwned>(
+    last: &mut Option<(String, Arc<T>)>,
+    store: &Store,
+    id: &str,
+) -> Result<Arc<T>> {
+    if let Some((held, j)) = last
+        && held == id
+    {
+        return Ok(j.clone());
+    }
+    let j = Arc::new(decode::<T>(store, id).await?);
+    *last = Some((id.to_string(), j.clone()));
+    Ok(j)
 }
 
 /// Job `id`'s description from the store.
