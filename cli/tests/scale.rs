@@ -295,10 +295,27 @@ impl Scaled {
         if scaled {
             args.extend(self.scale[usize::from(cloud == "private")].iter().cloned());
         }
-        let child = self.spawn(&args, &format!("{cloud}.log"));
-        wait_for("a server's ready file", Duration::from_secs(60), || {
-            ready.exists()
-        });
+        let mut child = self.spawn(&args, &format!("{cloud}.log"));
+        let t = Instant::now();
+        while !ready.exists() {
+            let log = || {
+                std::fs::read_to_string(self.root.join(format!("{cloud}.log"))).unwrap_or_default()
+            };
+            if let Some(status) = child.try_wait().unwrap() {
+                panic!(
+                    "the {cloud} cloud's server exited ({status}) before it was ready:\n{}",
+                    log()
+                );
+            }
+            if t.elapsed() > Duration::from_secs(90) {
+                kill(&mut child);
+                panic!(
+                    "the {cloud} cloud's server was not ready within 90 s:\n{}",
+                    log()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
         let url = std::fs::read_to_string(&ready).unwrap().trim().to_string();
         (child, url)
     }

@@ -147,10 +147,24 @@ const RECOVERY: Duration = Duration::from_secs(20);
 /// has passed: the cluster answers "no responders" or "no stream" while
 /// it elects a new leader for a stream whose leader went.
 async fn again<T, E: fmt::Display, F: Future<Output = std::result::Result<T, E>>>(
+    op: impl FnMut() -> F,
+    permanent: impl Fn(&E) -> bool,
+) -> std::result::Result<T, E> {
+    again_for(RECOVERY, op, permanent).await
+}
+
+/// How long [`Queue::connect`] tries to make its streams while a cluster
+/// that has just started elects its meta leader and learns its peers (a
+/// stream of three replicas cannot be placed before three peers are known).
+const SETUP: Duration = Duration::from_secs(45);
+
+/// [`again`], for `within` rather than [`RECOVERY`].
+async fn again_for<T, E: fmt::Display, F: Future<Output = std::result::Result<T, E>>>(
+    within: Duration,
     mut op: impl FnMut() -> F,
     permanent: impl Fn(&E) -> bool,
 ) -> std::result::Result<T, E> {
-    let deadline = tokio::time::Instant::now() + RECOVERY;
+    let deadline = tokio::time::Instant::now() + within;
     let mut pause = Duration::from_millis(100);
     loop {
         match op().await {
@@ -163,6 +177,45 @@ async fn again<T, E: fmt::Display, F: Future<Output = std::result::Result<T, E>>
                 pause = (pause * 2).min(Duration::from_secs(2));
             }
         }
+    }
+}
+
+/// Whether a JetStream API error says the cluster is not ready yet (no
+/// meta leader, peers still unknown, a leader being elected) rather than
+/// that the request is wrong.
+fn cluster_not_ready(e: &jetstream::Error) -> bool {
+    use jetstream::ErrorCode as C;
+    [
+        C::CLUSTER_INCOMPLETE,
+        C::CLUSTER_NO_PEERS,
+        C::CLUSTER_NOT_ACTIVE,
+        C::CLUSTER_NOT_ASSIGNED,
+        C::CLUSTER_NOT_AVAILABLE,
+        C::CLUSTER_NOT_LEADER,
+        C::INSUFFICIENT_RESOURCES,
+        C::PEER_REMAP,
+    ]
+    .contains(&e.error_code())
+}
+
+/// Whether making a stream failed for good (a name or configuration the
+/// server refuses) rather than because the cluster is not ready.
+fn stream_setup_permanent(e: &jetstream::context::CreateStreamError) -> bool {
+    use jetstream::context::CreateStreamErrorKind as K;
+    match e.kind() {
+        K::TimedOut | K::JetStreamUnavailable | K::Response => false,
+        K::JetStream(api) => !cluster_not_ready(&api),
+        _ => true,
+    }
+}
+
+/// [`stream_setup_permanent`], for the workers' consumer.
+fn consumer_setup_permanent(e: &stream::ConsumerError) -> bool {
+    use jetstream::stream::ConsumerErrorKind as K;
+    match e.kind() {
+        K::TimedOut | K::Request => false,
+        K::JetStream(api) => !cluster_not_ready(&api),
+        _ => true,
     }
 }
 
@@ -198,53 +251,70 @@ impl Queue {
             .map_err(|e| Error::Connect(e.to_string()))?;
         let js = jetstream::new(client);
         let subject = format!("{}.tasks", c.name);
-        let stream = js
-            .get_or_create_stream(stream::Config {
-                name: c.name.clone(),
-                subjects: vec![subject.clone()],
-                retention: stream::RetentionPolicy::WorkQueue,
-                storage: stream::StorageType::File,
-                num_replicas: c.replicas,
-                duplicate_window: c.duplicate_window,
-                ..Default::default()
-            })
-            .await
-            .map_err(|e| Error::Setup(format!("stream {}: {e}", c.name)))?;
-        let consumer: PullConsumer = stream
-            .get_or_create_consumer(
-                "workers",
-                pull::Config {
-                    durable_name: Some("workers".into()),
-                    ack_policy: AckPolicy::Explicit,
-                    ack_wait: c.ack_wait,
-                    max_deliver: c.max_deliver,
+        let stream = again_for(
+            SETUP,
+            || {
+                js.get_or_create_stream(stream::Config {
+                    name: c.name.clone(),
+                    subjects: vec![subject.clone()],
+                    retention: stream::RetentionPolicy::WorkQueue,
+                    storage: stream::StorageType::File,
+                    num_replicas: c.replicas,
+                    duplicate_window: c.duplicate_window,
                     ..Default::default()
-                },
-            )
-            .await
-            .map_err(|e| Error::Setup(format!("consumer workers: {e}")))?;
+                })
+            },
+            stream_setup_permanent,
+        )
+        .await
+        .map_err(|e| Error::Setup(format!("stream {}: {e}", c.name)))?;
+        let consumer: PullConsumer = again_for(
+            SETUP,
+            || {
+                stream.get_or_create_consumer(
+                    "workers",
+                    pull::Config {
+                        durable_name: Some("workers".into()),
+                        ack_policy: AckPolicy::Explicit,
+                        ack_wait: c.ack_wait,
+                        max_deliver: c.max_deliver,
+                        ..Default::default()
+                    },
+                )
+            },
+            consumer_setup_permanent,
+        )
+        .await
+        .map_err(|e| Error::Setup(format!("consumer workers: {e}")))?;
         let bucket = format!("{}_results", c.name);
         // The bucket's stream is made here, laid out as the client's own
         // `create_key_value` lays it out (NATS's key-value design, ADR-8):
         // that call first asks for the account's information, whose answer
         // from a 2.9 server this client cannot read.
-        js.get_or_create_stream(stream::Config {
-            name: format!("KV_{bucket}"),
-            subjects: vec![format!("$KV.{bucket}.>")],
-            max_messages_per_subject: 1,
-            storage: stream::StorageType::File,
-            num_replicas: c.replicas,
-            allow_rollup: true,
-            deny_delete: true,
-            allow_direct: true,
-            discard: stream::DiscardPolicy::New,
-            max_age: c.result_ttl,
-            ..Default::default()
-        })
+        again_for(
+            SETUP,
+            || {
+                js.get_or_create_stream(stream::Config {
+                    name: format!("KV_{bucket}"),
+                    subjects: vec![format!("$KV.{bucket}.>")],
+                    max_messages_per_subject: 1,
+                    storage: stream::StorageType::File,
+                    num_replicas: c.replicas,
+                    allow_rollup: true,
+                    deny_delete: true,
+                    allow_direct: true,
+                    discard: stream::DiscardPolicy::New,
+                    max_age: c.result_ttl,
+                    ..Default::default()
+                })
+            },
+            stream_setup_permanent,
+        )
         .await
         .map_err(|e| Error::Setup(format!("bucket {bucket}: {e}")))?;
-        let results = js
-            .get_key_value(&bucket)
+        // The bucket's stream exists by now: a failure to open it is the
+        // cluster moving its leader.
+        let results = again_for(SETUP, || js.get_key_value(&bucket), |_| false)
             .await
             .map_err(|e| Error::Setup(format!("bucket {bucket}: {e}")))?;
         Ok(Self {
