@@ -314,6 +314,9 @@ fn request(a: &RequestArgs, force: bool) -> Result<()> {
     ];
     let mut inputs: Vec<(&Path, &'static str)> =
         keys.iter().map(|(p, w)| (p.as_path(), *w)).collect();
+    if let Some(v) = &a.volume {
+        inputs.push((v, "volume file"));
+    }
     output(&a.out, force, &inputs)?;
     inputs.push((&a.out, "request output"));
     output(&a.pending, force, &inputs)?;

@@ -1503,3 +1503,90 @@ fn render_prints_its_cost_and_refuses_over_budget() {
     );
     assert!(out.exists());
 }
+
+/// `--force` never lets an output land on a party's state or on the
+/// step's own input: the public cloud's key store, the private cloud's
+/// opacity keys, a stored volume, the request's own volume file; each
+/// refusal names the file and leaves it as it was.
+#[test]
+fn outputs_never_replace_a_partys_state_or_an_input_even_with_force() {
+    let w = setup();
+    let (req, pending) = (w.p("r.req"), w.p("r.pending"));
+    let bob = w.p("users/bob");
+    ok(&[
+        "request",
+        "--keys",
+        s(&bob),
+        "--user",
+        "bob",
+        "--width",
+        "2",
+        "--height",
+        "2",
+        "--out",
+        s(&req),
+        "--pending",
+        s(&pending),
+        "--extent",
+        "5,5,5",
+    ]);
+    let (public, private) = (w.p("public"), w.p("private"));
+    let volume = w.p("alice-head.3dcv");
+    let (keystore, stored) = (
+        public.join("keystore.3dk"),
+        public.join("volumes/head.3dcv"),
+    );
+    let cases: Vec<(Vec<&str>, PathBuf)> = vec![
+        (render_args(&public, &req, &keystore), keystore.clone()),
+        (render_args(&public, &req, &stored), stored.clone()),
+        (
+            vec![
+                "finish",
+                "--private",
+                s(&private),
+                "--in",
+                s(&req),
+                "--out",
+                "PLACEHOLDER",
+            ],
+            private.join("opacity-keys.3dk"),
+        ),
+        (
+            vec![
+                "request",
+                "--keys",
+                s(&bob),
+                "--user",
+                "bob",
+                "--width",
+                "2",
+                "--height",
+                "2",
+                "--volume",
+                s(&volume),
+                "--pending",
+                s(&pending),
+                "--out",
+                "PLACEHOLDER",
+            ],
+            volume.clone(),
+        ),
+    ];
+    for (args, target) in &cases {
+        let before = std::fs::read(target).unwrap();
+        let mut args: Vec<&str> = args
+            .iter()
+            .map(|a| if *a == "PLACEHOLDER" { s(target) } else { a })
+            .collect();
+        args.insert(0, "--force");
+        let err = fails(&args);
+        assert!(
+            err.contains(s(target)) && (err.contains("write it outside") || err.contains("is the")),
+            "{args:?}: {err}"
+        );
+        assert!(
+            std::fs::read(target).unwrap() == before,
+            "{args:?} changed {target:?}"
+        );
+    }
+}

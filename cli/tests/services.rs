@@ -790,3 +790,87 @@ fn kill_9_of_the_private_cloud_mid_render_and_restart_finish_the_job() {
         assert!(d.root.join("bob.png").exists());
     }
 }
+
+/// A second server on a running server's directory is refused at once,
+/// naming the holder, and removes nothing of the running one's (its
+/// in-flight files stay); so is a second server on its database. What a
+/// killed server left in its directory is removed at its next start.
+#[test]
+fn a_second_server_on_a_directory_or_database_is_refused() {
+    for db in databases("second") {
+        let mut d = Deployment::new(db.clone(), &[]);
+        let url = d.public_url();
+        let pid = d.public.as_ref().unwrap().child.id();
+        // Named as the running server's own temporaries are.
+        let live = [
+            d.root
+                .join(format!("public/volumes/.head.3dcv.{pid}-7.staging")),
+            d.root.join(format!(
+                "public/volumes/..head.3dcv.{pid}-7.staging.{pid}.partial"
+            )),
+        ];
+        for f in &live {
+            std::fs::write(f, b"in flight").unwrap();
+        }
+        let serve = |cloud: &str, dir: &str| {
+            let mut args = vec![
+                "serve".to_string(),
+                cloud.into(),
+                "--dir".into(),
+                d.p(dir),
+                "--listen".into(),
+                "127.0.0.1:0".into(),
+            ];
+            if cloud == "private" {
+                args.extend(["--public".into(), url.clone()]);
+            }
+            if let Some(db) = &db {
+                args.extend(["--db".into(), db.clone()]);
+            }
+            let o = run(&args.iter().map(String::as_str).collect::<Vec<_>>());
+            assert!(!o.status.success(), "a second {cloud} server started");
+            String::from_utf8_lossy(&o.stderr).into_owned()
+        };
+        let err = serve("public", "public");
+        assert!(
+            err.contains("in use by another public cloud server")
+                && err.contains(&format!("process {pid}")),
+            "{err}"
+        );
+        assert!(
+            live.iter().all(|f| f.exists()),
+            "the second server removed files"
+        );
+        let err = serve("private", "private");
+        assert!(
+            err.contains("in use by another private cloud server"),
+            "{err}"
+        );
+        if db.is_some() {
+            // Another directory, the same database.
+            ok(&[
+                "kma",
+                "server",
+                "public",
+                "--dir",
+                &d.p("kma"),
+                "--out",
+                &d.p("public2"),
+            ]);
+            let err = serve("public", "public2");
+            assert!(err.contains("database") && err.contains("in use"), "{err}");
+        }
+        // The running server still answers.
+        assert!(d.volumes("alice").status.success());
+
+        // Killed, its temporaries are left; the next start removes them.
+        d.kill_public();
+        assert!(live.iter().all(|f| f.exists()));
+        d.restart_public(&url);
+        assert!(
+            live.iter().all(|f| !f.exists()),
+            "{:?}",
+            d.entries("volumes")
+        );
+    }
+}

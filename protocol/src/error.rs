@@ -57,6 +57,25 @@ pub enum Error {
         /// Which input it is.
         input: &'static str,
     },
+    /// An output would replace or add to a party's state (a file of its
+    /// directory), which no step may write, `--force` or not.
+    OutputIsPartyState {
+        /// The output.
+        path: PathBuf,
+        /// Whose directory, in words ("the public cloud's").
+        party: &'static str,
+        /// The party's directory.
+        dir: PathBuf,
+    },
+    /// Another server runs on this party's directory (or database).
+    DirectoryInUse {
+        /// The directory or database file.
+        dir: PathBuf,
+        /// Whose server, in words ("public cloud").
+        party: &'static str,
+        /// The process holding it, where it said.
+        pid: Option<u32>,
+    },
     /// A secret file that group or others can read or write.
     Exposed {
         /// The file.
@@ -356,6 +375,18 @@ impl fmt::Display for Error {
                 f,
                 "{} exists already; pass --force to overwrite it",
                 path.display()
+            ),
+            Error::DirectoryInUse { dir, party, pid } => write!(
+                f,
+                "{} is in use by another {party} server{}; stop it first, or give this one a directory of its own",
+                dir.display(),
+                pid.map(|p| format!(" (process {p})")).unwrap_or_default()
+            ),
+            Error::OutputIsPartyState { path, party, dir } => write!(
+                f,
+                "output {} would replace or add to {party} state in {}; write it outside that directory",
+                path.display(),
+                dir.display()
             ),
             Error::OutputIsInput { path, input } => write!(
                 f,

@@ -200,10 +200,114 @@ pub fn same_path(a: &Path, b: &Path) -> bool {
     matches!((abs(a), abs(b)), (Some(x), Some(y)) if x == y)
 }
 
+/// The files whose presence makes a directory a party's, with the party
+/// in words: the key files and state each party's directory keeps (see
+/// the KMA's, the clouds' and the user's directory modules).
+const PARTY_MARKERS: &[(&str, &str)] = &[
+    ("master.3dk", "the KMA's"),
+    ("trapdoors.3dk", "the KMA's"),
+    ("public-cloud-seal.3dk", "the KMA's"),
+    ("keystore.3dk", "the public cloud's"),
+    ("seal.3dk", "the public cloud's"),
+    ("writers.3dk", "the public cloud's"),
+    ("opacity-keys.3dk", "the private cloud's"),
+    ("opacity-trapdoors.3dk", "the private cloud's"),
+    ("colour-public.3dk", "the private cloud's"),
+    ("keys.3dk", "a user's"),
+    ("viewer.3dk", "a user's"),
+    ("writer.3dk", "a user's"),
+    ("public-cloud.3dk", "a user's"),
+    ("cloud.db", "a server's"),
+];
+
+/// The names a party keeps state under at the top of its directory (its
+/// key files, database and folders): an output may never take one, even
+/// where the file does not exist yet.
+const PARTY_STATE_NAMES: &[&str] = &[
+    "params.3dk",
+    "cloud.db",
+    "cloud.db-wal",
+    "cloud.db-shm",
+    "cloud.db-journal",
+    ".lock",
+    ".server.lock",
+    "volumes",
+    "policies",
+    "renders",
+    "uploads",
+    "partials",
+    "pixels",
+    "images",
+    "tls",
+    "ca",
+    "users",
+];
+
+/// The party directory `path` lies in, if any (the nearest enclosing
+/// directory holding one of a party's key files or its database), with
+/// the party in words.
+pub fn party_directory(path: &Path) -> Option<(PathBuf, &'static str)> {
+    let parent = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    // The nearest existing ancestor, resolved (links and `..` followed),
+    // so that a path through a link into a party's directory is seen.
+    let mut dir = parent;
+    let resolved = loop {
+        if let Ok(d) = fs::canonicalize(dir) {
+            break d;
+        }
+        dir = dir.parent().filter(|d| !d.as_os_str().is_empty())?;
+    };
+    resolved.ancestors().find_map(|d| {
+        PARTY_MARKERS
+            .iter()
+            .find(|(marker, _)| fs::symlink_metadata(d.join(marker)).is_ok())
+            .map(|(_, who)| (d.to_path_buf(), *who))
+    })
+}
+
+/// Refuses an output that would replace or add to a party's state: inside
+/// a party's directory an output may only be a new file at its top level
+/// under a name the party does not use. `--force` does not lift it.
+fn check_not_party_state(path: &Path) -> Result<()> {
+    let Some((dir, party)) = party_directory(path) else {
+        return Ok(());
+    };
+    let refuse = || {
+        Err(Error::OutputIsPartyState {
+            path: path.to_path_buf(),
+            party,
+            dir: dir.clone(),
+        })
+    };
+    let parent = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    if fs::canonicalize(parent).ok().as_deref() != Some(dir.as_path()) {
+        return refuse();
+    }
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
+    let taken = name.as_deref().is_none_or(|n| {
+        PARTY_STATE_NAMES.contains(&n)
+            || PARTY_MARKERS.iter().any(|(m, _)| *m == n)
+            || n.ends_with(".partial")
+            || n.starts_with('.')
+    });
+    if taken || fs::symlink_metadata(path).is_ok() {
+        return refuse();
+    }
+    Ok(())
+}
+
 /// The checks on a file a user names as a step's output, run before any
-/// work: it must not be one of the step's inputs or key files, it must be a
+/// work: it must not be one of the step's inputs or key files, nor any
+/// file of a party's directory (see [`party_directory`]), it must be a
 /// regular file if it exists, and it may exist only with `force`.
 pub fn check_output(path: &Path, force: bool, inputs: &[(&Path, &'static str)]) -> Result<()> {
+    check_not_party_state(path)?;
     for (input, what) in inputs {
         if same_path(path, input) {
             return Err(Error::OutputIsInput {
@@ -565,10 +669,131 @@ impl DirLock {
 
     /// [`DirLock::exclusive`] on a party's directory, created owner-only
     /// first if it does not exist yet.
+    ///
+    /// What stopped processes left there is removed once the lock is held
+    /// ([`remove_leftovers`]).
     pub fn party(dir: &Path) -> Result<Self> {
         ensure_private_dir(dir)?;
-        Self::exclusive(dir)
+        let lock = Self::exclusive(dir)?;
+        remove_leftovers(dir);
+        Ok(lock)
     }
+}
+
+/// A server's hold on its party's directory for as long as it runs (its
+/// `.server.lock` file, locked without waiting): a second server on the
+/// same directory is refused instead of cleaning up under the first.
+/// Separate from [`DirLock`], which a running server itself takes around
+/// each change of its state.
+#[derive(Debug)]
+pub struct ServerLock {
+    _file: fs::File,
+}
+
+impl ServerLock {
+    /// Takes `dir`'s server lock for `party` ("public cloud"), or fails at
+    /// once with [`Error::DirectoryInUse`] if another process holds it;
+    /// then removes what stopped processes left in `dir`
+    /// ([`remove_leftovers`]).
+    pub fn acquire(dir: &Path, party: &'static str) -> Result<Self> {
+        ensure_private_dir(dir)?;
+        let lock = Self::at(&dir.join(".server.lock"), dir, party)?;
+        remove_leftovers(dir);
+        Ok(lock)
+    }
+
+    /// The lock file `path` guarding `what` (a directory, or a database
+    /// file outside one), for `party`.
+    pub fn at(path: &Path, what: &Path, party: &'static str) -> Result<Self> {
+        let mut opts = fs::OpenOptions::new();
+        opts.read(true).write(true).create(true).truncate(false);
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::OpenOptionsExt;
+            opts.mode(0o600);
+        }
+        let mut file = opts.open(path).map_err(|e| Error::io("locking", path, e))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(fs::TryLockError::WouldBlock) => {
+                let mut text = String::new();
+                let _ = io::Read::read_to_string(&mut file, &mut text);
+                return Err(Error::DirectoryInUse {
+                    dir: what.to_path_buf(),
+                    party,
+                    pid: text.trim().parse().ok(),
+                });
+            }
+            Err(fs::TryLockError::Error(e)) => return Err(Error::io("locking", path, e)),
+        }
+        // Which process holds it, for the next one's message.
+        let _ = file.set_len(0);
+        let _ = file.write_all(format!("{}\n", std::process::id()).as_bytes());
+        Ok(Self { _file: file })
+    }
+}
+
+/// The process that made temporary file `name` (one of this crate's
+/// `.NAME.PID-K.TAG` or the format writer's `.NAME.PID.partial`), if the
+/// name is one.
+fn temporary_owner(name: &str) -> Option<u32> {
+    let rest = name.strip_prefix('.')?;
+    let (stem, tag) = rest.rsplit_once('.')?;
+    let (_, id) = stem.rsplit_once('.')?;
+    match tag {
+        "partial" => id.parse().ok(),
+        "tmp" | "staging" | "init" => {
+            let (pid, k) = id.split_once('-')?;
+            k.parse::<u64>().ok()?;
+            pid.parse().ok()
+        }
+        _ => None,
+    }
+}
+
+/// Whether process `pid` is running (where that can be told: elsewhere
+/// than Linux every process counts as running, and nothing is removed).
+fn process_alive(pid: u32) -> bool {
+    if cfg!(target_os = "linux") {
+        pid == std::process::id() || Path::new("/proc").join(pid.to_string()).exists()
+    } else {
+        true
+    }
+}
+
+/// Removes the temporary files and directories that processes no longer
+/// running left in `dir` and its folders (a write cut by SIGKILL leaves its
+/// staging file): those of a running process, this one included, stay.
+/// Returns how many were removed.
+pub fn remove_leftovers(dir: &Path) -> usize {
+    let mut removed = 0;
+    let mut dirs = vec![dir.to_path_buf()];
+    if let Ok(rd) = fs::read_dir(dir) {
+        dirs.extend(
+            rd.flatten()
+                .filter(|e| e.file_type().is_ok_and(|t| t.is_dir()))
+                .map(|e| e.path()),
+        );
+    }
+    for d in dirs {
+        let Ok(rd) = fs::read_dir(&d) else { continue };
+        for e in rd.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let Some(pid) = temporary_owner(&name) else {
+                continue;
+            };
+            if process_alive(pid) {
+                continue;
+            }
+            let gone = match e.file_type() {
+                Ok(t) if t.is_dir() => fs::remove_dir_all(e.path()).is_ok(),
+                Ok(_) => fs::remove_file(e.path()).is_ok(),
+                Err(_) => false,
+            };
+            removed += usize::from(gone);
+        }
+    }
+    removed
 }
 
 /// A directory built under a temporary name and renamed into place when

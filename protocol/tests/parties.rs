@@ -509,7 +509,7 @@ fn outputs_that_are_inputs_links_pipes_or_directories_are_refused() {
     std::fs::write(&req, b"r").unwrap();
     // `request --out keys.3dk` used to destroy the key.
     let err = fsio::check_output(&keys, true, &[(&keys, "user's key file")]).unwrap_err();
-    assert!(matches!(err, Error::OutputIsInput { .. }), "{err}");
+    assert!(matches!(err, Error::OutputIsPartyState { .. }), "{err}");
     // The same file under another name (a hard link) is caught too.
     let alias = w.root.join("alias");
     std::fs::hard_link(&keys, &alias).unwrap();
@@ -1191,4 +1191,113 @@ fn a_partial_render_with_a_bad_opacity_sample_is_refused_whole() {
         .to_string();
     // The one opaque decryption error: nothing about the sample's value.
     assert_eq!(err, "decryption failed");
+}
+
+/// No output lands on a party's state, `--force` or not: not an existing
+/// file of a party's directory (key store, opacity keys, key files, the
+/// KMA's master key), not anything in its folders, not a name it keeps
+/// state under, and not through a link to its directory; a new file at
+/// the top of a user's directory and files elsewhere are still fine.
+#[cfg(unix)]
+#[test]
+fn outputs_never_land_on_a_partys_state() {
+    let w = world();
+    pack(&w, "alice", &w.root.join("v.3dcv"));
+    w.public
+        .store(
+            "head",
+            &w.root.join("v.3dcv"),
+            &["bob".into()],
+            false,
+            |_, _| {},
+        )
+        .unwrap();
+    let bob = w.user("bob");
+    let refused = [
+        w.root.join("public/keystore.3dk"),
+        w.root.join("public/volumes/head.3dcv"),
+        w.root.join("public/volumes/new.3dcv"),
+        w.root.join("public/policies/other.3dk"),
+        w.root.join("public/writers.3dk"),
+        w.root.join("public/params.3dk"),
+        w.root.join("public/.lock"),
+        w.root.join("private/opacity-keys.3dk"),
+        w.root.join("kma/master.3dk"),
+        w.root.join("kma/nested/new"),
+        bob.keys_path(),
+        bob.params_path(),
+        // Through `..` and through a link to the directory.
+        w.root.join("users/bob/../bob/keys.3dk"),
+        w.root.join("to-public/keystore.3dk"),
+    ];
+    std::os::unix::fs::symlink(w.root.join("public"), w.root.join("to-public")).unwrap();
+    for path in &refused {
+        let before = std::fs::read(path).ok();
+        let err = fsio::check_output(path, true, &[]).unwrap_err();
+        assert!(
+            matches!(err, Error::OutputIsPartyState { .. }),
+            "{}: {err}",
+            path.display()
+        );
+        assert!(err.to_string().contains("write it outside"), "{err}");
+        assert_eq!(std::fs::read(path).ok(), before);
+    }
+    // Whose directory it is, in words.
+    let err = fsio::check_output(&w.root.join("public/keystore.3dk"), true, &[]).unwrap_err();
+    assert!(err.to_string().contains("the public cloud's"), "{err}");
+    let err = fsio::check_output(&w.root.join("kma/master.3dk"), true, &[]).unwrap_err();
+    assert!(err.to_string().contains("the KMA's"), "{err}");
+    // A new file at the top of a user's directory, and anywhere outside.
+    fsio::check_output(&w.root.join("users/bob/view.req"), false, &[]).unwrap();
+    fsio::check_output(&w.root.join("out.png"), true, &[]).unwrap();
+    fsio::check_output(&w.root.join("new/deeper/out.png"), false, &[]).unwrap();
+}
+
+/// What a process killed mid-write leaves (its staging file and the format
+/// writer's partial beside it, a half-made directory) goes at the next
+/// locked change of the same party; a running process's, this one's
+/// included, and files that only look alike stay.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_killed_writers_leftovers_go_at_the_partys_next_change() {
+    let w = world();
+    pack(&w, "alice", &w.root.join("v.3dcv"));
+    let vols = w.root.join("public/volumes");
+    std::fs::create_dir_all(&vols).unwrap();
+    // No process has an id this large (Linux caps them at 2^22).
+    let dead = 4_000_000_000u32;
+    let me = std::process::id();
+    let gone = [
+        vols.join(format!(".head.3dcv.{dead}-3.staging")),
+        vols.join(format!("..head.3dcv.{dead}-3.staging.{dead}.partial")),
+        w.root.join(format!("public/.keystore.3dk.{dead}-0.tmp")),
+    ];
+    let kept = [
+        vols.join(format!(".head.3dcv.{me}-3.staging")),
+        vols.join(format!(".head.3dcv.{dead}-x.staging")),
+        vols.join(format!(".head.3dcv.{dead}-3.other")),
+        vols.join("head.3dcv.partial"),
+    ];
+    for f in gone.iter().chain(&kept) {
+        std::fs::write(f, b"x").unwrap();
+    }
+    let half_made = w.root.join(format!("public/.renders.{dead}-1.init"));
+    std::fs::create_dir_all(half_made.join("inner")).unwrap();
+    w.public
+        .store(
+            "head",
+            &w.root.join("v.3dcv"),
+            &["bob".into()],
+            false,
+            |_, _| {},
+        )
+        .unwrap();
+    for f in &gone {
+        assert!(!f.exists(), "{} was left", f.display());
+    }
+    assert!(!half_made.exists());
+    for f in &kept {
+        assert!(f.exists(), "{} was removed", f.display());
+    }
+    assert_eq!(fsio::remove_leftovers(&w.root.join("public")), 0);
 }

@@ -8,7 +8,7 @@
 //! order at open and recorded in `schema_version`.
 
 use std::{
-    path::Path,
+    path::{Path, PathBuf},
     sync::Mutex,
     time::{SystemTime, UNIX_EPOCH},
 };
@@ -219,11 +219,16 @@ impl Sql for Pg<'_, '_> {
 
 enum Backend {
     Sqlite(Mutex<rusqlite::Connection>),
-    Postgres(Mutex<postgres::Client>),
+    /// `None` only while [`Db`] is dropped.
+    Postgres(Mutex<Option<postgres::Client>>),
 }
 
 /// The advisory lock every PostgreSQL transaction takes first.
 const PG_LOCK: i64 = 0x3dc4_9e7e;
+
+/// The session-level advisory lock a server holds on its PostgreSQL
+/// database while it runs ([`Db::hold_for`]).
+const PG_SERVER_LOCK: i64 = 0x3dc4_5e7f;
 
 /// The schema, one migration per entry. `{blob}` and `{serial}` become
 /// each backend's types.
@@ -254,6 +259,11 @@ const MIGRATIONS: &[&str] = &[
 pub struct Db {
     backend: Backend,
     url: String,
+    /// A server's hold on a database file outside its directory, while it
+    /// runs ([`Db::hold_for`]).
+    hold: Option<crypt3d_protocol::fsio::ServerLock>,
+    /// The SQLite file, when not PostgreSQL.
+    file: Option<PathBuf>,
 }
 
 impl std::fmt::Debug for Db {
@@ -298,6 +308,8 @@ impl Db {
         let db = Self {
             backend: Backend::Sqlite(Mutex::new(conn)),
             url: format!("sqlite:{}", path.display()),
+            hold: None,
+            file: (url.is_some()).then(|| path.clone()),
         };
         db.migrate()?;
         Ok(db)
@@ -319,11 +331,51 @@ impl Db {
         }
         .map_err(|e| Error::Db(format!("connecting to {shown}: {}", pg_err(e))))?;
         let db = Self {
-            backend: Backend::Postgres(Mutex::new(client)),
+            backend: Backend::Postgres(Mutex::new(Some(client))),
             url: shown,
+            hold: None,
+            file: None,
         };
         db.migrate()?;
         Ok(db)
+    }
+
+    /// Holds this database for one server (`party`, "public cloud") for as
+    /// long as it is open, or fails with [`crate::Error::Config`] naming the
+    /// database if another server holds it: PostgreSQL by a session-level
+    /// advisory lock, an SQLite file named by URL by a lock file beside it
+    /// (the embedded `DIR/cloud.db` is held by the directory's own lock).
+    pub fn hold_for(&mut self, party: &'static str) -> Result<()> {
+        match &self.backend {
+            Backend::Postgres(c) => {
+                let held = blocking(|| {
+                    let mut client = c.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                    let client = client.as_mut().ok_or_else(lost)?;
+                    client
+                        .query_one("SELECT pg_try_advisory_lock($1)", &[&PG_SERVER_LOCK])
+                        .map(|r| r.get::<_, bool>(0))
+                        .map_err(pg_err)
+                })?;
+                if !held {
+                    return Err(Error::Config(format!(
+                        "the database {} is in use by another server; stop it first, or give this {party} a database of its own",
+                        self.url
+                    )));
+                }
+            }
+            Backend::Sqlite(_) => {
+                if let Some(file) = &self.file {
+                    let mut lock = file.clone().into_os_string();
+                    lock.push("-server.lock");
+                    self.hold = Some(crypt3d_protocol::fsio::ServerLock::at(
+                        Path::new(&lock),
+                        file,
+                        party,
+                    )?);
+                }
+            }
+        }
+        Ok(())
     }
 
     /// The database's URL (for logs; no password).
@@ -345,8 +397,9 @@ impl Db {
             }
             Backend::Postgres(c) => {
                 let mut client = c.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                let client = client.as_mut().ok_or_else(lost)?;
                 if client.is_closed() {
-                    return Err(Error::Db("the connection to PostgreSQL was lost".into()));
+                    return Err(lost());
                 }
                 let mut tx = client.transaction().map_err(pg_err)?;
                 tx.execute("SELECT pg_advisory_xact_lock($1)", &[&PG_LOCK])
@@ -400,6 +453,30 @@ impl Db {
     /// Appends to the audit log.
     pub fn audit(&self, actor: &str, action: &str, object: &str, detail: &str) -> Result<()> {
         self.tx(|t| audit(t, actor, action, object, detail))
+    }
+}
+
+fn lost() -> Error {
+    Error::Db("the connection to PostgreSQL was lost".into())
+}
+
+impl Drop for Db {
+    fn drop(&mut self) {
+        if let Backend::Postgres(c) = &mut self.backend
+            && let Some(client) = c
+                .get_mut()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .take()
+        {
+            // The client closes on a runtime of its own, which cannot
+            // start on a thread that drives one (a server that fails to
+            // start drops its database inside its async start-up).
+            if tokio::runtime::Handle::try_current().is_ok() {
+                let _ = std::thread::spawn(move || drop(client)).join();
+            } else {
+                drop(client);
+            }
+        }
     }
 }
 

@@ -77,16 +77,21 @@ pub struct PrivateServer {
     anchors: Vec<rustls::pki_types::TrustAnchor<'static>>,
     /// The workers' queue and store, when compositing is scaled out.
     scale: Option<crypt3d_workers::Scale>,
+    /// This server's hold on its directory while it runs.
+    _lock: crypt3d_protocol::fsio::ServerLock,
 }
 
 /// Runs the private cloud until SIGTERM.
 pub async fn run(config: PrivateConfig) -> Result<()> {
+    // First: a second server on this directory would clean up under the
+    // one running there.
+    let lock = crypt3d_protocol::fsio::ServerLock::acquire(&config.dir, "private cloud")?;
     let creds = common::server_credentials(&config.dir, Role::PrivateCloud)?;
     let tls = creds.server_config()?;
     let public =
         Client::new(&creds, &config.public, Role::PublicCloud)?.with_tap(config.tap.clone());
-    crypt3d_protocol::fsio::ensure_private_dir(&config.dir)?;
-    let db = Db::open(config.db.as_deref(), &config.dir)?;
+    let mut db = Db::open(config.db.as_deref(), &config.dir)?;
+    db.hold_for("private cloud")?;
     // Jobs it was finishing when it stopped are done again from the
     // start: the public cloud gives them out anew (below).
     common::fail_interrupted(
@@ -109,6 +114,7 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
         public,
         anchors: creds.trust_anchors()?,
         scale,
+        _lock: lock,
     });
     // Partial renders are composited as they stream in; an earlier
     // version kept them here first.

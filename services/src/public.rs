@@ -112,6 +112,8 @@ pub struct PublicServer {
     /// Jobs a stop left running (failed on opening): their workers are
     /// told once the queue is reached.
     interrupted: Vec<String>,
+    /// This server's hold on its directory while it runs.
+    _lock: crypt3d_protocol::fsio::ServerLock,
 }
 
 /// A render in progress.
@@ -383,10 +385,13 @@ impl PublicServer {
     /// server left running marked failed, leftover uploads and volume
     /// files no catalogue row names removed.
     pub fn open(dir: &Path, db_url: Option<&str>, limits: ServerLimits) -> Result<Self> {
-        crypt3d_protocol::fsio::ensure_private_dir(dir)?;
+        // First: a second server on this directory would clean up under
+        // the one running there.
+        let lock = crypt3d_protocol::fsio::ServerLock::acquire(dir, "public cloud")?;
         // Before anything else: without it no request can be rendered.
         let seal = proto::load_seal(dir)?;
-        let db = Db::open(db_url, dir)?;
+        let mut db = Db::open(db_url, dir)?;
+        db.hold_for("public cloud")?;
         let running = [
             RenderJob::Queued,
             RenderJob::Rendering,
@@ -447,6 +452,7 @@ impl PublicServer {
             live: std::sync::Mutex::new(HashMap::new()),
             scale: None,
             interrupted,
+            _lock: lock,
         })
     }
 
