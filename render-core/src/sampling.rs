@@ -127,40 +127,15 @@ pub fn ray_samples(
     q: u32,
     max_samples: u32,
 ) -> Vec<Sample> {
-    let Some((o, d)) = view.ray(px, py) else {
+    let Some(span) = Span::of(view, grid, px, py) else {
         return Vec::new();
     };
-    let s = DVec3::from(grid.spacing);
-    let half = DVec3::from(grid.dims.map(|v| (v - 1) as f64 / 2.0));
-    let (o, d) = (
-        grid.orientation.to_index_frame(o),
-        grid.orientation.to_index_frame(d),
-    );
-    let oi = o / s + half;
-    let Some(di) = (d / s).try_normalize() else {
-        return Vec::new();
-    };
-    let hi = DVec3::from(grid.dims.map(|v| (v - 1) as f64));
-    let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
-    for a in 0..3 {
-        if di[a].abs() < 1e-12 {
-            if oi[a] < 0.0 || oi[a] > hi[a] {
-                return Vec::new();
-            }
-        } else {
-            let (ta, tb) = ((0.0 - oi[a]) / di[a], (hi[a] - oi[a]) / di[a]);
-            t0 = t0.max(ta.min(tb));
-            t1 = t1.min(ta.max(tb));
-        }
-    }
-    if t1.is_nan() || t1 < t0 {
-        return Vec::new();
-    }
+    let Span { oi, di, hi, t1, .. } = span;
     let scale = f64::from(1u32 << q);
     let mut out = Vec::new();
     let mut k = 0u64;
     while out.len() < max_samples as usize {
-        let t = t0 + k as f64 * view.step;
+        let t = span.t(k, view.step);
         if t > t1 {
             break;
         }
@@ -185,6 +160,83 @@ pub fn ray_samples(
     out
 }
 
+/// How many samples [`ray_samples`] gives the ray through `(px, py)`, in
+/// constant time: the first `k` whose `t0 + k·step` passes the exit point,
+/// found from the quotient and corrected by the same sums the sampler
+/// evaluates (they grow with `k`), so the two always agree.
+pub fn ray_length(view: &View, grid: &Grid, px: u32, py: u32, max_samples: u32) -> u32 {
+    let Some(span) = Span::of(view, grid, px, py) else {
+        return 0;
+    };
+    let (step, cap) = (view.step, u64::from(max_samples));
+    if !step.is_finite() || step <= 0.0 {
+        // Only a view that fails validation gets here: the sampler itself.
+        let n = ray_samples(view, grid, px, py, 0, max_samples).len();
+        return u32::try_from(n).unwrap_or(max_samples);
+    }
+    let guess = ((span.t1 - span.t0) / step).floor();
+    let mut k = if guess.is_finite() && guess >= 0.0 {
+        (guess as u64).saturating_add(1).min(cap)
+    } else {
+        0
+    };
+    while k > 0 && span.t(k - 1, step) > span.t1 {
+        k -= 1;
+    }
+    while k < cap && span.t(k, step) <= span.t1 {
+        k += 1;
+    }
+    // k ≤ cap = max_samples.
+    u32::try_from(k).unwrap_or(max_samples)
+}
+
+/// A ray in voxel index space, clipped to the box `[0, d−1]³`: samples at
+/// `t0 + k·step` while they do not pass `t1`.
+#[derive(Clone, Copy)]
+struct Span {
+    oi: DVec3,
+    di: DVec3,
+    hi: DVec3,
+    t0: f64,
+    t1: f64,
+}
+
+impl Span {
+    fn of(view: &View, grid: &Grid, px: u32, py: u32) -> Option<Self> {
+        let (o, d) = view.ray(px, py)?;
+        let s = DVec3::from(grid.spacing);
+        let half = DVec3::from(grid.dims.map(|v| (v - 1) as f64 / 2.0));
+        let (o, d) = (
+            grid.orientation.to_index_frame(o),
+            grid.orientation.to_index_frame(d),
+        );
+        let oi = o / s + half;
+        let di = (d / s).try_normalize()?;
+        let hi = DVec3::from(grid.dims.map(|v| (v - 1) as f64));
+        let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+        for a in 0..3 {
+            if di[a].abs() < 1e-12 {
+                if oi[a] < 0.0 || oi[a] > hi[a] {
+                    return None;
+                }
+            } else {
+                let (ta, tb) = ((0.0 - oi[a]) / di[a], (hi[a] - oi[a]) / di[a]);
+                t0 = t0.max(ta.min(tb));
+                t1 = t1.min(ta.max(tb));
+            }
+        }
+        if t1.is_nan() || t1 < t0 {
+            return None;
+        }
+        Some(Self { oi, di, hi, t0, t1 })
+    }
+
+    /// The parameter of sample `k`, exactly as the sampler computes it.
+    fn t(&self, k: u64, step: f64) -> f64 {
+        self.t0 + k as f64 * step
+    }
+}
+
 /// Samples of every ray of `view` through `grid`, each ray at most
 /// `max_samples` (the lengths [`ray_samples`] gives, summed over the
 /// image in parallel): the public cloud's work for the view, countable by
@@ -192,7 +244,7 @@ pub fn ray_samples(
 pub fn count_samples(view: &View, grid: &Grid, max_samples: u32) -> u64 {
     let rows: Vec<u64> = crate::par::map_indexed(view.height as usize, |py| {
         (0..view.width)
-            .map(|px| ray_samples(view, grid, px, py as u32, 0, max_samples).len() as u64)
+            .map(|px| u64::from(ray_length(view, grid, px, py as u32, max_samples)))
             .sum()
     });
     rows.iter().sum()
