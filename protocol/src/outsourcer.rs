@@ -62,11 +62,15 @@ pub struct Prepared {
 /// Largest transfer-function file read.
 const MAX_TF_BYTES: u64 = 1 << 20;
 
-/// Data preparation (the 3DCrypt paper's pipeline): reads the scalar volume, classifies it with
-/// the transfer function and shades it, giving V′ and the metadata the
-/// volume header records. The transfer function and shading are checked
-/// before the volume is read, so a bad one fails first.
-pub fn prepare(source: &Source, looks: &Looks) -> Result<Prepared> {
+/// Checks `looks` for `source` as [`prepare`] does first (the transfer
+/// function found and parsed, the shading's terms in range), without
+/// reading the volume: a command checks it before any expensive step.
+pub fn check_looks(source: &Source, looks: &Looks) -> Result<()> {
+    chosen_looks(source, looks).map(|_| ())
+}
+
+/// The transfer function and shading `looks` names for `source`, checked.
+fn chosen_looks(source: &Source, looks: &Looks) -> Result<(TransferFunction, Option<Shading>)> {
     let default_tf = match source {
         Source::File(_) => "mri-head",
         Source::Phantom(_) => "phantom",
@@ -97,6 +101,15 @@ pub fn prepare(source: &Source, looks: &Looks) -> Result<Prepared> {
     if let Some(s) = &shading {
         s.validate()?;
     }
+    Ok((tf, shading))
+}
+
+/// Data preparation (the 3DCrypt paper's pipeline): reads the scalar volume, classifies it with
+/// the transfer function and shades it, giving V′ and the metadata the
+/// volume header records. The transfer function and shading are checked
+/// before the volume is read, so a bad one fails first.
+pub fn prepare(source: &Source, looks: &Looks) -> Result<Prepared> {
+    let (tf, shading) = chosen_looks(source, looks)?;
     let (vol, mut notes) = match source {
         Source::File(p) => crypt3d_readers::read_any_noted(p).map_err(Error::Input)?,
         Source::Phantom(n) => (shepp_logan(*n), Vec::new()),

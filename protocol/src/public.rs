@@ -341,6 +341,9 @@ impl PublicCloudDir {
         let keys = self.load_keystore::<W>(bits)?;
         let policy = rules::authorise_render(&mut self.catalogue(bits), name, req.user())?;
         drop(lock);
+        // Counted before the volume is verified: an over-limit request is
+        // refused before any of the work.
+        samples_within(&view, &req, limits)?;
         let seal = self.load_seal()?;
         let cloud = verified_cloud::<H, L, W>(&m, &view, &path, &keys, &policy)?
             .with_limits(limits)
@@ -857,6 +860,27 @@ fn parse_volume<'m>(m: &'m Mapped, path: &Path) -> Result<VolumeView<'m>> {
         path: path.to_path_buf(),
         source,
     })
+}
+
+/// The samples answering `req` on the volume file `path` takes, from the
+/// volume's header and the request's view alone (nothing is rendered or
+/// verified), refused if over `limits`: what a server checks before it
+/// accepts a render, so that an over-limit request is refused at once.
+pub fn request_samples(path: &Path, req: &RenderRequest, limits: RenderLimits) -> Result<u64> {
+    let m = Mapped::open(path)?;
+    samples_within(&parse_volume(&m, path)?, req, limits)
+}
+
+/// [`request_samples`] on a parsed volume.
+fn samples_within(view: &VolumeView<'_>, req: &RenderRequest, limits: RenderLimits) -> Result<u64> {
+    let h = view.header();
+    let v = req.view();
+    v.validate()?;
+    limits.check_pixels(u64::from(v.width) * u64::from(v.height))?;
+    let grid = crypt3d_render::sampling::Grid::of_header(h)?;
+    let samples = crypt3d_render::sampling::count_samples(v, &grid, h.fixed_point().max_samples);
+    limits.check_samples(samples)?;
+    Ok(samples)
 }
 
 /// The modulus size of a volume file (from its header).

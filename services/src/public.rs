@@ -827,6 +827,24 @@ impl PublicServer {
             _ => "per-sample",
         };
         let (name, limits) = (name.to_string(), self.limits.clone());
+        // The work is counted before the job is accepted: a request over
+        // the limits is refused now, not accepted and failed later.
+        let (n, u, r) = (name.clone(), user.clone(), req.clone());
+        self.blocking(move |s| {
+            let (file, _) = s.db.tx(|t| {
+                rules::authorise_render(&mut SqlCatalogue(t), &n, &u)?;
+                stored_volume(t, &n)?
+                    .ok_or_else(|| Error::Db("a catalogue row vanished in its transaction".into()))
+            })?;
+            let volume = s.dir.join("volumes").join(file);
+            Ok(proto::request_samples(
+                &volume,
+                &r,
+                crypt3d_render::RenderLimits::DEFAULT,
+            )?)
+        })
+        .await
+        .map_err(error_reply)?;
         let (uid, jid) = (user.clone(), id.clone());
         let r = self
             .blocking(move |s| {

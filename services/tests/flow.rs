@@ -1011,3 +1011,56 @@ fn a_vanished_private_clouds_jobs_fail_when_the_lease_runs_out() {
     rt.block_on(as_alice.call(http::Method::POST, "/v1/volumes/pv/render", req))
         .unwrap();
 }
+
+/// A render over the public cloud's sample limit (a tiny step on a large
+/// image) is refused when it is submitted, with the count and the limit,
+/// and no job is made for it; within the limit the same request renders.
+#[test]
+fn an_over_limit_render_is_refused_before_it_is_accepted() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let d = start_opts(&rt, None, false);
+    let mut rng = os_rng().unwrap();
+    let alice_dir = UserDir::new(&d.root.join("alice"));
+    rt.block_on(client::add_user(
+        &d.kma, "alice", &alice_dir, &d.public, None, &mut rng,
+    ))
+    .unwrap();
+    let (v, _, as_alice) = upload_and_play_private(&rt, &d, &alice_dir, &[], &alice_dir);
+    let mut big = view(v.dims, v.spacing, 2048);
+    big.step = 0.01;
+    let (req, _) = alice_dir
+        .request("alice", big, ColourPredecryption::PerSample, &mut rng)
+        .unwrap();
+    let err = rt
+        .block_on(as_alice.call_json::<serde_json::Value>(
+            http::Method::POST,
+            "/v1/volumes/pv/render",
+            req,
+        ))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("samples exceed this party's limit of 67108864"),
+        "{err}"
+    );
+    let db = crypt3d_services::db::Db::open(None, &d.root.join("public")).unwrap();
+    let jobs = db.tx(|t| t.query("SELECT id FROM jobs", &[])).unwrap();
+    assert!(jobs.is_empty(), "a job was made for the refused render");
+    // The same volume, a small view: accepted.
+    let (req, _) = alice_dir
+        .request(
+            "alice",
+            view(v.dims, v.spacing, 2),
+            ColourPredecryption::PerSample,
+            &mut rng,
+        )
+        .unwrap();
+    let (status, _) = rt
+        .block_on(as_alice.call_json::<serde_json::Value>(
+            http::Method::POST,
+            "/v1/volumes/pv/render",
+            req,
+        ))
+        .unwrap();
+    assert_eq!(status, http::StatusCode::ACCEPTED);
+}

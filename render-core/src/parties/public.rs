@@ -633,7 +633,7 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
     fn prepare(&self, req: &RenderRequest) -> Result<(RayJob<'_, 'a, H, L, W>, PartialRenderHead)> {
         let sk = self.authorise(req)?;
         let job = RayJob::new(self, req, sk)?;
-        let ray_lengths = par::map_indexed(job.perm.len(), |slot| job.samples(slot).len() as u32);
+        let ray_lengths = par::map_indexed(job.perm.len(), |slot| job.length(slot));
         self.limits
             .check_samples(ray_lengths.iter().map(|l| u64::from(*l)).sum())?;
         let head = job.head(req, ray_lengths)?;
@@ -835,6 +835,12 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
             self.fixed.weight_bits,
             self.fixed.max_samples,
         )
+    }
+
+    /// How many samples slot `slot`'s ray has, without sampling it.
+    fn length(&self, slot: usize) -> u32 {
+        let (px, py) = crate::render::pixel_xy(&self.view, self.perm[slot] as usize);
+        crate::sampling::ray_length(&self.view, &self.cloud.grid, px, py, self.fixed.max_samples)
     }
 
     /// The partial render's head.
