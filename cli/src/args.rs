@@ -187,7 +187,8 @@ pub enum Cmd {
         /// Refuse a request of more samples than this (all rays together;
         /// the paper's 256² view of a 256³ volume takes 3.4 M). The work is
         /// printed, with a time measured on this machine, before it starts.
-        #[arg(long, default_value_t = DEFAULT_MAX_SAMPLES)]
+        #[arg(long, default_value_t = DEFAULT_MAX_SAMPLES,
+              value_parser = clap::value_parser!(u64).range(1..))]
         max_samples: u64,
     },
     /// Private cloud: composite a partial render into an encrypted image.
@@ -701,16 +702,20 @@ pub struct LooksArgs {
     #[arg(long)]
     pub no_shading: bool,
     /// Ambient shading term, 0 to 1.
-    #[arg(long, default_value_t = Shading::default().ambient)]
+    #[arg(long, default_value_t = Shading::default().ambient, allow_hyphen_values = true,
+          value_parser = number_in_f32(0.0, 1.0))]
     pub ambient: f32,
     /// Diffuse shading term, 0 to 1.
-    #[arg(long, default_value_t = Shading::default().diffuse)]
+    #[arg(long, default_value_t = Shading::default().diffuse, allow_hyphen_values = true,
+          value_parser = number_in_f32(0.0, 1.0))]
     pub diffuse: f32,
     /// Specular shading term, 0 to 1 (a highlight as seen from the light).
-    #[arg(long, default_value_t = Shading::default().specular)]
+    #[arg(long, default_value_t = Shading::default().specular, allow_hyphen_values = true,
+          value_parser = number_in_f32(0.0, 1.0))]
     pub specular: f32,
     /// Specular exponent, 1 to 1000.
-    #[arg(long, default_value_t = Shading::default().shininess)]
+    #[arg(long, default_value_t = Shading::default().shininess, allow_hyphen_values = true,
+          value_parser = number_in_f32(1.0, 1000.0))]
     pub shininess: f32,
     /// Direction towards the light in patient space, `L,P,S`
     /// (+x the patient's left, +y posterior, +z superior; default
@@ -841,24 +846,28 @@ pub struct CameraArgs {
     pub named: NamedViewArg,
     /// Degrees the camera turns about the view's up axis (positive: towards
     /// the image's right).
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true,
+          value_parser = number_in(-360.0, 360.0, Ends::Closed))]
     pub azimuth: f64,
     /// Degrees the camera rises towards the view's up direction.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true,
+          value_parser = number_in(-90.0, 90.0, Ends::Open))]
     pub elevation: f64,
     /// Camera distance from the centre, in volume diagonals (default: the
     /// nearest that keeps the whole volume in the image).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = number_in(0.0, 1000.0, Ends::OpenClosed))]
     pub distance: Option<f64>,
     /// Vertical field of view (degrees); ignored with --ortho.
-    #[arg(long, default_value_t = crypt3d_render::DEFAULT_FOV_DEGREES)]
+    #[arg(long, default_value_t = crypt3d_render::DEFAULT_FOV_DEGREES,
+          allow_hyphen_values = true, value_parser = number_in(0.1, 179.0, Ends::Open))]
     pub fov: f64,
     /// Orthographic projection with this view height (world units, mm for
     /// most inputs).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true, value_parser = number_in(0.0, 1e9, Ends::Open))]
     pub ortho: Option<f64>,
-    /// Sampling step along rays, in voxels.
-    #[arg(long, default_value_t = 1.0)]
+    /// Sampling step along rays, in voxels (0.01 to 1000).
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true,
+          value_parser = number_in(0.01, 1000.0, Ends::Closed))]
     pub step: f64,
 }
 
@@ -894,11 +903,13 @@ impl CameraArgs {
 /// The view of a request.
 #[derive(Debug, Clone, Args)]
 pub struct ViewArgs {
-    /// Image width.
-    #[arg(long, default_value_t = 256)]
+    /// Image width (1 to 8192; with the height, at most 2048² pixels).
+    #[arg(long, default_value_t = 256,
+          value_parser = clap::value_parser!(u32).range(1..=i64::from(crypt3d_render::MAX_IMAGE_SIDE)))]
     pub width: u32,
-    /// Image height.
-    #[arg(long, default_value_t = 256)]
+    /// Image height (1 to 8192).
+    #[arg(long, default_value_t = 256,
+          value_parser = clap::value_parser!(u32).range(1..=i64::from(crypt3d_render::MAX_IMAGE_SIDE)))]
     pub height: u32,
     #[command(flatten)]
     pub camera: CameraArgs,
@@ -960,6 +971,58 @@ pub struct RequestArgs {
 /// The default `--max-samples` of `render` and `demo`: 2²⁵, room for a
 /// 256² view of a 256³ volume at step 1 (about 20 M samples).
 pub const DEFAULT_MAX_SAMPLES: u64 = 1 << 25;
+
+/// Which ends of a range [`number_in`] accepts.
+#[derive(Debug, Clone, Copy)]
+pub enum Ends {
+    /// Both.
+    Closed,
+    /// Neither.
+    Open,
+    /// The upper only.
+    OpenClosed,
+}
+
+/// A parser of a finite number within `lo`–`hi`: a view's or a shading's
+/// value is refused as the command line is read, before any work, rather
+/// than by the renderer after the steps before it.
+pub fn number_in(
+    lo: f64,
+    hi: f64,
+    ends: Ends,
+) -> impl Fn(&str) -> Result<f64, String> + Clone + Send + Sync + 'static {
+    move |s: &str| {
+        let v: f64 = s
+            .trim()
+            .parse()
+            .map_err(|_| format!("{s:?} is not a number"))?;
+        let ok = v.is_finite()
+            && match ends {
+                Ends::Closed => (lo..=hi).contains(&v),
+                Ends::Open => v > lo && v < hi,
+                Ends::OpenClosed => v > lo && v <= hi,
+            };
+        if ok {
+            Ok(v)
+        } else {
+            let (a, b) = match ends {
+                Ends::Closed => ("", ""),
+                Ends::Open => (" (exclusive)", " (exclusive)"),
+                Ends::OpenClosed => (" (exclusive)", ""),
+            };
+            Err(format!("must be between {lo}{a} and {hi}{b}"))
+        }
+    }
+}
+
+/// [`number_in`] for a shading term (both ends included).
+pub fn number_in_f32(
+    lo: f32,
+    hi: f32,
+) -> impl Fn(&str) -> Result<f32, String> + Clone + Send + Sync + 'static {
+    let f = number_in(f64::from(lo), f64::from(hi), Ends::Closed);
+    move |s: &str| f(s).map(|v| v as f32)
+}
 
 /// Parses a modulus size: 1024, 2048 or 3072.
 pub fn parse_bits(s: &str) -> Result<u32, String> {
@@ -1114,7 +1177,8 @@ pub struct DemoArgs {
     pub camera: CameraArgs,
     /// Refuse a view of more samples than this (all rays together); the
     /// work is printed, with a time measured on this machine, first.
-    #[arg(long, default_value_t = DEFAULT_MAX_SAMPLES)]
+    #[arg(long, default_value_t = DEFAULT_MAX_SAMPLES,
+          value_parser = clap::value_parser!(u64).range(1..))]
     pub max_samples: u64,
 }
 

@@ -305,6 +305,13 @@ pub fn run(a: &DemoArgs, progress: &Progress) -> Result<()> {
         bail!("--image must be between 1 and 4096");
     }
     let size = key_size(a.modulus_bits)?;
+    // Everything the steps will need, checked before the first (the KMA's
+    // keys, the packing) takes its time: the looks, and the view on the
+    // volume's shape (a view's values are range-checked as parsed).
+    crate::input::check_looks(&a.input_args())?;
+    a.camera
+        .view([1.0; 3], &Default::default(), a.image, a.image)
+        .validate()?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     if a.services {
         return crate::demo_net::demo_services(a, size, progress);

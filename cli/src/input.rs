@@ -17,6 +17,13 @@ pub fn warn_if_shared(layout: crypt3d_format::Layout) {
     }
 }
 
+/// Checks the chosen input's looks (transfer function, shading) before any
+/// expensive step, as reading it would check them first.
+pub fn check_looks(a: &InputArgs) -> Result<()> {
+    outsourcer::check_looks(&a.source()?, &a.looks.looks()?)?;
+    Ok(())
+}
+
 /// Reads and classifies the chosen input (with a spinner).
 pub fn load_classified(
     a: &InputArgs,

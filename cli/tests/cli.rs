@@ -1590,3 +1590,33 @@ fn outputs_never_replace_a_partys_state_or_an_input_even_with_force() {
         );
     }
 }
+
+/// Bad view, shading and limit values are refused before any work, each
+/// naming its option: the demo's output directory is not even made.
+#[test]
+fn bad_view_and_looks_values_are_refused_before_any_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let cases: &[(&[&str], &str)] = &[
+        (&["--step", "0"], "--step"),
+        (&["--fov", "0"], "--fov"),
+        (&["--ortho", "0"], "--ortho"),
+        (&["--azimuth", "NaN"], "--azimuth"),
+        (&["--elevation", "1e300"], "--elevation"),
+        (&["--distance=-5"], "--distance"),
+        (&["--max-samples", "0"], "--max-samples"),
+        (&["--ambient", "2"], "--ambient"),
+        (&["--tf", "nosuch"], "nosuch"),
+        (&["--light", "0,0,0"], "light"),
+    ];
+    for (extra, named) in cases {
+        let mut args = vec!["demo", "--layout", "per-voxel", "--out", s(&out)];
+        args.extend_from_slice(extra);
+        let o = run(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{extra:?} was accepted");
+        assert!(!err.contains("panicked"), "{extra:?}: {err}");
+        assert!(err.contains(named), "{extra:?}: {err}");
+        assert!(!out.exists(), "{extra:?}: work began before the refusal");
+    }
+}
