@@ -940,6 +940,14 @@ impl ViewArgs {
         };
         Ok(self.camera.view(e, orientation, self.width, self.height))
     }
+
+    /// Refuses an image larger than every party renders (2048² pixels,
+    /// [`crypt3d_render::RenderLimits::DEFAULT`]), before a request is made.
+    pub fn check_pixels(&self) -> anyhow::Result<()> {
+        crypt3d_render::RenderLimits::DEFAULT
+            .check_pixels(u64::from(self.width) * u64::from(self.height))
+            .map_err(|e| anyhow::anyhow!("--width × --height: {e}"))
+    }
 }
 
 /// `request` arguments.

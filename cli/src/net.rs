@@ -413,6 +413,7 @@ pub fn policy(
 /// `view`.
 pub fn view(a: &NetViewArgs, force: bool, progress: &Progress) -> Result<()> {
     crypt3d_protocol::fsio::check_output(&a.out, force, &[])?;
+    a.view.check_pixels()?;
     let c = UserClient::new(&a.keys, &a.public, Some(&a.private))?;
     let list = block_on(c.volumes())??;
     let Some(entry) = list.iter().find(|v| v.name == a.volume) else {

@@ -307,6 +307,7 @@ fn store(
 }
 
 fn request(a: &RequestArgs, force: bool) -> Result<()> {
+    a.view.check_pixels()?;
     let user = UserDir::new(&a.keys);
     let keys = [
         (user.keys_path(), "user's key file"),

@@ -1620,3 +1620,39 @@ fn bad_view_and_looks_values_are_refused_before_any_work() {
         assert!(!out.exists(), "{extra:?}: work began before the refusal");
     }
 }
+
+/// A request larger than any party renders is refused when it is made,
+/// with the limit; one within it (a long thin image) is made.
+#[test]
+fn a_request_over_the_pixel_limit_is_refused_when_made() {
+    let w = setup();
+    let req = |wd: &str, ht: &str| {
+        let (out, pending) = (w.p(&format!("{wd}.req")), w.p(&format!("{wd}.pending")));
+        run(&[
+            "request",
+            "--keys",
+            s(&w.p("users/bob")),
+            "--user",
+            "bob",
+            "--width",
+            wd,
+            "--height",
+            ht,
+            "--extent",
+            "5,5,5",
+            "--out",
+            s(&out),
+            "--pending",
+            s(&pending),
+        ])
+    };
+    let o = req("4096", "4096");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("pixels exceed this party's limit of 4194304"),
+        "{err}"
+    );
+    assert!(!w.p("4096.req").exists());
+    let o = req("8192", "64");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
