@@ -270,6 +270,47 @@ pub fn read_dicom_noted(path: &Path) -> Result<(ScalarVolume, Vec<String>)> {
     Ok((v, notes))
 }
 
+/// Refuses slice positions (sorted, in mm along the slice normal) that a
+/// volume of even spacing would misplace: two slices at one position (a
+/// duplicate), or gaps that differ by more than 1% of the mean spacing
+/// (0.005 mm at least, for positions written to a few decimals).
+fn check_even(z: &[f64]) -> std::result::Result<(), Reason> {
+    if z.len() < 2 {
+        return Ok(());
+    }
+    let gaps: Vec<f64> = z.windows(2).map(|w| w[1] - w[0]).collect();
+    let mean = (z[z.len() - 1] - z[0]) / gaps.len() as f64;
+    let tolerance = (0.01 * mean).max(0.005);
+    if let Some(i) = gaps.iter().position(|g| *g < tolerance.min(mean / 2.0)) {
+        refuse!(
+            "DICOM slices {} and {} (in position order) lie at the same position, {:.3} mm along \
+             the slice normal: a duplicate slice; remove one",
+            i + 1,
+            i + 2,
+            z[i]
+        );
+    }
+    let (lo, hi) = gaps
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), g| {
+            (a.min(*g), b.max(*g))
+        });
+    if hi - mean > tolerance || mean - lo > tolerance {
+        let at = gaps
+            .iter()
+            .position(|g| (g - mean).abs() > tolerance)
+            .unwrap_or(0);
+        refuse!(
+            "DICOM slices are unevenly spaced: gaps from {lo:.3} to {hi:.3} mm (the first off the \
+             mean {mean:.3} mm between slices {} and {}); a volume needs even spacing: resample \
+             the series or remove the extra slices",
+            at + 1,
+            at + 2
+        );
+    }
+    Ok(())
+}
+
 fn series(mut slices: Vec<Frames>) -> std::result::Result<ScalarVolume, Reason> {
     if slices.is_empty() {
         refuse!("the directory holds no DICOM files");
@@ -290,6 +331,9 @@ fn series(mut slices: Vec<Frames>) -> std::result::Result<ScalarVolume, Reason> 
         }
     }
     slices.sort_by(|a, b| a.position_z.total_cmp(&b.position_z));
+    if slices.iter().all(|s| s.ipp.is_some()) {
+        check_even(&slices.iter().map(|s| s.position_z).collect::<Vec<_>>())?;
+    }
     let (rows, cols) = (slices[0].rows, slices[0].cols);
     if slices
         .iter()

@@ -6,8 +6,8 @@ use std::path::Path;
 use crypt3d_render::{Orientation, ScalarData, ScalarVolume};
 
 use crate::{
-    MAX_INPUT_BYTES, Reason, Result, Scalar, at, decode, gunzip, read_file, refuse, spacing_value,
-    volume, voxel_count,
+    MAX_INPUT_BYTES, Reason, Result, Scalar, at, decode, read_file, refuse, spacing_value, volume,
+    voxel_count,
 };
 
 /// Bytes of a NIfTI-1 header.
@@ -168,13 +168,57 @@ fn orientation(h: &nifti::NiftiHeader) -> std::result::Result<Option<Orientation
 }
 
 /// Reads a NIfTI-1 file (`.nii` or `.nii.gz`).
+///
+/// A `.nii.gz` is decompressed no further than its header says the file
+/// is (`vox_offset` plus the voxels' bytes, and one byte more to see any
+/// trailing data): a small file that would expand past what its header
+/// justifies is refused after that much, never inflated whole.
 pub fn read_nifti(path: &Path) -> Result<ScalarVolume> {
     let bytes = read_file(path)?;
     let gz = bytes.starts_with(&[0x1f, 0x8b]);
     let bytes = if gz {
-        gunzip(&bytes, MAX_INPUT_BYTES).map_err(at(path))?
+        let head = gunzip_prefix(&bytes, HEADER).map_err(at(path))?;
+        let limit = match expected_len(&head) {
+            // Unreadable: the header's own checks below say why.
+            None => HEADER as u64,
+            Some(n) if n > MAX_INPUT_BYTES => {
+                return Err(at(path)(format!(
+                    "the NIfTI header describes a file of {n} bytes, more than the \
+                     {MAX_INPUT_BYTES} bytes this reader takes"
+                )));
+            }
+            Some(n) => n + 1,
+        };
+        gunzip_prefix(&bytes, usize::try_from(limit).unwrap_or(usize::MAX)).map_err(at(path))?
     } else {
         bytes
     };
     nifti_from_bytes(&bytes).map_err(at(path))
+}
+
+/// At most the first `n` decompressed bytes of gzip data.
+fn gunzip_prefix(bytes: &[u8], n: usize) -> std::result::Result<Vec<u8>, Reason> {
+    use std::io::Read;
+    let mut out = Vec::new();
+    flate2::read::GzDecoder::new(bytes)
+        .take(n as u64)
+        .read_to_end(&mut out)
+        .map_err(|e| format!("gzip data is corrupt: {e}"))?;
+    Ok(out)
+}
+
+/// The length of the whole file a NIfTI-1 header describes
+/// (`vox_offset + voxels × bitpix/8`), where the header is readable; the
+/// full checks are [`nifti_from_bytes`]'s.
+fn expected_len(head: &[u8]) -> Option<u64> {
+    let h = nifti::NiftiHeader::from_reader(head.get(..HEADER)?).ok()?;
+    let voxels = h.dim[1..=3]
+        .iter()
+        .try_fold(1u64, |acc, d| acc.checked_mul(u64::from(*d)))?;
+    let bytes = voxels.checked_mul(u64::try_from(h.bitpix).ok()? / 8)?;
+    let off = h.vox_offset;
+    if !off.is_finite() || off < 0.0 || off > 1e12 {
+        return None;
+    }
+    bytes.checked_add(off as u64)
 }

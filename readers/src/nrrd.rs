@@ -55,7 +55,27 @@ fn detached_path(header: &Path, f: &str) -> std::result::Result<std::path::PathB
              (no absolute path, no '..')"
         );
     }
-    Ok(header.parent().unwrap_or(Path::new(".")).join(p))
+    let dir = header
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let joined = dir.join(p);
+    // Confined by where it resolves to, not by how it is spelt: a link
+    // (to a file, or a directory on the way) may not lead outside.
+    let (Ok(base), Ok(resolved)) = (std::fs::canonicalize(dir), std::fs::canonicalize(&joined))
+    else {
+        // Missing: the read that follows says so, with the path.
+        return Ok(joined);
+    };
+    if !resolved.starts_with(&base) {
+        refuse!(
+            "NRRD data file {f:?} resolves to {}, outside the header's directory {} \
+             (through a symbolic link)",
+            resolved.display(),
+            base.display()
+        );
+    }
+    Ok(resolved)
 }
 
 fn numbers<T: std::str::FromStr>(s: &str, what: &str) -> std::result::Result<Vec<T>, Reason> {

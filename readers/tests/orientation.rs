@@ -368,3 +368,42 @@ fn inputs_without_orientation_say_so() {
     let v = v.with_orientation(Orientation::IDENTITY);
     assert_eq!(quadrants(&v), expected());
 }
+
+/// A series with two slices at one position, or with a missing slice
+/// (uneven gaps), is refused in words; evenly spaced positions are read.
+#[test]
+fn dicom_duplicate_or_uneven_slice_positions_are_refused() {
+    let a = axes("LPS");
+    let iop = [a[0][0], a[0][1], a[0][2], a[1][0], a[1][1], a[1][2]];
+    let plane = DIMS[0] * DIMS[1];
+    let voxels = marker_voxels("LPS");
+    let series = |zs: &[f64]| {
+        let dir = tempfile::tempdir().unwrap();
+        for (n, z) in zs.iter().enumerate() {
+            let k = n.min(DIMS[2] - 1);
+            dicom_slice(
+                &dir.path().join(format!("IM{n:03}")),
+                iop,
+                [5.0, 5.0, *z],
+                &voxels[k * plane..(k + 1) * plane],
+                n,
+            );
+        }
+        read_any(dir.path()).map(|v| v.dims())
+    };
+    let even: Vec<f64> = (0..DIMS[2]).map(|k| 2.5 * k as f64).collect();
+    assert_eq!(series(&even).unwrap()[2], DIMS[2]);
+    let mut dup = even.clone();
+    dup[3] = dup[2];
+    let err = series(&dup).unwrap_err().to_string();
+    assert!(
+        err.contains("same position") && err.contains("duplicate"),
+        "{err}"
+    );
+    let mut gap = even.clone();
+    for z in &mut gap[4..] {
+        *z += 2.5;
+    }
+    let err = series(&gap).unwrap_err().to_string();
+    assert!(err.contains("unevenly spaced"), "{err}");
+}

@@ -317,4 +317,60 @@ fn nrrd_detached_data_file_must_stay_below_the_header() {
     )
     .unwrap();
     check(&read_nrrd(&p).unwrap());
+    // Nor through a link: to a file outside, or a directory outside on
+    // the way (the check is on the resolved path).
+    #[cfg(unix)]
+    {
+        std::os::unix::fs::symlink(&secret, inner.join("link.raw")).unwrap();
+        std::os::unix::fs::symlink(dir.path(), inner.join("up")).unwrap();
+        for f in ["link.raw", "up/secret.raw"] {
+            fs::write(
+                &p,
+                nrrd_header(&format!("encoding: raw\nendian: little\ndata file: {f}\n")),
+            )
+            .unwrap();
+            let err = read_nrrd(&p).unwrap_err().to_string();
+            assert!(err.contains("outside the header's directory"), "{f}: {err}");
+        }
+        // A link that stays inside is followed.
+        std::os::unix::fs::symlink(inner.join("data/v.raw"), inner.join("inside.raw")).unwrap();
+        fs::write(
+            &p,
+            nrrd_header("encoding: raw\nendian: little\ndata file: inside.raw\n"),
+        )
+        .unwrap();
+        check(&read_nrrd(&p).unwrap());
+    }
+}
+
+/// A small `.nii.gz` that would expand far past what its header describes
+/// is refused having decompressed only what the header justifies (one
+/// byte more than the file it describes, as the refusal's count shows),
+/// and a header describing more than the reader takes is refused at once.
+#[test]
+fn a_nii_gz_is_decompressed_no_further_than_its_header_says() {
+    let dir = tempfile::tempdir().unwrap();
+    let pz = dir.path().join("bomb.nii.gz");
+    let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+    gz.write_all(&nifti(2, 8, [2, 3, 4], &[7u8; 24])).unwrap();
+    // 64 MiB of trailing zeros, some 64 KiB compressed.
+    let zeros = vec![0u8; 1 << 20];
+    for _ in 0..64 {
+        gz.write_all(&zeros).unwrap();
+    }
+    let bytes = gz.finish().unwrap();
+    assert!(bytes.len() < 1 << 20);
+    fs::write(&pz, bytes).unwrap();
+    let err = read_any(&pz).unwrap_err().to_string();
+    assert!(
+        err.contains("has 25 bytes after vox_offset 352") && err.contains("trailing"),
+        "{err}"
+    );
+    // A header of 30000³ u16 voxels (54 TB): refused before its data.
+    let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+    gz.write_all(&nifti(512, 16, [30000, 30000, 30000], &[0u8; 64]))
+        .unwrap();
+    fs::write(&pz, gz.finish().unwrap()).unwrap();
+    let err = read_any(&pz).unwrap_err().to_string();
+    assert!(err.contains("describes a file of"), "{err}");
 }
