@@ -217,7 +217,7 @@ fn expected_len(head: &[u8]) -> Option<u64> {
         .try_fold(1u64, |acc, d| acc.checked_mul(u64::from(*d)))?;
     let bytes = voxels.checked_mul(u64::try_from(h.bitpix).ok()? / 8)?;
     let off = h.vox_offset;
-    if !off.is_finite() || off < 0.0 || off > 1e12 {
+    if !off.is_finite() || !(0.0..=1e12).contains(&off) {
         return None;
     }
     bytes.checked_add(off as u64)
