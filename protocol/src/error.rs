@@ -67,6 +67,10 @@ pub enum Error {
         /// The party's directory.
         dir: PathBuf,
     },
+    /// A change of a volume's grants that the rules refuse (the owner
+    /// denied, a user both allowed and denied, a change of nothing), in
+    /// words naming the users.
+    PolicyRefused(String),
     /// Another server runs on this party's directory (or database).
     DirectoryInUse {
         /// The directory or database file.
@@ -376,6 +380,7 @@ impl fmt::Display for Error {
                 "{} exists already; pass --force to overwrite it",
                 path.display()
             ),
+            Error::PolicyRefused(why) => write!(f, "policy refused: {why}"),
             Error::DirectoryInUse { dir, party, pid } => write!(
                 f,
                 "{} is in use by another {party} server{}; stop it first, or give this one a directory of its own",

@@ -236,7 +236,8 @@ impl PublicCloudDir {
 
     /// `policy`: changes who may render volume `name`; returns the
     /// resulting access list ([`rules::change_grants`]: the owner cannot be
-    /// denied).
+    /// denied, only enrolled users are granted, a change of nothing is
+    /// refused).
     pub fn set_policy(
         &self,
         name: &str,
@@ -473,6 +474,10 @@ impl Catalogue for DirCatalogue<'_> {
         let (active, revoked) = self.key_store_status(id)?;
         Ok(active || revoked)
     }
+
+    fn is_user(&mut self, id: &str) -> Result<bool> {
+        Ok(self.key_store_status(id)?.0)
+    }
 }
 
 impl DirCatalogue<'_> {
@@ -520,7 +525,25 @@ fn drop_keys<const H: usize, const L: usize, const W: usize>(
 ) -> Result<()> {
     let mut store = dir.load_keystore::<W>(bits)?;
     store.revoke(id)?;
-    dir.save_keystore(&store, bits)
+    dir.save_keystore(&store, bits)?;
+    // Nothing of the revoked user's stays for an id enrolled again: its
+    // grants go from every volume's policy.
+    let Ok(rd) = std::fs::read_dir(dir.dir.join("policies")) else {
+        return Ok(());
+    };
+    for e in rd.flatten() {
+        let p = e.path();
+        if p.extension().is_none_or(|x| x != "3dk") {
+            continue;
+        }
+        let bits = container::peek_bits(&p, Kind::Policy)?;
+        let mut policy: AccessPolicy = container::load(&p, Kind::Policy, bits)?;
+        if policy.allows(id) {
+            policy.deny(id);
+            container::save(&p, Kind::Policy, bits, &policy)?;
+        }
+    }
+    Ok(())
 }
 
 /// What a volume file's header says publicly: enough for a catalogue

@@ -369,11 +369,14 @@ fn store_refuses_an_existing_name_unless_its_owner_replaces_it() {
     let again = w.public.store("head", &a, &[], true, |_, _| {}).unwrap();
     assert!(again.replaced);
     assert_eq!(again.policy.users().collect::<Vec<_>>(), ["alice", "bob"]);
-    // The owner cannot be denied; the resulting list is returned.
-    let p = w
+    // The owner cannot be denied (refused, naming it, nothing changed);
+    // the resulting list is returned.
+    let e = w
         .public
         .set_policy("head", &[], &["alice".into(), "bob".into()])
-        .unwrap();
+        .unwrap_err();
+    assert!(e.to_string().contains("alice owns"), "{e}");
+    let p = w.public.set_policy("head", &[], &["bob".into()]).unwrap();
     assert_eq!(p.users().collect::<Vec<_>>(), ["alice"]);
     // No staging file is left beside the stored volume.
     let leftovers: Vec<_> = std::fs::read_dir(w.public.dir().join("volumes"))
@@ -1103,8 +1106,12 @@ fn the_public_clouds_directory_passes_the_rules_conformance_scenario() {
             std::fs::create_dir_all(to.parent().unwrap()).unwrap();
             std::fs::copy(&alices, to).unwrap();
         },
-        // alice and bob were enrolled by the KMA.
-        |_, id| assert!(["alice", "bob"].contains(&id), "{id}"),
+        // alice and bob were enrolled by the KMA; the others are now.
+        |_, id| {
+            if !["alice", "bob"].contains(&id) {
+                w.add(id, 9);
+            }
+        },
         |_, id| {
             w.kma
                 .add_writer(id, &UserDir::new(&lab), &w.public)
@@ -1300,4 +1307,40 @@ fn a_killed_writers_leftovers_go_at_the_partys_next_change() {
         assert!(f.exists(), "{} was removed", f.display());
     }
     assert_eq!(fsio::remove_leftovers(&w.root.join("public")), 0);
+}
+
+/// A revoked user's grants go with it: the id enrolled again (a new key,
+/// a new holder) renders nothing the old holder could, and the old
+/// holder's request is refused as well, until the owner grants the id anew.
+#[test]
+fn an_id_enrolled_again_after_revocation_inherits_no_grants() {
+    let w = world();
+    store_head(&w);
+    let mut rng = Rng::seed_from_u64(11);
+    let (old_req, _) = w
+        .user("bob")
+        .request("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .unwrap();
+    w.public
+        .render("head", &old_req, &w.root.join("p0"), |_, _| {})
+        .unwrap();
+    w.kma.revoke("bob", &w.public, Some(&w.private)).unwrap();
+    let again = UserDir::new(&w.root.join("users/bob-again"));
+    w.kma
+        .add_user("bob", &again, &w.public, Some(&w.private), &mut rng)
+        .unwrap();
+    let (new_req, _) = again
+        .request("bob", view(), ColourPredecryption::PerSample, &mut rng)
+        .unwrap();
+    for req in [&old_req, &new_req] {
+        let e = w
+            .public
+            .render("head", req, &w.root.join("p1"), |_, _| {})
+            .unwrap_err();
+        assert!(matches!(e, Error::MayNotRender { .. }), "{e}");
+    }
+    w.public.set_policy("head", &["bob".into()], &[]).unwrap();
+    w.public
+        .render("head", &new_req, &w.root.join("p2"), |_, _| {})
+        .unwrap();
 }

@@ -70,6 +70,15 @@ impl Catalogue for SqlCatalogue<'_> {
         };
         Ok(users.holds_keys(id)? || users.was_revoked(id)?)
     }
+
+    fn is_user(&mut self, id: &str) -> Result<bool> {
+        SqlUsers {
+            t: &mut *self.0,
+            at: "here",
+            remember: true,
+        }
+        .holds_keys(id)
+    }
 }
 
 /// One transaction of a cloud's `users` table, as the enrolment rules'
@@ -120,6 +129,9 @@ impl KeyHolders for SqlUsers<'_> {
                 "INSERT INTO revoked_users (name, revoked_at) VALUES ($1, $2) ON CONFLICT (name) DO UPDATE SET revoked_at = $2",
                 &[id.into(), crate::db::now().into()],
             )?;
+            // Nothing of the revoked user's stays for an id enrolled again.
+            self.t
+                .exec("DELETE FROM grants WHERE user_id = $1", &[id.into()])?;
         }
         Ok(())
     }

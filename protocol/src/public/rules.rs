@@ -11,7 +11,8 @@
 //! |---|---|
 //! | an upload names its uploader as owner; a writer's is server-encrypted; a server-encrypted one comes from a trusted writer; a stored name is replaced only on request and only by its owner | [`admit_volume`] |
 //! | a new volume may be rendered by its owner and those it names; a replacement keeps its grants | [`grant_stored`] |
-//! | only the owner changes the grants, and the owner cannot be denied | [`change_grants`] |
+//! | only enrolled users are granted (on storing or later) | [`grant_stored`], [`change_grants`] |
+//! | only the owner changes the grants; the owner cannot be denied, a user is not both allowed and denied, and a change that changes nothing is refused, by name | [`change_grants`] |
 //! | only a granted user renders | [`authorise_render`] |
 //! | users and trusted writers share one namespace of owner ids | [`admit_user`], [`admit_writer`] |
 
@@ -40,6 +41,9 @@ pub trait Catalogue {
 
     /// Whether `id` is, or was, a user here (enrolled, or revoked).
     fn is_or_was_user(&mut self, id: &str) -> Result<bool, Self::Error>;
+
+    /// Whether `id` is enrolled here now (holds keys).
+    fn is_user(&mut self, id: &str) -> Result<bool, Self::Error>;
 }
 
 /// Who hands the public cloud a volume to store.
@@ -150,6 +154,7 @@ pub fn grant_stored<C: Catalogue + ?Sized>(
 ) -> Result<AccessPolicy, C::Error> {
     for u in allow {
         check_name(u, "user id")?;
+        check_enrolled(c, u)?;
     }
     let mut grants = admitted.replaces.clone().unwrap_or_default();
     grants.allow(&admitted.owner);
@@ -160,10 +165,26 @@ pub fn grant_stored<C: Catalogue + ?Sized>(
     Ok(grants)
 }
 
+/// Refuses a grant to `id` unless it is enrolled now: an id never enrolled
+/// or revoked would hold the grant for whoever is enrolled under it next.
+fn check_enrolled<C: Catalogue + ?Sized>(c: &mut C, id: &str) -> Result<(), C::Error> {
+    if c.is_user(id)? {
+        return Ok(());
+    }
+    Err(Error::NotEnrolled {
+        user: id.into(),
+        at: "at the public cloud",
+        revoked: c.is_or_was_user(id)?,
+    }
+    .into())
+}
+
 /// `policy`: `by` (the owner; [`Uploader::Operator`] in the file flow)
 /// changes who may render volume `name`, allowing `allow` and denying
-/// `deny`; returns the grants that result. Only the owner changes them,
-/// and the owner cannot be denied (it may always render its volume).
+/// `deny`; returns the grants that result. Only the owner changes them;
+/// refused, by name: denying the owner (it may always render its volume),
+/// allowing and denying one user, allowing an id that is not enrolled,
+/// and a change that would change nothing.
 pub fn change_grants<C: Catalogue + ?Sized>(
     c: &mut C,
     name: &str,
@@ -188,12 +209,43 @@ pub fn change_grants<C: Catalogue + ?Sized>(
         }
         .into());
     }
-    let mut grants = c.grants(name)?;
+    if deny.contains(&owner) {
+        return Err(Error::PolicyRefused(format!(
+            "{owner} owns {name:?} and cannot be denied it (an owner may always render its volume)"
+        ))
+        .into());
+    }
+    if let Some(u) = allow.iter().find(|u| deny.contains(u)) {
+        return Err(Error::PolicyRefused(format!(
+            "{u} is both allowed and denied {name:?}; name each user once"
+        ))
+        .into());
+    }
+    for u in allow {
+        check_enrolled(c, u)?;
+    }
+    let before = c.grants(name)?;
+    let mut grants = before.clone();
     for u in allow {
         grants.allow(u);
     }
-    for u in deny.iter().filter(|u| **u != owner) {
+    for u in deny {
         grants.deny(u);
+    }
+    if grants == before {
+        let mut said: Vec<String> = allow
+            .iter()
+            .map(|u| format!("{u} may render it already"))
+            .collect();
+        said.extend(deny.iter().map(|u| format!("{u} may not render it anyway")));
+        if said.is_empty() {
+            said.push("no user was named".into());
+        }
+        return Err(Error::PolicyRefused(format!(
+            "nothing to change for {name:?}: {}",
+            said.join("; ")
+        ))
+        .into());
     }
     c.set_grants(name, &grants)?;
     Ok(grants)
@@ -349,6 +401,11 @@ pub fn conformance<C: Catalogue + ?Sized>(
     let a = admit_volume(c, "v", &info("alice", false), Uploader::User("alice"), true)
         .unwrap_or_else(|e| panic!("alice's replace: {e}"));
     assert!(a.replaces.is_some(), "a replacement says so");
+    refused(
+        grant_stored(c, "v", &a, &strings(&["carol"])),
+        "a grant to an id not enrolled",
+    );
+    enrol(c, "carol");
     let g = grant_stored(c, "v", &a, &strings(&["carol"])).unwrap_or_else(|e| panic!("{e}"));
     stored(c, "v", &info("alice", false));
     assert_eq!(
@@ -356,16 +413,43 @@ pub fn conformance<C: Catalogue + ?Sized>(
         ["alice", "bob", "carol"],
         "kept, and carol added"
     );
-    // Grants: the owner only, never denied.
-    let g = change_grants(
-        c,
-        "v",
-        Uploader::User("alice"),
-        &[],
-        &strings(&["alice", "carol"]),
-    )
-    .unwrap_or_else(|e| panic!("alice's policy: {e}"));
-    assert_eq!(users(&g), ["alice", "bob"], "the owner stays");
+    // Grants: the owner only, never denied; no change that changes
+    // nothing, no user both allowed and denied, no id not enrolled.
+    refused(
+        change_grants(
+            c,
+            "v",
+            Uploader::User("alice"),
+            &[],
+            &strings(&["alice", "carol"]),
+        ),
+        "the owner denied",
+    );
+    refused(
+        change_grants(
+            c,
+            "v",
+            Uploader::User("alice"),
+            &strings(&["bob"]),
+            &strings(&["bob"]),
+        ),
+        "bob allowed and denied",
+    );
+    refused(
+        change_grants(c, "v", Uploader::User("alice"), &strings(&["bob"]), &[]),
+        "bob allowed again",
+    );
+    refused(
+        change_grants(c, "v", Uploader::User("alice"), &strings(&["erin"]), &[]),
+        "a grant to an id not enrolled",
+    );
+    let g = change_grants(c, "v", Uploader::User("alice"), &[], &strings(&["carol"]))
+        .unwrap_or_else(|e| panic!("alice's policy: {e}"));
+    assert_eq!(users(&g), ["alice", "bob"], "carol denied");
+    refused(
+        change_grants(c, "v", Uploader::User("alice"), &[], &strings(&["carol"])),
+        "carol denied again",
+    );
     refused(
         change_grants(c, "v", Uploader::User("bob"), &strings(&["bob"]), &[]),
         "bob's policy on alice's volume",
@@ -415,6 +499,9 @@ mod tests {
             Ok(self.writers.contains(id))
         }
         fn is_or_was_user(&mut self, id: &str) -> Result<bool, Error> {
+            Ok(self.users.contains(id))
+        }
+        fn is_user(&mut self, id: &str) -> Result<bool, Error> {
             Ok(self.users.contains(id))
         }
     }
@@ -503,6 +590,7 @@ mod tests {
     #[test]
     fn a_stored_name_is_replaced_on_request_by_its_owner_keeping_its_grants() {
         let mut c = Memory::default();
+        c.users.extend(["alice", "bob", "carol"].map(String::from));
         // Grants left by an earlier volume of the name are not inherited.
         c.grants.insert("v".into(), {
             let mut g = AccessPolicy::new();
@@ -546,6 +634,7 @@ mod tests {
     #[test]
     fn only_the_owner_changes_grants_and_the_owner_is_never_denied() {
         let mut c = Memory::default();
+        c.users.extend(["alice", "bob", "carol"].map(String::from));
         store(
             &mut c,
             "v",
@@ -553,14 +642,58 @@ mod tests {
             Uploader::Operator,
             &["bob"],
         );
-        let deny = ["alice".to_string(), "bob".to_string()];
-        let g = change_grants(&mut c, "v", Uploader::User("alice"), &[], &deny).unwrap();
+        let refusal = |r: Result<AccessPolicy, Error>| match r {
+            Err(Error::PolicyRefused(why)) => why,
+            other => panic!("not refused by the policy rules: {other:?}"),
+        };
+        let why = refusal(change_grants(
+            &mut c,
+            "v",
+            Uploader::User("alice"),
+            &[],
+            &["alice".into(), "bob".into()],
+        ));
+        assert!(
+            why.contains("alice owns") && why.contains("cannot be denied"),
+            "{why}"
+        );
+        let why = refusal(change_grants(
+            &mut c,
+            "v",
+            Uploader::User("alice"),
+            &["carol".into()],
+            &["carol".into()],
+        ));
+        assert!(why.contains("carol is both allowed and denied"), "{why}");
+        let why = refusal(change_grants(
+            &mut c,
+            "v",
+            Uploader::User("alice"),
+            &["bob".into()],
+            &["dave".into()],
+        ));
+        assert!(
+            why.contains("bob may render it already")
+                && why.contains("dave may not render it anyway"),
+            "{why}"
+        );
+        let e = change_grants(&mut c, "v", Uploader::User("alice"), &["erin".into()], &[]);
+        assert!(
+            matches!(e, Err(Error::NotEnrolled { ref user, .. }) if user == "erin"),
+            "{e:?}"
+        );
+        assert_eq!(
+            users(&c.grants("v").unwrap()),
+            ["alice", "bob"],
+            "a refusal changes nothing"
+        );
+        let g = change_grants(&mut c, "v", Uploader::User("alice"), &[], &["bob".into()]).unwrap();
         assert_eq!(users(&g), ["alice"]);
         let e = change_grants(&mut c, "v", Uploader::User("bob"), &["bob".into()], &[]);
         assert!(matches!(e, Err(Error::NotYourVolume { .. })), "{e:?}");
         let e = change_grants(&mut c, "w", Uploader::Operator, &[], &[]);
         assert!(matches!(e, Err(Error::NoSuchVolume { .. })), "{e:?}");
-        let g = change_grants(&mut c, "v", Uploader::Operator, &["carol".into()], &deny).unwrap();
+        let g = change_grants(&mut c, "v", Uploader::Operator, &["carol".into()], &[]).unwrap();
         assert_eq!(users(&g), ["alice", "carol"]);
         assert!(authorise_render(&mut c, "v", "carol").is_ok());
         let e = authorise_render(&mut c, "v", "bob");
