@@ -1656,3 +1656,43 @@ fn a_request_over_the_pixel_limit_is_refused_when_made() {
     let o = req("8192", "64");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+/// A revocation at the public cloud alone is finished later at the
+/// private cloud, as its warning says; with nothing left, a revocation is
+/// refused.
+#[test]
+fn a_public_only_revocation_is_finished_at_the_private_cloud_later() {
+    let w = setup();
+    let (kma, public, private) = (w.p("kma"), w.p("public"), w.p("private"));
+    let revoke = |extra: &[&str]| {
+        let mut args = vec![
+            "kma",
+            "revoke",
+            "--dir",
+            s(&kma),
+            "--user",
+            "bob",
+            "--public",
+            s(&public),
+        ];
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    let o = revoke(&["--public-only"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("revoke there too with --private"));
+    let opacity = w.p("private/opacity-keys.3dk");
+    let before = std::fs::read(&opacity).unwrap();
+    let o = revoke(&["--private", s(&private)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        std::fs::read(&opacity).unwrap() != before,
+        "bob's opacity key was kept"
+    );
+    let o = revoke(&["--private", s(&private)]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("revoked already"),
+        "{err}"
+    );
+}

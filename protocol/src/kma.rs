@@ -470,7 +470,10 @@ impl Kma {
 
     /// `Revoke(i)`: deletes the user's server-side keys at the public cloud
     /// and (given `private`) its opacity key at the private cloud. Nothing
-    /// is re-encrypted. Under the KMA's and both clouds' locks.
+    /// is re-encrypted. Under the KMA's and both clouds' locks. A
+    /// revocation done at the public cloud alone (`private` `None`) is
+    /// finished by a later call naming the private cloud; a call with
+    /// nothing left to revoke is refused.
     pub fn revoke(
         &self,
         user: &str,
@@ -490,7 +493,18 @@ impl Kma {
         let _kma = DirLock::exclusive(&self.dir)?;
         let _pub = public.lock()?;
         let _priv = private.map(PrivateCloudDir::lock).transpose()?;
-        users::revoke(&mut public.catalogue(self.bits), user)?;
+        let mut at_public = public.catalogue(self.bits);
+        // Revoked at the public cloud already (--public-only before): what
+        // is left is the private cloud's opacity key.
+        let finishing = !at_public.holds_keys(user)?
+            && at_public.was_revoked(user)?
+            && match private {
+                Some(p) => p.key_holders(self.bits).holds_keys(user)?,
+                None => false,
+            };
+        if !finishing {
+            users::revoke(&mut at_public, user)?;
+        }
         if let Some(p) = private {
             // Enrolled while no private cloud was named, a user holds no
             // keys there: nothing to revoke.

@@ -238,7 +238,21 @@ async fn kma_delete(creds: &Credentials, server: &str, role: Role, path: &str) -
 pub async fn revoke(kma_dir: &Path, user: &str, public: &str, private: Option<&str>) -> Result<()> {
     let creds = kma_credentials(kma_dir)?;
     let path = format!("/v1/admin/users/{user}");
-    kma_delete(&creds, public, Role::PublicCloud, &path).await?;
+    match kma_delete(&creds, public, Role::PublicCloud, &path).await {
+        Ok(()) => {}
+        // Revoked there before (at the public cloud alone): the private
+        // cloud's part is what is left to do.
+        Err(Error::Refused {
+            status: 404,
+            reason,
+        }) if private.is_some() && reason.contains("was revoked already") => {
+            tracing::info!(
+                user,
+                "revoked at the public cloud before; finishing at the private cloud"
+            );
+        }
+        Err(e) => return Err(e),
+    }
     if let Some(p) = private {
         kma_delete(&creds, p, Role::PrivateCloud, &path).await?;
     }

@@ -265,6 +265,10 @@ pub fn authorise_render<C: Catalogue + ?Sized>(
     }
     let grants = c.grants(name)?;
     if !grants.allows(user) {
+        // Revocation took the grants: say so, naming the user.
+        if !c.is_user(user)? && c.is_or_was_user(user)? {
+            return Err(Error::Render(crypt3d_render::Error::Revoked { user: user.into() }).into());
+        }
         return Err(Error::MayNotRender {
             user: user.into(),
             name: name.into(),
