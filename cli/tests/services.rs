@@ -874,3 +874,30 @@ fn a_second_server_on_a_directory_or_database_is_refused() {
         );
     }
 }
+
+/// Over the network too, a revocation at the public cloud alone is
+/// finished later at the private cloud; then nothing is left to revoke.
+#[test]
+fn a_public_only_revocation_is_finished_over_the_network() {
+    let d = Deployment::new(None, &[]);
+    let o = run(&[
+        "kma",
+        "revoke",
+        "--dir",
+        &d.p("kma"),
+        "--user",
+        "bob",
+        "--public",
+        &d.public_url(),
+        "--public-only",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = d.revoke("bob");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = d.revoke("bob");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("revoked already"),
+        "{err}"
+    );
+}

@@ -238,8 +238,8 @@ async fn kma_delete(creds: &Credentials, server: &str, role: Role, path: &str) -
 pub async fn revoke(kma_dir: &Path, user: &str, public: &str, private: Option<&str>) -> Result<()> {
     let creds = kma_credentials(kma_dir)?;
     let path = format!("/v1/admin/users/{user}");
-    match kma_delete(&creds, public, Role::PublicCloud, &path).await {
-        Ok(()) => {}
+    let earlier = match kma_delete(&creds, public, Role::PublicCloud, &path).await {
+        Ok(()) => None,
         // Revoked there before (at the public cloud alone): the private
         // cloud's part is what is left to do.
         Err(Error::Refused {
@@ -250,11 +250,22 @@ pub async fn revoke(kma_dir: &Path, user: &str, public: &str, private: Option<&s
                 user,
                 "revoked at the public cloud before; finishing at the private cloud"
             );
+            Some(Error::Refused {
+                status: 404,
+                reason,
+            })
         }
         Err(e) => return Err(e),
-    }
+    };
     if let Some(p) = private {
-        kma_delete(&creds, p, Role::PrivateCloud, &path).await?;
+        match (
+            kma_delete(&creds, p, Role::PrivateCloud, &path).await,
+            earlier,
+        ) {
+            // Nothing left at either cloud: the public cloud's words.
+            (Err(Error::Refused { status: 404, .. }), Some(e)) => return Err(e),
+            (r, _) => r?,
+        }
     }
     Ok(())
 }
