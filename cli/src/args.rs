@@ -656,8 +656,14 @@ pub struct NetViewArgs {
     #[arg(long)]
     pub private: String,
     /// The stored volume.
-    #[arg(long)]
-    pub volume: String,
+    #[arg(long, required_unless_present = "job")]
+    pub volume: Option<String>,
+    /// Pick up job ID again instead of asking a new render: the job `view`
+    /// printed when it was accepted, after a lost connection or a restart
+    /// (its request is kept in the key directory until its image is
+    /// fetched).
+    #[arg(long, conflicts_with = "volume")]
+    pub job: Option<String>,
     #[command(flatten)]
     pub view: ViewArgs,
     /// Where the colour is pre-decrypted (default: per pixel for per-voxel

@@ -6,7 +6,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use crypt3d_protocol::{Kma, UserDir, os_rng};
-use crypt3d_render::messages::{ColourPredecryption, MessageLayout};
+use crypt3d_render::{
+    View,
+    messages::{ColourPredecryption, MessageLayout},
+};
 use crypt3d_services::{
     client::{self, Stage, UserClient, block_on},
     common::ServerLimits,
@@ -415,12 +418,69 @@ pub fn view(a: &NetViewArgs, force: bool, progress: &Progress) -> Result<()> {
     crypt3d_protocol::fsio::check_output(&a.out, force, &[])?;
     a.view.check_pixels()?;
     let c = UserClient::new(&a.keys, &a.public, Some(&a.private))?;
+    let t = std::time::Instant::now();
+    let (job, pending) = match (&a.job, &a.volume) {
+        (Some(job), _) => (job.clone(), c.load_pending(job)?),
+        (None, Some(volume)) => {
+            let (view, mode) = view_of(&c, a, volume)?;
+            let submitted = block_on(c.submit(volume, view, mode))??;
+            c.save_pending(&submitted)?;
+            eprintln!(
+                "job {} accepted; if this stops, `3dcrypt view --keys {} --public {} --private {} \
+                 --job {} --out {}` picks it up again",
+                submitted.job,
+                a.keys.display(),
+                a.public,
+                a.private,
+                submitted.job,
+                a.out.display()
+            );
+            (submitted.job, submitted.pending)
+        }
+        (None, None) => bail!("give --volume NAME, or --job ID to pick a job up again"),
+    };
+    let bar = progress.bar(0, "queued");
+    let done = block_on(c.follow(
+        &job,
+        pending,
+        a.background.colour(),
+        |stage, done, total| {
+            bar.set_message(match stage {
+                Stage::Queued => "queued",
+                Stage::Rendering => "public cloud: rays",
+                Stage::Streaming => "public cloud: rays, streamed to the private cloud",
+                Stage::Finishing => "private cloud: rays",
+                Stage::Decrypting => "decrypting",
+                Stage::Reconnecting => "the public cloud is out of reach: trying again",
+            });
+            bar.set_length(total);
+            bar.set_position(done);
+        },
+    ))??;
+    bar.finish_and_clear();
+    image_io::write_png(&a.out, &done.image, a.background)?;
+    // The image is out: the request's secret state is no longer needed.
+    let _ = std::fs::remove_file(c.pending_path(&job)?);
+    let v = done.pending.view();
+    println!(
+        "{}×{} image of job {job} decrypted in {:.1} s: {}",
+        v.width,
+        v.height,
+        t.elapsed().as_secs_f64(),
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// The view `a` asks of `volume` (framed on its catalogue entry) and its
+/// colour mode, the cost printed first.
+fn view_of(c: &UserClient, a: &NetViewArgs, volume: &str) -> Result<(View, ColourPredecryption)> {
     let list = block_on(c.volumes())??;
-    let Some(entry) = list.iter().find(|v| v.name == a.volume) else {
+    let Some(entry) = list.iter().find(|v| v.name == volume) else {
         bail!(
             "{} may not render a volume {:?} (3dcrypt volumes lists those it may)",
             c.user(),
-            a.volume
+            volume
         );
     };
     let view = a.view.view_framing(entry.extent(), &entry.orientation())?;
@@ -436,34 +496,5 @@ pub fn view(a: &NetViewArgs, force: bool, progress: &Progress) -> Result<()> {
             MessageLayout::SharedE1
         }),
     };
-    let bar = progress.bar(0, "queued");
-    let t = std::time::Instant::now();
-    let img = block_on(c.render(
-        &a.volume,
-        view,
-        mode,
-        a.background.colour(),
-        |stage, done, total| {
-            bar.set_message(match stage {
-                Stage::Queued => "queued",
-                Stage::Rendering => "public cloud: rays",
-                Stage::Streaming => "public cloud: rays, streamed to the private cloud",
-                Stage::Finishing => "private cloud: rays",
-                Stage::Decrypting => "decrypting",
-            });
-            bar.set_length(total);
-            bar.set_position(done);
-        },
-    ))??;
-    bar.finish_and_clear();
-    image_io::write_png(&a.out, &img, a.background)?;
-    println!(
-        "{}×{} image of {:?} decrypted in {:.1} s: {}",
-        view.width,
-        view.height,
-        a.volume,
-        t.elapsed().as_secs_f64(),
-        a.out.display()
-    );
-    Ok(())
+    Ok((view, mode))
 }

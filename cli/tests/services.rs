@@ -901,3 +901,66 @@ fn a_public_only_revocation_is_finished_over_the_network() {
         "{err}"
     );
 }
+
+/// `view` says its job as soon as the public cloud accepts it; cut off
+/// then (killed, as a lost connection or a closed laptop would), `view
+/// --job` picks the job up again and decrypts the same image, and the
+/// request it kept goes once the image is out. A job not kept is refused
+/// in words.
+#[test]
+fn a_view_cut_off_after_acceptance_is_picked_up_again_by_its_job() {
+    use std::io::BufRead;
+    let d = Deployment::new(None, &[]);
+    d.pack(8, "per-voxel", "v.3dcv");
+    let o = d.upload("head", "v.3dcv");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = d.view_cmd("bob", "head", 24, "want.png").output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let want = std::fs::read(d.root.join("want.png")).unwrap();
+    let mut child = d
+        .view_cmd("bob", "head", 24, "cut.png")
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = std::io::BufReader::new(child.stderr.take().unwrap()).lines();
+    let job = lines
+        .find_map(|l| {
+            l.ok()?
+                .strip_prefix("job ")?
+                .split_whitespace()
+                .next()
+                .map(String::from)
+        })
+        .expect("view printed no job id");
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let kept = d.root.join(format!("bob/jobs/{job}.3dk"));
+    assert!(kept.exists(), "the request of job {job} was not kept");
+    let again = |job: &str| {
+        run(&[
+            "--quiet",
+            "--force",
+            "view",
+            "--keys",
+            &d.p("bob"),
+            "--public",
+            &d.public_url(),
+            "--private",
+            &d.private_url(),
+            "--job",
+            job,
+            "--out",
+            &d.p("again.png"),
+        ])
+    };
+    let o = again(&job);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(std::fs::read(d.root.join("again.png")).unwrap() == want);
+    assert!(!kept.exists(), "the kept request outlived its image");
+    let o = again(&job);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("no request of job"),
+        "{err}"
+    );
+}

@@ -286,6 +286,35 @@ pub enum Stage {
     Finishing,
     /// Fetching and decrypting the image.
     Decrypting,
+    /// The public cloud is out of reach (a restart, a lost connection):
+    /// asked again every second for a minute.
+    Reconnecting,
+}
+
+/// How long a client following a job tries again to reach the public
+/// cloud (a restart takes seconds).
+pub const RECONNECT: Duration = Duration::from_secs(60);
+
+/// A render the public cloud accepted ([`UserClient::submit`]).
+#[derive(Debug)]
+pub struct Submitted {
+    /// The job's id.
+    pub job: String,
+    /// The request's secret state, which decrypting the answer needs.
+    pub pending: crypt3d_protocol::PendingFile,
+}
+
+/// A job id as the public cloud gives them (hex), before it becomes part
+/// of a path or a URL.
+fn check_job_id(job: &str) -> Result<()> {
+    if !job.is_empty() && job.len() <= 64 && job.bytes().all(|b| b.is_ascii_hexdigit()) {
+        Ok(())
+    } else {
+        Err(Error::Config(format!(
+            "{:?} is not a job id (the hex id `view` printed)",
+            job.chars().take(80).collect::<String>()
+        )))
+    }
 }
 
 /// A render and what came over the wire for it.
@@ -443,22 +472,59 @@ impl UserClient {
         view: View,
         mode: ColourPredecryption,
         background: [u8; 3],
-        mut progress: impl FnMut(Stage, u64, u64),
+        progress: impl FnMut(Stage, u64, u64),
     ) -> Result<Rendered> {
-        let private = self
-            .private
-            .as_ref()
-            .ok_or_else(|| Error::Config("a render needs the private cloud's URL".into()))?;
+        let submitted = self.submit(volume, view, mode).await?;
+        self.follow(&submitted.job, submitted.pending, background, progress)
+            .await
+    }
+
+    /// Asks the public cloud to render `view` of `volume`: the job it
+    /// accepted and the request's secret state, which decrypting the answer
+    /// needs. Keep both ([`UserClient::save_pending`]): [`UserClient::follow`]
+    /// picks the job up again after a lost connection or a restart.
+    pub async fn submit(
+        &self,
+        volume: &str,
+        view: View,
+        mode: ColourPredecryption,
+    ) -> Result<Submitted> {
+        if self.private.is_none() {
+            return Err(Error::Config(
+                "a render needs the private cloud's URL".into(),
+            ));
+        }
         let mut rng = crypt3d_protocol::os_rng()?;
         let (req, pending) = self.dir.request(&self.user, view, mode, &mut rng)?;
         let (_, accepted): (_, api::Accepted) = self
             .public
             .call_json(Method::POST, &format!("/v1/volumes/{volume}/render"), req)
             .await?;
-        let id = accepted.job;
-        let samples = self.wait_finished(private, &id, &mut progress).await?;
+        Ok(Submitted {
+            job: accepted.job,
+            pending,
+        })
+    }
+
+    /// Follows job `job` (submitted with `pending`) until it is finished,
+    /// then fetches and decrypts its image. A lost connection to the
+    /// public cloud is tried again for a minute (a restart), saying so
+    /// through `progress`'s stage.
+    pub async fn follow(
+        &self,
+        job: &str,
+        pending: crypt3d_protocol::PendingFile,
+        background: [u8; 3],
+        mut progress: impl FnMut(Stage, u64, u64),
+    ) -> Result<Rendered> {
+        check_job_id(job)?;
+        let private = self
+            .private
+            .as_ref()
+            .ok_or_else(|| Error::Config("a render needs the private cloud's URL".into()))?;
+        let (samples, mode) = self.wait_finished(private, job, &mut progress).await?;
         progress(Stage::Decrypting, 0, 0);
-        let (image, pixels) = self.results(private, &id, mode).await?;
+        let (image, pixels) = self.results(private, job, mode).await?;
         let decrypted = self
             .dir
             .decrypt(&pending, &image, pixels.as_deref(), background)?;
@@ -466,31 +532,84 @@ impl UserClient {
             image: decrypted,
             encrypted: image,
             pending,
-            job: id,
+            job: job.to_string(),
             samples,
         })
     }
 
+    /// Where the secret state of job `job`'s request is kept while it runs
+    /// (the user's directory, `jobs/JOB.3dk`, owner-only).
+    pub fn pending_path(&self, job: &str) -> Result<std::path::PathBuf> {
+        check_job_id(job)?;
+        Ok(self.dir.dir().join("jobs").join(format!("{job}.3dk")))
+    }
+
+    /// Keeps `s`'s secret state at [`UserClient::pending_path`].
+    pub fn save_pending(&self, s: &Submitted) -> Result<std::path::PathBuf> {
+        let path = self.pending_path(&s.job)?;
+        if let Some(dir) = path.parent() {
+            crypt3d_protocol::fsio::ensure_private_dir(dir)?;
+        }
+        s.pending.save(&path, self.dir.bits()?)?;
+        Ok(path)
+    }
+
+    /// The secret state kept for job `job` ([`UserClient::save_pending`]).
+    pub fn load_pending(&self, job: &str) -> Result<crypt3d_protocol::PendingFile> {
+        let path = self.pending_path(job)?;
+        if std::fs::symlink_metadata(&path).is_err() {
+            return Err(Error::Config(format!(
+                "no request of job {job} is kept in {} (it was made elsewhere, or its image was \
+                 fetched already)",
+                path.display()
+            )));
+        }
+        Ok(crypt3d_protocol::PendingFile::load(
+            &path,
+            self.dir.bits()?,
+        )?)
+    }
+
     /// Follows job `id` by long poll at the public cloud (and, once the
     /// private cloud has it, asks that one for its progress) until it is
-    /// finished: the samples its partial render held. A failed or expired
-    /// job is an error.
+    /// finished: the samples its partial render held, and its mode. A
+    /// failed or expired job is an error; the public cloud out of reach is
+    /// tried again for [`RECONNECT`].
     async fn wait_finished(
         &self,
         private: &Client,
         id: &str,
         progress: &mut impl FnMut(Stage, u64, u64),
-    ) -> Result<u64> {
+    ) -> Result<(u64, ColourPredecryption)> {
         let (mut last_state, mut last_done) = (String::new(), 0u64);
+        let mut reached = std::time::Instant::now();
         loop {
             // A long poll: answered as soon as the state or the progress
             // moves, or after a second (so that the private cloud's
             // progress is asked for too).
             let path = format!("/v1/jobs/{id}?after={last_state}&done={last_done}&wait_ms=1000");
-            let (_, j): (_, api::JobStatus) = self
+            let j: api::JobStatus = match self
                 .public
                 .call_json(Method::GET, &path, Vec::new())
-                .await?;
+                .await
+            {
+                Ok((_, j)) => {
+                    reached = std::time::Instant::now();
+                    j
+                }
+                Err(Error::Network(e)) if reached.elapsed() < RECONNECT => {
+                    tracing::info!(job = id, error = %e, "the public cloud is out of reach; trying again");
+                    progress(Stage::Reconnecting, 0, 0);
+                    tokio::time::sleep(Duration::from_secs(1)).await;
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
+            let mode = if j.mode == "per-pixel" {
+                ColourPredecryption::PerPixel
+            } else {
+                ColourPredecryption::PerSample
+            };
             let (done, total) = (j.done, j.total);
             (last_state, last_done) = (j.state.clone(), done);
             let Some(state) = RenderJob::parse(&j.state) else {
@@ -516,7 +635,7 @@ impl UserClient {
                         progress(Stage::Finishing, p.done, p.total);
                     }
                 }
-                RenderJob::Finished => return Ok(j.samples),
+                RenderJob::Finished => return Ok((j.samples, mode)),
                 RenderJob::Failed => {
                     return Err(Error::Refused {
                         status: 409,
