@@ -1511,25 +1511,8 @@ fn render_prints_its_cost_and_refuses_over_budget() {
 #[test]
 fn outputs_never_replace_a_partys_state_or_an_input_even_with_force() {
     let w = setup();
-    let (req, pending) = (w.p("r.req"), w.p("r.pending"));
+    let (req, pending) = request(&w, "bob", "r");
     let bob = w.p("users/bob");
-    ok(&[
-        "request",
-        "--keys",
-        s(&bob),
-        "--user",
-        "bob",
-        "--width",
-        "2",
-        "--height",
-        "2",
-        "--out",
-        s(&req),
-        "--pending",
-        s(&pending),
-        "--extent",
-        "5,5,5",
-    ]);
     let (public, private) = (w.p("public"), w.p("private"));
     let volume = w.p("alice-head.3dcv");
     let (keystore, stored) = (

@@ -1209,16 +1209,7 @@ fn a_partial_render_with_a_bad_opacity_sample_is_refused_whole() {
 #[test]
 fn outputs_never_land_on_a_partys_state() {
     let w = world();
-    pack(&w, "alice", &w.root.join("v.3dcv"));
-    w.public
-        .store(
-            "head",
-            &w.root.join("v.3dcv"),
-            &["bob".into()],
-            false,
-            |_, _| {},
-        )
-        .unwrap();
+    store_head(&w);
     let bob = w.user("bob");
     let refused = [
         w.root.join("public/keystore.3dk"),
@@ -1268,7 +1259,6 @@ fn outputs_never_land_on_a_partys_state() {
 #[test]
 fn a_killed_writers_leftovers_go_at_the_partys_next_change() {
     let w = world();
-    pack(&w, "alice", &w.root.join("v.3dcv"));
     let vols = w.root.join("public/volumes");
     std::fs::create_dir_all(&vols).unwrap();
     // No process has an id this large (Linux caps them at 2^22).
@@ -1290,15 +1280,7 @@ fn a_killed_writers_leftovers_go_at_the_partys_next_change() {
     }
     let half_made = w.root.join(format!("public/.renders.{dead}-1.init"));
     std::fs::create_dir_all(half_made.join("inner")).unwrap();
-    w.public
-        .store(
-            "head",
-            &w.root.join("v.3dcv"),
-            &["bob".into()],
-            false,
-            |_, _| {},
-        )
-        .unwrap();
+    store_head(&w);
     for f in &gone {
         assert!(!f.exists(), "{} was left", f.display());
     }

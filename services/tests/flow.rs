@@ -648,6 +648,23 @@ fn upload_and_play_private(
     (v, client(&d.root.join("private")), client(user.dir()))
 }
 
+/// A public cloud alone (the private cloud played by the test), with
+/// alice enrolled: the deployment and alice's directory.
+fn public_with_alice(rt: &tokio::runtime::Runtime) -> (Deployment, UserDir) {
+    let d = start_opts(rt, None, false);
+    let alice_dir = UserDir::new(&d.root.join("alice"));
+    rt.block_on(client::add_user(
+        &d.kma,
+        "alice",
+        &alice_dir,
+        &d.public,
+        None,
+        &mut os_rng().unwrap(),
+    ))
+    .unwrap();
+    (d, alice_dir)
+}
+
 /// `user` asks (over `client`) for a per-pixel render of volume `pv`,
 /// and the private cloud, played by `as_private`, claims the job; its id.
 fn ask_and_claim(
@@ -766,13 +783,7 @@ fn pixel_predecryption_is_no_oracle_on_the_server_share() {
         Message, PartialRender, PixelPredecryptionRequest, PredecryptedPixels, wire,
     };
     let rt = tokio::runtime::Runtime::new().unwrap();
-    let d = start_opts(&rt, None, false);
-    let mut rng = os_rng().unwrap();
-    let alice_dir = UserDir::new(&d.root.join("alice"));
-    rt.block_on(client::add_user(
-        &d.kma, "alice", &alice_dir, &d.public, None, &mut rng,
-    ))
-    .unwrap();
+    let (d, alice_dir) = public_with_alice(&rt);
     let (v, as_private, as_alice) = upload_and_play_private(&rt, &d, &alice_dir, &[], &alice_dir);
     let id = ask_and_claim(
         &rt,
@@ -941,7 +952,9 @@ fn clients_refuse_a_server_of_another_role() {
 fn a_vanished_private_clouds_jobs_fail_when_the_lease_runs_out() {
     let rt = tokio::runtime::Runtime::new().unwrap();
     let limits = ServerLimits {
-        lease: Duration::from_secs(2),
+        // Long enough for a loaded machine (other tests encrypt volumes
+        // beside this one) to keep renewing it every half second.
+        lease: Duration::from_secs(5),
         jobs_per_user: 1,
         ..ServerLimits::default()
     };
@@ -964,9 +977,14 @@ fn a_vanished_private_clouds_jobs_fail_when_the_lease_runs_out() {
             .unwrap();
         j
     };
+    // The second request is made first: on a loaded machine making it
+    // can take seconds of the lease of the job it is to be refused beside.
+    let (req, _) = alice_dir
+        .request("alice", vw, ColourPredecryption::PerPixel, &mut rng)
+        .unwrap();
     // Claimed, then kept alive by renewals for longer than the lease.
     let kept = ask_and_claim(&rt, &alice_dir, "alice", &as_alice, &as_private, vw);
-    for _ in 0..8 {
+    for _ in 0..12 {
         std::thread::sleep(Duration::from_millis(500));
         rt.block_on(as_private.call(
             http::Method::POST,
@@ -978,13 +996,11 @@ fn a_vanished_private_clouds_jobs_fail_when_the_lease_runs_out() {
     let j = state(&kept);
     assert_ne!(j["state"], "failed", "{j}");
     // Its place is taken: a second job is refused.
-    let (req, _) = alice_dir
-        .request("alice", vw, ColourPredecryption::PerPixel, &mut rng)
-        .unwrap();
     let r = rt.block_on(as_alice.call(http::Method::POST, "/v1/volumes/pv/render", req.clone()));
     assert!(
         matches!(r, Err(Error::Refused { status: 429, .. })),
-        "{r:?}"
+        "{r:?}; the kept job: {}",
+        state(&kept)
     );
     // The private cloud goes silent: the job fails within a few leases.
     let deadline = std::time::Instant::now() + Duration::from_secs(30);
@@ -997,7 +1013,7 @@ fn a_vanished_private_clouds_jobs_fail_when_the_lease_runs_out() {
         std::thread::sleep(Duration::from_millis(200));
     };
     let err = j["error"].as_str().unwrap();
-    assert!(err.contains("sent no word for 2 s"), "{err}");
+    assert!(err.contains("sent no word for 5 s"), "{err}");
     // A late renewal or report is refused, and the place is free again.
     let r = rt.block_on(as_private.call(
         http::Method::POST,
@@ -1012,21 +1028,16 @@ fn a_vanished_private_clouds_jobs_fail_when_the_lease_runs_out() {
         .unwrap();
 }
 
-/// A render over the public cloud's sample limit (a tiny step on a large
+/// A render over the public cloud's sample limit (the finest step on a
 /// image) is refused when it is submitted, with the count and the limit,
 /// and no job is made for it; within the limit the same request renders.
 #[test]
 fn an_over_limit_render_is_refused_before_it_is_accepted() {
     let rt = tokio::runtime::Runtime::new().unwrap();
-    let d = start_opts(&rt, None, false);
+    let (d, alice_dir) = public_with_alice(&rt);
     let mut rng = os_rng().unwrap();
-    let alice_dir = UserDir::new(&d.root.join("alice"));
-    rt.block_on(client::add_user(
-        &d.kma, "alice", &alice_dir, &d.public, None, &mut rng,
-    ))
-    .unwrap();
     let (v, _, as_alice) = upload_and_play_private(&rt, &d, &alice_dir, &[], &alice_dir);
-    let mut big = view(v.dims, v.spacing, 2048);
+    let mut big = view(v.dims, v.spacing, 512);
     big.step = 0.01;
     let (req, _) = alice_dir
         .request("alice", big, ColourPredecryption::PerSample, &mut rng)
