@@ -103,15 +103,21 @@ pub(crate) fn read_file(path: &Path) -> Result<Vec<u8>> {
 /// Decompresses gzip data, refusing more than `limit` bytes of output (a
 /// small file must not expand into an allocation it did not justify).
 pub(crate) fn gunzip(bytes: &[u8], limit: u64) -> std::result::Result<Vec<u8>, Reason> {
-    use std::io::Read;
-    let mut out = Vec::new();
-    flate2::read::GzDecoder::new(bytes)
-        .take(limit + 1)
-        .read_to_end(&mut out)
-        .map_err(|e| format!("gzip data is corrupt: {e}"))?;
+    let out = gunzip_prefix(bytes, limit.saturating_add(1))?;
     if out.len() as u64 > limit {
         refuse!("gzip data expands beyond {limit} bytes");
     }
+    Ok(out)
+}
+
+/// At most the first `n` decompressed bytes of gzip data.
+pub(crate) fn gunzip_prefix(bytes: &[u8], n: u64) -> std::result::Result<Vec<u8>, Reason> {
+    use std::io::Read;
+    let mut out = Vec::new();
+    flate2::read::GzDecoder::new(bytes)
+        .take(n)
+        .read_to_end(&mut out)
+        .map_err(|e| format!("gzip data is corrupt: {e}"))?;
     Ok(out)
 }
 

@@ -6,8 +6,8 @@ use std::path::Path;
 use crypt3d_render::{Orientation, ScalarData, ScalarVolume};
 
 use crate::{
-    MAX_INPUT_BYTES, Reason, Result, Scalar, at, decode, read_file, refuse, spacing_value, volume,
-    voxel_count,
+    MAX_INPUT_BYTES, Reason, Result, Scalar, at, decode, gunzip_prefix, read_file, refuse,
+    spacing_value, volume, voxel_count,
 };
 
 /// Bytes of a NIfTI-1 header.
@@ -177,7 +177,7 @@ pub fn read_nifti(path: &Path) -> Result<ScalarVolume> {
     let bytes = read_file(path)?;
     let gz = bytes.starts_with(&[0x1f, 0x8b]);
     let bytes = if gz {
-        let head = gunzip_prefix(&bytes, HEADER).map_err(at(path))?;
+        let head = gunzip_prefix(&bytes, HEADER as u64).map_err(at(path))?;
         let limit = match expected_len(&head) {
             // Unreadable: the header's own checks below say why.
             None => HEADER as u64,
@@ -189,22 +189,11 @@ pub fn read_nifti(path: &Path) -> Result<ScalarVolume> {
             }
             Some(n) => n + 1,
         };
-        gunzip_prefix(&bytes, usize::try_from(limit).unwrap_or(usize::MAX)).map_err(at(path))?
+        gunzip_prefix(&bytes, limit).map_err(at(path))?
     } else {
         bytes
     };
     nifti_from_bytes(&bytes).map_err(at(path))
-}
-
-/// At most the first `n` decompressed bytes of gzip data.
-fn gunzip_prefix(bytes: &[u8], n: usize) -> std::result::Result<Vec<u8>, Reason> {
-    use std::io::Read;
-    let mut out = Vec::new();
-    flate2::read::GzDecoder::new(bytes)
-        .take(n as u64)
-        .read_to_end(&mut out)
-        .map_err(|e| format!("gzip data is corrupt: {e}"))?;
-    Ok(out)
 }
 
 /// The length of the whole file a NIfTI-1 header describes
