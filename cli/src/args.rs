@@ -365,6 +365,12 @@ pub enum KmaCmd {
         /// The private cloud's directory or URL (the user's opacity key, for image users).
         #[arg(long)]
         private: Option<PathBuf>,
+        /// Enrol again an id that was revoked, for a new holder: new keys,
+        /// none of the old holder's grants, the old holder's requests
+        /// refused; recorded in the KMA's enrolments.log. Refused for an id
+        /// never revoked.
+        #[arg(long)]
+        reenrol: bool,
     },
     /// Issue a cloud server's TLS identity (the KMA is the deployment's
     /// certificate authority).

@@ -237,8 +237,14 @@ fn time_render<const H: usize, const L: usize, const W: usize>(
 ) -> Result<RenderTimes> {
     let sv = VolumeView::parse(stored, &Limits::DEFAULT)?;
     let public = PublicCloud::<H, L, W>::new(&sv, &d.store, &d.policy)?.with_seal_key(&d.seal);
-    let me = ImageUser::new("alice", &d.alice.colour, d.alice.opacity.fingerprint())
-        .with_seal_key(d.seal.public_key().map_err(crypt3d_render::Error::from)?);
+    let enrolment = d.store.get("alice")?.enrolment_id("alice");
+    let me = ImageUser::new(
+        "alice",
+        &d.alice.colour,
+        d.alice.opacity.fingerprint(),
+        enrolment,
+    )
+    .with_seal_key(d.seal.public_key().map_err(crypt3d_render::Error::from)?);
     let (req, pending) = me.request_with(view, mode, rng)?;
     let sp = progress.spinner("public cloud: rendering");
     let t = Instant::now();

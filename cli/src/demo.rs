@@ -9,7 +9,7 @@ use serde_json::json;
 
 use crypt3d_protocol::{
     KeySize, Kma, PrivateCloudDir, PublicCloudDir, UserDir, fsio::write_atomic, key_size, os_rng,
-    outsourcer, private::partial_render_samples,
+    outsourcer, private::partial_render_samples, users::Enrol,
 };
 
 use crate::{
@@ -63,8 +63,15 @@ impl<'a> Demo<'a> {
         let public = PublicCloudDir::new(&d.join("public"));
         let private = PrivateCloudDir::new(&d.join("private"));
         steps.time("kma add users", || {
-            kma.add_user("alice", &alice, &public, Some(&private), &mut rng)?;
-            Ok(kma.add_user("bob", &bob, &public, Some(&private), &mut rng)?)
+            kma.add_user(
+                "alice",
+                Enrol::New,
+                &alice,
+                &public,
+                Some(&private),
+                &mut rng,
+            )?;
+            Ok(kma.add_user("bob", Enrol::New, &bob, &public, Some(&private), &mut rng)?)
         })?;
         Ok(Self {
             a,

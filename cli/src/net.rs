@@ -275,6 +275,7 @@ pub fn kma_server(
 pub fn add_user(
     kma: &Kma,
     user: &str,
+    how: crypt3d_protocol::users::Enrol,
     user_dir: &Path,
     public: &Path,
     private: Option<&Path>,
@@ -287,6 +288,7 @@ pub fn add_user(
     block_on(client::add_user(
         kma,
         user,
+        how,
         &UserDir::new(user_dir),
         url(public)?,
         private,

@@ -8,7 +8,7 @@ use crypt3d_core::PrimeKind;
 use crypt3d_format::Layout;
 use crypt3d_protocol::{
     Kma, Mapped, PendingFile, PrivateCloudDir, PublicCloudDir, UserDir, fsio, key_size, os_rng,
-    outsourcer, user::MAX_MESSAGE,
+    outsourcer, user::MAX_MESSAGE, users::Enrol,
 };
 
 use crate::{
@@ -162,20 +162,31 @@ fn kma(cmd: KmaCmd, force: bool, progress: &Progress) -> Result<()> {
             user_dir,
             public,
             private,
+            reenrol,
         } => {
             let kma = Kma::open(&dir)?;
+            let how = if reenrol { Enrol::Again } else { Enrol::New };
             if crate::net::is_url(&public) {
-                crate::net::add_user(&kma, &user, &user_dir, &public, private.as_deref())?;
+                crate::net::add_user(&kma, &user, how, &user_dir, &public, private.as_deref())?;
             } else {
                 kma.add_user(
                     &user,
+                    how,
                     &UserDir::new(&user_dir),
                     &PublicCloudDir::new(&public),
                     private.as_deref().map(PrivateCloudDir::new).as_ref(),
                     &mut os_rng()?,
                 )?;
             }
-            println!("user {user:?} added: keys in {}", user_dir.display());
+            if reenrol {
+                println!(
+                    "user {user:?} enrolled again (new keys, no grants: the old holder's \
+                     requests are refused): keys in {}",
+                    user_dir.display()
+                );
+            } else {
+                println!("user {user:?} added: keys in {}", user_dir.display());
+            }
             if private.is_none() {
                 eprintln!(
                     "note: no --private: {user:?} can outsource volumes but cannot render (the \

@@ -104,7 +104,58 @@ bundle_profile!(UserKeyBundle<W>);
 bundle_profile!(EncryptionKeyBundle<L>);
 bundle_profile!(ServerKeyBundle<W>);
 
+/// Names one enrolment of a user: the KMA derives it from the server
+/// shares it gives the public cloud ([`ServerKeyBundle::enrolment_id`]) and
+/// writes it into the user's key file; a render request carries it, and the
+/// public cloud refuses a request whose id is not its Key Store entry's. An
+/// id revoked and enrolled again gets new shares and so a new enrolment id:
+/// requests made under the old keys are dead.
+#[derive(Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct EnrolmentId(pub [u8; 16]);
+
+impl core::fmt::Display for EnrolmentId {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        for b in &self.0 {
+            write!(f, "{b:02x}")?;
+        }
+        Ok(())
+    }
+}
+
+impl core::fmt::Debug for EnrolmentId {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "EnrolmentId({self})")
+    }
+}
+
 impl<const W: usize> ServerKeyBundle<W> {
+    /// The enrolment these shares were made for: the first 16 bytes of
+    /// SHA-256 over `"3dcrypt-enrolment-v1\0" ‖ len(user) (u64 LE) ‖ user`,
+    /// then per share, colour first, `params fingerprint ‖ magnitude
+    /// (W·8 bytes LE) ‖ negative (1 byte)`. The shares are secret and fresh
+    /// at every enrolment (at least `|n|` random bits each), so the id
+    /// tells nothing of them and never repeats; hashing is constant-time in
+    /// them.
+    pub fn enrolment_id(&self, user: &str) -> EnrolmentId {
+        use sha2::{Digest, Sha256};
+        let mut h = Sha256::new();
+        h.update(b"3dcrypt-enrolment-v1\0");
+        h.update((user.len() as u64).to_le_bytes());
+        h.update(user.as_bytes());
+        for k in [&self.colour, &self.opacity] {
+            h.update(k.fingerprint().as_bytes());
+            let mut m = k.magnitude().to_le_bytes();
+            h.update(m.as_ref());
+            zeroize::Zeroize::zeroize(m.as_mut());
+            h.update([k.negative_byte()]);
+        }
+        let d: [u8; 32] = h.finalize().into();
+        let mut id = [0u8; 16];
+        id.copy_from_slice(&d[..16]);
+        EnrolmentId(id)
+    }
+
     /// Whether both shares are annihilating shares of their instances
     /// ([`ServerKey::annihilates`]): the only server shares a public cloud
     /// may use.

@@ -605,6 +605,11 @@ impl<const W: usize> ServerKey<W> {
         &self.magnitude
     }
 
+    /// 1 if the share is negative, else 0.
+    pub(crate) fn negative_byte(&self) -> u8 {
+        self.negative
+    }
+
     /// Whether this is an annihilating share of `params`' instance
     /// ([`MasterSecret::split_annihilating`]): non-negative, non-zero and a
     /// multiple of `2n`, so that no `e1` raised to it carries a function of

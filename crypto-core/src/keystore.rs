@@ -39,6 +39,16 @@ impl<const W: usize> KeyStore<W> {
         Ok(())
     }
 
+    /// Takes back an [`KeyStore::insert`] whose enrolment could not be
+    /// completed: the keys deleted, and the id remembered as revoked only
+    /// if it was before (`revoked_before`), unlike [`KeyStore::revoke`].
+    pub fn withdraw(&mut self, user: &str, revoked_before: bool) {
+        self.keys.remove(user);
+        if revoked_before {
+            self.revoked.insert(user.into());
+        }
+    }
+
     /// `Revoke(i)`: deletes (and so zeroizes) the user's server-side keys.
     pub fn revoke(&mut self, user: &str) -> Result<()> {
         match self.keys.remove(user) {

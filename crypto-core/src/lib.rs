@@ -42,8 +42,8 @@ mod trapdoor;
 mod window;
 
 pub use bundle::{
-    EncryptionKeyBundle, Instance, MasterPublicKeyBundle, MasterSecretBundle, ParamsBundle,
-    ServerKeyBundle, TrapdoorBundle, UserKeyBundle,
+    EncryptionKeyBundle, EnrolmentId, Instance, MasterPublicKeyBundle, MasterSecretBundle,
+    ParamsBundle, ServerKeyBundle, TrapdoorBundle, UserKeyBundle,
 };
 pub use ciphertext::{Ciphertext, RawCiphertext};
 pub use element::Element;

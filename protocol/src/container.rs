@@ -100,6 +100,26 @@ impl Kind {
         }
     }
 
+    /// The container version files of this kind have: [`VERSION`], but
+    /// user keys (4: they name their enrolment).
+    pub fn version(self) -> u16 {
+        match self {
+            Kind::UserKeys => 4,
+            _ => VERSION,
+        }
+    }
+
+    /// What to do with a file of this kind of another version.
+    pub(crate) fn version_hint(self) -> &'static str {
+        match self {
+            Kind::UserKeys => {
+                "user key files name their enrolment since version 4: have the KMA revoke \
+                 the user and enrol the id again with --reenrol"
+            }
+            _ => "re-create it with this build",
+        }
+    }
+
     /// The kind in words.
     pub fn name(self) -> &'static str {
         match self {
@@ -140,9 +160,10 @@ impl Kind {
 
 /// The container magic.
 pub const MAGIC: &[u8; 6] = b"3DCKEY";
-/// The container version this build writes and reads (2: user key files
-/// name their user and hold the colour key and encryption keys only; 3:
-/// every key carries its exponent-length profile).
+/// The container version this build writes and reads for every kind but
+/// [`Kind::UserKeys`] ([`Kind::version`]) (2: user key files name their
+/// user and hold the colour key and encryption keys only; 3: every key
+/// carries its exponent-length profile).
 pub const VERSION: u16 = 3;
 /// Bytes before the body.
 pub const PREFIX: usize = 11;
@@ -163,7 +184,7 @@ pub fn encode<T: Serialize>(kind: Kind, modulus_bits: u32, value: &T) -> Result<
         .map_err(|_| Error::UnsupportedModulus { bits: modulus_bits })?;
     let mut out = Vec::new();
     out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&VERSION.to_le_bytes());
+    out.extend_from_slice(&kind.version().to_le_bytes());
     out.push(kind.code());
     out.extend_from_slice(&bits.to_le_bytes());
     postcard::to_io(value, &mut out).map_err(|_| Error::Corrupted {
@@ -216,19 +237,20 @@ pub fn check_prefix(path: &Path, kind: Kind, bytes: &[u8]) -> Result<()> {
     if bytes.len() < PREFIX + CHECKSUM || &bytes[..6] != MAGIC {
         return Err(wrong("not a 3dcrypt key file".into()));
     }
-    let version = u16::from_le_bytes([bytes[6], bytes[7]]);
-    if version != VERSION {
-        return Err(Error::Version {
-            path: path.to_path_buf(),
-            version,
-        });
-    }
     if bytes[8] != kind.code() {
         let found = Kind::ALL.iter().find(|k| k.code() == bytes[8]).map_or_else(
             || format!("a key file of unknown kind {}", bytes[8]),
             |k| format!("a {} file", k.name()),
         );
         return Err(wrong(found));
+    }
+    let version = u16::from_le_bytes([bytes[6], bytes[7]]);
+    if version != kind.version() {
+        return Err(Error::Version {
+            path: path.to_path_buf(),
+            version,
+            kind,
+        });
     }
     Ok(())
 }

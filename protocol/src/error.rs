@@ -110,6 +110,8 @@ pub enum Error {
         path: PathBuf,
         /// Its version.
         version: u16,
+        /// What it is.
+        kind: crate::container::Kind,
     },
     /// A container whose body does not decode.
     Corrupted {
@@ -156,6 +158,21 @@ pub enum Error {
         /// The user.
         user: String,
         /// Where their keys were found.
+        at: &'static str,
+    },
+    /// Enrolling, as a new user, an id that was revoked (it needs an
+    /// explicit re-enrolment).
+    RevokedId {
+        /// The user.
+        user: String,
+        /// Where the revocation is remembered ("at the public cloud").
+        at: &'static str,
+    },
+    /// A re-enrolment of an id that was never revoked.
+    NotRevoked {
+        /// The user.
+        user: String,
+        /// Where revocations are remembered.
         at: &'static str,
     },
     /// Revoking a user who holds no keys at that cloud.
@@ -423,12 +440,17 @@ impl fmt::Display for Error {
                 "{} is {found}, not a 3dcrypt {wanted} file",
                 path.display()
             ),
-            Error::Version { path, version } => write!(
+            Error::Version {
+                path,
+                version,
+                kind,
+            } => write!(
                 f,
-                "{} is a version {version} key file; this build reads version {} \
-                 (re-create it with this build)",
+                "{} is a version {version} {} file; this build reads version {} ({})",
                 path.display(),
-                crate::container::VERSION
+                kind.name(),
+                kind.version(),
+                kind.version_hint()
             ),
             Error::Corrupted { path, what } => {
                 write!(
@@ -466,6 +488,17 @@ impl fmt::Display for Error {
             Error::AlreadyEnrolled { user, at } => {
                 write!(f, "user {user:?} is enrolled already ({at})")
             }
+            Error::RevokedId { user, at } => write!(
+                f,
+                "user {user:?} was revoked {at}: enrolling the id again gives it to a new \
+                 holder; say --reenrol to do so (new keys, none of the old grants, the old \
+                 requests refused)"
+            ),
+            Error::NotRevoked { user, at } => write!(
+                f,
+                "user {user:?} was never revoked {at}: --reenrol is for a revoked id \
+                 (leave it out to enrol a new user)"
+            ),
             Error::NotEnrolled { user, at, revoked } => {
                 if *revoked {
                     write!(f, "user {user:?} was revoked already {at}")

@@ -225,6 +225,7 @@ const PARTY_MARKERS: &[(&str, &str)] = &[
 /// where the file does not exist yet.
 const PARTY_STATE_NAMES: &[&str] = &[
     "params.3dk",
+    "enrolments.log",
     "cloud.db",
     "cloud.db-wal",
     "cloud.db-shm",
@@ -455,6 +456,32 @@ pub fn open_regular(path: &Path, what: &'static str) -> Result<fs::File> {
         });
     }
     fs::File::open(path).map_err(|e| Error::io("opening", path, e))
+}
+
+/// Appends `line` and a newline to the log at `path` (created owner-only,
+/// 0600), synced before returning: a record that is not lost on a crash.
+/// Refuses a `path` that is a link or not a regular file.
+pub fn append_line(path: &Path, line: &str) -> Result<()> {
+    use std::os::unix::fs::OpenOptionsExt;
+    if let Ok(m) = fs::symlink_metadata(path)
+        && !m.file_type().is_file()
+    {
+        return Err(Error::io(
+            "appending to",
+            path,
+            io::Error::other("not a regular file"),
+        ));
+    }
+    let mut f = fs::OpenOptions::new()
+        .append(true)
+        .create(true)
+        .mode(0o600)
+        .custom_flags(nix::fcntl::OFlag::O_NOFOLLOW.bits())
+        .open(path)
+        .map_err(|e| Error::io("opening", path, e))?;
+    f.write_all(format!("{line}\n").as_bytes())
+        .and_then(|()| f.sync_all())
+        .map_err(|e| Error::io("appending to", path, e))
 }
 
 /// Writes `bytes` to `path` atomically, owner-only (0600).

@@ -37,13 +37,18 @@ pub fn key_files(data: &[u8]) {
     if data.len() >= crate::container::PREFIX {
         let mut d = data.to_vec();
         d[..6].copy_from_slice(crate::container::MAGIC);
-        d[6..8].copy_from_slice(&crate::container::VERSION.to_le_bytes());
         d[9..11].copy_from_slice(&1024u16.to_le_bytes());
         // A valid checksum, so that the body decoders run.
         if d.len() >= crate::container::PREFIX + crate::container::CHECKSUM {
             let at = d.len() - crate::container::CHECKSUM;
             for code in 1..=16u8 {
                 d[8] = code;
+                let version = if code == Kind::UserKeys.code() {
+                    Kind::UserKeys.version()
+                } else {
+                    crate::container::VERSION
+                };
+                d[6..8].copy_from_slice(&version.to_le_bytes());
                 let sum = crate::container::checksum(&d[..at]);
                 d[at..].copy_from_slice(&sum);
                 key_files_body(&d);

@@ -8,8 +8,8 @@
 use std::path::{Path, PathBuf};
 
 use crypt3d_core::{
-    MasterPublicKey, MasterSecretBundle, Params, ParamsBundle, PrimeKind, Profile, ServerKeyBundle,
-    Trapdoor, TrapdoorBundle, UserKey, UserKeyBundle,
+    EnrolmentId, MasterPublicKey, MasterSecretBundle, Params, ParamsBundle, PrimeKind, Profile,
+    ServerKeyBundle, Trapdoor, TrapdoorBundle, UserKey, UserKeyBundle,
 };
 
 use crypt3d_render::{SealPublicKey, SealSecretKey};
@@ -22,7 +22,7 @@ use crate::{
     private::PrivateCloudDir,
     public::{PublicCloudDir, rules},
     user::{UserDir, UserKeys, WriterKeys},
-    users::{self, KeyHolders},
+    users::{self, Enrol, KeyHolders},
 };
 
 /// What the private cloud receives for one image user: the opacity
@@ -61,6 +61,9 @@ pub struct Enrolment<const H: usize, const L: usize, const W: usize> {
     /// For the private cloud.
     pub private_cloud: PrivateShare<H, L, W>,
 }
+
+/// The KMA's record of enrolments (`enrolments.log`).
+pub const ENROLMENT_LOG: &str = "enrolments.log";
 
 /// A KMA directory.
 #[derive(Debug, Clone)]
@@ -257,7 +260,8 @@ impl Kma {
         let UserKeyBundle { colour, .. } = uk;
         let opacity = master.opacity.decryption_key();
         let opacity_trapdoor = Some(trapdoors.opacity);
-        let user = UserKeys::new(user, colour, encryption, &params)?;
+        let enrolment = sk.enrolment_id(user);
+        let user = UserKeys::new(user, colour, encryption, enrolment, &params)?;
         let seal = self
             .seal_key(rng)?
             .public_key()
@@ -281,9 +285,16 @@ impl Kma {
     /// public key to the private cloud. Runs under the locks of the KMA and
     /// both clouds (in that order), checks that the user is new everywhere
     /// before writing anything, and undoes its writes if a later one fails.
+    ///
+    /// A revoked id is enrolled again only with [`Enrol::Again`] (and that
+    /// only for a revoked id): the new holder gets new keys and none of the
+    /// old holder's grants, and requests made under the old keys are
+    /// refused (their enrolment id is the old one). Each enrolment is
+    /// logged in the KMA's `enrolments.log`.
     pub fn add_user(
         &self,
         user: &str,
+        how: Enrol,
         user_dir: &UserDir,
         public: &PublicCloudDir,
         private: Option<&PrivateCloudDir>,
@@ -292,13 +303,15 @@ impl Kma {
         crate::with_size!(
             self.bits,
             Self::add_user_at,
-            (self, user, user_dir, public, private, rng)
+            (self, user, how, user_dir, public, private, rng)
         )
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn add_user_at<const H: usize, const L: usize, const W: usize>(
         &self,
         user: &str,
+        how: Enrol,
         user_dir: &UserDir,
         public: &PublicCloudDir,
         private: Option<&PrivateCloudDir>,
@@ -315,11 +328,12 @@ impl Kma {
             });
         }
         rules::admit_user(&mut public.catalogue(self.bits), user)?;
-        users::may_enrol(&mut public.catalogue(self.bits), user)?;
+        users::may_enrol(&mut public.catalogue(self.bits), user, how)?;
         if let Some(p) = private {
-            users::may_enrol(&mut p.key_holders(self.bits), user)?;
+            users::may_enrol(&mut p.key_holders(self.bits), user, how)?;
         }
         let mut store = public.load_keystore::<W>(self.bits)?;
+        let revoked_before = store.is_revoked(user);
         let e = self.enrol::<H, L, W>(user, rng)?;
         // The public cloud's seal key goes with its first user.
         public.ensure_seal(&self.seal_key(rng)?, self.bits)?;
@@ -332,12 +346,29 @@ impl Kma {
         if let Some(p) = private
             && let Err(err) = p.enrol(user, e.private_cloud, self.bits)
         {
-            let _ = store.revoke(user);
+            store.withdraw(user, revoked_before);
             let _ = public.save_keystore(&store, self.bits);
             user_dir.remove();
             return Err(err);
         }
-        Ok(())
+        self.log_enrolment(user, how, &e.user.enrolment())
+    }
+
+    /// Appends an enrolment to the KMA's `enrolments.log` (owner-only, one
+    /// line each: seconds since the epoch, `enrol` or `reenrol`, the id,
+    /// its enrolment id), the record of every decision to give an id keys.
+    pub fn log_enrolment(&self, user: &str, how: Enrol, id: &EnrolmentId) -> Result<()> {
+        let what = match how {
+            Enrol::New => "enrol",
+            Enrol::Again => "reenrol",
+        };
+        let at = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        fsio::append_line(
+            &self.dir.join(ENROLMENT_LOG),
+            &format!("{at} {what} {user} {id}"),
+        )
     }
 
     /// `add-user` for clouds reached over a network: enrols `user`,

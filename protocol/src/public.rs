@@ -501,6 +501,10 @@ impl crate::users::KeyHolders for DirCatalogue<'_> {
         Ok(self.key_store_status(id)?.1)
     }
 
+    fn remembers_revocations(&self) -> bool {
+        true
+    }
+
     fn drop_keys(&mut self, id: &str) -> Result<()> {
         crate::with_size!(self.bits, drop_keys, (self.dir, self.bits, id))
     }

@@ -7,7 +7,9 @@
 
 use std::path::{Path, PathBuf};
 
-use crypt3d_core::{EncryptionKeyBundle, MasterPublicKeyBundle, Params, ParamsBundle, UserKey};
+use crypt3d_core::{
+    EncryptionKeyBundle, EnrolmentId, MasterPublicKeyBundle, Params, ParamsBundle, UserKey,
+};
 use crypt3d_render::{
     Image, PermutationSeed, SealPublicKey, View,
     messages::{ColourPredecryption, EncryptedImage, Message, PredecryptedPixels},
@@ -36,12 +38,14 @@ pub const MAX_MESSAGE: u64 = 16 << 30;
 
 /// What a user receives at enrolment: its id, its colour user-side key
 /// `x_{i1}^C` (to decrypt images) and its encryption keys `g^{x_{i1}}` of
-/// both instances (to outsource volumes). No opacity share.
+/// both instances (to outsource volumes), and the id of this enrolment,
+/// which its requests carry. No opacity share.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct UserKeys<const L: usize, const W: usize> {
     user: String,
     colour: UserKey<W>,
     encryption: EncryptionKeyBundle<L>,
+    enrolment: EnrolmentId,
 }
 
 impl<const L: usize, const W: usize> UserKeys<L, W> {
@@ -50,6 +54,7 @@ impl<const L: usize, const W: usize> UserKeys<L, W> {
         user: &str,
         colour: UserKey<W>,
         encryption: EncryptionKeyBundle<L>,
+        enrolment: EnrolmentId,
         params: &ParamsBundle<H, L>,
     ) -> Result<Self> {
         check_name(user, "user id")?;
@@ -59,6 +64,7 @@ impl<const L: usize, const W: usize> UserKeys<L, W> {
             user: user.into(),
             colour,
             encryption,
+            enrolment,
         })
     }
 
@@ -75,6 +81,11 @@ impl<const L: usize, const W: usize> UserKeys<L, W> {
     /// The encryption keys of both instances.
     pub fn encryption(&self) -> &EncryptionKeyBundle<L> {
         &self.encryption
+    }
+
+    /// The enrolment these keys were made for.
+    pub fn enrolment(&self) -> EnrolmentId {
+        self.enrolment
     }
 }
 
@@ -259,7 +270,13 @@ impl UserDir {
                 &k.user
             })?;
         // Re-check what the constructor checks: the file is untrusted bytes.
-        let keys = UserKeys::new(&keys.user, keys.colour, keys.encryption, &params)?;
+        let keys = UserKeys::new(
+            &keys.user,
+            keys.colour,
+            keys.encryption,
+            keys.enrolment,
+            &params,
+        )?;
         Ok((params, keys))
     }
 
@@ -315,8 +332,13 @@ impl UserDir {
     ) -> Result<(Vec<u8>, PendingFile)> {
         let (_, keys) = self.load::<H, L, W>(user)?;
         let seal = self.load_seal(Params::<H, L>::MODULUS_BITS)?;
-        let me = ImageUser::new(user, &keys.colour, keys.encryption.opacity.fingerprint())
-            .with_seal_key(seal);
+        let me = ImageUser::new(
+            user,
+            &keys.colour,
+            keys.encryption.opacity.fingerprint(),
+            keys.enrolment,
+        )
+        .with_seal_key(seal);
         let (req, pending) = me.request_with(view, colour_predecryption, rng)?;
         let file = PendingFile {
             user: user.into(),
@@ -366,6 +388,7 @@ impl UserDir {
             &pending.user,
             &keys.colour,
             keys.encryption.opacity.fingerprint(),
+            keys.enrolment,
         );
         let p = PendingRequest {
             request_id: pending.request_id,

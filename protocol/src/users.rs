@@ -8,6 +8,7 @@
 //! | rule | function |
 //! |---|---|
 //! | a user id is an id, and holds keys at a cloud at most once | [`may_enrol`] |
+//! | a revoked id is enrolled again only as an explicit re-enrolment ([`Enrol::Again`]), and only a revoked id is | [`may_enrol`] |
 //! | only a user holding keys at a cloud is revoked there; the revoked id is remembered | [`revoke`] |
 
 use crate::{Error, names::check_name};
@@ -24,11 +25,17 @@ pub trait KeyHolders {
     /// Whether `id` holds keys here now.
     fn holds_keys(&mut self, id: &str) -> Result<bool, Self::Error>;
 
-    /// Whether `id` was a user here and was revoked (a store that keeps no
-    /// memory of revoked users says no).
+    /// Whether `id` was a user here and was revoked, and not enrolled
+    /// again since (a store that keeps no memory of revoked users says no).
     fn was_revoked(&mut self, id: &str) -> Result<bool, Self::Error> {
         let _ = id;
         Ok(false)
+    }
+
+    /// Whether this store remembers revoked ids ([`KeyHolders::was_revoked`]
+    /// answers): the public cloud's do.
+    fn remembers_revocations(&self) -> bool {
+        false
     }
 
     /// Deletes `id`'s keys (the rules call it only for a holder),
@@ -37,10 +44,23 @@ pub trait KeyHolders {
     fn drop_keys(&mut self, id: &str) -> Result<(), Self::Error>;
 }
 
-/// Whether `id` may be enrolled at this cloud: it is an id (KEYS.md §2)
-/// and holds no keys here yet. The caller then stores them, in the same
-/// transaction.
-pub fn may_enrol<K: KeyHolders + ?Sized>(k: &mut K, id: &str) -> Result<(), K::Error> {
+/// Which enrolment the KMA means: of a new id, or again of a revoked one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Enrol {
+    /// An id never enrolled here (`kma add-user`).
+    New,
+    /// An id revoked here, enrolled again for a new holder, on purpose
+    /// (`kma add-user --reenrol`): new keys, none of the old holder's
+    /// grants, the old holder's requests refused.
+    Again,
+}
+
+/// Whether `id` may be enrolled at this cloud as `how` says: it is an id
+/// (KEYS.md §2) and holds no keys here yet; where the store remembers
+/// revocations, a revoked id only with [`Enrol::Again`], and
+/// [`Enrol::Again`] only for a revoked id. The caller then stores the
+/// keys, in the same transaction.
+pub fn may_enrol<K: KeyHolders + ?Sized>(k: &mut K, id: &str, how: Enrol) -> Result<(), K::Error> {
     check_name(id, "user id")?;
     if k.holds_keys(id)? {
         return Err(Error::AlreadyEnrolled {
@@ -48,6 +68,25 @@ pub fn may_enrol<K: KeyHolders + ?Sized>(k: &mut K, id: &str) -> Result<(), K::E
             at: k.holder(),
         }
         .into());
+    }
+    if k.remembers_revocations() {
+        match (k.was_revoked(id)?, how) {
+            (true, Enrol::New) => {
+                return Err(Error::RevokedId {
+                    user: id.into(),
+                    at: k.holder(),
+                }
+                .into());
+            }
+            (false, Enrol::Again) => {
+                return Err(Error::NotRevoked {
+                    user: id.into(),
+                    at: k.holder(),
+                }
+                .into());
+            }
+            _ => {}
+        }
     }
     Ok(())
 }
@@ -93,6 +132,10 @@ impl KeyHolders for MemoryKeyHolders {
         Ok(self.revoked.contains(id))
     }
 
+    fn remembers_revocations(&self) -> bool {
+        true
+    }
+
     fn drop_keys(&mut self, id: &str) -> crate::Result<()> {
         self.holders.remove(id);
         self.revoked.insert(id.into());
@@ -124,10 +167,28 @@ pub fn conformance<K: KeyHolders + ?Sized>(
             Ok(()) => panic!("{step}: not refused"),
         }
     }
-    refused(may_enrol(k, "no/such"), "a bad id", "user id");
-    may_enrol(k, "ursula").map_err(|e| e.to_string()).unwrap();
+    refused(may_enrol(k, "no/such", Enrol::New), "a bad id", "user id");
+    if k.remembers_revocations() {
+        refused(
+            may_enrol(k, "ursula", Enrol::Again),
+            "a new id enrolled as again",
+            "was never revoked",
+        );
+    }
+    may_enrol(k, "ursula", Enrol::New)
+        .map_err(|e| e.to_string())
+        .unwrap();
     enrol(k, "ursula");
-    refused(may_enrol(k, "ursula"), "enrolled twice", "ursula");
+    refused(
+        may_enrol(k, "ursula", Enrol::New),
+        "enrolled twice",
+        "ursula",
+    );
+    refused(
+        may_enrol(k, "ursula", Enrol::Again),
+        "enrolled again while enrolled",
+        "ursula",
+    );
     refused(revoke(k, "victor"), "a stranger revoked", "victor");
     if let Some(w) = was_user.as_mut() {
         assert!(!w(k, "victor"), "a stranger is remembered");
@@ -150,8 +211,21 @@ pub fn conformance<K: KeyHolders + ?Sized>(
             "ursula"
         },
     );
-    // A revoked user may be enrolled again (with new keys).
-    may_enrol(k, "ursula").map_err(|e| e.to_string()).unwrap();
+    // A revoked id is enrolled again only on purpose (with new keys).
+    if remembers {
+        refused(
+            may_enrol(k, "ursula", Enrol::New),
+            "a revoked id enrolled as new",
+            "--reenrol",
+        );
+        may_enrol(k, "ursula", Enrol::Again)
+            .map_err(|e| e.to_string())
+            .unwrap();
+    } else {
+        may_enrol(k, "ursula", Enrol::New)
+            .map_err(|e| e.to_string())
+            .unwrap();
+    }
 }
 
 #[cfg(test)]

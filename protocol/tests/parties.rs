@@ -13,6 +13,7 @@ use crypt3d_protocol::{
     Error, KeySize, Kma, PrivateCloudDir, PublicCloudDir, UserDir,
     container::{self, Kind},
     fsio, outsourcer,
+    users::Enrol,
 };
 use crypt3d_render::{
     Camera, Error as RenderError, Projection, TransferFunction, View, Work, classify,
@@ -42,6 +43,7 @@ impl World {
         self.kma
             .add_user(
                 name,
+                Enrol::New,
                 &self.user(name),
                 &self.public,
                 Some(&self.private),
@@ -247,6 +249,7 @@ fn the_private_cloud_gets_the_opacity_trapdoor_and_works_without_one() {
         .kma
         .add_user(
             "carol",
+            Enrol::New,
             &w.user("carol"),
             &w.public,
             Some(&w.private),
@@ -290,6 +293,7 @@ fn key_files_record_their_user() {
         .kma
         .add_user(
             "bob",
+            Enrol::New,
             &w.user("bob2"),
             &w.public,
             Some(&w.private),
@@ -885,6 +889,7 @@ fn writer_ids_cannot_take_a_users_volumes() {
         .kma
         .add_user(
             "lab",
+            Enrol::New,
             &UserDir::new(&w.root.join("lab-user")),
             &w.public,
             Some(&w.private),
@@ -1080,7 +1085,14 @@ fn an_unsupported_key_size_is_refused_at_every_step() {
     container::save(&kma_dir.join("params.3dk"), Kind::Params, 4096, &()).unwrap();
     let kma = Kma::open(&kma_dir).unwrap();
     let e = kma
-        .add_user("carol", &w.user("carol"), &w.public, None, &mut rng)
+        .add_user(
+            "carol",
+            Enrol::New,
+            &w.user("carol"),
+            &w.public,
+            None,
+            &mut rng,
+        )
         .unwrap_err();
     assert!(unsupported(e));
     assert!(unsupported(kma.revoke("bob", &w.public, None).unwrap_err()));
@@ -1308,9 +1320,49 @@ fn an_id_enrolled_again_after_revocation_inherits_no_grants() {
         .unwrap();
     w.kma.revoke("bob", &w.public, Some(&w.private)).unwrap();
     let again = UserDir::new(&w.root.join("users/bob-again"));
+    // Enrolling a revoked id is an explicit decision.
+    let e = w
+        .kma
+        .add_user(
+            "bob",
+            Enrol::New,
+            &again,
+            &w.public,
+            Some(&w.private),
+            &mut rng,
+        )
+        .unwrap_err();
+    assert!(matches!(e, Error::RevokedId { .. }), "{e}");
+    assert!(e.to_string().contains("--reenrol"), "{e}");
+    assert!(!again.has_keys(), "a refused enrolment left keys");
+    let e = w
+        .kma
+        .add_user(
+            "carol",
+            Enrol::Again,
+            &w.user("carol"),
+            &w.public,
+            Some(&w.private),
+            &mut rng,
+        )
+        .unwrap_err();
+    assert!(matches!(e, Error::NotRevoked { .. }), "{e}");
     w.kma
-        .add_user("bob", &again, &w.public, Some(&w.private), &mut rng)
+        .add_user(
+            "bob",
+            Enrol::Again,
+            &again,
+            &w.public,
+            Some(&w.private),
+            &mut rng,
+        )
         .unwrap();
+    let log = std::fs::read_to_string(w.root.join("kma/enrolments.log")).unwrap();
+    let lines: Vec<Vec<&str>> = log.lines().map(|l| l.split(' ').collect()).collect();
+    let bobs: Vec<&Vec<&str>> = lines.iter().filter(|l| l[2] == "bob").collect();
+    assert_eq!(bobs.len(), 2, "{log}");
+    assert_eq!((bobs[0][1], bobs[1][1]), ("enrol", "reenrol"), "{log}");
+    assert_ne!(bobs[0][3], bobs[1][3], "the same enrolment id twice: {log}");
     let (new_req, _) = again
         .request("bob", view(), ColourPredecryption::PerSample, &mut rng)
         .unwrap();
@@ -1325,4 +1377,14 @@ fn an_id_enrolled_again_after_revocation_inherits_no_grants() {
     w.public
         .render("head", &new_req, &w.root.join("p2"), |_, _| {})
         .unwrap();
+    // Granted again, the id's old holder's request is still dead.
+    let e = w
+        .public
+        .render("head", &old_req, &w.root.join("p3"), |_, _| {})
+        .unwrap_err();
+    assert!(
+        matches!(e, Error::Render(RenderError::EarlierEnrolment { .. })),
+        "{e}"
+    );
+    assert!(!w.root.join("p3").exists());
 }

@@ -65,8 +65,13 @@ fn stages<const H: usize, const L: usize, const W: usize>(
         height: side,
         step: 1.0,
     };
-    let me = ImageUser::new("alice", &alice.colour, alice.opacity.fingerprint())
-        .with_seal_key(common::seal_public());
+    let me = ImageUser::new(
+        "alice",
+        &alice.colour,
+        alice.opacity.fingerprint(),
+        store.get("alice").unwrap().enrolment_id("alice"),
+    )
+    .with_seal_key(common::seal_public());
     let (req, pending) = me.request_with(view, mode, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
     let samples: u64 = pr.head().ray_lengths().iter().map(|l| u64::from(*l)).sum();

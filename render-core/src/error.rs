@@ -20,6 +20,12 @@ pub enum Error {
         /// The user.
         user: String,
     },
+    /// The request was made with keys of an earlier enrolment of its user
+    /// id (revoked since, and the id enrolled again).
+    EarlierEnrolment {
+        /// The user.
+        user: String,
+    },
     /// The user was revoked: their server-side keys are gone.
     Revoked {
         /// The user.
@@ -97,6 +103,11 @@ impl fmt::Display for Error {
             Error::Unauthorized { user } => {
                 write!(f, "user {user:?} is not authorised to render this volume")
             }
+            Error::EarlierEnrolment { user } => write!(
+                f,
+                "the request was made with keys of an earlier enrolment of user {user:?}, \
+                 revoked since: make a new request with the user's current key file"
+            ),
             Error::Revoked { user } => write!(
                 f,
                 "user {user:?} has been revoked: the public cloud no longer holds their keys"

@@ -127,8 +127,13 @@ fn private_cloud_recovers_every_colour_sample_in_the_shared_layout() {
         step: 1.0,
     };
     let mut rng = ChaCha20Rng::seed_from_u64(12);
-    let me = ImageUser::new("alice", &s.alice.colour, s.alice.opacity.fingerprint())
-        .with_seal_key(common::seal_public());
+    let me = ImageUser::new(
+        "alice",
+        &s.alice.colour,
+        s.alice.opacity.fingerprint(),
+        s.store.get("alice").unwrap().enrolment_id("alice"),
+    )
+    .with_seal_key(common::seal_public());
     let (req, pending) = me.request(view, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
     let mut private = PrivateCloud::new();
@@ -192,8 +197,13 @@ fn private_cloud_profiles_are_the_measured_ones_in_permuted_order() {
         step: 1.0,
     };
     let mut rng = ChaCha20Rng::seed_from_u64(13);
-    let me = ImageUser::new("alice", &s.alice.colour, s.alice.opacity.fingerprint())
-        .with_seal_key(common::seal_public());
+    let me = ImageUser::new(
+        "alice",
+        &s.alice.colour,
+        s.alice.opacity.fingerprint(),
+        s.store.get("alice").unwrap().enrolment_id("alice"),
+    )
+    .with_seal_key(common::seal_public());
     let (req, pending) = me.request(view, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
     let mut private = PrivateCloud::new();

@@ -53,8 +53,13 @@ fn seed_messages() -> Vec<Vec<u8>> {
         height: 2,
         step: 0.5,
     };
-    let me = ImageUser::new("alice", &alice.colour, alice.opacity.fingerprint())
-        .with_seal_key(common::seal_public());
+    let me = ImageUser::new(
+        "alice",
+        &alice.colour,
+        alice.opacity.fingerprint(),
+        w.enrolment("alice"),
+    )
+    .with_seal_key(common::seal_public());
     let (req, _) = me
         .request_with(view, ColourPredecryption::PerPixel, &mut rng)
         .unwrap();

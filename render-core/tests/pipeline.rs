@@ -176,8 +176,13 @@ fn run_with<const H: usize, const L: usize, const W: usize>(
         .unwrap()
         .with_seal_key(common::seal());
     let keys = w.user(user);
-    let me = ImageUser::new(user, &keys.colour, keys.opacity.fingerprint())
-        .with_seal_key(common::seal_public());
+    let me = ImageUser::new(
+        user,
+        &keys.colour,
+        keys.opacity.fingerprint(),
+        w.enrolment(user),
+    )
+    .with_seal_key(common::seal_public());
     let mut out = Vec::new();
     for view in views {
         let (req, pending) = me.request_with(*view, mode, &mut rng).unwrap();
@@ -592,6 +597,7 @@ fn keys_of_another_profile_are_refused() {
         "alice",
         &short_alice.colour,
         short_alice.opacity.fingerprint(),
+        short_store.get("alice").unwrap().enrolment_id("alice"),
     )
     .with_seal_key(common::seal_public());
     let (req, _) = me.request(views(4, 2)[0], &mut rng).unwrap();

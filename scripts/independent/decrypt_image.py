@@ -123,10 +123,11 @@ def container(path, kind):
         raise SystemExit(f"{path}: checksum mismatch (corrupted)")
     data = data[:-32]
     version, code, bits = struct.unpack("<HBH", data[6:11])
-    if version != 3:
-        raise SystemExit(f"{path}: container version {version}, 3 expected")
     if code != KINDS[kind]:
         raise SystemExit(f"{path}: kind {code}, {KINDS[kind]} ({kind}) expected")
+    want = 4 if kind == "user keys" else 3
+    if version != want:
+        raise SystemExit(f"{path}: container version {version}, {want} expected")
     return bits, Reader(data[11:], str(path))
 
 
@@ -207,8 +208,8 @@ def message(path, magic):
     if data[:4] != magic:
         raise SystemExit(f"{path}: magic {data[:4]!r}, {magic!r} expected")
     (version,) = struct.unpack("<H", data[4:6])
-    if version != 6:
-        raise SystemExit(f"{path}: message version {version}, 6 expected")
+    if version != 7:
+        raise SystemExit(f"{path}: message version {version}, 7 expected")
     return data, Reader(data[6:], str(path))
 
 
@@ -263,20 +264,27 @@ def read_server_share(public_dir, user, bits, fpc, nc):
             negative = r.bool()
             if value >= 1 << (2 * bits):
                 r.fail("a server share above 2^(2k)")
-            shares.append((fp, -value if negative else value))
+            shares.append((fp, value, negative))
         if name == user:
-            found = shares[0]
+            found = shares
     for _ in range(r.varint()):
         r.string()
     r.end()
     if found is None:
         raise SystemExit(f"the public cloud holds no server share of {user}")
-    fp, x2 = found
+    # The enrolment id (KEYS.md kind 3) is derived from these shares.
+    h = hashlib.sha256(b"3dcrypt-enrolment-v1\0")
+    h.update(struct.pack("<Q", len(user.encode())) + user.encode())
+    for fp, value, negative in found:
+        h.update(fp + value.to_bytes(width_w, "little") + bytes([negative]))
+    enrolment = h.digest()[:16]
+    fp, value, negative = found[0]
+    x2 = -value if negative else value
     if fp != fpc:
         raise SystemExit("the server share names other params")
     if x2 == 0 or x2 % (2 * nc):
         raise SystemExit("the server share is not a non-zero multiple of 2n")
-    return x2
+    return x2, enrolment
 
 
 def predecrypt_again(pixel_request, hd, nc, x2):
@@ -506,6 +514,7 @@ def main():
     if fp != fpc or negative or x1 == 0:
         raise SystemExit("the colour share does not name the colour params")
     ek = [read_public(r, bits) for _ in range(2)]
+    enrolment = r.raw(16)
     r.end()
     n2 = nc * nc
     if ek[0][0] != fpc or ek[1][0] != fpo:
@@ -531,8 +540,10 @@ def main():
     if sealed_len != 80:
         raise SystemExit(f"the sealed seed has {sealed_len} bytes, 80 expected")
     r.raw(sealed_len)
-    fps, mode = r.raw(64), r.u32()
+    fps, r_enrolment, mode = r.raw(64), r.raw(16), r.u32()
     r.end()
+    if r_enrolment != enrolment:
+        raise SystemExit("the request names another enrolment than the user's keys")
     if seed in req_bytes:
         raise SystemExit("the request carries the permutation seed in the clear")
     digest = hashlib.sha256(b"3dcrypt-render-request-v1\0" + req_bytes).digest()
@@ -560,7 +571,9 @@ def main():
     if i_mode == 1:
         pixels = attach_pixels(a, hd, pixels, lb)
         if a.pixel_request:
-            x2 = read_server_share(a.public_dir, user, bits, fpc, nc)
+            x2, held = read_server_share(a.public_dir, user, bits, fpc, nc)
+            if held != enrolment:
+                raise SystemExit("the user's keys name another enrolment than the public cloud's shares")
             if predecrypt_again(a.pixel_request, hd, nc, x2) != pixels:
                 raise SystemExit("the public cloud's pre-decryption differs from its recomputation")
             checks.append("the public cloud's pre-decryption recomputed, byte for byte")

@@ -113,6 +113,10 @@ impl KeyHolders for SqlUsers<'_> {
             .is_empty())
     }
 
+    fn remembers_revocations(&self) -> bool {
+        self.remember
+    }
+
     fn was_revoked(&mut self, id: &str) -> Result<bool> {
         Ok(self.remember
             && !self

@@ -7,7 +7,8 @@ use std::{path::Path, time::Duration};
 
 use http::{Method, StatusCode};
 
-use crypt3d_protocol::{JobState, Kma, RenderJob, UserDir, with_size};
+use crypt3d_core::EnrolmentId;
+use crypt3d_protocol::{JobState, Kma, RenderJob, UserDir, users::Enrol, with_size};
 use crypt3d_render::{Image, View, messages::ColourPredecryption};
 
 use crate::{
@@ -76,13 +77,17 @@ pub fn issue_server(
     Ok(id)
 }
 
-/// `kma add-user` over the network: enrols `user`, delivers the user's
-/// keys and a TLS identity to `user_dir`, the server-side keys to the
-/// public cloud and (for an image user) the opacity share to the private
-/// cloud. Undone everywhere if any step fails.
+/// `kma add-user` over the network: enrols `user` (`how`: a new id, or
+/// a revoked one again), delivers the user's keys and a TLS identity to
+/// `user_dir`, the opacity share to the private cloud (for an image user)
+/// and then the server-side keys to the public cloud, which holds the
+/// rules of enrolment (a revoked id only with [`Enrol::Again`]). Undone
+/// everywhere if any step fails; logged in the KMA's `enrolments.log`
+/// once done.
 pub async fn add_user(
     kma: &Kma,
     user: &str,
+    how: Enrol,
     user_dir: &UserDir,
     public: &str,
     private: Option<&str>,
@@ -99,7 +104,8 @@ pub async fn add_user(
         p.call(Method::GET, "/health", Vec::new()).await?;
     }
     let ca = Ca::open_or_create(kma.dir())?;
-    let (server_keys, share) = with_size!(kma.bits(), enrol_encoded, (kma, user, user_dir, rng))?;
+    let (server_keys, share, enrolment) =
+        with_size!(kma.bits(), enrol_encoded, (kma, user, user_dir, rng))?;
     let undo_user = || {
         user_dir.discard();
         let _ = std::fs::remove_dir_all(Credentials::dir_of(user_dir.dir()));
@@ -108,26 +114,34 @@ pub async fn add_user(
         let creds = ca.issue(&Identity::new(Role::User, user), &[])?;
         creds.save(user_dir.dir())?;
         with_size!(kma.bits(), write_viewer_key, (user_dir, user, &creds))?;
-        let q = format!("cert={}&bits={}", hex(&creds.fingerprint()?), kma.bits());
-        public
+        let mut q = format!("cert={}&bits={}", hex(&creds.fingerprint()?), kma.bits());
+        if how == Enrol::Again {
+            q.push_str("&reenrol=1");
+        }
+        // The private cloud first: it remembers no revocation, so taking
+        // its enrolment back (below) leaves nothing; the public cloud,
+        // which remembers, is the last step and is never undone.
+        if let Some(p) = &private {
+            p.call(Method::POST, &format!("/v1/admin/users/{user}?{q}"), share)
+                .await?;
+        }
+        if let Err(e) = public
             .call(
                 Method::POST,
                 &format!("/v1/admin/users/{user}?{q}"),
                 server_keys,
             )
-            .await?;
-        if let Some(p) = &private
-            && let Err(e) = p
-                .call(Method::POST, &format!("/v1/admin/users/{user}?{q}"), share)
-                .await
+            .await
         {
-            let _ = public
-                .call(
-                    Method::DELETE,
-                    &format!("/v1/admin/users/{user}"),
-                    Vec::new(),
-                )
-                .await;
+            if let Some(p) = &private {
+                let _ = p
+                    .call(
+                        Method::DELETE,
+                        &format!("/v1/admin/users/{user}"),
+                        Vec::new(),
+                    )
+                    .await;
+            }
             return Err(e);
         }
         Ok(())
@@ -135,8 +149,9 @@ pub async fn add_user(
     .await;
     if r.is_err() {
         undo_user();
+        return r;
     }
-    r
+    Ok(kma.log_enrolment(user, how, &enrolment)?)
 }
 
 /// The KMA's enrolment of `user` into `user_dir`, at its key size: the
@@ -147,12 +162,13 @@ fn enrol_encoded<const H: usize, const L: usize, const W: usize>(
     user: &str,
     user_dir: &UserDir,
     rng: &mut crypt3d_protocol::Rng,
-) -> Result<(Vec<u8>, Vec<u8>)> {
+) -> Result<(Vec<u8>, Vec<u8>, EnrolmentId)> {
     let (server_keys, share) = kma.enrol_into::<H, L, W>(user, user_dir, rng)?;
     let encode = |e: postcard::Error| Error::Config(e.to_string());
     Ok((
         postcard::to_allocvec(&server_keys).map_err(encode)?,
         postcard::to_allocvec(&share).map_err(encode)?,
+        server_keys.enrolment_id(user),
     ))
 }
 
@@ -169,6 +185,7 @@ pub fn write_viewer_key<const H: usize, const L: usize, const W: usize>(
         user: user.into(),
         colour: keys.colour().clone(),
         opacity_params: keys.encryption().opacity.fingerprint(),
+        enrolment: keys.enrolment(),
         seal: user_dir.load_seal(crypt3d_core::Params::<H, L>::MODULUS_BITS)?,
         cert_der: creds.cert_der()?,
         signing_key_pkcs8: creds.key_pkcs8_der()?,

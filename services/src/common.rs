@@ -142,22 +142,36 @@ fn require_bound(
     }
 }
 
-/// `POST /v1/admin/users/NAME?cert=FP&bits=N` at either cloud (`at`
-/// names which, as [`SqlUsers::at`]): the KMA stores what this cloud keeps
-/// of a user (the body, which `check` must accept at that size) bound to
-/// the certificate fingerprint; a user enrolled already gets 409 (the
-/// rule: [`users::may_enrol`]). One transaction, audited.
+/// `POST /v1/admin/users/NAME?cert=FP&bits=N[&reenrol=1]` at either cloud
+/// (`at` names which, as [`SqlUsers::at`]; `remember` as
+/// [`SqlUsers::remember`]): the KMA stores what this cloud keeps of a user
+/// (the body, which `check` must accept at that size) bound to the
+/// certificate fingerprint; a user enrolled already gets 409, and where
+/// revocations are remembered so does a revoked id without `reenrol=1`
+/// and `reenrol=1` for an id never revoked (the rule:
+/// [`users::may_enrol`]). One transaction, audited (`enrol` or
+/// `reenrol`).
 pub async fn enrol_user(
     db: &Db,
     peer: &Peer,
     (name, q, body): (&str, &[(String, String)], crate::http::RequestBody),
     idle: Duration,
     check: impl FnOnce(u32, &[u8]) -> Result<()>,
-    at: &'static str,
+    (at, remember): (&'static str, bool),
 ) -> std::result::Result<Response, Refusal> {
     require_role(peer, Role::Kma)?;
     crypt3d_protocol::check_name(name, "user id")
         .map_err(|e| refuse(StatusCode::BAD_REQUEST, e))?;
+    let how = match query_str(q, "reenrol") {
+        None | Some("0") => users::Enrol::New,
+        Some("1") => users::Enrol::Again,
+        Some(other) => {
+            return Err(refuse(
+                StatusCode::BAD_REQUEST,
+                format!("reenrol={other:?}: 0 or 1 expected"),
+            ));
+        }
+    };
     let cert = query_cert(q)?;
     let bits =
         query_u32(q, "bits").ok_or_else(|| refuse(StatusCode::BAD_REQUEST, "bits=N is needed"))?;
@@ -168,14 +182,7 @@ pub async fn enrol_user(
         // Users and trusted writers share one namespace of owner ids
         // (the private cloud keeps no writers: the rule finds none).
         crypt3d_protocol::public::rules::admit_user(&mut crate::catalogue::SqlCatalogue(t), name)?;
-        users::may_enrol(
-            &mut SqlUsers {
-                t,
-                at,
-                remember: false,
-            },
-            name,
-        )?;
+        users::may_enrol(&mut SqlUsers { t, at, remember }, name, how)?;
         t.exec("DELETE FROM revoked_users WHERE name = $1", &[name.into()])?;
         t.exec(
             "INSERT INTO users (name, cert, bits, keys, enrolled_at) VALUES ($1, $2, $3, $4, $5)",
@@ -187,7 +194,11 @@ pub async fn enrol_user(
                 crate::db::now().into(),
             ],
         )?;
-        crate::db::audit(t, &actor, "enrol", name, "")
+        let action = match how {
+            users::Enrol::New => "enrol",
+            users::Enrol::Again => "reenrol",
+        };
+        crate::db::audit(t, &actor, action, name, "")
     })
     .map_err(error_reply)?;
     Ok(crate::http::json(
@@ -230,13 +241,16 @@ pub fn protocol_refusal(e: &Error) -> Refusal {
             | P::WriterUploadsDirectOnly { .. }
             | P::NotVolumeOwner { .. }
             | P::NotYourVolume { .. }
-            | P::MayNotRender { .. } => StatusCode::FORBIDDEN,
+            | P::MayNotRender { .. }
+            | P::Render(crypt3d_render::Error::EarlierEnrolment { .. }) => StatusCode::FORBIDDEN,
             P::VolumeExists { .. }
             | P::IdTaken { .. }
             | P::WriterExists { .. }
             | P::JobExists
             | P::PredecryptedAlready
             | P::AlreadyEnrolled { .. }
+            | P::RevokedId { .. }
+            | P::NotRevoked { .. }
             | P::NoPendingRender => StatusCode::CONFLICT,
             P::NotEnrolled { .. } => StatusCode::NOT_FOUND,
             P::TooManyJobs { .. } => StatusCode::TOO_MANY_REQUESTS,

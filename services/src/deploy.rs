@@ -87,7 +87,16 @@ impl Deployment {
         rng: &mut Rng,
     ) -> Result<UserDir> {
         let dir = self.user_dir(name);
-        client::add_user(&self.kma, name, &dir, public, private, rng).await?;
+        client::add_user(
+            &self.kma,
+            name,
+            crypt3d_protocol::users::Enrol::New,
+            &dir,
+            public,
+            private,
+            rng,
+        )
+        .await?;
         Ok(dir)
     }
 }

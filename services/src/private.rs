@@ -486,7 +486,7 @@ impl PrivateServer {
             (name, q, body),
             self.limits.timeouts.idle,
             |bits, share| with_size!(bits, decode_share, (share)),
-            PRIVATE_CLOUD,
+            (PRIVATE_CLOUD, false),
         )
         .await
     }

@@ -483,7 +483,7 @@ impl PublicServer {
             (name, q, body),
             self.limits.timeouts.idle,
             |bits, keys| with_size!(bits, decode_server_keys, (keys)),
-            PUBLIC_CLOUD,
+            (PUBLIC_CLOUD, true),
         )
         .await
     }
@@ -833,6 +833,7 @@ impl PublicServer {
         self.blocking(move |s| {
             let (file, _) = s.db.tx(|t| {
                 rules::authorise_render(&mut SqlCatalogue(t), &n, &u)?;
+                check_enrolment(t, &u, &r)?;
                 stored_volume(t, &n)?
                     .ok_or_else(|| Error::Db("a catalogue row vanished in its transaction".into()))
             })?;
@@ -1480,6 +1481,44 @@ fn remove_all(dir: &Path) {
             let _ = std::fs::remove_file(e.path());
         }
     }
+}
+
+/// Refuses, before a job is made, a request of `user` made under the keys
+/// of an earlier enrolment of the id (its enrolment id is not that of the
+/// server shares held now).
+fn check_enrolment(t: &mut dyn db::Sql, user: &str, req: &RenderRequest) -> Result<()> {
+    let rows = t.query(
+        "SELECT bits, keys FROM users WHERE name = $1",
+        &[user.into()],
+    )?;
+    let Some(row) = rows.first() else {
+        return Err(
+            crypt3d_protocol::Error::Render(crypt3d_render::Error::Revoked { user: user.into() })
+                .into(),
+        );
+    };
+    let bits = u32::try_from(row[0].int("bits")?)
+        .map_err(|_| Error::Db("a users row has no key size".into()))?;
+    let keys = row[1].blob("keys")?;
+    let held = with_size!(bits, enrolment_of, (&keys, user))?;
+    if held != req.enrolment() {
+        return Err(
+            crypt3d_protocol::Error::Render(crypt3d_render::Error::EarlierEnrolment {
+                user: user.into(),
+            })
+            .into(),
+        );
+    }
+    Ok(())
+}
+
+fn enrolment_of<const H: usize, const L: usize, const W: usize>(
+    bytes: &[u8],
+    user: &str,
+) -> Result<crypt3d_core::EnrolmentId> {
+    let keys: ServerKeyBundle<W> = postcard::from_bytes(bytes)
+        .map_err(|e| Error::Db(format!("a Key Store row does not decode: {e}")))?;
+    Ok(keys.enrolment_id(user))
 }
 
 fn decode_server_keys<const H: usize, const L: usize, const W: usize>(bytes: &[u8]) -> Result<()> {

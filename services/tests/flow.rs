@@ -8,7 +8,7 @@ use std::{path::Path, time::Duration};
 
 use crypt3d_core::{PrimeKind, Profile};
 use crypt3d_format::Layout;
-use crypt3d_protocol::{Kma, UserDir, os_rng, outsourcer};
+use crypt3d_protocol::{Kma, UserDir, os_rng, outsourcer, users::Enrol};
 use crypt3d_render::{
     Camera, Projection, RenderOptions, View, messages::ColourPredecryption, render_integer,
 };
@@ -175,6 +175,7 @@ fn enrol_upload_render_revoke(db: Option<String>) {
         rt.block_on(client::add_user(
             &d.kma,
             name,
+            Enrol::New,
             dir,
             &d.public,
             Some(&d.private),
@@ -186,6 +187,7 @@ fn enrol_upload_render_revoke(db: Option<String>) {
     let again = rt.block_on(client::add_user(
         &d.kma,
         "bob",
+        Enrol::New,
         &bob_dir,
         &d.public,
         Some(&d.private),
@@ -295,6 +297,78 @@ fn enrol_upload_render_revoke(db: Option<String>) {
     );
     // alice is untouched.
     assert_eq!(rt.block_on(alice.volumes()).unwrap().len(), 2);
+
+    // The id is not given to anyone again without saying so.
+    let old_request = {
+        let (req, _) = bob_dir
+            .request(
+                "bob",
+                view([12; 3], [1.0; 3], 4),
+                ColourPredecryption::PerSample,
+                &mut rng,
+            )
+            .unwrap();
+        req
+    };
+    let bob2_dir = UserDir::new(&d.root.join("bob2"));
+    let r = rt.block_on(client::add_user(
+        &d.kma,
+        "bob",
+        Enrol::New,
+        &bob2_dir,
+        &d.public,
+        Some(&d.private),
+        &mut rng,
+    ));
+    assert!(
+        matches!(&r, Err(Error::Refused { status: 409, reason }) if reason.contains("--reenrol")),
+        "{r:?}"
+    );
+    assert!(!bob2_dir.has_keys(), "a refused enrolment left keys");
+    rt.block_on(client::add_user(
+        &d.kma,
+        "bob",
+        Enrol::Again,
+        &bob2_dir,
+        &d.public,
+        Some(&d.private),
+        &mut rng,
+    ))
+    .unwrap();
+    // The new holder inherits no grant; granted, it renders, but the old
+    // holder's certificate and requests stay refused.
+    let bob2 = UserClient::new(bob2_dir.dir(), &d.public, Some(&d.private)).unwrap();
+    assert!(rt.block_on(bob2.volumes()).unwrap().is_empty());
+    rt.block_on(alice.policy("shared", &["bob".into()], &[]))
+        .unwrap();
+    assert!(matches!(
+        rt.block_on(bob.volumes()),
+        Err(Error::Refused { status: 403, .. })
+    ));
+    let creds = crypt3d_services::pki::Credentials::load(bob2_dir.dir()).unwrap();
+    let raw = crypt3d_services::http::Client::new(
+        &creds,
+        &d.public,
+        Role::PublicCloud,
+    )
+    .unwrap();
+    let r = rt.block_on(raw.call(http::Method::POST, "/v1/volumes/shared/render", old_request));
+    assert!(
+        matches!(&r, Err(Error::Refused { status: 403, reason }) if reason.contains("earlier enrolment")),
+        "{r:?}"
+    );
+    let img = rt
+        .block_on(bob2.render(
+            "shared",
+            view([12; 3], [1.0; 3], 4),
+            ColourPredecryption::PerSample,
+            [0; 3],
+            |_, _, _| {},
+        ))
+        .unwrap();
+    assert_eq!(img.width, 4);
+    let log = std::fs::read_to_string(d.kma.dir().join("enrolments.log")).unwrap();
+    assert!(log.lines().any(|l| l.contains(" reenrol bob ")), "{log}");
 }
 
 #[test]
@@ -308,6 +382,7 @@ fn strangers_and_wrong_roles_are_refused() {
     rt.block_on(client::add_user(
         &d.kma,
         "bob",
+        Enrol::New,
         &bob_dir,
         &d.public,
         Some(&d.private),
@@ -441,7 +516,13 @@ fn revocation_refuses_an_in_flight_pre_decryption_at_once() {
     );
     for (name, dir) in [("alice", &alice_dir), ("bob", &bob_dir)] {
         rt.block_on(client::add_user(
-            &d.kma, name, dir, &d.public, None, &mut rng,
+            &d.kma,
+            name,
+            Enrol::New,
+            dir,
+            &d.public,
+            None,
+            &mut rng,
         ))
         .unwrap();
     }
@@ -564,6 +645,7 @@ fn ended_jobs_results_expire() {
     rt.block_on(client::add_user(
         &d.kma,
         "alice",
+        Enrol::New,
         &alice_dir,
         &d.public,
         Some(&d.private),
@@ -656,6 +738,7 @@ fn public_with_alice(rt: &tokio::runtime::Runtime) -> (Deployment, UserDir) {
     rt.block_on(client::add_user(
         &d.kma,
         "alice",
+        Enrol::New,
         &alice_dir,
         &d.public,
         None,
@@ -861,7 +944,13 @@ fn connections_past_the_cap_are_refused_with_a_reason() {
     let mut rng = os_rng().unwrap();
     let bob_dir = UserDir::new(&d.root.join("bob"));
     rt.block_on(client::add_user(
-        &d.kma, "bob", &bob_dir, &d.public, None, &mut rng,
+        &d.kma,
+        "bob",
+        Enrol::New,
+        &bob_dir,
+        &d.public,
+        None,
+        &mut rng,
     ))
     .unwrap();
     let bob = UserClient::new(bob_dir.dir(), &d.public, None).unwrap();
@@ -920,7 +1009,13 @@ fn clients_refuse_a_server_of_another_role() {
     let eve_dir = UserDir::new(&d.root.join("eve"));
     let err = rt
         .block_on(client::add_user(
-            &d.kma, "eve", &eve_dir, &d.private, None, &mut rng,
+            &d.kma,
+            "eve",
+            Enrol::New,
+            &eve_dir,
+            &d.private,
+            None,
+            &mut rng,
         ))
         .unwrap_err()
         .to_string();
@@ -934,6 +1029,7 @@ fn clients_refuse_a_server_of_another_role() {
         .block_on(client::add_user(
             &d.kma,
             "eve",
+            Enrol::New,
             &eve_dir,
             &d.public,
             Some(&d.public),
@@ -962,7 +1058,13 @@ fn a_vanished_private_clouds_jobs_fail_when_the_lease_runs_out() {
     let mut rng = os_rng().unwrap();
     let alice_dir = UserDir::new(&d.root.join("alice"));
     rt.block_on(client::add_user(
-        &d.kma, "alice", &alice_dir, &d.public, None, &mut rng,
+        &d.kma,
+        "alice",
+        Enrol::New,
+        &alice_dir,
+        &d.public,
+        None,
+        &mut rng,
     ))
     .unwrap();
     let (v, as_private, as_alice) = upload_and_play_private(&rt, &d, &alice_dir, &[], &alice_dir);

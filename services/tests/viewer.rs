@@ -10,7 +10,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use crypt3d_core::{PrimeKind, Profile};
 use crypt3d_format::Layout;
-use crypt3d_protocol::{Kma, UserDir, os_rng, outsourcer};
+use crypt3d_protocol::{Kma, UserDir, os_rng, outsourcer, users::Enrol};
 use crypt3d_render::{Orientation, ViewSpec, messages::ColourPredecryption};
 use crypt3d_services::{
     Error,
@@ -182,6 +182,7 @@ fn deployment() -> Fixture {
         rt.block_on(client::add_user(
             &kma,
             name,
+            Enrol::New,
             dir,
             &public,
             Some(&private),

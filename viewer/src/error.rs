@@ -37,7 +37,8 @@ impl fmt::Display for Error {
             Error::Version(v) => write!(
                 f,
                 "the viewer key file is of version {v}, which this viewer does not read (a file \
-                 made before requests were sealed to the public cloud: enrol the user again)"
+                 made before requests named their enrolment: revoke the user and enrol the id again with \
+                 --reenrol)"
             ),
             Error::Corrupted => f.write_str("the viewer key file is damaged"),
             Error::UnsupportedModulus(b) => {

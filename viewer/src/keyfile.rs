@@ -1,9 +1,9 @@
 //! The viewer key file, `viewer.3dk` (KEYS.md kind 14): the same `3DCKEY`
-//! container as every key file, `"3DCKEY" ‖ version u16 LE (4) ‖ kind u8
+//! container as every key file, `"3DCKEY" ‖ version u16 LE (5) ‖ kind u8
 //! (14) ‖ modulus_bits u16 LE ‖ postcard body ‖ SHA-256 of all before`,
 //! whose body is [`ViewerKeyFile`].
 
-use crypt3d_core::{Fingerprint, UserKey};
+use crypt3d_core::{EnrolmentId, Fingerprint, UserKey};
 use crypt3d_render::SealPublicKey;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -13,10 +13,10 @@ use crate::{Error, Result};
 
 /// The container magic.
 pub const MAGIC: &[u8; 6] = b"3DCKEY";
-/// The container version of a viewer key file (4: it carries the public
-/// cloud's seal key; a version 3 file predates it and is made again by
-/// enrolling the user again).
-pub const VERSION: u16 = 4;
+/// The container version of a viewer key file (5: it names its
+/// enrolment; 4: it carries the public cloud's seal key). A file of an
+/// earlier version is made again by enrolling the user again.
+pub const VERSION: u16 = 5;
 /// The kind byte of a viewer key file.
 pub const KIND: u8 = 14;
 /// Bytes before the body.
@@ -36,6 +36,9 @@ pub struct ViewerKeyFile<const W: usize> {
     pub colour: UserKey<W>,
     /// Fingerprint of the opacity params the user was enrolled under.
     pub opacity_params: Fingerprint,
+    /// The enrolment the keys were made for (as the user's `keys.3dk`):
+    /// every request names it.
+    pub enrolment: EnrolmentId,
     /// The public cloud's seal key (from the KMA): the page seals each
     /// request's permutation seed to it, so the private cloud, which
     /// relays the request, never reads the seed.

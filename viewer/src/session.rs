@@ -1,6 +1,6 @@
 //! A loaded viewer key: requests and decryption, over every modulus size.
 
-use crypt3d_core::{Fingerprint, KeySize, UserKey};
+use crypt3d_core::{EnrolmentId, Fingerprint, KeySize, UserKey};
 use crypt3d_render::{
     Image, Orientation, SealPublicKey, ViewSpec,
     messages::{
@@ -34,6 +34,7 @@ pub struct ViewerKey {
     user: String,
     colour: Colour,
     opacity_params: Fingerprint,
+    enrolment: EnrolmentId,
     seal: SealPublicKey,
     cert_der: Vec<u8>,
     signing: SigningKey,
@@ -92,6 +93,7 @@ impl ViewerKey {
                     user,
                     colour,
                     opacity_params,
+                    enrolment,
                     seal,
                     cert_der,
                     ..
@@ -99,7 +101,7 @@ impl ViewerKey {
                 (
                     user,
                     Colour::$variant(Box::new(colour)),
-                    opacity_params,
+                    (opacity_params, enrolment),
                     seal,
                     cert_der,
                     signing,
@@ -108,7 +110,7 @@ impl ViewerKey {
         }
         let bits = keyfile::check(bytes)?;
         let size = KeySize::from_modulus_bits(bits).ok_or(Error::UnsupportedModulus(bits))?;
-        let (user, colour, opacity_params, seal, cert_der, signing) = match size {
+        let (user, colour, (opacity_params, enrolment), seal, cert_der, signing) = match size {
             KeySize::N1024 => load!(34, B1024),
             KeySize::N2048 => load!(66, B2048),
             KeySize::N3072 => load!(98, B3072),
@@ -122,6 +124,7 @@ impl ViewerKey {
             user,
             colour,
             opacity_params,
+            enrolment,
             seal,
             cert_der,
             signing,
@@ -183,13 +186,13 @@ impl ViewerKey {
         let mode = ColourPredecryption::default_for(layout);
         let per_pixel = mode == ColourPredecryption::PerPixel;
         let made = match &self.colour {
-            Colour::B1024(k) => ImageUser::new(&self.user, k, self.opacity_params)
+            Colour::B1024(k) => ImageUser::new(&self.user, k, self.opacity_params, self.enrolment)
                 .with_seal_key(self.seal)
                 .request_with(view, mode, &mut rng),
-            Colour::B2048(k) => ImageUser::new(&self.user, k, self.opacity_params)
+            Colour::B2048(k) => ImageUser::new(&self.user, k, self.opacity_params, self.enrolment)
                 .with_seal_key(self.seal)
                 .request_with(view, mode, &mut rng),
-            Colour::B3072(k) => ImageUser::new(&self.user, k, self.opacity_params)
+            Colour::B3072(k) => ImageUser::new(&self.user, k, self.opacity_params, self.enrolment)
                 .with_seal_key(self.seal)
                 .request_with(view, mode, &mut rng),
         };
@@ -241,11 +244,11 @@ impl ViewerKey {
             (None, false) => {}
         }
         let r = match &self.colour {
-            Colour::B1024(k) => ImageUser::new(&self.user, k, self.opacity_params)
+            Colour::B1024(k) => ImageUser::new(&self.user, k, self.opacity_params, self.enrolment)
                 .decrypt::<16, 32>(&img, &pending.request, background),
-            Colour::B2048(k) => ImageUser::new(&self.user, k, self.opacity_params)
+            Colour::B2048(k) => ImageUser::new(&self.user, k, self.opacity_params, self.enrolment)
                 .decrypt::<32, 64>(&img, &pending.request, background),
-            Colour::B3072(k) => ImageUser::new(&self.user, k, self.opacity_params)
+            Colour::B3072(k) => ImageUser::new(&self.user, k, self.opacity_params, self.enrolment)
                 .decrypt::<48, 96>(&img, &pending.request, background),
         };
         r.map_err(|e| match e {

@@ -99,6 +99,7 @@ fn world() -> World {
         w.kma
             .add_user(
                 name,
+                crypt3d_protocol::users::Enrol::New,
                 &w.user(name),
                 &w.public,
                 Some(&w.private),

@@ -70,8 +70,9 @@ use crate::{Error, Result};
 /// carry the digest of the request they answer; 4: every answer starts
 /// with one shared [`Header`]; 5: a partial render's opacity samples stay
 /// under the master key, for the private cloud's opacity key; 6: a render
-/// request carries its permutation seed sealed to the public cloud).
-pub const MESSAGE_VERSION: u16 = 6;
+/// request carries its permutation seed sealed to the public cloud; 7: a
+/// render request names the enrolment of the keys it was made with).
+pub const MESSAGE_VERSION: u16 = 7;
 
 /// Most bytes a render request may have.
 pub const MAX_REQUEST_BYTES: usize = 64 << 10;

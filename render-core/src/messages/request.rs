@@ -1,6 +1,6 @@
 //! Image user → public cloud: the render request.
 
-use crypt3d_core::Fingerprint;
+use crypt3d_core::{EnrolmentId, Fingerprint};
 use serde::Serialize;
 
 use super::{ColourPredecryption, Message, MessageKind, header::check_user, wire};
@@ -28,6 +28,7 @@ impl RenderRequest {
         seed: &PermutationSeed,
         key: &SealPublicKey,
         fingerprints: [Fingerprint; 2],
+        enrolment: EnrolmentId,
         colour_predecryption: ColourPredecryption,
         rng: &mut R,
     ) -> Result<Self> {
@@ -38,6 +39,7 @@ impl RenderRequest {
             view,
             sealed_seed,
             fingerprints,
+            enrolment,
             colour_predecryption,
         })
     }
@@ -77,6 +79,11 @@ impl RenderRequest {
     /// Fingerprints of the colour and opacity params of the user's keys.
     pub fn fingerprints(&self) -> [Fingerprint; 2] {
         self.0.fingerprints
+    }
+
+    /// The enrolment of the keys the request was made with.
+    pub fn enrolment(&self) -> EnrolmentId {
+        self.0.enrolment
     }
 
     /// Where the colour is to be pre-decrypted.

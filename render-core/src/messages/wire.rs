@@ -7,7 +7,7 @@
 //! (`From`). Build a wire value to construct a message, or to test a
 //! reader with one that breaks a rule.
 
-use crypt3d_core::{Fingerprint, FixedPoint};
+use crypt3d_core::{EnrolmentId, Fingerprint, FixedPoint};
 use serde::{Deserialize, Serialize};
 
 use super::{ColourPredecryption, MessageLayout};
@@ -55,6 +55,9 @@ pub struct RenderRequest {
     pub sealed_seed: Vec<u8>,
     /// Fingerprints of the colour and opacity params of the user's keys.
     pub fingerprints: [Fingerprint; 2],
+    /// The enrolment of the user's keys (from the user's key file): the
+    /// public cloud refuses a request of an earlier enrolment of the id.
+    pub enrolment: EnrolmentId,
     /// Where the colour is to be pre-decrypted.
     pub colour_predecryption: ColourPredecryption,
 }

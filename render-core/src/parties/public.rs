@@ -650,6 +650,9 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             return Err(Error::Unauthorized { user: user.into() });
         }
         let sk = user_keys(self.keys, user, &self.params)?;
+        if req.enrolment() != sk.enrolment_id(user) {
+            return Err(Error::EarlierEnrolment { user: user.into() });
+        }
         let h = self.volume.header();
         h.check_keys(&self.params, req.fingerprints())
             .map_err(|_| Error::Mismatch("the request's keys do not belong to this volume"))?;

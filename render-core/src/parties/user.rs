@@ -1,6 +1,6 @@
 //! Image User: asks for a view, decrypts the final colours, un-permutes.
 
-use crypt3d_core::{Element, Fingerprint, Packing, Params, UserKey};
+use crypt3d_core::{Element, EnrolmentId, Fingerprint, Packing, Params, UserKey};
 use rand_core::CryptoRng;
 
 use super::element;
@@ -25,6 +25,7 @@ pub struct ImageUser<'k, const W: usize> {
     id: String,
     colour: &'k UserKey<W>,
     opacity_params: Fingerprint,
+    enrolment: EnrolmentId,
     seal: Option<SealPublicKey>,
 }
 
@@ -42,14 +43,22 @@ pub struct PendingRequest {
 }
 
 impl<'k, const W: usize> ImageUser<'k, W> {
-    /// A user with its colour key and the fingerprint of the opacity
-    /// params its enrolment belongs to. Making requests also needs the
-    /// public cloud's seal key ([`ImageUser::with_seal_key`]).
-    pub fn new(id: &str, colour: &'k UserKey<W>, opacity_params: Fingerprint) -> Self {
+    /// A user with its colour key, the fingerprint of the opacity params
+    /// its enrolment belongs to and the enrolment's id (both from the
+    /// user's key file; the KMA's [`crypt3d_core::ServerKeyBundle::enrolment_id`]).
+    /// Making requests also needs the public cloud's seal key
+    /// ([`ImageUser::with_seal_key`]).
+    pub fn new(
+        id: &str,
+        colour: &'k UserKey<W>,
+        opacity_params: Fingerprint,
+        enrolment: EnrolmentId,
+    ) -> Self {
         Self {
             id: id.into(),
             colour,
             opacity_params,
+            enrolment,
             seal: None,
         }
     }
@@ -93,6 +102,7 @@ impl<'k, const W: usize> ImageUser<'k, W> {
             &seed,
             &seal,
             fingerprints,
+            self.enrolment,
             colour_predecryption,
             rng,
         )?;

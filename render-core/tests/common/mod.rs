@@ -88,7 +88,18 @@ impl<const H: usize, const L: usize, const W: usize> World<H, L, W> {
     /// of the opacity params (it holds no opacity key).
     pub fn image_user(&self, name: &str) -> ImageUser<'_, W> {
         let keys = self.user(name);
-        ImageUser::new(name, &keys.colour, keys.opacity.fingerprint()).with_seal_key(seal_public())
+        ImageUser::new(
+            name,
+            &keys.colour,
+            keys.opacity.fingerprint(),
+            self.enrolment(name),
+        )
+        .with_seal_key(seal_public())
+    }
+
+    /// The enrolment id of user `name` (of its server shares in the store).
+    pub fn enrolment(&self, name: &str) -> crypt3d_core::EnrolmentId {
+        self.store.get(name).unwrap().enrolment_id(name)
     }
 }
 
