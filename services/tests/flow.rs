@@ -346,12 +346,7 @@ fn enrol_upload_render_revoke(db: Option<String>) {
         Err(Error::Refused { status: 403, .. })
     ));
     let creds = crypt3d_services::pki::Credentials::load(bob2_dir.dir()).unwrap();
-    let raw = crypt3d_services::http::Client::new(
-        &creds,
-        &d.public,
-        Role::PublicCloud,
-    )
-    .unwrap();
+    let raw = crypt3d_services::http::Client::new(&creds, &d.public, Role::PublicCloud).unwrap();
     let r = rt.block_on(raw.call(http::Method::POST, "/v1/volumes/shared/render", old_request));
     assert!(
         matches!(&r, Err(Error::Refused { status: 403, reason }) if reason.contains("earlier enrolment")),

@@ -24,11 +24,12 @@
 //! # let view = View { camera, width: 8, height: 8, step: 0.5 };
 //! # let seed = crypt3d_render::PermutationSeed([7; 32]);
 //! # let fps = [crypt3d_core::Fingerprint([1; 32]), crypt3d_core::Fingerprint([2; 32])];
+//! # let enrolment = crypt3d_core::EnrolmentId([4; 16]);
 //! # let mut rng = rand_chacha::ChaCha20Rng::from_seed([3; 32]);
 //! # let seal = crypt3d_render::SealSecretKey::generate(&mut rng);
 //! let seal_pk = seal.public_key()?; // the public cloud's, from the KMA
 //! let req = RenderRequest::new(
-//!     "alice", [9; 16], view, &seed, &seal_pk, fps, Default::default(), &mut rng,
+//!     "alice", [9; 16], view, &seed, &seal_pk, fps, enrolment, Default::default(), &mut rng,
 //! )?;
 //! assert_eq!(req.open_seed(&seal)?, seed); // only the public cloud can
 //! let bytes = req.encode()?;

@@ -650,9 +650,6 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             return Err(Error::Unauthorized { user: user.into() });
         }
         let sk = user_keys(self.keys, user, &self.params)?;
-        if req.enrolment() != sk.enrolment_id(user) {
-            return Err(Error::EarlierEnrolment { user: user.into() });
-        }
         let h = self.volume.header();
         h.check_keys(&self.params, req.fingerprints())
             .map_err(|_| Error::Mismatch("the request's keys do not belong to this volume"))?;
@@ -661,6 +658,9 @@ impl<'a, const H: usize, const L: usize, const W: usize> PublicCloud<'a, H, L, W
             [sk.colour.fingerprint(), sk.opacity.fingerprint()],
         )?;
         h.check_profile(sk.profile()?)?;
+        if req.enrolment() != sk.enrolment_id(user) {
+            return Err(Error::EarlierEnrolment { user: user.into() });
+        }
         self.limits.check_pixels(req.view().pixels() as u64)?;
         if req.colour_predecryption() == ColourPredecryption::PerPixel
             && h.layout == Layout::SharedE1

@@ -97,9 +97,12 @@ impl<const H: usize, const L: usize, const W: usize> World<H, L, W> {
         .with_seal_key(seal_public())
     }
 
-    /// The enrolment id of user `name` (of its server shares in the store).
+    /// The enrolment id of user `name` (of its server shares in the store;
+    /// zeros for a user the store no longer holds).
     pub fn enrolment(&self, name: &str) -> crypt3d_core::EnrolmentId {
-        self.store.get(name).unwrap().enrolment_id(name)
+        self.store
+            .get(name)
+            .map_or(crypt3d_core::EnrolmentId([0; 16]), |k| k.enrolment_id(name))
     }
 }
 
