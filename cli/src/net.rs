@@ -264,7 +264,8 @@ pub fn kma_server(
     };
     let id = client::issue_server(dir, role, out, hosts, force)?;
     println!(
-        "TLS identity of {id} (reached at {}) written to {}",
+        "TLS identity of {} (reached at {}) written to {}",
+        id.words(),
         hosts.join(", "),
         crypt3d_services::pki::Credentials::dir_of(out).display()
     );

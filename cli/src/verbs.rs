@@ -305,7 +305,7 @@ fn store(
     })?;
     bar.finish_and_clear();
     println!(
-        "{} {}; may render: {}",
+        "{} {}; may be rendered by: {}",
         if stored.replaced {
             "replaced"
         } else {

@@ -564,7 +564,8 @@ impl fmt::Display for Error {
             ),
             Error::TooManyJobs { user, limit } => write!(
                 f,
-                "{user} has {limit} render jobs in progress, this server's limit per user"
+                "{user} has {limit} render jobs in progress, this server's limit per user: \
+                 retry once one has finished"
             ),
             Error::QueueFull => f.write_str("the render queue is full; try again later"),
             Error::JobExists => f.write_str("a job of this request id exists (make a new request)"),

@@ -411,6 +411,11 @@ impl UserClient {
         replace: bool,
         mut progress: impl FnMut(u64, u64) + Send + Sync + 'static,
     ) -> Result<api::Uploaded> {
+        // The names are checked here, before a byte of the volume is sent.
+        crypt3d_protocol::check_name(name, "volume name")?;
+        for u in allow {
+            crypt3d_protocol::check_name(u, "user id")?;
+        }
         let (body, len) = h::file_body(file)
             .await
             .map_err(|e| Error::Config(format!("reading {}: {e}", file.display())))?;
@@ -444,6 +449,10 @@ impl UserClient {
         allow: &[String],
         deny: &[String],
     ) -> Result<Vec<String>> {
+        crypt3d_protocol::check_name(name, "volume name")?;
+        for u in allow.iter().chain(deny) {
+            crypt3d_protocol::check_name(u, "user id")?;
+        }
         let change = api::PolicyChange {
             allow: allow.to_vec(),
             deny: deny.to_vec(),

@@ -288,8 +288,9 @@ pub fn server_credentials(dir: &Path, role: Role) -> Result<Credentials> {
     let id = c.identity()?;
     if id.role != role {
         return Err(Error::Config(format!(
-            "{} holds the TLS identity of {id}, not of a {} cloud",
+            "{} holds the TLS identity of {}, not of the {} cloud",
             dir.display(),
+            id.words(),
             role.as_str()
         )));
     }

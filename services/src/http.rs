@@ -347,11 +347,30 @@ pub async fn viewer_cannot(method: Method, uri: http::Uri) -> Refusal {
     )
 }
 
-/// The answer to a request no route matches.
-pub async fn no_endpoint(method: Method, uri: http::Uri) -> Refusal {
+/// The answer to a request no route of the public cloud matches.
+pub async fn no_public_endpoint(method: Method, uri: http::Uri) -> Refusal {
+    no_endpoint("public", "private", &method, &uri)
+}
+
+/// The answer to a request no route of the private cloud matches.
+pub async fn no_private_endpoint(method: Method, uri: http::Uri) -> Refusal {
+    no_endpoint("private", "public", &method, &uri)
+}
+
+/// Names the cloud that answers, the request it cannot serve and the
+/// likely mix-up: a user's request sent to the other cloud's URL.
+fn no_endpoint(this: &str, other: &str, method: &Method, uri: &http::Uri) -> Refusal {
+    let path = uri.path();
+    let hint = if path.starts_with("/v1/") {
+        format!(
+            "; is this URL the {other} cloud's where the {this} cloud's was meant, or the reverse?"
+        )
+    } else {
+        String::new()
+    };
     refuse(
         StatusCode::NOT_FOUND,
-        format!("no endpoint {method} {}", uri.path()),
+        format!("the {this} cloud serves no {method} {path}{hint}"),
     )
 }
 
@@ -860,10 +879,10 @@ impl Client {
         let peer = peer_of(chain).map_err(|e| net(&e))?;
         if peer.identity.role != self.role {
             return Err(Error::Tls(format!(
-                "{} answered as {}, not as the {} server expected there",
+                "{} is {}, not {} as expected there: check the URLs given (--public, --private)",
                 self.url,
-                peer.identity,
-                self.role.as_str()
+                peer.identity.words(),
+                self.role.words()
             )));
         }
         let tls = Tapped {

@@ -57,6 +57,17 @@ impl Role {
         }
     }
 
+    /// The role in words, for messages ("the public cloud", "a user").
+    pub fn words(self) -> &'static str {
+        match self {
+            Role::Kma => "the KMA",
+            Role::PublicCloud => "the public cloud",
+            Role::PrivateCloud => "the private cloud",
+            Role::User => "a user",
+            Role::Writer => "a trusted writer",
+        }
+    }
+
     fn parse(s: &str) -> Option<Self> {
         Some(match s {
             "kma" => Role::Kma,
@@ -102,6 +113,19 @@ impl Identity {
 impl fmt::Display for Identity {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "{} {}", self.role.as_str(), self.name)
+    }
+}
+
+impl Identity {
+    /// The identity in words, for messages: "the public cloud", "the
+    /// KMA", "user alice" (the `Display` form, `role name`, is the audit
+    /// log's).
+    pub fn words(&self) -> String {
+        match self.role {
+            Role::User => format!("user {}", self.name),
+            Role::Writer => format!("writer {}", self.name),
+            r => r.words().into(),
+        }
     }
 }
 

@@ -192,8 +192,8 @@ fn router(server: Arc<PrivateServer>) -> Router {
         .route("/v1/admin/users/{name}", post(enrol).delete(revoke))
         .route("/v1/jobs/{id}", get(status))
         .route("/v1/images/{id}", get(image))
-        .fallback(h::no_endpoint)
-        .method_not_allowed_fallback(h::no_endpoint)
+        .fallback(h::no_private_endpoint)
+        .method_not_allowed_fallback(h::no_private_endpoint)
         .with_state(server)
 }
 

@@ -230,8 +230,8 @@ pub(crate) fn router(server: Arc<PublicServer>) -> Router {
         .route("/v1/private/restarted", post(restarted))
         .route("/v1/private/lease/{id}", post(renew))
         .route("/v1/relay/{*inner}", any(relay))
-        .fallback(h::no_endpoint)
-        .method_not_allowed_fallback(h::no_endpoint)
+        .fallback(h::no_public_endpoint)
+        .method_not_allowed_fallback(h::no_public_endpoint)
         .with_state(server)
 }
 
@@ -791,7 +791,12 @@ impl PublicServer {
         let inner = full
             .strip_prefix("/v1/relay")
             .filter(|p| p.starts_with("/v1/"))
-            .ok_or_else(|| refuse(StatusCode::NOT_FOUND, format!("no endpoint {full}")))?
+            .ok_or_else(|| {
+                refuse(
+                    StatusCode::NOT_FOUND,
+                    format!("the public cloud relays no {full}"),
+                )
+            })?
             .to_string();
         let body = h::read_body(body, MAX_REQUEST_BYTES as u64, self.limits.timeouts.idle).await?;
         let user = crate::signed::verify(

@@ -223,7 +223,11 @@ async fn api(
     body: &[u8],
 ) -> Response {
     if !inner.starts_with("/v1/") {
-        return refuse(StatusCode::NOT_FOUND, format!("no endpoint {inner}")).response();
+        return refuse(
+            StatusCode::NOT_FOUND,
+            format!("the viewer cannot call {inner}"),
+        )
+        .response();
     }
     let peer = match signed::verify(
         &parts.headers,

@@ -211,6 +211,17 @@ fn enrol_upload_render_revoke(db: Option<String>) {
         let packed = d.root.join(format!("{name}.3dcv"));
         let v = pack(&d, &alice_dir, layout, &packed);
         // bob may not upload a volume that names alice as its owner.
+        // A bad name is refused by name before any of the body is sent.
+        for bad in ["../x", "a/b", ""] {
+            let r = rt.block_on(alice.upload(bad, &packed, &[], false));
+            assert!(
+                matches!(
+                    &r,
+                    Err(Error::Protocol(crypt3d_protocol::Error::InvalidName { .. }))
+                ),
+                "{bad:?}: {r:?}"
+            );
+        }
         let r = rt.block_on(bob.upload(name, &packed, &[], false));
         assert!(
             matches!(r, Err(Error::Refused { status: 403, .. })),
@@ -423,10 +434,27 @@ fn strangers_and_wrong_roles_are_refused() {
     ] {
         let r = rt.block_on(c.call(m.clone(), p, Vec::new()));
         assert!(
-            matches!(&r, Err(Error::Refused { status: 404, reason }) if reason == &format!("no endpoint {m} {p}")),
+            matches!(&r, Err(Error::Refused { status: 404, reason }) if reason.starts_with(&format!("the public cloud serves no {m} {p}; is this URL the private cloud's"))),
             "{m} {p}: {r:?}"
         );
     }
+    // A user's request sent to the private cloud's URL says which cloud
+    // answered and what was likely mixed up.
+    let mixed =
+        crypt3d_services::http::Client::new(&bob_creds, &d.private, Role::PublicCloud).unwrap();
+    let r = rt.block_on(mixed.call(http::Method::GET, "/v1/volumes", Vec::new()));
+    assert!(
+        matches!(&r, Err(Error::Tls(m)) if m.contains("is the private cloud, not the public cloud as expected")),
+        "{r:?}"
+    );
+    let at_private =
+        crypt3d_services::http::Client::new(&bob_creds, &d.private, Role::PrivateCloud).unwrap();
+    let r = rt.block_on(at_private.call(http::Method::GET, "/v1/volumes", Vec::new()));
+    assert!(
+        matches!(&r, Err(Error::Refused { status: 404, reason })
+            if reason.starts_with("the private cloud serves no GET /v1/volumes; is this URL the public cloud's")),
+        "{r:?}"
+    );
     let r = rt.block_on(c.call(http::Method::GET, "/v1/jobs/..%2f", Vec::new()));
     assert!(
         matches!(r, Err(Error::Refused { status: 400, .. })),
@@ -1015,7 +1043,7 @@ fn clients_refuse_a_server_of_another_role() {
         .unwrap_err()
         .to_string();
     assert!(
-        err.contains("answered as private") && err.contains("not as the public server"),
+        err.contains("is the private cloud, not the public cloud as expected"),
         "{err}"
     );
     assert!(!eve_dir.has_keys());
@@ -1032,7 +1060,10 @@ fn clients_refuse_a_server_of_another_role() {
         ))
         .unwrap_err()
         .to_string();
-    assert!(err.contains("not as the private server"), "{err}");
+    assert!(
+        err.contains("is the public cloud, not the private cloud as expected"),
+        "{err}"
+    );
     assert!(!eve_dir.has_keys());
 }
 
