@@ -964,3 +964,33 @@ fn a_view_cut_off_after_acceptance_is_picked_up_again_by_its_job() {
         "{err}"
     );
 }
+
+/// SIGTERM stops the public cloud promptly even while the private cloud
+/// long-polls it for work (the poll waits up to 20 s): the poll is
+/// answered at once and the server exits cleanly.
+#[test]
+fn sigterm_stops_the_public_cloud_without_waiting_on_long_polls() {
+    let mut d = Deployment::new(None, &[]);
+    // Let the private cloud's first long poll reach the public cloud.
+    std::thread::sleep(Duration::from_secs(2));
+    let mut public = d.public.take().unwrap();
+    let pid = public.child.id().to_string();
+    assert!(
+        Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .unwrap()
+            .success()
+    );
+    let mut status = None;
+    // Well inside the poll's 20 s: a server waiting on the poll fails it.
+    wait_for(
+        "the public cloud to exit after SIGTERM",
+        Duration::from_secs(10),
+        || {
+            status = public.child.try_wait().unwrap();
+            status.is_some()
+        },
+    );
+    assert!(status.unwrap().success(), "{status:?}");
+}

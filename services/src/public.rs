@@ -104,6 +104,9 @@ pub struct PublicServer {
     claimable: Notify,
     /// Told of every job's change of state or progress (long polls).
     changed: Notify,
+    /// Set at SIGTERM: long polls answer at once, so that a stop does not
+    /// wait on them.
+    stopping: AtomicBool,
     /// The renders in progress, by job id: how far their partial render
     /// is written, and their cancellation.
     live: std::sync::Mutex<HashMap<String, Live>>,
@@ -171,6 +174,14 @@ pub async fn run(config: PublicConfig) -> Result<()> {
     let shutdown = common::shutdown_signal()?;
     let (listener, url) = common::bind(&config.listen, config.ready_file.as_deref()).await?;
     tracing::info!(%url, db = server.db.url(), "public cloud serving");
+    let (s, mut stop) = (server.clone(), shutdown.clone());
+    tokio::spawn(async move {
+        if stop.wait_for(|v| *v).await.is_ok() {
+            s.stopping.store(true, Ordering::Relaxed);
+            s.changed.notify_waiters();
+            s.claimable.notify_waiters();
+        }
+    });
     let (grace, timeouts) = (config.limits.grace, config.limits.timeouts);
     let s = server.clone();
     let expiry = common::spawn_expiry(
@@ -448,6 +459,7 @@ impl PublicServer {
             slots: Semaphore::new(limits.concurrent_jobs.max(1)),
             limits,
             claimable: Notify::new(),
+            stopping: AtomicBool::new(false),
             changed: Notify::new(),
             live: std::sync::Mutex::new(HashMap::new()),
             scale: None,
@@ -1146,7 +1158,7 @@ impl PublicServer {
             let same =
                 after.as_deref() == Some(j.state.as_str()) && done.is_none_or(|d| d == j.done);
             let left = deadline.saturating_duration_since(Instant::now());
-            if !same || left.is_zero() {
+            if !same || left.is_zero() || self.stopping.load(Ordering::Relaxed) {
                 return Ok(json(StatusCode::OK, &common::job_json(id, &j)));
             }
             let _ = tokio::time::timeout(left.min(Duration::from_secs(1)), notified).await;
@@ -1202,7 +1214,7 @@ impl PublicServer {
                 ));
             }
             let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
+            if left.is_zero() || self.stopping.load(Ordering::Relaxed) {
                 return Ok(json(
                     StatusCode::OK,
                     &api::Claim {
