@@ -1125,7 +1125,8 @@ pub struct DemoArgs {
     /// Working directory for every party's files.
     #[arg(long, default_value = "demo-out")]
     pub out: PathBuf,
-    /// A real volume instead of the phantom (.nii, .nii.gz, .nrrd, .nhdr, raw + .json sidecar).
+    /// A real volume instead of the phantom: .nii, .nii.gz, .nrrd, .nhdr, .dcm or a DICOM
+    /// series directory, or raw with a `FILE.json` sidecar.
     #[arg(long)]
     pub input: Option<PathBuf>,
     /// Phantom size (voxels per side).

@@ -1679,3 +1679,29 @@ fn a_public_only_revocation_is_finished_at_the_private_cloud_later() {
         "{err}"
     );
 }
+
+/// Every verb that reads a volume names every format it reads, DICOM
+/// included, in its help.
+#[test]
+fn every_volume_reader_names_every_format_in_its_help() {
+    for verb in [&["pack"][..], &["demo"], &["preview"]] {
+        let mut args = verb.to_vec();
+        args.push("--help");
+        let o = run(&args);
+        let help = String::from_utf8_lossy(&o.stdout);
+        assert!(o.status.success(), "{verb:?}: {help}");
+        for format in [
+            ".nii.gz",
+            ".nrrd",
+            ".nhdr",
+            ".dcm",
+            "DICOM series",
+            "sidecar",
+        ] {
+            assert!(
+                help.contains(format),
+                "{verb:?} --help omits {format}: {help}"
+            );
+        }
+    }
+}
