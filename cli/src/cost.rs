@@ -92,3 +92,87 @@ pub fn remote_render(
     );
     Ok((line, samples))
 }
+
+/// Says once, on stderr, how long long work will take, from its pace over
+/// its first second (or its first items, if they take longer): "store:
+/// about 3 min 20 s more for 110,592 voxels (timed on the first 1,536)".
+/// Fed by the work's progress callback, timed from its first report (a
+/// wait in a queue before it does not count); prints nothing for work done
+/// within a second, and nothing after the first line. Printed above a bar
+/// when one is given.
+#[derive(Debug)]
+pub struct Pace {
+    what: &'static str,
+    unit: &'static str,
+    first: Option<(std::time::Instant, u64)>,
+    said: bool,
+    bar: Option<indicatif::ProgressBar>,
+}
+
+impl Pace {
+    /// Starts timing `what` (a step's name), counted in `unit`s.
+    pub fn new(
+        what: &'static str,
+        unit: &'static str,
+        bar: Option<&indicatif::ProgressBar>,
+    ) -> Self {
+        Self {
+            what,
+            unit,
+            first: None,
+            said: false,
+            bar: bar.cloned(),
+        }
+    }
+
+    /// `done` of `total` units are done; returns the line when it is said.
+    pub fn update(&mut self, done: u64, total: u64) -> Option<String> {
+        let (t0, d0) = *self.first.get_or_insert((std::time::Instant::now(), done));
+        let line = self.line(
+            done.saturating_sub(d0),
+            total.saturating_sub(d0),
+            t0.elapsed().as_secs_f64(),
+        )?;
+        self.said = true;
+        match &self.bar {
+            Some(b) => b.suspend(|| eprintln!("{line}")),
+            None => eprintln!("{line}"),
+        }
+        Some(line)
+    }
+
+    fn line(&self, done: u64, total: u64, elapsed: f64) -> Option<String> {
+        if self.said || done == 0 || done >= total || elapsed < 1.0 {
+            return None;
+        }
+        let left = elapsed / done as f64 * (total - done) as f64;
+        Some(format!(
+            "{}: about {} more for {} {} (timed on the first {})",
+            self.what,
+            duration(left),
+            count(total),
+            self.unit,
+            count(done)
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pace_says_once_after_a_second_from_the_pace_so_far() {
+        let p = Pace::new("store", "voxels", None);
+        assert_eq!(p.line(10, 100, 0.5), None, "said within the first second");
+        assert_eq!(p.line(0, 100, 5.0), None, "said before any progress");
+        assert_eq!(p.line(100, 100, 5.0), None, "said when done");
+        assert_eq!(
+            p.line(25, 100, 2.0).as_deref(),
+            Some("store: about 6.00 s more for 100 voxels (timed on the first 25)")
+        );
+        let mut p = p;
+        p.said = true;
+        assert_eq!(p.line(50, 100, 3.0), None, "said twice");
+    }
+}

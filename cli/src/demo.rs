@@ -113,6 +113,7 @@ impl<'a> Demo<'a> {
         let (alice, rng) = (&self.alice, &mut self.rng);
         self.steps.time("pack (alice)", || {
             let bar = progress.bar(v.voxels.len() as u64, "encrypting voxels");
+            let mut pace = crate::cost::Pace::new("pack", "voxels", Some(&bar));
             outsourcer::pack(
                 &v,
                 alice,
@@ -121,7 +122,10 @@ impl<'a> Demo<'a> {
                 &meta,
                 &packed,
                 rng,
-                |d, _| bar.set_position(d),
+                |d, t| {
+                    bar.set_position(d);
+                    pace.update(d, t);
+                },
             )?;
             bar.finish_and_clear();
             Ok(())
@@ -130,9 +134,11 @@ impl<'a> Demo<'a> {
         let public = &self.public;
         let stored = self.steps.time("store (public cloud)", || {
             let bar = progress.bar(0, "re-encrypting");
+            let mut pace = crate::cost::Pace::new("store", "voxels", Some(&bar));
             let out = public.store("demo", &packed, &["bob".to_string()], false, |d, t| {
                 bar.set_length(t);
                 bar.set_position(d);
+                pace.update(d, t);
             })?;
             bar.finish_and_clear();
             Ok(out.path)

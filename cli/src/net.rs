@@ -346,8 +346,12 @@ pub fn upload(
     );
     let bar = progress.bar(size, "uploading");
     let b = bar.clone();
+    let mut pace = crate::cost::Pace::new("upload", "bytes", Some(&bar));
     let v = block_on(
-        c.upload_with_progress(name, file, allow, replace, move |d, _| b.set_position(d)),
+        c.upload_with_progress(name, file, allow, replace, move |d, t| {
+            b.set_position(d);
+            pace.update(d, t);
+        }),
     )??;
     bar.finish_and_clear();
     println!(
@@ -443,11 +447,15 @@ pub fn view(a: &NetViewArgs, force: bool, progress: &Progress) -> Result<()> {
         (None, None) => bail!("give --volume NAME, or --job ID to pick a job up again"),
     };
     let bar = progress.bar(0, "queued");
+    let mut pace = crate::cost::Pace::new("view", "rays", Some(&bar));
     let done = block_on(c.follow(
         &job,
         pending,
         a.background.colour(),
         |stage, done, total| {
+            if matches!(stage, Stage::Rendering | Stage::Streaming) {
+                pace.update(done, total);
+            }
             bar.set_message(match stage {
                 Stage::Queued => "queued",
                 Stage::Rendering => "public cloud: rays",

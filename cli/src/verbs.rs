@@ -75,6 +75,7 @@ fn pack_checked(a: &PackArgs, progress: &Progress) -> Result<()> {
     );
     let mut rng = os_rng()?;
     let bar = progress.bar(v.voxels.len() as u64, "encrypting voxels");
+    let mut pace = crate::cost::Pace::new("pack", "voxels", Some(&bar));
     outsourcer::pack(
         &v,
         &user,
@@ -83,7 +84,10 @@ fn pack_checked(a: &PackArgs, progress: &Progress) -> Result<()> {
         &meta,
         &a.out,
         &mut rng,
-        |d, _| bar.set_position(d),
+        |d, t| {
+            bar.set_position(d);
+            pace.update(d, t);
+        },
     )?;
     bar.finish_and_clear();
     Ok(())
@@ -298,10 +302,18 @@ fn store(
     file: &Path,
     progress: &Progress,
 ) -> Result<()> {
+    let size = std::fs::metadata(file).map_or(0, |m| m.len());
+    eprintln!(
+        "store: re-encrypting {} ({}) into the Volume Store; the stored copy is as large",
+        file.display(),
+        crypt3d_protocol::human_bytes(size)
+    );
     let bar = progress.bar(0, "re-encrypting");
+    let mut pace = crate::cost::Pace::new("store", "voxels", Some(&bar));
     let stored = PublicCloudDir::new(public).store(volume, file, allow, replace, |d, t| {
         bar.set_length(t);
         bar.set_position(d);
+        pace.update(d, t);
     })?;
     bar.finish_and_clear();
     println!(

@@ -1705,3 +1705,122 @@ fn every_volume_reader_names_every_format_in_its_help() {
         }
     }
 }
+
+/// The property behind the refusals above, over every verb that writes a
+/// named output and every path of every party's state: each existing file
+/// and folder of the KMA, both clouds and both users (found by walking
+/// their directories, so a file added later is covered), and a new name
+/// inside each of their folders. Each is refused, `--force` or not, and
+/// no party directory changes by a byte.
+#[test]
+fn no_verb_writes_into_a_partys_directory() {
+    fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            out.push(p.clone());
+            if p.is_dir() && !p.is_symlink() {
+                out.push(p.join("new-output"));
+                walk(&p, out);
+            }
+        }
+    }
+    fn snapshot(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+        let mut all = Vec::new();
+        walk(root, &mut all);
+        let mut files: Vec<(PathBuf, Vec<u8>)> = all
+            .into_iter()
+            .filter(|p| p.is_file())
+            .map(|p| {
+                let b = std::fs::read(&p).unwrap();
+                (p, b)
+            })
+            .collect();
+        files.sort();
+        files
+    }
+    let w = setup();
+    let (req, pending) = request(&w, "bob", "r");
+    let parties = ["kma", "public", "private", "users/alice", "users/bob"].map(|d| w.p(d));
+    let mut targets = Vec::new();
+    for d in &parties {
+        walk(d, &mut targets);
+    }
+    assert!(targets.len() > 20, "{targets:?}");
+    let before: Vec<_> = parties.iter().map(|d| snapshot(d)).collect();
+    let (public, private, alice, bob) = (
+        w.p("public"),
+        w.p("private"),
+        w.p("users/alice"),
+        w.p("users/bob"),
+    );
+    let volume = w.p("alice-head.3dcv");
+    // Each verb writes a fresh output outside the parties (so a refusal
+    // below is the output's, not a broken command's).
+    let fresh = w.p("fresh");
+    std::fs::create_dir(&fresh).unwrap();
+    let partial = fresh.join("partial");
+    ok(&render_args(&public, &req, &partial));
+    let mut all = vec![(fresh.join("ok"), true)];
+    all.extend(targets.iter().map(|t| (t.clone(), false)));
+    for (target, allowed) in &all {
+        let t = s(target);
+        let verbs: Vec<Vec<&str>> = vec![
+            render_args(&public, &req, target),
+            vec![
+                "finish",
+                "--private",
+                s(&private),
+                "--in",
+                s(&partial),
+                "--out",
+                t,
+            ],
+            vec![
+                "request",
+                "--keys",
+                s(&bob),
+                "--user",
+                "bob",
+                "--width",
+                "2",
+                "--height",
+                "2",
+                "--volume",
+                s(&volume),
+                "--pending",
+                s(&pending),
+                "--out",
+                t,
+            ],
+            vec![
+                "pack",
+                "--phantom",
+                "4",
+                "--keys",
+                s(&alice),
+                "--user",
+                "alice",
+                "--out",
+                t,
+            ],
+        ];
+        for args in verbs {
+            for force in [false, true] {
+                let mut a = args.clone();
+                if force || *allowed {
+                    a.insert(0, "--force");
+                }
+                let o = run(&a);
+                let err = String::from_utf8_lossy(&o.stderr);
+                assert!(!err.contains("panicked"), "{a:?}: {err}");
+                if *allowed {
+                    assert!(o.status.success(), "{a:?}: {err}");
+                } else {
+                    assert!(!o.status.success(), "{a:?} wrote into a party's state");
+                }
+            }
+        }
+    }
+    let after: Vec<_> = parties.iter().map(|d| snapshot(d)).collect();
+    assert!(before == after, "a party's directory changed");
+}
