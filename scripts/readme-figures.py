@@ -99,7 +99,10 @@ def main():
     readme = README.read_text()
     if BEGIN not in readme or END not in readme:
         sys.exit(f"README.md has no {BEGIN} … {END} block")
-    build = f"binary `{pathlib.Path(a.bin).name}` as given" if a.bin else "release build"
+    if a.bin is None or "/release/" in str(pathlib.Path(a.bin).resolve()):
+        build = "release build"
+    else:
+        build = f"binary `{a.bin}` as given"
     new = paragraph(*run_demo(a.bin), build)
     head, rest = readme.split(BEGIN, 1)
     _, tail = rest.split(END, 1)

@@ -78,6 +78,21 @@ fn a_encrypts_b_decrypts_then_b_is_revoked() {
         .unwrap();
     assert_eq!(params.colour.decrypt(&pre, &ua.colour).unwrap(), Uint::ONE);
 
+    // An enrolment taken back leaves the id as it was: new, or revoked.
+    let (_, sc): (n1024::UserKeyBundle, _) = master.split(&params, &mut rng).unwrap();
+    store.insert("carol", sc.clone()).unwrap();
+    store.withdraw("carol", false);
+    assert!(!store.is_active("carol") && !store.is_revoked("carol"));
+    store.insert("bob", sc).unwrap();
+    store.withdraw("bob", true);
+    assert!(!store.is_active("bob") && store.is_revoked("bob"));
+    // Enrolment ids differ per enrolment and per user.
+    let (_, s1): (n1024::UserKeyBundle, _) = master.split(&params, &mut rng).unwrap();
+    let (_, s2): (n1024::UserKeyBundle, _) = master.split(&params, &mut rng).unwrap();
+    assert_ne!(s1.enrolment_id("dave"), s2.enrolment_id("dave"));
+    assert_ne!(s1.enrolment_id("dave"), s1.enrolment_id("erin"));
+    assert_eq!(s1.enrolment_id("dave"), s1.clone().enrolment_id("dave"));
+
     // The key store round-trips through postcard, revocations included.
     let bytes = postcard::to_allocvec(&store).unwrap();
     let back: n1024::KeyStore = postcard::from_bytes(&bytes).unwrap();
