@@ -33,6 +33,18 @@ fn deep_check<const H: usize, const L: usize, const W: usize>(
 /// ciphertext a valid group element.
 pub fn verify(path: &Path, progress: &Progress) -> Result<()> {
     let m = Mapped::open(path)?;
+    verify_mapped(&m, progress).map_err(|e| {
+        let s = path.display().to_string();
+        // Named once: an error that names the file already keeps its words.
+        if e.to_string().contains(&s) {
+            e
+        } else {
+            anyhow!("{s}: {e:#}")
+        }
+    })
+}
+
+fn verify_mapped(m: &Mapped, progress: &Progress) -> Result<()> {
     let view = VolumeView::parse(m.bytes(), &Limits::DEFAULT)?;
     let bar = progress.bar(view.geometry().chunks, "checking checksums");
     view.verify_with(|d, _| {
@@ -48,7 +60,8 @@ pub fn verify(path: &Path, progress: &Progress) -> Result<()> {
 /// `inspect FILE`: header, sizes, layout, owner.
 pub fn inspect(path: &Path) -> Result<String> {
     let m = Mapped::open(path)?;
-    let view = VolumeView::parse(m.bytes(), &Limits::DEFAULT)?;
+    let view = VolumeView::parse(m.bytes(), &Limits::DEFAULT)
+        .map_err(|e| anyhow!("{}: {e}", path.display()))?;
     let h = view.header();
     let g = view.geometry();
     let fps = match h.modulus_bits {

@@ -21,10 +21,37 @@ mod verbs;
 
 use std::process::ExitCode;
 
-use clap::Parser;
+use clap::{CommandFactory, FromArgMatches};
+
+/// `--version` in full: this build and the format versions it reads and
+/// writes.
+fn long_version() -> String {
+    use crypt3d_protocol::container::{self, Kind};
+    format!(
+        "{}\nvolume files: 3DCRYPTV {}.{} (reads major {})\nkey and state files: 3DCKEY \
+         version {} ({} for user keys, {} for viewer keys; KEYS.md)\nmessages between the \
+         parties: version {} (MESSAGES.md)",
+        env!("CARGO_PKG_VERSION"),
+        crypt3d_format::MAJOR,
+        crypt3d_format::MINOR,
+        crypt3d_format::MAJOR,
+        container::VERSION,
+        Kind::UserKeys.version(),
+        crypt3d_viewer::keyfile::VERSION,
+        crypt3d_render::messages::MESSAGE_VERSION,
+    )
+}
+
+/// The command line, `--version` telling the formats too.
+fn try_parse() -> Result<args::Cli, clap::Error> {
+    // Made once per run: a 'static string for clap.
+    let long: &'static str = Box::leak(long_version().into_boxed_str());
+    let m = args::Cli::command().long_version(long).try_get_matches()?;
+    args::Cli::from_arg_matches(&m)
+}
 
 fn main() -> ExitCode {
-    let cli = match args::Cli::try_parse() {
+    let cli = match try_parse() {
         Ok(c) => c,
         Err(e) => {
             let _ = e.print();

@@ -303,14 +303,23 @@ fn store(
     progress: &Progress,
 ) -> Result<()> {
     let size = std::fs::metadata(file).map_or(0, |m| m.len());
-    eprintln!(
-        "store: re-encrypting {} ({}) into the Volume Store; the stored copy is as large",
-        file.display(),
-        crypt3d_protocol::human_bytes(size)
-    );
     let bar = progress.bar(0, "re-encrypting");
     let mut pace = crate::cost::Pace::new("store", "voxels", Some(&bar));
+    let mut announced = false;
     let stored = PublicCloudDir::new(public).store(volume, file, allow, replace, |d, t| {
+        // Said once the checks have passed and the re-encryption begins.
+        if !announced {
+            announced = true;
+            bar.suspend(|| {
+                eprintln!(
+                    "store: re-encrypting {} voxels of {} ({}) into the Volume Store; the \
+                     stored copy is as large",
+                    crate::cost::count(t),
+                    file.display(),
+                    crypt3d_protocol::human_bytes(size)
+                );
+            });
+        }
         bar.set_length(t);
         bar.set_position(d);
         pace.update(d, t);

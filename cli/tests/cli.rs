@@ -170,6 +170,33 @@ fn finish_and_decrypt(w: &Parties, partial: &Path, image: &Path, pending: &Path,
 }
 
 /// Arguments of the public cloud's `render` of volume "head" for a request.
+/// bob's `request` of a 2×2 view framed from `volume`, its pending state
+/// to `pending` and the request to `out`.
+fn request_args<'a>(
+    bob: &'a Path,
+    volume: &'a Path,
+    pending: &'a Path,
+    out: &'a str,
+) -> Vec<&'a str> {
+    vec![
+        "request",
+        "--keys",
+        s(bob),
+        "--user",
+        "bob",
+        "--width",
+        "2",
+        "--height",
+        "2",
+        "--volume",
+        s(volume),
+        "--pending",
+        s(pending),
+        "--out",
+        out,
+    ]
+}
+
 fn render_args<'a>(public: &'a Path, req: &'a Path, out: &'a Path) -> Vec<&'a str> {
     vec![
         "render",
@@ -527,6 +554,7 @@ fn corrupted_truncated_and_foreign_files_fail_verify() {
         std::fs::write(&bad, &b).unwrap();
         let err = fails(&["verify", s(&bad)]);
         assert_eq!(err.trim_end().lines().count(), 1, "case {i}: {err}");
+        assert!(err.contains(s(&bad)), "case {i} names no file: {err}");
     }
     let err = fails(&["verify", s(&w.p("does-not-exist"))]);
     assert!(err.contains("does-not-exist"), "{err}");
@@ -1535,23 +1563,7 @@ fn outputs_never_replace_a_partys_state_or_an_input_even_with_force() {
             private.join("opacity-keys.3dk"),
         ),
         (
-            vec![
-                "request",
-                "--keys",
-                s(&bob),
-                "--user",
-                "bob",
-                "--width",
-                "2",
-                "--height",
-                "2",
-                "--volume",
-                s(&volume),
-                "--pending",
-                s(&pending),
-                "--out",
-                "PLACEHOLDER",
-            ],
+            request_args(&bob, &volume, &pending, "PLACEHOLDER"),
             volume.clone(),
         ),
     ];
@@ -1775,23 +1787,7 @@ fn no_verb_writes_into_a_partys_directory() {
                 "--out",
                 t,
             ],
-            vec![
-                "request",
-                "--keys",
-                s(&bob),
-                "--user",
-                "bob",
-                "--width",
-                "2",
-                "--height",
-                "2",
-                "--volume",
-                s(&volume),
-                "--pending",
-                s(&pending),
-                "--out",
-                t,
-            ],
+            request_args(&bob, &volume, &pending, t),
             vec![
                 "pack",
                 "--phantom",
@@ -1823,4 +1819,51 @@ fn no_verb_writes_into_a_partys_directory() {
     }
     let after: Vec<_> = parties.iter().map(|d| snapshot(d)).collect();
     assert!(before == after, "a party's directory changed");
+}
+
+/// One wording for who may render a volume, in store's and policy's
+/// answers alike.
+#[test]
+fn store_and_policy_say_who_may_render_in_one_wording() {
+    let w = setup();
+    let packed = w.p("alice-head.3dcv");
+    let public = w.p("public");
+    let stored = ok(&[
+        "store",
+        "--public",
+        s(&public),
+        "--volume",
+        "again",
+        "--allow",
+        "bob",
+        s(&packed),
+    ]);
+    assert!(
+        stored.contains("may be rendered by: alice, bob"),
+        "{stored}"
+    );
+    let changed = ok(&[
+        "policy",
+        "--public",
+        s(&public),
+        "--volume",
+        "again",
+        "--deny",
+        "bob",
+    ]);
+    assert_eq!(changed.trim(), "volume \"again\" may be rendered by: alice");
+}
+
+/// `--version` names the formats this build reads and writes.
+#[test]
+fn version_names_the_format_versions() {
+    let long = ok(&["--version"]);
+    for part in [
+        env!("CARGO_PKG_VERSION"),
+        "3DCRYPTV 1.",
+        "3DCKEY version 3 (4 for user keys, 5 for viewer keys",
+        "messages between the parties: version 7",
+    ] {
+        assert!(long.contains(part), "--version omits {part:?}: {long}");
+    }
 }

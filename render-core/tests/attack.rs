@@ -28,6 +28,20 @@ struct Setup {
     store: KeyStore<34>,
 }
 
+impl Setup {
+    /// alice as an image user (her colour key, the opacity params, her
+    /// enrolment), making requests sealed to the tests' public cloud.
+    fn image_user(&self) -> ImageUser<'_, 34> {
+        ImageUser::new(
+            "alice",
+            &self.alice.colour,
+            self.alice.opacity.fingerprint(),
+            self.store.get("alice").unwrap().enrolment_id("alice"),
+        )
+        .with_seal_key(common::seal_public())
+    }
+}
+
 fn setup(layout: Layout, n: usize) -> Setup {
     let mut rng = ChaCha20Rng::seed_from_u64(11);
     let (params, master, trapdoors) = n1024::ParamsBundle::generate_with_trapdoors(
@@ -127,13 +141,7 @@ fn private_cloud_recovers_every_colour_sample_in_the_shared_layout() {
         step: 1.0,
     };
     let mut rng = ChaCha20Rng::seed_from_u64(12);
-    let me = ImageUser::new(
-        "alice",
-        &s.alice.colour,
-        s.alice.opacity.fingerprint(),
-        s.store.get("alice").unwrap().enrolment_id("alice"),
-    )
-    .with_seal_key(common::seal_public());
+    let me = s.image_user();
     let (req, pending) = me.request(view, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
     let mut private = PrivateCloud::new();
@@ -197,13 +205,7 @@ fn private_cloud_profiles_are_the_measured_ones_in_permuted_order() {
         step: 1.0,
     };
     let mut rng = ChaCha20Rng::seed_from_u64(13);
-    let me = ImageUser::new(
-        "alice",
-        &s.alice.colour,
-        s.alice.opacity.fingerprint(),
-        s.store.get("alice").unwrap().enrolment_id("alice"),
-    )
-    .with_seal_key(common::seal_public());
+    let me = s.image_user();
     let (req, pending) = me.request(view, &mut rng).unwrap();
     let pr = public.render(&req).unwrap();
     let mut private = PrivateCloud::new();

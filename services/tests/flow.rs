@@ -1126,7 +1126,7 @@ fn a_vanished_private_clouds_jobs_fail_when_the_lease_runs_out() {
     // Its place is taken: a second job is refused.
     let r = rt.block_on(as_alice.call(http::Method::POST, "/v1/volumes/pv/render", req.clone()));
     assert!(
-        matches!(r, Err(Error::Refused { status: 429, .. })),
+        matches!(&r, Err(Error::Refused { status: 429, reason }) if reason.contains("retry once one has finished")),
         "{r:?}; the kept job: {}",
         state(&kept)
     );
