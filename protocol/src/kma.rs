@@ -358,10 +358,7 @@ impl Kma {
     /// line each: seconds since the epoch, `enrol` or `reenrol`, the id,
     /// its enrolment id), the record of every decision to give an id keys.
     pub fn log_enrolment(&self, user: &str, how: Enrol, id: &EnrolmentId) -> Result<()> {
-        let what = match how {
-            Enrol::New => "enrol",
-            Enrol::Again => "reenrol",
-        };
+        let what = how.as_str();
         let at = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_secs());

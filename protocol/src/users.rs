@@ -55,6 +55,17 @@ pub enum Enrol {
     Again,
 }
 
+impl Enrol {
+    /// The decision in one word, as the KMA's log and the servers' audit
+    /// record it: `enrol` or `reenrol`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Enrol::New => "enrol",
+            Enrol::Again => "reenrol",
+        }
+    }
+}
+
 /// Whether `id` may be enrolled at this cloud as `how` says: it is an id
 /// (KEYS.md §2) and holds no keys here yet; where the store remembers
 /// revocations, a revoked id only with [`Enrol::Again`], and

@@ -194,11 +194,7 @@ pub async fn enrol_user(
                 crate::db::now().into(),
             ],
         )?;
-        let action = match how {
-            users::Enrol::New => "enrol",
-            users::Enrol::Again => "reenrol",
-        };
-        crate::db::audit(t, &actor, action, name, "")
+        crate::db::audit(t, &actor, how.as_str(), name, "")
     })
     .map_err(error_reply)?;
     Ok(crate::http::json(

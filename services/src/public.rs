@@ -1533,9 +1533,13 @@ fn enrolment_of<const H: usize, const L: usize, const W: usize>(
     bytes: &[u8],
     user: &str,
 ) -> Result<crypt3d_core::EnrolmentId> {
-    let keys: ServerKeyBundle<W> = postcard::from_bytes(bytes)
-        .map_err(|e| Error::Db(format!("a Key Store row does not decode: {e}")))?;
-    Ok(keys.enrolment_id(user))
+    Ok(server_keys_row::<W>(bytes)?.enrolment_id(user))
+}
+
+/// A `users` row's server-side keys.
+fn server_keys_row<const W: usize>(bytes: &[u8]) -> Result<ServerKeyBundle<W>> {
+    postcard::from_bytes(bytes)
+        .map_err(|e| Error::Db(format!("a Key Store row does not decode: {e}")))
 }
 
 fn decode_server_keys<const H: usize, const L: usize, const W: usize>(bytes: &[u8]) -> Result<()> {
@@ -1551,8 +1555,7 @@ fn decode_server_keys<const H: usize, const L: usize, const W: usize>(bytes: &[u
 fn keystore<const W: usize>(rows: &[db::Row]) -> Result<KeyStore<W>> {
     let mut ks = KeyStore::<W>::new();
     for r in rows {
-        let keys: ServerKeyBundle<W> = postcard::from_bytes(&r[1].blob("keys")?)
-            .map_err(|e| Error::Db(format!("a Key Store row does not decode: {e}")))?;
+        let keys = server_keys_row::<W>(&r[1].blob("keys")?)?;
         ks.insert(&r[0].text("name")?, keys)
             .map_err(|e| Error::Db(e.to_string()))?;
     }
