@@ -54,6 +54,7 @@ size_module!(n3072, 3072, 48, 96, 98);
 /// A key size chosen at run time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[non_exhaustive]
 pub enum KeySize {
     /// 1024-bit `n`: the paper's size.
     N1024,

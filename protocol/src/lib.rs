@@ -61,7 +61,8 @@ macro_rules! with_size {
             Some($crate::KeySize::N1024) => $($call)::+::<16, 32, 34>($($arg),*),
             Some($crate::KeySize::N2048) => $($call)::+::<32, 64, 66>($($arg),*),
             Some($crate::KeySize::N3072) => $($call)::+::<48, 96, 98>($($arg),*),
-            None => Err($crate::Error::UnsupportedModulus { bits }.into()),
+            // `KeySize` is non-exhaustive: a size this release predates.
+            Some(_) | None => Err($crate::Error::UnsupportedModulus { bits }.into()),
         }
     }};
 }

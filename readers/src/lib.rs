@@ -1,6 +1,7 @@
 #![doc = include_str!("../README.md")]
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
+mod array;
 mod dicom;
 pub mod fuzzing;
 mod nifti;
@@ -11,6 +12,7 @@ use std::path::{Path, PathBuf};
 
 use crypt3d_render::{ScalarData, ScalarVolume};
 
+pub use array::from_array;
 pub use dicom::{read_dicom, read_dicom_noted};
 pub use nifti::{nifti_from_bytes, read_nifti};
 pub use nrrd::{nrrd_from_bytes, read_nrrd};
@@ -44,6 +46,9 @@ pub enum Error {
         /// Why, in one line.
         reason: String,
     },
+    /// A volume handed over in memory ([`from_array`]) is inconsistent or
+    /// unsupported: why, in one line.
+    Array(String),
 }
 
 impl std::fmt::Display for Error {
@@ -58,6 +63,7 @@ impl std::fmt::Display for Error {
                 write!(f, "reading {}: {s}", path.display())
             }
             Error::Invalid { path, reason } => write!(f, "{}: {reason}", path.display()),
+            Error::Array(reason) => write!(f, "volume array: {reason}"),
         }
     }
 }
@@ -123,6 +129,7 @@ pub(crate) fn gunzip_prefix(bytes: &[u8], n: u64) -> std::result::Result<Vec<u8>
 
 /// Scalar types the pipeline reads.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
 pub enum Scalar {
     /// u8
     U8,
@@ -253,16 +260,17 @@ pub fn read_any(path: &Path) -> Result<ScalarVolume> {
     read_any_noted(path).map(|(v, _)| v)
 }
 
+/// The note [`read_any_noted`] gives for an input without patient
+/// orientation.
+pub const NO_ORIENTATION_NOTE: &str = "the input gives no patient orientation: assuming x → left, y → posterior, z → superior (LPS), so named views may be turned or mirrored";
+
 /// [`read_any`], also returning one-line notes for the user: files skipped
 /// in a DICOM directory, and what was assumed when the input gives no
 /// patient orientation (x → left, y → posterior, z → superior).
 pub fn read_any_noted(path: &Path) -> Result<(ScalarVolume, Vec<String>)> {
     let (v, mut notes) = read_any_inner(path)?;
     if v.orientation().is_none() {
-        notes.push(
-            "the input gives no patient orientation: assuming x → left, y → posterior, z → superior (LPS), so named views may be turned or mirrored"
-                .to_string(),
-        );
+        notes.push(NO_ORIENTATION_NOTE.to_string());
     }
     Ok((v, notes))
 }

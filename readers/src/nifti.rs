@@ -115,14 +115,14 @@ pub fn nifti_from_bytes(bytes: &[u8]) -> std::result::Result<ScalarVolume, Reaso
 
 /// The index axes' directions from the header: the sform when
 /// `sform_code > 0`, else the qform (quaternion and `qfac`) when
-/// `qform_code > 0`, else none (NIfTI "method 1": no orientation). NIfTI
-/// space is RAS; patient space here is LPS, so x and y change sign.
+/// `qform_code > 0`, else none (NIfTI "method 1": no orientation).
 fn orientation(h: &nifti::NiftiHeader) -> std::result::Result<Option<Orientation>, Reason> {
-    let ras_to_lps = |c: [f64; 3]| [-c[0], -c[1], c[2]];
-    let cols: [[f64; 3]; 3] = if h.sform_code > 0 {
-        let r = [h.srow_x, h.srow_y, h.srow_z].map(|row| row.map(f64::from));
-        [0, 1, 2].map(|j| [r[0][j], r[1][j], r[2][j]])
-    } else if h.qform_code > 0 {
+    if h.sform_code > 0 {
+        return orientation_from_sform([h.srow_x, h.srow_y, h.srow_z])
+            .map(Some)
+            .map_err(|e| format!("NIfTI sform: {e}"));
+    }
+    let cols: [[f64; 3]; 3] = if h.qform_code > 0 {
         let (b, c, d) = (
             f64::from(h.quatern_b),
             f64::from(h.quatern_c),
@@ -159,12 +159,23 @@ fn orientation(h: &nifti::NiftiHeader) -> std::result::Result<Option<Orientation
     };
     Orientation::from_axes(cols.map(ras_to_lps))
         .map(Some)
-        .map_err(|e| {
-            format!(
-                "NIfTI {} {e}",
-                if h.sform_code > 0 { "sform:" } else { "qform:" }
-            )
-        })
+        .map_err(|e| format!("NIfTI qform: {e}"))
+}
+
+/// NIfTI space is RAS; patient space here is LPS, so x and y change sign.
+fn ras_to_lps(c: [f64; 3]) -> [f64; 3] {
+    [-c[0], -c[1], c[2]]
+}
+
+/// The index axes' directions from the three rows of a NIfTI sform (RAS
+/// millimetres per voxel, as a header stores them): its first three
+/// columns, converted to LPS.
+pub(crate) fn orientation_from_sform(
+    rows: [[f32; 4]; 3],
+) -> std::result::Result<Orientation, Reason> {
+    let r = rows.map(|row| row.map(f64::from));
+    let cols = [0, 1, 2].map(|j| [r[0][j], r[1][j], r[2][j]]);
+    Orientation::from_axes(cols.map(ras_to_lps)).map_err(|e| e.to_string())
 }
 
 /// Reads a NIfTI-1 file (`.nii` or `.nii.gz`).

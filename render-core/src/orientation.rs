@@ -205,6 +205,7 @@ impl Orientation {
 
 /// A standard view of the patient, in patient space.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[non_exhaustive]
 pub enum NamedView {
     /// From the front (the face), superior up; the patient's left on the
     /// image's right.

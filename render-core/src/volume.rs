@@ -4,6 +4,7 @@ use crate::{Error, Orientation, Result};
 
 /// Voxel values of one of the supported scalar types, x fastest.
 #[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
 pub enum ScalarData {
     /// Unsigned 8-bit.
     U8(Vec<u8>),
