@@ -453,11 +453,13 @@ pub enum ServerRole {
 #[derive(Debug, Subcommand)]
 pub enum ServeCmd {
     /// The public cloud: Key, Policy and Volume Store; renders; pre-decrypts pixels.
+    #[command(args_override_self = true)]
     Public {
         #[command(flatten)]
         common: ServeArgs,
     },
     /// The private cloud: finishes renders, hands each image to its user.
+    #[command(args_override_self = true)]
     Private {
         #[command(flatten)]
         common: ServeArgs,
@@ -489,6 +491,10 @@ pub struct ViewerArgs {
 /// What both servers take.
 #[derive(Debug, Args)]
 pub struct ServeArgs {
+    /// A TOML file of these settings (each key a flag's name, e.g.
+    /// `max-connections = 64`); the flags given here override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// The server's directory (TLS identity from `kma server`, database,
     /// volumes or images).
     #[arg(long)]
@@ -536,6 +542,13 @@ pub struct ServeArgs {
     /// Log as JSON lines instead of text.
     #[arg(long)]
     pub log_json: bool,
+    /// Serve Prometheus metrics (`GET /metrics`, plain HTTP) on this
+    /// address: bind it to loopback or the monitoring network.
+    #[arg(long)]
+    pub metrics_listen: Option<String>,
+    /// Where to write the metrics' URL once they are served.
+    #[arg(long, requires = "metrics_listen")]
+    pub metrics_ready_file: Option<PathBuf>,
     #[command(flatten)]
     pub scale: ScaleArgs,
 }

@@ -5,6 +5,7 @@
 
 mod args;
 mod bench;
+mod config;
 mod cost;
 mod demo;
 mod demo_net;
@@ -46,7 +47,9 @@ fn long_version() -> String {
 fn try_parse() -> Result<args::Cli, clap::Error> {
     // Made once per run: a 'static string for clap.
     let long: &'static str = Box::leak(long_version().into_boxed_str());
-    let m = args::Cli::command().long_version(long).try_get_matches()?;
+    let cmd = args::Cli::command().long_version(long);
+    let argv = config::expand(&cmd, std::env::args_os().collect())?;
+    let m = cmd.try_get_matches_from(argv)?;
     args::Cli::from_arg_matches(&m)
 }
 

@@ -172,6 +172,16 @@ fn init_logs(json: bool) {
     }
 }
 
+/// Where `serve` is told to serve its metrics.
+fn metrics(a: &ServeArgs) -> Option<crypt3d_services::common::MetricsListen> {
+    a.metrics_listen
+        .clone()
+        .map(|listen| crypt3d_services::common::MetricsListen {
+            listen,
+            ready_file: a.metrics_ready_file.clone(),
+        })
+}
+
 /// `serve public|private`.
 pub fn serve(cmd: ServeCmd) -> Result<()> {
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -188,6 +198,7 @@ pub fn serve(cmd: ServeCmd) -> Result<()> {
                 ready_file: common.ready_file.clone(),
                 limits: limits(&common)?,
                 scale: scale(&common.scale, "public", &common.dir)?,
+                metrics: metrics(&common),
             }))?;
         }
         ServeCmd::Private {
@@ -217,6 +228,7 @@ pub fn serve(cmd: ServeCmd) -> Result<()> {
                 viewer,
                 tap: None,
                 scale: scale(&common.scale, "private", &common.dir)?,
+                metrics: metrics(&common),
             }))?;
         }
     }
@@ -463,6 +475,7 @@ pub fn view(a: &NetViewArgs, force: bool, progress: &Progress) -> Result<()> {
                 Stage::Finishing => "private cloud: rays",
                 Stage::Decrypting => "decrypting",
                 Stage::Reconnecting => "the public cloud is out of reach: trying again",
+                _ => "working",
             });
             bar.set_length(total);
             bar.set_position(done);

@@ -96,20 +96,7 @@ fn pack_checked(a: &PackArgs, progress: &Progress) -> Result<()> {
 /// The request's view, framed from `--volume`'s header or `--extent`.
 fn request_view(a: &RequestArgs) -> Result<crypt3d_render::View> {
     if let Some(path) = &a.volume {
-        let file = std::fs::File::open(path)
-            .map_err(|e| crypt3d_protocol::Error::io("reading", path, e))?;
-        let stream = crypt3d_format::VolumeStream::open(
-            std::io::BufReader::new(file),
-            &crypt3d_format::Limits::DEFAULT,
-        )
-        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        let h = crypt3d_format::ChunkReader::header(&stream);
-        let extent = crypt3d_render::sampling::physical_extent(h.dims, h.spacing);
-        let orientation = match h.metadata(crypt3d_render::sampling::ORIENTATION_KEY) {
-            Some(t) => crypt3d_render::Orientation::from_text(t)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,
-            None => crypt3d_render::Orientation::IDENTITY,
-        };
+        let (extent, orientation) = crypt3d_protocol::user::framing_of(path)?;
         return a.view.view_framing(extent, &orientation);
     }
     if a.view.extent.is_empty() {

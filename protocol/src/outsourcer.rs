@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use crypt3d_core::FixedPoint;
 use crypt3d_format::Layout;
 use crypt3d_render::{
-    Classified, Shading, TransferFunction, classify,
+    Classified, ScalarVolume, Shading, TransferFunction, classify,
     messages::SLOT_BITS,
     parties::{Writer, encrypt_volume},
     shepp_logan,
@@ -16,6 +16,7 @@ use crate::{Error, Result, Rng, fsio, fsio::Staged, user::UserDir};
 
 /// Where the outsourcer's scalar volume comes from.
 #[derive(Debug, Clone)]
+#[non_exhaustive]
 pub enum Source {
     /// A file (or DICOM series directory) read by `crypt3d-readers`.
     File(PathBuf),
@@ -23,6 +24,8 @@ pub enum Source {
     Phantom(usize),
     /// The built-in CT-like head phantom (HU) of this many voxels per side.
     Head(usize),
+    /// A volume already in memory (from `crypt3d_readers::from_array`, say).
+    Loaded(ScalarVolume),
 }
 
 /// What V′ is made with: a transfer function (a preset name or a file in
@@ -72,7 +75,7 @@ pub fn check_looks(source: &Source, looks: &Looks) -> Result<()> {
 /// The transfer function and shading `looks` names for `source`, checked.
 fn chosen_looks(source: &Source, looks: &Looks) -> Result<(TransferFunction, Option<Shading>)> {
     let default_tf = match source {
-        Source::File(_) => "mri-head",
+        Source::File(_) | Source::Loaded(_) => "mri-head",
         Source::Phantom(_) => "phantom",
         Source::Head(_) => "ct-skin",
     };
@@ -110,14 +113,33 @@ fn chosen_looks(source: &Source, looks: &Looks) -> Result<(TransferFunction, Opt
 /// before the volume is read, so a bad one fails first.
 pub fn prepare(source: &Source, looks: &Looks) -> Result<Prepared> {
     let (tf, shading) = chosen_looks(source, looks)?;
+    let read;
     let (vol, mut notes) = match source {
-        Source::File(p) => crypt3d_readers::read_any_noted(p).map_err(Error::Input)?,
-        Source::Phantom(n) => (shepp_logan(*n), Vec::new()),
-        Source::Head(n) => (crypt3d_render::head_phantom(*n), Vec::new()),
+        Source::File(p) => {
+            let (v, notes) = crypt3d_readers::read_any_noted(p).map_err(Error::Input)?;
+            read = v;
+            (&read, notes)
+        }
+        Source::Phantom(n) => {
+            read = shepp_logan(*n);
+            (&read, Vec::new())
+        }
+        Source::Head(n) => {
+            read = crypt3d_render::head_phantom(*n);
+            (&read, Vec::new())
+        }
+        Source::Loaded(v) => {
+            let notes = if v.orientation().is_none() {
+                vec![crypt3d_readers::NO_ORIENTATION_NOTE.to_string()]
+            } else {
+                Vec::new()
+            };
+            (v, notes)
+        }
     };
     // A relative (percentile) window is fixed on this volume, and recorded so.
-    let tf = tf.resolve(&vol);
-    let mut v = classify(&vol, &tf, shading.as_ref())?;
+    let tf = tf.resolve(vol);
+    let mut v = classify(vol, &tf, shading.as_ref())?;
     let warnings: Vec<String> = v.opacity_counts().warning().into_iter().collect();
     let mut meta = vec![("transfer_function".to_string(), tf.to_text())];
     if let Some(s) = shading {

@@ -406,6 +406,32 @@ impl UserDir {
     }
 }
 
+/// What a view of the volume file at `path` is framed on: its physical
+/// extent along the index axes and its patient orientation, from its
+/// public header only (a user holding a copy of the file, or its first
+/// kilobytes, frames a request with it).
+pub fn framing_of(path: &Path) -> Result<([f64; 3], crypt3d_render::Orientation)> {
+    let file = std::fs::File::open(path).map_err(|e| Error::io("reading", path, e))?;
+    let stream = crypt3d_format::VolumeStream::open(
+        std::io::BufReader::new(file),
+        &crypt3d_format::Limits::DEFAULT,
+    )
+    .map_err(|source| Error::Volume {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let h = crypt3d_format::ChunkReader::header(&stream);
+    let extent = crypt3d_render::sampling::physical_extent(h.dims, h.spacing);
+    let orientation = match h.metadata(crypt3d_render::sampling::ORIENTATION_KEY) {
+        Some(t) => crypt3d_render::Orientation::from_text(t).map_err(|_| Error::Corrupted {
+            path: path.to_path_buf(),
+            what: "volume header's orientation",
+        })?,
+        None => crypt3d_render::Orientation::IDENTITY,
+    };
+    Ok((extent, orientation))
+}
+
 /// What an image user keeps between `request` and `decrypt` (owner-only:
 /// it holds the permutation seed).
 #[derive(Serialize, Deserialize)]

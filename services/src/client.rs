@@ -291,6 +291,7 @@ pub use crate::api::VolumeEntry;
 
 /// Where a render stands, for progress reports.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
 pub enum Stage {
     /// Waiting for a render slot at the public cloud.
     Queued,

@@ -296,22 +296,69 @@ pub fn server_credentials(dir: &Path, role: Role) -> Result<Credentials> {
 /// Binds `listen`; once it accepts connections, writes the base URL to
 /// `ready_file` (atomically). Returns the listener and the URL.
 pub async fn bind(listen: &str, ready_file: Option<&Path>) -> Result<(TcpListener, String)> {
-    let addr: SocketAddr = listen
-        .parse()
-        .map_err(|_| Error::Config(format!("{listen:?} is not an address (HOST:PORT)")))?;
-    let l = TcpListener::bind(addr)
-        .await
-        .map_err(|e| Error::Network(format!("listening on {addr}: {e}")))?;
+    bind_as(listen, ready_file, "https", "", None).await
+}
+
+/// [`bind`] for a listener of `scheme` whose URL ends in `path`; `what`
+/// names a listener other than the server's own in errors.
+async fn bind_as(
+    listen: &str,
+    ready_file: Option<&Path>,
+    scheme: &str,
+    path: &str,
+    what: Option<&str>,
+) -> Result<(TcpListener, String)> {
+    let addr: SocketAddr = listen.parse().map_err(|_| {
+        let of = what.map(|w| format!("{w} ")).unwrap_or_default();
+        Error::Config(format!("{of}{listen:?} is not an address (HOST:PORT)"))
+    })?;
+    let l = TcpListener::bind(addr).await.map_err(|e| {
+        let of = what.map(|w| format!(" for {w}")).unwrap_or_default();
+        Error::Network(format!("listening{of} on {addr}: {e}"))
+    })?;
     let local = l.local_addr().map_err(|e| Error::Network(e.to_string()))?;
     let url = if local.ip().is_ipv6() {
-        format!("https://[{}]:{}", local.ip(), local.port())
+        format!("{scheme}://[{}]:{}{path}", local.ip(), local.port())
     } else {
-        format!("https://{}:{}", local.ip(), local.port())
+        format!("{scheme}://{}:{}{path}", local.ip(), local.port())
     };
     if let Some(f) = ready_file {
         crypt3d_protocol::fsio::write_atomic(f, format!("{url}\n").as_bytes())?;
     }
     Ok((l, url))
+}
+
+/// Where a cloud serves its Prometheus metrics: plain HTTP (bind it to
+/// loopback or the monitoring network).
+#[derive(Debug, Clone)]
+pub struct MetricsListen {
+    /// `HOST:PORT` (port 0: any free port).
+    pub listen: String,
+    /// Where to write its URL (`http://HOST:PORT/metrics`) once it
+    /// accepts connections.
+    pub ready_file: Option<PathBuf>,
+}
+
+/// Starts serving `render`'s metrics as [`MetricsListen`] says (none
+/// without one), until `shutdown`.
+pub async fn spawn_metrics(
+    m: Option<&MetricsListen>,
+    render: Arc<dyn Fn() -> Result<String> + Send + Sync>,
+    shutdown: watch::Receiver<bool>,
+) -> Result<Option<tokio::task::JoinHandle<()>>> {
+    let Some(m) = m else { return Ok(None) };
+    let (l, url) = bind_as(
+        &m.listen,
+        m.ready_file.as_deref(),
+        "http",
+        "/metrics",
+        Some("metrics"),
+    )
+    .await?;
+    tracing::info!(%url, "metrics serving");
+    Ok(Some(tokio::spawn(crate::metrics::serve(
+        l, render, shutdown,
+    ))))
 }
 
 /// A watch that turns true on SIGTERM or SIGINT.

@@ -62,6 +62,8 @@ pub struct PrivateConfig {
     /// Composite on workers (services/SCALE-OUT.md) rather than in this
     /// process.
     pub scale: Option<crypt3d_workers::ScaleConfig>,
+    /// Where to serve Prometheus metrics ([`crate::metrics`]), if at all.
+    pub metrics: Option<common::MetricsListen>,
 }
 
 /// A running private cloud's state.
@@ -77,6 +79,8 @@ pub struct PrivateServer {
     anchors: Vec<rustls::pki_types::TrustAnchor<'static>>,
     /// The workers' queue and store, when compositing is scaled out.
     scale: Option<crypt3d_workers::Scale>,
+    /// Its Prometheus metrics.
+    metrics: Arc<crate::metrics::Metrics>,
     /// This server's hold on its directory while it runs.
     _lock: crypt3d_protocol::fsio::ServerLock,
 }
@@ -114,6 +118,11 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
         public,
         anchors: creds.trust_anchors()?,
         scale,
+        metrics: Arc::new(crate::metrics::Metrics::new(
+            "private",
+            FinishJob::ALL.iter().map(|s| s.as_str()).collect(),
+            None,
+        )),
         _lock: lock,
     });
     // Partial renders are composited as they stream in; an earlier
@@ -157,6 +166,10 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
         ),
         None => None,
     };
+    let s = server.clone();
+    let render_metrics = Arc::new(move || s.metrics.render(&s.db));
+    let metrics =
+        common::spawn_metrics(config.metrics.as_ref(), render_metrics, shutdown.clone()).await?;
     let routes = router(server.clone());
     h::serve_tapped(
         listener,
@@ -177,6 +190,9 @@ pub async fn run(config: PrivateConfig) -> Result<()> {
     }
     worker.abort();
     expiry.abort();
+    if let Some(m) = metrics {
+        let _ = m.await;
+    }
     tracing::info!("private cloud stopped");
     Ok(())
 }
@@ -192,6 +208,10 @@ fn router(server: Arc<PrivateServer>) -> Router {
         .route("/v1/admin/users/{name}", post(enrol).delete(revoke))
         .route("/v1/jobs/{id}", get(status))
         .route("/v1/images/{id}", get(image))
+        .route_layer(axum::middleware::from_fn_with_state(
+            server.metrics.clone(),
+            crate::metrics::measure,
+        ))
         .fallback(h::no_private_endpoint)
         .method_not_allowed_fallback(h::no_private_endpoint)
         .with_state(server)
@@ -312,6 +332,7 @@ impl PrivateServer {
         match r {
             Ok(()) => {
                 let _ = common::set_job_state(&self.db, id, FinishJob::Done, None);
+                self.metrics.finished();
                 self.report(id, None).await;
                 tracing::info!(job = %id, "finished");
             }

@@ -63,6 +63,7 @@ use crate::{
     },
     db::{self, Db, Value},
     http::{self as h, PeerOf, QueryPairs, Refusal, Reply, RequestBody, Response, json, refuse},
+    metrics::Metrics,
     pki::{Peer, Role, hex},
 };
 
@@ -85,6 +86,8 @@ pub struct PublicConfig {
     /// Render on workers (services/SCALE-OUT.md) rather than in this
     /// process.
     pub scale: Option<crypt3d_workers::ScaleConfig>,
+    /// Where to serve Prometheus metrics ([`crate::metrics`]), if at all.
+    pub metrics: Option<common::MetricsListen>,
 }
 
 /// A running public cloud's state.
@@ -115,6 +118,8 @@ pub struct PublicServer {
     /// Jobs a stop left running (failed on opening): their workers are
     /// told once the queue is reached.
     interrupted: Vec<String>,
+    /// Its Prometheus metrics.
+    metrics: Arc<Metrics>,
     /// This server's hold on its directory while it runs.
     _lock: crypt3d_protocol::fsio::ServerLock,
 }
@@ -198,6 +203,10 @@ pub async fn run(config: PublicConfig) -> Result<()> {
         move || s.expire_leases(),
         config.limits.lease,
     );
+    let s = server.clone();
+    let render_metrics = Arc::new(move || s.metrics.render(&s.db));
+    let metrics =
+        common::spawn_metrics(config.metrics.as_ref(), render_metrics, shutdown.clone()).await?;
     let routes = router(server);
     h::serve(
         listener,
@@ -214,6 +223,9 @@ pub async fn run(config: PublicConfig) -> Result<()> {
     .await;
     expiry.abort();
     leases.abort();
+    if let Some(m) = metrics {
+        let _ = m.await;
+    }
     tracing::info!("public cloud stopped");
     Ok(())
 }
@@ -241,6 +253,10 @@ pub(crate) fn router(server: Arc<PublicServer>) -> Router {
         .route("/v1/private/restarted", post(restarted))
         .route("/v1/private/lease/{id}", post(renew))
         .route("/v1/relay/{*inner}", any(relay))
+        .route_layer(axum::middleware::from_fn_with_state(
+            server.metrics.clone(),
+            crate::metrics::measure,
+        ))
         .fallback(h::no_public_endpoint)
         .method_not_allowed_fallback(h::no_public_endpoint)
         .with_state(server)
@@ -464,6 +480,11 @@ impl PublicServer {
             live: std::sync::Mutex::new(HashMap::new()),
             scale: None,
             interrupted,
+            metrics: Arc::new(Metrics::new(
+                "public",
+                RenderJob::ALL.iter().map(|s| s.as_str()).collect(),
+                Some(RenderJob::Queued.as_str()),
+            )),
             _lock: lock,
         })
     }
@@ -847,22 +868,24 @@ impl PublicServer {
         // The work is counted before the job is accepted: a request over
         // the limits is refused now, not accepted and failed later.
         let (n, u, r) = (name.clone(), user.clone(), req.clone());
-        self.blocking(move |s| {
-            let (file, _) = s.db.tx(|t| {
-                rules::authorise_render(&mut SqlCatalogue(t), &n, &u)?;
-                check_enrolment(t, &u, &r)?;
-                stored_volume(t, &n)?
-                    .ok_or_else(|| Error::Db("a catalogue row vanished in its transaction".into()))
-            })?;
-            let volume = s.dir.join("volumes").join(file);
-            Ok(proto::request_samples(
-                &volume,
-                &r,
-                crypt3d_render::RenderLimits::DEFAULT,
-            )?)
-        })
-        .await
-        .map_err(error_reply)?;
+        let samples = self
+            .blocking(move |s| {
+                let (file, _) = s.db.tx(|t| {
+                    rules::authorise_render(&mut SqlCatalogue(t), &n, &u)?;
+                    check_enrolment(t, &u, &r)?;
+                    stored_volume(t, &n)?.ok_or_else(|| {
+                        Error::Db("a catalogue row vanished in its transaction".into())
+                    })
+                })?;
+                let volume = s.dir.join("volumes").join(file);
+                Ok(proto::request_samples(
+                    &volume,
+                    &r,
+                    crypt3d_render::RenderLimits::DEFAULT,
+                )?)
+            })
+            .await
+            .map_err(error_reply)?;
         let (uid, jid) = (user.clone(), id.clone());
         let r = self
             .blocking(move |s| {
@@ -881,9 +904,9 @@ impl PublicServer {
                     )?;
                     let now = db::now();
                     t.exec(
-                        "INSERT INTO jobs (id, user_id, volume, request, mode, state, done, total, error, created_at, updated_at)
-                         VALUES ($1, $2, $3, $4, $5, $6, 0, 0, NULL, $7, $7)",
-                        &[jid.as_str().into(), uid.as_str().into(), name.as_str().into(), bytes.into(), mode.into(), RenderJob::Queued.as_str().into(), now.into()],
+                        "INSERT INTO jobs (id, user_id, volume, request, mode, state, done, total, error, created_at, updated_at, samples)
+                         VALUES ($1, $2, $3, $4, $5, $6, 0, 0, NULL, $7, $7, $8)",
+                        &[jid.as_str().into(), uid.as_str().into(), name.as_str().into(), bytes.into(), mode.into(), RenderJob::Queued.as_str().into(), now.into(), i64::try_from(samples).unwrap_or(i64::MAX).into()],
                     )?;
                     db::audit(t, &format!("user {uid}"), "render", &name, &jid)?;
                     Ok(stored)
@@ -1065,6 +1088,10 @@ impl PublicServer {
         // job is in.)
         let moved = self.transition_db(id, RenderJob::Rendered)
             || self.transition_db(id, RenderJob::Sending);
+        if moved && let Ok(Some(row)) = common::job(&self.db, id) {
+            self.metrics
+                .rendered(u64::try_from(row.samples).unwrap_or(0));
+        }
         out.flow.send_replace(Flow::Done(out.written));
         Ok((moved, out.written))
     }

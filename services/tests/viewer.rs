@@ -155,6 +155,7 @@ fn deployment() -> Fixture {
         ready_file: Some(root.join("public.url")),
         limits: ServerLimits::default(),
         scale: None,
+        metrics: None,
     }));
     let public = wait_ready(&root.join("public.url"), Duration::from_secs(20)).unwrap();
     rt.spawn(private::run(PrivateConfig {
@@ -171,6 +172,7 @@ fn deployment() -> Fixture {
         }),
         tap: Some(tap.clone()),
         scale: None,
+        metrics: None,
     }));
     let private = wait_ready(&root.join("private.url"), Duration::from_secs(20)).unwrap();
     let viewer = wait_ready(&root.join("viewer.url"), Duration::from_secs(20)).unwrap();

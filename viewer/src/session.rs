@@ -114,6 +114,8 @@ impl ViewerKey {
             KeySize::N1024 => load!(34, B1024),
             KeySize::N2048 => load!(66, B2048),
             KeySize::N3072 => load!(98, B3072),
+            // A size a later crypt3d-core adds, that this viewer predates.
+            _ => return Err(Error::UnsupportedModulus(bits)),
         };
         if cert_der.is_empty() {
             return Err(Error::BadSigningKey);
