@@ -145,6 +145,13 @@ fn bench_size<const H: usize, const L: usize, const W: usize>(
                 .unwrap()
         })
     });
+    // Eight samples' worth, one call (the private cloud's batched opacity
+    // decryption; divide by 8 for the per-sample cost).
+    let eight_e2 = [stored_e2; 8];
+    g.bench_function(
+        "decrypt with trapdoor ×8 at once (decrypt_with_trapdoor_many)",
+        |bn| bn.iter(|| p.decrypt_with_trapdoor_many(black_box(&eight_e2), &f.trapdoor)),
+    );
     let dec = p.decryption_factor(&pre.e1, &f.user_b).unwrap();
     g.bench_function("decrypt with factor", |bn| {
         bn.iter(|| p.decrypt_with_factor(black_box(&pre.e2), &dec).unwrap())

@@ -202,4 +202,29 @@ fn main() {
             let _ = black_box(p.decrypt_master(&ct, &m));
         },
     );
+    // The trapdoor is fixed (one per n); what varies is the plaintext the
+    // CRT recovers: 0 in every lane, or random plaintexts (the private
+    // cloud's opacities are secrets), drawn from batches made before
+    // measuring (both classes pick one, so both do the same work around
+    // the call).
+    let e2 = |d: &Uint<16>, rng: &mut ChaCha8Rng| {
+        crypt3d_core::Candidate::from(p.encrypt(d, &f.user_a, rng).unwrap().e2)
+    };
+    let zeros = [e2(&Uint::ZERO, &mut rng); 8];
+    let below_n16 = NonZero::new(*p.n()).unwrap();
+    let pool: Vec<[crypt3d_core::Candidate<32>; 8]> = (0..16)
+        .map(|_| {
+            core::array::from_fn(|_| e2(&Uint::random_mod_vartime(&mut rng, &below_n16), &mut rng))
+        })
+        .collect();
+    measure(
+        "8 CRT decryptions at once (decrypt_with_trapdoor_many), fixed vs random plaintexts",
+        samples / 4,
+        &mut rng,
+        |fixed, rng| {
+            let pick = &pool[rng.next_u32() as usize % pool.len()];
+            let e2s = if fixed { &zeros } else { pick };
+            black_box(p.decrypt_with_trapdoor_many(e2s, &f.trapdoor));
+        },
+    );
 }

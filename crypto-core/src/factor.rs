@@ -40,6 +40,7 @@ impl<const L: usize> Factor<L> {
     }
 
     /// The factor in Montgomery form.
+    #[cfg(feature = "alloc")]
     pub(crate) fn monty(&self) -> FixedMontyForm<L> {
         self.h
     }

@@ -1,14 +1,18 @@
 //! Eight constant-time modular exponentiations at once, by one secret
 //! exponent, with AVX-512 IFMA (52-bit multiply-accumulate): the image
-//! user's per-pixel powers `e1^{x}` share the exponent, so eight pixels run
-//! in lock-step, one per 64-bit lane.
+//! user's per-pixel powers `e1^{x}` share the exponent, as do the private
+//! cloud's per-sample CRT decryptions (`e2^{p−1} mod p²`, `e2^{q−1} mod
+//! q²`), so eight pixels or samples run in lock-step, one per 64-bit lane.
+//! The modulus may be secret (`p²`): every step is constant-time in it too,
+//! and its limbs are zeroized on drop.
 //!
 //! The only `unsafe` code of the crate lives here: calls of functions
 //! compiled for `avx512f` and `avx512ifma`, made only after runtime
 //! detection of both ([`Ifma::new`] returns `None` otherwise), and
 //! unaligned vector loads and stores of exactly eight `u64`s from and to
 //! arrays of eight `u64`s. Results are property-tested equal to the safe
-//! power (`tests` below, and `tests/properties.rs` through
+//! power (`tests` below, `tests/trapdoor.rs` through
+//! `Params::decrypt_with_trapdoor_many`, and `tests/properties.rs` through
 //! `Params::decrypt_candidates_many`).
 //!
 //! Arithmetic: numbers in `N = ⌈(64·L + 2)/52⌉` limbs of 52 bits (so
@@ -54,6 +58,17 @@ pub(crate) struct Ifma<const L: usize> {
     modulus: Uint<L>,
 }
 
+impl<const L: usize> Drop for Ifma<L> {
+    /// The modulus may be secret (`p²` of a [`crate::Trapdoor`]).
+    fn drop(&mut self) {
+        self.m.iter_mut().for_each(Zeroize::zeroize);
+        self.k0.zeroize();
+        self.r2.zeroize();
+        self.one.zeroize();
+        self.modulus.zeroize();
+    }
+}
+
 impl<const L: usize> core::fmt::Debug for Ifma<L> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("Ifma").field("limbs", &self.limbs).finish()
@@ -63,6 +78,12 @@ impl<const L: usize> core::fmt::Debug for Ifma<L> {
 /// Whether this CPU runs the eight-lane code.
 pub(crate) fn available() -> bool {
     std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512ifma")
+}
+
+/// Whether [`Ifma::new`] takes a modulus held in `words` 64-bit words on
+/// this CPU.
+pub(crate) fn takes(words: usize) -> bool {
+    Word::BITS == 64 && available() && (64 * words + 2).div_ceil(LIMB_BITS as usize) <= MAX_LIMBS
 }
 
 /// `x` in 52-bit limbs (`limbs` of them; bits past `x`'s width are zero).

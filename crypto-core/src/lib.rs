@@ -41,6 +41,21 @@ mod trapdoor;
 #[cfg(feature = "alloc")]
 mod window;
 
+/// How many powers by one secret exponent the batched calls
+/// ([`Params::decrypt_with_trapdoor_many`], [`Params::decrypt_candidates_many`])
+/// compute at once on this CPU, for a modulus held in `words` 64-bit words
+/// (`2·H` for `n²`, `H` for the trapdoor's `p²`): eight on x86-64 with
+/// AVX-512 IFMA (moduli up to 4096 bits), else one (one by one). A caller
+/// that chooses how many to hand over fills multiples of it.
+pub fn batch_lanes(words: usize) -> usize {
+    #[cfg(all(target_arch = "x86_64", feature = "std"))]
+    if ifma::takes(words) {
+        return ifma::LANES;
+    }
+    let _ = words;
+    1
+}
+
 pub use bundle::{
     EncryptionKeyBundle, EnrolmentId, Instance, MasterPublicKeyBundle, MasterSecretBundle,
     ParamsBundle, ServerKeyBundle, TrapdoorBundle, UserKeyBundle,

@@ -27,6 +27,9 @@ use crypto_bigint::{
 };
 use zeroize::{Zeroize, ZeroizeOnDrop};
 
+#[cfg(feature = "alloc")]
+use alloc::vec::Vec;
+
 use crate::{Candidate, Error, Fingerprint, Params, Result, monty::RawMonty};
 
 /// The factorisation `n = p·q` of one instance's modulus, with what its
@@ -102,17 +105,58 @@ impl<const H: usize> Half<H> {
         })
     }
 
+    /// The Montgomery form of `e2 = lo + hi·R` modulo `prime²`:
+    /// `lo·R + hi·R²`, each one product (`x·y·R⁻¹` is exact for `x < R`,
+    /// `y < prime²`).
+    fn enter(&self, mt: &RawMonty<'_, H>, lo: &Uint<H>, hi: &Uint<H>) -> Uint<H> {
+        let m = self.square.modulus().as_nz_ref();
+        mt.mul(lo, self.square.r2())
+            .add_mod(&mt.mul(hi, &self.r3), m)
+    }
+
     /// `D mod prime` from `e2 = lo + hi·R`, and whether `e2` decrypted
     /// (`e2^{prime−1} ≡ 1 (mod prime)`).
     fn decrypt(&self, lo: &Uint<H>, hi: &Uint<H>, bits: u32) -> (Uint<H>, Choice) {
         let mt = RawMonty::new(&self.square);
-        // Montgomery form of e2 mod prime²: lo·R + hi·R², each one product
-        // (`x·y·R⁻¹` is exact for `x < R`, `y < prime²`).
-        let m = self.square.modulus().as_nz_ref();
-        let base = mt
-            .mul(lo, self.square.r2())
-            .add_mod(&mt.mul(hi, &self.r3), m);
-        let u = mt.leave(&mt.pow_ct_bits(&base, &self.exponent, bits));
+        let base = self.enter(&mt, lo, hi);
+        let mut u = mt.leave(&mt.pow_ct_bits(&base, &self.exponent, bits));
+        let out = self.finish(&u);
+        u.zeroize();
+        out
+    }
+
+    /// [`Half::decrypt`] of many `(lo, hi)`: the powers eight at a time on
+    /// the AVX-512 IFMA code where this CPU has it, else one by one. The
+    /// same results, in order.
+    #[cfg(feature = "alloc")]
+    fn decrypt_many(&self, parts: &[(Uint<H>, Uint<H>)], bits: u32) -> Vec<(Uint<H>, Choice)> {
+        #[cfg(all(target_arch = "x86_64", feature = "std"))]
+        if let Some(ifma) = crate::ifma::Ifma::new(&self.square) {
+            use crate::ifma::LANES;
+            let mt = RawMonty::new(&self.square);
+            let mut out = Vec::with_capacity(parts.len());
+            for group in parts.chunks(LANES) {
+                // The lanes take canonical residues (below prime²).
+                let mut lanes = [Uint::<H>::ONE; LANES];
+                for (lane, (lo, hi)) in lanes.iter_mut().zip(group) {
+                    *lane = mt.leave(&self.enter(&mt, lo, hi));
+                }
+                let mut us = ifma.pow(&lanes, &self.exponent, bits);
+                out.extend(us.iter().take(group.len()).map(|u| self.finish(u)));
+                lanes.iter_mut().for_each(Zeroize::zeroize);
+                us.iter_mut().for_each(Zeroize::zeroize);
+            }
+            return out;
+        }
+        parts
+            .iter()
+            .map(|(lo, hi)| self.decrypt(lo, hi, bits))
+            .collect()
+    }
+
+    /// `D mod prime` from `u = e2^{prime−1} mod prime²`, and whether `e2`
+    /// decrypted (`u ≡ 1 (mod prime)`).
+    fn finish(&self, u: &Uint<H>) -> (Uint<H>, Choice) {
         // L_p(u) = (u − 1)/prime, exact when prime | u − 1.
         let (u1, borrow) = u.borrowing_sub(&Uint::ONE, crypto_bigint::Limb::ZERO);
         let t = u1.wrapping_mul(&self.inv);
@@ -193,14 +237,57 @@ impl<const H: usize, const L: usize> Params<H, L> {
         let lo: Uint<H> = e2.as_uint().resize();
         let hi: Uint<H> = e2.as_uint().shr_vartime(Uint::<H>::BITS).resize();
         let bits = trapdoor.exponent_bits;
-        let (dp, okp) = trapdoor.p.decrypt(&lo, &hi, bits);
-        let (dq, okq) = trapdoor.q.decrypt(&lo, &hi, bits);
+        let p = trapdoor.p.decrypt(&lo, &hi, bits);
+        let q = trapdoor.q.decrypt(&lo, &hi, bits);
+        trapdoor.combine(p, q)
+    }
+
+    /// [`Params::decrypt_with_trapdoor`] of many `e2`s: the same results,
+    /// in order, with the exponentiations modulo `p²` and `q²` computed
+    /// eight at a time on CPUs with AVX-512 IFMA (the private cloud's
+    /// per-sample opacity decryption; elsewhere one by one).
+    #[cfg(feature = "alloc")]
+    pub fn decrypt_with_trapdoor_many(
+        &self,
+        e2s: &[Candidate<L>],
+        trapdoor: &Trapdoor<H>,
+    ) -> Vec<Result<Uint<H>>> {
+        if let Err(e) = trapdoor.check(self) {
+            return e2s.iter().map(|_| Err(e)).collect();
+        }
+        let parts: Vec<(Uint<H>, Uint<H>)> = e2s
+            .iter()
+            .map(|e2| {
+                (
+                    e2.as_uint().resize(),
+                    e2.as_uint().shr_vartime(Uint::<H>::BITS).resize(),
+                )
+            })
+            .collect();
+        let bits = trapdoor.exponent_bits;
+        let ps = trapdoor.p.decrypt_many(&parts, bits);
+        let qs = trapdoor.q.decrypt_many(&parts, bits);
+        ps.into_iter()
+            .zip(qs)
+            .map(|(p, q)| trapdoor.combine(p, q))
+            .collect()
+    }
+}
+
+impl<const H: usize> Trapdoor<H> {
+    /// `D mod n` from `D mod p` and `D mod q` by CRT, if both halves
+    /// decrypted; the halves are zeroized.
+    fn combine(&self, p: (Uint<H>, Choice), q: (Uint<H>, Choice)) -> Result<Uint<H>> {
+        let ((mut dp, okp), (mut dq, okq)) = (p, q);
         // D = dp + p·((dq − dp)·p⁻¹ mod q) < n.
-        let modq = &trapdoor.q.modp;
-        let h = ((FixedMontyForm::new(&dq, modq) - FixedMontyForm::new(&dp, modq))
-            * trapdoor.p_inv_mod_q)
+        let modq = &self.q.modp;
+        let mut h = ((FixedMontyForm::new(&dq, modq) - FixedMontyForm::new(&dp, modq))
+            * self.p_inv_mod_q)
             .retrieve();
-        let d = dp.wrapping_add(&trapdoor.p.prime.wrapping_mul(&h));
+        let d = dp.wrapping_add(&self.p.prime.wrapping_mul(&h));
+        dp.zeroize();
+        dq.zeroize();
+        h.zeroize();
         if bool::from(okp & okq) {
             Ok(d)
         } else {

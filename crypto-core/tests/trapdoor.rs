@@ -118,6 +118,79 @@ fn non_ciphertexts_fail_opaquely() {
     }
 }
 
+/// `decrypt_with_trapdoor_many` gives what `decrypt_with_trapdoor` gives
+/// for each `e2`, in order: batches that fill and do not fill the eight
+/// lanes of the IFMA code, with non-units and a mismatched trapdoor.
+#[test]
+fn many_at_once_decrypt_as_one_by_one() {
+    let f = fixture(29, PrimeKind::Plain, Profile::Full);
+    let p = &f.p;
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let n_wide: Uint<32> = p.n().resize();
+    let (u, s) = &f.users[0];
+    for count in [1usize, 7, 8, 13, 16] {
+        let mut e2s: Vec<Candidate<32>> = (0..count)
+            .map(|i| {
+                let ct = p
+                    .encrypt(&Uint::from_u64(i as u64 * 977), u, &mut rng)
+                    .unwrap();
+                Candidate::from(p.reencrypt(&ct, s).unwrap().e2)
+            })
+            .collect();
+        for (i, junk) in [Uint::<32>::ZERO, n_wide, n_wide.wrapping_add(&n_wide)]
+            .into_iter()
+            .enumerate()
+        {
+            let at = (5 * i + 2) % (e2s.len() + 1);
+            e2s.insert(at, p.candidate_from_bytes(&junk.to_le_bytes()).unwrap());
+        }
+        let many = p.decrypt_with_trapdoor_many(&e2s, &f.trapdoor);
+        assert_eq!(many.len(), e2s.len());
+        for (e2, got) in e2s.iter().zip(&many) {
+            assert_eq!(got, &p.decrypt_with_trapdoor(e2, &f.trapdoor));
+        }
+        assert_eq!(many.iter().filter(|r| r.is_ok()).count(), count);
+        assert_eq!(
+            many.iter()
+                .filter(|r| matches!(r, Err(Error::Decryption)))
+                .count(),
+            3
+        );
+    }
+    let other = fixture(30, PrimeKind::Plain, Profile::Full);
+    let e2 = [Candidate::from(p.encrypt(&Uint::ONE, u, &mut rng).unwrap().e2); 3];
+    assert!(
+        p.decrypt_with_trapdoor_many(&e2, &other.trapdoor)
+            .iter()
+            .all(|r| matches!(r, Err(Error::ParamsMismatch)))
+    );
+}
+
+/// The same at 2048 bits (the IFMA code's moduli `p²`, `q²` of 2048 bits).
+#[test]
+fn many_at_once_decrypt_as_one_by_one_2048() {
+    use crypt3d_core::n2048;
+    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    let (p, order) = n2048::Params::generate_with_order(&mut rng, PrimeKind::Plain);
+    let trapdoor = order.trapdoor(&p).unwrap();
+    let master = n2048::MasterSecret::generate(&p, &order, Profile::Full, &mut rng).unwrap();
+    let (u, s): (n2048::UserKey, n2048::ServerKey) = master.split(&p, &mut rng).unwrap();
+    let e2s: Vec<Candidate<64>> = (0..9u64)
+        .map(|i| {
+            let ct = p.encrypt(&Uint::from_u64(i << 40), &u, &mut rng).unwrap();
+            Candidate::from(p.reencrypt(&ct, &s).unwrap().e2)
+        })
+        .collect();
+    let many = p.decrypt_with_trapdoor_many(&e2s, &trapdoor);
+    for (i, (e2, got)) in e2s.iter().zip(&many).enumerate() {
+        assert_eq!(
+            got.as_ref().unwrap(),
+            &Uint::<32>::from_u64((i as u64) << 40)
+        );
+        assert_eq!(got, &p.decrypt_with_trapdoor(e2, &trapdoor));
+    }
+}
+
 /// A trapdoor works for its own params only, and one that does not factor
 /// `n` is refused when made, loaded or used.
 #[test]
@@ -197,4 +270,15 @@ proptest! {
         let acc = acc.unwrap();
         prop_assert_eq!(decrypts(f, &acc), f.p.decrypt_master(&acc, &f.master).unwrap());
     }
+}
+
+/// The batched calls' lanes: eight on IFMA CPUs or one, the same for
+/// every modulus up to 4096 bits, one past them (the lanes' limit).
+#[test]
+fn batch_lanes_are_eight_or_one_and_one_past_4096_bits() {
+    let lanes = crypt3d_core::batch_lanes(32);
+    assert!(lanes == 8 || lanes == 1, "{lanes}");
+    assert_eq!(crypt3d_core::batch_lanes(16), lanes);
+    assert_eq!(crypt3d_core::batch_lanes(64), lanes);
+    assert_eq!(crypt3d_core::batch_lanes(96), 1);
 }

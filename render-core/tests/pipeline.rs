@@ -456,6 +456,102 @@ fn opacity_by_trapdoor_matches_opacity_by_key() {
     }
 }
 
+/// The private cloud decrypts per-voxel opacities of many rays at once
+/// (their powers share lanes) but composites each ray as one by one would:
+/// a sample past the point where its ray turned opaque is never used (a
+/// corrupt one there changes nothing), a corrupt sample before it stops the
+/// render, in rays across several lane groups, with the trapdoor and with
+/// the key.
+#[test]
+fn samples_past_an_opaque_point_are_never_used() {
+    let w = world::<16, 32, 34>(44);
+    let v = common::phantom(6);
+    let sbytes = store_file(&w, &encrypt_file(&w, &v, Layout::PerVoxelE1, 5));
+    let sv = VolumeView::parse(&sbytes, &Limits::DEFAULT).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
+        .unwrap()
+        .with_seal_key(common::seal());
+    let mut view = views(6, 3)[0];
+    (view.width, view.height) = (9, 7);
+    let (req, _) = w
+        .image_user("bob")
+        .request_with(
+            view,
+            ColourPredecryption::PerSample,
+            &mut ChaCha20Rng::seed_from_u64(6),
+        )
+        .unwrap();
+    let bytes = public
+        .render_to(&req, std::io::Cursor::new(Vec::new()), |_, _| {})
+        .unwrap()
+        .into_inner();
+    let pr = PartialRender::decode(&bytes, 1 << 30).unwrap();
+    let head = pr.head().clone();
+    let (eb, per) = (head.element_bytes(), head.sample_bytes());
+    let lengths = head.ray_lengths().to_vec();
+    assert!(lengths.len() > 32, "rays in three lane groups at least");
+    let starts: Vec<usize> = lengths
+        .iter()
+        .scan(0usize, |at, l| {
+            let s = *at;
+            *at += *l as usize * per;
+            Some(s)
+        })
+        .collect();
+    // Every third ray with three samples or more: its second sample made
+    // fully opaque (`e2 = 1 + M·n`, which the trapdoor decrypts to M), its
+    // last made a non-unit.
+    let po = &w.params.opacity;
+    let n: Uint<32> = po.n().resize();
+    let m = 255u64 << (3 * head.header().fixed().weight_bits);
+    let opaque = n
+        .wrapping_mul(&Uint::<32>::from_u64(m))
+        .wrapping_add(&Uint::ONE);
+    let marked: Vec<usize> = (0..lengths.len())
+        .filter(|r| r % 3 == 1 && lengths[*r] >= 3)
+        .collect();
+    assert!(marked.len() >= 8);
+    let set = |samples: &mut [u8], r: usize, s: usize, x: &Uint<32>| {
+        let at = starts[r] + s * per + 3 * eb;
+        samples[at..at + eb].copy_from_slice(&x.to_le_bytes());
+    };
+    let mut opaque_only = pr.samples().to_vec();
+    for r in &marked {
+        set(&mut opaque_only, *r, 1, &opaque);
+    }
+    let mut both = opaque_only.clone();
+    let mut corrupt_only = pr.samples().to_vec();
+    for r in &marked {
+        set(&mut both, *r, lengths[*r] as usize - 1, &n);
+        set(&mut corrupt_only, *r, lengths[*r] as usize - 1, &n);
+    }
+    let render = |samples: Vec<u8>| PartialRender::new(head.clone(), samples).unwrap();
+    let mut with_t = w.private.clone();
+    with_t.insert_opacity_trapdoor(w.opacity_trapdoor.clone());
+    let finish = |cloud: &PrivateCloud<34>, pr: &PartialRender| {
+        cloud.finish::<16, 32, _>(pr, &mut ChaCha20Rng::seed_from_u64(3))
+    };
+    let opaque_image = finish(&with_t, &render(opaque_only)).unwrap();
+    // The marked rays are opaque from their second sample on.
+    for r in &marked {
+        assert_eq!(opaque_image.image.transmittance()[*r], 0, "ray {r}");
+    }
+    assert_eq!(finish(&with_t, &render(both)).unwrap(), opaque_image);
+    // Untouched, by trapdoor and by key alike; corrupt, refused by both.
+    let plain = finish(&with_t, &pr).unwrap();
+    assert_eq!(finish(&w.private, &pr).unwrap(), plain);
+    assert_ne!(plain, opaque_image);
+    // (The trapdoor's failure is the opaque decryption error; the key's
+    // path checks elements first and names the field.)
+    let by_trapdoor = finish(&with_t, &render(corrupt_only.clone())).unwrap_err();
+    assert!(
+        matches!(by_trapdoor, Error::Crypto(crypt3d_core::Error::Decryption)),
+        "{by_trapdoor}"
+    );
+    let by_key = finish(&w.private, &render(corrupt_only)).unwrap_err();
+    assert!(by_key.to_string().contains("sample"), "{by_key}");
+}
+
 /// Direct ingest: a trusted outsourcer encrypting under the master public
 /// keys writes, for the same randomness, exactly the file the two-stage path
 /// stores (byte for byte, both layouts); the public cloud validates it and

@@ -93,6 +93,63 @@ impl<const H: usize, const W: usize> OpacityDecryption<'_, H, W> {
     }
 }
 
+impl<const H: usize, const W: usize> OpacityDecryption<'_, H, W> {
+    /// [`OpacityDecryption::decrypt`] of many samples' opacity ciphertexts
+    /// (each `e1 ‖ e2`): the same results, in order, with the powers of
+    /// every well-formed one computed together (eight at a time on CPUs
+    /// with AVX-512 IFMA: [`Params::decrypt_with_trapdoor_many`],
+    /// [`Params::decrypt_candidates_many`]).
+    fn decrypt_many<const L: usize>(
+        &self,
+        po: &Params<H, L>,
+        samples: &[&[u8]],
+    ) -> Vec<Result<Uint<H>>> {
+        let eb = Params::<H, L>::ELEMENT_BYTES;
+        let sample_error =
+            |e| super::element_error(MessageKind::PartialRender, Field::Sample, None, e);
+        // Each sample's ciphertext as the one-by-one path reads it (the
+        // same checks, the same errors), then the well-formed ones at once.
+        let parsed: Vec<Result<(Candidate<L>, Candidate<L>)>> = samples
+            .iter()
+            .map(|bytes| {
+                let (e1, e2) = bytes.split_at(eb);
+                match self.trapdoor {
+                    None => Ok((
+                        element(po, e1, MessageKind::PartialRender, Field::Sample)?.into(),
+                        element(po, e2, MessageKind::PartialRender, Field::Sample)?.into(),
+                    )),
+                    Some(_) => {
+                        let e1 = po.candidate_from_bytes(e1).map_err(sample_error)?;
+                        Ok((e1, po.candidate_from_bytes(e2).map_err(sample_error)?))
+                    }
+                }
+            })
+            .collect();
+        let good: Vec<(Candidate<L>, Candidate<L>)> = parsed
+            .iter()
+            .filter_map(|c| c.as_ref().ok().copied())
+            .collect();
+        let mut plain = match self.trapdoor {
+            None => po.decrypt_candidates_many(&good, self.key),
+            Some(t) => {
+                let e2s: Vec<Candidate<L>> = good.iter().map(|(_, e2)| *e2).collect();
+                po.decrypt_with_trapdoor_many(&e2s, t)
+            }
+        }
+        .into_iter();
+        parsed
+            .into_iter()
+            .map(|c| {
+                c?;
+                plain
+                    .next()
+                    .unwrap_or(Err(crypt3d_core::Error::Decryption))
+                    .map_err(Error::from)
+            })
+            .collect()
+    }
+}
+
 /// What compositing produces: the image for the user and, with per-pixel
 /// colour pre-decryption, the pixels for the public cloud (the image then
 /// goes without them).
@@ -486,6 +543,33 @@ impl ImagePiece {
 /// Rays composited per parallel batch.
 pub const RAY_BATCH: usize = 1024;
 
+/// Rays whose per-voxel opacity decryptions share lanes (twice the eight
+/// of AVX-512 IFMA): a parallel task.
+const LANE_GROUP: usize = 16;
+
+/// One ray's compositing so far: the colour terms `(E(C_s), T_s)` with a
+/// non-zero weight (e1 parts, then e2 parts; no e1 parts in the shared
+/// layout), `K = Σ T_s`, the transmittance, the next sample.
+struct RayState<const L: usize> {
+    comp: Compositor,
+    e1_terms: Vec<(Candidate<L>, u64)>,
+    e2_terms: Vec<(Candidate<L>, u64)>,
+    k: u64,
+    at: usize,
+}
+
+impl<const L: usize> RayState<L> {
+    fn new(fixed: &crypt3d_core::FixedPoint) -> Self {
+        Self {
+            comp: Compositor::new(fixed),
+            e1_terms: Vec::new(),
+            e2_terms: Vec::new(),
+            k: 0,
+            at: 0,
+        }
+    }
+}
+
 /// Everything the private cloud derives from a partial render's head
 /// before compositing its rays.
 struct Compositing<'k, const H: usize, const L: usize, const W: usize> {
@@ -677,12 +761,34 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
                 "a batch's bytes disagree with its ray lengths",
             ));
         }
-        let results = par::map_indexed(lengths.len(), |r| -> Result<(Vec<u8>, u64, u64)> {
-            let ray = &bytes[starts[r]..starts[r] + lengths[r] as usize * per];
-            let (e1_terms, e2_terms, k, t) = self.composite_ray(ray, per)?;
-            let px = self.pixel(&e1_terms, &e2_terms, first + r as u64, rr)?;
-            Ok((px, k, t))
-        });
+        let ray = |r: usize| &bytes[starts[r]..starts[r] + lengths[r] as usize * per];
+        let finish = |r: usize, st: Result<RayState<L>>| -> Result<(Vec<u8>, u64, u64)> {
+            let st = st?;
+            let px = self.pixel(&st.e1_terms, &st.e2_terms, first + r as u64, rr)?;
+            Ok((px, st.k, st.comp.transmittance()))
+        };
+        let results: Vec<Result<(Vec<u8>, u64, u64)>> = match self.shared {
+            // The shared layout's opacity decryption is one product per
+            // sample: ray by ray.
+            Some(_) => par::map_indexed(lengths.len(), |r| {
+                finish(r, self.composite_ray(ray(r), per))
+            }),
+            // The per-voxel layout's is a power per sample: the rays of a
+            // group share the lanes of the batched powers.
+            None => par::map_indexed(lengths.len().div_ceil(LANE_GROUP), |g| {
+                let rays: Vec<&[u8]> = (g * LANE_GROUP..lengths.len().min((g + 1) * LANE_GROUP))
+                    .map(ray)
+                    .collect();
+                self.composite_group(&rays, per)
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, st)| finish(g * LANE_GROUP + i, st))
+                    .collect::<Vec<_>>()
+            })
+            .into_iter()
+            .flatten()
+            .collect(),
+        };
         for r in results {
             let (px, k, t) = r?;
             img.pixels.extend_from_slice(&px);
@@ -694,57 +800,135 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
         Ok(())
     }
 
-    /// One ray's samples composited front to back until opaque: the
-    /// colour terms `(E(C_s), T_s)` with a non-zero weight (e1 parts, then
-    /// e2 parts; no e1 parts in the shared layout), `K = Σ T_s` and the
-    /// remaining transmittance.
-    #[allow(clippy::type_complexity)]
-    fn composite_ray(
-        &self,
-        ray: &[u8],
-        per: usize,
-    ) -> Result<(Vec<(Candidate<L>, u64)>, Vec<(Candidate<L>, u64)>, u64, u64)> {
+    /// One ray's samples composited front to back until opaque, one by
+    /// one.
+    fn composite_ray(&self, ray: &[u8], per: usize) -> Result<RayState<L>> {
         let eb = Params::<H, L>::ELEMENT_BYTES;
-        let (pc, po) = (&self.pc, &self.po);
-        let m = 255u64 << (3 * self.fixed.weight_bits);
-        let mut comp = Compositor::new(&self.fixed);
-        let mut e2_terms: Vec<(Candidate<L>, u64)> = Vec::new();
-        let mut e1_terms: Vec<(Candidate<L>, u64)> = Vec::new();
-        let mut k = 0u64;
+        let po = &self.po;
+        let mut st = RayState::new(&self.fixed);
         let bad = |e| super::element_error(MessageKind::PartialRender, Field::Sample, None, e);
         for s in ray.chunks_exact(per) {
-            if comp.is_opaque() {
+            if st.comp.is_opaque() {
                 break;
             }
-            let cand = |i: usize, p: &Params<H, L>| {
-                p.candidate_from_bytes(&s[i * eb..(i + 1) * eb])
-                    .map_err(bad)
-            };
-            let (a, colour) = match &self.shared {
+            let a = match &self.shared {
+                // Shared layout: a candidate only. A non-unit opacity
+                // cannot decrypt (the opaque decryption error).
                 Some(dec) => {
-                    // Shared layout: candidates only. A non-unit opacity
-                    // cannot decrypt (the opaque decryption error), and
-                    // the colour product is unit-checked once per ray.
-                    let a = po.decrypt_candidate_with_factor(&cand(1, po)?, dec)?;
-                    (a, (None, cand(0, pc)?))
+                    let c = po.candidate_from_bytes(&s[eb..2 * eb]).map_err(bad)?;
+                    po.decrypt_candidate_with_factor(&c, dec)?
                 }
-                None => {
-                    // Per-voxel layout: colour as candidates too (the
-                    // products are unit-checked once per ray).
-                    let a = self.opacity.decrypt(po, &s[2 * eb..])?;
-                    (a, (Some(cand(0, pc)?), cand(1, pc)?))
-                }
+                None => self.opacity.decrypt(po, &s[2 * eb..])?,
             };
-            let w = comp.absorb(opacity_value(&a, m)?);
-            if w > 0 {
-                e2_terms.push((colour.1, w));
-                if let Some(e1) = colour.0 {
-                    e1_terms.push((e1, w));
-                }
-                k += w;
-            }
+            self.absorb(&mut st, s, a)?;
         }
-        Ok((e1_terms, e2_terms, k, comp.transmittance()))
+        Ok(st)
+    }
+
+    /// The per-voxel layout's rays of one group composited front to back
+    /// until opaque, as [`Compositing::composite_ray`] makes each (the same
+    /// states, the same errors), their opacity decryptions batched: each
+    /// round decrypts the next sample of every unfinished ray, and, to fill
+    /// the lanes, the samples after it of the rays still going, round
+    /// robin; a sample decrypted past the point where its ray turned
+    /// opaque is dropped unused (its errors too, as the one-by-one path
+    /// never reads it). Without lanes ([`crypt3d_core::batch_lanes`] 1)
+    /// each round decrypts exactly the next sample of each ray.
+    fn composite_group(&self, rays: &[&[u8]], per: usize) -> Vec<Result<RayState<L>>> {
+        let eb = Params::<H, L>::ELEMENT_BYTES;
+        let mut states: Vec<Result<RayState<L>>> = rays
+            .iter()
+            .map(|_| Ok(RayState::new(&self.fixed)))
+            .collect();
+        let samples = |r: usize| rays[r].len() / per;
+        // The rays still to absorb a sample.
+        let going = |states: &[Result<RayState<L>>]| -> Vec<usize> {
+            (0..rays.len())
+                .filter(|r| {
+                    matches!(&states[*r], Ok(st) if !st.comp.is_opaque() && st.at < samples(*r))
+                })
+                .collect()
+        };
+        // Lanes of this CPU's batched powers (modulo p² with the trapdoor,
+        // n² with the key): with one, nothing is decrypted ahead.
+        let lanes = crypt3d_core::batch_lanes(match self.opacity.trapdoor {
+            Some(_) => H,
+            None => L,
+        });
+        let mut active = going(&states);
+        while !active.is_empty() {
+            let target = active.len().next_multiple_of(lanes);
+            let mut wanted: Vec<(usize, usize)> = Vec::with_capacity(target);
+            let mut depth = 0usize;
+            'fill: loop {
+                let before = wanted.len();
+                for r in &active {
+                    let at = match &states[*r] {
+                        Ok(st) => st.at + depth,
+                        Err(_) => continue,
+                    };
+                    if at < samples(*r) {
+                        wanted.push((*r, at));
+                        if wanted.len() == target {
+                            break 'fill;
+                        }
+                    }
+                }
+                if wanted.len() == before {
+                    break;
+                }
+                depth += 1;
+            }
+            // Ray by ray, in sample order (the fill went depth by depth).
+            wanted.sort_unstable();
+            let bytes: Vec<&[u8]> = wanted
+                .iter()
+                .map(|(r, at)| &rays[*r][at * per + 2 * eb..(at + 1) * per])
+                .collect();
+            let plain = self.opacity.decrypt_many(&self.po, &bytes);
+            for ((r, at), a) in wanted.into_iter().zip(plain) {
+                let st = match &mut states[r] {
+                    Ok(st) if st.at == at && !st.comp.is_opaque() => st,
+                    // Opaque, failed or past an earlier failure: unused.
+                    _ => continue,
+                };
+                let s = &rays[r][at * per..(at + 1) * per];
+                if let Err(e) = a.and_then(|a| self.absorb(st, s, a)) {
+                    states[r] = Err(e);
+                }
+            }
+            active = going(&states);
+        }
+        states
+    }
+
+    /// Absorbs one sample (its bytes `s`, its decrypted opacity `a`) into a
+    /// ray: the colour as candidates (the products are unit-checked once
+    /// per ray), the weight from the opacity, the colour term if the
+    /// weight is non-zero.
+    fn absorb(&self, st: &mut RayState<L>, s: &[u8], a: Uint<H>) -> Result<()> {
+        let eb = Params::<H, L>::ELEMENT_BYTES;
+        let pc = &self.pc;
+        let m = 255u64 << (3 * self.fixed.weight_bits);
+        let bad = |e| super::element_error(MessageKind::PartialRender, Field::Sample, None, e);
+        let cand = |i: usize| {
+            pc.candidate_from_bytes(&s[i * eb..(i + 1) * eb])
+                .map_err(bad)
+        };
+        let colour = match &self.shared {
+            Some(_) => (None, cand(0)?),
+            None => (Some(cand(0)?), cand(1)?),
+        };
+        let w = st.comp.absorb(opacity_value(&a, m)?);
+        st.at += 1;
+        if w > 0 {
+            st.e2_terms.push((colour.1, w));
+            if let Some(e1) = colour.0 {
+                st.e1_terms.push((e1, w));
+            }
+            st.k += w;
+        }
+        Ok(())
     }
 
     /// A ray's pixel, `Π E(C_s)^{T_s}`, as its bytes: the e2 product in the
