@@ -405,7 +405,9 @@ fn kill_9_during_upload_and_render_then_restart() {
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         assert_eq!(d.listed("bob"), ["head"]);
 
-        // 3. Killed mid-render: the job fails, and runs again afterwards.
+        // 3. Killed mid-render and restarted: the client following the job
+        // reaches the restarted server, which failed the job with a
+        // reason; the view runs again afterwards.
         let view = d
             .view_cmd("bob", "head", 40, "bob.png")
             .stderr(Stdio::piped())
@@ -415,9 +417,11 @@ fn kill_9_during_upload_and_render_then_restart() {
             !d.entries("partials").is_empty()
         });
         d.kill_public();
+        d.restart_public(&url);
         let out = view.wait_with_output().unwrap();
         assert!(!out.status.success());
-        d.restart_public(&url);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("the server stopped while it ran"), "{err}");
         let o = d.view_cmd("bob", "head", 16, "bob.png").output().unwrap();
         assert!(
             o.status.success(),
@@ -756,7 +760,7 @@ fn kill_9_of_the_private_cloud_mid_render_and_restart_finish_the_job() {
         // A render of seconds: still under way when the private cloud is
         // killed half a second after it started.
         let view = d
-            .view_cmd("bob", "head", 28, "bob.png")
+            .view_cmd("bob", "head", 20, "bob.png")
             .stderr(Stdio::piped())
             .spawn()
             .unwrap();
@@ -993,4 +997,211 @@ fn sigterm_stops_the_public_cloud_without_waiting_on_long_polls() {
         },
     );
     assert!(status.unwrap().success(), "{status:?}");
+}
+
+/// An OpenMetrics text exposition, parsed strictly: each family's `TYPE`
+/// before its samples, every sample `name{labels} value` with a number,
+/// `# EOF` last. The samples, by name and label text.
+fn parse_openmetrics(text: &str) -> Vec<(String, String, f64)> {
+    let mut typed = std::collections::BTreeMap::new();
+    let mut samples = Vec::new();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.last(), Some(&"# EOF"), "no # EOF at the end:\n{text}");
+    for line in &lines[..lines.len() - 1] {
+        if let Some(rest) = line.strip_prefix("# TYPE ") {
+            let (name, kind) = rest.split_once(' ').unwrap();
+            assert!(
+                ["counter", "gauge", "histogram"].contains(&kind),
+                "type {kind}"
+            );
+            typed.insert(name.to_string(), kind.to_string());
+            continue;
+        }
+        if line.starts_with("# HELP ") || line.starts_with("# UNIT ") {
+            continue;
+        }
+        let (series, value) = line.rsplit_once(' ').unwrap();
+        let value: f64 = value
+            .parse()
+            .unwrap_or_else(|_| panic!("value in {line:?}"));
+        let (name, labels) = match series.split_once('{') {
+            Some((n, l)) => (n, l.strip_suffix('}').unwrap()),
+            None => (series, ""),
+        };
+        let family = typed
+            .keys()
+            .filter(|f| name.starts_with(f.as_str()))
+            .max_by_key(|f| f.len())
+            .unwrap_or_else(|| panic!("{name} has no TYPE before it"));
+        assert!(
+            name == family
+                || ["_total", "_bucket", "_sum", "_count", "_created"]
+                    .iter()
+                    .any(|s| name == format!("{family}{s}")),
+            "{name} is not of family {family}"
+        );
+        samples.push((name.to_string(), labels.to_string(), value));
+    }
+    samples
+}
+
+/// One plain-HTTP GET, as `curl URL` makes it: the status line and body.
+fn http_get(url: &str) -> (String, String) {
+    let rest = url.strip_prefix("http://").unwrap();
+    let (host, path) = rest.split_once('/').unwrap();
+    let mut tcp = TcpStream::connect(host).unwrap();
+    tcp.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    write!(
+        tcp,
+        "GET /{path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut answer = String::new();
+    tcp.read_to_string(&mut answer).unwrap();
+    let (head, body) = answer.split_once("\r\n\r\n").unwrap();
+    let status = head.lines().next().unwrap().to_string();
+    assert!(
+        head.to_ascii_lowercase()
+            .contains("content-type: application/openmetrics-text")
+            || !status.contains("200"),
+        "{head}"
+    );
+    // The body is chunked or sized; a sized one is taken whole.
+    let body = if head
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked")
+    {
+        let mut out = String::new();
+        let mut rest = body;
+        loop {
+            let (size, after) = rest.split_once("\r\n").unwrap();
+            let n = usize::from_str_radix(size.trim(), 16).unwrap();
+            if n == 0 {
+                break;
+            }
+            out.push_str(&after[..n]);
+            rest = &after[n + 2..];
+        }
+        out
+    } else {
+        body.to_string()
+    };
+    (status, body)
+}
+
+#[test]
+fn a_config_file_sets_the_flags_and_metrics_count_what_was_served() {
+    let conf = tempfile::tempdir().unwrap();
+    let ready = conf.path().join("metrics.url");
+    let file = conf.path().join("public.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "# the public cloud's settings\nmetrics-listen = \"127.0.0.1:0\"\nmetrics_ready_file = {:?}\nmax-connections = 32\nhandshake-timeout-s = 3.5\n",
+            ready.display().to_string()
+        ),
+    )
+    .unwrap();
+    let d = Deployment::new(None, &["--config", &file.display().to_string()]);
+    d.pack(8, "per-voxel", "v.3dv");
+    let o = d.upload("vol", "v.3dv");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = d.view_cmd("bob", "vol", 4, "bob.png").output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let url = std::fs::read_to_string(&ready).unwrap().trim().to_string();
+    assert!(
+        url.starts_with("http://127.0.0.1:") && url.ends_with("/metrics"),
+        "{url}"
+    );
+    // The job reaches "finished" once the private cloud has reported.
+    let mut samples = Vec::new();
+    wait_for(
+        "the job finished in the metrics",
+        Duration::from_secs(30),
+        || {
+            let (status, body) = http_get(&url);
+            assert!(status.contains("200"), "{status}\n{body}");
+            samples = parse_openmetrics(&body);
+            samples.iter().any(|(n, l, v)| {
+                n == "crypt3d_jobs" && l.contains("state=\"finished\"") && *v == 1.0
+            })
+        },
+    );
+    let value = |name: &str, label: &str| {
+        samples
+            .iter()
+            .filter(|(n, l, _)| n == name && l.contains(label))
+            .map(|(_, _, v)| *v)
+            .sum::<f64>()
+    };
+    // Every state is reported, the one job in one of them.
+    assert_eq!(value("crypt3d_jobs", "cloud=\"public\""), 1.0);
+    assert_eq!(
+        samples
+            .iter()
+            .filter(|(n, _, _)| n == "crypt3d_jobs")
+            .count(),
+        8,
+        "{samples:?}"
+    );
+    assert_eq!(value("crypt3d_queue_depth", ""), 0.0);
+    // An 8³ volume framed in a 4×4 view casts some samples on each ray.
+    assert!(
+        value("crypt3d_samples_rendered_total", "") > 16.0,
+        "{samples:?}"
+    );
+    // The upload and the render request were timed under their routes'
+    // templates, never under a volume's name.
+    assert_eq!(
+        value(
+            "crypt3d_http_request_duration_seconds_count",
+            "route=\"/v1/volumes/{name}/render\""
+        ),
+        1.0
+    );
+    assert!(
+        value(
+            "crypt3d_http_request_duration_seconds_count",
+            "route=\"/v1/volumes/{name}\""
+        ) >= 1.0
+    );
+    assert!(
+        !samples
+            .iter()
+            .any(|(_, l, _)| l.contains("vol\"") || l.contains("bob"))
+    );
+    // Only GET /metrics is served there.
+    let (status, _) = http_get(&url.replace("/metrics", "/v1/volumes"));
+    assert!(status.contains("404"), "{status}");
+
+    // A bad setting is refused before the server starts, naming the file.
+    let serve_with = |settings: &str| {
+        std::fs::write(&file, settings).unwrap();
+        let o = run(&[
+            "serve",
+            "public",
+            "--config",
+            &file.display().to_string(),
+            "--dir",
+            &d.p("public"),
+        ]);
+        assert_eq!(o.status.code(), Some(2));
+        o
+    };
+    let o = serve_with("max-conections = 3\n");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.starts_with("error: ")
+            && err.contains("public.toml")
+            && err.contains("\"max-conections\" is not a setting"),
+        "{err}"
+    );
+    // A value is checked by the flag's own parser.
+    let o = serve_with("max-connections = 0\n");
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("--max-connections"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }

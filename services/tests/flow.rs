@@ -78,6 +78,7 @@ fn start_with(
         ready_file: Some(root.join("public.url")),
         limits: limits.clone(),
         scale: None,
+        metrics: None,
     }));
     let public = wait_ready(&root.join("public.url"), Duration::from_secs(20)).unwrap();
     if !with_private {
@@ -99,6 +100,7 @@ fn start_with(
         viewer: None,
         tap: None,
         scale: None,
+        metrics: None,
     }));
     let private = wait_ready(&root.join("private.url"), Duration::from_secs(20)).unwrap();
     Deployment {
