@@ -152,6 +152,20 @@ fn bench_size<const H: usize, const L: usize, const W: usize>(
         "decrypt with trapdoor ×8 at once (decrypt_with_trapdoor_many)",
         |bn| bn.iter(|| p.decrypt_with_trapdoor_many(black_box(&eight_e2), &f.trapdoor)),
     );
+    // The private cloud's opacity decryption: one prime's half.
+    let max = 255u64 << 24;
+    g.bench_function("decrypt bounded with trapdoor (e2 only, one prime)", |bn| {
+        bn.iter(|| {
+            p.decrypt_bounded_with_trapdoor(black_box(&stored_e2), &f.trapdoor, u64::MAX)
+                .ok()
+        })
+    });
+    g.bench_function(
+        "decrypt bounded with trapdoor ×8 at once (decrypt_bounded_with_trapdoor_many)",
+        |bn| {
+            bn.iter(|| p.decrypt_bounded_with_trapdoor_many(black_box(&eight_e2), &f.trapdoor, max))
+        },
+    );
     let dec = p.decryption_factor(&pre.e1, &f.user_b).unwrap();
     g.bench_function("decrypt with factor", |bn| {
         bn.iter(|| p.decrypt_with_factor(black_box(&pre.e2), &dec).unwrap())

@@ -227,4 +227,25 @@ fn main() {
             black_box(p.decrypt_with_trapdoor_many(e2s, &f.trapdoor));
         },
     );
+    // The private cloud's bounded form (one prime's half): 0 in every lane
+    // against random opacities up to its bound 255·2^24, all accepted.
+    let max = 255u64 << 24;
+    let opacities: Vec<[crypt3d_core::Candidate<32>; 8]> = (0..16)
+        .map(|_| {
+            core::array::from_fn(|_| {
+                let d = rng.next_u64() % (max + 1);
+                e2(&Uint::from_u64(d), &mut rng)
+            })
+        })
+        .collect();
+    measure(
+        "8 bounded CRT decryptions at once (decrypt_bounded_with_trapdoor_many), fixed vs random opacities",
+        samples / 4,
+        &mut rng,
+        |fixed, rng| {
+            let pick = &opacities[rng.next_u32() as usize % opacities.len()];
+            let e2s = if fixed { &zeros } else { pick };
+            black_box(p.decrypt_bounded_with_trapdoor_many(e2s, &f.trapdoor, max));
+        },
+    );
 }

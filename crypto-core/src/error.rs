@@ -30,6 +30,9 @@ pub enum Error {
     PlaintextOutOfRange,
     /// Decryption failed (wrong key, or a ciphertext not produced by the scheme).
     Decryption,
+    /// A decrypted plaintext is above the bound the caller stated
+    /// ([`crate::Params::decrypt_bounded_with_trapdoor`]).
+    PlaintextAboveBound,
     /// A key or ciphertext belongs to other public parameters than the ones given.
     ParamsMismatch,
     /// A secret key encoding is invalid (zero, or out of its range).
@@ -79,6 +82,7 @@ impl fmt::Display for Error {
             Error::ElementNotUnit => f.write_str("ciphertext element is not a unit modulo n^2"),
             Error::PlaintextOutOfRange => f.write_str("plaintext is not in [0, n)"),
             Error::Decryption => f.write_str("decryption failed"),
+            Error::PlaintextAboveBound => f.write_str("plaintext is above its stated bound"),
             Error::ParamsMismatch => {
                 f.write_str("key or ciphertext belongs to different public parameters")
             }

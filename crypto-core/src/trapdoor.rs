@@ -181,6 +181,10 @@ impl<const H: usize> Trapdoor<H> {
         let (Some(hp), Some(hq)) = (Half::new(p, q), Half::new(q, p)) else {
             return Err(Error::InvalidKey);
         };
+        // Bounded decryption reads `D mod p` as `D` for `D < 2^64`.
+        if p.bit_width_vartime() <= 64 || q.bit_width_vartime() <= 64 {
+            return Err(Error::InvalidKey);
+        }
         let p_inv_mod_q: FixedMontyForm<H> =
             Option::from(FixedMontyForm::new(p, &hq.modp).invert()).ok_or(Error::InvalidKey)?;
         // The bit lengths of p and q are about public (half of n's).
@@ -233,13 +237,62 @@ impl<const H: usize, const L: usize> Params<H, L> {
         trapdoor: &Trapdoor<H>,
     ) -> Result<Uint<H>> {
         trapdoor.check(self)?;
-        // e2 = lo + hi·R (the shift is by a public constant).
-        let lo: Uint<H> = e2.as_uint().resize();
-        let hi: Uint<H> = e2.as_uint().shr_vartime(Uint::<H>::BITS).resize();
+        let (lo, hi) = halves(e2);
         let bits = trapdoor.exponent_bits;
         let p = trapdoor.p.decrypt(&lo, &hi, bits);
         let q = trapdoor.q.decrypt(&lo, &hi, bits);
         trapdoor.combine(p, q)
+    }
+
+    /// Decrypts, from `e2` alone, a ciphertext whose plaintext is known to
+    /// be at most `max` (the private cloud's opacities): `D mod p` from one
+    /// constant-time exponentiation by `p − 1` modulo `p²`, half the work of
+    /// [`Params::decrypt_with_trapdoor`], which needs `D mod q` too.
+    ///
+    /// `D mod p = D` for every `D ≤ max < 2^64 < p`. A value above `max` is
+    /// refused with [`Error::PlaintextAboveBound`], a non-unit modulo `p²`
+    /// with the opaque [`Error::Decryption`]. For a ciphertext of some
+    /// `D > max` this refuses unless `D mod p ≤ max`, i.e. unless
+    /// `D ∈ [k·p, k·p + max]` for some `k ≥ 1`: whoever could make such a
+    /// ciphertext (knowing `D`, as the maker of any ciphertext not taken
+    /// from the instance's own stores does) would find `p` as
+    /// `gcd(D − v, n)` for one of the `max + 1` values `v`, so no one
+    /// without the factorisation does, except by a chance of `max/p`.
+    /// [`Error::ParamsMismatch`] or [`Error::InvalidKey`] if the trapdoor
+    /// is not this instance's. Constant-time in `p`, `q` and the
+    /// plaintext up to the result: only whether it decrypted and whether
+    /// it is within `max` show.
+    pub fn decrypt_bounded_with_trapdoor(
+        &self,
+        e2: &Candidate<L>,
+        trapdoor: &Trapdoor<H>,
+        max: u64,
+    ) -> Result<u64> {
+        trapdoor.check(self)?;
+        let (lo, hi) = halves(e2);
+        bounded(trapdoor.p.decrypt(&lo, &hi, trapdoor.exponent_bits), max)
+    }
+
+    /// [`Params::decrypt_bounded_with_trapdoor`] of many `e2`s: the same
+    /// results, in order, with the exponentiations modulo `p²` computed
+    /// eight at a time on CPUs with AVX-512 IFMA (elsewhere one by one).
+    #[cfg(feature = "alloc")]
+    pub fn decrypt_bounded_with_trapdoor_many(
+        &self,
+        e2s: &[Candidate<L>],
+        trapdoor: &Trapdoor<H>,
+        max: u64,
+    ) -> Vec<Result<u64>> {
+        if let Err(e) = trapdoor.check(self) {
+            return e2s.iter().map(|_| Err(e)).collect();
+        }
+        let parts: Vec<(Uint<H>, Uint<H>)> = e2s.iter().map(halves).collect();
+        trapdoor
+            .p
+            .decrypt_many(&parts, trapdoor.exponent_bits)
+            .into_iter()
+            .map(|d| bounded(d, max))
+            .collect()
     }
 
     /// [`Params::decrypt_with_trapdoor`] of many `e2`s: the same results,
@@ -255,15 +308,7 @@ impl<const H: usize, const L: usize> Params<H, L> {
         if let Err(e) = trapdoor.check(self) {
             return e2s.iter().map(|_| Err(e)).collect();
         }
-        let parts: Vec<(Uint<H>, Uint<H>)> = e2s
-            .iter()
-            .map(|e2| {
-                (
-                    e2.as_uint().resize(),
-                    e2.as_uint().shr_vartime(Uint::<H>::BITS).resize(),
-                )
-            })
-            .collect();
+        let parts: Vec<(Uint<H>, Uint<H>)> = e2s.iter().map(halves).collect();
         let bits = trapdoor.exponent_bits;
         let ps = trapdoor.p.decrypt_many(&parts, bits);
         let qs = trapdoor.q.decrypt_many(&parts, bits);
@@ -271,6 +316,29 @@ impl<const H: usize, const L: usize> Params<H, L> {
             .zip(qs)
             .map(|(p, q)| trapdoor.combine(p, q))
             .collect()
+    }
+}
+
+/// `e2 = lo + hi·R` as `(lo, hi)` (the shift is by a public constant).
+fn halves<const H: usize, const L: usize>(e2: &Candidate<L>) -> (Uint<H>, Uint<H>) {
+    (
+        e2.as_uint().resize(),
+        e2.as_uint().shr_vartime(Uint::<H>::BITS).resize(),
+    )
+}
+
+/// `D mod p` as a `u64` if it decrypted and is at most `max`; zeroized.
+fn bounded<const H: usize>((mut d, ok): (Uint<H>, Choice), max: u64) -> Result<u64> {
+    let words = d.as_words();
+    let high = words[1..].iter().fold(0u64, |a, w| a | w);
+    let v = words[0];
+    d.zeroize();
+    if !bool::from(ok) {
+        Err(Error::Decryption)
+    } else if high != 0 || v > max {
+        Err(Error::PlaintextAboveBound)
+    } else {
+        Ok(v)
     }
 }
 

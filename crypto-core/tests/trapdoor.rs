@@ -282,3 +282,137 @@ fn batch_lanes_are_eight_or_one_and_one_past_4096_bits() {
     assert_eq!(crypt3d_core::batch_lanes(64), lanes);
     assert_eq!(crypt3d_core::batch_lanes(96), 1);
 }
+
+/// Bounded decryption (one prime's half) gives what the full CRT
+/// decryption gives for every plaintext up to its bound, refuses one above
+/// it and non-units as the full one does, one by one and many at once.
+#[test]
+fn bounded_decryption_is_the_full_one_up_to_its_bound() {
+    let f = fixture(32, PrimeKind::Plain, Profile::Full);
+    let p = &f.p;
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let (u, s) = &f.users[0];
+    let n = NonZero::new(*p.n()).unwrap();
+    // The private cloud's bound for 8 weight bits: 255·2^24.
+    let max = 255u64 << 24;
+    let stored = |d: Uint<16>, rng: &mut ChaCha8Rng| {
+        Candidate::from(p.reencrypt(&p.encrypt(&d, u, rng).unwrap(), s).unwrap().e2)
+    };
+    let mut e2s = Vec::new();
+    let mut want = Vec::new();
+    for d in [0, 1, 977, max - 1, max] {
+        e2s.push(stored(Uint::from_u64(d), &mut rng));
+        want.push(Ok(d));
+    }
+    for d in [
+        Uint::from_u64(max + 1),
+        Uint::from_u64(u64::MAX),
+        Uint::ONE.shl_vartime(64),
+        Uint::<16>::random_mod_vartime(&mut rng, &n),
+        n.wrapping_sub(&Uint::ONE),
+    ] {
+        e2s.push(stored(d, &mut rng));
+        want.push(Err(Error::PlaintextAboveBound));
+    }
+    let n_wide: Uint<32> = p.n().resize();
+    for junk in [Uint::<32>::ZERO, n_wide, n_wide.wrapping_add(&n_wide)] {
+        e2s.push(p.candidate_from_bytes(&junk.to_le_bytes()).unwrap());
+        want.push(Err(Error::Decryption));
+    }
+    for (e2, want) in e2s.iter().zip(&want) {
+        let got = p.decrypt_bounded_with_trapdoor(e2, &f.trapdoor, max);
+        assert_eq!(&got, want);
+        if let Ok(d) = got {
+            assert_eq!(
+                p.decrypt_with_trapdoor(e2, &f.trapdoor).unwrap(),
+                Uint::from_u64(d)
+            );
+        }
+    }
+    // Many at once, in batches that fill and do not fill the lanes.
+    for count in [1, 8, 9, e2s.len()] {
+        let many = p.decrypt_bounded_with_trapdoor_many(&e2s[..count], &f.trapdoor, max);
+        assert_eq!(many, want[..count]);
+    }
+    // Another instance's trapdoor is refused, one by one and at once.
+    let other = fixture(30, PrimeKind::Plain, Profile::Full);
+    assert_eq!(
+        p.decrypt_bounded_with_trapdoor(&e2s[0], &other.trapdoor, max),
+        Err(Error::ParamsMismatch)
+    );
+    assert!(
+        p.decrypt_bounded_with_trapdoor_many(&e2s[..3], &other.trapdoor, max)
+            .iter()
+            .all(|r| r == &Err(Error::ParamsMismatch))
+    );
+}
+
+/// The same at 2048 bits, with the bound at its widest (`u64::MAX`).
+#[test]
+fn bounded_decryption_is_the_full_one_2048() {
+    use crypt3d_core::n2048;
+    let mut rng = ChaCha8Rng::seed_from_u64(33);
+    let (p, order) = n2048::Params::generate_with_order(&mut rng, PrimeKind::Plain);
+    let trapdoor = order.trapdoor(&p).unwrap();
+    let master = n2048::MasterSecret::generate(&p, &order, Profile::Full, &mut rng).unwrap();
+    let (u, s): (n2048::UserKey, n2048::ServerKey) = master.split(&p, &mut rng).unwrap();
+    let ds = [0u64, 5, 1 << 40, u64::MAX - 1, u64::MAX];
+    let mut e2s: Vec<Candidate<64>> = ds
+        .iter()
+        .map(|d| {
+            let ct = p.encrypt(&Uint::from_u64(*d), &u, &mut rng).unwrap();
+            Candidate::from(p.reencrypt(&ct, &s).unwrap().e2)
+        })
+        .collect();
+    let big = Uint::<32>::ONE.shl_vartime(64);
+    e2s.push(Candidate::from(
+        p.reencrypt(&p.encrypt(&big, &u, &mut rng).unwrap(), &s)
+            .unwrap()
+            .e2,
+    ));
+    let many = p.decrypt_bounded_with_trapdoor_many(&e2s, &trapdoor, u64::MAX);
+    for (i, e2) in e2s.iter().enumerate() {
+        let one = p.decrypt_bounded_with_trapdoor(e2, &trapdoor, u64::MAX);
+        assert_eq!(one, many[i]);
+        match ds.get(i) {
+            Some(d) => assert_eq!(one, Ok(*d)),
+            None => assert_eq!(one, Err(Error::PlaintextAboveBound)),
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, .. ProptestConfig::default() })]
+
+    /// An interpolated opacity (weighted sum of stored ones) up to any
+    /// bound decrypts to what the full decryption gives, or is refused as
+    /// above the bound exactly when that value is.
+    #[test]
+    fn bounded_decryption_agrees_on_weighted_sums(
+        ds in proptest::collection::vec(0u64..256, 1..6),
+        ws in proptest::collection::vec(0u64..(1 << 24), 6),
+        max in any::<u64>(),
+    ) {
+        use std::sync::OnceLock;
+        static F: OnceLock<Fixture> = OnceLock::new();
+        let f = F.get_or_init(|| fixture(34, PrimeKind::Plain, Profile::Full));
+        let mut rng = ChaCha8Rng::seed_from_u64(ds[0] ^ max);
+        let (u, s) = &f.users[0];
+        let mut acc: Option<Ciphertext<32>> = None;
+        for (d, w) in ds.iter().zip(&ws) {
+            let ct = f.p.reencrypt(&f.p.encrypt(&Uint::from_u64(*d), u, &mut rng).unwrap(), s).unwrap();
+            let term = f.p.scalar_mul_bounded(&ct, *w, 24).unwrap();
+            acc = Some(match acc { Some(a) => f.p.add(&a, &term), None => term });
+        }
+        let e2 = Candidate::from(acc.unwrap().e2);
+        let full = f.p.decrypt_with_trapdoor(&e2, &f.trapdoor).unwrap();
+        let got = f.p.decrypt_bounded_with_trapdoor(&e2, &f.trapdoor, max);
+        let sum: u64 = ds.iter().zip(&ws).map(|(d, w)| d * w).sum();
+        prop_assert_eq!(full, Uint::from_u64(sum));
+        if sum <= max {
+            prop_assert_eq!(got, Ok(sum));
+        } else {
+            prop_assert_eq!(got, Err(Error::PlaintextAboveBound));
+        }
+    }
+}

@@ -7,7 +7,10 @@ mod common;
 
 use common::World;
 
-use crypt3d_core::{MasterSecret, MasterSecretBundle, Profile, UserKeyBundle, crypto_bigint::Uint};
+use crypt3d_core::{
+    MasterSecret, MasterSecretBundle, Profile, UserKeyBundle,
+    crypto_bigint::{NonZero, Uint},
+};
 use crypt3d_format::{Layout, Limits, VolumeView};
 use crypt3d_render::{
     Camera, Classified, Error, Image, Projection, RenderOptions, View,
@@ -550,6 +553,77 @@ fn samples_past_an_opaque_point_are_never_used() {
     );
     let by_key = finish(&w.private, &render(corrupt_only)).unwrap_err();
     assert!(by_key.to_string().contains("sample"), "{by_key}");
+}
+
+/// An opacity above `M = 255·2^{3q}` (what no interpolation of stored
+/// opacities gives) stops the composition with the same out-of-range error
+/// whether the private cloud decrypts by key (the whole `D`) or by the
+/// trapdoor's one-prime half (`D mod p`), one by one or in lane groups,
+/// and in `decrypt_opacities`; `M` itself is accepted.
+#[test]
+fn an_opacity_above_its_bound_is_refused_by_key_and_by_trapdoor() {
+    let w = world::<16, 32, 34>(45);
+    let v = common::phantom(6);
+    let sbytes = store_file(&w, &encrypt_file(&w, &v, Layout::PerVoxelE1, 5));
+    let sv = VolumeView::parse(&sbytes, &Limits::DEFAULT).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
+        .unwrap()
+        .with_seal_key(common::seal());
+    let (req, _) = w
+        .image_user("bob")
+        .request_with(
+            views(6, 3)[0],
+            ColourPredecryption::PerSample,
+            &mut ChaCha20Rng::seed_from_u64(7),
+        )
+        .unwrap();
+    let bytes = public
+        .render_to(&req, std::io::Cursor::new(Vec::new()), |_, _| {})
+        .unwrap()
+        .into_inner();
+    let pr = PartialRender::decode(&bytes, 1 << 30).unwrap();
+    let head = pr.head().clone();
+    let (eb, per) = (head.element_bytes(), head.sample_bytes());
+    let po = &w.params.opacity;
+    let n: Uint<32> = po.n().resize();
+    let m = 255u64 << (3 * head.header().fixed().weight_bits);
+    // The first sample's opacity `(e1, e2)` shifted to `D`: `e2·(1 + k·n)`
+    // is a ciphertext of `D₀ + k` under the same key and randomness.
+    let d0 = w.private.decrypt_opacities::<16, 32>(&pr).unwrap()[0][0];
+    let n_sq = NonZero::new(*po.n_squared()).unwrap();
+    let e2_at = 3 * eb..4 * eb;
+    assert!(per >= 4 * eb);
+    let e2 = Uint::<32>::from_le_slice(&pr.samples()[e2_at.clone()]);
+    let with_first = |d: u64| {
+        let shift = n
+            .wrapping_mul(&Uint::<32>::from_u64(d - d0))
+            .wrapping_add(&Uint::ONE);
+        let mut samples = pr.samples().to_vec();
+        samples[e2_at.clone()].copy_from_slice(&e2.mul_mod(&shift, &n_sq).to_le_bytes());
+        PartialRender::new(head.clone(), samples).unwrap()
+    };
+    let mut with_t = w.private.clone();
+    with_t.insert_opacity_trapdoor(w.opacity_trapdoor.clone());
+    let finish = |cloud: &PrivateCloud<34>, pr: &PartialRender| {
+        cloud.finish::<16, 32, _>(pr, &mut ChaCha20Rng::seed_from_u64(3))
+    };
+    for cloud in [&w.private, &with_t] {
+        finish(cloud, &with_first(m)).unwrap();
+        assert_eq!(
+            cloud.decrypt_opacities::<16, 32>(&with_first(m)).unwrap()[0][0],
+            m
+        );
+        for d in [m + 1, u64::MAX] {
+            let bad = with_first(d);
+            let e = finish(cloud, &bad).unwrap_err().to_string();
+            assert!(e.contains("opacity sample above its bound"), "{e}");
+            let e = cloud
+                .decrypt_opacities::<16, 32>(&bad)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("opacity sample above its bound"), "{e}");
+        }
+    }
 }
 
 /// Direct ingest: a trusted outsourcer encrypting under the master public

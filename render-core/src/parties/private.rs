@@ -63,6 +63,24 @@ struct OpacityDecryption<'k, const H: usize, const W: usize> {
     /// The factors of `n`: the per-voxel layout's decryption from `e2`
     /// alone.
     trapdoor: Option<&'k Trapdoor<H>>,
+    /// The largest opacity, `M = 255·2^{3q}`: with the trapdoor, what lets
+    /// one prime's half of the CRT decryption do
+    /// ([`Params::decrypt_bounded_with_trapdoor`]).
+    max: u64,
+}
+
+/// A trapdoor's bounded decryption's refusals as the key's path words
+/// them: a value above `M` is an out-of-range opacity.
+fn bounded_error(e: crypt3d_core::Error) -> Error {
+    match e {
+        crypt3d_core::Error::PlaintextAboveBound => {
+            Error::Message(crate::messages::MessageError::new(
+                MessageKind::PartialRender,
+                Problem::OutOfRange(Field::Opacity),
+            ))
+        }
+        e => Error::from(e),
+    }
 }
 
 impl<const H: usize, const W: usize> OpacityDecryption<'_, H, W> {
@@ -87,7 +105,10 @@ impl<const H: usize, const W: usize> OpacityDecryption<'_, H, W> {
                 };
                 // e1 goes unused, but must still be an encoding below n².
                 cand(e1)?;
-                po.decrypt_with_trapdoor(&cand(e2)?, t)?
+                Uint::from_u64(
+                    po.decrypt_bounded_with_trapdoor(&cand(e2)?, t, self.max)
+                        .map_err(bounded_error)?,
+                )
             }
         })
     }
@@ -129,22 +150,28 @@ impl<const H: usize, const W: usize> OpacityDecryption<'_, H, W> {
             .iter()
             .filter_map(|c| c.as_ref().ok().copied())
             .collect();
-        let mut plain = match self.trapdoor {
-            None => po.decrypt_candidates_many(&good, self.key),
+        let mut plain: Box<dyn Iterator<Item = Result<Uint<H>>>> = match self.trapdoor {
+            None => Box::new(
+                po.decrypt_candidates_many(&good, self.key)
+                    .into_iter()
+                    .map(|r| r.map_err(Error::from)),
+            ),
             Some(t) => {
                 let e2s: Vec<Candidate<L>> = good.iter().map(|(_, e2)| *e2).collect();
-                po.decrypt_with_trapdoor_many(&e2s, t)
+                Box::new(
+                    po.decrypt_bounded_with_trapdoor_many(&e2s, t, self.max)
+                        .into_iter()
+                        .map(|r| r.map(Uint::from_u64).map_err(bounded_error)),
+                )
             }
-        }
-        .into_iter();
+        };
         parsed
             .into_iter()
             .map(|c| {
                 c?;
                 plain
                     .next()
-                    .unwrap_or(Err(crypt3d_core::Error::Decryption))
-                    .map_err(Error::from)
+                    .unwrap_or(Err(Error::from(crypt3d_core::Error::Decryption)))
             })
             .collect()
     }
@@ -267,6 +294,7 @@ impl<const W: usize> PrivateCloud<W> {
         &self,
         user: &str,
         po: &Params<H, L>,
+        fixed: &crypt3d_core::FixedPoint,
     ) -> Result<OpacityDecryption<'_, H, W>> {
         let key = self.opacity_key(user, po)?;
         let trapdoor = self
@@ -276,7 +304,11 @@ impl<const W: usize> PrivateCloud<W> {
         if let Some(t) = trapdoor {
             t.check(po)?;
         }
-        Ok(OpacityDecryption { key, trapdoor })
+        Ok(OpacityDecryption {
+            key,
+            trapdoor,
+            max: 255u64 << (3 * fixed.weight_bits),
+        })
     }
 
     /// What the private cloud learns in plaintext: every sample's opacity
@@ -286,7 +318,8 @@ impl<const W: usize> PrivateCloud<W> {
         pr: &PartialRender,
     ) -> Result<Vec<Vec<u64>>> {
         let po = Params::<H, L>::from_bytes(&pr.head().params()[1])?;
-        let opacity = self.opacity_decryption(pr.head().header().user(), &po)?;
+        let opacity =
+            self.opacity_decryption(pr.head().header().user(), &po, &pr.head().header().fixed())?;
         let m = 255u64 << (3 * pr.head().header().fixed().weight_bits);
         let eb = pr.head().element_bytes();
         let per = pr.head().elements_per_sample() * eb;
@@ -615,7 +648,8 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
         }
         let pc = Params::<H, L>::from_bytes(&head.params()[0])?;
         let po = Params::<H, L>::from_bytes(&head.params()[1])?;
-        let opacity = cloud.opacity_decryption(head.header().user(), &po)?;
+        let opacity =
+            cloud.opacity_decryption(head.header().user(), &po, &head.header().fixed())?;
         let shared = match head.header().layout() {
             MessageLayout::SharedE1 => {
                 let e1o = element(
