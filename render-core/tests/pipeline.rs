@@ -1202,3 +1202,54 @@ fn store_refuses_a_bad_element_and_names_its_voxel() {
         common::store_file::<16, 32, 34>(&file, &w.store);
     }
 }
+
+/// The user's decryption in parts (as the page's Web Workers make it):
+/// any split of the image's pixels, decrypted part by part and assembled
+/// in order, is the one-call decryption, in both layouts; a range outside
+/// the image, or too few pixels to assemble, is refused.
+#[test]
+fn decryption_in_parts_assembles_to_the_whole() {
+    let w = world::<16, 32, 34>(46);
+    let v = common::phantom(6);
+    let mut rng = ChaCha20Rng::seed_from_u64(9);
+    for (layout, seed) in [(Layout::SharedE1, 5), (Layout::PerVoxelE1, 6)] {
+        let sb = store_file(&w, &encrypt_file(&w, &v, layout, seed));
+        let sv = VolumeView::parse(&sb, &Limits::DEFAULT).unwrap();
+        let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
+            .unwrap()
+            .with_seal_key(common::seal());
+        let me = w.image_user("bob");
+        let mut view = views(6, 3)[0];
+        (view.width, view.height) = (7, 5);
+        let (req, pending) = me.request(view, &mut rng).unwrap();
+        let img = w
+            .private
+            .finish::<16, 32, _>(&public.render(&req).unwrap(), &mut rng)
+            .unwrap()
+            .image;
+        let whole = me.decrypt::<16, 32>(&img, &pending, [9, 8, 7]).unwrap();
+        let n = 35;
+        me.check_answer::<16, 32>(&img, &pending).unwrap();
+        for cuts in [vec![0, 35], vec![0, 1, 9, 16, 35], vec![0, 0, 17, 34, 35]] {
+            let parts: Vec<[u8; 4]> = cuts
+                .windows(2)
+                .flat_map(|c| {
+                    me.decrypt_pixels::<16, 32>(&img, c[0]..c[1], [9, 8, 7])
+                        .unwrap()
+                })
+                .collect();
+            assert_eq!(parts.len(), n);
+            assert_eq!(
+                pending.assemble(parts).unwrap(),
+                whole,
+                "{layout:?} {cuts:?}"
+            );
+        }
+        assert!(me.decrypt_pixels::<16, 32>(&img, 30..36, [0; 3]).is_err());
+        let short = me.decrypt_pixels::<16, 32>(&img, 0..34, [0; 3]).unwrap();
+        assert!(pending.assemble(short).is_err());
+        // Another request's pending is refused by the check.
+        let (_, other) = me.request(view, &mut rng).unwrap();
+        assert!(me.check_answer::<16, 32>(&img, &other).is_err());
+    }
+}

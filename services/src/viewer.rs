@@ -6,13 +6,14 @@
 //!
 //! | path | what |
 //! |---|---|
-//! | `GET /`, `/viewer.js`, `/viewer.css`, `/pkg/crypt3d_viewer.js`, `/pkg/crypt3d_viewer_bg.wasm` | the page (from `--viewer-assets`, read once at start) |
+//! | `GET /`, `/viewer.js`, `/decrypt-worker.js`, `/viewer.css`, `/pkg/crypt3d_viewer.js`, `/pkg/crypt3d_viewer_bg.wasm` | the page (from `--viewer-assets`, read once at start) |
 //! | `/api/private/v1/jobs/ID`, `/api/private/v1/images/ID` | this cloud's user endpoints, signed for `private` |
 //! | `/api/public/v1/...` | the public cloud's user endpoints, signed for `public`: checked here, then passed on to `/v1/relay/v1/...` where the public cloud checks the signature again |
 //!
 //! Every answer forbids caching, framing, sniffing and referrers; the
 //! page's content security policy lets it load only its own script and
-//! WebAssembly and talk only to this origin.
+//! WebAssembly (in the page and in its decryption workers) and talk only
+//! to this origin.
 
 use std::{path::PathBuf, sync::Arc};
 
@@ -44,9 +45,14 @@ pub struct ViewerConfig {
 }
 
 /// The page's files: URL path, file under the assets folder, type.
-const FILES: [(&str, &str, &str); 5] = [
+const FILES: [(&str, &str, &str); 6] = [
     ("/", "index.html", "text/html; charset=utf-8"),
     ("/viewer.js", "viewer.js", "text/javascript; charset=utf-8"),
+    (
+        "/decrypt-worker.js",
+        "decrypt-worker.js",
+        "text/javascript; charset=utf-8",
+    ),
     ("/viewer.css", "viewer.css", "text/css; charset=utf-8"),
     (
         "/pkg/crypt3d_viewer.js",

@@ -138,6 +138,7 @@ fn deployment() -> Fixture {
     for f in [
         "index.html",
         "viewer.js",
+        "decrypt-worker.js",
         "viewer.css",
         "pkg/crypt3d_viewer.js",
         "pkg/crypt3d_viewer_bg.wasm",

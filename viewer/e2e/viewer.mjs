@@ -2,8 +2,11 @@
 // --services --viewer` sets up the deployment; Debian's Chromium, driven
 // by playwright-core, loads the page, loads bob's key file, renders the
 // demo volume and the canvas is compared pixel for pixel with the CLI's
-// decryption of the same view; a file that is not a key file is refused
-// in words; then bob is revoked and the page shows the refusal.
+// decryption of the same view, decrypted as the page chooses (Web
+// Workers, one per core, or the page itself) and again the other way
+// (?workers=N); a file that is not a key
+// file is refused in words; then bob is revoked and the page shows the
+// refusal.
 //
 // Environment: CRYPT3D_BIN (default target/debug/3dcrypt), CHROMIUM
 // (default /usr/bin/chromium), SIZE (image side, default 64), DEMO_ARGS
@@ -141,37 +144,49 @@ try {
   if (!/key file cannot be used/.test(wrong.text)) fail(`wrong-key message: "${wrong.text}"`);
   console.log(`wrong key file: "${wrong.text}"`);
 
-  await page.setInputFiles('#key-file', info.key_file);
-  await waitStatus(page, (s) => s.text.startsWith('Signed in as bob'), 'loading the key file', 60000);
-  const options = await page.$$eval('#volume option', (os) => os.map((o) => [o.value, o.textContent]));
-  if (!options.some(([v, t]) => v === 'demo' && t.startsWith('demo ('))) {
-    fail(`the demo volume is not listed: ${JSON.stringify(options)}`);
-  }
-  await page.selectOption('#volume', 'demo');
-  const t0 = Date.now();
-  await page.click('#render');
-  const done = await waitStatus(page, (s) => s.text.endsWith('done'), 'rendering', 900000);
-  console.log(`rendered in ${((Date.now() - t0) / 1000).toFixed(1)} s: "${done.text}"`);
-
-  const shown = await page.$eval('#image', (c) => {
-    const d = c.getContext('2d').getImageData(0, 0, c.width, c.height);
-    return { width: c.width, height: c.height, data: Array.from(d.data) };
-  });
   const expected = decodePng(fs.readFileSync(info.expected));
-  if (shown.width !== expected.width || shown.height !== expected.height) {
-    fail(`canvas ${shown.width}×${shown.height}, expected ${expected.width}×${expected.height}`);
+  // Loads the key file, renders the demo volume and compares the canvas
+  // with the CLI's image: the decryption's time and how many workers ran it.
+  async function renderAndCompare(how) {
+    await page.setInputFiles('#key-file', info.key_file);
+    await waitStatus(page, (s) => s.text.startsWith('Signed in as bob'), 'loading the key file', 60000);
+    const options = await page.$$eval('#volume option', (os) => os.map((o) => [o.value, o.textContent]));
+    if (!options.some(([v, t]) => v === 'demo' && t.startsWith('demo ('))) {
+      fail(`the demo volume is not listed: ${JSON.stringify(options)}`);
+    }
+    await page.selectOption('#volume', 'demo');
+    const t0 = Date.now();
+    await page.click('#render');
+    const done = await waitStatus(page, (s) => s.text.endsWith('done'), 'rendering', 900000);
+    console.log(`rendered in ${((Date.now() - t0) / 1000).toFixed(1)} s: "${done.text}"`);
+    const shown = await page.$eval('#image', (c) => {
+      const d = c.getContext('2d').getImageData(0, 0, c.width, c.height);
+      return { width: c.width, height: c.height, data: Array.from(d.data) };
+    });
+    if (shown.width !== expected.width || shown.height !== expected.height) {
+      fail(`canvas ${shown.width}×${shown.height}, expected ${expected.width}×${expected.height}`);
+    }
+    let differ = 0, lit = 0;
+    for (let i = 0; i < expected.rgba.length; i += 4) {
+      if ([0, 1, 2, 3].some((k) => shown.data[i + k] !== expected.rgba[i + k])) differ++;
+      if (expected.rgba[i] || expected.rgba[i + 1] || expected.rgba[i + 2]) lit++;
+    }
+    if (lit === 0) fail('the expected image is black: nothing to compare');
+    if (differ) fail(`${differ} of ${expected.rgba.length / 4} pixels differ from the CLI's decryption (${how})`);
+    const { ms, workers } = await page.$eval('body', (b) => ({ ms: Number(b.dataset.decryptMs), workers: Number(b.dataset.decryptWorkers) }));
+    console.log(`bit-exact (${how}): ${expected.rgba.length / 4} pixels (${lit} lit) equal the CLI's; decrypted in the page in ${ms} ms by ${workers} workers`);
+    return { ms, workers };
   }
-  let differ = 0, lit = 0;
-  for (let i = 0; i < expected.rgba.length; i += 4) {
-    if ([0, 1, 2, 3].some((k) => shown.data[i + k] !== expected.rgba[i + k])) differ++;
-    if (expected.rgba[i] || expected.rgba[i + 1] || expected.rgba[i + 2]) lit++;
-  }
-  if (lit === 0) fail('the expected image is black: nothing to compare');
-  if (differ) fail(`${differ} of ${expected.rgba.length / 4} pixels differ from the CLI's decryption`);
-  const decryptMs = Number(await page.$eval('body', (b) => b.dataset.decryptMs));
-  console.log(`bit-exact: ${expected.rgba.length / 4} pixels (${lit} lit) equal the CLI's; decrypted in the page in ${decryptMs} ms`);
+
+  // The page's own choice: a worker per core for the per-voxel layout and
+  // large shared-layout images, the page itself for small shared ones.
+  const perVoxel = extra.join(' ').includes('per-voxel');
+  const first = await renderAndCompare('as the page chooses');
+  const cores = await page.evaluate(() => navigator.hardwareConcurrency || 1);
+  const want = perVoxel || size * size >= 128 * 128 ? Math.min(cores, 8, Math.ceil((size * size) / 64)) : 0;
+  if (first.workers !== want) fail(`${first.workers} workers decrypted, ${want} expected for ${cores} cores`);
   if (process.env.RESULT) {
-    fs.writeFileSync(process.env.RESULT, JSON.stringify({ image: size, decrypt_ms: decryptMs,
+    fs.writeFileSync(process.env.RESULT, JSON.stringify({ image: size, decrypt_ms: first.ms, workers: first.workers,
       browser: browser.version(), cores: os.cpus().length }) + '\n');
   }
 
@@ -191,6 +206,18 @@ try {
   if (kept.local || kept.session || kept.cookie) fail(`the page stored something: ${JSON.stringify(kept)}`);
   if (leaks.length) fail(`requests carried the private key: ${leaks.join(', ')}`);
   if (process.env.SCREENSHOT) await page.screenshot({ path: process.env.SCREENSHOT, fullPage: true });
+
+  // The other way, asked for in the address: in the page itself, one
+  // thread (the fallback where workers cannot run), or two workers.
+  const other = first.workers ? 0 : Math.min(2, Math.ceil((size * size) / 64));
+  await page.goto(`${info.url}${info.url.includes('?') ? '&' : '?'}workers=${other}`);
+  await waitStatus(page, (s) => s.text.includes('Load your key file'), 'loading the page again', 30000);
+  const second = await renderAndCompare(other ? `in ${other} Web Workers` : 'in the page, one thread');
+  if (second.workers !== other) fail(`?workers=${other} used ${second.workers} workers`);
+  if (process.env.RESULT) {
+    const r = JSON.parse(fs.readFileSync(process.env.RESULT, 'utf8'));
+    fs.writeFileSync(process.env.RESULT, JSON.stringify({ ...r, [`workers_${other}_ms`]: second.ms }) + '\n');
+  }
 
   // Revoked: the page shows the refusal.
   execSync(info.revoke, { stdio: 'inherit' });

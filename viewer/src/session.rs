@@ -213,7 +213,9 @@ impl ViewerKey {
     /// cloud's pre-decrypted pixels) over `background`: the same pixels
     /// as the CLI's `decrypt`. The image must answer exactly the request
     /// `pending` was made with (its id and digest), or it is refused
-    /// before any decryption.
+    /// before any decryption. The same as [`ViewerKey::check`], then
+    /// [`ViewerKey::decrypt_part`] of every pixel, then
+    /// [`Pending::assemble`].
     pub fn decrypt(
         &self,
         pending: Pending,
@@ -221,41 +223,120 @@ impl ViewerKey {
         pixels: Option<&[u8]>,
         background: [u8; 3],
     ) -> Result<Image> {
-        let bad = |e: MessageError| Error::Image(e.to_string());
-        let mut img = EncryptedImage::decode(image, MAX_MESSAGE).map_err(|e| match e {
-            crypt3d_render::Error::Message(m) => bad(m),
-            other => Error::Image(other.to_string()),
-        })?;
-        match (pixels, img.pixels_detached()) {
-            (Some(p), true) => {
-                let p = PredecryptedPixels::decode(p, MAX_MESSAGE)
-                    .map_err(|e| Error::Image(e.to_string()))?;
-                img.attach_pixels(p)
-                    .map_err(|e| Error::Image(e.to_string()))?;
-            }
-            (None, true) => {
-                return Err(Error::Image(
-                    "it needs the public cloud's pre-decrypted pixels".into(),
-                ));
-            }
-            (Some(_), false) => {
-                return Err(Error::Image(
-                    "pixels were sent for an image that has its own".into(),
-                ));
-            }
-            (None, false) => {}
-        }
+        let img = open_image(image, pixels)?;
+        let n = self.check_image(&pending, &img)?;
+        let part = self.decrypt_range(&img, 0..n, background)?;
+        pending.assemble(part)
+    }
+
+    /// Checks that the image (and pixels) answer exactly the request
+    /// `pending` was made with, before any decryption: its number of
+    /// pixels.
+    pub fn check(&self, pending: &Pending, image: &[u8], pixels: Option<&[u8]>) -> Result<usize> {
+        self.check_image(pending, &open_image(image, pixels)?)
+    }
+
+    fn check_image(&self, pending: &Pending, img: &EncryptedImage) -> Result<usize> {
         let r = match &self.colour {
-            Colour::B1024(k) => ImageUser::new(&self.user, k, self.opacity_params, self.enrolment)
-                .decrypt::<16, 32>(&img, &pending.request, background),
-            Colour::B2048(k) => ImageUser::new(&self.user, k, self.opacity_params, self.enrolment)
-                .decrypt::<32, 64>(&img, &pending.request, background),
-            Colour::B3072(k) => ImageUser::new(&self.user, k, self.opacity_params, self.enrolment)
-                .decrypt::<48, 96>(&img, &pending.request, background),
+            Colour::B1024(k) => self
+                .user_for(k)
+                .check_answer::<16, 32>(img, &pending.request),
+            Colour::B2048(k) => self
+                .user_for(k)
+                .check_answer::<32, 64>(img, &pending.request),
+            Colour::B3072(k) => self
+                .user_for(k)
+                .check_answer::<48, 96>(img, &pending.request),
         };
-        r.map_err(|e| match e {
-            crypt3d_render::Error::Crypto(crypt3d_core::Error::Decryption) => Error::WrongKey,
-            other => Error::Image(other.to_string()),
-        })
+        r.map_err(image_error)?;
+        Ok(img.transmittance().len())
+    }
+
+    /// The pixels `start..end` of the image, in its (permuted) order,
+    /// decrypted over `background`: a part of [`ViewerKey::decrypt`] that
+    /// needs no pending request, so that each Web Worker of the page,
+    /// holding the key, decrypts one part. Only
+    /// [`Pending::assemble`] of every part, after [`ViewerKey::check`],
+    /// makes the image.
+    pub fn decrypt_part(
+        &self,
+        image: &[u8],
+        pixels: Option<&[u8]>,
+        start: usize,
+        end: usize,
+        background: [u8; 3],
+    ) -> Result<Vec<[u8; 4]>> {
+        self.decrypt_range(&open_image(image, pixels)?, start..end, background)
+    }
+
+    fn decrypt_range(
+        &self,
+        img: &EncryptedImage,
+        range: core::ops::Range<usize>,
+        background: [u8; 3],
+    ) -> Result<Vec<[u8; 4]>> {
+        let r = match &self.colour {
+            Colour::B1024(k) => self
+                .user_for(k)
+                .decrypt_pixels::<16, 32>(img, range, background),
+            Colour::B2048(k) => self
+                .user_for(k)
+                .decrypt_pixels::<32, 64>(img, range, background),
+            Colour::B3072(k) => self
+                .user_for(k)
+                .decrypt_pixels::<48, 96>(img, range, background),
+        };
+        r.map_err(image_error)
+    }
+
+    fn user_for<'k, const W: usize>(&'k self, key: &'k UserKey<W>) -> ImageUser<'k, W> {
+        ImageUser::new(&self.user, key, self.opacity_params, self.enrolment)
+    }
+}
+
+impl Pending {
+    /// The image from every pixel in the image's order
+    /// ([`ViewerKey::decrypt_part`]s concatenated in order): the
+    /// permutation undone. The request is used up.
+    pub fn assemble(self, pixels: Vec<[u8; 4]>) -> Result<Image> {
+        self.request.assemble(pixels).map_err(image_error)
+    }
+}
+
+/// The encrypted image, with the public cloud's pixels attached when it
+/// needs them.
+fn open_image(image: &[u8], pixels: Option<&[u8]>) -> Result<EncryptedImage> {
+    let bad = |e: MessageError| Error::Image(e.to_string());
+    let mut img = EncryptedImage::decode(image, MAX_MESSAGE).map_err(|e| match e {
+        crypt3d_render::Error::Message(m) => bad(m),
+        other => Error::Image(other.to_string()),
+    })?;
+    match (pixels, img.pixels_detached()) {
+        (Some(p), true) => {
+            let p = PredecryptedPixels::decode(p, MAX_MESSAGE)
+                .map_err(|e| Error::Image(e.to_string()))?;
+            img.attach_pixels(p)
+                .map_err(|e| Error::Image(e.to_string()))?;
+        }
+        (None, true) => {
+            return Err(Error::Image(
+                "it needs the public cloud's pre-decrypted pixels".into(),
+            ));
+        }
+        (Some(_), false) => {
+            return Err(Error::Image(
+                "pixels were sent for an image that has its own".into(),
+            ));
+        }
+        (None, false) => {}
+    }
+    Ok(img)
+}
+
+/// A decryption failure is the wrong key; anything else is the image's.
+fn image_error(e: crypt3d_render::Error) -> Error {
+    match e {
+        crypt3d_render::Error::Crypto(crypt3d_core::Error::Decryption) => Error::WrongKey,
+        other => Error::Image(other.to_string()),
     }
 }

@@ -120,6 +120,70 @@ impl Viewer {
         self.pending.as_ref().is_some_and(Pending::per_pixel)
     }
 
+    /// Checks that the image (and pixels) answer the pending request, before
+    /// any decryption: its number of pixels. The request stays pending,
+    /// for [`Viewer::assemble`].
+    pub fn check(&self, image: &[u8], pixels: Option<Vec<u8>>) -> Result<u32, JsError> {
+        let pending = self
+            .pending
+            .as_ref()
+            .ok_or_else(|| js(crate::Error::NoPendingRequest))?;
+        let n = self
+            .key
+            .check(pending, image, pixels.as_deref())
+            .map_err(js)?;
+        u32::try_from(n).map_err(|_| JsError::new("the image has too many pixels"))
+    }
+
+    /// The pixels `start..end` of the image, in its own (permuted) order,
+    /// decrypted over a black background: opaque RGBA bytes. Needs no
+    /// pending request: each Web Worker of the page, holding the key,
+    /// decrypts one part; [`Viewer::assemble`] of the parts, in order, on
+    /// the viewer that made the request makes the image.
+    pub fn decrypt_part(
+        &self,
+        image: &[u8],
+        pixels: Option<Vec<u8>>,
+        start: u32,
+        end: u32,
+    ) -> Result<Vec<u8>, JsError> {
+        let part = self
+            .key
+            .decrypt_part(
+                image,
+                pixels.as_deref(),
+                start as usize,
+                end as usize,
+                [0, 0, 0],
+            )
+            .map_err(js)?;
+        Ok(part.iter().flat_map(|p| [p[0], p[1], p[2], 255]).collect())
+    }
+
+    /// The image from every pixel's RGBA bytes in the image's order (the
+    /// parts of [`Viewer::decrypt_part`] concatenated): the permutation
+    /// undone, row-major RGBA for `ImageData`. The pending request is
+    /// used up, whatever the outcome.
+    pub fn assemble(&mut self, rgba: &[u8]) -> Result<Vec<u8>, JsError> {
+        let pending = self
+            .pending
+            .take()
+            .ok_or_else(|| js(crate::Error::NoPendingRequest))?;
+        if !rgba.len().is_multiple_of(4) {
+            return Err(JsError::new("the decrypted pixels are not RGBA"));
+        }
+        let pixels = rgba
+            .chunks_exact(4)
+            .map(|p| [p[0], p[1], p[2], p[3]])
+            .collect();
+        let img = pending.assemble(pixels).map_err(js)?;
+        Ok(img
+            .pixels
+            .iter()
+            .flat_map(|p| [p[0], p[1], p[2], 255])
+            .collect())
+    }
+
     /// Decrypts the pending request's image (and pixels) over a black
     /// background: opaque RGBA bytes, row-major, for `ImageData` (the
     /// colours the CLI's `decrypt` writes to its RGB PNG). The pending

@@ -14,6 +14,8 @@ let busy = false;
 let lastName = 'image';
 
 class Plain extends Error {}
+// A decryption worker could not start or run: decrypt in the page instead.
+class NoWorker extends Error {}
 
 function say(text, error = false) {
   $('status').textContent = text;
@@ -154,22 +156,123 @@ async function render() {
     const pixels = viewer.needs_pixels() ? await call(viewer, 'public', 'GET', `/v1/jobs/${job}/pixels`) : undefined;
     say('Decrypting in this page…');
     const t0 = performance.now();
-    let out;
+    let out, workers;
     try {
-      out = viewer.decrypt(image, pixels);
+      // Checked against the request before anything is decrypted; only
+      // this viewer's pending request puts the pixels in place.
+      const n = viewer.check(image, pixels);
+      const all = await decryptAll(viewer, image, pixels, n, viewer.needs_pixels() || vol.layout === 'per-voxel');
+      workers = all.workers;
+      out = viewer.assemble(all.rgba);
     } catch (e) {
+      if (e instanceof Plain) throw e;
       throw new Plain(`${e.message}.`);
     }
+    progress(0, 0);
     const ms = performance.now() - t0;
     document.body.dataset.decryptMs = ms.toFixed(1);
-    return { out, ms };
+    document.body.dataset.decryptWorkers = String(workers);
+    return { out, ms, workers };
   });
   const canvas = $('image');
   canvas.width = size; canvas.height = size;
   canvas.getContext('2d').putImageData(new ImageData(new Uint8ClampedArray(rgba.out.buffer, rgba.out.byteOffset, rgba.out.length), size, size), 0, 0);
   lastName = `${vol.name}-${view}-${azimuth}-${elevation}-${size}`;
   $('download').disabled = false;
-  say(`${vol.name}, ${view} view (azimuth ${azimuth}°, elevation ${elevation}°), ${size}×${size}, decrypted in this page in ${rgba.ms.toFixed(0)} ms: done`);
+  say(`${vol.name}, ${view} view (azimuth ${azimuth}°, elevation ${elevation}°), ${size}×${size}, decrypted in this page in ${rgba.ms.toFixed(0)} ms (${rgba.workers ? `${rgba.workers} worker${rgba.workers > 1 ? 's' : ''}` : 'one thread'}): done`);
+}
+
+// How many workers decrypt: one per core (at most 8), none where the
+// browser has no workers, or what the address asks (?workers=N; 0: in the
+// page itself, one thread); never more than a worker per 64 pixels. By
+// default a shared-layout image below 128² decrypts in the page: its
+// pixels take microseconds each, less than a worker takes to start.
+function workerCount(n, perVoxel) {
+  if (typeof Worker === 'undefined') return 0;
+  const asked = query.has('workers') ? Number(query.get('workers')) : NaN;
+  let k;
+  if (Number.isInteger(asked) && asked >= 0) k = Math.min(asked, 16);
+  else if (!perVoxel && n < 128 * 128) k = 0;
+  else k = Math.min(navigator.hardwareConcurrency || 1, 8);
+  return Math.min(k, Math.ceil(n / 64));
+}
+
+// Steps of a range of pixels, for progress: a per-voxel pixel is a full
+// exponentiation, so its range goes in eight steps (each step reads the
+// image again); a shared-layout range is fast, one step.
+const stepOf = (len, perVoxel) => (perVoxel ? Math.max(64, Math.ceil(len / 8)) : Math.max(1, len));
+
+// The image's n pixels decrypted, in the image's order, in k workers
+// (each a contiguous range, with its own copy of the key file), progress
+// counted by `tick`.
+async function inWorkers(k, image, pixels, n, perVoxel, tick) {
+  const file = $('key-file').files[0];
+  if (!file) throw new Plain('Load your key file (viewer.3dk) first.');
+  const per = Math.ceil(n / k);
+  const workers = [];
+  const jobs = [];
+  try {
+    for (let start = 0; start < n; start += per) {
+      const end = Math.min(n, start + per);
+      const key = new Uint8Array(await file.arrayBuffer());
+      let w;
+      try {
+        w = new Worker('/decrypt-worker.js', { type: 'module' });
+      } catch (e) {
+        key.fill(0);
+        throw new NoWorker(e.message);
+      }
+      workers.push(w);
+      jobs.push(new Promise((resolve, reject) => {
+        w.onmessage = ({ data }) => {
+          if (data.progress) tick(data.progress);
+          else if (data.rgba) resolve({ start, rgba: data.rgba });
+          else reject(new Plain(`${data.error || 'a decryption worker failed'}.`));
+        };
+        w.onerror = (e) => {
+          e.preventDefault();
+          reject(new NoWorker(e.message || 'a decryption worker did not start'));
+        };
+      }));
+      w.postMessage({ key, image, pixels, start, end, step: stepOf(end - start, perVoxel) }, [key.buffer]);
+    }
+    const out = new Uint8Array(n * 4);
+    for (const p of await Promise.all(jobs)) out.set(p.rgba, p.start * 4);
+    return out;
+  } finally {
+    for (const w of workers) w.terminate();
+  }
+}
+
+// The image's n pixels decrypted in the image's order, with progress: in
+// workers (workerCount), or in this page in steps where there are none or
+// they cannot run. Returns the RGBA bytes and how many workers did it.
+async function decryptAll(viewer, image, pixels, n, perVoxel) {
+  let done = 0;
+  const tick = (c) => {
+    done += c;
+    progress(done, n);
+    say(`Decrypting in this page: ${done} of ${n} pixels…`);
+  };
+  const k = workerCount(n, perVoxel);
+  if (k > 0) {
+    try {
+      return { rgba: await inWorkers(k, image, pixels, n, perVoxel, tick), workers: Math.ceil(n / Math.ceil(n / k)) };
+    } catch (e) {
+      if (!(e instanceof NoWorker)) throw e;
+      done = 0;
+    }
+  }
+  const out = new Uint8Array(n * 4);
+  const step = stepOf(n, perVoxel);
+  for (let at = 0; at < n; at += step) {
+    const to = Math.min(n, at + step);
+    out.set(viewer.decrypt_part(image, pixels, at, to), at * 4);
+    tick(to - at);
+    // Let the page draw the progress between steps.
+    await new Promise((r) => setTimeout(r, 0));
+  }
+  return { rgba: out, workers: 0 };
 }
 
 async function guarded(work) {
@@ -191,6 +294,11 @@ for (const id of ['azimuth', 'elevation']) {
   $(id).addEventListener('input', () => { $(`${id}-value`).textContent = `${$(id).value}°`; });
 }
 // Defaults from the address (not secret): ?size=&view=&azimuth=&elevation=
+// A size the list lacks (a whole number of pixels) is added to it.
+const asked = Number(query.get('size'));
+if (Number.isInteger(asked) && asked > 0 && ![...$('size').options].some((o) => Number(o.value) === asked)) {
+  $('size').add(new Option(`${asked} × ${asked}`, String(asked)));
+}
 for (const id of ['size', 'view', 'azimuth', 'elevation']) {
   if (query.has(id)) { $(id).value = query.get(id); $(id).dispatchEvent(new Event('input')); }
 }

@@ -120,14 +120,37 @@ impl<'k, const W: usize> ImageUser<'k, W> {
 
     /// Decrypts the final colours, unpacks the slots, composites over the
     /// background with the remaining transmittance, and undoes the
-    /// permutation.
+    /// permutation: [`ImageUser::check_answer`],
+    /// [`ImageUser::decrypt_pixels`] of every pixel, then
+    /// [`PendingRequest::assemble`].
     pub fn decrypt<const H: usize, const L: usize>(
         &self,
         img: &EncryptedImage,
         pending: &PendingRequest,
         background: [u8; 3],
     ) -> Result<Image> {
-        let pc = self.check_answer::<H, L>(img, pending)?;
+        self.check_answer::<H, L>(img, pending)?;
+        let n = img.transmittance().len();
+        let pixels = self.decrypt_pixels::<H, L>(img, 0..n, background)?;
+        pending.assemble(pixels)
+    }
+
+    /// The pixels `range` of `img` in the image's (permuted) order,
+    /// decrypted, unpacked and composited over `background`: what
+    /// [`ImageUser::decrypt`] computes for them, so that workers may each
+    /// decrypt a part (the browser's Web Workers) and
+    /// [`PendingRequest::assemble`] put the parts in place. Checks what needs no request:
+    /// the image is this user's, whole, at the keys' size and under this
+    /// user's colour params; the range lies within the image. The caller
+    /// checks the answer against its request ([`ImageUser::check_answer`])
+    /// before showing anything.
+    pub fn decrypt_pixels<const H: usize, const L: usize>(
+        &self,
+        img: &EncryptedImage,
+        range: core::ops::Range<usize>,
+        background: [u8; 3],
+    ) -> Result<Vec<[u8; 4]>> {
+        let pc = self.check_image::<H, L>(img)?;
         let head = img.header();
         let fixed = head.fixed();
         let packing =
@@ -148,8 +171,10 @@ impl<'k, const W: usize> ImageUser<'k, W> {
             }
             MessageLayout::PerVoxelE1 => None,
         };
+        if range.start > range.end || range.end > n {
+            return Err(Error::Mismatch("a pixel range outside the image"));
+        }
         let pb = img.pixel_bytes();
-        let perm = permutation(n, &pending.seed);
         let pixel = |j: usize| &img.pixels()[j * pb..(j + 1) * pb];
         let finish = |j: usize, p: &crypt3d_core::crypto_bigint::Uint<H>| -> Result<[u8; 4]> {
             let slots = packing.unpack(p)?;
@@ -160,8 +185,10 @@ impl<'k, const W: usize> ImageUser<'k, W> {
                 background,
             ))
         };
+        let start = range.start;
         let decrypted: Vec<Result<[u8; 4]>> = match &shared {
-            Some(table) => crate::par::map_indexed(n, |j| -> Result<[u8; 4]> {
+            Some(table) => crate::par::map_indexed(range.len(), |i| -> Result<[u8; 4]> {
+                let j = start + i;
                 // Range-checked only: a non-unit pixel fails decryption
                 // itself (no gcd per pixel).
                 let e2 = pc
@@ -172,31 +199,22 @@ impl<'k, const W: usize> ImageUser<'k, W> {
                     &table.decrypt_candidate_vartime(&pc, img.weight_sums()[j], &e2)?,
                 )
             }),
-            None => self.per_voxel_pixels(&pc, img, &finish),
+            None => self.per_voxel_pixels(&pc, img, range, &finish),
         };
-        let mut out = Image::new(head.width(), head.height());
-        for (j, px) in decrypted.into_iter().enumerate() {
-            out.pixels[perm[j] as usize] = px?;
-        }
-        Ok(out)
+        decrypted.into_iter().collect()
     }
 
-    /// The checks before any decryption: the image is this user's, whole
-    /// (its pixels not detached), answers `pending` (id and digest), of
-    /// the request's size, at the keys' modulus size and under this
-    /// user's colour params (returned).
-    fn check_answer<const H: usize, const L: usize>(
+    /// The checks before any decryption: [`ImageUser::decrypt_pixels`]'
+    /// (the image is this user's, whole, at the keys' modulus size and
+    /// under this user's colour params), and that it answers `pending`
+    /// (id and digest) at the request's size.
+    pub fn check_answer<const H: usize, const L: usize>(
         &self,
         img: &EncryptedImage,
         pending: &PendingRequest,
-    ) -> Result<Params<H, L>> {
+    ) -> Result<()> {
+        self.check_image::<H, L>(img)?;
         let head = img.header();
-        if head.user() != self.id {
-            return Err(Error::Mismatch("the image was rendered for another user"));
-        }
-        if img.pixels_detached() {
-            return Err(Error::PixelsDetached);
-        }
         if head.request_id() != pending.request_id {
             return Err(Error::Mismatch("the image answers another request"));
         }
@@ -208,6 +226,22 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         }
         if head.width() != pending.view.width || head.height() != pending.view.height {
             return Err(Error::Mismatch("the image size differs from the request"));
+        }
+        Ok(())
+    }
+
+    /// The image is this user's, whole (its pixels not detached), at the
+    /// keys' modulus size and under this user's colour params (returned).
+    fn check_image<const H: usize, const L: usize>(
+        &self,
+        img: &EncryptedImage,
+    ) -> Result<Params<H, L>> {
+        let head = img.header();
+        if head.user() != self.id {
+            return Err(Error::Mismatch("the image was rendered for another user"));
+        }
+        if img.pixels_detached() {
+            return Err(Error::PixelsDetached);
         }
         if head.modulus_bits() != Params::<H, L>::MODULUS_BITS {
             return Err(Error::Mismatch(
@@ -223,7 +257,7 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         Ok(pc)
     }
 
-    /// The per-voxel layout's pixels: each needs its own power of its e1
+    /// The per-voxel layout's pixels `pixels`: each needs its own power of its e1
     /// by the key; groups of eight pixels share one call, which runs the
     /// eight powers at once where the CPU can. `finish(j, plain)` unpacks
     /// and composites pixel `j`.
@@ -231,18 +265,16 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         &self,
         pc: &Params<H, L>,
         img: &EncryptedImage,
+        pixels: core::ops::Range<usize>,
         finish: &(impl Fn(usize, &crypt3d_core::crypto_bigint::Uint<H>) -> Result<[u8; 4]> + Sync),
     ) -> Vec<Result<[u8; 4]>> {
         const GROUP: usize = 8;
-        let (n, pb, eb) = (
-            img.transmittance().len(),
-            img.pixel_bytes(),
-            Params::<H, L>::ELEMENT_BYTES,
-        );
+        let (pb, eb) = (img.pixel_bytes(), Params::<H, L>::ELEMENT_BYTES);
         let pixel = |j: usize| &img.pixels()[j * pb..(j + 1) * pb];
         let one = crypt3d_core::Candidate::from(Element::ONE);
-        let groups = crate::par::map_indexed(n.div_ceil(GROUP), |g| {
-            let range = g * GROUP..n.min((g + 1) * GROUP);
+        let (start, end) = (pixels.start, pixels.end);
+        let groups = crate::par::map_indexed((end - start).div_ceil(GROUP), |g| {
+            let range = start + g * GROUP..end.min(start + (g + 1) * GROUP);
             // Range-checked only: decryption itself fails on a
             // non-unit. A ray without samples composites to the
             // empty product (1, 1), the encryption of 0 that the
@@ -279,5 +311,28 @@ impl<'k, const W: usize> ImageUser<'k, W> {
                 .collect::<Vec<_>>()
         });
         groups.into_iter().flatten().collect()
+    }
+}
+
+impl PendingRequest {
+    /// The image this request asked for from its pixels in the image's
+    /// (permuted) order, every one ([`ImageUser::decrypt_pixels`] of the
+    /// whole image, or its parts concatenated in order): the permutation
+    /// undone.
+    pub fn assemble(&self, pixels: Vec<[u8; 4]>) -> Result<Image> {
+        let pending = self;
+        let (w, h) = (pending.view.width, pending.view.height);
+        let n = w as usize * h as usize;
+        if pixels.len() != n {
+            return Err(Error::Mismatch(
+                "the decrypted pixels are not those of the requested image",
+            ));
+        }
+        let perm = permutation(n, &pending.seed);
+        let mut out = Image::new(w, h);
+        for (j, px) in pixels.into_iter().enumerate() {
+            out.pixels[perm[j] as usize] = px;
+        }
+        Ok(out)
     }
 }
