@@ -249,10 +249,16 @@ async function inWorkers(k, image, pixels, n, perVoxel, tick) {
 // they cannot run. Returns the RGBA bytes and how many workers did it.
 async function decryptAll(viewer, image, pixels, n, perVoxel) {
   let done = 0;
+  let t0 = performance.now();
   const tick = (c) => {
     done += c;
     progress(done, n);
-    say(`Decrypting in this page: ${done} of ${n} pixels…`);
+    // What is left at the pace so far, once there is a pace to go by.
+    const ms = performance.now() - t0;
+    const left = done < n && ms > 2000 ? (ms / done) * (n - done) : 0;
+    const eta = left >= 90000 ? `, about ${Math.round(left / 60000)} min left`
+      : left >= 1000 ? `, about ${Math.round(left / 1000)} s left` : '';
+    say(`Decrypting in this page: ${done} of ${n} pixels${eta}…`);
   };
   const k = workerCount(n, perVoxel);
   if (k > 0) {
@@ -261,6 +267,7 @@ async function decryptAll(viewer, image, pixels, n, perVoxel) {
     } catch (e) {
       if (!(e instanceof NoWorker)) throw e;
       done = 0;
+      t0 = performance.now();
     }
   }
   const out = new Uint8Array(n * 4);
