@@ -166,15 +166,30 @@ fn many_at_once_decrypt_as_one_by_one() {
     );
 }
 
-/// The same at 2048 bits (the IFMA code's moduli `p²`, `q²` of 2048 bits).
-#[test]
-fn many_at_once_decrypt_as_one_by_one_2048() {
+/// 2048-bit params, their trapdoor, a user's split of the master secret,
+/// and the generator that made them (seeded by `seed`), to go on with.
+fn fixture_2048(
+    seed: u64,
+) -> (
+    crypt3d_core::n2048::Params,
+    Trapdoor<32>,
+    crypt3d_core::n2048::UserKey,
+    crypt3d_core::n2048::ServerKey,
+    ChaCha8Rng,
+) {
     use crypt3d_core::n2048;
-    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (p, order) = n2048::Params::generate_with_order(&mut rng, PrimeKind::Plain);
     let trapdoor = order.trapdoor(&p).unwrap();
     let master = n2048::MasterSecret::generate(&p, &order, Profile::Full, &mut rng).unwrap();
-    let (u, s): (n2048::UserKey, n2048::ServerKey) = master.split(&p, &mut rng).unwrap();
+    let (u, s) = master.split(&p, &mut rng).unwrap();
+    (p, trapdoor, u, s, rng)
+}
+
+/// The same at 2048 bits (the IFMA code's moduli `p²`, `q²` of 2048 bits).
+#[test]
+fn many_at_once_decrypt_as_one_by_one_2048() {
+    let (p, trapdoor, u, s, mut rng) = fixture_2048(31);
     let e2s: Vec<Candidate<64>> = (0..9u64)
         .map(|i| {
             let ct = p.encrypt(&Uint::from_u64(i << 40), &u, &mut rng).unwrap();
@@ -350,12 +365,7 @@ fn bounded_decryption_is_the_full_one_up_to_its_bound() {
 /// The same at 2048 bits, with the bound at its widest (`u64::MAX`).
 #[test]
 fn bounded_decryption_is_the_full_one_2048() {
-    use crypt3d_core::n2048;
-    let mut rng = ChaCha8Rng::seed_from_u64(33);
-    let (p, order) = n2048::Params::generate_with_order(&mut rng, PrimeKind::Plain);
-    let trapdoor = order.trapdoor(&p).unwrap();
-    let master = n2048::MasterSecret::generate(&p, &order, Profile::Full, &mut rng).unwrap();
-    let (u, s): (n2048::UserKey, n2048::ServerKey) = master.split(&p, &mut rng).unwrap();
+    let (p, trapdoor, u, s, mut rng) = fixture_2048(33);
     let ds = [0u64, 5, 1 << 40, u64::MAX - 1, u64::MAX];
     let mut e2s: Vec<Candidate<64>> = ds
         .iter()

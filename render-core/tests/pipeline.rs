@@ -459,6 +459,31 @@ fn opacity_by_trapdoor_matches_opacity_by_key() {
     }
 }
 
+/// The partial render bob's request for `view` gets from a 6³ phantom
+/// stored in the per-voxel layout, colour pre-decrypted per sample
+/// (request randomness from `seed`).
+fn per_voxel_partial_render(w: &World<16, 32, 34>, view: View, seed: u64) -> PartialRender {
+    let v = common::phantom(6);
+    let sbytes = store_file(w, &encrypt_file(w, &v, Layout::PerVoxelE1, 5));
+    let sv = VolumeView::parse(&sbytes, &Limits::DEFAULT).unwrap();
+    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
+        .unwrap()
+        .with_seal_key(common::seal());
+    let (req, _) = w
+        .image_user("bob")
+        .request_with(
+            view,
+            ColourPredecryption::PerSample,
+            &mut ChaCha20Rng::seed_from_u64(seed),
+        )
+        .unwrap();
+    let bytes = public
+        .render_to(&req, std::io::Cursor::new(Vec::new()), |_, _| {})
+        .unwrap()
+        .into_inner();
+    PartialRender::decode(&bytes, 1 << 30).unwrap()
+}
+
 /// The private cloud decrypts per-voxel opacities of many rays at once
 /// (their powers share lanes) but composites each ray as one by one would:
 /// a sample past the point where its ray turned opaque is never used (a
@@ -468,27 +493,9 @@ fn opacity_by_trapdoor_matches_opacity_by_key() {
 #[test]
 fn samples_past_an_opaque_point_are_never_used() {
     let w = world::<16, 32, 34>(44);
-    let v = common::phantom(6);
-    let sbytes = store_file(&w, &encrypt_file(&w, &v, Layout::PerVoxelE1, 5));
-    let sv = VolumeView::parse(&sbytes, &Limits::DEFAULT).unwrap();
-    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
-        .unwrap()
-        .with_seal_key(common::seal());
     let mut view = views(6, 3)[0];
     (view.width, view.height) = (9, 7);
-    let (req, _) = w
-        .image_user("bob")
-        .request_with(
-            view,
-            ColourPredecryption::PerSample,
-            &mut ChaCha20Rng::seed_from_u64(6),
-        )
-        .unwrap();
-    let bytes = public
-        .render_to(&req, std::io::Cursor::new(Vec::new()), |_, _| {})
-        .unwrap()
-        .into_inner();
-    let pr = PartialRender::decode(&bytes, 1 << 30).unwrap();
+    let pr = per_voxel_partial_render(&w, view, 6);
     let head = pr.head().clone();
     let (eb, per) = (head.element_bytes(), head.sample_bytes());
     let lengths = head.ray_lengths().to_vec();
@@ -563,25 +570,7 @@ fn samples_past_an_opaque_point_are_never_used() {
 #[test]
 fn an_opacity_above_its_bound_is_refused_by_key_and_by_trapdoor() {
     let w = world::<16, 32, 34>(45);
-    let v = common::phantom(6);
-    let sbytes = store_file(&w, &encrypt_file(&w, &v, Layout::PerVoxelE1, 5));
-    let sv = VolumeView::parse(&sbytes, &Limits::DEFAULT).unwrap();
-    let public = PublicCloud::<16, 32, 34>::new(&sv, &w.store, &w.policy)
-        .unwrap()
-        .with_seal_key(common::seal());
-    let (req, _) = w
-        .image_user("bob")
-        .request_with(
-            views(6, 3)[0],
-            ColourPredecryption::PerSample,
-            &mut ChaCha20Rng::seed_from_u64(7),
-        )
-        .unwrap();
-    let bytes = public
-        .render_to(&req, std::io::Cursor::new(Vec::new()), |_, _| {})
-        .unwrap()
-        .into_inner();
-    let pr = PartialRender::decode(&bytes, 1 << 30).unwrap();
+    let pr = per_voxel_partial_render(&w, views(6, 3)[0], 7);
     let head = pr.head().clone();
     let (eb, per) = (head.element_bytes(), head.sample_bytes());
     let po = &w.params.opacity;
