@@ -11,6 +11,14 @@ fn js(e: crate::Error) -> JsError {
     JsError::new(&e.to_string())
 }
 
+/// Pixels as opaque RGBA bytes, row after row, for `ImageData`.
+fn opaque_rgba(pixels: &[[u8; 4]]) -> Vec<u8> {
+    pixels
+        .iter()
+        .flat_map(|p| [p[0], p[1], p[2], 255])
+        .collect()
+}
+
 /// A user's key in the page, with at most one request pending. Call
 /// `free()` when done: the key is zeroized then.
 #[wasm_bindgen]
@@ -157,7 +165,7 @@ impl Viewer {
                 [0, 0, 0],
             )
             .map_err(js)?;
-        Ok(part.iter().flat_map(|p| [p[0], p[1], p[2], 255]).collect())
+        Ok(opaque_rgba(&part))
     }
 
     /// The image from every pixel's RGBA bytes in the image's order (the
@@ -176,12 +184,7 @@ impl Viewer {
             .chunks_exact(4)
             .map(|p| [p[0], p[1], p[2], p[3]])
             .collect();
-        let img = pending.assemble(pixels).map_err(js)?;
-        Ok(img
-            .pixels
-            .iter()
-            .flat_map(|p| [p[0], p[1], p[2], 255])
-            .collect())
+        Ok(opaque_rgba(&pending.assemble(pixels).map_err(js)?.pixels))
     }
 
     /// Decrypts the pending request's image (and pixels) over a black
@@ -197,10 +200,6 @@ impl Viewer {
             .key
             .decrypt(pending, image, pixels.as_deref(), [0, 0, 0])
             .map_err(js)?;
-        Ok(img
-            .pixels
-            .iter()
-            .flat_map(|p| [p[0], p[1], p[2], 255])
-            .collect())
+        Ok(opaque_rgba(&img.pixels))
     }
 }

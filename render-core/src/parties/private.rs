@@ -150,21 +150,21 @@ impl<const H: usize, const W: usize> OpacityDecryption<'_, H, W> {
             .iter()
             .filter_map(|c| c.as_ref().ok().copied())
             .collect();
-        let mut plain: Box<dyn Iterator<Item = Result<Uint<H>>>> = match self.trapdoor {
-            None => Box::new(
-                po.decrypt_candidates_many(&good, self.key)
-                    .into_iter()
-                    .map(|r| r.map_err(Error::from)),
-            ),
+        let plain: Vec<Result<Uint<H>>> = match self.trapdoor {
+            None => po
+                .decrypt_candidates_many(&good, self.key)
+                .into_iter()
+                .map(|r| r.map_err(Error::from))
+                .collect(),
             Some(t) => {
                 let e2s: Vec<Candidate<L>> = good.iter().map(|(_, e2)| *e2).collect();
-                Box::new(
-                    po.decrypt_bounded_with_trapdoor_many(&e2s, t, self.max)
-                        .into_iter()
-                        .map(|r| r.map(Uint::from_u64).map_err(bounded_error)),
-                )
+                po.decrypt_bounded_with_trapdoor_many(&e2s, t, self.max)
+                    .into_iter()
+                    .map(|r| r.map(Uint::from_u64).map_err(bounded_error))
+                    .collect()
             }
         };
+        let mut plain = plain.into_iter();
         parsed
             .into_iter()
             .map(|c| {
