@@ -8,8 +8,13 @@
 //! product at a 2048-bit modulus. Its work depends on the exponent's
 //! number of significant 64-bit words, so it shows whether a share has a
 //! zero top word (probability about 2⁻⁶³ for every key this crate draws)
-//! and nothing else. The modulus here is always `n²` (public); secret
-//! moduli (the [`crate::Trapdoor`]'s `p²`, `q²`) stay on this crate's code.
+//! and nothing else. The modulus is `n²` (public) for [`pow_ct`]; the
+//! [`crate::Trapdoor`]'s `p²` and `q²` (secret) go through
+//! [`pow_ct_secret_modulus`], which flags the modulus and the base
+//! constant-time as well, as OpenSSL's RSA-CRT code does for its secret
+//! primes: the Montgomery context is then set up by the constant-time
+//! division and inversion, and only the moduli's word counts (public:
+//! `p` and `q` are half of `n`'s bits) shape the work.
 //!
 //! Secrets pass through OpenSSL's secure-heap numbers and context, which
 //! are cleared when freed; the byte buffers on our side are zeroized.
@@ -29,24 +34,53 @@ pub(crate) fn pow_ct<const L: usize, const W: usize>(
     bits: u32,
     m: &Uint<L>,
 ) -> Option<Uint<L>> {
+    power(base, e, bits, m, false)
+}
+
+/// [`pow_ct`] for a secret odd modulus `m` and a secret `base < m`: both
+/// held in OpenSSL's secure heap and flagged constant-time.
+pub(crate) fn pow_ct_secret_modulus<const L: usize, const W: usize>(
+    base: &Uint<L>,
+    e: &Uint<W>,
+    bits: u32,
+    m: &Uint<L>,
+) -> Option<Uint<L>> {
+    power(base, e, bits, m, true)
+}
+
+fn power<const L: usize, const W: usize>(
+    base: &Uint<L>,
+    e: &Uint<W>,
+    bits: u32,
+    m: &Uint<L>,
+    secret_modulus: bool,
+) -> Option<Uint<L>> {
     let bits = bits.min(Uint::<W>::BITS);
     let mut e = if bits == Uint::<W>::BITS {
         *e
     } else {
         e.bitand(&Uint::<W>::MAX.shr_vartime(Uint::<W>::BITS - bits))
     };
-    let mut e_bytes = e.to_be_bytes();
+    let exponent = secret(&e);
     e.zeroize();
-    let out = (|| {
+    let mut exponent = exponent?;
+    (|| {
         let mut ctx = BigNumContext::new_secure().ok()?;
-        let mut exponent = BigNum::new_secure().ok()?;
-        exponent.copy_from_slice(e_bytes.as_ref()).ok()?;
-        exponent.set_const_time();
-        let b = BigNum::from_slice(base.to_be_bytes().as_ref()).ok()?;
-        let modulus = BigNum::from_slice(m.to_be_bytes().as_ref()).ok()?;
+        let (mut b, mut modulus) = if secret_modulus {
+            (secret(base)?, secret(m)?)
+        } else {
+            (
+                BigNum::from_slice(base.to_be_bytes().as_ref()).ok()?,
+                BigNum::from_slice(m.to_be_bytes().as_ref()).ok()?,
+            )
+        };
         let mut r = BigNum::new_secure().ok()?;
         let done = r.mod_exp(&b, &exponent, &modulus, &mut ctx);
         exponent.clear();
+        if secret_modulus {
+            b.clear();
+            modulus.clear();
+        }
         done.ok()?;
         let mut bytes = r
             .to_vec_padded(i32::try_from(Uint::<L>::BYTES).ok()?)
@@ -55,9 +89,19 @@ pub(crate) fn pow_ct<const L: usize, const W: usize>(
         let v = Uint::<L>::from_be_slice(&bytes);
         bytes.zeroize();
         Some(v)
-    })();
-    e_bytes.as_mut().zeroize();
-    out
+    })()
+}
+
+/// A secure-heap number of `x`, flagged constant-time; the byte copy on
+/// our side zeroized.
+fn secret<const L: usize>(x: &Uint<L>) -> Option<BigNum> {
+    let mut n = BigNum::new_secure().ok()?;
+    let mut bytes = x.to_be_bytes();
+    let read = n.copy_from_slice(bytes.as_ref());
+    bytes.as_mut().zeroize();
+    read.ok()?;
+    n.set_const_time();
+    Some(n)
 }
 
 #[cfg(test)]
@@ -82,6 +126,11 @@ mod tests {
         };
         let ours = mt.leave(&mt.pow_ct_bits(&mt.enter(&base), &e, bits));
         assert_eq!(pow_ct(&base, &e, bits, &m), Some(ours), "{bits} bits");
+        assert_eq!(
+            pow_ct_secret_modulus(&base, &e, bits, &m),
+            Some(ours),
+            "{bits} bits, secret modulus"
+        );
     }
 
     fn uint<const L: usize>(seed: u64) -> Uint<L> {

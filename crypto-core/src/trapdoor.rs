@@ -118,11 +118,34 @@ impl<const H: usize> Half<H> {
     /// (`e2^{prime−1} ≡ 1 (mod prime)`).
     fn decrypt(&self, lo: &Uint<H>, hi: &Uint<H>, bits: u32) -> (Uint<H>, Choice) {
         let mt = RawMonty::new(&self.square);
-        let base = self.enter(&mt, lo, hi);
-        let mut u = mt.leave(&mt.pow_ct_bits(&base, &self.exponent, bits));
+        let mut base = self.enter(&mt, lo, hi);
+        let mut u = self.power(&mt, &base, bits);
+        base.zeroize();
         let out = self.finish(&u);
         u.zeroize();
         out
+    }
+
+    /// `base^{prime−1} mod prime²` (canonical) for a Montgomery
+    /// representative `base`: OpenSSL's constant-time power with the
+    /// modulus flagged secret where the crate has it (feature `openssl`),
+    /// else this crate's.
+    fn power(&self, mt: &RawMonty<'_, H>, base: &Uint<H>, bits: u32) -> Uint<H> {
+        #[cfg(feature = "openssl")]
+        {
+            let mut canonical = mt.leave(base);
+            let u = crate::openssl_pow::pow_ct_secret_modulus(
+                &canonical,
+                &self.exponent,
+                bits,
+                self.square.modulus().as_ref(),
+            );
+            canonical.zeroize();
+            if let Some(u) = u {
+                return u;
+            }
+        }
+        mt.leave(&mt.pow_ct_bits(base, &self.exponent, bits))
     }
 
     /// [`Half::decrypt`] of many `(lo, hi)`: the powers eight at a time on
