@@ -551,6 +551,19 @@ fn samples_past_an_opaque_point_are_never_used() {
     let plain = finish(&with_t, &pr).unwrap();
     assert_eq!(finish(&w.private, &pr).unwrap(), plain);
     assert_ne!(plain, opaque_image);
+    // On any number of threads (the lane groups shrink to give each thread
+    // some of the 63 rays: 16, 8 and 1 rays a group here), the same image.
+    for threads in [1, 8, 64] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        assert_eq!(
+            pool.install(|| finish(&with_t, &pr).unwrap()),
+            plain,
+            "{threads} threads"
+        );
+    }
     // (The trapdoor's failure is the opaque decryption error; the key's
     // path checks elements first and names the field.)
     let by_trapdoor = finish(&with_t, &render(corrupt_only.clone())).unwrap_err();

@@ -808,17 +808,22 @@ impl<'k, const H: usize, const L: usize, const W: usize> Compositing<'k, H, L, W
                 finish(r, self.composite_ray(ray(r), per))
             }),
             // The per-voxel layout's is a power per sample: the rays of a
-            // group share the lanes of the batched powers.
-            None => par::map_indexed(lengths.len().div_ceil(LANE_GROUP), |g| {
-                let rays: Vec<&[u8]> = (g * LANE_GROUP..lengths.len().min((g + 1) * LANE_GROUP))
-                    .map(ray)
-                    .collect();
-                self.composite_group(&rays, per)
-                    .into_iter()
-                    .enumerate()
-                    .map(|(i, st)| finish(g * LANE_GROUP + i, st))
-                    .collect::<Vec<_>>()
-            })
+            // group share the lanes of the batched powers. A batch of few
+            // rays (a small image) is split in smaller groups, so that
+            // every thread gets one.
+            None => {
+                let group = lengths.len().div_ceil(par::threads()).clamp(1, LANE_GROUP);
+                par::map_indexed(lengths.len().div_ceil(group), |g| {
+                    let rays: Vec<&[u8]> = (g * group..lengths.len().min((g + 1) * group))
+                        .map(ray)
+                        .collect();
+                    self.composite_group(&rays, per)
+                        .into_iter()
+                        .enumerate()
+                        .map(|(i, st)| finish(g * group + i, st))
+                        .collect::<Vec<_>>()
+                })
+            }
             .into_iter()
             .flatten()
             .collect(),
