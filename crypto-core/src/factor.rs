@@ -134,6 +134,18 @@ impl<const L: usize> Factor<L> {
     }
 }
 
+impl<const H: usize, const L: usize> Params<H, L> {
+    /// A [`ProductFactor`] of the factor 1: `Π c_i^{k_i}` for public
+    /// exponents summing to `sum` (`sum ≥ 1`), the conversions into and out
+    /// of Montgomery form folded into one product (one instead of one per
+    /// base and one more), the same value as
+    /// [`Params::multi_pow_candidates_vartime`]. Interpolation weights sum
+    /// to a constant, so one such factor serves every sample of a render.
+    pub fn product_factor(&self, sum: u64) -> Result<ProductFactor<L>> {
+        Factor::new(FixedMontyForm::one(self.monty_sq())).for_products(sum)
+    }
+}
+
 impl<const L: usize> ProductFactor<L> {
     /// The total the exponents must sum to.
     pub fn sum(&self) -> u64 {

@@ -78,11 +78,13 @@ pub use reencrypt::SharedReencryptor;
 pub use sizes::{KeySize, n1024, n2048, n3072};
 pub use trapdoor::Trapdoor;
 #[cfg(feature = "alloc")]
-pub use window::{WINDOW_BITS, WindowTable};
+pub use window::{MAX_WINDOW_BITS, MAX_WINDOW_ENTRIES, WINDOW_BITS, WindowTable, window_width_for};
 
-/// Which code runs the secret-exponent powers modulo `n²`: `"openssl"`
-/// (feature `openssl`: OpenSSL's constant-time exponentiation) or
-/// `"crypt3d-core"` (this crate's fixed-window power on its own product).
+/// Which code runs the secret-exponent powers modulo `n²`, and the
+/// trapdoor's modulo the secret `p²` and `q²` (where no IFMA lanes run
+/// them): `"openssl"` (feature `openssl`: OpenSSL's constant-time
+/// exponentiation) or `"crypt3d-core"` (this crate's fixed-window power on
+/// its own product).
 pub const SECRET_POWER_BACKEND: &str = if cfg!(feature = "openssl") {
     "openssl"
 } else {

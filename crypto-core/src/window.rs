@@ -1,29 +1,41 @@
 //! Fixed-window power tables: `h^k · e` for public `k` in at most
-//! `⌈bits/8⌉` Montgomery products (a [`crate::PowerTable`] takes one per
-//! set bit of `k`, about `bits/2`).
+//! `⌈bits/w⌉` Montgomery products for a window of `w` bits (a
+//! [`crate::PowerTable`] takes one per set bit of `k`, about `bits/2`).
+//! The window is chosen for the number of powers the table will serve
+//! ([`Factor::window_table_for`]): wide for an image's thousands of
+//! pixels, narrow for a few.
 
 use alloc::vec::Vec;
 use core::fmt;
 
-use crypto_bigint::modular::FixedMontyForm;
+use crypto_bigint::modular::FixedMontyParams;
 use zeroize::Zeroize;
 
 use crypto_bigint::Uint;
 
-use crate::{Candidate, Element, Factor, Params, Result, factor::check_bound};
+use crate::{Candidate, Element, Factor, Params, Result, factor::check_bound, monty::RawMonty};
 
-/// Bits of `k` each table entry covers.
+/// Bits of `k` each table entry covers in [`Factor::window_table`].
 pub const WINDOW_BITS: u32 = 8;
-const ENTRIES: usize = (1 << WINDOW_BITS) - 1;
 
-/// `h^{v·2^{8c}}` for every window `c` below `⌈bits/8⌉` and `v` in
-/// `1..=255` ([`Factor::window_table`]): 255 elements a window, built with
-/// 256 products a window. Secret-derived: zeroizes on drop, redacted
-/// `Debug`.
+/// The widest window [`Factor::window_table_for`] picks.
+pub const MAX_WINDOW_BITS: u32 = 14;
+
+/// The most entries [`Factor::window_table_for`] builds (a table's
+/// memory: this many elements of `2·|n|` bits, 8 MiB at 2048-bit n).
+pub const MAX_WINDOW_ENTRIES: usize = 1 << 14;
+
+/// `h^{v·2^{w·c}}` for every window `c` below `⌈bits/w⌉` and `v` in
+/// `1..2^w` ([`Factor::window_table`], [`Factor::window_table_for`]):
+/// `2^w − 1` elements a window, built with `2^w − 1` products a window.
+/// Secret-derived: zeroizes on drop, redacted `Debug`.
 #[derive(Clone)]
 pub struct WindowTable<const L: usize> {
-    powers: Vec<FixedMontyForm<L>>,
+    /// Montgomery representatives modulo `n²`, window by window.
+    powers: Vec<Uint<L>>,
+    params: FixedMontyParams<L>,
     bits: u32,
+    width: u32,
 }
 
 impl<const L: usize> fmt::Debug for WindowTable<L> {
@@ -34,44 +46,95 @@ impl<const L: usize> fmt::Debug for WindowTable<L> {
 
 impl<const L: usize> Drop for WindowTable<L> {
     fn drop(&mut self) {
-        for p in &mut self.powers {
-            p.zeroize();
-        }
+        self.powers.zeroize();
     }
 }
 
 impl<const L: usize> zeroize::ZeroizeOnDrop for WindowTable<L> {}
 
+/// The window width, within [`MAX_WINDOW_BITS`] and [`MAX_WINDOW_ENTRIES`],
+/// that makes a table for `bits`-bit exponents and `uses` powers cheapest
+/// in products: `⌈bits/w⌉·(2^w − 1)` to build, `⌈bits/w⌉` a power. Of two
+/// widths with as many windows, the narrower (its table is smaller).
+pub fn window_width_for(bits: u32, uses: usize) -> u32 {
+    let bits = bits.clamp(1, 64);
+    // Beyond 2^40 uses the widest window within the cap wins anyway (and
+    // the costs below stay far from overflowing).
+    let uses = u64::try_from(uses).unwrap_or(u64::MAX).min(1 << 40);
+    let mut best = (u64::MAX, 1);
+    for w in 1..=MAX_WINDOW_BITS.min(bits) {
+        let windows = u64::from(bits.div_ceil(w));
+        let entries = windows * ((1u64 << w) - 1);
+        if entries > MAX_WINDOW_ENTRIES as u64 {
+            break;
+        }
+        let cost = entries + uses * windows;
+        if cost < best.0 {
+            best = (cost, w);
+        }
+    }
+    best.1
+}
+
 impl<const L: usize> Factor<L> {
-    /// A [`WindowTable`] for public exponents below `2^bits` (`bits ≤ 64`):
-    /// worth its `256·⌈bits/8⌉` products once more than a few hundred
-    /// powers of the same factor are needed (an image's pixels).
+    /// A [`WindowTable`] of 8-bit windows for public exponents below
+    /// `2^bits` (`bits ≤ 64`): worth its `255·⌈bits/8⌉` products once more
+    /// than a few hundred powers of the same factor are needed. Where the
+    /// number of powers is known, [`Factor::window_table_for`] sizes the
+    /// window to it.
     pub fn window_table(&self, bits: u32) -> WindowTable<L> {
+        self.window_table_with(bits, WINDOW_BITS)
+    }
+
+    /// A [`WindowTable`] for `uses` powers by public exponents below
+    /// `2^bits` (`bits ≤ 64`), its window as [`window_width_for`] picks:
+    /// for a 256² image's pixels and 24-bit weight sums, two windows of 12
+    /// bits (two products a pixel, against three with 8-bit windows).
+    pub fn window_table_for(&self, bits: u32, uses: usize) -> WindowTable<L> {
+        self.window_table_with(bits, window_width_for(bits, uses))
+    }
+
+    fn window_table_with(&self, bits: u32, width: u32) -> WindowTable<L> {
         let bits = bits.clamp(1, 64);
-        let windows = bits.div_ceil(WINDOW_BITS) as usize;
-        let mut powers = Vec::with_capacity(windows * ENTRIES);
-        // base = h^{2^{8c}} for window c.
-        let mut base = self.monty();
+        let width = width.clamp(1, MAX_WINDOW_BITS);
+        let per = (1usize << width) - 1;
+        let windows = bits.div_ceil(width) as usize;
+        let h = self.monty();
+        let params = *h.params();
+        let mt = RawMonty::new(&params);
+        let mut powers = Vec::with_capacity(windows * per);
+        // base = h^{2^{w·c}} for window c.
+        let mut base = *h.as_montgomery();
         for _ in 0..windows {
             let mut acc = base;
             powers.push(acc);
-            for _ in 1..ENTRIES {
-                acc *= base;
+            for _ in 1..per {
+                acc = mt.mul(&acc, &base);
                 powers.push(acc);
             }
-            base = acc * base;
+            base = mt.mul(&acc, &base);
         }
         base.zeroize();
-        WindowTable { powers, bits }
+        WindowTable {
+            powers,
+            params,
+            bits,
+            width,
+        }
     }
 }
 
 impl<const L: usize> WindowTable<L> {
+    /// Bits of the exponent each window covers.
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
     /// `h^k · e` for a public `k < 2^bits`: the same element as
     /// [`crate::PowerTable::apply_pow_vartime`].
     ///
     /// **Variable-time in `k`** (one product and one table index per
-    /// non-zero byte of `k`): `k` must be a value the caller may reveal,
+    /// non-zero window of `k`): `k` must be a value the caller may reveal,
     /// such as the image user's public weight sums. The factor's powers
     /// are handled in constant time.
     pub fn apply_pow_vartime(&self, k: u64, e: &Element<L>) -> Result<Element<L>> {
@@ -95,22 +158,22 @@ impl<const L: usize> WindowTable<L> {
 
     fn apply_raw_vartime(&self, k: u64, e: &Uint<L>) -> Result<Uint<L>> {
         check_bound(k, self.bits)?;
-        let Some(first) = self.powers.first() else {
-            return Ok(*e);
-        };
+        let mt = RawMonty::new(&self.params);
+        let per = (1usize << self.width) - 1;
+        let mask = per as u64;
         // The canonical value of e as a Montgomery representative: the
-        // products keep it, and `as_montgomery` reads back exactly h^k·e.
-        let mut acc = FixedMontyForm::from_montgomery(*e, first.params());
+        // products keep it, and the result reads back exactly h^k·e.
+        let mut acc = *e;
         let mut k = k;
         let mut window = 0;
         while k != 0 {
-            let v = (k & ENTRIES as u64) as usize;
+            let v = (k & mask) as usize;
             if v != 0 {
-                acc *= self.powers[window * ENTRIES + v - 1];
+                acc = mt.mul(&acc, &self.powers[window * per + v - 1]);
             }
-            k >>= WINDOW_BITS;
+            k >>= self.width;
             window += 1;
         }
-        Ok(*acc.as_montgomery())
+        Ok(acc)
     }
 }

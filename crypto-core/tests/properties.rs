@@ -6,8 +6,9 @@ mod common;
 
 use common::{Fixture, fixture1024, fixture2048};
 use crypt3d_core::{
-    FixedPoint, Packing, SharedEncryptor, SharedReencryptor,
+    FixedPoint, MAX_WINDOW_BITS, MAX_WINDOW_ENTRIES, Packing, SharedEncryptor, SharedReencryptor,
     crypto_bigint::{NonZero, RandomMod, Uint},
+    window_width_for,
 };
 use proptest::prelude::*;
 use rand_chacha::ChaCha8Rng;
@@ -231,6 +232,58 @@ proptest! {
     }
 }
 
+/// The window a table is sized to: never more entries than the cap,
+/// wider as more powers share it, and fewest products in all (build and
+/// uses) among the widths within the cap.
+#[test]
+fn window_width_is_the_cheapest_within_the_cap() {
+    let cost = |bits: u32, w: u32, uses: u64| {
+        let windows = u64::from(bits.div_ceil(w));
+        (
+            windows * ((1 << w) - 1),
+            windows * ((1 << w) - 1) + uses * windows,
+        )
+    };
+    for bits in 1..=64u32 {
+        let mut last = 1;
+        for uses in [
+            0usize,
+            1,
+            10,
+            100,
+            1_000,
+            10_000,
+            65_536,
+            1 << 20,
+            usize::MAX,
+        ] {
+            let w = window_width_for(bits, uses);
+            assert!(
+                (1..=MAX_WINDOW_BITS.min(bits)).contains(&w),
+                "{bits} bits, {uses} uses: {w}"
+            );
+            assert!(w >= last, "{bits} bits: narrower for more uses");
+            last = w;
+            let u = u64::try_from(uses).unwrap_or(u64::MAX).min(1 << 40);
+            let (entries, mine) = cost(bits, w, u);
+            assert!(entries <= MAX_WINDOW_ENTRIES as u64);
+            for other in 1..=MAX_WINDOW_BITS.min(bits) {
+                let (e, c) = cost(bits, other, u);
+                if e <= MAX_WINDOW_ENTRIES as u64 {
+                    assert!(
+                        mine <= c,
+                        "{bits} bits, {uses} uses: {w} costs more than {other}"
+                    );
+                }
+            }
+        }
+    }
+    // A 256² image's weight sums (24 bits): two windows of 12 bits.
+    assert_eq!(window_width_for(24, 65_536), 12);
+    // One power: narrow windows.
+    assert!(window_width_for(24, 1) <= 3);
+}
+
 #[test]
 fn pipeline_bound() {
     let fp = FixedPoint::DEFAULT;
@@ -373,10 +426,31 @@ proptest! {
         prop_assert_eq!(format!("{table:?}"), format!("PowerTable({bits} bits, <redacted>)"));
     }
 
+    /// The factor 1 prepared for products of trilinear weights (summing
+    /// to 2^24) gives the plain product, at both sizes.
+    #[test]
+    fn prepared_unit_products_match_plain_products(seed in any::<u64>(), t in proptest::array::uniform3(0u64..=256)) {
+        let w = |i: usize| [256 - t[i], t[i]];
+        let weights: [u64; 8] = core::array::from_fn(|k| w(0)[k & 1] * w(1)[(k >> 1) & 1] * w(2)[(k >> 2) & 1]);
+        fn check<const H: usize, const L: usize, const W: usize>(f: &Fixture<H, L, W>, seed: u64, weights: [u64; 8]) -> Result<(), TestCaseError> {
+            let p = &f.params;
+            let mut r = rng(seed);
+            let terms: Vec<(crypt3d_core::Candidate<L>, u64)> = weights
+                .iter()
+                .map(|k| (p.encrypt(&Uint::from_u64(*k), &f.user_a, &mut r).unwrap().e2.into(), *k))
+                .collect();
+            let unit = p.product_factor(1 << 24).unwrap();
+            prop_assert_eq!(unit.apply_product_vartime(&terms).unwrap(), p.multi_pow_candidates_vartime(&terms));
+            Ok(())
+        }
+        check(fixture1024(), seed, weights)?;
+        check(fixture2048(), seed, weights)?;
+    }
+
     /// A window table gives the same element as the power table (and so
     /// as raising the factor directly), for any exponent and bound.
     #[test]
-    fn window_table_matches_power_table(seed in any::<u64>(), k in any::<u64>(), bits in 1u32..=64) {
+    fn window_table_matches_power_table(seed in any::<u64>(), k in any::<u64>(), bits in 1u32..=64, uses in 0usize..1 << 20) {
         let f = fixture1024();
         let p = &f.params;
         let mut r = rng(seed);
@@ -387,6 +461,13 @@ proptest! {
         let binary = factor.power_table(bits);
         prop_assert_eq!(window.apply_pow_vartime(k, &ct.e2).unwrap(), binary.apply_pow_vartime(k, &ct.e2).unwrap());
         prop_assert_eq!(window.apply_pow_vartime(0, &ct.e2).unwrap(), ct.e2);
+        // Sized to its uses: another window, the same powers.
+        let sized = factor.window_table_for(bits, uses);
+        prop_assert_eq!(sized.width(), window_width_for(bits, uses));
+        prop_assert_eq!(sized.apply_pow_vartime(k, &ct.e2).unwrap(), binary.apply_pow_vartime(k, &ct.e2).unwrap());
+        if bits < 64 {
+            prop_assert!(sized.apply_pow_vartime(1u64 << bits, &ct.e2).is_err());
+        }
         if bits < 64 {
             prop_assert!(window.apply_pow_vartime(1u64 << bits, &ct.e2).is_err());
         }

@@ -347,12 +347,17 @@ fn prepared_products_match_plain_products() {
     ];
     let prepared = factor.for_products(sum).unwrap();
     assert_eq!(prepared.sum(), sum);
+    // The factor 1 prepared (the per-voxel public cloud's products).
+    let unit = p.product_factor(sum).unwrap();
     for ws in weight_sets {
         assert_eq!(ws.iter().sum::<u64>(), sum);
         let terms: Vec<(Candidate<32>, u64)> = bases.iter().copied().zip(ws).collect();
-        let plain = factor.apply_candidate(&p.multi_pow_candidates_vartime(&terms));
+        let product = p.multi_pow_candidates_vartime(&terms);
+        let plain = factor.apply_candidate(&product);
         assert_eq!(prepared.apply_product_vartime(&terms).unwrap(), plain);
+        assert_eq!(unit.apply_product_vartime(&terms).unwrap(), product);
     }
+    assert_eq!(p.product_factor(0).unwrap_err(), Error::Empty);
     // Exponents that do not sum to the prepared total are refused.
     let mut terms: Vec<(Candidate<32>, u64)> = bases.iter().map(|b| (*b, sum / 8)).collect();
     terms[0].1 += 1;

@@ -769,15 +769,29 @@ struct SharedFactors<const L: usize> {
     e1: [Element<L>; 2],
 }
 
+/// Per-voxel layout: the colour and opacity params' prepared products of
+/// exponents summing to 2^{3q} (the interpolation weights), the conversions
+/// folded in.
+struct PerVoxelProducts<const L: usize> {
+    colour: crypt3d_core::ProductFactor<L>,
+    opacity: crypt3d_core::ProductFactor<L>,
+}
+
+/// A request's prepared products, by layout.
+enum Prepared<const L: usize> {
+    Shared(SharedFactors<L>),
+    PerVoxel(PerVoxelProducts<L>),
+}
+
 /// Everything one request's rays share: the view, the permutation, the
-/// user's server keys and, in the shared layout, the prepared factors.
+/// user's server keys and the prepared products.
 struct RayJob<'c, 'a, const H: usize, const L: usize, const W: usize> {
     cloud: &'c PublicCloud<'a, H, L, W>,
     view: crate::View,
     fixed: crypt3d_core::FixedPoint,
     perm: Vec<u32>,
     sk: &'a ServerKeyBundle<W>,
-    shared: Option<SharedFactors<L>>,
+    prepared: Prepared<L>,
     per_pixel: bool,
 }
 
@@ -788,13 +802,13 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
         sk: &'a ServerKeyBundle<W>,
     ) -> Result<Self> {
         let fixed = cloud.volume.header().fixed_point();
-        let shared = match cloud.shared_e1 {
+        // Interpolation weights sum to 2^{3q}: prepared products.
+        let sum = 1u64 << (3 * fixed.weight_bits);
+        let (pc, po) = (&cloud.params.colour, &cloud.params.opacity);
+        let prepared = match cloud.shared_e1 {
             Some([e1c, e1o]) => {
                 let (k, kbits) = sample_e1_exponent(&fixed);
-                // Interpolation weights sum to 2^{3q}: prepared products.
-                let sum = 1u64 << (3 * fixed.weight_bits);
-                let (pc, po) = (&cloud.params.colour, &cloud.params.opacity);
-                Some(SharedFactors {
+                Prepared::Shared(SharedFactors {
                     colour: pc
                         .predecryption_factor(&e1c, &sk.colour)?
                         .pow_bounded(k, kbits)?
@@ -805,7 +819,10 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
                     ],
                 })
             }
-            None => None,
+            None => Prepared::PerVoxel(PerVoxelProducts {
+                colour: pc.product_factor(sum)?,
+                opacity: po.product_factor(sum)?,
+            }),
         };
         let mut seed = req.open_seed(cloud.seal.ok_or(Error::NoSealKey)?)?;
         let perm = permutation(req.view().pixels(), &seed);
@@ -816,14 +833,17 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
             fixed,
             perm,
             sk,
-            shared,
+            prepared,
             per_pixel: req.colour_predecryption() == ColourPredecryption::PerPixel,
         })
     }
 
     /// Bytes of one sample in the partial render.
     fn sample_bytes(&self) -> usize {
-        let elements = if self.shared.is_some() { 2 } else { 4 };
+        let elements = match self.prepared {
+            Prepared::Shared(_) => 2,
+            Prepared::PerVoxel(_) => 4,
+        };
         elements * Element::<L>::BYTES
     }
 
@@ -865,9 +885,9 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
         PartialRenderHead::try_from(wire::PartialRenderHead {
             header,
             params: [pc.to_bytes(), po.to_bytes()],
-            sample_e1: match &self.shared {
-                Some(f) => [f.e1[0].to_bytes(), f.e1[1].to_bytes()],
-                None => [Vec::new(), Vec::new()],
+            sample_e1: match &self.prepared {
+                Prepared::Shared(f) => [f.e1[0].to_bytes(), f.e1[1].to_bytes()],
+                Prepared::PerVoxel(_) => [Vec::new(), Vec::new()],
             },
             ray_lengths,
         })
@@ -887,9 +907,9 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
     fn ray(&self, slot: usize) -> Result<Vec<u8>> {
         let samples = self.samples(slot);
         let mut out = vec![0u8; samples.len() * self.sample_bytes()];
-        match &self.shared {
-            Some(f) => self.shared_ray(f, &samples, &mut out)?,
-            None => self.per_voxel_ray(&samples, &mut out)?,
+        match &self.prepared {
+            Prepared::Shared(f) => self.shared_ray(f, &samples, &mut out)?,
+            Prepared::PerVoxel(f) => self.per_voxel_ray(f, &samples, &mut out)?,
         }
         Ok(out)
     }
@@ -963,7 +983,12 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
     /// are unit-checked once per ray and instance (a product is a unit
     /// exactly when every base with a non-zero weight is): one gcd per ray
     /// instead of four per sample.
-    fn per_voxel_ray(&self, samples: &[crate::sampling::Sample], out: &mut [u8]) -> Result<()> {
+    fn per_voxel_ray(
+        &self,
+        f: &PerVoxelProducts<L>,
+        samples: &[crate::sampling::Sample],
+        out: &mut [u8],
+    ) -> Result<()> {
         use crypt3d_core::Candidate;
         let eb = Element::<L>::BYTES;
         let (pc, po) = (&self.cloud.params.colour, &self.cloud.params.opacity);
@@ -971,12 +996,16 @@ impl<'c, 'a, const H: usize, const L: usize, const W: usize> RayJob<'c, 'a, H, L
         let mut opacity: Vec<Candidate<L>> = Vec::with_capacity(2 * samples.len());
         for s in samples {
             let terms = self.corner_terms(s)?;
-            // Public interpolation weights: variable-time products are fine.
-            let prod = |p: &crypt3d_core::Params<H, L>, k: usize| -> Result<Candidate<L>> {
-                Ok(p.multi_pow_candidates_vartime(&terms(p, k)?))
+            // Public interpolation weights: variable-time products are fine
+            // (the prepared form of `multi_pow_candidates_vartime`).
+            let prod = |pf: &crypt3d_core::ProductFactor<L>,
+                        p: &crypt3d_core::Params<H, L>,
+                        k: usize|
+             -> Result<Candidate<L>> {
+                Ok(pf.apply_product_vartime(&terms(p, k)?)?)
             };
-            colour.extend([prod(pc, 0)?, prod(pc, 1)?]);
-            opacity.extend([prod(po, 2)?, prod(po, 3)?]);
+            colour.extend([prod(&f.colour, pc, 0)?, prod(&f.colour, pc, 1)?]);
+            opacity.extend([prod(&f.opacity, po, 2)?, prod(&f.opacity, po, 3)?]);
         }
         if pc.confirm_units_slice(&colour).is_err() || po.confirm_units_slice(&opacity).is_err() {
             return Err(self.cloud.locate_bad_record(samples));

@@ -156,24 +156,29 @@ impl<'k, const W: usize> ImageUser<'k, W> {
         let packing =
             Packing::for_pipeline(&fixed, head.slot_bits(), Params::<H, L>::MODULUS_BITS)?;
         let n = img.transmittance().len();
-        // K ≤ 2^f · max_samples: a public bound on the e1 exponent.
-        let kbits = 64
-            - ((1u64 << fixed.transmittance_bits).saturating_mul(u64::from(fixed.max_samples)))
-                .leading_zeros();
-        // Shared layout: every pixel's e1-part is sample_e1^K for its public
-        // weight sum K, so one table of powers of the decryption factor
-        // serves the whole image (one product per non-zero byte of K per
-        // pixel).
-        let shared = match head.layout() {
-            MessageLayout::SharedE1 => {
-                let e1 = element(&pc, img.sample_e1(), KIND, Field::SampleE1)?;
-                Some(pc.decryption_factor(&e1, self.colour)?.window_table(kbits))
-            }
-            MessageLayout::PerVoxelE1 => None,
-        };
         if range.start > range.end || range.end > n {
             return Err(Error::Mismatch("a pixel range outside the image"));
         }
+        // Shared layout: every pixel's e1-part is sample_e1^K for its public
+        // weight sum K, so one table of powers of the decryption factor
+        // serves the range (one product per non-zero window of K per
+        // pixel), its window sized to the range's pixels and largest K.
+        let shared = match head.layout() {
+            MessageLayout::SharedE1 => {
+                // Each K is public and within 2^f · max_samples (checked
+                // when the image was decoded).
+                let sums = &img.weight_sums()[range.clone()];
+                let top = sums.iter().copied().max().unwrap_or(0);
+                let uses = sums.iter().filter(|&&k| k != 0).count();
+                let e1 = element(&pc, img.sample_e1(), KIND, Field::SampleE1)?;
+                let kbits = 64 - top.leading_zeros();
+                Some(
+                    pc.decryption_factor(&e1, self.colour)?
+                        .window_table_for(kbits, uses),
+                )
+            }
+            MessageLayout::PerVoxelE1 => None,
+        };
         let pb = img.pixel_bytes();
         let pixel = |j: usize| &img.pixels()[j * pb..(j + 1) * pb];
         let finish = |j: usize, p: &crypt3d_core::crypto_bigint::Uint<H>| -> Result<[u8; 4]> {
