@@ -105,6 +105,13 @@ fn bench_size<const H: usize, const L: usize, const W: usize>(
     g.bench_function("Montgomery product, FIPS (apply_candidate)", |bn| {
         bn.iter(|| factor.apply_candidate(black_box(&cand)))
     });
+    // 63 squarings and the two conversions: a squaring's cost (÷ 63) for
+    // the floors of BENCHMARKS.md.
+    let squarings = [(cand, 1u64 << 63)];
+    g.bench_function(
+        "63 Montgomery squarings, FIPS (multi_pow_candidates_vartime by 2^63)",
+        |bn| bn.iter(|| p.multi_pow_candidates_vartime(black_box(&squarings))),
+    );
     g.bench_function("predecrypt", |bn| {
         bn.iter(|| p.predecrypt(black_box(&stored), &f.server_b).unwrap())
     });
