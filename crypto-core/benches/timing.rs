@@ -112,6 +112,15 @@ fn main() {
             UserKey::from_uint(p, Uint::random_mod_vartime(rng, &share_bound), full).unwrap()
         }
     };
+    let server_key = |fixed: bool, rng: &mut ChaCha8Rng| {
+        if fixed {
+            fixed_server_neg.clone()
+        } else {
+            let neg = rng.next_u32() & 1 == 1;
+            ServerKey::from_parts(p, Uint::random_mod_vartime(rng, &share_bound), neg, full)
+                .unwrap()
+        }
+    };
     println!("{samples} measurements per operation, 1024-bit n, fixed vs random secret");
 
     measure(
@@ -141,14 +150,21 @@ fn main() {
         samples,
         &mut rng,
         |fixed, rng| {
-            let k = if fixed {
-                fixed_server_neg.clone()
-            } else {
-                let neg = rng.next_u32() & 1 == 1;
-                ServerKey::from_parts(p, Uint::random_mod_vartime(rng, &share_bound), neg, full)
-                    .unwrap()
-            };
-            black_box(p.reencryption_factor(&ct.e1, &k).unwrap());
+            black_box(
+                p.reencryption_factor(&ct.e1, &server_key(fixed, rng))
+                    .unwrap(),
+            );
+        },
+    );
+    // Eight re-encryptions at once (the per-voxel ingest; the IFMA lanes
+    // where the CPU has them, one by one elsewhere), by a signed share.
+    let eight_cts = [ct; 8];
+    measure(
+        "8 re-encryptions at once (reencrypt_many, signed server share)",
+        samples / 4,
+        &mut rng,
+        |fixed, rng| {
+            black_box(p.reencrypt_many(&eight_cts, &server_key(fixed, rng)));
         },
     );
     // Fixed: r = 1; random: uniform in [1, n/4].

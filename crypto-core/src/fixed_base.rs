@@ -82,16 +82,49 @@ impl<const L: usize> Drop for FixedBaseTable<L> {
 struct BasePair<const L: usize> {
     g: FixedBaseTable<L>,
     h: FixedBaseTable<L>,
+    /// The same rows for eight walks at once, where the CPU has AVX-512
+    /// IFMA and they were asked for.
+    #[cfg(all(target_arch = "x86_64", feature = "std"))]
+    lanes: Option<Lanes<L>>,
+}
+
+/// [`BasePair`]'s rows in the eight-lane code's form.
+#[cfg(all(target_arch = "x86_64", feature = "std"))]
+struct Lanes<const L: usize> {
+    ifma: crate::ifma::Ifma<L>,
+    g: crate::ifma::FixedLanes,
+    h: crate::ifma::FixedLanes,
 }
 
 impl<const L: usize> BasePair<L> {
-    /// Tables for exponents of `profile`'s randomness bits.
-    fn new<const H: usize>(params: &Params<H, L>, h: &FixedMontyForm<L>, profile: Profile) -> Self {
+    /// Tables for exponents of `profile`'s randomness bits, and with
+    /// `lanes` their eight-lane form where the CPU runs it.
+    fn new<const H: usize>(
+        params: &Params<H, L>,
+        h: &FixedMontyForm<L>,
+        profile: Profile,
+        lanes: bool,
+    ) -> Self {
         let mt = params.raw_monty();
         let bits = profile.randomness_bits(Params::<H, L>::MODULUS_BITS);
+        let g = FixedBaseTable::new(&mt, params.g_monty(), bits);
+        let h = FixedBaseTable::new(&mt, h, bits);
+        #[cfg(all(target_arch = "x86_64", feature = "std"))]
+        let lanes = lanes
+            .then(|| crate::ifma::Ifma::new(params.monty_sq()))
+            .flatten()
+            .map(|ifma| Lanes {
+                g: ifma.fixed_lanes(&g.rows),
+                h: ifma.fixed_lanes(&h.rows),
+                ifma,
+            });
+        #[cfg(not(all(target_arch = "x86_64", feature = "std")))]
+        let _ = lanes;
         Self {
-            g: FixedBaseTable::new(&mt, params.g_monty(), bits),
-            h: FixedBaseTable::new(&mt, h, bits),
+            g,
+            h,
+            #[cfg(all(target_arch = "x86_64", feature = "std"))]
+            lanes,
         }
     }
 
@@ -141,7 +174,7 @@ impl<'a, const H: usize, const L: usize> FreshEncryptor<'a, H, L> {
             params,
             fingerprint: key.fingerprint(),
             profile: key.profile(),
-            tables: BasePair::new(params, &params.to_monty(key.element()), key.profile()),
+            tables: BasePair::new(params, &params.to_monty(key.element()), key.profile(), true),
         })
     }
 
@@ -170,6 +203,73 @@ impl<'a, const H: usize, const L: usize> FreshEncryptor<'a, H, L> {
         let e2 = mt.mul(&p.one_plus_dn(d), &mask);
         mask.zeroize();
         Ok(Ciphertext::new(Element(mt.leave(&e1)), Element(e2)))
+    }
+
+    /// [`FreshEncryptor::encrypt`] of many plaintexts: each `(d, rng)`
+    /// encrypted with an `r` drawn from its `rng` (one draw each, as
+    /// `encrypt(&d, &mut rng)`), the same ciphertexts in order, the table
+    /// walks eight at a time where the CPU has AVX-512 IFMA and one by one
+    /// elsewhere. Nothing is encrypted unless every plaintext is valid.
+    pub fn encrypt_many<R: CryptoRng>(
+        &self,
+        items: &mut [(Uint<H>, R)],
+    ) -> Result<Vec<Ciphertext<L>>> {
+        let mut pairs: Vec<(Uint<H>, Uint<H>)> = items
+            .iter_mut()
+            .map(|(d, rng)| (*d, self.params.random_r(rng, self.profile)))
+            .collect();
+        let out = self.encrypt_many_with_randomness(&pairs);
+        pairs.iter_mut().for_each(|(d, r)| {
+            d.zeroize();
+            r.zeroize();
+        });
+        out
+    }
+
+    /// [`FreshEncryptor::encrypt_with_randomness`] of many `(d, r)` pairs,
+    /// all checked first (the first bad plaintext, else the first bad `r`,
+    /// is the error), the walks batched as in
+    /// [`FreshEncryptor::encrypt_many`].
+    pub fn encrypt_many_with_randomness(
+        &self,
+        items: &[(Uint<H>, Uint<H>)],
+    ) -> Result<Vec<Ciphertext<L>>> {
+        let p = self.params;
+        items.iter().try_for_each(|(d, _)| p.check_plaintext(d))?;
+        items
+            .iter()
+            .try_for_each(|(_, r)| p.check_r(r, self.profile))?;
+        #[cfg(all(target_arch = "x86_64", feature = "std"))]
+        if let Some(l) = &self.tables.lanes {
+            use crate::ifma::LANES;
+            let mut out = Vec::with_capacity(items.len());
+            for chunk in items.chunks(LANES) {
+                // Spare lanes walk r = 1 and are dropped.
+                let mut exps = [Uint::<H>::ONE; LANES];
+                let mut plain = [Uint::<L>::ONE; LANES];
+                for ((e, x), (d, r)) in exps.iter_mut().zip(plain.iter_mut()).zip(chunk) {
+                    *e = *r;
+                    *x = p.one_plus_dn(d);
+                }
+                // e1 = g^r and e2 = h^r·(1 + D·n), canonical.
+                let e1 = l.ifma.fixed_pow(&l.g, &exps, &[Uint::ONE; LANES]);
+                let mut e2 = l.ifma.fixed_pow(&l.h, &exps, &plain);
+                out.extend(
+                    e1.iter()
+                        .zip(&e2)
+                        .take(chunk.len())
+                        .map(|(a, b)| Ciphertext::new(Element(*a), Element(*b))),
+                );
+                exps.zeroize();
+                plain.zeroize();
+                e2.zeroize();
+            }
+            return Ok(out);
+        }
+        items
+            .iter()
+            .map(|(d, r)| self.encrypt_with_randomness(d, r))
+            .collect()
     }
 
     /// The fingerprint of the params the tables belong to.
@@ -216,7 +316,12 @@ impl<'a, const H: usize, const L: usize> Rerandomizer<'a, H, L> {
         Ok(Self {
             params,
             profile: key.profile(),
-            tables: BasePair::new(params, &params.to_monty(key.element()), key.profile()),
+            tables: BasePair::new(
+                params,
+                &params.to_monty(key.element()),
+                key.profile(),
+                false,
+            ),
         })
     }
 

@@ -55,7 +55,27 @@ pub(crate) struct Ifma<const L: usize> {
     /// `R² mod m` and `R mod m` (the representative of 1), as limbs.
     r2: Vec<u64>,
     one: Vec<u64>,
+    /// `R²·R_c⁻¹ mod m` (`R_c = 2^{64L}`, crypto-bigint's `R`): a product
+    /// by it turns the crate's Montgomery representative into this code's.
+    from_crate: Vec<u64>,
     modulus: Uint<L>,
+}
+
+/// A fixed base's rows for eight-lane walks ([`Ifma::fixed_pow`]): entry
+/// `j` of row `k` is `b^{j·16^k}` in this code's Montgomery form, as
+/// scalar limbs, each lane reading the entry of its own digit. The rows
+/// may derive from a secret: zeroized on drop.
+pub(crate) struct FixedLanes {
+    limbs: usize,
+    rows: usize,
+    /// Entry `(k, j)` at `[(16·k + j)·limbs ..][..limbs]`.
+    entries: Vec<u64>,
+}
+
+impl Drop for FixedLanes {
+    fn drop(&mut self) {
+        self.entries.zeroize();
+    }
 }
 
 impl<const L: usize> Drop for Ifma<L> {
@@ -149,6 +169,7 @@ impl<const L: usize> Ifma<L> {
             r = r.add_mod(&r, nz);
         }
         let r2 = FixedMontyForm::new(&r, params).square().retrieve();
+        let from_crate = FixedMontyForm::from_montgomery(r2, params).retrieve();
         let inv = params.mod_neg_inv().0;
         Some(Self {
             limbs,
@@ -159,6 +180,7 @@ impl<const L: usize> Ifma<L> {
             k0: inv & MASK,
             r2: to_limbs(&r2, limbs),
             one: to_limbs(&r, limbs),
+            from_crate: to_limbs(&from_crate, limbs),
             modulus,
         })
     }
@@ -184,19 +206,8 @@ impl<const L: usize> Ifma<L> {
         // SAFETY: `new` returned `Some` only after runtime detection of
         // avx512f and avx512ifma, the features `pow_lanes` is compiled for.
         unsafe { self.pow_lanes(&b, e.as_words(), bits, &mut out) };
-        let mut res = [Uint::<L>::ZERO; LANES];
-        for (k, r) in res.iter_mut().enumerate() {
-            let mut lane: Vec<u64> = out.iter().map(|l| l[k]).collect();
-            // Leaving Montgomery form gives a value below m + 1; a masked
-            // subtraction makes it canonical whatever the input.
-            let mut v = from_limbs::<L>(&lane);
-            let mut d = v.wrapping_sub(&self.modulus);
-            *r = d.ct_select(&v, v.ct_lt(&self.modulus));
-            // The powers are secrets (decryption factors).
-            lane.zeroize();
-            v.zeroize();
-            d.zeroize();
-        }
+        // The powers are secrets (decryption factors).
+        let res = self.canonical(&out);
         out.iter_mut().for_each(Zeroize::zeroize);
         res
     }
@@ -249,6 +260,186 @@ impl<const L: usize> Ifma<L> {
         }
         let zero = _mm512_setzero_si512();
         for x in acc.iter_mut().chain(tmp.iter_mut()).chain(entry.iter_mut()) {
+            *x = zero;
+        }
+    }
+}
+
+impl<const L: usize> Ifma<L> {
+    /// The rows of a fixed base for [`Ifma::fixed_pow`], from the crate's
+    /// Montgomery representatives (below `m`) of `b^{j·16^k}`, sixteen a
+    /// row: each entry turned into this code's form by one product, eight
+    /// at a time.
+    pub(crate) fn fixed_lanes(&self, rows: &[[Uint<L>; 16]]) -> FixedLanes {
+        let n = self.limbs;
+        let flat: Vec<&Uint<L>> = rows.iter().flatten().collect();
+        let mut entries = vec![0u64; flat.len() * n];
+        let mut a = vec![[0u64; LANES]; n];
+        let mut out = vec![[0u64; LANES]; n];
+        for (c, chunk) in flat.chunks(LANES).enumerate() {
+            for (k, x) in chunk.iter().enumerate() {
+                for (j, l) in to_limbs(*x, n).into_iter().enumerate() {
+                    a[j][k] = l;
+                }
+            }
+            // SAFETY: `new` returned `Some` only after runtime detection
+            // of avx512f and avx512ifma, the features `convert` needs.
+            unsafe { self.convert(&a, &mut out) };
+            let at = c * LANES * n;
+            for (k, entry) in entries[at..at + chunk.len() * n]
+                .chunks_exact_mut(n)
+                .enumerate()
+            {
+                for (e, limb) in entry.iter_mut().zip(&out) {
+                    *e = limb[k];
+                }
+            }
+        }
+        a.iter_mut()
+            .chain(out.iter_mut())
+            .for_each(Zeroize::zeroize);
+        FixedLanes {
+            limbs: n,
+            rows: rows.len(),
+            entries,
+        }
+    }
+
+    /// `finish[i]·b^{e_i} mod m` (canonical) for each lane, with `b` the
+    /// fixed base of `table` and secret exponents `e_i` below
+    /// `2^{4·rows}`: one product per row, each lane's entry read by a
+    /// masked scan of its row (every entry of the row read, the lane's
+    /// digit choosing the blend mask, never an address), then three more:
+    /// `finish[i]` (below `m`) into Montgomery form, the product by it, and
+    /// out of Montgomery form.
+    /// Constant-time in the exponents and in `finish`.
+    pub(crate) fn fixed_pow<const H: usize>(
+        &self,
+        table: &FixedLanes,
+        exps: &[Uint<H>; LANES],
+        finish: &[Uint<L>; LANES],
+    ) -> [Uint<L>; LANES] {
+        assert_eq!(table.limbs, self.limbs, "a table of another modulus");
+        let mut f = vec![[0u64; LANES]; self.limbs];
+        for (k, x) in finish.iter().enumerate() {
+            for (j, l) in to_limbs(x, self.limbs).into_iter().enumerate() {
+                f[j][k] = l;
+            }
+        }
+        let mut digits = vec![[0u64; LANES]; table.rows];
+        for (k, e) in exps.iter().enumerate() {
+            let words = e.as_words();
+            for (row, d) in digits.iter_mut().enumerate() {
+                let bit = 4 * row;
+                d[k] = words.get(bit / 64).map_or(0, |w| (*w >> (bit % 64)) & 15);
+            }
+        }
+        let mut out = vec![[0u64; LANES]; self.limbs];
+        // SAFETY: as in `pow`.
+        unsafe { self.fixed_lanes_pow(table, &digits, &f, &mut out) };
+        let res = self.canonical(&out);
+        f.iter_mut()
+            .chain(digits.iter_mut())
+            .chain(out.iter_mut())
+            .for_each(Zeroize::zeroize);
+        res
+    }
+
+    /// Each lane's canonical value from limbs below `m + 1` (what leaving
+    /// Montgomery form gives): a masked subtraction, whatever the input;
+    /// the copies zeroized.
+    fn canonical(&self, out: &[[u64; LANES]]) -> [Uint<L>; LANES] {
+        let mut res = [Uint::<L>::ZERO; LANES];
+        for (k, r) in res.iter_mut().enumerate() {
+            let mut lane: Vec<u64> = out.iter().map(|l| l[k]).collect();
+            let mut v = from_limbs::<L>(&lane);
+            let mut d = v.wrapping_sub(&self.modulus);
+            *r = d.ct_select(&v, v.ct_lt(&self.modulus));
+            lane.zeroize();
+            v.zeroize();
+            d.zeroize();
+        }
+        res
+    }
+
+    #[target_feature(enable = "avx512f,avx512ifma")]
+    fn convert(&self, a: &[[u64; LANES]], out: &mut [[u64; LANES]]) {
+        let m: Vec<__m512i> = self.m.iter().map(|l| load(l)).collect();
+        let k0 = _mm512_set1_epi64(self.k0 as i64);
+        let c: Vec<__m512i> = self
+            .from_crate
+            .iter()
+            .map(|l| _mm512_set1_epi64(*l as i64))
+            .collect();
+        let mut a: Vec<__m512i> = a.iter().map(|l| load(l)).collect();
+        let mut t = vec![_mm512_setzero_si512(); self.limbs];
+        amm(&a, &c, &m, k0, &mut t);
+        for (o, x) in out.iter_mut().zip(&t) {
+            store(x, o);
+        }
+        let zero = _mm512_setzero_si512();
+        for x in a.iter_mut().chain(t.iter_mut()) {
+            *x = zero;
+        }
+    }
+
+    #[target_feature(enable = "avx512f,avx512ifma")]
+    fn fixed_lanes_pow(
+        &self,
+        table: &FixedLanes,
+        digits: &[[u64; LANES]],
+        finish: &[[u64; LANES]],
+        out: &mut [[u64; LANES]],
+    ) {
+        let n = self.limbs;
+        let m: Vec<__m512i> = self.m.iter().map(|l| load(l)).collect();
+        let k0 = _mm512_set1_epi64(self.k0 as i64);
+        let mut acc: Vec<__m512i> = self
+            .one
+            .iter()
+            .map(|l| _mm512_set1_epi64(*l as i64))
+            .collect();
+        let mut tmp = vec![_mm512_setzero_si512(); n];
+        let mut entry = vec![_mm512_setzero_si512(); n];
+        for (row, d) in digits.iter().enumerate() {
+            let want = load(d);
+            for x in entry.iter_mut() {
+                *x = _mm512_setzero_si512();
+            }
+            let at = 16 * row * n;
+            for (t, e) in table.entries[at..at + 16 * n].chunks_exact(n).enumerate() {
+                let hit = _mm512_cmpeq_epi64_mask(_mm512_set1_epi64(t as i64), want);
+                for (o, l) in entry.iter_mut().zip(e) {
+                    *o = _mm512_mask_blend_epi64(hit, *o, _mm512_set1_epi64(*l as i64));
+                }
+            }
+            amm(&acc, &entry, &m, k0, &mut tmp);
+            core::mem::swap(&mut acc, &mut tmp);
+        }
+        // The product by each lane's `finish` (taken into Montgomery form
+        // by a product by R²), then out of Montgomery form by a product by
+        // the integer 1: below m + 1, as `pow`'s.
+        let r2: Vec<__m512i> = self
+            .r2
+            .iter()
+            .map(|l| _mm512_set1_epi64(*l as i64))
+            .collect();
+        let mut f: Vec<__m512i> = finish.iter().map(|l| load(l)).collect();
+        amm(&f, &r2, &m, k0, &mut entry);
+        amm(&acc, &entry, &m, k0, &mut tmp);
+        let mut unit = vec![_mm512_setzero_si512(); n];
+        unit[0] = _mm512_set1_epi64(1);
+        amm(&tmp, &unit, &m, k0, &mut acc);
+        for (o, t) in out.iter_mut().zip(&acc) {
+            store(t, o);
+        }
+        let zero = _mm512_setzero_si512();
+        for x in acc
+            .iter_mut()
+            .chain(tmp.iter_mut())
+            .chain(entry.iter_mut())
+            .chain(f.iter_mut())
+        {
             *x = zero;
         }
     }
@@ -325,7 +516,7 @@ fn amm(a: &[__m512i], b: &[__m512i], m: &[__m512i], k0: __m512i, out: &mut [__m5
 
 #[cfg(test)]
 mod tests {
-    use crypto_bigint::{Odd, U2048, U4096};
+    use crypto_bigint::{Odd, U1024, U2048, U4096};
     use proptest::prelude::*;
 
     use super::*;
@@ -372,6 +563,108 @@ mod tests {
             });
             check(U2048::from_words(mw), bases, U2048::from_words(e.try_into().unwrap()), bits);
         }
+    }
+
+    /// [`Ifma::fixed_pow`] against crypto-bigint's power: `finish·b^e`
+    /// for each lane's exponent below `2^{4·rows}` and finish below `m`.
+    fn check_fixed<const L: usize, const H: usize>(
+        m: Uint<L>,
+        b: Uint<L>,
+        rows: usize,
+        exps: [Uint<H>; LANES],
+        finish: [Uint<L>; LANES],
+    ) {
+        let odd = Odd::new(m | Uint::ONE).unwrap();
+        let params = FixedMontyParams::new_vartime(odd);
+        let Some(ifma) = Ifma::new(&params) else {
+            assert!(!available(), "IFMA detected but not used");
+            std::eprintln!("skipping: this CPU has no AVX-512 IFMA");
+            return;
+        };
+        let nz = odd.as_nz_ref();
+        let mut step = FixedMontyForm::new(&b.rem_vartime(nz), &params);
+        let table: Vec<[Uint<L>; 16]> = (0..rows)
+            .map(|_| {
+                let mut row = [*FixedMontyForm::one(&params).as_montgomery(); 16];
+                let mut x = FixedMontyForm::one(&params);
+                for e in row.iter_mut().skip(1) {
+                    x = x.mul(&step);
+                    *e = *x.as_montgomery();
+                }
+                step = x.mul(&step);
+                row
+            })
+            .collect();
+        let lanes = ifma.fixed_lanes(&table);
+        let cut = |e: Uint<H>| {
+            let bits = 4 * rows as u32;
+            if bits >= Uint::<H>::BITS {
+                e
+            } else {
+                e.bitand(&Uint::MAX.shr_vartime(Uint::<H>::BITS - bits))
+            }
+        };
+        let exps = exps.map(cut);
+        let finish = finish.map(|f| f.rem_vartime(nz));
+        let got = ifma.fixed_pow(&lanes, &exps, &finish);
+        let base = FixedMontyForm::new(&b.rem_vartime(nz), &params);
+        for ((e, f), g) in exps.iter().zip(&finish).zip(got) {
+            let want = base.pow(e).mul(&FixedMontyForm::new(f, &params)).retrieve();
+            assert_eq!(g, want);
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 12, .. ProptestConfig::default() })]
+
+        #[test]
+        fn fixed_pow_matches_pow(
+            m in proptest::collection::vec(any::<u64>(), 32),
+            b in proptest::collection::vec(any::<u64>(), 32),
+            e in proptest::collection::vec(any::<u64>(), 16 * 8),
+            f in proptest::collection::vec(any::<u64>(), 32 * 8),
+            rows in prop_oneof![Just(1usize), Just(16), Just(256), 1usize..=256],
+        ) {
+            let mut mw: [u64; 32] = m.try_into().unwrap();
+            mw[31] |= 1 << 63;
+            let exps: [U1024; 8] = core::array::from_fn(|k| {
+                U1024::from_words(e[16 * k..16 * (k + 1)].try_into().unwrap())
+            });
+            let finish: [U2048; 8] = core::array::from_fn(|k| {
+                U2048::from_words(f[32 * k..32 * (k + 1)].try_into().unwrap())
+            });
+            check_fixed(U2048::from_words(mw), U2048::from_words(b.try_into().unwrap()), rows, exps, finish);
+        }
+    }
+
+    /// Fixed-base walks at 4096 bits with edge exponents and finishes
+    /// (0, 1, m − 1, all ones).
+    #[test]
+    fn fixed_pow_edges_4096() {
+        let m = U4096::MAX.wrapping_sub(&Uint::from_u64(188));
+        let top = m.wrapping_sub(&Uint::ONE);
+        let exps = [
+            U2048::ZERO,
+            U2048::ONE,
+            U2048::MAX,
+            U2048::MAX.shr_vartime(1),
+            U2048::from_u64(16),
+            U2048::from_u64(15),
+            U2048::ONE.shl_vartime(2047),
+            U2048::MAX,
+        ];
+        let finish = [
+            Uint::ONE,
+            Uint::ZERO,
+            top,
+            Uint::ONE,
+            top,
+            Uint::from_u64(2),
+            Uint::ONE,
+            top,
+        ];
+        check_fixed(m, top, 512, exps, finish);
+        check_fixed(m, Uint::from_u64(3), 512, exps, finish);
     }
 
     /// Edge bases (0, 1, m − 1) and the 4096-bit size.

@@ -21,6 +21,33 @@ impl<const H: usize, const L: usize> Params<H, L> {
         Ok(Ciphertext::new(ct.e1, f.apply(&ct.e2)))
     }
 
+    /// [`Params::reencrypt`] of many ciphertexts under one server key (the
+    /// per-voxel layout's ingest): the same results, in order, with the
+    /// powers computed eight at a time on CPUs with AVX-512 IFMA (one by one
+    /// elsewhere), as [`Params::predecrypt_many`]'s. A ciphertext whose `e1`
+    /// is not an element fails alone, with the error
+    /// [`Params::reencrypt`] gives.
+    #[cfg(feature = "alloc")]
+    pub fn reencrypt_many<const W: usize>(
+        &self,
+        cts: &[Ciphertext<L>],
+        key: &ServerKey<W>,
+    ) -> alloc::vec::Vec<Result<Ciphertext<L>>> {
+        let bits = match self
+            .check_fingerprint(&key.fingerprint())
+            .and_then(|()| key.exponent_bits::<H, L>())
+        {
+            Ok(bits) => bits,
+            Err(e) => return cts.iter().map(|_| Err(e)).collect(),
+        };
+        let e1s: alloc::vec::Vec<_> = cts.iter().map(|c| c.e1.0).collect();
+        self.pow_signed_many(&e1s, key.magnitude(), key.is_negative(), bits)
+            .into_iter()
+            .zip(cts)
+            .map(|(f, ct)| Ok(Ciphertext::new(ct.e1, Factor::new(f?).apply(&ct.e2))))
+            .collect()
+    }
+
     /// The re-encryption factor `e1^{x_{i2}}` for a shared `e1`: computed once
     /// per volume, then [`Factor::apply`] re-encrypts each `e2` with one
     /// multiplication.

@@ -120,6 +120,35 @@ proptest! {
         prop_assert_eq!(p.decrypt(&pre, ured).unwrap(), d);
     }
 
+    /// Batched re-encryption (eight lanes at a time where the CPU has
+    /// IFMA) gives the one-by-one results, in order, for any count (across
+    /// the lane boundary) and either server share, a degenerate `e1`
+    /// failing alone; the master secret decrypts the rest.
+    #[test]
+    fn reencrypt_many_matches_one_by_one(seed in any::<u64>(), count in 0usize..=11, bad in any::<prop::sample::Index>()) {
+        let f = fixture1024();
+        let p = &f.params;
+        let mut r = rng(seed);
+        let ds: Vec<_> = (0..count).map(|_| plaintext(f, &mut r)).collect();
+        for (user, sk) in [(&f.user_a, &f.server_a), (&f.user_b, &f.server_b)] {
+            let mut cts: Vec<_> = ds.iter().map(|d| p.encrypt(d, user, &mut r).unwrap()).collect();
+            let bad = (count > 0).then(|| bad.index(count));
+            if let Some(i) = bad {
+                cts[i] = crypt3d_core::Ciphertext::new(crypt3d_core::Element::ONE, cts[i].e2);
+            }
+            let many = p.reencrypt_many(&cts, sk);
+            let each: Vec<_> = cts.iter().map(|c| p.reencrypt(c, sk)).collect();
+            prop_assert_eq!(&many, &each);
+            for (i, (got, d)) in many.iter().zip(&ds).enumerate() {
+                if Some(i) == bad {
+                    prop_assert!(got.is_err());
+                } else {
+                    prop_assert_eq!(&p.decrypt_master(got.as_ref().unwrap(), &f.master).unwrap(), d);
+                }
+            }
+        }
+    }
+
     /// The shared re-encryptor gives `Factor::apply`'s result for any
     /// sequence of elements: runs of one mask (its fast path), fresh
     /// ciphertexts with other `e2 mod n` in between (its slow path), and
@@ -510,6 +539,73 @@ proptest! {
         prop_assert_eq!(shared.encrypt(&d).unwrap(), want);
         prop_assert!(SharedEncryptor::from_encryption_key_with_randomness(p, &ek, &Uint::ZERO).is_err());
     }
+}
+
+/// Batched fixed-base encryption (eight walks at a time where the CPU has
+/// IFMA) gives the one-by-one ciphertexts, in order, at both sizes, for
+/// counts across the lane boundary, the extremes of `r` included; draws
+/// one `r` from each item's generator, as `encrypt` does; and refuses a
+/// bad plaintext or `r` anywhere in the batch.
+#[test]
+fn fresh_encryptions_many_match_one_by_one() {
+    fn check<const H: usize, const L: usize, const W: usize>(f: &Fixture<H, L, W>) {
+        let p = &f.params;
+        let fresh = crypt3d_core::FreshEncryptor::new(p, &f.user_a).unwrap();
+        let quarter = p.n().shr_vartime(2);
+        let mut r = rng(9);
+        for count in [0usize, 1, 7, 8, 9, 17] {
+            let items: Vec<(Uint<H>, Uint<H>)> = (0..count)
+                .map(|i| {
+                    let rr = match i % 5 {
+                        0 => Uint::ONE,
+                        1 => quarter,
+                        _ => Uint::random_mod_vartime(&mut r, &NonZero::new(quarter).unwrap())
+                            .wrapping_add(&Uint::ONE),
+                    };
+                    (plaintext(f, &mut r), rr)
+                })
+                .collect();
+            let each: Vec<_> = items
+                .iter()
+                .map(|(d, rr)| fresh.encrypt_with_randomness(d, rr).unwrap())
+                .collect();
+            assert_eq!(
+                fresh.encrypt_many_with_randomness(&items).unwrap(),
+                each,
+                "{count}"
+            );
+            if let Some((d, rr)) = items.first() {
+                assert_eq!(
+                    each[0],
+                    p.encrypt_with_randomness(d, &f.user_a, rr).unwrap()
+                );
+            }
+            // From generators: the same as encrypt with a clone of each.
+            let mut gens: Vec<(Uint<H>, ChaCha8Rng)> = (0..count)
+                .map(|i| (items[i].0, rng(100 + i as u64)))
+                .collect();
+            let want: Vec<_> = gens
+                .iter()
+                .map(|(d, g)| fresh.encrypt(d, &mut g.clone()).unwrap())
+                .collect();
+            assert_eq!(fresh.encrypt_many(&mut gens).unwrap(), want, "{count}");
+            if count > 0 {
+                let mut bad = items.clone();
+                bad[count - 1].0 = *p.n();
+                assert_eq!(
+                    fresh.encrypt_many_with_randomness(&bad).unwrap_err(),
+                    crypt3d_core::Error::PlaintextOutOfRange
+                );
+                let mut bad = items.clone();
+                bad[count / 2].1 = Uint::ZERO;
+                assert!(fresh.encrypt_many_with_randomness(&bad).is_err());
+                bad[count / 2].1 = quarter.wrapping_add(&Uint::ONE);
+                assert!(fresh.encrypt_many_with_randomness(&bad).is_err());
+            }
+        }
+    }
+    check(fixture1024());
+    check(fixture2048());
 }
 
 /// An encryption key that is 1, not an element, or of other params is

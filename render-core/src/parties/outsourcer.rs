@@ -164,26 +164,56 @@ pub fn encrypt_volume<'k, const H: usize, const L: usize, R: CryptoRng>(
         };
         let mut buf = w.buffer();
         buf.resize(chunk.len() * rb, 0);
-        let filled = crate::par::fill_pieces(&mut buf, rb, |i, rec| -> Result<()> {
-            let vox = chunk[i];
-            let colour: Uint<H> =
-                packing.pack([u64::from(vox[0]), u64::from(vox[1]), u64::from(vox[2])])?;
-            let opacity = Uint::<H>::from_u64(u64::from(vox[3]));
-            let cts = match (&shared, &fresh) {
-                (Some((c, o)), _) => VoxelCiphertexts::Shared {
-                    colour: c.encrypt_e2_bounded(&colour, colour_bits)?,
-                    opacity: o.encrypt_e2_bounded(&opacity, opacity_bits)?,
-                },
+        // Blocks of voxels in parallel: eight at a time in the per-voxel
+        // layout (their colours' table walks, then their opacities', fill
+        // the eight lanes of the batched walks), one in the shared layout.
+        let block = if shared.is_some() { 1 } else { 8 };
+        let filled = crate::par::fill_pieces(&mut buf, block * rb, |b, recs| -> Result<()> {
+            let first = b * block;
+            let voxels = &chunk[first..first + recs.len() / rb];
+            let plain = |vox: &[u8; 4]| -> Result<(Uint<H>, Uint<H>)> {
+                let colour: Uint<H> =
+                    packing.pack([u64::from(vox[0]), u64::from(vox[1]), u64::from(vox[2])])?;
+                Ok((colour, Uint::<H>::from_u64(u64::from(vox[3]))))
+            };
+            match (&shared, &fresh) {
+                (Some((c, o)), _) => {
+                    for (vox, rec) in voxels.iter().zip(recs.chunks_exact_mut(rb)) {
+                        let (colour, opacity) = plain(vox)?;
+                        VoxelCiphertexts::Shared {
+                            colour: c.encrypt_e2_bounded(&colour, colour_bits)?,
+                            opacity: o.encrypt_e2_bounded(&opacity, opacity_bits)?,
+                        }
+                        .write_record(rec)?;
+                    }
+                }
                 (None, Some((c, o))) => {
-                    let mut r = rand_chacha::ChaCha20Rng::from_seed(seeds[i]);
-                    VoxelCiphertexts::PerVoxel {
-                        colour: c.encrypt(&colour, &mut r)?,
-                        opacity: o.encrypt(&opacity, &mut r)?,
+                    let (colours, opacities): (Vec<_>, Vec<_>) = voxels
+                        .iter()
+                        .map(plain)
+                        .collect::<Result<Vec<_>>>()?
+                        .into_iter()
+                        .unzip();
+                    // Each voxel's own stream: its colour's r, then its
+                    // opacity's (the same ciphertexts as one by one).
+                    let mut rngs: Vec<_> = seeds[first..first + voxels.len()]
+                        .iter()
+                        .map(|s| rand_chacha::ChaCha20Rng::from_seed(*s))
+                        .collect();
+                    let mut items: Vec<_> = colours.into_iter().zip(rngs.iter_mut()).collect();
+                    let colours = c.encrypt_many(&mut items)?;
+                    let mut items: Vec<_> = opacities.into_iter().zip(rngs.iter_mut()).collect();
+                    let opacities = o.encrypt_many(&mut items)?;
+                    for ((colour, opacity), rec) in colours
+                        .into_iter()
+                        .zip(opacities)
+                        .zip(recs.chunks_exact_mut(rb))
+                    {
+                        VoxelCiphertexts::PerVoxel { colour, opacity }.write_record(rec)?;
                     }
                 }
                 (None, None) => return Err(Error::Mismatch("no encryptor for the layout")),
-            };
-            cts.write_record(rec)?;
+            }
             Ok(())
         });
         // The per-voxel seeds determine every r of the chunk.

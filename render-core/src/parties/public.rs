@@ -178,23 +178,11 @@ pub fn store_volume_from<const H: usize, const L: usize, const W: usize>(
     // record (its mask's constants), cloned into each parallel block. A
     // bad first record is reported by the block that holds it.
     let mut shared: Option<(SharedReencryptor<'_, H, L>, SharedReencryptor<'_, H, L>)> = None;
-    // Per-voxel records (shared ones go through `reencrypt_shared_records`).
-    let reencrypt_record = |rec: &VoxelCiphertexts<L>, out: &mut [u8]| -> Result<()> {
-        let r = match rec {
-            VoxelCiphertexts::PerVoxel { colour, opacity } => VoxelCiphertexts::PerVoxel {
-                colour: params.colour.reencrypt(colour, &sk.colour)?,
-                opacity: params.opacity.reencrypt(opacity, &sk.opacity)?,
-            },
-            VoxelCiphertexts::Shared { .. } => {
-                return Err(Error::Mismatch("shared record without shared e1"));
-            }
-        };
-        Ok(r.write_record(out)?)
-    };
     // Blocks of records are decoded (one batched unit check each) and
     // re-encrypted in parallel, straight into the output chunk: large
     // blocks where a record costs two products, small ones where it costs
-    // two exponentiations.
+    // two exponentiations (eight records: their colours' powers, then
+    // their opacities', fill the eight lanes of the batched powers).
     let block = match layout {
         Layout::SharedE1 => 256,
         Layout::PerVoxelE1 => 8,
@@ -221,14 +209,48 @@ pub fn store_volume_from<const H: usize, const L: usize, const W: usize>(
                     return reencrypt_shared_records(warm.clone(), data, out, first);
                 }
                 let records = decode_records(layout, &params, data, first)?;
-                for (rec, out) in records.iter().zip(out.chunks_exact_mut(rb)) {
-                    reencrypt_record(rec, out)?;
-                }
-                Ok(())
+                reencrypt_per_voxel_records(&params, sk, &records, out, rb)
             })
         },
         progress,
     )?;
+    Ok(())
+}
+
+/// Re-encrypts per-voxel records into `out` (`rb` bytes each): the
+/// colours' powers by the colour server share in one batch, the
+/// opacities' in another ([`crypt3d_core::Params::reencrypt_many`]).
+fn reencrypt_per_voxel_records<const H: usize, const L: usize, const W: usize>(
+    params: &ParamsBundle<H, L>,
+    sk: &ServerKeyBundle<W>,
+    records: &[VoxelCiphertexts<L>],
+    out: &mut [u8],
+    rb: usize,
+) -> Result<()> {
+    let (colours, opacities): (Vec<_>, Vec<_>) = records
+        .iter()
+        .map(|rec| match rec {
+            VoxelCiphertexts::PerVoxel { colour, opacity } => Ok((*colour, *opacity)),
+            VoxelCiphertexts::Shared { .. } => {
+                Err(Error::Mismatch("shared record without shared e1"))
+            }
+        })
+        .collect::<Result<Vec<_>>>()?
+        .into_iter()
+        .unzip();
+    let colours = params.colour.reencrypt_many(&colours, &sk.colour);
+    let opacities = params.opacity.reencrypt_many(&opacities, &sk.opacity);
+    for ((colour, opacity), out) in colours
+        .into_iter()
+        .zip(opacities)
+        .zip(out.chunks_exact_mut(rb))
+    {
+        VoxelCiphertexts::PerVoxel {
+            colour: colour?,
+            opacity: opacity?,
+        }
+        .write_record(out)?;
+    }
     Ok(())
 }
 
