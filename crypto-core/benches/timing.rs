@@ -202,6 +202,19 @@ fn main() {
             );
         },
     );
+    // Eight at once (the IFMA lanes where the CPU has them): fixed r = 1
+    // in every lane against eight random r.
+    measure(
+        "8 ClientEnc at once by fixed-base tables (encrypt_many_with_randomness), r",
+        samples / 4,
+        &mut rng,
+        |fixed, rng| {
+            let items: Vec<_> = (0..8)
+                .map(|_| (Uint::from_u64(3), randomness(fixed, rng)))
+                .collect();
+            black_box(fresh.encrypt_many_with_randomness(&items).unwrap());
+        },
+    );
     let below_n = NonZero::new(Uint::<32>::from(p.n()).wrapping_sub(&Uint::ONE)).unwrap();
     measure(
         "master-secret decryption e1^-x",

@@ -112,13 +112,17 @@ pub fn encrypt_volume<'k, const H: usize, const L: usize, R: CryptoRng>(
         Layout::PerVoxelE1 => None,
     };
     // Per-voxel layout: fixed-base tables of g and of each instance's
-    // h = g^{x_{i1}}, built once (the same ciphertexts as Params::encrypt).
+    // h = g^{x_{i1}}, built once (the same ciphertexts as Params::encrypt),
+    // the two instances' at once.
     let fresh = match layout {
         Layout::SharedE1 => None,
-        Layout::PerVoxelE1 => Some((
-            FreshEncryptor::from_encryption_key(&params.colour, &keys.colour)?,
-            FreshEncryptor::from_encryption_key(&params.opacity, &keys.opacity)?,
-        )),
+        Layout::PerVoxelE1 => {
+            let (c, o) = crate::par::join(
+                || FreshEncryptor::from_encryption_key(&params.colour, &keys.colour),
+                || FreshEncryptor::from_encryption_key(&params.opacity, &keys.opacity),
+            );
+            Some((c?, o?))
+        }
     };
     let e1s: Option<[Element<L>; 2]> = shared.as_ref().map(|(c, o)| [*c.e1(), *o.e1()]);
     let mut header = Header::for_volume(
