@@ -23,6 +23,20 @@ impl<const H: usize, const L: usize> Params<H, L> {
         cts: &[Ciphertext<L>],
         key: &ServerKey<W>,
     ) -> alloc::vec::Vec<Result<Ciphertext<L>>> {
+        self.apply_share_many(cts, key, true)
+    }
+
+    /// `(e1, e1^{±s}·e2)` for each ciphertext and the server share `s` of
+    /// `key` (negated with `negate`): [`Params::predecrypt_many`] and
+    /// [`Params::reencrypt_many`], the powers batched by
+    /// [`Params::pow_signed_many`].
+    #[cfg(feature = "alloc")]
+    pub(crate) fn apply_share_many<const W: usize>(
+        &self,
+        cts: &[Ciphertext<L>],
+        key: &ServerKey<W>,
+        negate: bool,
+    ) -> alloc::vec::Vec<Result<Ciphertext<L>>> {
         let bits = match self
             .check_fingerprint(&key.fingerprint())
             .and_then(|()| key.exponent_bits::<H, L>())
@@ -30,8 +44,13 @@ impl<const H: usize, const L: usize> Params<H, L> {
             Ok(bits) => bits,
             Err(e) => return cts.iter().map(|_| Err(e)).collect(),
         };
+        let negative = if negate {
+            !key.is_negative()
+        } else {
+            key.is_negative()
+        };
         let e1s: alloc::vec::Vec<_> = cts.iter().map(|c| c.e1.0).collect();
-        self.pow_signed_many(&e1s, key.magnitude(), !key.is_negative(), bits)
+        self.pow_signed_many(&e1s, key.magnitude(), negative, bits)
             .into_iter()
             .zip(cts)
             .map(|(f, ct)| Ok(Ciphertext::new(ct.e1, Factor::new(f?).apply(&ct.e2))))

@@ -33,19 +33,7 @@ impl<const H: usize, const L: usize> Params<H, L> {
         cts: &[Ciphertext<L>],
         key: &ServerKey<W>,
     ) -> alloc::vec::Vec<Result<Ciphertext<L>>> {
-        let bits = match self
-            .check_fingerprint(&key.fingerprint())
-            .and_then(|()| key.exponent_bits::<H, L>())
-        {
-            Ok(bits) => bits,
-            Err(e) => return cts.iter().map(|_| Err(e)).collect(),
-        };
-        let e1s: alloc::vec::Vec<_> = cts.iter().map(|c| c.e1.0).collect();
-        self.pow_signed_many(&e1s, key.magnitude(), key.is_negative(), bits)
-            .into_iter()
-            .zip(cts)
-            .map(|(f, ct)| Ok(Ciphertext::new(ct.e1, Factor::new(f?).apply(&ct.e2))))
-            .collect()
+        self.apply_share_many(cts, key, false)
     }
 
     /// The re-encryption factor `e1^{x_{i2}}` for a shared `e1`: computed once
