@@ -521,25 +521,40 @@ mod tests {
 
     use super::*;
 
-    fn check<const L: usize>(m: Uint<L>, bases: [Uint<L>; LANES], e: Uint<L>, bits: u32) {
+    /// The odd modulus `m | 1`, its params and its eight-lane code; `None`
+    /// only where the CPU lacks the instructions (then the crate runs the
+    /// one-by-one path, which tests/properties.rs checks).
+    fn lanes_for<const L: usize>(
+        m: Uint<L>,
+    ) -> Option<(Odd<Uint<L>>, FixedMontyParams<L>, Ifma<L>)> {
         let odd = Odd::new(m | Uint::ONE).unwrap();
         let params = FixedMontyParams::new_vartime(odd);
         let Some(ifma) = Ifma::new(&params) else {
-            // Only where the CPU lacks the instructions (then the crate runs
-            // the one-by-one path, which tests/properties.rs checks).
             assert!(!available(), "IFMA detected but not used");
             std::eprintln!("skipping: this CPU has no AVX-512 IFMA");
-            return;
+            return None;
         };
-        let nz = odd.as_nz_ref();
-        let bases = bases.map(|b| b.rem_vartime(nz));
-        let e = if bits == 0 {
+        Some((odd, params, ifma))
+    }
+
+    /// `e` cut to its low `bits` bits.
+    fn low_bits<const L: usize>(e: Uint<L>, bits: u32) -> Uint<L> {
+        if bits == 0 {
             Uint::ZERO
         } else if bits < Uint::<L>::BITS {
             e.bitand(&Uint::MAX.shr_vartime(Uint::<L>::BITS - bits))
         } else {
             e
+        }
+    }
+
+    fn check<const L: usize>(m: Uint<L>, bases: [Uint<L>; LANES], e: Uint<L>, bits: u32) {
+        let Some((odd, params, ifma)) = lanes_for(m) else {
+            return;
         };
+        let nz = odd.as_nz_ref();
+        let bases = bases.map(|b| b.rem_vartime(nz));
+        let e = low_bits(e, bits);
         let got = ifma.pow(&bases, &e, bits);
         for (b, g) in bases.iter().zip(got) {
             assert_eq!(g, FixedMontyForm::new(b, &params).pow(&e).retrieve());
@@ -574,11 +589,7 @@ mod tests {
         exps: [Uint<H>; LANES],
         finish: [Uint<L>; LANES],
     ) {
-        let odd = Odd::new(m | Uint::ONE).unwrap();
-        let params = FixedMontyParams::new_vartime(odd);
-        let Some(ifma) = Ifma::new(&params) else {
-            assert!(!available(), "IFMA detected but not used");
-            std::eprintln!("skipping: this CPU has no AVX-512 IFMA");
+        let Some((odd, params, ifma)) = lanes_for(m) else {
             return;
         };
         let nz = odd.as_nz_ref();
@@ -596,15 +607,7 @@ mod tests {
             })
             .collect();
         let lanes = ifma.fixed_lanes(&table);
-        let cut = |e: Uint<H>| {
-            let bits = 4 * rows as u32;
-            if bits >= Uint::<H>::BITS {
-                e
-            } else {
-                e.bitand(&Uint::MAX.shr_vartime(Uint::<H>::BITS - bits))
-            }
-        };
-        let exps = exps.map(cut);
+        let exps = exps.map(|e| low_bits(e, 4 * rows as u32));
         let finish = finish.map(|f| f.rem_vartime(nz));
         let got = ifma.fixed_pow(&lanes, &exps, &finish);
         let base = FixedMontyForm::new(&b.rem_vartime(nz), &params);
