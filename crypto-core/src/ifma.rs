@@ -195,13 +195,7 @@ impl<const L: usize> Ifma<L> {
         bits: u32,
     ) -> [Uint<L>; LANES] {
         let bits = bits.min(Uint::<W>::BITS);
-        // Lane-interleaved limbs: limb j of lane k at [j][k].
-        let mut b = vec![[0u64; LANES]; self.limbs];
-        for (k, base) in bases.iter().enumerate() {
-            for (j, l) in to_limbs(base, self.limbs).into_iter().enumerate() {
-                b[j][k] = l;
-            }
-        }
+        let b = interleave(bases, self.limbs);
         let mut out = vec![[0u64; LANES]; self.limbs];
         // SAFETY: `new` returned `Some` only after runtime detection of
         // avx512f and avx512ifma, the features `pow_lanes` is compiled for.
@@ -215,17 +209,13 @@ impl<const L: usize> Ifma<L> {
     #[target_feature(enable = "avx512f,avx512ifma")]
     fn pow_lanes(&self, b: &[[u64; LANES]], e: &[Word], bits: u32, out: &mut [[u64; LANES]]) {
         let n = self.limbs;
-        let v = |x: &[[u64; LANES]]| -> Vec<__m512i> { x.iter().map(|l| load(l)).collect() };
-        let bcast = |x: &[u64]| -> Vec<__m512i> {
-            x.iter().map(|l| _mm512_set1_epi64(*l as i64)).collect()
-        };
-        let m = v(&self.m);
+        let m = loads(&self.m);
         let k0 = _mm512_set1_epi64(self.k0 as i64);
-        let r2 = bcast(&self.r2);
+        let r2 = broadcast(&self.r2);
         // Table: base^j in Montgomery form, j < 16.
-        let mut table = vec![bcast(&self.one)];
+        let mut table = vec![broadcast(&self.one)];
         let mut base_m = vec![_mm512_setzero_si512(); n];
-        amm(&v(b), &r2, &m, k0, &mut base_m);
+        amm(&loads(b), &r2, &m, k0, &mut base_m);
         table.push(base_m.clone());
         for j in 2..16 {
             let mut t = vec![_mm512_setzero_si512(); n];
@@ -274,17 +264,13 @@ impl<const L: usize> Ifma<L> {
         let n = self.limbs;
         let flat: Vec<&Uint<L>> = rows.iter().flatten().collect();
         let mut entries = vec![0u64; flat.len() * n];
-        let mut a = vec![[0u64; LANES]; n];
         let mut out = vec![[0u64; LANES]; n];
         for (c, chunk) in flat.chunks(LANES).enumerate() {
-            for (k, x) in chunk.iter().enumerate() {
-                for (j, l) in to_limbs(*x, n).into_iter().enumerate() {
-                    a[j][k] = l;
-                }
-            }
+            let mut a = interleave(chunk.iter().copied(), n);
             // SAFETY: `new` returned `Some` only after runtime detection
             // of avx512f and avx512ifma, the features `convert` needs.
             unsafe { self.convert(&a, &mut out) };
+            a.iter_mut().for_each(Zeroize::zeroize);
             let at = c * LANES * n;
             for (k, entry) in entries[at..at + chunk.len() * n]
                 .chunks_exact_mut(n)
@@ -295,9 +281,7 @@ impl<const L: usize> Ifma<L> {
                 }
             }
         }
-        a.iter_mut()
-            .chain(out.iter_mut())
-            .for_each(Zeroize::zeroize);
+        out.iter_mut().for_each(Zeroize::zeroize);
         FixedLanes {
             limbs: n,
             rows: rows.len(),
@@ -320,12 +304,7 @@ impl<const L: usize> Ifma<L> {
         finish: &[Uint<L>; LANES],
     ) -> [Uint<L>; LANES] {
         assert_eq!(table.limbs, self.limbs, "a table of another modulus");
-        let mut f = vec![[0u64; LANES]; self.limbs];
-        for (k, x) in finish.iter().enumerate() {
-            for (j, l) in to_limbs(x, self.limbs).into_iter().enumerate() {
-                f[j][k] = l;
-            }
-        }
+        let mut f = interleave(finish, self.limbs);
         let mut digits = vec![[0u64; LANES]; table.rows];
         for (k, e) in exps.iter().enumerate() {
             let words = e.as_words();
@@ -364,14 +343,10 @@ impl<const L: usize> Ifma<L> {
 
     #[target_feature(enable = "avx512f,avx512ifma")]
     fn convert(&self, a: &[[u64; LANES]], out: &mut [[u64; LANES]]) {
-        let m: Vec<__m512i> = self.m.iter().map(|l| load(l)).collect();
+        let m = loads(&self.m);
         let k0 = _mm512_set1_epi64(self.k0 as i64);
-        let c: Vec<__m512i> = self
-            .from_crate
-            .iter()
-            .map(|l| _mm512_set1_epi64(*l as i64))
-            .collect();
-        let mut a: Vec<__m512i> = a.iter().map(|l| load(l)).collect();
+        let c = broadcast(&self.from_crate);
+        let mut a = loads(a);
         let mut t = vec![_mm512_setzero_si512(); self.limbs];
         amm(&a, &c, &m, k0, &mut t);
         for (o, x) in out.iter_mut().zip(&t) {
@@ -392,13 +367,9 @@ impl<const L: usize> Ifma<L> {
         out: &mut [[u64; LANES]],
     ) {
         let n = self.limbs;
-        let m: Vec<__m512i> = self.m.iter().map(|l| load(l)).collect();
+        let m = loads(&self.m);
         let k0 = _mm512_set1_epi64(self.k0 as i64);
-        let mut acc: Vec<__m512i> = self
-            .one
-            .iter()
-            .map(|l| _mm512_set1_epi64(*l as i64))
-            .collect();
+        let mut acc = broadcast(&self.one);
         let mut tmp = vec![_mm512_setzero_si512(); n];
         let mut entry = vec![_mm512_setzero_si512(); n];
         for (row, d) in digits.iter().enumerate() {
@@ -419,12 +390,8 @@ impl<const L: usize> Ifma<L> {
         // The product by each lane's `finish` (taken into Montgomery form
         // by a product by R²), then out of Montgomery form by a product by
         // the integer 1: below m + 1, as `pow`'s.
-        let r2: Vec<__m512i> = self
-            .r2
-            .iter()
-            .map(|l| _mm512_set1_epi64(*l as i64))
-            .collect();
-        let mut f: Vec<__m512i> = finish.iter().map(|l| load(l)).collect();
+        let r2 = broadcast(&self.r2);
+        let mut f = loads(finish);
         amm(&f, &r2, &m, k0, &mut entry);
         amm(&acc, &entry, &m, k0, &mut tmp);
         let mut unit = vec![_mm512_setzero_si512(); n];
@@ -443,6 +410,33 @@ impl<const L: usize> Ifma<L> {
             *x = zero;
         }
     }
+}
+
+/// `xs` (at most eight) in lane-interleaved limbs: limb `j` of lane `k`
+/// at `[j][k]`, lanes past the last zero.
+fn interleave<'a, const L: usize>(
+    xs: impl IntoIterator<Item = &'a Uint<L>>,
+    limbs: usize,
+) -> Vec<[u64; LANES]> {
+    let mut out = vec![[0u64; LANES]; limbs];
+    for (k, x) in xs.into_iter().enumerate() {
+        for (j, l) in to_limbs(x, limbs).into_iter().enumerate() {
+            out[j][k] = l;
+        }
+    }
+    out
+}
+
+/// Each limb's eight lanes as a vector.
+#[target_feature(enable = "avx512f")]
+fn loads(x: &[[u64; LANES]]) -> Vec<__m512i> {
+    x.iter().map(|l| load(l)).collect()
+}
+
+/// Each limb broadcast to all eight lanes.
+#[target_feature(enable = "avx512f")]
+fn broadcast(x: &[u64]) -> Vec<__m512i> {
+    x.iter().map(|l| _mm512_set1_epi64(*l as i64)).collect()
 }
 
 #[target_feature(enable = "avx512f")]
